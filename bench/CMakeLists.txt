@@ -1,0 +1,9 @@
+# Benchmarks (Google Benchmark): one executable per *_bench.cpp. Build the 'release' preset and run
+# e.g. build/release/bench/fit_bench --benchmark_repetitions=10 --benchmark_report_aggregates_only=true
+file(GLOB benches CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*_bench.cpp")
+foreach(b ${benches})
+  get_filename_component(name "${b}" NAME_WE)
+  add_executable(${name} "${b}")
+  target_link_libraries(${name} PRIVATE magtrack::magtrack_static magtrack_warnings benchmark::benchmark_main
+    fmt::fmt)
+endforeach()

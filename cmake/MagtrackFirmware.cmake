@@ -1,0 +1,22 @@
+# Cross-builds firmware/ for the STM32 target as a sub-build of the host tree, so one
+# `cmake --build` produces magtrack-fw.elf/.bin/.hex (in <build>/firmware) and prints flash and RAM use.
+include(ExternalProject)
+
+find_program(MAGTRACK_ARM_GCC arm-none-eabi-gcc)
+if(NOT MAGTRACK_ARM_GCC)
+  message(FATAL_ERROR "magtrack: the firmware needs the ARM cross compiler, which was not found. Install the "
+                      "Debian packages: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi "
+                      "libstdc++-arm-none-eabi-newlib  (or configure with -DMAGTRACK_BUILD_FIRMWARE=OFF)")
+endif()
+
+ExternalProject_Add(magtrack_firmware
+  SOURCE_DIR "${PROJECT_SOURCE_DIR}/firmware"
+  BINARY_DIR "${PROJECT_BINARY_DIR}/firmware"
+  CMAKE_ARGS
+    -DCMAKE_TOOLCHAIN_FILE=${PROJECT_SOURCE_DIR}/cmake/arm-none-eabi.cmake
+    -DCMAKE_BUILD_TYPE=MinSizeRel
+    -DMAGTRACK_WERROR=${MAGTRACK_WERROR}
+  CMAKE_GENERATOR "${CMAKE_GENERATOR}"
+  BUILD_ALWAYS ON
+  INSTALL_COMMAND ""
+  USES_TERMINAL_BUILD ON)

@@ -1,0 +1,54 @@
+# Tests: one GoogleTest executable per file; the folder gives the ctest label.
+#   unit/         fast, one concept each                      (ctest -L unit)
+#   integration/  several stages or tools end to end          (ctest -L integration)
+#   slow/         statistical runs (thousands of fits)        (ctest -L slow)
+# Firmware tests live beside the firmware (firmware/tests, label 'firmware').
+include(GoogleTest)
+
+add_library(magtrack_test_support INTERFACE)
+target_include_directories(magtrack_test_support INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}/support")
+target_compile_definitions(magtrack_test_support INTERFACE
+  MAGTRACK_SOURCE_DIR="${PROJECT_SOURCE_DIR}" MAGTRACK_BINARY_DIR="${PROJECT_BINARY_DIR}")
+
+# magtrack_add_gtest(<file> LABEL <label> [LIBS ...])
+function(magtrack_add_gtest file)
+  cmake_parse_arguments(_t "" "LABEL" "LIBS" ${ARGN})
+  get_filename_component(name "${file}" NAME_WE)
+  set(target "${_t_LABEL}_${name}")
+  add_executable(${target} "${file}")
+  target_link_libraries(${target} PRIVATE magtrack::magtrack_static magtrack_warnings magtrack_test_support
+    GTest::gmock GTest::gtest_main ${_t_LIBS})
+  gtest_discover_tests(${target} PROPERTIES LABELS "${_t_LABEL}" DISCOVERY_TIMEOUT 60)
+endfunction()
+
+foreach(label unit integration slow)
+  file(GLOB tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${label}/*_test.cpp")
+  foreach(t ${tests})
+    magtrack_add_gtest("${t}" LABEL ${label} LIBS fmt::fmt nlohmann_json::nlohmann_json)
+  endforeach()
+endforeach()
+
+if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
+  # Installs the project into a scratch prefix, then configures and builds tests/consumer against it
+  # with find_package(magtrack CONFIG) and pkg-config, and runs the result.
+  add_test(NAME integration_install_consumer
+    COMMAND ${CMAKE_COMMAND}
+      -DMAGTRACK_BINARY_DIR=${PROJECT_BINARY_DIR}
+      -DCONSUMER_SOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/consumer
+      -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer-check
+      -DCMAKE_GENERATOR=${CMAKE_GENERATOR}
+      -DCXX=${CMAKE_CXX_COMPILER}
+      -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_consumer.cmake)
+  set_tests_properties(integration_install_consumer PROPERTIES LABELS "integration" TIMEOUT 600)
+
+  # add_subdirectory() use without installing: the library targets only, no tests or install rules.
+  add_test(NAME integration_add_subdirectory_consumer
+    COMMAND ${CMAKE_COMMAND}
+      -DMAGTRACK_SOURCE_DIR=${PROJECT_SOURCE_DIR}
+      -DCONSUMER_SOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/consumer/subdir
+      -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/subdir-check
+      -DCMAKE_GENERATOR=${CMAKE_GENERATOR}
+      -DCXX=${CMAKE_CXX_COMPILER}
+      -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_subdir.cmake)
+  set_tests_properties(integration_add_subdirectory_consumer PROPERTIES LABELS "integration;slow" TIMEOUT 900)
+endif()

@@ -1,0 +1,41 @@
+# ctest driver: install magtrack into a scratch prefix, build tests/consumer against it
+# (CMake package and pkg-config), run the results. Any failure is fatal.
+function(run)
+  execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  message(STATUS "$ ${ARGN}\n${out}${err}")
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "command failed (${rc}): ${ARGN}")
+  endif()
+endfunction()
+
+set(prefix "${WORK_DIR}/prefix")
+file(REMOVE_RECURSE "${WORK_DIR}")
+run(${CMAKE_COMMAND} --install "${MAGTRACK_BINARY_DIR}" --prefix "${prefix}")
+
+foreach(f include/magtrack/wire.hpp include/magtrack/version.hpp lib/cmake/magtrack/magtrackConfig.cmake
+          lib/pkgconfig/magtrack.pc lib/libmagtrack.a lib/udev/rules.d/70-magtrack.rules)
+  if(NOT EXISTS "${prefix}/${f}")
+    message(FATAL_ERROR "not installed: ${f}")
+  endif()
+endforeach()
+file(GLOB shared "${prefix}/lib/libmagtrack.so*")
+if(NOT shared)
+  message(FATAL_ERROR "shared library not installed")
+endif()
+
+run(${CMAKE_COMMAND} -S "${CONSUMER_SOURCE_DIR}" -B "${WORK_DIR}/build" -G "${CMAKE_GENERATOR}"
+    -DCMAKE_CXX_COMPILER=${CXX} -DCMAKE_PREFIX_PATH=${prefix} -DCMAKE_BUILD_TYPE=Release)
+run(${CMAKE_COMMAND} --build "${WORK_DIR}/build")
+run("${WORK_DIR}/build/consumer_shared")
+run("${WORK_DIR}/build/consumer_static")
+
+# pkg-config route: compile and link the same program by hand.
+set(ENV{PKG_CONFIG_PATH} "${prefix}/lib/pkgconfig")
+execute_process(COMMAND pkg-config --cflags --libs magtrack RESULT_VARIABLE rc OUTPUT_VARIABLE flags
+                OUTPUT_STRIP_TRAILING_WHITESPACE)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "pkg-config --cflags --libs magtrack failed")
+endif()
+separate_arguments(flags UNIX_COMMAND "${flags}")
+run(${CXX} -std=c++20 "${CONSUMER_SOURCE_DIR}/main.cpp" ${flags} -Wl,-rpath,${prefix}/lib -o "${WORK_DIR}/consumer_pc")
+run("${WORK_DIR}/consumer_pc")

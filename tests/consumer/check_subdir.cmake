@@ -1,0 +1,13 @@
+# ctest driver: configure and build tests/consumer/subdir, which pulls magtrack in with add_subdirectory.
+function(run)
+  execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  message(STATUS "$ ${ARGN}\n${out}${err}")
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "command failed (${rc}): ${ARGN}")
+  endif()
+endfunction()
+file(REMOVE_RECURSE "${WORK_DIR}")
+run(${CMAKE_COMMAND} -S "${CONSUMER_SOURCE_DIR}" -B "${WORK_DIR}" -G "${CMAKE_GENERATOR}"
+    -DCMAKE_CXX_COMPILER=${CXX} -DMAGTRACK_SOURCE_DIR=${MAGTRACK_SOURCE_DIR} -DCMAKE_BUILD_TYPE=Release)
+run(${CMAKE_COMMAND} --build "${WORK_DIR}" --parallel 2)
+run("${WORK_DIR}/consumer_subdir")

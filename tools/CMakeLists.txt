@@ -1,0 +1,12 @@
+# The command-line tools: thin layers of argument parsing and printing over libmagtrack.
+foreach(tool magtrack-cli magtrack-calibrate)
+  file(GLOB srcs CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${tool}/*.cpp")
+  if(srcs)
+    add_executable(${tool} ${srcs})
+    target_link_libraries(${tool} PRIVATE magtrack::magtrack_static magtrack_warnings CLI11::CLI11 fmt::fmt
+      nlohmann_json::nlohmann_json)
+    if(MAGTRACK_INSTALL)
+      install(TARGETS ${tool} RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+    endif()
+  endif()
+endforeach()
