@@ -1,0 +1,50 @@
+// Forward model: the field of point dipoles plus a uniform background at each sensor.
+//
+//   B_k = sum_j mu0/(4 pi) (3 (m_j . d) d / |d|^5 - m_j / |d|^3) + B0,   d = r_k - r_j     (paper Eq. 5)
+//
+// SI units here (metres, A m^2, tesla). The solvers use the same formula in scaled units (mm, mA m^2,
+// uT: the constant becomes 1e5) for conditioning; `dipole_field_scaled` is that kernel, written once as a
+// template so Ceres autodiff can check the analytic Jacobian. Valid for |d| much larger than the magnet:
+// at short range a finite magnet departs from the point dipole (see sim.hpp's cylinder model).
+#pragma once
+
+#include <Eigen/Core>
+
+#include <cmath>
+
+namespace magtrack {
+
+inline constexpr double kMu0Over4Pi = 1e-7;  // T m / A
+
+struct Dipole {
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();  // m
+  Eigen::Vector3d moment = Eigen::Vector3d::Zero();    // A m^2
+};
+
+// Field of one dipole at `sensor` (m), in tesla.
+Eigen::Vector3d dipole_field(const Eigen::Vector3d& sensor, const Dipole& dipole);
+
+// Field and its derivatives with respect to the dipole position and moment (SI).
+struct DipoleFieldJacobian {
+  Eigen::Vector3d field;
+  Eigen::Matrix3d d_position;  // dB / dr (magnet position), T/m
+  Eigen::Matrix3d d_moment;    // dB / dm, T/(A m^2)
+};
+DipoleFieldJacobian dipole_field_jacobian(const Eigen::Vector3d& sensor, const Dipole& dipole);
+
+// Scaled kernel, generic in the scalar type: d = sensor - magnet (any length unit L), m (moment unit M),
+// out = c (3 (m.d) d / |d|^5 - m / |d|^3). With L = mm, M = mA m^2 and out in uT, c = 1e5.
+inline constexpr double kScaledFieldConstant = 1e5;
+template <typename T>
+void dipole_field_scaled(const T* d, const T* m, T* out) {
+  using std::sqrt;
+  const T r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+  const T inv_r = T(1) / sqrt(r2);
+  const T inv_r3 = inv_r * inv_r * inv_r;
+  const T inv_r5 = inv_r3 * inv_r * inv_r;
+  const T md = m[0] * d[0] + m[1] * d[1] + m[2] * d[2];
+  const T c = T(kScaledFieldConstant);
+  for (int i = 0; i < 3; ++i) out[i] = c * (T(3) * md * d[i] * inv_r5 - m[i] * inv_r3);
+}
+
+}  // namespace magtrack

@@ -1,0 +1,49 @@
+// Sensor array geometry: where each 3-axis sensor sits and how it is turned, in the array frame.
+//
+// The array frame is the project's common frame (docs/geometry.md): x, y in the plane of the reference
+// board, z towards the magnet's side; units are metres. `orientation` maps a vector from the sensor's own
+// axes into the array frame (b_array = orientation * b_sensor); the calibration's alignment stage
+// (Equation 3 of the paper) measures it, so the nominal value here is what the PCB layout says.
+#pragma once
+
+#include <Eigen/Core>
+
+#include <filesystem>
+#include <string>
+#include <vector>
+
+namespace magtrack {
+
+struct SensorPlacement {
+  int id = 0;                                              // physical slot on the device (0..63)
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();       // m, array frame
+  Eigen::Matrix3d orientation = Eigen::Matrix3d::Identity();  // sensor axes -> array frame
+};
+
+class SensorArray {
+ public:
+  std::string name;
+  std::vector<SensorPlacement> sensors;
+
+  std::size_t size() const { return sensors.size(); }
+
+  // Index of the sensor with this id, or -1.
+  int index_of(int id) const;
+
+  // Throws magtrack::Error naming the offending field: fewer than 3 sensors, duplicate or negative ids,
+  // non-finite numbers, sensors closer than 0.1 mm to each other, orientation not a rotation.
+  void validate() const;
+
+  // JSON file (format in docs/geometry.md). Loading validates; errors name the field, e.g.
+  // "sensors[3].position: expected 3 numbers".
+  static SensorArray from_json(const std::string& text);
+  static SensorArray load(const std::filesystem::path& path);
+  std::string to_json() const;
+  void save(const std::filesystem::path& path) const;
+
+  // The paper's prototype (Section 11): 3 sensors on the z = 0 board, 5 on the z = 16 mm board.
+  // Positions are the project's choice, documented in docs/geometry.md and examples/paper-3x5.json.
+  static SensorArray paper_3_plus_5();
+};
+
+}  // namespace magtrack

@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# One entry point for a new user and for CI. Every command installs missing dependencies, configures
+# and builds as needed, so each works on a fresh clone.
+#   scripts/dev.sh demo          build, then track a simulated magnet with magtrack-cli
+#   scripts/dev.sh test [PRESET] build everything and run the whole ctest suite (default preset: default)
+#   scripts/dev.sh build [PRESET]
+#   scripts/dev.sh bench         release build, then the benchmarks
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+cmd=${1:-test}
+preset=${2:-default}
+jobs=$(nproc 2>/dev/null || echo 2)
+
+setup() { bash scripts/setup-deps.sh; }
+
+build() {
+  local p=$1
+  shift
+  cmake --preset "$p" -DMAGTRACK_WERROR=ON "$@" >/dev/null
+  cmake --build --preset "$p" --parallel "$jobs"
+}
+
+case "$cmd" in
+  build)
+    setup
+    build "$preset"
+    ;;
+  test)
+    setup
+    build "$preset"
+    ctest --preset "$preset" --parallel "$jobs"
+    ;;
+  demo)
+    setup
+    build default
+    exec build/default/tools/magtrack-cli demo
+    ;;
+  bench)
+    setup
+    build release
+    for b in build/release/bench/*_bench; do
+      "$b" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
+    done
+    ;;
+  *)
+    echo "usage: scripts/dev.sh demo | test [PRESET] | build [PRESET] | bench" >&2
+    exit 2
+    ;;
+esac
