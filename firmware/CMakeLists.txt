@@ -1,3 +1,82 @@
-# Placeholder until the firmware lands (being written now).
+# magtrack firmware.
+#   * Cross build (cmake/arm-none-eabi.cmake): the STM32F405RG image magtrack-fw.elf/.bin/.hex.
+#   * Host build (add_subdirectory from the top level, or this folder on its own with the host compiler):
+#     the portable modules as magtrack_fw_portable, the simulated board (sim/) and the GoogleTest tests.
+# Works both as a top-level project and as a subdirectory of the magtrack tree.
 cmake_minimum_required(VERSION 3.22)
-project(magtrack_firmware LANGUAGES C CXX)
+project(magtrack_firmware VERSION 0.1.0 LANGUAGES C CXX)
+
+if(NOT DEFINED CMAKE_CXX_STANDARD)
+  set(CMAKE_CXX_STANDARD 20)
+  set(CMAKE_CXX_STANDARD_REQUIRED ON)
+  set(CMAKE_CXX_EXTENSIONS OFF)
+endif()
+option(MAGTRACK_WERROR "Treat compiler warnings as errors" OFF)
+
+# The wire codec is shared with the host library (one header, never copied).
+get_filename_component(MAGTRACK_FW_WIRE_INCLUDE "${CMAKE_CURRENT_SOURCE_DIR}/../libmagtrack/include" ABSOLUTE)
+if(NOT EXISTS "${MAGTRACK_FW_WIRE_INCLUDE}/magtrack/wire.hpp")
+  message(FATAL_ERROR "magtrack firmware: ${MAGTRACK_FW_WIRE_INCLUDE}/magtrack/wire.hpp not found")
+endif()
+
+# Warning flags: the project's magtrack_warnings when the tree provides it, else our own copy of that set.
+if(TARGET magtrack_warnings)
+  set(MAGTRACK_FW_WARNINGS magtrack_warnings)
+else()
+  add_library(magtrack_fw_warnings INTERFACE)
+  target_compile_options(magtrack_fw_warnings INTERFACE
+    -Wall -Wextra -Wpedantic -Wshadow -Wconversion -Wsign-conversion
+    $<$<COMPILE_LANGUAGE:CXX>:-Wnon-virtual-dtor -Wold-style-cast -Woverloaded-virtual>
+    -Wnull-dereference -Wdouble-promotion -Wformat=2
+    $<$<BOOL:${MAGTRACK_WERROR}>:-Werror>)
+  set(MAGTRACK_FW_WARNINGS magtrack_fw_warnings)
+endif()
+
+# Portable modules: no registers, no heap, no exceptions; compiled for the target and for the host.
+set(MAGTRACK_FW_PORTABLE_SOURCES
+  drivers/parallel_i2c.cpp
+  drivers/ist8308.cpp
+  drivers/eeprom_24m01.cpp
+  app/scheduler.cpp
+  app/sampler.cpp
+  app/command_parser.cpp
+  app/ascii_format.cpp)
+
+add_library(magtrack_fw_portable STATIC ${MAGTRACK_FW_PORTABLE_SOURCES})
+target_include_directories(magtrack_fw_portable PUBLIC
+  "${CMAKE_CURRENT_SOURCE_DIR}" "${MAGTRACK_FW_WIRE_INCLUDE}")
+target_compile_features(magtrack_fw_portable PUBLIC cxx_std_20)
+target_link_libraries(magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
+
+if(CMAKE_CROSSCOMPILING)
+  include(board/stm32f405/board.cmake)
+  return()
+endif()
+
+# ---- host: simulated board and tests -------------------------------------------------------------
+add_library(magtrack_fw_sim STATIC
+  sim/sim_gpio_port.cpp
+  sim/sim_i2c_device.cpp
+  sim/sim_register_device.cpp
+  sim/sim_ist8308.cpp
+  sim/sim_eeprom.cpp)
+target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
+
+if(NOT DEFINED MAGTRACK_BUILD_TESTS)
+  set(MAGTRACK_BUILD_TESTS ON)
+endif()
+if(MAGTRACK_BUILD_TESTS)
+  if(NOT TARGET GTest::gtest_main)
+    find_package(GTest REQUIRED)
+  endif()
+  enable_testing()
+  include(GoogleTest)
+  file(GLOB _fw_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/tests/*_test.cpp")
+  foreach(t ${_fw_tests})
+    get_filename_component(name "${t}" NAME_WE)
+    add_executable(firmware_${name} "${t}")
+    target_link_libraries(firmware_${name} PRIVATE magtrack_fw_sim ${MAGTRACK_FW_WARNINGS}
+      GTest::gmock GTest::gtest_main)
+    gtest_discover_tests(firmware_${name} PROPERTIES LABELS firmware DISCOVERY_TIMEOUT 60)
+  endforeach()
+endif()

@@ -1,0 +1,66 @@
+// Bit-banged I2C master on up to 8 buses of one GPIO port, all clocked at once (paper Section 7).
+//
+// Every bus has its own SDA pin; SCL pins may be shared (one pin for all) or per bus. Each bit is one
+// BSRR write for all SDA lines, SCL toggled for all buses together, and one IDR read samples every
+// bus, so 8 sensors are written and read in the time one would take. Acknowledge is tracked per bus:
+// a bus whose device NAKs is dropped from the rest of the transaction (its SDA is released, it still
+// gets a STOP) and reported in I2cResult::nacked. Clock stretching waits at most
+// `stretch_timeout_polls` polls, then the bus is reported in I2cResult::timeout; nothing can hang.
+// Pins must be configured open-drain with pull-ups (the board does that) and be idle high.
+#pragma once
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+
+#include "hw/clock.hpp"
+#include "hw/gpio_port.hpp"
+#include "hw/i2c_buses.hpp"
+
+namespace magtrack::fw::drivers {
+
+struct ParallelI2cConfig {
+  std::array<hw::PinMask, hw::kMaxBuses> sda{};  // one pin per bus; 0 = bus not wired
+  std::array<hw::PinMask, hw::kMaxBuses> scl{};  // SCL pin of each bus (the same pin when shared)
+  std::uint32_t stretch_timeout_polls = 2000;    // polls of SCL (one half-period wait each)
+};
+
+class ParallelI2c final : public hw::I2cBuses {
+ public:
+  // half_period: waits half an SCL period (1.25 us for 400 kHz).
+  ParallelI2c(hw::GpioPort& port, hw::BitDelay& half_period, const ParallelI2cConfig& config);
+
+  hw::BusMask wired() const override { return wired_; }
+  hw::I2cResult write(hw::BusMask buses, std::uint8_t addr7, const std::uint8_t* data, std::size_t n) override;
+  hw::I2cResult write_read(hw::BusMask buses, std::uint8_t addr7, const std::uint8_t* tx, std::size_t ntx,
+                           std::uint8_t* rx, std::size_t nrx) override;
+
+  // Releases every line (idle state). Call once after the pins are configured.
+  void release_all();
+
+ private:
+  struct Txn {
+    hw::BusMask clocked = 0;  // buses whose SCL we toggle (involved, not timed out or stuck)
+    hw::BusMask active = 0;   // buses whose SDA we drive and sample (clocked and not NAKed)
+    hw::I2cResult result{};
+  };
+
+  hw::PinMask sda_of(hw::BusMask buses) const;
+  hw::PinMask scl_of(hw::BusMask buses) const;
+  void scl_release(Txn& t);
+  void scl_low(const Txn& t);
+  void drop(Txn& t, hw::BusMask buses, hw::BusMask& reason);
+  void start(Txn& t);
+  void repeated_start(Txn& t);
+  void stop(Txn& t);
+  void write_byte(Txn& t, std::uint8_t byte);
+  void read_byte(Txn& t, std::uint8_t* rx, std::size_t nrx, std::size_t index, bool ack);
+  hw::I2cResult finish(Txn& t);
+
+  hw::GpioPort& port_;
+  hw::BitDelay& delay_;
+  const ParallelI2cConfig& config_;
+  hw::BusMask wired_ = 0;
+};
+
+}  // namespace magtrack::fw::drivers

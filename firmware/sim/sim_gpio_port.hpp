@@ -1,0 +1,53 @@
+// Host backend of hw::GpioPort: a simulated open-drain port with pull-ups. Each line's level is high
+// unless the master's output latch or an attached simulated device pulls it low (wired AND). Devices
+// see every level change, so bit-level I2C slaves can be attached to any (SCL, SDA) pin pair.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "hw/clock.hpp"
+#include "hw/gpio_port.hpp"
+
+namespace magtrack::fw::sim {
+
+class SimI2cDevice;
+
+class SimGpioPort final : public hw::GpioPort {
+ public:
+  hw::PinMask read() override;
+  void set_reset(hw::PinMask set, hw::PinMask reset) override;
+
+  // Attaches a device to the lines scl_pin / sda_pin (pin numbers 0..15). The device must outlive the port.
+  void attach(SimI2cDevice& device, unsigned scl_pin, unsigned sda_pin);
+
+  hw::PinMask levels() const;            // current line levels, without counting as a read
+  hw::PinMask latch() const { return latch_; }
+  std::size_t reads() const { return reads_; }
+  std::size_t writes() const { return writes_; }
+  void force_low(hw::PinMask pins) { forced_low_ = pins; }  // e.g. a short to ground
+
+ private:
+  struct Attached {
+    SimI2cDevice* device;
+    hw::PinMask scl;
+    hw::PinMask sda;
+  };
+  void propagate();
+
+  hw::PinMask latch_ = 0xFFFF;  // output data register: 1 = released
+  hw::PinMask forced_low_ = 0;
+  std::vector<Attached> devices_;
+  std::size_t reads_ = 0;
+  std::size_t writes_ = 0;
+};
+
+// Free half-period delay for the host (the simulation is event driven, not timed).
+class NoDelay final : public hw::BitDelay {
+ public:
+  void wait() override { ++waits; }
+  std::size_t waits = 0;
+};
+
+}  // namespace magtrack::fw::sim
