@@ -1,0 +1,35 @@
+# Cross build of the STM32F405RG image (included from firmware/CMakeLists.txt when CMAKE_CROSSCOMPILING).
+set(_board "${CMAKE_CURRENT_SOURCE_DIR}/board/stm32f405")
+
+add_executable(magtrack-fw
+  ${_board}/startup.cpp
+  ${_board}/runtime.cpp
+  ${_board}/system_clock.cpp
+  ${_board}/systick_clock.cpp
+  ${_board}/stm32_gpio_port.cpp
+  ${_board}/usart_transport.cpp
+  ${_board}/main.cpp)
+set_target_properties(magtrack-fw PROPERTIES SUFFIX ".elf")
+target_link_libraries(magtrack-fw PRIVATE magtrack_fw_portable ${MAGTRACK_FW_WARNINGS})
+target_compile_definitions(magtrack-fw PRIVATE MAGTRACK_FW_VERSION="${PROJECT_VERSION}")
+target_link_options(magtrack-fw PRIVATE
+  "-T${_board}/stm32f405rg.ld" "-Wl,-Map=$<TARGET_FILE_DIR:magtrack-fw>/magtrack-fw.map" "-Wl,--print-memory-usage")
+set_property(TARGET magtrack-fw APPEND PROPERTY LINK_DEPENDS "${_board}/stm32f405rg.ld")
+target_compile_definitions(magtrack_fw_portable PUBLIC MAGTRACK_FW_TARGET=1)
+
+if(NOT CMAKE_OBJCOPY)
+  find_program(CMAKE_OBJCOPY arm-none-eabi-objcopy REQUIRED)
+endif()
+if(NOT CMAKE_SIZE)
+  find_program(CMAKE_SIZE arm-none-eabi-size REQUIRED)
+endif()
+
+add_custom_command(TARGET magtrack-fw POST_BUILD
+  COMMAND "${CMAKE_OBJCOPY}" -O binary "$<TARGET_FILE:magtrack-fw>" "$<TARGET_FILE_DIR:magtrack-fw>/magtrack-fw.bin"
+  COMMAND "${CMAKE_OBJCOPY}" -O ihex "$<TARGET_FILE:magtrack-fw>" "$<TARGET_FILE_DIR:magtrack-fw>/magtrack-fw.hex"
+  COMMAND "${CMAKE_SIZE}" "$<TARGET_FILE:magtrack-fw>"
+  COMMAND "${CMAKE_COMMAND}" -DELF=$<TARGET_FILE:magtrack-fw> -DSIZE=${CMAKE_SIZE}
+          -DFLASH_BYTES=1048576 -DRAM_BYTES=131072 -P "${_board}/print_usage.cmake"
+  BYPRODUCTS "${CMAKE_CURRENT_BINARY_DIR}/magtrack-fw.bin" "${CMAKE_CURRENT_BINARY_DIR}/magtrack-fw.hex"
+  COMMENT "magtrack-fw: .bin, .hex and memory use"
+  VERBATIM)

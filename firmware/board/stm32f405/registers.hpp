@@ -1,0 +1,71 @@
+// The few STM32F405 peripheral registers the firmware uses, with addresses from the reference manual
+// (RM0090: memory map Table 1, RCC section 7.3, GPIO 8.4, USART 30.6, FLASH 3.9) and the Cortex-M4
+// system control space (ARM DDI 0403 / PM0214). No vendor headers.
+#pragma once
+
+#include <cstdint>
+
+namespace magtrack::fw::stm32 {
+
+using Reg = volatile std::uint32_t;
+
+template <std::uintptr_t Addr>
+inline Reg& reg() {
+  return *reinterpret_cast<Reg*>(Addr);  // NOLINT: memory-mapped register
+}
+
+// ---- Cortex-M4 system control space
+namespace scb {
+inline constexpr std::uintptr_t kVtor = 0xE000ED08;
+inline constexpr std::uintptr_t kCpacr = 0xE000ED88;  // FPU access: CP10/CP11 full access = 0xF << 20
+}  // namespace scb
+namespace systick {
+inline constexpr std::uintptr_t kCtrl = 0xE000E010;  // ENABLE bit0, TICKINT bit1, CLKSOURCE bit2
+inline constexpr std::uintptr_t kLoad = 0xE000E014;
+inline constexpr std::uintptr_t kVal = 0xE000E018;
+}  // namespace systick
+
+// ---- FLASH interface (0x4002 3C00)
+namespace flash {
+inline constexpr std::uintptr_t kAcr = 0x40023C00;  // LATENCY[2:0], PRFTEN bit8, ICEN bit9, DCEN bit10
+}
+
+// ---- RCC (0x4002 3800)
+namespace rcc {
+inline constexpr std::uintptr_t kBase = 0x40023800;
+inline constexpr std::uintptr_t kCr = kBase + 0x00;       // HSION 0, HSIRDY 1, HSEON 16, HSERDY 17, PLLON 24, PLLRDY 25
+inline constexpr std::uintptr_t kPllcfgr = kBase + 0x04;  // PLLM[5:0], PLLN[14:6], PLLP[17:16], PLLSRC 22, PLLQ[27:24]
+inline constexpr std::uintptr_t kCfgr = kBase + 0x08;     // SW[1:0], SWS[3:2], HPRE[7:4], PPRE1[12:10], PPRE2[15:13]
+inline constexpr std::uintptr_t kAhb1enr = kBase + 0x30;  // GPIOAEN 0, GPIOBEN 1, GPIOCEN 2
+inline constexpr std::uintptr_t kApb1enr = kBase + 0x40;
+inline constexpr std::uintptr_t kApb2enr = kBase + 0x44;  // USART1EN 4
+}  // namespace rcc
+
+// ---- GPIO ports (0x4002 0000 + 0x400 * n)
+namespace gpio {
+inline constexpr std::uintptr_t kPortA = 0x40020000;
+inline constexpr std::uintptr_t kPortB = 0x40020400;
+inline constexpr std::uintptr_t kPortC = 0x40020800;
+inline constexpr std::uintptr_t kModer = 0x00;    // 2 bits per pin: 00 input, 01 output, 10 AF, 11 analog
+inline constexpr std::uintptr_t kOtyper = 0x04;   // 1 = open drain
+inline constexpr std::uintptr_t kOspeedr = 0x08;  // 2 bits per pin
+inline constexpr std::uintptr_t kPupdr = 0x0C;    // 2 bits per pin: 01 pull-up, 10 pull-down
+inline constexpr std::uintptr_t kIdr = 0x10;
+inline constexpr std::uintptr_t kOdr = 0x14;
+inline constexpr std::uintptr_t kBsrr = 0x18;     // low half: set, high half: reset
+inline constexpr std::uintptr_t kAfrl = 0x20;
+inline constexpr std::uintptr_t kAfrh = 0x24;
+
+inline Reg& at(std::uintptr_t port, std::uintptr_t offset) { return *reinterpret_cast<Reg*>(port + offset); }
+}  // namespace gpio
+
+// ---- USART1 (0x4001 1000, APB2)
+namespace usart1 {
+inline constexpr std::uintptr_t kBase = 0x40011000;
+inline constexpr std::uintptr_t kSr = kBase + 0x00;   // RXNE bit5, TXE bit7
+inline constexpr std::uintptr_t kDr = kBase + 0x04;
+inline constexpr std::uintptr_t kBrr = kBase + 0x08;
+inline constexpr std::uintptr_t kCr1 = kBase + 0x0C;  // RE bit2, TE bit3, UE bit13
+}  // namespace usart1
+
+}  // namespace magtrack::fw::stm32

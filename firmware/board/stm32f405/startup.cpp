@@ -1,0 +1,67 @@
+// Vector table and reset handler: copy .data, zero .bss, enable the FPU, run static constructors,
+// call magtrack_main(). The SysTick handler lives in systick_clock.cpp.
+#include <cstdint>
+
+#include "board/stm32f405/registers.hpp"
+
+extern "C" {
+extern std::uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack;  // from the linker script
+using InitFn = void (*)();
+extern InitFn __init_array_start[], __init_array_end[];
+
+[[noreturn]] void magtrack_main();  // board/stm32f405/main.cpp
+[[noreturn]] void Reset_Handler();
+[[noreturn]] void Default_Handler();
+[[noreturn]] void HardFault_Handler();
+void SysTick_Handler();
+}
+
+extern "C" [[noreturn]] void Default_Handler() {
+  for (;;) {
+  }
+}
+extern "C" [[noreturn]] void HardFault_Handler() {
+  for (;;) {
+  }
+}
+
+extern "C" [[noreturn]] void Reset_Handler() {
+  // FPU first: the compiler may use FP registers in the copy loops or constructors.
+  magtrack::fw::stm32::reg<magtrack::fw::stm32::scb::kCpacr>() |= (0xFu << 20);
+  __asm volatile("dsb\n isb" ::: "memory");
+
+  const std::uint32_t* src = &_sidata;
+  for (std::uint32_t* dst = &_sdata; dst < &_edata;) *dst++ = *src++;
+  for (std::uint32_t* dst = &_sbss; dst < &_ebss;) *dst++ = 0;
+
+  for (InitFn* f = __init_array_start; f < __init_array_end; ++f) (*f)();
+
+  magtrack_main();
+}
+
+namespace {
+using Vector = void (*)();
+constexpr std::uint32_t kVectors = 16 + 82;  // core exceptions + STM32F405 IRQs
+}  // namespace
+
+// Core exceptions; every peripheral IRQ goes to Default_Handler (the firmware polls).
+extern "C" __attribute__((section(".isr_vector"), used)) const Vector g_vectors[kVectors] = {
+    reinterpret_cast<Vector>(&_estack),  // initial stack pointer
+    Reset_Handler,
+    Default_Handler,    // NMI
+    HardFault_Handler,  // HardFault
+    Default_Handler,    // MemManage
+    Default_Handler,    // BusFault
+    Default_Handler,    // UsageFault
+    nullptr, nullptr, nullptr, nullptr,
+    Default_Handler,  // SVCall
+    Default_Handler,  // DebugMonitor
+    nullptr,
+    Default_Handler,  // PendSV
+    SysTick_Handler,
+#define MAGTRACK_D4 Default_Handler, Default_Handler, Default_Handler, Default_Handler,
+#define MAGTRACK_D20 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4
+    MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D20 Default_Handler, Default_Handler,  // IRQ 0..81
+#undef MAGTRACK_D20
+#undef MAGTRACK_D4
+};
