@@ -1,1 +1,67 @@
-// placeholder
+#include "sim/sim_ist8308.hpp"
+
+#include <cmath>
+
+#include "drivers/ist8308_regs.hpp"
+
+namespace magtrack::fw::sim {
+namespace ist = drivers::ist8308;
+
+SimIst8308::SimIst8308(std::uint8_t addr7) : SimRegisterDevice(addr7) { power_on_reset(); }
+
+void SimIst8308::power_on_reset() {
+  regs_.fill(0);
+  regs_[ist::reg::kWai] = ist::kDeviceId;
+  regs_[ist::reg::kOsrCntl] = ist::osr_register(ist::Osr::k16);  // datasheet default
+}
+
+std::int16_t SimIst8308::counts_for(double ut) const {
+  const auto range = static_cast<ist::Range>(regs_[ist::reg::kCntl4] & 0x3u);
+  const double counts = std::round(ut * ist::counts_per_10ut(range) / 10.0);
+  const double limit = ist::full_scale_ut(range) * ist::counts_per_10ut(range) / 10.0;
+  return static_cast<std::int16_t>(std::fmax(-limit, std::fmin(limit, counts)));
+}
+
+void SimIst8308::measure() {
+  ++measurements_;
+  if ((regs_[ist::reg::kStat] & ist::kStatDrdy) != 0) regs_[ist::reg::kStat] |= ist::kStatDor;
+  for (std::uint8_t i = 0; i < 3; ++i) {
+    const auto v = static_cast<std::uint16_t>(counts_for(field_[i]));
+    regs_[static_cast<std::uint8_t>(ist::reg::kDataXL + 2 * i)] = static_cast<std::uint8_t>(v & 0xFFu);
+    regs_[static_cast<std::uint8_t>(ist::reg::kDataXL + 2 * i + 1)] = static_cast<std::uint8_t>(v >> 8);
+  }
+  regs_[ist::reg::kStat] |= ist::kStatDrdy;
+}
+
+void SimIst8308::write_reg(std::uint8_t r, std::uint8_t v) {
+  if (r == ignored_reg_) return;
+  switch (r) {
+    case ist::reg::kWai:
+    case ist::reg::kStat:
+      return;  // read only
+    case ist::reg::kCntl3:
+      if ((v & ist::kSoftReset) != 0) {
+        ++soft_resets_;
+        power_on_reset();
+      }
+      return;
+    case ist::reg::kCntl2:
+      regs_[r] = static_cast<std::uint8_t>(v & 0x1Fu);
+      if (regs_[r] == ist::kModeSingle) {
+        measure();
+        regs_[r] = ist::kModeStandby;  // back to stand-by after a single measurement
+      }
+      return;
+    default:
+      regs_[r] = v;
+  }
+}
+
+std::uint8_t SimIst8308::read_reg(std::uint8_t r) {
+  const std::uint8_t v = regs_[r];
+  if (r == ist::reg::kDataXL + 5)  // reading the last data byte ends the read-out
+    regs_[ist::reg::kStat] = static_cast<std::uint8_t>(regs_[ist::reg::kStat] & ~(ist::kStatDrdy | ist::kStatDor));
+  return v;
+}
+
+}  // namespace magtrack::fw::sim

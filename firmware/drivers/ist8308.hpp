@@ -1,0 +1,79 @@
+// IST8308 driver for an array of sensors, one per parallel I2C bus, all talked to at once.
+//
+// Configuration (Ist8308Config) is read-only and set at build time; the mutable state (sensor map,
+// range, whether init succeeded) lives in the driver. Every operation returns the per-bus errors it
+// met (SensorErrors): nothing is dropped silently, nothing blocks on a missing sensor.
+// Measurements use single-measurement mode triggered on all sensors by one parallel write, so the
+// K readings of a frame are taken at the same instant (paper Section 7).
+#pragma once
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+
+#include "drivers/ist8308_regs.hpp"
+#include "hw/clock.hpp"
+#include "hw/i2c_buses.hpp"
+
+namespace magtrack::fw::drivers {
+
+struct Ist8308Config {
+  std::uint8_t address = ist8308::kAddress;
+  ist8308::Osr osr = ist8308::Osr::k8;           // up to 200 Sa/s, the paper's maximum rate
+  ist8308::Filter filter = ist8308::Filter::kOff;
+  std::uint32_t reset_wait_ms = 5;               // after soft reset, before configuring
+  std::uint32_t conversion_wait_ms = 5;          // single measurement at OSR 8 (one-shot reads)
+};
+
+struct SensorErrors {
+  hw::BusMask absent = 0;         // no acknowledge
+  hw::BusMask wrong_id = 0;       // acknowledged, but WAI is not an IST8308
+  hw::BusMask bus_fault = 0;      // clock stretching timeout or SDA stuck low
+  hw::BusMask verify_failed = 0;  // configuration read back differs from what was written
+  hw::BusMask not_ready = 0;      // read without a finished measurement (DRDY clear)
+  hw::BusMask not_mapped = 0;     // operation before init, or on no sensor at all
+  constexpr hw::BusMask all() const {
+    return static_cast<hw::BusMask>(absent | wrong_id | bus_fault | verify_failed | not_ready | not_mapped);
+  }
+  constexpr bool any() const { return all() != 0 || no_sensors; }
+  bool no_sensors = false;        // the sensor map is empty
+};
+
+struct Ist8308Sample {
+  std::int16_t x = 0, y = 0, z = 0;  // raw counts (see ist8308::counts_per_10ut)
+};
+using Ist8308Samples = std::array<Ist8308Sample, hw::kMaxBuses>;  // indexed by bus
+
+class Ist8308Array {
+ public:
+  Ist8308Array(hw::I2cBuses& buses, hw::Clock& clock, const Ist8308Config& config);
+
+  // Probes every wired bus (WAI), soft-resets and configures the IST8308s found, reads the
+  // configuration back and builds the sensor map of the ones that passed.
+  [[nodiscard]] SensorErrors init(ist8308::Range range);
+  // Writes the range to every mapped sensor (and verifies it).
+  [[nodiscard]] SensorErrors set_range(ist8308::Range range);
+  // Starts one measurement on every mapped sensor at once.
+  [[nodiscard]] SensorErrors trigger();
+  // Reads STAT and X/Y/Z of every mapped sensor at once; out[b] is valid for buses in map & ~errors.
+  [[nodiscard]] SensorErrors read(Ist8308Samples& out);
+
+  hw::BusMask sensor_map() const { return map_; }
+  std::size_t sensor_count() const;
+  ist8308::Range range() const { return range_; }
+  const Ist8308Config& config() const { return config_; }
+
+ private:
+  void classify(const hw::I2cResult& r, SensorErrors& e) const;
+  hw::BusMask write_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e);
+  hw::BusMask verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e);
+  SensorErrors check_mapped() const;
+
+  hw::I2cBuses& buses_;
+  hw::Clock& clock_;
+  const Ist8308Config& config_;
+  hw::BusMask map_ = 0;
+  ist8308::Range range_ = ist8308::Range::k500uT;
+};
+
+}  // namespace magtrack::fw::drivers

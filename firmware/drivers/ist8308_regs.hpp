@@ -1,0 +1,62 @@
+// iSentek IST8308 3-axis magnetometer: I2C address and register map (register addresses and fields as
+// published for the part; see firmware/README.md for the sources and the one open question).
+#pragma once
+
+#include <cstdint>
+
+namespace magtrack::fw::drivers::ist8308 {
+
+inline constexpr std::uint8_t kAddress = 0x0C;  // CAD pins low
+inline constexpr std::uint8_t kDeviceId = 0x08;  // WAI value
+
+namespace reg {
+inline constexpr std::uint8_t kWai = 0x00;      // who am I
+inline constexpr std::uint8_t kStr = 0x0C;      // self-test
+inline constexpr std::uint8_t kStat = 0x10;     // DRDY bit0, DOR bit1
+inline constexpr std::uint8_t kDataXL = 0x11;   // X, Y, Z: little endian int16 at 0x11..0x16
+inline constexpr std::uint8_t kActr = 0x20;     // suspend control
+inline constexpr std::uint8_t kCntl1 = 0x30;    // NSF[6:5] noise suppression filter
+inline constexpr std::uint8_t kCntl2 = 0x31;    // MODE[4:0]
+inline constexpr std::uint8_t kCntl3 = 0x32;    // SRST bit0
+inline constexpr std::uint8_t kCntl4 = 0x34;    // DR[1:0] dynamic range
+inline constexpr std::uint8_t kOsrCntl = 0x41;  // OSR_Y[5:3], OSR_XZ[2:0]
+}  // namespace reg
+
+inline constexpr std::uint8_t kStatDrdy = 0x01;
+inline constexpr std::uint8_t kStatDor = 0x02;
+inline constexpr std::uint8_t kSoftReset = 0x01;
+
+// CNTL2 MODE values.
+inline constexpr std::uint8_t kModeStandby = 0x00;
+inline constexpr std::uint8_t kModeSingle = 0x01;
+inline constexpr std::uint8_t kModeContinuous10Hz = 0x02;
+inline constexpr std::uint8_t kModeContinuous20Hz = 0x04;
+inline constexpr std::uint8_t kModeContinuous50Hz = 0x06;
+inline constexpr std::uint8_t kModeContinuous100Hz = 0x08;
+inline constexpr std::uint8_t kModeContinuous200Hz = 0x0A;
+
+// CNTL4 DR: full scale and sensitivity.
+enum class Range : std::uint8_t {
+  k500uT = 0,  // +-500 uT, 6.6 LSB/uT
+  k200uT = 1,  // +-200 uT, 13.2 LSB/uT
+};
+// Sensitivity in LSB per 10 uT (integers: 66 and 132).
+constexpr int counts_per_10ut(Range r) { return r == Range::k200uT ? 132 : 66; }
+constexpr int full_scale_ut(Range r) { return r == Range::k200uT ? 200 : 500; }
+
+// OSRCNTL: the same ratio on X/Z and Y. Higher ratios lower the noise and the highest output rate.
+enum class Osr : std::uint8_t { k1 = 0, k2 = 1, k4 = 2, k8 = 3, k16 = 4, k32 = 5 };
+constexpr std::uint8_t osr_register(Osr o) {
+  return static_cast<std::uint8_t>((static_cast<unsigned>(o) << 3) | static_cast<unsigned>(o));
+}
+// Highest output rate (Hz) with that ratio: 1000, 500, 333, 200, 100, 50.
+constexpr unsigned max_rate_hz(Osr o) {
+  constexpr unsigned rates[] = {1000, 500, 333, 200, 100, 50};
+  return rates[static_cast<unsigned>(o)];
+}
+
+// CNTL1 NSF: noise suppression filter strength.
+enum class Filter : std::uint8_t { kOff = 0, kLow = 1, kMiddle = 2, kHigh = 3 };
+constexpr std::uint8_t filter_register(Filter f) { return static_cast<std::uint8_t>(static_cast<unsigned>(f) << 5); }
+
+}  // namespace magtrack::fw::drivers::ist8308

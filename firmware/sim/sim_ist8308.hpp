@@ -1,0 +1,38 @@
+// Register model of an IST8308 on a simulated bus: WAI, STAT (DRDY/DOR), data registers, CNTL1..4,
+// OSRCNTL, soft reset and single-measurement mode. The field it "sees" is set in microtesla and
+// converted with the configured range's sensitivity, like the part does.
+#pragma once
+
+#include <cstdint>
+
+#include "sim/sim_register_device.hpp"
+
+namespace magtrack::fw::sim {
+
+class SimIst8308 final : public SimRegisterDevice {
+ public:
+  explicit SimIst8308(std::uint8_t addr7 = 0x0C);
+
+  void set_field_ut(double x, double y, double z) { field_[0] = x; field_[1] = y; field_[2] = z; }
+  void set_who_am_i(std::uint8_t id) { regs_[0x00] = id; }
+  void set_ignore_writes_to(std::uint8_t reg) { ignored_reg_ = reg; }  // a faulty register
+  unsigned measurements() const { return measurements_; }
+  unsigned soft_resets() const { return soft_resets_; }
+  // Counts the part would output for `ut` in its current range.
+  std::int16_t counts_for(double ut) const;
+
+ protected:
+  void write_reg(std::uint8_t r, std::uint8_t v) override;
+  std::uint8_t read_reg(std::uint8_t r) override;
+
+ private:
+  void power_on_reset();
+  void measure();
+
+  double field_[3] = {0, 0, 0};
+  int ignored_reg_ = -1;
+  unsigned measurements_ = 0;
+  unsigned soft_resets_ = 0;
+};
+
+}  // namespace magtrack::fw::sim

@@ -1,0 +1,144 @@
+// The IST8308 driver, through the real parallel I2C engine, against simulated IST8308 register models.
+#include "drivers/ist8308.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "sim/sim_sensor_board.hpp"
+
+namespace magtrack::fw {
+namespace {
+
+using drivers::Ist8308Array;
+using drivers::Ist8308Config;
+using drivers::Ist8308Samples;
+namespace ist = drivers::ist8308;
+
+class Ist8308Test : public ::testing::Test {
+ protected:
+  sim::SimSensorBoard board;
+  Ist8308Config config;
+  Ist8308Array sensors{board.i2c, board.clock, config};
+
+  // Populates `buses`, runs init and checks that exactly those sensors were mapped.
+  void init_with(hw::BusMask buses, ist::Range range = ist::Range::k500uT) {
+    board.populate(buses);
+    const drivers::SensorErrors e = sensors.init(range);
+    ASSERT_EQ(sensors.sensor_map(), buses);
+    ASSERT_EQ(e.absent, static_cast<hw::BusMask>(~buses)) << "unpopulated buses are reported absent";
+    ASSERT_EQ(e.all() & buses, 0);
+  }
+};
+
+TEST_F(Ist8308Test, InitMapsAllEightSensorsAndConfiguresThem) {
+  board.populate(0xFF);
+  const drivers::SensorErrors e = sensors.init(ist::Range::k200uT);
+  EXPECT_FALSE(e.any());
+  EXPECT_EQ(sensors.sensor_map(), 0xFF);
+  EXPECT_EQ(sensors.sensor_count(), 8u);
+  for (const auto& s : board.sensors) {
+    EXPECT_EQ(s->soft_resets(), 1u);
+    EXPECT_EQ(s->reg(ist::reg::kCntl4), 0x01);
+    EXPECT_EQ(s->reg(ist::reg::kOsrCntl), 0x1B);  // OSR 8 on both fields
+    EXPECT_EQ(s->reg(ist::reg::kCntl1), 0x00);
+    EXPECT_EQ(s->reg(ist::reg::kCntl2), ist::kModeStandby);
+  }
+  EXPECT_GE(board.clock.now_ms(), config.reset_wait_ms) << "waited after the soft reset";
+}
+
+TEST_F(Ist8308Test, SensorMapHasOnlyConnectedSensorsAndErrorsNameTheOthers) {
+  board.populate(0b1011'0110);
+  const drivers::SensorErrors e = sensors.init(ist::Range::k500uT);
+  EXPECT_EQ(sensors.sensor_map(), 0b1011'0110);
+  EXPECT_EQ(sensors.sensor_count(), 5u);
+  EXPECT_EQ(e.absent, 0b0100'1001);
+  EXPECT_EQ(e.wrong_id, 0);
+  EXPECT_FALSE(e.no_sensors);
+}
+
+TEST_F(Ist8308Test, WrongWhoAmIIsLeftOutOfTheMap) {
+  board.populate(0xFF);
+  board.sensors[3]->set_who_am_i(0x10);  // e.g. some other part at 0x0C
+  const drivers::SensorErrors e = sensors.init(ist::Range::k500uT);
+  EXPECT_EQ(e.wrong_id, 0x08);
+  EXPECT_EQ(sensors.sensor_map(), 0xF7);
+  EXPECT_EQ(board.sensors[3]->soft_resets(), 0u);
+}
+
+TEST_F(Ist8308Test, ConfigurationThatDoesNotStickIsReported) {
+  board.populate(0x0F);
+  board.sensors[1]->set_ignore_writes_to(ist::reg::kCntl4);
+  const drivers::SensorErrors e = sensors.init(ist::Range::k200uT);
+  EXPECT_EQ(e.verify_failed, 0x02);
+  EXPECT_EQ(sensors.sensor_map(), 0x0D);
+}
+
+TEST_F(Ist8308Test, NoSensorsAtAll) {
+  const drivers::SensorErrors e = sensors.init(ist::Range::k500uT);
+  EXPECT_TRUE(e.no_sensors);
+  EXPECT_EQ(e.absent, 0xFF);
+  Ist8308Samples out{};
+  EXPECT_TRUE(sensors.trigger().no_sensors);
+  EXPECT_TRUE(sensors.read(out).no_sensors);
+}
+
+TEST_F(Ist8308Test, TriggerThenReadGivesEverySensorsOwnFieldInCounts) {
+  board.populate(0xFF);
+  ASSERT_FALSE(sensors.init(ist::Range::k500uT).any());
+  for (std::size_t b = 0; b < 8; ++b)
+    board.sensors[b]->set_field_ut(10.0 * static_cast<double>(b) - 30.0, 45.5, -250.0 + static_cast<double>(b));
+  ASSERT_FALSE(sensors.trigger().any());
+  Ist8308Samples out{};
+  ASSERT_FALSE(sensors.read(out).any());
+  for (std::size_t b = 0; b < 8; ++b) {
+    EXPECT_EQ(out[b].x, static_cast<std::int16_t>(66 * (static_cast<int>(b) - 3))) << b;  // 6.6 LSB/uT
+    EXPECT_EQ(out[b].y, 300) << b;                                                       // 45.5 * 6.6 = 300.3
+    EXPECT_EQ(out[b].z, static_cast<std::int16_t>(std::lround((-250.0 + static_cast<double>(b)) * 6.6))) << b;
+    EXPECT_EQ(board.sensors[b]->measurements(), 1u);
+  }
+}
+
+TEST_F(Ist8308Test, RangeChangesSensitivity) {
+  init_with(0x01);
+  board.sensors[0]->set_field_ut(100.0, -100.0, 0.0);
+  ASSERT_FALSE(sensors.set_range(ist::Range::k200uT).any());
+  EXPECT_EQ(sensors.range(), ist::Range::k200uT);
+  ASSERT_FALSE(sensors.trigger().any());
+  Ist8308Samples out{};
+  ASSERT_FALSE(sensors.read(out).any());
+  EXPECT_EQ(out[0].x, 1320);
+  EXPECT_EQ(out[0].y, -1320);
+}
+
+TEST_F(Ist8308Test, ReadWithoutMeasurementIsNotReady) {
+  init_with(0x03);
+  Ist8308Samples out{};
+  EXPECT_EQ(sensors.read(out).not_ready, 0x03);
+  ASSERT_FALSE(sensors.trigger().any());
+  EXPECT_FALSE(sensors.read(out).any());
+  EXPECT_EQ(sensors.read(out).not_ready, 0x03) << "data are read once per measurement";
+}
+
+TEST_F(Ist8308Test, SensorThatDisappearsIsReportedPerBus) {
+  board.populate(0xFF);
+  ASSERT_FALSE(sensors.init(ist::Range::k500uT).any());
+  board.sensors[5]->set_nak_data(true);
+  const drivers::SensorErrors t = sensors.trigger();
+  EXPECT_EQ(t.absent, 0x20);
+  Ist8308Samples out{};
+  const drivers::SensorErrors r = sensors.read(out);
+  EXPECT_EQ(r.absent, 0x20);
+  EXPECT_EQ(r.not_ready, 0) << "the others were triggered and are ready";
+}
+
+TEST_F(Ist8308Test, HungSensorIsABusFault) {
+  init_with(0x0F);
+  board.sensors[2]->set_hold_sda(true);
+  const drivers::SensorErrors e = sensors.trigger();
+  EXPECT_EQ(e.bus_fault, 0x04);
+  EXPECT_EQ(e.absent, 0);
+}
+
+}  // namespace
+}  // namespace magtrack::fw
