@@ -1,0 +1,69 @@
+// Cooperative scheduler (paper Section 8): a fixed table of tasks, each with its own period; the
+// main loop calls run_due() as often as it can and every task whose time has come runs once.
+//
+// A period is "count runs per `ms` milliseconds" so rates that do not divide 1000 (e.g. 150 Sa/s)
+// keep their exact average rate without drift. Times are a wrapping 32-bit millisecond counter:
+// all comparisons use differences, so the 49.7-day wrap-around is invisible. A task that falls more
+// than one full interval behind skips the missed runs (counted in skipped()) instead of bursting.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+namespace magtrack::fw::app {
+
+class Task {
+ public:
+  virtual ~Task() = default;
+  virtual void run(std::uint32_t now_ms) = 0;
+
+ protected:
+  Task() = default;
+  Task(const Task&) = default;
+  Task& operator=(const Task&) = default;
+};
+
+struct Period {
+  std::uint32_t ms = 1000;  // interval
+  std::uint32_t count = 1;  // runs per interval
+  static constexpr Period every_ms(std::uint32_t ms) { return {ms == 0 ? 1 : ms, 1}; }
+  static constexpr Period per_second(std::uint32_t hz) { return {1000, hz == 0 ? 1 : hz}; }
+};
+
+class Scheduler {
+ public:
+  static constexpr std::size_t kMaxTasks = 8;
+  using TaskId = std::size_t;
+  static constexpr TaskId kInvalid = kMaxTasks;
+
+  // Registers a task; its first run is one period after now_ms. Returns kInvalid when the table is full.
+  TaskId add(Task& task, Period period, std::uint32_t now_ms, bool enabled = true);
+  // Changes the period; the new one counts from now_ms.
+  void set_period(TaskId id, Period period, std::uint32_t now_ms);
+  // Enabling restarts the task's period at now_ms.
+  void set_enabled(TaskId id, bool enabled, std::uint32_t now_ms);
+  bool enabled(TaskId id) const { return id < used_ && tasks_[id].enabled; }
+
+  // Runs every enabled task that is due, in registration order. Returns the number of runs.
+  std::size_t run_due(std::uint32_t now_ms);
+
+  std::uint32_t runs(TaskId id) const { return id < used_ ? tasks_[id].runs : 0; }
+  std::uint32_t skipped(TaskId id) const { return id < used_ ? tasks_[id].skipped : 0; }
+
+ private:
+  struct Entry {
+    Task* task = nullptr;
+    Period period{};
+    std::uint32_t origin = 0;  // start of the current interval
+    std::uint32_t done = 0;    // runs made in the current interval
+    bool enabled = false;
+    std::uint32_t runs = 0;
+    std::uint32_t skipped = 0;
+  };
+  static bool due(const Entry& e, std::uint32_t now_ms);
+
+  Entry tasks_[kMaxTasks];
+  std::size_t used_ = 0;
+};
+
+}  // namespace magtrack::fw::app
