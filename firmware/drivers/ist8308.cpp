@@ -45,6 +45,7 @@ hw::BusMask Ist8308Array::verify_reg(hw::BusMask buses, std::uint8_t reg, std::u
 SensorErrors Ist8308Array::init(ist8308::Range range) {
   SensorErrors e;
   map_ = 0;
+  armed_ = 0;
   range_ = range;
   const hw::BusMask wired = buses_.wired();
 
@@ -103,7 +104,7 @@ SensorErrors Ist8308Array::set_range(ist8308::Range range) {
 SensorErrors Ist8308Array::trigger() {
   SensorErrors e = check_mapped();
   if (e.any()) return e;
-  write_reg(map_, ist8308::reg::kCntl2, ist8308::kModeSingle, e);
+  armed_ = write_reg(map_, ist8308::reg::kCntl2, ist8308::kModeSingle, e);
   return e;
 }
 
@@ -115,10 +116,12 @@ SensorErrors Ist8308Array::read(Ist8308Samples& out) {
   const std::uint8_t stat = ist8308::reg::kStat;
   const hw::I2cResult r = buses_.write_read(map_, config_.address, &stat, 1, rx, kBytes);
   classify(r, e);
+  const hw::BusMask armed = armed_;
+  armed_ = 0;
   for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
     if ((r.ok & bit(b)) == 0) continue;
     const std::uint8_t* p = rx + b * kBytes;
-    if ((p[0] & ist8308::kStatDrdy) == 0) {
+    if ((p[0] & ist8308::kStatDrdy) == 0 || (armed & bit(b)) == 0) {
       e.not_ready = static_cast<hw::BusMask>(e.not_ready | bit(b));
       continue;
     }

@@ -56,6 +56,7 @@ class Ist8308Array {
   // Starts one measurement on every mapped sensor at once.
   [[nodiscard]] SensorErrors trigger();
   // Reads STAT and X/Y/Z of every mapped sensor at once; out[b] is valid for buses in map & ~errors.
+  // A sensor whose last trigger() failed is not_ready even if it still holds older, unread data.
   [[nodiscard]] SensorErrors read(Ist8308Samples& out);
 
   hw::BusMask sensor_map() const { return map_; }
@@ -73,6 +74,7 @@ class Ist8308Array {
   hw::Clock& clock_;
   const Ist8308Config& config_;
   hw::BusMask map_ = 0;
+  hw::BusMask armed_ = 0;  // sensors that accepted the last trigger and were not read since
   ist8308::Range range_ = ist8308::Range::k500uT;
 };
 

@@ -25,8 +25,9 @@ std::int16_t SimIst8308::counts_for(double ut) const {
 void SimIst8308::measure() {
   ++measurements_;
   if ((regs_[ist::reg::kStat] & ist::kStatDrdy) != 0) regs_[ist::reg::kStat] |= ist::kStatDor;
+  const std::int16_t raw[3] = {raw_.x, raw_.y, raw_.z};
   for (std::uint8_t i = 0; i < 3; ++i) {
-    const auto v = static_cast<std::uint16_t>(counts_for(field_[i]));
+    const auto v = static_cast<std::uint16_t>(raw_set_ ? raw[i] : counts_for(field_[i]));
     regs_[static_cast<std::uint8_t>(ist::reg::kDataXL + 2 * i)] = static_cast<std::uint8_t>(v & 0xFFu);
     regs_[static_cast<std::uint8_t>(ist::reg::kDataXL + 2 * i + 1)] = static_cast<std::uint8_t>(v >> 8);
   }

@@ -14,6 +14,8 @@ class SimIst8308 final : public SimRegisterDevice {
   explicit SimIst8308(std::uint8_t addr7 = 0x0C);
 
   void set_field_ut(double x, double y, double z) { field_[0] = x; field_[1] = y; field_[2] = z; }
+  // Makes the next measurements output these counts whatever the field (e.g. a glitching part).
+  void set_raw_counts(std::int16_t x, std::int16_t y, std::int16_t z) { raw_ = {x, y, z}; raw_set_ = true; }
   void set_who_am_i(std::uint8_t id) { regs_[0x00] = id; }
   void set_ignore_writes_to(std::uint8_t reg) { ignored_reg_ = reg; }  // a faulty register
   unsigned measurements() const { return measurements_; }
@@ -30,6 +32,8 @@ class SimIst8308 final : public SimRegisterDevice {
   void measure();
 
   double field_[3] = {0, 0, 0};
+  struct Raw { std::int16_t x, y, z; } raw_{0, 0, 0};
+  bool raw_set_ = false;
   int ignored_reg_ = -1;
   unsigned measurements_ = 0;
   unsigned soft_resets_ = 0;

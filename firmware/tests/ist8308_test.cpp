@@ -130,6 +130,22 @@ TEST_F(Ist8308Test, SensorThatDisappearsIsReportedPerBus) {
   const drivers::SensorErrors r = sensors.read(out);
   EXPECT_EQ(r.absent, 0x20);
   EXPECT_EQ(r.not_ready, 0) << "the others were triggered and are ready";
+  board.sensors[5]->set_nak_data(false);
+  EXPECT_EQ(sensors.read(out).not_ready, 0xFF) << "nothing triggered since the last read";
+}
+
+TEST_F(Ist8308Test, SensorWhoseTriggerFailedIsNotReadyEvenWithOldUnreadData) {
+  init_with(0x03);
+  ASSERT_FALSE(sensors.trigger().any());  // both measure; bus 1's data stay unread below
+  board.sensors[1]->set_nak_data(true);
+  Ist8308Samples out{};
+  EXPECT_EQ(sensors.read(out).absent, 0x02);
+  EXPECT_EQ(sensors.trigger().absent, 0x02);
+  board.sensors[1]->set_nak_data(false);
+  EXPECT_NE(board.sensors[1]->reg(ist::reg::kStat) & ist::kStatDrdy, 0) << "old data still flagged ready";
+  const drivers::SensorErrors e = sensors.read(out);
+  EXPECT_EQ(e.not_ready, 0x02);
+  EXPECT_EQ(e.absent, 0);
 }
 
 TEST_F(Ist8308Test, HungSensorIsABusFault) {

@@ -1,0 +1,60 @@
+// The sensor task: turns IST8308 readings into frames on the byte transport.
+//
+// Continuous mode is pipelined: each tick reads the measurement triggered by the previous tick, sends
+// it, and triggers the next one on all sensors at once, so the sensors convert while the firmware does
+// everything else. A frame carries the sensors of the sensor map, in map order, with a sequence number
+// that advances every sampling slot: a slot whose frame could not be made (a sensor failed) or sent
+// (transport full) is counted and skipped, and the host sees the gap in the sequence.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "drivers/ist8308.hpp"
+#include "hw/byte_transport.hpp"
+#include "hw/clock.hpp"
+
+namespace magtrack::fw::app {
+
+enum class OutputFormat : std::uint8_t { kBinary, kAscii };
+
+struct SamplerStats {
+  std::uint32_t frames_sent = 0;
+  std::uint32_t sensor_failures = 0;  // slots lost to a sensor error
+  std::uint32_t transport_full = 0;   // slots lost because the transport had no room for the frame
+  std::uint32_t clamped = 0;          // readings outside the 14-bit wire range, clamped
+  drivers::SensorErrors last_errors{};
+};
+
+class Sampler {
+ public:
+  Sampler(drivers::Ist8308Array& sensors, hw::ByteTransport& out) : sensors_(sensors), out_(out) {}
+
+  void start();
+  void stop();
+  bool running() const { return running_; }
+  void set_format(OutputFormat f) { format_ = f; }
+  OutputFormat format() const { return format_; }
+
+  // The sensor task body (period = 1 / rate).
+  void tick();
+  // On-demand measurement: trigger, wait for the conversion, read, send one frame. False on failure.
+  bool read_once(hw::Clock& clock);
+
+  const SamplerStats& stats() const { return stats_; }
+  unsigned next_seq() const { return seq_; }
+
+ private:
+  bool read_and_send();
+  bool send(const drivers::Ist8308Samples& samples);
+
+  drivers::Ist8308Array& sensors_;
+  hw::ByteTransport& out_;
+  OutputFormat format_ = OutputFormat::kBinary;
+  bool running_ = false;
+  bool pending_ = false;  // a measurement was triggered and not read yet
+  unsigned seq_ = 0;
+  SamplerStats stats_{};
+};
+
+}  // namespace magtrack::fw::app
