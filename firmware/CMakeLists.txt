@@ -40,12 +40,14 @@ set(MAGTRACK_FW_PORTABLE_SOURCES
   app/scheduler.cpp
   app/sampler.cpp
   app/command_parser.cpp
+  app/console.cpp
   app/ascii_format.cpp)
 
 add_library(magtrack_fw_portable STATIC ${MAGTRACK_FW_PORTABLE_SOURCES})
 target_include_directories(magtrack_fw_portable PUBLIC
   "${CMAKE_CURRENT_SOURCE_DIR}" "${MAGTRACK_FW_WIRE_INCLUDE}")
 target_compile_features(magtrack_fw_portable PUBLIC cxx_std_20)
+target_compile_definitions(magtrack_fw_portable PRIVATE MAGTRACK_FW_VERSION="${PROJECT_VERSION}")
 target_link_libraries(magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 if(CMAKE_CROSSCOMPILING)

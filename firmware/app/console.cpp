@@ -1,0 +1,157 @@
+#include "app/console.hpp"
+
+#include "app/ascii_format.hpp"
+
+#ifndef MAGTRACK_FW_VERSION
+#define MAGTRACK_FW_VERSION "0.0.0"
+#endif
+
+namespace magtrack::fw::app {
+namespace {
+constexpr std::size_t kLineMax = 160;
+
+std::size_t append_hex8(char* out, std::size_t cap, std::size_t pos, unsigned v) {
+  constexpr char kDigits[] = "0123456789ABCDEF";
+  if (pos + 4 > cap) return cap + 1;
+  out[pos++] = '0';
+  out[pos++] = 'x';
+  out[pos++] = kDigits[(v >> 4) & 0xFu];
+  out[pos++] = kDigits[v & 0xFu];
+  return pos;
+}
+}  // namespace
+
+void Console::poll(std::uint32_t now_ms) {
+  std::uint8_t buf[32];
+  for (;;) {
+    const std::size_t n = ctx_.io.read(buf, sizeof buf);
+    if (n == 0) return;
+    for (std::size_t i = 0; i < n; ++i) {
+      if (!lines_.feed(buf[i])) continue;
+      if (lines_.overflowed()) {
+        reply("err line too long");
+        continue;
+      }
+      const ParseResult r = parse_command(lines_.line(), lines_.length());
+      if (r.error == ParseError::kEmpty) continue;
+      if (r.error != ParseError::kOk) {
+        char line[kLineMax];
+        std::size_t pos = append_text(line, sizeof line, 0, "err ");
+        pos = append_text(line, sizeof line, pos, to_string(r.error));
+        pos = append_text(line, sizeof line, pos, "\r\n");
+        send_line(line, pos);
+        continue;
+      }
+      execute(r.command, now_ms);
+    }
+  }
+}
+
+void Console::send_line(const char* line, std::size_t n) {
+  if (n > kLineMax || ctx_.io.writable() < n) return;  // no room: the whole reply is dropped
+  ctx_.io.write(reinterpret_cast<const std::uint8_t*>(line), n);
+}
+
+// "<text>[ <number>][<tail>]\r\n"
+void Console::reply(const char* text, long number, bool hex, const char* tail) {
+  char line[kLineMax];
+  std::size_t pos = append_text(line, sizeof line, 0, text);
+  if (number >= 0) {
+    pos = append_text(line, sizeof line, pos, " ");
+    pos = hex ? append_hex8(line, sizeof line, pos, static_cast<unsigned>(number))
+              : append_int(line, sizeof line, pos, number);
+  }
+  if (tail != nullptr) pos = append_text(line, sizeof line, pos, tail);
+  pos = append_text(line, sizeof line, pos, "\r\n");
+  if (pos <= sizeof line) send_line(line, pos);
+}
+
+void Console::execute(const Command& c, std::uint32_t now_ms) {
+  switch (c.kind) {
+    case CommandKind::kId: {
+      char line[kLineMax];
+      std::size_t pos = append_text(line, sizeof line, 0, "ok magtrack-fw " MAGTRACK_FW_VERSION " ");
+      pos = append_text(line, sizeof line, pos, ctx_.board_name);
+      pos = append_text(line, sizeof line, pos, " k=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.sensor_count()));
+      pos = append_text(line, sizeof line, pos, "\r\n");
+      send_line(line, pos);
+      return;
+    }
+    case CommandKind::kMap: {
+      char line[kLineMax];
+      std::size_t pos = append_text(line, sizeof line, 0, "ok map ");
+      pos = append_hex8(line, sizeof line, pos, ctx_.sensors.sensor_map());
+      pos = append_text(line, sizeof line, pos, " k=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.sensor_count()));
+      pos = append_text(line, sizeof line, pos, "\r\n");
+      send_line(line, pos);
+      return;
+    }
+    case CommandKind::kRate:
+      rate_ = c.arg;
+      ctx_.scheduler.set_period(ctx_.sensor_task, Period::per_second(static_cast<std::uint32_t>(rate_)), now_ms);
+      reply("ok rate", rate_);
+      return;
+    case CommandKind::kRange: {
+      const auto range = c.arg == 200 ? drivers::ist8308::Range::k200uT : drivers::ist8308::Range::k500uT;
+      const drivers::SensorErrors e = ctx_.sensors.set_range(range);
+      if (e.any()) reply("err range: sensors", e.all(), true, " failed");
+      else reply("ok range", c.arg);
+      return;
+    }
+    case CommandKind::kStart:
+      if (ctx_.sensors.sensor_map() == 0) {
+        reply("err no sensors");
+        return;
+      }
+      reply("ok start");
+      ctx_.sampler.start();
+      ctx_.scheduler.set_enabled(ctx_.sensor_task, true, now_ms);
+      return;
+    case CommandKind::kStop:
+      ctx_.scheduler.set_enabled(ctx_.sensor_task, false, now_ms);
+      ctx_.sampler.stop();
+      reply("ok stop");
+      return;
+    case CommandKind::kRead:
+      if (ctx_.sampler.running()) {
+        reply("err running");
+        return;
+      }
+      if (!ctx_.sampler.read_once(ctx_.clock)) reply("err read: sensors", ctx_.sampler.stats().last_errors.all(), true, " failed");
+      return;
+    case CommandKind::kBinary:
+      ctx_.sampler.set_format(OutputFormat::kBinary);
+      reply("ok binary");
+      return;
+    case CommandKind::kAscii:
+      ctx_.sampler.set_format(OutputFormat::kAscii);
+      reply("ok ascii");
+      return;
+    case CommandKind::kStatus: {
+      const SamplerStats& s = ctx_.sampler.stats();
+      char line[kLineMax];
+      std::size_t pos = append_text(line, sizeof line, 0, "ok status frames=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(s.frames_sent));
+      pos = append_text(line, sizeof line, pos, " sensor_failures=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(s.sensor_failures));
+      pos = append_text(line, sizeof line, pos, " transport_full=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(s.transport_full));
+      pos = append_text(line, sizeof line, pos, " clamped=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(s.clamped));
+      pos = append_text(line, sizeof line, pos, " last_errors=");
+      pos = append_hex8(line, sizeof line, pos, s.last_errors.all());
+      pos = append_text(line, sizeof line, pos, " rate=");
+      pos = append_int(line, sizeof line, pos, rate_);
+      pos = append_text(line, sizeof line, pos, "\r\n");
+      send_line(line, pos);
+      return;
+    }
+    case CommandKind::kHelp:
+      reply("ok commands: id map rate<1..200> range<200|500> start stop read bin ascii status help");
+      return;
+  }
+}
+
+}  // namespace magtrack::fw::app

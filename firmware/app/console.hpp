@@ -1,0 +1,48 @@
+// The communication task (paper Section 8, "USB", every 10 ms): reads received bytes, assembles lines,
+// parses and executes commands, and answers each with one ASCII line ("ok ..." or "err ...").
+// `read` answers with the frame itself (or an "err" line). Replies are written whole or not at all.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "app/command_parser.hpp"
+#include "app/sampler.hpp"
+#include "app/scheduler.hpp"
+#include "drivers/ist8308.hpp"
+#include "hw/byte_transport.hpp"
+#include "hw/clock.hpp"
+
+namespace magtrack::fw::app {
+
+struct ConsoleContext {
+  hw::ByteTransport& io;
+  hw::Clock& clock;
+  drivers::Ist8308Array& sensors;
+  Sampler& sampler;
+  Scheduler& scheduler;
+  Scheduler::TaskId sensor_task;
+  const char* board_name;
+};
+
+class Console final : public Task {
+ public:
+  static constexpr long kDefaultRate = 100;
+  explicit Console(const ConsoleContext& ctx) : ctx_(ctx) {}
+
+  void run(std::uint32_t now_ms) override { poll(now_ms); }
+  // Handles every byte received so far.
+  void poll(std::uint32_t now_ms);
+  long rate() const { return rate_; }
+
+ private:
+  void execute(const Command& c, std::uint32_t now_ms);
+  void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
+  void send_line(const char* line, std::size_t n);
+
+  ConsoleContext ctx_;
+  LineAssembler lines_;
+  long rate_ = kDefaultRate;
+};
+
+}  // namespace magtrack::fw::app

@@ -1,0 +1,138 @@
+// The console task end to end: command bytes in, replies and frames out, against the simulated
+// sensor board through the real engine, driver, sampler and scheduler.
+#include "app/console.hpp"
+
+#include <gtest/gtest.h>
+
+#include <string>
+
+#include "app/ring_buffer.hpp"
+#include "magtrack/wire.hpp"
+#include "sim/sim_sensor_board.hpp"
+
+namespace magtrack::fw {
+namespace {
+
+class ConsoleTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    board.populate(0b0011'1101);
+    (void)sensors.init(drivers::ist8308::Range::k500uT);
+    sensor_task = scheduler.add(sampler_task, app::Period::per_second(100), 0, false);
+    console = std::make_unique<app::Console>(app::ConsoleContext{
+        transport, board.clock, sensors, sampler, scheduler, sensor_task, "sim"});
+  }
+
+  std::string command(const std::string& line) {
+    transport.host_send(reinterpret_cast<const std::uint8_t*>(line.data()), line.size());
+    console->poll(board.clock.now_ms());
+    return take();
+  }
+  std::string take() {
+    std::string out(transport.pending(), '\0');
+    transport.host_receive(reinterpret_cast<std::uint8_t*>(out.data()), out.size());
+    return out;
+  }
+
+  struct SamplerTask final : app::Task {
+    explicit SamplerTask(app::Sampler& s) : sampler(s) {}
+    void run(std::uint32_t) override { sampler.tick(); }
+    app::Sampler& sampler;
+  };
+
+  sim::SimSensorBoard board;
+  drivers::Ist8308Config config;
+  drivers::Ist8308Array sensors{board.i2c, board.clock, config};
+  app::RingTransport<8192, 256> transport;
+  app::Sampler sampler{sensors, transport};
+  SamplerTask sampler_task{sampler};
+  app::Scheduler scheduler;
+  app::Scheduler::TaskId sensor_task = 0;
+  std::unique_ptr<app::Console> console;
+};
+
+TEST_F(ConsoleTest, IdAndMap) {
+  EXPECT_EQ(command("id\r\n"), "ok magtrack-fw 0.1.0 sim k=5\r\n");
+  EXPECT_EQ(command("map\n"), "ok map 0x3D k=5\r\n");
+}
+
+TEST_F(ConsoleTest, ErrorsAreAnsweredNotIgnored) {
+  EXPECT_EQ(command("rate 500\n"), "err out of range\r\n");
+  EXPECT_EQ(command("hello\n"), "err unknown command\r\n");
+  EXPECT_EQ(command(std::string(100, 'a') + "\n"), "err line too long\r\n");
+  EXPECT_EQ(command("\r\n"), "");
+}
+
+TEST_F(ConsoleTest, CommandSplitAcrossPollsIsAssembled) {
+  EXPECT_EQ(command("ma"), "");
+  EXPECT_EQ(command("p\r\n"), "ok map 0x3D k=5\r\n");
+}
+
+TEST_F(ConsoleTest, RangeGoesToTheSensors) {
+  EXPECT_EQ(command("range 200\n"), "ok range 200\r\n");
+  EXPECT_EQ(board.sensors[0]->reg(drivers::ist8308::reg::kCntl4), 1);
+  board.sensors[2]->set_nak_data(true);
+  EXPECT_EQ(command("range 500\n"), "err range: sensors 0x04 failed\r\n");
+}
+
+TEST_F(ConsoleTest, OneShotReadAnswersWithABinaryFrame) {
+  board.sensors[0]->set_field_ut(10.0, 20.0, 30.0);
+  const std::string out = command("read\n");
+  ASSERT_EQ(out.size(), wire::frame_size(5));
+  unsigned seq = 99;
+  std::int16_t xyz[15];
+  std::size_t k = 0;
+  ASSERT_EQ(wire::parse_frame_body(reinterpret_cast<const std::uint8_t*>(out.data()), out.size() - 1, 5, seq, xyz, k),
+            wire::FrameStatus::kOk);
+  EXPECT_EQ(seq, 0u);
+  EXPECT_EQ(xyz[0], 66);
+  EXPECT_EQ(xyz[2], 198);
+}
+
+TEST_F(ConsoleTest, StartStreamsAtTheSetRateUntilStop) {
+  EXPECT_EQ(command("ascii\n"), "ok ascii\r\n");
+  EXPECT_EQ(command("rate 50\n"), "ok rate 50\r\n");
+  EXPECT_EQ(command("start\n"), "ok start\r\n");
+  for (int ms = 0; ms < 1000; ++ms) {
+    board.clock.advance_ms(1);
+    scheduler.run_due(board.clock.now_ms());
+  }
+  const std::string stream = take();
+  std::size_t lines = 0;
+  for (char c : stream) lines += c == '\n' ? 1u : 0u;
+  EXPECT_EQ(lines, 49u) << "50 slots in one second, the first only triggers";
+  EXPECT_EQ(stream.substr(0, 2), "0 ");
+  EXPECT_EQ(command("stop\n"), "ok stop\r\n");
+  for (int ms = 0; ms < 100; ++ms) {
+    board.clock.advance_ms(1);
+    scheduler.run_due(board.clock.now_ms());
+  }
+  EXPECT_EQ(take(), "");
+  EXPECT_EQ(command("status\n"), "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50\r\n");
+}
+
+TEST_F(ConsoleTest, ReadWhileRunningIsRefused) {
+  command("start\n");
+  EXPECT_EQ(command("read\n"), "err running\r\n");
+}
+
+TEST(ConsoleNoSensors, StartIsRefused) {
+  sim::SimSensorBoard board;
+  drivers::Ist8308Config config;
+  drivers::Ist8308Array sensors{board.i2c, board.clock, config};
+  (void)sensors.init(drivers::ist8308::Range::k500uT);
+  app::RingTransport<1024, 64> transport;
+  app::Sampler sampler{sensors, transport};
+  app::Scheduler scheduler;
+  app::Console console(app::ConsoleContext{transport, board.clock, sensors, sampler, scheduler, 0, "sim"});
+  const std::string cmd = "start\n";
+  transport.host_send(reinterpret_cast<const std::uint8_t*>(cmd.data()), cmd.size());
+  console.poll(0);
+  std::string out(transport.pending(), '\0');
+  transport.host_receive(reinterpret_cast<std::uint8_t*>(out.data()), out.size());
+  EXPECT_EQ(out, "err no sensors\r\n");
+  EXPECT_FALSE(sampler.running());
+}
+
+}  // namespace
+}  // namespace magtrack::fw
