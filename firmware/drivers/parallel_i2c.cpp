@@ -165,9 +165,11 @@ hw::I2cResult ParallelI2c::write(hw::BusMask buses, std::uint8_t addr7, const st
 
 hw::I2cResult ParallelI2c::write_read(hw::BusMask buses, std::uint8_t addr7, const std::uint8_t* tx, std::size_t ntx,
                                       std::uint8_t* rx, std::size_t nrx) {
-  for (std::size_t i = 0; i < hw::kMaxBuses * nrx; ++i) rx[i] = 0;
   Txn t;
   t.clocked = t.active = static_cast<hw::BusMask>(buses & wired_);
+  for (std::size_t b = 0; b < hw::kMaxBuses; ++b)
+    if ((buses & bit(b)) != 0)
+      for (std::size_t i = 0; i < nrx; ++i) rx[b * nrx + i] = 0;
   if (t.active == 0) return t.result;
   start(t);
   if (ntx > 0) {

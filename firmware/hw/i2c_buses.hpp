@@ -30,7 +30,9 @@ class I2cBuses {
   virtual I2cResult write(BusMask buses, std::uint8_t addr7, const std::uint8_t* data, std::size_t n) = 0;
 
   // START, address+W, the ntx bytes `tx`, repeated START, address+R, nrx bytes, STOP.
-  // ntx == 0 skips the write phase. Bytes of bus b land in rx[b * nrx + i]; rx holds kMaxBuses * nrx bytes.
+  // ntx == 0 skips the write phase. Bytes of bus b land in rx[b * nrx + i], so rx must hold
+  // (highest bus in `buses` + 1) * nrx bytes; rows of requested buses that fail are zeroed, other rows
+  // are not touched.
   virtual I2cResult write_read(BusMask buses, std::uint8_t addr7, const std::uint8_t* tx, std::size_t ntx,
                                std::uint8_t* rx, std::size_t nrx) = 0;
 

@@ -58,7 +58,7 @@ void SimI2cDevice::on_falling() {
     case State::kAddr:
       if (bits_ < 8) break;
       reading_ = (shift_ & 1u) != 0;
-      if ((shift_ >> 1) == addr7_ && on_address(reading_)) {
+      if (matches(static_cast<std::uint8_t>(shift_ >> 1)) && on_address(static_cast<std::uint8_t>(shift_ >> 1), reading_)) {
         drive(true);
         state_ = State::kAddrAck;
       } else {

@@ -29,7 +29,8 @@ class SimI2cDevice {
   unsigned stops() const { return stops_; }
 
  protected:
-  virtual bool on_address(bool read) { (void)read; return true; }  // false = NAK
+  virtual bool matches(std::uint8_t addr7) const { return addr7 == addr7_; }
+  virtual bool on_address(std::uint8_t addr7, bool read) { (void)addr7; (void)read; return true; }  // false = NAK
   virtual bool on_write_byte(std::uint8_t byte) = 0;                // false = NAK
   virtual std::uint8_t on_read_byte() = 0;
   virtual void on_start() {}
