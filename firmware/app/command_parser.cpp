@@ -49,6 +49,7 @@ constexpr Entry kCommands[] = {
     {"stop", CommandKind::kStop, false},     {"read", CommandKind::kRead, false},
     {"bin", CommandKind::kBinary, false},    {"binary", CommandKind::kBinary, false},
     {"ascii", CommandKind::kAscii, false},   {"status", CommandKind::kStatus, false},
+    {"temp", CommandKind::kTemp, false},
     {"help", CommandKind::kHelp, false},
 };
 

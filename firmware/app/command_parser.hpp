@@ -9,6 +9,7 @@
 //   bin | binary      binary frames (magtrack wire format)
 //   ascii             decimal text lines
 //   status            counters and last errors
+//   temp              board temperature in degC
 //   help              the list above
 #pragma once
 
@@ -18,7 +19,7 @@
 namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
-  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kHelp
+  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kHelp
 };
 
 enum class ParseError : std::uint8_t {

@@ -148,8 +148,24 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       send_line(line, pos);
       return;
     }
+    case CommandKind::kTemp: {
+      std::int32_t t = 0;
+      if (ctx_.thermometer == nullptr || !ctx_.thermometer->read_decicelsius(t)) {
+        reply("err no temperature");
+        return;
+      }
+      char line[kLineMax];
+      std::size_t pos = append_text(line, sizeof line, 0, t < 0 ? "ok temp -" : "ok temp ");
+      const long a = t < 0 ? -static_cast<long>(t) : static_cast<long>(t);
+      pos = append_int(line, sizeof line, pos, a / 10);
+      pos = append_text(line, sizeof line, pos, ".");
+      pos = append_int(line, sizeof line, pos, a % 10);
+      pos = append_text(line, sizeof line, pos, "\r\n");
+      send_line(line, pos);
+      return;
+    }
     case CommandKind::kHelp:
-      reply("ok commands: id map rate<1..200> range<200|500> start stop read bin ascii status help");
+      reply("ok commands: id map rate<1..200> range<200|500> start stop read bin ascii status temp help");
       return;
   }
 }

@@ -12,6 +12,7 @@
 #include "drivers/ist8308.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
+#include "hw/thermometer.hpp"
 
 namespace magtrack::fw::app {
 
@@ -23,6 +24,7 @@ struct ConsoleContext {
   Scheduler& scheduler;
   Scheduler::TaskId sensor_task;
   const char* board_name;
+  hw::Thermometer* thermometer = nullptr;  // optional
 };
 
 class Console final : public Task {

@@ -19,7 +19,7 @@ TEST(CommandParser, EveryCommandAndAlias) {
       {"id", CommandKind::kId},         {"version", CommandKind::kId},     {"map", CommandKind::kMap},
       {"start", CommandKind::kStart},   {"stop", CommandKind::kStop},      {"read", CommandKind::kRead},
       {"bin", CommandKind::kBinary},    {"binary", CommandKind::kBinary},  {"ascii", CommandKind::kAscii},
-      {"status", CommandKind::kStatus}, {"help", CommandKind::kHelp},
+      {"status", CommandKind::kStatus}, {"help", CommandKind::kHelp},      {"temp", CommandKind::kTemp},
   };
   for (const auto& c : cases) {
     const app::ParseResult r = parse(c.text);

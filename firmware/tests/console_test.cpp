@@ -111,6 +111,29 @@ TEST_F(ConsoleTest, StartStreamsAtTheSetRateUntilStop) {
   EXPECT_EQ(command("status\n"), "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50\r\n");
 }
 
+class FixedThermometer final : public hw::Thermometer {
+ public:
+  bool read_decicelsius(std::int32_t& t) override {
+    t = value;
+    return ok;
+  }
+  std::int32_t value = 0;
+  bool ok = true;
+};
+
+TEST_F(ConsoleTest, TemperatureWhenTheBoardHasOne) {
+  EXPECT_EQ(command("temp\n"), "err no temperature\r\n");
+  FixedThermometer th;
+  console = std::make_unique<app::Console>(app::ConsoleContext{
+      transport, board.clock, sensors, sampler, scheduler, sensor_task, "sim", &th});
+  th.value = 234;
+  EXPECT_EQ(command("temp\n"), "ok temp 23.4\r\n");
+  th.value = -5;
+  EXPECT_EQ(command("temp\n"), "ok temp -0.5\r\n");
+  th.ok = false;
+  EXPECT_EQ(command("temp\n"), "err no temperature\r\n");
+}
+
 TEST_F(ConsoleTest, ReadWhileRunningIsRefused) {
   command("start\n");
   EXPECT_EQ(command("read\n"), "err running\r\n");
