@@ -1,22 +1,91 @@
-// Firmware entry: clock, pins, drivers, then the cooperative scheduler forever.
+// Firmware entry (paper Figure 3): MCU init, sensor map and sensor init, then the cooperative
+// scheduler forever: buttons 5 ms, console 10 ms, misc 1 s, sensors at the conversion rate,
+// temperature 100 ms.
+#include "app/buttons.hpp"
+#include "app/console.hpp"
+#include "app/sampler.hpp"
+#include "app/scheduler.hpp"
+#include "app/temperature_task.hpp"
+#include "board/stm32f405/adc_thermometer.hpp"
 #include "board/stm32f405/pinout.hpp"
 #include "board/stm32f405/stm32_gpio_port.hpp"
 #include "board/stm32f405/system_clock.hpp"
 #include "board/stm32f405/systick_clock.hpp"
 #include "board/stm32f405/usart_transport.hpp"
+#include "drivers/ist8308.hpp"
 #include "drivers/parallel_i2c.hpp"
 
 namespace {
 using namespace magtrack::fw;
 
-void write_text(stm32::UsartTransport& out, const char* s) {
+class ButtonsTask final : public app::Task {
+ public:
+  explicit ButtonsTask(app::Buttons& b) : buttons_(b) {}
+  void run(std::uint32_t) override { buttons_.sample(); }
+
+ private:
+  app::Buttons& buttons_;
+};
+
+class ConsoleTask final : public app::Task {
+ public:
+  ConsoleTask(stm32::UsartTransport& io, app::Console& console) : io_(io), console_(console) {}
+  void run(std::uint32_t now) override {
+    io_.poll();
+    console_.poll(now);
+    io_.poll();
+  }
+
+ private:
+  stm32::UsartTransport& io_;
+  app::Console& console_;
+};
+
+class SensorTask final : public app::Task {
+ public:
+  explicit SensorTask(app::Sampler& s) : sampler_(s) {}
+  void run(std::uint32_t) override { sampler_.tick(); }
+
+ private:
+  app::Sampler& sampler_;
+};
+
+// Power (paper Sections 6 and 8): started from the power button (no USB), the battery hold is closed
+// at once; once USB power is present the battery is released. A P0 press during a battery-powered
+// calibration switches the board off. The LED blinks at 1 Hz (2 Hz while acquiring on battery).
+class MiscTask final : public app::Task {
+ public:
+  MiscTask(stm32::Stm32GpioPort& control, app::Buttons& buttons, app::Sampler& sampler, bool calibration)
+      : control_(control), buttons_(buttons), sampler_(sampler), calibration_(calibration) {}
+  void run(std::uint32_t) override {
+    const bool usb = (control_.read() & board::kVbusSense) != 0;
+    if (usb) control_.set_reset(0, board::kBatteryHold);
+    if (calibration_ && (buttons_.take_presses() & board::kButtonP0) != 0) {
+      sampler_.stop();
+      control_.set_reset(0, board::kBatteryHold);  // off (unless USB keeps us alive)
+    }
+    led_ = !led_;
+    control_.set_reset(led_ ? board::kLed : 0, led_ ? 0 : board::kLed);
+  }
+
+ private:
+  stm32::Stm32GpioPort& control_;
+  app::Buttons& buttons_;
+  app::Sampler& sampler_;
+  bool calibration_;
+  bool led_ = false;
+};
+
+void write_text(hw::ByteTransport& out, const char* s) {
   std::size_t n = 0;
   while (s[n] != '\0') ++n;
   out.write(reinterpret_cast<const std::uint8_t*>(s), n);
 }
+
 }  // namespace
 
 extern "C" [[noreturn]] void magtrack_main() {
+  // ---- MCU init
   const stm32::SystemClock clk = stm32::init_system_clock();
   static stm32::SysTickClock clock(clk.core_hz);
   stm32::enable_gpio_clocks(0x7);  // GPIOA, GPIOB, GPIOC
@@ -24,27 +93,54 @@ extern "C" [[noreturn]] void magtrack_main() {
   static stm32::Stm32GpioPort control(board::kControlPort);
   control.make_push_pull_outputs(board::kLed | board::kBatteryHold);
   control.make_inputs_pull_up(board::kButtonP0 | board::kButtonPower);
+  const hw::PinMask at_power_up = control.read();
+  const bool usb_power = (at_power_up & board::kVbusSense) != 0;
+  if (!usb_power) control.set_reset(board::kBatteryHold, 0);  // started by the power button: hold on
+  const bool calibration = (at_power_up & board::kButtonP0) == 0;  // cal_Flag: P0 held at power-up
+
   static stm32::Stm32GpioPort port_b(stm32::gpio::kPortB);
   port_b.make_alternate(board::kUsartPins, board::kUsartAf);
-  static stm32::UsartTransport console(clk.apb2_hz, 115200);
+  port_b.make_open_drain_outputs(board::kEepromSclPin | board::kEepromSdaPin);
+  static stm32::UsartTransport io(clk.apb2_hz, 115200);
 
   static stm32::Stm32GpioPort sensor_port(board::kSensorPort);
   sensor_port.make_open_drain_outputs(board::kSensorSdaPins | board::kSensorSclPin);
-  static stm32::SpinDelay half_bit(clk.core_hz, 1250);
-  static const drivers::ParallelI2cConfig sensor_cfg = board::sensor_bus_config();
-  static drivers::ParallelI2c sensors(sensor_port, half_bit, sensor_cfg);
-  sensors.release_all();
+  static stm32::SpinDelay half_bit(clk.core_hz, 1250);  // 400 kHz SCL
+  static const drivers::ParallelI2cConfig sensor_bus_cfg = board::sensor_bus_config();
+  static drivers::ParallelI2c sensor_buses(sensor_port, half_bit, sensor_bus_cfg);
+  sensor_buses.release_all();
 
-  write_text(console, "magtrack-fw booting\r\n");
-  std::uint32_t last = clock.now_ms();
-  bool led = false;
+  static stm32::AdcThermometer adc_thermometer;
+  static app::TemperatureTask temperature(adc_thermometer);
+
+  // ---- Sensor map and sensor init
+  static const drivers::Ist8308Config sensor_cfg{};
+  static drivers::Ist8308Array sensors(sensor_buses, clock, sensor_cfg);
+  const drivers::SensorErrors init_errors = sensors.init(drivers::ist8308::Range::k500uT);
+
+  // ---- Tasks
+  static app::Sampler sampler(sensors, io);
+  static app::Scheduler scheduler;
+  static app::Buttons buttons(control, board::kButtonP0 | board::kButtonPower, /*active_low=*/true);
+  static ButtonsTask buttons_task(buttons);
+  static SensorTask sensor_task(sampler);
+  static MiscTask misc_task(control, buttons, sampler, calibration);
+  const std::uint32_t now = clock.now_ms();
+  scheduler.add(buttons_task, app::Period::every_ms(5), now);
+  const app::Scheduler::TaskId sensor_id =
+      scheduler.add(sensor_task, app::Period::per_second(app::Console::kDefaultRate), now, false);
+  static app::Console console(app::ConsoleContext{io, clock, sensors, sampler, scheduler, sensor_id, "stm32f405",
+                                                  &temperature});
+  static ConsoleTask console_task(io, console);
+  scheduler.add(console_task, app::Period::every_ms(10), now);
+  scheduler.add(misc_task, app::Period::every_ms(1000), now);
+  scheduler.add(temperature, app::Period::every_ms(100), now);
+
+  write_text(io, "magtrack-fw " MAGTRACK_FW_VERSION " ready\r\n");
+  if (init_errors.no_sensors) write_text(io, "warning: no sensors found\r\n");
+
   for (;;) {
-    console.poll();
-    const std::uint32_t now = clock.now_ms();
-    if (now - last >= 500) {
-      last = now;
-      led = !led;
-      control.set_reset(led ? board::kLed : 0, led ? 0 : board::kLed);
-    }
+    scheduler.run_due(clock.now_ms());
+    io.poll();  // keep the UART busy between tasks
   }
 }

@@ -68,4 +68,16 @@ inline constexpr std::uintptr_t kBrr = kBase + 0x08;
 inline constexpr std::uintptr_t kCr1 = kBase + 0x0C;  // RE bit2, TE bit3, UE bit13
 }  // namespace usart1
 
+// ---- ADC1 (0x4001 2000, APB2) and the common registers (0x4001 2300)
+namespace adc1 {
+inline constexpr std::uintptr_t kBase = 0x40012000;
+inline constexpr std::uintptr_t kSr = kBase + 0x00;     // EOC bit1
+inline constexpr std::uintptr_t kCr2 = kBase + 0x08;    // ADON bit0, SWSTART bit30
+inline constexpr std::uintptr_t kSmpr1 = kBase + 0x0C;  // SMP16[20:18]
+inline constexpr std::uintptr_t kSqr1 = kBase + 0x2C;   // L[23:20] = conversions - 1
+inline constexpr std::uintptr_t kSqr3 = kBase + 0x34;   // SQ1[4:0]
+inline constexpr std::uintptr_t kDr = kBase + 0x4C;
+inline constexpr std::uintptr_t kCcr = 0x40012300 + 0x04;  // ADCPRE[17:16], TSVREFE bit23
+}  // namespace adc1
+
 }  // namespace magtrack::fw::stm32
