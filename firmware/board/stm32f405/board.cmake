@@ -34,3 +34,12 @@ add_custom_command(TARGET magtrack-fw POST_BUILD
   BYPRODUCTS "${CMAKE_CURRENT_BINARY_DIR}/magtrack-fw.bin" "${CMAKE_CURRENT_BINARY_DIR}/magtrack-fw.hex"
   COMMENT "magtrack-fw: .bin, .hex and memory use"
   VERBATIM)
+
+# `ctest` in the cross build dir boots the image on QEMU (netduinoplus2 = STM32F405) when available.
+find_program(MAGTRACK_QEMU_ARM qemu-system-arm)
+if(MAGTRACK_QEMU_ARM)
+  enable_testing()
+  add_test(NAME firmware_qemu_smoke
+    COMMAND sh "${CMAKE_CURRENT_SOURCE_DIR}/scripts/qemu-smoke.sh" "$<TARGET_FILE:magtrack-fw>" "${MAGTRACK_QEMU_ARM}")
+  set_tests_properties(firmware_qemu_smoke PROPERTIES LABELS "firmware;qemu" TIMEOUT 30)
+endif()

@@ -1,0 +1,26 @@
+#!/bin/sh
+# Boots magtrack-fw.elf on QEMU's netduinoplus2 (an STM32F405), types commands on USART1 and checks
+# the replies: proves the vector table, reset handler, clock fallback, SysTick-driven scheduler,
+# console task and parser on the real image. QEMU 7.2 does not emulate the F4 GPIO ports, so no
+# sensors answer there (the firmware must say so rather than hang).
+#   usage: qemu-smoke.sh <magtrack-fw.elf> [qemu-system-arm]
+set -eu
+elf=$1
+qemu=${2:-qemu-system-arm}
+out=$(mktemp)
+trap 'rm -f "$out"' EXIT
+(sleep 1; printf 'id\r\nmap\r\nrate 0\r\nrate 150\r\nstart\r\nstatus\r\n'; sleep 1) |
+  timeout 6 "$qemu" -M netduinoplus2 -nographic -monitor none -serial stdio -kernel "$elf" >"$out" 2>&1 || true
+status=0
+for expected in 'magtrack-fw [0-9.]* ready' 'ok magtrack-fw [0-9.]* stm32f405 k=0' 'ok map 0x00 k=0' \
+                'err out of range' 'ok rate 150' 'err no sensors' 'ok status frames=0 .* rate=150'; do
+  if ! grep -q "$expected" "$out"; then
+    echo "missing: $expected"
+    status=1
+  fi
+done
+if [ $status -ne 0 ]; then
+  echo "---- QEMU output:"
+  cat "$out"
+fi
+exit $status
