@@ -195,3 +195,13 @@ TEST(Frame, ParseRejectsOutOfRangeWordsAndBadCheck) {
   wire::put_field(300, bad.data() + n - 3);
   EXPECT_EQ(wire::parse_frame_body(bad.data(), n - 1, 3, seq, back, k), wire::FrameStatus::kBadCheck);
 }
+
+// The worked example in docs/protocol.md.
+TEST(Frame, DocumentedExample) {
+  const std::int16_t xyz[3] = {100, -200, 8191};
+  std::uint8_t buf[wire::frame_size(1)] = {};
+  ASSERT_EQ(wire::encode_frame(42, xyz, 1, buf, sizeof buf), 11u);
+  const std::uint8_t expected[11] = {0x40, 0x54, 0x80, 0xC8, 0x7E, 0x70, 0xBF, 0xFE, 0x40, 0xF8, 0xFF};
+  for (std::size_t i = 0; i < 11; ++i) EXPECT_EQ(buf[i], expected[i]) << i;
+  EXPECT_EQ(wire::crc8(buf, 8), 124);
+}
