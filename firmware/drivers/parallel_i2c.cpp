@@ -100,9 +100,9 @@ void ParallelI2c::stop(Txn& t) {
 }
 
 void ParallelI2c::write_byte(Txn& t, std::uint8_t byte) {
-  for (int i = 7; i >= 0; --i) {
+  for (unsigned mask = 0x80u; mask != 0; mask >>= 1) {
     const hw::PinMask sda = sda_of(t.active);
-    if (((byte >> i) & 1u) != 0)
+    if ((byte & mask) != 0)
       port_.set_reset(sda, 0);
     else
       port_.set_reset(0, sda);
@@ -133,7 +133,7 @@ void ParallelI2c::read_byte(Txn& t, std::uint8_t* rx, std::size_t nrx, std::size
     delay_.wait();
     const hw::PinMask levels = port_.read();  // one sample for every bus
     for (std::size_t b = 0; b < hw::kMaxBuses; ++b)
-      bytes[b] = static_cast<std::uint8_t>((bytes[b] << 1) | ((levels & config_.sda[b]) != 0 ? 1u : 0u));
+      bytes[b] = static_cast<std::uint8_t>((static_cast<unsigned>(bytes[b]) << 1u) | ((levels & config_.sda[b]) != 0 ? 1u : 0u));
     scl_low(t);
   }
   for (std::size_t b = 0; b < hw::kMaxBuses; ++b)
@@ -158,7 +158,7 @@ hw::I2cResult ParallelI2c::write(hw::BusMask buses, std::uint8_t addr7, const st
   t.clocked = t.active = static_cast<hw::BusMask>(buses & wired_);
   if (t.active == 0) return t.result;
   start(t);
-  write_byte(t, static_cast<std::uint8_t>(addr7 << 1));
+  write_byte(t, static_cast<std::uint8_t>(static_cast<unsigned>(addr7) << 1u));
   for (std::size_t i = 0; i < n && t.active != 0; ++i) write_byte(t, data[i]);
   return finish(t);
 }
@@ -173,12 +173,12 @@ hw::I2cResult ParallelI2c::write_read(hw::BusMask buses, std::uint8_t addr7, con
   if (t.active == 0) return t.result;
   start(t);
   if (ntx > 0) {
-    write_byte(t, static_cast<std::uint8_t>(addr7 << 1));
+    write_byte(t, static_cast<std::uint8_t>(static_cast<unsigned>(addr7) << 1u));
     for (std::size_t i = 0; i < ntx && t.active != 0; ++i) write_byte(t, tx[i]);
     if (nrx > 0 && t.active != 0) repeated_start(t);
   }
   if (nrx > 0 && t.active != 0) {
-    write_byte(t, static_cast<std::uint8_t>((addr7 << 1) | 1u));
+    write_byte(t, static_cast<std::uint8_t>((static_cast<unsigned>(addr7) << 1u) | 1u));
     for (std::size_t i = 0; i < nrx && t.active != 0; ++i) read_byte(t, rx, nrx, i, i + 1 < nrx);
   }
   return finish(t);

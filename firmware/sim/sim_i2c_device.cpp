@@ -35,7 +35,7 @@ void SimI2cDevice::on_rising(bool sda) {
   switch (state_) {
     case State::kAddr:
     case State::kRx:
-      shift_ = static_cast<std::uint8_t>((shift_ << 1) | (sda ? 1u : 0u));
+      shift_ = static_cast<std::uint8_t>((static_cast<unsigned>(shift_) << 1u) | (sda ? 1u : 0u));
       ++bits_;
       break;
     case State::kTxAck:
@@ -95,7 +95,7 @@ void SimI2cDevice::on_falling() {
     case State::kTx:
       ++bits_;
       if (bits_ < 8) {
-        drive(((shift_ << bits_) & 0x80u) == 0);
+        drive(((static_cast<unsigned>(shift_) << bits_) & 0x80u) == 0);
       } else {
         drive(false);
         state_ = State::kTxAck;
