@@ -88,6 +88,19 @@ TEST_F(ParallelI2cTest, ReadGivesEachBusItsOwnBytes) {
   EXPECT_LT(port.reads() - reads_before, 2u * 9u * 7u + 10u);
 }
 
+TEST_F(ParallelI2cTest, EightBusesCostTheSameBusCyclesAsOne) {
+  attach_all();
+  const std::uint8_t reg = 0x10;
+  std::array<std::uint8_t, hw::kMaxBuses * 6> rx{};
+  const std::size_t w0 = port.writes(), r0 = port.reads();
+  ASSERT_EQ(i2c.write_read(0x01, kAddr, &reg, 1, rx.data(), 6).ok, 0x01);
+  const std::size_t one_writes = port.writes() - w0, one_reads = port.reads() - r0;
+  const std::size_t w1 = port.writes(), r1 = port.reads();
+  ASSERT_EQ(i2c.write_read(0xFF, kAddr, &reg, 1, rx.data(), 6).ok, 0xFF);
+  EXPECT_EQ(port.writes() - w1, one_writes) << "all SDA lines move in the same BSRR writes";
+  EXPECT_EQ(port.reads() - r1, one_reads) << "all buses are sampled by the same IDR reads";
+}
+
 TEST_F(ParallelI2cTest, MissingDeviceIsReportedAsNakAndOthersStillWork) {
   for (std::size_t b = 0; b < hw::kMaxBuses; ++b)
     if (b != 2 && b != 5) attach(b);
