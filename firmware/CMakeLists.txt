@@ -42,7 +42,8 @@ set(MAGTRACK_FW_PORTABLE_SOURCES
   app/command_parser.cpp
   app/console.cpp
   app/ascii_format.cpp
-  app/buttons.cpp)
+  app/buttons.cpp
+  app/cal_recorder.cpp)
 
 add_library(magtrack_fw_portable STATIC ${MAGTRACK_FW_PORTABLE_SOURCES})
 target_include_directories(magtrack_fw_portable PUBLIC

@@ -49,7 +49,8 @@ constexpr Entry kCommands[] = {
     {"stop", CommandKind::kStop, false},     {"read", CommandKind::kRead, false},
     {"bin", CommandKind::kBinary, false},    {"binary", CommandKind::kBinary, false},
     {"ascii", CommandKind::kAscii, false},   {"status", CommandKind::kStatus, false},
-    {"temp", CommandKind::kTemp, false},
+    {"temp", CommandKind::kTemp, false},     {"record", CommandKind::kRecord, false},
+    {"cal", CommandKind::kCal, false},       {"dump", CommandKind::kDump, false},
     {"help", CommandKind::kHelp, false},
 };
 

@@ -10,6 +10,9 @@
 //   ascii             decimal text lines
 //   status            counters and last errors
 //   temp              board temperature in degC
+//   record            record calibration data to the EEPROM at the current rate (until full or stop)
+//   cal               describe the recording stored in the EEPROM
+//   dump              send the stored recording as binary frames (seq = record index)
 //   help              the list above
 #pragma once
 
@@ -19,7 +22,7 @@
 namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
-  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kHelp
+  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kHelp
 };
 
 enum class ParseError : std::uint8_t {

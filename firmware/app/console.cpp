@@ -22,6 +22,10 @@ std::size_t append_hex8(char* out, std::size_t cap, std::size_t pos, unsigned v)
 }  // namespace
 
 void Console::poll(std::uint32_t now_ms) {
+  if (dumper_.active()) {
+    dumper_.step(ctx_.io);
+    return;  // commands wait until the dump is out (they stay in the receive buffer)
+  }
   std::uint8_t buf[32];
   for (;;) {
     const std::size_t n = ctx_.io.read(buf, sizeof buf);
@@ -101,6 +105,10 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kStart:
+      if (ctx_.sampler.running()) {
+        reply("err running");
+        return;
+      }
       if (ctx_.sensors.sensor_map() == 0) {
         reply("err no sensors");
         return;
@@ -110,9 +118,24 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       ctx_.scheduler.set_enabled(ctx_.sensor_task, true, now_ms);
       return;
     case CommandKind::kStop:
-      ctx_.scheduler.set_enabled(ctx_.sensor_task, false, now_ms);
-      ctx_.sampler.stop();
+      stop_streaming(now_ms);
       reply("ok stop");
+      return;
+    case CommandKind::kRecord:
+      start_recording(now_ms);
+      return;
+    case CommandKind::kCal:
+      describe_recording();
+      return;
+    case CommandKind::kDump:
+      if (ctx_.sampler.running()) {
+        reply("err running");
+      } else if (!dumper_.start()) {
+        reply("err no recording");
+      } else {
+        describe_recording();
+        dumper_.step(ctx_.io);
+      }
       return;
     case CommandKind::kRead:
       if (ctx_.sampler.running()) {
@@ -165,9 +188,73 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kHelp:
-      reply("ok commands: id map rate<1..200> range<200|500> start stop read bin ascii status temp help");
+      reply("ok commands: id map rate<1..200> range<200|500> start stop read bin ascii status temp record cal dump help");
       return;
   }
+}
+
+void Console::stop_streaming(std::uint32_t now_ms) {
+  ctx_.scheduler.set_enabled(ctx_.sensor_task, false, now_ms);
+  ctx_.sampler.stop();
+  if (ctx_.sampler.recording()) {
+    (void)ctx_.recorder->finish();  // what was recorded so far stays valid
+    ctx_.sampler.set_recorder(nullptr);
+  }
+}
+
+void Console::start_recording(std::uint32_t now_ms) {
+  if (ctx_.recorder == nullptr) {
+    reply("err no eeprom");
+    return;
+  }
+  if (ctx_.sampler.running()) {
+    reply("err running");
+    return;
+  }
+  if (ctx_.sensors.sensor_map() == 0) {
+    reply("err no sensors");
+    return;
+  }
+  CalHeader h;
+  h.k = static_cast<std::uint8_t>(ctx_.sensors.sensor_count());
+  h.sensor_map = ctx_.sensors.sensor_map();
+  h.range = static_cast<std::uint8_t>(ctx_.sensors.range());
+  h.rate = static_cast<std::uint16_t>(rate_);
+  std::int32_t t = 0;
+  if (ctx_.thermometer != nullptr && ctx_.thermometer->read_decicelsius(t)) h.temperature = static_cast<std::int16_t>(t);
+  const hw::EepromStatus s = ctx_.recorder->begin(h);
+  if (s != hw::EepromStatus::kOk) {
+    reply("err eeprom", static_cast<long>(s));
+    return;
+  }
+  reply("ok record capacity", ctx_.recorder->capacity());
+  ctx_.sampler.set_recorder(ctx_.recorder);
+  ctx_.sampler.start();
+  ctx_.scheduler.set_enabled(ctx_.sensor_task, true, now_ms);
+}
+
+// "ok cal n=<count> k=<k> map=0x.. range=<uT> rate=<Sa/s> temp=<0.1 degC or none>"
+void Console::describe_recording() {
+  CalHeader h;
+  if (ctx_.recorder == nullptr || !ctx_.recorder->load(h)) {
+    reply("err no recording");
+    return;
+  }
+  char line[kLineMax];
+  std::size_t pos = append_text(line, sizeof line, 0, "ok cal n=");
+  pos = append_int(line, sizeof line, pos, h.count);
+  pos = append_text(line, sizeof line, pos, " k=");
+  pos = append_int(line, sizeof line, pos, h.k);
+  pos = append_text(line, sizeof line, pos, " map=");
+  pos = append_hex8(line, sizeof line, pos, h.sensor_map);
+  pos = append_text(line, sizeof line, pos, h.range == 1 ? " range=200" : " range=500");
+  pos = append_text(line, sizeof line, pos, " rate=");
+  pos = append_int(line, sizeof line, pos, h.rate);
+  pos = append_text(line, sizeof line, pos, " temp=");
+  if (h.temperature == INT16_MIN) pos = append_text(line, sizeof line, pos, "none");
+  else pos = append_int(line, sizeof line, pos, h.temperature);
+  pos = append_text(line, sizeof line, pos, "\r\n");
+  send_line(line, pos);
 }
 
 }  // namespace magtrack::fw::app

@@ -6,6 +6,7 @@
 #include <cstddef>
 #include <cstdint>
 
+#include "app/cal_recorder.hpp"
 #include "app/command_parser.hpp"
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
@@ -25,6 +26,7 @@ struct ConsoleContext {
   Scheduler::TaskId sensor_task;
   const char* board_name;
   hw::Thermometer* thermometer = nullptr;  // optional
+  CalRecorder* recorder = nullptr;         // optional (board with an EEPROM)
 };
 
 class Console final : public Task {
@@ -39,11 +41,15 @@ class Console final : public Task {
 
  private:
   void execute(const Command& c, std::uint32_t now_ms);
+  void start_recording(std::uint32_t now_ms);
+  void describe_recording();
+  void stop_streaming(std::uint32_t now_ms);
   void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
   void send_line(const char* line, std::size_t n);
 
   ConsoleContext ctx_;
   LineAssembler lines_;
+  CalDumper dumper_{ctx_.recorder};
   long rate_ = kDefaultRate;
 };
 

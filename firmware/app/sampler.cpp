@@ -47,14 +47,28 @@ bool Sampler::read_and_send() {
     stats_.last_errors = e;
     ++stats_.sensor_failures;
   } else {
-    sent = send(samples);
+    std::int16_t xyz[3 * hw::kMaxBuses];
+    const std::size_t k = pack(samples, xyz);
+    sent = recorder_ != nullptr ? store(xyz) : send(xyz, k);
   }
   seq_ = (seq_ + 1) % wire::kSeqModulo;
   return sent;
 }
 
-bool Sampler::send(const drivers::Ist8308Samples& samples) {
-  std::int16_t xyz[3 * hw::kMaxBuses];
+bool Sampler::store(const std::int16_t* xyz) {
+  const hw::EepromStatus s = recorder_->record(xyz);
+  if (s == hw::EepromStatus::kOk) ++stats_.records;
+  else ++stats_.record_failures;
+  if (recorder_->full() || s != hw::EepromStatus::kOk) {
+    if (recorder_->finish() != hw::EepromStatus::kOk) ++stats_.record_failures;
+    recorder_ = nullptr;
+    stop();
+  }
+  return s == hw::EepromStatus::kOk;
+}
+
+// The readings of the mapped sensors in map order, clamped to the wire range. Returns K.
+std::size_t Sampler::pack(const drivers::Ist8308Samples& samples, std::int16_t* xyz) {
   std::size_t k = 0;
   for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
     if ((sensors_.sensor_map() & (1u << b)) == 0) continue;
@@ -69,6 +83,10 @@ bool Sampler::send(const drivers::Ist8308Samples& samples) {
     }
     ++k;
   }
+  return k;
+}
+
+bool Sampler::send(const std::int16_t* xyz, std::size_t k) {
   std::uint8_t buf[kMaxFrame > kMaxAscii ? kMaxFrame : kMaxAscii];
   std::size_t n = 0;
   if (format_ == OutputFormat::kBinary)

@@ -10,6 +10,7 @@
 #include <cstddef>
 #include <cstdint>
 
+#include "app/cal_recorder.hpp"
 #include "drivers/ist8308.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
@@ -23,6 +24,8 @@ struct SamplerStats {
   std::uint32_t sensor_failures = 0;  // slots lost to a sensor error
   std::uint32_t transport_full = 0;   // slots lost because the transport had no room for the frame
   std::uint32_t clamped = 0;          // readings outside the 14-bit wire range, clamped
+  std::uint32_t records = 0;          // readings stored by the calibration recorder
+  std::uint32_t record_failures = 0;  // EEPROM writes that failed
   drivers::SensorErrors last_errors{};
 };
 
@@ -34,6 +37,10 @@ class Sampler {
   void stop();
   bool running() const { return running_; }
   void set_format(OutputFormat f) { format_ = f; }
+  // While a recorder is set, readings go to the EEPROM instead of the transport; when it is full the
+  // sampler stops and finishes the recording. nullptr returns to streaming.
+  void set_recorder(CalRecorder* recorder) { recorder_ = recorder; }
+  bool recording() const { return recorder_ != nullptr; }
   OutputFormat format() const { return format_; }
 
   // The sensor task body (period = 1 / rate).
@@ -46,11 +53,14 @@ class Sampler {
 
  private:
   bool read_and_send();
-  bool send(const drivers::Ist8308Samples& samples);
+  std::size_t pack(const drivers::Ist8308Samples& samples, std::int16_t* xyz);
+  bool send(const std::int16_t* xyz, std::size_t k);
+  bool store(const std::int16_t* xyz);
 
   drivers::Ist8308Array& sensors_;
   hw::ByteTransport& out_;
   OutputFormat format_ = OutputFormat::kBinary;
+  CalRecorder* recorder_ = nullptr;
   bool running_ = false;
   bool pending_ = false;  // a measurement was triggered and not read yet
   unsigned seq_ = 0;
