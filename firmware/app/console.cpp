@@ -93,8 +93,7 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kRate:
-      rate_ = c.arg;
-      ctx_.scheduler.set_period(ctx_.sensor_task, Period::per_second(static_cast<std::uint32_t>(rate_)), now_ms);
+      set_rate(c.arg, now_ms);
       reply("ok rate", rate_);
       return;
     case CommandKind::kRange: {
@@ -191,6 +190,11 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       reply("ok commands: id map rate<1..200> range<200|500> start stop read bin ascii status temp record cal dump help");
       return;
   }
+}
+
+void Console::set_rate(long rate, std::uint32_t now_ms) {
+  rate_ = rate < kMinRate ? kMinRate : (rate > kMaxRate ? kMaxRate : rate);
+  ctx_.scheduler.set_period(ctx_.sensor_task, Period::per_second(static_cast<std::uint32_t>(rate_)), now_ms);
 }
 
 void Console::stop_streaming(std::uint32_t now_ms) {

@@ -39,11 +39,14 @@ class Console final : public Task {
   void poll(std::uint32_t now_ms);
   long rate() const { return rate_; }
 
+  // The actions behind commands, for the board's own use (calibration started by button P0).
+  void set_rate(long rate, std::uint32_t now_ms);  // 1..200 Sa/s
+  void start_recording(std::uint32_t now_ms);
+  void stop_streaming(std::uint32_t now_ms);
+
  private:
   void execute(const Command& c, std::uint32_t now_ms);
-  void start_recording(std::uint32_t now_ms);
   void describe_recording();
-  void stop_streaming(std::uint32_t now_ms);
   void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
   void send_line(const char* line, std::size_t n);
 

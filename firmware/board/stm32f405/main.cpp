@@ -2,6 +2,7 @@
 // scheduler forever: buttons 5 ms, console 10 ms, misc 1 s, sensors at the conversion rate,
 // temperature 100 ms.
 #include "app/buttons.hpp"
+#include "app/cal_recorder.hpp"
 #include "app/console.hpp"
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
@@ -12,6 +13,7 @@
 #include "board/stm32f405/system_clock.hpp"
 #include "board/stm32f405/systick_clock.hpp"
 #include "board/stm32f405/usart_transport.hpp"
+#include "drivers/eeprom_24m01.hpp"
 #include "drivers/ist8308.hpp"
 #include "drivers/parallel_i2c.hpp"
 
@@ -50,19 +52,23 @@ class SensorTask final : public app::Task {
   app::Sampler& sampler_;
 };
 
-// Power (paper Sections 6 and 8): started from the power button (no USB), the battery hold is closed
-// at once; once USB power is present the battery is released. A P0 press during a battery-powered
-// calibration switches the board off. The LED blinks at 1 Hz (2 Hz while acquiring on battery).
+// Power and calibration (paper Sections 6 and 8), once a second. Started from the power button (no
+// USB), the battery hold was closed at boot; once USB power is present the battery is released. In
+// calibration mode (P0 held at power-up) the recording runs on battery with the LED flashing; P0
+// ends it early; 30 s after it ends the board switches itself off unless USB power has arrived.
 class MiscTask final : public app::Task {
  public:
-  MiscTask(stm32::Stm32GpioPort& control, app::Buttons& buttons, app::Sampler& sampler, bool calibration)
-      : control_(control), buttons_(buttons), sampler_(sampler), calibration_(calibration) {}
-  void run(std::uint32_t) override {
+  static constexpr std::uint32_t kGraceSeconds = 30;
+  MiscTask(stm32::Stm32GpioPort& control, app::Buttons& buttons, app::Sampler& sampler, app::Console& console,
+           bool calibration)
+      : control_(control), buttons_(buttons), sampler_(sampler), console_(console), calibration_(calibration) {}
+  void run(std::uint32_t now) override {
     const bool usb = (control_.read() & board::kVbusSense) != 0;
     if (usb) control_.set_reset(0, board::kBatteryHold);
-    if (calibration_ && (buttons_.take_presses() & board::kButtonP0) != 0) {
-      sampler_.stop();
-      control_.set_reset(0, board::kBatteryHold);  // off (unless USB keeps us alive)
+    const bool p0 = (buttons_.take_presses() & board::kButtonP0) != 0;
+    if (calibration_ && sampler_.recording() && p0) console_.stop_streaming(now);
+    if (calibration_ && !sampler_.recording()) {
+      if (++idle_seconds_ >= kGraceSeconds && !usb) control_.set_reset(0, board::kBatteryHold);  // off
     }
     led_ = !led_;
     control_.set_reset(led_ ? board::kLed : 0, led_ ? 0 : board::kLed);
@@ -72,9 +78,13 @@ class MiscTask final : public app::Task {
   stm32::Stm32GpioPort& control_;
   app::Buttons& buttons_;
   app::Sampler& sampler_;
+  app::Console& console_;
   bool calibration_;
+  std::uint32_t idle_seconds_ = 0;
   bool led_ = false;
 };
+
+constexpr long kCalRate = 10;  // Cal_rate: 2000 records in 200 s
 
 void write_text(hw::ByteTransport& out, const char* s) {
   std::size_t n = 0;
@@ -93,6 +103,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   static stm32::Stm32GpioPort control(board::kControlPort);
   control.make_push_pull_outputs(board::kLed | board::kBatteryHold);
   control.make_inputs_pull_up(board::kButtonP0 | board::kButtonPower);
+  clock.delay_us(20);  // let the pull-ups charge the button lines
   const hw::PinMask at_power_up = control.read();
   const bool usb_power = (at_power_up & board::kVbusSense) != 0;
   if (!usb_power) control.set_reset(board::kBatteryHold, 0);  // started by the power button: hold on
@@ -110,6 +121,14 @@ extern "C" [[noreturn]] void magtrack_main() {
   static drivers::ParallelI2c sensor_buses(sensor_port, half_bit, sensor_bus_cfg);
   sensor_buses.release_all();
 
+  static stm32::SpinDelay eeprom_half_bit(clk.core_hz, 1250);
+  static const drivers::ParallelI2cConfig eeprom_bus_cfg = board::eeprom_bus_config();
+  static drivers::ParallelI2c eeprom_bus(port_b, eeprom_half_bit, eeprom_bus_cfg);
+  eeprom_bus.release_all();
+  static const drivers::Eeprom24m01Config eeprom_cfg{};
+  static drivers::Eeprom24m01 eeprom(eeprom_bus, clock, eeprom_cfg);
+  static app::CalRecorder recorder(eeprom);
+
   static stm32::AdcThermometer adc_thermometer;
   static app::TemperatureTask temperature(adc_thermometer);
 
@@ -124,13 +143,13 @@ extern "C" [[noreturn]] void magtrack_main() {
   static app::Buttons buttons(control, board::kButtonP0 | board::kButtonPower, /*active_low=*/true);
   static ButtonsTask buttons_task(buttons);
   static SensorTask sensor_task(sampler);
-  static MiscTask misc_task(control, buttons, sampler, calibration);
   const std::uint32_t now = clock.now_ms();
   scheduler.add(buttons_task, app::Period::every_ms(5), now);
   const app::Scheduler::TaskId sensor_id =
       scheduler.add(sensor_task, app::Period::per_second(app::Console::kDefaultRate), now, false);
   static app::Console console(app::ConsoleContext{io, clock, sensors, sampler, scheduler, sensor_id, "stm32f405",
-                                                  &temperature});
+                                                  &temperature, &recorder});
+  static MiscTask misc_task(control, buttons, sampler, console, calibration);
   static ConsoleTask console_task(io, console);
   scheduler.add(console_task, app::Period::every_ms(10), now);
   scheduler.add(misc_task, app::Period::every_ms(1000), now);
@@ -138,6 +157,11 @@ extern "C" [[noreturn]] void magtrack_main() {
 
   write_text(io, "magtrack-fw " MAGTRACK_FW_VERSION " ready\r\n");
   if (init_errors.no_sensors) write_text(io, "warning: no sensors found\r\n");
+  if (calibration) {
+    temperature.run(now);  // the calibration temperature goes into the recording's header
+    console.set_rate(kCalRate, now);
+    console.start_recording(now);
+  }
 
   for (;;) {
     scheduler.run_due(clock.now_ms());
