@@ -37,6 +37,7 @@ set(MAGTRACK_FW_PORTABLE_SOURCES
   drivers/parallel_i2c.cpp
   drivers/ist8308.cpp
   drivers/eeprom_24m01.cpp
+  drivers/usb_cdc_acm.cpp
   app/scheduler.cpp
   app/sampler.cpp
   app/command_parser.cpp
