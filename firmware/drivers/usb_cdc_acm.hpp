@@ -11,7 +11,7 @@
 #include <cstddef>
 #include <cstdint>
 
-#include "app/ring_buffer.hpp"
+#include "util/ring_buffer.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/usb_device.hpp"
 
@@ -55,8 +55,8 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
 
   hw::UsbDeviceController& usb_;
   const char* serial_;
-  app::RingBuffer<2048> tx_;
-  app::RingBuffer<512> rx_;
+  util::RingBuffer<2048> tx_;
+  util::RingBuffer<512> rx_;
 
   std::uint8_t configuration_ = 0;
   bool dtr_ = false;

@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "app/console.hpp"
-#include "app/ring_buffer.hpp"
+#include "util/ring_buffer.hpp"
 #include "drivers/eeprom_24m01.hpp"
 #include "magtrack/wire.hpp"
 #include "sim/ram_eeprom.hpp"
@@ -143,7 +143,7 @@ class RecordingTest : public ::testing::Test {
   drivers::Eeprom24m01Config eeprom_config;
   drivers::Eeprom24m01 eeprom{eeprom_i2c, board.clock, eeprom_config};
   CalRecorder recorder{eeprom};
-  app::RingTransport<512, 64> transport;  // smaller than a dump: the dump must pace itself
+  util::RingTransport<512, 64> transport;  // smaller than a dump: the dump must pace itself
   app::Sampler sampler{sensors, transport};
   SensorTask task{sampler};
   app::Scheduler scheduler;

@@ -6,7 +6,7 @@
 
 #include <string>
 
-#include "app/ring_buffer.hpp"
+#include "util/ring_buffer.hpp"
 #include "magtrack/wire.hpp"
 #include "sim/sim_sensor_board.hpp"
 
@@ -43,7 +43,7 @@ class ConsoleTest : public ::testing::Test {
   sim::SimSensorBoard board;
   drivers::Ist8308Config config;
   drivers::Ist8308Array sensors{board.i2c, board.clock, config};
-  app::RingTransport<8192, 256> transport;
+  util::RingTransport<8192, 256> transport;
   app::Sampler sampler{sensors, transport};
   SamplerTask sampler_task{sampler};
   app::Scheduler scheduler;
@@ -144,7 +144,7 @@ TEST(ConsoleNoSensors, StartIsRefused) {
   drivers::Ist8308Config config;
   drivers::Ist8308Array sensors{board.i2c, board.clock, config};
   (void)sensors.init(drivers::ist8308::Range::k500uT);
-  app::RingTransport<1024, 64> transport;
+  util::RingTransport<1024, 64> transport;
   app::Sampler sampler{sensors, transport};
   app::Scheduler scheduler;
   app::Console console(app::ConsoleContext{transport, board.clock, sensors, sampler, scheduler, 0, "sim"});

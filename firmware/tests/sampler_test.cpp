@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-#include "app/ring_buffer.hpp"
+#include "util/ring_buffer.hpp"
 #include "magtrack/wire.hpp"
 #include "sim/sim_sensor_board.hpp"
 
@@ -64,7 +64,7 @@ class SamplerTest : public ::testing::Test {
   sim::SimSensorBoard board;
   drivers::Ist8308Config config;
   drivers::Ist8308Array sensors{board.i2c, board.clock, config};
-  app::RingTransport<4096, 64> transport;
+  util::RingTransport<4096, 64> transport;
   app::Sampler sampler{sensors, transport};
 };
 
@@ -132,7 +132,7 @@ TEST_F(SamplerTest, FailingSensorCostsItsSlotAndShowsAsASequenceGap) {
 
 TEST_F(SamplerTest, FullTransportDropsWholeFramesOnly) {
   init(0xFF);
-  app::RingTransport<128, 16> small;  // room for two 53-byte frames
+  util::RingTransport<128, 16> small;  // room for two 53-byte frames
   app::Sampler s(sensors, small);
   s.start();
   for (int i = 0; i < 5; ++i) s.tick();
@@ -192,7 +192,7 @@ TEST_F(SamplerTest, SequenceWrapsAtTheWireModulo) {
 }
 
 TEST(RingBuffer, FifoOrderAcrossWrapAndBoundedCapacity) {
-  app::RingBuffer<8> rb;
+  util::RingBuffer<8> rb;
   const std::uint8_t a[] = {1, 2, 3, 4, 5, 6};
   EXPECT_EQ(rb.push(a, 6), 6u);
   std::uint8_t out[8] = {};

@@ -5,7 +5,7 @@
 
 #include <cstdint>
 
-#include "app/ring_buffer.hpp"
+#include "util/ring_buffer.hpp"
 #include "hw/byte_transport.hpp"
 
 namespace magtrack::fw::stm32 {
@@ -19,8 +19,8 @@ class UsartTransport final : public hw::ByteTransport {
   void poll();
 
  private:
-  app::RingBuffer<2048> tx_;
-  app::RingBuffer<256> rx_;
+  util::RingBuffer<2048> tx_;
+  util::RingBuffer<256> rx_;
 };
 
 }  // namespace magtrack::fw::stm32

@@ -6,7 +6,7 @@
 
 #include "hw/byte_transport.hpp"
 
-namespace magtrack::fw::app {
+namespace magtrack::fw::util {
 
 template <std::size_t Capacity>
 class RingBuffer {
@@ -54,4 +54,4 @@ class RingTransport final : public hw::ByteTransport {
   RingBuffer<RxCapacity> rx_;
 };
 
-}  // namespace magtrack::fw::app
+}  // namespace magtrack::fw::util
