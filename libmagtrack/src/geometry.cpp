@@ -11,6 +11,7 @@
 #include <numbers>
 #include <sstream>
 #include <system_error>
+#include <vector>
 
 #include "magtrack/error.hpp"
 
@@ -85,9 +86,6 @@ Eigen::Matrix3d read_matrix3(const json& j, const std::string& field) {
   return m;
 }
 
-// nlohmann parses "NaN"/"Infinity" as errors already; a huge literal like 1e999 becomes inf, which the
-// finiteness checks above catch.
-
 void check_keys(const json& obj, std::initializer_list<const char*> allowed, const std::string& where) {
   for (auto it = obj.begin(); it != obj.end(); ++it) {
     bool ok = false;
@@ -126,11 +124,51 @@ void SensorArray::validate() const {
 }
 
 SensorArray SensorArray::from_json(const std::string& text) {
+  // Track where the parser is (e.g. "sensors[3].position_mm[1]") so that syntax errors and numbers that
+  // overflow a double (1e999, the only way to write an infinity in JSON) name their field too.
+  struct Level {
+    bool array = false;
+    std::size_t index = 0;
+    std::string key;
+  };
+  std::vector<Level> path;
+  const auto parse_position = [&path] {
+    std::string w;
+    for (const Level& l : path) {
+      if (l.array) w += fmt::format("[{}]", l.index);
+      else if (!l.key.empty()) w += (w.empty() ? "" : ".") + l.key;
+    }
+    return w;
+  };
+  const auto completed_value = [&path] {
+    if (!path.empty() && path.back().array) ++path.back().index;
+  };
+  const json::parser_callback_t track = [&](int, json::parse_event_t event, json& parsed) {
+    switch (event) {
+      case json::parse_event_t::object_start: path.push_back({false, 0, {}}); break;
+      case json::parse_event_t::array_start: path.push_back({true, 0, {}}); break;
+      case json::parse_event_t::key:
+        if (!path.empty()) path.back().key = parsed.get<std::string>();
+        break;
+      case json::parse_event_t::object_end:
+      case json::parse_event_t::array_end:
+        if (!path.empty()) path.pop_back();
+        completed_value();
+        break;
+      case json::parse_event_t::value: completed_value(); break;
+    }
+    return true;
+  };
   json doc;
   try {
-    doc = json::parse(text);
+    doc = json::parse(text, track);
   } catch (const json::parse_error& e) {
-    throw Error(fmt::format("JSON parse error at byte {}: {}", e.byte, e.what()));
+    const std::string w = parse_position();
+    throw Error(fmt::format("{}{}JSON parse error at byte {}: {}", w, w.empty() ? "" : ": ", e.byte, e.what()));
+  } catch (const json::out_of_range&) {
+    fail(parse_position(), "expected a finite number (value out of the range of a double)");
+  } catch (const json::exception& e) {
+    throw Error(fmt::format("JSON error: {}", e.what()));
   }
   if (!doc.is_object()) fail("(document)", "expected a JSON object");
   check_keys(doc, {"format", "version", "name", "units", "description", "sensors"}, "");
