@@ -156,7 +156,7 @@ class MagnetTrajectory {
                                  double moment = default_magnet_moment(), double phase = 0.0);
   // Paper Fig. 7: along the array's z axis (x = y = 0) from z_start to z_end at constant speed over
   // `duration`, held at the ends; moment = moment * direction (normalised).
-  static MagnetTrajectory z_sweep(double z_start = 20e-3, double z_end = 60e-3, double duration = 10.0,
+  static MagnetTrajectory z_sweep(double z_start = 26e-3, double z_end = 60e-3, double duration = 10.0,
                                   const Eigen::Vector3d& direction = Eigen::Vector3d::UnitX(),
                                   double moment = default_magnet_moment());
   // Smooth random motion inside the box [lo, hi]: each coordinate and the moment direction is a sum of
