@@ -47,4 +47,24 @@ void dipole_field_scaled(const T* d, const T* m, T* out) {
   for (int i = 0; i < 3; ++i) out[i] = c * (T(3) * md * d[i] * inv_r5 - m[i] * inv_r3);
 }
 
+// Scaled field and its derivatives: dB/dd (d = sensor - magnet, so dB/d(magnet position) = -dB/dd)
+// and dB/dm, with the same constant c as dipole_field_scaled. The solvers' hot loop uses this directly.
+//   dB/dm = c (3 d d^T / r^5 - I / r^3)
+//   dB/dd = c (3 (d m^T + m d^T + (m.d) I) / r^5 - 15 (m.d) d d^T / r^7)
+inline void dipole_field_jacobian_scaled(const Eigen::Vector3d& d, const Eigen::Vector3d& m, double c,
+                                         Eigen::Vector3d* field, Eigen::Matrix3d* dB_dd, Eigen::Matrix3d* dB_dm) {
+  const double inv_r = 1.0 / d.norm();
+  const double inv_r2 = inv_r * inv_r;
+  const double inv_r3 = inv_r2 * inv_r;
+  const double inv_r5 = inv_r3 * inv_r2;
+  const double md = m.dot(d);
+  *field = c * (3.0 * md * inv_r5 * d - inv_r3 * m);
+  if (dB_dd != nullptr) {
+    const Eigen::Matrix3d ddt = d * d.transpose();
+    *dB_dd = (3.0 * c * inv_r5) * (d * m.transpose() + m * d.transpose()) +
+             Eigen::Matrix3d::Identity() * (3.0 * c * inv_r5 * md) - (15.0 * c * md * inv_r5 * inv_r2) * ddt;
+    *dB_dm = (3.0 * c * inv_r5) * ddt - Eigen::Matrix3d::Identity() * (c * inv_r3);
+  }
+}
+
 }  // namespace magtrack

@@ -1,0 +1,172 @@
+// DipoleFit: the least-squares fit of N point dipoles plus a uniform background to one FieldFrame.
+//
+// Objective (paper Section 10, Eq. 5): minimise sum_k rho(|W_k (B_model(r_k; p) - B_k)|^2) over p, where
+// W_k = sqrt(weight_k) / sigma_k whitens each sensor's residual by its noise, and rho is the identity
+// (plain least squares, the paper's method), Huber or Cauchy. The model is dipole_model.hpp's field.
+//
+// Parameters p, per dipole: position (3) and moment (3, or 2 when |m| is known: a direction on the
+// sphere, parameterised by a 2-vector in the tangent plane of the starting direction, re-centred at
+// every fit so it never meets a pole); then the background (3, or 2 when |B0| is known, or 0 when it is
+// given). The paper's fit is 9 parameters (one dipole, both free); 8 and 7 are its reduced variants.
+//
+// Solver: Levenberg-Marquardt, ceres::TinySolver with an analytic Jacobian, in scaled units (mm, mA m^2,
+// uT) for conditioning; everything at this API is SI. Robust losses use the exact Jacobian of the
+// rescaled residual sqrt(rho(s)/s) r, so TinySolver minimises the robust cost itself.
+//
+// Unobservable ("blind") coordinates: a rotation of the magnet about its own dipole axis, and a rotation
+// of the array about B0, change no reading. They are not parameters and are never reported.
+//
+// Limits: the point-dipole model errs at ranges comparable to the magnet size; a fit started far from
+// the truth can fall into a mirror minimum (use Tracker's cold start for that); with fewer valid field
+// components than parameters the fit refuses (kInvalidInput). Real-time: after construction, fit()
+// neither allocates nor throws for up to kMaxFixedDipoles dipoles.
+#pragma once
+
+#include <Eigen/Core>
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "magtrack/dipole_model.hpp"
+#include "magtrack/field_frame.hpp"
+#include "magtrack/geometry.hpp"
+
+namespace magtrack {
+
+inline constexpr int kMaxDipoles = 4;
+inline constexpr int kMaxFixedDipoles = 2;  // up to this many dipoles the solver is fixed-size (no heap)
+inline constexpr int kMaxFitParameters = 6 * kMaxDipoles + 3;
+
+enum class MomentModel : std::uint8_t {
+  kFree,           // 3 parameters per dipole
+  kKnownMagnitude  // |m| = DipoleFitOptions::moment_magnitude, 2 parameters (direction)
+};
+
+enum class BackgroundModel : std::uint8_t {
+  kFree,            // 3 parameters
+  kKnownMagnitude,  // |B0| = background_magnitude, 2 parameters (direction)
+  kFixed            // B0 = background_vector, 0 parameters
+};
+
+enum class RobustLoss : std::uint8_t { kNone, kHuber, kCauchy };
+
+struct DipoleFitOptions {
+  int num_dipoles = 1;
+  MomentModel moment_model = MomentModel::kFree;
+  double moment_magnitude = 0.0;  // A m^2, for kKnownMagnitude (all dipoles)
+  BackgroundModel background_model = BackgroundModel::kFree;
+  double background_magnitude = 0.0;                               // T, for kKnownMagnitude
+  Eigen::Vector3d background_vector = Eigen::Vector3d::Zero();     // T, for kFixed
+
+  double noise_sigma = 0.15e-6;            // T per axis, every sensor (the synthetic default)
+  std::vector<double> sensor_noise_sigma;  // T per axis per sensor; empty: noise_sigma for all
+  std::vector<double> sensor_weight;       // extra weight per sensor (>= 0); empty: all 1
+  std::vector<int> excluded_sensor_ids;    // sensors never used
+
+  RobustLoss loss = RobustLoss::kNone;
+  double loss_scale = 3.0;  // where the robust loss departs from quadratic, in units of sigma
+
+  int max_iterations = 50;
+  double function_tolerance = 1e-7;   // stop when the chi-square changes by less than this
+  double parameter_tolerance = 1e-10; // relative step size (TinySolver's test)
+  double gradient_tolerance = 1e-12;  // max norm of the scaled gradient
+  double min_sensor_distance = 0.5e-3;  // m: a dipole nearer than this to any sensor means divergence
+  double max_distance = 1.0;            // m from the array origin: beyond, divergence
+
+  bool compute_covariance = true;
+
+  // True when the options are usable with an array of `sensors` sensors; otherwise *error says why.
+  bool IsValid(std::size_t sensors, std::string* error) const;
+  int num_parameters() const;
+};
+
+enum class FitTermination : std::uint8_t {
+  kConverged,          // a tolerance was met
+  kHitIterationLimit,  // max_iterations reached first
+  kDiverged,           // left the valid region (too close to a sensor, too far, non-finite)
+  kNonFiniteInput,     // a valid sensor's field or the initial guess is NaN or infinite
+  kInvalidInput,       // fewer valid field components than parameters, or a bad initial guess
+};
+const char* to_string(FitTermination t);
+
+// What the fit starts from (and, as DipoleFitResult::state(), what it found).
+struct DipoleState {
+  int num_dipoles = 1;
+  std::array<Dipole, kMaxDipoles> dipoles{};
+  Eigen::Vector3d background = Eigen::Vector3d::Zero();  // T
+};
+
+struct DipoleEstimate {
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();  // m
+  Eigen::Vector3d moment = Eigen::Vector3d::Zero();    // A m^2
+  double moment_magnitude = 0.0;                       // A m^2
+  Eigen::Vector3d direction = Eigen::Vector3d::UnitZ();  // unit vector along m
+  double polar = 0.0;    // rad, angle of m from +z
+  double azimuth = 0.0;  // rad, angle of m's xy projection from +x
+  // 1-sigma uncertainties from the covariance (NaN when not computed or singular).
+  Eigen::Vector3d sigma_position = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector3d sigma_moment = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  double sigma_moment_magnitude = std::numeric_limits<double>::quiet_NaN();
+};
+
+struct DipoleFitResult {
+  FitTermination termination = FitTermination::kInvalidInput;
+  int num_dipoles = 0;
+  std::array<DipoleEstimate, kMaxDipoles> dipoles{};
+  Eigen::Vector3d background = Eigen::Vector3d::Zero();  // T
+  Eigen::Vector3d sigma_background = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  double sigma_background_magnitude = std::numeric_limits<double>::quiet_NaN();
+
+  double residual_rms = 0.0;    // T, RMS over the valid field components (unweighted)
+  double chi2 = 0.0;            // sum of squared whitened residuals (plain, not robust)
+  int num_residuals = 0;        // valid field components used
+  int num_parameters = 0;
+  int dof = 0;                  // num_residuals - num_parameters
+  double chi2_per_dof = 0.0;
+  int iterations = 0;
+  double initial_chi2 = 0.0;
+
+  // Covariance of the SI parameters in the order of `parameter_names()`:
+  // per dipole x y z [m], mx my mz [A m^2]; then B0 x y z [T] (moment and B0 always as 3-vectors; with
+  // a known magnitude the covariance has rank 2 in that block).
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitParameters, kMaxFitParameters> covariance;
+
+  bool ok() const { return termination == FitTermination::kConverged; }
+  DipoleState state() const;
+  // One paragraph in plain words: what was found, how well, why the solver stopped.
+  std::string summary() const;
+};
+
+class DipoleFit {
+ public:
+  // Throws magtrack::Error when options.IsValid() fails or the array is invalid.
+  DipoleFit(SensorArray array, DipoleFitOptions options);
+  ~DipoleFit();
+  DipoleFit(DipoleFit&&) noexcept;
+  DipoleFit& operator=(DipoleFit&&) noexcept;
+
+  // Fits `frame` (frame.size() == array size) starting from `initial`. Writes *result, returns
+  // result->ok(). No allocation, no throw.
+  bool fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* result);
+
+  // Cramer-Rao lower bound at `truth`: the covariance F^-1, F = J^T S^-1 J evaluated at the truth with
+  // the options' noise model S, over the sensors with valid[k] != 0 (all when `valid` is empty). Fills
+  // bound->covariance and the sigma_* fields (bound->dipoles hold the truth). Returns false when F is
+  // singular (an unobservable configuration) or the input is invalid.
+  bool cramer_rao_bound(const DipoleState& truth, DipoleFitResult* bound, const std::vector<std::uint8_t>& valid = {});
+
+  // The model field (T, array frame) of `state` at every sensor of the array.
+  void predict(const DipoleState& state, FieldFrame* frame) const;
+
+  const SensorArray& array() const;
+  const DipoleFitOptions& options() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace magtrack

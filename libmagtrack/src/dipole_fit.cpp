@@ -1,0 +1,654 @@
+// DipoleFit implementation: parameter layout, residual/Jacobian kernel, TinySolver driver, covariance.
+#include "magtrack/dipole_fit.hpp"
+
+#include <ceres/tiny_solver.h>
+#include <fmt/format.h>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+
+#include "magtrack/error.hpp"
+
+namespace magtrack {
+namespace {
+
+// Internal scaled units: mm, mA m^2, uT (the dipole constant becomes kScaledFieldConstant = 1e5).
+constexpr double kLengthScale = 1e3;  // m -> mm
+constexpr double kMomentScale = 1e3;  // A m^2 -> mA m^2
+constexpr double kFieldScale = 1e6;   // T -> uT
+
+using Mat32 = Eigen::Matrix<double, 3, 2>;
+
+// An orthonormal basis (u0, e1, e2) around a direction, for the 2-parameter tangent-plane chart.
+Eigen::Matrix3d tangent_basis(const Eigen::Vector3d& direction) {
+  Eigen::Vector3d u = direction;
+  const double n = u.norm();
+  u = (n > 0 && std::isfinite(n)) ? Eigen::Vector3d(u / n) : Eigen::Vector3d::UnitZ();
+  Eigen::Index axis = 0;
+  u.cwiseAbs().minCoeff(&axis);
+  const Eigen::Vector3d e1 = u.cross(Eigen::Vector3d::Unit(axis)).normalized();
+  Eigen::Matrix3d b;
+  b.col(0) = u;
+  b.col(1) = e1;
+  b.col(2) = u.cross(e1);
+  return b;
+}
+
+// Point on the sphere of radius `radius` for chart coordinates (a, b), and its 3x2 derivative.
+void chart_point(const Eigen::Matrix3d& basis, double radius, const double* ab, Eigen::Vector3d* v, Mat32* dv) {
+  const Eigen::Vector3d w = basis.col(0) + ab[0] * basis.col(1) + ab[1] * basis.col(2);
+  const double n = w.norm();
+  const Eigen::Vector3d u = w / n;
+  *v = radius * u;
+  if (dv != nullptr) {
+    const Eigen::Matrix3d p = (Eigen::Matrix3d::Identity() - u * u.transpose()) * (radius / n);
+    dv->col(0) = p * basis.col(1);
+    dv->col(1) = p * basis.col(2);
+  }
+}
+
+// Everything the residual kernel needs, sized once at construction (no allocation per frame).
+struct Problem {
+  int num_dipoles = 1;
+  bool moment_on_sphere = false;
+  BackgroundModel background_model = BackgroundModel::kFree;
+  int dipole_stride = 6;
+  int background_offset = 6;
+  int num_parameters = 9;
+  int sensors = 0;
+
+  Eigen::Matrix3Xd sensor_mm;   // sensor positions, mm
+  Eigen::Matrix3Xd measured;    // uT, this frame
+  Eigen::VectorXd base_weight;  // sqrt(weight)/sigma_uT per sensor, 0 when excluded
+  Eigen::VectorXd weight;       // base_weight, zeroed for sensors invalid in this frame
+
+  std::array<Eigen::Matrix3d, kMaxDipoles> moment_basis;
+  Eigen::Matrix3d background_basis = Eigen::Matrix3d::Identity();
+  double moment_radius = 0.0;       // mA m^2
+  double background_radius = 0.0;   // uT
+  Eigen::Vector3d background_fixed = Eigen::Vector3d::Zero();  // uT
+
+  RobustLoss loss = RobustLoss::kNone;
+  double loss_scale2 = 9.0;  // delta^2, in whitened units
+  bool robust = true;        // apply the loss (off for the plain chi-square and the covariance)
+
+  void decode_moment(const double* x, int j, Eigen::Vector3d* m, Mat32* dm) const {
+    const double* p = x + j * dipole_stride + 3;
+    if (moment_on_sphere) {
+      chart_point(moment_basis[static_cast<std::size_t>(j)], moment_radius, p, m, dm);
+    } else {
+      *m = Eigen::Vector3d(p[0], p[1], p[2]);
+    }
+  }
+  void decode_background(const double* x, Eigen::Vector3d* b, Mat32* db) const {
+    switch (background_model) {
+      case BackgroundModel::kFree: *b = Eigen::Vector3d(x + background_offset); break;
+      case BackgroundModel::kKnownMagnitude:
+        chart_point(background_basis, background_radius, x + background_offset, b, db);
+        break;
+      case BackgroundModel::kFixed: *b = background_fixed; break;
+    }
+  }
+
+  // rho(s) and its derivative for the chosen loss (s = squared whitened residual norm of one sensor).
+  void loss_terms(double s, double* rho, double* rho1) const {
+    const double d2 = loss_scale2;
+    if (loss == RobustLoss::kHuber) {
+      if (s <= d2) {
+        *rho = s;
+        *rho1 = 1.0;
+      } else {
+        const double r = std::sqrt(s);
+        const double d = std::sqrt(d2);
+        *rho = 2.0 * d * r - d2;
+        *rho1 = d / r;
+      }
+    } else {  // Cauchy
+      *rho = d2 * std::log1p(s / d2);
+      *rho1 = 1.0 / (1.0 + s / d2);
+    }
+  }
+
+  // Whitened residuals r (3K) and, if J != nullptr, the column-major 3K x P Jacobian.
+  bool evaluate(const double* x, double* r, double* J) const {
+    const Eigen::Index nres = 3 * sensors;
+    std::array<Eigen::Vector3d, kMaxDipoles> pos;
+    std::array<Eigen::Vector3d, kMaxDipoles> mom;
+    std::array<Mat32, kMaxDipoles> dmom;
+    for (int j = 0; j < num_dipoles; ++j) {
+      const auto ju = static_cast<std::size_t>(j);
+      pos[ju] = Eigen::Vector3d(x + j * dipole_stride);
+      decode_moment(x, j, &mom[ju], &dmom[ju]);
+    }
+    Eigen::Vector3d bg = Eigen::Vector3d::Zero();
+    Mat32 dbg = Mat32::Zero();
+    decode_background(x, &bg, &dbg);
+
+    for (int k = 0; k < sensors; ++k) {
+      const double w = weight[k];
+      double* rk = r + 3 * k;
+      if (w == 0.0) {
+        rk[0] = rk[1] = rk[2] = 0.0;
+        if (J != nullptr)
+          for (int c = 0; c < num_parameters; ++c)
+            for (int i = 0; i < 3; ++i) J[3 * k + i + c * nres] = 0.0;
+        continue;
+      }
+      Eigen::Vector3d b = bg;
+      Eigen::Matrix<double, 3, kMaxFitParameters> jk;
+      for (int j = 0; j < num_dipoles; ++j) {
+        const auto ju = static_cast<std::size_t>(j);
+        Eigen::Vector3d field;
+        Eigen::Matrix3d dB_dd, dB_dm;
+        dipole_field_jacobian_scaled(sensor_mm.col(k) - pos[ju], mom[ju], kScaledFieldConstant, &field,
+                                     J != nullptr ? &dB_dd : nullptr, &dB_dm);
+        b += field;
+        if (J == nullptr) continue;
+        const int o = j * dipole_stride;
+        jk.template block<3, 3>(0, o) = -dB_dd;
+        if (moment_on_sphere) {
+          jk.template block<3, 2>(0, o + 3) = dB_dm * dmom[ju];
+        } else {
+          jk.template block<3, 3>(0, o + 3) = dB_dm;
+        }
+      }
+      Eigen::Vector3d res = w * (b - measured.col(k));
+      if (J != nullptr) {
+        if (background_model == BackgroundModel::kFree) {
+          jk.template block<3, 3>(0, background_offset).setIdentity();
+        } else if (background_model == BackgroundModel::kKnownMagnitude) {
+          jk.template block<3, 2>(0, background_offset) = dbg;
+        }
+        jk.leftCols(num_parameters) *= w;
+      }
+      if (robust && loss != RobustLoss::kNone) {
+        // r~ = c(s) r with c = sqrt(rho(s)/s), so |r~|^2 = rho(s); J~ = c J + r (dc/ds) 2 r^T J.
+        const double s = res.squaredNorm();
+        double rho = s, rho1 = 1.0;
+        loss_terms(s, &rho, &rho1);
+        double scale = 1.0, dscale = 0.0;
+        if (s > 1e-300) {
+          scale = std::sqrt(rho / s);
+          dscale = (rho1 * s - rho) / (2.0 * s * s * scale);
+        }
+        if (J != nullptr) {
+          const Eigen::Matrix<double, 1, kMaxFitParameters> rtj = res.transpose() * jk;
+          jk.leftCols(num_parameters) =
+              (scale * jk.leftCols(num_parameters) + (2.0 * dscale) * res * rtj.leftCols(num_parameters)).eval();
+        }
+        res *= scale;
+      }
+      rk[0] = res[0];
+      rk[1] = res[1];
+      rk[2] = res[2];
+      if (J != nullptr)
+        for (int c = 0; c < num_parameters; ++c)
+          for (int i = 0; i < 3; ++i) J[3 * k + i + c * nres] = jk(i, c);
+    }
+    return true;
+  }
+};
+
+struct Summary {
+  int iterations = 0;
+  bool hit_limit = false;
+  double final_cost = 0.0;
+  double initial_cost = 0.0;
+};
+
+class SolverBase {
+ public:
+  virtual ~SolverBase() = default;
+  virtual Summary solve(double* x) = 0;
+};
+
+template <int NP>
+class Solver final : public SolverBase {
+ public:
+  struct Cost {
+    using Scalar = double;
+    enum { NUM_RESIDUALS = Eigen::Dynamic, NUM_PARAMETERS = NP };
+    const Problem* problem;
+    int NumResiduals() const { return 3 * problem->sensors; }
+    int NumParameters() const { return problem->num_parameters; }
+    bool operator()(const double* x, double* r, double* J) const { return problem->evaluate(x, r, J); }
+  };
+  using Tiny = ceres::TinySolver<Cost, Eigen::LLT<Eigen::Matrix<double, NP, NP>>>;
+
+  Solver(const Problem* problem, const DipoleFitOptions& o) : cost_{problem} {
+    tiny_.options.max_num_iterations = o.max_iterations + 1;  // TinySolver counts from 1
+    tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
+    tiny_.options.parameter_tolerance = o.parameter_tolerance;
+    tiny_.options.gradient_tolerance = o.gradient_tolerance;
+    tiny_.options.cost_threshold = 0.0;
+    params_.resize(problem->num_parameters);
+  }
+
+  Summary solve(double* x) override {
+    for (int i = 0; i < cost_.problem->num_parameters; ++i) params_[i] = x[i];
+    const auto& s = tiny_.Solve(cost_, &params_);
+    for (int i = 0; i < cost_.problem->num_parameters; ++i) x[i] = params_[i];
+    Summary out;
+    out.iterations = s.iterations;
+    out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
+    out.final_cost = s.final_cost;
+    out.initial_cost = s.initial_cost;
+    return out;
+  }
+
+ private:
+  Cost cost_;
+  Tiny tiny_;
+  typename Tiny::Parameters params_;
+};
+
+template <int NP>
+std::unique_ptr<SolverBase> make_fixed(const Problem* p, const DipoleFitOptions& o) {
+  return std::make_unique<Solver<NP>>(p, o);
+}
+
+std::unique_ptr<SolverBase> make_solver(const Problem* p, const DipoleFitOptions& o) {
+  switch (p->num_parameters) {
+    case 5: return make_fixed<5>(p, o);
+    case 6: return make_fixed<6>(p, o);
+    case 7: return make_fixed<7>(p, o);
+    case 8: return make_fixed<8>(p, o);
+    case 9: return make_fixed<9>(p, o);
+    case 10: return make_fixed<10>(p, o);
+    case 11: return make_fixed<11>(p, o);
+    case 12: return make_fixed<12>(p, o);
+    case 13: return make_fixed<13>(p, o);
+    case 14: return make_fixed<14>(p, o);
+    case 15: return make_fixed<15>(p, o);
+    default: return std::make_unique<Solver<Eigen::Dynamic>>(p, o);
+  }
+}
+
+bool all_finite(const Eigen::Vector3d& v) { return v.allFinite(); }
+
+}  // namespace
+
+const char* to_string(FitTermination t) {
+  switch (t) {
+    case FitTermination::kConverged: return "converged";
+    case FitTermination::kHitIterationLimit: return "hit iteration limit";
+    case FitTermination::kDiverged: return "diverged";
+    case FitTermination::kNonFiniteInput: return "non-finite input";
+    case FitTermination::kInvalidInput: return "invalid input";
+  }
+  return "unknown";
+}
+
+int DipoleFitOptions::num_parameters() const {
+  const int per_dipole = moment_model == MomentModel::kFree ? 6 : 5;
+  const int bg = background_model == BackgroundModel::kFree ? 3
+                 : background_model == BackgroundModel::kKnownMagnitude ? 2
+                                                                        : 0;
+  return num_dipoles * per_dipole + bg;
+}
+
+bool DipoleFitOptions::IsValid(std::size_t sensors, std::string* error) const {
+  auto fail = [&](std::string why) {
+    if (error != nullptr) *error = std::move(why);
+    return false;
+  };
+  if (num_dipoles < 1 || num_dipoles > kMaxDipoles)
+    return fail(fmt::format("num_dipoles = {}: must be 1..{}", num_dipoles, kMaxDipoles));
+  if (moment_model == MomentModel::kKnownMagnitude && !(moment_magnitude > 0 && std::isfinite(moment_magnitude)))
+    return fail("moment_magnitude must be a positive finite number (A m^2) with MomentModel::kKnownMagnitude");
+  if (background_model == BackgroundModel::kKnownMagnitude &&
+      !(background_magnitude > 0 && std::isfinite(background_magnitude)))
+    return fail("background_magnitude must be a positive finite number (T) with BackgroundModel::kKnownMagnitude");
+  if (background_model == BackgroundModel::kFixed && !background_vector.allFinite())
+    return fail("background_vector must be finite with BackgroundModel::kFixed");
+  if (!(noise_sigma > 0 && std::isfinite(noise_sigma))) return fail("noise_sigma must be positive (T)");
+  if (!sensor_noise_sigma.empty() && sensor_noise_sigma.size() != sensors)
+    return fail(fmt::format("sensor_noise_sigma has {} entries for {} sensors", sensor_noise_sigma.size(), sensors));
+  for (double s : sensor_noise_sigma)
+    if (!(s > 0 && std::isfinite(s))) return fail("sensor_noise_sigma entries must be positive (T)");
+  if (!sensor_weight.empty() && sensor_weight.size() != sensors)
+    return fail(fmt::format("sensor_weight has {} entries for {} sensors", sensor_weight.size(), sensors));
+  for (double w : sensor_weight)
+    if (!(w >= 0 && std::isfinite(w))) return fail("sensor_weight entries must be finite and >= 0");
+  if (loss != RobustLoss::kNone && !(loss_scale > 0 && std::isfinite(loss_scale)))
+    return fail("loss_scale must be positive (in units of sigma)");
+  if (max_iterations < 1) return fail("max_iterations must be >= 1");
+  if (!(function_tolerance >= 0) || !(parameter_tolerance >= 0) || !(gradient_tolerance >= 0))
+    return fail("tolerances must be >= 0");
+  if (!(min_sensor_distance >= 0) || !(max_distance > min_sensor_distance))
+    return fail("need 0 <= min_sensor_distance < max_distance");
+  if (3 * static_cast<int>(sensors) < num_parameters())
+    return fail(fmt::format("{} sensors give {} field components, fewer than the {} parameters", sensors,
+                            3 * sensors, num_parameters()));
+  return true;
+}
+
+DipoleState DipoleFitResult::state() const {
+  DipoleState s;
+  s.num_dipoles = num_dipoles;
+  for (int j = 0; j < num_dipoles; ++j) {
+    const auto ju = static_cast<std::size_t>(j);
+    s.dipoles[ju].position = dipoles[ju].position;
+    s.dipoles[ju].moment = dipoles[ju].moment;
+  }
+  s.background = background;
+  return s;
+}
+
+std::string DipoleFitResult::summary() const {
+  std::string out = fmt::format("DipoleFit {} after {} iterations: {} residuals, {} parameters, chi2/dof = {:.3f}, "
+                                "residual RMS = {:.4g} uT.",
+                                to_string(termination), iterations, num_residuals, num_parameters, chi2_per_dof,
+                                residual_rms * 1e6);
+  for (int j = 0; j < num_dipoles; ++j) {
+    const auto& d = dipoles[static_cast<std::size_t>(j)];
+    out += fmt::format(
+        " Dipole {}: position ({:.3f}, {:.3f}, {:.3f}) mm +- ({:.3f}, {:.3f}, {:.3f}) mm, |m| = {:.5g} +- {:.2g} A m^2, "
+        "direction polar {:.2f} deg azimuth {:.2f} deg.",
+        j, d.position.x() * 1e3, d.position.y() * 1e3, d.position.z() * 1e3, d.sigma_position.x() * 1e3,
+        d.sigma_position.y() * 1e3, d.sigma_position.z() * 1e3, d.moment_magnitude, d.sigma_moment_magnitude,
+        d.polar * 180.0 / M_PI, d.azimuth * 180.0 / M_PI);
+  }
+  out += fmt::format(" B0 = ({:.3f}, {:.3f}, {:.3f}) uT, |B0| = {:.3f} uT.", background.x() * 1e6,
+                     background.y() * 1e6, background.z() * 1e6, background.norm() * 1e6);
+  return out;
+}
+
+struct DipoleFit::Impl {
+  SensorArray array;
+  DipoleFitOptions options;
+  Problem problem;
+  std::unique_ptr<SolverBase> solver;
+  Eigen::VectorXd residuals;  // 3K
+  Eigen::MatrixXd jacobian;   // 3K x P
+
+  Impl(SensorArray a, DipoleFitOptions o) : array(std::move(a)), options(std::move(o)) {
+    array.validate();
+    std::string why;
+    if (!options.IsValid(array.size(), &why)) throw Error("DipoleFitOptions: " + why);
+    Problem& p = problem;
+    p.num_dipoles = options.num_dipoles;
+    p.moment_on_sphere = options.moment_model == MomentModel::kKnownMagnitude;
+    p.background_model = options.background_model;
+    p.dipole_stride = p.moment_on_sphere ? 5 : 6;
+    p.background_offset = p.num_dipoles * p.dipole_stride;
+    p.num_parameters = options.num_parameters();
+    p.sensors = static_cast<int>(array.size());
+    p.sensor_mm.resize(3, p.sensors);
+    p.measured.resize(3, p.sensors);
+    p.base_weight.resize(p.sensors);
+    for (int k = 0; k < p.sensors; ++k) {
+      const auto& s = array.sensors[static_cast<std::size_t>(k)];
+      p.sensor_mm.col(k) = s.position * kLengthScale;
+      const double sigma = options.sensor_noise_sigma.empty() ? options.noise_sigma
+                                                              : options.sensor_noise_sigma[static_cast<std::size_t>(k)];
+      const double wt = options.sensor_weight.empty() ? 1.0 : options.sensor_weight[static_cast<std::size_t>(k)];
+      const bool excluded = std::find(options.excluded_sensor_ids.begin(), options.excluded_sensor_ids.end(), s.id) !=
+                            options.excluded_sensor_ids.end();
+      p.base_weight[k] = excluded ? 0.0 : std::sqrt(wt) / (sigma * kFieldScale);
+    }
+    p.weight = p.base_weight;
+    p.moment_radius = options.moment_magnitude * kMomentScale;
+    p.background_radius = options.background_magnitude * kFieldScale;
+    p.background_fixed = options.background_vector * kFieldScale;
+    p.loss = options.loss;
+    p.loss_scale2 = options.loss_scale * options.loss_scale;
+    residuals.resize(3 * p.sensors);
+    jacobian.resize(3 * p.sensors, p.num_parameters);
+    solver = make_solver(&problem, options);
+  }
+
+  bool fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* out);
+  void fill_covariance(const double* x, DipoleFitResult* out);
+  // Sets the per-frame weights (0 for invalid/excluded sensors); returns the number of active sensors.
+  int set_weights(const std::vector<std::uint8_t>& valid);
+  // Centres the sphere charts on `state` and writes its scaled parameter vector.
+  void encode(const DipoleState& state, double* x);
+  void decode(const double* x, DipoleFitResult* res) const;
+  bool cramer_rao_bound(const DipoleState& truth, DipoleFitResult* bound, const std::vector<std::uint8_t>& valid);
+};
+
+int DipoleFit::Impl::set_weights(const std::vector<std::uint8_t>& valid) {
+  int active = 0;
+  for (int k = 0; k < problem.sensors; ++k) {
+    const bool use = (valid.empty() || valid[static_cast<std::size_t>(k)] != 0) && problem.base_weight[k] > 0;
+    problem.weight[k] = use ? problem.base_weight[k] : 0.0;
+    active += use ? 1 : 0;
+  }
+  return active;
+}
+
+void DipoleFit::Impl::encode(const DipoleState& state, double* x) {
+  Problem& p = problem;
+  for (int j = 0; j < p.num_dipoles; ++j) {
+    const auto ju = static_cast<std::size_t>(j);
+    const auto& d = state.dipoles[ju];
+    double* xd = x + j * p.dipole_stride;
+    for (int i = 0; i < 3; ++i) xd[i] = d.position[i] * kLengthScale;
+    if (p.moment_on_sphere) {
+      p.moment_basis[ju] = tangent_basis(d.moment);
+      xd[3] = xd[4] = 0.0;
+    } else {
+      for (int i = 0; i < 3; ++i) xd[3 + i] = d.moment[i] * kMomentScale;
+    }
+  }
+  double* xb = x + p.background_offset;
+  if (p.background_model == BackgroundModel::kFree) {
+    for (int i = 0; i < 3; ++i) xb[i] = state.background[i] * kFieldScale;
+  } else if (p.background_model == BackgroundModel::kKnownMagnitude) {
+    p.background_basis = tangent_basis(state.background);
+    xb[0] = xb[1] = 0.0;
+  }
+}
+
+void DipoleFit::Impl::decode(const double* x, DipoleFitResult* out) const {
+  const Problem& p = problem;
+  for (int j = 0; j < p.num_dipoles; ++j) {
+    auto& e = out->dipoles[static_cast<std::size_t>(j)];
+    Eigen::Vector3d m = Eigen::Vector3d::Zero();
+    p.decode_moment(x, j, &m, nullptr);
+    e.position = Eigen::Vector3d(x + j * p.dipole_stride) / kLengthScale;
+    e.moment = m / kMomentScale;
+    e.moment_magnitude = e.moment.norm();
+    e.direction = e.moment_magnitude > 0 ? Eigen::Vector3d(e.moment / e.moment_magnitude) : Eigen::Vector3d::UnitZ();
+    e.polar = std::acos(std::clamp(e.direction.z(), -1.0, 1.0));
+    e.azimuth = std::atan2(e.direction.y(), e.direction.x());
+  }
+  Eigen::Vector3d bg = Eigen::Vector3d::Zero();
+  p.decode_background(x, &bg, nullptr);
+  out->background = bg / kFieldScale;
+}
+
+bool DipoleFit::Impl::cramer_rao_bound(const DipoleState& truth, DipoleFitResult* bound,
+                                       const std::vector<std::uint8_t>& valid) {
+  DipoleFitResult& res = *bound;
+  res = DipoleFitResult{};
+  res.num_dipoles = problem.num_dipoles;
+  res.num_parameters = problem.num_parameters;
+  if (truth.num_dipoles != problem.num_dipoles || (!valid.empty() && valid.size() != array.size())) return false;
+  const int active = set_weights(valid);
+  res.num_residuals = 3 * active;
+  res.dof = res.num_residuals - res.num_parameters;
+  if (res.num_residuals < res.num_parameters) return false;
+  std::array<double, kMaxFitParameters> x{};
+  encode(truth, x.data());
+  decode(x.data(), &res);
+  problem.robust = false;
+  // Residuals are irrelevant to the bound; the Jacobian at the truth is all it needs.
+  problem.measured.setZero();
+  problem.evaluate(x.data(), residuals.data(), jacobian.data());
+  fill_covariance(x.data(), &res);
+  res.termination = FitTermination::kConverged;
+  return res.covariance.size() > 0;
+}
+
+// Covariance (J^T J)^-1 of the whitened, non-robust problem at the scaled parameters x, mapped to the
+// SI 3-vector parameters; fills the sigmas of *out. Needs p.weight and the charts set for x, and
+// `jacobian` evaluated at x. Leaves the sigmas NaN when the information matrix is singular.
+void DipoleFit::Impl::fill_covariance(const double* x, DipoleFitResult* out) {
+  DipoleFitResult& res = *out;
+  const Problem& p = problem;
+  std::array<Mat32, kMaxDipoles> dmom;
+  for (int j = 0; j < p.num_dipoles; ++j) {
+    Eigen::Vector3d m = Eigen::Vector3d::Zero();
+    dmom[static_cast<std::size_t>(j)].setZero();
+    p.decode_moment(x, j, &m, &dmom[static_cast<std::size_t>(j)]);
+  }
+  Eigen::Vector3d bgv = Eigen::Vector3d::Zero();
+  Mat32 dbg = Mat32::Zero();
+  p.decode_background(x, &bgv, &dbg);
+  using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitParameters, kMaxFitParameters>;
+  const int np = p.num_parameters;
+  MaxMat fisher(np, np);
+  fisher.noalias() = jacobian.transpose() * jacobian;
+  Eigen::LDLT<MaxMat> ldlt(fisher);
+  const double max_diag = fisher.diagonal().maxCoeff();
+  const bool singular = ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-14 * max_diag);
+  if (!singular) {
+    // Jacobian of the SI 3-vector parameters with respect to the solver's scaled parameters.
+    const int nsi = 6 * p.num_dipoles + 3;
+    MaxMat t = MaxMat::Zero(nsi, np);
+    for (int j = 0; j < p.num_dipoles; ++j) {
+      const int o = j * p.dipole_stride;
+      t.block(6 * j, o, 3, 3) = Eigen::Matrix3d::Identity() / kLengthScale;
+      if (p.moment_on_sphere) {
+        t.block(6 * j + 3, o + 3, 3, 2) = dmom[static_cast<std::size_t>(j)] / kMomentScale;
+      } else {
+        t.block(6 * j + 3, o + 3, 3, 3) = Eigen::Matrix3d::Identity() / kMomentScale;
+      }
+    }
+    const int bo = 6 * p.num_dipoles;
+    if (p.background_model == BackgroundModel::kFree) {
+      t.block(bo, p.background_offset, 3, 3) = Eigen::Matrix3d::Identity() / kFieldScale;
+    } else if (p.background_model == BackgroundModel::kKnownMagnitude) {
+      t.block(bo, p.background_offset, 3, 2) = dbg / kFieldScale;
+    }
+    const MaxMat inv = ldlt.solve(MaxMat::Identity(np, np));
+    res.covariance.resize(nsi, nsi);
+    res.covariance.noalias() = t * inv * t.transpose();
+    for (int j = 0; j < p.num_dipoles; ++j) {
+      auto& e = res.dipoles[static_cast<std::size_t>(j)];
+      const Eigen::Matrix3d cp = res.covariance.block(6 * j, 6 * j, 3, 3);
+      const Eigen::Matrix3d cm = res.covariance.block(6 * j + 3, 6 * j + 3, 3, 3);
+      e.sigma_position = cp.diagonal().cwiseMax(0.0).cwiseSqrt();
+      e.sigma_moment = cm.diagonal().cwiseMax(0.0).cwiseSqrt();
+      e.sigma_moment_magnitude = std::sqrt(std::max(0.0, e.direction.dot(cm * e.direction)));
+    }
+    const Eigen::Matrix3d cb = res.covariance.block(bo, bo, 3, 3);
+    res.sigma_background = cb.diagonal().cwiseMax(0.0).cwiseSqrt();
+    const double bn = res.background.norm();
+    if (bn > 0) {
+      const Eigen::Vector3d ub = res.background / bn;
+      res.sigma_background_magnitude = std::sqrt(std::max(0.0, ub.dot(cb * ub)));
+    }
+  }
+}
+
+bool DipoleFit::Impl::fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* out) {
+  DipoleFitResult& res = *out;
+  Problem& p = problem;
+  res.num_dipoles = p.num_dipoles;
+  res.num_parameters = p.num_parameters;
+  res.iterations = 0;
+  res.covariance.resize(0, 0);
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  for (auto& e : res.dipoles) {
+    e.sigma_position.setConstant(nan);
+    e.sigma_moment.setConstant(nan);
+    e.sigma_moment_magnitude = nan;
+  }
+  res.sigma_background.setConstant(nan);
+  res.sigma_background_magnitude = nan;
+  auto finish = [&](FitTermination t) {
+    res.termination = t;
+    return t == FitTermination::kConverged;
+  };
+
+  if (frame.size() != static_cast<std::size_t>(p.sensors) || frame.field.cols() != p.sensors ||
+      initial.num_dipoles != p.num_dipoles)
+    return finish(FitTermination::kInvalidInput);
+
+  const int active = set_weights(frame.valid);
+  bool finite = true;
+  for (int k = 0; k < p.sensors; ++k) {
+    if (p.weight[k] == 0.0) continue;
+    finite = finite && frame.field.col(k).allFinite();
+    p.measured.col(k) = frame.field.col(k) * kFieldScale;
+  }
+  for (int j = 0; j < p.num_dipoles; ++j) {
+    const auto& d = initial.dipoles[static_cast<std::size_t>(j)];
+    finite = finite && all_finite(d.position) && all_finite(d.moment);
+  }
+  finite = finite && all_finite(initial.background);
+  if (!finite) return finish(FitTermination::kNonFiniteInput);
+  res.num_residuals = 3 * active;
+  res.dof = res.num_residuals - p.num_parameters;
+  if (res.num_residuals < p.num_parameters) return finish(FitTermination::kInvalidInput);
+
+  // Starting point in scaled units; the sphere charts are centred on the starting directions.
+  std::array<double, kMaxFitParameters> x{};
+  encode(initial, x.data());
+  p.robust = true;
+  const Summary s = solver->solve(x.data());
+  res.iterations = s.iterations;
+  res.initial_chi2 = 2.0 * s.initial_cost;
+  decode(x.data(), &res);
+
+  bool valid_region = all_finite(res.background);
+  for (int j = 0; j < p.num_dipoles; ++j) {
+    const auto& e = res.dipoles[static_cast<std::size_t>(j)];
+    if (!all_finite(e.position) || !all_finite(e.moment) || e.position.norm() > options.max_distance) {
+      valid_region = false;
+      continue;
+    }
+    for (const auto& sensor : array.sensors)
+      if ((sensor.position - e.position).norm() < options.min_sensor_distance) valid_region = false;
+  }
+  if (!valid_region) return finish(FitTermination::kDiverged);
+
+  // Plain (non-robust) residuals and Jacobian at the solution: chi-square and covariance.
+  p.robust = false;
+  p.evaluate(x.data(), residuals.data(), options.compute_covariance ? jacobian.data() : nullptr);
+  res.chi2 = residuals.squaredNorm();
+  double sum_sq = 0.0;
+  for (int k = 0; k < p.sensors; ++k)
+    if (p.weight[k] > 0) sum_sq += (residuals.segment<3>(3 * k) / p.weight[k]).squaredNorm();
+  res.residual_rms = std::sqrt(sum_sq / std::max(1, res.num_residuals)) / kFieldScale;
+  res.chi2_per_dof = res.dof > 0 ? res.chi2 / res.dof : nan;
+  if (!std::isfinite(res.chi2)) return finish(FitTermination::kDiverged);
+
+  if (options.compute_covariance) fill_covariance(x.data(), &res);
+  return finish(s.hit_limit ? FitTermination::kHitIterationLimit : FitTermination::kConverged);
+}
+
+DipoleFit::DipoleFit(SensorArray array, DipoleFitOptions options)
+    : impl_(std::make_unique<Impl>(std::move(array), std::move(options))) {}
+DipoleFit::~DipoleFit() = default;
+DipoleFit::DipoleFit(DipoleFit&&) noexcept = default;
+DipoleFit& DipoleFit::operator=(DipoleFit&&) noexcept = default;
+
+bool DipoleFit::fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* result) {
+  return impl_->fit(frame, initial, result);
+}
+bool DipoleFit::cramer_rao_bound(const DipoleState& truth, DipoleFitResult* bound,
+                                 const std::vector<std::uint8_t>& valid) {
+  return impl_->cramer_rao_bound(truth, bound, valid);
+}
+
+void DipoleFit::predict(const DipoleState& state, FieldFrame* frame) const {
+  const auto n = array().size();
+  if (frame->size() != n || frame->field.cols() != static_cast<Eigen::Index>(n)) frame->resize(n);
+  for (std::size_t k = 0; k < n; ++k) {
+    Eigen::Vector3d b = state.background;
+    for (int j = 0; j < state.num_dipoles; ++j)
+      b += dipole_field(array().sensors[k].position, state.dipoles[static_cast<std::size_t>(j)]);
+    frame->field.col(static_cast<Eigen::Index>(k)) = b;
+  }
+}
+
+const SensorArray& DipoleFit::array() const { return impl_->array; }
+const DipoleFitOptions& DipoleFit::options() const { return impl_->options; }
+
+}  // namespace magtrack
