@@ -184,6 +184,29 @@ SyntheticFrame SyntheticArray::sample(const SceneState& state, Rng& rng, std::ui
   return f;
 }
 
+RawFrame to_raw_frame(const SyntheticFrame& frame, const SensorArray& geometry, std::uint64_t receive_time_ns) {
+  const std::size_t n = geometry.size();
+  if (frame.counts.size() != 3 * n) throw Error("to_raw_frame: frame and geometry differ in sensor count");
+  if (n == 0 || n > RawFrame::kMaxSensors) throw Error("to_raw_frame: sensor count out of range");
+  RawFrame raw;
+  raw.wire_seq = static_cast<std::uint16_t>(frame.sequence % wire::kSeqModulo);
+  raw.sequence = frame.sequence;
+  raw.sensors = static_cast<std::uint16_t>(n);
+  raw.receive_time_ns = receive_time_ns;
+  std::vector<std::size_t> order(n);
+  for (std::size_t k = 0; k < n; ++k) order[k] = k;
+  std::sort(order.begin(), order.end(),
+            [&](std::size_t a, std::size_t b) { return geometry.sensors[a].id < geometry.sensors[b].id; });
+  for (std::size_t c = 0; c < n; ++c) {
+    const std::size_t k = order[c];
+    const int id = geometry.sensors[k].id;
+    if (id < 0 || id >= static_cast<int>(RawFrame::kMaxSensors)) throw Error("to_raw_frame: sensor id out of range");
+    raw.sensor_map |= SensorMap{1} << static_cast<unsigned>(id);
+    for (std::size_t i = 0; i < 3; ++i) raw.counts[3 * c + i] = frame.counts[3 * k + i];
+  }
+  return raw;
+}
+
 // --- SyntheticStream ---------------------------------------------------------------------------------
 SyntheticStream::SyntheticStream(SyntheticArray array, Scene scene, std::uint64_t seed, double rate_hz, double t0)
     : array_(std::move(array)), scene_(std::move(scene)), rng_(seed), rate_hz_(rate_hz), t0_(t0) {

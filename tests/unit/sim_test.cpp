@@ -10,6 +10,7 @@
 
 #include <cmath>
 #include <numbers>
+#include <utility>
 #include <vector>
 
 #include "magtrack/error.hpp"
@@ -374,6 +375,27 @@ TEST(CylinderMagnet, OnAxisMatchesClosedForm) {
     const Eigen::Vector3d b = cylinder_field(Eigen::Vector3d(0, 0, z), m, 2 * a, len, 64, 64);
     EXPECT_NEAR(b.z(), expect, 1e-9 * std::abs(expect)) << z;
     EXPECT_NEAR(b.head<2>().norm(), 0.0, 1e-12 * std::abs(expect));
+  }
+}
+
+TEST(SyntheticArray, RawFrameInWireOrder) {
+  SensorArray g = SensorArray::paper_3_plus_5();
+  std::swap(g.sensors[0], g.sensors[5]);  // ids 5, 1, 2, 3, 4, 0, 6, 7
+  g.sensors[7].id = 40;
+  SyntheticStream s(SyntheticArray::with_random_errors(g, 3), Scene::paper_circle(), 4);
+  SyntheticFrame f;
+  for (int i = 0; i < 3; ++i) f = s.next();
+  f.sequence = 16390;
+  const RawFrame raw = to_raw_frame(f, g, 1234);
+  EXPECT_EQ(raw.sensors, 8);
+  EXPECT_EQ(raw.sensor_map, SensorMap{0xFF} - SensorMap{1u << 7} + (SensorMap{1} << 40));
+  EXPECT_EQ(raw.wire_seq, 6);
+  EXPECT_EQ(raw.sequence, 16390u);
+  EXPECT_EQ(raw.receive_time_ns, 1234u);
+  for (std::size_t c = 0; c < 8; ++c) {
+    const int k = g.index_of(static_cast<int>(sensor_slot(raw.sensor_map, c)));
+    ASSERT_GE(k, 0);
+    for (std::size_t i = 0; i < 3; ++i) EXPECT_EQ(raw.count(c, i), f.counts[3 * static_cast<std::size_t>(k) + i]);
   }
 }
 

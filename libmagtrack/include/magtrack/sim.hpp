@@ -25,6 +25,7 @@
 #include "magtrack/dipole_model.hpp"
 #include "magtrack/field_frame.hpp"
 #include "magtrack/geometry.hpp"
+#include "magtrack/raw_frame.hpp"
 
 namespace magtrack::sim {
 
@@ -277,6 +278,11 @@ class SyntheticArray {
   void quantise(const Eigen::Matrix3Xd& sensor_field, std::vector<std::int16_t>& counts,
                 std::vector<std::uint8_t>& saturated) const;
 };
+
+// The frame as FrameDecoder would hand it out: sensor_map has bit `id` set for every sensor, columns in
+// ascending id order (the wire order; counts are reordered if the geometry lists ids otherwise),
+// wire_seq = sequence mod 16384. Throws magtrack::Error if frame and geometry disagree in size.
+RawFrame to_raw_frame(const SyntheticFrame& frame, const SensorArray& geometry, std::uint64_t receive_time_ns = 0);
 
 // Frames at a fixed rate: frame i is the scene at t0 + i / rate_hz, noise from Rng(seed).
 class SyntheticStream {
