@@ -36,7 +36,7 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
   void poll();
 
   bool configured() const { return configuration_ != 0; }
-  bool connected() const { return configured() && dtr_; }
+  bool connected() const override { return configured() && dtr_; }
   std::uint32_t baud() const;  // what the host set (meaningless for USB, reported for completeness)
 
   // UsbDeviceEvents

@@ -16,6 +16,8 @@ class ByteTransport {
   virtual std::size_t write(const std::uint8_t* data, std::size_t n) = 0;
   // Takes up to n received bytes; returns how many.
   virtual std::size_t read(std::uint8_t* data, std::size_t n) = 0;
+  // Whether a host is listening (e.g. a USB port opened). Always true for a wire.
+  virtual bool connected() const { return true; }
 
  protected:
   ByteTransport() = default;

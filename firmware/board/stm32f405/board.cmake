@@ -9,6 +9,7 @@ add_executable(magtrack-fw
   ${_board}/stm32_gpio_port.cpp
   ${_board}/usart_transport.cpp
   ${_board}/adc_thermometer.cpp
+  ${_board}/otg_fs_device.cpp
   ${_board}/main.cpp)
 set_target_properties(magtrack-fw PROPERTIES SUFFIX ".elf")
 target_link_libraries(magtrack-fw PRIVATE magtrack_fw_portable ${MAGTRACK_FW_WARNINGS})

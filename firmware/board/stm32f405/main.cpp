@@ -8,6 +8,7 @@
 #include "app/scheduler.hpp"
 #include "app/temperature_task.hpp"
 #include "board/stm32f405/adc_thermometer.hpp"
+#include "board/stm32f405/otg_fs_device.hpp"
 #include "board/stm32f405/pinout.hpp"
 #include "board/stm32f405/stm32_gpio_port.hpp"
 #include "board/stm32f405/system_clock.hpp"
@@ -16,6 +17,8 @@
 #include "drivers/eeprom_24m01.hpp"
 #include "drivers/ist8308.hpp"
 #include "drivers/parallel_i2c.hpp"
+#include "drivers/usb_cdc_acm.hpp"
+#include "util/transport_switch.hpp"
 
 namespace {
 using namespace magtrack::fw;
@@ -29,17 +32,36 @@ class ButtonsTask final : public app::Task {
   app::Buttons& buttons_;
 };
 
-class ConsoleTask final : public app::Task {
+// Moves bytes between the links and their buffers: USB (when it came up) and the UART.
+class Links {
  public:
-  ConsoleTask(stm32::UsartTransport& io, app::Console& console) : io_(io), console_(console) {}
-  void run(std::uint32_t now) override {
-    io_.poll();
-    console_.poll(now);
-    io_.poll();
+  Links(stm32::UsartTransport& uart, stm32::OtgFsDevice& usb, drivers::UsbCdcAcm& cdc, bool usb_up)
+      : uart_(uart), usb_(usb), cdc_(cdc), usb_up_(usb_up) {}
+  void poll() {
+    uart_.poll();
+    if (!usb_up_) return;
+    usb_.poll();
+    cdc_.poll();
   }
 
  private:
-  stm32::UsartTransport& io_;
+  stm32::UsartTransport& uart_;
+  stm32::OtgFsDevice& usb_;
+  drivers::UsbCdcAcm& cdc_;
+  bool usb_up_;
+};
+
+class ConsoleTask final : public app::Task {
+ public:
+  ConsoleTask(Links& links, app::Console& console) : links_(links), console_(console) {}
+  void run(std::uint32_t now) override {
+    links_.poll();
+    console_.poll(now);
+    links_.poll();
+  }
+
+ private:
+  Links& links_;
   app::Console& console_;
 };
 
@@ -112,7 +134,15 @@ extern "C" [[noreturn]] void magtrack_main() {
   static stm32::Stm32GpioPort port_b(stm32::gpio::kPortB);
   port_b.make_alternate(board::kUsartPins, board::kUsartAf);
   port_b.make_open_drain_outputs(board::kEepromSclPin | board::kEepromSdaPin);
-  static stm32::UsartTransport io(clk.apb2_hz, 115200);
+  static stm32::UsartTransport uart(clk.apb2_hz, 115200);
+  // USB needs the crystal: the HSI-based 48 MHz is outside the USB tolerance.
+  static stm32::OtgFsDevice usb;
+  const bool usb_up = clk.source == stm32::ClockSource::kPllFromHse && usb.init();
+  // (The unique-ID area is only read when USB is up: it is not mapped under QEMU.)
+  static drivers::UsbCdcAcm cdc(usb, usb_up ? stm32::unique_id_string() : "0");
+  usb.attach(cdc);
+  static util::TransportSwitch io(cdc, uart);
+  static Links links(uart, usb, cdc, usb_up);
 
   static stm32::Stm32GpioPort sensor_port(board::kSensorPort);
   sensor_port.make_open_drain_outputs(board::kSensorSdaPins | board::kSensorSclPin);
@@ -150,7 +180,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   static app::Console console(app::ConsoleContext{io, clock, sensors, sampler, scheduler, sensor_id, "stm32f405",
                                                   &temperature, &recorder});
   static MiscTask misc_task(control, buttons, sampler, console, calibration);
-  static ConsoleTask console_task(io, console);
+  static ConsoleTask console_task(links, console);
   scheduler.add(console_task, app::Period::every_ms(10), now);
   scheduler.add(misc_task, app::Period::every_ms(1000), now);
   scheduler.add(temperature, app::Period::every_ms(100), now);
@@ -165,6 +195,6 @@ extern "C" [[noreturn]] void magtrack_main() {
 
   for (;;) {
     scheduler.run_due(clock.now_ms());
-    io.poll();  // keep the UART busy between tasks
+    links.poll();  // keep USB and the UART busy between tasks
   }
 }

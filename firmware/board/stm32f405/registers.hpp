@@ -37,6 +37,7 @@ inline constexpr std::uintptr_t kCr = kBase + 0x00;       // HSION 0, HSIRDY 1, 
 inline constexpr std::uintptr_t kPllcfgr = kBase + 0x04;  // PLLM[5:0], PLLN[14:6], PLLP[17:16], PLLSRC 22, PLLQ[27:24]
 inline constexpr std::uintptr_t kCfgr = kBase + 0x08;     // SW[1:0], SWS[3:2], HPRE[7:4], PPRE1[12:10], PPRE2[15:13]
 inline constexpr std::uintptr_t kAhb1enr = kBase + 0x30;  // GPIOAEN 0, GPIOBEN 1, GPIOCEN 2
+inline constexpr std::uintptr_t kAhb2enr = kBase + 0x34;  // OTGFSEN 7
 inline constexpr std::uintptr_t kApb1enr = kBase + 0x40;
 inline constexpr std::uintptr_t kApb2enr = kBase + 0x44;  // USART1EN 4
 }  // namespace rcc
@@ -79,5 +80,37 @@ inline constexpr std::uintptr_t kSqr3 = kBase + 0x34;   // SQ1[4:0]
 inline constexpr std::uintptr_t kDr = kBase + 0x4C;
 inline constexpr std::uintptr_t kCcr = 0x40012300 + 0x04;  // ADCPRE[17:16], TSVREFE bit23
 }  // namespace adc1
+
+// ---- USB OTG FS core (0x5000 0000), RM0090 section 34.16
+namespace otg {
+inline constexpr std::uintptr_t kBase = 0x50000000;
+inline constexpr std::uintptr_t kGahbcfg = kBase + 0x008;
+inline constexpr std::uintptr_t kGusbcfg = kBase + 0x00C;   // PHYSEL 6, TRDT[13:10], FDMOD 30
+inline constexpr std::uintptr_t kGrstctl = kBase + 0x010;   // CSRST 0, RXFFLSH 4, TXFFLSH 5, TXFNUM[10:6], AHBIDL 31
+inline constexpr std::uintptr_t kGintsts = kBase + 0x014;   // RXFLVL 4, USBSUSP 11, USBRST 12, ENUMDNE 13, IEPINT 18, OEPINT 19
+inline constexpr std::uintptr_t kGintmsk = kBase + 0x018;
+inline constexpr std::uintptr_t kGrxstsp = kBase + 0x020;   // EPNUM[3:0], BCNT[14:4], PKTSTS[20:17]
+inline constexpr std::uintptr_t kGrxfsiz = kBase + 0x024;
+inline constexpr std::uintptr_t kDieptxf0 = kBase + 0x028;  // start[15:0], depth[31:16] in words
+inline constexpr std::uintptr_t kGccfg = kBase + 0x038;     // PWRDWN 16, NOVBUSSENS 21
+inline constexpr std::uintptr_t kDieptxf1 = kBase + 0x104;  // + 4 (n - 1)
+inline constexpr std::uintptr_t kDcfg = kBase + 0x800;      // DSPD[1:0], DAD[10:4]
+inline constexpr std::uintptr_t kDctl = kBase + 0x804;      // SDIS 1, CGINAK 8
+inline constexpr std::uintptr_t kDiepmsk = kBase + 0x810;
+inline constexpr std::uintptr_t kDoepmsk = kBase + 0x814;
+inline constexpr std::uintptr_t kDaint = kBase + 0x818;     // IN [15:0], OUT [31:16]
+inline constexpr std::uintptr_t kDaintmsk = kBase + 0x81C;
+inline constexpr std::uintptr_t kPcgcctl = kBase + 0xE00;
+// Endpoint n: IN registers at 0x900 + 0x20 n, OUT registers at 0xB00 + 0x20 n.
+inline constexpr std::uintptr_t diepctl(unsigned n) { return kBase + 0x900 + 0x20 * n; }  // MPSIZ, USBAEP 15, EPTYP[19:18], STALL 21, TXFNUM[25:22], CNAK 26, SNAK 27, SD0PID 28, EPDIS 30, EPENA 31
+inline constexpr std::uintptr_t diepint(unsigned n) { return kBase + 0x908 + 0x20 * n; }  // XFRC 0
+inline constexpr std::uintptr_t dieptsiz(unsigned n) { return kBase + 0x910 + 0x20 * n; } // XFRSIZ, PKTCNT from bit 19
+inline constexpr std::uintptr_t doepctl(unsigned n) { return kBase + 0xB00 + 0x20 * n; }
+inline constexpr std::uintptr_t doepint(unsigned n) { return kBase + 0xB08 + 0x20 * n; }  // XFRC 0, STUP 3
+inline constexpr std::uintptr_t doeptsiz(unsigned n) { return kBase + 0xB10 + 0x20 * n; } // XFRSIZ, PKTCNT 19, STUPCNT[30:29]
+inline constexpr std::uintptr_t fifo(unsigned n) { return kBase + 0x1000 + 0x1000 * n; }  // push IN n / pop RX
+}  // namespace otg
+
+inline constexpr std::uintptr_t kUniqueId = 0x1FFF7A10;  // 96-bit device ID
 
 }  // namespace magtrack::fw::stm32
