@@ -2,6 +2,7 @@
 // Commands (case-insensitive, one per line, CR and/or LF terminated):
 //   id | version      identification and firmware version
 //   map               sensor map (bit mask of connected sensors) and K
+//   scan              probe and initialise the sensors again, then answer like map
 //   rate <1..200>     sampling rate in Sa/s
 //   range <200|500>   full scale in uT
 //   start | stop      continuous acquisition
@@ -22,7 +23,7 @@
 namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
-  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kHelp
+  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kScan, kHelp
 };
 
 enum class ParseError : std::uint8_t {

@@ -82,6 +82,13 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       send_line(line, pos);
       return;
     }
+    case CommandKind::kScan:
+      if (ctx_.sampler.running()) {
+        reply("err running");
+        return;
+      }
+      (void)ctx_.sensors.init(ctx_.sensors.range());  // absent buses are expected; the map says who answered
+      [[fallthrough]];
     case CommandKind::kMap: {
       char line[kLineMax];
       std::size_t pos = append_text(line, sizeof line, 0, "ok map ");
@@ -93,8 +100,8 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kRate:
-      set_rate(c.arg, now_ms);
-      reply("ok rate", rate_);
+      if (set_rate(c.arg, now_ms)) reply("ok rate", rate_);
+      else reply("err rate: sensors", ctx_.sensors.sensor_map(), true, " not all reconfigured");
       return;
     case CommandKind::kRange: {
       const auto range = c.arg == 200 ? drivers::ist8308::Range::k200uT : drivers::ist8308::Range::k500uT;
@@ -187,14 +194,17 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kHelp:
-      reply("ok commands: id map rate<1..200> range<200|500> start stop read bin ascii status temp record cal dump help");
+      reply("ok commands: id map scan rate<1..200> range<200|500> start stop read bin ascii status temp record cal dump help");
       return;
   }
 }
 
-void Console::set_rate(long rate, std::uint32_t now_ms) {
+bool Console::set_rate(long rate, std::uint32_t now_ms) {
   rate_ = rate < kMinRate ? kMinRate : (rate > kMaxRate ? kMaxRate : rate);
   ctx_.scheduler.set_period(ctx_.sensor_task, Period::per_second(static_cast<std::uint32_t>(rate_)), now_ms);
+  if (ctx_.sensors.sensor_map() == 0) return true;
+  // The least noisy over-sampling that still finishes within a sampling period.
+  return !ctx_.sensors.set_osr(drivers::ist8308::osr_for_rate(static_cast<unsigned>(rate_))).any();
 }
 
 void Console::stop_streaming(std::uint32_t now_ms) {

@@ -40,7 +40,8 @@ class Console final : public Task {
   long rate() const { return rate_; }
 
   // The actions behind commands, for the board's own use (calibration started by button P0).
-  void set_rate(long rate, std::uint32_t now_ms);  // 1..200 Sa/s
+  // 1..200 Sa/s; also sets the sensors' over-sampling to suit. False if a sensor refused.
+  bool set_rate(long rate, std::uint32_t now_ms);
   void start_recording(std::uint32_t now_ms);
   void stop_streaming(std::uint32_t now_ms);
 

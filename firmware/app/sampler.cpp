@@ -35,7 +35,7 @@ bool Sampler::read_once(hw::Clock& clock) {
     ++seq_;
     return false;
   }
-  clock.delay_ms(sensors_.config().conversion_wait_ms);
+  clock.delay_ms(sensors_.conversion_ms());
   return read_and_send();
 }
 

@@ -19,10 +19,9 @@ namespace magtrack::fw::drivers {
 
 struct Ist8308Config {
   std::uint8_t address = ist8308::kAddress;
-  ist8308::Osr osr = ist8308::Osr::k8;           // up to 200 Sa/s, the paper's maximum rate
+  ist8308::Osr osr = ist8308::Osr::k8;           // initial ratio (set_osr changes it): up to 200 Sa/s
   ist8308::Filter filter = ist8308::Filter::kOff;
   std::uint32_t reset_wait_ms = 5;               // after soft reset, before configuring
-  std::uint32_t conversion_wait_ms = 5;          // single measurement at OSR 8 (one-shot reads)
 };
 
 struct SensorErrors {
@@ -53,6 +52,8 @@ class Ist8308Array {
   [[nodiscard]] SensorErrors init(ist8308::Range range);
   // Writes the range to every mapped sensor (and verifies it).
   [[nodiscard]] SensorErrors set_range(ist8308::Range range);
+  // Writes the over-sampling ratio to every mapped sensor (and verifies it).
+  [[nodiscard]] SensorErrors set_osr(ist8308::Osr osr);
   // Starts one measurement on every mapped sensor at once.
   [[nodiscard]] SensorErrors trigger();
   // Reads STAT and X/Y/Z of every mapped sensor at once; out[b] is valid for buses in map & ~errors.
@@ -62,6 +63,9 @@ class Ist8308Array {
   hw::BusMask sensor_map() const { return map_; }
   std::size_t sensor_count() const;
   ist8308::Range range() const { return range_; }
+  ist8308::Osr osr() const { return osr_; }
+  // How long a triggered measurement takes with the current ratio (one-shot reads wait this long).
+  std::uint32_t conversion_ms() const { return ist8308::conversion_ms(osr_); }
   const Ist8308Config& config() const { return config_; }
 
  private:
@@ -76,6 +80,7 @@ class Ist8308Array {
   hw::BusMask map_ = 0;
   hw::BusMask armed_ = 0;  // sensors that accepted the last trigger and were not read since
   ist8308::Range range_ = ist8308::Range::k500uT;
+  ist8308::Osr osr_;
 };
 
 }  // namespace magtrack::fw::drivers

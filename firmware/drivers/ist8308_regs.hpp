@@ -55,6 +55,16 @@ constexpr unsigned max_rate_hz(Osr o) {
   return rates[static_cast<unsigned>(o)];
 }
 
+// The highest (least noisy) ratio whose output rate keeps a 25 % margin over `rate_hz`, so that a
+// measurement triggered one sampling period earlier has always finished when it is read.
+constexpr Osr osr_for_rate(unsigned rate_hz) {
+  for (unsigned o = static_cast<unsigned>(Osr::k32);; --o) {
+    if (4 * max_rate_hz(static_cast<Osr>(o)) >= 5 * rate_hz || o == 0) return static_cast<Osr>(o);
+  }
+}
+// Time one single measurement takes at that ratio, rounded up, in ms.
+constexpr std::uint32_t conversion_ms(Osr o) { return (1000 + max_rate_hz(o) - 1) / max_rate_hz(o); }
+
 // CNTL1 NSF: noise suppression filter strength.
 enum class Filter : std::uint8_t { kOff = 0, kLow = 1, kMiddle = 2, kHigh = 3 };
 constexpr std::uint8_t filter_register(Filter f) { return static_cast<std::uint8_t>(static_cast<unsigned>(f) << 5); }

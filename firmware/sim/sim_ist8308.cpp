@@ -27,7 +27,7 @@ void SimIst8308::measure() {
   if ((regs_[ist::reg::kStat] & ist::kStatDrdy) != 0) regs_[ist::reg::kStat] |= ist::kStatDor;
   const std::int16_t raw[3] = {raw_.x, raw_.y, raw_.z};
   for (std::uint8_t i = 0; i < 3; ++i) {
-    const auto v = static_cast<std::uint16_t>(raw_set_ ? raw[i] : counts_for(field_[i]));
+    const auto v = static_cast<std::uint16_t>(raw_set_ ? raw[i] : counts_for(sampled_[i]));
     regs_[static_cast<std::uint8_t>(ist::reg::kDataXL + 2 * i)] = static_cast<std::uint8_t>(v & 0xFFu);
     regs_[static_cast<std::uint8_t>(ist::reg::kDataXL + 2 * i + 1)] = static_cast<std::uint8_t>(v >> 8);
   }
@@ -49,7 +49,14 @@ void SimIst8308::write_reg(std::uint8_t r, std::uint8_t v) {
     case ist::reg::kCntl2:
       regs_[r] = static_cast<std::uint8_t>(v & 0x1Fu);
       if (regs_[r] == ist::kModeSingle) {
-        measure();
+        for (int i = 0; i < 3; ++i) sampled_[i] = field_[i];
+        if (clock_ == nullptr) {
+          measure();
+        } else {
+          const auto osr = static_cast<ist::Osr>(regs_[ist::reg::kOsrCntl] & 0x7u);
+          pending_ = true;
+          ready_at_ = clock_->now_ms() + ist::conversion_ms(osr);
+        }
         regs_[r] = ist::kModeStandby;  // back to stand-by after a single measurement
       }
       return;
@@ -58,7 +65,20 @@ void SimIst8308::write_reg(std::uint8_t r, std::uint8_t v) {
   }
 }
 
+void SimIst8308::complete_pending() {
+  if (!pending_ || clock_ == nullptr) return;
+  if (static_cast<std::int32_t>(clock_->now_ms() - ready_at_) < 0) return;
+  pending_ = false;
+  measure();
+}
+
+bool SimIst8308::data_ready() {
+  complete_pending();
+  return (regs_[ist::reg::kStat] & ist::kStatDrdy) != 0;
+}
+
 std::uint8_t SimIst8308::read_reg(std::uint8_t r) {
+  complete_pending();
   const std::uint8_t v = regs_[r];
   if (r == ist::reg::kDataXL + 5)  // reading the last data byte ends the read-out
     regs_[ist::reg::kStat] = static_cast<std::uint8_t>(regs_[ist::reg::kStat] & ~(ist::kStatDrdy | ist::kStatDor));

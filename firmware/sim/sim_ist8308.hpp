@@ -5,6 +5,7 @@
 
 #include <cstdint>
 
+#include "sim/fake_clock.hpp"
 #include "sim/sim_register_device.hpp"
 
 namespace magtrack::fw::sim {
@@ -13,12 +14,18 @@ class SimIst8308 final : public SimRegisterDevice {
  public:
   explicit SimIst8308(std::uint8_t addr7 = 0x0C);
 
+  // With a clock, a triggered measurement takes the time its over-sampling ratio needs (data and
+  // DRDY appear only then); without one it is instantaneous.
+  void set_clock(FakeClock* clock) { clock_ = clock; }
+
   void set_field_ut(double x, double y, double z) { field_[0] = x; field_[1] = y; field_[2] = z; }
   // Makes the next measurements output these counts whatever the field (e.g. a glitching part).
   void set_raw_counts(std::int16_t x, std::int16_t y, std::int16_t z) { raw_ = {x, y, z}; raw_set_ = true; }
   void set_who_am_i(std::uint8_t id) { regs_[0x00] = id; }
   void set_ignore_writes_to(std::uint8_t reg) { ignored_reg_ = reg; }  // a faulty register
   unsigned measurements() const { return measurements_; }
+  // DRDY as the master would read it now (completes a measurement whose time has come).
+  bool data_ready();
   unsigned soft_resets() const { return soft_resets_; }
   // Counts the part would output for `ut` in its current range.
   std::int16_t counts_for(double ut) const;
@@ -30,7 +37,12 @@ class SimIst8308 final : public SimRegisterDevice {
  private:
   void power_on_reset();
   void measure();
+  void complete_pending();
 
+  FakeClock* clock_ = nullptr;
+  double sampled_[3] = {0, 0, 0};  // the field when the measurement was triggered
+  bool pending_ = false;
+  std::uint32_t ready_at_ = 0;
   double field_[3] = {0, 0, 0};
   struct Raw { std::int16_t x, y, z; } raw_{0, 0, 0};
   bool raw_set_ = false;

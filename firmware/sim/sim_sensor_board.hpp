@@ -36,10 +36,12 @@ class SimSensorBoard {
     for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
       if ((buses & (1u << b)) == 0 || sensors[b]) continue;
       sensors[b] = std::make_unique<SimIst8308>();
+      if (timed_conversions) sensors[b]->set_clock(&clock);
       port.attach(*sensors[b], kSclPin, static_cast<unsigned>(b));
     }
   }
 
+  bool timed_conversions = true;  // sensors take their real conversion time (set before populate)
   SimGpioPort port;
   NoDelay delay;
   FakeClock clock{0};

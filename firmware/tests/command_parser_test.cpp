@@ -20,6 +20,8 @@ TEST(CommandParser, EveryCommandAndAlias) {
       {"start", CommandKind::kStart},   {"stop", CommandKind::kStop},      {"read", CommandKind::kRead},
       {"bin", CommandKind::kBinary},    {"binary", CommandKind::kBinary},  {"ascii", CommandKind::kAscii},
       {"status", CommandKind::kStatus}, {"help", CommandKind::kHelp},      {"temp", CommandKind::kTemp},
+      {"scan", CommandKind::kScan},       {"record", CommandKind::kRecord},  {"cal", CommandKind::kCal},
+      {"dump", CommandKind::kDump},
   };
   for (const auto& c : cases) {
     const app::ParseResult r = parse(c.text);

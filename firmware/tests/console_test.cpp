@@ -56,6 +56,51 @@ TEST_F(ConsoleTest, IdAndMap) {
   EXPECT_EQ(command("map\n"), "ok map 0x3D k=5\r\n");
 }
 
+TEST_F(ConsoleTest, ScanFindsSensorsPluggedInLater) {
+  board.populate(0xC0);
+  EXPECT_EQ(command("map\n"), "ok map 0x3D k=5\r\n");
+  EXPECT_EQ(command("scan\n"), "ok map 0xFD k=7\r\n");
+  EXPECT_EQ(board.sensors[7]->soft_resets(), 1u);
+}
+
+TEST_F(ConsoleTest, RateChoosesTheOversamplingThatFitsThePeriod) {
+  namespace ist = drivers::ist8308;
+  EXPECT_EQ(command("rate 200\n"), "ok rate 200\r\n");
+  EXPECT_EQ(board.sensors[0]->reg(ist::reg::kOsrCntl), ist::osr_register(ist::Osr::k4));
+  EXPECT_EQ(command("rate 20\n"), "ok rate 20\r\n");
+  EXPECT_EQ(board.sensors[5]->reg(ist::reg::kOsrCntl), ist::osr_register(ist::Osr::k32));
+  EXPECT_EQ(sensors.conversion_ms(), 20u);
+  board.sensors[2]->set_nak_data(true);
+  EXPECT_EQ(command("rate 100\n"), "err rate: sensors 0x3D not all reconfigured\r\n");
+}
+
+// With the sensors taking their real conversion time (the simulated board's default), every slot at
+// the maximum rate delivers; the next test shows what happens when the over-sampling does not fit.
+TEST_F(ConsoleTest, TwoHundredSamplesPerSecondDeliverEveryFrame) {
+  EXPECT_EQ(command("rate 200\n"), "ok rate 200\r\n");
+  EXPECT_EQ(command("start\n"), "ok start\r\n");
+  for (int ms = 0; ms < 1000; ++ms) {
+    board.clock.advance_ms(1);
+    scheduler.run_due(board.clock.now_ms());
+  }
+  take();
+  EXPECT_EQ(sampler.stats().frames_sent, 199u);
+  EXPECT_EQ(sampler.stats().sensor_failures, 0u);
+}
+
+TEST_F(ConsoleTest, OversamplingTooSlowForThePeriodLosesTheSlots) {
+  EXPECT_EQ(command("rate 200\n"), "ok rate 200\r\n");
+  ASSERT_FALSE(sensors.set_osr(drivers::ist8308::Osr::k32).any());  // 20 ms per measurement
+  EXPECT_EQ(command("start\n"), "ok start\r\n");
+  for (int ms = 0; ms < 100; ++ms) {
+    board.clock.advance_ms(1);
+    scheduler.run_due(board.clock.now_ms());
+  }
+  EXPECT_EQ(sampler.stats().frames_sent, 0u);
+  EXPECT_EQ(sampler.stats().sensor_failures, 19u);
+  EXPECT_EQ(sampler.stats().last_errors.not_ready, 0x3D);
+}
+
 TEST_F(ConsoleTest, ErrorsAreAnsweredNotIgnored) {
   EXPECT_EQ(command("rate 500\n"), "err out of range\r\n");
   EXPECT_EQ(command("hello\n"), "err unknown command\r\n");

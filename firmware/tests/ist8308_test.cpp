@@ -89,6 +89,7 @@ TEST_F(Ist8308Test, TriggerThenReadGivesEverySensorsOwnFieldInCounts) {
   for (std::size_t b = 0; b < 8; ++b)
     board.sensors[b]->set_field_ut(10.0 * static_cast<double>(b) - 30.0, 45.5, -250.0 + static_cast<double>(b));
   ASSERT_FALSE(sensors.trigger().any());
+  board.clock.advance_ms(sensors.conversion_ms());
   Ist8308Samples out{};
   ASSERT_FALSE(sensors.read(out).any());
   for (std::size_t b = 0; b < 8; ++b) {
@@ -99,12 +100,32 @@ TEST_F(Ist8308Test, TriggerThenReadGivesEverySensorsOwnFieldInCounts) {
   }
 }
 
+static_assert(ist::osr_for_rate(200) == ist::Osr::k4);   // 333 Hz >= 1.25 * 200
+static_assert(ist::osr_for_rate(160) == ist::Osr::k8);   // 200 Hz >= 1.25 * 160
+static_assert(ist::osr_for_rate(100) == ist::Osr::k8);   // OSR 16 gives only 100 Hz < 125
+static_assert(ist::osr_for_rate(80) == ist::Osr::k16);
+static_assert(ist::osr_for_rate(40) == ist::Osr::k32);
+static_assert(ist::osr_for_rate(1) == ist::Osr::k32);
+static_assert(ist::conversion_ms(ist::Osr::k8) == 5 && ist::conversion_ms(ist::Osr::k4) == 4);
+
+TEST_F(Ist8308Test, OversamplingIsWrittenAndVerified) {
+  init_with(0x81);
+  ASSERT_FALSE(sensors.set_osr(ist::Osr::k32).any());
+  EXPECT_EQ(sensors.osr(), ist::Osr::k32);
+  EXPECT_EQ(board.sensors[7]->reg(ist::reg::kOsrCntl), 0x2D);
+  board.sensors[0]->set_ignore_writes_to(ist::reg::kOsrCntl);
+  const drivers::SensorErrors e = sensors.set_osr(ist::Osr::k2);
+  EXPECT_EQ(e.verify_failed, 0x01);
+  EXPECT_EQ(sensors.osr(), ist::Osr::k32) << "state follows the sensors, not the wish";
+}
+
 TEST_F(Ist8308Test, RangeChangesSensitivity) {
   init_with(0x01);
   board.sensors[0]->set_field_ut(100.0, -100.0, 0.0);
   ASSERT_FALSE(sensors.set_range(ist::Range::k200uT).any());
   EXPECT_EQ(sensors.range(), ist::Range::k200uT);
   ASSERT_FALSE(sensors.trigger().any());
+  board.clock.advance_ms(sensors.conversion_ms());
   Ist8308Samples out{};
   ASSERT_FALSE(sensors.read(out).any());
   EXPECT_EQ(out[0].x, 1320);
@@ -116,6 +137,9 @@ TEST_F(Ist8308Test, ReadWithoutMeasurementIsNotReady) {
   Ist8308Samples out{};
   EXPECT_EQ(sensors.read(out).not_ready, 0x03);
   ASSERT_FALSE(sensors.trigger().any());
+  EXPECT_EQ(sensors.read(out).not_ready, 0x03) << "still converting";
+  ASSERT_FALSE(sensors.trigger().any());
+  board.clock.advance_ms(sensors.conversion_ms());
   EXPECT_FALSE(sensors.read(out).any());
   EXPECT_EQ(sensors.read(out).not_ready, 0x03) << "data are read once per measurement";
 }
@@ -126,6 +150,7 @@ TEST_F(Ist8308Test, SensorThatDisappearsIsReportedPerBus) {
   board.sensors[5]->set_nak_data(true);
   const drivers::SensorErrors t = sensors.trigger();
   EXPECT_EQ(t.absent, 0x20);
+  board.clock.advance_ms(sensors.conversion_ms());
   Ist8308Samples out{};
   const drivers::SensorErrors r = sensors.read(out);
   EXPECT_EQ(r.absent, 0x20);
@@ -137,12 +162,14 @@ TEST_F(Ist8308Test, SensorThatDisappearsIsReportedPerBus) {
 TEST_F(Ist8308Test, SensorWhoseTriggerFailedIsNotReadyEvenWithOldUnreadData) {
   init_with(0x03);
   ASSERT_FALSE(sensors.trigger().any());  // both measure; bus 1's data stay unread below
+  board.clock.advance_ms(sensors.conversion_ms());
   board.sensors[1]->set_nak_data(true);
   Ist8308Samples out{};
   EXPECT_EQ(sensors.read(out).absent, 0x02);
   EXPECT_EQ(sensors.trigger().absent, 0x02);
+  board.clock.advance_ms(sensors.conversion_ms());
   board.sensors[1]->set_nak_data(false);
-  EXPECT_NE(board.sensors[1]->reg(ist::reg::kStat) & ist::kStatDrdy, 0) << "old data still flagged ready";
+  EXPECT_TRUE(board.sensors[1]->data_ready()) << "old data still flagged ready";
   const drivers::SensorErrors e = sensors.read(out);
   EXPECT_EQ(e.not_ready, 0x02);
   EXPECT_EQ(e.absent, 0);

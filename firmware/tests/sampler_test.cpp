@@ -59,6 +59,13 @@ class SamplerTest : public ::testing::Test {
     return out;
   }
 
+  // One sampling slot: 10 ms pass (the sensors finish converting), then the task runs.
+  void tick(app::Sampler& s) {
+    board.clock.advance_ms(10);
+    s.tick();
+  }
+  void tick() { tick(sampler); }
+
   static std::int16_t counts(double ut) { return static_cast<std::int16_t>(std::lround(ut * 6.6)); }
 
   sim::SimSensorBoard board;
@@ -73,7 +80,7 @@ TEST_F(SamplerTest, ContinuousFramesCarryEverySensorInMapOrderWithSequence) {
   sampler.start();
   for (int step = 0; step < 5; ++step) {
     for (std::size_t b = 0; b < 8; ++b) set_field(b, step);
-    sampler.tick();  // reads the previous slot's measurement, triggers this one
+    tick();  // reads the previous slot's measurement, triggers this one
   }
   const std::vector<Frame> f = frames(8);
   ASSERT_EQ(f.size(), 4u) << "the first tick only triggers";
@@ -92,7 +99,7 @@ TEST_F(SamplerTest, ContinuousFramesCarryEverySensorInMapOrderWithSequence) {
 TEST_F(SamplerTest, FramesHoldOnlyMappedSensors) {
   init(0b1000'0101);
   sampler.start();
-  for (int i = 0; i < 3; ++i) sampler.tick();
+  for (int i = 0; i < 3; ++i) tick();
   const std::vector<Frame> f = frames(3);
   ASSERT_EQ(f.size(), 2u);
   EXPECT_EQ(f[0].xyz[0], counts(0.0));   // bus 0
@@ -103,25 +110,25 @@ TEST_F(SamplerTest, FramesHoldOnlyMappedSensors) {
 TEST_F(SamplerTest, StopEndsTheStream) {
   init(0x03);
   sampler.start();
-  sampler.tick();
-  sampler.tick();
+  tick();
+  tick();
   sampler.stop();
-  sampler.tick();
-  sampler.tick();
+  tick();
+  tick();
   EXPECT_EQ(frames(2).size(), 1u);
 }
 
 TEST_F(SamplerTest, FailingSensorCostsItsSlotAndShowsAsASequenceGap) {
   init(0x0F);
   sampler.start();
-  sampler.tick();                        // triggers slot 0
-  sampler.tick();                        // sends seq 0, triggers slot 1
+  tick();                        // triggers slot 0
+  tick();                        // sends seq 0, triggers slot 1
   board.sensors[2]->set_nak_data(true);
-  sampler.tick();                        // slot 1 lost (bus 2 NAKs the read); slot 2 trigger fails on bus 2
-  sampler.tick();                        // slot 2 lost (bus 2 NAKs again)
+  tick();                        // slot 1 lost (bus 2 NAKs the read); slot 2 trigger fails on bus 2
+  tick();                        // slot 2 lost (bus 2 NAKs again)
   board.sensors[2]->set_nak_data(false);
-  sampler.tick();                        // slot 3 lost: bus 2 was not triggered, its unread data are stale
-  sampler.tick();                        // sends seq 4
+  tick();                        // slot 3 lost: bus 2 was not triggered, its unread data are stale
+  tick();                        // sends seq 4
   const std::vector<Frame> f = frames(4);
   ASSERT_EQ(f.size(), 2u);
   EXPECT_EQ(f[0].seq, 0u);
@@ -135,7 +142,7 @@ TEST_F(SamplerTest, FullTransportDropsWholeFramesOnly) {
   util::RingTransport<128, 16> small;  // room for two 53-byte frames
   app::Sampler s(sensors, small);
   s.start();
-  for (int i = 0; i < 5; ++i) s.tick();
+  for (int i = 0; i < 5; ++i) tick(s);
   EXPECT_EQ(s.stats().frames_sent, 2u);
   EXPECT_EQ(s.stats().transport_full, 2u);
   EXPECT_EQ(small.pending(), 2 * wire::frame_size(8));
@@ -166,7 +173,7 @@ TEST_F(SamplerTest, OneShotReadWaitsForTheConversion) {
   init(0x03);
   const std::uint32_t before = board.clock.now_ms();
   ASSERT_TRUE(sampler.read_once(board.clock));
-  EXPECT_GE(board.clock.now_ms() - before, config.conversion_wait_ms);
+  EXPECT_GE(board.clock.now_ms() - before, 5u) << "OSR 8: 200 Sa/s at most, 5 ms per measurement";
   EXPECT_EQ(frames(2).size(), 1u);
 }
 
