@@ -86,6 +86,10 @@ bool CalDumper::start() {
 
 bool CalDumper::step(hw::ByteTransport& out) {
   if (!active_) return false;
+  if (!out.connected()) {  // the host went away: drop the dump rather than wait for it forever
+    active_ = false;
+    return false;
+  }
   const std::size_t n = wire::frame_size(header_.k);
   while (next_ < header_.count && out.writable() >= n) {
     std::int16_t xyz[3 * kMaxK];

@@ -60,7 +60,8 @@ class CalRecorder {
 };
 
 // Streams a stored recording as wire frames (seq = record index mod 16384) as fast as the transport
-// takes them: call step() from the console task until it returns false.
+// takes them: call step() from the console task until it returns false. A transport that disconnects
+// ends the dump.
 class CalDumper {
  public:
   explicit CalDumper(CalRecorder* recorder) : recorder_(recorder) {}

@@ -94,6 +94,39 @@ TEST(CalRecorder, NewRecordingInvalidatesTheOldOneAndErrorsAreReturned) {
   EXPECT_EQ(rec.begin(h), EepromStatus::kOutOfRange);
 }
 
+class UnpluggableTransport final : public hw::ByteTransport {
+ public:
+  std::size_t writable() const override { return 64; }
+  std::size_t write(const std::uint8_t*, std::size_t n) override {
+    written += n;
+    return n;
+  }
+  std::size_t read(std::uint8_t*, std::size_t) override { return 0; }
+  bool connected() const override { return plugged; }
+  std::size_t written = 0;
+  bool plugged = true;
+};
+
+TEST(CalDumper, EndsWhenTheTransportDisconnects) {
+  sim::RamEeprom ee(4096);
+  CalRecorder rec(ee);
+  CalHeader h;
+  h.k = 1;
+  ASSERT_EQ(rec.begin(h), EepromStatus::kOk);
+  const std::int16_t xyz[3] = {1, 2, 3};
+  for (int i = 0; i < 100; ++i) ASSERT_EQ(rec.record(xyz), EepromStatus::kOk);
+  ASSERT_EQ(rec.finish(), EepromStatus::kOk);
+  app::CalDumper dump(&rec);
+  ASSERT_TRUE(dump.start());
+  UnpluggableTransport out;
+  out.plugged = false;
+  EXPECT_FALSE(dump.step(out));
+  EXPECT_FALSE(dump.active());
+  EXPECT_EQ(out.written, 0u);
+  app::CalDumper none(nullptr);
+  EXPECT_FALSE(none.start());
+}
+
 // ---- The whole path through the console.
 class RecordingTest : public ::testing::Test {
  protected:
