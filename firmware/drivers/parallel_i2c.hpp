@@ -27,7 +27,7 @@ struct ParallelI2cConfig {
 
 class ParallelI2c final : public hw::I2cBuses {
  public:
-  // half_period: waits half an SCL period (1.25 us for 400 kHz).
+  // half_period: waits half an SCL period (>= 1.3 us keeps SCL low long enough for 400 kHz fast mode).
   ParallelI2c(hw::GpioPort& port, hw::BitDelay& half_period, const ParallelI2cConfig& config);
 
   hw::BusMask wired() const override { return wired_; }

@@ -8,6 +8,9 @@
 
 namespace magtrack::fw::board {
 
+// Bit-banged I2C half period: SCL low and high each last at least this long (fast mode: low >= 1.3 us).
+inline constexpr std::uint32_t kI2cHalfPeriodNs = 1400;
+
 // Sensor buses: PC0..PC7 = SDA of sensors 0..7, PC8 = shared SCL (all on GPIOC, so one BSRR write
 // drives every bus and one IDR read samples every bus).
 inline constexpr std::uintptr_t kSensorPort = stm32::gpio::kPortC;
