@@ -51,7 +51,7 @@ constexpr Entry kCommands[] = {
     {"ascii", CommandKind::kAscii, false},   {"status", CommandKind::kStatus, false},
     {"temp", CommandKind::kTemp, false},     {"record", CommandKind::kRecord, false},
     {"cal", CommandKind::kCal, false},       {"dump", CommandKind::kDump, false},
-    {"scan", CommandKind::kScan, false},
+    {"scan", CommandKind::kScan, false},     {"supply", CommandKind::kSupply, false},
     {"help", CommandKind::kHelp, false},
 };
 

@@ -11,6 +11,7 @@
 //   ascii             decimal text lines
 //   status            counters and last errors
 //   temp              board temperature in degC
+//   supply            supply voltage in mV
 //   record            record calibration data to the EEPROM at the current rate (until full or stop)
 //   cal               describe the recording stored in the EEPROM
 //   dump              send the stored recording as binary frames (seq = record index)
@@ -23,7 +24,7 @@
 namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
-  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kScan, kHelp
+  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kScan, kSupply, kHelp
 };
 
 enum class ParseError : std::uint8_t {

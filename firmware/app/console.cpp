@@ -193,8 +193,14 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       send_line(line, pos);
       return;
     }
+    case CommandKind::kSupply: {
+      std::uint32_t mv = 0;
+      if (ctx_.supply == nullptr || !ctx_.supply->read_millivolts(mv)) reply("err no supply measurement");
+      else reply("ok supply", static_cast<long>(mv), false, " mV");
+      return;
+    }
     case CommandKind::kHelp:
-      reply("ok commands: id map scan rate<1..200> range<200|500> start stop read bin ascii status temp record cal dump help");
+      reply("ok commands: id map scan rate<1..200> range<200|500> start stop read bin ascii status temp supply record cal dump help");
       return;
   }
 }

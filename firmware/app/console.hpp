@@ -14,6 +14,7 @@
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
 #include "hw/thermometer.hpp"
+#include "hw/voltage_sensor.hpp"
 
 namespace magtrack::fw::app {
 
@@ -27,6 +28,7 @@ struct ConsoleContext {
   const char* board_name;
   hw::Thermometer* thermometer = nullptr;  // optional
   CalRecorder* recorder = nullptr;         // optional (board with an EEPROM)
+  hw::VoltageSensor* supply = nullptr;     // optional
 };
 
 class Console final : public Task {

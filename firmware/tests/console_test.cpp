@@ -179,6 +179,22 @@ TEST_F(ConsoleTest, TemperatureWhenTheBoardHasOne) {
   EXPECT_EQ(command("temp\n"), "err no temperature\r\n");
 }
 
+class FixedVoltage final : public hw::VoltageSensor {
+ public:
+  bool read_millivolts(std::uint32_t& mv) override {
+    mv = 3712;
+    return true;
+  }
+};
+
+TEST_F(ConsoleTest, SupplyVoltage) {
+  EXPECT_EQ(command("supply\n"), "err no supply measurement\r\n");
+  FixedVoltage v;
+  console = std::make_unique<app::Console>(app::ConsoleContext{
+      transport, board.clock, sensors, sampler, scheduler, sensor_task, "sim", nullptr, nullptr, &v});
+  EXPECT_EQ(command("supply\n"), "ok supply 3712 mV\r\n");
+}
+
 TEST_F(ConsoleTest, ReadWhileRunningIsRefused) {
   command("start\n");
   EXPECT_EQ(command("read\n"), "err running\r\n");

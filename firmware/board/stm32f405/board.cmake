@@ -8,7 +8,7 @@ add_executable(magtrack-fw
   ${_board}/systick_clock.cpp
   ${_board}/stm32_gpio_port.cpp
   ${_board}/usart_transport.cpp
-  ${_board}/adc_thermometer.cpp
+  ${_board}/adc.cpp
   ${_board}/otg_fs_device.cpp
   ${_board}/main.cpp)
 set_target_properties(magtrack-fw PROPERTIES SUFFIX ".elf")

@@ -7,7 +7,7 @@
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
 #include "app/temperature_task.hpp"
-#include "board/stm32f405/adc_thermometer.hpp"
+#include "board/stm32f405/adc.hpp"
 #include "board/stm32f405/otg_fs_device.hpp"
 #include "board/stm32f405/pinout.hpp"
 #include "board/stm32f405/stm32_gpio_port.hpp"
@@ -160,7 +160,10 @@ extern "C" [[noreturn]] void magtrack_main() {
   static drivers::Eeprom24m01 eeprom(eeprom_bus, clock, eeprom_cfg);
   static app::CalRecorder recorder(eeprom);
 
-  static stm32::AdcThermometer adc_thermometer;
+  static stm32::Adc1 adc;
+  static stm32::AdcThermometer adc_thermometer(adc);
+  control.make_analog(board::kSupplySense);
+  static stm32::AdcVoltage supply(adc, board::kSupplyAdcChannel, board::kSupplyDividerTop, board::kSupplyDividerBottom);
   static app::TemperatureTask temperature(adc_thermometer);
 
   // ---- Sensor map and sensor init
@@ -179,7 +182,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   const app::Scheduler::TaskId sensor_id =
       scheduler.add(sensor_task, app::Period::per_second(app::Console::kDefaultRate), now, false);
   static app::Console console(app::ConsoleContext{io, clock, sensors, sampler, scheduler, sensor_id, "stm32f405",
-                                                  &temperature, &recorder});
+                                                  &temperature, &recorder, &supply});
   static MiscTask misc_task(control, buttons, sampler, console, calibration);
   static ConsoleTask console_task(links, console);
   scheduler.add(console_task, app::Period::every_ms(10), now);

@@ -53,5 +53,9 @@ inline constexpr std::uint16_t kButtonPower = 1u << 1;
 inline constexpr std::uint16_t kBatteryHold = 1u << 4;
 inline constexpr std::uint16_t kLed = 1u << 5;
 inline constexpr std::uint16_t kVbusSense = 1u << 9;
+// PA6 = ADC1 channel 6: supply (battery or USB 5 V after the diode) through 100 k / 47 k.
+inline constexpr std::uint16_t kSupplySense = 1u << 6;
+inline constexpr unsigned kSupplyAdcChannel = 6;
+inline constexpr std::uint32_t kSupplyDividerTop = 100'000, kSupplyDividerBottom = 47'000;
 
 }  // namespace magtrack::fw::board

@@ -35,6 +35,11 @@ void Stm32GpioPort::make_inputs_pull_up(hw::PinMask pins) {
   set_field2(gpio::kModer, pins, 0x0);
 }
 
+void Stm32GpioPort::make_analog(hw::PinMask pins) {
+  set_field2(gpio::kPupdr, pins, 0x0);
+  set_field2(gpio::kModer, pins, 0x3);
+}
+
 void Stm32GpioPort::make_alternate(hw::PinMask pins, std::uint32_t af) {
   for (unsigned p = 0; p < 16; ++p) {
     if ((pins & (1u << p)) == 0) continue;

@@ -23,6 +23,7 @@ class Stm32GpioPort final : public hw::GpioPort {
   void make_push_pull_outputs(hw::PinMask pins);
   void make_inputs_pull_up(hw::PinMask pins);
   void make_alternate(hw::PinMask pins, std::uint32_t af);
+  void make_analog(hw::PinMask pins);
 
  private:
   void set_field2(std::uintptr_t offset, hw::PinMask pins, std::uint32_t value);
