@@ -20,3 +20,13 @@ ExternalProject_Add(magtrack_firmware
   BUILD_ALWAYS ON
   INSTALL_COMMAND ""
   USES_TERMINAL_BUILD ON)
+
+# ctest boots the image built above on QEMU's netduinoplus2 (an STM32F405) when qemu-system-arm is
+# installed: boot, SysTick-driven scheduler and console on the real binary (firmware/scripts/qemu-smoke.sh).
+find_program(MAGTRACK_QEMU_ARM qemu-system-arm)
+if(MAGTRACK_BUILD_TESTS AND MAGTRACK_QEMU_ARM)
+  add_test(NAME firmware_qemu_smoke
+    COMMAND sh "${PROJECT_SOURCE_DIR}/firmware/scripts/qemu-smoke.sh"
+            "${PROJECT_BINARY_DIR}/firmware/magtrack-fw.elf" "${MAGTRACK_QEMU_ARM}")
+  set_tests_properties(firmware_qemu_smoke PROPERTIES LABELS "firmware;qemu" TIMEOUT 30)
+endif()
