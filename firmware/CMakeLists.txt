@@ -64,7 +64,8 @@ add_library(magtrack_fw_sim STATIC
   sim/sim_i2c_device.cpp
   sim/sim_register_device.cpp
   sim/sim_ist8308.cpp
-  sim/sim_eeprom.cpp)
+  sim/sim_eeprom.cpp
+  sim/host_board.cpp)
 target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 if(NOT DEFINED MAGTRACK_BUILD_TESTS)

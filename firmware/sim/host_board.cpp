@@ -1,0 +1,49 @@
+#include "sim/host_board.hpp"
+
+#include <cmath>
+
+namespace magtrack::fw::sim {
+
+void RotatingFieldFeed::update(std::uint32_t now_ms, drivers::ist8308::Range, SimSensorBoard& board) {
+  constexpr double kPi = 3.14159265358979323846;
+  const double t = static_cast<double>(now_ms) / 1000.0;
+  for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
+    if (!board.sensors[b]) continue;
+    const double a = 2.0 * kPi * t / 10.0 + static_cast<double>(b) * kPi / 4.0;
+    board.sensors[b]->set_field_ut(5.0 * std::cos(a), 20.0 + 5.0 * std::sin(a), -42.0);
+  }
+}
+
+drivers::ParallelI2cConfig HostBoard::eeprom_bus_config() {
+  drivers::ParallelI2cConfig c;
+  c.sda[0] = 1u << 11;  // as on the board: PB11 SDA, PB10 SCL
+  c.scl[0] = 1u << 10;
+  return c;
+}
+
+HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& feed)
+    : feed_(feed),
+      sensors_(board_.i2c, board_.clock, sensor_config_),
+      eeprom_chip_(0, 2),
+      eeprom_bus_(eeprom_port_, board_.delay, eeprom_bus_cfg_),
+      eeprom_(eeprom_bus_, board_.clock, eeprom_config_),
+      recorder_(eeprom_),
+      sampler_(sensors_, io),
+      sampler_task_(sampler_),
+      sensor_task_(scheduler_.add(sampler_task_, app::Period::per_second(app::Console::kDefaultRate), 0, false)),
+      console_(app::ConsoleContext{io, board_.clock, sensors_, sampler_, scheduler_, sensor_task_, "sim",
+                                   nullptr, &recorder_, nullptr}) {
+  eeprom_port_.attach(eeprom_chip_, 10, 11);
+  board_.populate(populated);
+  (void)sensors_.init(drivers::ist8308::Range::k500uT);  // the map says who answered
+  scheduler_.add(console_, app::Period::every_ms(10), 0);
+}
+
+void HostBoard::step(std::uint32_t now_ms) {
+  const std::uint32_t ahead = now_ms - board_.clock.now_ms();
+  if (ahead < 0x8000'0000u) board_.clock.advance_ms(ahead);
+  feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
+  scheduler_.run_due(board_.clock.now_ms());
+}
+
+}  // namespace magtrack::fw::sim

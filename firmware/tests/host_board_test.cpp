@@ -1,0 +1,76 @@
+// The firmware application on the simulated board, driven only through its byte stream, as a host
+// program would: commands in, replies and frames out.
+#include "sim/host_board.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "magtrack/wire.hpp"
+#include "util/ring_buffer.hpp"
+
+namespace magtrack::fw {
+namespace {
+
+class HostBoardTest : public ::testing::Test {
+ protected:
+  std::string run(const std::string& input, std::uint32_t ms) {
+    io.host_send(reinterpret_cast<const std::uint8_t*>(input.data()), input.size());
+    std::string out;
+    for (std::uint32_t i = 0; i < ms; ++i) {
+      host.step(++now);
+      std::uint8_t buf[256];
+      for (std::size_t n; (n = io.host_receive(buf, sizeof buf)) != 0;) out.append(reinterpret_cast<char*>(buf), n);
+    }
+    return out;
+  }
+
+  util::RingTransport<4096, 256> io;
+  sim::RotatingFieldFeed feed;
+  sim::HostBoard host{io, 0b0111'0111, feed};
+  std::uint32_t now = 0;
+};
+
+TEST_F(HostBoardTest, AnswersLikeTheBoard) {
+  EXPECT_EQ(run("id\r\nmap\r\n", 20), "ok magtrack-fw 0.1.0 sim k=6\r\nok map 0x77 k=6\r\n");
+}
+
+TEST_F(HostBoardTest, StreamsDecodableFramesOfTheFeedsField) {
+  const std::string out = run("rate 50\r\nstart\r\n", 1000);
+  const std::string head = "ok rate 50\r\nok start\r\n";
+  ASSERT_EQ(out.substr(0, head.size()), head);
+  const std::string frames = out.substr(head.size());
+  const std::size_t size = wire::frame_size(6);
+  ASSERT_EQ(frames.size() % size, 0u);
+  EXPECT_GE(frames.size() / size, 47u);
+  for (std::size_t f = 0; f < frames.size() / size; ++f) {
+    const auto* p = reinterpret_cast<const std::uint8_t*>(frames.data()) + f * size;
+    unsigned seq = 0;
+    std::int16_t xyz[18];
+    std::size_t k = 0;
+    ASSERT_EQ(wire::parse_frame_body(p, size - 1, 6, seq, xyz, k), wire::FrameStatus::kOk);
+    EXPECT_EQ(seq, f);
+    for (std::size_t s = 0; s < 6; ++s) {
+      const double bx = xyz[3 * s] / 6.6, by = xyz[3 * s + 1] / 6.6, bz = xyz[3 * s + 2] / 6.6;
+      EXPECT_NEAR(std::hypot(bx, by - 20.0), 5.0, 0.3) << "frame " << f << " sensor " << s;
+      EXPECT_NEAR(bz, -42.0, 0.2);
+    }
+  }
+}
+
+TEST_F(HostBoardTest, RecordsAndDumpsCalibrationData) {
+  EXPECT_EQ(run("rate 20\r\nrecord\r\n", 10), "ok rate 20\r\nok record capacity 2000\r\n");
+  run("", 1000);
+  const std::string out = run("stop\r\ncal\r\n", 20);
+  const std::string head = "ok stop\r\nok cal n=";
+  ASSERT_EQ(out.substr(0, head.size()), head);
+  const int n = std::stoi(out.substr(head.size()));
+  EXPECT_GE(n, 19);
+  EXPECT_LE(n, 20);
+  EXPECT_NE(out.find(" k=6 map=0x77 range=500 rate=20 "), std::string::npos) << out;
+}
+
+}  // namespace
+}  // namespace magtrack::fw
