@@ -86,3 +86,13 @@ if(MAGTRACK_BUILD_TESTS)
     gtest_discover_tests(firmware_${name} PROPERTIES LABELS firmware DISCOVERY_TIMEOUT 60)
   endforeach()
 endif()
+
+# magtrack-fw-sim: the application on the simulated board as a program (stdin/stdout, real time).
+add_executable(magtrack-fw-sim sim/host_board_main.cpp)
+target_link_libraries(magtrack-fw-sim PRIVATE magtrack_fw_sim ${MAGTRACK_FW_WARNINGS})
+if(TARGET magtrack::magtrack_static)
+  # Inside the magtrack tree the sensors can be fed from the library's synthetic sensor model.
+  target_sources(magtrack-fw-sim PRIVATE sim/library_feed.cpp)
+  target_compile_definitions(magtrack-fw-sim PRIVATE MAGTRACK_FW_SIM_WITH_LIBRARY=1)
+  target_link_libraries(magtrack-fw-sim PRIVATE magtrack::magtrack_static)
+endif()

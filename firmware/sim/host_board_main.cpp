@@ -1,0 +1,100 @@
+// magtrack-fw-sim: the firmware application on the simulated board as a program. Commands on stdin,
+// replies and frames on stdout, in real time: a stand-in device for host tools and demos.
+//   magtrack-fw-sim [--sensors MASK] [--seconds N] [--scene rotating|paper-circle] [--seed N]
+// --scene paper-circle (only when built inside the magtrack tree) feeds the sensors from libmagtrack's
+// synthetic sensor model: the paper's 3 + 5 array with random sensor errors, the magnet on the
+// paper's Fig. 5 circle; sensor id k sits on bus k.
+#include <fcntl.h>
+#include <poll.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <thread>
+
+#include "sim/host_board.hpp"
+#include "util/ring_buffer.hpp"
+
+#ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
+#include "sim/library_feed.hpp"
+#endif
+
+namespace {
+
+using namespace magtrack::fw;
+
+[[noreturn]] void usage(const char* why) {
+  std::fprintf(stderr,
+               "magtrack-fw-sim: %s\n"
+               "usage: magtrack-fw-sim [--sensors MASK] [--seconds N] [--scene rotating|paper-circle] [--seed N]\n",
+               why);
+  std::exit(2);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  unsigned long mask = 0xFF;
+  double seconds = 0;  // 0: until stdin closes
+  std::string scene = "rotating";
+  unsigned long long seed = 1;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (i + 1 >= argc) usage(("missing value after " + a).c_str());
+    const char* v = argv[++i];
+    if (a == "--sensors") mask = std::strtoul(v, nullptr, 0);
+    else if (a == "--seconds") seconds = std::strtod(v, nullptr);
+    else if (a == "--scene") scene = v;
+    else if (a == "--seed") seed = std::strtoull(v, nullptr, 0);
+    else usage(("unknown option " + a).c_str());
+  }
+  if (mask == 0 || mask > 0xFF) usage("--sensors must be a bus mask 0x01..0xFF");
+
+  std::unique_ptr<sim::SensorFeed> feed;
+  if (scene == "rotating") {
+    feed = std::make_unique<sim::RotatingFieldFeed>();
+  } else if (scene == "paper-circle") {
+#ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
+    auto library = std::make_unique<sim::LibraryFeed>(seed);
+    mask = library->buses();
+    feed = std::move(library);
+#else
+    usage("--scene paper-circle needs libmagtrack (build inside the magtrack tree)");
+#endif
+  } else {
+    usage(("unknown scene " + scene).c_str());
+  }
+  (void)seed;
+
+  auto io = std::make_unique<util::RingTransport<8192, 1024>>();
+  sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), *feed);
+  ::fcntl(STDIN_FILENO, F_SETFL, ::fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
+
+  const auto start = std::chrono::steady_clock::now();
+  bool input_open = true;
+  for (;;) {
+    const auto elapsed = std::chrono::steady_clock::now() - start;
+    const auto ms = std::chrono::duration_cast<std::chrono::milliseconds>(elapsed).count();
+    if (seconds > 0 && static_cast<double>(ms) >= seconds * 1000.0) break;
+    if (seconds <= 0 && !input_open) break;
+
+    if (input_open) {
+      std::uint8_t in[256];
+      const ssize_t n = ::read(STDIN_FILENO, in, sizeof in);
+      if (n > 0) io->host_send(in, static_cast<std::size_t>(n));
+      else if (n == 0) input_open = false;
+    }
+    host.step(static_cast<std::uint32_t>(ms));
+    std::uint8_t out[1024];
+    for (std::size_t n; (n = io->host_receive(out, sizeof out)) != 0;) {
+      if (std::fwrite(out, 1, n, stdout) != n) return 0;  // the reader went away
+    }
+    std::fflush(stdout);
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  return 0;
+}
