@@ -92,60 +92,72 @@ struct Problem {
     }
   }
 
-  // rho(s) and its derivative for the chosen loss (s = squared whitened residual norm of one sensor).
-  void loss_terms(double s, double* rho, double* rho1) const {
+  // rho(s) and its first two derivatives for the chosen loss (s = squared whitened residual norm of one sensor).
+  void loss_terms(double s, double* rho, double* rho1, double* rho2) const {
     const double d2 = loss_scale2;
     if (loss == RobustLoss::kHuber) {
       if (s <= d2) {
         *rho = s;
         *rho1 = 1.0;
+        *rho2 = 0.0;
       } else {
         const double r = std::sqrt(s);
         const double d = std::sqrt(d2);
         *rho = 2.0 * d * r - d2;
         *rho1 = d / r;
+        *rho2 = -0.5 * *rho1 / s;
       }
     } else {  // Cauchy
+      const double sum = 1.0 + s / d2;
+      const double inv = 1.0 / sum;
       *rho = d2 * std::log1p(s / d2);
-      *rho1 = 1.0 / (1.0 + s / d2);
+      *rho1 = inv;
+      *rho2 = -inv * inv / d2;
     }
   }
 
-  // Whitened residuals r (3K) and, if J != nullptr, the column-major 3K x P Jacobian.
-  bool evaluate(const double* x, double* r, double* J) const {
-    const Eigen::Index nres = 3 * sensors;
+  // Normal equations of the whitened problem at scaled parameters x, summed sensor by sensor:
+  //   H = sum_k Jk~^T Jk~ (lower triangle),  g = sum_k Jk~^T rk~,  cost2 = sum_k rho(|rk|^2)
+  // where rk = W_k (B_model - B_k) and, with a robust loss, rk~ and Jk~ are Ceres' corrected residual and
+  // Jacobian (Triggs et al.: the Gauss-Newton model then matches rho to second order). With want_h false
+  // only cost2 is computed. sum_sq is the unwhitened sum of squared residuals (uT^2).
+  template <int NP>
+  void normal_equations(const double* x, bool want_h, Eigen::Matrix<double, NP, NP>* H, Eigen::Matrix<double, NP, 1>* g,
+                        double* cost2, double* sum_sq) const {
+    constexpr int kCols = NP == Eigen::Dynamic ? Eigen::Dynamic : NP;
+    using Block = Eigen::Matrix<double, 3, kCols, Eigen::ColMajor, 3, NP == Eigen::Dynamic ? kMaxFitParameters : NP>;
     std::array<Eigen::Vector3d, kMaxDipoles> pos;
     std::array<Eigen::Vector3d, kMaxDipoles> mom;
     std::array<Mat32, kMaxDipoles> dmom;
     for (int j = 0; j < num_dipoles; ++j) {
       const auto ju = static_cast<std::size_t>(j);
       pos[ju] = Eigen::Vector3d(x + j * dipole_stride);
+      dmom[ju].setZero();
       decode_moment(x, j, &mom[ju], &dmom[ju]);
     }
     Eigen::Vector3d bg = Eigen::Vector3d::Zero();
     Mat32 dbg = Mat32::Zero();
     decode_background(x, &bg, &dbg);
-
+    if (want_h) {
+      H->setZero(num_parameters, num_parameters);
+      g->setZero(num_parameters);
+    }
+    Block jk(3, num_parameters);
+    jk.setZero();
+    if (background_model == BackgroundModel::kFree) jk.template block<3, 3>(0, background_offset).setIdentity();
+    double total = 0.0, raw = 0.0;
+    Eigen::Vector3d field;
+    Eigen::Matrix3d dB_dd, dB_dm;
     for (int k = 0; k < sensors; ++k) {
       const double w = weight[k];
-      double* rk = r + 3 * k;
-      if (w == 0.0) {
-        rk[0] = rk[1] = rk[2] = 0.0;
-        if (J != nullptr)
-          for (int c = 0; c < num_parameters; ++c)
-            for (int i = 0; i < 3; ++i) J[3 * k + i + c * nres] = 0.0;
-        continue;
-      }
+      if (w == 0.0) continue;
       Eigen::Vector3d b = bg;
-      Eigen::Matrix<double, 3, kMaxFitParameters> jk;
       for (int j = 0; j < num_dipoles; ++j) {
         const auto ju = static_cast<std::size_t>(j);
-        Eigen::Vector3d field;
-        Eigen::Matrix3d dB_dd, dB_dm;
         dipole_field_jacobian_scaled(sensor_mm.col(k) - pos[ju], mom[ju], kScaledFieldConstant, &field,
-                                     J != nullptr ? &dB_dd : nullptr, &dB_dm);
+                                     want_h ? &dB_dd : nullptr, &dB_dm);
         b += field;
-        if (J == nullptr) continue;
+        if (!want_h) continue;
         const int o = j * dipole_stride;
         jk.template block<3, 3>(0, o) = -dB_dd;
         if (moment_on_sphere) {
@@ -154,40 +166,50 @@ struct Problem {
           jk.template block<3, 3>(0, o + 3) = dB_dm;
         }
       }
-      Eigen::Vector3d res = w * (b - measured.col(k));
-      if (J != nullptr) {
-        if (background_model == BackgroundModel::kFree) {
-          jk.template block<3, 3>(0, background_offset).setIdentity();
-        } else if (background_model == BackgroundModel::kKnownMagnitude) {
-          jk.template block<3, 2>(0, background_offset) = dbg;
+      const Eigen::Vector3d e = b - measured.col(k);
+      raw += e.squaredNorm();
+      Eigen::Vector3d r = w * e;
+      const double sq = r.squaredNorm();
+      if (!want_h) {
+        if (robust && loss != RobustLoss::kNone) {
+          double rho = sq, rho1 = 1.0, rho2 = 0.0;
+          loss_terms(sq, &rho, &rho1, &rho2);
+          total += rho;
+        } else {
+          total += sq;
         }
-        jk.leftCols(num_parameters) *= w;
+        continue;
       }
+      if (background_model == BackgroundModel::kKnownMagnitude)
+        jk.template block<3, 2>(0, background_offset) = dbg;
+      Block jw = w * jk;
       if (robust && loss != RobustLoss::kNone) {
-        // r~ = c(s) r with c = sqrt(rho(s)/s), so |r~|^2 = rho(s); J~ = c J + r (dc/ds) 2 r^T J.
-        const double s = res.squaredNorm();
-        double rho = s, rho1 = 1.0;
-        loss_terms(s, &rho, &rho1);
-        double scale = 1.0, dscale = 0.0;
-        if (s > 1e-300) {
-          scale = std::sqrt(rho / s);
-          dscale = (rho1 * s - rho) / (2.0 * s * s * scale);
+        double rho = sq, rho1 = 1.0, rho2 = 0.0;
+        loss_terms(sq, &rho, &rho1, &rho2);
+        total += rho;
+        const double sqrt_rho1 = std::sqrt(rho1);
+        double residual_scaling = sqrt_rho1, alpha_sq_norm = 0.0;
+        if (sq > 0.0 && rho2 > 0.0) {  // Huber and Cauchy have rho2 <= 0: plain sqrt(rho') scaling
+          const double d = 1.0 + 2.0 * sq * rho2 / rho1;
+          const double alpha = 1.0 - std::sqrt(d);
+          residual_scaling = sqrt_rho1 / (1.0 - alpha);
+          alpha_sq_norm = alpha / sq;
         }
-        if (J != nullptr) {
-          const Eigen::Matrix<double, 1, kMaxFitParameters> rtj = res.transpose() * jk;
-          jk.leftCols(num_parameters) =
-              (scale * jk.leftCols(num_parameters) + (2.0 * dscale) * res * rtj.leftCols(num_parameters)).eval();
+        if (alpha_sq_norm != 0.0) {
+          const Eigen::Matrix<double, 1, kCols, Eigen::RowMajor, 1, NP == Eigen::Dynamic ? kMaxFitParameters : NP> rtj =
+              r.transpose() * jw;
+          jw -= alpha_sq_norm * r * rtj;
         }
-        res *= scale;
+        jw *= sqrt_rho1;
+        r *= residual_scaling;
+      } else {
+        total += sq;
       }
-      rk[0] = res[0];
-      rk[1] = res[1];
-      rk[2] = res[2];
-      if (J != nullptr)
-        for (int c = 0; c < num_parameters; ++c)
-          for (int i = 0; i < 3; ++i) J[3 * k + i + c * nres] = jk(i, c);
+      H->template selfadjointView<Eigen::Lower>().rankUpdate(jw.transpose());
+      g->noalias() += jw.transpose() * r;
     }
-    return true;
+    *cost2 = total;
+    if (sum_sq != nullptr) *sum_sq = raw;
   }
 };
 
@@ -198,44 +220,101 @@ struct Summary {
   double initial_cost = 0.0;
 };
 
+using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitParameters, kMaxFitParameters>;
+
 class SolverBase {
  public:
   virtual ~SolverBase() = default;
   virtual Summary solve(double* x) = 0;
+  // Plain (non-robust) information matrix J^T J (full, symmetric), chi-square and unwhitened sum of
+  // squares at x.
+  virtual void plain_information(const double* x, MaxMat* info, double* chi2, double* sum_sq) = 0;
 };
 
+// TinySolver driver. TinySolver forms J^T J and J^T r from the residual vector it is given; handing it
+// the 3K residuals directly makes it multiply dynamic-size matrices, which dominates the cost of a small
+// fit. Instead the functor hands it an equivalent (P + 1)-residual system built from the normal
+// equations: with H = L L^T (Cholesky), y = L^-1 g,
+//   r_c = [y; sqrt(cost2 - |y|^2)],  J_c = [L^T; 0]
+// so that J_c^T J_c = H, J_c^T r_c = g and |r_c|^2 = cost2: every quantity Levenberg-Marquardt uses is
+// unchanged, and all of TinySolver's arithmetic becomes fixed-size.
 template <int NP>
 class Solver final : public SolverBase {
  public:
+  using Square = Eigen::Matrix<double, NP, NP>;
+  using Vector = Eigen::Matrix<double, NP, 1>;
   struct Cost {
     using Scalar = double;
-    enum { NUM_RESIDUALS = Eigen::Dynamic, NUM_PARAMETERS = NP };
+    enum { NUM_RESIDUALS = NP == Eigen::Dynamic ? Eigen::Dynamic : NP + 1, NUM_PARAMETERS = NP };
     const Problem* problem;
-    int NumResiduals() const { return 3 * problem->sensors; }
+    mutable Square h;
+    mutable Vector g;
+    mutable Vector y;
+    mutable Eigen::LLT<Square> llt;
+    int NumResiduals() const { return problem->num_parameters + 1; }
     int NumParameters() const { return problem->num_parameters; }
-    bool operator()(const double* x, double* r, double* J) const { return problem->evaluate(x, r, J); }
+    bool operator()(const double* x, double* r, double* J) const {
+      const int np = problem->num_parameters;
+      double cost2 = 0.0;
+      problem->template normal_equations<NP>(x, J != nullptr, &h, &g, &cost2, nullptr);
+      if (J == nullptr) {
+        for (int i = 0; i < np; ++i) r[i] = 0.0;
+        r[np] = std::sqrt(cost2);
+        return std::isfinite(cost2);
+      }
+      llt.compute(h);
+      if (llt.info() != Eigen::Success) {
+        // Rank-deficient information (an unobservable direction): regularise just enough to factor.
+        const double scale = std::max(h.diagonal().cwiseAbs().maxCoeff(), 1e-300);
+        h.diagonal().array() += 1e-12 * scale;
+        llt.compute(h);
+      }
+      y = llt.matrixL().solve(g);
+      const auto u = llt.matrixU();
+      for (int c = 0; c < np; ++c) {
+        for (int i = 0; i < np; ++i) J[i + c * (np + 1)] = i <= c ? u(i, c) : 0.0;
+        J[np + c * (np + 1)] = 0.0;
+        r[c] = y[c];
+      }
+      r[np] = std::sqrt(std::max(0.0, cost2 - y.squaredNorm()));
+      return llt.info() == Eigen::Success && std::isfinite(cost2);
+    }
   };
-  using Tiny = ceres::TinySolver<Cost, Eigen::LLT<Eigen::Matrix<double, NP, NP>>>;
+  using Tiny = ceres::TinySolver<Cost, Eigen::LLT<Square>>;
 
-  Solver(const Problem* problem, const DipoleFitOptions& o) : cost_{problem} {
-    tiny_.options.max_num_iterations = o.max_iterations + 1;  // TinySolver counts from 1
+  Solver(const Problem* problem, const DipoleFitOptions& o) {
+    const int np = problem->num_parameters;
+    cost_.problem = problem;
+    cost_.h.setZero(np, np);
+    cost_.g.setZero(np);
+    cost_.y.setZero(np);
+    cost_.llt.compute(Square::Identity(np, np));
+    tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
     tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
     tiny_.options.parameter_tolerance = o.parameter_tolerance;
     tiny_.options.gradient_tolerance = o.gradient_tolerance;
     tiny_.options.cost_threshold = 0.0;
-    params_.resize(problem->num_parameters);
+    params_.setZero(np);
   }
 
   Summary solve(double* x) override {
-    for (int i = 0; i < cost_.problem->num_parameters; ++i) params_[i] = x[i];
+    const int np = cost_.problem->num_parameters;
+    for (int i = 0; i < np; ++i) params_[i] = x[i];
     const auto& s = tiny_.Solve(cost_, &params_);
-    for (int i = 0; i < cost_.problem->num_parameters; ++i) x[i] = params_[i];
+    for (int i = 0; i < np; ++i) x[i] = params_[i];
     Summary out;
     out.iterations = s.iterations;
     out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
     out.final_cost = s.final_cost;
     out.initial_cost = s.initial_cost;
     return out;
+  }
+
+  void plain_information(const double* x, MaxMat* info, double* chi2, double* sum_sq) override {
+    cost_.problem->template normal_equations<NP>(x, true, &cost_.h, &cost_.g, chi2, sum_sq);
+    const int np = cost_.problem->num_parameters;
+    *info = cost_.h.template selfadjointView<Eigen::Lower>();
+    (void)np;
   }
 
  private:
@@ -361,8 +440,7 @@ struct DipoleFit::Impl {
   DipoleFitOptions options;
   Problem problem;
   std::unique_ptr<SolverBase> solver;
-  Eigen::VectorXd residuals;  // 3K
-  Eigen::MatrixXd jacobian;   // 3K x P
+  MaxMat information;  // plain J^T J at the last solution
 
   Impl(SensorArray a, DipoleFitOptions o) : array(std::move(a)), options(std::move(o)) {
     array.validate();
@@ -395,8 +473,6 @@ struct DipoleFit::Impl {
     p.background_fixed = options.background_vector * kFieldScale;
     p.loss = options.loss;
     p.loss_scale2 = options.loss_scale * options.loss_scale;
-    residuals.resize(3 * p.sensors);
-    jacobian.resize(3 * p.sensors, p.num_parameters);
     solver = make_solver(&problem, options);
   }
 
@@ -478,7 +554,8 @@ bool DipoleFit::Impl::cramer_rao_bound(const DipoleState& truth, DipoleFitResult
   problem.robust = false;
   // Residuals are irrelevant to the bound; the Jacobian at the truth is all it needs.
   problem.measured.setZero();
-  problem.evaluate(x.data(), residuals.data(), jacobian.data());
+  double chi2 = 0.0, sum_sq = 0.0;
+  solver->plain_information(x.data(), &information, &chi2, &sum_sq);
   fill_covariance(x.data(), &res);
   res.termination = FitTermination::kConverged;
   return res.covariance.size() > 0;
@@ -486,7 +563,7 @@ bool DipoleFit::Impl::cramer_rao_bound(const DipoleState& truth, DipoleFitResult
 
 // Covariance (J^T J)^-1 of the whitened, non-robust problem at the scaled parameters x, mapped to the
 // SI 3-vector parameters; fills the sigmas of *out. Needs p.weight and the charts set for x, and
-// `jacobian` evaluated at x. Leaves the sigmas NaN when the information matrix is singular.
+// `information` evaluated at x. Leaves the sigmas NaN when the information matrix is singular.
 void DipoleFit::Impl::fill_covariance(const double* x, DipoleFitResult* out) {
   DipoleFitResult& res = *out;
   const Problem& p = problem;
@@ -499,10 +576,8 @@ void DipoleFit::Impl::fill_covariance(const double* x, DipoleFitResult* out) {
   Eigen::Vector3d bgv = Eigen::Vector3d::Zero();
   Mat32 dbg = Mat32::Zero();
   p.decode_background(x, &bgv, &dbg);
-  using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitParameters, kMaxFitParameters>;
   const int np = p.num_parameters;
-  MaxMat fisher(np, np);
-  fisher.noalias() = jacobian.transpose() * jacobian;
+  const MaxMat& fisher = information;
   Eigen::LDLT<MaxMat> ldlt(fisher);
   const double max_diag = fisher.diagonal().maxCoeff();
   const bool singular = ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-14 * max_diag);
@@ -610,11 +685,8 @@ bool DipoleFit::Impl::fit(const FieldFrame& frame, const DipoleState& initial, D
 
   // Plain (non-robust) residuals and Jacobian at the solution: chi-square and covariance.
   p.robust = false;
-  p.evaluate(x.data(), residuals.data(), options.compute_covariance ? jacobian.data() : nullptr);
-  res.chi2 = residuals.squaredNorm();
   double sum_sq = 0.0;
-  for (int k = 0; k < p.sensors; ++k)
-    if (p.weight[k] > 0) sum_sq += (residuals.segment<3>(3 * k) / p.weight[k]).squaredNorm();
+  solver->plain_information(x.data(), &information, &res.chi2, &sum_sq);
   res.residual_rms = std::sqrt(sum_sq / std::max(1, res.num_residuals)) / kFieldScale;
   res.chi2_per_dof = res.dof > 0 ? res.chi2 / res.dof : nan;
   if (!std::isfinite(res.chi2)) return finish(FitTermination::kDiverged);
