@@ -57,6 +57,11 @@ if(MAGTRACK_BUILD_BENCHMARKS)
   add_subdirectory(bench)
 endif()
 
+if(MAGTRACK_FUZZ)
+  enable_testing()
+  add_subdirectory(tests/fuzz)
+endif()
+
 if(MAGTRACK_BUILD_FIRMWARE)
   include(MagtrackFirmware)
 endif()

@@ -1,4 +1,9 @@
 // DipoleFit implementation: parameter layout, residual/Jacobian kernel, TinySolver driver, covariance.
+
+// Eigen sends any product with rows + cols + depth >= 20 to its blocked GEMM, whose packing overhead
+// is most of the run time for the 9x10 and 9x3 products of a small fit (measured: 3x slower). Raise the
+// threshold for this translation unit, whose matrices are all at most 28 wide. Must precede Eigen.
+#define EIGEN_GEMM_TO_COEFFBASED_THRESHOLD 64
 #include "magtrack/dipole_fit.hpp"
 
 #include <ceres/tiny_solver.h>
@@ -205,7 +210,8 @@ struct Problem {
       } else {
         total += sq;
       }
-      H->template selfadjointView<Eigen::Lower>().rankUpdate(jw.transpose());
+      // Full products: for these small fixed sizes Eigen's lazy product beats a triangular rank update.
+      H->noalias() += jw.transpose() * jw;
       g->noalias() += jw.transpose() * r;
     }
     *cost2 = total;
@@ -313,8 +319,7 @@ class Solver final : public SolverBase {
   void plain_information(const double* x, MaxMat* info, double* chi2, double* sum_sq) override {
     cost_.problem->template normal_equations<NP>(x, true, &cost_.h, &cost_.g, chi2, sum_sq);
     const int np = cost_.problem->num_parameters;
-    *info = cost_.h.template selfadjointView<Eigen::Lower>();
-    (void)np;
+    *info = cost_.h.topLeftCorner(np, np);
   }
 
  private:
@@ -330,16 +335,11 @@ std::unique_ptr<SolverBase> make_fixed(const Problem* p, const DipoleFitOptions&
 
 std::unique_ptr<SolverBase> make_solver(const Problem* p, const DipoleFitOptions& o) {
   switch (p->num_parameters) {
-    case 5: return make_fixed<5>(p, o);
-    case 6: return make_fixed<6>(p, o);
+    // Fixed sizes for the paper's fits (9, and its reduced 8 and 7) and two free magnets (15); the rest
+    // run on the dynamic-size solver, which allocates nothing per fit either after its first one.
     case 7: return make_fixed<7>(p, o);
     case 8: return make_fixed<8>(p, o);
     case 9: return make_fixed<9>(p, o);
-    case 10: return make_fixed<10>(p, o);
-    case 11: return make_fixed<11>(p, o);
-    case 12: return make_fixed<12>(p, o);
-    case 13: return make_fixed<13>(p, o);
-    case 14: return make_fixed<14>(p, o);
     case 15: return make_fixed<15>(p, o);
     default: return std::make_unique<Solver<Eigen::Dynamic>>(p, o);
   }
