@@ -1,13 +1,118 @@
-// magtrack-cli: device listing, streaming, recording and tracking from the command line.
+// magtrack-cli: tracking from the command line. Thin: argument parsing here, the pipeline in track.cpp.
+//
+// Exit codes: 0 ok (also --help, --version), 1 runtime failure, 2 usage error or bad input.
 #include <CLI/CLI.hpp>
 #include <fmt/core.h>
 
+#include <cstdint>
+#include <cstdio>
+#include <exception>
+#include <map>
+#include <string>
+
 #include "magtrack/version.hpp"
+#include "track.hpp"
+
+namespace {
+
+constexpr int kExitOk = 0;
+constexpr int kExitRuntime = 1;
+constexpr int kExitUsage = 2;
+
+const std::map<std::string, magtrack::cli::OutputFormat> kFormats{{"csv", magtrack::cli::OutputFormat::kCsv},
+                                                                   {"jsonl", magtrack::cli::OutputFormat::kJsonl}};
+
+// Options shared by `track` and `demo`.
+void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format) {
+  cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
+      ->capture_default_str();
+  cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz")->check(CLI::PositiveNumber)->capture_default_str();
+  cmd->add_option("--seed", cfg.seed, "Seed of the sensor errors, noise and transport (same seed, same output)")
+      ->capture_default_str();
+  cmd->add_option("--noise-uT", cfg.noise_ut, "Sensor noise per axis, uT")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  cmd->add_option("--array", cfg.array_file, "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
+      ->check(CLI::ExistingFile);
+  cmd->add_option("--format", format, "Output format: csv or jsonl")
+      ->check(CLI::IsMember({"csv", "jsonl"}))
+      ->capture_default_str();
+  cmd->add_flag("-q,--quiet", cfg.quiet, "No summary and no live line on stderr");
+  cmd->add_flag("--no-timing", cfg.no_timing, "Omit the fit_us column (output then depends on the arguments only)");
+  cmd->add_flag("--truth", cfg.truth, "Append the simulator's truth, the position error and the Cramer-Rao bound");
+  cmd->add_flag("--realtime", cfg.realtime, "Pace the simulated device at --rate in wall-clock time");
+  cmd->add_option("--corrupt", cfg.corrupt, "Probability per frame of one flipped bit on the wire (exercises the decoder)")
+      ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
+  cmd->add_option("--max-chi2", cfg.max_chi2_dof, "A fit with a larger chi2/dof is lost: re-run the cold start")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+}
+
+int run(const magtrack::cli::TrackConfig& cfg) {
+  try {
+    return magtrack::cli::run_track(cfg);
+  } catch (const magtrack::cli::UsageError& e) {
+    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    return kExitUsage;
+  } catch (const magtrack::cli::RuntimeFailure& e) {
+    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    return kExitRuntime;
+  } catch (const std::exception& e) {
+    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    return kExitRuntime;
+  }
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"magtrack-cli: track a permanent magnet with a magnetometer array"};
   app.set_version_flag("--version", std::string("magtrack-cli ") + magtrack::library_version());
   app.require_subcommand(1);
-  CLI11_PARSE(app, argc, argv);
-  return 0;
+  app.footer("Exit codes: 0 ok, 1 runtime failure, 2 usage error or bad input. Documentation: docs/cli.md");
+
+  // track
+  magtrack::cli::TrackConfig track_cfg;
+  std::string track_format = "csv";
+  std::int64_t track_frames = 1000;
+  CLI::App* track = app.add_subcommand("track", "Track the magnet and write one pose per frame");
+  track->add_flag("--simulate", track_cfg.simulate,
+                  "Use the simulated array (sensor errors on), through the wire format and the frame decoder");
+  track->add_option("--frames", track_frames, "Frames to simulate; 0: until interrupted (Ctrl-C)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
+  add_sim_options(track, track_cfg, track_format);
+  track->footer("Example: magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv");
+
+  // demo
+  magtrack::cli::TrackConfig demo_cfg;
+  std::string demo_format = "csv";
+  demo_cfg.output = "magtrack-demo.csv";
+  CLI::App* demo = app.add_subcommand(
+      "demo", "Same as 'track --simulate --frames 2000 --scene circle -o magtrack-demo.csv', with the summary");
+  demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
+  add_sim_options(demo, demo_cfg, demo_format);
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int rc = app.exit(e);  // prints help/version (rc 0) or the error and a hint
+    return rc == 0 ? kExitOk : kExitUsage;
+  }
+
+  if (*track) {
+    track_cfg.frames = static_cast<std::uint64_t>(track_frames);
+    track_cfg.format = kFormats.at(track_format);
+    return run(track_cfg);
+  }
+  if (*demo) {
+    demo_cfg.simulate = true;
+    demo_cfg.frames = 2000;
+    demo_cfg.format = kFormats.at(demo_format);
+    return run(demo_cfg);
+  }
+  return kExitUsage;
 }
