@@ -162,7 +162,7 @@ struct Problem {
         dipole_field_jacobian_scaled(sensor_mm.col(k) - pos[ju], mom[ju], kScaledFieldConstant, &field,
                                      want_h ? &dB_dd : nullptr, &dB_dm);
         b += field;
-        if (!want_h) continue;
+        if (NP == 9 || !want_h) continue;  // the 9-parameter path uses dB_dd and dB_dm directly
         const int o = j * dipole_stride;
         jk.template block<3, 3>(0, o) = -dB_dd;
         if (moment_on_sphere) {
@@ -173,46 +173,44 @@ struct Problem {
       }
       const Eigen::Vector3d e = b - measured.col(k);
       raw += e.squaredNorm();
-      Eigen::Vector3d r = w * e;
-      const double sq = r.squaredNorm();
-      if (!want_h) {
-        if (robust && loss != RobustLoss::kNone) {
-          double rho = sq, rho1 = 1.0, rho2 = 0.0;
-          loss_terms(sq, &rho, &rho1, &rho2);
-          total += rho;
-        } else {
-          total += sq;
-        }
-        continue;
-      }
-      if (background_model == BackgroundModel::kKnownMagnitude)
-        jk.template block<3, 2>(0, background_offset) = dbg;
-      Block jw = w * jk;
+      const double sq = w * w * e.squaredNorm();
+      // Robust loss: both losses offered have rho'' <= 0, for which Ceres' residual corrector reduces to
+      // scaling residual and Jacobian by sqrt(rho'); the cost term is rho itself.
+      double scale = w;
       if (robust && loss != RobustLoss::kNone) {
         double rho = sq, rho1 = 1.0, rho2 = 0.0;
         loss_terms(sq, &rho, &rho1, &rho2);
         total += rho;
-        const double sqrt_rho1 = std::sqrt(rho1);
-        double residual_scaling = sqrt_rho1, alpha_sq_norm = 0.0;
-        if (sq > 0.0 && rho2 > 0.0) {  // Huber and Cauchy have rho2 <= 0: plain sqrt(rho') scaling
-          const double d = 1.0 + 2.0 * sq * rho2 / rho1;
-          const double alpha = 1.0 - std::sqrt(d);
-          residual_scaling = sqrt_rho1 / (1.0 - alpha);
-          alpha_sq_norm = alpha / sq;
-        }
-        if (alpha_sq_norm != 0.0) {
-          const Eigen::Matrix<double, 1, kCols, Eigen::RowMajor, 1, NP == Eigen::Dynamic ? kMaxFitParameters : NP> rtj =
-              r.transpose() * jw;
-          jw -= alpha_sq_norm * r * rtj;
-        }
-        jw *= sqrt_rho1;
-        r *= residual_scaling;
+        scale = w * std::sqrt(rho1);
       } else {
         total += sq;
       }
-      // Full products: for these small fixed sizes Eigen's lazy product beats a triangular rank update.
-      H->noalias() += jw.transpose() * jw;
-      g->noalias() += jw.transpose() * r;
+      if (!want_h) continue;
+      const Eigen::Vector3d r = scale * e;
+      if constexpr (NP == 9) {
+        // One free dipole and a free background (the paper's fit): J_k = scale [-dB/dd, dB/dm, I], so H and
+        // g are built from 3x3 blocks (lower triangle; mirrored below).
+        const Eigen::Matrix3d a = -scale * dB_dd;
+        const Eigen::Matrix3d m = scale * dB_dm;
+        H->template block<3, 3>(0, 0).noalias() += a.transpose() * a;
+        H->template block<3, 3>(3, 0).noalias() += m.transpose() * a;
+        H->template block<3, 3>(3, 3).noalias() += m.transpose() * m;
+        H->template block<3, 3>(6, 0) += scale * a;
+        H->template block<3, 3>(6, 3) += scale * m;
+        H->template block<3, 3>(6, 6).diagonal().array() += scale * scale;
+        g->template segment<3>(0).noalias() += a.transpose() * r;
+        g->template segment<3>(3).noalias() += m.transpose() * r;
+        g->template segment<3>(6) += scale * r;
+      } else {
+        if (background_model == BackgroundModel::kKnownMagnitude)
+          jk.template block<3, 2>(0, background_offset) = dbg;
+        const Block jw = scale * jk;
+        H->noalias() += jw.transpose() * jw;
+        g->noalias() += jw.transpose() * r;
+      }
+    }
+    if constexpr (NP == 9) {
+      if (want_h) H->template triangularView<Eigen::StrictlyUpper>() = H->transpose();
     }
     *cost2 = total;
     if (sum_sq != nullptr) *sum_sq = raw;
@@ -227,6 +225,64 @@ struct Summary {
 };
 
 using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitParameters, kMaxFitParameters>;
+
+// Cholesky factorisation for small fixed sizes, in plain loops: Eigen's LLT runs its generic blocked
+// code with dynamic-size inner blocks even for a 9x9 matrix, which made it a fifth of a fit's time.
+// Same interface as the part of Eigen::LLT that TinySolver uses (compute, solve, info).
+template <int NP>
+class SmallCholesky {
+ public:
+  using Square = Eigen::Matrix<double, NP, NP>;
+  using Vector = Eigen::Matrix<double, NP, 1>;
+  SmallCholesky& compute(const Square& a) {
+    const int n = static_cast<int>(a.rows());
+    l_ = a;
+    ok_ = true;
+    for (int j = 0; j < n; ++j) {
+      double d = l_(j, j);
+      for (int k = 0; k < j; ++k) d -= l_(j, k) * l_(j, k);
+      if (!(d > 0.0)) {
+        ok_ = false;
+        return *this;
+      }
+      d = std::sqrt(d);
+      l_(j, j) = d;
+      const double inv = 1.0 / d;
+      for (int i = j + 1; i < n; ++i) {
+        double v = l_(i, j);
+        for (int k = 0; k < j; ++k) v -= l_(i, k) * l_(j, k);
+        l_(i, j) = v * inv;
+      }
+    }
+    return *this;
+  }
+  Eigen::ComputationInfo info() const { return ok_ ? Eigen::Success : Eigen::NumericalIssue; }
+  // y = L^-1 b
+  Vector solve_lower(const Vector& b) const {
+    const int n = static_cast<int>(b.rows());
+    Vector y = b;
+    for (int i = 0; i < n; ++i) {
+      for (int k = 0; k < i; ++k) y[i] -= l_(i, k) * y[k];
+      y[i] /= l_(i, i);
+    }
+    return y;
+  }
+  // x = (L L^T)^-1 b
+  Vector solve(const Vector& b) const {
+    const int n = static_cast<int>(b.rows());
+    Vector x = solve_lower(b);
+    for (int i = n - 1; i >= 0; --i) {
+      for (int k = i + 1; k < n; ++k) x[i] -= l_(k, i) * x[k];
+      x[i] /= l_(i, i);
+    }
+    return x;
+  }
+  const Square& lower() const { return l_; }
+
+ private:
+  Square l_;
+  bool ok_ = false;
+};
 
 class SolverBase {
  public:
@@ -256,7 +312,7 @@ class Solver final : public SolverBase {
     mutable Square h;
     mutable Vector g;
     mutable Vector y;
-    mutable Eigen::LLT<Square> llt;
+    mutable SmallCholesky<NP> llt;
     int NumResiduals() const { return problem->num_parameters + 1; }
     int NumParameters() const { return problem->num_parameters; }
     bool operator()(const double* x, double* r, double* J) const {
@@ -275,10 +331,10 @@ class Solver final : public SolverBase {
         h.diagonal().array() += 1e-12 * scale;
         llt.compute(h);
       }
-      y = llt.matrixL().solve(g);
-      const auto u = llt.matrixU();
+      y = llt.solve_lower(g);
+      const auto& l = llt.lower();
       for (int c = 0; c < np; ++c) {
-        for (int i = 0; i < np; ++i) J[i + c * (np + 1)] = i <= c ? u(i, c) : 0.0;
+        for (int i = 0; i < np; ++i) J[i + c * (np + 1)] = i <= c ? l(c, i) : 0.0;
         J[np + c * (np + 1)] = 0.0;
         r[c] = y[c];
       }
@@ -286,7 +342,7 @@ class Solver final : public SolverBase {
       return llt.info() == Eigen::Success && std::isfinite(cost2);
     }
   };
-  using Tiny = ceres::TinySolver<Cost, Eigen::LLT<Square>>;
+  using Tiny = ceres::TinySolver<Cost, SmallCholesky<NP>>;
 
   Solver(const Problem* problem, const DipoleFitOptions& o) {
     const int np = problem->num_parameters;

@@ -17,9 +17,11 @@
 // of the array about B0, change no reading. They are not parameters and are never reported.
 //
 // Limits: the point-dipole model errs at ranges comparable to the magnet size; a fit started far from
-// the truth can fall into a mirror minimum (use Tracker's cold start for that); with fewer valid field
-// components than parameters the fit refuses (kInvalidInput). Real-time: after construction, fit()
-// neither allocates nor throws for up to kMaxFixedDipoles dipoles.
+// the truth can fall into a mirror minimum (a cold start must search, see the tracker); with fewer
+// valid field components than parameters the fit refuses (kInvalidInput). Real-time: fit() never
+// throws, and for the paper's 9, 8 and 7 parameter models and two free dipoles (15) it runs on
+// fixed-size matrices and never allocates; other models use a dynamic-size solver that allocates a few
+// small vectors per iteration.
 #pragma once
 
 #include <Eigen/Core>
@@ -37,7 +39,6 @@
 namespace magtrack {
 
 inline constexpr int kMaxDipoles = 4;
-inline constexpr int kMaxFixedDipoles = 2;  // up to this many dipoles the solver is fixed-size (no heap)
 inline constexpr int kMaxFitParameters = 6 * kMaxDipoles + 3;
 
 enum class MomentModel : std::uint8_t {
@@ -70,8 +71,8 @@ struct DipoleFitOptions {
   double loss_scale = 3.0;  // where the robust loss departs from quadratic, in units of sigma
 
   int max_iterations = 50;
-  double function_tolerance = 1e-7;   // stop when the chi-square changes by less than this
-  double parameter_tolerance = 1e-10; // relative step size (TinySolver's test)
+  double function_tolerance = 1e-4;   // stop when the chi-square changes by less than this
+  double parameter_tolerance = 1e-8;  // relative step size (TinySolver's test)
   double gradient_tolerance = 1e-12;  // max norm of the scaled gradient
   double min_sensor_distance = 0.5e-3;  // m: a dipole nearer than this to any sensor means divergence
   double max_distance = 1.0;            // m from the array origin: beyond, divergence
