@@ -4,6 +4,9 @@
 #include <CLI/CLI.hpp>
 #include <fmt/core.h>
 
+#include <cerrno>
+#include <cmath>
+#include <cstdlib>
 #include <cstdint>
 #include <cstdio>
 #include <exception>
@@ -22,16 +25,58 @@ constexpr int kExitUsage = 2;
 const std::map<std::string, magtrack::cli::OutputFormat> kFormats{{"csv", magtrack::cli::OutputFormat::kCsv},
                                                                    {"jsonl", magtrack::cli::OutputFormat::kJsonl}};
 
+// Number validators with messages that say what is wanted (CLI11's own print the whole double range).
+bool parse_number(const std::string& text, double& x) {
+  try {
+    std::size_t used = 0;
+    x = std::stod(text, &used);
+    return used == text.size() && std::isfinite(x);
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+const CLI::Validator kPositive(
+    [](std::string& text) -> std::string {
+      double x = 0.0;
+      if (!parse_number(text, x) || !(x > 0.0)) return "'" + text + "' is not a positive number";
+      return {};
+    },
+    "POSITIVE", "positive");
+const CLI::Validator kNonNegative(
+    [](std::string& text) -> std::string {
+      double x = 0.0;
+      if (!parse_number(text, x) || !(x >= 0.0)) return "'" + text + "' is not zero or a positive number";
+      return {};
+    },
+    ">=0", "non-negative");
+const CLI::Validator kCount(
+    [](std::string& text) -> std::string {
+      const bool digits = !text.empty() && text.find_first_not_of("0123456789") == std::string::npos;
+      errno = 0;
+      if (digits) static_cast<void>(std::strtoull(text.c_str(), nullptr, 10));
+      if (!digits || errno == ERANGE) return "'" + text + "' is not a whole number in 0..2^64-1";
+      return {};
+    },
+    "COUNT", "count");
+const CLI::Validator kProbability(
+    [](std::string& text) -> std::string {
+      double x = 0.0;
+      if (!parse_number(text, x) || !(x >= 0.0 && x <= 1.0)) return "'" + text + "' is not a probability in [0, 1]";
+      return {};
+    },
+    "0..1", "probability");
+
 // Options shared by `track` and `demo`.
 void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format) {
   cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
       ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
       ->capture_default_str();
-  cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz")->check(CLI::PositiveNumber)->capture_default_str();
+  cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz")->check(kPositive)->capture_default_str();
   cmd->add_option("--seed", cfg.seed, "Seed of the sensor errors, noise and transport (same seed, same output)")
+      ->check(kCount)
       ->capture_default_str();
   cmd->add_option("--noise-uT", cfg.noise_ut, "Sensor noise per axis, uT")
-      ->check(CLI::NonNegativeNumber)
+      ->check(kNonNegative)
       ->capture_default_str();
   cmd->add_option("--array", cfg.array_file, "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
       ->check(CLI::ExistingFile);
@@ -43,10 +88,10 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
   cmd->add_flag("--truth", cfg.truth, "Append the simulator's truth, the position error and the Cramer-Rao bound");
   cmd->add_flag("--realtime", cfg.realtime, "Pace the simulated device at --rate in wall-clock time");
   cmd->add_option("--corrupt", cfg.corrupt, "Probability per frame of one flipped bit on the wire (exercises the decoder)")
-      ->check(CLI::Range(0.0, 1.0))
+      ->check(kProbability)
       ->capture_default_str();
   cmd->add_option("--max-chi2", cfg.max_chi2_dof, "A fit with a larger chi2/dof is lost: re-run the cold start")
-      ->check(CLI::PositiveNumber)
+      ->check(kPositive)
       ->capture_default_str();
 }
 
@@ -68,24 +113,24 @@ int run(const magtrack::cli::TrackConfig& cfg) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"magtrack-cli: track a permanent magnet with a magnetometer array"};
+  CLI::App app{"magtrack-cli: track a permanent magnet with a magnetometer array", "magtrack-cli"};
   app.set_version_flag("--version", std::string("magtrack-cli ") + magtrack::library_version());
   app.require_subcommand(1);
-  app.footer("Exit codes: 0 ok, 1 runtime failure, 2 usage error or bad input. Documentation: docs/cli.md");
+  app.footer("Exit codes: 0 ok, 1 runtime failure, 2 usage error or bad input. Documentation: docs/cli.md\n");
 
   // track
   magtrack::cli::TrackConfig track_cfg;
   std::string track_format = "csv";
-  std::int64_t track_frames = 1000;
+  std::uint64_t track_frames = 1000;
   CLI::App* track = app.add_subcommand("track", "Track the magnet and write one pose per frame");
   track->add_flag("--simulate", track_cfg.simulate,
                   "Use the simulated array (sensor errors on), through the wire format and the frame decoder");
   track->add_option("--frames", track_frames, "Frames to simulate; 0: until interrupted (Ctrl-C)")
-      ->check(CLI::NonNegativeNumber)
+      ->check(kCount)
       ->capture_default_str();
   track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(track, track_cfg, track_format);
-  track->footer("Example: magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv");
+  track->footer("Example: magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv\n");
 
   // demo
   magtrack::cli::TrackConfig demo_cfg;
@@ -96,6 +141,20 @@ int main(int argc, char** argv) {
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(demo, demo_cfg, demo_format);
 
+  // CLI11 reports an unknown first word only as "A subcommand is required"; name it instead.
+  if (argc > 1 && argv[1][0] != '-') {
+    std::string names;
+    bool known = false;
+    for (const CLI::App* sub : app.get_subcommands([](CLI::App*) { return true; })) {
+      known = known || sub->get_name() == argv[1];
+      names += (names.empty() ? "" : ", ") + sub->get_name();
+    }
+    if (!known) {
+      fmt::print(stderr, "magtrack-cli: error: '{}' is no subcommand; use one of: {} (see magtrack-cli --help)\n",
+                 argv[1], names);
+      return kExitUsage;
+    }
+  }
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -104,7 +163,7 @@ int main(int argc, char** argv) {
   }
 
   if (*track) {
-    track_cfg.frames = static_cast<std::uint64_t>(track_frames);
+    track_cfg.frames = track_frames;
     track_cfg.format = kFormats.at(track_format);
     return run(track_cfg);
   }

@@ -1,0 +1,292 @@
+// magtrack-cli end to end: runs the built binary and checks exit codes, determinism, the documented
+// columns and the tracking accuracy against the simulator's truth and the Cramer-Rao bound.
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include <sys/wait.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "magtrack/sim.hpp"
+#include "magtrack/version.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+
+const std::string kCli = MAGTRACK_BINARY_DIR "/tools/magtrack-cli";
+
+struct CliRun {
+  int exit_code = -1;
+  std::string out;
+  std::string err;
+};
+
+std::string read_file(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+fs::path scratch_dir() {
+  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+  fs::path dir = fs::temp_directory_path() /
+                 (std::string("magtrack_cli_test_") + info->test_suite_name() + "_" + info->name());
+  fs::create_directories(dir);
+  return dir;
+}
+
+// Runs magtrack-cli with `args` (shell syntax) in a scratch directory; captures stdout and stderr.
+CliRun run_cli(const std::string& args) {
+  const fs::path dir = scratch_dir();
+  const fs::path out = dir / "stdout.txt";
+  const fs::path err = dir / "stderr.txt";
+  const std::string cmd = "cd '" + dir.string() + "' && '" + kCli + "' " + args + " >'" + out.string() + "' 2>'" +
+                          err.string() + "'";
+  const int status = std::system(cmd.c_str());
+  CliRun r;
+  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  r.out = read_file(out);
+  r.err = read_file(err);
+  return r;
+}
+
+std::vector<std::string> split(const std::string& s, char sep) {
+  std::vector<std::string> parts;
+  std::string cur;
+  for (char c : s) {
+    if (c == sep) {
+      parts.push_back(cur);
+      cur.clear();
+    } else {
+      cur += c;
+    }
+  }
+  parts.push_back(cur);
+  return parts;
+}
+
+struct Csv {
+  std::vector<std::string> header;
+  std::vector<std::vector<std::string>> rows;
+  std::size_t col(const std::string& name) const {
+    for (std::size_t i = 0; i < header.size(); ++i)
+      if (header[i] == name) return i;
+    ADD_FAILURE() << "no column " << name;
+    return 0;
+  }
+  double num(std::size_t row, const std::string& name) const { return std::stod(rows[row][col(name)]); }
+};
+
+Csv parse_csv(const std::string& text) {
+  Csv csv;
+  std::istringstream in(text);
+  std::string line;
+  bool first = true;
+  while (std::getline(in, line)) {
+    if (first) {
+      csv.header = split(line, ',');
+      first = false;
+    } else if (!line.empty()) {
+      csv.rows.push_back(split(line, ','));
+    }
+  }
+  return csv;
+}
+
+const std::vector<std::string> kPoseColumns{
+    "time_s", "seq",    "x_mm",   "y_mm",   "z_mm",        "mx",       "my",    "mz",    "m_abs",  "theta_deg",
+    "phi_deg", "b0x_uT", "b0y_uT", "b0z_uT", "residual_uT", "chi2_dof", "sx_mm", "sy_mm", "sz_mm",  "status"};
+const std::vector<std::string> kTruthColumns{"true_x_mm",   "true_y_mm",   "true_z_mm",   "true_mx",
+                                             "true_my",     "true_mz",     "true_b0x_uT", "true_b0y_uT",
+                                             "true_b0z_uT", "err_mm",      "crb_mm"};
+
+// Every test: the binary must have been built (ninja magtrack-cli); with MAGTRACK_BUILD_TOOLS=OFF there is none.
+class Cli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (!fs::exists(kCli)) GTEST_SKIP() << kCli << " does not exist: build the magtrack-cli target first";
+  }
+};
+
+TEST_F(Cli, VersionPrintsTheLibraryVersion) {
+  const CliRun r = run_cli("--version");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.out.find(std::string("magtrack-cli ") + MAGTRACK_VERSION_STRING), std::string::npos) << r.out;
+}
+
+TEST_F(Cli, HelpOnEverySubcommand) {
+  for (const char* args : {"--help", "track --help", "demo --help"}) {
+    const CliRun r = run_cli(args);
+    EXPECT_EQ(r.exit_code, 0) << args << ": " << r.err;
+    EXPECT_NE(r.out.find("Usage:"), std::string::npos) << args;
+  }
+  EXPECT_NE(run_cli("track --help").out.find("--simulate"), std::string::npos);
+}
+
+TEST_F(Cli, SameArgumentsGiveIdenticalOutput) {
+  const std::string args = "track --simulate --frames 400 --scene circle --no-timing --quiet";
+  const CliRun a = run_cli(args);
+  const CliRun b = run_cli(args);
+  ASSERT_EQ(a.exit_code, 0) << a.err;
+  ASSERT_EQ(b.exit_code, 0) << b.err;
+  EXPECT_GT(a.out.size(), 1000u);
+  EXPECT_EQ(a.out, b.out);
+  EXPECT_TRUE(a.err.empty()) << "--quiet writes nothing to stderr: " << a.err;
+  // Another seed is another run.
+  const CliRun c = run_cli("track --simulate --frames 400 --scene circle --no-timing --quiet --seed 2");
+  ASSERT_EQ(c.exit_code, 0) << c.err;
+  EXPECT_NE(a.out, c.out);
+}
+
+TEST_F(Cli, CsvHasTheDocumentedColumnsAndTracksWithinTheCramerRaoBound) {
+  const CliRun r = run_cli("track --simulate --frames 400 --scene circle --no-timing --truth");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Csv csv = parse_csv(r.out);
+  std::vector<std::string> expected = kPoseColumns;
+  expected.insert(expected.end(), kTruthColumns.begin(), kTruthColumns.end());
+  ASSERT_EQ(csv.header, expected);
+  ASSERT_EQ(csv.rows.size(), 400u);
+
+  // The truth columns are the simulator's scene (computed here independently).
+  const magtrack::sim::Scene scene = magtrack::sim::Scene::paper_circle();
+  double sq = 0.0, crb = 0.0;
+  for (std::size_t i = 0; i < csv.rows.size(); ++i) {
+    ASSERT_EQ(csv.rows[i].size(), expected.size()) << "row " << i;
+    EXPECT_EQ(csv.rows[i][csv.col("status")], "converged") << "row " << i;
+    EXPECT_EQ(csv.num(i, "seq"), static_cast<double>(i));
+    const double t = csv.num(i, "time_s");
+    EXPECT_NEAR(t, static_cast<double>(i) / 100.0, 1e-9);
+    const magtrack::sim::SceneState truth = scene.at(t);
+    const Eigen::Vector3d p = truth.dipoles[0].position * 1e3;
+    EXPECT_NEAR(csv.num(i, "true_x_mm"), p.x(), 1e-3);
+    EXPECT_NEAR(csv.num(i, "true_y_mm"), p.y(), 1e-3);
+    EXPECT_NEAR(csv.num(i, "true_z_mm"), p.z(), 1e-3);
+    const Eigen::Vector3d fit(csv.num(i, "x_mm"), csv.num(i, "y_mm"), csv.num(i, "z_mm"));
+    const double e2 = (fit - p).squaredNorm();
+    EXPECT_NEAR(std::sqrt(e2), csv.num(i, "err_mm"), 2e-4);
+    sq += e2;
+    crb += csv.num(i, "crb_mm");
+    EXPECT_NEAR(csv.num(i, "m_abs"), magtrack::sim::default_magnet_moment(), 0.05 * magtrack::sim::default_magnet_moment());
+    EXPECT_LT(csv.num(i, "chi2_dof"), 10.0);
+  }
+  const double rms = std::sqrt(sq / static_cast<double>(csv.rows.size()));
+  const double mean_crb = crb / static_cast<double>(csv.rows.size());
+  EXPECT_GT(mean_crb, 0.0);
+  EXPECT_LT(rms, 3.0 * mean_crb) << "RMS " << rms << " mm, mean CRB " << mean_crb << " mm";
+  // The summary on stderr reports the same run.
+  EXPECT_NE(r.err.find("400 frames decoded, 0 rejected"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("400 converged"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("Cramer-Rao"), std::string::npos) << r.err;
+}
+
+TEST_F(Cli, EverySceneTracks) {
+  for (const char* scene : {"circle", "static", "zsweep", "rotating"}) {
+    const CliRun r = run_cli(std::string("track --simulate --frames 300 --quiet --no-timing --truth --scene ") + scene);
+    ASSERT_EQ(r.exit_code, 0) << scene << ": " << r.err;
+    const Csv csv = parse_csv(r.out);
+    ASSERT_EQ(csv.rows.size(), 300u) << scene;
+    double sq = 0.0, crb = 0.0;
+    for (std::size_t i = 0; i < csv.rows.size(); ++i) {
+      EXPECT_EQ(csv.rows[i][csv.col("status")], "converged") << scene << " row " << i;
+      sq += std::pow(csv.num(i, "err_mm"), 2);
+      crb += csv.num(i, "crb_mm");
+    }
+    const double n = static_cast<double>(csv.rows.size());
+    EXPECT_LT(std::sqrt(sq / n), 3.0 * crb / n) << scene;
+  }
+}
+
+TEST_F(Cli, JsonLinesCarryTheSameColumns) {
+  const CliRun r = run_cli("track --simulate --frames 20 --format jsonl --quiet -o poses.jsonl");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_TRUE(r.out.empty());
+  std::ifstream in(scratch_dir() / "poses.jsonl");
+  std::string line;
+  int n = 0;
+  while (std::getline(in, line)) {
+    const nlohmann::json j = nlohmann::json::parse(line);
+    std::vector<std::string> expected = kPoseColumns;
+    expected.push_back("fit_us");
+    ASSERT_EQ(j.size(), expected.size()) << line;
+    for (const std::string& c : expected) EXPECT_TRUE(j.contains(c)) << c;
+    EXPECT_EQ(j["status"], "converged");
+    EXPECT_EQ(j["seq"].get<int>(), n);
+    EXPECT_GE(j["fit_us"].get<double>(), 0.0);
+    ++n;
+  }
+  EXPECT_EQ(n, 20);
+}
+
+TEST_F(Cli, CorruptedBytesAreRejectedByTheDecoderAndTrackingGoesOn) {
+  const CliRun r = run_cli("track --simulate --frames 1000 --corrupt 0.05 --no-timing");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Csv csv = parse_csv(r.out);
+  EXPECT_LT(csv.rows.size(), 1000u);
+  EXPECT_GT(csv.rows.size(), 900u);
+  for (std::size_t i = 0; i < csv.rows.size(); ++i) EXPECT_EQ(csv.rows[i][csv.col("status")], "converged");
+  EXPECT_EQ(r.err.find(" 0 rejected"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find(std::to_string(csv.rows.size()) + " frames decoded"), std::string::npos) << r.err;
+}
+
+TEST_F(Cli, DemoWritesItsCsvToTheCurrentDirectory) {
+  const CliRun r = run_cli("demo");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Csv csv = parse_csv(read_file(scratch_dir() / "magtrack-demo.csv"));
+  EXPECT_EQ(csv.rows.size(), 2000u);
+  EXPECT_NE(r.err.find("RMS error"), std::string::npos) << r.err;
+}
+
+TEST_F(Cli, BadArgumentsExitWithCodeTwoAndSayWhy) {
+  const std::vector<std::pair<std::string, std::string>> cases{
+      {"", "subcommand"},
+      {"fly", "fly"},
+      {"track", "--simulate"},
+      {"track --simulate --scene moon", "--scene"},
+      {"track --simulate --frames -1", "--frames"},
+      {"track --simulate --frames many", "--frames"},
+      {"track --simulate --rate 0", "--rate"},
+      {"track --simulate --noise-uT -1", "--noise-uT"},
+      {"track --simulate --format xml", "--format"},
+      {"track --simulate --bogus", "--bogus"},
+      {"track --simulate --array does-not-exist.json", "does-not-exist.json"},
+  };
+  for (const auto& [args, mention] : cases) {
+    const CliRun r = run_cli(args);
+    EXPECT_EQ(r.exit_code, 2) << "'" << args << "': " << r.err;
+    EXPECT_NE(r.err.find(mention), std::string::npos) << "'" << args << "' should mention " << mention << ": " << r.err;
+  }
+  // An array file that loads but is invalid: the loader's message, naming the field.
+  {
+    std::ofstream(scratch_dir() / "two.json")
+        << R"({"format":"magtrack-array","version":1,"sensors":[{"id":0,"position_mm":[0,0,0]},{"id":1,"position_mm":[1,0,0]}]})";
+    const CliRun r = run_cli("track --simulate --array two.json");
+    EXPECT_EQ(r.exit_code, 2) << r.err;
+    EXPECT_NE(r.err.find("sensors"), std::string::npos) << r.err;
+  }
+}
+
+TEST_F(Cli, UnwritableOutputIsARuntimeFailure) {
+  const CliRun r = run_cli("track --simulate --frames 5 -o no-such-dir/poses.csv");
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_NE(r.err.find("no-such-dir/poses.csv"), std::string::npos) << r.err;
+}
+
+TEST_F(Cli, CustomArrayFile) {
+  const CliRun r = run_cli("track --simulate --frames 100 --quiet --no-timing --array '" MAGTRACK_SOURCE_DIR
+                        "/examples/paper-3x5.json'");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const CliRun d = run_cli("track --simulate --frames 100 --quiet --no-timing");
+  EXPECT_EQ(r.out, d.out) << "examples/paper-3x5.json is the default array";
+}
+
+}  // namespace
