@@ -241,7 +241,7 @@ TEST_F(Cli, CorruptedBytesAreRejectedByTheDecoderAndTrackingGoesOn) {
 TEST_F(Cli, DemoWritesItsCsvToTheCurrentDirectory) {
   const CliRun r = run_cli("demo");
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  const Csv csv = parse_csv(read_file(scratch_dir() / "magtrack-demo.csv"));
+  const Csv csv = parse_csv(read_file(scratch_dir() / "demo.csv"));
   EXPECT_EQ(csv.rows.size(), 2000u);
   EXPECT_NE(r.err.find("RMS error"), std::string::npos) << r.err;
 }

@@ -135,9 +135,9 @@ int main(int argc, char** argv) {
   // demo
   magtrack::cli::TrackConfig demo_cfg;
   std::string demo_format = "csv";
-  demo_cfg.output = "magtrack-demo.csv";
+  demo_cfg.output = "demo.csv";
   CLI::App* demo = app.add_subcommand(
-      "demo", "Same as 'track --simulate --frames 2000 --scene circle -o magtrack-demo.csv', with the summary");
+      "demo", "Same as 'track --simulate --frames 2000 --scene circle -o demo.csv', with the summary");
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(demo, demo_cfg, demo_format);
 

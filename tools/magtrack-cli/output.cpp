@@ -29,6 +29,7 @@ std::vector<Column> pose_columns(bool no_timing, bool truth) {
 
 RowWriter::RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> columns)
     : out_(out), format_(format), columns_(std::move(columns)) {
+  for (const Column& c : columns_) formats_.push_back("{:" + c.spec + "}");
   if (format_ == OutputFormat::kCsv) {
     line_.clear();
     for (std::size_t i = 0; i < columns_.size(); ++i) {
@@ -62,7 +63,7 @@ void RowWriter::write(const std::vector<double>& values, std::string_view status
     if (!std::isfinite(x)) {
       fmt::format_to(it, "{}", csv ? "nan" : "null");
     } else {
-      fmt::format_to(it, fmt::runtime("{:" + c.spec + "}"), x);
+      fmt::format_to(it, fmt::runtime(formats_[i]), x);
     }
   }
   if (!csv) b.push_back('}');

@@ -36,6 +36,7 @@ class RowWriter {
   std::FILE* out_;
   OutputFormat format_;
   std::vector<Column> columns_;
+  std::vector<std::string> formats_;  // "{:<spec>}" per column
   std::string line_;
 };
 

@@ -104,7 +104,9 @@ class LiveLine {
             std::uint64_t drops) {
     const auto now = std::chrono::steady_clock::now();
     const double dt = std::chrono::duration<double>(now - last_).count();
-    const double rate = dt > 0.0 ? static_cast<double>(frames_done - frames_at_last_) / dt : 0.0;
+    const double instant = dt > 0.0 ? static_cast<double>(frames_done - frames_at_last_) / dt : 0.0;
+    rate_ = rate_ == 0.0 ? instant : 0.7 * rate_ + 0.3 * instant;  // smooths the decoder's chunk bursts
+    const double rate = rate_;
     last_ = now;
     frames_at_last_ = frames_done;
     const DipoleEstimate& d = r.dipoles[0];
@@ -126,6 +128,7 @@ class LiveLine {
   bool shown_ = false;
   std::chrono::steady_clock::time_point last_;
   std::uint64_t frames_at_last_ = 0;
+  double rate_ = 0.0;
 };
 
 struct FileCloser {
