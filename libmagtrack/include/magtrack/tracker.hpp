@@ -1,0 +1,148 @@
+// Tracker: one magnet followed frame after frame by one DipoleFit, with a grid cold start.
+//
+// Per frame (update()):
+//   1. Frame check: size must match the array, every valid sensor finite, enough valid components for
+//      the fit; otherwise kInvalidFrame (the track, if any, is kept for the next frame).
+//   2. Magnet-absent test: the background-only model (a uniform field, fitted to all valid sensors by
+//      weighted least squares) is tried first; when it explains the frame (chi2 within the threshold for
+//      its dof) there is no magnet signal to fit: kMagnetAbsent, and the track is dropped.
+//   3. Warm start from the last good state (optionally with the position extrapolated at constant
+//      velocity from the last two good poses). Accepted when the fit converged, chi2/dof is within the
+//      threshold and |m| >= min_moment: kTracking.
+//   4. Otherwise cold start: at every point of a grid over the working volume the field is linear in
+//      the moment and background, so those are a weighted linear least-squares problem (3K x 6, solved
+//      through its normal equations with B0 eliminated: a 3x3 solve per point); the grid's local minima
+//      of that residual, best first, seed the full DipoleFit, and the lowest chi-square wins. When no seed
+//      is acceptable a second round tries the next local minima and the mirror images of the first
+//      round's results through each sensor plane. Acceptable: kReacquired; otherwise kLost.
+//
+// Loss threshold: chi2 <= q(1 - p, dof), the chi-square quantile with tail probability p
+// (loss_tail_probability, default 1e-4) for the fit's dof, from the Wilson-Hilferty approximation
+// (within ~1 % of the exact quantile for dof >= 3). max_chi2_per_dof > 0 replaces it by a fixed value.
+// The threshold assumes the noise model of TrackerOptions::fit is right; on real data with model error,
+// set max_chi2_per_dof.
+//
+// Real time: update() never throws and, after construction, never allocates (the grid, the candidate
+// list and every result are preallocated; DipoleFit::fit is allocation-free for the 9, 8 and 7 parameter
+// models). One dipole only.
+#pragma once
+
+#include <Eigen/Core>
+
+#include <cstdint>
+#include <limits>
+#include <memory>
+#include <string>
+
+#include "magtrack/dipole_fit.hpp"
+#include "magtrack/field_frame.hpp"
+#include "magtrack/geometry.hpp"
+
+namespace magtrack {
+
+struct TrackerOptions {
+  DipoleFitOptions fit;  // num_dipoles must be 1
+
+  // Cold-start working volume: axis-aligned box, array frame, m. The default is the space above the
+  // paper array (sensors at z = 0 and z = 16 mm, magnet on the +z side).
+  Eigen::Vector3d volume_min = Eigen::Vector3d(-25e-3, -25e-3, 15e-3);
+  Eigen::Vector3d volume_max = Eigen::Vector3d(25e-3, 25e-3, 60e-3);
+  // Grid pitch (m): each axis gets round(extent / pitch) + 1 evenly spaced levels, ends included.
+  double grid_spacing = 5e-3;
+  // Grid points nearer than this to a sensor are not used as seeds (m).
+  double grid_min_sensor_distance = 1.5e-3;
+  // How many of the grid's best local minima are refined by the full fit (first round).
+  int cold_start_candidates = 4;
+  // |m| of the cold-start seeds (A m^2): the linear solve's moment direction scaled to this; 0: the
+  // linear solve's moment as it is. With MomentModel::kKnownMagnitude the fit's magnitude is used.
+  double expected_moment = 1.6e-3;
+
+  // Loss of track: see the header comment.
+  double loss_tail_probability = 1e-4;
+  double max_chi2_per_dof = 0.0;  // > 0: fixed threshold instead of the chi-square quantile
+
+  // Magnet absent: the background-only model passes the same chi-square test (for its dof), or the
+  // accepted fit's |m| is below min_moment (A m^2).
+  double min_moment = 1e-5;
+
+  // Constant-velocity prediction: warm start from the position extrapolated from the last two good
+  // poses (by frame time, or by sequence number when times do not increase). A failed predicted fit is
+  // retried from the unpredicted last state before a cold start.
+  bool predict_velocity = false;
+
+  // Tracker-specific fields and the array-independent parts of `fit`; *error says what is wrong.
+  bool IsValid(std::string* error) const;
+  // Everything, for an array of `sensors` sensors.
+  bool IsValid(std::size_t sensors, std::string* error) const;
+};
+
+enum class TrackStatus : std::uint8_t {
+  kTracking,      // warm fit accepted
+  kReacquired,    // cold start succeeded (first frame, or after a loss)
+  kLost,          // no acceptable fit, warm or cold
+  kMagnetAbsent,  // the background alone explains the frame, or |m| < min_moment
+  kInvalidFrame,  // wrong size, a non-finite valid sensor, too few valid sensors
+};
+const char* to_string(TrackStatus s);
+
+struct Pose {
+  TrackStatus status = TrackStatus::kInvalidFrame;
+  std::uint64_t sequence = 0;  // of the frame
+  double time = 0.0;           // of the frame, s
+  // The accepted fit (kTracking, kReacquired), the best failed attempt (kLost), the background-only
+  // model (kMagnetAbsent from that test: num_dipoles 0, background and chi2 filled) or empty.
+  DipoleFitResult fit;
+  bool cold_start = false;  // a cold start was run for this frame
+  bool predicted = false;   // the warm start used the constant-velocity prediction
+  int fits = 0;             // DipoleFit::fit calls for this frame
+  // The background-only model's chi2/dof for this frame (NaN for invalid frames).
+  double background_only_chi2_per_dof = std::numeric_limits<double>::quiet_NaN();
+
+  bool ok() const { return status == TrackStatus::kTracking || status == TrackStatus::kReacquired; }
+};
+
+struct TrackerCounters {
+  std::uint64_t frames = 0;         // update() calls
+  std::uint64_t warm_fits = 0;      // frames where a warm fit was tried
+  std::uint64_t tracked = 0;        // kTracking
+  std::uint64_t cold_starts = 0;    // frames where the cold start ran
+  std::uint64_t reacquired = 0;     // kReacquired
+  std::uint64_t losses = 0;         // kLost
+  std::uint64_t absent = 0;         // kMagnetAbsent
+  std::uint64_t invalid = 0;        // kInvalidFrame
+};
+
+class Tracker {
+ public:
+  // Throws magtrack::Error when the options are invalid for the array (or the array is).
+  Tracker(SensorArray array, TrackerOptions options);
+  ~Tracker();
+  Tracker(Tracker&&) noexcept;
+  Tracker& operator=(Tracker&&) noexcept;
+
+  // Processes one frame; the returned reference stays valid until the next update(). No throw, no
+  // allocation.
+  const Pose& update(const FieldFrame& frame);
+
+  // Forgets the track: the next frame cold starts. Counters are kept.
+  void reset();
+  // Runs only the cold start on `frame` (no state change, no counters); true when acceptable.
+  bool cold_start(const FieldFrame& frame, DipoleFitResult* result);
+
+  const Pose& pose() const;  // the last update()'s result
+  bool tracking() const;     // a good state exists to warm start from
+  const TrackerCounters& counters() const;
+  // The chi2/dof above which a fit with `dof` degrees of freedom is rejected.
+  double chi2_per_dof_threshold(int dof) const;
+  std::size_t grid_points() const;  // cold-start grid points in use
+
+  DipoleFit& fit();
+  const TrackerOptions& options() const;
+  const SensorArray& array() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace magtrack

@@ -1,0 +1,534 @@
+#include "magtrack/tracker.hpp"
+
+#include <Eigen/Dense>
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <utility>
+#include <vector>
+
+#include "magtrack/error.hpp"
+
+namespace magtrack {
+
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+// Scaled units of the linear stage: mm, mA m^2, uT (dipole_model.hpp's constant).
+constexpr double kMm = 1e3;
+constexpr double kMilli = 1e3;
+constexpr double kMicro = 1e6;
+
+// Upper-tail standard normal quantile: z with P(Z > z) = p, by bisection on erfc (construction only).
+double normal_upper_quantile(double p) {
+  double lo = -40.0, hi = 40.0;
+  for (int i = 0; i < 200; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    if (0.5 * std::erfc(mid / std::sqrt(2.0)) > p) lo = mid; else hi = mid;
+  }
+  return 0.5 * (lo + hi);
+}
+
+// Chi-square quantile with upper tail p for k dof (Wilson-Hilferty).
+double chi2_upper_quantile(int k, double z) {
+  const double kk = static_cast<double>(k);
+  const double a = 2.0 / (9.0 * kk);
+  const double t = 1.0 - a + z * std::sqrt(a);
+  return kk * std::max(t, 0.0) * std::max(t, 0.0) * std::max(t, 0.0);
+}
+
+}  // namespace
+
+const char* to_string(TrackStatus s) {
+  switch (s) {
+    case TrackStatus::kTracking: return "tracking";
+    case TrackStatus::kReacquired: return "reacquired";
+    case TrackStatus::kLost: return "lost";
+    case TrackStatus::kMagnetAbsent: return "magnet_absent";
+    case TrackStatus::kInvalidFrame: return "invalid_frame";
+  }
+  return "unknown";
+}
+
+bool TrackerOptions::IsValid(std::string* error) const {
+  std::size_t sensors = 64;
+  if (!fit.sensor_noise_sigma.empty()) sensors = fit.sensor_noise_sigma.size();
+  else if (!fit.sensor_weight.empty()) sensors = fit.sensor_weight.size();
+  return IsValid(sensors, error);
+}
+
+bool TrackerOptions::IsValid(std::size_t sensors, std::string* error) const {
+  auto fail = [&](std::string why) {
+    if (error != nullptr) *error = std::move(why);
+    return false;
+  };
+  if (!fit.IsValid(sensors, error)) return false;
+  if (fit.num_dipoles != 1) return fail(fmt::format("fit.num_dipoles = {}: the tracker follows one magnet", fit.num_dipoles));
+  if (!volume_min.allFinite() || !volume_max.allFinite() || !(volume_min.array() <= volume_max.array()).all())
+    return fail("volume_min/volume_max: need finite corners with volume_min <= volume_max on every axis");
+  if (!(grid_spacing > 0 && std::isfinite(grid_spacing))) return fail("grid_spacing must be positive (m)");
+  const Eigen::Vector3d extent = volume_max - volume_min;
+  double points = 1.0;
+  for (int i = 0; i < 3; ++i) points *= std::round(extent[i] / grid_spacing) + 1.0;
+  if (points > 1e6) return fail(fmt::format("grid_spacing gives {:.0f} grid points (limit 1e6)", points));
+  if (!(grid_min_sensor_distance >= 0 && std::isfinite(grid_min_sensor_distance)))
+    return fail("grid_min_sensor_distance must be >= 0 (m)");
+  if (cold_start_candidates < 1) return fail("cold_start_candidates must be >= 1");
+  if (!(expected_moment >= 0 && std::isfinite(expected_moment))) return fail("expected_moment must be >= 0 (A m^2)");
+  if (!(loss_tail_probability > 0 && loss_tail_probability < 0.5))
+    return fail("loss_tail_probability must be in (0, 0.5)");
+  if (!(max_chi2_per_dof >= 0 && std::isfinite(max_chi2_per_dof))) return fail("max_chi2_per_dof must be >= 0");
+  if (!(min_moment >= 0 && std::isfinite(min_moment))) return fail("min_moment must be >= 0 (A m^2)");
+  return true;
+}
+
+struct Tracker::Impl {
+  TrackerOptions options;
+  SensorArray array;
+  DipoleFit fit;
+  std::size_t k = 0;  // sensors
+
+  // Per sensor, fixed: position (mm) and whitening weight s = weight / sigma^2 (1/uT^2; 0 = excluded).
+  std::vector<Eigen::Vector3d> sensor_mm;
+  std::vector<double> sensor_s;
+  std::vector<double> sensor_planes_mm;  // distinct sensor z (mm), for the mirror seeds
+
+  // Grid (mm), its shape, and per point the linear stage's result.
+  int nx = 0, ny = 0, nz = 0;
+  std::vector<Eigen::Vector3d> grid_mm;
+  std::vector<std::uint8_t> grid_usable;
+  std::vector<double> grid_chi2;
+  std::vector<Eigen::Vector3d> grid_m;   // mA m^2
+  std::vector<Eigen::Vector3d> grid_b0;  // uT
+  std::vector<std::pair<double, int>> minima;
+  std::size_t usable_points = 0;
+
+  // Per frame: valid sensors' data (uT) and weights.
+  std::vector<int> used;  // indices of sensors used this frame
+  std::vector<Eigen::Vector3d> b_uT;
+  int used_count = 0;
+
+  std::vector<double> threshold;  // chi2/dof threshold by dof
+
+  Pose pose;
+  TrackerCounters counters;
+  bool have_state = false;
+  DipoleState state;
+  int history = 0;  // good poses in prev_position (0..2), for the velocity prediction
+  Eigen::Vector3d prev_position[2];
+  double prev_time[2] = {0.0, 0.0};
+  std::uint64_t prev_sequence[2] = {0, 0};
+
+  DipoleFitResult scratch;
+  DipoleFitResult cold_best;
+  DipoleFitResult round_results[8];
+  DipoleState seed;
+
+  Impl(SensorArray a, TrackerOptions o) : options(std::move(o)), array(std::move(a)), fit(array, options.fit) {
+    std::string why;
+    k = array.size();
+    if (!options.IsValid(k, &why)) throw Error("TrackerOptions: " + why);
+    const DipoleFitOptions& f = options.fit;
+    for (std::size_t i = 0; i < k; ++i) {
+      sensor_mm.push_back(array.sensors[i].position * kMm);
+      const double sigma = (f.sensor_noise_sigma.empty() ? f.noise_sigma : f.sensor_noise_sigma[i]) * kMicro;
+      double s = (f.sensor_weight.empty() ? 1.0 : f.sensor_weight[i]) / (sigma * sigma);
+      for (int id : f.excluded_sensor_ids)
+        if (id == array.sensors[i].id) s = 0.0;
+      sensor_s.push_back(s);
+      const double z = sensor_mm.back().z();
+      bool seen = false;
+      for (double p : sensor_planes_mm) seen = seen || std::abs(p - z) < 1e-6;
+      if (!seen && sensor_planes_mm.size() < 4) sensor_planes_mm.push_back(z);
+    }
+    const Eigen::Vector3d lo = options.volume_min * kMm, hi = options.volume_max * kMm;
+    const double pitch = options.grid_spacing * kMm;
+    auto levels = [&](int axis) { return static_cast<int>(std::round((hi[axis] - lo[axis]) / pitch)) + 1; };
+    nx = levels(0);
+    ny = levels(1);
+    nz = levels(2);
+    auto level = [&](int axis, int i, int n) {
+      return n == 1 ? 0.5 * (lo[axis] + hi[axis]) : lo[axis] + (hi[axis] - lo[axis]) * i / (n - 1);
+    };
+    const double min_d = options.grid_min_sensor_distance * kMm;
+    for (int l = 0; l < nz; ++l)
+      for (int j = 0; j < ny; ++j)
+        for (int i = 0; i < nx; ++i) {
+          const Eigen::Vector3d p(level(0, i, nx), level(1, j, ny), level(2, l, nz));
+          bool usable = true;
+          for (const Eigen::Vector3d& s : sensor_mm) usable = usable && (s - p).norm() >= std::max(min_d, 1e-6);
+          grid_mm.push_back(p);
+          grid_usable.push_back(usable ? 1 : 0);
+          usable_points += usable ? 1 : 0;
+        }
+    grid_chi2.assign(grid_mm.size(), kInf);
+    grid_m.assign(grid_mm.size(), Eigen::Vector3d::Zero());
+    grid_b0.assign(grid_mm.size(), Eigen::Vector3d::Zero());
+    minima.reserve(grid_mm.size());
+    used.assign(k, 0);
+    b_uT.assign(k, Eigen::Vector3d::Zero());
+    const double z = normal_upper_quantile(options.loss_tail_probability);
+    threshold.assign(3 * k + 1, kInf);
+    for (std::size_t d = 1; d <= 3 * k; ++d) {
+      const int di = static_cast<int>(d);
+      threshold[d] = options.max_chi2_per_dof > 0 ? options.max_chi2_per_dof
+                                                  : chi2_upper_quantile(di, z) / static_cast<double>(di);
+    }
+    prev_position[0] = prev_position[1] = Eigen::Vector3d::Zero();
+  }
+
+  double thr(int dof) const {
+    if (dof < 1) return kInf;
+    return threshold[std::min(static_cast<std::size_t>(dof), threshold.size() - 1)];
+  }
+
+  bool acceptable(const DipoleFitResult& r) const {
+    return r.ok() && r.chi2_per_dof <= thr(r.dof) && std::isfinite(r.chi2);
+  }
+
+  // a ranks above b: acceptable, then converged, then the lower chi-square.
+  bool better(const DipoleFitResult& a, const DipoleFitResult& b) const {
+    const int ra = acceptable(a) ? 2 : (a.ok() ? 1 : 0);
+    const int rb = acceptable(b) ? 2 : (b.ok() ? 1 : 0);
+    if (ra != rb) return ra > rb;
+    return a.chi2 < b.chi2;
+  }
+
+  // Fills used / b_uT; false when the frame cannot be fitted.
+  bool load(const FieldFrame& frame) {
+    used_count = 0;
+    if (frame.valid.size() != k || static_cast<std::size_t>(frame.field.cols()) != k || frame.field.rows() != 3)
+      return false;
+    for (std::size_t i = 0; i < k; ++i) {
+      if (frame.valid[i] == 0) continue;
+      const auto col = frame.field.col(static_cast<Eigen::Index>(i));
+      if (!col.allFinite()) return false;
+      if (sensor_s[i] <= 0.0) continue;
+      b_uT[static_cast<std::size_t>(used_count)] = col * kMicro;
+      used[static_cast<std::size_t>(used_count)] = static_cast<int>(i);
+      ++used_count;
+    }
+    return 3 * used_count > options.fit.num_parameters();
+  }
+
+  double fixed_background_uT(int axis) const {
+    return options.fit.background_model == BackgroundModel::kFixed ? options.fit.background_vector[axis] * kMicro : 0.0;
+  }
+  bool background_fixed() const { return options.fit.background_model == BackgroundModel::kFixed; }
+
+  // Background-only model on the loaded frame: chi2 and dof; *b0 in tesla.
+  double background_only(Eigen::Vector3d* b0, int* dof) const {
+    double s_sum = 0.0;
+    Eigen::Vector3d sb = Eigen::Vector3d::Zero();
+    for (int u = 0; u < used_count; ++u) {
+      const double s = sensor_s[static_cast<std::size_t>(used[static_cast<std::size_t>(u)])];
+      s_sum += s;
+      sb.noalias() += s * b_uT[static_cast<std::size_t>(u)];
+    }
+    Eigen::Vector3d mean = sb / s_sum;
+    if (background_fixed()) mean = options.fit.background_vector * kMicro;
+    double chi2 = 0.0;
+    for (int u = 0; u < used_count; ++u)
+      chi2 += sensor_s[static_cast<std::size_t>(used[static_cast<std::size_t>(u)])] *
+              (b_uT[static_cast<std::size_t>(u)] - mean).squaredNorm();
+    *dof = 3 * used_count - (background_fixed() ? 0 : 3);
+    *b0 = mean / kMicro;
+    return chi2;
+  }
+
+  // Linear stage at position p (mm): m (mA m^2), B0 (uT), chi2. False when singular.
+  bool linear_solve(const Eigen::Vector3d& p, Eigen::Vector3d* m, Eigen::Vector3d* b0, double* chi2) const {
+    Eigen::Matrix3d mm = Eigen::Matrix3d::Zero();  // sum s D D
+    Eigen::Matrix3d pm = Eigen::Matrix3d::Zero();  // sum s D
+    Eigen::Vector3d q = Eigen::Vector3d::Zero();   // sum s D b
+    Eigen::Vector3d sb = Eigen::Vector3d::Zero();  // sum s b
+    double s_sum = 0.0, bb = 0.0;
+    const Eigen::Vector3d bfix(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
+    for (int u = 0; u < used_count; ++u) {
+      const auto uu = static_cast<std::size_t>(u);
+      const auto si = static_cast<std::size_t>(used[uu]);
+      const double s = sensor_s[si];
+      const Eigen::Vector3d d = sensor_mm[si] - p;
+      const double inv_r2 = 1.0 / d.squaredNorm();
+      const double inv_r = std::sqrt(inv_r2);
+      const double inv_r3 = inv_r * inv_r2;
+      const double inv_r5 = inv_r3 * inv_r2;
+      Eigen::Matrix3d dm;
+      dm.noalias() = (3.0 * kScaledFieldConstant * inv_r5) * (d * d.transpose());
+      dm.diagonal().array() -= kScaledFieldConstant * inv_r3;
+      const Eigen::Vector3d b = b_uT[uu] - bfix;
+      mm.noalias() += s * (dm * dm);
+      pm.noalias() += s * dm;
+      q.noalias() += s * (dm * b);
+      sb.noalias() += s * b;
+      s_sum += s;
+      bb += s * b.squaredNorm();
+    }
+    Eigen::Matrix3d a = mm;
+    Eigen::Vector3d rhs = q;
+    if (!background_fixed()) {
+      a.noalias() -= (pm * pm) / s_sum;  // pm is symmetric
+      rhs.noalias() -= pm * sb / s_sum;
+    }
+    const Eigen::LDLT<Eigen::Matrix3d> ldlt(a);
+    if (ldlt.info() != Eigen::Success) return false;
+    *m = ldlt.solve(rhs);
+    if (background_fixed()) {
+      *b0 = bfix;
+      *chi2 = bb - m->dot(q);
+    } else {
+      *b0 = (sb - pm * *m) / s_sum;
+      *chi2 = bb - m->dot(q) - b0->dot(sb);
+    }
+    return m->allFinite() && b0->allFinite() && std::isfinite(*chi2);
+  }
+
+  bool is_local_minimum(int idx) const {
+    const int i = idx % nx, j = (idx / nx) % ny, l = idx / (nx * ny);
+    const double c = grid_chi2[static_cast<std::size_t>(idx)];
+    if (!(c < kInf)) return false;
+    for (int dl = -1; dl <= 1; ++dl)
+      for (int dj = -1; dj <= 1; ++dj)
+        for (int di = -1; di <= 1; ++di) {
+          if (di == 0 && dj == 0 && dl == 0) continue;
+          const int ii = i + di, jj = j + dj, ll = l + dl;
+          if (ii < 0 || jj < 0 || ll < 0 || ii >= nx || jj >= ny || ll >= nz) continue;
+          const int n = (ll * ny + jj) * nx + ii;
+          const double cn = grid_chi2[static_cast<std::size_t>(n)];
+          if (cn < c || (cn == c && n < idx)) return false;
+        }
+    return true;
+  }
+
+  void make_seed(const Eigen::Vector3d& p_mm, const Eigen::Vector3d& m_mA, const Eigen::Vector3d& b0_uT) {
+    seed.num_dipoles = 1;
+    seed.dipoles[0].position = p_mm / kMm;
+    Eigen::Vector3d m = m_mA / kMilli;
+    double expected = options.expected_moment;
+    if (options.fit.moment_model == MomentModel::kKnownMagnitude) expected = options.fit.moment_magnitude;
+    const double norm = m.norm();
+    if (expected > 0 && norm > 0) m *= expected / norm;
+    if (!(norm > 0)) m = Eigen::Vector3d(0.0, 0.0, expected > 0 ? expected : 1e-3);
+    seed.dipoles[0].moment = m;
+    seed.background = b0_uT / kMicro;
+  }
+
+  // Refines the current seed; keeps the best in cold_best. Returns the fit's acceptability.
+  bool refine(const FieldFrame& frame, bool* have, int* fits, DipoleFitResult* out) {
+    fit.fit(frame, seed, out);
+    ++*fits;
+    if (!*have || better(*out, cold_best)) {
+      cold_best = *out;
+      *have = true;
+    }
+    return acceptable(*out);
+  }
+
+  // The cold start on the loaded frame; the best attempt in cold_best. True when acceptable.
+  bool run_cold(const FieldFrame& frame, int* fits) {
+    minima.clear();
+    for (std::size_t g = 0; g < grid_mm.size(); ++g) {
+      grid_chi2[g] = kInf;
+      if (grid_usable[g] == 0) continue;
+      double c = 0.0;
+      if (linear_solve(grid_mm[g], &grid_m[g], &grid_b0[g], &c) && grid_m[g].squaredNorm() > 0) grid_chi2[g] = c;
+    }
+    for (std::size_t g = 0; g < grid_mm.size(); ++g)
+      if (is_local_minimum(static_cast<int>(g))) minima.emplace_back(grid_chi2[g], static_cast<int>(g));
+    const std::size_t n1 = std::min(minima.size(), static_cast<std::size_t>(options.cold_start_candidates));
+    const std::size_t n2 = std::min(minima.size(), 2 * n1);
+    std::partial_sort(minima.begin(), minima.begin() + static_cast<std::ptrdiff_t>(n2), minima.end());
+    bool have = false;
+    const std::size_t kept = std::min<std::size_t>(n1, std::size(round_results));
+    for (std::size_t c = 0; c < n1; ++c) {
+      const auto g = static_cast<std::size_t>(minima[c].second);
+      make_seed(grid_mm[g], grid_m[g], grid_b0[g]);
+      DipoleFitResult& out = c < kept ? round_results[c] : scratch;
+      refine(frame, &have, fits, &out);
+    }
+    if (have && acceptable(cold_best)) return true;
+    // Second round: the next local minima, then the mirror images of the first round's results through
+    // each sensor plane (moment and background from the linear stage at the mirrored position).
+    for (std::size_t c = n1; c < n2; ++c) {
+      const auto g = static_cast<std::size_t>(minima[c].second);
+      make_seed(grid_mm[g], grid_m[g], grid_b0[g]);
+      if (refine(frame, &have, fits, &scratch)) return true;
+    }
+    for (std::size_t c = 0; c < kept; ++c) {
+      if (round_results[c].num_dipoles != 1 || !round_results[c].dipoles[0].position.allFinite()) continue;
+      const Eigen::Vector3d p = round_results[c].dipoles[0].position * kMm;
+      for (double plane : sensor_planes_mm) {
+        Eigen::Vector3d mp = p;
+        mp.z() = 2.0 * plane - p.z();
+        bool clear = true;
+        for (const Eigen::Vector3d& s : sensor_mm) clear = clear && (s - mp).norm() > 1e-3;
+        if (!clear) continue;
+        Eigen::Vector3d m, b0;
+        double chi2 = 0.0;
+        if (!linear_solve(mp, &m, &b0, &chi2)) continue;
+        make_seed(mp, m, b0);
+        if (refine(frame, &have, fits, &scratch)) return true;
+      }
+    }
+    return have && acceptable(cold_best);
+  }
+
+  void remember(const DipoleFitResult& r, const FieldFrame& frame, bool continuing) {
+    state = r.state();
+    have_state = true;
+    if (!continuing) history = 0;
+    if (history == 2) {
+      prev_position[0] = prev_position[1];
+      prev_time[0] = prev_time[1];
+      prev_sequence[0] = prev_sequence[1];
+      history = 1;
+    }
+    const auto h = static_cast<std::size_t>(history);
+    prev_position[h] = r.dipoles[0].position;
+    prev_time[h] = frame.time;
+    prev_sequence[h] = frame.sequence;
+    ++history;
+  }
+
+  void drop() {
+    have_state = false;
+    history = 0;
+  }
+
+  // The warm-start seed, with the constant-velocity prediction when on and possible.
+  bool predict(const FieldFrame& frame) {
+    seed = state;
+    if (!options.predict_velocity || history < 2) return false;
+    const double dt01 = prev_time[1] - prev_time[0];
+    const double dt12 = frame.time - prev_time[1];
+    double ratio = 0.0;
+    if (dt01 > 0 && dt12 > 0 && std::isfinite(dt01) && std::isfinite(dt12)) {
+      ratio = dt12 / dt01;
+    } else if (prev_sequence[1] > prev_sequence[0] && frame.sequence > prev_sequence[1]) {
+      ratio = static_cast<double>(frame.sequence - prev_sequence[1]) /
+              static_cast<double>(prev_sequence[1] - prev_sequence[0]);
+    } else {
+      ratio = 1.0;
+    }
+    ratio = std::min(ratio, 10.0);
+    seed.dipoles[0].position = prev_position[1] + ratio * (prev_position[1] - prev_position[0]);
+    return true;
+  }
+
+  void set_background_pose(const Eigen::Vector3d& b0, double chi2, int dof) {
+    DipoleFitResult& r = pose.fit;
+    r.termination = FitTermination::kConverged;
+    r.num_dipoles = 0;
+    r.background = b0;
+    r.chi2 = chi2;
+    r.num_residuals = 3 * used_count;
+    r.num_parameters = r.num_residuals - dof;
+    r.dof = dof;
+    r.chi2_per_dof = dof > 0 ? chi2 / dof : kNaN;
+    r.iterations = 0;
+    r.initial_chi2 = chi2;
+    r.residual_rms = kNaN;
+    r.covariance.resize(0, 0);
+  }
+
+  const Pose& update(const FieldFrame& frame) {
+    ++counters.frames;
+    pose.sequence = frame.sequence;
+    pose.time = frame.time;
+    pose.cold_start = false;
+    pose.predicted = false;
+    pose.fits = 0;
+    pose.background_only_chi2_per_dof = kNaN;
+    if (!load(frame)) {
+      pose.status = TrackStatus::kInvalidFrame;
+      pose.fit.termination = FitTermination::kInvalidInput;
+      pose.fit.num_dipoles = 0;
+      ++counters.invalid;
+      return pose;
+    }
+    Eigen::Vector3d b0;
+    int bg_dof = 0;
+    const double bg_chi2 = background_only(&b0, &bg_dof);
+    pose.background_only_chi2_per_dof = bg_dof > 0 ? bg_chi2 / bg_dof : kNaN;
+    if (bg_dof > 0 && bg_chi2 / bg_dof <= thr(bg_dof)) {
+      set_background_pose(b0, bg_chi2, bg_dof);
+      pose.status = TrackStatus::kMagnetAbsent;
+      ++counters.absent;
+      drop();
+      return pose;
+    }
+    if (have_state) {
+      ++counters.warm_fits;
+      pose.predicted = predict(frame);
+      fit.fit(frame, seed, &pose.fit);
+      ++pose.fits;
+      bool good = acceptable(pose.fit);
+      if (!good && pose.predicted) {
+        seed = state;
+        fit.fit(frame, seed, &scratch);
+        ++pose.fits;
+        if (better(scratch, pose.fit)) pose.fit = scratch;
+        good = acceptable(pose.fit);
+      }
+      if (good) return finish_good(frame, TrackStatus::kTracking);
+    }
+    pose.cold_start = true;
+    ++counters.cold_starts;
+    const bool warm_tried = pose.fits > 0;
+    const bool good = run_cold(frame, &pose.fits);
+    if (!warm_tried || better(cold_best, pose.fit)) pose.fit = cold_best;
+    if (good) return finish_good(frame, TrackStatus::kReacquired);
+    pose.status = TrackStatus::kLost;
+    ++counters.losses;
+    drop();
+    return pose;
+  }
+
+  const Pose& finish_good(const FieldFrame& frame, TrackStatus status) {
+    if (pose.fit.dipoles[0].moment_magnitude < options.min_moment) {
+      pose.status = TrackStatus::kMagnetAbsent;
+      ++counters.absent;
+      drop();
+      return pose;
+    }
+    pose.status = status;
+    if (status == TrackStatus::kTracking) ++counters.tracked; else ++counters.reacquired;
+    remember(pose.fit, frame, status == TrackStatus::kTracking);
+    return pose;
+  }
+};
+
+Tracker::Tracker(SensorArray array, TrackerOptions options)
+    : impl_(std::make_unique<Impl>(std::move(array), std::move(options))) {}
+Tracker::~Tracker() = default;
+Tracker::Tracker(Tracker&&) noexcept = default;
+Tracker& Tracker::operator=(Tracker&&) noexcept = default;
+
+const Pose& Tracker::update(const FieldFrame& frame) { return impl_->update(frame); }
+
+void Tracker::reset() { impl_->drop(); }
+
+bool Tracker::cold_start(const FieldFrame& frame, DipoleFitResult* result) {
+  if (!impl_->load(frame)) {
+    result->termination = FitTermination::kInvalidInput;
+    return false;
+  }
+  int fits = 0;
+  const bool good = impl_->run_cold(frame, &fits);
+  *result = impl_->cold_best;
+  return good;
+}
+
+const Pose& Tracker::pose() const { return impl_->pose; }
+bool Tracker::tracking() const { return impl_->have_state; }
+const TrackerCounters& Tracker::counters() const { return impl_->counters; }
+double Tracker::chi2_per_dof_threshold(int dof) const { return impl_->thr(dof); }
+std::size_t Tracker::grid_points() const { return impl_->usable_points; }
+DipoleFit& Tracker::fit() { return impl_->fit; }
+const TrackerOptions& Tracker::options() const { return impl_->options; }
+const SensorArray& Tracker::array() const { return impl_->fit.array(); }
+
+}  // namespace magtrack
