@@ -275,6 +275,24 @@ TEST_F(Cli, BadArgumentsExitWithCodeTwoAndSayWhy) {
   }
 }
 
+TEST_F(Cli, SaturatedSensorsAreExcludedAndTrackingGoesOn) {
+  // Sensor 4 sits 4 mm below the circle at z = 26 mm: it saturates (far beyond 500 uT) as the magnet passes.
+  std::ofstream(scratch_dir() / "near.json") << R"({"format":"magtrack-array","version":1,"name":"near","units":"mm",
+    "sensors":[{"id":0,"position_mm":[0,12,0]},{"id":1,"position_mm":[-10.39,-6,0]},{"id":2,"position_mm":[10.39,-6,0]},
+    {"id":3,"position_mm":[0,0,16]},{"id":4,"position_mm":[10,0,22]},{"id":5,"position_mm":[0,12,16]},
+    {"id":6,"position_mm":[-12,0,16]},{"id":7,"position_mm":[0,-12,16]}]})";
+  const CliRun r = run_cli("track --simulate --frames 200 --no-timing --array near.json");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Csv csv = parse_csv(r.out);
+  ASSERT_EQ(csv.rows.size(), 200u);
+  for (std::size_t i = 0; i < csv.rows.size(); ++i) {
+    EXPECT_EQ(csv.rows[i][csv.col("status")], "converged") << "row " << i;
+    EXPECT_LT(csv.num(i, "chi2_dof"), 10.0) << "row " << i;
+  }
+  EXPECT_EQ(r.err.find(" 0 of 1600 sensor readings excluded"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("of 1600 sensor readings excluded"), std::string::npos) << r.err;
+}
+
 TEST_F(Cli, UnwritableOutputIsARuntimeFailure) {
   const CliRun r = run_cli("track --simulate --frames 5 -o no-such-dir/poses.csv");
   EXPECT_EQ(r.exit_code, 1) << r.err;

@@ -88,6 +88,7 @@ struct Stats {
   double sq_error_sum = 0.0;  // mm^2, converged frames
   double crb_sum = 0.0;       // mm, converged frames with a bound
   std::uint64_t error_count = 0, crb_count = 0;
+  std::uint64_t excluded_readings = 0;  // sensor readings marked invalid (saturated or missing)
   std::vector<double> fit_us;
 };
 
@@ -202,7 +203,7 @@ int run_track(const TrackConfig& cfg) {
   const double nan = std::nan("");
 
   auto on_frame = [&](const RawFrame& raw) {
-    calibration.apply(raw, &field);
+    stats.excluded_readings += k - calibration.apply(raw, &field);
     field.time = static_cast<double>(raw.sequence) / cfg.rate_hz;  // device time from the frame counter
     const auto t0 = std::chrono::steady_clock::now();
     const TrackStep step = tracker.track(field);
@@ -339,6 +340,8 @@ int run_track(const TrackConfig& cfg) {
                "{} bytes\n",
                c.frames_accepted, c.frames_rejected(), c.rejected_wrong_length, c.rejected_word_out_of_range,
                c.rejected_bad_check, c.frames_missing, c.gaps, c.bytes_fed);
+    fmt::print(stderr, "  sensors   {} of {} sensor readings excluded (saturated or missing)\n", stats.excluded_readings,
+               stats.rows * k);
     fmt::print(stderr, "  fits      {} converged, {} failed ({} chi2/dof > {}, {} not converged, {} too few sensors); "
                "{} cold starts\n",
                stats.converged, stats.high_chi2 + stats.failed + stats.no_data, stats.high_chi2, cfg.max_chi2_dof,
