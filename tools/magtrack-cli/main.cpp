@@ -90,8 +90,8 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
   cmd->add_option("--corrupt", cfg.corrupt, "Probability per frame of one flipped bit on the wire (exercises the decoder)")
       ->check(kProbability)
       ->capture_default_str();
-  cmd->add_option("--max-chi2", cfg.max_chi2_dof, "A fit with a larger chi2/dof is lost: re-run the cold start")
-      ->check(kPositive)
+  cmd->add_option("--max-chi2", cfg.max_chi2_dof, "A fit with a larger chi2/dof is lost: re-run the cold start (0: the Tracker's chi-square test)")
+      ->check(kNonNegative)
       ->capture_default_str();
 }
 

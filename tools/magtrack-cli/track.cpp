@@ -21,10 +21,10 @@
 #include <magtrack/frame_decoder.hpp>
 #include <magtrack/geometry.hpp>
 #include <magtrack/sim.hpp>
+#include <magtrack/tracker.hpp>
 #include <magtrack/wire.hpp>
 
 #include "exact_calibration.hpp"
-#include "standin_tracker.hpp"
 
 namespace magtrack::cli {
 namespace {
@@ -83,8 +83,21 @@ struct Truth {
   sim::SceneState state;
 };
 
+// The status column: "converged" for an accepted pose (Tracker's tracking or reacquired), else the
+// Tracker's reason.
+const char* status_name(TrackStatus s) {
+  switch (s) {
+    case TrackStatus::kTracking:
+    case TrackStatus::kReacquired: return "converged";
+    case TrackStatus::kLost: return "lost";
+    case TrackStatus::kMagnetAbsent: return "magnet_absent";
+    case TrackStatus::kInvalidFrame: return "invalid_frame";
+  }
+  return "unknown";
+}
+
 struct Stats {
-  std::uint64_t converged = 0, high_chi2 = 0, failed = 0, no_data = 0, cold_starts = 0, rows = 0;
+  std::uint64_t rows = 0;
   double sq_error_sum = 0.0;  // mm^2, converged frames
   double crb_sum = 0.0;       // mm, converged frames with a bound
   std::uint64_t error_count = 0, crb_count = 0;
@@ -164,11 +177,15 @@ int run_track(const TrackConfig& cfg) {
   const ExactCalibration calibration(stream.array());
 
   // Fit noise model: the sensor noise plus the quantisation step (1 LSB, uniform: LSB / sqrt 12).
-  StandInTrackerOptions topt;
+  // Tracker: 9-parameter DipoleFit (one dipole, moment and background free), warm start, grid cold start
+  // over the working volume above the array (TrackerOptions' default box: x, y +-25 mm, z 15..60 mm).
+  TrackerOptions topt;
   const double lsb = 1.0 / device.lsb_per_tesla();
   topt.fit.noise_sigma = std::sqrt(std::pow(cfg.noise_ut * 1e-6, 2) + lsb * lsb / 12.0);
-  topt.max_chi2_per_dof = cfg.max_chi2_dof;
-  StandInTracker tracker(geometry, topt);
+  topt.max_chi2_per_dof = cfg.max_chi2_dof;  // 0: the Tracker's chi-square quantile test
+  std::string why;
+  if (!topt.IsValid(geometry.size(), &why)) throw UsageError(fmt::format("tracker options: {}", why));
+  Tracker tracker(geometry, topt);
 
   // The receiver: K and the sensor map are what the device would report on connect.
   DecoderOptions dopt;
@@ -206,7 +223,7 @@ int run_track(const TrackConfig& cfg) {
     stats.excluded_readings += k - calibration.apply(raw, &field);
     field.time = static_cast<double>(raw.sequence) / cfg.rate_hz;  // device time from the frame counter
     const auto t0 = std::chrono::steady_clock::now();
-    const TrackStep step = tracker.track(field);
+    const Pose& pose = tracker.update(field);
     const auto t1 = std::chrono::steady_clock::now();
     const double fit_us = std::chrono::duration<double, std::micro>(t1 - t0).count();
 
@@ -214,17 +231,10 @@ int run_track(const TrackConfig& cfg) {
     const sim::SceneState* truth =
         (!truths.empty() && truths.front().sequence == raw.sequence) ? &truths.front().state : nullptr;
 
-    const bool have_pose = step.status == TrackStatus::kConverged || step.status == TrackStatus::kHighChi2;
-    const DipoleFitResult& r = step.result;
+    const bool have_pose = pose.fit.num_dipoles >= 1 && pose.status != TrackStatus::kInvalidFrame;
+    const DipoleFitResult& r = pose.fit;
     const DipoleEstimate& d = r.dipoles[0];
-    switch (step.status) {
-      case TrackStatus::kConverged: ++stats.converged; break;
-      case TrackStatus::kHighChi2: ++stats.high_chi2; break;
-      case TrackStatus::kFitFailed: ++stats.failed; break;
-      case TrackStatus::kNoData: ++stats.no_data; break;
-    }
-    if (step.cold_start) ++stats.cold_starts;
-    if (step.status != TrackStatus::kNoData) stats.fit_us.push_back(fit_us);
+    if (pose.status != TrackStatus::kInvalidFrame) stats.fit_us.push_back(fit_us);
 
     double err_mm = nan, crb_mm = nan;
     DipoleState truth_state;
@@ -236,7 +246,7 @@ int run_track(const TrackConfig& cfg) {
         crb_mm = bound.dipoles[0].sigma_position.norm() * 1e3;
       if (have_pose) err_mm = (d.position - truth_state.dipoles[0].position).norm() * 1e3;
     }
-    if (step.status == TrackStatus::kConverged && std::isfinite(err_mm)) {
+    if (pose.ok() && std::isfinite(err_mm)) {
       stats.sq_error_sum += err_mm * err_mm;
       ++stats.error_count;
       if (std::isfinite(crb_mm)) {
@@ -246,8 +256,8 @@ int run_track(const TrackConfig& cfg) {
     }
 
     values.clear();
-    const bool fitted = step.status != TrackStatus::kNoData;
-    auto v = [&](double x) { values.push_back(fitted ? x : nan); };
+    auto v = [&](double x) { values.push_back(have_pose ? x : nan); };  // dipole quantities
+    auto w = [&](double x) { values.push_back(pose.status != TrackStatus::kInvalidFrame ? x : nan); };
     values.push_back(field.time);
     values.push_back(static_cast<double>(raw.sequence));
     for (int i = 0; i < 3; ++i) v(d.position(i) * 1e3);
@@ -255,9 +265,9 @@ int run_track(const TrackConfig& cfg) {
     v(d.moment_magnitude);
     v(d.polar * kRadToDeg);
     v(d.azimuth * kRadToDeg);
-    for (int i = 0; i < 3; ++i) v(r.background(i) * 1e6);
-    v(r.residual_rms * 1e6);
-    v(r.chi2_per_dof);
+    for (int i = 0; i < 3; ++i) w(r.background(i) * 1e6);
+    w(r.residual_rms * 1e6);
+    w(r.chi2_per_dof);
     for (int i = 0; i < 3; ++i) v(d.sigma_position(i) * 1e3);
     if (!cfg.no_timing) values.push_back(fit_us);
     if (cfg.truth) {
@@ -268,12 +278,12 @@ int run_track(const TrackConfig& cfg) {
       values.push_back(err_mm);
       values.push_back(crb_mm);
     }
-    writer.write(values, to_string(step.status));
+    writer.write(values, status_name(pose.status));
     ++stats.rows;
 
     if (live.due()) {
       const DecoderCounters& c = decoder.counters();
-      live.show(stats.rows, r, to_string(step.status), fit_us, c.frames_rejected() + c.frames_missing);
+      live.show(stats.rows, r, status_name(pose.status), fit_us, c.frames_rejected() + c.frames_missing);
     }
   };
   auto on_gap = [](const SequenceGap&) {};  // counted by the decoder; the next frame is fitted as usual
@@ -342,10 +352,11 @@ int run_track(const TrackConfig& cfg) {
                c.rejected_bad_check, c.frames_missing, c.gaps, c.bytes_fed);
     fmt::print(stderr, "  sensors   {} of {} sensor readings excluded (saturated or missing)\n", stats.excluded_readings,
                stats.rows * k);
-    fmt::print(stderr, "  fits      {} converged, {} failed ({} chi2/dof > {}, {} not converged, {} too few sensors); "
-               "{} cold starts\n",
-               stats.converged, stats.high_chi2 + stats.failed + stats.no_data, stats.high_chi2, cfg.max_chi2_dof,
-               stats.failed, stats.no_data, stats.cold_starts);
+    const TrackerCounters& tc = tracker.counters();
+    fmt::print(stderr, "  fits      {} converged ({} warm, {} after a cold start), {} lost, {} magnet absent, {} invalid "
+               "frames; {} cold starts, chi2/dof limit {}\n",
+               tc.tracked + tc.reacquired, tc.tracked, tc.reacquired, tc.losses, tc.absent, tc.invalid, tc.cold_starts,
+               cfg.max_chi2_dof > 0.0 ? fmt::format("{}", cfg.max_chi2_dof) : std::string("chi-square test"));
     fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
                "(ratio {:.2f})\n",
                rms, crb, rms / crb);

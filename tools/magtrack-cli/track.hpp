@@ -35,7 +35,7 @@ struct TrackConfig {
   bool truth = false;
   bool realtime = false;          // pace the simulated device at rate_hz in wall-clock time
   double corrupt = 0.0;           // probability per frame of one flipped bit on the wire
-  double max_chi2_dof = 10.0;
+  double max_chi2_dof = 10.0;    // 0: the Tracker's chi-square test
 };
 
 // Runs the pipeline; returns the exit code. Throws UsageError / RuntimeFailure.
