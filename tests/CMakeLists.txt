@@ -28,6 +28,11 @@ foreach(label unit integration slow)
   endforeach()
 endforeach()
 
+# Integration tests that run the tools need them built first.
+if(TARGET integration_cli_test AND TARGET magtrack-cli)
+  add_dependencies(integration_cli_test magtrack-cli)
+endif()
+
 if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
   # Installs the project into a scratch prefix, then configures and builds tests/consumer against it
   # with find_package(magtrack CONFIG) and pkg-config, and runs the result.
