@@ -69,11 +69,17 @@ bool TrackerOptions::IsValid(std::size_t sensors, std::string* error) const {
   if (fit.num_dipoles != 1) return fail(fmt::format("fit.num_dipoles = {}: the tracker follows one magnet", fit.num_dipoles));
   if (!volume_min.allFinite() || !volume_max.allFinite() || !(volume_min.array() <= volume_max.array()).all())
     return fail("volume_min/volume_max: need finite corners with volume_min <= volume_max on every axis");
+  if (!(volume_margin >= 0 && std::isfinite(volume_margin))) return fail("volume_margin must be >= 0 (m)");
   if (!(grid_spacing > 0 && std::isfinite(grid_spacing))) return fail("grid_spacing must be positive (m)");
   const Eigen::Vector3d extent = volume_max - volume_min;
   double points = 1.0;
   for (int i = 0; i < 3; ++i) points *= std::round(extent[i] / grid_spacing) + 1.0;
   if (points > 1e6) return fail(fmt::format("grid_spacing gives {:.0f} grid points (limit 1e6)", points));
+  if (!(near_sensor_radius >= 0 && std::isfinite(near_sensor_radius)) ||
+      !(near_sensor_spacing >= 0 && std::isfinite(near_sensor_spacing)))
+    return fail("near_sensor_radius and near_sensor_spacing must be >= 0 (m)");
+  if (near_sensor_radius > 0 && near_sensor_spacing > 0 && near_sensor_radius / near_sensor_spacing > 50)
+    return fail("near_sensor_radius / near_sensor_spacing > 50: too many near-field grid points");
   if (!(grid_min_sensor_distance >= 0 && std::isfinite(grid_min_sensor_distance)))
     return fail("grid_min_sensor_distance must be >= 0 (m)");
   if (cold_start_candidates < 1) return fail("cold_start_candidates must be >= 1");
@@ -81,6 +87,7 @@ bool TrackerOptions::IsValid(std::size_t sensors, std::string* error) const {
   if (!(loss_tail_probability > 0 && loss_tail_probability < 0.5))
     return fail("loss_tail_probability must be in (0, 0.5)");
   if (!(max_chi2_per_dof >= 0 && std::isfinite(max_chi2_per_dof))) return fail("max_chi2_per_dof must be >= 0");
+  if (!(max_moment_ratio >= 0 && std::isfinite(max_moment_ratio))) return fail("max_moment_ratio must be >= 0");
   if (!(min_moment >= 0 && std::isfinite(min_moment))) return fail("min_moment must be >= 0 (A m^2)");
   return true;
 }
@@ -97,7 +104,11 @@ struct Tracker::Impl {
   std::vector<double> sensor_planes_mm;  // distinct sensor z (mm), for the mirror seeds
 
   // Grid (mm), its shape, and per point the linear stage's result.
-  int nx = 0, ny = 0, nz = 0;
+  struct Block {
+    int first = 0, nx = 0, ny = 0, nz = 0;
+  };
+  std::vector<Block> blocks;
+  std::vector<int> point_block;  // block of each grid point
   std::vector<Eigen::Vector3d> grid_mm;
   std::vector<std::uint8_t> grid_usable;
   std::vector<double> grid_chi2;
@@ -145,25 +156,17 @@ struct Tracker::Impl {
       if (!seen && sensor_planes_mm.size() < 4) sensor_planes_mm.push_back(z);
     }
     const Eigen::Vector3d lo = options.volume_min * kMm, hi = options.volume_max * kMm;
-    const double pitch = options.grid_spacing * kMm;
-    auto levels = [&](int axis) { return static_cast<int>(std::round((hi[axis] - lo[axis]) / pitch)) + 1; };
-    nx = levels(0);
-    ny = levels(1);
-    nz = levels(2);
-    auto level = [&](int axis, int i, int n) {
-      return n == 1 ? 0.5 * (lo[axis] + hi[axis]) : lo[axis] + (hi[axis] - lo[axis]) * i / (n - 1);
-    };
-    const double min_d = options.grid_min_sensor_distance * kMm;
-    for (int l = 0; l < nz; ++l)
-      for (int j = 0; j < ny; ++j)
-        for (int i = 0; i < nx; ++i) {
-          const Eigen::Vector3d p(level(0, i, nx), level(1, j, ny), level(2, l, nz));
-          bool usable = true;
-          for (const Eigen::Vector3d& s : sensor_mm) usable = usable && (s - p).norm() >= std::max(min_d, 1e-6);
-          grid_mm.push_back(p);
-          grid_usable.push_back(usable ? 1 : 0);
-          usable_points += usable ? 1 : 0;
-        }
+    add_block(lo, hi, options.grid_spacing * kMm);
+    // Near-field blocks: a finer grid in the cube of +-near_sensor_radius around each sensor, clipped to
+    // the working volume (the field, and so the residual landscape, varies fastest there).
+    if (options.near_sensor_radius > 0 && options.near_sensor_spacing > 0) {
+      const double r = options.near_sensor_radius * kMm;
+      for (const Eigen::Vector3d& s : sensor_mm) {
+        const Eigen::Vector3d blo = (s.array() - r).max(lo.array()).matrix();
+        const Eigen::Vector3d bhi = (s.array() + r).min(hi.array()).matrix();
+        if ((blo.array() < bhi.array()).all()) add_block(blo, bhi, options.near_sensor_spacing * kMm);
+      }
+    }
     grid_chi2.assign(grid_mm.size(), kInf);
     grid_m.assign(grid_mm.size(), Eigen::Vector3d::Zero());
     grid_b0.assign(grid_mm.size(), Eigen::Vector3d::Zero());
@@ -180,13 +183,49 @@ struct Tracker::Impl {
     prev_position[0] = prev_position[1] = Eigen::Vector3d::Zero();
   }
 
+  // Appends a structured block of grid points over [lo, hi] (mm) with about `pitch` (mm) spacing.
+  void add_block(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, double pitch) {
+    Block b;
+    b.first = static_cast<int>(grid_mm.size());
+    auto levels = [&](int axis) { return static_cast<int>(std::round((hi[axis] - lo[axis]) / pitch)) + 1; };
+    b.nx = levels(0);
+    b.ny = levels(1);
+    b.nz = levels(2);
+    auto level = [&](int axis, int i, int n) {
+      return n == 1 ? 0.5 * (lo[axis] + hi[axis]) : lo[axis] + (hi[axis] - lo[axis]) * i / (n - 1);
+    };
+    const double min_d = options.grid_min_sensor_distance * kMm;
+    for (int l = 0; l < b.nz; ++l)
+      for (int j = 0; j < b.ny; ++j)
+        for (int i = 0; i < b.nx; ++i) {
+          const Eigen::Vector3d p(level(0, i, b.nx), level(1, j, b.ny), level(2, l, b.nz));
+          bool usable = true;
+          for (const Eigen::Vector3d& s : sensor_mm) usable = usable && (s - p).norm() >= std::max(min_d, 1e-6);
+          grid_mm.push_back(p);
+          grid_usable.push_back(usable ? 1 : 0);
+          point_block.push_back(static_cast<int>(blocks.size()));
+          usable_points += usable ? 1 : 0;
+        }
+    blocks.push_back(b);
+  }
+
   double thr(int dof) const {
     if (dof < 1) return kInf;
     return threshold[std::min(static_cast<std::size_t>(dof), threshold.size() - 1)];
   }
 
   bool acceptable(const DipoleFitResult& r) const {
-    return r.ok() && r.chi2_per_dof <= thr(r.dof) && std::isfinite(r.chi2);
+    if (!(r.ok() && r.chi2_per_dof <= thr(r.dof) && std::isfinite(r.chi2) && r.num_dipoles == 1)) return false;
+    const Eigen::Vector3d& p = r.dipoles[0].position;
+    const double expected = expected_magnitude();
+    if (options.max_moment_ratio > 0 && expected > 0 && r.dipoles[0].moment_magnitude > options.max_moment_ratio * expected)
+      return false;
+    for (int a = 0; a < 3; ++a) {
+      const double sig = r.dipoles[0].sigma_position[a];
+      const double g = std::max(options.volume_margin, std::isfinite(sig) ? 3.0 * sig : 0.0);
+      if (p[a] < options.volume_min[a] - g || p[a] > options.volume_max[a] + g) return false;
+    }
+    return true;
   }
 
   // a ranks above b: acceptable, then converged, then the lower chi-square.
@@ -286,9 +325,12 @@ struct Tracker::Impl {
     return m->allFinite() && b0->allFinite() && std::isfinite(*chi2);
   }
 
-  bool is_local_minimum(int idx) const {
+  bool is_local_minimum(int gidx) const {
+    const Block& b = blocks[static_cast<std::size_t>(point_block[static_cast<std::size_t>(gidx)])];
+    const int nx = b.nx, ny = b.ny, nz = b.nz;
+    const int idx = gidx - b.first;
     const int i = idx % nx, j = (idx / nx) % ny, l = idx / (nx * ny);
-    const double c = grid_chi2[static_cast<std::size_t>(idx)];
+    const double c = grid_chi2[static_cast<std::size_t>(gidx)];
     if (!(c < kInf)) return false;
     for (int dl = -1; dl <= 1; ++dl)
       for (int dj = -1; dj <= 1; ++dj)
@@ -296,19 +338,23 @@ struct Tracker::Impl {
           if (di == 0 && dj == 0 && dl == 0) continue;
           const int ii = i + di, jj = j + dj, ll = l + dl;
           if (ii < 0 || jj < 0 || ll < 0 || ii >= nx || jj >= ny || ll >= nz) continue;
-          const int n = (ll * ny + jj) * nx + ii;
+          const int n = b.first + (ll * ny + jj) * nx + ii;
           const double cn = grid_chi2[static_cast<std::size_t>(n)];
-          if (cn < c || (cn == c && n < idx)) return false;
+          if (cn < c || (cn == c && n < gidx)) return false;
         }
     return true;
+  }
+
+  double expected_magnitude() const {
+    return options.fit.moment_model == MomentModel::kKnownMagnitude ? options.fit.moment_magnitude
+                                                                     : options.expected_moment;
   }
 
   void make_seed(const Eigen::Vector3d& p_mm, const Eigen::Vector3d& m_mA, const Eigen::Vector3d& b0_uT) {
     seed.num_dipoles = 1;
     seed.dipoles[0].position = p_mm / kMm;
     Eigen::Vector3d m = m_mA / kMilli;
-    double expected = options.expected_moment;
-    if (options.fit.moment_model == MomentModel::kKnownMagnitude) expected = options.fit.moment_magnitude;
+    const double expected = expected_magnitude();
     const double norm = m.norm();
     if (expected > 0 && norm > 0) m *= expected / norm;
     if (!(norm > 0)) m = Eigen::Vector3d(0.0, 0.0, expected > 0 ? expected : 1e-3);
@@ -350,6 +396,12 @@ struct Tracker::Impl {
       refine(frame, &have, fits, &out);
     }
     if (have && acceptable(cold_best)) return true;
+    // Continue the best attempt (a start very near a sensor can stop short of the minimum).
+    for (int again = 0; again < 2 && have && cold_best.num_dipoles == 1 && cold_best.dipoles[0].position.allFinite();
+         ++again) {
+      seed = cold_best.state();
+      if (refine(frame, &have, fits, &scratch)) return true;
+    }
     // Second round: the next local minima, then the mirror images of the first round's results through
     // each sensor plane (moment and background from the linear stage at the mirrored position).
     for (std::size_t c = n1; c < n2; ++c) {

@@ -8,7 +8,8 @@
 //      its dof) there is no magnet signal to fit: kMagnetAbsent, and the track is dropped.
 //   3. Warm start from the last good state (optionally with the position extrapolated at constant
 //      velocity from the last two good poses). Accepted when the fit converged, chi2/dof is within the
-//      threshold and |m| >= min_moment: kTracking.
+//      threshold, the position lies inside the working volume (plus volume_margin) and
+//      |m| >= min_moment: kTracking.
 //   4. Otherwise cold start: at every point of a grid over the working volume the field is linear in
 //      the moment and background, so those are a weighted linear least-squares problem (3K x 6, solved
 //      through its normal equations with B0 eliminated: a 3x3 solve per point); the grid's local minima
@@ -47,8 +48,16 @@ struct TrackerOptions {
   // paper array (sensors at z = 0 and z = 16 mm, magnet on the +z side).
   Eigen::Vector3d volume_min = Eigen::Vector3d(-25e-3, -25e-3, 15e-3);
   Eigen::Vector3d volume_max = Eigen::Vector3d(25e-3, 25e-3, 60e-3);
+  // An accepted fit (warm or cold) must lie inside the working volume grown, per axis, by
+  // max(volume_margin, 3 sigma) (sigma: the fit's own position uncertainty); a fit outside it is a wrong
+  // minimum (typically far away with a too large |m|) and counts as failed.
+  double volume_margin = 5e-3;
   // Grid pitch (m): each axis gets round(extent / pitch) + 1 evenly spaced levels, ends included.
   double grid_spacing = 5e-3;
+  // Finer grid blocks (pitch near_sensor_spacing) in the cube of +-near_sensor_radius around every
+  // sensor, clipped to the volume: near a sensor the coarse grid misses the narrow basin. 0: none.
+  double near_sensor_radius = 6e-3;
+  double near_sensor_spacing = 1.5e-3;
   // Grid points nearer than this to a sensor are not used as seeds (m).
   double grid_min_sensor_distance = 1.5e-3;
   // How many of the grid's best local minima are refined by the full fit (first round).
@@ -56,6 +65,10 @@ struct TrackerOptions {
   // |m| of the cold-start seeds (A m^2): the linear solve's moment direction scaled to this; 0: the
   // linear solve's moment as it is. With MomentModel::kKnownMagnitude the fit's magnitude is used.
   double expected_moment = 1.6e-3;
+
+  // An accepted fit must have |m| <= max_moment_ratio * expected |m| (expected_moment, or the fit's known
+  // magnitude); far-away wrong minima come with a much too large moment. 0 (or expected_moment 0): off.
+  double max_moment_ratio = 10.0;
 
   // Loss of track: see the header comment.
   double loss_tail_probability = 1e-4;
