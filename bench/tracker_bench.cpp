@@ -1,0 +1,88 @@
+// Tracker speed on the paper's 3 + 5 array, noise 0.15 uT. Release build; quote medians of repetitions:
+//   build/<dir>/bench/tracker_bench --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
+//   BM_ColdStart:  Tracker::cold_start() on 256 random poses in the default working volume (cycled).
+//   BM_WarmUpdate: Tracker::update() on a slow circle (0.16 mm per frame), every frame kTracking.
+#include <benchmark/benchmark.h>
+#include <magtrack/tracker.hpp>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+namespace {
+using namespace magtrack;
+
+constexpr double kSigma = 0.15e-6;
+
+void add_noise(std::mt19937_64& rng, FieldFrame* f) {
+  std::normal_distribution<double> n(0.0, kSigma);
+  for (Eigen::Index k = 0; k < f->field.cols(); ++k)
+    for (int i = 0; i < 3; ++i) f->field(i, k) += n(rng);
+}
+
+Eigen::Vector3d random_unit(std::mt19937_64& rng) {
+  std::normal_distribution<double> n(0.0, 1.0);
+  return Eigen::Vector3d(n(rng), n(rng), n(rng)).normalized();
+}
+
+void BM_ColdStart(benchmark::State& st) {
+  Tracker tracker(SensorArray::paper_3_plus_5(), TrackerOptions{});
+  const TrackerOptions& o = tracker.options();
+  std::mt19937_64 rng(42);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  constexpr int kPoses = 256;
+  std::vector<FieldFrame> frames(kPoses, FieldFrame(8));
+  for (auto& f : frames) {
+    DipoleState s;
+    s.dipoles[0].position = o.volume_min + (o.volume_max - o.volume_min).cwiseProduct(Eigen::Vector3d(u(rng), u(rng), u(rng)));
+    s.dipoles[0].moment = 1.6e-3 * random_unit(rng);
+    s.background = 48e-6 * random_unit(rng);
+    tracker.fit().predict(s, &f);
+    add_noise(rng, &f);
+  }
+  DipoleFitResult r;
+  std::size_t i = 0;
+  long good = 0;
+  for (auto _ : st) {
+    good += tracker.cold_start(frames[i], &r) ? 1 : 0;
+    benchmark::DoNotOptimize(r);
+    i = (i + 1) % kPoses;
+  }
+  st.counters["acceptable"] = benchmark::Counter(static_cast<double>(good), benchmark::Counter::kAvgIterations);
+  st.counters["grid_points"] = static_cast<double>(tracker.grid_points());
+}
+BENCHMARK(BM_ColdStart)->Unit(benchmark::kMicrosecond);
+
+void BM_WarmUpdate(benchmark::State& st) {
+  TrackerOptions o;
+  o.predict_velocity = st.range(0) != 0;
+  Tracker tracker(SensorArray::paper_3_plus_5(), o);
+  std::mt19937_64 rng(1);
+  constexpr int kFrames = 512;
+  std::vector<FieldFrame> frames(kFrames, FieldFrame(8));
+  for (int i = 0; i < kFrames; ++i) {
+    // a closed circle, so cycling the frames keeps the motion smooth
+    const double a = 2.0 * M_PI * i / kFrames;
+    DipoleState s;
+    s.dipoles[0].position = Eigen::Vector3d(8e-3 * std::cos(a), 8e-3 * std::sin(a), 27e-3);
+    s.dipoles[0].moment = 1.6e-3 * Eigen::Vector3d(std::cos(a), std::sin(a), 0.3).normalized();
+    s.background = Eigen::Vector3d(20e-6, -5e-6, -43e-6);
+    auto& f = frames[static_cast<std::size_t>(i)];
+    tracker.fit().predict(s, &f);
+    add_noise(rng, &f);
+  }
+  for (int i = 0; i < 8; ++i) tracker.update(frames[static_cast<std::size_t>(i)]);
+  std::size_t i = 8;
+  std::uint64_t seq = 8;
+  for (auto _ : st) {
+    frames[i].sequence = seq++;
+    benchmark::DoNotOptimize(tracker.update(frames[i]));
+    i = (i + 1) % kFrames;
+  }
+  const auto& c = tracker.counters();
+  st.counters["cold_starts"] = static_cast<double>(c.cold_starts);
+  st.counters["tracked_fraction"] = static_cast<double>(c.tracked) / static_cast<double>(c.frames);
+}
+BENCHMARK(BM_WarmUpdate)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond);
+
+}  // namespace
