@@ -7,3 +7,7 @@ foreach(b ${benches})
   target_link_libraries(${name} PRIVATE magtrack::magtrack_static magtrack_warnings benchmark::benchmark_main
     fmt::fmt)
 endforeach()
+
+# The C++ side of bench/compare_scipy.py (not a Google Benchmark: it fits a frame file and prints results).
+add_executable(fit_frames fit_frames.cpp)
+target_link_libraries(fit_frames PRIVATE magtrack::magtrack_static magtrack_warnings)
