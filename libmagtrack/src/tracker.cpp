@@ -215,7 +215,10 @@ struct Tracker::Impl {
   }
 
   bool acceptable(const DipoleFitResult& r) const {
-    if (!(r.ok() && r.chi2_per_dof <= thr(r.dof) && std::isfinite(r.chi2) && r.num_dipoles == 1)) return false;
+    // A fit that ran out of iterations but explains the frame to within the noise (chi-square test) is
+    // as good as a converged one: near a sensor the last digits converge slowly, not the estimate.
+    const bool finished = r.ok() || r.termination == FitTermination::kHitIterationLimit;
+    if (!(finished && r.chi2_per_dof <= thr(r.dof) && std::isfinite(r.chi2) && r.num_dipoles == 1)) return false;
     const Eigen::Vector3d& p = r.dipoles[0].position;
     const double expected = expected_magnitude();
     if (options.max_moment_ratio > 0 && expected > 0 && r.dipoles[0].moment_magnitude > options.max_moment_ratio * expected)

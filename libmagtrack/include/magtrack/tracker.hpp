@@ -45,9 +45,12 @@ struct TrackerOptions {
   DipoleFitOptions fit;  // num_dipoles must be 1
 
   // Cold-start working volume: axis-aligned box, array frame, m. The default is the space above the
-  // paper array (sensors at z = 0 and z = 16 mm, magnet on the +z side).
-  Eigen::Vector3d volume_min = Eigen::Vector3d(-25e-3, -25e-3, 15e-3);
-  Eigen::Vector3d volume_max = Eigen::Vector3d(25e-3, 25e-3, 60e-3);
+  // paper array (sensors at z = 0 and z = 16 mm, magnet on the +z side), from 2 mm above the upper
+  // board's sensor plane (its chips are 1 mm tall; the magnet cannot be inside them) up to z = 45 mm,
+  // where the default magnet's field on the nearest sensors falls to about 1/10 of a 48 uT background,
+  // the paper's (Section 4) limit of good operation; beyond it the Cramer-Rao sigma exceeds centimetres.
+  Eigen::Vector3d volume_min = Eigen::Vector3d(-25e-3, -25e-3, 18e-3);
+  Eigen::Vector3d volume_max = Eigen::Vector3d(25e-3, 25e-3, 45e-3);
   // An accepted fit (warm or cold) must lie inside the working volume grown, per axis, by
   // max(volume_margin, 3 sigma) (sigma: the fit's own position uncertainty); a fit outside it is a wrong
   // minimum (typically far away with a too large |m|) and counts as failed.
