@@ -1,0 +1,176 @@
+// Sensor-array calibration (paper Section 5, Equations 1 to 4): raw counts -> field vectors in one frame.
+//
+// Input: a CalibrationSet, N readings of K sensors taken while the array is turned freely in a homogeneous
+// field. Output: a Calibration holding, per sensor k, the offset O_k (counts), the lower-triangular T_k
+// (tesla per count) and the rotation R_k onto the reference sensor 0 (R_0 = I), so that
+//     B_k = F R_k T_k (V_k - O_k)                                        (paper Eqs. 2 and 3)
+// is the field at sensor k in the common frame (F = Calibration::reference_orientation, identity by
+// default: the common frame is sensor 0's own axes).
+//
+// Stage 1 (Eq. 1), each sensor alone: closed-form algebraic ellipsoid fit (least squares on the quadric,
+// O and T from the Cholesky factor of its matrix), refined with Ceres (Levenberg-Marquardt) on
+//     kAlgebraic:  r_n = (B0^2 - |T (V_n - O)|^2) / (2 B0)      (Eq. 1, scaled to field units)
+//     kGeometric:  r_n = B0 - |T (V_n - O)|
+// with an optional robust loss rho(r^2). B0 is given (CalibrationOptions::field_magnitude) or arbitrary.
+// Stage 2 (Eq. 3), each k >= 1: closed-form Wahba/Kabsch rotation (SVD of sum_n b0_n b_k,n^T, no centring,
+// determinant-corrected), refined with Ceres on the quaternion manifold, r_n = b0_n - R_k b_k,n.
+// Consistency (Eq. 4): E_k = 1/(N-1) sum_n |B_k,n - median_k' B_k',n|^2 on any homogeneous-field recording.
+//
+// docs/calibration.md gives the objective, the units and the quality figures.
+#pragma once
+
+#include <Eigen/Core>
+
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "magtrack/dipole_fit.hpp"  // RobustLoss
+#include "magtrack/field_frame.hpp"
+#include "magtrack/raw_frame.hpp"
+
+namespace magtrack {
+
+// ---------------------------------------------------------------------------------------------------
+// The recording a calibration is computed from.
+struct CalibrationSet {
+  std::size_t sensors = 0;              // K
+  // Row-major, reading n occupies counts[3K n .. 3K n + 3K): x0 y0 z0 x1 y1 z1 ... (RawFrame layout).
+  std::vector<std::int16_t> counts;
+  // Optional, empty or K per reading: bit i set when axis i of that sensor saturated in that reading.
+  // Independently of it, a count at or beyond full_scale_ut * lsb_per_ut (or at the 14-bit limits)
+  // counts as saturated.
+  std::vector<std::uint8_t> saturated;
+  double lsb_per_ut = 6.6;             // nominal sensitivity of the range the set was taken at (LSB/uT)
+  double full_scale_ut = 500.0;        // that range's full scale, uT
+  double temperature_c = std::numeric_limits<double>::quiet_NaN();  // degC when taken (NaN: unknown)
+
+  CalibrationSet() = default;
+  explicit CalibrationSet(std::size_t k) : sensors(k) {}
+
+  std::size_t readings() const { return sensors == 0 ? 0 : counts.size() / (3 * sensors); }
+  // Appends one reading (3K counts; saturation flags: empty or K). Throws magtrack::Error on a size mismatch.
+  void add(std::span<const std::int16_t> reading, std::span<const std::uint8_t> saturation = {});
+  std::int16_t count(std::size_t reading, std::size_t sensor, std::size_t axis) const {
+    return counts[3 * sensors * reading + 3 * sensor + axis];
+  }
+  // True when that sensor's reading is saturated (flag or count at the limit).
+  bool is_saturated(std::size_t reading, std::size_t sensor) const;
+};
+
+enum class CalibrationResidual : std::uint8_t {
+  kAlgebraic,  // Eq. 1: (B0^2 - |b|^2) / (2 B0); weights large-|b| samples a little more
+  kGeometric   // B0 - |b|: the distance to the sphere
+};
+
+struct CalibrationOptions {
+  // Ambient field modulus B0, uT. NaN: arbitrary scale; B0 is then set to the mean field the sensors
+  // report at their nominal sensitivity (after the offsets are removed), and the result says so.
+  double field_magnitude_ut = std::numeric_limits<double>::quiet_NaN();
+  CalibrationResidual residual = CalibrationResidual::kAlgebraic;
+  RobustLoss loss = RobustLoss::kNone;  // applied to each reading's residual in both stages
+  double loss_scale_ut = 0.5;           // robust loss scale, uT (> 0)
+  int max_iterations = 50;              // Ceres iterations per problem (>= 1)
+  bool refine_alignment = true;         // Stage 2: refine the closed-form rotation with Ceres
+
+  // Quality gates (a sensor failing one is rejected with a plain-words reason).
+  std::size_t min_samples = 100;        // unsaturated readings per sensor (>= 10)
+  int coverage_bands = 10;              // equal-area sphere cells: bands in z x (2 bands) in azimuth
+  double min_coverage = 0.5;            // fraction of those cells visited by the corrected directions
+  double max_residual_ut = 2.0;         // Stage-1 residual RMS, uT
+  double max_alignment_residual_ut = 3.0;  // Stage-2 RMS of |b0 - R b_k|, uT
+  double max_condition = 1e4;           // condition number of the column-scaled Stage-1 Jacobian
+  double max_offset_ut = 50.0;          // |offset| sanity bound, uT (nominal sensitivity)
+  double max_gain_deviation = 0.2;      // |gain - 1| sanity bound (relative to the nominal sensitivity)
+  double max_non_orthogonality_deg = 5.0;
+  // Consistency (Eq. 4) alert: sensor k is flagged when sqrt(E_k) > max(consistency_alert_ut,
+  // consistency_alert_factor * median over sensors of sqrt(E_k)).
+  double consistency_alert_ut = 1.0;
+  double consistency_alert_factor = 4.0;
+
+  // False (and a message in *error, when given) for a value out of range or not finite.
+  bool IsValid(std::string* error) const;
+};
+
+// One sensor's calibration and quality.
+struct SensorCalibration {
+  Eigen::Vector3d offset = Eigen::Vector3d::Zero();     // O, counts
+  Eigen::Matrix3d T = Eigen::Matrix3d::Identity();      // lower-triangular, positive diagonal, T per count
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();      // sensor k axes -> sensor 0 axes (R_0 = I)
+
+  // Derived, for people (the same information as T and R):
+  Eigen::Vector3d gain = Eigen::Vector3d::Ones();       // |row i of T^-1| / nominal sensitivity
+  Eigen::Vector3d non_orthogonality_deg = Eigen::Vector3d::Zero();  // (a, b, c) as in sim.hpp
+  Eigen::Vector3d offset_ut = Eigen::Vector3d::Zero();  // T O in uT: the offset as a field, sensor axes
+  // R = Rz(psi) Ry(theta) Rx(phi): (phi, theta, psi) in degrees, roll about x, pitch about y, yaw about z
+  // (intrinsic z-y'-x'', theta in [-90, 90]).
+  Eigen::Vector3d euler_deg = Eigen::Vector3d::Zero();
+
+  // Quality.
+  std::size_t samples = 0;          // readings used (unsaturated)
+  std::size_t saturated = 0;        // readings dropped as saturated
+  double residual_rms_ut = 0.0;     // Stage 1, RMS of B0 - |b| over the readings used
+  double alignment_rms_ut = 0.0;    // Stage 2, RMS of |b0 - R b_k| (0 for sensor 0)
+  double coverage = 0.0;            // fraction of equal-area sphere cells visited
+  double condition = 0.0;           // condition number of the column-scaled Stage-1 Jacobian
+  double consistency = 0.0;         // E_k (Eq. 4) on the calibration set, T^2
+  bool consistency_alert = false;
+  int iterations = 0;               // Ceres iterations, Stage 1 + Stage 2
+  bool accepted = false;
+  std::vector<std::string> reasons;  // plain words, one per failed gate (empty when accepted)
+};
+
+struct Calibration {
+  std::vector<SensorCalibration> sensors;
+  std::vector<int> ids;             // physical slot of each sensor (default 0..K-1), for RawFrame maps
+  // Sensor 0's axes -> output frame (identity: fields come out in sensor 0's axes). Set it to sensor 0's
+  // nominal orientation to get them in the array frame.
+  Eigen::Matrix3d reference_orientation = Eigen::Matrix3d::Identity();
+  double field_magnitude_ut = 0.0;  // B0 used, uT
+  bool field_magnitude_given = false;  // false: B0 was arbitrary (see CalibrationOptions)
+  double lsb_per_ut = 6.6;
+  double full_scale_ut = 500.0;
+  double temperature_c = std::numeric_limits<double>::quiet_NaN();
+  std::size_t readings = 0;
+  bool accepted = false;            // every sensor accepted
+  std::vector<std::string> reasons;  // "sensor 3: ..." for each rejection, plus set-wide ones
+  std::string summary;              // several lines, a table for people
+
+  std::size_t size() const { return sensors.size(); }
+  // Number of calibration parameters, 9K + 3(K - 1) (Section 5).
+  std::size_t parameter_count() const { return sensors.empty() ? 0 : 12 * sensors.size() - 3; }
+
+  // Raw counts of the K sensors (3K, x0 y0 z0 ...) -> out (tesla, output frame). out is resized only when
+  // its size differs from K (no allocation otherwise). valid[k] = 0 for a rejected sensor, or one with a
+  // count at full scale, or whose `saturation` bit is set (saturation: empty or K flags).
+  void apply(std::span<const std::int16_t> counts, FieldFrame& out,
+             std::span<const std::uint8_t> saturation = {}) const;
+  // A decoded frame: column c is slot sensor_slot(frame.sensor_map, c); sensors absent from the frame
+  // get valid = 0. Also copies sequence. Never throws, no allocation when out has K columns.
+  void apply(const RawFrame& frame, FieldFrame& out) const;
+};
+
+// Computes the calibration. Throws magtrack::Error for input no calibration can come from: invalid
+// options, K == 0, counts not 3K per reading, a non-finite or non-positive sensitivity or full scale,
+// fewer than 10 readings (each sensor's ellipsoid has 9 parameters), or every reading identical.
+// Anything else (a degenerate sensor, poor coverage, ...) gives a result with accepted == false and
+// the reasons.
+Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options = {});
+
+// Eq. 4 on any homogeneous-field recording taken with this calibration's device.
+struct ConsistencyReport {
+  std::vector<double> e;             // E_k, T^2 (NaN when sensor k had fewer than 2 usable readings)
+  std::vector<double> rms_ut;        // sqrt(E_k), uT
+  std::vector<std::uint8_t> alert;   // 1: anomalously large
+  double threshold_ut = 0.0;         // the alert threshold applied to rms_ut
+  std::size_t readings = 0;          // readings with at least 3 valid sensors
+  std::string message;               // e.g. "sensor 5 is inconsistent (2.3 uT rms against 0.3 uT): ..."
+  bool any_alert() const;
+};
+ConsistencyReport consistency(const Calibration& calibration, const CalibrationSet& recording,
+                              const CalibrationOptions& options = {});
+
+}  // namespace magtrack

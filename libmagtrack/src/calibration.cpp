@@ -1,0 +1,627 @@
+// Sensor-array calibration (calibration.hpp, docs/calibration.md): input checks, the closed-form starts
+// (algebraic ellipsoid fit, Kabsch/Wahba), quality figures, consistency (Eq. 4) and apply(). The Ceres
+// refinements live in calibration_solve.cpp.
+#include "magtrack/calibration.hpp"
+
+#include <fmt/format.h>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <Eigen/LU>
+#include <Eigen/SVD>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdlib>
+#include <numbers>
+
+#include "magtrack/error.hpp"
+
+namespace magtrack {
+
+namespace calibration_detail {
+struct RefineResult {
+  int iterations = 0;
+  bool converged = false;
+};
+RefineResult refine_ellipsoid(const Eigen::Matrix3Xd& v, double b0, CalibrationResidual residual, RobustLoss loss,
+                              double loss_scale, int max_iterations, Eigen::Vector3d& offset, Eigen::Matrix3d& t);
+RefineResult refine_rotation(const Eigen::Matrix3Xd& b_ref, const Eigen::Matrix3Xd& b_k, RobustLoss loss,
+                             double loss_scale, int max_iterations, Eigen::Matrix3d& r);
+}  // namespace calibration_detail
+
+namespace {
+
+using calibration_detail::RefineResult;
+
+constexpr double kRadToDeg = 180.0 / std::numbers::pi;
+constexpr double kSaturationFraction = 0.98;  // |count| >= this * full scale: saturated
+constexpr std::size_t kMinFitReadings = 10;   // 9 parameters per ellipsoid, plus one
+
+bool count_saturated(int c, double limit) {
+  return c <= -8192 || c >= 8191 || std::abs(static_cast<double>(c)) >= limit;
+}
+
+struct EllipsoidStart {
+  bool ok = false;
+  std::string why;
+  Eigen::Vector3d offset = Eigen::Vector3d::Zero();  // counts
+  Eigen::Matrix3d unit_t = Eigen::Matrix3d::Identity();  // lower-triangular, maps the ellipsoid to the unit sphere
+};
+
+// Lower-triangular T with T^T T = M (M symmetric positive definite), positive diagonal.
+bool lower_factor(const Eigen::Matrix3d& m, Eigen::Matrix3d& t) {
+  Eigen::Matrix3d p = Eigen::Matrix3d::Zero();
+  p(0, 2) = p(1, 1) = p(2, 0) = 1.0;
+  const Eigen::LLT<Eigen::Matrix3d> llt(p * m * p);
+  if (llt.info() != Eigen::Success) return false;
+  const Eigen::Matrix3d l = llt.matrixL();
+  t = p * l.transpose() * p;
+  return true;
+}
+
+// Algebraic fit of x^T A x + 2 g^T x + c = 0 (10 coefficients, unit norm) to centred, scaled readings.
+EllipsoidStart algebraic_ellipsoid(const Eigen::Matrix3Xd& v) {
+  EllipsoidStart out;
+  const Eigen::Vector3d mean = v.rowwise().mean();
+  const double scale = std::sqrt((v.colwise() - mean).squaredNorm() / static_cast<double>(v.cols()));
+  if (!(scale > 0.5)) {  // less than half a count of spread
+    out.why = "all its readings are (nearly) identical: the sensor does not respond, or the array was not turned";
+    return out;
+  }
+  Eigen::Matrix<double, 10, 10> s = Eigen::Matrix<double, 10, 10>::Zero();
+  for (Eigen::Index n = 0; n < v.cols(); ++n) {
+    const Eigen::Vector3d x = (v.col(n) - mean) / scale;
+    Eigen::Matrix<double, 10, 1> d;
+    d << x(0) * x(0), x(1) * x(1), x(2) * x(2), 2 * x(0) * x(1), 2 * x(0) * x(2), 2 * x(1) * x(2), 2 * x(0),
+        2 * x(1), 2 * x(2), 1.0;
+    s.selfadjointView<Eigen::Lower>().rankUpdate(d);
+  }
+  s = s.selfadjointView<Eigen::Lower>();
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 10, 10>> es(s);
+  if (es.info() != Eigen::Success) {
+    out.why = "the ellipsoid fit failed numerically";
+    return out;
+  }
+  // A second (near-)zero eigenvalue: the readings lie on a family of quadrics (a plane or a curve).
+  if (es.eigenvalues()(1) < 1e-9 * es.eigenvalues()(9)) {
+    out.why = "its readings do not determine an ellipsoid (they lie on a plane or a curve: stuck axis, or too "
+              "little rotation)";
+    return out;
+  }
+  const Eigen::Matrix<double, 10, 1> p = es.eigenvectors().col(0);
+  Eigen::Matrix3d a;
+  a << p(0), p(3), p(4), p(3), p(1), p(5), p(4), p(5), p(2);
+  const Eigen::Vector3d g(p(6), p(7), p(8));
+  const Eigen::FullPivLU<Eigen::Matrix3d> lu(a);
+  if (!lu.isInvertible()) {
+    out.why = "its readings fit a degenerate quadric, not an ellipsoid (stuck axis or too little rotation)";
+    return out;
+  }
+  const Eigen::Vector3d centre = -lu.solve(g);
+  const double k = centre.dot(a * centre) - p(9);
+  const Eigen::Matrix3d m = a / k;
+  Eigen::Matrix3d t;
+  if (!std::isfinite(k) || k == 0.0 || !lower_factor(m, t)) {
+    out.why = "its readings fit a hyperboloid, not an ellipsoid (stuck axis or too little rotation)";
+    return out;
+  }
+  out.offset = mean + scale * centre;
+  out.unit_t = t / scale;
+  out.ok = true;
+  return out;
+}
+
+// Equal-area cells: `bands` bands of equal height in z times 2 `bands` sectors in azimuth.
+double sphere_coverage(const Eigen::Matrix3Xd& b, int bands) {
+  const auto nb = static_cast<std::size_t>(bands);
+  std::vector<std::uint8_t> hit(2 * nb * nb, 0);
+  for (Eigen::Index n = 0; n < b.cols(); ++n) {
+    const double norm = b.col(n).norm();
+    if (!(norm > 0.0)) continue;
+    const Eigen::Vector3d u = b.col(n) / norm;
+    const double fz = (u(2) + 1.0) * 0.5 * static_cast<double>(bands);
+    const double fp = (std::atan2(u(1), u(0)) + std::numbers::pi) / (2 * std::numbers::pi) * 2.0 * static_cast<double>(bands);
+    const auto iz = std::min(nb - 1, static_cast<std::size_t>(std::max(0.0, fz)));
+    const auto ip = std::min(2 * nb - 1, static_cast<std::size_t>(std::max(0.0, fp)));
+    hit[iz * 2 * nb + ip] = 1;
+  }
+  std::size_t visited = 0;
+  for (const auto h : hit) visited += h;
+  return static_cast<double>(visited) / static_cast<double>(hit.size());
+}
+
+// Condition number of the column-scaled Jacobian of r = B0 - |T (V - O)| in (O, lower T).
+double fit_condition(const Eigen::Matrix3Xd& v, const Eigen::Vector3d& o, const Eigen::Matrix3d& t) {
+  Eigen::Matrix<double, 9, 9> jtj = Eigen::Matrix<double, 9, 9>::Zero();
+  for (Eigen::Index n = 0; n < v.cols(); ++n) {
+    const Eigen::Vector3d d = v.col(n) - o;
+    const Eigen::Vector3d b = t * d;
+    const double nb = b.norm();
+    if (!(nb > 0.0)) continue;
+    Eigen::Matrix<double, 9, 1> j;
+    j.head<3>() = t.transpose() * b / nb;
+    j(3) = -b(0) * d(0) / nb;
+    j(4) = -b(1) * d(0) / nb;
+    j(5) = -b(1) * d(1) / nb;
+    j(6) = -b(2) * d(0) / nb;
+    j(7) = -b(2) * d(1) / nb;
+    j(8) = -b(2) * d(2) / nb;
+    jtj.selfadjointView<Eigen::Lower>().rankUpdate(j);
+  }
+  jtj = jtj.selfadjointView<Eigen::Lower>();
+  const Eigen::Matrix<double, 9, 1> dg = jtj.diagonal();
+  for (int i = 0; i < 9; ++i) {
+    if (!(dg(i) > 0.0)) return std::numeric_limits<double>::infinity();
+  }
+  const Eigen::Matrix<double, 9, 1> s = dg.cwiseSqrt().cwiseInverse();
+  const Eigen::Matrix<double, 9, 9> scaled = s.asDiagonal() * jtj * s.asDiagonal();
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> es(scaled, Eigen::EigenvaluesOnly);
+  const double lo = es.eigenvalues()(0), hi = es.eigenvalues()(8);
+  if (!(lo > 0.0)) return std::numeric_limits<double>::infinity();
+  return std::sqrt(hi / lo);
+}
+
+Eigen::Matrix3d kabsch(const Eigen::Matrix3d& h) {
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Eigen::Vector3d d(1.0, 1.0, (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1.0 : 1.0);
+  return svd.matrixU() * d.asDiagonal() * svd.matrixV().transpose();
+}
+
+Eigen::Vector3d euler_zyx_deg(const Eigen::Matrix3d& r) {
+  const double theta = std::asin(std::clamp(-r(2, 0), -1.0, 1.0));
+  const double phi = std::atan2(r(2, 1), r(2, 2));
+  const double psi = std::atan2(r(1, 0), r(0, 0));
+  return Eigen::Vector3d(phi, theta, psi) * kRadToDeg;
+}
+
+double median_of(std::array<double, 64>& buf, std::size_t n) {
+  const auto mid = static_cast<std::ptrdiff_t>(n / 2);
+  std::nth_element(buf.begin(), buf.begin() + mid, buf.begin() + static_cast<std::ptrdiff_t>(n));
+  const double hi = buf[n / 2];
+  if (n % 2 == 1) return hi;
+  const double lo = *std::max_element(buf.begin(), buf.begin() + mid);
+  return 0.5 * (lo + hi);
+}
+
+// Eq. 4 over per-sensor fields (3 x N each, uT, common frame), valid flags (N x K), usable sensors.
+void consistency_core(const std::vector<Eigen::Matrix3Xd>& fields, const std::vector<std::uint8_t>& valid,
+                      std::size_t readings, const CalibrationOptions& options, ConsistencyReport& rep) {
+  const std::size_t k_count = fields.size();
+  rep.e.assign(k_count, 0.0);
+  rep.rms_ut.assign(k_count, 0.0);
+  rep.alert.assign(k_count, 0);
+  std::vector<std::size_t> used(k_count, 0);
+  std::array<double, 64> buf{};
+  rep.readings = 0;
+  for (std::size_t n = 0; n < readings; ++n) {
+    std::size_t nv = 0;
+    for (std::size_t k = 0; k < k_count && k < 64; ++k) nv += valid[n * k_count + k];
+    if (nv < 3) continue;
+    ++rep.readings;
+    Eigen::Vector3d med;
+    for (Eigen::Index i = 0; i < 3; ++i) {
+      std::size_t m = 0;
+      for (std::size_t k = 0; k < k_count && k < 64; ++k)
+        if (valid[n * k_count + k]) buf[m++] = fields[k](i, static_cast<Eigen::Index>(n));
+      med(i) = median_of(buf, m);
+    }
+    for (std::size_t k = 0; k < k_count; ++k) {
+      if (!valid[n * k_count + k]) continue;
+      rep.e[k] += (fields[k].col(static_cast<Eigen::Index>(n)) - med).squaredNorm();
+      ++used[k];
+    }
+  }
+  std::vector<double> finite;
+  for (std::size_t k = 0; k < k_count; ++k) {
+    if (used[k] < 2) {
+      rep.e[k] = rep.rms_ut[k] = std::numeric_limits<double>::quiet_NaN();
+      continue;
+    }
+    rep.e[k] /= static_cast<double>(used[k] - 1);  // uT^2
+    rep.rms_ut[k] = std::sqrt(rep.e[k]);
+    rep.e[k] *= 1e-12;                             // T^2
+    finite.push_back(rep.rms_ut[k]);
+  }
+  double med_rms = 0.0;
+  if (!finite.empty()) {
+    std::sort(finite.begin(), finite.end());
+    const std::size_t h = finite.size() / 2;
+    med_rms = finite.size() % 2 ? finite[h] : 0.5 * (finite[h - 1] + finite[h]);
+  }
+  rep.threshold_ut = std::max(options.consistency_alert_ut, options.consistency_alert_factor * med_rms);
+  rep.message.clear();
+  for (std::size_t k = 0; k < k_count; ++k) {
+    if (std::isfinite(rep.rms_ut[k]) && rep.rms_ut[k] > rep.threshold_ut) {
+      rep.alert[k] = 1;
+      rep.message += fmt::format(
+          "sensor {} is inconsistent with the others ({:.2f} uT rms from the median against a threshold of {:.2f} "
+          "uT): it has drifted or moved; recalibrate or exclude it\n",
+          k, rep.rms_ut[k], rep.threshold_ut);
+    }
+  }
+  if (rep.message.empty()) rep.message = fmt::format("all sensors consistent (threshold {:.2f} uT)", rep.threshold_ut);
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------------
+void CalibrationSet::add(std::span<const std::int16_t> reading, std::span<const std::uint8_t> saturation) {
+  if (sensors == 0 || reading.size() != 3 * sensors)
+    throw Error(fmt::format("CalibrationSet::add: expected {} counts (3 per sensor), got {}", 3 * sensors,
+                            reading.size()));
+  if (!saturation.empty() && saturation.size() != sensors)
+    throw Error(fmt::format("CalibrationSet::add: expected {} saturation flags, got {}", sensors, saturation.size()));
+  if (saturation.empty() && !saturated.empty()) saturated.resize(saturated.size() + sensors, 0);
+  if (!saturation.empty()) {
+    saturated.resize(readings() * sensors, 0);
+    saturated.insert(saturated.end(), saturation.begin(), saturation.end());
+  }
+  counts.insert(counts.end(), reading.begin(), reading.end());
+}
+
+bool CalibrationSet::is_saturated(std::size_t reading, std::size_t sensor) const {
+  if (!saturated.empty() && saturated[reading * sensors + sensor] != 0) return true;
+  const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
+  for (std::size_t i = 0; i < 3; ++i)
+    if (count_saturated(count(reading, sensor, i), limit)) return true;
+  return false;
+}
+
+bool CalibrationOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& m) {
+    if (error) *error = "CalibrationOptions: " + m;
+    return false;
+  };
+  if (!(std::isnan(field_magnitude_ut) || (std::isfinite(field_magnitude_ut) && field_magnitude_ut > 0.0)))
+    return fail("field_magnitude_ut must be > 0 uT, or NaN for an arbitrary scale");
+  if (!(std::isfinite(loss_scale_ut) && loss_scale_ut > 0.0)) return fail("loss_scale_ut must be > 0");
+  if (max_iterations < 1) return fail("max_iterations must be >= 1");
+  if (min_samples < kMinFitReadings) return fail("min_samples must be >= 10 (9 parameters per sensor)");
+  if (coverage_bands < 1 || coverage_bands > 100) return fail("coverage_bands must be in 1..100");
+  if (!(min_coverage >= 0.0 && min_coverage <= 1.0)) return fail("min_coverage must be in [0, 1]");
+  const double positives[] = {max_residual_ut, max_alignment_residual_ut, max_condition, max_offset_ut,
+                              max_gain_deviation, max_non_orthogonality_deg, consistency_alert_ut};
+  for (const double p : positives)
+    if (!(std::isfinite(p) && p > 0.0)) return fail("every max_* bound and consistency_alert_ut must be > 0");
+  if (!(std::isfinite(consistency_alert_factor) && consistency_alert_factor >= 0.0))
+    return fail("consistency_alert_factor must be >= 0");
+  return true;
+}
+
+bool ConsistencyReport::any_alert() const {
+  return std::any_of(alert.begin(), alert.end(), [](std::uint8_t a) { return a != 0; });
+}
+
+// ---------------------------------------------------------------------------------------------------
+void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out,
+                        std::span<const std::uint8_t> saturation) const {
+  const std::size_t k_count = sensors.size();
+  if (out.size() != k_count) out.resize(k_count);
+  const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
+  for (std::size_t k = 0; k < k_count; ++k) {
+    const auto col = static_cast<Eigen::Index>(k);
+    if (3 * k + 2 >= counts.size()) {
+      out.valid[k] = 0;
+      out.field.col(col).setZero();
+      continue;
+    }
+    const SensorCalibration& s = sensors[k];
+    const Eigen::Vector3d v(counts[3 * k], counts[3 * k + 1], counts[3 * k + 2]);
+    out.field.col(col) = reference_orientation * (s.R * (s.T * (v - s.offset)));
+    bool ok = s.accepted;
+    for (std::size_t i = 0; i < 3; ++i) ok = ok && !count_saturated(counts[3 * k + i], limit);
+    if (!saturation.empty() && (k >= saturation.size() || saturation[k] != 0)) ok = false;
+    out.valid[k] = ok ? 1 : 0;
+  }
+}
+
+void Calibration::apply(const RawFrame& frame, FieldFrame& out) const {
+  const std::size_t k_count = sensors.size();
+  if (out.size() != k_count) out.resize(k_count);
+  const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
+  for (std::size_t k = 0; k < k_count; ++k) out.valid[k] = 0;
+  out.field.setZero();
+  out.sequence = frame.sequence;
+  for (std::size_t c = 0; c < frame.sensors && c < RawFrame::kMaxSensors; ++c) {
+    const std::size_t slot = sensor_slot(frame.sensor_map, c);
+    std::size_t k = k_count;
+    for (std::size_t i = 0; i < k_count; ++i) {
+      const int id = ids.empty() ? static_cast<int>(i) : ids[i];
+      if (static_cast<std::size_t>(id) == slot) {
+        k = i;
+        break;
+      }
+    }
+    if (k == k_count) continue;
+    const SensorCalibration& s = sensors[k];
+    const Eigen::Vector3d v(frame.count(c, 0), frame.count(c, 1), frame.count(c, 2));
+    out.field.col(static_cast<Eigen::Index>(k)) = reference_orientation * (s.R * (s.T * (v - s.offset)));
+    bool ok = s.accepted;
+    for (std::size_t i = 0; i < 3; ++i) ok = ok && !count_saturated(frame.count(c, i), limit);
+    out.valid[k] = ok ? 1 : 0;
+  }
+}
+
+// ---------------------------------------------------------------------------------------------------
+Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options) {
+  std::string error;
+  if (!options.IsValid(&error)) throw Error(error);
+  const std::size_t kk = set.sensors;
+  if (kk == 0) throw Error("calibration set: no sensors (K = 0)");
+  if (kk > 64) throw Error(fmt::format("calibration set: {} sensors, at most 64 supported", kk));
+  if (set.counts.size() % (3 * kk) != 0)
+    throw Error(fmt::format("calibration set: {} counts is not a whole number of readings of {} sensors x 3 axes",
+                            set.counts.size(), kk));
+  const std::size_t nn = set.readings();
+  if (!set.saturated.empty() && set.saturated.size() != nn * kk)
+    throw Error(fmt::format("calibration set: {} saturation flags, expected {} (K per reading)", set.saturated.size(),
+                            nn * kk));
+  if (!(std::isfinite(set.lsb_per_ut) && set.lsb_per_ut > 0.0))
+    throw Error("calibration set: lsb_per_ut must be a positive number (the range's sensitivity, LSB/uT)");
+  if (!(std::isfinite(set.full_scale_ut) && set.full_scale_ut > 0.0))
+    throw Error("calibration set: full_scale_ut must be a positive number (uT)");
+  if (nn < kMinFitReadings)
+    throw Error(fmt::format("calibration set: {} readings, fewer than the 10 needed (each sensor's ellipsoid has 9 "
+                            "parameters; hundreds are advisable)",
+                            nn));
+  bool all_same = true;
+  for (std::size_t i = 3 * kk; i < set.counts.size() && all_same; ++i)
+    all_same = set.counts[i] == set.counts[i % (3 * kk)];
+  if (all_same)
+    throw Error(fmt::format("calibration set: all {} readings are identical: the array was not turned, or the "
+                            "data are not sensor readings",
+                            nn));
+
+  Calibration cal;
+  cal.sensors.resize(kk);
+  cal.ids.resize(kk);
+  for (std::size_t k = 0; k < kk; ++k) cal.ids[k] = static_cast<int>(k);
+  cal.lsb_per_ut = set.lsb_per_ut;
+  cal.full_scale_ut = set.full_scale_ut;
+  cal.temperature_c = set.temperature_c;
+  cal.readings = nn;
+
+  // Readings per sensor, unsaturated only.
+  std::vector<Eigen::Matrix3Xd> raw(kk);
+  std::vector<std::vector<std::uint8_t>> use(kk, std::vector<std::uint8_t>(nn, 0));
+  for (std::size_t k = 0; k < kk; ++k) {
+    std::size_t m = 0;
+    for (std::size_t n = 0; n < nn; ++n) {
+      use[k][n] = set.is_saturated(n, k) ? 0 : 1;
+      m += use[k][n];
+    }
+    raw[k].resize(3, static_cast<Eigen::Index>(m));
+    Eigen::Index c = 0;
+    for (std::size_t n = 0; n < nn; ++n) {
+      if (!use[k][n]) continue;
+      raw[k].col(c++) = Eigen::Vector3d(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+    }
+    cal.sensors[k].samples = m;
+    cal.sensors[k].saturated = nn - m;
+  }
+
+  // Stage 1a: closed-form starts.
+  std::vector<EllipsoidStart> start(kk);
+  std::vector<std::uint8_t> fitted(kk, 0);
+  for (std::size_t k = 0; k < kk; ++k) {
+    SensorCalibration& s = cal.sensors[k];
+    if (s.samples < kMinFitReadings) {
+      s.reasons.push_back(fmt::format("too few unsaturated readings ({} of {}; at least {} needed)", s.samples, nn,
+                                      options.min_samples));
+      continue;
+    }
+    start[k] = algebraic_ellipsoid(raw[k]);
+    if (!start[k].ok) {
+      s.reasons.push_back(start[k].why);
+      continue;
+    }
+    fitted[k] = 1;
+  }
+
+  // B0: given, or arbitrary (the geometric-mean radius at nominal sensitivity, averaged over sensors).
+  if (!std::isnan(options.field_magnitude_ut)) {
+    cal.field_magnitude_ut = options.field_magnitude_ut;
+    cal.field_magnitude_given = true;
+  } else {
+    double sum = 0.0;
+    std::size_t m = 0;
+    for (std::size_t k = 0; k < kk; ++k) {
+      if (!fitted[k]) continue;
+      sum += 1.0 / (std::cbrt(start[k].unit_t.determinant()) * set.lsb_per_ut);
+      ++m;
+    }
+    cal.field_magnitude_ut = m > 0 ? sum / static_cast<double>(m) : 1.0;
+    cal.field_magnitude_given = false;
+  }
+  const double b0 = cal.field_magnitude_ut;
+
+  // Stage 1b: Ceres refinement and the per-sensor quality.
+  std::vector<Eigen::Matrix3d> t_ut(kk, Eigen::Matrix3d::Identity());  // uT per count
+  for (std::size_t k = 0; k < kk; ++k) {
+    if (!fitted[k]) continue;
+    SensorCalibration& s = cal.sensors[k];
+    Eigen::Vector3d o = start[k].offset;
+    Eigen::Matrix3d t = start[k].unit_t * b0;
+    const RefineResult r = calibration_detail::refine_ellipsoid(raw[k], b0, options.residual, options.loss,
+                                                                options.loss_scale_ut, options.max_iterations, o, t);
+    s.iterations += r.iterations;
+    for (Eigen::Index i = 0; i < 3; ++i)
+      if (t(i, i) < 0.0) t.row(i) *= -1.0;  // same |T (V - O)|; the positive-diagonal representative
+    if (!o.allFinite() || !t.allFinite() || !(t.diagonal().minCoeff() > 0.0)) {
+      s.reasons.push_back("the ellipsoid fit did not converge to a usable result");
+      fitted[k] = 0;
+      continue;
+    }
+    if (!r.converged) s.reasons.push_back("the ellipsoid fit did not converge within max_iterations");
+    t_ut[k] = t;
+    s.offset = o;
+    s.T = t * 1e-6;
+    const Eigen::Matrix3d inv = t.inverse();  // counts per uT
+    for (Eigen::Index i = 0; i < 3; ++i) s.gain(i) = inv.row(i).norm() / set.lsb_per_ut;
+    const Eigen::Matrix3d dirs = inv.rowwise().normalized();
+    s.non_orthogonality_deg = Eigen::Vector3d(std::asin(dirs(1, 0)), std::asin(dirs(2, 0)), std::asin(dirs(2, 1))) *
+                              kRadToDeg;
+    s.offset_ut = t * o;
+    const Eigen::Matrix3Xd b = t * (raw[k].colwise() - o);
+    s.residual_rms_ut =
+        std::sqrt((b.colwise().norm().array() - b0).square().sum() / static_cast<double>(b.cols()));
+    s.coverage = sphere_coverage(b, options.coverage_bands);
+    s.condition = fit_condition(raw[k], o, t);
+  }
+
+  // Stage 2: rotations onto sensor 0.
+  if (fitted[0]) {
+    for (std::size_t k = 1; k < kk; ++k) {
+      if (!fitted[k]) continue;
+      SensorCalibration& s = cal.sensors[k];
+      Eigen::Index m = 0;
+      for (std::size_t n = 0; n < nn; ++n) m += (use[0][n] && use[k][n]) ? 1 : 0;
+      if (m < 3) {
+        s.reasons.push_back("too few readings shared with sensor 0 to align it");
+        continue;
+      }
+      Eigen::Matrix3Xd bref(3, m), bk(3, m);
+      Eigen::Index c = 0;
+      for (std::size_t n = 0; n < nn; ++n) {
+        if (!(use[0][n] && use[k][n])) continue;
+        const Eigen::Vector3d v0(set.count(n, 0, 0), set.count(n, 0, 1), set.count(n, 0, 2));
+        const Eigen::Vector3d vk(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+        bref.col(c) = t_ut[0] * (v0 - cal.sensors[0].offset);
+        bk.col(c) = t_ut[k] * (vk - s.offset);
+        ++c;
+      }
+      const Eigen::Matrix3d h = bref * bk.transpose();
+      const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h);
+      if (!(svd.singularValues()(1) > 1e-6 * svd.singularValues()(0)))
+        s.reasons.push_back("the field directions seen do not determine its rotation (the array turned too little)");
+      Eigen::Matrix3d rot = kabsch(h);
+      if (options.refine_alignment) {
+        const RefineResult r = calibration_detail::refine_rotation(bref, bk, options.loss, options.loss_scale_ut,
+                                                                   options.max_iterations, rot);
+        s.iterations += r.iterations;
+      }
+      s.R = rot;
+      s.euler_deg = euler_zyx_deg(rot);
+      s.alignment_rms_ut = std::sqrt((bref - rot * bk).colwise().squaredNorm().sum() / static_cast<double>(m));
+    }
+  }
+
+  // Consistency (Eq. 4) on the calibration set itself, over the fitted sensors.
+  {
+    std::vector<Eigen::Matrix3Xd> fields(kk, Eigen::Matrix3Xd::Zero(3, static_cast<Eigen::Index>(nn)));
+    std::vector<std::uint8_t> valid(nn * kk, 0);
+    for (std::size_t k = 0; k < kk; ++k) {
+      if (!fitted[k] || !fitted[0]) continue;
+      const Eigen::Matrix3d m = cal.sensors[k].R * t_ut[k];
+      for (std::size_t n = 0; n < nn; ++n) {
+        if (!use[k][n]) continue;
+        const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+        fields[k].col(static_cast<Eigen::Index>(n)) = m * (v - cal.sensors[k].offset);
+        valid[n * kk + k] = 1;
+      }
+    }
+    ConsistencyReport rep;
+    consistency_core(fields, valid, nn, options, rep);
+    for (std::size_t k = 0; k < kk; ++k) {
+      cal.sensors[k].consistency = rep.e[k];
+      cal.sensors[k].consistency_alert = rep.alert[k] != 0;
+    }
+  }
+
+  // Quality gates.
+  for (std::size_t k = 0; k < kk; ++k) {
+    SensorCalibration& s = cal.sensors[k];
+    if (fitted[k]) {
+      if (s.samples < options.min_samples)
+        s.reasons.push_back(fmt::format("too few unsaturated readings ({}; at least {})", s.samples, options.min_samples));
+      if (s.coverage < options.min_coverage)
+        s.reasons.push_back(fmt::format("poor coverage: the field visited {:.0f} % of the sphere's cells (at least "
+                                        "{:.0f} %): turn the array in every direction",
+                                        100 * s.coverage, 100 * options.min_coverage));
+      if (!(s.condition <= options.max_condition))
+        s.reasons.push_back(fmt::format("ill-conditioned fit (condition {:.3g} > {:.3g}): turn the array in every "
+                                        "direction",
+                                        s.condition, options.max_condition));
+      if (!(s.residual_rms_ut <= options.max_residual_ut))
+        s.reasons.push_back(fmt::format("residual {:.2f} uT rms above {:.2f} uT: the field was not homogeneous, or "
+                                        "the sensor is faulty",
+                                        s.residual_rms_ut, options.max_residual_ut));
+      if (k > 0 && !(s.alignment_rms_ut <= options.max_alignment_residual_ut))
+        s.reasons.push_back(fmt::format("alignment residual {:.2f} uT rms above {:.2f} uT", s.alignment_rms_ut,
+                                        options.max_alignment_residual_ut));
+      if (!(s.offset_ut.norm() <= options.max_offset_ut))
+        s.reasons.push_back(fmt::format("offset {:.1f} uT out of bounds (at most {:.1f} uT)", s.offset_ut.norm(),
+                                        options.max_offset_ut));
+      if (!((s.gain.array() - 1.0).abs().maxCoeff() <= options.max_gain_deviation))
+        s.reasons.push_back(fmt::format("gain ({:.3f}, {:.3f}, {:.3f}) out of bounds (1 +- {:.2f}){}", s.gain(0),
+                                        s.gain(1), s.gain(2), options.max_gain_deviation,
+                                        cal.field_magnitude_given ? "" : "; is lsb_per_ut the range used?"));
+      if (!(s.non_orthogonality_deg.cwiseAbs().maxCoeff() <= options.max_non_orthogonality_deg))
+        s.reasons.push_back(fmt::format("non-orthogonality {:.2f} deg out of bounds (at most {:.2f} deg)",
+                                        s.non_orthogonality_deg.cwiseAbs().maxCoeff(),
+                                        options.max_non_orthogonality_deg));
+      if (s.consistency_alert)
+        s.reasons.push_back(fmt::format("inconsistent with the other sensors (E_k = {:.3g} uT^2)", s.consistency * 1e12));
+    }
+    s.accepted = s.reasons.empty();
+  }
+  if (!cal.sensors[0].accepted)
+    cal.reasons.emplace_back("sensor 0 (the reference every rotation refers to) is rejected");
+  for (std::size_t k = 0; k < kk; ++k)
+    for (const auto& r : cal.sensors[k].reasons) cal.reasons.push_back(fmt::format("sensor {}: {}", k, r));
+  cal.accepted = cal.reasons.empty();
+  if (!cal.sensors[0].accepted)
+    for (auto& s : cal.sensors) s.accepted = false;  // no common frame without the reference
+
+  // Summary table.
+  std::string& out = cal.summary;
+  out = fmt::format("{} readings, {} sensors, {} parameters; B0 = {:.3f} uT ({})\n", nn, kk, cal.parameter_count(),
+                    b0, cal.field_magnitude_given ? "given" : "arbitrary: the mean field at nominal sensitivity");
+  out += " k  offset uT (x y z)         gain (x y z)          nonorth deg        euler deg (phi theta psi)  "
+         "res uT  align uT  cover  cond    rms(E) uT  verdict\n";
+  for (std::size_t k = 0; k < kk; ++k) {
+    const SensorCalibration& s = cal.sensors[k];
+    out += fmt::format("{:2d} {:7.3f} {:7.3f} {:7.3f}  {:6.4f} {:6.4f} {:6.4f}  {:6.3f} {:6.3f} {:6.3f}  "
+                       "{:7.3f} {:7.3f} {:7.3f}  {:6.3f}  {:7.3f}  {:5.2f}  {:6.2f}  {:8.3f}  {}\n",
+                       k, s.offset_ut(0), s.offset_ut(1), s.offset_ut(2), s.gain(0), s.gain(1), s.gain(2),
+                       s.non_orthogonality_deg(0), s.non_orthogonality_deg(1), s.non_orthogonality_deg(2),
+                       s.euler_deg(0), s.euler_deg(1), s.euler_deg(2), s.residual_rms_ut, s.alignment_rms_ut,
+                       s.coverage, s.condition, std::sqrt(s.consistency) * 1e6, s.accepted ? "accepted" : "REJECTED");
+  }
+  out += cal.accepted ? "verdict: accepted\n" : "verdict: rejected\n";
+  for (const auto& r : cal.reasons) out += "  " + r + "\n";
+  return cal;
+}
+
+// ---------------------------------------------------------------------------------------------------
+ConsistencyReport consistency(const Calibration& calibration, const CalibrationSet& recording,
+                              const CalibrationOptions& options) {
+  std::string error;
+  if (!options.IsValid(&error)) throw Error(error);
+  const std::size_t kk = calibration.size();
+  if (recording.sensors != kk)
+    throw Error(fmt::format("consistency: the recording has {} sensors, the calibration {}", recording.sensors, kk));
+  if (kk == 0 || recording.counts.size() % (3 * kk) != 0)
+    throw Error("consistency: the recording's counts are not a whole number of readings");
+  const std::size_t nn = recording.readings();
+  std::vector<Eigen::Matrix3Xd> fields(kk, Eigen::Matrix3Xd::Zero(3, static_cast<Eigen::Index>(nn)));
+  std::vector<std::uint8_t> valid(nn * kk, 0);
+  FieldFrame frame(kk);
+  for (std::size_t n = 0; n < nn; ++n) {
+    const std::span<const std::int16_t> row(recording.counts.data() + 3 * kk * n, 3 * kk);
+    std::span<const std::uint8_t> sat;
+    if (!recording.saturated.empty()) sat = std::span<const std::uint8_t>(recording.saturated.data() + kk * n, kk);
+    calibration.apply(row, frame, sat);
+    for (std::size_t k = 0; k < kk; ++k) {
+      fields[k].col(static_cast<Eigen::Index>(n)) = frame.field.col(static_cast<Eigen::Index>(k)) * 1e6;
+      valid[n * kk + k] = frame.valid[k];
+    }
+  }
+  ConsistencyReport rep;
+  consistency_core(fields, valid, nn, options, rep);
+  return rep;
+}
+
+}  // namespace magtrack
