@@ -5,6 +5,7 @@
 
 #include <sys/wait.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -15,6 +16,8 @@
 #include <string>
 #include <vector>
 
+#include "magtrack/dipole_fit.hpp"
+#include "magtrack/precision.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
 
@@ -125,7 +128,7 @@ TEST_F(Cli, VersionPrintsTheLibraryVersion) {
 }
 
 TEST_F(Cli, HelpOnEverySubcommand) {
-  for (const char* args : {"--help", "track --help", "demo --help"}) {
+  for (const char* args : {"--help", "track --help", "demo --help", "plan --help"}) {
     const CliRun r = run_cli(args);
     EXPECT_EQ(r.exit_code, 0) << args << ": " << r.err;
     EXPECT_NE(r.out.find("Usage:"), std::string::npos) << args;
@@ -305,6 +308,105 @@ TEST_F(Cli, CustomArrayFile) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const CliRun d = run_cli("track --simulate --frames 100 --quiet --no-timing");
   EXPECT_EQ(r.out, d.out) << "examples/paper-3x5.json is the default array";
+}
+
+// ---------------------------------------------------------------------------------------------------
+// plan
+
+const std::vector<std::string> kPlanColumns{
+    "x_mm",           "y_mm",          "z_mm",           "nearest_mm",     "sigma_mm",
+    "sigma_x_mm",     "sigma_y_mm",    "sigma_z_mm",     "sigma_m_rel",    "sigma_b0_uT",
+    "med_sigma_mm",   "med_sigma_x_mm", "med_sigma_y_mm", "med_sigma_z_mm", "med_sigma_m_rel",
+    "med_sigma_b0_uT", "worst_direction", "ratio_max",    "ratio_median",   "sensors_in_range",
+    "med_ratio_max",  "med_ratio_median", "med_sensors_in_range", "status", "rule"};
+
+TEST_F(Cli, PlanGivesTheLibraryBoundAtThePaperStaticPoint) {
+  for (const int params : {9, 8, 7}) {
+    const CliRun r = run_cli("plan --x-mm 0 --y-mm 0 --z-mm 27 --format csv --params " + std::to_string(params));
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    const Csv csv = parse_csv(r.out);
+    ASSERT_EQ(csv.header, kPlanColumns);
+    ASSERT_EQ(csv.rows.size(), 1u);
+    EXPECT_EQ(csv.rows[0][csv.col("status")], "ok");
+    EXPECT_EQ(csv.rows[0][csv.col("rule")], "ok");
+    EXPECT_DOUBLE_EQ(csv.num(0, "z_mm"), 27.0);
+
+    // The library, directly: precision_map and DipoleFit::cramer_rao_bound for every default direction.
+    magtrack::PrecisionMapOptions o;
+    o.x = o.y = {0.0, 0.0, 1e-3};
+    o.z = {27e-3, 27e-3, 1e-3};
+    ASSERT_TRUE(o.set_parameters(params));
+    const magtrack::SensorArray array = magtrack::SensorArray::paper_3_plus_5();
+    const magtrack::PrecisionPoint p = magtrack::precision_map(array, o).points.at(0);
+    magtrack::DipoleFit fit(array, o.fit_options());
+    double worst = 0.0;
+    for (const Eigen::Vector3d& d : o.moment_directions) {
+      magtrack::DipoleState truth;
+      truth.dipoles[0] = {Eigen::Vector3d(0.0, 0.0, 27e-3), d.normalized() * magtrack::sim::default_magnet_moment()};
+      truth.background = magtrack::sim::kDefaultEarthField;
+      magtrack::DipoleFitResult b;
+      ASSERT_TRUE(fit.cramer_rao_bound(truth, &b));
+      worst = std::max(worst, b.dipoles[0].sigma_position.norm());
+    }
+    EXPECT_NEAR(p.worst.position, worst, 1e-12 * worst);
+    EXPECT_NEAR(csv.num(0, "sigma_mm"), worst * 1e3, 1e-5 * worst * 1e3) << params;
+    EXPECT_NEAR(csv.num(0, "med_sigma_mm"), p.median.position * 1e3, 1e-5 * p.median.position * 1e3) << params;
+    EXPECT_NEAR(csv.num(0, "sigma_b0_uT"), p.worst.background * 1e6, 1e-5 * p.worst.background * 1e6) << params;
+    EXPECT_EQ(csv.num(0, "sensors_in_range"), static_cast<double>(p.rule_worst.sensors_in_range));
+  }
+}
+
+TEST_F(Cli, PlanOutputsParse) {
+  const CliRun j = run_cli("plan --x-mm -10:10:5 --y-mm -5:5:5 --z-mm 20:40:10 --format jsonl -o plan.jsonl");
+  ASSERT_EQ(j.exit_code, 0) << j.err;
+  EXPECT_TRUE(j.out.empty());
+  std::ifstream in(scratch_dir() / "plan.jsonl");
+  std::string line;
+  int n = 0;
+  double last_center = 0.0;
+  while (std::getline(in, line)) {
+    const nlohmann::json o = nlohmann::json::parse(line);
+    ASSERT_EQ(o.size(), kPlanColumns.size()) << line;
+    for (const std::string& c : kPlanColumns) EXPECT_TRUE(o.contains(c)) << c;
+    if (o["x_mm"].get<double>() == 0.0 && o["y_mm"].get<double>() == 0.0) {
+      const double s = o["sigma_mm"].get<double>();
+      EXPECT_GT(s, last_center) << "the bound grows with z: " << line;
+      last_center = s;
+    }
+    ++n;
+  }
+  EXPECT_EQ(n, 5 * 3 * 3);
+
+  const CliRun t = run_cli("plan --x-mm -10:10:5 --y-mm -5:5:5 --z-mm 20:40:10");
+  ASSERT_EQ(t.exit_code, 0) << t.err;
+  for (const char* z : {"z = 20.0 mm", "z = 30.0 mm", "z = 40.0 mm", "y\\x mm", "9 parameters", "7 moment directions"})
+    EXPECT_NE(t.out.find(z), std::string::npos) << z << " in\n" << t.out;
+  // 3 slices x (title + header + 3 rows).
+  EXPECT_EQ(std::count(t.out.begin(), t.out.end(), '\n'), 4 + 3 * (1 + 1 + 1 + 3));
+}
+
+TEST_F(Cli, PlanBadRangesExitWithCodeTwoAndSayWhy) {
+  const std::vector<std::pair<std::string, std::string>> cases{
+      {"plan --z-mm 40:20:5", "--z-mm"},
+      {"plan --x-mm 1:2", "--x-mm"},
+      {"plan --y-mm -5:5:0", "--y-mm"},
+      {"plan --y-mm -5:5:-1", "step"},
+      {"plan --x-mm a:b:c", "--x-mm"},
+      {"plan --x-mm 0:1:0.000001", "levels"},
+      {"plan --params 6", "--params"},
+      {"plan --noise-uT 0", "--noise-uT"},
+      {"plan --moment-Am2 -1", "--moment-Am2"},
+      {"plan --b0-uT 1,2", "--b0-uT"},
+      {"plan --format xml", "--format"},
+      {"plan --array does-not-exist.json", "does-not-exist.json"},
+  };
+  for (const auto& [args, mention] : cases) {
+    const CliRun r = run_cli(args);
+    EXPECT_EQ(r.exit_code, 2) << "'" << args << "': " << r.err;
+    EXPECT_NE(r.err.find(mention), std::string::npos) << "'" << args << "' should mention " << mention << ": " << r.err;
+  }
+  const CliRun r = run_cli("plan --x-mm 0 --y-mm 0 --z-mm 27 -o no-such-dir/plan.txt");
+  EXPECT_EQ(r.exit_code, 1) << r.err;
 }
 
 }  // namespace

@@ -1,4 +1,5 @@
-// magtrack-cli: tracking from the command line. Thin: argument parsing here, the pipeline in track.cpp.
+// magtrack-cli: tracking from the command line. Thin: argument parsing here, the pipeline in track.cpp,
+// the precision planner in plan.cpp.
 //
 // Exit codes: 0 ok (also --help, --version), 1 runtime failure, 2 usage error or bad input.
 #include <CLI/CLI.hpp>
@@ -14,6 +15,7 @@
 #include <string>
 
 #include "magtrack/version.hpp"
+#include "plan.hpp"
 #include "track.hpp"
 
 namespace {
@@ -95,9 +97,10 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
       ->capture_default_str();
 }
 
-int run(const magtrack::cli::TrackConfig& cfg) {
+template <typename F>
+int run(F&& body) {
   try {
-    return magtrack::cli::run_track(cfg);
+    return body();
   } catch (const magtrack::cli::UsageError& e) {
     fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
     return kExitUsage;
@@ -141,6 +144,33 @@ int main(int argc, char** argv) {
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(demo, demo_cfg, demo_format);
 
+  // plan
+  magtrack::cli::PlanConfig plan_cfg;
+  std::string plan_format = "table";
+  CLI::App* plan = app.add_subcommand(
+      "plan", "Map the Cramer-Rao position precision of an array over a box of magnet positions (no device)");
+  plan->add_option("--array", plan_cfg.array_file, "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
+      ->check(CLI::ExistingFile);
+  plan->add_option("--x-mm", plan_cfg.x_mm, "Magnet x levels, mm: START:END:STEP (ends included) or one value")
+      ->capture_default_str();
+  plan->add_option("--y-mm", plan_cfg.y_mm, "Magnet y levels, mm")->capture_default_str();
+  plan->add_option("--z-mm", plan_cfg.z_mm, "Magnet z levels, mm (one table per level)")->capture_default_str();
+  plan->add_option("--moment-Am2", plan_cfg.moment_am2, "Magnet moment |m|, A m^2 (default: the paper's 2 x 0.5 mm NdFeB disc)")
+      ->check(kPositive)
+      ->capture_default_str();
+  plan->add_option("--noise-uT", plan_cfg.noise_ut, "Sensor noise per axis, uT")->check(kPositive)->capture_default_str();
+  plan->add_option("--b0-uT", plan_cfg.b0_ut, "Ambient (background) field X,Y,Z in the array frame, uT")
+      ->capture_default_str();
+  plan->add_option("--params", plan_cfg.params,
+                   "Fit model: 9 (free moment and background), 8 (|m| known), 7 (|m| and |B0| known)")
+      ->check(CLI::IsMember({9, 8, 7}))
+      ->capture_default_str();
+  plan->add_option("--format", plan_format, "Output format: table, csv or jsonl")
+      ->check(CLI::IsMember({"table", "csv", "jsonl"}))
+      ->capture_default_str();
+  plan->add_option("-o,--output", plan_cfg.output, "Output file; - for stdout")->capture_default_str();
+  plan->footer("Example: magtrack-cli plan --z-mm 20:40:5 --noise-uT 0.15 --params 8\n");
+
   // CLI11 reports an unknown first word only as "A subcommand is required"; name it instead.
   if (argc > 1 && argv[1][0] != '-') {
     std::string names;
@@ -165,13 +195,20 @@ int main(int argc, char** argv) {
   if (*track) {
     track_cfg.frames = track_frames;
     track_cfg.format = kFormats.at(track_format);
-    return run(track_cfg);
+    return run([&] { return magtrack::cli::run_track(track_cfg); });
   }
   if (*demo) {
     demo_cfg.simulate = true;
     demo_cfg.frames = 2000;
     demo_cfg.format = kFormats.at(demo_format);
-    return run(demo_cfg);
+    return run([&] { return magtrack::cli::run_track(demo_cfg); });
+  }
+  if (*plan) {
+    const std::map<std::string, magtrack::cli::PlanFormat> formats{{"table", magtrack::cli::PlanFormat::kTable},
+                                                                   {"csv", magtrack::cli::PlanFormat::kCsv},
+                                                                   {"jsonl", magtrack::cli::PlanFormat::kJsonl}};
+    plan_cfg.format = formats.at(plan_format);
+    return run([&] { return magtrack::cli::run_plan(plan_cfg); });
   }
   return kExitUsage;
 }

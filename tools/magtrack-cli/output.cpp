@@ -42,16 +42,23 @@ RowWriter::RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> co
 }
 
 void RowWriter::write(const std::vector<double>& values, std::string_view status) {
+  write(values, std::vector<std::string_view>{status});
+}
+
+void RowWriter::write(const std::vector<double>& values, const std::vector<std::string_view>& texts) {
   fmt::memory_buffer b;
   auto it = std::back_inserter(b);
   const bool csv = format_ == OutputFormat::kCsv;
   if (!csv) b.push_back('{');
   std::size_t v = 0;
+  std::size_t t = 0;
   for (std::size_t i = 0; i < columns_.size(); ++i) {
     const Column& c = columns_[i];
     if (i != 0) b.push_back(',');
     if (!csv) fmt::format_to(it, "\"{}\":", c.name);
-    if (c.spec.empty()) {  // the status column
+    if (c.spec.empty()) {  // a text column (the status)
+      const std::string_view status = t < texts.size() ? texts[t] : std::string_view{};
+      ++t;
       if (csv)
         fmt::format_to(it, "{}", status);
       else

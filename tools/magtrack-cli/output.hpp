@@ -30,6 +30,8 @@ class RowWriter {
   // values: one per column except "status" (same order, skipping it); non-finite numbers print as
   // "nan" in CSV and null in JSON.
   void write(const std::vector<double>& values, std::string_view status);
+  // Several text columns (every column with an empty spec), filled from `texts` in order.
+  void write(const std::vector<double>& values, const std::vector<std::string_view>& texts);
   const std::vector<Column>& columns() const { return columns_; }
 
  private:
