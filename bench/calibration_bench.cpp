@@ -1,0 +1,50 @@
+// Calibration speed: the whole K = 8, N = 2000 calibration (both stages, quality, consistency) on one
+// core (issue 4 target: <= 30 ms). Release build; quote medians of repetitions, e.g.
+//   build/release/bench/calibration_bench --benchmark_repetitions=10 --benchmark_report_aggregates_only=true
+#include <benchmark/benchmark.h>
+#include <magtrack/calibration.hpp>
+#include <magtrack/sim.hpp>
+
+#include <Eigen/Geometry>
+
+#include <cstddef>
+
+namespace {
+using namespace magtrack;
+
+CalibrationSet synthetic_set(std::size_t n, std::uint64_t seed) {
+  const sim::SyntheticArray a = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), seed);
+  sim::Rng rng(seed + 1);
+  CalibrationSet set(a.size());
+  set.lsb_per_ut = a.lsb_per_tesla() * 1e-6;
+  for (std::size_t i = 0; i < n; ++i) {
+    const Eigen::Quaterniond q = Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized();
+    sim::SceneState state;
+    state.background = q.toRotationMatrix().transpose() * sim::kDefaultEarthField;
+    const sim::SyntheticFrame f = a.sample(state, rng, i);
+    set.add(f.counts, f.saturated);
+  }
+  return set;
+}
+
+void run(benchmark::State& st, CalibrationOptions o) {
+  const CalibrationSet set = synthetic_set(static_cast<std::size_t>(st.range(0)), 3);
+  o.field_magnitude_ut = sim::kDefaultEarthField.norm() * 1e6;
+  for (auto _ : st) {
+    Calibration c = calibrate(set, o);
+    benchmark::DoNotOptimize(c);
+  }
+}
+
+void BM_Calibrate(benchmark::State& st) { run(st, {}); }
+void BM_CalibrateGeometricCauchy(benchmark::State& st) {
+  CalibrationOptions o;
+  o.residual = CalibrationResidual::kGeometric;
+  o.loss = RobustLoss::kCauchy;
+  run(st, o);
+}
+
+}  // namespace
+
+BENCHMARK(BM_Calibrate)->Arg(2000)->Arg(500)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_CalibrateGeometricCauchy)->Arg(2000)->Unit(benchmark::kMillisecond);
