@@ -268,6 +268,12 @@ TEST(Calibration, BadInputGivesAClearError) {
     EXPECT_NE(std::string(e.what()).find("identical"), std::string::npos) << e.what();
   }
   CalibrationSet ok = record(a, 50, 18);
+  {
+    const Calibration short_set = calibrate(ok, known_b0());  // 50 < min_samples: a reason, not an error
+    EXPECT_FALSE(short_set.accepted);
+    ASSERT_GE(short_set.reasons.size(), 2u);
+    EXPECT_NE(short_set.reasons[1].find("too few"), std::string::npos) << short_set.summary;
+  }
   CalibrationOptions o;
   o.field_magnitude_ut = std::numeric_limits<double>::infinity();
   std::string why;
