@@ -30,13 +30,27 @@ CalibrationSet synthetic_set(std::size_t n, std::uint64_t seed) {
 void run(benchmark::State& st, CalibrationOptions o) {
   const CalibrationSet set = synthetic_set(static_cast<std::size_t>(st.range(0)), 3);
   o.field_magnitude_ut = sim::kDefaultEarthField.norm() * 1e6;
+  int iterations = 0;
   for (auto _ : st) {
     Calibration c = calibrate(set, o);
+    iterations = 0;
+    for (const auto& s : c.sensors) iterations += s.iterations;
     benchmark::DoNotOptimize(c);
   }
+  st.counters["ceres_iterations"] = iterations;  // both stages, all sensors
 }
 
 void BM_Calibrate(benchmark::State& st) { run(st, {}); }
+void BM_CalibrateGeometric(benchmark::State& st) {
+  CalibrationOptions o;
+  o.residual = CalibrationResidual::kGeometric;
+  run(st, o);
+}
+void BM_CalibrateCauchy(benchmark::State& st) {
+  CalibrationOptions o;
+  o.loss = RobustLoss::kCauchy;
+  run(st, o);
+}
 void BM_CalibrateGeometricCauchy(benchmark::State& st) {
   CalibrationOptions o;
   o.residual = CalibrationResidual::kGeometric;
@@ -47,4 +61,6 @@ void BM_CalibrateGeometricCauchy(benchmark::State& st) {
 }  // namespace
 
 BENCHMARK(BM_Calibrate)->Arg(2000)->Arg(500)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_CalibrateGeometric)->Arg(2000)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_CalibrateCauchy)->Arg(2000)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_CalibrateGeometricCauchy)->Arg(2000)->Unit(benchmark::kMillisecond);

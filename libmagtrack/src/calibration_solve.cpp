@@ -26,6 +26,29 @@ RefineResult refine_rotation(const Eigen::Matrix3Xd& b_ref, const Eigen::Matrix3
 
 namespace {
 
+// A robust loss rho(s) of a reading's squared residual s, applied by rescaling that reading's residual
+// by sqrt(rho(s) / s): the sum of squares of the rescaled residuals is exactly sum_n rho(s_n), so the
+// solver minimises the robust cost itself, and all readings stay in a few large residual blocks (a
+// Ceres loss function would apply to a whole block, i.e. need one block per reading, 6x slower).
+template <typename S>
+S robust_scale(const S& s, RobustLoss loss, double a) {
+  using ceres::log1p;
+  using ceres::sqrt;
+  using std::log1p;
+  using std::sqrt;
+  const double a2 = a * a;
+  switch (loss) {
+    case RobustLoss::kHuber:
+      if (s <= a2) return S(1.0);
+      return sqrt((2.0 * a * sqrt(s) - a2) / s);
+    case RobustLoss::kCauchy:
+      if (s < 1e-12 * a2) return S(1.0);
+      return sqrt(a2 * log1p(s / a2) / s);
+    case RobustLoss::kNone: break;
+  }
+  return S(1.0);
+}
+
 // Readings [begin, begin + count) of one sensor; parameters O (3, counts) and the lower triangle of T
 // (6: t00 t10 t11 t20 t21 t22, uT per count).
 struct EllipsoidCost {
@@ -34,6 +57,8 @@ struct EllipsoidCost {
   Eigen::Index count;
   double b0;
   bool geometric;
+  RobustLoss loss;
+  double loss_scale;
 
   template <typename S>
   bool operator()(const S* o, const S* l, S* r) const {
@@ -50,6 +75,7 @@ struct EllipsoidCost {
       } else {
         r[n] = (b0 * b0 - sq) / (2.0 * b0);
       }
+      if (loss != RobustLoss::kNone) r[n] *= robust_scale(S(r[n] * r[n]), loss, loss_scale);
     }
     return true;
   }
@@ -61,6 +87,8 @@ struct RotationCost {
   const Eigen::Matrix3Xd* k;
   Eigen::Index begin;
   Eigen::Index count;
+  RobustLoss loss;
+  double loss_scale;
 
   template <typename S>
   bool operator()(const S* q, S* r) const {
@@ -69,19 +97,15 @@ struct RotationCost {
       S out[3];
       ceres::QuaternionRotatePoint(q, p, out);
       for (Eigen::Index i = 0; i < 3; ++i) r[3 * n + i] = (*ref)(i, begin + n) - out[i];
+      if (loss != RobustLoss::kNone) {
+        const S f = robust_scale(S(r[3 * n] * r[3 * n] + r[3 * n + 1] * r[3 * n + 1] + r[3 * n + 2] * r[3 * n + 2]),
+                                 loss, loss_scale);
+        for (Eigen::Index i = 0; i < 3; ++i) r[3 * n + i] *= f;
+      }
     }
     return true;
   }
 };
-
-ceres::LossFunction* make_loss(RobustLoss loss, double scale) {
-  switch (loss) {
-    case RobustLoss::kHuber: return new ceres::HuberLoss(scale);
-    case RobustLoss::kCauchy: return new ceres::CauchyLoss(scale);
-    case RobustLoss::kNone: break;
-  }
-  return nullptr;
-}
 
 ceres::Solver::Options solver_options(int max_iterations) {
   ceres::Solver::Options o;
@@ -89,17 +113,16 @@ ceres::Solver::Options solver_options(int max_iterations) {
   o.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
   o.linear_solver_type = ceres::DENSE_QR;
   o.max_num_iterations = max_iterations;
-  o.function_tolerance = 1e-14;
-  o.gradient_tolerance = 1e-16;
-  o.parameter_tolerance = 1e-12;
+  o.function_tolerance = 1e-10;
+  o.gradient_tolerance = 1e-14;
+  o.parameter_tolerance = 1e-10;
   o.num_threads = 1;
   o.logging_type = ceres::SILENT;
   o.minimizer_progress_to_stdout = false;
   return o;
 }
 
-// Blocks of readings: one per reading with a robust loss (the loss applies per residual block), a few
-// large ones without (cheaper).
+// Readings per residual block.
 constexpr Eigen::Index kBlock = 512;
 
 }  // namespace
@@ -111,13 +134,13 @@ RefineResult refine_ellipsoid(const Eigen::Matrix3Xd& v, double b0, CalibrationR
   ceres::Problem::Options po;
   ceres::Problem problem(po);
   const Eigen::Index n = v.cols();
-  const Eigen::Index block = loss == RobustLoss::kNone ? kBlock : 1;
-  ceres::LossFunction* lf = make_loss(loss, loss_scale);
+  const Eigen::Index block = kBlock;
   for (Eigen::Index b = 0; b < n; b += block) {
     const Eigen::Index c = std::min(block, n - b);
     auto* cost = new ceres::AutoDiffCostFunction<EllipsoidCost, ceres::DYNAMIC, 3, 6>(
-        new EllipsoidCost{&v, b, c, b0, residual == CalibrationResidual::kGeometric}, static_cast<int>(c));
-    problem.AddResidualBlock(cost, lf, o, l);
+        new EllipsoidCost{&v, b, c, b0, residual == CalibrationResidual::kGeometric, loss, loss_scale},
+        static_cast<int>(c));
+    problem.AddResidualBlock(cost, nullptr, o, l);
   }
   ceres::Solver::Summary summary;
   ceres::Solve(solver_options(max_iterations), &problem, &summary);
@@ -141,13 +164,12 @@ RefineResult refine_rotation(const Eigen::Matrix3Xd& b_ref, const Eigen::Matrix3
   double q[4] = {q0.w(), q0.x(), q0.y(), q0.z()};
   ceres::Problem problem;
   const Eigen::Index n = b_k.cols();
-  const Eigen::Index block = loss == RobustLoss::kNone ? kBlock : 1;
-  ceres::LossFunction* lf = make_loss(loss, loss_scale);
+  const Eigen::Index block = kBlock;
   for (Eigen::Index b = 0; b < n; b += block) {
     const Eigen::Index c = std::min(block, n - b);
     auto* cost = new ceres::AutoDiffCostFunction<RotationCost, ceres::DYNAMIC, 4>(
-        new RotationCost{&b_ref, &b_k, b, c}, static_cast<int>(3 * c));
-    problem.AddResidualBlock(cost, lf, q);
+        new RotationCost{&b_ref, &b_k, b, c, loss, loss_scale}, static_cast<int>(3 * c));
+    problem.AddResidualBlock(cost, nullptr, q);
   }
   problem.SetManifold(q, new ceres::QuaternionManifold);
   ceres::Solver::Summary summary;
