@@ -278,19 +278,33 @@ class SmallCholesky {
     return x;
   }
   const Square& lower() const { return l_; }
+  // Smallest pivot^2 relative to the largest diagonal of the factored matrix: ~0 means rank-deficient.
+  double relative_min_pivot(const Square& a) const {
+    const double max_diag = a.diagonal().maxCoeff();
+    return ok_ && max_diag > 0 ? l_.diagonal().array().square().minCoeff() / max_diag : 0.0;
+  }
 
  private:
   Square l_;
   bool ok_ = false;
 };
 
+// What the fit reports beyond the parameters: plain (non-robust) chi-square, unwhitened sum of squared
+// residuals (uT^2) and the inverse of the information matrix J^T J in the solver's scaled parameters.
+struct Information {
+  double chi2 = 0.0;
+  double sum_sq = 0.0;
+  bool invertible = false;
+  MaxMat inverse;
+};
+
 class SolverBase {
  public:
   virtual ~SolverBase() = default;
   virtual Summary solve(double* x) = 0;
-  // Plain (non-robust) information matrix J^T J (full, symmetric), chi-square and unwhitened sum of
-  // squares at x.
-  virtual void plain_information(const double* x, MaxMat* info, double* chi2, double* sum_sq) = 0;
+  // Information at x. reuse_last: x is the point solve() just returned and the loss is plain least
+  // squares, so the last evaluations can stand in for a new one (see Solver::information).
+  virtual void information(const double* x, bool reuse_last, bool want_inverse, Information* out) = 0;
 };
 
 // TinySolver driver. TinySolver forms J^T J and J^T r from the residual vector it is given; handing it
@@ -313,12 +327,25 @@ class Solver final : public SolverBase {
     mutable Vector g;
     mutable Vector y;
     mutable SmallCholesky<NP> llt;
+    // The last evaluation with a Jacobian (h holds its H) and the last evaluation of any kind.
+    mutable Vector h_x, e_x;
+    mutable double h_cost2 = 0.0, h_raw = 0.0, e_cost2 = 0.0, e_raw = 0.0;
+    mutable bool h_valid = false;
     int NumResiduals() const { return problem->num_parameters + 1; }
     int NumParameters() const { return problem->num_parameters; }
     bool operator()(const double* x, double* r, double* J) const {
       const int np = problem->num_parameters;
-      double cost2 = 0.0;
-      problem->template normal_equations<NP>(x, J != nullptr, &h, &g, &cost2, nullptr);
+      double cost2 = 0.0, raw = 0.0;
+      problem->template normal_equations<NP>(x, J != nullptr, &h, &g, &cost2, &raw);
+      e_x = Eigen::Map<const Vector>(x, np);
+      e_cost2 = cost2;
+      e_raw = raw;
+      if (J != nullptr) {
+        h_x = e_x;
+        h_cost2 = cost2;
+        h_raw = raw;
+        h_valid = true;
+      }
       if (J == nullptr) {
         for (int i = 0; i < np; ++i) r[i] = 0.0;
         r[np] = std::sqrt(cost2);
@@ -351,6 +378,8 @@ class Solver final : public SolverBase {
     cost_.g.setZero(np);
     cost_.y.setZero(np);
     cost_.llt.compute(Square::Identity(np, np));
+    cost_.h_x.setZero(np);
+    cost_.e_x.setZero(np);
     tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
     tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
     tiny_.options.parameter_tolerance = o.parameter_tolerance;
@@ -362,6 +391,7 @@ class Solver final : public SolverBase {
   Summary solve(double* x) override {
     const int np = cost_.problem->num_parameters;
     for (int i = 0; i < np; ++i) params_[i] = x[i];
+    cost_.h_valid = false;
     const auto& s = tiny_.Solve(cost_, &params_);
     for (int i = 0; i < np; ++i) x[i] = params_[i];
     Summary out;
@@ -372,14 +402,44 @@ class Solver final : public SolverBase {
     return out;
   }
 
-  void plain_information(const double* x, MaxMat* info, double* chi2, double* sum_sq) override {
-    cost_.problem->template normal_equations<NP>(x, true, &cost_.h, &cost_.g, chi2, sum_sq);
+  // After solve(), TinySolver has already evaluated the final point: with a Jacobian when its last
+  // accepted step was followed by an update, else only its cost, one step (whose chi-square change was
+  // below function_tolerance, i.e. a small fraction of a sigma) after the last Jacobian. Either way the
+  // chi-square is exact, and the information matrix is that of the final point or of a point a small
+  // fraction of a sigma away, which changes the covariance negligibly; only otherwise is it recomputed.
+  void information(const double* x, bool reuse_last, bool want_inverse, Information* out) override {
     const int np = cost_.problem->num_parameters;
-    *info = cost_.h.topLeftCorner(np, np);
+    const Eigen::Map<const Vector> xv(x, np);
+    bool have = false;
+    if (reuse_last && cost_.h_valid) {
+      if (cost_.h_x == xv) {
+        out->chi2 = cost_.h_cost2;
+        out->sum_sq = cost_.h_raw;
+        have = true;
+      } else if (cost_.e_x == xv) {
+        out->chi2 = cost_.e_cost2;
+        out->sum_sq = cost_.e_raw;
+        have = true;
+      }
+    }
+    if (!have) cost_.problem->template normal_equations<NP>(x, true, &cost_.h, &cost_.g, &out->chi2, &out->sum_sq);
+    out->invertible = false;
+    if (!want_inverse) return;
+    chol_.compute(cost_.h);
+    if (chol_.relative_min_pivot(cost_.h) < 1e-14) return;
+    out->inverse.resize(np, np);
+    Vector e = Vector::Zero(np);
+    for (int c = 0; c < np; ++c) {
+      e.setZero(np);
+      e[c] = 1.0;
+      out->inverse.col(c) = chol_.solve(e);
+    }
+    out->invertible = true;
   }
 
  private:
   Cost cost_;
+  SmallCholesky<NP> chol_;
   Tiny tiny_;
   typename Tiny::Parameters params_;
 };
@@ -496,7 +556,7 @@ struct DipoleFit::Impl {
   DipoleFitOptions options;
   Problem problem;
   std::unique_ptr<SolverBase> solver;
-  MaxMat information;  // plain J^T J at the last solution
+  Information info;  // chi-square and inverse information at the last solution
 
   Impl(SensorArray a, DipoleFitOptions o) : array(std::move(a)), options(std::move(o)) {
     array.validate();
@@ -533,7 +593,7 @@ struct DipoleFit::Impl {
   }
 
   bool fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* out);
-  void fill_covariance(const double* x, DipoleFitResult* out);
+  void fill_covariance(const double* x, const MaxMat& inverse, DipoleFitResult* out) const;
   // Sets the per-frame weights (0 for invalid/excluded sensors); returns the number of active sensors.
   int set_weights(const std::vector<std::uint8_t>& valid);
   // Centres the sphere charts on `state` and writes its scaled parameter vector.
@@ -610,36 +670,43 @@ bool DipoleFit::Impl::cramer_rao_bound(const DipoleState& truth, DipoleFitResult
   problem.robust = false;
   // Residuals are irrelevant to the bound; the Jacobian at the truth is all it needs.
   problem.measured.setZero();
-  double chi2 = 0.0, sum_sq = 0.0;
-  solver->plain_information(x.data(), &information, &chi2, &sum_sq);
-  fill_covariance(x.data(), &res);
+  solver->information(x.data(), false, true, &info);
+  if (info.invertible) fill_covariance(x.data(), info.inverse, &res);
   res.termination = FitTermination::kConverged;
   return res.covariance.size() > 0;
 }
 
-// Covariance (J^T J)^-1 of the whitened, non-robust problem at the scaled parameters x, mapped to the
-// SI 3-vector parameters; fills the sigmas of *out. Needs p.weight and the charts set for x, and
-// `information` evaluated at x. Leaves the sigmas NaN when the information matrix is singular.
-void DipoleFit::Impl::fill_covariance(const double* x, DipoleFitResult* out) {
+// Maps the inverse information of the scaled parameters at x to the covariance of the SI 3-vector
+// parameters (per dipole position and moment, then B0) and fills the sigmas of *out.
+void DipoleFit::Impl::fill_covariance(const double* x, const MaxMat& inverse, DipoleFitResult* out) const {
   DipoleFitResult& res = *out;
   const Problem& p = problem;
-  std::array<Mat32, kMaxDipoles> dmom;
-  for (int j = 0; j < p.num_dipoles; ++j) {
-    Eigen::Vector3d m = Eigen::Vector3d::Zero();
-    dmom[static_cast<std::size_t>(j)].setZero();
-    p.decode_moment(x, j, &m, &dmom[static_cast<std::size_t>(j)]);
-  }
-  Eigen::Vector3d bgv = Eigen::Vector3d::Zero();
-  Mat32 dbg = Mat32::Zero();
-  p.decode_background(x, &bgv, &dbg);
   const int np = p.num_parameters;
-  const MaxMat& fisher = information;
-  Eigen::LDLT<MaxMat> ldlt(fisher);
-  const double max_diag = fisher.diagonal().maxCoeff();
-  const bool singular = ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-14 * max_diag);
-  if (!singular) {
-    // Jacobian of the SI 3-vector parameters with respect to the solver's scaled parameters.
-    const int nsi = 6 * p.num_dipoles + 3;
+  const int nsi = 6 * p.num_dipoles + 3;
+  res.covariance.resize(nsi, nsi);
+  if (!p.moment_on_sphere && p.background_model == BackgroundModel::kFree) {
+    // The scaled and SI parameters differ by a unit factor each: scale rows and columns.
+    std::array<double, kMaxFitParameters> unit{};
+    for (int j = 0; j < p.num_dipoles; ++j)
+      for (int i = 0; i < 3; ++i) {
+        unit[static_cast<std::size_t>(6 * j + i)] = 1.0 / kLengthScale;
+        unit[static_cast<std::size_t>(6 * j + 3 + i)] = 1.0 / kMomentScale;
+      }
+    for (int i = 0; i < 3; ++i) unit[static_cast<std::size_t>(6 * p.num_dipoles + i)] = 1.0 / kFieldScale;
+    for (int c = 0; c < nsi; ++c)
+      for (int r = 0; r < nsi; ++r)
+        res.covariance(r, c) = inverse(r, c) * unit[static_cast<std::size_t>(r)] * unit[static_cast<std::size_t>(c)];
+  } else {
+    // Charts (known |m| or |B0|): propagate through the Jacobian of the SI parameters.
+    std::array<Mat32, kMaxDipoles> dmom;
+    for (int j = 0; j < p.num_dipoles; ++j) {
+      Eigen::Vector3d m = Eigen::Vector3d::Zero();
+      dmom[static_cast<std::size_t>(j)].setZero();
+      p.decode_moment(x, j, &m, &dmom[static_cast<std::size_t>(j)]);
+    }
+    Eigen::Vector3d bgv = Eigen::Vector3d::Zero();
+    Mat32 dbg = Mat32::Zero();
+    p.decode_background(x, &bgv, &dbg);
     MaxMat t = MaxMat::Zero(nsi, np);
     for (int j = 0; j < p.num_dipoles; ++j) {
       const int o = j * p.dipole_stride;
@@ -656,24 +723,24 @@ void DipoleFit::Impl::fill_covariance(const double* x, DipoleFitResult* out) {
     } else if (p.background_model == BackgroundModel::kKnownMagnitude) {
       t.block(bo, p.background_offset, 3, 2) = dbg / kFieldScale;
     }
-    const MaxMat inv = ldlt.solve(MaxMat::Identity(np, np));
-    res.covariance.resize(nsi, nsi);
-    res.covariance.noalias() = t * inv * t.transpose();
-    for (int j = 0; j < p.num_dipoles; ++j) {
-      auto& e = res.dipoles[static_cast<std::size_t>(j)];
-      const Eigen::Matrix3d cp = res.covariance.block(6 * j, 6 * j, 3, 3);
-      const Eigen::Matrix3d cm = res.covariance.block(6 * j + 3, 6 * j + 3, 3, 3);
-      e.sigma_position = cp.diagonal().cwiseMax(0.0).cwiseSqrt();
-      e.sigma_moment = cm.diagonal().cwiseMax(0.0).cwiseSqrt();
-      e.sigma_moment_magnitude = std::sqrt(std::max(0.0, e.direction.dot(cm * e.direction)));
-    }
-    const Eigen::Matrix3d cb = res.covariance.block(bo, bo, 3, 3);
-    res.sigma_background = cb.diagonal().cwiseMax(0.0).cwiseSqrt();
-    const double bn = res.background.norm();
-    if (bn > 0) {
-      const Eigen::Vector3d ub = res.background / bn;
-      res.sigma_background_magnitude = std::sqrt(std::max(0.0, ub.dot(cb * ub)));
-    }
+    const MaxMat ti = t * inverse;
+    res.covariance.noalias() = ti * t.transpose();
+  }
+  for (int j = 0; j < p.num_dipoles; ++j) {
+    auto& e = res.dipoles[static_cast<std::size_t>(j)];
+    const Eigen::Matrix3d cp = res.covariance.block(6 * j, 6 * j, 3, 3);
+    const Eigen::Matrix3d cm = res.covariance.block(6 * j + 3, 6 * j + 3, 3, 3);
+    e.sigma_position = cp.diagonal().cwiseMax(0.0).cwiseSqrt();
+    e.sigma_moment = cm.diagonal().cwiseMax(0.0).cwiseSqrt();
+    e.sigma_moment_magnitude = std::sqrt(std::max(0.0, e.direction.dot(cm * e.direction)));
+  }
+  const int bo = 6 * p.num_dipoles;
+  const Eigen::Matrix3d cb = res.covariance.block(bo, bo, 3, 3);
+  res.sigma_background = cb.diagonal().cwiseMax(0.0).cwiseSqrt();
+  const double bn = res.background.norm();
+  if (bn > 0) {
+    const Eigen::Vector3d ub = res.background / bn;
+    res.sigma_background_magnitude = std::sqrt(std::max(0.0, ub.dot(cb * ub)));
   }
 }
 
@@ -741,13 +808,14 @@ bool DipoleFit::Impl::fit(const FieldFrame& frame, const DipoleState& initial, D
 
   // Plain (non-robust) residuals and Jacobian at the solution: chi-square and covariance.
   p.robust = false;
-  double sum_sq = 0.0;
-  solver->plain_information(x.data(), &information, &res.chi2, &sum_sq);
+  solver->information(x.data(), options.loss == RobustLoss::kNone, options.compute_covariance, &info);
+  res.chi2 = info.chi2;
+  const double sum_sq = info.sum_sq;
   res.residual_rms = std::sqrt(sum_sq / std::max(1, res.num_residuals)) / kFieldScale;
   res.chi2_per_dof = res.dof > 0 ? res.chi2 / res.dof : nan;
   if (!std::isfinite(res.chi2)) return finish(FitTermination::kDiverged);
 
-  if (options.compute_covariance) fill_covariance(x.data(), &res);
+  if (info.invertible) fill_covariance(x.data(), info.inverse, &res);
   return finish(s.hit_limit ? FitTermination::kHitIterationLimit : FitTermination::kConverged);
 }
 

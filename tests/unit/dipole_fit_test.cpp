@@ -205,7 +205,10 @@ TEST(DipoleFit, CovarianceAtTheSolutionIsTheCramerRaoBound) {
   ASSERT_TRUE(fit.fit(frame, perturbed(truth, 1e-3, 0.05, 1e-6), &r));
   ASSERT_TRUE(fit.cramer_rao_bound(truth, &bound));
   ASSERT_EQ(bound.covariance.rows(), 9);
-  EXPECT_LT((r.covariance - bound.covariance).norm(), 1e-6 * bound.covariance.norm());
+  // The fit may take its covariance from the information one final step before its solution; that
+  // step changes chi2 by less than function_tolerance (1e-4), so it is under 0.01 sigma_r (~0.2 um), and
+  // H ~ 1/r^8 moves by at most 8 * 0.2 um / 11 mm (nearest sensor) ~ 1.5e-4 relative.
+  EXPECT_LT((r.covariance - bound.covariance).norm(), 1.5e-4 * bound.covariance.norm());
   // The bound scales with the noise: half the noise, half the sigma.
   DipoleFitOptions o;
   o.noise_sigma = 0.075e-6;
