@@ -282,11 +282,18 @@ bool CalibrationOptions::IsValid(std::string* error) const {
   if (coverage_bands < 1 || coverage_bands > 100) return fail("coverage_bands must be in 1..100");
   if (!(min_coverage >= 0.0 && min_coverage <= 1.0)) return fail("min_coverage must be in [0, 1]");
   const double positives[] = {max_residual_ut, max_alignment_residual_ut, max_condition, max_offset_ut,
-                              max_gain_deviation, max_non_orthogonality_deg, consistency_alert_ut};
+                              max_gain_deviation, max_non_orthogonality_deg, consistency_alert_ut,
+                              max_mounting_deg};
   for (const double p : positives)
     if (!(std::isfinite(p) && p > 0.0)) return fail("every max_* bound and consistency_alert_ut must be > 0");
   if (!(std::isfinite(consistency_alert_factor) && consistency_alert_factor >= 0.0))
     return fail("consistency_alert_factor must be >= 0");
+  for (std::size_t k = 0; k < nominal_orientations.size(); ++k) {
+    const Eigen::Matrix3d& r = nominal_orientations[k];
+    if (!r.allFinite() || (r.transpose() * r - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-6 ||
+        r.determinant() <= 0.0)
+      return fail(fmt::format("nominal_orientations[{}] is not a rotation", k));
+  }
   return true;
 }
 
@@ -374,7 +381,12 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
                             "data are not sensor readings",
                             nn));
 
+  if (!options.nominal_orientations.empty() && options.nominal_orientations.size() != kk)
+    throw Error(fmt::format("CalibrationOptions: nominal_orientations has {} entries for {} sensors",
+                            options.nominal_orientations.size(), kk));
+
   Calibration cal;
+  if (!options.nominal_orientations.empty()) cal.reference_orientation = options.nominal_orientations[0];
   cal.sensors.resize(kk);
   cal.ids.resize(kk);
   for (std::size_t k = 0; k < kk; ++k) cal.ids[k] = static_cast<int>(k);
@@ -504,6 +516,11 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
       }
       s.R = rot;
       s.euler_deg = euler_zyx_deg(rot);
+      if (!options.nominal_orientations.empty()) {
+        const Eigen::Matrix3d nominal = options.nominal_orientations[0].transpose() * options.nominal_orientations[k];
+        const double cosine = std::clamp(((nominal.transpose() * rot).trace() - 1.0) * 0.5, -1.0, 1.0);
+        s.mounting_deg = std::acos(cosine) * kRadToDeg;
+      }
       s.alignment_rms_ut = std::sqrt((bref - rot * bk).colwise().squaredNorm().sum() / static_cast<double>(m));
     }
   }
@@ -562,6 +579,10 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
         s.reasons.push_back(fmt::format("non-orthogonality {:.2f} deg out of bounds (at most {:.2f} deg)",
                                         s.non_orthogonality_deg.cwiseAbs().maxCoeff(),
                                         options.max_non_orthogonality_deg));
+      if (k > 0 && !options.nominal_orientations.empty() && !(s.mounting_deg <= options.max_mounting_deg))
+        s.reasons.push_back(fmt::format("turned {:.1f} deg away from its nominal orientation (at most {:.1f} deg): "
+                                        "mounted the wrong way, or the geometry is wrong",
+                                        s.mounting_deg, options.max_mounting_deg));
       if (s.consistency_alert)
         s.reasons.push_back(fmt::format("inconsistent with the other sensors (E_k = {:.3g} uT^2)", s.consistency * 1e12));
     }

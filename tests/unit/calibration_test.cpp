@@ -298,6 +298,33 @@ TEST(Calibration, BadInputGivesAClearError) {
   EXPECT_NE(cal.sensors[7].reasons.front().find("identical"), std::string::npos);
 }
 
+TEST(Calibration, NominalOrientationsGiveTheArrayFrameAndCatchAWrongMounting) {
+  sim::SyntheticArray a = device(22);
+  // Sensor 6 really sits turned by 90 deg about z; the nominal geometry (all identity) says otherwise.
+  a.geometry.sensors[6].orientation = Eigen::AngleAxisd(std::numbers::pi / 2, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  const CalibrationSet set = record(a, 800, 21);
+  CalibrationOptions o = known_b0();
+  for (std::size_t k = 0; k < a.size(); ++k) o.nominal_orientations.push_back(Eigen::Matrix3d::Identity());
+  const Calibration cal = calibrate(set, o);
+  EXPECT_FALSE(cal.accepted);
+  EXPECT_FALSE(cal.sensors[6].accepted);
+  EXPECT_NEAR(cal.sensors[6].mounting_deg, 90.0, 8.0);  // plus the mounting errors (up to 3 deg per component)
+  for (std::size_t k = 0; k < a.size(); ++k) {
+    if (k != 6) {
+      EXPECT_TRUE(cal.sensors[k].accepted) << k << cal.summary;
+      EXPECT_LT(cal.sensors[k].mounting_deg, 10.0);
+    }
+  }
+  EXPECT_EQ(cal.reference_orientation, Eigen::Matrix3d::Identity());
+  // With the right geometry it is accepted, and the alignment still recovers R0^T R6 (the 90 deg included).
+  o.nominal_orientations[6] = a.geometry.sensors[6].orientation;
+  const Calibration good = calibrate(set, o);
+  EXPECT_TRUE(good.accepted) << good.summary;
+  EXPECT_LT(Eigen::AngleAxisd(good.sensors[6].R.transpose() * a.R(0).transpose() * a.R(6)).angle() / kDeg, 0.05);
+  o.nominal_orientations.pop_back();
+  EXPECT_THROW((void)calibrate(set, o), Error);
+}
+
 TEST(Calibration, EulerAnglesDescribeTheRotation) {
   const sim::SyntheticArray a = device(21);
   const Calibration cal = calibrate(record(a, 500, 20), known_b0());

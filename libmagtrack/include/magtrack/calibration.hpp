@@ -86,6 +86,12 @@ struct CalibrationOptions {
   double max_offset_ut = 50.0;          // |offset| sanity bound, uT (nominal sensitivity)
   double max_gain_deviation = 0.2;      // |gain - 1| sanity bound (relative to the nominal sensitivity)
   double max_non_orthogonality_deg = 5.0;
+  // Optional, empty or K: each sensor's nominal orientation (sensor axes -> array frame, as in
+  // SensorArray). When given, R_k must lie within max_mounting_deg of the nominal R0^T Rk (a sensor
+  // fitted the wrong way round is rejected), and Calibration::reference_orientation is set to the
+  // nominal orientation of sensor 0, so apply() gives fields in the array frame.
+  std::vector<Eigen::Matrix3d> nominal_orientations;
+  double max_mounting_deg = 10.0;
   // Consistency (Eq. 4) alert: sensor k is flagged when sqrt(E_k) > max(consistency_alert_ut,
   // consistency_alert_factor * median over sensors of sqrt(E_k)).
   double consistency_alert_ut = 1.0;
@@ -100,6 +106,8 @@ struct SensorCalibration {
   Eigen::Vector3d offset = Eigen::Vector3d::Zero();     // O, counts
   Eigen::Matrix3d T = Eigen::Matrix3d::Identity();      // lower-triangular, positive diagonal, T per count
   Eigen::Matrix3d R = Eigen::Matrix3d::Identity();      // sensor k axes -> sensor 0 axes (R_0 = I)
+
+  double mounting_deg = 0.0;         // angle between R and the nominal R0^T Rk (0 without nominal orientations)
 
   // Derived, for people (the same information as T and R):
   Eigen::Vector3d gain = Eigen::Vector3d::Ones();       // |row i of T^-1| / nominal sensitivity
