@@ -1,6 +1,7 @@
 // magtrack-cli end to end: runs the built binary and checks exit codes, determinism, the documented
 // columns and the tracking accuracy against the simulator's truth and the Cramer-Rao bound.
 #include <gtest/gtest.h>
+#include <unistd.h>
 #include <nlohmann/json.hpp>
 
 #include <sys/wait.h>
@@ -42,8 +43,9 @@ std::string read_file(const fs::path& p) {
 
 fs::path scratch_dir() {
   const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  fs::path dir = fs::temp_directory_path() /
-                 (std::string("magtrack_cli_test_") + info->test_suite_name() + "_" + info->name());
+  // The pid keeps concurrent runs (two build trees, or ctest -j) out of each other's files.
+  fs::path dir = fs::temp_directory_path() / (std::string("magtrack_cli_test_") + std::to_string(getpid()) + "_" +
+                                              info->test_suite_name() + "_" + info->name());
   fs::create_directories(dir);
   return dir;
 }
@@ -116,8 +118,11 @@ const std::vector<std::string> kTruthColumns{"true_x_mm",   "true_y_mm",   "true
 // Every test: the binary must have been built (ninja magtrack-cli); with MAGTRACK_BUILD_TOOLS=OFF there is none.
 class Cli : public ::testing::Test {
  protected:
-  void SetUp() override {
-    if (!fs::exists(kCli)) GTEST_SKIP() << kCli << " does not exist: build the magtrack-cli target first";
+  // The test target depends on magtrack-cli (tests/CMakeLists.txt), so a missing binary is a failure.
+  void SetUp() override { ASSERT_TRUE(fs::exists(kCli)) << kCli << " does not exist: build the magtrack-cli target"; }
+  void TearDown() override {
+    std::error_code ec;
+    fs::remove_all(scratch_dir(), ec);
   }
 };
 
