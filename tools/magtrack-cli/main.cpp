@@ -28,15 +28,7 @@ const std::map<std::string, magtrack::cli::OutputFormat> kFormats{{"csv", magtra
                                                                    {"jsonl", magtrack::cli::OutputFormat::kJsonl}};
 
 // Number validators with messages that say what is wanted (CLI11's own print the whole double range).
-bool parse_number(const std::string& text, double& x) {
-  try {
-    std::size_t used = 0;
-    x = std::stod(text, &used);
-    return used == text.size() && std::isfinite(x);
-  } catch (const std::exception&) {
-    return false;
-  }
-}
+using magtrack::cli::parse_number;
 const CLI::Validator kPositive(
     [](std::string& text) -> std::string {
       double x = 0.0;

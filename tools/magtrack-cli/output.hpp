@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cstdio>
+#include <memory>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -9,6 +10,28 @@
 namespace magtrack::cli {
 
 enum class OutputFormat { kCsv, kJsonl };
+
+// Where rows go: stdout for "-", else a file opened for writing (closed with the object). Throws
+// RuntimeFailure (track.hpp) with what to do when the file cannot be opened.
+class OutputFile {
+ public:
+  explicit OutputFile(const std::string& path);
+  std::FILE* get() const { return out_; }
+  bool is_stdout() const { return owned_ == nullptr; }
+  // Flushes and closes; throws RuntimeFailure when anything written was lost (disk full, closed pipe).
+  void finish();
+
+ private:
+  std::string path_;
+  struct Closer {
+    void operator()(std::FILE* f) const { std::fclose(f); }
+  };
+  std::unique_ptr<std::FILE, Closer> owned_;
+  std::FILE* out_ = stdout;
+};
+
+// The whole of `text` as a finite number.
+bool parse_number(const std::string& text, double& x);
 
 // One output column: its name and how its number is printed (fmt spec without braces, e.g. ".4f").
 struct Column {

@@ -24,12 +24,6 @@ namespace magtrack::cli {
 
 namespace {
 
-struct FileCloser {
-  void operator()(std::FILE* f) const {
-    if (f != nullptr) std::fclose(f);
-  }
-};
-
 std::vector<std::string> split(const std::string& s, char sep) {
   std::vector<std::string> parts;
   std::string cur;
@@ -45,21 +39,12 @@ std::vector<std::string> split(const std::string& s, char sep) {
   return parts;
 }
 
-bool to_number(const std::string& text, double& x) {
-  try {
-    std::size_t used = 0;
-    x = std::stod(text, &used);
-    return used == text.size() && std::isfinite(x);
-  } catch (const std::exception&) {
-    return false;
-  }
-}
 
 Eigen::Vector3d parse_b0_ut(const std::string& text) {
   const std::vector<std::string> parts = split(text, ',');
   Eigen::Vector3d b = Eigen::Vector3d::Zero();
   bool ok = parts.size() == 3;
-  for (std::size_t i = 0; ok && i < 3; ++i) ok = to_number(parts[i], b[static_cast<Eigen::Index>(i)]);
+  for (std::size_t i = 0; ok && i < 3; ++i) ok = parse_number(parts[i], b[static_cast<Eigen::Index>(i)]);
   if (!ok) throw UsageError(fmt::format("--b0-uT '{}': expected three numbers X,Y,Z in uT, e.g. 0,20,-42", text));
   return b * 1e-6;
 }
@@ -210,7 +195,7 @@ GridAxis parse_range_mm(const std::string& option, const std::string& text) {
   const std::vector<std::string> parts = split(text, ':');
   double v[3] = {0.0, 0.0, 1.0};
   bool ok = parts.size() == 1 || parts.size() == 3;
-  for (std::size_t i = 0; ok && i < parts.size(); ++i) ok = to_number(parts[i], v[i]);
+  for (std::size_t i = 0; ok && i < parts.size(); ++i) ok = parse_number(parts[i], v[i]);
   if (!ok)
     throw UsageError(fmt::format("{} '{}': expected START:END:STEP in mm (e.g. -25:25:5) or one value", option, text));
   if (parts.size() == 1) v[1] = v[0];
@@ -249,32 +234,14 @@ int run_plan(const PlanConfig& cfg) {
     throw UsageError(e.what());
   }
 
-  std::unique_ptr<std::FILE, FileCloser> file;
-  std::FILE* out = stdout;
-  const bool to_stdout = cfg.output == "-";
-  if (!to_stdout) {
-    file.reset(std::fopen(cfg.output.c_str(), "wb"));
-    if (!file)
-      throw RuntimeFailure(fmt::format("cannot write '{}': {}; check that the directory exists and is writable, "
-                                       "or use -o - for stdout",
-                                       cfg.output, std::strerror(errno)));
-    out = file.get();
-  }
+  OutputFile output(cfg.output);
+  std::FILE* out = output.get();
   switch (cfg.format) {
     case PlanFormat::kTable: write_table(out, array, map); break;
     case PlanFormat::kCsv: write_rows(out, OutputFormat::kCsv, map); break;
     case PlanFormat::kJsonl: write_rows(out, OutputFormat::kJsonl, map); break;
   }
-  std::fflush(out);
-  const bool write_failed = std::ferror(out) != 0;
-  if (file) {
-    const int rc = std::fclose(file.release());
-    if (rc != 0 && !write_failed)
-      throw RuntimeFailure(fmt::format("writing '{}' failed: {}", cfg.output, std::strerror(errno)));
-  }
-  if (write_failed)
-    throw RuntimeFailure(fmt::format("writing {} failed (disk full or closed pipe?)",
-                                     to_stdout ? std::string("stdout") : "'" + cfg.output + "'"));
+  output.finish();
   return 0;
 }
 

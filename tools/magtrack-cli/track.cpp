@@ -145,12 +145,6 @@ class LiveLine {
   double rate_ = 0.0;
 };
 
-struct FileCloser {
-  void operator()(std::FILE* f) const {
-    if (f != nullptr && f != stdout) std::fclose(f);
-  }
-};
-
 }  // namespace
 
 int run_track(const TrackConfig& cfg) {
@@ -195,17 +189,9 @@ int run_track(const TrackConfig& cfg) {
   FrameDecoder decoder(dopt);
 
   // Output.
-  std::unique_ptr<std::FILE, FileCloser> file;
-  std::FILE* out = stdout;
-  const bool to_stdout = cfg.output == "-";
-  if (!to_stdout) {
-    file.reset(std::fopen(cfg.output.c_str(), "wb"));
-    if (!file)
-      throw RuntimeFailure(fmt::format("cannot write '{}': {}; check that the directory exists and is writable, "
-                                       "or use -o - for stdout",
-                                       cfg.output, std::strerror(errno)));
-    out = file.get();
-  }
+  OutputFile output(cfg.output);
+  std::FILE* out = output.get();
+  const bool to_stdout = output.is_stdout();
   RowWriter writer(out, cfg.format, pose_columns(cfg.no_timing, cfg.truth));
 
   const bool live_ok = !cfg.quiet && isatty(STDERR_FILENO) != 0 && !(to_stdout && isatty(STDOUT_FILENO) != 0);
@@ -326,16 +312,7 @@ int run_track(const TrackConfig& cfg) {
   std::signal(SIGINT, previous_handler);
   live.clear();
 
-  std::fflush(out);
-  const bool write_failed = std::ferror(out) != 0;
-  if (file) {
-    const int rc = std::fclose(file.release());
-    if (rc != 0 && !write_failed)
-      throw RuntimeFailure(fmt::format("writing '{}' failed: {}", cfg.output, std::strerror(errno)));
-  }
-  if (write_failed)
-    throw RuntimeFailure(fmt::format("writing {} failed (disk full or closed pipe?)",
-                                     to_stdout ? std::string("stdout") : "'" + cfg.output + "'"));
+  output.finish();
 
   if (!cfg.quiet) {
     const DecoderCounters& c = decoder.counters();
