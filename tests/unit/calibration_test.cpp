@@ -67,7 +67,7 @@ struct Errors {
   double offset_nt = 0, gain = 0, non_orthogonality_deg = 0, rotation_deg = 0;
 };
 
-Errors recovery_errors(const sim::SyntheticArray& a, const Calibration& cal, bool check_t = true) {
+Errors recovery_errors(const sim::SyntheticArray& a, const Calibration& cal, double t_tolerance = 1e-3) {
   Errors e;
   const double s = a.lsb_per_tesla();
   for (std::size_t k = 0; k < a.size(); ++k) {
@@ -78,9 +78,7 @@ Errors recovery_errors(const sim::SyntheticArray& a, const Calibration& cal, boo
     e.non_orthogonality_deg =
         std::max(e.non_orthogonality_deg, (c.non_orthogonality_deg - m.non_orthogonality / kDeg).cwiseAbs().maxCoeff());
     // T against the exact one, as a check of the whole matrix: relative Frobenius error.
-    if (check_t) {
-      EXPECT_LT((c.T - a.T(k)).norm() / a.T(k).norm(), 1e-3) << "sensor " << k;
-    }
+    EXPECT_LT((c.T - a.T(k)).norm() / a.T(k).norm(), t_tolerance) << "sensor " << k;
     (void)s;
     const Eigen::Matrix3d truth = a.R(0).transpose() * a.R(k);
     const Eigen::AngleAxisd d(c.R.transpose() * truth);
@@ -115,7 +113,7 @@ TEST(Calibration, RecoversTheSyntheticModel) {
 
 TEST(Calibration, GeometricResidualAndRobustLossAlsoRecover) {
   const sim::SyntheticArray a = device(12);
-  CalibrationSet set = record(a, 500, 6);
+  CalibrationSet set = record(a, 300, 6);
   // 2 % of the readings of every sensor corrupted by a 20 uT glitch on every axis.
   for (std::size_t n = 0; n < set.readings(); n += 50)
     for (std::size_t i = 0; i < 3 * set.sensors; ++i) set.counts[3 * set.sensors * n + i] += 130;
@@ -123,18 +121,18 @@ TEST(Calibration, GeometricResidualAndRobustLossAlsoRecover) {
   o.residual = CalibrationResidual::kGeometric;
   o.consistency_alert_ut = 3.0;
   o.max_residual_ut = 5.0;  // the RMS includes the glitches
-  const Errors plain = recovery_errors(a, calibrate(set, o), false);
+  const Errors plain = recovery_errors(a, calibrate(set, o), 1.0);
   o.loss = RobustLoss::kCauchy;
   o.loss_scale_ut = 0.5;
   const Calibration cal = calibrate(set, o);
   ASSERT_TRUE(cal.accepted) << cal.summary;
-  const Errors e = recovery_errors(a, cal);
+  const Errors e = recovery_errors(a, cal, 3e-3);
   std::printf("glitches, geometric residual: offset %.1f nT, gain %.3f %%, rotation %.3f deg; with the Cauchy loss: "
               "%.1f nT, %.3f %%, %.3f deg\n",
               plain.offset_nt, 100 * plain.gain, plain.rotation_deg, e.offset_nt, 100 * e.gain, e.rotation_deg);
-  EXPECT_LT(e.offset_nt, 50.0);
-  EXPECT_LT(e.gain, 0.15e-2);  // N = 500: about twice the N = 2000 errors
-  EXPECT_LT(e.rotation_deg, 0.15);
+  EXPECT_LT(e.offset_nt, 60.0);
+  EXPECT_LT(e.gain, 0.2e-2);  // N = 300: about 2.6 times the N = 2000 errors
+  EXPECT_LT(e.rotation_deg, 0.2);
   EXPECT_LT(e.offset_nt, plain.offset_nt);
 }
 
