@@ -5,6 +5,7 @@
 #   scripts/dev.sh test [PRESET] build everything and run the whole ctest suite (default preset: default)
 #   scripts/dev.sh build [PRESET]
 #   scripts/dev.sh bench         release build, then the benchmarks
+#   scripts/dev.sh fuzz          libFuzzer targets (clang), each run for a bounded time (30 s) under ctest
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -43,8 +44,14 @@ case "$cmd" in
       "$b" --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
     done
     ;;
+  fuzz)
+    setup
+    cmake -S tests/fuzz -B build/fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++-14 -DCMAKE_BUILD_TYPE=RelWithDebInfo >/dev/null
+    cmake --build build/fuzz --parallel "$jobs"
+    ctest --test-dir build/fuzz -L fuzz --output-on-failure
+    ;;
   *)
-    echo "usage: scripts/dev.sh demo | test [PRESET] | build [PRESET] | bench" >&2
+    echo "usage: scripts/dev.sh demo | test [PRESET] | build [PRESET] | bench | fuzz" >&2
     exit 2
     ;;
 esac
