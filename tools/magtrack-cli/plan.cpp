@@ -49,16 +49,6 @@ Eigen::Vector3d parse_b0_ut(const std::string& text) {
   return b * 1e-6;
 }
 
-SensorArray load_plan_array(const std::string& file) {
-  if (file.empty()) return SensorArray::paper_3_plus_5();
-  try {
-    return SensorArray::load(file);
-  } catch (const Error& e) {
-    throw UsageError(fmt::format("--array: {}\n(the file format is described in docs/geometry.md; "
-                                 "examples/paper-3x5.json is an example)",
-                                 e.what()));
-  }
-}
 
 // A sigma in mm in at most 6 characters.
 std::string sigma_cell(double mm) {
@@ -222,7 +212,7 @@ int run_plan(const PlanConfig& cfg) {
   if (!o.set_parameters(cfg.params)) throw UsageError(fmt::format("--params {}: use 9, 8 or 7", cfg.params));
   std::string why;
   if (!o.IsValid(&why)) throw UsageError(why);
-  const SensorArray array = load_plan_array(cfg.array_file);
+  const SensorArray array = load_array(cfg.array_file);
   if (3 * static_cast<int>(array.size()) < o.num_parameters())
     throw UsageError(fmt::format("--array: {} sensors give {} field components, fewer than the {} parameters",
                                  array.size(), 3 * array.size(), o.num_parameters()));

@@ -59,16 +59,6 @@ sim::Scene make_scene(const std::string& name) {
   throw UsageError(fmt::format("--scene {}: unknown scene; use circle, static, zsweep or rotating", name));
 }
 
-SensorArray load_array(const std::string& file) {
-  if (file.empty()) return SensorArray::paper_3_plus_5();
-  try {
-    return SensorArray::load(file);
-  } catch (const Error& e) {
-    throw UsageError(fmt::format("--array: {}\n(the file format is described in docs/geometry.md; "
-                                 "examples/paper-3x5.json is an example)",
-                                 e.what()));
-  }
-}
 
 // Nearest-rank quantile of an unsorted sample (copied).
 double quantile(std::vector<double> v, double q) {
@@ -342,6 +332,17 @@ int run_track(const TrackConfig& cfg) {
     if (!to_stdout) fmt::print(stderr, "  output    {} rows -> {}\n", stats.rows, cfg.output);
   }
   return 0;
+}
+
+SensorArray load_array(const std::string& file) {
+  if (file.empty()) return SensorArray::paper_3_plus_5();
+  try {
+    return SensorArray::load(file);
+  } catch (const Error& e) {
+    throw UsageError(fmt::format("--array: {}\n(the file format is described in docs/geometry.md; "
+                                 "examples/paper-3x5.json is an example)",
+                                 e.what()));
+  }
 }
 
 }  // namespace magtrack::cli

@@ -5,6 +5,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "magtrack/geometry.hpp"
 #include "output.hpp"
 
 namespace magtrack::cli {
@@ -37,6 +38,10 @@ struct TrackConfig {
   double corrupt = 0.0;           // probability per frame of one flipped bit on the wire
   double max_chi2_dof = 10.0;    // 0: the Tracker's chi-square test
 };
+
+// The array of --array FILE (the paper's 3 + 5 array when empty); a bad file is a UsageError that says
+// where the format is described.
+SensorArray load_array(const std::string& file);
 
 // Runs the pipeline; returns the exit code. Throws UsageError / RuntimeFailure.
 int run_track(const TrackConfig& config);
