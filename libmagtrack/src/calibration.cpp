@@ -16,20 +16,10 @@
 #include <cstdlib>
 #include <numbers>
 
+#include "calibration_solve.hpp"
 #include "magtrack/error.hpp"
 
 namespace magtrack {
-
-namespace calibration_detail {
-struct RefineResult {
-  int iterations = 0;
-  bool converged = false;
-};
-RefineResult refine_ellipsoid(const Eigen::Matrix3Xd& v, double b0, CalibrationResidual residual, RobustLoss loss,
-                              double loss_scale, int max_iterations, Eigen::Vector3d& offset, Eigen::Matrix3d& t);
-RefineResult refine_rotation(const Eigen::Matrix3Xd& b_ref, const Eigen::Matrix3Xd& b_k, RobustLoss loss,
-                             double loss_scale, int max_iterations, Eigen::Matrix3d& r);
-}  // namespace calibration_detail
 
 namespace {
 

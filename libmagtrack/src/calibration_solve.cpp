@@ -10,19 +10,10 @@
 #include <cstddef>
 #include <memory>
 
+#include "calibration_solve.hpp"
 #include "magtrack/calibration.hpp"
 
 namespace magtrack::calibration_detail {
-
-struct RefineResult {
-  int iterations = 0;
-  bool converged = false;
-};
-
-RefineResult refine_ellipsoid(const Eigen::Matrix3Xd& v, double b0, CalibrationResidual residual, RobustLoss loss,
-                              double loss_scale, int max_iterations, Eigen::Vector3d& offset, Eigen::Matrix3d& t);
-RefineResult refine_rotation(const Eigen::Matrix3Xd& b_ref, const Eigen::Matrix3Xd& b_k, RobustLoss loss,
-                             double loss_scale, int max_iterations, Eigen::Matrix3d& r);
 
 namespace {
 

@@ -97,27 +97,25 @@ struct Problem {
     }
   }
 
-  // rho(s) and its first two derivatives for the chosen loss (s = squared whitened residual norm of one sensor).
-  void loss_terms(double s, double* rho, double* rho1, double* rho2) const {
+  // rho(s) and rho'(s) of the chosen loss, s = squared whitened residual norm of one sensor (both losses
+  // have rho'' <= 0, so nothing more is needed: see normal_equations).
+  void loss_terms(double s, double* rho, double* rho1) const {
     const double d2 = loss_scale2;
     if (loss == RobustLoss::kHuber) {
       if (s <= d2) {
         *rho = s;
         *rho1 = 1.0;
-        *rho2 = 0.0;
       } else {
         const double r = std::sqrt(s);
         const double d = std::sqrt(d2);
         *rho = 2.0 * d * r - d2;
         *rho1 = d / r;
-        *rho2 = -0.5 * *rho1 / s;
       }
     } else {  // Cauchy
       const double sum = 1.0 + s / d2;
       const double inv = 1.0 / sum;
       *rho = d2 * std::log1p(s / d2);
       *rho1 = inv;
-      *rho2 = -inv * inv / d2;
     }
   }
 
@@ -178,8 +176,8 @@ struct Problem {
       // scaling residual and Jacobian by sqrt(rho'); the cost term is rho itself.
       double scale = w;
       if (robust && loss != RobustLoss::kNone) {
-        double rho = sq, rho1 = 1.0, rho2 = 0.0;
-        loss_terms(sq, &rho, &rho1, &rho2);
+        double rho = sq, rho1 = 1.0;
+        loss_terms(sq, &rho, &rho1);
         total += rho;
         scale = w * std::sqrt(rho1);
       } else {

@@ -51,20 +51,10 @@ void FrameDecoder::feed(std::span<const std::uint8_t> bytes, FrameSink& sink, st
     const std::size_t used = hit != nullptr ? seg + 1 : seg;                             // with the 0xFF
 
     switch (state_) {
-      case State::kUnsynced:
+      case State::kUnsynced:  // before the stream's first 0xFF
+      case State::kDiscard:   // the rest of an overlong run
         counters_.bytes_discarded += used;
-        counters_.bytes_discarded_at_sync += used;
-        offset_ += used;
-        p += used;
-        if (hit != nullptr) {
-          state_ = State::kRun;
-          fill_ = 0;
-          run_start_ = offset_;
-        }
-        break;
-
-      case State::kDiscard:  // the rest of an overlong run
-        counters_.bytes_discarded += used;
+        if (state_ == State::kUnsynced) counters_.bytes_discarded_at_sync += used;
         offset_ += used;
         p += used;
         if (hit != nullptr) {
