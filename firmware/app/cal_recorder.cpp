@@ -4,15 +4,9 @@
 
 namespace magtrack::fw::app {
 namespace {
-constexpr std::uint8_t kMagic[4] = {'M', 'T', 'C', 'L'};
-constexpr std::uint8_t kVersion = 1;
-constexpr std::size_t kMaxK = 8;
-
-void put16(std::uint8_t* p, std::uint16_t v) {
-  p[0] = static_cast<std::uint8_t>(v & 0xFFu);
-  p[1] = static_cast<std::uint8_t>(v >> 8);
-}
-std::uint16_t get16(const std::uint8_t* p) { return static_cast<std::uint16_t>(p[0] | (p[1] << 8)); }
+constexpr std::size_t kMaxK = cal_image::kMaxSensors;
+using cal_image::get_u16;
+using cal_image::put_u16;
 }  // namespace
 
 hw::EepromStatus CalRecorder::begin(const CalHeader& header) {
@@ -20,6 +14,7 @@ hw::EepromStatus CalRecorder::begin(const CalHeader& header) {
   if (header.k == 0 || header.k > kMaxK) return hw::EepromStatus::kOutOfRange;
   header_ = header;
   header_.count = 0;
+  records_crc_ = cal_image::kCrcInit;
   const std::uint32_t fit = (eeprom_.size() - kHeaderBytes) / record_bytes();
   capacity_ = static_cast<std::uint16_t>(fit < kMaxRecords ? fit : kMaxRecords);
   const std::uint8_t blank[4] = {0, 0, 0, 0};  // invalidate the previous recording first
@@ -31,41 +26,33 @@ hw::EepromStatus CalRecorder::begin(const CalHeader& header) {
 hw::EepromStatus CalRecorder::record(const std::int16_t* xyz) {
   if (!recording_ || full()) return hw::EepromStatus::kOutOfRange;
   std::uint8_t buf[6 * kMaxK];
-  for (std::size_t i = 0; i < 3u * header_.k; ++i) put16(buf + 2 * i, static_cast<std::uint16_t>(xyz[i]));
+  for (std::size_t i = 0; i < 3u * header_.k; ++i) put_u16(buf + 2 * i, static_cast<std::uint16_t>(xyz[i]));
   const hw::EepromStatus s = eeprom_.write(kHeaderBytes + header_.count * record_bytes(), buf, record_bytes());
-  if (s == hw::EepromStatus::kOk) ++header_.count;
+  if (s == hw::EepromStatus::kOk) {
+    ++header_.count;
+    records_crc_ = cal_image::crc16(buf, record_bytes(), records_crc_);
+  }
   return s;
 }
 
 hw::EepromStatus CalRecorder::finish() {
   if (!recording_) return hw::EepromStatus::kOk;
   recording_ = false;
+  header_.crc = cal_image::image_crc(header_, records_crc_);
   std::uint8_t h[kHeaderBytes] = {};
-  h[4] = kVersion;
-  h[5] = header_.k;
-  h[6] = header_.sensor_map;
-  h[7] = header_.range;
-  put16(h + 8, header_.rate);
-  put16(h + 10, header_.count);
-  put16(h + 12, static_cast<std::uint16_t>(header_.temperature));
+  cal_image::encode_header(header_, h);
   const hw::EepromStatus s = eeprom_.write(4, h + 4, kHeaderBytes - 4);
   if (s != hw::EepromStatus::kOk) return s;
-  return eeprom_.write(0, kMagic, sizeof kMagic);  // valid only once everything else is in place
+  return eeprom_.write(0, h, 4);  // the magic: valid only once everything else is in place
 }
 
 bool CalRecorder::load(CalHeader& header) {
   std::uint8_t h[kHeaderBytes];
   if (eeprom_.read(0, h, sizeof h) != hw::EepromStatus::kOk) return false;
-  for (std::size_t i = 0; i < 4; ++i)
-    if (h[i] != kMagic[i]) return false;
-  if (h[4] != kVersion || h[5] == 0 || h[5] > kMaxK) return false;
-  header.k = h[5];
-  header.sensor_map = h[6];
-  header.range = h[7];
-  header.rate = get16(h + 8);
-  header.count = get16(h + 10);
-  header.temperature = static_cast<std::int16_t>(get16(h + 12));
-  return header.count <= kMaxRecords;
+  // The header's own checks; the records' CRC is the host's to verify (reading 96 KB back here would
+  // take seconds on the bit-banged bus).
+  if (cal_image::decode_header(h, sizeof h, header) != cal_image::ImageStatus::kOk) return false;
+  return cal_image::image_bytes(header.k, header.count) <= eeprom_.size();
 }
 
 hw::EepromStatus CalRecorder::read_record(const CalHeader& header, std::uint16_t i, std::int16_t* xyz) {
@@ -74,8 +61,12 @@ hw::EepromStatus CalRecorder::read_record(const CalHeader& header, std::uint16_t
   const std::uint32_t n = 6u * header.k;
   const hw::EepromStatus s = eeprom_.read(kHeaderBytes + i * n, buf, n);
   if (s != hw::EepromStatus::kOk) return s;
-  for (std::size_t j = 0; j < 3u * header.k; ++j) xyz[j] = static_cast<std::int16_t>(get16(buf + 2 * j));
+  for (std::size_t j = 0; j < 3u * header.k; ++j) xyz[j] = static_cast<std::int16_t>(get_u16(buf + 2 * j));
   return s;
+}
+
+hw::EepromStatus CalRecorder::read_image(std::uint32_t at, std::uint8_t* out, std::size_t n) {
+  return eeprom_.read(at, out, n);
 }
 
 bool CalDumper::start() {
@@ -103,6 +94,39 @@ bool CalDumper::step(hw::ByteTransport& out) {
     if (len != 0) out.write(frame, len);
   }
   if (next_ >= header_.count) active_ = false;
+  return active_;
+}
+
+bool CalImageSender::start() {
+  CalHeader h;
+  active_ = recorder_ != nullptr && recorder_->load(h);
+  size_ = active_ ? static_cast<std::uint32_t>(cal_image::image_bytes(h.k, h.count)) : 0;
+  next_ = 0;
+  failed_ = false;
+  return active_;
+}
+
+bool CalImageSender::step(hw::ByteTransport& out) {
+  if (!active_) return false;
+  if (!out.connected()) {
+    active_ = false;
+    return false;
+  }
+  std::uint8_t buf[64];
+  while (next_ < size_) {
+    std::size_t n = out.writable();
+    if (n == 0) break;
+    if (n > sizeof buf) n = sizeof buf;
+    if (n > size_ - next_) n = size_ - next_;
+    if (failed_ || recorder_->read_image(next_, buf, n) != hw::EepromStatus::kOk) {
+      failed_ = true;  // keep the promised length; the CRC tells the host
+      for (std::size_t i = 0; i < n; ++i) buf[i] = 0;
+    }
+    const std::size_t written = out.write(buf, n);
+    next_ += static_cast<std::uint32_t>(written);
+    if (written < n) break;
+  }
+  if (next_ >= size_) active_ = false;
   return active_;
 }
 

@@ -1,12 +1,10 @@
 // Calibration recording (paper Sections 5-6): raw readings of all sensors stored in the EEPROM while
 // the board is rotated on battery power, downloaded later as wire frames.
 //
-// EEPROM layout (little endian):
-//   0   "MTCL"         magic, written last (by finish()), so an interrupted recording reads as empty
-//   4   u8 version (1), u8 k, u8 sensor map, u8 range (0 = 500 uT, 1 = 200 uT)
-//   8   u16 rate (Sa/s), u16 count, i16 temperature at the start (0.1 degC, INT16_MIN = unknown)
-//   14  u16 reserved
-//   16  count records of k * 3 int16 (sensor-map order, x y z)
+// EEPROM layout: magtrack/cal_image.hpp (shared with the host, docs/calibration-image.md): 16-byte header
+// "MTCL", version 2, k, map, range, rate, count, temperature, CRC-16; then count records of k * 3 int16.
+// The magic is written last (by finish()), so an interrupted recording reads as empty. The CRC is
+// updated as each record is written and stored by finish(); the EEPROM is never read back for it.
 // At most kMaxRecords (2000, the paper's N) records, fewer if they would not fit.
 #pragma once
 
@@ -15,22 +13,16 @@
 
 #include "hw/byte_transport.hpp"
 #include "hw/eeprom.hpp"
+#include "magtrack/cal_image.hpp"
 
 namespace magtrack::fw::app {
 
-struct CalHeader {
-  std::uint8_t k = 0;
-  std::uint8_t sensor_map = 0;
-  std::uint8_t range = 0;
-  std::uint16_t rate = 0;
-  std::uint16_t count = 0;
-  std::int16_t temperature = INT16_MIN;
-};
+using CalHeader = cal_image::Header;
 
 class CalRecorder {
  public:
-  static constexpr std::uint32_t kHeaderBytes = 16;
-  static constexpr std::uint16_t kMaxRecords = 2000;
+  static constexpr std::uint32_t kHeaderBytes = cal_image::kHeaderBytes;
+  static constexpr std::uint16_t kMaxRecords = cal_image::kMaxRecords;
 
   explicit CalRecorder(hw::Eeprom& eeprom) : eeprom_(eeprom) {}
 
@@ -38,7 +30,7 @@ class CalRecorder {
   hw::EepromStatus begin(const CalHeader& header);
   // Appends one record of k * 3 readings. kOutOfRange when full.
   hw::EepromStatus record(const std::int16_t* xyz);
-  // Writes the header, which makes the recording valid.
+  // Writes the header with the CRC, which makes the recording valid.
   hw::EepromStatus finish();
   bool recording() const { return recording_; }
   bool full() const { return header_.count >= capacity_; }
@@ -49,6 +41,8 @@ class CalRecorder {
   bool load(CalHeader& header);
   // Reads record i (k * 3 readings).
   hw::EepromStatus read_record(const CalHeader& header, std::uint16_t i, std::int16_t* xyz);
+  // Reads n raw bytes of the stored image (header + records) from byte offset `at`.
+  hw::EepromStatus read_image(std::uint32_t at, std::uint8_t* out, std::size_t n);
 
  private:
   std::uint32_t record_bytes() const { return 6u * header_.k; }
@@ -56,6 +50,7 @@ class CalRecorder {
   hw::Eeprom& eeprom_;
   CalHeader header_{};
   std::uint16_t capacity_ = 0;
+  std::uint16_t records_crc_ = cal_image::kCrcInit;  // CRC-16 of the records written so far
   bool recording_ = false;
 };
 
@@ -74,6 +69,26 @@ class CalDumper {
   CalRecorder* recorder_;
   CalHeader header_{};
   std::uint16_t next_ = 0;
+  bool active_ = false;
+};
+
+// Streams the stored image (header + records, the bytes as stored) as fast as the transport takes them:
+// the console's `image` command. Call step() until it returns false. A transport that disconnects ends
+// it; an EEPROM read failure sends zeros for the rest (the host sees the promised byte count and a bad CRC).
+class CalImageSender {
+ public:
+  explicit CalImageSender(CalRecorder* recorder) : recorder_(recorder) {}
+  bool start();  // false when there is no recorder or nothing is stored
+  bool step(hw::ByteTransport& out);
+  void cancel() { active_ = false; }
+  bool active() const { return active_; }
+  std::uint32_t size() const { return size_; }  // bytes of the image
+
+ private:
+  CalRecorder* recorder_;
+  std::uint32_t size_ = 0;
+  std::uint32_t next_ = 0;
+  bool failed_ = false;
   bool active_ = false;
 };
 

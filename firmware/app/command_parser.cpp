@@ -52,7 +52,7 @@ constexpr Entry kCommands[] = {
     {"temp", CommandKind::kTemp, false},     {"record", CommandKind::kRecord, false},
     {"cal", CommandKind::kCal, false},       {"dump", CommandKind::kDump, false},
     {"scan", CommandKind::kScan, false},     {"supply", CommandKind::kSupply, false},
-    {"help", CommandKind::kHelp, false},
+    {"image", CommandKind::kImage, false},   {"help", CommandKind::kHelp, false},
 };
 
 }  // namespace

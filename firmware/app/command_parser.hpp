@@ -15,6 +15,7 @@
 //   record            record calibration data to the EEPROM at the current rate (until full or stop)
 //   cal               describe the recording stored in the EEPROM
 //   dump              send the stored recording as binary frames (seq = record index)
+//   image             send the stored EEPROM image: "ok image bytes=<N>", then exactly N raw bytes
 //   help              the list above
 #pragma once
 
@@ -24,7 +25,7 @@
 namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
-  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kScan, kSupply, kHelp
+  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kImage, kScan, kSupply, kHelp
 };
 
 enum class ParseError : std::uint8_t {

@@ -26,12 +26,18 @@ void Console::poll(std::uint32_t now_ms) {
     dumper_.step(ctx_.io);
     return;  // commands wait until the dump is out (they stay in the receive buffer)
   }
-  std::uint8_t buf[32];
+  if (image_.active()) {
+    image_.step(ctx_.io);
+    return;  // likewise for the image
+  }
   for (;;) {
-    const std::size_t n = ctx_.io.read(buf, sizeof buf);
-    if (n == 0) return;
-    for (std::size_t i = 0; i < n; ++i) {
-      if (!lines_.feed(buf[i])) continue;
+    if (rx_pos_ == rx_len_) {
+      rx_len_ = ctx_.io.read(rx_, sizeof rx_);
+      rx_pos_ = 0;
+      if (rx_len_ == 0) return;
+    }
+    while (rx_pos_ < rx_len_) {
+      if (!lines_.feed(rx_[rx_pos_++])) continue;
       if (lines_.overflowed()) {
         reply("err line too long");
         continue;
@@ -47,13 +53,16 @@ void Console::poll(std::uint32_t now_ms) {
         continue;
       }
       execute(r.command, now_ms);
+      // A dump or image now owns the output: the rest of the bytes read wait in rx_ until it is out.
+      if (dumper_.active() || image_.active()) return;
     }
   }
 }
 
-void Console::send_line(const char* line, std::size_t n) {
-  if (n > kLineMax || ctx_.io.writable() < n) return;  // no room: the whole reply is dropped
+bool Console::send_line(const char* line, std::size_t n) {
+  if (n > kLineMax || ctx_.io.writable() < n) return false;  // no room: the whole reply is dropped
   ctx_.io.write(reinterpret_cast<const std::uint8_t*>(line), n);
+  return true;
 }
 
 // "<text>[ <number>][<tail>]\r\n"
@@ -143,6 +152,23 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
         dumper_.step(ctx_.io);
       }
       return;
+    case CommandKind::kImage: {
+      if (ctx_.sampler.running()) {
+        reply("err running");
+        return;
+      }
+      if (!image_.start()) {
+        reply("err image: no recording");
+        return;
+      }
+      char line[kLineMax];
+      std::size_t pos = append_text(line, sizeof line, 0, "ok image bytes=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(image_.size()));
+      pos = append_text(line, sizeof line, pos, "\r\n");
+      if (send_line(line, pos)) image_.step(ctx_.io);
+      else image_.cancel();  // the line did not fit: send no bytes either
+      return;
+    }
     case CommandKind::kRead:
       if (ctx_.sampler.running()) {
         reply("err running");
@@ -200,7 +226,7 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kHelp:
-      reply("ok commands: id map scan rate<1..200> range<200|500> start stop read bin ascii status temp supply record cal dump help");
+      reply("ok commands: id map scan rate<1..200> range<200|500> start stop read bin ascii status temp supply record cal dump image help");
       return;
   }
 }

@@ -1,6 +1,7 @@
 // The communication task (paper Section 8, "USB", every 10 ms): reads received bytes, assembles lines,
 // parses and executes commands, and answers each with one ASCII line ("ok ..." or "err ...").
-// `read` answers with the frame itself (or an "err" line). Replies are written whole or not at all.
+// `read` answers with the frame itself (or an "err" line); `image` with "ok image bytes=<N>" followed by
+// exactly N raw bytes. Replies are written whole or not at all.
 #pragma once
 
 #include <cstddef>
@@ -51,11 +52,15 @@ class Console final : public Task {
   void execute(const Command& c, std::uint32_t now_ms);
   void describe_recording();
   void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
-  void send_line(const char* line, std::size_t n);
+  bool send_line(const char* line, std::size_t n);  // false when it did not fit (nothing written)
 
   ConsoleContext ctx_;
   LineAssembler lines_;
+  std::uint8_t rx_[32] = {};  // bytes read from the transport, rx_[rx_pos_ .. rx_len_) not yet handled
+  std::size_t rx_len_ = 0;
+  std::size_t rx_pos_ = 0;
   CalDumper dumper_{ctx_.recorder};
+  CalImageSender image_{ctx_.recorder};
   long rate_ = kDefaultRate;
 };
 

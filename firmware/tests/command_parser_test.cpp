@@ -21,7 +21,7 @@ TEST(CommandParser, EveryCommandAndAlias) {
       {"bin", CommandKind::kBinary},    {"binary", CommandKind::kBinary},  {"ascii", CommandKind::kAscii},
       {"status", CommandKind::kStatus}, {"help", CommandKind::kHelp},      {"temp", CommandKind::kTemp},
       {"scan", CommandKind::kScan},       {"record", CommandKind::kRecord},  {"cal", CommandKind::kCal},
-      {"dump", CommandKind::kDump},       {"supply", CommandKind::kSupply},
+      {"dump", CommandKind::kDump},       {"supply", CommandKind::kSupply},  {"image", CommandKind::kImage},
   };
   for (const auto& c : cases) {
     const app::ParseResult r = parse(c.text);

@@ -18,6 +18,7 @@
 
 #include "calibration_solve.hpp"
 #include "magtrack/error.hpp"
+#include "magtrack/version.hpp"
 
 namespace magtrack {
 
@@ -342,6 +343,29 @@ void Calibration::apply(const RawFrame& frame, FieldFrame& out) const {
 }
 
 // ---------------------------------------------------------------------------------------------------
+std::string describe_calibration(const Calibration& cal) {
+  const std::size_t kk = cal.size();
+  std::string out = fmt::format("{} readings, {} sensors, {} parameters; B0 = {:.3f} uT ({}); {}\n", cal.readings, kk,
+                                cal.parameter_count(), cal.field_magnitude_ut,
+                                cal.field_magnitude_given ? "given" : "arbitrary: the mean field at nominal sensitivity",
+                                std::isfinite(cal.temperature_c) ? fmt::format("taken at {:.1f} C", cal.temperature_c)
+                                                                 : std::string("temperature unknown"));
+  out += " k  offset uT (x y z)         gain (x y z)          nonorth deg        euler deg (phi theta psi)  "
+         "res uT  align uT  cover  cond    rms(E) uT  verdict\n";
+  for (std::size_t k = 0; k < kk; ++k) {
+    const SensorCalibration& s = cal.sensors[k];
+    out += fmt::format("{:2d} {:7.3f} {:7.3f} {:7.3f}  {:6.4f} {:6.4f} {:6.4f}  {:6.3f} {:6.3f} {:6.3f}  "
+                       "{:7.3f} {:7.3f} {:7.3f}  {:6.3f}  {:7.3f}  {:5.2f}  {:6.2f}  {:8.3f}  {}\n",
+                       k, s.offset_ut(0), s.offset_ut(1), s.offset_ut(2), s.gain(0), s.gain(1), s.gain(2),
+                       s.non_orthogonality_deg(0), s.non_orthogonality_deg(1), s.non_orthogonality_deg(2),
+                       s.euler_deg(0), s.euler_deg(1), s.euler_deg(2), s.residual_rms_ut, s.alignment_rms_ut,
+                       s.coverage, s.condition, std::sqrt(s.consistency) * 1e6, s.accepted ? "accepted" : "REJECTED");
+  }
+  out += cal.accepted ? "verdict: accepted\n" : "verdict: rejected\n";
+  for (const auto& r : cal.reasons) out += "  " + r + "\n";
+  return out;
+}
+
 Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options) {
   std::string error;
   if (!options.IsValid(&error)) throw Error(error);
@@ -375,11 +399,24 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
     throw Error(fmt::format("CalibrationOptions: nominal_orientations has {} entries for {} sensors",
                             options.nominal_orientations.size(), kk));
 
+  if (!set.ids.empty()) {
+    if (set.ids.size() != kk)
+      throw Error(fmt::format("calibration set: {} ids for {} sensors", set.ids.size(), kk));
+    for (std::size_t k = 0; k < kk; ++k) {
+      if (set.ids[k] < 0 || set.ids[k] > 63)
+        throw Error(fmt::format("calibration set: ids[{}] = {} is no sensor slot (0..63)", k, set.ids[k]));
+      for (std::size_t j = 0; j < k; ++j)
+        if (set.ids[j] == set.ids[k])
+          throw Error(fmt::format("calibration set: ids[{}] and ids[{}] are both {}", j, k, set.ids[k]));
+    }
+  }
+
   Calibration cal;
   if (!options.nominal_orientations.empty()) cal.reference_orientation = options.nominal_orientations[0];
   cal.sensors.resize(kk);
   cal.ids.resize(kk);
-  for (std::size_t k = 0; k < kk; ++k) cal.ids[k] = static_cast<int>(k);
+  for (std::size_t k = 0; k < kk; ++k) cal.ids[k] = set.ids.empty() ? static_cast<int>(k) : set.ids[k];
+  cal.library_version = library_version();
   cal.lsb_per_ut = set.lsb_per_ut;
   cal.full_scale_ut = set.full_scale_ut;
   cal.temperature_c = set.temperature_c;
@@ -586,24 +623,54 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
   if (!cal.sensors[0].accepted)
     for (auto& s : cal.sensors) s.accepted = false;  // no common frame without the reference
 
-  // Summary table.
-  std::string& out = cal.summary;
-  out = fmt::format("{} readings, {} sensors, {} parameters; B0 = {:.3f} uT ({})\n", nn, kk, cal.parameter_count(),
-                    b0, cal.field_magnitude_given ? "given" : "arbitrary: the mean field at nominal sensitivity");
-  out += " k  offset uT (x y z)         gain (x y z)          nonorth deg        euler deg (phi theta psi)  "
-         "res uT  align uT  cover  cond    rms(E) uT  verdict\n";
-  for (std::size_t k = 0; k < kk; ++k) {
-    const SensorCalibration& s = cal.sensors[k];
-    out += fmt::format("{:2d} {:7.3f} {:7.3f} {:7.3f}  {:6.4f} {:6.4f} {:6.4f}  {:6.3f} {:6.3f} {:6.3f}  "
-                       "{:7.3f} {:7.3f} {:7.3f}  {:6.3f}  {:7.3f}  {:5.2f}  {:6.2f}  {:8.3f}  {}\n",
-                       k, s.offset_ut(0), s.offset_ut(1), s.offset_ut(2), s.gain(0), s.gain(1), s.gain(2),
-                       s.non_orthogonality_deg(0), s.non_orthogonality_deg(1), s.non_orthogonality_deg(2),
-                       s.euler_deg(0), s.euler_deg(1), s.euler_deg(2), s.residual_rms_ut, s.alignment_rms_ut,
-                       s.coverage, s.condition, std::sqrt(s.consistency) * 1e6, s.accepted ? "accepted" : "REJECTED");
-  }
-  out += cal.accepted ? "verdict: accepted\n" : "verdict: rejected\n";
-  for (const auto& r : cal.reasons) out += "  " + r + "\n";
+  cal.summary = describe_calibration(cal);
   return cal;
+}
+
+// ---------------------------------------------------------------------------------------------------
+const char* to_string(TemperatureCheck::Verdict v) {
+  switch (v) {
+    case TemperatureCheck::Verdict::kOk: return "ok";
+    case TemperatureCheck::Verdict::kRecalibrate: return "recalibrate";
+    case TemperatureCheck::Verdict::kUnknown: return "unknown";
+  }
+  return "unknown";
+}
+
+TemperatureCheck check_temperature(const Calibration& calibration, double temperature_c, double threshold_c) noexcept {
+  TemperatureCheck c;
+  c.calibration_c = calibration.temperature_c;
+  c.reading_c = temperature_c;
+  c.threshold_c = threshold_c;
+  if (!std::isfinite(calibration.temperature_c) || !std::isfinite(temperature_c) ||
+      !(std::isfinite(threshold_c) && threshold_c > 0.0))
+    return c;  // kUnknown
+  c.difference_c = temperature_c - calibration.temperature_c;
+  c.verdict = std::abs(c.difference_c) > threshold_c ? TemperatureCheck::Verdict::kRecalibrate
+                                                     : TemperatureCheck::Verdict::kOk;
+  return c;
+}
+
+std::string TemperatureCheck::message() const {
+  if (!(std::isfinite(threshold_c) && threshold_c > 0.0))
+    return fmt::format("temperature check: the threshold {} C is no positive number", threshold_c);
+  if (!std::isfinite(calibration_c) && !std::isfinite(reading_c))
+    return "temperature unknown, and the calibration's too: cannot tell whether to recalibrate";
+  if (!std::isfinite(calibration_c))
+    return fmt::format("temperature {:.1f} C, but the calibration's temperature is unknown: cannot tell whether "
+                       "to recalibrate",
+                       reading_c);
+  if (!std::isfinite(reading_c))
+    return fmt::format("temperature unknown (the calibration was taken at {:.1f} C): cannot tell whether to "
+                       "recalibrate",
+                       calibration_c);
+  const char* side = difference_c >= 0.0 ? "above" : "below";
+  if (verdict == Verdict::kRecalibrate)
+    return fmt::format("temperature {:.1f} C is {:.1f} C {} the calibration's {:.1f} C (more than {:.1f} C): "
+                       "recalibrate",
+                       reading_c, std::abs(difference_c), side, calibration_c, threshold_c);
+  return fmt::format("temperature {:.1f} C is {:.1f} C {} the calibration's {:.1f} C (within {:.1f} C)", reading_c,
+                     std::abs(difference_c), side, calibration_c, threshold_c);
 }
 
 // ---------------------------------------------------------------------------------------------------

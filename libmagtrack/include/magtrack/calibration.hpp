@@ -16,6 +16,9 @@
 // determinant-corrected), refined with Ceres on the quaternion manifold, r_n = b0_n - R_k b_k,n.
 // Consistency (Eq. 4): E_k = 1/(N-1) sum_n |B_k,n - median_k' B_k',n|^2 on any homogeneous-field recording.
 //
+// Temperature (paper Section 3): check_temperature() compares a reading's temperature with the
+// calibration's and says when to recalibrate. Files: magtrack/calibration_file.hpp.
+//
 // docs/calibration.md gives the objective, the units and the quality figures.
 #pragma once
 
@@ -47,6 +50,9 @@ struct CalibrationSet {
   double lsb_per_ut = 6.6;             // nominal sensitivity of the range the set was taken at (LSB/uT)
   double full_scale_ut = 500.0;        // that range's full scale, uT
   double temperature_c = std::numeric_limits<double>::quiet_NaN();  // degC when taken (NaN: unknown)
+  // Optional, empty or K: the physical slot (sensor id, 0..63) of each column, e.g. the bus numbers of
+  // an EEPROM image's sensor map. Empty: 0..K-1. calibrate() copies it to Calibration::ids.
+  std::vector<int> ids;
 
   CalibrationSet() = default;
   explicit CalibrationSet(std::size_t k) : sensors(k) {}
@@ -141,8 +147,12 @@ struct Calibration {
   bool field_magnitude_given = false;  // false: B0 was arbitrary (see CalibrationOptions)
   double lsb_per_ut = 6.6;
   double full_scale_ut = 500.0;
-  double temperature_c = std::numeric_limits<double>::quiet_NaN();
+  double temperature_c = std::numeric_limits<double>::quiet_NaN();  // degC of the set (NaN: unknown)
   std::size_t readings = 0;
+  // Metadata for the calibration file (calibration_file.hpp); calibrate() sets library_version only.
+  std::string device_serial;        // empty: unknown
+  std::string date;                 // when calibrated, ISO 8601 UTC (e.g. "2026-12-13T06:00:00Z"); empty: unknown
+  std::string library_version;      // libmagtrack that computed it
   bool accepted = false;            // every sensor accepted
   std::vector<std::string> reasons;  // "sensor 3: ..." for each rejection, plus set-wide ones
   std::string summary;              // several lines, a table for people
@@ -168,6 +178,10 @@ struct Calibration {
 // the reasons.
 Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options = {});
 
+// The table of Calibration::summary (per sensor: offsets uT, gains, non-orthogonality, Euler angles,
+// residuals, coverage, condition, sqrt(E_k), verdict; then the verdict and the reasons).
+std::string describe_calibration(const Calibration& calibration);
+
 // Eq. 4 on any homogeneous-field recording taken with this calibration's device.
 struct ConsistencyReport {
   std::vector<double> e;             // E_k, T^2 (NaN when sensor k had fewer than 2 usable readings)
@@ -180,5 +194,35 @@ struct ConsistencyReport {
 };
 ConsistencyReport consistency(const Calibration& calibration, const CalibrationSet& recording,
                               const CalibrationOptions& options = {});
+
+// ---------------------------------------------------------------------------------------------------
+// Temperature (paper Section 3: offsets drift by ~27 nT/degC and gains by 0.023 %/degC, so a calibration
+// holds only near the temperature it was taken at). At tracking time, compare the board's temperature
+// with the calibration's: more than threshold_c away -> recalibrate. Unknown on either side (NaN): says
+// so, never a false alert. No allocation, never throws (cheap enough for every frame).
+inline constexpr double kDefaultRecalibrationThresholdC = 5.0;
+
+struct TemperatureCheck {
+  enum class Verdict : std::uint8_t {
+    kOk,           // within the threshold
+    kRecalibrate,  // |reading - calibration| > threshold
+    kUnknown,      // the calibration's or the reading's temperature is unknown (or the threshold is no
+                   // positive number): nothing can be said
+  };
+  Verdict verdict = Verdict::kUnknown;
+  double calibration_c = std::numeric_limits<double>::quiet_NaN();
+  double reading_c = std::numeric_limits<double>::quiet_NaN();
+  double difference_c = std::numeric_limits<double>::quiet_NaN();  // reading - calibration
+  double threshold_c = kDefaultRecalibrationThresholdC;
+
+  bool recalibrate() const { return verdict == Verdict::kRecalibrate; }
+  // One line for people, e.g. "temperature 31.5 C is 6.5 C above the calibration's 25.0 C (more than
+  // 5.0 C): recalibrate".
+  std::string message() const;
+};
+const char* to_string(TemperatureCheck::Verdict v);
+
+TemperatureCheck check_temperature(const Calibration& calibration, double temperature_c,
+                                   double threshold_c = kDefaultRecalibrationThresholdC) noexcept;
 
 }  // namespace magtrack
