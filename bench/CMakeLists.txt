@@ -11,3 +11,7 @@ endforeach()
 # The C++ side of bench/compare_scipy.py (not a Google Benchmark: it fits a frame file and prints results).
 add_executable(fit_frames fit_frames.cpp)
 target_link_libraries(fit_frames PRIVATE magtrack::magtrack_static magtrack_warnings)
+
+# The C++ side of bench/compare_nelder_mead.py: one synthetic calibration set, its truth and magtrack's result.
+add_executable(calibration_set calibration_set.cpp)
+target_link_libraries(calibration_set PRIVATE magtrack::magtrack_static magtrack_warnings fmt::fmt)

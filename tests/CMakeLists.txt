@@ -32,6 +32,9 @@ endforeach()
 if(TARGET integration_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_cli_test magtrack-cli)
 endif()
+if(TARGET integration_calibrate_tool_test AND TARGET magtrack-calibrate)
+  add_dependencies(integration_calibrate_tool_test magtrack-calibrate)
+endif()
 
 if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
   # Installs the project into a scratch prefix, then configures and builds tests/consumer against it

@@ -49,3 +49,4 @@ function(magtrack_add_fuzzer name)
 endfunction()
 
 magtrack_add_fuzzer(frame_decoder_fuzz "${MAGTRACK_ROOT}/libmagtrack/src/frame_decoder.cpp")
+magtrack_add_fuzzer(cal_image_fuzz)

@@ -1,0 +1,222 @@
+// magtrack-calibrate: a calibration recording (EEPROM image or CSV of raw counts) -> calibration file.
+// Thin: reading, calibrating and the file format are libmagtrack's (calibration.hpp, calibration_file.hpp);
+// this parses arguments, prints the table and the verdict, and draws the report (report.cpp).
+//
+// Exit codes (docs/calibrate.md): 0 accepted (also --help, --version), 1 rejected by a quality gate (the
+// calibration file is then written only with --force), 2 usage error or input no calibration can come
+// from (unreadable, corrupt, too few readings, all identical).
+#include <CLI/CLI.hpp>
+#include <fmt/core.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <ctime>
+#include <exception>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <map>
+#include <sstream>
+#include <string>
+
+#include "magtrack/calibration.hpp"
+#include "magtrack/calibration_file.hpp"
+#include "magtrack/error.hpp"
+#include "magtrack/geometry.hpp"
+#include "magtrack/version.hpp"
+#include "report.hpp"
+
+namespace {
+
+constexpr int kExitAccepted = 0;
+constexpr int kExitRejected = 1;
+constexpr int kExitBadInput = 2;
+
+struct Config {
+  std::string input;
+  std::string output;
+  std::string input_format = "auto";
+  int range_ut = 0;  // 0: not given
+  double field_ut = std::numeric_limits<double>::quiet_NaN();
+  double temperature_c = std::numeric_limits<double>::quiet_NaN();
+  std::string serial;
+  std::string array_file;
+  std::string loss = "none";
+  std::string residual = "algebraic";
+  std::string report;
+  bool force = false;
+};
+
+struct BadInput : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+std::string read_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw BadInput(fmt::format("{}: cannot open", path));
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+// A file with the magic, or with bytes no CSV has (NUL, other control characters), is read as an image.
+bool is_binary(const std::string& bytes) {
+  const auto* p = reinterpret_cast<const std::uint8_t*>(bytes.data());
+  if (magtrack::looks_like_calibration_image({p, bytes.size()})) return true;
+  for (std::size_t i = 0; i < bytes.size() && i < 4096; ++i) {
+    const std::uint8_t c = p[i];
+    if (c < 0x20 && c != '\n' && c != '\r' && c != '\t') return true;
+  }
+  return false;
+}
+
+std::string utc_now() {
+  const std::time_t t = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
+
+std::string fmt_temperature(double t) { return std::isfinite(t) ? fmt::format("{:.1f} C", t) : "unknown"; }
+
+int run(const Config& cfg) {
+  const std::string bytes = read_bytes(cfg.input);
+  const bool image = cfg.input_format == "image" || (cfg.input_format == "auto" && is_binary(bytes));
+  magtrack::CalibrationSet set;
+  std::string source;
+  try {
+    if (image) {
+      magtrack::CalibrationImageInfo info;
+      set = magtrack::read_calibration_image(
+          {reinterpret_cast<const std::uint8_t*>(bytes.data()), bytes.size()}, &info);
+      const int image_range = info.range_code == 1 ? 200 : 500;
+      if (cfg.range_ut != 0 && cfg.range_ut != image_range)
+        throw BadInput(fmt::format("--range {} disagrees with the image, recorded at +-{} uT", cfg.range_ut, image_range));
+      source = fmt::format("EEPROM image, {} bytes, map 0x{:02X}, {} Sa/s, CRC 0x{:04X} ok", info.image_bytes,
+                           info.sensor_map, info.rate_hz, info.crc);
+    } else {
+      const int range = cfg.range_ut == 0 ? 500 : cfg.range_ut;
+      set = magtrack::read_calibration_csv(bytes, range == 200 ? 13.2 : 6.6, range, cfg.temperature_c);
+      source = fmt::format("CSV, range +-{} uT{}", range, cfg.range_ut == 0 ? " (default; --range to change)" : "");
+    }
+  } catch (const magtrack::Error& e) {
+    throw BadInput(fmt::format("{}: {}", cfg.input, e.what()));
+  }
+  if (std::isfinite(cfg.temperature_c)) set.temperature_c = cfg.temperature_c;
+
+  const std::size_t kk = set.sensors, nn = set.readings();
+  const std::size_t parameters = 12 * kk - 3;
+  if (nn < parameters)
+    throw BadInput(fmt::format("{}: {} readings of {} sensors, fewer than the {} parameters to determine (9K + 3(K - 1)); "
+                               "record hundreds (the paper uses 2000)",
+                               cfg.input, nn, kk, parameters));
+
+  magtrack::CalibrationOptions options;
+  if (!cfg.array_file.empty()) {
+    try {
+      options = magtrack::options_for_array(magtrack::SensorArray::load(cfg.array_file), set, options);
+    } catch (const magtrack::Error& e) {
+      throw BadInput(e.what());
+    }
+  }
+  options.field_magnitude_ut = cfg.field_ut;
+  options.loss = cfg.loss == "huber" ? magtrack::RobustLoss::kHuber
+                                     : (cfg.loss == "cauchy" ? magtrack::RobustLoss::kCauchy : magtrack::RobustLoss::kNone);
+  options.residual = cfg.residual == "geometric" ? magtrack::CalibrationResidual::kGeometric
+                                                 : magtrack::CalibrationResidual::kAlgebraic;
+
+  magtrack::Calibration cal;
+  try {
+    cal = magtrack::calibrate(set, options);
+  } catch (const magtrack::Error& e) {
+    throw BadInput(fmt::format("{}: {}", cfg.input, e.what()));
+  }
+  cal.device_serial = cfg.serial;
+  cal.date = utc_now();
+
+  fmt::print("magtrack-calibrate {}: {}\n  {}\n  {} sensors (ids", magtrack::library_version(), cfg.input, source, kk);
+  for (int id : cal.ids) fmt::print(" {}", id);
+  fmt::print("), {} readings, temperature {}{}\n\n", nn, fmt_temperature(cal.temperature_c),
+             cfg.serial.empty() ? "" : ", serial " + cfg.serial);
+  fmt::print("{}", cal.summary);
+
+  if (!cfg.report.empty()) {
+    std::ofstream out(cfg.report, std::ios::binary | std::ios::trunc);
+    out << magtrack::calibrate_tool::svg_report(set, cal, options,
+                                                "magtrack calibration: " + std::filesystem::path(cfg.input).filename().string());
+    out.close();
+    if (!out) throw BadInput(fmt::format("{}: cannot write the report", cfg.report));
+    fmt::print("report: {}\n", cfg.report);
+  }
+  if (!cfg.output.empty()) {
+    if (cal.accepted || cfg.force) {
+      try {
+        magtrack::save_calibration(cal, cfg.output);
+      } catch (const magtrack::Error& e) {
+        throw BadInput(e.what());
+      }
+      fmt::print("calibration: {}{}\n", cfg.output, cal.accepted ? "" : " (rejected, written because of --force)");
+    } else {
+      fmt::print("calibration: {} not written (rejected; --force writes it anyway)\n", cfg.output);
+    }
+  }
+  return cal.accepted ? kExitAccepted : kExitRejected;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Config cfg;
+  CLI::App app{"magtrack-calibrate: compute a sensor-array calibration from a recording (paper Section 5)",
+               "magtrack-calibrate"};
+  app.set_version_flag("--version", std::string("magtrack-calibrate ") + magtrack::library_version());
+  app.add_option("DUMP", cfg.input,
+                 "The recording: an EEPROM image (as 'magtrack-cli download' or the console's 'image' command gives "
+                 "it; docs/calibration-image.md) or a CSV of raw counts (header s0x,s0y,s0z,s1x,...)")
+      ->required();
+  app.add_option("-o,--output", cfg.output, "Calibration file to write (JSON, docs/calibration.md)");
+  app.add_option("--input-format", cfg.input_format, "auto (image if it starts with MTCL or is binary), image or csv")
+      ->check(CLI::IsMember({"auto", "image", "csv"}))
+      ->capture_default_str();
+  app.add_option("--range", cfg.range_ut, "Range the CSV was recorded at, uT: 500 (6.6 LSB/uT, default) or 200 "
+                                          "(13.2 LSB/uT); an image carries its own")
+      ->check(CLI::IsMember({200, 500}));
+  app.add_option("--field-uT", cfg.field_ut, "Ambient field modulus B0, uT (scalar magnetometer or geomagnetic model); "
+                                             "default: arbitrary scale")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--temperature", cfg.temperature_c, "Temperature of the recording, degC (overrides the image's)")
+      ->check(CLI::Range(-60.0, 150.0));
+  app.add_option("--serial", cfg.serial, "Device serial number, stored in the calibration file");
+  app.add_option("--array", cfg.array_file, "Sensor array JSON (docs/geometry.md): ids and nominal orientations; the "
+                                            "calibration then outputs the array frame and checks each mounting")
+      ->check(CLI::ExistingFile);
+  app.add_option("--loss", cfg.loss, "Robust loss: none, huber or cauchy")
+      ->check(CLI::IsMember({"none", "huber", "cauchy"}))
+      ->capture_default_str();
+  app.add_option("--residual", cfg.residual, "Stage-1 residual: algebraic (Eq. 1) or geometric")
+      ->check(CLI::IsMember({"algebraic", "geometric"}))
+      ->capture_default_str();
+  app.add_option("--report", cfg.report, "Write an SVG report (raw and corrected points, residuals, E_k)");
+  app.add_flag("--force", cfg.force, "Write the calibration file even when a quality gate rejects it");
+  app.footer("Exit codes: 0 accepted, 1 rejected by a quality gate, 2 usage error or unreadable input.\n"
+             "Example: magtrack-calibrate cal.bin --field-uT 48.2 --serial 42 -o cal.json --report cal.svg\n"
+             "Documentation: docs/calibrate.md\n");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int rc = app.exit(e);
+    return rc == 0 ? kExitAccepted : kExitBadInput;
+  }
+  try {
+    return run(cfg);
+  } catch (const BadInput& e) {
+    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", e.what());
+    return kExitBadInput;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", e.what());
+    return kExitBadInput;
+  }
+}

@@ -1,0 +1,189 @@
+#include "report.hpp"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+namespace magtrack::calibrate_tool {
+
+namespace {
+
+constexpr double kPanel = 230.0;   // px, one sensor's scatter panel
+constexpr int kPanelsPerRow = 4;
+constexpr double kMargin = 20.0;
+constexpr std::size_t kMaxPoints = 700;  // per panel and kind, to keep the file small
+
+std::string escape(const std::string& s) {
+  std::string out;
+  for (char c : s) {
+    switch (c) {
+      case '<': out += "&lt;"; break;
+      case '>': out += "&gt;"; break;
+      case '&': out += "&amp;"; break;
+      case '"': out += "&quot;"; break;
+      default: out += c;
+    }
+  }
+  return out;
+}
+
+bool sensor_fitted(const SensorCalibration& s) { return s.T(0, 0) != 1.0 || s.T(1, 1) != 1.0; }
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const auto i = static_cast<std::size_t>(q * static_cast<double>(v.size() - 1));
+  return v[i];
+}
+
+}  // namespace
+
+std::string svg_report(const CalibrationSet& set, const Calibration& cal, const CalibrationOptions& options,
+                       const std::string& title) {
+  const std::size_t kk = cal.size();
+  const std::size_t nn = set.readings();
+  const double b0 = cal.field_magnitude_ut;
+  const std::size_t rows = (kk + kPanelsPerRow - 1) / kPanelsPerRow;
+  const double width = 2 * kMargin + kPanelsPerRow * kPanel;
+  const double scatter_top = 70.0;
+  const double charts_top = scatter_top + static_cast<double>(rows) * kPanel + 30.0;
+  const double chart_h = 240.0;
+  const double height = charts_top + chart_h + 60.0;
+
+  std::string svg = fmt::format(
+      "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{:.0f}\" height=\"{:.0f}\" viewBox=\"0 0 {:.0f} {:.0f}\" "
+      "font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n",
+      width, height, width, height);
+  svg += fmt::format("<text x=\"{}\" y=\"24\" font-size=\"16\" font-weight=\"bold\">{}</text>\n", kMargin, escape(title));
+  svg += fmt::format(
+      "<text x=\"{}\" y=\"42\">{} readings, {} sensors, B0 = {:.2f} uT ({}); verdict: <tspan fill=\"{}\" "
+      "font-weight=\"bold\">{}</tspan></text>\n",
+      kMargin, nn, kk, b0, cal.field_magnitude_given ? "given" : "arbitrary scale", cal.accepted ? "#1a7f37" : "#cf222e",
+      cal.accepted ? "accepted" : "rejected");
+  svg += fmt::format(
+      "<text x=\"{}\" y=\"58\" fill=\"#555\">Readings within 0.35 B0 of each sensor's xy plane, projected on it: "
+      "<tspan fill=\"#999\">raw (counts / nominal LSB per uT)</tspan>, <tspan fill=\"#0969da\">corrected T (V - O)"
+      "</tspan>; the circle has radius B0.</text>\n",
+      kMargin);
+
+  // ---- Scatter panels.
+  std::vector<double> residuals;
+  for (std::size_t k = 0; k < kk; ++k) {
+    const SensorCalibration& s = cal.sensors[k];
+    const double x0 = kMargin + static_cast<double>(k % kPanelsPerRow) * kPanel;
+    const double y0 = scatter_top + static_cast<double>(k / kPanelsPerRow) * kPanel;
+    const double cx = x0 + kPanel / 2, cy = y0 + kPanel / 2 + 6;
+    const double scale = (kPanel / 2 - 22) / (1.25 * b0);  // px per uT
+    const int id = k < cal.ids.size() ? cal.ids[k] : static_cast<int>(k);
+    svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"none\" "
+                       "stroke=\"#ddd\"/>\n",
+                       x0 + 2, y0 + 2, kPanel - 4, kPanel - 4);
+    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">sensor {} (id {}){}</text>\n", x0 + 8,
+                       y0 + 16, k, id, s.accepted ? "" : " REJECTED");
+    svg += fmt::format("<line x1=\"{0:.1f}\" y1=\"{1:.1f}\" x2=\"{2:.1f}\" y2=\"{1:.1f}\" stroke=\"#eee\"/>"
+                       "<line x1=\"{3:.1f}\" y1=\"{4:.1f}\" x2=\"{3:.1f}\" y2=\"{5:.1f}\" stroke=\"#eee\"/>\n",
+                       x0 + 6, cy, x0 + kPanel - 6, cx, y0 + 22, y0 + kPanel - 6);
+    svg += fmt::format("<circle cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"{:.1f}\" fill=\"none\" stroke=\"#1a7f37\" "
+                       "stroke-dasharray=\"3,3\"/>\n",
+                       cx, cy, b0 * scale);
+    const bool fitted = sensor_fitted(s);
+    const Eigen::Matrix3d t_ut = s.T * 1e6;
+    std::string raw_pts, cor_pts;
+    std::size_t drawn = 0;
+    const std::size_t step = std::max<std::size_t>(1, nn / (3 * kMaxPoints));
+    for (std::size_t n = 0; n < nn; n += 1) {
+      if (set.is_saturated(n, k)) continue;
+      const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+      const Eigen::Vector3d b = t_ut * (v - s.offset);
+      if (fitted) residuals.push_back(b0 - b.norm());
+      if (n % step != 0 || drawn >= kMaxPoints) continue;
+      const Eigen::Vector3d raw = v / set.lsb_per_ut;
+      const Eigen::Vector3d plane = fitted ? b : raw;
+      if (std::abs(plane(2)) > 0.35 * b0) continue;
+      ++drawn;
+      raw_pts += fmt::format("M{:.1f} {:.1f}h0", cx + raw(0) * scale, cy - raw(1) * scale);
+      if (fitted) cor_pts += fmt::format("M{:.1f} {:.1f}h0", cx + b(0) * scale, cy - b(1) * scale);
+    }
+    svg += fmt::format("<path d=\"{}\" stroke=\"#999\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", raw_pts);
+    if (fitted)
+      svg += fmt::format("<path d=\"{}\" stroke=\"#0969da\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", cor_pts);
+    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">res {:.3f} uT, cover {:.2f}</text>\n", x0 + 8,
+                       y0 + kPanel - 10, s.residual_rms_ut, s.coverage);
+  }
+
+  // ---- Residual histogram (left half).
+  const double hx = kMargin, hw = width / 2 - 2 * kMargin, hy = charts_top;
+  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">Stage-1 residuals B0 - |b| (uT), all fitted "
+                     "sensors</text>\n",
+                     hx, hy);
+  if (!residuals.empty()) {
+    const double lim = std::max(1e-6, std::max(std::abs(percentile(residuals, 0.002)), std::abs(percentile(residuals, 0.998))));
+    constexpr int kBins = 41;
+    std::vector<std::size_t> bins(kBins, 0);
+    std::size_t outside = 0;
+    for (double r : residuals) {
+      const double f = (r + lim) / (2 * lim) * kBins;
+      if (f < 0 || f >= kBins) {
+        ++outside;
+        continue;
+      }
+      ++bins[static_cast<std::size_t>(f)];
+    }
+    const std::size_t peak = std::max<std::size_t>(1, *std::max_element(bins.begin(), bins.end()));
+    const double base = hy + chart_h - 10, top = hy + 14, bw = hw / kBins;
+    for (int i = 0; i < kBins; ++i) {
+      const double h = (base - top) * static_cast<double>(bins[static_cast<std::size_t>(i)]) / static_cast<double>(peak);
+      svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"#0969da\"/>\n",
+                         hx + i * bw, base - h, std::max(0.5, bw - 1), h);
+    }
+    svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"black\"/>\n", hx, base,
+                       hx + hw, base);
+    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\">{:.3f}</text><text x=\"{:.1f}\" y=\"{:.1f}\" "
+                       "text-anchor=\"middle\">0</text><text x=\"{:.1f}\" y=\"{:.1f}\" text-anchor=\"end\">{:.3f}</text>\n",
+                       hx, base + 14, -lim, hx + hw / 2, base + 14, hx + hw, base + 14, lim);
+    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">{} residuals{}</text>\n", hx, base + 30,
+                       residuals.size(), outside ? fmt::format(", {} outside the plotted range", outside) : "");
+  }
+
+  // ---- sqrt(E_k) per sensor (right half).
+  const double ex = width / 2 + kMargin, ew = width / 2 - 2 * kMargin, ey = charts_top;
+  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">Consistency sqrt(E_k) (Eq. 4), uT</text>\n",
+                     ex, ey);
+  std::vector<double> rms(kk, 0.0);
+  std::vector<double> finite;
+  for (std::size_t k = 0; k < kk; ++k) {
+    rms[k] = std::sqrt(cal.sensors[k].consistency) * 1e6;
+    if (std::isfinite(rms[k])) finite.push_back(rms[k]);
+  }
+  const double median = percentile(finite, 0.5);
+  const double threshold = std::max(options.consistency_alert_ut, options.consistency_alert_factor * median);
+  double top_value = threshold * 1.2;
+  for (double r : finite) top_value = std::max(top_value, r * 1.05);
+  const double base = ey + chart_h - 10, top = ey + 14;
+  const double bw = ew / static_cast<double>(std::max<std::size_t>(kk, 1));
+  for (std::size_t k = 0; k < kk; ++k) {
+    const double v = std::isfinite(rms[k]) ? rms[k] : 0.0;
+    const double h = (base - top) * v / top_value;
+    const bool alert = cal.sensors[k].consistency_alert;
+    svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"{}\"/>\n",
+                       ex + static_cast<double>(k) * bw + 4, base - h, bw - 8, h, alert ? "#cf222e" : "#1a7f37");
+    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" text-anchor=\"middle\">{}</text>"
+                       "<text x=\"{:.1f}\" y=\"{:.1f}\" text-anchor=\"middle\" font-size=\"9\">{}</text>\n",
+                       ex + (static_cast<double>(k) + 0.5) * bw, base + 14, k, ex + (static_cast<double>(k) + 0.5) * bw,
+                       base - h - 3, std::isfinite(rms[k]) ? fmt::format("{:.2f}", rms[k]) : std::string("n/a"));
+  }
+  const double ty = base - (base - top) * threshold / top_value;
+  svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"#cf222e\" "
+                     "stroke-dasharray=\"5,3\"/><text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#cf222e\" text-anchor=\"end\">"
+                     "alert above {:.2f} uT</text>\n",
+                     ex, ty, ex + ew, ty, ex + ew, ty - 4, threshold);
+  svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"black\"/>\n", ex, base,
+                     ex + ew, base);
+  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">sensor index</text>\n", ex, base + 30);
+  svg += "</svg>\n";
+  return svg;
+}
+
+}  // namespace magtrack::calibrate_tool

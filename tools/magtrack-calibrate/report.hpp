@@ -1,0 +1,17 @@
+// magtrack-calibrate --report: a self-contained SVG picture of a calibration (docs/calibrate.md).
+#pragma once
+
+#include <string>
+
+#include "magtrack/calibration.hpp"
+
+namespace magtrack::calibrate_tool {
+
+// One SVG document: per sensor, the raw readings (nominal sensitivity, uT) and the corrected ones
+// (T (V - O), uT) of the readings near the sensor's xy plane, projected on it (an offset ellipse becomes
+// a centred circle of radius B0); the histogram of the Stage-1 residuals B0 - |b| of all fitted sensors;
+// sqrt(E_k) per sensor against the consistency alert threshold.
+std::string svg_report(const CalibrationSet& set, const Calibration& cal, const CalibrationOptions& options,
+                       const std::string& title);
+
+}  // namespace magtrack::calibrate_tool
