@@ -4,8 +4,11 @@
 #
 # Standalone, without the rest of the tree:
 #   cmake -S tests/fuzz -B build/fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++-14 && cmake --build build/fuzz
-#   build/fuzz/frame_decoder_fuzz -max_total_time=30 tests/fuzz/corpus
-# ctest -L fuzz runs each target for MAGTRACK_FUZZ_SECONDS from the seed corpus in tests/fuzz/corpus.
+#   build/fuzz/frame_decoder_fuzz -max_total_time=20 tests/fuzz/corpus
+#   build/fuzz/recording_reader_fuzz -max_total_time=20 tests/fuzz/corpus-recording
+# ctest -L fuzz runs each target for MAGTRACK_FUZZ_SECONDS (20) from its seed corpus (tests/fuzz/corpus
+# for the decoder and the calibration image, tests/fuzz/corpus-recording for the recording reader): the
+# three together take at most 60 s.
 if(CMAKE_CURRENT_SOURCE_DIR STREQUAL CMAKE_SOURCE_DIR)
   cmake_minimum_required(VERSION 3.22)
   project(magtrack_fuzz LANGUAGES CXX)
@@ -24,13 +27,13 @@ if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
   return()
 endif()
 
-set(MAGTRACK_FUZZ_SECONDS 30 CACHE STRING "Seconds that each fuzz test runs under ctest")
+set(MAGTRACK_FUZZ_SECONDS 20 CACHE STRING "Seconds that each fuzz test runs under ctest")
 set(_fuzz_flags -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
 
-# magtrack_add_fuzzer(<name> <sources...>): <name>.cpp defines LLVMFuzzerTestOneInput.
-function(magtrack_add_fuzzer name)
+# magtrack_add_fuzzer(<name> <corpus dir> <sources...>): <name>.cpp defines LLVMFuzzerTestOneInput.
+function(magtrack_add_fuzzer name corpus)
   add_executable(${name} ${name}.cpp ${ARGN})
-  target_include_directories(${name} PRIVATE "${MAGTRACK_ROOT}/libmagtrack/include")
+  target_include_directories(${name} PRIVATE "${MAGTRACK_ROOT}/libmagtrack/include" "${MAGTRACK_ROOT}/libmagtrack/src")
   target_compile_features(${name} PRIVATE cxx_std_20)
   target_compile_options(${name} PRIVATE ${_fuzz_flags} -g -O1)
   target_link_options(${name} PRIVATE ${_fuzz_flags})
@@ -43,10 +46,12 @@ function(magtrack_add_fuzzer name)
   add_test(NAME fuzz_${name}
     COMMAND ${name} -max_total_time=${MAGTRACK_FUZZ_SECONDS} -seed=1 -timeout=10 -rss_limit_mb=2048
       -print_final_stats=1 -artifact_prefix=${CMAKE_CURRENT_BINARY_DIR}/${name}-
-      "${work}" "${CMAKE_CURRENT_SOURCE_DIR}/corpus")
+      "${work}" "${CMAKE_CURRENT_SOURCE_DIR}/${corpus}")
   math(EXPR timeout "${MAGTRACK_FUZZ_SECONDS} + 120")
   set_tests_properties(fuzz_${name} PROPERTIES LABELS "fuzz" TIMEOUT ${timeout})
 endfunction()
 
-magtrack_add_fuzzer(frame_decoder_fuzz "${MAGTRACK_ROOT}/libmagtrack/src/frame_decoder.cpp")
-magtrack_add_fuzzer(cal_image_fuzz)
+magtrack_add_fuzzer(frame_decoder_fuzz corpus "${MAGTRACK_ROOT}/libmagtrack/src/frame_decoder.cpp")
+magtrack_add_fuzzer(cal_image_fuzz corpus)
+magtrack_add_fuzzer(recording_reader_fuzz corpus-recording "${MAGTRACK_ROOT}/libmagtrack/src/recording_reader.cpp"
+  "${MAGTRACK_ROOT}/libmagtrack/src/recording_replay.cpp")

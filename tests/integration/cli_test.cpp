@@ -18,7 +18,9 @@
 #include <vector>
 
 #include "magtrack/dipole_fit.hpp"
+#include "magtrack/frame_decoder.hpp"
 #include "magtrack/precision.hpp"
+#include "magtrack/recording.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
 
@@ -110,7 +112,8 @@ Csv parse_csv(const std::string& text) {
 
 const std::vector<std::string> kPoseColumns{
     "time_s", "seq",    "x_mm",   "y_mm",   "z_mm",        "mx",       "my",    "mz",    "m_abs",  "theta_deg",
-    "phi_deg", "b0x_uT", "b0y_uT", "b0z_uT", "residual_uT", "chi2_dof", "sx_mm", "sy_mm", "sz_mm",  "status"};
+    "phi_deg", "b0x_uT", "b0y_uT", "b0z_uT", "residual_uT", "chi2_dof", "sx_mm", "sy_mm", "sz_mm",  "status",
+    "missing", "rejected"};
 const std::vector<std::string> kTruthColumns{"true_x_mm",   "true_y_mm",   "true_z_mm",   "true_mx",
                                              "true_my",     "true_mz",     "true_b0x_uT", "true_b0y_uT",
                                              "true_b0z_uT", "err_mm",      "crb_mm"};
@@ -133,7 +136,8 @@ TEST_F(Cli, VersionPrintsTheLibraryVersion) {
 }
 
 TEST_F(Cli, HelpOnEverySubcommand) {
-  for (const char* args : {"--help", "track --help", "demo --help", "plan --help"}) {
+  for (const char* args : {"--help", "track --help", "demo --help", "plan --help", "record --help", "replay --help",
+                           "stream --help"}) {
     const CliRun r = run_cli(args);
     EXPECT_EQ(r.exit_code, 0) << args << ": " << r.err;
     EXPECT_NE(r.out.find("Usage:"), std::string::npos) << args;
@@ -313,6 +317,243 @@ TEST_F(Cli, CustomArrayFile) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const CliRun d = run_cli("track --simulate --frames 100 --quiet --no-timing");
   EXPECT_EQ(r.out, d.out) << "examples/paper-3x5.json is the default array";
+}
+
+// ---------------------------------------------------------------------------------------------------
+// record, replay, stream, track from a source
+
+using Bytes = std::vector<std::uint8_t>;
+
+Bytes read_bytes(const fs::path& p) {
+  const std::string s = read_file(p);
+  return Bytes(s.begin(), s.end());
+}
+void write_bytes(const fs::path& p, const Bytes& b) {
+  std::ofstream(p, std::ios::binary).write(reinterpret_cast<const char*>(b.data()), static_cast<std::streamsize>(b.size()));
+}
+
+// Frames the library's decoder finds in `bytes` (K = 8).
+std::vector<magtrack::RawFrame> decode(const Bytes& bytes) {
+  magtrack::DecoderOptions opt;
+  opt.sensors = 8;
+  opt.aligned_start = true;
+  magtrack::FrameDecoder d(opt);
+  std::vector<magtrack::RawFrame> frames;
+  d.feed(bytes, [&](const magtrack::RawFrame& f) { frames.push_back(f); }, [](const magtrack::SequenceGap&) {});
+  return frames;
+}
+
+double column_sum(const Csv& csv, const std::string& name) {
+  double s = 0.0;
+  for (std::size_t i = 0; i < csv.rows.size(); ++i) s += csv.num(i, name);
+  return s;
+}
+
+TEST_F(Cli, RecordThenReplayGivesTheBytesBackBitForBit) {
+  const fs::path dir = scratch_dir();
+  CliRun r = run_cli("record --simulate --frames 500 --seed 3 --note 'cli test' -o sim.mtrec");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("500 frames"), std::string::npos) << r.err;
+  r = run_cli("replay sim.mtrec -o sim.bin");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("complete"), std::string::npos) << r.err;
+  const Bytes bin = read_bytes(dir / "sim.bin");
+
+  // The bytes are the recording's chunks, in order; they are 500 whole frames, sequence 0..499.
+  magtrack::RecordingReader reader(dir / "sim.mtrec");
+  EXPECT_EQ(reader.metadata().note, "cli test");
+  EXPECT_NE(reader.metadata().device_id.find("magtrack-sim seed 3"), std::string::npos);
+  EXPECT_FALSE(reader.metadata().geometry_json.empty());
+  Bytes joined;
+  magtrack::RecordingChunk c;
+  std::uint64_t last_time = 0;
+  while (reader.next(c)) {
+    EXPECT_GE(c.receive_time_ns, last_time);
+    last_time = c.receive_time_ns;
+    joined.insert(joined.end(), c.bytes.begin(), c.bytes.end());
+  }
+  EXPECT_TRUE(reader.stats().clean()) << reader.stats().describe();
+  EXPECT_EQ(joined, bin);
+  ASSERT_EQ(bin.size(), 500u * 53u);
+  const std::vector<magtrack::RawFrame> frames = decode(bin);
+  ASSERT_EQ(frames.size(), 500u);
+  EXPECT_EQ(frames.back().sequence, 499u);
+
+  // Recording the replayed bytes again (from a file and from stdin) and replaying gives them back again.
+  ASSERT_EQ(run_cli("record file:sim.bin -o again.mtrec -q").exit_code, 0);
+  ASSERT_EQ(run_cli("replay again.mtrec -q -o again.bin").exit_code, 0);
+  EXPECT_EQ(read_bytes(dir / "again.bin"), bin);
+  ASSERT_EQ(run_cli("record - -o piped.mtrec -q < sim.bin").exit_code, 0);
+  const CliRun piped = run_cli("replay piped.mtrec -q");  // to stdout
+  ASSERT_EQ(piped.exit_code, 0) << piped.err;
+  EXPECT_EQ(Bytes(piped.out.begin(), piped.out.end()), bin);
+}
+
+TEST_F(Cli, TrackFromARecordingEqualsTrackFromItsRawBytes) {
+  ASSERT_EQ(run_cli("record --simulate --frames 400 -o sim.mtrec -q").exit_code, 0);
+  ASSERT_EQ(run_cli("replay sim.mtrec -q -o sim.bin").exit_code, 0);
+  const CliRun rec = run_cli("track rec:sim.mtrec --rate 100 --no-timing");
+  ASSERT_EQ(rec.exit_code, 0) << rec.err;
+  EXPECT_NE(rec.err.find("exact calibration (seed 1)"), std::string::npos) << rec.err;
+  const CliRun raw = run_cli("track file:sim.bin --rate 100 --calibration sim:1 --no-timing -q");
+  ASSERT_EQ(raw.exit_code, 0) << raw.err;
+  const CliRun piped = run_cli("track - --rate 100 --calibration sim:1 --no-timing -q < sim.bin");
+  ASSERT_EQ(piped.exit_code, 0) << piped.err;
+  const CliRun plain = run_cli("track sim.mtrec --rate 100 --no-timing -q");  // a plain path: sniffed
+  EXPECT_EQ(rec.out, raw.out);
+  EXPECT_EQ(rec.out, piped.out);
+  EXPECT_EQ(rec.out, plain.out);
+  // The same rows as the simulated run: the bytes before the first terminator are a partial frame to a
+  // receiver that joins mid-stream, so frame 0 is skipped.
+  const CliRun simulated = run_cli("track --simulate --frames 400 --no-timing -q");
+  ASSERT_EQ(simulated.exit_code, 0);
+  const Csv a = parse_csv(rec.out), b = parse_csv(simulated.out);
+  ASSERT_EQ(a.header, b.header);
+  ASSERT_EQ(a.rows.size(), 399u);
+  EXPECT_EQ(a.rows[0][a.col("seq")], "1");
+  for (std::size_t i = 0; i < a.rows.size(); ++i) {
+    EXPECT_EQ(a.rows[i][a.col("status")], "converged") << "row " << i;
+    // Frame 1 is a cold start in one run and a warm fit in the other; from then on both track the same data.
+    if (i >= 1) {
+      EXPECT_NEAR(a.num(i, "x_mm"), b.num(i + 1, "x_mm"), 5e-3) << "row " << i;
+    }
+  }
+  // Host time without --rate: the recorded receive times, 10 ms apart at 100 Hz (to the ns rounding).
+  const Csv host = parse_csv(run_cli("track rec:sim.mtrec --no-timing -q").out);
+  ASSERT_EQ(host.rows.size(), 399u);
+  EXPECT_NEAR(host.num(398, "time_s") - host.num(0, "time_s"), 3.98, 0.011);
+}
+
+TEST_F(Cli, BadStreamsGiveCountedDropsOrClearErrors) {
+  const fs::path dir = scratch_dir();
+  ASSERT_EQ(run_cli("record --simulate --frames 300 -o sim.mtrec -q").exit_code, 0);
+  ASSERT_EQ(run_cli("replay sim.mtrec -q -o sim.bin").exit_code, 0);
+  const Bytes bin = read_bytes(dir / "sim.bin");
+  const std::size_t f = 53;
+
+  // Garbage: no frame, exit 2 and what to check.
+  Bytes garbage(4000);
+  std::uint32_t lcg = 7;
+  for (auto& b : garbage) b = static_cast<std::uint8_t>((lcg = lcg * 1664525u + 1013904223u) >> 24);
+  write_bytes(dir / "garbage.bin", garbage);
+  CliRun r = run_cli("track file:garbage.bin -q");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("no frame could be decoded"), std::string::npos) << r.err;
+
+  // Wrong K: the frames are K = 8, the receiver expects 4.
+  r = run_cli("track file:sim.bin --sensors 4 --calibration sim:1 -q");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("K = 8"), std::string::npos) << r.err;
+
+  // A truncated frame (10 bytes cut out of frame 100) and an injected 0xFF (inside frame 200).
+  Bytes bad(bin.begin(), bin.begin() + static_cast<std::ptrdiff_t>(100 * f + 20));
+  bad.insert(bad.end(), bin.begin() + static_cast<std::ptrdiff_t>(100 * f + 30), bin.begin() + static_cast<std::ptrdiff_t>(200 * f + 26));
+  bad.push_back(0xFF);
+  bad.insert(bad.end(), bin.begin() + static_cast<std::ptrdiff_t>(200 * f + 26), bin.end());
+  write_bytes(dir / "bad.bin", bad);
+  r = run_cli("track file:bad.bin --calibration sim:1 --rate 100 --no-timing");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  Csv csv = parse_csv(r.out);
+  EXPECT_EQ(csv.rows.size(), 299u - 2u);  // frame 0 (sync), 100 and 200 lost
+  EXPECT_EQ(column_sum(csv, "missing"), 2.0);
+  EXPECT_EQ(column_sum(csv, "rejected"), 3.0);  // the short frame, the two halves of the split one
+  for (std::size_t i = 0; i < csv.rows.size(); ++i) {
+    const std::string seq = csv.rows[i][csv.col("seq")];
+    const bool after_gap = seq == "101" || seq == "201";
+    EXPECT_EQ(csv.num(i, "missing"), after_gap ? 1.0 : 0.0) << "seq " << seq;
+    EXPECT_EQ(csv.rows[i][csv.col("status")], "converged") << "seq " << seq;
+  }
+  EXPECT_NE(r.err.find("3 rejected"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("2 missing in 2 gaps"), std::string::npos) << r.err;
+
+  // A recording with a damaged header: a clear error.
+  Bytes rec = read_bytes(dir / "sim.mtrec");
+  Bytes damaged = rec;
+  damaged[20] ^= 0x04;
+  write_bytes(dir / "header.mtrec", damaged);
+  r = run_cli("track rec:header.mtrec -q");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("header is damaged"), std::string::npos) << r.err;
+
+  // A damaged record in the middle: skipped, counted, the rest tracked; the lost frames show as a gap.
+  damaged = rec;
+  damaged[rec.size() / 2] ^= 0x10;
+  write_bytes(dir / "middle.mtrec", damaged);
+  r = run_cli("track rec:middle.mtrec --no-timing");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("DAMAGED: 1 region"), std::string::npos) << r.err;
+  csv = parse_csv(r.out);
+  EXPECT_LT(csv.rows.size(), 299u);
+  EXPECT_GT(csv.rows.size(), 290u);
+  EXPECT_GE(column_sum(csv, "missing"), 1.0);
+
+  // A cut-off tail: what is before it is tracked, the cut reported.
+  write_bytes(dir / "cut.mtrec", Bytes(rec.begin(), rec.begin() + static_cast<std::ptrdiff_t>(rec.size() * 2 / 3 + 5)));
+  r = run_cli("track rec:cut.mtrec --no-timing");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("TRUNCATED"), std::string::npos) << r.err;
+  csv = parse_csv(r.out);
+  EXPECT_GT(csv.rows.size(), 150u);
+  EXPECT_LT(csv.rows.size(), 250u);
+  r = run_cli("replay --info cut.mtrec");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("TRUNCATED"), std::string::npos) << r.err;
+  EXPECT_TRUE(r.out.empty());
+
+  // Not a recording at all.
+  r = run_cli("replay sim.bin");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("not a magtrack recording"), std::string::npos) << r.err;
+  r = run_cli("track no-such-file.bin");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_NE(r.err.find("no-such-file.bin"), std::string::npos) << r.err;
+  r = run_cli("record --simulate --frames 10 -o no-such-dir/x.mtrec");
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_NE(r.err.find("no-such-dir/x.mtrec"), std::string::npos) << r.err;
+}
+
+TEST_F(Cli, StreamWritesRawCountsOrCalibratedField) {
+  ASSERT_EQ(run_cli("record --simulate --frames 50 --scene static -o sim.mtrec -q").exit_code, 0);
+  CliRun r = run_cli("stream rec:sim.mtrec --rate 100 -q");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  Csv csv = parse_csv(r.out);
+  ASSERT_EQ(csv.header.size(), 2u + 24u + 2u);
+  EXPECT_EQ(csv.header[2], "x0");
+  EXPECT_EQ(csv.header[25], "z7");
+  ASSERT_EQ(csv.rows.size(), 49u);
+  // The raw counts are the frames' counts, as the library decodes them from the replayed bytes.
+  ASSERT_EQ(run_cli("replay sim.mtrec -q -o sim.bin").exit_code, 0);
+  const std::vector<magtrack::RawFrame> frames = decode(read_bytes(scratch_dir() / "sim.bin"));
+  ASSERT_EQ(frames.size(), 50u);
+  for (std::size_t i = 0; i < csv.rows.size(); ++i)
+    for (std::size_t c = 0; c < 24; ++c) EXPECT_EQ(csv.num(i, csv.header[2 + c]), frames[i + 1].counts[c]);
+
+  // The field: the simulator's noise-free field at the sensors (the static scene: magnet at (5, -4, 30) mm,
+  // moment along (1, 0.5, 0.8), default background), within the noise (0.15 uT) and quantisation.
+  magtrack::sim::SceneState state;
+  magtrack::Dipole d;
+  d.position = Eigen::Vector3d(5e-3, -4e-3, 30e-3);
+  d.moment = Eigen::Vector3d(1.0, 0.5, 0.8).normalized() * magtrack::sim::default_magnet_moment();
+  state.dipoles.push_back(d);
+  state.shapes.push_back(magtrack::sim::MagnetShape::point_dipole());
+  state.background = magtrack::sim::kDefaultEarthField;
+  const Eigen::Matrix3Xd truth =
+      magtrack::sim::SyntheticArray::with_random_errors(magtrack::SensorArray::paper_3_plus_5(), 1).true_field(state);
+  r = run_cli("stream rec:sim.mtrec --field --frames 10 -q --format jsonl");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::istringstream lines(r.out);
+  std::string line;
+  int n = 0;
+  while (std::getline(lines, line)) {
+    const nlohmann::json j = nlohmann::json::parse(line);
+    for (int k = 0; k < 8; ++k)
+      for (int i = 0; i < 3; ++i) {
+        const std::string key = std::string("b") + "xyz"[i] + std::to_string(k) + "_uT";
+        EXPECT_NEAR(j[key].get<double>(), truth(i, k) * 1e6, 1.0) << key;  // 5 sigma of noise + quantisation
+      }
+    ++n;
+  }
+  EXPECT_EQ(n, 10);
 }
 
 // ---------------------------------------------------------------------------------------------------

@@ -1,55 +1,62 @@
 #include "exact_calibration.hpp"
 
+#include <fmt/format.h>
+
+#include <charconv>
 #include <cmath>
 
 namespace magtrack::cli {
 
-ExactCalibration::ExactCalibration(const sim::SyntheticArray& array) {
-  index_of_slot_.fill(-1);
-  const double s = array.lsb_per_tesla();
-  const double fs = sim::full_scale(array.range);
-  sensors_.resize(array.size());
+Calibration exact_calibration(const sim::SyntheticArray& array) {
+  Calibration c;
+  c.lsb_per_ut = array.lsb_per_tesla() * 1e-6;
+  c.full_scale_ut = sim::full_scale(array.range) * 1e6;
+  c.temperature_c = array.temperature_c;
+  c.accepted = true;
+  c.reference_orientation = Eigen::Matrix3d::Identity();  // R(k) already maps onto the array frame
+  c.sensors.resize(array.size());
   for (std::size_t k = 0; k < array.size(); ++k) {
-    Sensor& c = sensors_[k];
-    c.id = array.geometry.sensors[k].id;
-    c.rt = array.R(k) * array.T(k);
-    c.offset = array.O(k);
-    // Channel i reads s G_i (f_i + (S offset)_i) with f_i clipped at +-FS, and O_i = s G_i (S offset)_i, so a
-    // clipped channel has |V_i - O_i| = s G_i FS. G_i is the diagonal of the response G S over S's diagonal.
-    const sim::SensorErrorModel& e = array.errors[k];
-    const Eigen::Matrix3d response = e.response(array.temperature_c);
-    const Eigen::Matrix3d directions = e.sensing_directions();
-    for (int i = 0; i < 3; ++i) c.clip(i) = s * fs * response(i, i) / directions(i, i) - 1.0;
-    if (c.id >= 0 && c.id < static_cast<int>(RawFrame::kMaxSensors))
-      index_of_slot_[static_cast<std::size_t>(c.id)] = static_cast<int>(k);
+    SensorCalibration& s = c.sensors[k];
+    s.offset = array.O(k);
+    s.T = array.T(k);
+    s.R = array.R(k);
+    s.accepted = true;
+    c.ids.push_back(array.geometry.sensors[k].id);
   }
+  c.summary = "exact calibration of the simulated array (the simulator's own sensor errors)";
+  return c;
 }
 
-std::size_t ExactCalibration::apply(const RawFrame& raw, FieldFrame* out) const {
-  if (out->size() != sensors_.size()) out->resize(sensors_.size());
-  out->sequence = raw.sequence;
-  out->field.setZero();
-  for (auto& v : out->valid) v = 0;
-  std::size_t valid = 0;
-  for (std::size_t c = 0; c < raw.sensors; ++c) {
-    const std::size_t slot = sensor_slot(raw.sensor_map, c);
-    if (slot >= RawFrame::kMaxSensors) break;
-    const int k = index_of_slot_[slot];
-    if (k < 0) continue;  // a slot the array does not describe
-    const Sensor& sensor = sensors_[static_cast<std::size_t>(k)];
-    Eigen::Vector3d v;
-    bool ok = true;
-    for (std::size_t i = 0; i < 3; ++i) {
-      const int count = raw.count(c, i);
-      if (count <= sim::kCountMin || count >= sim::kCountMax) ok = false;
-      v(static_cast<Eigen::Index>(i)) = static_cast<double>(count) - sensor.offset(static_cast<Eigen::Index>(i));
-      if (std::abs(v(static_cast<Eigen::Index>(i))) >= sensor.clip(static_cast<Eigen::Index>(i))) ok = false;
-    }
-    out->field.col(k) = sensor.rt * v;
-    out->valid[static_cast<std::size_t>(k)] = ok ? 1 : 0;
-    if (ok) ++valid;
+std::string simulated_device_id(std::uint64_t seed, double noise_ut, double rate_hz, const SensorArray& array) {
+  return fmt::format("magtrack-sim seed {} noise-uT {} rate-hz {} array '{}' K={}", seed, noise_ut, rate_hz,
+                     array.name, array.size());
+}
+
+std::optional<std::uint64_t> simulated_device_seed(std::string_view id) {
+  constexpr std::string_view prefix = "magtrack-sim seed ";
+  if (!id.starts_with(prefix)) return std::nullopt;
+  id.remove_prefix(prefix.size());
+  std::uint64_t seed = 0;
+  const auto [end, ec] = std::from_chars(id.data(), id.data() + id.size(), seed);
+  if (ec != std::errc{} || end == id.data()) return std::nullopt;
+  return seed;
+}
+
+Calibration nominal_calibration(const SensorArray& array, double lsb_per_ut, double full_scale_ut) {
+  Calibration c;
+  c.lsb_per_ut = lsb_per_ut;
+  c.full_scale_ut = full_scale_ut;
+  c.accepted = true;
+  c.sensors.resize(array.size());
+  for (std::size_t k = 0; k < array.size(); ++k) {
+    SensorCalibration& s = c.sensors[k];
+    s.T = Eigen::Matrix3d::Identity() * (1e-6 / lsb_per_ut);
+    s.R = array.sensors[k].orientation;
+    s.accepted = true;
+    c.ids.push_back(array.sensors[k].id);
   }
-  return valid;
+  c.summary = "nominal calibration (datasheet sensitivity, no offsets, nominal orientations)";
+  return c;
 }
 
 }  // namespace magtrack::cli

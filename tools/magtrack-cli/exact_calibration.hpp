@@ -1,49 +1,35 @@
-// ExactCalibration: raw counts -> tesla in the array frame with the simulator's own calibration.
+// The simulator's own calibration as a library Calibration (calibration.hpp).
 //
-// STAND-IN. A real device is calibrated by measurement (paper Eq. 2 and 3); until libmagtrack has that
-// calibration (issue 4), `track --simulate` converts the counts with the exact values the simulator used
-// to make them (sim::SyntheticArray::T, O, R), so the decode -> calibrate -> fit path runs end to end:
-//
-//     B_k = R_k T_k (V_k - O_k)                       tesla, array frame
-//
-// It is only possible for a simulated array, and it is replaced by the library calibration as soon as
-// that exists (the tool then calls Calibration::apply instead).
+// A simulated array (sim::SyntheticArray) makes its counts from known offsets, gains, non-orthogonality
+// and mounting rotations; its exact calibration is B_k = R_k T_k (V_k - O_k) with the T, O, R of the
+// error model (sim.hpp), at the array's temperature. `track --simulate`, and `track` of a recording made
+// from the simulator (`record --simulate`, device id "magtrack-sim seed S ..."), convert counts with it,
+// through Calibration::apply like a measured calibration; a real device uses a measured calibration
+// (paper Eqs. 2 and 3; magtrack-calibrate).
 #pragma once
 
-#include <Eigen/Core>
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <string_view>
 
-#include <array>
-#include <cstddef>
-#include <vector>
-
-#include <magtrack/field_frame.hpp>
-#include <magtrack/raw_frame.hpp>
+#include <magtrack/calibration.hpp>
+#include <magtrack/geometry.hpp>
 #include <magtrack/sim.hpp>
 
 namespace magtrack::cli {
 
-class ExactCalibration {
- public:
-  // Takes the calibration of every sensor of `array` at its current temperature.
-  explicit ExactCalibration(const sim::SyntheticArray& array);
+// Every sensor accepted, ids = the array's sensor ids, output in the array frame.
+Calibration exact_calibration(const sim::SyntheticArray& array);
 
-  // Converts `raw` into `out` (resized to the array when needed; column k = sensor k of the array). The
-  // raw frame's columns are matched to array sensors through its sensor map (slot = sensor id). A sensor
-  // that the frame does not carry, or with an axis at full scale or at the 14-bit limit, gets valid = 0.
-  // Returns the number of valid sensors.
-  std::size_t apply(const RawFrame& raw, FieldFrame* out) const;
+// The identity a simulated device reports (the recording's device_id): it names what fixes its sensor
+// errors, so its exact calibration can be rebuilt from a recording.
+std::string simulated_device_id(std::uint64_t seed, double noise_ut, double rate_hz, const SensorArray& array);
+// The seed named by such an identity, or nothing for another device.
+std::optional<std::uint64_t> simulated_device_seed(std::string_view device_id);
 
-  std::size_t size() const { return sensors_.size(); }
-
- private:
-  struct Sensor {
-    int id = 0;
-    Eigen::Matrix3d rt = Eigen::Matrix3d::Identity();  // R T: counts (offset removed) -> tesla, array frame
-    Eigen::Vector3d offset = Eigen::Vector3d::Zero();  // O, counts
-    Eigen::Vector3d clip = Eigen::Vector3d::Zero();    // |V - O| at or beyond this (counts) means clipped
-  };
-  std::vector<Sensor> sensors_;
-  std::array<int, RawFrame::kMaxSensors> index_of_slot_{};  // array index of slot, -1 when none
-};
+// A calibration with the nominal sensitivity, zero offsets and the array's nominal orientations: the
+// fallback when nothing better is known (errors of a few % and some uT; say so to the user).
+Calibration nominal_calibration(const SensorArray& array, double lsb_per_ut = 6.6, double full_scale_ut = 500.0);
 
 }  // namespace magtrack::cli

@@ -1,5 +1,6 @@
-// magtrack-cli: tracking from the command line. Thin: argument parsing here, the pipeline in track.cpp,
-// the precision planner in plan.cpp.
+// magtrack-cli: tracking from the command line. Thin: argument parsing here, the pipeline in track.cpp
+// and pipeline.cpp, recording/replay/stream in record.cpp, sources in source.cpp, the precision planner
+// in plan.cpp.
 //
 // Exit codes: 0 ok (also --help, --version), 1 runtime failure, 2 usage error or bad input.
 #include <CLI/CLI.hpp>
@@ -16,6 +17,7 @@
 
 #include "magtrack/version.hpp"
 #include "plan.hpp"
+#include "record.hpp"
 #include "track.hpp"
 
 namespace {
@@ -60,19 +62,26 @@ const CLI::Validator kProbability(
     },
     "0..1", "probability");
 
+const char* const kSourceHelp =
+    "Source: rec:FILE (a recording), file:FILE (raw frame bytes), - (stdin), or a plain path (a recording when it "
+    "is one, else raw bytes)";
+
 // Options shared by `track` and `demo`.
 void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format) {
   cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
       ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
       ->capture_default_str();
-  cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz")->check(kPositive)->capture_default_str();
+  cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)")
+      ->check(kPositive)
+      ->capture_default_str();
   cmd->add_option("--seed", cfg.seed, "Seed of the sensor errors, noise and transport (same seed, same output)")
       ->check(kCount)
       ->capture_default_str();
-  cmd->add_option("--noise-uT", cfg.noise_ut, "Sensor noise per axis, uT")
+  cmd->add_option("--noise-uT", cfg.noise_ut, "Sensor noise per axis, uT (simulated; with a source: the fit's noise model)")
       ->check(kNonNegative)
       ->capture_default_str();
-  cmd->add_option("--array", cfg.array_file, "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
+  cmd->add_option("--array", cfg.array_file,
+                  "Sensor array JSON file (docs/geometry.md); default: the recording's, else the paper 3+5 array")
       ->check(CLI::ExistingFile);
   cmd->add_option("--format", format, "Output format: csv or jsonl")
       ->check(CLI::IsMember({"csv", "jsonl"}))
@@ -80,7 +89,8 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
   cmd->add_flag("-q,--quiet", cfg.quiet, "No summary and no live line on stderr");
   cmd->add_flag("--no-timing", cfg.no_timing, "Omit the fit_us column (output then depends on the arguments only)");
   cmd->add_flag("--truth", cfg.truth, "Append the simulator's truth, the position error and the Cramer-Rao bound");
-  cmd->add_flag("--realtime", cfg.realtime, "Pace the simulated device at --rate in wall-clock time");
+  cmd->add_flag("--realtime", cfg.realtime,
+                "Pace in wall-clock time: the simulated device at --rate, a recording by its times, raw bytes at --rate");
   cmd->add_option("--corrupt", cfg.corrupt, "Probability per frame of one flipped bit on the wire (exercises the decoder)")
       ->check(kProbability)
       ->capture_default_str();
@@ -118,14 +128,92 @@ int main(int argc, char** argv) {
   std::string track_format = "csv";
   std::uint64_t track_frames = 1000;
   CLI::App* track = app.add_subcommand("track", "Track the magnet and write one pose per frame");
+  track->add_option("source", track_cfg.source, kSourceHelp);
   track->add_flag("--simulate", track_cfg.simulate,
                   "Use the simulated array (sensor errors on), through the wire format and the frame decoder");
-  track->add_option("--frames", track_frames, "Frames to simulate; 0: until interrupted (Ctrl-C)")
-      ->check(kCount)
-      ->capture_default_str();
+  CLI::Option* track_frames_opt =
+      track->add_option("--frames", track_frames, "Frames to simulate (0: until Ctrl-C); with a source: at most this many (default all)")
+          ->check(kCount)
+          ->capture_default_str();
   track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(track, track_cfg, track_format);
-  track->footer("Example: magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv\n");
+  track->add_option("--calibration", track_cfg.calibration_file,
+                    "Calibration file (docs/calibration.md), or sim:SEED (the simulated device's own); default: the recording's");
+  track->add_option("--sensors", track_cfg.sensors, "K, sensors per frame of the source (default: the array's)")
+      ->check(CLI::Range(1, 64));
+  track->add_option("--speed", track_cfg.speed, "With --realtime on a recording: replay this many times faster")
+      ->check(kPositive)
+      ->capture_default_str();
+  track->footer("Examples:\n  magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv\n"
+                "  magtrack-cli track rec:session.mtrec -o poses.csv\n  cat capture.bin | magtrack-cli track - --rate 100\n");
+
+  // record
+  magtrack::cli::RecordConfig record_cfg;
+  CLI::App* record = app.add_subcommand("record", "Record a source (or the simulated array) to a recording file (docs/recording.md)");
+  record->add_option("source", record_cfg.source, kSourceHelp);
+  record->add_flag("--simulate", record_cfg.simulate, "Record the simulated array (the same device as track --simulate)");
+  record->add_option("-o,--output", record_cfg.output, "The recording file to write")->required();
+  record->add_option("--frames", record_cfg.frames, "Stop after this many frames (0: at the end of the source, or Ctrl-C)")
+      ->check(kCount)
+      ->capture_default_str();
+  record->add_option("--duration", record_cfg.duration_s, "Stop after this many seconds (0: no limit)")
+      ->check(kNonNegative)
+      ->capture_default_str();
+  record->add_option("--scene", record_cfg.scene, "Simulated scene: circle, static, zsweep, rotating")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
+      ->capture_default_str();
+  record->add_option("--rate", record_cfg.rate_hz, "Simulated frame rate, Hz (raw byte sources: the pace of --realtime)")
+      ->check(kPositive)
+      ->capture_default_str();
+  record->add_option("--seed", record_cfg.seed, "Seed of the simulated device")->check(kCount)->capture_default_str();
+  record->add_option("--noise-uT", record_cfg.noise_ut, "Simulated sensor noise per axis, uT")->check(kNonNegative)->capture_default_str();
+  record->add_option("--corrupt", record_cfg.corrupt, "Simulated: probability per frame of one flipped bit")
+      ->check(kProbability)
+      ->capture_default_str();
+  record->add_flag("--realtime", record_cfg.realtime, "Pace in wall-clock time (the simulated device, or the source)");
+  record->add_option("--array", record_cfg.array_file, "Sensor array JSON to store (default: the source's; simulated: the paper array)")
+      ->check(CLI::ExistingFile);
+  record->add_option("--calibration", record_cfg.calibration_file, "Calibration JSON file to store with the recording")
+      ->check(CLI::ExistingFile);
+  record->add_option("--device-id", record_cfg.device_id, "Device identity to store (default: what the source says)");
+  record->add_option("--note", record_cfg.note, "Free text to store");
+  record->add_option("--sensors", record_cfg.sensors, "K of the source's frames, for the frame count (default: the array's)")
+      ->check(CLI::Range(1, 64));
+  record->add_option("--flush-ms", record_cfg.flush_ms, "Longest time data waits in the buffer before it is written, ms")
+      ->check(CLI::Range(1, 60000))
+      ->capture_default_str();
+  record->add_flag("-q,--quiet", record_cfg.quiet, "No summary on stderr");
+  record->footer("Examples:\n  magtrack-cli record --simulate --frames 10000 -o sim.mtrec\n"
+                 "  magtrack-cli record file:capture.bin --device-id 'bench unit 3' -o capture.mtrec\n");
+
+  // replay
+  magtrack::cli::ReplayConfig replay_cfg;
+  CLI::App* replay = app.add_subcommand("replay", "Re-emit a recording's raw bytes (bit-for-bit) and describe it");
+  replay->add_option("recording", replay_cfg.recording, "The recording (FILE or rec:FILE)")->required();
+  replay->add_option("-o,--output", replay_cfg.output, "Where the bytes go; - for stdout")->capture_default_str();
+  replay->add_flag("--info", replay_cfg.info, "Only describe the recording (header, content, damage); emit no bytes");
+  replay->add_flag("--realtime", replay_cfg.realtime, "Emit the chunks at their recorded times");
+  replay->add_option("--speed", replay_cfg.speed, "With --realtime: this many times faster")->check(kPositive)->capture_default_str();
+  replay->add_flag("-q,--quiet", replay_cfg.quiet, "No summary on stderr");
+  replay->footer("Examples:\n  magtrack-cli replay session.mtrec -o session.bin\n  magtrack-cli replay --info session.mtrec\n");
+
+  // stream
+  magtrack::cli::StreamConfig stream_cfg;
+  std::string stream_format = "csv";
+  CLI::App* stream = app.add_subcommand("stream", "Write one row of raw counts (or calibrated field, uT) per frame");
+  stream->add_option("source", stream_cfg.source, kSourceHelp)->required();
+  stream->add_flag("--field", stream_cfg.field, "Field in uT in the array frame (calibrated) instead of raw counts");
+  stream->add_option("--calibration", stream_cfg.calibration_file, "Calibration file, or sim:SEED (implies --field)");
+  stream->add_option("--array", stream_cfg.array_file, "Sensor array JSON file (default: the recording's, else the paper array)")
+      ->check(CLI::ExistingFile);
+  stream->add_option("--sensors", stream_cfg.sensors, "K, sensors per frame (default: the array's)")->check(CLI::Range(1, 64));
+  stream->add_option("--rate", stream_cfg.rate_hz, "The device's frame rate: time_s = seq / rate (default: host time)")->check(kPositive);
+  stream->add_flag("--realtime", stream_cfg.realtime, "Pace in wall-clock time (a recording by its times, raw bytes at --rate)");
+  stream->add_option("--speed", stream_cfg.speed, "With --realtime on a recording: this many times faster")->check(kPositive);
+  stream->add_option("--frames", stream_cfg.frames, "At most this many rows (0: all)")->check(kCount);
+  stream->add_option("--format", stream_format, "Output format: csv or jsonl")->check(CLI::IsMember({"csv", "jsonl"}))->capture_default_str();
+  stream->add_option("-o,--output", stream_cfg.output, "Output file; - for stdout")->capture_default_str();
+  stream->add_flag("-q,--quiet", stream_cfg.quiet, "No summary on stderr");
 
   // demo
   magtrack::cli::TrackConfig demo_cfg;
@@ -186,8 +274,20 @@ int main(int argc, char** argv) {
 
   if (*track) {
     track_cfg.frames = track_frames;
+    if (!track_cfg.simulate) {
+      // With a source, --frames limits the rows (default: all), --rate is the device's, --noise-uT the model's.
+      if (track_frames_opt->count() == 0) track_cfg.frames = 0;
+      if (track->get_option("--rate")->count() != 0) track_cfg.source_rate_hz = track_cfg.rate_hz;
+      if (track->get_option("--noise-uT")->count() != 0) track_cfg.noise_model_ut = track_cfg.noise_ut;
+    }
     track_cfg.format = kFormats.at(track_format);
     return run([&] { return magtrack::cli::run_track(track_cfg); });
+  }
+  if (*record) return run([&] { return magtrack::cli::run_record(record_cfg); });
+  if (*replay) return run([&] { return magtrack::cli::run_replay(replay_cfg); });
+  if (*stream) {
+    stream_cfg.format = kFormats.at(stream_format);
+    return run([&] { return magtrack::cli::run_stream(stream_cfg); });
   }
   if (*demo) {
     demo_cfg.simulate = true;

@@ -1,5 +1,6 @@
 #include "output.hpp"
 
+#include <fmt/compile.h>
 #include <fmt/format.h>
 
 #include <cerrno>
@@ -13,6 +14,10 @@
 
 namespace magtrack::cli {
 
+namespace {
+constexpr std::size_t kFlushBytes = 64 * 1024;
+}  // namespace
+
 std::vector<Column> pose_columns(bool no_timing, bool truth) {
   std::vector<Column> c{
       {"time_s", ".6f"},      {"seq", ".0f"},         {"x_mm", ".4f"},        {"y_mm", ".4f"},
@@ -20,6 +25,7 @@ std::vector<Column> pose_columns(bool no_timing, bool truth) {
       {"m_abs", ".6e"},       {"theta_deg", ".3f"},   {"phi_deg", ".3f"},     {"b0x_uT", ".4f"},
       {"b0y_uT", ".4f"},      {"b0z_uT", ".4f"},      {"residual_uT", ".4f"}, {"chi2_dof", ".4f"},
       {"sx_mm", ".5f"},       {"sy_mm", ".5f"},       {"sz_mm", ".5f"},       {"status", ""},
+      {"missing", ".0f"},     {"rejected", ".0f"},
   };
   if (!no_timing) c.push_back({"fit_us", ".1f"});
   if (truth) {
@@ -32,55 +38,99 @@ std::vector<Column> pose_columns(bool no_timing, bool truth) {
   return c;
 }
 
+std::vector<Column> stream_columns(std::size_t sensors, bool field) {
+  std::vector<Column> c{{"time_s", ".6f"}, {"seq", ".0f"}};
+  for (std::size_t k = 0; k < sensors; ++k)
+    for (const char* axis : {"x", "y", "z"})
+      c.push_back(field ? Column{fmt::format("b{}{}_uT", axis, k), ".4f"} : Column{fmt::format("{}{}", axis, k), ".0f"});
+  c.push_back({"missing", ".0f"});
+  c.push_back({"rejected", ".0f"});
+  return c;
+}
+
 RowWriter::RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> columns)
     : out_(out), format_(format), columns_(std::move(columns)) {
-  for (const Column& c : columns_) formats_.push_back("{:" + c.spec + "}");
-  if (format_ == OutputFormat::kCsv) {
-    line_.clear();
-    for (std::size_t i = 0; i < columns_.size(); ++i) {
-      if (i != 0) line_ += ',';
-      line_ += columns_[i].name;
-    }
-    line_ += '\n';
-    std::fwrite(line_.data(), 1, line_.size(), out_);
+  for (const Column& c : columns_) {
+    const std::string& s = c.spec;
+    Kind k = Kind::kOther;
+    if (s.empty()) k = Kind::kText;
+    else if (s == ".0f") k = Kind::kF0;
+    else if (s == ".1f") k = Kind::kF1;
+    else if (s == ".3f") k = Kind::kF3;
+    else if (s == ".4f") k = Kind::kF4;
+    else if (s == ".5f") k = Kind::kF5;
+    else if (s == ".6f") k = Kind::kF6;
+    else if (s == ".6e") k = Kind::kE6;
+    kinds_.push_back(k);
+    formats_.push_back("{:" + s + "}");
+    keys_.push_back("\"" + c.name + "\":");
   }
+  if (format_ == OutputFormat::kCsv) {
+    std::string line;
+    for (std::size_t i = 0; i < columns_.size(); ++i) {
+      if (i != 0) line += ',';
+      line += columns_[i].name;
+    }
+    line += '\n';
+    std::fwrite(line.data(), 1, line.size(), out_);
+  }
+  buffer_.reserve(kFlushBytes + 4096);
 }
 
-void RowWriter::write(const std::vector<double>& values, std::string_view status) {
-  write(values, std::vector<std::string_view>{status});
+RowWriter::~RowWriter() { write_pending(); }
+
+void RowWriter::write(std::span<const double> values, std::string_view status) {
+  write(values, std::span<const std::string_view>(&status, 1));
 }
 
-void RowWriter::write(const std::vector<double>& values, const std::vector<std::string_view>& texts) {
-  fmt::memory_buffer b;
-  auto it = std::back_inserter(b);
+void RowWriter::write(std::span<const double> values, std::span<const std::string_view> texts) {
+  auto it = std::back_inserter(buffer_);
   const bool csv = format_ == OutputFormat::kCsv;
-  if (!csv) b.push_back('{');
+  if (!csv) buffer_.push_back('{');
   std::size_t v = 0;
   std::size_t t = 0;
   for (std::size_t i = 0; i < columns_.size(); ++i) {
-    const Column& c = columns_[i];
-    if (i != 0) b.push_back(',');
-    if (!csv) fmt::format_to(it, "\"{}\":", c.name);
-    if (c.spec.empty()) {  // a text column (the status)
-      const std::string_view status = t < texts.size() ? texts[t] : std::string_view{};
+    if (i != 0) buffer_.push_back(',');
+    if (!csv) buffer_.append(std::string_view(keys_[i]));
+    if (kinds_[i] == Kind::kText) {
+      const std::string_view text = t < texts.size() ? texts[t] : std::string_view{};
       ++t;
-      if (csv)
-        fmt::format_to(it, "{}", status);
-      else
-        fmt::format_to(it, "\"{}\"", status);
+      if (!csv) buffer_.push_back('"');
+      buffer_.append(text);
+      if (!csv) buffer_.push_back('"');
       continue;
     }
     const double x = v < values.size() ? values[v] : std::nan("");
     ++v;
     if (!std::isfinite(x)) {
-      fmt::format_to(it, "{}", csv ? "nan" : "null");
-    } else {
-      fmt::format_to(it, fmt::runtime(formats_[i]), x);
+      buffer_.append(csv ? std::string_view("nan") : std::string_view("null"));
+      continue;
+    }
+    switch (kinds_[i]) {
+      case Kind::kF0: fmt::format_to(it, FMT_COMPILE("{:.0f}"), x); break;
+      case Kind::kF1: fmt::format_to(it, FMT_COMPILE("{:.1f}"), x); break;
+      case Kind::kF3: fmt::format_to(it, FMT_COMPILE("{:.3f}"), x); break;
+      case Kind::kF4: fmt::format_to(it, FMT_COMPILE("{:.4f}"), x); break;
+      case Kind::kF5: fmt::format_to(it, FMT_COMPILE("{:.5f}"), x); break;
+      case Kind::kF6: fmt::format_to(it, FMT_COMPILE("{:.6f}"), x); break;
+      case Kind::kE6: fmt::format_to(it, FMT_COMPILE("{:.6e}"), x); break;
+      default: fmt::format_to(it, fmt::runtime(formats_[i]), x); break;
     }
   }
-  if (!csv) b.push_back('}');
-  b.push_back('\n');
-  std::fwrite(b.data(), 1, b.size(), out_);
+  if (!csv) buffer_.push_back('}');
+  buffer_.push_back('\n');
+  ++rows_;
+  if (buffer_.size() >= kFlushBytes) write_pending();
+}
+
+void RowWriter::write_pending() {
+  if (buffer_.size() != 0) std::fwrite(buffer_.data(), 1, buffer_.size(), out_);
+  buffer_.clear();
+}
+
+void RowWriter::flush() {
+  write_pending();
+  std::fflush(out_);
 }
 
 OutputFile::OutputFile(const std::string& path) : path_(path) {

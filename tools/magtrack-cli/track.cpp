@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <array>
-#include <atomic>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
@@ -25,122 +24,101 @@
 #include <magtrack/wire.hpp>
 
 #include "exact_calibration.hpp"
+#include "pipeline.hpp"
+#include "sim_wire.hpp"
+#include "source.hpp"
 
 namespace magtrack::cli {
 namespace {
 
-constexpr double kRadToDeg = 57.29577951308232;
-
 volatile std::sig_atomic_t g_stop = 0;
 extern "C" void on_sigint(int) { g_stop = 1; }
 
-// Independent seeds for the separate random streams of one run (splitmix64 of seed and stream number).
-std::uint64_t derive_seed(std::uint64_t seed, std::uint64_t stream) {
-  std::uint64_t z = seed + 0x9E3779B97F4A7C15ull * (stream + 1);
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-
-sim::Scene make_scene(const std::string& name) {
-  if (name == "circle") return sim::Scene::paper_circle();
-  if (name == "rotating") return sim::Scene::paper_rotating();
-  if (name == "zsweep") return sim::Scene::paper_z_sweep();
-  if (name == "static") {
-    // The magnet held still off the axis, tilted, in the default background.
-    Dipole d;
-    d.position = Eigen::Vector3d(5e-3, -4e-3, 30e-3);
-    d.moment = Eigen::Vector3d(1.0, 0.5, 0.8).normalized() * sim::default_magnet_moment();
-    sim::Scene s;
-    s.magnets.push_back({sim::MagnetTrajectory::fixed(d), sim::MagnetShape::point_dipole()});
-    s.background = sim::BackgroundField::constant();
-    return s;
+// SIGINT stops the loop (the summary is still printed) while the object lives.
+class InterruptScope {
+ public:
+  InterruptScope() {
+    g_stop = 0;
+    previous_ = std::signal(SIGINT, on_sigint);
   }
-  throw UsageError(fmt::format("--scene {}: unknown scene; use circle, static, zsweep or rotating", name));
-}
+  ~InterruptScope() { std::signal(SIGINT, previous_); }
+  InterruptScope(const InterruptScope&) = delete;
+  InterruptScope& operator=(const InterruptScope&) = delete;
 
-
-// Nearest-rank quantile of an unsorted sample (copied).
-double quantile(std::vector<double> v, double q) {
-  if (v.empty()) return std::nan("");
-  std::sort(v.begin(), v.end());
-  const auto rank = static_cast<std::size_t>(std::ceil(q * static_cast<double>(v.size())));
-  return v[std::clamp<std::size_t>(rank, 1, v.size()) - 1];
-}
+ private:
+  void (*previous_)(int) = nullptr;
+};
 
 struct Truth {
   std::uint64_t sequence = 0;
   sim::SceneState state;
 };
 
-// The status column: "converged" for an accepted pose (Tracker's tracking or reacquired), else the
-// Tracker's reason.
-const char* status_name(TrackStatus s) {
-  switch (s) {
-    case TrackStatus::kTracking:
-    case TrackStatus::kReacquired: return "converged";
-    case TrackStatus::kLost: return "lost";
-    case TrackStatus::kMagnetAbsent: return "magnet_absent";
-    case TrackStatus::kInvalidFrame: return "invalid_frame";
-  }
-  return "unknown";
-}
-
-struct Stats {
-  std::uint64_t rows = 0;
-  double sq_error_sum = 0.0;  // mm^2, converged frames
-  double crb_sum = 0.0;       // mm, converged frames with a bound
-  std::uint64_t error_count = 0, crb_count = 0;
-  std::uint64_t excluded_readings = 0;  // sensor readings marked invalid (saturated or missing)
-  std::vector<double> fit_us;
-};
-
-class LiveLine {
+class TruthQueue final : public TruthSource {
  public:
-  explicit LiveLine(bool enabled) : enabled_(enabled), last_(std::chrono::steady_clock::now()) {}
-  bool due() {
-    if (!enabled_) return false;
-    const auto now = std::chrono::steady_clock::now();
-    if (now - last_ < std::chrono::milliseconds(100)) return false;
-    return true;
-  }
-  void show(std::uint64_t frames_done, const DipoleFitResult& r, const char* status, double fit_us,
-            std::uint64_t drops) {
-    const auto now = std::chrono::steady_clock::now();
-    const double dt = std::chrono::duration<double>(now - last_).count();
-    const double instant = dt > 0.0 ? static_cast<double>(frames_done - frames_at_last_) / dt : 0.0;
-    rate_ = rate_ == 0.0 ? instant : 0.7 * rate_ + 0.3 * instant;  // smooths the decoder's chunk bursts
-    const double rate = rate_;
-    last_ = now;
-    frames_at_last_ = frames_done;
-    const DipoleEstimate& d = r.dipoles[0];
-    fmt::print(stderr,
-               "\r\033[K{:7.1f} fr/s  pos ({:7.2f} {:7.2f} {:7.2f}) mm  |m| {:.3e} A m^2  B0 {:5.1f} uT  "
-               "res {:.3f} uT  fit {:6.1f} us  drops {}  {}",
-               rate, d.position.x() * 1e3, d.position.y() * 1e3, d.position.z() * 1e3, d.moment_magnitude,
-               r.background.norm() * 1e6, r.residual_rms * 1e6, fit_us, drops, status);
-    std::fflush(stderr);
-    shown_ = true;
-  }
-  void clear() {
-    if (shown_) fmt::print(stderr, "\r\033[K");
-    shown_ = false;
+  void push(std::uint64_t sequence, sim::SceneState state) { q_.push_back({sequence, std::move(state)}); }
+  const sim::SceneState* truth(std::uint64_t sequence) override {
+    while (!q_.empty() && q_.front().sequence < sequence) q_.pop_front();
+    return (!q_.empty() && q_.front().sequence == sequence) ? &q_.front().state : nullptr;
   }
 
  private:
-  bool enabled_;
-  bool shown_ = false;
-  std::chrono::steady_clock::time_point last_;
-  std::uint64_t frames_at_last_ = 0;
-  double rate_ = 0.0;
+  std::deque<Truth> q_;
 };
 
-}  // namespace
+TrackerOptions tracker_options(double noise_sigma, double max_chi2, std::size_t k) {
+  // Tracker: 9-parameter DipoleFit (one dipole, moment and background free), warm start, grid cold start
+  // over the working volume above the array (TrackerOptions' default box).
+  TrackerOptions topt;
+  topt.fit.noise_sigma = noise_sigma;
+  topt.max_chi2_per_dof = max_chi2;  // 0: the Tracker's chi-square quantile test
+  std::string why;
+  if (!topt.IsValid(k, &why)) throw UsageError(fmt::format("tracker options: {}", why));
+  return topt;
+}
 
-int run_track(const TrackConfig& cfg) {
-  if (!cfg.simulate)
-    throw UsageError("track: no device support yet; run 'magtrack-cli track --simulate' to track a simulated "
-                     "magnet (device input arrives with the device/transport layer)");
+DecoderOptions decoder_options(const SensorArray& array, std::size_t frame_sensors) {
+  DecoderOptions dopt;
+  if (frame_sensors == 0 || frame_sensors == array.size()) {
+    dopt.sensors = array.size();
+    for (const SensorPlacement& s : array.sensors) dopt.sensor_map |= SensorMap{1} << static_cast<unsigned>(s.id);
+  } else {
+    dopt.sensors = frame_sensors;  // columns are slots 0..K-1
+  }
+  return dopt;
+}
+
+void print_common_summary(const FrameDecoder& decoder, const PosePipeline& p, std::size_t k, double max_chi2) {
+  const DecoderCounters& c = decoder.counters();
+  fmt::print(stderr, "  decoder   {} frames decoded, {} rejected ({} length, {} range, {} check), {} missing in {} gaps; "
+             "{} bytes\n",
+             c.frames_accepted, c.frames_rejected(), c.rejected_wrong_length, c.rejected_word_out_of_range,
+             c.rejected_bad_check, c.frames_missing, c.gaps, c.bytes_fed);
+  fmt::print(stderr, "  sensors   {} of {} sensor readings excluded (saturated or missing)\n", p.stats().excluded_readings,
+             p.stats().rows * k);
+  const TrackerCounters& tc = p.tracker().counters();
+  fmt::print(stderr, "  fits      {} converged ({} warm, {} after a cold start), {} lost, {} magnet absent, {} invalid "
+             "frames; {} cold starts, chi2/dof limit {}\n",
+             tc.tracked + tc.reacquired, tc.tracked, tc.reacquired, tc.losses, tc.absent, tc.invalid, tc.cold_starts,
+             max_chi2 > 0.0 ? fmt::format("{}", max_chi2) : std::string("chi-square test"));
+}
+
+void print_timing(const PosePipeline& p, double wall_s) {
+  const TimeHistogram& h = p.stats().fit_us;
+  const double rows = static_cast<double>(p.stats().rows);
+  const double fit_s = h.sum() * 1e-6;
+  fmt::print(stderr, "  fit time  median {:.1f} us, p99 {:.1f} us; {:.2f} s wall, {:.0f} frames/s ({:.0f} % of it fitting, "
+             "{:.2f} us per frame for the rest)\n",
+             h.quantile(0.5), h.quantile(0.99), wall_s, wall_s > 0.0 ? rows / wall_s : 0.0,
+             wall_s > 0.0 ? 100.0 * fit_s / wall_s : 0.0, rows > 0.0 ? (wall_s - fit_s) / rows * 1e6 : 0.0);
+}
+
+bool live_view_wanted(bool quiet, bool to_stdout) {
+  return !quiet && isatty(STDERR_FILENO) != 0 && !(to_stdout && isatty(STDOUT_FILENO) != 0);
+}
+
+// --- track --simulate ----------------------------------------------------------------------------
+int run_simulated(const TrackConfig& cfg) {
   if (!(cfg.rate_hz > 0.0) || !std::isfinite(cfg.rate_hz))
     throw UsageError(fmt::format("--rate {}: must be a positive number of frames per second", cfg.rate_hz));
   if (!(cfg.noise_ut >= 0.0) || !std::isfinite(cfg.noise_ut))
@@ -150,188 +128,171 @@ int run_track(const TrackConfig& cfg) {
 
   const SensorArray geometry = load_array(cfg.array_file);
   const std::size_t k = geometry.size();
-  if (k > wire::kMaxSensors)
-    throw UsageError(fmt::format("--array: {} sensors, the wire format carries at most {}", k, wire::kMaxSensors));
-  sim::Scene scene = make_scene(cfg.scene);
-
-  // The simulated device: random non-idealities from the seed, white noise from a derived seed.
-  sim::SyntheticArray device = sim::SyntheticArray::with_random_errors(geometry, cfg.seed);
-  device.noise_sigma = Eigen::Vector3d::Constant(cfg.noise_ut * 1e-6);
-  sim::SyntheticStream stream(device, std::move(scene), derive_seed(cfg.seed, 1), cfg.rate_hz);
-  const ExactCalibration calibration(stream.array());
+  SimulatedWire wire(geometry, cfg.scene, cfg.seed, cfg.noise_ut, cfg.rate_hz, cfg.corrupt);
 
   // Fit noise model: the sensor noise plus the quantisation step (1 LSB, uniform: LSB / sqrt 12).
-  // Tracker: 9-parameter DipoleFit (one dipole, moment and background free), warm start, grid cold start
-  // over the working volume above the array (TrackerOptions' default box: x, y +-25 mm, z 15..60 mm).
-  TrackerOptions topt;
-  const double lsb = 1.0 / device.lsb_per_tesla();
-  topt.fit.noise_sigma = std::sqrt(std::pow(cfg.noise_ut * 1e-6, 2) + lsb * lsb / 12.0);
-  topt.max_chi2_per_dof = cfg.max_chi2_dof;  // 0: the Tracker's chi-square quantile test
-  std::string why;
-  if (!topt.IsValid(geometry.size(), &why)) throw UsageError(fmt::format("tracker options: {}", why));
-  Tracker tracker(geometry, topt);
+  const double lsb = 1.0 / wire.array().lsb_per_tesla();
+  const TrackerOptions topt =
+      tracker_options(std::sqrt(std::pow(cfg.noise_ut * 1e-6, 2) + lsb * lsb / 12.0), cfg.max_chi2_dof, k);
 
   // The receiver: K and the sensor map are what the device would report on connect.
-  DecoderOptions dopt;
-  dopt.sensors = k;
-  for (const SensorPlacement& s : geometry.sensors) dopt.sensor_map |= SensorMap{1} << static_cast<unsigned>(s.id);
+  DecoderOptions dopt = decoder_options(geometry, 0);
   dopt.aligned_start = true;  // the simulated stream starts at a frame boundary
   FrameDecoder decoder(dopt);
 
-  // Output.
   OutputFile output(cfg.output);
-  std::FILE* out = output.get();
-  const bool to_stdout = output.is_stdout();
-  RowWriter writer(out, cfg.format, pose_columns(cfg.no_timing, cfg.truth));
+  RowWriter writer(output.get(), cfg.format, pose_columns(cfg.no_timing, cfg.truth));
+  TruthQueue truths;
+  PipelineOptions popt;
+  popt.no_timing = cfg.no_timing;
+  popt.truth = cfg.truth;
+  popt.rate_hz = cfg.rate_hz;
+  PosePipeline pipeline(geometry, exact_calibration(wire.array()), topt, writer, popt, &truths);
+  LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
+  pipeline.set_live(&live, &decoder);
 
-  const bool live_ok = !cfg.quiet && isatty(STDERR_FILENO) != 0 && !(to_stdout && isatty(STDOUT_FILENO) != 0);
-  LiveLine live(live_ok);
-
-  Stats stats;
-  std::deque<Truth> truths;
-  FieldFrame field(k);
-  DipoleFitResult bound;
-  std::vector<double> values;
-  values.reserve(writer.columns().size());
-  const double nan = std::nan("");
-
-  auto on_frame = [&](const RawFrame& raw) {
-    stats.excluded_readings += k - calibration.apply(raw, &field);
-    field.time = static_cast<double>(raw.sequence) / cfg.rate_hz;  // device time from the frame counter
-    const auto t0 = std::chrono::steady_clock::now();
-    const Pose& pose = tracker.update(field);
-    const auto t1 = std::chrono::steady_clock::now();
-    const double fit_us = std::chrono::duration<double, std::micro>(t1 - t0).count();
-
-    while (!truths.empty() && truths.front().sequence < raw.sequence) truths.pop_front();
-    const sim::SceneState* truth =
-        (!truths.empty() && truths.front().sequence == raw.sequence) ? &truths.front().state : nullptr;
-
-    const bool have_pose = pose.fit.num_dipoles >= 1 && pose.status != TrackStatus::kInvalidFrame;
-    const DipoleFitResult& r = pose.fit;
-    const DipoleEstimate& d = r.dipoles[0];
-    if (pose.status != TrackStatus::kInvalidFrame) stats.fit_us.push_back(fit_us);
-
-    double err_mm = nan, crb_mm = nan;
-    DipoleState truth_state;
-    if (truth != nullptr && !truth->dipoles.empty()) {
-      truth_state.num_dipoles = 1;
-      truth_state.dipoles[0] = truth->dipoles[0];
-      truth_state.background = truth->background;
-      if (tracker.fit().cramer_rao_bound(truth_state, &bound, field.valid))
-        crb_mm = bound.dipoles[0].sigma_position.norm() * 1e3;
-      if (have_pose) err_mm = (d.position - truth_state.dipoles[0].position).norm() * 1e3;
-    }
-    if (pose.ok() && std::isfinite(err_mm)) {
-      stats.sq_error_sum += err_mm * err_mm;
-      ++stats.error_count;
-      if (std::isfinite(crb_mm)) {
-        stats.crb_sum += crb_mm;
-        ++stats.crb_count;
-      }
-    }
-
-    values.clear();
-    auto v = [&](double x) { values.push_back(have_pose ? x : nan); };  // dipole quantities
-    auto w = [&](double x) { values.push_back(pose.status != TrackStatus::kInvalidFrame ? x : nan); };
-    values.push_back(field.time);
-    values.push_back(static_cast<double>(raw.sequence));
-    for (int i = 0; i < 3; ++i) v(d.position(i) * 1e3);
-    for (int i = 0; i < 3; ++i) v(d.moment(i));
-    v(d.moment_magnitude);
-    v(d.polar * kRadToDeg);
-    v(d.azimuth * kRadToDeg);
-    for (int i = 0; i < 3; ++i) w(r.background(i) * 1e6);
-    w(r.residual_rms * 1e6);
-    w(r.chi2_per_dof);
-    for (int i = 0; i < 3; ++i) v(d.sigma_position(i) * 1e3);
-    if (!cfg.no_timing) values.push_back(fit_us);
-    if (cfg.truth) {
-      const bool t = truth != nullptr && !truth->dipoles.empty();
-      for (int i = 0; i < 3; ++i) values.push_back(t ? truth_state.dipoles[0].position(i) * 1e3 : nan);
-      for (int i = 0; i < 3; ++i) values.push_back(t ? truth_state.dipoles[0].moment(i) : nan);
-      for (int i = 0; i < 3; ++i) values.push_back(t ? truth_state.background(i) * 1e6 : nan);
-      values.push_back(err_mm);
-      values.push_back(crb_mm);
-    }
-    writer.write(values, status_name(pose.status));
-    ++stats.rows;
-
-    if (live.due()) {
-      const DecoderCounters& c = decoder.counters();
-      live.show(stats.rows, r, status_name(pose.status), fit_us, c.frames_rejected() + c.frames_missing);
-    }
-  };
-  auto on_gap = [](const SequenceGap&) {};  // counted by the decoder; the next frame is fitted as usual
-
-  // The byte stream, pushed through the decoder in chunks of 1..128 bytes (like USB packets and partial
-  // reads); the decoder's output does not depend on the chunking.
-  sim::Rng chunk_rng(derive_seed(cfg.seed, 2));
-  sim::Rng corrupt_rng(derive_seed(cfg.seed, 3));
-  auto next_chunk = [&] { return static_cast<std::size_t>(1 + chunk_rng.next_u64() % 128); };
-  std::vector<std::uint8_t> pending;
-  std::size_t chunk = next_chunk();
-  std::array<std::uint8_t, wire::frame_size(wire::kMaxSensors)> bytes{};
-
-  g_stop = 0;
-  auto previous_handler = std::signal(SIGINT, on_sigint);
+  // The byte stream reaches the decoder in chunks of 1..128 bytes (like USB packets and partial reads);
+  // the decoder's output does not depend on the chunking.
+  auto feed = [&](std::span<const std::uint8_t> chunk) { decoder.feed(chunk, pipeline); };
+  InterruptScope interrupt;
   const auto wall_start = std::chrono::steady_clock::now();
   for (std::uint64_t i = 0; (cfg.frames == 0 || i < cfg.frames) && g_stop == 0; ++i) {
     if (cfg.realtime)
       std::this_thread::sleep_until(wall_start + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
                                                      std::chrono::duration<double>(static_cast<double>(i) / cfg.rate_hz)));
-    sim::SyntheticFrame f = stream.next();
-    const RawFrame raw = sim::to_raw_frame(f, geometry);
-    const std::size_t n = wire::encode_frame(raw.wire_seq, raw.counts.data(), raw.sensors, bytes.data(), bytes.size());
-    if (n == 0) throw RuntimeFailure(fmt::format("frame {}: the wire encoder refused it (internal error)", i));
-    if (cfg.corrupt > 0.0 && corrupt_rng.uniform() < cfg.corrupt) {
-      const std::size_t at = static_cast<std::size_t>(corrupt_rng.next_u64() % (n - 1));  // never the terminator
-      bytes[at] = static_cast<std::uint8_t>(bytes[at] ^ (1u << (corrupt_rng.next_u64() % 8)));
-    }
-    truths.push_back({f.sequence, std::move(f.state)});
-    pending.insert(pending.end(), bytes.begin(), bytes.begin() + static_cast<std::ptrdiff_t>(n));
-    std::size_t pos = 0;
-    while (pending.size() - pos >= chunk) {
-      decoder.feed(std::span<const std::uint8_t>(pending.data() + pos, chunk), on_frame, on_gap);
-      pos += chunk;
-      chunk = next_chunk();
-    }
-    pending.erase(pending.begin(), pending.begin() + static_cast<std::ptrdiff_t>(pos));
+    sim::SyntheticFrame f = wire.next_frame();
+    truths.push(f.sequence, std::move(f.state));
+    wire.take_chunks(feed);
+    if (cfg.realtime) writer.flush();
   }
-  if (!pending.empty()) decoder.feed(std::span<const std::uint8_t>(pending), on_frame, on_gap);
-  std::signal(SIGINT, previous_handler);
+  wire.take_chunks(feed, /*all=*/true);
   live.clear();
-
+  writer.flush();
   output.finish();
 
   if (!cfg.quiet) {
-    const DecoderCounters& c = decoder.counters();
+    const PipelineStats& s = pipeline.stats();
     const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
-    const double rms = stats.error_count > 0 ? std::sqrt(stats.sq_error_sum / static_cast<double>(stats.error_count)) : nan;
-    const double crb = stats.crb_count > 0 ? stats.crb_sum / static_cast<double>(stats.crb_count) : nan;
+    const double nan = std::nan("");
+    const double rms = s.error_count > 0 ? std::sqrt(s.sq_error_sum / static_cast<double>(s.error_count)) : nan;
+    const double crb = s.crb_count > 0 ? s.crb_sum / static_cast<double>(s.crb_count) : nan;
     fmt::print(stderr, "magtrack-cli track --simulate: scene {}, {} frames at {} Hz, array '{}' ({} sensors), seed {}, "
                "noise {} uT{}\n",
-               cfg.scene, stats.rows, cfg.rate_hz, geometry.name, k, cfg.seed, cfg.noise_ut,
+               cfg.scene, s.rows, cfg.rate_hz, geometry.name, k, cfg.seed, cfg.noise_ut,
                g_stop != 0 ? " (interrupted)" : "");
-    fmt::print(stderr, "  decoder   {} frames decoded, {} rejected ({} length, {} range, {} check), {} missing in {} gaps; "
-               "{} bytes\n",
-               c.frames_accepted, c.frames_rejected(), c.rejected_wrong_length, c.rejected_word_out_of_range,
-               c.rejected_bad_check, c.frames_missing, c.gaps, c.bytes_fed);
-    fmt::print(stderr, "  sensors   {} of {} sensor readings excluded (saturated or missing)\n", stats.excluded_readings,
-               stats.rows * k);
-    const TrackerCounters& tc = tracker.counters();
-    fmt::print(stderr, "  fits      {} converged ({} warm, {} after a cold start), {} lost, {} magnet absent, {} invalid "
-               "frames; {} cold starts, chi2/dof limit {}\n",
-               tc.tracked + tc.reacquired, tc.tracked, tc.reacquired, tc.losses, tc.absent, tc.invalid, tc.cold_starts,
-               cfg.max_chi2_dof > 0.0 ? fmt::format("{}", cfg.max_chi2_dof) : std::string("chi-square test"));
+    print_common_summary(decoder, pipeline, k, cfg.max_chi2_dof);
     fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
                "(ratio {:.2f})\n",
                rms, crb, rms / crb);
-    fmt::print(stderr, "  fit time  median {:.1f} us, p99 {:.1f} us ({:.2f} s wall)\n", quantile(stats.fit_us, 0.5),
-               quantile(stats.fit_us, 0.99), wall);
-    if (!to_stdout) fmt::print(stderr, "  output    {} rows -> {}\n", stats.rows, cfg.output);
+    print_timing(pipeline, wall);
+    if (!output.is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", s.rows, cfg.output);
   }
   return 0;
+}
+
+// --- track SOURCE --------------------------------------------------------------------------------
+int run_from_source(const TrackConfig& cfg) {
+  if (cfg.corrupt != 0.0 || cfg.truth)
+    throw UsageError("--corrupt and --truth need --simulate (a recorded or live source has no truth)");
+  if (cfg.sensors > wire::kMaxSensors)
+    throw UsageError(fmt::format("--sensors {}: the wire format carries 1..{} sensors", cfg.sensors, wire::kMaxSensors));
+  SourceOptions so;
+  so.realtime = cfg.realtime;
+  so.rate_hz = cfg.source_rate_hz;
+  so.speed = cfg.speed;
+  Source src = open_source(cfg.source, so);
+  std::string array_origin, calibration_origin;
+  const SensorArray array = choose_array(cfg.array_file, src.recording, &array_origin);
+  const std::size_t k = array.size();
+  if (k > wire::kMaxSensors)
+    throw UsageError(fmt::format("the array has {} sensors, the wire format carries at most {}", k, wire::kMaxSensors));
+  bool nominal = false;
+  Calibration calibration = choose_calibration(cfg.calibration_file, src.recording, array, &calibration_origin, &nominal);
+  if (calibration.size() != k)
+    throw UsageError(fmt::format("the calibration has {} sensors, the array {}; give the matching --array or --calibration",
+                                 calibration.size(), k));
+
+  // Fit noise model: the given sigma, else the paper sensor's 0.15 uT, plus the quantisation step.
+  const double lsb_t = 1e-6 / calibration.lsb_per_ut;
+  const double sigma_t = (cfg.noise_model_ut > 0.0 ? cfg.noise_model_ut : 0.15) * 1e-6;
+  const TrackerOptions topt = tracker_options(std::sqrt(sigma_t * sigma_t + lsb_t * lsb_t / 12.0), cfg.max_chi2_dof, k);
+
+  FrameDecoder decoder(decoder_options(array, cfg.sensors));
+  OutputFile output(cfg.output);
+  RowWriter writer(output.get(), cfg.format, pose_columns(cfg.no_timing, false));
+  PipelineOptions popt;
+  popt.no_timing = cfg.no_timing;
+  popt.rate_hz = cfg.source_rate_hz;
+  popt.max_rows = cfg.frames;
+  PosePipeline pipeline(array, std::move(calibration), topt, writer, popt);
+  LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
+  pipeline.set_live(&live, &decoder);
+  if (nominal && !cfg.quiet)
+    fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", src.spec, calibration_origin);
+
+  const bool flush_rows = src.live || cfg.realtime || src.spec == "-";
+  std::vector<std::uint8_t> buf(flush_rows ? 4096 : 256 * 1024);
+  InterruptScope interrupt;
+  const auto wall_start = std::chrono::steady_clock::now();
+  ReadStatus last = ReadStatus::kData;
+  while (g_stop == 0 && !pipeline.done()) {
+    const ReadResult r = src.transport->read(buf, std::chrono::milliseconds(100));
+    if (r.bytes > 0) decoder.feed(std::span<const std::uint8_t>(buf.data(), r.bytes), pipeline, r.receive_time_ns);
+    if (flush_rows && r.bytes > 0) writer.flush();
+    last = r.status;
+    if (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected) break;
+  }
+  live.clear();
+  writer.flush();
+  output.finish();
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
+
+  const PipelineStats& s = pipeline.stats();
+  if (!cfg.quiet) {
+    fmt::print(stderr, "magtrack-cli track {}: {} frames, array '{}' ({} sensors, {}), calibration: {}{}\n", src.spec,
+               s.rows, array.name, k, array_origin, calibration_origin, g_stop != 0 ? " (interrupted)" : "");
+    if (src.recording != nullptr)
+      fmt::print(stderr, "  source    recording of '{}' via {}; {}\n",
+                 src.recording->device_id.empty() ? std::string("unknown device") : src.recording->device_id,
+                 src.recording->transport.empty() ? std::string("?") : src.recording->transport,
+                 src.reader->stats().describe());
+    else
+      fmt::print(stderr, "  source    {}: {} bytes\n", src.transport->description(), src.transport->counters().bytes_read);
+    print_common_summary(decoder, pipeline, k, cfg.max_chi2_dof);
+    print_timing(pipeline, wall);
+    if (!output.is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", s.rows, cfg.output);
+  }
+  if (last == ReadStatus::kDisconnected)
+    throw RuntimeFailure(fmt::format("{}: the source failed mid-stream; the {} rows before it were written",
+                                     src.transport->description(), s.rows));
+  const DecoderCounters& c = decoder.counters();
+  if (c.frames_accepted == 0 && c.bytes_fed > 0) {
+    std::string hint;
+    const std::uint64_t run = s.reject_spacing;
+    if (c.rejected_wrong_length > 0 && run >= 11 && (run - 5) % 6 == 0 && (run - 5) / 6 != decoder.sensors())
+      hint = fmt::format("; its runs are {} bytes long, frames of K = {} sensors, but K = {} was expected (--array or "
+                         "--sensors)",
+                         run, (run - 5) / 6, decoder.sensors());
+    else
+      hint = "; is it a stream of binary frames (docs/protocol.md)? a recording is read with rec:FILE";
+    throw UsageError(fmt::format("{}: no frame could be decoded from {} bytes ({} runs rejected){}", src.spec, c.bytes_fed,
+                                 c.frames_rejected(), hint));
+  }
+  return 0;
+}
+
+}  // namespace
+
+int run_track(const TrackConfig& cfg) {
+  if (cfg.simulate) {
+    if (!cfg.source.empty())
+      throw UsageError(fmt::format("--simulate and a source ('{}') exclude each other; give one", cfg.source));
+    return run_simulated(cfg);
+  }
+  if (cfg.source.empty())
+    throw UsageError("track: give a source (rec:FILE, file:FILE, - for stdin, a device) or --simulate; "
+                     "see magtrack-cli track --help");
+  return run_from_source(cfg);
 }
 
 SensorArray load_array(const std::string& file) {

@@ -1,4 +1,6 @@
-// `track --simulate`: simulated array -> wire bytes -> FrameDecoder -> calibration -> fit -> rows.
+// `track`: bytes -> FrameDecoder -> Calibration -> Tracker -> rows, from the simulated array
+// (`--simulate`: the simulator's wire bytes, fed in random chunks) or from a source (a recording, a raw
+// byte file, stdin or a device; source.hpp). `demo` is `track --simulate` with fixed settings.
 #pragma once
 
 #include <cstdint>
@@ -23,20 +25,27 @@ class RuntimeFailure : public std::runtime_error {
 
 struct TrackConfig {
   bool simulate = false;
+  std::string source;             // without --simulate: rec:FILE, file:FILE, -, a path or a device spec
   std::string scene = "circle";   // circle | static | zsweep | rotating
-  std::uint64_t frames = 1000;    // 0: until interrupted
-  double rate_hz = 100.0;
+  std::uint64_t frames = 1000;    // simulate: frames to make (0: until interrupted); source: at most this
+                                  // many rows (0: all)
+  double rate_hz = 100.0;         // simulate: the frame rate; source: see source_rate_hz
+  double source_rate_hz = 0.0;    // source: the device's frame rate: time_s = seq / rate (0: host time)
   std::uint64_t seed = 1;
   double noise_ut = 0.15;         // T per axis in uT
-  std::string array_file;         // empty: the paper 3+5 array
+  std::string array_file;         // empty: the recording's, else the paper 3+5 array
+  std::string calibration_file;   // source: --calibration FILE
+  std::size_t sensors = 0;        // source: K of the frames (0: the array's)
   OutputFormat format = OutputFormat::kCsv;
   std::string output = "-";       // "-": stdout
   bool quiet = false;
   bool no_timing = false;
   bool truth = false;
-  bool realtime = false;          // pace the simulated device at rate_hz in wall-clock time
+  bool realtime = false;          // simulate: pace at rate_hz; rec: by the recorded times; file: at --rate
+  double speed = 1.0;             // rec: with realtime
   double corrupt = 0.0;           // probability per frame of one flipped bit on the wire
-  double max_chi2_dof = 10.0;    // 0: the Tracker's chi-square test
+  double max_chi2_dof = 10.0;     // 0: the Tracker's chi-square test
+  double noise_model_ut = 0.0;    // source: the fit's noise sigma per axis, uT (0: 0.15 uT + quantisation)
 };
 
 // The array of --array FILE (the paper's 3 + 5 array when empty); a bad file is a UsageError that says
