@@ -394,12 +394,24 @@ TEST_F(Cli, TrackFromARecordingEqualsTrackFromItsRawBytes) {
   ASSERT_EQ(run_cli("replay sim.mtrec -q -o sim.bin").exit_code, 0);
   const CliRun rec = run_cli("track rec:sim.mtrec --rate 100 --no-timing");
   ASSERT_EQ(rec.exit_code, 0) << rec.err;
-  EXPECT_NE(rec.err.find("exact calibration (seed 1)"), std::string::npos) << rec.err;
+  EXPECT_NE(rec.err.find("calibration: the recording's"), std::string::npos) << rec.err;  // stored by record
   const CliRun raw = run_cli("track file:sim.bin --rate 100 --calibration sim:1 --no-timing -q");
   ASSERT_EQ(raw.exit_code, 0) << raw.err;
   const CliRun piped = run_cli("track - --rate 100 --calibration sim:1 --no-timing -q < sim.bin");
   ASSERT_EQ(piped.exit_code, 0) << piped.err;
   const CliRun plain = run_cli("track sim.mtrec --rate 100 --no-timing -q");  // a plain path: sniffed
+  // The recording's calibration as a calibration file, given to the raw bytes.
+  {
+    magtrack::RecordingReader reader(scratch_dir() / "sim.mtrec");
+    std::ofstream(scratch_dir() / "cal.json") << reader.metadata().calibration_json;
+  }
+  const CliRun with_file = run_cli("track file:sim.bin --rate 100 --calibration cal.json --no-timing -q");
+  ASSERT_EQ(with_file.exit_code, 0) << with_file.err;
+  EXPECT_EQ(rec.out, with_file.out);
+  std::ofstream(scratch_dir() / "bad-cal.json") << R"({"format":"magtrack-calibration","version":1})";
+  const CliRun bad_cal = run_cli("track file:sim.bin --calibration bad-cal.json -q");
+  EXPECT_EQ(bad_cal.exit_code, 2) << bad_cal.err;
+  EXPECT_NE(bad_cal.err.find("bad-cal.json"), std::string::npos) << bad_cal.err;
   EXPECT_EQ(rec.out, raw.out);
   EXPECT_EQ(rec.out, piped.out);
   EXPECT_EQ(rec.out, plain.out);
@@ -493,8 +505,15 @@ TEST_F(Cli, BadStreamsGiveCountedDropsOrClearErrors) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.err.find("TRUNCATED"), std::string::npos) << r.err;
   csv = parse_csv(r.out);
-  EXPECT_GT(csv.rows.size(), 150u);
-  EXPECT_LT(csv.rows.size(), 250u);
+  {
+    magtrack::RecordingReader cut(dir / "cut.mtrec");  // what is left of it: whole frames, less the first
+    magtrack::RecordingChunk chunk;
+    std::size_t bytes = 0;
+    while (cut.next(chunk)) bytes += chunk.bytes.size();
+    EXPECT_TRUE(cut.stats().truncated_tail);
+    EXPECT_GT(bytes / f, 100u);
+    EXPECT_EQ(csv.rows.size(), bytes / f - 1);
+  }
   r = run_cli("replay --info cut.mtrec");
   EXPECT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.err.find("TRUNCATED"), std::string::npos) << r.err;
@@ -510,6 +529,21 @@ TEST_F(Cli, BadStreamsGiveCountedDropsOrClearErrors) {
   r = run_cli("record --simulate --frames 10 -o no-such-dir/x.mtrec");
   EXPECT_EQ(r.exit_code, 1) << r.err;
   EXPECT_NE(r.err.find("no-such-dir/x.mtrec"), std::string::npos) << r.err;
+}
+
+TEST_F(Cli, TemperatureFarFromTheCalibrationsRaisesTheRecalibrateAlert) {
+  CliRun r = run_cli("track --simulate --frames 50 --no-timing -o x.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(r.err.find("recalibrate"), std::string::npos) << r.err;
+  r = run_cli("track --simulate --frames 50 --no-timing --temperature 36 -o x.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("11.0 C above the calibration's 25.0 C"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("recalibrate"), std::string::npos) << r.err;
+  ASSERT_EQ(run_cli("record --simulate --frames 50 -o sim.mtrec -q").exit_code, 0);
+  r = run_cli("track rec:sim.mtrec --temperature 18 -o x.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("below the calibration's 25.0 C"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("recalibrate"), std::string::npos) << r.err;
 }
 
 TEST_F(Cli, StreamWritesRawCountsOrCalibratedField) {

@@ -12,14 +12,18 @@ Calibration exact_calibration(const sim::SyntheticArray& array) {
   c.lsb_per_ut = array.lsb_per_tesla() * 1e-6;
   c.full_scale_ut = sim::full_scale(array.range) * 1e6;
   c.temperature_c = array.temperature_c;
+  c.field_magnitude_ut = sim::kDefaultEarthField.norm() * 1e6;
   c.accepted = true;
-  c.reference_orientation = Eigen::Matrix3d::Identity();  // R(k) already maps onto the array frame
+  // The calibration file's convention: R_k maps sensor k onto sensor 0 (R_0 = I), and the reference
+  // orientation maps sensor 0 onto the array frame, so F R_k T_k = R(k) T(k).
+  const Eigen::Matrix3d r0 = array.R(0);
+  c.reference_orientation = r0;
   c.sensors.resize(array.size());
   for (std::size_t k = 0; k < array.size(); ++k) {
     SensorCalibration& s = c.sensors[k];
     s.offset = array.O(k);
     s.T = array.T(k);
-    s.R = array.R(k);
+    s.R = k == 0 ? Eigen::Matrix3d::Identity() : Eigen::Matrix3d(r0.transpose() * array.R(k));
     s.accepted = true;
     c.ids.push_back(array.geometry.sensors[k].id);
   }

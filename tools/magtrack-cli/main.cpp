@@ -141,6 +141,9 @@ int main(int argc, char** argv) {
                     "Calibration file (docs/calibration.md), or sim:SEED (the simulated device's own); default: the recording's");
   track->add_option("--sensors", track_cfg.sensors, "K, sensors per frame of the source (default: the array's)")
       ->check(CLI::Range(1, 64));
+  track->add_option("--temperature", track_cfg.temperature_c,
+                    "The board's temperature, degC: checked against the calibration's (the 'recalibrate' alert); "
+                    "simulated: the array runs at it while its calibration stays at the reference 25 C");
   track->add_option("--speed", track_cfg.speed, "With --realtime on a recording: replay this many times faster")
       ->check(kPositive)
       ->capture_default_str();

@@ -40,13 +40,16 @@ PosePipeline::PosePipeline(const SensorArray& array, Calibration calibration, co
       options_(options),
       truth_(truth),
       k_(array.size()),
-      field_(array.size()) {}
+      field_(array.size()) {
+  field_.temperature_c = options_.temperature_c;
+}
 
 PosePipeline::~PosePipeline() = default;
 
 void PosePipeline::on_frame(const RawFrame& raw) {
   if (done()) return;
   calibration_.apply(raw, field_);
+  field_.temperature_c = options_.temperature_c;
   std::size_t valid = 0;
   for (std::uint8_t v : field_.valid) valid += v != 0 ? 1u : 0u;
   stats_.excluded_readings += k_ - valid;
@@ -125,7 +128,7 @@ void PosePipeline::on_frame(const RawFrame& raw) {
 
   if (live_ != nullptr && live_->due()) {
     const DecoderCounters& c = decoder_ != nullptr ? decoder_->counters() : DecoderCounters{};
-    live_->show(stats_.rows, pose, fit_us, c.frames_rejected() + c.frames_missing, nullptr);
+    live_->show(stats_.rows, pose, fit_us, c.frames_rejected() + c.frames_missing, alert_.empty() ? nullptr : alert_.c_str());
   }
 }
 
@@ -141,10 +144,10 @@ void LiveLine::show(std::uint64_t frames_done, const Pose& pose, double fit_us, 
   const DipoleEstimate& d = r.dipoles[0];
   fmt::print(stderr,
              "\r\033[K{:7.1f} fr/s  pos ({:7.2f} {:7.2f} {:7.2f}) mm  |m| {:.3e} A m^2  B0 {:5.1f} uT  "
-             "res {:.3f} uT  fit {:6.1f} us  drops {}  {}{}",
+             "res {:.3f} uT  fit {:6.1f} us  drops {}  {}{}{}",
              rate_, d.position.x() * 1e3, d.position.y() * 1e3, d.position.z() * 1e3, d.moment_magnitude,
              r.background.norm() * 1e6, r.residual_rms * 1e6, fit_us, drops, status_name(pose.status),
-             alert != nullptr ? alert : "");
+             alert != nullptr ? "  " : "", alert != nullptr ? alert : "");
   std::fflush(stderr);
   shown_ = true;
 }

@@ -6,6 +6,8 @@
 #include <array>
 #include <chrono>
 #include <cstdint>
+#include <limits>
+#include <string>
 #include <vector>
 
 #include <magtrack/calibration.hpp>
@@ -53,6 +55,7 @@ struct PipelineOptions {
   bool truth = false;            // the truth columns (needs a TruthSource)
   double rate_hz = 0.0;          // > 0: time_s = seq / rate; else host receive time since the first frame
   std::uint64_t max_rows = 0;    // stop after this many rows (0: no limit); see done()
+  double temperature_c = std::numeric_limits<double>::quiet_NaN();  // the board's, for FieldFrame
 };
 
 struct PipelineStats {
@@ -96,6 +99,9 @@ class PosePipeline final : public FrameSink {
   const Pose& last_pose() const noexcept { return tracker_.pose(); }
   double last_fit_us() const noexcept { return last_fit_us_; }
   // Shows the live line on stderr (at most 10 times a second) when `live` is set.
+  // An alert the live line shows after the status (e.g. the temperature check's "recalibrate").
+  void set_alert(std::string alert) { alert_ = std::move(alert); }
+  const std::string& alert() const noexcept { return alert_; }
   void set_live(LiveLine* live, const FrameDecoder* decoder) noexcept {
     live_ = live;
     decoder_ = decoder;
@@ -118,6 +124,7 @@ class PosePipeline final : public FrameSink {
   bool have_first_time_ = false;
   std::uint64_t first_time_ns_ = 0;
   double last_fit_us_ = 0.0;
+  std::string alert_;
   LiveLine* live_ = nullptr;
   const FrameDecoder* decoder_ = nullptr;
 };

@@ -13,6 +13,7 @@
 #include <thread>
 #include <vector>
 
+#include <magtrack/calibration_file.hpp>
 #include <magtrack/error.hpp>
 #include <magtrack/frame_decoder.hpp>
 #include <magtrack/recording.hpp>
@@ -87,9 +88,11 @@ int run_record(const RecordConfig& cfg) {
   meta.note = cfg.note;
   if (!cfg.calibration_file.empty()) {
     meta.calibration_json = read_text(cfg.calibration_file, "--calibration");
-    if (!nlohmann::json::accept(meta.calibration_json))
-      throw UsageError(fmt::format("--calibration {}: not JSON; give a calibration file (docs/calibration.md)",
-                                   cfg.calibration_file));
+    try {
+      static_cast<void>(calibration_from_json(meta.calibration_json));  // stored as given, once it is valid
+    } catch (const Error& e) {
+      throw UsageError(fmt::format("--calibration {}: {} (docs/calibration.md)", cfg.calibration_file, e.what()));
+    }
   }
   RecordingWriterOptions wopt;
   wopt.flush_interval = std::chrono::milliseconds(cfg.flush_ms);
@@ -110,6 +113,7 @@ int run_record(const RecordConfig& cfg) {
     meta.device_id = cfg.device_id.empty() ? simulated_device_id(cfg.seed, cfg.noise_ut, cfg.rate_hz, geometry) : cfg.device_id;
     meta.transport = fmt::format("simulated array (scene {}, {} Hz)", cfg.scene, cfg.rate_hz);
     meta.geometry_json = geometry.to_json();
+    if (meta.calibration_json.empty()) meta.calibration_json = calibration_to_json(exact_calibration(wire.array()));
     meta.start_unix_ns = unix_now_ns();
     meta.start_steady_ns = steady_now_ns();
     RecordingWriter writer(cfg.output, meta, wopt);

@@ -2,6 +2,8 @@
 
 #include <fmt/format.h>
 
+#include <cmath>
+
 #include "track.hpp"
 
 namespace magtrack::cli {
@@ -15,10 +17,11 @@ std::uint64_t derive_seed(std::uint64_t seed, std::uint64_t stream) {
   return z ^ (z >> 31);
 }
 
-sim::SyntheticArray make_device(const SensorArray& geometry, std::uint64_t seed, double noise_ut) {
+sim::SyntheticArray make_device(const SensorArray& geometry, std::uint64_t seed, double noise_ut, double temperature_c) {
   // Random non-idealities from the seed; white noise from a derived seed (SyntheticStream).
   sim::SyntheticArray device = sim::SyntheticArray::with_random_errors(geometry, seed);
   device.noise_sigma = Eigen::Vector3d::Constant(noise_ut * 1e-6);
+  if (std::isfinite(temperature_c)) device.temperature_c = temperature_c;
   return device;
 }
 
@@ -42,9 +45,9 @@ sim::Scene make_scene(const std::string& name) {
 }
 
 SimulatedWire::SimulatedWire(const SensorArray& geometry, const std::string& scene, std::uint64_t seed,
-                             double noise_ut, double rate_hz, double corrupt)
+                             double noise_ut, double rate_hz, double corrupt, double temperature_c)
     : geometry_(geometry),
-      stream_(make_device(geometry, seed, noise_ut), make_scene(scene), derive_seed(seed, 1), rate_hz),
+      stream_(make_device(geometry, seed, noise_ut, temperature_c), make_scene(scene), derive_seed(seed, 1), rate_hz),
       corrupt_(corrupt),
       chunk_rng_(derive_seed(seed, 2)),
       corrupt_rng_(derive_seed(seed, 3)) {
@@ -52,6 +55,12 @@ SimulatedWire::SimulatedWire(const SensorArray& geometry, const std::string& sce
     throw UsageError(fmt::format("--array: {} sensors, the wire format carries at most {}", geometry.size(),
                                  wire::kMaxSensors));
   chunk_size_ = next_chunk_size();
+}
+
+sim::SyntheticArray SimulatedWire::array_at_reference() const {
+  sim::SyntheticArray a = stream_.array();
+  a.temperature_c = sim::kReferenceTemperatureC;
+  return a;
 }
 
 std::size_t SimulatedWire::next_chunk_size() { return static_cast<std::size_t>(1 + chunk_rng_.next_u64() % 128); }

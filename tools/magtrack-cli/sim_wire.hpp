@@ -5,6 +5,7 @@
 
 #include <array>
 #include <cstdint>
+#include <limits>
 #include <span>
 #include <string>
 #include <vector>
@@ -19,8 +20,9 @@ sim::Scene make_scene(const std::string& name);  // circle | static | zsweep | r
 
 class SimulatedWire {
  public:
+  // temperature_c: the board's temperature (NaN: the simulator's reference temperature).
   SimulatedWire(const SensorArray& geometry, const std::string& scene, std::uint64_t seed, double noise_ut,
-                double rate_hz, double corrupt);
+                double rate_hz, double corrupt, double temperature_c = std::numeric_limits<double>::quiet_NaN());
 
   // Samples the next frame and appends its wire bytes to the stream; returns it (with the truth).
   sim::SyntheticFrame next_frame();
@@ -42,6 +44,8 @@ class SimulatedWire {
   }
 
   const sim::SyntheticArray& array() const { return stream_.array(); }
+  // The same array at the reference temperature (where a calibration would have been taken).
+  sim::SyntheticArray array_at_reference() const;
   const SensorArray& geometry() const { return geometry_; }
 
  private:

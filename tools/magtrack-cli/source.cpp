@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <fstream>
 
+#include <magtrack/calibration_file.hpp>
 #include <magtrack/error.hpp>
 #include <magtrack/file_transport.hpp>
 
@@ -89,9 +90,38 @@ Calibration choose_calibration(const std::string& calibration_file, const Record
     *origin = fmt::format("the simulated device's exact calibration (seed {}, --calibration sim:{})", *seed, *seed);
     return exact_calibration(sim::SyntheticArray::with_random_errors(array, *seed));
   }
-  if (!calibration_file.empty())
-    throw UsageError("--calibration: this build cannot read calibration files yet (issue 4); record with "
-                     "'record --simulate' or track without --calibration");
+  auto check_ids = [&](Calibration c, const std::string& what) {
+    for (const SensorPlacement& s : array.sensors) {
+      bool found = false;
+      for (std::size_t k = 0; k < c.size(); ++k) found = found || (c.ids.empty() ? static_cast<int>(k) : c.ids[k]) == s.id;
+      if (!found)
+        throw UsageError(fmt::format("{} has no sensor with id {} of the array '{}'; give the matching --array or "
+                                     "--calibration", what, s.id, array.name));
+    }
+    return c;
+  };
+  if (!calibration_file.empty()) {
+    Calibration c;
+    try {
+      c = load_calibration(calibration_file);
+    } catch (const Error& e) {
+      throw UsageError(fmt::format("--calibration: {}\n(the format is in docs/calibration.md; magtrack-calibrate "
+                                   "makes calibration files)", e.what()));
+    }
+    *origin = "--calibration " + calibration_file;
+    return check_ids(std::move(c), "--calibration " + calibration_file);
+  }
+  if (recording != nullptr && !recording->calibration_json.empty()) {
+    Calibration c;
+    try {
+      c = calibration_from_json(recording->calibration_json);
+    } catch (const Error& e) {
+      throw UsageError(fmt::format("the recording's calibration is invalid: {}; give one with --calibration FILE",
+                                   e.what()));
+    }
+    *origin = "the recording's";
+    return check_ids(std::move(c), "the recording's calibration");
+  }
   if (recording != nullptr) {
     if (const auto seed = simulated_device_seed(recording->device_id)) {
       *origin = fmt::format("the simulated device's exact calibration (seed {})", *seed);

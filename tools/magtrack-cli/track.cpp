@@ -128,7 +128,7 @@ int run_simulated(const TrackConfig& cfg) {
 
   const SensorArray geometry = load_array(cfg.array_file);
   const std::size_t k = geometry.size();
-  SimulatedWire wire(geometry, cfg.scene, cfg.seed, cfg.noise_ut, cfg.rate_hz, cfg.corrupt);
+  SimulatedWire wire(geometry, cfg.scene, cfg.seed, cfg.noise_ut, cfg.rate_hz, cfg.corrupt, cfg.temperature_c);
 
   // Fit noise model: the sensor noise plus the quantisation step (1 LSB, uniform: LSB / sqrt 12).
   const double lsb = 1.0 / wire.array().lsb_per_tesla();
@@ -147,7 +147,14 @@ int run_simulated(const TrackConfig& cfg) {
   popt.no_timing = cfg.no_timing;
   popt.truth = cfg.truth;
   popt.rate_hz = cfg.rate_hz;
-  PosePipeline pipeline(geometry, exact_calibration(wire.array()), topt, writer, popt, &truths);
+  popt.temperature_c = std::isfinite(cfg.temperature_c) ? cfg.temperature_c : wire.array().temperature_c;
+  // The calibration was taken at the reference temperature; the board may run at another (--temperature).
+  PosePipeline pipeline(geometry, exact_calibration(wire.array_at_reference()), topt, writer, popt, &truths);
+  const TemperatureCheck temperature = check_temperature(pipeline.calibration(), popt.temperature_c);
+  if (temperature.recalibrate()) {
+    pipeline.set_alert("RECALIBRATE");
+    if (!cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", temperature.message());
+  }
   LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
   pipeline.set_live(&live, &decoder);
 
@@ -185,6 +192,7 @@ int run_simulated(const TrackConfig& cfg) {
                "(ratio {:.2f})\n",
                rms, crb, rms / crb);
     print_timing(pipeline, wall);
+    fmt::print(stderr, "  temp      {}\n", temperature.message());
     if (!output.is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", s.rows, cfg.output);
   }
   return 0;
@@ -224,7 +232,13 @@ int run_from_source(const TrackConfig& cfg) {
   popt.no_timing = cfg.no_timing;
   popt.rate_hz = cfg.source_rate_hz;
   popt.max_rows = cfg.frames;
+  popt.temperature_c = cfg.temperature_c;
   PosePipeline pipeline(array, std::move(calibration), topt, writer, popt);
+  const TemperatureCheck temperature = check_temperature(pipeline.calibration(), cfg.temperature_c);
+  if (temperature.recalibrate()) {
+    pipeline.set_alert("RECALIBRATE");
+    if (!cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", temperature.message());
+  }
   LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
   pipeline.set_live(&live, &decoder);
   if (nominal && !cfg.quiet)
@@ -260,6 +274,7 @@ int run_from_source(const TrackConfig& cfg) {
       fmt::print(stderr, "  source    {}: {} bytes\n", src.transport->description(), src.transport->counters().bytes_read);
     print_common_summary(decoder, pipeline, k, cfg.max_chi2_dof);
     print_timing(pipeline, wall);
+    fmt::print(stderr, "  temp      {}\n", temperature.message());
     if (!output.is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", s.rows, cfg.output);
   }
   if (last == ReadStatus::kDisconnected)

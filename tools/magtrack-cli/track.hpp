@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <stdexcept>
 #include <string>
 
@@ -46,6 +47,10 @@ struct TrackConfig {
   double corrupt = 0.0;           // probability per frame of one flipped bit on the wire
   double max_chi2_dof = 10.0;     // 0: the Tracker's chi-square test
   double noise_model_ut = 0.0;    // source: the fit's noise sigma per axis, uT (0: 0.15 uT + quantisation)
+  // The board's temperature, degC (NaN: unknown). Checked against the calibration's (the "recalibrate"
+  // alert). Simulated: the array runs at this temperature (its sensor errors drift) while its calibration
+  // stays the one taken at the reference temperature.
+  double temperature_c = std::numeric_limits<double>::quiet_NaN();
 };
 
 // The array of --array FILE (the paper's 3 + 5 array when empty); a bad file is a UsageError that says
