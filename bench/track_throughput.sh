@@ -7,7 +7,7 @@
 # 1. `magtrack-cli record --simulate` makes the file (the paper array, seed 1, circle scene, 100 Hz; the
 #    recording carries the geometry and the simulator's exact calibration).
 # 2. `magtrack-cli track rec:FILE --no-timing -o OUT.csv` runs twice on one core (taskset -c 0 when
-#    available), timed with the wall clock; the outputs' SHA-256 must be equal.
+#    available), timed (wall and CPU time); the outputs' SHA-256 must be equal.
 # 3. A third run without --no-timing prints the CLI's own split: fit time vs the rest per frame.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,14 +24,16 @@ trap 'rm -rf "$tmp"' EXIT
 echo "recording: $frames frames, $(stat -c %s "$tmp/track.mtrec") bytes"
 
 declare -a hashes
+# Wall time and CPU time (user + sys) of each run: on a shared machine the CPU time is the figure that
+# does not depend on the other load.
+TIMEFORMAT='%R %U %S'
 for run in 1 2; do
-  start=$(date +%s.%N)
-  "${pin[@]}" "$cli" track "rec:$tmp/track.mtrec" --no-timing -q -o "$tmp/out$run.csv"
-  end=$(date +%s.%N)
+  t=$({ time "${pin[@]}" "$cli" track "rec:$tmp/track.mtrec" --no-timing -q -o "$tmp/out$run.csv"; } 2>&1)
   rows=$(($(wc -l <"$tmp/out$run.csv") - 1))
   hashes[$run]=$(sha256sum "$tmp/out$run.csv" | cut -d' ' -f1)
-  awk -v r="$run" -v n="$rows" -v s="$start" -v e="$end" \
-    'BEGIN { printf "run %d: %d rows in %.3f s = %.0f frames/s\n", r, n, e - s, n / (e - s) }'
+  read -r wall user sys <<<"$t"
+  awk -v r="$run" -v n="$rows" -v w="$wall" -v u="$user" -v s="$sys" \
+    'BEGIN { printf "run %d: %d rows; wall %.3f s = %.0f frames/s; CPU %.3f s = %.0f frames/s\n", r, n, w, n / w, u + s, n / (u + s) }'
 done
 echo "sha256 run 1: ${hashes[1]}"
 echo "sha256 run 2: ${hashes[2]}"

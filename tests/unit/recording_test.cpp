@@ -142,11 +142,14 @@ void hand_record(Bytes& f, char type, const Bytes& payload, std::uint64_t time) 
 
 // Record boundaries of a well-formed file (offsets where a record ends), from the layout.
 std::vector<std::size_t> record_ends(const Bytes& f, std::size_t* header_size) {
-  std::size_t at = 16 + (f[12] | f[13] << 8 | f[14] << 16 | std::size_t{f[15]} << 24) + 4;
+  auto u32 = [&](std::size_t i) {
+    return std::size_t{f[i]} | std::size_t{f[i + 1]} << 8 | std::size_t{f[i + 2]} << 16 | std::size_t{f[i + 3]} << 24;
+  };
+  std::size_t at = 16 + u32(12) + 4;
   *header_size = at;
   std::vector<std::size_t> ends;
   while (at < f.size()) {
-    const std::size_t n = f[at + 4] | f[at + 5] << 8 | f[at + 6] << 16 | std::size_t{f[at + 7]} << 24;
+    const std::size_t n = u32(at + 4);
     at += 24 + n;
     ends.push_back(at);
   }

@@ -16,6 +16,33 @@ namespace magtrack::cli {
 
 namespace {
 constexpr std::size_t kFlushBytes = 64 * 1024;
+
+// x (finite) in fixed notation with `decimals` (0..6) digits after the point: the integer nearest to
+// x 10^decimals (halves away from zero), printed as integer digits. About 5 times faster than fmt's exact
+// shortest-digit path; the last digit can differ from the exactly rounded one only when x 10^decimals is
+// within one rounding error of a half. Beyond 9e15 fmt takes over.
+void append_fixed(fmt::memory_buffer& b, double x, int decimals) {
+  static constexpr double kScale[] = {1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6};
+  static constexpr std::uint64_t kDiv[] = {1, 10, 100, 1000, 10000, 100000, 1000000};
+  const double scaled = x * kScale[decimals];
+  if (!(std::abs(scaled) < 9.0e15)) {
+    fmt::format_to(std::back_inserter(b), "{:.{}f}", x, decimals);
+    return;
+  }
+  const auto v = static_cast<std::uint64_t>(std::llround(std::abs(scaled)));
+  if (std::signbit(x)) b.push_back('-');
+  const std::uint64_t whole = v / kDiv[decimals];
+  std::uint64_t frac = v % kDiv[decimals];
+  fmt::format_to(std::back_inserter(b), FMT_COMPILE("{}"), whole);
+  if (decimals == 0) return;
+  char digits[8];
+  for (int i = decimals - 1; i >= 0; --i) {
+    digits[i] = static_cast<char>('0' + frac % 10);
+    frac /= 10;
+  }
+  b.push_back('.');
+  b.append(digits, digits + decimals);
+}
 }  // namespace
 
 std::vector<Column> pose_columns(bool no_timing, bool truth) {
@@ -107,12 +134,12 @@ void RowWriter::write(std::span<const double> values, std::span<const std::strin
       continue;
     }
     switch (kinds_[i]) {
-      case Kind::kF0: fmt::format_to(it, FMT_COMPILE("{:.0f}"), x); break;
-      case Kind::kF1: fmt::format_to(it, FMT_COMPILE("{:.1f}"), x); break;
-      case Kind::kF3: fmt::format_to(it, FMT_COMPILE("{:.3f}"), x); break;
-      case Kind::kF4: fmt::format_to(it, FMT_COMPILE("{:.4f}"), x); break;
-      case Kind::kF5: fmt::format_to(it, FMT_COMPILE("{:.5f}"), x); break;
-      case Kind::kF6: fmt::format_to(it, FMT_COMPILE("{:.6f}"), x); break;
+      case Kind::kF0: append_fixed(buffer_, x, 0); break;
+      case Kind::kF1: append_fixed(buffer_, x, 1); break;
+      case Kind::kF3: append_fixed(buffer_, x, 3); break;
+      case Kind::kF4: append_fixed(buffer_, x, 4); break;
+      case Kind::kF5: append_fixed(buffer_, x, 5); break;
+      case Kind::kF6: append_fixed(buffer_, x, 6); break;
       case Kind::kE6: fmt::format_to(it, FMT_COMPILE("{:.6e}"), x); break;
       default: fmt::format_to(it, fmt::runtime(formats_[i]), x); break;
     }
