@@ -5,7 +5,7 @@
 #   scripts/dev.sh test [PRESET] build everything and run the whole ctest suite (default preset: default)
 #   scripts/dev.sh build [PRESET]
 #   scripts/dev.sh bench         release build, then the benchmarks
-#   scripts/dev.sh fuzz          libFuzzer targets (clang), each run for a bounded time (20 s, 60 s in all) under ctest
+#   scripts/dev.sh fuzz          libFuzzer targets (clang), each run for a bounded time (18 s each, under a minute in all) under ctest
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

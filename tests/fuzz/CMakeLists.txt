@@ -4,11 +4,11 @@
 #
 # Standalone, without the rest of the tree:
 #   cmake -S tests/fuzz -B build/fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++-14 && cmake --build build/fuzz
-#   build/fuzz/frame_decoder_fuzz -max_total_time=20 tests/fuzz/corpus
-#   build/fuzz/recording_reader_fuzz -max_total_time=20 tests/fuzz/corpus-recording
-# ctest -L fuzz runs each target for MAGTRACK_FUZZ_SECONDS (20) from its seed corpus (tests/fuzz/corpus
+#   build/fuzz/frame_decoder_fuzz -max_total_time=18 tests/fuzz/corpus
+#   build/fuzz/recording_reader_fuzz -max_total_time=18 tests/fuzz/corpus-recording
+# ctest -L fuzz runs each target for MAGTRACK_FUZZ_SECONDS (18) from its seed corpus (tests/fuzz/corpus
 # for the decoder and the calibration image, tests/fuzz/corpus-recording for the recording reader): the
-# three together take at most 60 s.
+# three together take under 60 s with start-up.
 if(CMAKE_CURRENT_SOURCE_DIR STREQUAL CMAKE_SOURCE_DIR)
   cmake_minimum_required(VERSION 3.22)
   project(magtrack_fuzz LANGUAGES CXX)
@@ -27,7 +27,7 @@ if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
   return()
 endif()
 
-set(MAGTRACK_FUZZ_SECONDS 20 CACHE STRING "Seconds that each fuzz test runs under ctest")
+set(MAGTRACK_FUZZ_SECONDS 18 CACHE STRING "Seconds that each fuzz test runs under ctest")
 set(_fuzz_flags -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
 
 # magtrack_add_fuzzer(<name> <corpus dir> <sources...>): <name>.cpp defines LLVMFuzzerTestOneInput.

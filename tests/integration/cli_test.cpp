@@ -529,6 +529,11 @@ TEST_F(Cli, BadStreamsGiveCountedDropsOrClearErrors) {
   r = run_cli("record --simulate --frames 10 -o no-such-dir/x.mtrec");
   EXPECT_EQ(r.exit_code, 1) << r.err;
   EXPECT_NE(r.err.find("no-such-dir/x.mtrec"), std::string::npos) << r.err;
+  if (fs::exists("/dev/full")) {  // a full disk: a runtime failure that says so
+    r = run_cli("record --simulate --frames 10 -o /dev/full");
+    EXPECT_EQ(r.exit_code, 1) << r.err;
+    EXPECT_NE(r.err.find("No space left on device"), std::string::npos) << r.err;
+  }
 }
 
 TEST_F(Cli, TemperatureFarFromTheCalibrationsRaisesTheRecalibrateAlert) {
