@@ -35,6 +35,15 @@ endif()
 if(TARGET integration_calibrate_tool_test AND TARGET magtrack-calibrate)
   add_dependencies(integration_calibrate_tool_test magtrack-calibrate)
 endif()
+# Tests that talk to the simulated device (sim: transport) need magtrack-fw-sim (firmware host build).
+foreach(t unit_transports_test integration_device_client_test integration_device_cli_test)
+  if(TARGET ${t} AND TARGET magtrack-fw-sim)
+    add_dependencies(${t} magtrack-fw-sim)
+  endif()
+endforeach()
+if(TARGET integration_device_cli_test AND TARGET magtrack-cli)
+  add_dependencies(integration_device_cli_test magtrack-cli)
+endif()
 
 if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
   # Installs the project into a scratch prefix, then configures and builds tests/consumer against it

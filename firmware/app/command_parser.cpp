@@ -53,7 +53,19 @@ constexpr Entry kCommands[] = {
     {"cal", CommandKind::kCal, false},       {"dump", CommandKind::kDump, false},
     {"scan", CommandKind::kScan, false},     {"supply", CommandKind::kSupply, false},
     {"image", CommandKind::kImage, false},   {"help", CommandKind::kHelp, false},
+    {"filter", CommandKind::kFilter, true},  {"osr", CommandKind::kOsr, true},
+    {"oversampling", CommandKind::kOsr, true},
 };
+
+bool in_range(CommandKind kind, long v) {
+  switch (kind) {
+    case CommandKind::kRate: return v >= kMinRate && v <= kMaxRate;
+    case CommandKind::kRange: return v == 200 || v == 500;
+    case CommandKind::kFilter: return v >= 0 && v <= 3;
+    case CommandKind::kOsr: return v == 1 || v == 2 || v == 4 || v == 8 || v == 16 || v == 32;
+    default: return true;
+  }
+}
 
 }  // namespace
 
@@ -94,9 +106,7 @@ ParseResult parse_command(const char* line, std::size_t n) {
       r.error = ParseError::kBadNumber;
       return r;
     }
-    const long v = r.command.arg;
-    const bool ok = entry->kind == CommandKind::kRate ? (v >= kMinRate && v <= kMaxRate) : (v == 200 || v == 500);
-    if (!ok) {
+    if (!in_range(entry->kind, r.command.arg)) {
       r.error = ParseError::kOutOfRange;
       return r;
     }

@@ -5,6 +5,8 @@
 //   scan              probe and initialise the sensors again, then answer like map
 //   rate <1..200>     sampling rate in Sa/s
 //   range <200|500>   full scale in uT
+//   filter <0..3>     noise suppression filter: 0 off, 1 low, 2 middle, 3 high
+//   osr <1|2|4|8|16|32>  over-sampling ratio (oversampling is a synonym); `rate` picks it again
 //   start | stop      continuous acquisition
 //   read              one on-demand measurement (one frame)
 //   bin | binary      binary frames (magtrack wire format)
@@ -25,7 +27,8 @@
 namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
-  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kImage, kScan, kSupply, kHelp
+  kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kImage, kScan, kSupply, kHelp,
+  kFilter, kOsr
 };
 
 enum class ParseError : std::uint8_t {

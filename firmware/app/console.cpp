@@ -119,6 +119,22 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       else reply("ok range", c.arg);
       return;
     }
+    case CommandKind::kFilter:
+    case CommandKind::kOsr: {
+      if (ctx_.sensors.sensor_map() == 0) {
+        reply("err no sensors");
+        return;
+      }
+      const bool filter = c.kind == CommandKind::kFilter;
+      unsigned log2 = 0;
+      while ((1L << (log2 + 1)) <= c.arg) ++log2;  // osr: 1..32 -> Osr::k1..k32
+      const drivers::SensorErrors e =
+          filter ? ctx_.sensors.set_filter(static_cast<drivers::ist8308::Filter>(c.arg))
+                 : ctx_.sensors.set_osr(static_cast<drivers::ist8308::Osr>(log2));
+      if (e.any()) reply(filter ? "err filter: sensors" : "err osr: sensors", e.all(), true, " failed");
+      else reply(filter ? "ok filter" : "ok osr", c.arg);
+      return;
+    }
     case CommandKind::kStart:
       if (ctx_.sampler.running()) {
         reply("err running");
@@ -226,7 +242,7 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kHelp:
-      reply("ok commands: id map scan rate<1..200> range<200|500> start stop read bin ascii status temp supply record cal dump image help");
+      reply("ok commands: id map scan rate<1..200> range<200|500> filter<0..3> osr<1..32> start stop read bin ascii status temp supply record cal dump image help");
       return;
   }
 }

@@ -7,7 +7,7 @@ constexpr hw::BusMask bit(std::size_t b) { return static_cast<hw::BusMask>(1u <<
 }  // namespace
 
 Ist8308Array::Ist8308Array(hw::I2cBuses& buses, hw::Clock& clock, const Ist8308Config& config)
-    : buses_(buses), clock_(clock), config_(config), osr_(config.osr) {}
+    : buses_(buses), clock_(clock), config_(config), osr_(config.osr), filter_(config.filter) {}
 
 std::size_t Ist8308Array::sensor_count() const {
   std::size_t n = 0;
@@ -64,7 +64,7 @@ SensorErrors Ist8308Array::init(ist8308::Range range) {
   // 2. Soft reset (the same routine as power-on), then the configuration.
   found = write_reg(found, ist8308::reg::kCntl3, ist8308::kSoftReset, e);
   if (found != 0) clock_.delay_ms(config_.reset_wait_ms);
-  const std::uint8_t cntl1 = ist8308::filter_register(config_.filter);
+  const std::uint8_t cntl1 = ist8308::filter_register(filter_);
   const auto cntl4 = static_cast<std::uint8_t>(range);
   const std::uint8_t osr = ist8308::osr_register(osr_);
   found = write_reg(found, ist8308::reg::kCntl1, cntl1, e);
@@ -108,6 +108,16 @@ SensorErrors Ist8308Array::set_osr(ist8308::Osr osr) {
   const hw::BusMask written = write_reg(map_, ist8308::reg::kOsrCntl, v, e);
   const hw::BusMask good = verify_reg(written, ist8308::reg::kOsrCntl, v, e);
   if (good == map_) osr_ = osr;
+  return e;
+}
+
+SensorErrors Ist8308Array::set_filter(ist8308::Filter filter) {
+  SensorErrors e = check_mapped();
+  if (e.any()) return e;
+  const std::uint8_t v = ist8308::filter_register(filter);
+  const hw::BusMask written = write_reg(map_, ist8308::reg::kCntl1, v, e);
+  const hw::BusMask good = verify_reg(written, ist8308::reg::kCntl1, v, e);
+  if (good == map_) filter_ = filter;
   return e;
 }
 

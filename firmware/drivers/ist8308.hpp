@@ -54,6 +54,8 @@ class Ist8308Array {
   [[nodiscard]] SensorErrors set_range(ist8308::Range range);
   // Writes the over-sampling ratio to every mapped sensor (and verifies it).
   [[nodiscard]] SensorErrors set_osr(ist8308::Osr osr);
+  // Writes the noise suppression filter to every mapped sensor (and verifies it); init keeps it.
+  [[nodiscard]] SensorErrors set_filter(ist8308::Filter filter);
   // Starts one measurement on every mapped sensor at once.
   [[nodiscard]] SensorErrors trigger();
   // Reads STAT and X/Y/Z of every mapped sensor at once; out[b] is valid for buses in map & ~errors.
@@ -64,6 +66,7 @@ class Ist8308Array {
   std::size_t sensor_count() const;
   ist8308::Range range() const { return range_; }
   ist8308::Osr osr() const { return osr_; }
+  ist8308::Filter filter() const { return filter_; }
   // How long a triggered measurement takes with the current ratio (one-shot reads wait this long).
   std::uint32_t conversion_ms() const { return ist8308::conversion_ms(osr_); }
   const Ist8308Config& config() const { return config_; }
@@ -81,6 +84,7 @@ class Ist8308Array {
   hw::BusMask armed_ = 0;  // sensors that accepted the last trigger and were not read since
   ist8308::Range range_ = ist8308::Range::k500uT;
   ist8308::Osr osr_;
+  ist8308::Filter filter_;
 };
 
 }  // namespace magtrack::fw::drivers

@@ -1,0 +1,167 @@
+// DeviceClient: the firmware's ASCII command set (docs/protocol.md, "Commands") over any writable
+// Transport: sends one command line, waits a bounded time for its one reply line, and parses it.
+//
+// Replies stay recognisable while frames stream because a binary frame can never contain '\r'
+// (every word's bytes are >= 0x40 or even) and always ends in 0xFF, while a reply line never contains
+// 0xFF and ends in "\r\n". The client cuts the byte stream at 0xFF and at "\r\n": frames, ASCII data
+// lines and anything else go to the stream sink (or are counted and dropped), a line starting with
+// "ok" or "err" is the reply. Bytes still queued from before a command are drained first, so a late
+// reply to an earlier, timed-out command is never taken for the answer to the next one.
+//
+// Errors: an "err ..." reply throws DeviceError (the device's reason in it); no reply in time, the
+// stream ending, a disconnect or a reply that does not parse throw magtrack::Error saying which.
+#pragma once
+
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <optional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "magtrack/error.hpp"
+#include "magtrack/transport.hpp"
+
+namespace magtrack {
+
+// The device answered "err <reason>".
+class DeviceError : public Error {
+ public:
+  DeviceError(const std::string& command, const std::string& reason)
+      : Error("device refused '" + command + "': " + reason), command_(command), reason_(reason) {}
+  const std::string& command() const { return command_; }
+  const std::string& reason() const { return reason_; }  // the text after "err "
+
+ private:
+  std::string command_, reason_;
+};
+
+struct DeviceClientOptions {
+  std::chrono::milliseconds reply_timeout{2000};   // per command; per chunk during an image download
+  std::size_t max_segment = 4096;                  // longer runs without 0xFF or "\r\n" are garbage
+  std::size_t max_image_bytes = std::size_t{1} << 20;  // a larger announced image is refused
+  bool IsValid() const { return reply_timeout.count() > 0 && max_segment >= 512 && max_image_bytes > 0; }
+};
+
+struct DeviceIdentity {
+  std::string firmware;  // "magtrack-fw"
+  std::string version;   // "0.1.0"
+  std::string board;     // "stm32f405", "sim"
+  std::size_t sensors = 0;
+};
+
+struct DeviceSensorMap {
+  std::uint32_t map = 0;  // bit b: a sensor answered on bus b
+  std::size_t sensors = 0;
+};
+
+struct DeviceStatus {
+  std::uint64_t frames = 0, sensor_failures = 0, transport_full = 0, clamped = 0;
+  std::uint32_t last_errors = 0;  // bus mask of the last failure
+  unsigned rate = 0;              // Sa/s
+};
+
+// `cal`: the calibration recording in the EEPROM.
+struct CalibrationStatus {
+  unsigned count = 0;           // records
+  std::size_t sensors = 0;      // K
+  std::uint32_t map = 0;
+  unsigned range_ut = 0;        // 200 or 500
+  unsigned rate = 0;            // Sa/s
+  std::optional<double> temperature_c;  // at the start of the recording, if the board measured it
+};
+
+// `read`: one measurement, binary frame or ASCII line, whichever format is set.
+struct OneShotReading {
+  unsigned seq = 0;
+  std::vector<std::int16_t> counts;  // x0 y0 z0 x1 ... (3K)
+  std::vector<std::uint8_t> bytes;   // as received (the frame with its 0xFF, or the line)
+  bool ascii = false;
+};
+
+// Parsers of the reply texts (after "ok "), public for tests and tools. Throw magtrack::Error.
+DeviceIdentity parse_identity_reply(std::string_view text);
+DeviceSensorMap parse_map_reply(std::string_view text);
+DeviceStatus parse_status_reply(std::string_view text);
+CalibrationStatus parse_cal_reply(std::string_view text);
+
+class DeviceClient {
+ public:
+  // Bytes that are not the reply (frames, ASCII data lines, banners, garbage), with their receive time.
+  using StreamSink = std::function<void(std::span<const std::uint8_t> bytes, std::uint64_t receive_time_ns)>;
+  // Image download progress: bytes received so far of total.
+  using Progress = std::function<void(std::size_t done, std::size_t total)>;
+
+  struct Counters {
+    std::uint64_t frames_passed = 0;   // segments ending in 0xFF handed to the sink (or dropped)
+    std::uint64_t lines_passed = 0;    // non-reply lines
+    std::uint64_t garbage_bytes = 0;   // over-long runs with neither terminator
+    std::uint64_t stale_replies = 0;   // reply lines drained before a command (late answers)
+  };
+
+  explicit DeviceClient(Transport& transport, DeviceClientOptions options = {});
+
+  void set_stream_sink(StreamSink sink) { sink_ = std::move(sink); }
+
+  // Sends `line` and returns the reply text after "ok" (without the leading blank); throws DeviceError
+  // on "err ...".
+  std::string command(std::string_view line);
+
+  DeviceIdentity identify();
+  DeviceSensorMap sensor_map();
+  DeviceSensorMap scan();
+  unsigned set_rate(unsigned samples_per_second);  // 1..200
+  unsigned set_range(unsigned microtesla);         // 200 or 500
+  unsigned set_filter(unsigned level);             // 0 (off) .. 3
+  unsigned set_oversampling(unsigned ratio);       // 1, 2, 4, 8, 16, 32 (a later `rate` picks again)
+  void start();
+  void stop();
+  void set_binary();
+  void set_ascii();
+  // Stops streaming first (a one-shot read needs the stream stopped; this also ends a recording).
+  OneShotReading read_once();
+  DeviceStatus status();
+  double temperature_c();
+  double supply_volts();
+  // Starts a calibration recording into the EEPROM at the current rate; returns its capacity (records).
+  unsigned start_recording();
+  // The stored recording; nullopt when there is none ("err no recording").
+  std::optional<CalibrationStatus> calibration_status();
+  // The EEPROM image (header + records) via `image`: "ok image bytes=N" then exactly N raw bytes.
+  // Stops streaming first. Throws DeviceError("image: no recording") when there is none.
+  std::vector<std::uint8_t> download_image(const Progress& progress = {});
+
+  const Counters& counters() const { return counters_; }
+  Transport& transport() { return transport_; }
+
+ private:
+  struct Segment {
+    enum class Kind : std::uint8_t { kFrame, kLine, kGarbage } kind = Kind::kFrame;
+    std::vector<std::uint8_t> bytes;
+    std::uint64_t time_ns = 0;
+  };
+  void send(std::string_view line);
+  void drain();
+  // The next segment, or false at the deadline (throws on end of stream or disconnect).
+  bool next_segment(Segment& out, std::chrono::steady_clock::time_point deadline, std::string_view waiting_for);
+  // Feeds buffered bytes into the segmenter; true when a segment is complete.
+  bool cut(Segment& out);
+  void pass_on(const Segment& s);
+  std::string await_reply(std::string_view command);
+  std::size_t read_raw(std::span<std::uint8_t> out, std::chrono::steady_clock::time_point deadline,
+                       std::string_view waiting_for);
+
+  Transport& transport_;
+  DeviceClientOptions options_;
+  StreamSink sink_;
+  Counters counters_;
+  std::vector<std::uint8_t> in_;  // read buffer
+  std::size_t in_pos_ = 0, in_end_ = 0;
+  std::uint64_t in_time_ns_ = 0;
+  std::vector<std::uint8_t> seg_;  // the segment being assembled
+};
+
+}  // namespace magtrack
