@@ -50,6 +50,7 @@ class HostBoard {
   drivers::Ist8308Array& sensors() { return sensors_; }
   app::Sampler& sampler() { return sampler_; }
   app::Console& console() { return console_; }
+  SimEeprom& eeprom_chip() { return eeprom_chip_; }
 
  private:
   class SamplerTask final : public app::Task {

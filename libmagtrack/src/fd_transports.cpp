@@ -129,6 +129,17 @@ class FdTransport : public Transport {
     if (write_fd_ >= 0 && write_fd_ != read_fd_) ::close(write_fd_);
     read_fd_ = write_fd_ = -1;
   }
+  // Reads and drops whatever arrives for up to `wait`.
+  void discard_input(std::chrono::milliseconds wait) {
+    if (read_fd_ < 0) {
+      std::this_thread::sleep_for(wait);
+      return;
+    }
+    pollfd p{read_fd_, POLLIN, 0};
+    if (::poll(&p, 1, static_cast<int>(wait.count())) <= 0) return;
+    std::uint8_t sink[4096];
+    if (::read(read_fd_, sink, sizeof sink) <= 0) std::this_thread::sleep_for(wait);  // EOF: just wait
+  }
   void close_write_end() {
     if (write_fd_ >= 0 && write_fd_ != read_fd_) ::close(write_fd_);
     write_fd_ = -1;
@@ -174,11 +185,13 @@ class ProcessTransport final : public FdTransport {
   ~ProcessTransport() override {
     // Closing its stdin asks the program to finish (magtrack-fw-sim exits); then it gets a second
     // before SIGTERM, and another before SIGKILL, so closing never hangs.
+    // The program runs in its own process group, so the signals also reach what it started (a shell's
+    // children). Its output is read and discarded meanwhile, so it cannot block on a full pipe.
     close_write_end();
     if (wait_for(std::chrono::milliseconds(1000))) return;
-    ::kill(pid_, SIGTERM);
+    ::kill(-pid_, SIGTERM);
     if (wait_for(std::chrono::milliseconds(1000))) return;
-    ::kill(pid_, SIGKILL);
+    ::kill(-pid_, SIGKILL);
     int status = 0;
     (void)::waitpid(pid_, &status, 0);
   }
@@ -193,7 +206,7 @@ class ProcessTransport final : public FdTransport {
       const pid_t r = ::waitpid(pid_, &status, WNOHANG);
       if (r == pid_ || (r < 0 && errno == ECHILD)) return true;
       if (std::chrono::steady_clock::now() >= deadline) return false;
-      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      discard_input(std::chrono::milliseconds(5));
     }
   }
   pid_t pid_;
@@ -309,8 +322,13 @@ std::unique_ptr<Transport> open_process(const std::vector<std::string>& argv, st
   std::vector<char*> args;
   for (const std::string& a : argv) args.push_back(const_cast<char*>(a.c_str()));
   args.push_back(nullptr);
+  posix_spawnattr_t attr;
+  posix_spawnattr_init(&attr);
+  posix_spawnattr_setflags(&attr, POSIX_SPAWN_SETPGROUP);
+  posix_spawnattr_setpgroup(&attr, 0);  // its own group: closing can signal everything it started
   pid_t pid = 0;
-  const int r = ::posix_spawnp(&pid, argv[0].c_str(), &actions, nullptr, args.data(), environ);
+  const int r = ::posix_spawnp(&pid, argv[0].c_str(), &actions, &attr, args.data(), environ);
+  posix_spawnattr_destroy(&attr);
   posix_spawn_file_actions_destroy(&actions);
   ::close(to_child[0]);
   ::close(from_child[1]);

@@ -15,6 +15,7 @@
 #include <map>
 #include <string>
 
+#include "device_commands.hpp"
 #include "magtrack/version.hpp"
 #include "plan.hpp"
 #include "record.hpp"
@@ -253,6 +254,8 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   plan->add_option("-o,--output", plan_cfg.output, "Output file; - for stdout")->capture_default_str();
   plan->footer("Example: magtrack-cli plan --z-mm 20:40:5 --noise-uT 0.15 --params 8\n");
+
+  magtrack::cli::register_device_commands(app);  // list, info, download, acquire, config
 
   // CLI11 reports an unknown first word only as "A subcommand is required"; name it instead.
   if (argc > 1 && argv[1][0] != '-') {

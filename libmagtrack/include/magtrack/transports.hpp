@@ -85,8 +85,9 @@ std::unique_ptr<Transport> open_tcp(const std::string& host, std::uint16_t port,
                                     std::chrono::milliseconds connect_timeout = std::chrono::milliseconds(3000),
                                     std::chrono::milliseconds write_timeout = std::chrono::milliseconds(2000));
 // Spawns argv[0] (looked up on PATH if it has no '/') with its stdin and stdout as the stream; its
-// stderr is the caller's. Closing the transport closes the program's stdin, then terminates it if it
-// has not exited within a second.
+// stderr is the caller's. It runs in its own process group. Closing the transport closes the program's
+// stdin, then sends its process group SIGTERM if it has not exited within a second, SIGKILL after
+// another (its output is read and dropped meanwhile, so it cannot block on a full pipe).
 std::unique_ptr<Transport> open_process(const std::vector<std::string>& argv,
                                         std::chrono::milliseconds write_timeout = std::chrono::milliseconds(2000));
 // Where magtrack-fw-sim is (see TransportOptions::sim_program); throws magtrack::Error if nowhere.

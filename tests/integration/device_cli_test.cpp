@@ -1,0 +1,164 @@
+// magtrack-cli list / info / download / acquire / config, run as built against the simulated device
+// (sim:, the real firmware on a simulated board), plus their usage errors and exit codes.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <string>
+
+namespace {
+
+namespace fs = std::filesystem;
+using ::testing::HasSubstr;
+using ::testing::Not;
+
+const std::string kCli = MAGTRACK_BINARY_DIR "/tools/magtrack-cli";
+
+struct CliRun {
+  int exit_code = -1;
+  std::string out, err;
+};
+
+std::string slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+class DeviceCli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+    dir_ = fs::temp_directory_path() /
+           ("magtrack_device_cli_" + std::to_string(::getpid()) + "_" + info->name());
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  // Runs magtrack-cli with `args` (shell syntax) in the scratch directory.
+  CliRun run(const std::string& args) {
+    const fs::path out = dir_ / "stdout.txt", err = dir_ / "stderr.txt";
+    const std::string cmd = "cd '" + dir_.string() + "' && '" + kCli + "' " + args + " >'" + out.string() + "' 2>'" +
+                            err.string() + "' </dev/null";
+    const int status = std::system(cmd.c_str());
+    CliRun r;
+    r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    r.out = slurp(out);
+    r.err = slurp(err);
+    return r;
+  }
+  fs::path dir_;
+};
+
+TEST_F(DeviceCli, InfoDescribesTheSimulatedBoard) {
+  const CliRun r = run("info -d 'sim:--sensors 0x0F'");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("firmware     magtrack-fw"));
+  EXPECT_THAT(r.out, HasSubstr("on sim"));
+  EXPECT_THAT(r.out, HasSubstr("sensors      K = 4, map 0x0F"));
+  EXPECT_THAT(r.out, HasSubstr("rate         100 Sa/s"));
+  EXPECT_THAT(r.out, HasSubstr("temperature  n/a (no temperature)"));
+  EXPECT_THAT(r.out, HasSubstr("calibration  no recording in the EEPROM"));
+}
+
+TEST_F(DeviceCli, ConfigSetsAndReportsWhatTheDeviceConfirmed) {
+  CliRun r = run("config -d sim --rate 50 --range 200 --filter 1 --osr 16");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(r.out, "rate         50 Sa/s\nrange        200 uT\nfilter       1\noversampling 16\n");
+  r = run("config -d sim");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("sensors      K = 8, map 0xFF"));
+  // Bad values are usage errors, caught before any device is opened.
+  for (const char* bad : {"--rate 0", "--rate 201", "--range 300", "--filter 4", "--osr 3"}) {
+    r = run(std::string("config -d sim ") + bad);
+    EXPECT_EQ(r.exit_code, 2) << bad;
+    EXPECT_FALSE(r.err.empty()) << bad;
+  }
+}
+
+TEST_F(DeviceCli, AcquireRecordsAndShowsTheRecording) {
+  CliRun r = run("acquire -d 'sim:--sensors 0x07' --rate 20 --seconds 0.6");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("recording    started: up to 2000 records at 20 Sa/s"));
+  EXPECT_THAT(r.out, HasSubstr("K = 3, map 0x07, range 500 uT, 20 Sa/s, temperature not measured"));
+  EXPECT_THAT(r.out, Not(HasSubstr(" 0 records")));
+  r = run("acquire -d sim --status");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("no recording"));  // a fresh simulator has an empty EEPROM
+  r = run("acquire -d sim --rate 100");
+  EXPECT_EQ(r.exit_code, 2);  // recording rates stop at 50 Sa/s
+}
+
+TEST_F(DeviceCli, DownloadWithoutARecordingSaysWhatToDo) {
+  const CliRun r = run("download -d sim -o cal.img");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_THAT(r.err, HasSubstr("no calibration recording: record one with 'magtrack-cli acquire'"));
+  EXPECT_FALSE(fs::exists(dir_ / "cal.img"));
+  EXPECT_FALSE(fs::exists(dir_ / "cal.img.part"));
+  std::ofstream(dir_ / "keep.img") << "x";
+  const CliRun exists = run("download -d sim -o keep.img");
+  EXPECT_EQ(exists.exit_code, 2);
+  EXPECT_THAT(exists.err, HasSubstr("--force"));
+  EXPECT_EQ(run("download -d sim").exit_code, 2);  // -o is required
+}
+
+// magtrack-fw-sim --eeprom keeps the simulated EEPROM in a file, so a recording made by one run is
+// there for the next, as on a board that was switched off in between.
+TEST_F(DeviceCli, RecordingSurvivesTheSessionAndDownloads) {
+  const std::string dev = "-d 'sim:--sensors 0x03 --eeprom " + (dir_ / "eeprom.bin").string() + "'";
+  CliRun r = run("acquire " + dev + " --rate 25 --seconds 0.5");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = run("acquire " + dev + " --status");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("K = 2, map 0x03, range 500 uT, 25 Sa/s"));
+  unsigned records = 0;
+  ASSERT_EQ(std::sscanf(r.out.c_str(), "calibration  %u records", &records), 1) << r.out;
+  EXPECT_GE(records, 3u);
+  r = run("download " + dev + " -o cal.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string image = slurp(dir_ / "cal.img");
+  EXPECT_THAT(r.err, HasSubstr(std::to_string(image.size()) + " bytes"));
+  ASSERT_GE(image.size(), 16u);
+  EXPECT_EQ(image.substr(0, 4), "MTCL");
+  EXPECT_FALSE(fs::exists(dir_ / "cal.img.part"));
+}
+
+TEST_F(DeviceCli, MissingDevicesAndBadSpecsAreClearErrors) {
+  CliRun r = run("info");  // default: USB, and there is no magtrack board here
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_THAT(r.err, ::testing::AnyOf(HasSubstr("no magtrack device found"), HasSubstr("libusb")));
+  r = run("info -d tty:/dev/ttyACM-none");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_THAT(r.err, HasSubstr("is it plugged in?"));
+  r = run("info -d bluetooth:x");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("accepted forms"));
+  r = run("info -d file:frames.bin");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("commands need a device"));
+  r = run("info -d 'exec:/bin/sh -c \"sleep 5\"' --timeout-ms 200");  // a peer that never answers
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_THAT(r.err, HasSubstr("no reply to 'id' within 200 ms"));
+  r = run("list");
+  EXPECT_THAT(r.exit_code, ::testing::AnyOf(0, 1));
+  if (r.exit_code == 1) {
+    EXPECT_THAT(r.err, HasSubstr("packaging/udev/70-magtrack.rules"));
+  }
+}
+
+TEST_F(DeviceCli, EverySubcommandHasHelp) {
+  for (const char* sub : {"list", "info", "download", "acquire", "config"}) {
+    const CliRun r = run(std::string(sub) + " --help");
+    EXPECT_EQ(r.exit_code, 0) << sub;
+    EXPECT_THAT(r.out, HasSubstr("Usage")) << sub;
+  }
+  EXPECT_THAT(run("info --help").out, HasSubstr("tcp:HOST:PORT"));
+}
+
+}  // namespace

@@ -1,0 +1,320 @@
+// magtrack-cli list / info / download / acquire / config: thin printing over magtrack::DeviceClient.
+#include "device_commands.hpp"
+
+#include <fmt/core.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "magtrack/device_client.hpp"
+#include "magtrack/error.hpp"
+#include "magtrack/transports.hpp"
+
+namespace magtrack::cli {
+namespace {
+
+constexpr int kExitOk = 0;
+constexpr int kExitRuntime = 1;
+constexpr int kExitUsage = 2;
+
+struct UsageProblem : Error {
+  using Error::Error;
+};
+
+// Options every device subcommand takes.
+struct DeviceOptions {
+  std::string device = "usb";
+  unsigned timeout_ms = 2000;
+};
+
+void add_device_options(CLI::App* cmd, DeviceOptions& o) {
+  cmd->add_option("-d,--device", o.device, "Device spec (default: the one magtrack USB device):\n" + transport_spec_help())
+      ->capture_default_str();
+  cmd->add_option("--timeout-ms", o.timeout_ms, "Reply timeout per command, ms")
+      ->check(CLI::Range(1u, 600000u))
+      ->capture_default_str();
+}
+
+struct Session {
+  std::unique_ptr<Transport> transport;
+  std::unique_ptr<DeviceClient> client;
+};
+
+Session open_session(const DeviceOptions& o) {
+  TransportSpec spec;
+  try {
+    spec = parse_transport_spec(o.device);
+  } catch (const Error& e) {
+    throw UsageProblem(e.what());
+  }
+  if (spec.kind == TransportSpec::Kind::kFile || spec.kind == TransportSpec::Kind::kStdin ||
+      spec.kind == TransportSpec::Kind::kRecording)
+    throw UsageProblem(fmt::format("'{}' is a file or a recording: commands need a device (usb, tty:, tcp:, exec:, sim)",
+                                   o.device));
+  Session s;
+  s.transport = open_transport(spec);
+  DeviceClientOptions co;
+  co.reply_timeout = std::chrono::milliseconds(o.timeout_ms);
+  s.client = std::make_unique<DeviceClient>(*s.transport, co);
+  return s;
+}
+
+// Runs a subcommand body and ends the program with its exit code (see device_commands.hpp).
+template <typename F>
+[[noreturn]] void run_and_exit(F&& body) {
+  int rc = kExitRuntime;
+  try {
+    rc = body();
+  } catch (const UsageProblem& e) {
+    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    rc = kExitUsage;
+  } catch (const DeviceError& e) {
+    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    rc = kExitRuntime;
+  } catch (const std::exception& e) {
+    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    rc = kExitRuntime;
+  }
+  std::fflush(stdout);
+  std::fflush(stderr);
+  std::exit(rc);
+}
+
+std::string hex_map(std::uint32_t map) { return fmt::format("0x{:02X}", map); }
+
+std::string describe_cal(const CalibrationStatus& c) {
+  return fmt::format("{} records, K = {}, map {}, range {} uT, {} Sa/s, temperature {}", c.count, c.sensors,
+                     hex_map(c.map), c.range_ut, c.rate,
+                     c.temperature_c ? fmt::format("{:.1f} degC", *c.temperature_c) : std::string("not measured"));
+}
+
+// ---- list ------------------------------------------------------------------------------------------
+
+int run_list() {
+  const DeviceList list = list_devices();
+  if (!list.usb_error.empty()) fmt::print(stderr, "magtrack-cli: warning: {} (listing ttys only)\n", list.usb_error);
+  if (list.devices.empty()) {
+    fmt::print(stderr,
+               "magtrack-cli: no magtrack device found: is it plugged in? see packaging/udev/70-magtrack.rules "
+               "(without hardware: magtrack-cli info -d sim)\n");
+    return kExitRuntime;
+  }
+  fmt::print("{:<36} {:<10} {:<26} {:<10} {}\n", "spec", "vid:pid", "serial", "bus-port", "product / note");
+  for (const DeviceEntry& d : list.devices) {
+    const std::string id = d.vid != 0 ? fmt::format("{:04x}:{:04x}", d.vid, d.pid) : "-";
+    std::string what = d.product;
+    if (!d.note.empty()) what += (what.empty() ? "" : "; ") + d.note;
+    fmt::print("{:<36} {:<10} {:<26} {:<10} {}\n", d.spec, id, d.serial.empty() ? "-" : d.serial,
+               d.port_path.empty() ? "-" : d.port_path, what.empty() ? "-" : what);
+  }
+  return kExitOk;
+}
+
+// ---- info ------------------------------------------------------------------------------------------
+
+int run_info(const DeviceOptions& o) {
+  Session s = open_session(o);
+  DeviceClient& c = *s.client;
+  const DeviceIdentity id = c.identify();
+  const DeviceSensorMap map = c.sensor_map();
+  const DeviceStatus st = c.status();
+  fmt::print("device       {}\n", s.transport->description());
+  fmt::print("firmware     {} {} on {}\n", id.firmware, id.version, id.board);
+  fmt::print("sensors      K = {}, map {}\n", map.sensors, hex_map(map.map));
+  fmt::print("rate         {} Sa/s\n", st.rate);
+  fmt::print("counters     {} frames sent, {} sensor failures, {} transport full, {} clamped, last errors {}\n",
+             st.frames, st.sensor_failures, st.transport_full, st.clamped, hex_map(st.last_errors));
+  auto optional_reading = [&](const char* name, auto&& get) {
+    try {
+      fmt::print("{:<12} {}\n", name, get());
+    } catch (const DeviceError& e) {
+      fmt::print("{:<12} n/a ({})\n", name, e.reason());
+    }
+  };
+  optional_reading("temperature", [&] { return fmt::format("{:.1f} degC", c.temperature_c()); });
+  optional_reading("supply", [&] { return fmt::format("{:.3f} V", c.supply_volts()); });
+  const auto cal = c.calibration_status();
+  fmt::print("calibration  {}\n", cal ? describe_cal(*cal) : std::string("no recording in the EEPROM"));
+  return kExitOk;
+}
+
+// ---- download --------------------------------------------------------------------------------------
+
+struct DownloadOptions {
+  DeviceOptions device;
+  std::string output;
+  bool force = false;
+  bool quiet = false;
+};
+
+int run_download(const DownloadOptions& o) {
+  if (!o.force && std::filesystem::exists(o.output))
+    throw UsageProblem(fmt::format("'{}' exists: choose another file or pass --force", o.output));
+  Session s = open_session(o.device);
+  const auto cal = s.client->calibration_status();
+  if (!cal)
+    throw Error("the device holds no calibration recording: record one with 'magtrack-cli acquire' (or button P0)");
+  const bool bar = !o.quiet && ::isatty(STDERR_FILENO) == 1;
+  const auto t0 = std::chrono::steady_clock::now();
+  std::vector<std::uint8_t> image;
+  try {
+    image = s.client->download_image([&](std::size_t done, std::size_t total) {
+      if (!bar) return;
+      constexpr int kWidth = 40;
+      const double f = total == 0 ? 1.0 : static_cast<double>(done) / static_cast<double>(total);
+      const int filled = static_cast<int>(f * kWidth);
+      fmt::print(stderr, "\r  [{}{}] {:3.0f} %  {} / {} B", std::string(static_cast<std::size_t>(filled), '#'),
+                 std::string(static_cast<std::size_t>(kWidth - filled), '.'), 100.0 * f, done, total);
+    });
+  } catch (...) {
+    if (bar) fmt::print(stderr, "\n");
+    throw;
+  }
+  if (bar) fmt::print(stderr, "\n");
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  // Write beside the target, then rename: a failed or interrupted download never leaves half a file.
+  const std::string tmp = o.output + ".part";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) throw Error(fmt::format("cannot write '{}'", tmp));
+    out.write(reinterpret_cast<const char*>(image.data()), static_cast<std::streamsize>(image.size()));
+    out.flush();
+    if (!out) {
+      std::filesystem::remove(tmp);
+      throw Error(fmt::format("writing '{}' failed (disk full?)", tmp));
+    }
+  }
+  std::filesystem::rename(tmp, o.output);
+  if (!o.quiet)
+    fmt::print(stderr, "magtrack-cli download: {} bytes ({}) in {:.1f} s -> {}\n", image.size(), describe_cal(*cal),
+               seconds, o.output);
+  return kExitOk;
+}
+
+// ---- acquire ---------------------------------------------------------------------------------------
+
+struct AcquireOptions {
+  DeviceOptions device;
+  unsigned rate = 0;  // 0: keep the device's
+  double seconds = 0.0;
+  bool status_only = false;
+  bool stop = false;
+};
+
+int run_acquire(const AcquireOptions& o) {
+  Session s = open_session(o.device);
+  DeviceClient& c = *s.client;
+  auto show = [&] {
+    const auto cal = c.calibration_status();
+    fmt::print("calibration  {}\n", cal ? describe_cal(*cal) : std::string("no recording in the EEPROM"));
+  };
+  if (o.status_only) {
+    show();
+    return kExitOk;
+  }
+  if (o.stop) {
+    c.stop();
+    show();
+    return kExitOk;
+  }
+  if (o.rate != 0) c.set_rate(o.rate);
+  const unsigned rate = c.status().rate;
+  const unsigned capacity = c.start_recording();
+  fmt::print("recording    started: up to {} records at {} Sa/s ({:.0f} s until full)\n", capacity, rate,
+             rate == 0 ? 0.0 : capacity / static_cast<double>(rate));
+  if (o.seconds <= 0.0) {
+    fmt::print("             it stops when full, with 'magtrack-cli acquire --stop' or with button P0; "
+               "'magtrack-cli acquire --status' shows it afterwards\n");
+    return kExitOk;
+  }
+  const auto end = std::chrono::steady_clock::now() +
+                   std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(o.seconds));
+  while (std::chrono::steady_clock::now() < end)
+    std::this_thread::sleep_for(std::min<std::chrono::steady_clock::duration>(end - std::chrono::steady_clock::now(),
+                                                                              std::chrono::milliseconds(200)));
+  c.stop();
+  show();
+  return kExitOk;
+}
+
+// ---- config ----------------------------------------------------------------------------------------
+
+struct ConfigOptions {
+  DeviceOptions device;
+  std::optional<unsigned> rate, range, filter, osr;
+};
+
+int run_config(const ConfigOptions& o) {
+  Session s = open_session(o.device);
+  DeviceClient& c = *s.client;
+  if (o.rate) fmt::print("rate         {} Sa/s\n", c.set_rate(*o.rate));
+  if (o.range) fmt::print("range        {} uT\n", c.set_range(*o.range));
+  if (o.filter) fmt::print("filter       {}\n", c.set_filter(*o.filter));
+  if (o.osr) fmt::print("oversampling {}\n", c.set_oversampling(*o.osr));
+  if (!o.rate && !o.range && !o.filter && !o.osr) {
+    const DeviceSensorMap map = c.sensor_map();
+    fmt::print("rate         {} Sa/s\n", c.status().rate);
+    fmt::print("sensors      K = {}, map {}\n", map.sensors, hex_map(map.map));
+    fmt::print("             (range, filter and oversampling are set, not read back: pass --range, --filter, --osr)\n");
+  }
+  return kExitOk;
+}
+
+}  // namespace
+
+void register_device_commands(CLI::App& app) {
+  // The option structs live as long as the program (the callbacks run after parsing).
+  static DeviceOptions info_opts;
+  static DownloadOptions download_opts;
+  static AcquireOptions acquire_opts;
+  static ConfigOptions config_opts;
+
+  CLI::App* list = app.add_subcommand("list", "List attached magtrack devices (USB 1209:4d54) and /dev/ttyACM* ports");
+  list->callback([] { run_and_exit([] { return run_list(); }); });
+
+  CLI::App* info = app.add_subcommand("info", "Identify a device: firmware, sensors, rate, counters, calibration recording");
+  add_device_options(info, info_opts);
+  info->footer("Example: magtrack-cli info -d sim\n");
+  info->callback([] { run_and_exit([] { return run_info(info_opts); }); });
+
+  CLI::App* download = app.add_subcommand("download", "Download the EEPROM calibration image (header + records) to a file");
+  add_device_options(download, download_opts.device);
+  download->add_option("-o,--output", download_opts.output, "Output file")->required();
+  download->add_flag("--force", download_opts.force, "Overwrite the output file if it exists");
+  download->add_flag("-q,--quiet", download_opts.quiet, "No progress bar and no summary");
+  download->footer("The image format is in docs/protocol.md. Example: magtrack-cli download -o cal.img\n");
+  download->callback([] { run_and_exit([] { return run_download(download_opts); }); });
+
+  CLI::App* acquire = app.add_subcommand("acquire", "Start a calibration recording into the device's EEPROM; show its status");
+  add_device_options(acquire, acquire_opts.device);
+  acquire->add_option("--rate", acquire_opts.rate, "Recording rate, Sa/s (1..50: the EEPROM's write time)")
+      ->check(CLI::Range(1u, 50u));
+  acquire->add_option("--seconds", acquire_opts.seconds, "Record this long, then stop and show the result")
+      ->check(CLI::PositiveNumber);
+  auto* status_flag = acquire->add_flag("--status", acquire_opts.status_only, "Only show the stored recording");
+  acquire->add_flag("--stop", acquire_opts.stop, "Stop a running recording and show it")->excludes(status_flag);
+  acquire->footer("Example: magtrack-cli acquire --rate 10 --seconds 200   (move the array through all orientations)\n");
+  acquire->callback([] { run_and_exit([] { return run_acquire(acquire_opts); }); });
+
+  CLI::App* config = app.add_subcommand("config", "Set the sampling rate, range, filter and over-sampling");
+  add_device_options(config, config_opts.device);
+  config->add_option("--rate", config_opts.rate, "Sampling rate, Sa/s (1..200; also picks the over-sampling)")
+      ->check(CLI::Range(1u, 200u));
+  config->add_option("--range", config_opts.range, "Full scale, uT")->check(CLI::IsMember({200u, 500u}));
+  config->add_option("--filter", config_opts.filter, "Noise suppression filter: 0 off, 1 low, 2 middle, 3 high")
+      ->check(CLI::Range(0u, 3u));
+  config->add_option("--osr", config_opts.osr, "Over-sampling ratio: 1, 2, 4, 8, 16, 32 (after --rate)")
+      ->check(CLI::IsMember({1u, 2u, 4u, 8u, 16u, 32u}));
+  config->footer("Settings last until the device is reset. Example: magtrack-cli config --rate 100 --range 200\n");
+  config->callback([] { run_and_exit([] { return run_config(config_opts); }); });
+}
+
+}  // namespace magtrack::cli
