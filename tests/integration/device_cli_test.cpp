@@ -124,6 +124,8 @@ TEST_F(DeviceCli, RecordingSurvivesTheSessionAndDownloads) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string image = slurp(dir_ / "cal.img");
   EXPECT_THAT(r.err, HasSubstr(std::to_string(image.size()) + " bytes"));
+  EXPECT_THAT(r.err, HasSubstr("CRC ok"));
+  EXPECT_EQ(image.size(), 16u + records * 2u * 6u);
   ASSERT_GE(image.size(), 16u);
   EXPECT_EQ(image.substr(0, 4), "MTCL");
   EXPECT_FALSE(fs::exists(dir_ / "cal.img.part"));

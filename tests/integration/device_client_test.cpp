@@ -18,6 +18,7 @@
 #include <thread>
 #include <vector>
 
+#include "magtrack/calibration_file.hpp"
 #include "magtrack/frame_decoder.hpp"
 #include "magtrack/transports.hpp"
 #include "magtrack/wire.hpp"
@@ -399,17 +400,19 @@ TEST(DeviceClientSim, CalibrationRecordingAndImage) {
   EXPECT_EQ(cal->map, 0x0Fu);
   EXPECT_EQ(cal->rate, 20u);
   EXPECT_FALSE(cal->temperature_c.has_value());  // no thermometer on the simulated board
-  std::vector<std::uint8_t> image;
-  try {
-    image = client.download_image();
-  } catch (const DeviceError& e) {
-    if (e.reason() == "unknown command") GTEST_SKIP() << "this firmware has no 'image' command yet";
-    throw;
-  }
-  // The EEPROM image: 16-byte header ("MTCL", K, map, range, rate, count, temperature), then the records.
+  const std::vector<std::uint8_t> image = client.download_image();
+  // The EEPROM image (docs/calibration-image.md): 16-byte header, then the records; its CRC checks out.
   ASSERT_GE(image.size(), 16u);
   EXPECT_EQ(std::string(image.begin(), image.begin() + 4), "MTCL");
   EXPECT_EQ(image.size(), 16u + std::size_t{cal->count} * cal->sensors * 6u);
+  CalibrationImageInfo info;
+  const CalibrationSet set = read_calibration_image(image, &info);
+  EXPECT_EQ(info.sensor_map, 0x0Fu);
+  EXPECT_EQ(info.rate_hz, 20u);
+  EXPECT_EQ(info.image_bytes, image.size());
+  EXPECT_EQ(set.sensors, 4u);
+  EXPECT_EQ(set.counts.size(), std::size_t{cal->count} * 12u);
+  client.stop();  // still talking after the raw bytes
 }
 
 }  // namespace

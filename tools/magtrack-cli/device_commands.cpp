@@ -14,6 +14,7 @@
 #include <string>
 #include <thread>
 
+#include "magtrack/calibration_file.hpp"
 #include "magtrack/device_client.hpp"
 #include "magtrack/error.hpp"
 #include "magtrack/transports.hpp"
@@ -180,6 +181,14 @@ int run_download(const DownloadOptions& o) {
   }
   if (bar) fmt::print(stderr, "\n");
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  // Check it (magic, layout, CRC-16; docs/calibration-image.md) before it becomes a file anyone trusts.
+  try {
+    CalibrationImageInfo info;
+    (void)read_calibration_image(image, &info);
+  } catch (const Error& e) {
+    throw Error(fmt::format("the downloaded image is not valid ({}): download again; if it persists, record again",
+                            e.what()));
+  }
   // Write beside the target, then rename: a failed or interrupted download never leaves half a file.
   const std::string tmp = o.output + ".part";
   {
@@ -194,8 +203,8 @@ int run_download(const DownloadOptions& o) {
   }
   std::filesystem::rename(tmp, o.output);
   if (!o.quiet)
-    fmt::print(stderr, "magtrack-cli download: {} bytes ({}) in {:.1f} s -> {}\n", image.size(), describe_cal(*cal),
-               seconds, o.output);
+    fmt::print(stderr, "magtrack-cli download: {} bytes ({}; CRC ok) in {:.1f} s -> {}\n", image.size(),
+               describe_cal(*cal), seconds, o.output);
   return kExitOk;
 }
 
