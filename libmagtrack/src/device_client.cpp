@@ -415,4 +415,44 @@ std::vector<std::uint8_t> DeviceClient::download_image(const Progress& progress)
   return image;
 }
 
+std::size_t DeviceClient::take_buffered(std::span<std::uint8_t> out, std::uint64_t& receive_time_ns) {
+  std::size_t n = 0;
+  if (!seg_.empty()) {  // a partial segment: it came before what is still in in_
+    n = std::min(out.size(), seg_.size());
+    std::copy_n(seg_.begin(), n, out.begin());
+    seg_.erase(seg_.begin(), seg_.begin() + static_cast<std::ptrdiff_t>(n));
+  }
+  const std::size_t more = std::min(out.size() - n, in_end_ - in_pos_);
+  std::copy_n(in_.begin() + static_cast<std::ptrdiff_t>(in_pos_), more, out.begin() + static_cast<std::ptrdiff_t>(n));
+  in_pos_ += more;
+  if (n + more > 0) receive_time_ns = in_time_ns_;
+  return n + more;
+}
+
+DeviceStream::DeviceStream(std::unique_ptr<Transport> device, DeviceClientOptions options)
+    : device_(std::move(device)), client_(*device_, options) {
+  client_.stop();
+  client_.set_binary();
+  identity_ = client_.command("id");
+  (void)parse_identity_reply(identity_);  // a magtrack device, or an error saying what answered
+  map_ = client_.sensor_map();
+  if (map_.sensors == 0) throw Error(device_->description() + ": the device found no sensors (check the cabling, then 'scan')");
+  client_.start();
+}
+
+DeviceStream::~DeviceStream() {
+  try {
+    client_.stop();
+  } catch (const std::exception&) {
+    // Unplugged or gone: nothing to stop.
+  }
+}
+
+ReadResult DeviceStream::read(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept {
+  std::uint64_t t = 0;
+  const std::size_t n = client_.take_buffered(out, t);
+  if (n > 0) return ReadResult{n, ReadStatus::kData, t};
+  return device_->read(out, timeout);
+}
+
 }  // namespace magtrack

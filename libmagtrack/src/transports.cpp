@@ -188,12 +188,11 @@ std::unique_ptr<Transport> open_transport(const TransportSpec& spec, const Trans
       argv.insert(argv.end(), spec.args.begin(), spec.args.end());
       return open_process(argv, options.write_timeout);
     }
-    case TransportSpec::Kind::kFile:
-    case TransportSpec::Kind::kStdin:
-    case TransportSpec::Kind::kRecording:
-      break;
+    case TransportSpec::Kind::kFile: return open_file_transport("file:" + spec.path, options.file);
+    case TransportSpec::Kind::kStdin: return open_file_transport("-", options.file);
+    case TransportSpec::Kind::kRecording: return open_file_transport("rec:" + spec.path, options.file);
   }
-  throw Error("file:, - and rec: transports are not part of this build yet");
+  throw Error("open_transport: unknown transport kind");
 }
 
 DeviceList list_devices(std::uint16_t vid, std::uint16_t pid) {

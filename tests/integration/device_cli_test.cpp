@@ -5,6 +5,8 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -129,6 +131,41 @@ TEST_F(DeviceCli, RecordingSurvivesTheSessionAndDownloads) {
   ASSERT_GE(image.size(), 16u);
   EXPECT_EQ(image.substr(0, 4), "MTCL");
   EXPECT_FALSE(fs::exists(dir_ / "cal.img.part"));
+}
+
+// A device spec as the source of track / record: the firmware simulator streams the paper's magnet on
+// its circle (z = 26 mm, r = 10 mm) through the real console, wire format and decoder.
+TEST_F(DeviceCli, TrackAndRecordLiveFromTheSimulatedDevice) {
+  CliRun r = run("track 'sim:--scene paper-circle' --frames 30 -o poses.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string csv = slurp(dir_ / "poses.csv");
+  std::istringstream lines(csv);
+  std::string header, row;
+  std::getline(lines, header);
+  EXPECT_EQ(header.rfind("time_s,seq,x_mm,y_mm,z_mm", 0), 0u);
+  int rows = 0;
+  while (std::getline(lines, row)) {
+    double t = 0, x = 0, y = 0, z = 0;
+    unsigned seq = 0;
+    ASSERT_EQ(std::sscanf(row.c_str(), "%lf,%u,%lf,%lf,%lf", &t, &seq, &x, &y, &z), 5) << row;
+    // Nominal calibration (no calibration file): within a millimetre of the circle.
+    EXPECT_NEAR(std::hypot(x, y), 10.0, 1.0) << row;
+    EXPECT_NEAR(z, 26.0, 1.0) << row;
+    ++rows;
+  }
+  EXPECT_EQ(rows, 30);
+  EXPECT_THAT(r.err, HasSubstr("0 rejected"));
+
+  r = run("record sim --frames 20 -o live.mtrec");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = run("replay live.mtrec -o raw.bin");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("magtrack-fw"));  // the device's id reply is stored as its identity
+  EXPECT_GE(fs::file_size(dir_ / "raw.bin"), 20u * 53u);
+
+  r = run("track tcp:127.0.0.1:1 --frames 1");  // nothing listens there
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_THAT(r.err, HasSubstr("connection refused"));
 }
 
 TEST_F(DeviceCli, MissingDevicesAndBadSpecsAreClearErrors) {

@@ -417,3 +417,35 @@ TEST(DeviceClientSim, CalibrationRecordingAndImage) {
 
 }  // namespace
 }  // namespace magtrack
+
+namespace magtrack {
+namespace {
+
+// DeviceStream: the frames that follow `ok start` start at a frame boundary, so an aligned decoder
+// accepts every one of them, including those the client had already read behind the reply.
+TEST(DeviceStreamSim, StartsIdentifiesAndHandsOutEveryByteOfTheStream) {
+  DeviceStream stream(open_transport("sim:--sensors 0x03"));
+  EXPECT_THAT(stream.identity(), HasSubstr("magtrack-fw 0.1.0 sim k=2"));
+  EXPECT_EQ(stream.sensor_map().map, 0x03u);
+  FrameDecoder decoder(DecoderOptions{2, 0, true});
+  std::size_t frames = 0;
+  std::uint8_t buf[256];
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (frames < 20 && std::chrono::steady_clock::now() < deadline) {
+    const ReadResult r = stream.read(buf, 100ms);
+    ASSERT_TRUE(r.status == ReadStatus::kData || r.status == ReadStatus::kTimeout);
+    decoder.feed(std::span<const std::uint8_t>(buf, r.bytes), [&](const RawFrame&) { ++frames; },
+                 [](const SequenceGap&) {}, r.receive_time_ns);
+  }
+  EXPECT_EQ(frames, 20u);
+  EXPECT_EQ(decoder.counters().frames_rejected(), 0u);
+  EXPECT_EQ(decoder.counters().bytes_discarded, 0u);
+}
+
+TEST(DeviceStreamSim, SomethingElseOnTheOtherEndIsRefused) {
+  EXPECT_THAT([] { DeviceStream s(open_process({"/bin/sh", "-c", "while read l; do printf 'ok whatever\\r\\n'; done"})); },
+              ::testing::ThrowsMessage<Error>(HasSubstr("unexpected reply")));
+}
+
+}  // namespace
+}  // namespace magtrack

@@ -14,6 +14,7 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <cstdio>
 #include <string>
 #include <thread>
 #include <vector>
@@ -286,6 +287,24 @@ TEST(ProcessTransport, FindsTheSimulatorInTheBuildTree) {
   ::setenv("MAGTRACK_FW_SIM", "/nonexistent/sim", 1);
   EXPECT_THAT(error_of([] { (void)find_fw_sim(); }), HasSubstr("MAGTRACK_FW_SIM"));
   ::unsetenv("MAGTRACK_FW_SIM");
+}
+
+TEST(OpenTransport, FileSpecsOpenTheFileTransports) {
+  const std::string path = ::testing::TempDir() + "magtrack_transports_test_" + std::to_string(::getpid()) + ".bin";
+  {
+    FILE* f = std::fopen(path.c_str(), "wb");
+    ASSERT_NE(f, nullptr);
+    std::fputs("abc\xff", f);
+    std::fclose(f);
+  }
+  auto t = open_transport("file:" + path);
+  EXPECT_FALSE(t->writable());
+  ReadStatus last = ReadStatus::kData;
+  EXPECT_EQ(read_n(*t, 100, &last), "abc\xff");
+  EXPECT_EQ(last, ReadStatus::kEnd);
+  std::remove(path.c_str());
+  EXPECT_THROW((void)open_transport("file:" + path), Error);               // gone now
+  EXPECT_THROW((void)open_transport("rec:" + path + ".none"), Error);      // no such recording
 }
 
 // --- USB without a device ---------------------------------------------------------------------------

@@ -18,6 +18,7 @@
 #include "magtrack/device_client.hpp"
 #include "magtrack/error.hpp"
 #include "magtrack/transports.hpp"
+#include "track.hpp"
 
 namespace magtrack::cli {
 namespace {
@@ -278,6 +279,29 @@ int run_config(const ConfigOptions& o) {
 }
 
 }  // namespace
+
+bool is_device_spec(const std::string& spec) {
+  try {
+    const TransportSpec::Kind k = parse_transport_spec(spec).kind;
+    return k != TransportSpec::Kind::kFile && k != TransportSpec::Kind::kStdin && k != TransportSpec::Kind::kRecording;
+  } catch (const Error&) {
+    return false;
+  }
+}
+
+Source open_device_source(const std::string& spec) {
+  Source s;
+  s.spec = spec;
+  s.live = true;
+  try {
+    auto stream = std::make_unique<DeviceStream>(open_transport(spec));
+    s.device_id = stream->identity();
+    s.transport = std::move(stream);
+  } catch (const Error& e) {
+    throw RuntimeFailure(e.what());
+  }
+  return s;
+}
 
 void register_device_commands(CLI::App& app) {
   // The option structs live as long as the program (the callbacks run after parsing).

@@ -151,7 +151,7 @@ int run_record(const RecordConfig& cfg) {
   meta.geometry_json = (cfg.array_file.empty() && src.recording != nullptr) ? src.recording->geometry_json
                        : (!cfg.array_file.empty() ? array.to_json() : std::string());
   if (meta.calibration_json.empty() && src.recording != nullptr) meta.calibration_json = src.recording->calibration_json;
-  meta.device_id = !cfg.device_id.empty() ? cfg.device_id : (src.recording != nullptr ? src.recording->device_id : "");
+  meta.device_id = !cfg.device_id.empty() ? cfg.device_id : (src.recording != nullptr ? src.recording->device_id : src.device_id);
   meta.transport = src.recording != nullptr && !src.recording->transport.empty() ? src.recording->transport
                                                                                : src.transport->description();
   meta.start_unix_ns = unix_now_ns();

@@ -11,6 +11,7 @@
 #include <magtrack/error.hpp>
 #include <magtrack/file_transport.hpp>
 
+#include "device_commands.hpp"
 #include "exact_calibration.hpp"
 #include "track.hpp"
 
@@ -34,9 +35,12 @@ Source open_source(const std::string& spec_in, const SourceOptions& options) {
     std::error_code ec;
     if (std::filesystem::is_regular_file(spec, ec)) {
       spec = (looks_like_recording(spec) ? "rec:" : "file:") + spec;
+    } else if (is_device_spec(spec)) {
+      return open_device_source(spec);
     } else {
       throw UsageError(fmt::format("'{}' is no file and no source this build opens; use rec:FILE (a recording), "
-                                   "file:FILE (raw bytes), - (stdin), or --simulate (docs/cli.md, Sources)",
+                                   "file:FILE (raw bytes), - (stdin), a device (usb, usb:SERIAL, tty:/dev/ttyACM0, "
+                                   "tcp:HOST:PORT, exec:CMD, sim; docs/devices.md), or --simulate (docs/cli.md, Sources)",
                                    spec));
     }
   }

@@ -24,6 +24,7 @@ struct Source {
   std::unique_ptr<Transport> transport;
   std::string spec;                       // as opened ("rec:x.mtrec", "file:x.bin", "-", a device spec)
   bool live = false;                      // a device (rows are flushed as they come)
+  std::string device_id;                  // a live device's `id` reply (device_commands.cpp)
   const RecordingMetadata* recording = nullptr;  // the recording's header, for rec:
   const RecordingReader* reader = nullptr;       // its reader (damage statistics)
 };

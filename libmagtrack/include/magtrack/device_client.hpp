@@ -136,6 +136,9 @@ class DeviceClient {
 
   const Counters& counters() const { return counters_; }
   Transport& transport() { return transport_; }
+  // Hands out bytes already received but not yet looked at (what followed the last reply), oldest
+  // first; returns how many (0: none). For switching from commands to reading the stream directly.
+  std::size_t take_buffered(std::span<std::uint8_t> out, std::uint64_t& receive_time_ns);
 
  private:
   struct Segment {
@@ -162,6 +165,33 @@ class DeviceClient {
   std::size_t in_pos_ = 0, in_end_ = 0;
   std::uint64_t in_time_ns_ = 0;
   std::vector<std::uint8_t> seg_;  // the segment being assembled
+};
+
+// A live device as a frame source: takes a writable transport to a magtrack device, stops whatever it
+// was doing, selects binary frames, asks its identity and sensor map, then starts the stream. read()
+// first hands out the bytes that arrived right behind the `ok start` reply, then the transport's. The
+// destructor sends `stop` (best effort, errors ignored), so the device does not keep streaming.
+class DeviceStream final : public Transport {
+ public:
+  explicit DeviceStream(std::unique_ptr<Transport> device, DeviceClientOptions options = {});
+  ~DeviceStream() override;
+  DeviceStream(const DeviceStream&) = delete;
+  DeviceStream& operator=(const DeviceStream&) = delete;
+
+  ReadResult read(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept override;
+  void write(std::span<const std::uint8_t> bytes) override { device_->write(bytes); }
+  std::string description() const override { return device_->description(); }
+  TransportCounters counters() const override { return device_->counters(); }
+  bool writable() const override { return true; }
+
+  const std::string& identity() const { return identity_; }  // the `id` reply, e.g. "magtrack-fw 0.1.0 sim k=8"
+  const DeviceSensorMap& sensor_map() const { return map_; }
+
+ private:
+  std::unique_ptr<Transport> device_;
+  DeviceClient client_;
+  std::string identity_;
+  DeviceSensorMap map_;
 };
 
 }  // namespace magtrack

@@ -8,7 +8,8 @@
 //   tcp:HOST:PORT             a TCP byte stream (QEMU's -serial tcp:..., ser2net, socat); [v6addr]:PORT
 //   exec:CMD ARGS...          a program's stdin/stdout (the command runs without a shell)
 //   sim[:ARGS...]             magtrack-fw-sim, the firmware on a simulated board, with ARGS
-//   file:PATH, -, rec:PATH    raw byte file, stdin, recording replay (magtrack/file_transport.hpp)
+//   file:PATH, -, rec:PATH    raw byte file, stdin, recording replay (open_file_transport(),
+//                             magtrack/file_transport.hpp)
 //
 // The transports are Linux implementations (termios, poll, eventfd, posix_spawn, libusb-1.0).
 #pragma once
@@ -20,6 +21,7 @@
 #include <string_view>
 #include <vector>
 
+#include "magtrack/file_transport.hpp"
 #include "magtrack/transport.hpp"
 
 namespace magtrack {
@@ -50,6 +52,7 @@ struct TransportOptions {
   // (../firmware-host/ from tools/ or tests/), then on PATH. The environment variable
   // MAGTRACK_FW_SIM overrides the search too.
   std::string sim_program;
+  FileSourceOptions file;  // file:, -, rec: pacing (magtrack/file_transport.hpp)
   bool IsValid() const;
 };
 
