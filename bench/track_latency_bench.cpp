@@ -4,7 +4,9 @@
 // read (poll + read) -> FrameDecoder -> Calibration::apply -> Tracker::update -> CSV row (PosePipeline).
 // Latency = steady clock when the pose is handed out - steady clock just before the producer's write()
 // (an upper bound: it includes the write call itself). Target (issue 5): p99 <= 100 us. Reported as counters
-// p50_us, p99_us, max_us over `frames` frames per run (the first 10, warm-up and cold start, excluded).
+// p50_us, p99_us, max_us over `frames` frames per run (the first 10, warm-up and cold start, excluded),
+// and proc_p50_us / proc_p99_us: from read() returning the bytes to the pose (this process's share; the
+// rest is the kernel waking the reader, which a loaded machine delays).
 //   build/release/bench/track_latency_bench --benchmark_repetitions=5
 #include <benchmark/benchmark.h>
 #include <sys/socket.h>
@@ -57,11 +59,15 @@ struct TimedSink final : FrameSink {
   cli::PosePipeline* pipeline = nullptr;
   const std::vector<std::atomic<std::uint64_t>>* written = nullptr;
   std::vector<double> latency_us;
+  std::vector<double> processing_us;  // from read() returning the bytes to the pose: this process's part
   void on_frame(const RawFrame& raw) override {
     pipeline->on_frame(raw);
     const std::uint64_t done = steady_now_ns();
     const std::uint64_t sent = (*written)[raw.sequence].load(std::memory_order_acquire);
-    if (raw.sequence >= 10 && sent != 0 && done >= sent) latency_us.push_back(static_cast<double>(done - sent) * 1e-3);
+    if (raw.sequence >= 10 && sent != 0 && done >= sent) {
+      latency_us.push_back(static_cast<double>(done - sent) * 1e-3);
+      processing_us.push_back(static_cast<double>(done - raw.receive_time_ns) * 1e-3);
+    }
   }
   void on_gap(const SequenceGap& g) override { pipeline->on_gap(g); }
   void on_reject(const Rejection& r) override { pipeline->on_reject(r); }
@@ -79,7 +85,7 @@ void BM_LatencyLastByteToPose(benchmark::State& state) {
   const double rate = static_cast<double>(state.range(0));
   static const Frames frames(2000);
   const std::size_t n = std::min(static_cast<std::size_t>(rate), frames.wire.size());  // up to 1 s of frames
-  std::vector<double> all;
+  std::vector<double> all, processing;
   for (auto _ : state) {
     int fds[2];
     const bool socket = state.range(1) != 0;
@@ -96,6 +102,7 @@ void BM_LatencyLastByteToPose(benchmark::State& state) {
     sink.pipeline = &pipeline;
     sink.written = &written;
     sink.latency_us.reserve(n);
+    sink.processing_us.reserve(n);
     FileTransport transport(fds[0], socket ? "socketpair" : "pipe", /*owned=*/true);
     DecoderOptions dopt;
     dopt.sensors = frames.geometry.size();
@@ -126,11 +133,15 @@ void BM_LatencyLastByteToPose(benchmark::State& state) {
     writer.flush();
     std::fclose(devnull);
     all.insert(all.end(), sink.latency_us.begin(), sink.latency_us.end());
+    processing.insert(processing.end(), sink.processing_us.begin(), sink.processing_us.end());
   }
   state.counters["frames"] = static_cast<double>(all.size());
   state.counters["p50_us"] = quantile(all, 0.5);
   state.counters["p99_us"] = quantile(all, 0.99);
   state.counters["max_us"] = all.empty() ? std::nan("") : *std::max_element(all.begin(), all.end());
+  // The part after read() returned (decode, calibrate, fit, format): without the kernel's wake-up.
+  state.counters["proc_p50_us"] = quantile(processing, 0.5);
+  state.counters["proc_p99_us"] = quantile(processing, 0.99);
 }
 BENCHMARK(BM_LatencyLastByteToPose)
     ->Args({200, 0})
