@@ -226,15 +226,18 @@ using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitP
 
 // Cholesky factorisation for small fixed sizes, in plain loops: Eigen's LLT runs its generic blocked
 // code with dynamic-size inner blocks even for a 9x9 matrix, which made it a fifth of a fit's time.
-// Same interface as the part of Eigen::LLT that TinySolver uses (compute, solve, info).
+// Loop bounds are compile-time constants for fixed sizes (fully unrolled), and the reciprocal pivots are
+// kept so that solves multiply. Same interface as the part of Eigen::LLT that TinySolver uses (compute,
+// solve, info), plus the forward half of a solve and the inverse.
 template <int NP>
 class SmallCholesky {
  public:
   using Square = Eigen::Matrix<double, NP, NP>;
   using Vector = Eigen::Matrix<double, NP, 1>;
   SmallCholesky& compute(const Square& a) {
-    const int n = static_cast<int>(a.rows());
+    const int n = size(a);
     l_ = a;
+    inv_.resize(n);
     ok_ = true;
     for (int j = 0; j < n; ++j) {
       double d = l_(j, j);
@@ -246,6 +249,7 @@ class SmallCholesky {
       d = std::sqrt(d);
       l_(j, j) = d;
       const double inv = 1.0 / d;
+      inv_[j] = inv;
       for (int i = j + 1; i < n; ++i) {
         double v = l_(i, j);
         for (int k = 0; k < j; ++k) v -= l_(i, k) * l_(j, k);
@@ -255,25 +259,51 @@ class SmallCholesky {
     return *this;
   }
   Eigen::ComputationInfo info() const { return ok_ ? Eigen::Success : Eigen::NumericalIssue; }
-  // y = L^-1 b
-  Vector solve_lower(const Vector& b) const {
-    const int n = static_cast<int>(b.rows());
-    Vector y = b;
-    for (int i = 0; i < n; ++i) {
-      for (int k = 0; k < i; ++k) y[i] -= l_(i, k) * y[k];
-      y[i] /= l_(i, i);
-    }
+  // y = L^-1 b (b may have several columns)
+  template <typename M>
+  M solve_lower(const M& b) const {
+    const int n = size(l_);
+    M y = b;
+    for (Eigen::Index c = 0; c < y.cols(); ++c)
+      for (int i = 0; i < n; ++i) {
+        double v = y(i, c);
+        for (int k = 0; k < i; ++k) v -= l_(i, k) * y(k, c);
+        y(i, c) = v * inv_[i];
+      }
     return y;
   }
   // x = (L L^T)^-1 b
   Vector solve(const Vector& b) const {
-    const int n = static_cast<int>(b.rows());
+    const int n = size(l_);
     Vector x = solve_lower(b);
     for (int i = n - 1; i >= 0; --i) {
-      for (int k = i + 1; k < n; ++k) x[i] -= l_(k, i) * x[k];
-      x[i] /= l_(i, i);
+      double v = x[i];
+      for (int k = i + 1; k < n; ++k) v -= l_(k, i) * x[k];
+      x[i] = v * inv_[i];
     }
     return x;
+  }
+  // (L L^T)^-1 = L^-T L^-1, through the triangular inverse.
+  template <typename Out>
+  void inverse(Out* out) const {
+    const int n = size(l_);
+    Square li = Square::Zero(n, n);
+    for (int j = 0; j < n; ++j) {
+      li(j, j) = inv_[j];
+      for (int i = j + 1; i < n; ++i) {
+        double v = 0.0;
+        for (int k = j; k < i; ++k) v -= l_(i, k) * li(k, j);
+        li(i, j) = v * inv_[i];
+      }
+    }
+    out->resize(n, n);
+    for (int j = 0; j < n; ++j)
+      for (int i = j; i < n; ++i) {
+        double v = 0.0;
+        for (int k = i; k < n; ++k) v += li(k, i) * li(k, j);
+        (*out)(i, j) = v;
+        (*out)(j, i) = v;
+      }
   }
   const Square& lower() const { return l_; }
   // Smallest pivot^2 relative to the largest diagonal of the factored matrix: ~0 means rank-deficient.
@@ -283,7 +313,16 @@ class SmallCholesky {
   }
 
  private:
+  template <typename M>
+  static int size(const M& m) {
+    if constexpr (NP == Eigen::Dynamic) {
+      return static_cast<int>(m.rows());
+    } else {
+      return NP;
+    }
+  }
   Square l_;
+  Vector inv_;
   bool ok_ = false;
 };
 
@@ -425,13 +464,7 @@ class Solver final : public SolverBase {
     if (!want_inverse) return;
     chol_.compute(cost_.h);
     if (chol_.relative_min_pivot(cost_.h) < 1e-14) return;
-    out->inverse.resize(np, np);
-    Vector e = Vector::Zero(np);
-    for (int c = 0; c < np; ++c) {
-      e.setZero(np);
-      e[c] = 1.0;
-      out->inverse.col(c) = chol_.solve(e);
-    }
+    chol_.inverse(&out->inverse);
     out->invertible = true;
   }
 
@@ -442,12 +475,516 @@ class Solver final : public SolverBase {
   typename Tiny::Parameters params_;
 };
 
+// Variable projection (Golub and Pereyra 1973, with Kaufman's 1975 Jacobian) for the models in which the
+// moments and the background enter linearly: free moments, free or fixed background, plain least
+// squares. For given magnet positions p the model is B_k = sum_j M_kj(p) m_j + B0, linear in
+// theta = (m_1..m_N, B0), so theta*(p) is a small weighted linear least-squares solve (its normal matrix
+// G = sum_k w_k^2 A_k^T A_k, A_k = [M_k1 .. M_kN I]) and Levenberg-Marquardt (TinySolver, through the same
+// compressed normal-equation system as Solver) runs on the 3N positions alone. Kaufman's reduced
+// Gauss-Newton matrix is the Schur complement of the full J^T J in theta, and the reduced gradient is the
+// exact gradient of the projected cost, so the minimiser is that of the full problem (same estimator,
+// same precision) while the moments and background are optimal at every step: fewer iterations, and
+// 3N-sized solver algebra. The full covariance is the inverse of the full J^T J at the end.
+template <int N, bool kFreeBackground>
+class VarProSolver final : public SolverBase {
+ public:
+  static constexpr int NP = 3 * N;                            // nonlinear: positions
+  static constexpr int NL = 3 * N + (kFreeBackground ? 3 : 0);  // linear: moments, background
+  static constexpr int NF = NP + NL;
+  using VecP = Eigen::Matrix<double, NP, 1>;
+  using SqP = Eigen::Matrix<double, NP, NP>;
+  using VecL = Eigen::Matrix<double, NL, 1>;
+  using SqL = Eigen::Matrix<double, NL, NL>;
+  using MatPL = Eigen::Matrix<double, NP, NL>;
+  using SqF = Eigen::Matrix<double, NF, NF>;
+
+  // The linear stage at one set of positions: G, its factor, theta*(p), the cost at (p, theta*).
+  struct Linear {
+    VecP p = VecP::Zero();
+    SqL G = SqL::Identity();
+    SmallCholesky<NL> chol;
+    VecL theta = VecL::Zero();
+    double cost2 = 0.0, raw = 0.0;
+    bool ok = false;
+  };
+
+  struct Cost {
+    using Scalar = double;
+    enum { NUM_RESIDUALS = NP + 1, NUM_PARAMETERS = NP };
+    VarProSolver* solver;
+    int NumResiduals() const { return NP + 1; }
+    int NumParameters() const { return NP; }
+    bool operator()(const double* x, double* r, double* J) const { return solver->evaluate(x, r, J); }
+  };
+  using Tiny = ceres::TinySolver<Cost, SmallCholesky<NP>>;
+
+  VarProSolver(const Problem* problem, const DipoleFitOptions& o) : problem_(problem) {
+    const auto slots = static_cast<std::size_t>(problem->sensors * N);
+    slots_.resize(slots);
+    e_.resize(static_cast<std::size_t>(problem->sensors));
+    cost_.solver = this;
+    cur_.chol.compute(SqL::Identity());
+    jac_.chol.compute(SqL::Identity());
+    tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
+    tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
+    tiny_.options.parameter_tolerance = o.parameter_tolerance;
+    tiny_.options.gradient_tolerance = o.gradient_tolerance;
+    tiny_.options.cost_threshold = 0.0;
+  }
+
+  Summary solve(double* x) override {
+    VecP p;
+    for (int j = 0; j < N; ++j)
+      for (int i = 0; i < 3; ++i) p[3 * j + i] = x[6 * j + i];
+    eval_valid_ = false;
+    jac_valid_ = false;
+    params_ = p;
+    const auto& s = tiny_.Solve(cost_, &params_);
+    const Linear* lin = nullptr;
+    if (eval_valid_ && cur_.p == params_) {
+      lin = &cur_;
+    } else if (jac_valid_ && jac_.p == params_) {
+      lin = &jac_;
+    } else {
+      linear_stage(params_.data());
+      lin = &cur_;
+    }
+    for (int j = 0; j < N; ++j)
+      for (int i = 0; i < 3; ++i) {
+        x[6 * j + i] = params_[3 * j + i];
+        x[6 * j + 3 + i] = lin->theta[3 * j + i];
+      }
+    if constexpr (kFreeBackground)
+      for (int i = 0; i < 3; ++i) x[6 * N + i] = lin->theta[3 * N + i];
+    Summary out;
+    out.iterations = s.iterations;
+    out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
+    out.final_cost = s.final_cost;
+    out.initial_cost = s.initial_cost;
+    return out;
+  }
+
+  // Full-problem information at x (old layout: per dipole position, moment; then B0). reuse_last: x is
+  // what solve() returned; the last Jacobian evaluation stands in for it (see Solver::information).
+  void information(const double* x, bool reuse_last, bool want_inverse, Information* out) override {
+    VecP p;
+    VecL theta;
+    for (int j = 0; j < N; ++j)
+      for (int i = 0; i < 3; ++i) {
+        p[3 * j + i] = x[6 * j + i];
+        theta[3 * j + i] = x[6 * j + 3 + i];
+      }
+    if constexpr (kFreeBackground)
+      for (int i = 0; i < 3; ++i) theta[3 * N + i] = x[6 * N + i];
+    bool have = false;
+    if (reuse_last && jac_valid_) {
+      if (jac_.p == p) {
+        out->chi2 = jac_.cost2;
+        out->sum_sq = jac_.raw;
+        have = true;
+      } else if (eval_valid_ && cur_.p == p) {
+        out->chi2 = cur_.cost2;
+        out->sum_sq = cur_.raw;
+        have = true;
+      }
+    }
+    if (!have) {
+      // At the given moments and background (the truth, for the Cramer-Rao bound), not theta*(p).
+      linear_stage(p.data());
+      residuals(theta, &out->chi2, &out->sum_sq);
+      jacobian_stage(theta, &jac_hpp_, &jac_hpl_, &grad_);
+      jac_.G = cur_.G;
+      eval_valid_ = false;  // e_ now holds the residuals at theta, not theta*
+      jac_valid_ = false;
+    }
+    out->invertible = false;
+    if (!want_inverse) return;
+    const SqL& g = have ? jac_.G : cur_.G;
+    // Full J^T J in the old layout.
+    auto full = [](int a, bool linear) {
+      if (!linear) return 6 * (a / 3) + a % 3;
+      return a < 3 * N ? 6 * (a / 3) + 3 + a % 3 : 6 * N + (a - 3 * N);
+    };
+    for (int a = 0; a < NP; ++a) {
+      for (int b = 0; b < NP; ++b) h_full_(full(a, false), full(b, false)) = jac_hpp_(a, b);
+      for (int b = 0; b < NL; ++b) {
+        h_full_(full(a, false), full(b, true)) = jac_hpl_(a, b);
+        h_full_(full(b, true), full(a, false)) = jac_hpl_(a, b);
+      }
+    }
+    for (int a = 0; a < NL; ++a)
+      for (int b = 0; b < NL; ++b) h_full_(full(a, true), full(b, true)) = g(a, b);
+    chol_full_.compute(h_full_);
+    if (chol_full_.relative_min_pivot(h_full_) < 1e-14) return;
+    chol_full_.inverse(&out->inverse);
+    out->invertible = true;
+  }
+
+  // TinySolver's functor body (see Solver::Cost for the compressed system).
+  bool evaluate(const double* x, double* r, double* J) {
+    if (!(eval_valid_ && cur_.p == Eigen::Map<const VecP>(x))) linear_stage(x);
+    const double cost2 = cur_.cost2;
+    if (J == nullptr || !cur_.ok) {
+      for (int i = 0; i < NP; ++i) r[i] = 0.0;
+      r[NP] = cur_.ok ? std::sqrt(cost2) : std::numeric_limits<double>::infinity();
+      if (J != nullptr)
+        for (int i = 0; i < NP * (NP + 1); ++i) J[i] = 0.0;
+      return cur_.ok;
+    }
+    jacobian_stage(cur_.theta, &jac_hpp_, &jac_hpl_, &grad_);
+    // Schur complement in theta: Hred = Hpp - Hpl G^-1 Hpl^T.
+    // With G = L L^T and Z = L^-1 Hpl^T: Hred = Hpp - Z^T Z.
+    const Eigen::Matrix<double, NL, NP> z = cur_.chol.solve_lower(Eigen::Matrix<double, NL, NP>(jac_hpl_.transpose()));
+    SqP hred = jac_hpp_;
+    hred.noalias() -= z.transpose() * z;
+    llt_.compute(hred);
+    if (llt_.info() != Eigen::Success) {
+      const double scale = std::max(hred.diagonal().cwiseAbs().maxCoeff(), 1e-300);
+      hred.diagonal().array() += 1e-12 * scale;
+      llt_.compute(hred);
+    }
+    const VecP y = llt_.solve_lower(grad_);
+    const auto& l = llt_.lower();
+    for (int c = 0; c < NP; ++c) {
+      for (int i = 0; i < NP; ++i) J[i + c * (NP + 1)] = i <= c ? l(c, i) : 0.0;
+      J[NP + c * (NP + 1)] = 0.0;
+      r[c] = y[c];
+    }
+    r[NP] = std::sqrt(std::max(0.0, cost2 - y.squaredNorm()));
+    jac_ = cur_;
+    jac_valid_ = true;
+    return llt_.info() == Eigen::Success && std::isfinite(cost2);
+  }
+
+ private:
+  // Per sensor and dipole, d = sensor - magnet (mm) and the radial factors of
+  //   M = dB/dm = c5 d d^T - cr3 I,   c5 = 3c/r^5, cr3 = c/r^3
+  // Every product the fit needs has a closed form in d, m and these scalars (M^2 = cr3^2 (3 d d^T / r^2 + I),
+  // and see jacobian_stage), far cheaper than 3x3 matrix products.
+  struct Slot {
+    Eigen::Vector3d d;
+    double c5, cr3, i2, r2;
+  };
+
+  static Eigen::Matrix3d moment_matrix(const Slot& s) {
+    Eigen::Matrix3d m = (s.c5 * s.d) * s.d.transpose();
+    m.diagonal().array() -= s.cr3;
+    return m;
+  }
+
+  // Symmetric 3x3 accumulator: sum of f d d^T, in its 6 distinct entries.
+  struct SymSum {
+    double xx = 0, xy = 0, xz = 0, yy = 0, yz = 0, zz = 0;
+    void add(double f, const double* dd) {
+      xx += f * dd[0];
+      xy += f * dd[1];
+      xz += f * dd[2];
+      yy += f * dd[3];
+      yz += f * dd[4];
+      zz += f * dd[5];
+    }
+    Eigen::Matrix3d matrix() const {
+      Eigen::Matrix3d m;
+      m << xx, xy, xz, xy, yy, yz, xz, yz, zz;
+      return m;
+    }
+  };
+
+  // One dipole: every block of G is sum_k f_k d d^T + g_k I with scalar f_k, g_k (M^2 = cr3^2 (3 d d^T/r^2
+  // + I)), so the loop accumulates scalars only (kept in registers) and the blocks are built once.
+  void linear_sums_one(const double* x, SqL* g, VecL* h) {
+    const Problem& pb = *problem_;
+    constexpr double c = kScaledFieldConstant;
+    SymSum smm, smb;
+    double tmm = 0.0, tmb = 0.0, wsum = 0.0;
+    Eigen::Vector3d hm = Eigen::Vector3d::Zero(), bsum = Eigen::Vector3d::Zero();
+    const Eigen::Vector3d p(x);
+    for (int k = 0; k < pb.sensors; ++k) {
+      const double w = pb.weight[k];
+      if (w == 0.0) continue;
+      const double ww = w * w;
+      Eigen::Vector3d b = pb.measured.col(k);
+      if constexpr (!kFreeBackground) b -= pb.background_fixed;
+      Slot& s = slots_[static_cast<std::size_t>(k)];
+      s.d = pb.sensor_mm.col(k) - p;
+      const Eigen::Vector3d& d = s.d;
+      const double dd[6] = {d.x() * d.x(), d.x() * d.y(), d.x() * d.z(), d.y() * d.y(), d.y() * d.z(), d.z() * d.z()};
+      s.r2 = dd[0] + dd[3] + dd[5];
+      s.i2 = 1.0 / s.r2;
+      s.cr3 = c * s.i2 * std::sqrt(s.i2);
+      s.c5 = 3.0 * s.cr3 * s.i2;
+      const double wc5 = ww * s.c5, wcr3 = ww * s.cr3;
+      smm.add(wcr3 * s.c5, dd);
+      tmm += wcr3 * s.cr3;
+      smb.add(wc5, dd);
+      tmb += wcr3;
+      hm += (wc5 * d.dot(b)) * d - wcr3 * b;
+      wsum += ww;
+      bsum += ww * b;
+    }
+    g->template block<3, 3>(0, 0) = smm.matrix();
+    g->template block<3, 3>(0, 0).diagonal().array() += tmm;
+    h->template segment<3>(0) = hm;
+    if constexpr (kFreeBackground) {
+      g->template block<3, 3>(3, 0) = smb.matrix();
+      g->template block<3, 3>(3, 0).diagonal().array() -= tmb;
+      g->template block<3, 3>(0, 3) = g->template block<3, 3>(3, 0);
+      g->template block<3, 3>(3, 3) = Eigen::Matrix3d::Identity() * wsum;
+      h->template segment<3>(3) = bsum;
+    }
+  }
+
+  // Pass 1 at positions x: the slots, G and A^T W b, theta*, residuals. Fills cur_.
+  void linear_stage(const double* x) {
+    const Problem& pb = *problem_;
+    cur_.p = Eigen::Map<const VecP>(x);
+    SqL& g = cur_.G;
+    g.setZero();
+    VecL h = VecL::Zero();
+    constexpr double c = kScaledFieldConstant;
+    double wsum = 0.0;
+    Eigen::Vector3d bsum = Eigen::Vector3d::Zero();
+    if constexpr (N == 1) {
+      linear_sums_one(x, &g, &h);
+    } else {
+    for (int k = 0; k < pb.sensors; ++k) {
+      const double w = pb.weight[k];
+      if (w == 0.0) continue;
+      const double ww = w * w;
+      Eigen::Vector3d b = pb.measured.col(k);
+      if constexpr (!kFreeBackground) b -= pb.background_fixed;
+      const auto base = static_cast<std::size_t>(k * N);
+      for (int j = 0; j < N; ++j) {
+        Slot& s = slots_[base + static_cast<std::size_t>(j)];
+        s.d = pb.sensor_mm.col(k) - Eigen::Vector3d(x + 3 * j);
+        s.r2 = s.d.squaredNorm();
+        s.i2 = 1.0 / s.r2;
+        s.cr3 = c * s.i2 * std::sqrt(s.i2);
+        s.c5 = 3.0 * s.cr3 * s.i2;
+        const double wc5 = ww * s.c5, wcr3 = ww * s.cr3;
+        // G_jj += w^2 M^2 = w^2 cr3^2 (3 d d^T / r^2 + I)
+        auto gjj = g.template block<3, 3>(3 * j, 3 * j);
+        gjj.noalias() += (wcr3 * s.c5) * (s.d * s.d.transpose());
+        gjj.diagonal().array() += wcr3 * s.cr3;
+        for (int l = 0; l < j; ++l)
+          g.template block<3, 3>(3 * j, 3 * l).noalias() +=
+              ww * moment_matrix(s) * moment_matrix(slots_[base + static_cast<std::size_t>(l)]);
+        if constexpr (kFreeBackground) {
+          auto gbj = g.template block<3, 3>(3 * N, 3 * j);
+          gbj.noalias() += (wc5 * s.d) * s.d.transpose();
+          gbj.diagonal().array() -= wcr3;
+        }
+        h.template segment<3>(3 * j) += (wc5 * s.d.dot(b)) * s.d - wcr3 * b;
+      }
+      wsum += ww;
+      bsum += ww * b;
+    }
+    if constexpr (kFreeBackground) {
+      g.template block<3, 3>(3 * N, 3 * N).diagonal().array() += wsum;
+      h.template segment<3>(3 * N) = bsum;
+    }
+    g.template triangularView<Eigen::StrictlyUpper>() = g.transpose();
+    }
+    cur_.chol.compute(g);
+    if (cur_.chol.info() != Eigen::Success) {
+      SqL reg = g;
+      reg.diagonal().array() += 1e-12 * std::max(g.diagonal().maxCoeff(), 1e-300);
+      cur_.chol.compute(reg);
+    }
+    cur_.ok = cur_.chol.info() == Eigen::Success;
+    eval_valid_ = true;
+    if (!cur_.ok) {
+      cur_.theta.setConstant(std::numeric_limits<double>::quiet_NaN());
+      cur_.cost2 = cur_.raw = std::numeric_limits<double>::infinity();
+      return;
+    }
+    cur_.theta = cur_.chol.solve(h);
+    residuals(cur_.theta, &cur_.cost2, &cur_.raw);
+    cur_.ok = std::isfinite(cur_.cost2) && cur_.theta.allFinite();
+  }
+
+  // e_k = A_k theta - b_k from the slots; weighted and raw sums of squares.
+  void residuals(const VecL& theta, double* cost2, double* raw) {
+    const Problem& pb = *problem_;
+    double total = 0.0, plain = 0.0;
+    Eigen::Vector3d bg = pb.background_fixed;
+    if constexpr (kFreeBackground) bg = theta.template segment<3>(3 * N);
+    for (int k = 0; k < pb.sensors; ++k) {
+      const double w = pb.weight[k];
+      if (w == 0.0) continue;
+      Eigen::Vector3d e = bg - pb.measured.col(k);
+      const auto base = static_cast<std::size_t>(k * N);
+      for (int j = 0; j < N; ++j) {
+        const Slot& s = slots_[base + static_cast<std::size_t>(j)];
+        const auto m = theta.template segment<3>(3 * j);
+        e += (s.c5 * s.d.dot(m)) * s.d - s.cr3 * m;
+      }
+      e_[static_cast<std::size_t>(k)] = e;
+      const double sq = e.squaredNorm();
+      plain += sq;
+      total += w * w * sq;
+    }
+    *cost2 = total;
+    *raw = plain;
+  }
+
+  // Pass 2: the position blocks of the full J^T J and gradient at moments theta (slots and e_ of pass 1):
+  //   D_kj = dB_k/dp_j = -dB/dd = -c5 Q,  Q = d m^T + m d^T + s I - t d d^T,  s = m.d, t = 5 s / r^2
+  //   Hpp_ij += w^2 D_ki D_kj,  Hpl_il += w^2 D_ki M_kl (and w^2 D_ki for B0),  g_i += w^2 D_ki e_k.
+  // Closed forms for one dipole (Q d = r^2 m - 3 s d):
+  //   Q^2 = r^2 m m^T - 2 s (d m^T + m d^T) + (|m|^2 + s t) d d^T + s^2 I
+  //   Q M = c5 (Q d) d^T - cr3 Q
+  void jacobian_stage(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) const {
+    if constexpr (N == 1) {
+      jacobian_sums_one(theta, hpp, hpl, grad);
+      return;
+    }
+    const Problem& pb = *problem_;
+    hpp->setZero();
+    hpl->setZero();
+    grad->setZero();
+    std::array<Eigen::Matrix3d, static_cast<std::size_t>(N)> q;
+    std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> qd;
+    for (int k = 0; k < pb.sensors; ++k) {
+      const double w = pb.weight[k];
+      if (w == 0.0) continue;
+      const double ww = w * w;
+      const auto base = static_cast<std::size_t>(k * N);
+      const Eigen::Vector3d& e = e_[static_cast<std::size_t>(k)];
+      for (int i = 0; i < N; ++i) {
+        const auto iu = static_cast<std::size_t>(i);
+        const Slot& si = slots_[base + iu];
+        const Eigen::Vector3d& d = si.d;
+        const auto m = theta.template segment<3>(3 * i);
+        const double sdm = m.dot(d);
+        const double t = 5.0 * sdm * si.i2;
+        const double r2 = 1.0 / si.i2;
+        Eigen::Matrix3d& qi = q[iu];
+        qi.noalias() = d * m.transpose();
+        qi += qi.transpose().eval();
+        qi.noalias() -= (t * d) * d.transpose();
+        qi.diagonal().array() += sdm;
+        qd[iu] = r2 * m - (3.0 * sdm) * d;
+        const double wc5 = ww * si.c5;
+        // D_i D_i = c5^2 Q^2
+        {
+          auto hii = hpp->template block<3, 3>(3 * i, 3 * i);
+          const Eigen::Matrix3d dm = d * m.transpose();
+          hii.noalias() += (wc5 * si.c5) * (r2 * (m * m.transpose()) - (2.0 * sdm) * (dm + dm.transpose()) +
+                                            (m.squaredNorm() + sdm * t) * (d * d.transpose()));
+          hii.diagonal().array() += wc5 * si.c5 * sdm * sdm;
+        }
+        for (int j = 0; j < i; ++j)
+          hpp->template block<3, 3>(3 * j, 3 * i).noalias() +=
+              (wc5 * slots_[base + static_cast<std::size_t>(j)].c5) * (q[static_cast<std::size_t>(j)] * qi);
+        // D_i M_l = -c5_i (c5_l (Q_i d_l) d_l^T - cr3_l Q_i)
+        for (int l = 0; l < N; ++l) {
+          const Slot& sl = slots_[base + static_cast<std::size_t>(l)];
+          const Eigen::Vector3d qdl = l == i ? Eigen::Vector3d(qd[iu]) : Eigen::Vector3d(qi * sl.d);
+          hpl->template block<3, 3>(3 * i, 3 * l).noalias() -= (wc5 * sl.c5) * qdl * sl.d.transpose();
+          hpl->template block<3, 3>(3 * i, 3 * l) += (wc5 * sl.cr3) * qi;
+        }
+        if constexpr (kFreeBackground) hpl->template block<3, 3>(3 * i, 3 * N) -= wc5 * qi;
+        grad->template segment<3>(3 * i).noalias() -= wc5 * (qi * e);
+      }
+    }
+    hpp->template triangularView<Eigen::StrictlyLower>() = hpp->transpose();
+  }
+
+  // One dipole: with m fixed, the sums over sensors of the closed forms above reduce to scalar, vector
+  // and symmetric (f d d^T) accumulators; the blocks are assembled once:
+  //   Hpp  = A1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I      (A1 = sum W r^2, v1 = sum 2 W s d, a2 = sum W s^2,
+  //                                                         S1 = sum W (|m|^2 + s t) d d^T, W = w^2 c5^2)
+  //   Hpm  = -m v2^T + v3 m^T + m v3^T + a3 I + S2         (v2 = sum W r^2 d, v3 = sum w^2 c5 cr3 d,
+  //                                                         a3 = sum w^2 c5 cr3 s, S2 = sum (3 W s - w^2 c5 cr3 t) d d^T)
+  //   HpB0 = -(v4 m^T + m v4^T) - a4 I + S3                (v4 = sum w^2 c5 d, a4 = sum w^2 c5 s, S3 = sum w^2 c5 t d d^T)
+  //   g    = -(gv + gm m)                                  (gv = sum w^2 c5 ((m.e - t d.e) d + s e), gm = sum w^2 c5 d.e)
+  void jacobian_sums_one(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) const {
+    const Problem& pb = *problem_;
+    const Eigen::Vector3d m = theta.template segment<3>(0);
+    const double m2 = m.squaredNorm();
+    SymSum s1, s2, s3;
+    double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
+    Eigen::Vector3d v1 = Eigen::Vector3d::Zero(), v2 = v1, v3 = v1, v4 = v1, gv = v1;
+    for (int k = 0; k < pb.sensors; ++k) {
+      const double w = pb.weight[k];
+      if (w == 0.0) continue;
+      const double ww = w * w;
+      const Slot& sl = slots_[static_cast<std::size_t>(k)];
+      const Eigen::Vector3d& d = sl.d;
+      const Eigen::Vector3d& e = e_[static_cast<std::size_t>(k)];
+      const double dd[6] = {d.x() * d.x(), d.x() * d.y(), d.x() * d.z(), d.y() * d.y(), d.y() * d.z(), d.z() * d.z()};
+      const double s = m.dot(d);
+      const double t = 5.0 * s * sl.i2;
+      const double wc5 = ww * sl.c5;
+      const double wq = wc5 * sl.c5;
+      const double wx = wc5 * sl.cr3;
+      a1 += wq * sl.r2;
+      v1 += (2.0 * wq * s) * d;
+      s1.add(wq * (m2 + s * t), dd);
+      a2 += wq * s * s;
+      v2 += (wq * sl.r2) * d;
+      v3 += wx * d;
+      a3 += wx * s;
+      s2.add(3.0 * wq * s - wx * t, dd);
+      v4 += wc5 * d;
+      a4 += wc5 * s;
+      s3.add(wc5 * t, dd);
+      const double de = d.dot(e);
+      gv += (wc5 * (m.dot(e) - t * de)) * d + (wc5 * s) * e;
+      gm += wc5 * de;
+    }
+    Eigen::Matrix3d hpp3 = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() + s1.matrix();
+    hpp3.diagonal().array() += a2;
+    *hpp = hpp3;
+    Eigen::Matrix3d hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + s2.matrix();
+    hpm.diagonal().array() += a3;
+    hpl->template block<3, 3>(0, 0) = hpm;
+    if constexpr (kFreeBackground) {
+      Eigen::Matrix3d hpb = s3.matrix() - v4 * m.transpose() - m * v4.transpose();
+      hpb.diagonal().array() -= a4;
+      hpl->template block<3, 3>(0, 3) = hpb;
+    }
+    grad->template segment<3>(0) = -(gv + gm * m);
+  }
+
+  const Problem* problem_;
+  std::vector<Slot> slots_;          // per sensor and dipole, sensor-major
+  std::vector<Eigen::Vector3d> e_;   // residuals (uT) of the last linear stage
+  Linear cur_, jac_;                 // the last evaluation, the last one with a Jacobian
+  bool eval_valid_ = false, jac_valid_ = false;
+  SqP jac_hpp_ = SqP::Zero();
+  MatPL jac_hpl_ = MatPL::Zero();
+  VecP grad_ = VecP::Zero();
+  SmallCholesky<NP> llt_;
+  SqF h_full_ = SqF::Zero();
+  SmallCholesky<NF> chol_full_;
+  Cost cost_;
+  Tiny tiny_;
+  typename Tiny::Parameters params_ = Tiny::Parameters::Zero();
+};
+
+template <int N>
+std::unique_ptr<SolverBase> make_varpro(const Problem* p, const DipoleFitOptions& o) {
+  if (p->background_model == BackgroundModel::kFree) return std::make_unique<VarProSolver<N, true>>(p, o);
+  return std::make_unique<VarProSolver<N, false>>(p, o);
+}
+
 template <int NP>
 std::unique_ptr<SolverBase> make_fixed(const Problem* p, const DipoleFitOptions& o) {
   return std::make_unique<Solver<NP>>(p, o);
 }
 
 std::unique_ptr<SolverBase> make_solver(const Problem* p, const DipoleFitOptions& o) {
+  // Free moments, free or fixed background, plain least squares: variable projection, all fixed-size.
+  if (!p->moment_on_sphere && p->background_model != BackgroundModel::kKnownMagnitude && p->loss == RobustLoss::kNone) {
+    switch (p->num_dipoles) {
+      case 1: return make_varpro<1>(p, o);
+      case 2: return make_varpro<2>(p, o);
+      case 3: return make_varpro<3>(p, o);
+      default: return make_varpro<4>(p, o);
+    }
+  }
   switch (p->num_parameters) {
     // Fixed sizes for the paper's fits (9, and its reduced 8 and 7) and two free magnets (15); the rest
     // run on the dynamic-size solver, which allocates nothing per fit either after its first one.

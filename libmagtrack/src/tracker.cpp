@@ -4,6 +4,7 @@
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <utility>
@@ -109,11 +110,20 @@ struct Tracker::Impl {
   };
   std::vector<Block> blocks;
   std::vector<int> point_block;  // block of each grid point
+  std::vector<std::array<int, 3>> point_ijk;  // its indices in the block
   std::vector<Eigen::Vector3d> grid_mm;
   std::vector<std::uint8_t> grid_usable;
   std::vector<double> grid_chi2;
-  std::vector<Eigen::Vector3d> grid_m;   // mA m^2
-  std::vector<Eigen::Vector3d> grid_b0;  // uT
+  // Precomputed linear stage for frames in which every sensor is used (the usual case): for usable
+  // point g, with a_g = L_g L_g^T the 3x3 normal matrix of the moment (B0 eliminated) and R_g the 3 x 3K
+  // map from the readings b to its right-hand side, P_g = L_g^-1 R_g (rows 3g'..3g'+2 of proj, g' the
+  // point's index in proj_points), so that the linear stage's residual is chi2_g = c(b) - |P_g b|^2
+  // with c(b) = sum s |b|^2 - |sum s b|^2 / sum s (free B0; with a fixed B0, b - B0 and no second term):
+  // one matrix-vector product for the whole grid. Empty when the array is too large for it.
+  std::vector<int> proj_points;
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> proj;
+  Eigen::VectorXd proj_b, proj_z;
+  int active_sensors = 0;  // sensors with a positive weight
   std::vector<std::pair<double, int>> minima;
   std::size_t usable_points = 0;
 
@@ -168,8 +178,7 @@ struct Tracker::Impl {
       }
     }
     grid_chi2.assign(grid_mm.size(), kInf);
-    grid_m.assign(grid_mm.size(), Eigen::Vector3d::Zero());
-    grid_b0.assign(grid_mm.size(), Eigen::Vector3d::Zero());
+    precompute_projection();
     minima.reserve(grid_mm.size());
     used.assign(k, 0);
     b_uT.assign(k, Eigen::Vector3d::Zero());
@@ -204,9 +213,103 @@ struct Tracker::Impl {
           grid_mm.push_back(p);
           grid_usable.push_back(usable ? 1 : 0);
           point_block.push_back(static_cast<int>(blocks.size()));
+          point_ijk.push_back({i, j, l});
           usable_points += usable ? 1 : 0;
         }
     blocks.push_back(b);
+  }
+
+  // Fills proj / proj_points (see their comment), for the frames in which all weighted sensors are used.
+  void precompute_projection() {
+    std::vector<int> act;
+    for (std::size_t i = 0; i < k; ++i)
+      if (sensor_s[i] > 0) act.push_back(static_cast<int>(i));
+    active_sensors = static_cast<int>(act.size());
+    const auto cols = static_cast<Eigen::Index>(3 * act.size());
+    // Memory cap: 32 MB of doubles (the paper array's grid needs 1.4 MB).
+    if (static_cast<double>(usable_points) * 3.0 * static_cast<double>(cols) > 4e6 || act.empty()) return;
+    proj.resize(static_cast<Eigen::Index>(3 * usable_points), cols);
+    proj_points.reserve(usable_points);
+    Eigen::Matrix3Xd r(3, cols);
+    std::vector<Eigen::Matrix3d> dm(act.size());
+    for (std::size_t g = 0; g < grid_mm.size(); ++g) {
+      if (grid_usable[g] == 0) continue;
+      Eigen::Matrix3d mm = Eigen::Matrix3d::Zero(), pm = Eigen::Matrix3d::Zero();
+      double s_sum = 0.0;
+      for (std::size_t u = 0; u < act.size(); ++u) {
+        const double sw = sensor_s[static_cast<std::size_t>(act[u])];
+        dm[u] = moment_matrix(sensor_mm[static_cast<std::size_t>(act[u])] - grid_mm[g]);
+        mm.noalias() += sw * (dm[u] * dm[u]);
+        pm += sw * dm[u];
+        s_sum += sw;
+      }
+      Eigen::Matrix3d a = mm;
+      if (!background_fixed()) a.noalias() -= (pm * pm) / s_sum;
+      const Eigen::LLT<Eigen::Matrix3d> llt(a);
+      if (llt.info() != Eigen::Success) continue;
+      for (std::size_t u = 0; u < act.size(); ++u) {
+        const double sw = sensor_s[static_cast<std::size_t>(act[u])];
+        Eigen::Matrix3d block = sw * dm[u];
+        if (!background_fixed()) block -= pm * (sw / s_sum);
+        r.middleCols<3>(static_cast<Eigen::Index>(3 * u)) = block;
+      }
+      const Eigen::Matrix3Xd pg = llt.matrixL().solve(r);
+      if (!pg.allFinite()) continue;
+      proj.middleRows<3>(static_cast<Eigen::Index>(3 * proj_points.size())) = pg;
+      proj_points.push_back(static_cast<int>(g));
+    }
+    proj.conservativeResize(static_cast<Eigen::Index>(3 * proj_points.size()), cols);
+    proj_b.setZero(cols);
+    proj_z.setZero(proj.rows());
+  }
+
+  // dB/dm of a dipole at distance d (mm) in the scaled units: c (3 d d^T / r^5 - I / r^3).
+  static Eigen::Matrix3d moment_matrix(const Eigen::Vector3d& d) {
+    const double inv_r2 = 1.0 / d.squaredNorm();
+    const double inv_r3 = inv_r2 * std::sqrt(inv_r2);
+    Eigen::Matrix3d dm = (3.0 * kScaledFieldConstant * inv_r3 * inv_r2) * (d * d.transpose());
+    dm.diagonal().array() -= kScaledFieldConstant * inv_r3;
+    return dm;
+  }
+
+  // The linear stage's chi2 at every grid point (kInf where unusable or singular).
+  void grid_residuals() {
+    std::fill(grid_chi2.begin(), grid_chi2.end(), kInf);
+    if (!proj_points.empty() && used_count == active_sensors) {
+      const Eigen::Vector3d bfix(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
+      double bb = 0.0, s_sum = 0.0;
+      Eigen::Vector3d sb = Eigen::Vector3d::Zero();
+      for (int u = 0; u < used_count; ++u) {
+        const auto uu = static_cast<std::size_t>(u);
+        const double sw = sensor_s[static_cast<std::size_t>(used[uu])];
+        const Eigen::Vector3d b = b_uT[uu] - bfix;
+        proj_b.segment<3>(3 * u) = b;
+        bb += sw * b.squaredNorm();
+        sb += sw * b;
+        s_sum += sw;
+      }
+      const double c = background_fixed() ? bb : bb - sb.squaredNorm() / s_sum;
+      proj_z.noalias() = proj * proj_b;
+      for (std::size_t n = 0; n < proj_points.size(); ++n) {
+        const double z2 = proj_z.segment<3>(static_cast<Eigen::Index>(3 * n)).squaredNorm();
+        if (z2 > 0) grid_chi2[static_cast<std::size_t>(proj_points[n])] = c - z2;
+      }
+      return;
+    }
+    for (std::size_t g = 0; g < grid_mm.size(); ++g) {
+      if (grid_usable[g] == 0) continue;
+      Eigen::Vector3d m, b0;
+      double c = 0.0;
+      if (linear_solve(grid_mm[g], &m, &b0, &c) && m.squaredNorm() > 0) grid_chi2[g] = c;
+    }
+  }
+
+  // Seed from the linear stage at grid point g.
+  void grid_seed(std::size_t g) {
+    Eigen::Vector3d m = Eigen::Vector3d::Zero(), b0 = Eigen::Vector3d::Zero();
+    double c = 0.0;
+    linear_solve(grid_mm[g], &m, &b0, &c);
+    make_seed(grid_mm[g], m, b0);
   }
 
   double thr(int dof) const {
@@ -331,8 +434,8 @@ struct Tracker::Impl {
   bool is_local_minimum(int gidx) const {
     const Block& b = blocks[static_cast<std::size_t>(point_block[static_cast<std::size_t>(gidx)])];
     const int nx = b.nx, ny = b.ny, nz = b.nz;
-    const int idx = gidx - b.first;
-    const int i = idx % nx, j = (idx / nx) % ny, l = idx / (nx * ny);
+    const auto& ijk = point_ijk[static_cast<std::size_t>(gidx)];
+    const int i = ijk[0], j = ijk[1], l = ijk[2];
     const double c = grid_chi2[static_cast<std::size_t>(gidx)];
     if (!(c < kInf)) return false;
     for (int dl = -1; dl <= 1; ++dl)
@@ -379,12 +482,7 @@ struct Tracker::Impl {
   // The cold start on the loaded frame; the best attempt in cold_best. True when acceptable.
   bool run_cold(const FieldFrame& frame, int* fits) {
     minima.clear();
-    for (std::size_t g = 0; g < grid_mm.size(); ++g) {
-      grid_chi2[g] = kInf;
-      if (grid_usable[g] == 0) continue;
-      double c = 0.0;
-      if (linear_solve(grid_mm[g], &grid_m[g], &grid_b0[g], &c) && grid_m[g].squaredNorm() > 0) grid_chi2[g] = c;
-    }
+    grid_residuals();
     for (std::size_t g = 0; g < grid_mm.size(); ++g)
       if (is_local_minimum(static_cast<int>(g))) minima.emplace_back(grid_chi2[g], static_cast<int>(g));
     const std::size_t n1 = std::min(minima.size(), static_cast<std::size_t>(options.cold_start_candidates));
@@ -394,7 +492,7 @@ struct Tracker::Impl {
     const std::size_t kept = std::min<std::size_t>(n1, std::size(round_results));
     for (std::size_t c = 0; c < n1; ++c) {
       const auto g = static_cast<std::size_t>(minima[c].second);
-      make_seed(grid_mm[g], grid_m[g], grid_b0[g]);
+      grid_seed(g);
       DipoleFitResult& out = c < kept ? round_results[c] : scratch;
       refine(frame, &have, fits, &out);
     }
@@ -409,7 +507,7 @@ struct Tracker::Impl {
     // each sensor plane (moment and background from the linear stage at the mirrored position).
     for (std::size_t c = n1; c < n2; ++c) {
       const auto g = static_cast<std::size_t>(minima[c].second);
-      make_seed(grid_mm[g], grid_m[g], grid_b0[g]);
+      grid_seed(g);
       if (refine(frame, &have, fits, &scratch)) return true;
     }
     for (std::size_t c = 0; c < kept; ++c) {

@@ -3,6 +3,7 @@
 #include <magtrack/dipole_fit.hpp>
 #include <magtrack/error.hpp>
 
+#include <Eigen/LU>
 #include <cmath>
 
 #include "fit_fixtures.hpp"
@@ -205,9 +206,10 @@ TEST(DipoleFit, CovarianceAtTheSolutionIsTheCramerRaoBound) {
   ASSERT_TRUE(fit.fit(frame, perturbed(truth, 1e-3, 0.05, 1e-6), &r));
   ASSERT_TRUE(fit.cramer_rao_bound(truth, &bound));
   ASSERT_EQ(bound.covariance.rows(), 9);
-  // The fit may take its covariance from the information one final step before its solution; that
-  // step changes chi2 by less than function_tolerance (1e-4), so it is under 0.01 sigma_r (~0.2 um), and
-  // H ~ 1/r^8 moves by at most 8 * 0.2 um / 11 mm (nearest sensor) ~ 1.5e-4 relative.
+  // The fit may take its covariance from the information one final step before its solution. Without
+  // noise, LM converges quadratically to the exact solution, and the final step (chi2 change below
+  // function_tolerance) is far below 0.01 sigma_r (~0.2 um): H ~ 1/r^8 moves by at most
+  // 8 * 0.2 um / 11 mm (nearest sensor) ~ 1.5e-4 relative.
   EXPECT_LT((r.covariance - bound.covariance).norm(), 1.5e-4 * bound.covariance.norm());
   // The bound scales with the noise: half the noise, half the sigma.
   DipoleFitOptions o;
@@ -218,6 +220,68 @@ TEST(DipoleFit, CovarianceAtTheSolutionIsTheCramerRaoBound) {
   EXPECT_NEAR(qb.dipoles[0].sigma_position.norm() * 2, bound.dipoles[0].sigma_position.norm(),
               1e-9 * bound.dipoles[0].sigma_position.norm());
   EXPECT_FALSE(r.summary().empty());
+}
+
+// The information matrix from the analytic Jacobian (variable projection's closed forms for one dipole,
+// the general blocks for two, a fixed background) against central finite differences of predict():
+// cov^-1 = J^T J / sigma^2 over the SI parameters (per dipole position, moment; then B0 when free).
+void expect_bound_matches_finite_differences(const SensorArray& array, const DipoleFitOptions& o,
+                                             const DipoleState& truth) {
+  DipoleFit fit(array, o);
+  DipoleFitResult bound;
+  ASSERT_TRUE(fit.cramer_rao_bound(truth, &bound));
+  const bool free_bg = o.background_model == BackgroundModel::kFree;
+  const int np = 6 * truth.num_dipoles + (free_bg ? 3 : 0);
+  const auto k = static_cast<Eigen::Index>(array.size());
+  Eigen::MatrixXd j(3 * k, np);
+  auto param = [&](DipoleState& s, int p) -> double& {
+    if (p < 6 * truth.num_dipoles) {
+      auto& d = s.dipoles[static_cast<std::size_t>(p / 6)];
+      return p % 6 < 3 ? d.position[p % 6] : d.moment[p % 6 - 3];
+    }
+    return s.background[p - 6 * truth.num_dipoles];
+  };
+  FieldFrame plus(array.size()), minus(array.size());
+  for (int p = 0; p < np; ++p) {
+    DipoleState a = truth, b = truth;
+    const double h = p % 6 < 3 && p < 6 * truth.num_dipoles ? 1e-7 : (p < 6 * truth.num_dipoles ? 1e-8 : 1e-9);
+    param(a, p) += h;
+    param(b, p) -= h;
+    fit.predict(a, &plus);
+    fit.predict(b, &minus);
+    for (Eigen::Index s = 0; s < k; ++s) j.block(3 * s, p, 3, 1) = (plus.field.col(s) - minus.field.col(s)) / (2 * h);
+  }
+  const Eigen::MatrixXd info = j.transpose() * j / (o.noise_sigma * o.noise_sigma);
+  const Eigen::MatrixXd expected = info.fullPivLu().inverse();
+  const Eigen::MatrixXd cov = bound.covariance.topLeftCorner(np, np);
+  // Scale-free comparison: each entry relative to sqrt(C_ii C_jj) (1 on the diagonal).
+  for (int a = 0; a < np; ++a)
+    for (int b = 0; b < np; ++b)
+      EXPECT_NEAR(cov(a, b) / std::sqrt(expected(a, a) * expected(b, b)),
+                  expected(a, b) / std::sqrt(expected(a, a) * expected(b, b)), 1e-6)
+          << "entry " << a << ", " << b;
+}
+
+TEST(DipoleFit, BoundMatchesFiniteDifferenceInformation) {
+  DipoleFitOptions o;
+  expect_bound_matches_finite_differences(SensorArray::paper_3_plus_5(), o, paper_static_truth());
+  DipoleState off = paper_static_truth(21e-3);
+  off.dipoles[0].position = Eigen::Vector3d(6e-3, -4e-3, 21e-3);
+  off.dipoles[0].moment = Eigen::Vector3d(0.4e-3, -0.9e-3, 1.2e-3);
+  expect_bound_matches_finite_differences(SensorArray::paper_3_plus_5(), o, off);
+  o.background_model = BackgroundModel::kFixed;
+  o.background_vector = off.background;
+  expect_bound_matches_finite_differences(SensorArray::paper_3_plus_5(), o, off);
+  SensorArray grid;
+  for (int i = 0; i < 16; ++i)
+    grid.sensors.push_back({i, Eigen::Vector3d((i % 4 - 1.5) * 15e-3, (i / 4 - 1.5) * 15e-3, 0.0),
+                            Eigen::Matrix3d::Identity()});
+  DipoleState two = off;
+  two.num_dipoles = 2;
+  two.dipoles[1] = {Eigen::Vector3d(14e-3, -6e-3, 26e-3), Eigen::Vector3d(-0.2e-3, 0.5e-3, 1.5e-3)};
+  DipoleFitOptions o2;
+  o2.num_dipoles = 2;
+  expect_bound_matches_finite_differences(grid, o2, two);
 }
 
 TEST(DipoleFit, DivergesRatherThanReportingAMagnetInsideASensor) {

@@ -10,8 +10,14 @@
 // given). The paper's fit is 9 parameters (one dipole, both free); 8 and 7 are its reduced variants.
 //
 // Solver: Levenberg-Marquardt, ceres::TinySolver with an analytic Jacobian, in scaled units (mm, mA m^2,
-// uT) for conditioning; everything at this API is SI. Robust losses use the exact Jacobian of the
-// rescaled residual sqrt(rho(s)/s) r, so TinySolver minimises the robust cost itself.
+// uT) for conditioning; everything at this API is SI. When the moments are free, the background free or
+// fixed and the loss plain (the paper's fit, and N free magnets), it uses variable projection: the field
+// is linear in the moments and B0, so for given positions those are a small linear least-squares solve,
+// and TinySolver iterates on the 3N positions alone (Golub-Pereyra, Kaufman's Jacobian). That is the
+// same minimiser (same estimator and precision), with fewer iterations (the warm start's moment and B0
+// are not even needed) and smaller solver algebra. The other models (known |m| or |B0|, robust losses)
+// run LM on all parameters. Robust losses use the exact Jacobian of the rescaled residual
+// sqrt(rho(s)/s) r, so TinySolver minimises the robust cost itself.
 //
 // Unobservable ("blind") coordinates: a rotation of the magnet about its own dipole axis, and a rotation
 // of the array about B0, change no reading. They are not parameters and are never reported.
@@ -71,7 +77,9 @@ struct DipoleFitOptions {
   double loss_scale = 3.0;  // where the robust loss departs from quadratic, in units of sigma
 
   int max_iterations = 50;
-  double function_tolerance = 1e-4;   // stop when the chi-square changes by less than this
+  // Stop when a step changes the chi-square by less than this. LM converges quadratically here, so the
+  // step that changes chi2 by 1e-2 (a move of 0.1 sigma) lands within ~1e-4 sigma of the minimum.
+  double function_tolerance = 1e-2;
   double parameter_tolerance = 1e-8;  // relative step size (TinySolver's test)
   double gradient_tolerance = 1e-12;  // max norm of the scaled gradient
   double min_sensor_distance = 0.5e-3;  // m: a dipole nearer than this to any sensor means divergence
@@ -128,6 +136,7 @@ struct DipoleFitResult {
   int dof = 0;                  // num_residuals - num_parameters
   double chi2_per_dof = 0.0;
   int iterations = 0;
+  // chi2 at the start (with variable projection: at the initial positions with their best moments and B0).
   double initial_chi2 = 0.0;
 
   // Covariance of the SI parameters in the order of `parameter_names()`:

@@ -12,7 +12,9 @@
 //      |m| >= min_moment: kTracking.
 //   4. Otherwise cold start: at every point of a grid over the working volume the field is linear in
 //      the moment and background, so those are a weighted linear least-squares problem (3K x 6, solved
-//      through its normal equations with B0 eliminated: a 3x3 solve per point); the grid's local minima
+//      through its normal equations with B0 eliminated: a 3x3 solve per point; when every sensor is
+//      valid, the geometry-only part is precomputed at construction and the residual of the whole grid
+//      is one matrix-vector product, chi2_g = c(b) - |P_g b|^2); the grid's local minima
 //      of that residual, best first, seed the full DipoleFit, and the lowest chi-square wins. When no seed
 //      is acceptable a second round tries the next local minima and the mirror images of the first
 //      round's results through each sensor plane. Acceptable: kReacquired; otherwise kLost.
