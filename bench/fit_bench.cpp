@@ -1,5 +1,10 @@
-// Fit speed: warm-started fits on synthetic frames (issue numbers: K = 8 <= 2 us, K = 64 <= 15 us,
-// two magnets K = 16 <= 20 us). Release build; quote medians of repetitions.
+// Fit speed: warm-started fits on synthetic frames, each started from the previous frame's result (the
+// paper's tracking; no velocity prediction). Issue 3's numbers: BM_WarmFit9_K8 (the paper's 3 + 5 array)
+// <= 2 us, BM_WarmFit9_K64 (8 x 8 grid, 8 mm pitch) <= 15 us, BM_WarmFit_TwoMagnets_K16 (4 x 4 grid,
+// 15 mm pitch, 15 parameters) <= 20 us; all with the covariance. The magnets move 1 mm per frame (the
+// paper's 10 mm circle in 0.1 rad steps) and their moments turn 0.1 rad per frame.
+// Release build; quote medians of repetitions:
+//   build/release/bench/fit_bench --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
 #include <benchmark/benchmark.h>
 #include <magtrack/dipole_fit.hpp>
 
@@ -63,19 +68,19 @@ DipoleState one_magnet() {
   return s;
 }
 
-void BM_WarmFit9_Paper_K8(benchmark::State& st) {
+void BM_WarmFit9_K8(benchmark::State& st) {
   run_warm(st, SensorArray::paper_3_plus_5(), DipoleFitOptions{}, one_magnet(), 0.1);
 }
-BENCHMARK(BM_WarmFit9_Paper_K8);
+BENCHMARK(BM_WarmFit9_K8);
 
-void BM_WarmFit9_Paper_K8_NoCovariance(benchmark::State& st) {
+void BM_WarmFit9_K8_NoCovariance(benchmark::State& st) {
   DipoleFitOptions o;
   o.compute_covariance = false;
   run_warm(st, SensorArray::paper_3_plus_5(), o, one_magnet(), 0.1);
 }
-BENCHMARK(BM_WarmFit9_Paper_K8_NoCovariance);
+BENCHMARK(BM_WarmFit9_K8_NoCovariance);
 
-void BM_WarmFit7_Paper_K8(benchmark::State& st) {
+void BM_WarmFit7_K8(benchmark::State& st) {
   DipoleFitOptions o;
   o.moment_model = MomentModel::kKnownMagnitude;
   o.moment_magnitude = 1.6e-3;
@@ -83,7 +88,7 @@ void BM_WarmFit7_Paper_K8(benchmark::State& st) {
   o.background_magnitude = one_magnet().background.norm();
   run_warm(st, SensorArray::paper_3_plus_5(), o, one_magnet(), 0.1);
 }
-BENCHMARK(BM_WarmFit7_Paper_K8);
+BENCHMARK(BM_WarmFit7_K8);
 
 void BM_WarmFit9_Huber_K8(benchmark::State& st) {
   DipoleFitOptions o;
@@ -92,12 +97,12 @@ void BM_WarmFit9_Huber_K8(benchmark::State& st) {
 }
 BENCHMARK(BM_WarmFit9_Huber_K8);
 
-void BM_WarmFit9_Grid_K64(benchmark::State& st) {
+void BM_WarmFit9_K64(benchmark::State& st) {
   run_warm(st, grid_array(8, 8e-3), DipoleFitOptions{}, one_magnet(), 0.1);
 }
-BENCHMARK(BM_WarmFit9_Grid_K64);
+BENCHMARK(BM_WarmFit9_K64);
 
-void BM_WarmFit15_TwoMagnets_K16(benchmark::State& st) {
+void BM_WarmFit_TwoMagnets_K16(benchmark::State& st) {
   DipoleState s = one_magnet();
   s.num_dipoles = 2;
   s.dipoles[0].position = Eigen::Vector3d(-5e-3, 5e-3, 24e-3);
@@ -106,6 +111,6 @@ void BM_WarmFit15_TwoMagnets_K16(benchmark::State& st) {
   o.num_dipoles = 2;
   run_warm(st, grid_array(4, 15e-3), o, s, 0.1);
 }
-BENCHMARK(BM_WarmFit15_TwoMagnets_K16);
+BENCHMARK(BM_WarmFit_TwoMagnets_K16);
 
 }  // namespace

@@ -1,10 +1,14 @@
 // Tracker speed on the paper's 3 + 5 array, noise 0.15 uT. Release build; quote medians of repetitions:
 //   build/<dir>/bench/tracker_bench --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
-//   BM_ColdStart:  Tracker::cold_start() on 256 random poses in the default working volume (cycled).
+//   BM_ColdStart_K8: Tracker::cold_start() on 256 random poses in the default working volume (cycled),
+//                    issue 3's number (<= 200 us); the time is the mean over poses, the counters give
+//                    the per-pose median and 90th percentile (pose_median_us, pose_p90_us).
 //   BM_WarmUpdate: Tracker::update() on a slow circle (0.16 mm per frame), every frame kTracking.
 #include <benchmark/benchmark.h>
 #include <magtrack/tracker.hpp>
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <random>
 #include <vector>
@@ -25,7 +29,7 @@ Eigen::Vector3d random_unit(std::mt19937_64& rng) {
   return Eigen::Vector3d(n(rng), n(rng), n(rng)).normalized();
 }
 
-void BM_ColdStart(benchmark::State& st) {
+void BM_ColdStart_K8(benchmark::State& st) {
   Tracker tracker(SensorArray::paper_3_plus_5(), TrackerOptions{});
   const TrackerOptions& o = tracker.options();
   std::mt19937_64 rng(42);
@@ -43,15 +47,25 @@ void BM_ColdStart(benchmark::State& st) {
   DipoleFitResult r;
   std::size_t i = 0;
   long good = 0;
+  std::vector<double> micros;
+  micros.reserve(1 << 20);
   for (auto _ : st) {
+    const auto t0 = std::chrono::steady_clock::now();
     good += tracker.cold_start(frames[i], &r) ? 1 : 0;
     benchmark::DoNotOptimize(r);
+    if (micros.size() < micros.capacity())
+      micros.push_back(std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count());
     i = (i + 1) % kPoses;
+  }
+  std::sort(micros.begin(), micros.end());
+  if (!micros.empty()) {
+    st.counters["pose_median_us"] = micros[micros.size() / 2];
+    st.counters["pose_p90_us"] = micros[micros.size() * 9 / 10];
   }
   st.counters["acceptable"] = benchmark::Counter(static_cast<double>(good), benchmark::Counter::kAvgIterations);
   st.counters["grid_points"] = static_cast<double>(tracker.grid_points());
 }
-BENCHMARK(BM_ColdStart)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_ColdStart_K8)->Unit(benchmark::kMicrosecond);
 
 void BM_WarmUpdate(benchmark::State& st) {
   TrackerOptions o;

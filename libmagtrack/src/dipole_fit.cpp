@@ -272,6 +272,21 @@ class SmallCholesky {
       }
     return y;
   }
+  // x = L^-T b (b may have several columns)
+  template <typename M>
+  M solve_upper(const M& b) const {
+    const int n = size(l_);
+    M x = b;
+    for (Eigen::Index c = 0; c < x.cols(); ++c)
+      for (int i = n - 1; i >= 0; --i) {
+        double v = x(i, c);
+        for (int k = i + 1; k < n; ++k) v -= l_(k, i) * x(k, c);
+        x(i, c) = v * inv_[i];
+      }
+    return x;
+  }
+  // Smallest pivot^2.
+  double min_pivot2() const { return ok_ ? l_.diagonal().array().square().minCoeff() : 0.0; }
   // x = (L L^T)^-1 b
   Vector solve(const Vector& b) const {
     const int n = size(l_);
@@ -496,7 +511,6 @@ class VarProSolver final : public SolverBase {
   using VecL = Eigen::Matrix<double, NL, 1>;
   using SqL = Eigen::Matrix<double, NL, NL>;
   using MatPL = Eigen::Matrix<double, NP, NL>;
-  using SqF = Eigen::Matrix<double, NF, NF>;
 
   // The linear stage at one set of positions: G, its factor, theta*(p), the cost at (p, theta*).
   struct Linear {
@@ -523,8 +537,7 @@ class VarProSolver final : public SolverBase {
     slots_.resize(slots);
     e_.resize(static_cast<std::size_t>(problem->sensors));
     cost_.solver = this;
-    cur_.chol.compute(SqL::Identity());
-    jac_.chol.compute(SqL::Identity());
+    for (Linear& l : lin_) l.chol.compute(SqL::Identity());
     tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
     tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
     tiny_.options.parameter_tolerance = o.parameter_tolerance;
@@ -541,13 +554,13 @@ class VarProSolver final : public SolverBase {
     params_ = p;
     const auto& s = tiny_.Solve(cost_, &params_);
     const Linear* lin = nullptr;
-    if (eval_valid_ && cur_.p == params_) {
-      lin = &cur_;
-    } else if (jac_valid_ && jac_.p == params_) {
-      lin = &jac_;
+    if (eval_valid_ && cur().p == params_) {
+      lin = &cur();
+    } else if (jac_valid_ && jac().p == params_) {
+      lin = &jac();
     } else {
       linear_stage(params_.data());
-      lin = &cur_;
+      lin = &cur();
     }
     for (int j = 0; j < N; ++j)
       for (int i = 0; i < 3; ++i) {
@@ -576,65 +589,86 @@ class VarProSolver final : public SolverBase {
       }
     if constexpr (kFreeBackground)
       for (int i = 0; i < 3; ++i) theta[3 * N + i] = x[6 * N + i];
-    bool have = false;
+    const Linear* lin = nullptr;
     if (reuse_last && jac_valid_) {
-      if (jac_.p == p) {
-        out->chi2 = jac_.cost2;
-        out->sum_sq = jac_.raw;
-        have = true;
-      } else if (eval_valid_ && cur_.p == p) {
-        out->chi2 = cur_.cost2;
-        out->sum_sq = cur_.raw;
-        have = true;
+      if (jac().p == p) {
+        out->chi2 = jac().cost2;
+        out->sum_sq = jac().raw;
+        lin = &jac();
+      } else if (eval_valid_ && cur().p == p) {
+        out->chi2 = cur().cost2;
+        out->sum_sq = cur().raw;
+        lin = &jac();
       }
     }
-    if (!have) {
+    if (lin == nullptr) {
       // At the given moments and background (the truth, for the Cramer-Rao bound), not theta*(p).
       linear_stage(p.data());
       residuals(theta, &out->chi2, &out->sum_sq);
       jacobian_stage(theta, &jac_hpp_, &jac_hpl_, &grad_);
-      jac_.G = cur_.G;
       eval_valid_ = false;  // e_ now holds the residuals at theta, not theta*
       jac_valid_ = false;
+      lin = &cur();
     }
     out->invertible = false;
-    if (!want_inverse) return;
-    const SqL& g = have ? jac_.G : cur_.G;
-    // Full J^T J in the old layout.
-    auto full = [](int a, bool linear) {
-      if (!linear) return 6 * (a / 3) + a % 3;
-      return a < 3 * N ? 6 * (a / 3) + 3 + a % 3 : 6 * N + (a - 3 * N);
-    };
+    if (want_inverse) full_inverse(*lin, out);
+  }
+
+  // Inverse of the full J^T J = [Hpp Hpl; Hpl^T G] (jac_hpp_, jac_hpl_ and lin's G) by blocks, with
+  // S = Hpp - Hpl G^-1 Hpl^T (Kaufman's matrix):
+  //   C_pp = S^-1,  C_lp = -G^-1 Hpl^T S^-1,  C_ll = G^-1 + G^-1 Hpl^T S^-1 Hpl G^-1
+  // into the old layout (per dipole position, moment; then B0). Singular (an unobservable direction)
+  // when a pivot^2 of the elimination falls below 1e-14 of the largest diagonal.
+  void full_inverse(const Linear& lin, Information* out) {
+    using MatLP = Eigen::Matrix<double, NL, NP>;
+    if (!lin.ok) return;
+    const MatLP z = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
+    SqP s = jac_hpp_;
+    s.noalias() -= z.transpose() * z;
+    SmallCholesky<NP> cs;
+    cs.compute(s);
+    const double max_diag = std::max(jac_hpp_.diagonal().maxCoeff(), lin.G.diagonal().maxCoeff());
+    if (cs.info() != Eigen::Success || !(max_diag > 0) ||
+        std::min(cs.min_pivot2(), lin.chol.min_pivot2()) < 1e-14 * max_diag)
+      return;
+    SqP cpp;
+    cs.inverse(&cpp);
+    const MatLP gz = lin.chol.solve_upper(z);  // G^-1 Hpl^T
+    const MatLP clp = -gz * cpp;
+    SqL cll;
+    lin.chol.inverse(&cll);
+    cll.noalias() -= clp * gz.transpose();
+    auto pos = [](int a) { return 6 * (a / 3) + a % 3; };
+    auto lin_index = [](int a) { return a < 3 * N ? 6 * (a / 3) + 3 + a % 3 : 6 * N + (a - 3 * N); };
+    out->inverse.resize(NF, NF);
     for (int a = 0; a < NP; ++a) {
-      for (int b = 0; b < NP; ++b) h_full_(full(a, false), full(b, false)) = jac_hpp_(a, b);
+      for (int b = 0; b < NP; ++b) out->inverse(pos(a), pos(b)) = cpp(a, b);
       for (int b = 0; b < NL; ++b) {
-        h_full_(full(a, false), full(b, true)) = jac_hpl_(a, b);
-        h_full_(full(b, true), full(a, false)) = jac_hpl_(a, b);
+        out->inverse(lin_index(b), pos(a)) = clp(b, a);
+        out->inverse(pos(a), lin_index(b)) = clp(b, a);
       }
     }
     for (int a = 0; a < NL; ++a)
-      for (int b = 0; b < NL; ++b) h_full_(full(a, true), full(b, true)) = g(a, b);
-    chol_full_.compute(h_full_);
-    if (chol_full_.relative_min_pivot(h_full_) < 1e-14) return;
-    chol_full_.inverse(&out->inverse);
+      for (int b = 0; b < NL; ++b) out->inverse(lin_index(a), lin_index(b)) = cll(a, b);
     out->invertible = true;
   }
 
   // TinySolver's functor body (see Solver::Cost for the compressed system).
   bool evaluate(const double* x, double* r, double* J) {
-    if (!(eval_valid_ && cur_.p == Eigen::Map<const VecP>(x))) linear_stage(x);
-    const double cost2 = cur_.cost2;
-    if (J == nullptr || !cur_.ok) {
+    if (!(eval_valid_ && cur().p == Eigen::Map<const VecP>(x))) linear_stage(x);
+    const Linear& lin = cur();
+    const double cost2 = lin.cost2;
+    if (J == nullptr || !lin.ok) {
       for (int i = 0; i < NP; ++i) r[i] = 0.0;
-      r[NP] = cur_.ok ? std::sqrt(cost2) : std::numeric_limits<double>::infinity();
+      r[NP] = lin.ok ? std::sqrt(cost2) : std::numeric_limits<double>::infinity();
       if (J != nullptr)
         for (int i = 0; i < NP * (NP + 1); ++i) J[i] = 0.0;
-      return cur_.ok;
+      return lin.ok;
     }
-    jacobian_stage(cur_.theta, &jac_hpp_, &jac_hpl_, &grad_);
+    jacobian_stage(lin.theta, &jac_hpp_, &jac_hpl_, &grad_);
     // Schur complement in theta: Hred = Hpp - Hpl G^-1 Hpl^T.
     // With G = L L^T and Z = L^-1 Hpl^T: Hred = Hpp - Z^T Z.
-    const Eigen::Matrix<double, NL, NP> z = cur_.chol.solve_lower(Eigen::Matrix<double, NL, NP>(jac_hpl_.transpose()));
+    const Eigen::Matrix<double, NL, NP> z = lin.chol.solve_lower(Eigen::Matrix<double, NL, NP>(jac_hpl_.transpose()));
     SqP hred = jac_hpp_;
     hred.noalias() -= z.transpose() * z;
     llt_.compute(hred);
@@ -651,7 +685,7 @@ class VarProSolver final : public SolverBase {
       r[c] = y[c];
     }
     r[NP] = std::sqrt(std::max(0.0, cost2 - y.squaredNorm()));
-    jac_ = cur_;
+    jac_i_ = cur_i_;
     jac_valid_ = true;
     return llt_.info() == Eigen::Success && std::isfinite(cost2);
   }
@@ -737,8 +771,10 @@ class VarProSolver final : public SolverBase {
   // Pass 1 at positions x: the slots, G and A^T W b, theta*, residuals. Fills cur_.
   void linear_stage(const double* x) {
     const Problem& pb = *problem_;
-    cur_.p = Eigen::Map<const VecP>(x);
-    SqL& g = cur_.G;
+    if (cur_i_ == jac_i_) cur_i_ = 1 - jac_i_;  // keep the Jacobian point's stage
+    Linear& lin = cur();
+    lin.p = Eigen::Map<const VecP>(x);
+    SqL& g = lin.G;
     g.setZero();
     VecL h = VecL::Zero();
     constexpr double c = kScaledFieldConstant;
@@ -785,22 +821,22 @@ class VarProSolver final : public SolverBase {
     }
     g.template triangularView<Eigen::StrictlyUpper>() = g.transpose();
     }
-    cur_.chol.compute(g);
-    if (cur_.chol.info() != Eigen::Success) {
+    lin.chol.compute(g);
+    if (lin.chol.info() != Eigen::Success) {
       SqL reg = g;
       reg.diagonal().array() += 1e-12 * std::max(g.diagonal().maxCoeff(), 1e-300);
-      cur_.chol.compute(reg);
+      lin.chol.compute(reg);
     }
-    cur_.ok = cur_.chol.info() == Eigen::Success;
+    lin.ok = lin.chol.info() == Eigen::Success;
     eval_valid_ = true;
-    if (!cur_.ok) {
-      cur_.theta.setConstant(std::numeric_limits<double>::quiet_NaN());
-      cur_.cost2 = cur_.raw = std::numeric_limits<double>::infinity();
+    if (!lin.ok) {
+      lin.theta.setConstant(std::numeric_limits<double>::quiet_NaN());
+      lin.cost2 = lin.raw = std::numeric_limits<double>::infinity();
       return;
     }
-    cur_.theta = cur_.chol.solve(h);
-    residuals(cur_.theta, &cur_.cost2, &cur_.raw);
-    cur_.ok = std::isfinite(cur_.cost2) && cur_.theta.allFinite();
+    lin.theta = lin.chol.solve(h);
+    residuals(lin.theta, &lin.cost2, &lin.raw);
+    lin.ok = std::isfinite(lin.cost2) && lin.theta.allFinite();
   }
 
   // e_k = A_k theta - b_k from the slots; weighted and raw sums of squares.
@@ -951,14 +987,16 @@ class VarProSolver final : public SolverBase {
   const Problem* problem_;
   std::vector<Slot> slots_;          // per sensor and dipole, sensor-major
   std::vector<Eigen::Vector3d> e_;   // residuals (uT) of the last linear stage
-  Linear cur_, jac_;                 // the last evaluation, the last one with a Jacobian
+  // The last evaluation and the last one with a Jacobian: two buffers, swapped rather than copied.
+  std::array<Linear, 2> lin_;
+  int cur_i_ = 0, jac_i_ = 1;
+  Linear& cur() { return lin_[static_cast<std::size_t>(cur_i_)]; }
+  Linear& jac() { return lin_[static_cast<std::size_t>(jac_i_)]; }
   bool eval_valid_ = false, jac_valid_ = false;
   SqP jac_hpp_ = SqP::Zero();
   MatPL jac_hpl_ = MatPL::Zero();
   VecP grad_ = VecP::Zero();
   SmallCholesky<NP> llt_;
-  SqF h_full_ = SqF::Zero();
-  SmallCholesky<NF> chol_full_;
   Cost cost_;
   Tiny tiny_;
   typename Tiny::Parameters params_ = Tiny::Parameters::Zero();
@@ -1336,8 +1374,9 @@ bool DipoleFit::Impl::fit(const FieldFrame& frame, const DipoleState& initial, D
       valid_region = false;
       continue;
     }
+    const double min_d2 = options.min_sensor_distance * options.min_sensor_distance;
     for (const auto& sensor : array.sensors)
-      if ((sensor.position - e.position).norm() < options.min_sensor_distance) valid_region = false;
+      if ((sensor.position - e.position).squaredNorm() < min_d2) valid_region = false;
   }
   if (!valid_region) return finish(FitTermination::kDiverged);
 

@@ -438,15 +438,22 @@ struct Tracker::Impl {
     const int i = ijk[0], j = ijk[1], l = ijk[2];
     const double c = grid_chi2[static_cast<std::size_t>(gidx)];
     if (!(c < kInf)) return false;
+    // A neighbour ranks lower: smaller chi2, or equal with a smaller index (so plateaus give one minimum).
+    auto lower = [&](int ii, int jj, int ll) {
+      if (ii < 0 || jj < 0 || ll < 0 || ii >= nx || jj >= ny || ll >= nz) return false;
+      const int n = b.first + (ll * ny + jj) * nx + ii;
+      const double cn = grid_chi2[static_cast<std::size_t>(n)];
+      return cn < c || (cn == c && n < gidx);
+    };
+    // The six face neighbours first: nearly every point that is not a minimum has a lower one.
+    if (lower(i - 1, j, l) || lower(i + 1, j, l) || lower(i, j - 1, l) || lower(i, j + 1, l) || lower(i, j, l - 1) ||
+        lower(i, j, l + 1))
+      return false;
     for (int dl = -1; dl <= 1; ++dl)
       for (int dj = -1; dj <= 1; ++dj)
         for (int di = -1; di <= 1; ++di) {
-          if (di == 0 && dj == 0 && dl == 0) continue;
-          const int ii = i + di, jj = j + dj, ll = l + dl;
-          if (ii < 0 || jj < 0 || ll < 0 || ii >= nx || jj >= ny || ll >= nz) continue;
-          const int n = b.first + (ll * ny + jj) * nx + ii;
-          const double cn = grid_chi2[static_cast<std::size_t>(n)];
-          if (cn < c || (cn == c && n < gidx)) return false;
+          if (std::abs(di) + std::abs(dj) + std::abs(dl) < 2) continue;  // itself and the faces: done
+          if (lower(i + di, j + dj, l + dl)) return false;
         }
     return true;
   }
