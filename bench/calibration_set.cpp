@@ -1,7 +1,7 @@
 // The C++ side of bench/compare_nelder_mead.py (not a Google Benchmark): writes one synthetic calibration
 // set (issue 4's: K = 8 on the paper's array, N readings at random attitudes in the 46.6 uT default field,
 // noise 0.15 uT, offsets ~300 nT, gains +-3 %, non-orthogonality and mounting up to 3 deg) as a CSV of raw
-// counts plus the exact truth, then times magtrack's calibrate() on it and prints its errors, as JSON.
+// counts plus the exact truth, then times magtrack's calibrate() on it (CPU time, median of the repeats) and prints its errors, as JSON.
 //
 //   calibration_set --out-dir DIR [--readings 2000] [--seed 1000] [--repeats 20]
 // writes DIR/counts.csv (docs/calibration.md columns) and DIR/truth.json; prints the JSON result on stdout.
@@ -9,8 +9,9 @@
 
 #include <Eigen/Geometry>
 
+#include <time.h>
+
 #include <algorithm>
-#include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -89,10 +90,16 @@ int main(int argc, char** argv) {
   o.field_magnitude_ut = b0_ut;
   std::vector<double> ms;
   Calibration cal;
+  // CPU time of this process (what the Python side measures too): fair on a shared, busy machine.
+  const auto cpu_ms = [] {
+    timespec ts{};
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+    return static_cast<double>(ts.tv_sec) * 1e3 + static_cast<double>(ts.tv_nsec) * 1e-6;
+  };
   for (int r = 0; r < repeats; ++r) {
-    const auto t0 = std::chrono::steady_clock::now();
+    const double t0 = cpu_ms();
     cal = calibrate(set, o);
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    ms.push_back(cpu_ms() - t0);
   }
   std::sort(ms.begin(), ms.end());
   double off = 0, gain = 0, non = 0, rot = 0;

@@ -9,7 +9,7 @@ truth and magtrack's own time and errors. The paper's method, as Section 5 descr
          scipy.optimize.minimize(method="Nelder-Mead"), started from the min/max box of the readings;
   Eq. 3, per sensor k >= 1: the three Euler angles of R_k minimising sum_n |b_0,n - R_k b_k,n|^2, the same way,
          started from 0.
-Prints the wall time of each method and its worst error over the sensors against the truth (offset, gain,
+Prints the CPU time of each method and its worst error over the sensors against the truth (offset, gain,
 non-orthogonality, rotation), side by side.
 
   bench/compare_nelder_mead.py [--build-dir build/release] [--readings 2000] [--seed 1000]
@@ -90,7 +90,7 @@ def main() -> int:
 
     opts = {"maxiter": args.max_evaluations, "maxfev": args.max_evaluations, "xatol": 1e-9, "fatol": 1e-9,
             "adaptive": True}
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time, as calibration_set measures magtrack's: fair on a busy machine
     fits, evaluations, converged = [], 0, 0
     for k in range(k_count):
         x = v[k]
@@ -119,7 +119,7 @@ def main() -> int:
         evaluations += sol.nfev
         converged += int(sol.success)
         rotations.append(euler(sol.x))
-    nm_seconds = time.perf_counter() - t0
+    nm_seconds = time.process_time() - t0
 
     # Errors against the truth, defined as in tests/slow/calibration_accuracy_test.cpp.
     off = gain = non = rot = 0.0
@@ -141,7 +141,7 @@ def main() -> int:
     print(f"K = {k_count}, N = {counts.shape[0]} readings, seed {truth['seed']}, B0 = {b0:.3f} uT given; "
           f"worst sensor, against the truth")
     print(f"{'':26}{'magtrack':>14}{'Nelder-Mead':>14}{'issue bound':>14}")
-    print(f"{'time (whole calibration)':26}{magtrack['time_ms_median']:>11.1f} ms{nm_seconds * 1e3:>11.0f} ms{'':>14}")
+    print(f"{'CPU time (calibration)':26}{magtrack['time_ms_median']:>11.1f} ms{nm_seconds * 1e3:>11.0f} ms{'':>14}")
     for label, mt, nm, bound in (("offset (nT)", magtrack["offset_nT"], off, 20.0),
                                  ("gain (%)", magtrack["gain_pct"], gain, 0.05),
                                  ("non-orthogonality (deg)", magtrack["nonorth_deg"], non, 0.05),

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "magtrack/cal_image.hpp"
 #include "magtrack/wire.hpp"
 #include "util/ring_buffer.hpp"
 
@@ -70,6 +71,25 @@ TEST_F(HostBoardTest, RecordsAndDumpsCalibrationData) {
   EXPECT_GE(n, 19);
   EXPECT_LE(n, 20);
   EXPECT_NE(out.find(" k=6 map=0x77 range=500 rate=20 "), std::string::npos) << out;
+
+  // The image, as a host downloads it: one line, then exactly the promised bytes, a valid image.
+  const std::string img = run("image\r\n", 200);
+  const std::string line = "ok image bytes=" + std::to_string(16 + 36 * n) + "\r\n";
+  ASSERT_EQ(img.substr(0, line.size()), line);
+  ASSERT_EQ(img.size(), line.size() + 16 + 36 * static_cast<std::size_t>(n));
+  const auto* bytes = reinterpret_cast<const std::uint8_t*>(img.data()) + line.size();
+  cal_image::Header h;
+  ASSERT_EQ(cal_image::check_image(bytes, img.size() - line.size(), h), cal_image::ImageStatus::kOk);
+  EXPECT_EQ(h.k, 6);
+  EXPECT_EQ(h.sensor_map, 0x77);
+  EXPECT_EQ(h.count, n);
+  EXPECT_EQ(h.rate, 20);
+  // The feed's field: (0, 20, -42) uT plus a rotating 5 uT, at 6.6 LSB/uT.
+  for (int r = 0; r < n; ++r)
+    for (int s = 0; s < 6; ++s) {
+      const auto z = static_cast<std::int16_t>(cal_image::get_u16(bytes + 16 + 36 * r + 6 * s + 4));
+      EXPECT_NEAR(z / 6.6, -42.0, 0.2) << r << " " << s;
+    }
 }
 
 }  // namespace

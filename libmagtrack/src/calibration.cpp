@@ -399,23 +399,27 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
     throw Error(fmt::format("CalibrationOptions: nominal_orientations has {} entries for {} sensors",
                             options.nominal_orientations.size(), kk));
 
-  if (!set.ids.empty()) {
-    if (set.ids.size() != kk)
-      throw Error(fmt::format("calibration set: {} ids for {} sensors", set.ids.size(), kk));
+  const auto check_ids = [kk](const std::vector<int>& ids, const char* what) {
+    if (ids.empty()) return;
+    if (ids.size() != kk) throw Error(fmt::format("{}: {} ids for {} sensors", what, ids.size(), kk));
     for (std::size_t k = 0; k < kk; ++k) {
-      if (set.ids[k] < 0 || set.ids[k] > 63)
-        throw Error(fmt::format("calibration set: ids[{}] = {} is no sensor slot (0..63)", k, set.ids[k]));
+      if (ids[k] < 0 || ids[k] > 63)
+        throw Error(fmt::format("{}: ids[{}] = {} is no sensor slot (0..63)", what, k, ids[k]));
       for (std::size_t j = 0; j < k; ++j)
-        if (set.ids[j] == set.ids[k])
-          throw Error(fmt::format("calibration set: ids[{}] and ids[{}] are both {}", j, k, set.ids[k]));
+        if (ids[j] == ids[k]) throw Error(fmt::format("{}: ids[{}] and ids[{}] are both {}", what, j, k, ids[k]));
     }
-  }
+  };
+  check_ids(set.ids, "calibration set");
+  check_ids(options.sensor_ids, "CalibrationOptions::sensor_ids");
+  if (!set.ids.empty() && !options.sensor_ids.empty() && set.ids != options.sensor_ids)
+    throw Error("CalibrationOptions::sensor_ids differ from the calibration set's ids");
+  const std::vector<int>& ids = !options.sensor_ids.empty() ? options.sensor_ids : set.ids;
 
   Calibration cal;
   if (!options.nominal_orientations.empty()) cal.reference_orientation = options.nominal_orientations[0];
   cal.sensors.resize(kk);
   cal.ids.resize(kk);
-  for (std::size_t k = 0; k < kk; ++k) cal.ids[k] = set.ids.empty() ? static_cast<int>(k) : set.ids[k];
+  for (std::size_t k = 0; k < kk; ++k) cal.ids[k] = ids.empty() ? static_cast<int>(k) : ids[k];
   cal.library_version = library_version();
   cal.lsb_per_ut = set.lsb_per_ut;
   cal.full_scale_ut = set.full_scale_ut;

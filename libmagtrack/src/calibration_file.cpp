@@ -201,9 +201,9 @@ CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut, 
     const std::vector<std::string_view> cells = split_commas(line);
     if (!header_done) {
       if (cells.size() % 3 != 0)
-        throw Error(fmt::format("line {}: {} columns in the header, expected 3 per sensor (s<id>x,s<id>y,s<id>z, "
+        throw Error(fmt::format("line {}: {} {} in the header, expected 3 per sensor (s<id>x,s<id>y,s<id>z, "
                                 "e.g. s0x,s0y,s0z,s1x,...)",
-                                line_no, cells.size()));
+                                line_no, cells.size(), cells.size() == 1 ? "column" : "columns"));
       for (std::size_t c = 0; c < cells.size(); ++c) {
         const std::string_view cell = cells[c];
         const char axis = "xyz"[c % 3];
@@ -280,13 +280,18 @@ std::string to_calibration_csv(const CalibrationSet& set) {
 // ---- Geometry ------------------------------------------------------------------------------------------
 CalibrationOptions options_for_array(const SensorArray& array, const CalibrationSet& set, CalibrationOptions options) {
   options.nominal_orientations.clear();
+  options.sensor_ids.clear();
   if (set.ids.empty()) {
     if (array.size() != set.sensors)
       throw Error(fmt::format("sensor array '{}' has {} sensors, the recording {} (and no sensor ids to match them by)",
                               array.name, array.size(), set.sensors));
-    for (const auto& s : array.sensors) options.nominal_orientations.push_back(s.orientation);
+    for (const auto& s : array.sensors) {
+      options.nominal_orientations.push_back(s.orientation);
+      options.sensor_ids.push_back(s.id);
+    }
     return options;
   }
+  options.sensor_ids = set.ids;
   for (std::size_t k = 0; k < set.ids.size(); ++k) {
     const int i = array.index_of(set.ids[k]);
     if (i < 0)

@@ -355,6 +355,17 @@ TEST(CalibrationGeometry, OptionsFollowTheArrayIdsAndCalibrationKeepsThem) {
   set.ids.clear();
   expect_error([&] { (void)options_for_array(array, set); }, "has 8 sensors, the recording 2");
 
+  // Without ids in the set, the columns are the array's sensors in order and take the array's ids.
+  CalibrationSet plain = record(300, 8, device());
+  const CalibrationOptions po = options_for_array(array, plain);
+  EXPECT_EQ(po.sensor_ids, (std::vector<int>{10, 11, 12, 13, 14, 15, 16, 17}));
+  const Calibration pc = calibrate(plain, po);
+  EXPECT_EQ(pc.ids, po.sensor_ids);
+  EXPECT_EQ(pc.reference_orientation, array.sensors[0].orientation);
+  CalibrationOptions clash = po;
+  plain.ids = {0, 1, 2, 3, 4, 5, 6, 7};
+  expect_error([&] { (void)calibrate(plain, clash); }, "sensor_ids differ from the calibration set's ids");
+
   CalibrationSet full = record(300, 6, device());
   full.ids = {20, 21, 22, 23, 24, 25, 26, 27};
   EXPECT_EQ(calibrate(full).ids, full.ids);

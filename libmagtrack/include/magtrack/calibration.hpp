@@ -97,6 +97,10 @@ struct CalibrationOptions {
   // fitted the wrong way round is rejected), and Calibration::reference_orientation is set to the
   // nominal orientation of sensor 0, so apply() gives fields in the array frame.
   std::vector<Eigen::Matrix3d> nominal_orientations;
+  // Optional, empty or K: the sensor ids (slots) of the columns, as in the SensorArray; they become
+  // Calibration::ids. Must agree with CalibrationSet::ids when both are given. options_for_array()
+  // (calibration_file.hpp) fills this and nominal_orientations from a SensorArray.
+  std::vector<int> sensor_ids;
   double max_mounting_deg = 10.0;
   // Consistency (Eq. 4) alert: sensor k is flagged when sqrt(E_k) > max(consistency_alert_ut,
   // consistency_alert_factor * median over sensors of sqrt(E_k)).

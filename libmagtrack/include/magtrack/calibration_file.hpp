@@ -57,9 +57,10 @@ CalibrationSet load_calibration_csv(const std::filesystem::path& path, double ls
 std::string to_calibration_csv(const CalibrationSet& set);
 
 // ---- Geometry ------------------------------------------------------------------------------------------
-// `options` with nominal_orientations taken from the array, matched to the set's columns by id (set.ids;
-// when empty, the set's columns are taken to be the array's sensors in order). Throws magtrack::Error when
-// an id of the set is not in the array, or (without ids) the sizes differ.
+// `options` with nominal_orientations and sensor_ids taken from the array, matched to the set's columns by
+// id (set.ids; when empty, the set's columns are taken to be the array's sensors in order, and get the
+// array's ids). Throws magtrack::Error when an id of the set is not in the array, or (without ids) the
+// sizes differ.
 CalibrationOptions options_for_array(const SensorArray& array, const CalibrationSet& set,
                                      CalibrationOptions options = {});
 
