@@ -22,6 +22,12 @@ target_compile_options(magtrack_warnings INTERFACE
   -Wall -Wextra -Wpedantic -Wshadow -Wconversion -Wsign-conversion -Wnon-virtual-dtor
   -Wold-style-cast -Woverloaded-virtual -Wdouble-promotion -Wformat=2
   $<$<BOOL:${MAGTRACK_WERROR}>:-Werror>)
+# GCC 12 at -O3 reports -Wrestrict inside libstdc++ for `"literal" + std::string` (GCC bug 105329, a
+# false positive in its own headers): off for GCC 12, so the Release build is clean with -Werror.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_GREATER_EQUAL 12
+   AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
+  target_compile_options(magtrack_warnings INTERFACE -Wno-restrict)
+endif()
 
 if(MAGTRACK_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
