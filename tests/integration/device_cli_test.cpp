@@ -163,6 +163,19 @@ TEST_F(DeviceCli, TrackAndRecordLiveFromTheSimulatedDevice) {
   EXPECT_THAT(r.err, HasSubstr("magtrack-fw"));  // the device's id reply is stored as its identity
   EXPECT_GE(fs::file_size(dir_ / "raw.bin"), 20u * 53u);
 
+  // A board with 4 of the array's 8 sensors: --frames counts its frames (K from the stream), so the
+  // recording ends instead of waiting for frames of the array's K.
+  r = run("record 'sim:--sensors 0x0F' --frames 20 -o four.mtrec");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::size_t at = r.err.find(": ");
+  unsigned long decoded = 0;
+  ASSERT_NE(at, std::string::npos) << r.err;
+  ASSERT_EQ(std::sscanf(r.err.c_str() + at, ": %lu frames decoded", &decoded), 1) << r.err;
+  EXPECT_GE(decoded, 20u);
+  r = run("replay four.mtrec -o four.bin");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_GE(fs::file_size(dir_ / "four.bin"), 20u * (6u * 4u + 5u));
+
   r = run("track tcp:127.0.0.1:1 --frames 1");  // nothing listens there
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_THAT(r.err, HasSubstr("connection refused"));

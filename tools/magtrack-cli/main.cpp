@@ -181,7 +181,7 @@ int main(int argc, char** argv) {
       ->check(CLI::ExistingFile);
   record->add_option("--device-id", record_cfg.device_id, "Device identity to store (default: what the source says)");
   record->add_option("--note", record_cfg.note, "Free text to store");
-  record->add_option("--sensors", record_cfg.sensors, "K of the source's frames, for the frame count (default: the array's)")
+  record->add_option("--sensors", record_cfg.sensors, "K of the source's frames, for the frame count (default: inferred from the stream)")
       ->check(CLI::Range(1, 64));
   record->add_option("--flush-ms", record_cfg.flush_ms, "Longest time data waits in the buffer before it is written, ms")
       ->check(CLI::Range(1, 60000))

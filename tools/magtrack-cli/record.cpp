@@ -157,8 +157,10 @@ int run_record(const RecordConfig& cfg) {
   meta.start_unix_ns = unix_now_ns();
   meta.start_steady_ns = steady_now_ns();
   RecordingWriter writer(cfg.output, meta, wopt);
+  // The decoder only counts frames here (the recording keeps the raw bytes), so K is the one given or
+  // the one the stream shows: a device with fewer sensors than the array must not stall --frames.
   DecoderOptions dopt;
-  dopt.sensors = cfg.sensors != 0 ? cfg.sensors : array.size();
+  dopt.sensors = cfg.sensors;
   FrameDecoder decoder(dopt);
   CountingSink counter;
   std::vector<std::uint8_t> buf(64 * 1024);
