@@ -1,0 +1,367 @@
+// Internals of DipoleFit shared by its solver translation units: the scaled problem (residual kernel
+// and normal equations), the small fixed-size Cholesky, and the solver interface. Not installed.
+#pragma once
+
+// Eigen sends any product with rows + cols + depth >= 20 to its blocked GEMM, whose packing overhead
+// is most of the run time for the 9x10 and 9x3 products of a small fit (measured: 3x slower). Raise the
+// threshold for the fit's translation units, whose matrices are all at most 28 wide. Must precede Eigen.
+#ifndef EIGEN_GEMM_TO_COEFFBASED_THRESHOLD
+#define EIGEN_GEMM_TO_COEFFBASED_THRESHOLD 64
+#endif
+#include <Eigen/Dense>
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <memory>
+
+#include "magtrack/dipole_fit.hpp"
+
+namespace magtrack::fit_detail {
+
+// Internal scaled units: mm, mA m^2, uT (the dipole constant becomes kScaledFieldConstant = 1e5).
+constexpr double kLengthScale = 1e3;  // m -> mm
+constexpr double kMomentScale = 1e3;  // A m^2 -> mA m^2
+constexpr double kFieldScale = 1e6;   // T -> uT
+
+using Mat32 = Eigen::Matrix<double, 3, 2>;
+
+// An orthonormal basis (u0, e1, e2) around a direction, for the 2-parameter tangent-plane chart.
+inline Eigen::Matrix3d tangent_basis(const Eigen::Vector3d& direction) {
+  Eigen::Vector3d u = direction;
+  const double n = u.norm();
+  u = (n > 0 && std::isfinite(n)) ? Eigen::Vector3d(u / n) : Eigen::Vector3d::UnitZ();
+  Eigen::Index axis = 0;
+  u.cwiseAbs().minCoeff(&axis);
+  const Eigen::Vector3d e1 = u.cross(Eigen::Vector3d::Unit(axis)).normalized();
+  Eigen::Matrix3d b;
+  b.col(0) = u;
+  b.col(1) = e1;
+  b.col(2) = u.cross(e1);
+  return b;
+}
+
+// Point on the sphere of radius `radius` for chart coordinates (a, b), and its 3x2 derivative.
+inline void chart_point(const Eigen::Matrix3d& basis, double radius, const double* ab, Eigen::Vector3d* v, Mat32* dv) {
+  const Eigen::Vector3d w = basis.col(0) + ab[0] * basis.col(1) + ab[1] * basis.col(2);
+  const double n = w.norm();
+  const Eigen::Vector3d u = w / n;
+  *v = radius * u;
+  if (dv != nullptr) {
+    const Eigen::Matrix3d p = (Eigen::Matrix3d::Identity() - u * u.transpose()) * (radius / n);
+    dv->col(0) = p * basis.col(1);
+    dv->col(1) = p * basis.col(2);
+  }
+}
+
+
+struct Problem {
+  int num_dipoles = 1;
+  bool moment_on_sphere = false;
+  BackgroundModel background_model = BackgroundModel::kFree;
+  int dipole_stride = 6;
+  int background_offset = 6;
+  int num_parameters = 9;
+  int sensors = 0;
+
+  Eigen::Matrix3Xd sensor_mm;   // sensor positions, mm
+  Eigen::Matrix3Xd measured;    // uT, this frame
+  Eigen::VectorXd base_weight;  // sqrt(weight)/sigma_uT per sensor, 0 when excluded
+  Eigen::VectorXd weight;       // base_weight, zeroed for sensors invalid in this frame
+
+  std::array<Eigen::Matrix3d, kMaxDipoles> moment_basis;
+  Eigen::Matrix3d background_basis = Eigen::Matrix3d::Identity();
+  double moment_radius = 0.0;       // mA m^2
+  double background_radius = 0.0;   // uT
+  Eigen::Vector3d background_fixed = Eigen::Vector3d::Zero();  // uT
+
+  RobustLoss loss = RobustLoss::kNone;
+  double loss_scale2 = 9.0;  // delta^2, in whitened units
+  bool robust = true;        // apply the loss (off for the plain chi-square and the covariance)
+
+  void decode_moment(const double* x, int j, Eigen::Vector3d* m, Mat32* dm) const {
+    const double* p = x + j * dipole_stride + 3;
+    if (moment_on_sphere) {
+      chart_point(moment_basis[static_cast<std::size_t>(j)], moment_radius, p, m, dm);
+    } else {
+      *m = Eigen::Vector3d(p[0], p[1], p[2]);
+    }
+  }
+  void decode_background(const double* x, Eigen::Vector3d* b, Mat32* db) const {
+    switch (background_model) {
+      case BackgroundModel::kFree: *b = Eigen::Vector3d(x + background_offset); break;
+      case BackgroundModel::kKnownMagnitude:
+        chart_point(background_basis, background_radius, x + background_offset, b, db);
+        break;
+      case BackgroundModel::kFixed: *b = background_fixed; break;
+    }
+  }
+
+  // rho(s) and rho'(s) of the chosen loss, s = squared whitened residual norm of one sensor (both losses
+  // have rho'' <= 0, so nothing more is needed: see normal_equations).
+  void loss_terms(double s, double* rho, double* rho1) const {
+    const double d2 = loss_scale2;
+    if (loss == RobustLoss::kHuber) {
+      if (s <= d2) {
+        *rho = s;
+        *rho1 = 1.0;
+      } else {
+        const double r = std::sqrt(s);
+        const double d = std::sqrt(d2);
+        *rho = 2.0 * d * r - d2;
+        *rho1 = d / r;
+      }
+    } else {  // Cauchy
+      const double sum = 1.0 + s / d2;
+      const double inv = 1.0 / sum;
+      *rho = d2 * std::log1p(s / d2);
+      *rho1 = inv;
+    }
+  }
+
+  // Normal equations of the whitened problem at scaled parameters x, summed sensor by sensor:
+  //   H = sum_k Jk~^T Jk~ (lower triangle),  g = sum_k Jk~^T rk~,  cost2 = sum_k rho(|rk|^2)
+  // where rk = W_k (B_model - B_k) and, with a robust loss, rk~ and Jk~ are Ceres' corrected residual and
+  // Jacobian (Triggs et al.: the Gauss-Newton model then matches rho to second order). With want_h false
+  // only cost2 is computed. sum_sq is the unwhitened sum of squared residuals (uT^2).
+  template <int NP>
+  void normal_equations(const double* x, bool want_h, Eigen::Matrix<double, NP, NP>* H, Eigen::Matrix<double, NP, 1>* g,
+                        double* cost2, double* sum_sq) const {
+    constexpr int kCols = NP == Eigen::Dynamic ? Eigen::Dynamic : NP;
+    using Block = Eigen::Matrix<double, 3, kCols, Eigen::ColMajor, 3, NP == Eigen::Dynamic ? kMaxFitParameters : NP>;
+    std::array<Eigen::Vector3d, kMaxDipoles> pos;
+    std::array<Eigen::Vector3d, kMaxDipoles> mom;
+    std::array<Mat32, kMaxDipoles> dmom;
+    for (int j = 0; j < num_dipoles; ++j) {
+      const auto ju = static_cast<std::size_t>(j);
+      pos[ju] = Eigen::Vector3d(x + j * dipole_stride);
+      dmom[ju].setZero();
+      decode_moment(x, j, &mom[ju], &dmom[ju]);
+    }
+    Eigen::Vector3d bg = Eigen::Vector3d::Zero();
+    Mat32 dbg = Mat32::Zero();
+    decode_background(x, &bg, &dbg);
+    if (want_h) {
+      H->setZero(num_parameters, num_parameters);
+      g->setZero(num_parameters);
+    }
+    Block jk(3, num_parameters);
+    jk.setZero();
+    if (background_model == BackgroundModel::kFree) jk.template block<3, 3>(0, background_offset).setIdentity();
+    double total = 0.0, raw = 0.0;
+    Eigen::Vector3d field;
+    Eigen::Matrix3d dB_dd, dB_dm;
+    for (int k = 0; k < sensors; ++k) {
+      const double w = weight[k];
+      if (w == 0.0) continue;
+      Eigen::Vector3d b = bg;
+      for (int j = 0; j < num_dipoles; ++j) {
+        const auto ju = static_cast<std::size_t>(j);
+        dipole_field_jacobian_scaled(sensor_mm.col(k) - pos[ju], mom[ju], kScaledFieldConstant, &field,
+                                     want_h ? &dB_dd : nullptr, &dB_dm);
+        b += field;
+        if (NP == 9 || !want_h) continue;  // the 9-parameter path uses dB_dd and dB_dm directly
+        const int o = j * dipole_stride;
+        jk.template block<3, 3>(0, o) = -dB_dd;
+        if (moment_on_sphere) {
+          jk.template block<3, 2>(0, o + 3) = dB_dm * dmom[ju];
+        } else {
+          jk.template block<3, 3>(0, o + 3) = dB_dm;
+        }
+      }
+      const Eigen::Vector3d e = b - measured.col(k);
+      raw += e.squaredNorm();
+      const double sq = w * w * e.squaredNorm();
+      // Robust loss: both losses offered have rho'' <= 0, for which Ceres' residual corrector reduces to
+      // scaling residual and Jacobian by sqrt(rho'); the cost term is rho itself.
+      double scale = w;
+      if (robust && loss != RobustLoss::kNone) {
+        double rho = sq, rho1 = 1.0;
+        loss_terms(sq, &rho, &rho1);
+        total += rho;
+        scale = w * std::sqrt(rho1);
+      } else {
+        total += sq;
+      }
+      if (!want_h) continue;
+      const Eigen::Vector3d r = scale * e;
+      if constexpr (NP == 9) {
+        // One free dipole and a free background (the paper's fit): J_k = scale [-dB/dd, dB/dm, I], so H and
+        // g are built from 3x3 blocks (lower triangle; mirrored below).
+        const Eigen::Matrix3d a = -scale * dB_dd;
+        const Eigen::Matrix3d m = scale * dB_dm;
+        H->template block<3, 3>(0, 0).noalias() += a.transpose() * a;
+        H->template block<3, 3>(3, 0).noalias() += m.transpose() * a;
+        H->template block<3, 3>(3, 3).noalias() += m.transpose() * m;
+        H->template block<3, 3>(6, 0) += scale * a;
+        H->template block<3, 3>(6, 3) += scale * m;
+        H->template block<3, 3>(6, 6).diagonal().array() += scale * scale;
+        g->template segment<3>(0).noalias() += a.transpose() * r;
+        g->template segment<3>(3).noalias() += m.transpose() * r;
+        g->template segment<3>(6) += scale * r;
+      } else {
+        if (background_model == BackgroundModel::kKnownMagnitude)
+          jk.template block<3, 2>(0, background_offset) = dbg;
+        const Block jw = scale * jk;
+        H->noalias() += jw.transpose() * jw;
+        g->noalias() += jw.transpose() * r;
+      }
+    }
+    if constexpr (NP == 9) {
+      if (want_h) H->template triangularView<Eigen::StrictlyUpper>() = H->transpose();
+    }
+    *cost2 = total;
+    if (sum_sq != nullptr) *sum_sq = raw;
+  }
+};
+
+struct Summary {
+  int iterations = 0;
+  bool hit_limit = false;
+  double final_cost = 0.0;
+  double initial_cost = 0.0;
+};
+
+using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitParameters, kMaxFitParameters>;
+
+// Cholesky factorisation for small fixed sizes, in plain loops: Eigen's LLT runs its generic blocked
+// code with dynamic-size inner blocks even for a 9x9 matrix, which made it a fifth of a fit's time.
+// Loop bounds are compile-time constants for fixed sizes (fully unrolled), and the reciprocal pivots are
+// kept so that solves multiply. Same interface as the part of Eigen::LLT that TinySolver uses (compute,
+// solve, info), plus the forward half of a solve and the inverse.
+template <int NP>
+class SmallCholesky {
+ public:
+  using Square = Eigen::Matrix<double, NP, NP>;
+  using Vector = Eigen::Matrix<double, NP, 1>;
+  SmallCholesky& compute(const Square& a) {
+    const int n = size(a);
+    l_ = a;
+    inv_.resize(n);
+    ok_ = true;
+    for (int j = 0; j < n; ++j) {
+      double d = l_(j, j);
+      for (int k = 0; k < j; ++k) d -= l_(j, k) * l_(j, k);
+      if (!(d > 0.0)) {
+        ok_ = false;
+        return *this;
+      }
+      d = std::sqrt(d);
+      l_(j, j) = d;
+      const double inv = 1.0 / d;
+      inv_[j] = inv;
+      for (int i = j + 1; i < n; ++i) {
+        double v = l_(i, j);
+        for (int k = 0; k < j; ++k) v -= l_(i, k) * l_(j, k);
+        l_(i, j) = v * inv;
+      }
+    }
+    return *this;
+  }
+  Eigen::ComputationInfo info() const { return ok_ ? Eigen::Success : Eigen::NumericalIssue; }
+  // y = L^-1 b (b may have several columns)
+  template <typename M>
+  M solve_lower(const M& b) const {
+    const int n = size(l_);
+    M y = b;
+    for (Eigen::Index c = 0; c < y.cols(); ++c)
+      for (int i = 0; i < n; ++i) {
+        double v = y(i, c);
+        for (int k = 0; k < i; ++k) v -= l_(i, k) * y(k, c);
+        y(i, c) = v * inv_[i];
+      }
+    return y;
+  }
+  // x = L^-T b (b may have several columns)
+  template <typename M>
+  M solve_upper(const M& b) const {
+    const int n = size(l_);
+    M x = b;
+    for (Eigen::Index c = 0; c < x.cols(); ++c)
+      for (int i = n - 1; i >= 0; --i) {
+        double v = x(i, c);
+        for (int k = i + 1; k < n; ++k) v -= l_(k, i) * x(k, c);
+        x(i, c) = v * inv_[i];
+      }
+    return x;
+  }
+  // Smallest pivot^2.
+  double min_pivot2() const { return ok_ ? l_.diagonal().array().square().minCoeff() : 0.0; }
+  // x = (L L^T)^-1 b
+  Vector solve(const Vector& b) const {
+    const int n = size(l_);
+    Vector x = solve_lower(b);
+    for (int i = n - 1; i >= 0; --i) {
+      double v = x[i];
+      for (int k = i + 1; k < n; ++k) v -= l_(k, i) * x[k];
+      x[i] = v * inv_[i];
+    }
+    return x;
+  }
+  // (L L^T)^-1 = L^-T L^-1, through the triangular inverse.
+  template <typename Out>
+  void inverse(Out* out) const {
+    const int n = size(l_);
+    Square li = Square::Zero(n, n);
+    for (int j = 0; j < n; ++j) {
+      li(j, j) = inv_[j];
+      for (int i = j + 1; i < n; ++i) {
+        double v = 0.0;
+        for (int k = j; k < i; ++k) v -= l_(i, k) * li(k, j);
+        li(i, j) = v * inv_[i];
+      }
+    }
+    out->resize(n, n);
+    for (int j = 0; j < n; ++j)
+      for (int i = j; i < n; ++i) {
+        double v = 0.0;
+        for (int k = i; k < n; ++k) v += li(k, i) * li(k, j);
+        (*out)(i, j) = v;
+        (*out)(j, i) = v;
+      }
+  }
+  const Square& lower() const { return l_; }
+  // Smallest pivot^2 relative to the largest diagonal of the factored matrix: ~0 means rank-deficient.
+  double relative_min_pivot(const Square& a) const {
+    const double max_diag = a.diagonal().maxCoeff();
+    return ok_ && max_diag > 0 ? l_.diagonal().array().square().minCoeff() / max_diag : 0.0;
+  }
+
+ private:
+  template <typename M>
+  static int size(const M& m) {
+    if constexpr (NP == Eigen::Dynamic) {
+      return static_cast<int>(m.rows());
+    } else {
+      return NP;
+    }
+  }
+  Square l_;
+  Vector inv_;
+  bool ok_ = false;
+};
+
+// What the fit reports beyond the parameters: plain (non-robust) chi-square, unwhitened sum of squared
+// residuals (uT^2) and the inverse of the information matrix J^T J in the solver's scaled parameters.
+struct Information {
+  double chi2 = 0.0;
+  double sum_sq = 0.0;
+  bool invertible = false;
+  MaxMat inverse;
+};
+
+class SolverBase {
+ public:
+  virtual ~SolverBase() = default;
+  virtual Summary solve(double* x) = 0;
+  // Information at x. reuse_last: x is the point solve() just returned and the loss is plain least
+  // squares, so the last evaluations can stand in for a new one (see Solver::information).
+  virtual void information(const double* x, bool reuse_last, bool want_inverse, Information* out) = 0;
+};
+
+// The solvers (one translation unit each). All keep a pointer to *problem, which outlives them.
+// Levenberg-Marquardt on all parameters (any model, robust losses).
+std::unique_ptr<SolverBase> make_full_solver(const Problem* problem, const DipoleFitOptions& options);
+// Variable projection for free moments, free or fixed background, plain least squares (any N).
+std::unique_ptr<SolverBase> make_varpro_solver(const Problem* problem, const DipoleFitOptions& options);
+
+}  // namespace magtrack::fit_detail
