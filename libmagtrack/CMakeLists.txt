@@ -13,6 +13,8 @@ target_link_libraries(magtrack_objects
   PUBLIC Eigen3::Eigen
   PRIVATE magtrack_warnings Ceres::ceres fmt::fmt nlohmann_json::nlohmann_json PkgConfig::LIBUSB Threads::Threads)
 set_target_properties(magtrack_objects PROPERTIES POSITION_INDEPENDENT_CODE ON)
+# `#pragma omp simd` marks the fit's per-sensor reductions as vectorisable (no OpenMP runtime).
+target_compile_options(magtrack_objects PRIVATE -fopenmp-simd)
 
 foreach(kind shared static)
   string(TOUPPER ${kind} KIND)

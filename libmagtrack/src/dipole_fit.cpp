@@ -1,5 +1,6 @@
 // DipoleFit: options, results, the per-frame driver and the covariance in SI units. The solvers are in
-// dipole_fit_lm.cpp (all parameters) and dipole_fit_varpro.cpp (variable projection).
+// dipole_fit_lm.cpp (all parameters), dipole_fit_varpro.cpp (variable projection) and
+// dipole_fit_single.cpp (variable projection for one dipole, the paper's fit).
 #include "dipole_fit_internal.hpp"
 
 #include <fmt/format.h>
@@ -17,7 +18,7 @@ using namespace fit_detail;
 std::unique_ptr<SolverBase> make_solver(const Problem* p, const DipoleFitOptions& o) {
   // Free moments, free or fixed background, plain least squares: variable projection, all fixed-size.
   if (!p->moment_on_sphere && p->background_model != BackgroundModel::kKnownMagnitude && p->loss == RobustLoss::kNone)
-    return make_varpro_solver(p, o);
+    return p->num_dipoles == 1 ? make_single_dipole_solver(p, o) : make_varpro_solver(p, o);
   return make_full_solver(p, o);
 }
 

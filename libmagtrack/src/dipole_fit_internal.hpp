@@ -363,5 +363,7 @@ class SolverBase {
 std::unique_ptr<SolverBase> make_full_solver(const Problem* problem, const DipoleFitOptions& options);
 // Variable projection for free moments, free or fixed background, plain least squares (any N).
 std::unique_ptr<SolverBase> make_varpro_solver(const Problem* problem, const DipoleFitOptions& options);
+// Its specialisation for one dipole (the paper's fit), background eliminated in closed form.
+std::unique_ptr<SolverBase> make_single_dipole_solver(const Problem* problem, const DipoleFitOptions& options);
 
 }  // namespace magtrack::fit_detail

@@ -1,0 +1,563 @@
+// DipoleFit's solver for one free dipole with a free or fixed background and plain least squares: the
+// paper's 9-parameter fit (Eq. 5), the case tracking runs 200 to 200,000 times a second.
+//
+// Same method as dipole_fit_varpro.cpp (variable projection, Golub-Pereyra with Kaufman's Jacobian,
+// Levenberg-Marquardt by ceres::TinySolver on the magnet position alone), specialised for N = 1:
+// - the background is eliminated in closed form: for a given position and moment the best B0 is the
+//   weighted mean residual, so the moment solves the 3x3 Schur system
+//     (Gmm - Gmb Gmb / W) m = hm - Gmb bsum / W,  B0 = (bsum - Gmb m) / W
+//   with Gmm = sum w^2 M^2, Gmb = sum w^2 M, W = sum w^2, hm = sum w^2 M b, bsum = sum w^2 b
+//   (M = c5 d d^T - cr3 I is the dipole's field per unit moment, symmetric), and every solve in the fit
+//   is 3x3;
+// - the sensors of a frame are gathered into contiguous per-coordinate arrays, so the per-sensor loops
+//   are plain scalar recurrences the compiler vectorises (reductions declared with `omp simd`);
+// - the sums over sensors are closed forms in d, m and a few radial factors (dipole_fit_varpro.cpp's
+//   jacobian_sums_one derivation), accumulated as scalars;
+// - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation.
+// Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
+// searches). The model, estimator and precision are those of the full 9-parameter least squares.
+#include <ceres/tiny_solver.h>
+
+#include <limits>
+#include <vector>
+
+#include "dipole_fit_internal.hpp"
+
+namespace magtrack::fit_detail {
+namespace {
+
+using Vec3 = Eigen::Vector3d;
+using Mat3 = Eigen::Matrix3d;
+
+// Cholesky factor of a symmetric positive definite 3x3 matrix, written out (the solver calls it several
+// times per step), with reciprocal pivots so that solves multiply.
+struct Chol3 {
+  double l00 = 1, l10 = 0, l11 = 1, l20 = 0, l21 = 0, l22 = 1;
+  double i0 = 1, i1 = 1, i2 = 1;
+  bool ok = true;
+
+  bool compute(const Mat3& a) {
+    ok = false;
+    const double d0 = a(0, 0);
+    if (!(d0 > 0.0)) return false;
+    l00 = std::sqrt(d0);
+    i0 = 1.0 / l00;
+    l10 = a(1, 0) * i0;
+    l20 = a(2, 0) * i0;
+    const double d1 = a(1, 1) - l10 * l10;
+    if (!(d1 > 0.0)) return false;
+    l11 = std::sqrt(d1);
+    i1 = 1.0 / l11;
+    l21 = (a(2, 1) - l20 * l10) * i1;
+    const double d2 = a(2, 2) - l20 * l20 - l21 * l21;
+    if (!(d2 > 0.0)) return false;
+    l22 = std::sqrt(d2);
+    i2 = 1.0 / l22;
+    ok = true;
+    return true;
+  }
+  // L^-1 b
+  Vec3 lower(const Vec3& b) const {
+    const double y0 = b[0] * i0;
+    const double y1 = (b[1] - l10 * y0) * i1;
+    const double y2 = (b[2] - l20 * y0 - l21 * y1) * i2;
+    return {y0, y1, y2};
+  }
+  // L^-T b
+  Vec3 upper(const Vec3& b) const {
+    const double x2 = b[2] * i2;
+    const double x1 = (b[1] - l21 * x2) * i1;
+    const double x0 = (b[0] - l10 * x1 - l20 * x2) * i0;
+    return {x0, x1, x2};
+  }
+  Vec3 solve(const Vec3& b) const { return upper(lower(b)); }
+  Mat3 lower(const Mat3& b) const {
+    Mat3 y;
+    for (int c = 0; c < 3; ++c) y.col(c) = lower(Vec3(b.col(c)));
+    return y;
+  }
+  Mat3 upper(const Mat3& b) const {
+    Mat3 x;
+    for (int c = 0; c < 3; ++c) x.col(c) = upper(Vec3(b.col(c)));
+    return x;
+  }
+  // (L L^T)^-1 = L^-T L^-1
+  Mat3 inverse() const {
+    Mat3 li = Mat3::Zero();  // L^-1, lower triangular
+    li(0, 0) = i0;
+    li(1, 1) = i1;
+    li(2, 2) = i2;
+    li(1, 0) = -l10 * i0 * i1;
+    li(2, 1) = -l21 * i1 * i2;
+    li(2, 0) = -(l20 * i0 + l21 * li(1, 0)) * i2;
+    return li.transpose() * li;
+  }
+  Mat3 lower_matrix() const {
+    Mat3 l;
+    l << l00, 0, 0, l10, l11, 0, l20, l21, l22;
+    return l;
+  }
+  double min_pivot2() const { return std::min({l00 * l00, l11 * l11, l22 * l22}); }
+};
+
+Mat3 sym(double xx, double xy, double xz, double yy, double yz, double zz) {
+  Mat3 m;
+  m << xx, xy, xz, xy, yy, yz, xz, yz, zz;
+  return m;
+}
+
+// Factors `a`, adding a tiny multiple of its diagonal when it is numerically singular (an unobservable
+// direction), so a step can still be taken; false when even that fails.
+bool factor_regularised(const Mat3& a, Chol3* l) {
+  if (l->compute(a)) return true;
+  Mat3 reg = a;
+  reg.diagonal().array() += 1e-12 * std::max(a.diagonal().cwiseAbs().maxCoeff(), 1e-300);
+  return l->compute(reg);
+}
+
+template <bool kFreeBackground>
+class SingleDipoleSolver final : public SolverBase {
+ public:
+  // The linear stage at one position: the moment and background that are best there, and the cost.
+  struct Linear {
+    Vec3 p = Vec3::Zero();
+    Mat3 gmm = Mat3::Identity();  // sum w^2 M^2
+    Mat3 gmb = Mat3::Zero();      // sum w^2 M
+    Chol3 gred;                   // factor of Gmm - Gmb Gmb / W (of Gmm with a fixed background)
+    Vec3 m = Vec3::Zero(), b0 = Vec3::Zero();
+    double cost2 = 0.0, raw = 0.0;
+    bool ok = false;
+  };
+
+  // The position blocks of the full J^T J and the gradient at the last Jacobian evaluation, and the
+  // reduced (Kaufman) matrix's factor.
+  struct JacobianBlocks {
+    Mat3 hpp = Mat3::Zero(), hpm = Mat3::Zero(), hpb = Mat3::Zero();
+    Vec3 grad = Vec3::Zero();
+    Mat3 z = Mat3::Zero();  // Lg^-1 C^T, C = Hpm - Hpb Gmb / W
+    Chol3 hred;
+    bool ok = false;
+  };
+
+  struct Cost {
+    using Scalar = double;
+    enum { NUM_RESIDUALS = 4, NUM_PARAMETERS = 3 };
+    SingleDipoleSolver* solver;
+    int NumResiduals() const { return 4; }
+    int NumParameters() const { return 3; }
+    bool operator()(const double* x, double* r, double* J) const { return solver->evaluate(x, r, J); }
+  };
+  // TinySolver's linear solver: the same 3x3 Cholesky, with the interface TinySolver uses.
+  struct LinearSolver {
+    Chol3 l;
+    LinearSolver& compute(const Mat3& a) {
+      l.compute(a);
+      return *this;
+    }
+    Eigen::ComputationInfo info() const { return l.ok ? Eigen::Success : Eigen::NumericalIssue; }
+    Vec3 solve(const Vec3& b) const { return l.solve(b); }
+  };
+  using Tiny = ceres::TinySolver<Cost, LinearSolver>;
+
+  SingleDipoleSolver(const Problem* problem, const DipoleFitOptions& o) : problem_(problem) {
+    const auto k = static_cast<std::size_t>(problem->sensors);
+    for (auto* v : {&sx_, &sy_, &sz_, &bx_, &by_, &bz_, &ww_, &dx_, &dy_, &dz_, &i2_, &cr3_, &c5_, &ex_, &ey_, &ez_})
+      v->assign(k, 0.0);
+    cost_.solver = this;
+    tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
+    tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
+    tiny_.options.parameter_tolerance = o.parameter_tolerance;
+    tiny_.options.gradient_tolerance = o.gradient_tolerance;
+    tiny_.options.cost_threshold = 0.0;
+  }
+
+  Summary solve(double* x) override {
+    gather();
+    eval_valid_ = jac_valid_ = false;
+    params_ = Vec3(x[0], x[1], x[2]);
+    const auto& s = tiny_.Solve(cost_, &params_);
+    const Linear* lin = nullptr;
+    if (eval_valid_ && cur().p == params_) {
+      lin = &cur();
+    } else if (jac_valid_ && jac().p == params_) {
+      lin = &jac();
+    } else {
+      linear_stage(params_);
+      lin = &cur();
+    }
+    for (int i = 0; i < 3; ++i) {
+      x[i] = params_[i];
+      x[3 + i] = lin->m[i];
+      if constexpr (kFreeBackground) x[6 + i] = lin->b0[i];
+    }
+    Summary out;
+    out.iterations = s.iterations;
+    out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
+    out.final_cost = s.final_cost;
+    out.initial_cost = s.initial_cost;
+    return out;
+  }
+
+  // See Solver::information: after solve() the last evaluations stand in for the solution's.
+  void information(const double* x, bool reuse_last, bool want_inverse, Information* out) override {
+    const Vec3 p(x[0], x[1], x[2]);
+    const Linear* lin = nullptr;
+    if (reuse_last && jac_valid_) {
+      if (jac().p == p) {
+        lin = &jac();
+      } else if (eval_valid_ && cur().p == p) {
+        lin = &cur();
+      }
+    }
+    out->invertible = false;
+    if (lin != nullptr) {
+      out->chi2 = lin->cost2;
+      out->sum_sq = lin->raw;
+      if (want_inverse) full_inverse(jac(), blocks_, out);
+      return;
+    }
+    // At the given moment and background (the truth, for the Cramer-Rao bound), not the best ones.
+    gather();
+    linear_stage(p);
+    Linear& at = cur();
+    eval_valid_ = jac_valid_ = false;  // the stage will no longer hold theta*(p)
+    if (!at.ok) return;
+    at.m = Vec3(x[3], x[4], x[5]);
+    at.b0 = kFreeBackground ? Vec3(x[6], x[7], x[8]) : Vec3::Zero();
+    residuals(&at);
+    out->chi2 = at.cost2;
+    out->sum_sq = at.raw;
+    if (!at.ok) return;
+    JacobianBlocks b;
+    jacobian_stage(at, &b);
+    if (want_inverse && b.ok) full_inverse(at, b, out);
+  }
+
+  // TinySolver's functor (see Solver::Cost for the compressed 4-residual system).
+  bool evaluate(const double* x, double* r, double* J) {
+    const Eigen::Map<const Vec3> xv(x);
+    if (!(eval_valid_ && cur().p == xv)) linear_stage(xv);
+    const Linear& lin = cur();
+    if (J == nullptr || !lin.ok) {
+      r[0] = r[1] = r[2] = 0.0;
+      r[3] = lin.ok ? std::sqrt(lin.cost2) : std::numeric_limits<double>::infinity();
+      if (J != nullptr)
+        for (int i = 0; i < 12; ++i) J[i] = 0.0;
+      return lin.ok;
+    }
+    jacobian_stage(lin, &blocks_);
+    jac_i_ = cur_i_;
+    jac_valid_ = true;
+    const Chol3& l = blocks_.hred;
+    const Vec3 y = l.lower(blocks_.grad);
+    // Column-major 4x3 J_c = [L^T; 0].
+    J[0] = l.l00, J[1] = 0.0, J[2] = 0.0, J[3] = 0.0;
+    J[4] = l.l10, J[5] = l.l11, J[6] = 0.0, J[7] = 0.0;
+    J[8] = l.l20, J[9] = l.l21, J[10] = l.l22, J[11] = 0.0;
+    r[0] = y[0];
+    r[1] = y[1];
+    r[2] = y[2];
+    r[3] = std::sqrt(std::max(0.0, lin.cost2 - y.squaredNorm()));
+    return blocks_.ok && std::isfinite(lin.cost2);
+  }
+
+ private:
+  // The frame's active sensors (weight > 0) into contiguous arrays; with a fixed background it is
+  // subtracted from the readings here.
+  void gather() {
+    const Problem& pb = *problem_;
+    int n = 0;
+    wsum_ = 0.0;
+    bsum_.setZero();
+    for (int k = 0; k < pb.sensors; ++k) {
+      const double w = pb.weight[k];
+      if (w == 0.0) continue;
+      const auto i = static_cast<std::size_t>(n++);
+      Vec3 b = pb.measured.col(k);
+      if constexpr (!kFreeBackground) b -= pb.background_fixed;
+      sx_[i] = pb.sensor_mm(0, k);
+      sy_[i] = pb.sensor_mm(1, k);
+      sz_[i] = pb.sensor_mm(2, k);
+      bx_[i] = b.x();
+      by_[i] = b.y();
+      bz_[i] = b.z();
+      ww_[i] = w * w;
+      wsum_ += w * w;
+      bsum_ += (w * w) * b;
+    }
+    n_ = n;
+  }
+
+  // At position p: per-sensor geometry, G's blocks, the best moment and background, the residuals.
+  void linear_stage(const Vec3& p) {
+    if (cur_i_ == jac_i_) cur_i_ = 1 - jac_i_;  // keep the Jacobian point's stage
+    Linear& lin = cur();
+    lin.p = p;
+    eval_valid_ = true;
+    constexpr double c = kScaledFieldConstant;
+    const double px = p.x(), py = p.y(), pz = p.z();
+    double mxx = 0, mxy = 0, mxz = 0, myy = 0, myz = 0, mzz = 0, tmm = 0;  // Gmm = S_mm + tmm I
+    double bxx = 0, bxy = 0, bxz = 0, byy = 0, byz = 0, bzz = 0, tmb = 0;  // Gmb = S_mb - tmb I
+    double hx = 0, hy = 0, hz = 0;
+    const int n = n_;
+    const double *sx = sx_.data(), *sy = sy_.data(), *sz = sz_.data();
+    const double *bx = bx_.data(), *by = by_.data(), *bz = bz_.data(), *ww = ww_.data();
+    double *dxo = dx_.data(), *dyo = dy_.data(), *dzo = dz_.data();
+    double *i2o = i2_.data(), *cr3o = cr3_.data(), *c5o = c5_.data();
+#pragma omp simd reduction(+ : mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz)
+    for (int i = 0; i < n; ++i) {
+      const double dx = sx[i] - px, dy = sy[i] - py, dz = sz[i] - pz;
+      const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
+      const double i2 = 1.0 / (xx + yy + zz);
+      const double cr3 = c * i2 * std::sqrt(i2);
+      const double c5 = 3.0 * cr3 * i2;
+      dxo[i] = dx;
+      dyo[i] = dy;
+      dzo[i] = dz;
+      i2o[i] = i2;
+      cr3o[i] = cr3;
+      c5o[i] = c5;
+      const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
+      const double f = wcr3 * c5;  // w^2 M^2 = w^2 cr3^2 (3 d d^T / r^2 + I)
+      mxx += f * xx;
+      mxy += f * xy;
+      mxz += f * xz;
+      myy += f * yy;
+      myz += f * yz;
+      mzz += f * zz;
+      tmm += wcr3 * cr3;
+      if constexpr (kFreeBackground) {
+        bxx += wc5 * xx;
+        bxy += wc5 * xy;
+        bxz += wc5 * xz;
+        byy += wc5 * yy;
+        byz += wc5 * yz;
+        bzz += wc5 * zz;
+        tmb += wcr3;
+      }
+      const double q = wc5 * (dx * bx[i] + dy * by[i] + dz * bz[i]);  // w^2 M b
+      hx += q * dx - wcr3 * bx[i];
+      hy += q * dy - wcr3 * by[i];
+      hz += q * dz - wcr3 * bz[i];
+    }
+    lin.gmm = sym(mxx + tmm, mxy, mxz, myy + tmm, myz, mzz + tmm);
+    Vec3 h(hx, hy, hz);
+    Mat3 gred = lin.gmm;
+    if constexpr (kFreeBackground) {
+      lin.gmb = sym(bxx - tmb, bxy, bxz, byy - tmb, byz, bzz - tmb);
+      const double iw = 1.0 / wsum_;
+      gred.noalias() -= iw * (lin.gmb * lin.gmb);
+      h.noalias() -= iw * (lin.gmb * bsum_);
+    }
+    lin.ok = factor_regularised(gred, &lin.gred);
+    if (!lin.ok) {
+      lin.m.setConstant(std::numeric_limits<double>::quiet_NaN());
+      lin.b0 = lin.m;
+      lin.cost2 = lin.raw = std::numeric_limits<double>::infinity();
+      return;
+    }
+    lin.m = lin.gred.solve(h);
+    if constexpr (kFreeBackground) {
+      lin.b0 = (bsum_ - lin.gmb * lin.m) / wsum_;
+    } else {
+      lin.b0.setZero();
+    }
+    residuals(&lin);
+  }
+
+  // e_k = M_k m + B0 - b_k (fixed background: already subtracted from b); weighted and raw sums.
+  void residuals(Linear* lin) {
+    const double mx = lin->m.x(), my = lin->m.y(), mz = lin->m.z();
+    const double b0x = lin->b0.x(), b0y = lin->b0.y(), b0z = lin->b0.z();
+    double total = 0.0, plain = 0.0;
+    const int n = n_;
+    const double *dx = dx_.data(), *dy = dy_.data(), *dz = dz_.data(), *cr3 = cr3_.data(), *c5 = c5_.data();
+    const double *bx = bx_.data(), *by = by_.data(), *bz = bz_.data(), *ww = ww_.data();
+    double *ex = ex_.data(), *ey = ey_.data(), *ez = ez_.data();
+#pragma omp simd reduction(+ : total, plain)
+    for (int i = 0; i < n; ++i) {
+      const double q = c5[i] * (dx[i] * mx + dy[i] * my + dz[i] * mz);
+      const double x = b0x + q * dx[i] - cr3[i] * mx - bx[i];
+      const double y = b0y + q * dy[i] - cr3[i] * my - by[i];
+      const double z = b0z + q * dz[i] - cr3[i] * mz - bz[i];
+      ex[i] = x;
+      ey[i] = y;
+      ez[i] = z;
+      const double sq = x * x + y * y + z * z;
+      plain += sq;
+      total += ww[i] * sq;
+    }
+    lin->cost2 = total;
+    lin->raw = plain;
+    lin->ok = std::isfinite(total) && lin->m.allFinite() && lin->b0.allFinite();
+  }
+
+  // The position blocks at lin (its moment, and the geometry and residuals the last linear stage left),
+  // by the closed forms of dipole_fit_varpro.cpp's jacobian_sums_one, then Kaufman's reduced matrix
+  //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - Z^T Z,  Z = Lg^-1 C^T,  C = Hpm - Hpb Gmb / W.
+  void jacobian_stage(const Linear& lin, JacobianBlocks* out) const {
+    const double mx = lin.m.x(), my = lin.m.y(), mz = lin.m.z();
+    const double m2 = lin.m.squaredNorm();
+    double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
+    double v1x = 0, v1y = 0, v1z = 0, v2x = 0, v2y = 0, v2z = 0, v3x = 0, v3y = 0, v3z = 0;
+    double v4x = 0, v4y = 0, v4z = 0, gvx = 0, gvy = 0, gvz = 0;
+    double s1xx = 0, s1xy = 0, s1xz = 0, s1yy = 0, s1yz = 0, s1zz = 0;
+    double s2xx = 0, s2xy = 0, s2xz = 0, s2yy = 0, s2yz = 0, s2zz = 0;
+    double s3xx = 0, s3xy = 0, s3xz = 0, s3yy = 0, s3yz = 0, s3zz = 0;
+    const int n = n_;
+    const double *dxa = dx_.data(), *dya = dy_.data(), *dza = dz_.data();
+    const double *i2a = i2_.data(), *cr3a = cr3_.data(), *c5a = c5_.data(), *ww = ww_.data();
+    const double *exa = ex_.data(), *eya = ey_.data(), *eza = ez_.data();
+#pragma omp simd reduction(+ : a1, a2, a3, a4, gm, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z, v4x, v4y, v4z, \
+                               gvx, gvy, gvz, s1xx, s1xy, s1xz, s1yy, s1yz, s1zz, s2xx, s2xy, s2xz, s2yy, s2yz, \
+                               s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz)
+    for (int i = 0; i < n; ++i) {
+      const double dx = dxa[i], dy = dya[i], dz = dza[i];
+      const double ex = exa[i], ey = eya[i], ez = eza[i];
+      const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
+      const double r2 = xx + yy + zz;
+      const double s = mx * dx + my * dy + mz * dz;
+      const double t = 5.0 * s * i2a[i];
+      const double wc5 = ww[i] * c5a[i];
+      const double wq = wc5 * c5a[i];
+      const double wx = wc5 * cr3a[i];
+      a1 += wq * r2;
+      a2 += wq * s * s;
+      a3 += wx * s;
+      a4 += wc5 * s;
+      const double f1 = 2.0 * wq * s, f2 = wq * r2;
+      v1x += f1 * dx;
+      v1y += f1 * dy;
+      v1z += f1 * dz;
+      v2x += f2 * dx;
+      v2y += f2 * dy;
+      v2z += f2 * dz;
+      v3x += wx * dx;
+      v3y += wx * dy;
+      v3z += wx * dz;
+      v4x += wc5 * dx;
+      v4y += wc5 * dy;
+      v4z += wc5 * dz;
+      const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
+      s1xx += g1 * xx;
+      s1xy += g1 * xy;
+      s1xz += g1 * xz;
+      s1yy += g1 * yy;
+      s1yz += g1 * yz;
+      s1zz += g1 * zz;
+      s2xx += g2 * xx;
+      s2xy += g2 * xy;
+      s2xz += g2 * xz;
+      s2yy += g2 * yy;
+      s2yz += g2 * yz;
+      s2zz += g2 * zz;
+      s3xx += g3 * xx;
+      s3xy += g3 * xy;
+      s3xz += g3 * xz;
+      s3yy += g3 * yy;
+      s3yz += g3 * yz;
+      s3zz += g3 * zz;
+      const double de = dx * ex + dy * ey + dz * ez;
+      const double me = mx * ex + my * ey + mz * ez;
+      const double fd = wc5 * (me - t * de), fe = wc5 * s;
+      gvx += fd * dx + fe * ex;
+      gvy += fd * dy + fe * ey;
+      gvz += fd * dz + fe * ez;
+      gm += wc5 * de;
+    }
+    const Vec3& m = lin.m;
+    const Vec3 v1(v1x, v1y, v1z), v2(v2x, v2y, v2z), v3(v3x, v3y, v3z), v4(v4x, v4y, v4z);
+    // Hpp = A1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I
+    out->hpp = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() +
+               sym(s1xx, s1xy, s1xz, s1yy, s1yz, s1zz);
+    out->hpp.diagonal().array() += a2;
+    // Hpm = -m v2^T + v3 m^T + m v3^T + S2 + a3 I
+    out->hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + sym(s2xx, s2xy, s2xz, s2yy, s2yz, s2zz);
+    out->hpm.diagonal().array() += a3;
+    // g = -(gv + gm m)
+    out->grad = -(Vec3(gvx, gvy, gvz) + gm * m);
+    Mat3 hred = out->hpp;
+    Mat3 ct = out->hpm.transpose();
+    if constexpr (kFreeBackground) {
+      // HpB0 = S3 - (v4 m^T + m v4^T) - a4 I
+      out->hpb = sym(s3xx, s3xy, s3xz, s3yy, s3yz, s3zz) - v4 * m.transpose() - m * v4.transpose();
+      out->hpb.diagonal().array() -= a4;
+      const double iw = 1.0 / wsum_;
+      hred.noalias() -= iw * (out->hpb * out->hpb.transpose());
+      ct.noalias() -= iw * (lin.gmb * out->hpb.transpose());  // (Hpm - Hpb Gmb / W)^T, Gmb symmetric
+    }
+    out->z = lin.gred.lower(ct);
+    hred.noalias() -= out->z.transpose() * out->z;
+    out->ok = factor_regularised(hred, &out->hred);
+  }
+
+  // Inverse of the full 9x9 (6x6 with a fixed background) J^T J from the blocks, in the layout
+  // (position, moment, background):
+  //   C_pp = Hred^-1;  X = G^-1 Hpl^T: X_m = Lg^-T Z, X_b = (Hpb^T - Gmb X_m) / W;
+  //   C_lp = -X C_pp;  C_ll = G^-1 + X C_pp X^T, with G^-1 from its Schur complement Gred.
+  // Singular (an unobservable direction) when a pivot^2 falls below 1e-14 of the largest diagonal.
+  void full_inverse(const Linear& lin, const JacobianBlocks& b, Information* out) const {
+    if (!lin.ok || !b.ok) return;
+    double max_diag = std::max(b.hpp.diagonal().maxCoeff(), lin.gmm.diagonal().maxCoeff());
+    if constexpr (kFreeBackground) max_diag = std::max(max_diag, wsum_);
+    if (!(max_diag > 0) || std::min(b.hred.min_pivot2(), lin.gred.min_pivot2()) < 1e-14 * max_diag) return;
+    const Mat3 cpp = b.hred.inverse();
+    const Mat3 gi = lin.gred.inverse();
+    const Mat3 xm = lin.gred.upper(b.z);
+    const Mat3 cmp = -xm * cpp;
+    constexpr int nf = kFreeBackground ? 9 : 6;
+    out->inverse.resize(nf, nf);
+    out->inverse.template block<3, 3>(0, 0) = cpp;
+    out->inverse.template block<3, 3>(3, 0) = cmp;
+    out->inverse.template block<3, 3>(0, 3) = cmp.transpose();
+    Mat3 cmm = gi;
+    cmm.noalias() -= cmp * xm.transpose();  // + X_m C_pp X_m^T
+    out->inverse.template block<3, 3>(3, 3) = cmm;
+    if constexpr (kFreeBackground) {
+      const double iw = 1.0 / wsum_;
+      const Mat3 xb = iw * (b.hpb.transpose() - lin.gmb * xm);
+      const Mat3 cbp = -xb * cpp;
+      const Mat3 gi_mb = -iw * (gi * lin.gmb);
+      Mat3 gi_bb = (iw * iw) * (lin.gmb * gi * lin.gmb);
+      gi_bb.diagonal().array() += iw;
+      Mat3 cmb = gi_mb;
+      cmb.noalias() -= cmp * xb.transpose();
+      Mat3 cbb = gi_bb;
+      cbb.noalias() -= cbp * xb.transpose();
+      out->inverse.template block<3, 3>(6, 0) = cbp;
+      out->inverse.template block<3, 3>(0, 6) = cbp.transpose();
+      out->inverse.template block<3, 3>(3, 6) = cmb;
+      out->inverse.template block<3, 3>(6, 3) = cmb.transpose();
+      out->inverse.template block<3, 3>(6, 6) = cbb;
+    }
+    out->invertible = true;
+  }
+
+  Linear& cur() { return lin_[static_cast<std::size_t>(cur_i_)]; }
+  Linear& jac() { return lin_[static_cast<std::size_t>(jac_i_)]; }
+
+  const Problem* problem_;
+  // Active sensors of the frame: positions (mm), readings (uT), squared weights; then per sensor the
+  // last linear stage's d = sensor - magnet, 1/r^2, cr3 = c/r^3, c5 = 3c/r^5 and residuals.
+  std::vector<double> sx_, sy_, sz_, bx_, by_, bz_, ww_, dx_, dy_, dz_, i2_, cr3_, c5_, ex_, ey_, ez_;
+  int n_ = 0;
+  double wsum_ = 0.0;
+  Vec3 bsum_ = Vec3::Zero();
+  // The last evaluation and the last one with a Jacobian: two buffers, swapped rather than copied.
+  std::array<Linear, 2> lin_;
+  int cur_i_ = 0, jac_i_ = 1;
+  bool eval_valid_ = false, jac_valid_ = false;
+  JacobianBlocks blocks_;  // at jac()
+  Cost cost_;
+  Tiny tiny_;
+  typename Tiny::Parameters params_ = Tiny::Parameters::Zero();
+};
+
+}  // namespace
+
+std::unique_ptr<SolverBase> make_single_dipole_solver(const Problem* p, const DipoleFitOptions& o) {
+  if (p->background_model == BackgroundModel::kFree) return std::make_unique<SingleDipoleSolver<true>>(p, o);
+  return std::make_unique<SingleDipoleSolver<false>>(p, o);
+}
+
+}  // namespace magtrack::fit_detail
