@@ -14,7 +14,8 @@ target_link_libraries(magtrack_objects
   PRIVATE magtrack_warnings Ceres::ceres fmt::fmt nlohmann_json::nlohmann_json PkgConfig::LIBUSB Threads::Threads)
 set_target_properties(magtrack_objects PROPERTIES POSITION_INDEPENDENT_CODE ON)
 # `#pragma omp simd` marks the fit's per-sensor reductions as vectorisable (no OpenMP runtime).
-target_compile_options(magtrack_objects PRIVATE -fopenmp-simd)
+# -fno-math-errno: sqrt inlines (and vectorises) without the errno fallback call; nothing reads errno.
+target_compile_options(magtrack_objects PRIVATE -fopenmp-simd -fno-math-errno)
 
 foreach(kind shared static)
   string(TOUPPER ${kind} KIND)

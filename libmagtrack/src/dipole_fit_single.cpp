@@ -29,8 +29,18 @@ namespace {
 using Vec3 = Eigen::Vector3d;
 using Mat3 = Eigen::Matrix3d;
 
-// Cholesky factor of a symmetric positive definite 3x3 matrix, written out (the solver calls it several
-// times per step), with reciprocal pivots so that solves multiply.
+// The per-sensor loops are also compiled for AVX2 + FMA (4 sensors per instruction instead of SSE2's
+// 2), chosen at load time on CPUs that have it. Not under the sanitizers (their runtime starts after
+// ifunc resolvers run).
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__) && \
+    !defined(MAGTRACK_NO_TARGET_CLONES)
+#define MAGTRACK_SENSOR_LOOP __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define MAGTRACK_SENSOR_LOOP
+#endif
+
+// Cholesky factor L of a symmetric positive definite 3x3 matrix, written out, with reciprocal pivots:
+// the factor TinySolver's compressed system needs (J_c = [L^T; 0]).
 struct Chol3 {
   double l00 = 1, l10 = 0, l11 = 1, l20 = 0, l21 = 0, l22 = 1;
   double i0 = 1, i1 = 1, i2 = 1;
@@ -63,24 +73,6 @@ struct Chol3 {
     const double y2 = (b[2] - l20 * y0 - l21 * y1) * i2;
     return {y0, y1, y2};
   }
-  // L^-T b
-  Vec3 upper(const Vec3& b) const {
-    const double x2 = b[2] * i2;
-    const double x1 = (b[1] - l21 * x2) * i1;
-    const double x0 = (b[0] - l10 * x1 - l20 * x2) * i0;
-    return {x0, x1, x2};
-  }
-  Vec3 solve(const Vec3& b) const { return upper(lower(b)); }
-  Mat3 lower(const Mat3& b) const {
-    Mat3 y;
-    for (int c = 0; c < 3; ++c) y.col(c) = lower(Vec3(b.col(c)));
-    return y;
-  }
-  Mat3 upper(const Mat3& b) const {
-    Mat3 x;
-    for (int c = 0; c < 3; ++c) x.col(c) = upper(Vec3(b.col(c)));
-    return x;
-  }
   // (L L^T)^-1 = L^-T L^-1
   Mat3 inverse() const {
     Mat3 li = Mat3::Zero();  // L^-1, lower triangular
@@ -92,12 +84,33 @@ struct Chol3 {
     li(2, 0) = -(l20 * i0 + l21 * li(1, 0)) * i2;
     return li.transpose() * li;
   }
-  Mat3 lower_matrix() const {
-    Mat3 l;
-    l << l00, 0, 0, l10, l11, 0, l20, l21, l22;
-    return l;
-  }
   double min_pivot2() const { return std::min({l00 * l00, l11 * l11, l22 * l22}); }
+};
+
+// Inverse of a symmetric positive definite 3x3 matrix by cofactors: one division, the rest independent
+// products (the Cholesky's three dependent square roots and divisions are its latency). The pivots
+// of its LDL^T (leading minors' ratios) are kept for rank tests.
+struct SpdInverse3 {
+  Mat3 inv = Mat3::Identity();
+  double p0 = 1, p1 = 1, p2 = 1;
+  bool ok = true;
+
+  bool compute(const Mat3& a) {
+    const double a00 = a(0, 0), a10 = a(1, 0), a20 = a(2, 0), a11 = a(1, 1), a21 = a(2, 1), a22 = a(2, 2);
+    const double c00 = a11 * a22 - a21 * a21, c10 = a20 * a21 - a10 * a22, c20 = a10 * a21 - a20 * a11;
+    const double c11 = a00 * a22 - a20 * a20, c21 = a10 * a20 - a00 * a21, c22 = a00 * a11 - a10 * a10;
+    const double det = a00 * c00 + a10 * c10 + a20 * c20;
+    ok = a00 > 0.0 && c22 > 0.0 && det > 0.0 && std::isfinite(det);
+    if (!ok) return false;
+    const double id = 1.0 / det;
+    inv << c00 * id, c10 * id, c20 * id, c10 * id, c11 * id, c21 * id, c20 * id, c21 * id, c22 * id;
+    p0 = a00;
+    p1 = c22 / a00;
+    p2 = det / c22;
+    return true;
+  }
+  Vec3 solve(const Vec3& b) const { return inv * b; }
+  double min_pivot2() const { return std::min({p0, p1, p2}); }
 };
 
 Mat3 sym(double xx, double xy, double xz, double yy, double yz, double zz) {
@@ -108,11 +121,179 @@ Mat3 sym(double xx, double xy, double xz, double yy, double yz, double zz) {
 
 // Factors `a`, adding a tiny multiple of its diagonal when it is numerically singular (an unobservable
 // direction), so a step can still be taken; false when even that fails.
-bool factor_regularised(const Mat3& a, Chol3* l) {
+template <typename Factor>
+bool factor_regularised(const Mat3& a, Factor* l) {
   if (l->compute(a)) return true;
   Mat3 reg = a;
   reg.diagonal().array() += 1e-12 * std::max(a.diagonal().cwiseAbs().maxCoeff(), 1e-300);
   return l->compute(reg);
+}
+
+// The frame's active sensors in contiguous arrays (positions mm, readings uT, squared weights) and,
+// per sensor, the last linear stage's d = sensor - magnet, 1/r^2, cr3 = c/r^3, c5 = 3c/r^5 and residuals.
+struct SensorArrays {
+  int n = 0;
+  std::vector<double> sx, sy, sz, bx, by, bz, ww, dx, dy, dz, i2, cr3, c5, ex, ey, ez;
+  void resize(std::size_t k) {
+    for (auto* v : {&sx, &sy, &sz, &bx, &by, &bz, &ww, &dx, &dy, &dz, &i2, &cr3, &c5, &ex, &ey, &ez}) v->assign(k, 0.0);
+  }
+};
+
+// Sums of the linear stage at magnet position (px, py, pz), in the order
+//   S_mm (xx xy xz yy yz zz), tmm, S_mb (6), tmb, h (3):
+// Gmm = S_mm + tmm I (= sum w^2 M^2 = sum w^2 cr3^2 (3 d d^T / r^2 + I)), Gmb = S_mb - tmb I (= sum w^2 M),
+// h = sum w^2 M b. Also stores the per-sensor geometry.
+MAGTRACK_SENSOR_LOOP void linear_sums(SensorArrays& a, double px, double py, double pz, double* out) {
+  constexpr double c = kScaledFieldConstant;
+  double mxx = 0, mxy = 0, mxz = 0, myy = 0, myz = 0, mzz = 0, tmm = 0;
+  double bxx = 0, bxy = 0, bxz = 0, byy = 0, byz = 0, bzz = 0, tmb = 0;
+  double hx = 0, hy = 0, hz = 0;
+  const int n = a.n;
+  const double *sx = a.sx.data(), *sy = a.sy.data(), *sz = a.sz.data();
+  const double *bx = a.bx.data(), *by = a.by.data(), *bz = a.bz.data(), *ww = a.ww.data();
+  double *dxo = a.dx.data(), *dyo = a.dy.data(), *dzo = a.dz.data();
+  double *i2o = a.i2.data(), *cr3o = a.cr3.data(), *c5o = a.c5.data();
+#pragma omp simd reduction(+ : mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz)
+  for (int i = 0; i < n; ++i) {
+    const double dx = sx[i] - px, dy = sy[i] - py, dz = sz[i] - pz;
+    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
+    const double i2 = 1.0 / (xx + yy + zz);
+    const double cr3 = c * i2 * std::sqrt(i2);
+    const double c5 = 3.0 * cr3 * i2;
+    dxo[i] = dx;
+    dyo[i] = dy;
+    dzo[i] = dz;
+    i2o[i] = i2;
+    cr3o[i] = cr3;
+    c5o[i] = c5;
+    const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
+    const double f = wcr3 * c5;
+    mxx += f * xx;
+    mxy += f * xy;
+    mxz += f * xz;
+    myy += f * yy;
+    myz += f * yz;
+    mzz += f * zz;
+    tmm += wcr3 * cr3;
+    bxx += wc5 * xx;
+    bxy += wc5 * xy;
+    bxz += wc5 * xz;
+    byy += wc5 * yy;
+    byz += wc5 * yz;
+    bzz += wc5 * zz;
+    tmb += wcr3;
+    const double q = wc5 * (dx * bx[i] + dy * by[i] + dz * bz[i]);
+    hx += q * dx - wcr3 * bx[i];
+    hy += q * dy - wcr3 * by[i];
+    hz += q * dz - wcr3 * bz[i];
+  }
+  const double r[17] = {mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz};
+  for (int i = 0; i < 17; ++i) out[i] = r[i];
+}
+
+// e_k = M_k m + B0 - b_k into a.ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
+MAGTRACK_SENSOR_LOOP void residual_sums(SensorArrays& a, const double* m, const double* b0, double* total_out,
+                                        double* plain_out) {
+  const double mx = m[0], my = m[1], mz = m[2], b0x = b0[0], b0y = b0[1], b0z = b0[2];
+  double total = 0.0, plain = 0.0;
+  const int n = a.n;
+  const double *dx = a.dx.data(), *dy = a.dy.data(), *dz = a.dz.data(), *cr3 = a.cr3.data(), *c5 = a.c5.data();
+  const double *bx = a.bx.data(), *by = a.by.data(), *bz = a.bz.data(), *ww = a.ww.data();
+  double *ex = a.ex.data(), *ey = a.ey.data(), *ez = a.ez.data();
+#pragma omp simd reduction(+ : total, plain)
+  for (int i = 0; i < n; ++i) {
+    const double q = c5[i] * (dx[i] * mx + dy[i] * my + dz[i] * mz);
+    const double x = b0x + q * dx[i] - cr3[i] * mx - bx[i];
+    const double y = b0y + q * dy[i] - cr3[i] * my - by[i];
+    const double z = b0z + q * dz[i] - cr3[i] * mz - bz[i];
+    ex[i] = x;
+    ey[i] = y;
+    ez[i] = z;
+    const double sq = x * x + y * y + z * z;
+    plain += sq;
+    total += ww[i] * sq;
+  }
+  *total_out = total;
+  *plain_out = plain;
+}
+
+// Sums of the Jacobian stage at moment m (geometry and residuals of the last linear stage), in the order
+//   a1 a2 a3 a4 gm, v1 v2 v3 v4 gv (3 each), S1 S2 S3 (xx xy xz yy yz zz each)
+// (see SingleDipoleSolver::jacobian_stage for what they assemble into).
+MAGTRACK_SENSOR_LOOP void jacobian_sums(const SensorArrays& a, const double* mv, double* out) {
+  const double mx = mv[0], my = mv[1], mz = mv[2];
+  const double m2 = mx * mx + my * my + mz * mz;
+  double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
+  double v1x = 0, v1y = 0, v1z = 0, v2x = 0, v2y = 0, v2z = 0, v3x = 0, v3y = 0, v3z = 0;
+  double v4x = 0, v4y = 0, v4z = 0, gvx = 0, gvy = 0, gvz = 0;
+  double s1xx = 0, s1xy = 0, s1xz = 0, s1yy = 0, s1yz = 0, s1zz = 0;
+  double s2xx = 0, s2xy = 0, s2xz = 0, s2yy = 0, s2yz = 0, s2zz = 0;
+  double s3xx = 0, s3xy = 0, s3xz = 0, s3yy = 0, s3yz = 0, s3zz = 0;
+  const int n = a.n;
+  const double *dxa = a.dx.data(), *dya = a.dy.data(), *dza = a.dz.data();
+  const double *i2a = a.i2.data(), *cr3a = a.cr3.data(), *c5a = a.c5.data(), *ww = a.ww.data();
+  const double *exa = a.ex.data(), *eya = a.ey.data(), *eza = a.ez.data();
+#pragma omp simd reduction(+ : a1, a2, a3, a4, gm, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z, v4x, v4y, v4z, gvx, \
+                               gvy, gvz, s1xx, s1xy, s1xz, s1yy, s1yz, s1zz, s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, \
+                               s3xy, s3xz, s3yy, s3yz, s3zz)
+  for (int i = 0; i < n; ++i) {
+    const double dx = dxa[i], dy = dya[i], dz = dza[i];
+    const double ex = exa[i], ey = eya[i], ez = eza[i];
+    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
+    const double r2 = xx + yy + zz;
+    const double s = mx * dx + my * dy + mz * dz;
+    const double t = 5.0 * s * i2a[i];
+    const double wc5 = ww[i] * c5a[i];
+    const double wq = wc5 * c5a[i];
+    const double wx = wc5 * cr3a[i];
+    a1 += wq * r2;
+    a2 += wq * s * s;
+    a3 += wx * s;
+    a4 += wc5 * s;
+    const double f1 = 2.0 * wq * s, f2 = wq * r2;
+    v1x += f1 * dx;
+    v1y += f1 * dy;
+    v1z += f1 * dz;
+    v2x += f2 * dx;
+    v2y += f2 * dy;
+    v2z += f2 * dz;
+    v3x += wx * dx;
+    v3y += wx * dy;
+    v3z += wx * dz;
+    v4x += wc5 * dx;
+    v4y += wc5 * dy;
+    v4z += wc5 * dz;
+    const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
+    s1xx += g1 * xx;
+    s1xy += g1 * xy;
+    s1xz += g1 * xz;
+    s1yy += g1 * yy;
+    s1yz += g1 * yz;
+    s1zz += g1 * zz;
+    s2xx += g2 * xx;
+    s2xy += g2 * xy;
+    s2xz += g2 * xz;
+    s2yy += g2 * yy;
+    s2yz += g2 * yz;
+    s2zz += g2 * zz;
+    s3xx += g3 * xx;
+    s3xy += g3 * xy;
+    s3xz += g3 * xz;
+    s3yy += g3 * yy;
+    s3yz += g3 * yz;
+    s3zz += g3 * zz;
+    const double de = dx * ex + dy * ey + dz * ez;
+    const double me = mx * ex + my * ey + mz * ez;
+    const double fd = wc5 * (me - t * de), fe = wc5 * s;
+    gvx += fd * dx + fe * ex;
+    gvy += fd * dy + fe * ey;
+    gvz += fd * dz + fe * ez;
+    gm += wc5 * de;
+  }
+  const double r[38] = {a1,   a2,   a3,   a4,   gm,   v1x,  v1y,  v1z,  v2x,  v2y,  v2z,  v3x,  v3y,
+                        v3z,  v4x,  v4y,  v4z,  gvx,  gvy,  gvz,  s1xx, s1xy, s1xz, s1yy, s1yz, s1zz,
+                        s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz};
+  for (int i = 0; i < 38; ++i) out[i] = r[i];
 }
 
 template <bool kFreeBackground>
@@ -123,7 +304,7 @@ class SingleDipoleSolver final : public SolverBase {
     Vec3 p = Vec3::Zero();
     Mat3 gmm = Mat3::Identity();  // sum w^2 M^2
     Mat3 gmb = Mat3::Zero();      // sum w^2 M
-    Chol3 gred;                   // factor of Gmm - Gmb Gmb / W (of Gmm with a fixed background)
+    SpdInverse3 gred;             // of Gmm - Gmb Gmb / W (of Gmm with a fixed background)
     Vec3 m = Vec3::Zero(), b0 = Vec3::Zero();
     double cost2 = 0.0, raw = 0.0;
     bool ok = false;
@@ -134,7 +315,7 @@ class SingleDipoleSolver final : public SolverBase {
   struct JacobianBlocks {
     Mat3 hpp = Mat3::Zero(), hpm = Mat3::Zero(), hpb = Mat3::Zero();
     Vec3 grad = Vec3::Zero();
-    Mat3 z = Mat3::Zero();  // Lg^-1 C^T, C = Hpm - Hpb Gmb / W
+    Mat3 xm = Mat3::Zero();  // Gred^-1 C^T, C = Hpm - Hpb Gmb / W
     Chol3 hred;
     bool ok = false;
   };
@@ -147,9 +328,9 @@ class SingleDipoleSolver final : public SolverBase {
     int NumParameters() const { return 3; }
     bool operator()(const double* x, double* r, double* J) const { return solver->evaluate(x, r, J); }
   };
-  // TinySolver's linear solver: the same 3x3 Cholesky, with the interface TinySolver uses.
+  // TinySolver's linear solver (its damped 3x3 normal equations), with the interface TinySolver uses.
   struct LinearSolver {
-    Chol3 l;
+    SpdInverse3 l;
     LinearSolver& compute(const Mat3& a) {
       l.compute(a);
       return *this;
@@ -161,8 +342,7 @@ class SingleDipoleSolver final : public SolverBase {
 
   SingleDipoleSolver(const Problem* problem, const DipoleFitOptions& o) : problem_(problem) {
     const auto k = static_cast<std::size_t>(problem->sensors);
-    for (auto* v : {&sx_, &sy_, &sz_, &bx_, &by_, &bz_, &ww_, &dx_, &dy_, &dz_, &i2_, &cr3_, &c5_, &ex_, &ey_, &ez_})
-      v->assign(k, 0.0);
+    a_.resize(k);
     cost_.solver = this;
     tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
     tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
@@ -275,17 +455,17 @@ class SingleDipoleSolver final : public SolverBase {
       const auto i = static_cast<std::size_t>(n++);
       Vec3 b = pb.measured.col(k);
       if constexpr (!kFreeBackground) b -= pb.background_fixed;
-      sx_[i] = pb.sensor_mm(0, k);
-      sy_[i] = pb.sensor_mm(1, k);
-      sz_[i] = pb.sensor_mm(2, k);
-      bx_[i] = b.x();
-      by_[i] = b.y();
-      bz_[i] = b.z();
-      ww_[i] = w * w;
+      a_.sx[i] = pb.sensor_mm(0, k);
+      a_.sy[i] = pb.sensor_mm(1, k);
+      a_.sz[i] = pb.sensor_mm(2, k);
+      a_.bx[i] = b.x();
+      a_.by[i] = b.y();
+      a_.bz[i] = b.z();
+      a_.ww[i] = w * w;
       wsum_ += w * w;
       bsum_ += (w * w) * b;
     }
-    n_ = n;
+    a_.n = n;
   }
 
   // At position p: per-sensor geometry, G's blocks, the best moment and background, the residuals.
@@ -294,57 +474,14 @@ class SingleDipoleSolver final : public SolverBase {
     Linear& lin = cur();
     lin.p = p;
     eval_valid_ = true;
-    constexpr double c = kScaledFieldConstant;
-    const double px = p.x(), py = p.y(), pz = p.z();
-    double mxx = 0, mxy = 0, mxz = 0, myy = 0, myz = 0, mzz = 0, tmm = 0;  // Gmm = S_mm + tmm I
-    double bxx = 0, bxy = 0, bxz = 0, byy = 0, byz = 0, bzz = 0, tmb = 0;  // Gmb = S_mb - tmb I
-    double hx = 0, hy = 0, hz = 0;
-    const int n = n_;
-    const double *sx = sx_.data(), *sy = sy_.data(), *sz = sz_.data();
-    const double *bx = bx_.data(), *by = by_.data(), *bz = bz_.data(), *ww = ww_.data();
-    double *dxo = dx_.data(), *dyo = dy_.data(), *dzo = dz_.data();
-    double *i2o = i2_.data(), *cr3o = cr3_.data(), *c5o = c5_.data();
-#pragma omp simd reduction(+ : mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz)
-    for (int i = 0; i < n; ++i) {
-      const double dx = sx[i] - px, dy = sy[i] - py, dz = sz[i] - pz;
-      const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-      const double i2 = 1.0 / (xx + yy + zz);
-      const double cr3 = c * i2 * std::sqrt(i2);
-      const double c5 = 3.0 * cr3 * i2;
-      dxo[i] = dx;
-      dyo[i] = dy;
-      dzo[i] = dz;
-      i2o[i] = i2;
-      cr3o[i] = cr3;
-      c5o[i] = c5;
-      const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
-      const double f = wcr3 * c5;  // w^2 M^2 = w^2 cr3^2 (3 d d^T / r^2 + I)
-      mxx += f * xx;
-      mxy += f * xy;
-      mxz += f * xz;
-      myy += f * yy;
-      myz += f * yz;
-      mzz += f * zz;
-      tmm += wcr3 * cr3;
-      if constexpr (kFreeBackground) {
-        bxx += wc5 * xx;
-        bxy += wc5 * xy;
-        bxz += wc5 * xz;
-        byy += wc5 * yy;
-        byz += wc5 * yz;
-        bzz += wc5 * zz;
-        tmb += wcr3;
-      }
-      const double q = wc5 * (dx * bx[i] + dy * by[i] + dz * bz[i]);  // w^2 M b
-      hx += q * dx - wcr3 * bx[i];
-      hy += q * dy - wcr3 * by[i];
-      hz += q * dz - wcr3 * bz[i];
-    }
-    lin.gmm = sym(mxx + tmm, mxy, mxz, myy + tmm, myz, mzz + tmm);
-    Vec3 h(hx, hy, hz);
+    double q[17];
+    linear_sums(a_, p.x(), p.y(), p.z(), q);
+    const double tmm = q[6], tmb = q[13];
+    lin.gmm = sym(q[0] + tmm, q[1], q[2], q[3] + tmm, q[4], q[5] + tmm);
+    Vec3 h(q[14], q[15], q[16]);
     Mat3 gred = lin.gmm;
     if constexpr (kFreeBackground) {
-      lin.gmb = sym(bxx - tmb, bxy, bxz, byy - tmb, byz, bzz - tmb);
+      lin.gmb = sym(q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb);
       const double iw = 1.0 / wsum_;
       gred.noalias() -= iw * (lin.gmb * lin.gmb);
       h.noalias() -= iw * (lin.gmb * bsum_);
@@ -367,26 +504,8 @@ class SingleDipoleSolver final : public SolverBase {
 
   // e_k = M_k m + B0 - b_k (fixed background: already subtracted from b); weighted and raw sums.
   void residuals(Linear* lin) {
-    const double mx = lin->m.x(), my = lin->m.y(), mz = lin->m.z();
-    const double b0x = lin->b0.x(), b0y = lin->b0.y(), b0z = lin->b0.z();
     double total = 0.0, plain = 0.0;
-    const int n = n_;
-    const double *dx = dx_.data(), *dy = dy_.data(), *dz = dz_.data(), *cr3 = cr3_.data(), *c5 = c5_.data();
-    const double *bx = bx_.data(), *by = by_.data(), *bz = bz_.data(), *ww = ww_.data();
-    double *ex = ex_.data(), *ey = ey_.data(), *ez = ez_.data();
-#pragma omp simd reduction(+ : total, plain)
-    for (int i = 0; i < n; ++i) {
-      const double q = c5[i] * (dx[i] * mx + dy[i] * my + dz[i] * mz);
-      const double x = b0x + q * dx[i] - cr3[i] * mx - bx[i];
-      const double y = b0y + q * dy[i] - cr3[i] * my - by[i];
-      const double z = b0z + q * dz[i] - cr3[i] * mz - bz[i];
-      ex[i] = x;
-      ey[i] = y;
-      ez[i] = z;
-      const double sq = x * x + y * y + z * z;
-      plain += sq;
-      total += ww[i] * sq;
-    }
+    residual_sums(a_, lin->m.data(), lin->b0.data(), &total, &plain);
     lin->cost2 = total;
     lin->raw = plain;
     lin->ok = std::isfinite(total) && lin->m.allFinite() && lin->b0.allFinite();
@@ -394,106 +513,43 @@ class SingleDipoleSolver final : public SolverBase {
 
   // The position blocks at lin (its moment, and the geometry and residuals the last linear stage left),
   // by the closed forms of dipole_fit_varpro.cpp's jacobian_sums_one, then Kaufman's reduced matrix
-  //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - Z^T Z,  Z = Lg^-1 C^T,  C = Hpm - Hpb Gmb / W.
+  //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - C X_m,  X_m = Gred^-1 C^T,  C = Hpm - Hpb Gmb / W.
   void jacobian_stage(const Linear& lin, JacobianBlocks* out) const {
-    const double mx = lin.m.x(), my = lin.m.y(), mz = lin.m.z();
-    const double m2 = lin.m.squaredNorm();
-    double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
-    double v1x = 0, v1y = 0, v1z = 0, v2x = 0, v2y = 0, v2z = 0, v3x = 0, v3y = 0, v3z = 0;
-    double v4x = 0, v4y = 0, v4z = 0, gvx = 0, gvy = 0, gvz = 0;
-    double s1xx = 0, s1xy = 0, s1xz = 0, s1yy = 0, s1yz = 0, s1zz = 0;
-    double s2xx = 0, s2xy = 0, s2xz = 0, s2yy = 0, s2yz = 0, s2zz = 0;
-    double s3xx = 0, s3xy = 0, s3xz = 0, s3yy = 0, s3yz = 0, s3zz = 0;
-    const int n = n_;
-    const double *dxa = dx_.data(), *dya = dy_.data(), *dza = dz_.data();
-    const double *i2a = i2_.data(), *cr3a = cr3_.data(), *c5a = c5_.data(), *ww = ww_.data();
-    const double *exa = ex_.data(), *eya = ey_.data(), *eza = ez_.data();
-#pragma omp simd reduction(+ : a1, a2, a3, a4, gm, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z, v4x, v4y, v4z, \
-                               gvx, gvy, gvz, s1xx, s1xy, s1xz, s1yy, s1yz, s1zz, s2xx, s2xy, s2xz, s2yy, s2yz, \
-                               s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz)
-    for (int i = 0; i < n; ++i) {
-      const double dx = dxa[i], dy = dya[i], dz = dza[i];
-      const double ex = exa[i], ey = eya[i], ez = eza[i];
-      const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-      const double r2 = xx + yy + zz;
-      const double s = mx * dx + my * dy + mz * dz;
-      const double t = 5.0 * s * i2a[i];
-      const double wc5 = ww[i] * c5a[i];
-      const double wq = wc5 * c5a[i];
-      const double wx = wc5 * cr3a[i];
-      a1 += wq * r2;
-      a2 += wq * s * s;
-      a3 += wx * s;
-      a4 += wc5 * s;
-      const double f1 = 2.0 * wq * s, f2 = wq * r2;
-      v1x += f1 * dx;
-      v1y += f1 * dy;
-      v1z += f1 * dz;
-      v2x += f2 * dx;
-      v2y += f2 * dy;
-      v2z += f2 * dz;
-      v3x += wx * dx;
-      v3y += wx * dy;
-      v3z += wx * dz;
-      v4x += wc5 * dx;
-      v4y += wc5 * dy;
-      v4z += wc5 * dz;
-      const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
-      s1xx += g1 * xx;
-      s1xy += g1 * xy;
-      s1xz += g1 * xz;
-      s1yy += g1 * yy;
-      s1yz += g1 * yz;
-      s1zz += g1 * zz;
-      s2xx += g2 * xx;
-      s2xy += g2 * xy;
-      s2xz += g2 * xz;
-      s2yy += g2 * yy;
-      s2yz += g2 * yz;
-      s2zz += g2 * zz;
-      s3xx += g3 * xx;
-      s3xy += g3 * xy;
-      s3xz += g3 * xz;
-      s3yy += g3 * yy;
-      s3yz += g3 * yz;
-      s3zz += g3 * zz;
-      const double de = dx * ex + dy * ey + dz * ez;
-      const double me = mx * ex + my * ey + mz * ez;
-      const double fd = wc5 * (me - t * de), fe = wc5 * s;
-      gvx += fd * dx + fe * ex;
-      gvy += fd * dy + fe * ey;
-      gvz += fd * dz + fe * ez;
-      gm += wc5 * de;
-    }
+    double q[38];
+    jacobian_sums(a_, lin.m.data(), q);
+    const double a1 = q[0], a2 = q[1], a3 = q[2], a4 = q[3], gm = q[4];
+    const Vec3 v1(q[5], q[6], q[7]), v2(q[8], q[9], q[10]), v3(q[11], q[12], q[13]), v4(q[14], q[15], q[16]);
+    const Vec3 gv(q[17], q[18], q[19]);
+    const Mat3 s1 = sym(q[20], q[21], q[22], q[23], q[24], q[25]);
+    const Mat3 s2 = sym(q[26], q[27], q[28], q[29], q[30], q[31]);
+    const Mat3 s3 = sym(q[32], q[33], q[34], q[35], q[36], q[37]);
     const Vec3& m = lin.m;
-    const Vec3 v1(v1x, v1y, v1z), v2(v2x, v2y, v2z), v3(v3x, v3y, v3z), v4(v4x, v4y, v4z);
     // Hpp = A1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I
-    out->hpp = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() +
-               sym(s1xx, s1xy, s1xz, s1yy, s1yz, s1zz);
+    out->hpp = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() + s1;
     out->hpp.diagonal().array() += a2;
     // Hpm = -m v2^T + v3 m^T + m v3^T + S2 + a3 I
-    out->hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + sym(s2xx, s2xy, s2xz, s2yy, s2yz, s2zz);
+    out->hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + s2;
     out->hpm.diagonal().array() += a3;
     // g = -(gv + gm m)
-    out->grad = -(Vec3(gvx, gvy, gvz) + gm * m);
+    out->grad = -(gv + gm * m);
     Mat3 hred = out->hpp;
     Mat3 ct = out->hpm.transpose();
     if constexpr (kFreeBackground) {
       // HpB0 = S3 - (v4 m^T + m v4^T) - a4 I
-      out->hpb = sym(s3xx, s3xy, s3xz, s3yy, s3yz, s3zz) - v4 * m.transpose() - m * v4.transpose();
+      out->hpb = s3 - v4 * m.transpose() - m * v4.transpose();
       out->hpb.diagonal().array() -= a4;
       const double iw = 1.0 / wsum_;
       hred.noalias() -= iw * (out->hpb * out->hpb.transpose());
       ct.noalias() -= iw * (lin.gmb * out->hpb.transpose());  // (Hpm - Hpb Gmb / W)^T, Gmb symmetric
     }
-    out->z = lin.gred.lower(ct);
-    hred.noalias() -= out->z.transpose() * out->z;
+    out->xm.noalias() = lin.gred.inv * ct;
+    hred.noalias() -= ct.transpose() * out->xm;
     out->ok = factor_regularised(hred, &out->hred);
   }
 
   // Inverse of the full 9x9 (6x6 with a fixed background) J^T J from the blocks, in the layout
   // (position, moment, background):
-  //   C_pp = Hred^-1;  X = G^-1 Hpl^T: X_m = Lg^-T Z, X_b = (Hpb^T - Gmb X_m) / W;
+  //   C_pp = Hred^-1;  X = G^-1 Hpl^T: X_m = Gred^-1 C^T, X_b = (Hpb^T - Gmb X_m) / W;
   //   C_lp = -X C_pp;  C_ll = G^-1 + X C_pp X^T, with G^-1 from its Schur complement Gred.
   // Singular (an unobservable direction) when a pivot^2 falls below 1e-14 of the largest diagonal.
   void full_inverse(const Linear& lin, const JacobianBlocks& b, Information* out) const {
@@ -502,8 +558,8 @@ class SingleDipoleSolver final : public SolverBase {
     if constexpr (kFreeBackground) max_diag = std::max(max_diag, wsum_);
     if (!(max_diag > 0) || std::min(b.hred.min_pivot2(), lin.gred.min_pivot2()) < 1e-14 * max_diag) return;
     const Mat3 cpp = b.hred.inverse();
-    const Mat3 gi = lin.gred.inverse();
-    const Mat3 xm = lin.gred.upper(b.z);
+    const Mat3& gi = lin.gred.inv;
+    const Mat3& xm = b.xm;
     const Mat3 cmp = -xm * cpp;
     constexpr int nf = kFreeBackground ? 9 : 6;
     out->inverse.resize(nf, nf);
@@ -537,10 +593,7 @@ class SingleDipoleSolver final : public SolverBase {
   Linear& jac() { return lin_[static_cast<std::size_t>(jac_i_)]; }
 
   const Problem* problem_;
-  // Active sensors of the frame: positions (mm), readings (uT), squared weights; then per sensor the
-  // last linear stage's d = sensor - magnet, 1/r^2, cr3 = c/r^3, c5 = 3c/r^5 and residuals.
-  std::vector<double> sx_, sy_, sz_, bx_, by_, bz_, ww_, dx_, dy_, dz_, i2_, cr3_, c5_, ex_, ey_, ez_;
-  int n_ = 0;
+  SensorArrays a_;  // the frame's active sensors; the last linear stage's geometry and residuals
   double wsum_ = 0.0;
   Vec3 bsum_ = Vec3::Zero();
   // The last evaluation and the last one with a Jacobian: two buffers, swapped rather than copied.
