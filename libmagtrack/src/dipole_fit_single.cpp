@@ -11,8 +11,8 @@
 //   is 3x3;
 // - the sensors of a frame are gathered into contiguous per-coordinate arrays, so the per-sensor loops
 //   are plain scalar recurrences the compiler vectorises (reductions declared with `omp simd`);
-// - the sums over sensors are closed forms in d, m and a few radial factors (dipole_fit_varpro.cpp's
-//   jacobian_sums_one derivation), accumulated as scalars;
+// - the sums over sensors are closed forms in d, m and a few radial factors (see jacobian_sums),
+//   accumulated as scalars; 3x3 solves by cofactors (one division) where no factor is needed;
 // - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation.
 // Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
 // searches). The model, estimator and precision are those of the full 9-parameter least squares.
@@ -217,9 +217,18 @@ MAGTRACK_SENSOR_LOOP void residual_sums(SensorArrays& a, const double* m, const 
   *plain_out = plain;
 }
 
-// Sums of the Jacobian stage at moment m (geometry and residuals of the last linear stage), in the order
-//   a1 a2 a3 a4 gm, v1 v2 v3 v4 gv (3 each), S1 S2 S3 (xx xy xz yy yz zz each)
-// (see SingleDipoleSolver::jacobian_stage for what they assemble into).
+// Sums of the Jacobian stage at moment m (geometry and residuals of the last linear stage). Per sensor,
+//   D = dB/dp = -c5 Q,  Q = d m^T + m d^T + s I - t d d^T,  s = m.d,  t = 5 s / r^2,
+// and with Q d = r^2 m - 3 s d the products the blocks need have closed forms:
+//   Q^2 = r^2 m m^T - 2 s (d m^T + m d^T) + (|m|^2 + s t) d d^T + s^2 I,  Q M = c5 (Q d) d^T - cr3 Q.
+// Summed over sensors with m fixed they reduce to scalar, vector and symmetric (f d d^T) accumulators:
+//   Hpp  = a1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I    (a1 = sum W r^2, v1 = sum 2 W s d, a2 = sum W s^2,
+//                                                       S1 = sum W (|m|^2 + s t) d d^T, W = w^2 c5^2)
+//   Hpm  = -m v2^T + v3 m^T + m v3^T + a3 I + S2       (v2 = sum W r^2 d, v3 = sum w^2 c5 cr3 d,
+//                                                       a3 = sum w^2 c5 cr3 s, S2 = sum (3 W s - w^2 c5 cr3 t) d d^T)
+//   HpB0 = -(v4 m^T + m v4^T) - a4 I + S3              (v4 = sum w^2 c5 d, a4 = sum w^2 c5 s, S3 = sum w^2 c5 t d d^T)
+//   g    = -(gv + gm m)                                (gv = sum w^2 c5 ((m.e - t d.e) d + s e), gm = sum w^2 c5 d.e)
+// Output order: a1 a2 a3 a4 gm, v1 v2 v3 v4 gv (3 each), S1 S2 S3 (xx xy xz yy yz zz each).
 MAGTRACK_SENSOR_LOOP void jacobian_sums(const SensorArrays& a, const double* mv, double* out) {
   const double mx = mv[0], my = mv[1], mz = mv[2];
   const double m2 = mx * mx + my * my + mz * mz;
@@ -512,7 +521,7 @@ class SingleDipoleSolver final : public SolverBase {
   }
 
   // The position blocks at lin (its moment, and the geometry and residuals the last linear stage left),
-  // by the closed forms of dipole_fit_varpro.cpp's jacobian_sums_one, then Kaufman's reduced matrix
+  // from jacobian_sums' closed forms, then Kaufman's reduced matrix
   //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - C X_m,  X_m = Gred^-1 C^T,  C = Hpm - Hpb Gmb / W.
   void jacobian_stage(const Linear& lin, JacobianBlocks* out) const {
     double q[38];

@@ -225,68 +225,6 @@ class VarProSolver final : public SolverBase {
     return m;
   }
 
-  // Symmetric 3x3 accumulator: sum of f d d^T, in its 6 distinct entries.
-  struct SymSum {
-    double xx = 0, xy = 0, xz = 0, yy = 0, yz = 0, zz = 0;
-    void add(double f, const double* dd) {
-      xx += f * dd[0];
-      xy += f * dd[1];
-      xz += f * dd[2];
-      yy += f * dd[3];
-      yz += f * dd[4];
-      zz += f * dd[5];
-    }
-    Eigen::Matrix3d matrix() const {
-      Eigen::Matrix3d m;
-      m << xx, xy, xz, xy, yy, yz, xz, yz, zz;
-      return m;
-    }
-  };
-
-  // One dipole: every block of G is sum_k f_k d d^T + g_k I with scalar f_k, g_k (M^2 = cr3^2 (3 d d^T/r^2
-  // + I)), so the loop accumulates scalars only (kept in registers) and the blocks are built once.
-  void linear_sums_one(const double* x, SqL* g, VecL* h) {
-    const Problem& pb = *problem_;
-    constexpr double c = kScaledFieldConstant;
-    SymSum smm, smb;
-    double tmm = 0.0, tmb = 0.0, wsum = 0.0;
-    Eigen::Vector3d hm = Eigen::Vector3d::Zero(), bsum = Eigen::Vector3d::Zero();
-    const Eigen::Vector3d p(x);
-    for (int k = 0; k < pb.sensors; ++k) {
-      const double w = pb.weight[k];
-      if (w == 0.0) continue;
-      const double ww = w * w;
-      Eigen::Vector3d b = pb.measured.col(k);
-      if constexpr (!kFreeBackground) b -= pb.background_fixed;
-      Slot& s = slots_[static_cast<std::size_t>(k)];
-      s.d = pb.sensor_mm.col(k) - p;
-      const Eigen::Vector3d& d = s.d;
-      const double dd[6] = {d.x() * d.x(), d.x() * d.y(), d.x() * d.z(), d.y() * d.y(), d.y() * d.z(), d.z() * d.z()};
-      s.r2 = dd[0] + dd[3] + dd[5];
-      s.i2 = 1.0 / s.r2;
-      s.cr3 = c * s.i2 * std::sqrt(s.i2);
-      s.c5 = 3.0 * s.cr3 * s.i2;
-      const double wc5 = ww * s.c5, wcr3 = ww * s.cr3;
-      smm.add(wcr3 * s.c5, dd);
-      tmm += wcr3 * s.cr3;
-      smb.add(wc5, dd);
-      tmb += wcr3;
-      hm += (wc5 * d.dot(b)) * d - wcr3 * b;
-      wsum += ww;
-      bsum += ww * b;
-    }
-    g->template block<3, 3>(0, 0) = smm.matrix();
-    g->template block<3, 3>(0, 0).diagonal().array() += tmm;
-    h->template segment<3>(0) = hm;
-    if constexpr (kFreeBackground) {
-      g->template block<3, 3>(3, 0) = smb.matrix();
-      g->template block<3, 3>(3, 0).diagonal().array() -= tmb;
-      g->template block<3, 3>(0, 3) = g->template block<3, 3>(3, 0);
-      g->template block<3, 3>(3, 3) = Eigen::Matrix3d::Identity() * wsum;
-      h->template segment<3>(3) = bsum;
-    }
-  }
-
   // Pass 1 at positions x: the slots, G and A^T W b, theta*, residuals. Fills cur_.
   void linear_stage(const double* x) {
     const Problem& pb = *problem_;
@@ -299,9 +237,6 @@ class VarProSolver final : public SolverBase {
     constexpr double c = kScaledFieldConstant;
     double wsum = 0.0;
     Eigen::Vector3d bsum = Eigen::Vector3d::Zero();
-    if constexpr (N == 1) {
-      linear_sums_one(x, &g, &h);
-    } else {
     for (int k = 0; k < pb.sensors; ++k) {
       const double w = pb.weight[k];
       if (w == 0.0) continue;
@@ -339,7 +274,6 @@ class VarProSolver final : public SolverBase {
       h.template segment<3>(3 * N) = bsum;
     }
     g.template triangularView<Eigen::StrictlyUpper>() = g.transpose();
-    }
     lin.chol.compute(g);
     if (lin.chol.info() != Eigen::Success) {
       SqL reg = g;
@@ -390,10 +324,6 @@ class VarProSolver final : public SolverBase {
   //   Q^2 = r^2 m m^T - 2 s (d m^T + m d^T) + (|m|^2 + s t) d d^T + s^2 I
   //   Q M = c5 (Q d) d^T - cr3 Q
   void jacobian_stage(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) const {
-    if constexpr (N == 1) {
-      jacobian_sums_one(theta, hpp, hpl, grad);
-      return;
-    }
     const Problem& pb = *problem_;
     hpp->setZero();
     hpl->setZero();
@@ -446,63 +376,6 @@ class VarProSolver final : public SolverBase {
     hpp->template triangularView<Eigen::StrictlyLower>() = hpp->transpose();
   }
 
-  // One dipole: with m fixed, the sums over sensors of the closed forms above reduce to scalar, vector
-  // and symmetric (f d d^T) accumulators; the blocks are assembled once:
-  //   Hpp  = A1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I      (A1 = sum W r^2, v1 = sum 2 W s d, a2 = sum W s^2,
-  //                                                         S1 = sum W (|m|^2 + s t) d d^T, W = w^2 c5^2)
-  //   Hpm  = -m v2^T + v3 m^T + m v3^T + a3 I + S2         (v2 = sum W r^2 d, v3 = sum w^2 c5 cr3 d,
-  //                                                         a3 = sum w^2 c5 cr3 s, S2 = sum (3 W s - w^2 c5 cr3 t) d d^T)
-  //   HpB0 = -(v4 m^T + m v4^T) - a4 I + S3                (v4 = sum w^2 c5 d, a4 = sum w^2 c5 s, S3 = sum w^2 c5 t d d^T)
-  //   g    = -(gv + gm m)                                  (gv = sum w^2 c5 ((m.e - t d.e) d + s e), gm = sum w^2 c5 d.e)
-  void jacobian_sums_one(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) const {
-    const Problem& pb = *problem_;
-    const Eigen::Vector3d m = theta.template segment<3>(0);
-    const double m2 = m.squaredNorm();
-    SymSum s1, s2, s3;
-    double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
-    Eigen::Vector3d v1 = Eigen::Vector3d::Zero(), v2 = v1, v3 = v1, v4 = v1, gv = v1;
-    for (int k = 0; k < pb.sensors; ++k) {
-      const double w = pb.weight[k];
-      if (w == 0.0) continue;
-      const double ww = w * w;
-      const Slot& sl = slots_[static_cast<std::size_t>(k)];
-      const Eigen::Vector3d& d = sl.d;
-      const Eigen::Vector3d& e = e_[static_cast<std::size_t>(k)];
-      const double dd[6] = {d.x() * d.x(), d.x() * d.y(), d.x() * d.z(), d.y() * d.y(), d.y() * d.z(), d.z() * d.z()};
-      const double s = m.dot(d);
-      const double t = 5.0 * s * sl.i2;
-      const double wc5 = ww * sl.c5;
-      const double wq = wc5 * sl.c5;
-      const double wx = wc5 * sl.cr3;
-      a1 += wq * sl.r2;
-      v1 += (2.0 * wq * s) * d;
-      s1.add(wq * (m2 + s * t), dd);
-      a2 += wq * s * s;
-      v2 += (wq * sl.r2) * d;
-      v3 += wx * d;
-      a3 += wx * s;
-      s2.add(3.0 * wq * s - wx * t, dd);
-      v4 += wc5 * d;
-      a4 += wc5 * s;
-      s3.add(wc5 * t, dd);
-      const double de = d.dot(e);
-      gv += (wc5 * (m.dot(e) - t * de)) * d + (wc5 * s) * e;
-      gm += wc5 * de;
-    }
-    Eigen::Matrix3d hpp3 = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() + s1.matrix();
-    hpp3.diagonal().array() += a2;
-    *hpp = hpp3;
-    Eigen::Matrix3d hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + s2.matrix();
-    hpm.diagonal().array() += a3;
-    hpl->template block<3, 3>(0, 0) = hpm;
-    if constexpr (kFreeBackground) {
-      Eigen::Matrix3d hpb = s3.matrix() - v4 * m.transpose() - m * v4.transpose();
-      hpb.diagonal().array() -= a4;
-      hpl->template block<3, 3>(0, 3) = hpb;
-    }
-    grad->template segment<3>(0) = -(gv + gm * m);
-  }
-
   const Problem* problem_;
   std::vector<Slot> slots_;          // per sensor and dipole, sensor-major
   std::vector<Eigen::Vector3d> e_;   // residuals (uT) of the last linear stage
@@ -530,8 +403,8 @@ std::unique_ptr<SolverBase> make_varpro(const Problem* p, const DipoleFitOptions
 }  // namespace
 
 std::unique_ptr<SolverBase> make_varpro_solver(const Problem* p, const DipoleFitOptions& o) {
+  // One dipole has its own solver (dipole_fit_single.cpp); this one serves N = 2..4.
   switch (p->num_dipoles) {
-    case 1: return make_varpro<1>(p, o);
     case 2: return make_varpro<2>(p, o);
     case 3: return make_varpro<3>(p, o);
     default: return make_varpro<4>(p, o);

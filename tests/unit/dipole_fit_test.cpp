@@ -5,6 +5,7 @@
 
 #include <Eigen/LU>
 #include <cmath>
+#include <random>
 
 #include "fit_fixtures.hpp"
 
@@ -282,6 +283,57 @@ TEST(DipoleFit, BoundMatchesFiniteDifferenceInformation) {
   DipoleFitOptions o2;
   o2.num_dipoles = 2;
   expect_bound_matches_finite_differences(grid, o2, two);
+}
+
+// The paper's fit runs on a solver specialised for one dipole (variable projection, background in
+// closed form); the full-parameter Levenberg-Marquardt solver is an independent implementation of the
+// same least squares, reached here through a Huber loss whose corner (1e6 sigma) no residual meets.
+// On noisy frames, with a sensor dropped from some, both must find the same minimum and covariance.
+TEST(DipoleFit, SingleDipoleSolverAgreesWithTheFullParameterSolver) {
+  const SensorArray array = SensorArray::paper_3_plus_5();
+  DipoleFitOptions plain;
+  plain.function_tolerance = 1e-8;  // both to the bottom of the minimum, so only rounding differs
+  DipoleFitOptions full = plain;
+  full.loss = RobustLoss::kHuber;
+  full.loss_scale = 1e6;
+  for (const bool fixed_background : {false, true}) {
+    DipoleFitOptions a = plain, b = full;
+    const DipoleState truth = paper_static_truth(24e-3);
+    if (fixed_background) {
+      a.background_model = b.background_model = BackgroundModel::kFixed;
+      a.background_vector = b.background_vector = truth.background;
+    }
+    DipoleFit fast(array, a), reference(array, b);
+    std::mt19937_64 rng(7);
+    FieldFrame frame(8);
+    for (int i = 0; i < 20; ++i) {
+      DipoleState t = truth;
+      t.dipoles[0].position += Eigen::Vector3d(0.5e-3 * i, -0.3e-3 * i, 0.1e-3 * i);
+      noisy_frame(fast, t, 0.15e-6, rng, &frame);
+      frame.valid.assign(8, 1);
+      if (i % 3 == 1) frame.valid[static_cast<std::size_t>(i % 8)] = 0;
+      DipoleFitResult ra, rb;
+      const DipoleState start = perturbed(t, 1e-3, 0.1, 2e-6);
+      ASSERT_TRUE(fast.fit(frame, start, &ra)) << ra.summary();
+      ASSERT_TRUE(reference.fit(frame, start, &rb)) << rb.summary();
+      ASSERT_EQ(ra.num_residuals, rb.num_residuals);
+      const double sigma_r = rb.dipoles[0].sigma_position.norm();
+      EXPECT_LT((ra.dipoles[0].position - rb.dipoles[0].position).norm(), 1e-4 * sigma_r) << "frame " << i;
+      EXPECT_LT((ra.dipoles[0].moment - rb.dipoles[0].moment).norm(), 1e-4 * rb.dipoles[0].sigma_moment.norm());
+      EXPECT_NEAR(ra.chi2, rb.chi2, 1e-6 * rb.chi2 + 1e-9);
+      EXPECT_NEAR(ra.residual_rms, rb.residual_rms, 1e-6 * rb.residual_rms);
+      ASSERT_EQ(ra.covariance.rows(), rb.covariance.rows());
+      const int n = fixed_background ? 6 : 9;
+      for (int r = 0; r < n; ++r)
+        for (int c = 0; c < n; ++c) {
+          const double scale = std::sqrt(rb.covariance(r, r) * rb.covariance(c, c));
+          EXPECT_NEAR(ra.covariance(r, c) / scale, rb.covariance(r, c) / scale, 1e-6) << r << ", " << c;
+        }
+      if (!fixed_background) {
+        EXPECT_LT((ra.background - rb.background).norm(), 1e-4 * rb.sigma_background.norm());
+      }
+    }
+  }
 }
 
 TEST(DipoleFit, DivergesRatherThanReportingAMagnetInsideASensor) {
