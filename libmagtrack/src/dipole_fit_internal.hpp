@@ -358,6 +358,27 @@ class SolverBase {
   virtual void information(const double* x, bool reuse_last, bool want_inverse, Information* out) = 0;
 };
 
+// TinySolver's options from the fit's (any TinySolver instantiation).
+template <typename Tiny>
+void configure_tiny_solver(const DipoleFitOptions& o, Tiny* tiny) {
+  tiny->options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
+  tiny->options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
+  tiny->options.parameter_tolerance = o.parameter_tolerance;
+  tiny->options.gradient_tolerance = o.gradient_tolerance;
+  tiny->options.cost_threshold = 0.0;
+}
+
+// A TinySolver run's summary as the fit reports it.
+template <typename Tiny>
+Summary summary_of(const typename Tiny::Summary& s) {
+  Summary out;
+  out.iterations = s.iterations;
+  out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
+  out.final_cost = s.final_cost;
+  out.initial_cost = s.initial_cost;
+  return out;
+}
+
 // The solvers (one translation unit each). All keep a pointer to *problem, which outlives them.
 // Levenberg-Marquardt on all parameters (any model, robust losses).
 std::unique_ptr<SolverBase> make_full_solver(const Problem* problem, const DipoleFitOptions& options);

@@ -79,11 +79,7 @@ class Solver final : public SolverBase {
     cost_.llt.compute(Square::Identity(np, np));
     cost_.h_x.setZero(np);
     cost_.e_x.setZero(np);
-    tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
-    tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
-    tiny_.options.parameter_tolerance = o.parameter_tolerance;
-    tiny_.options.gradient_tolerance = o.gradient_tolerance;
-    tiny_.options.cost_threshold = 0.0;
+    configure_tiny_solver(o, &tiny_);
     params_.setZero(np);
   }
 
@@ -93,12 +89,7 @@ class Solver final : public SolverBase {
     cost_.h_valid = false;
     const auto& s = tiny_.Solve(cost_, &params_);
     for (int i = 0; i < np; ++i) x[i] = params_[i];
-    Summary out;
-    out.iterations = s.iterations;
-    out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
-    out.final_cost = s.final_cost;
-    out.initial_cost = s.initial_cost;
-    return out;
+    return summary_of<Tiny>(s);
   }
 
   // After solve(), TinySolver has already evaluated the final point: with a Jacobian when its last

@@ -353,11 +353,7 @@ class SingleDipoleSolver final : public SolverBase {
     const auto k = static_cast<std::size_t>(problem->sensors);
     a_.resize(k);
     cost_.solver = this;
-    tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
-    tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
-    tiny_.options.parameter_tolerance = o.parameter_tolerance;
-    tiny_.options.gradient_tolerance = o.gradient_tolerance;
-    tiny_.options.cost_threshold = 0.0;
+    configure_tiny_solver(o, &tiny_);
   }
 
   Summary solve(double* x) override {
@@ -379,12 +375,7 @@ class SingleDipoleSolver final : public SolverBase {
       x[3 + i] = lin->m[i];
       if constexpr (kFreeBackground) x[6 + i] = lin->b0[i];
     }
-    Summary out;
-    out.iterations = s.iterations;
-    out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
-    out.final_cost = s.final_cost;
-    out.initial_cost = s.initial_cost;
-    return out;
+    return summary_of<Tiny>(s);
   }
 
   // See Solver::information: after solve() the last evaluations stand in for the solution's.

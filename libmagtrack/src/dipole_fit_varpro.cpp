@@ -57,11 +57,7 @@ class VarProSolver final : public SolverBase {
     e_.resize(static_cast<std::size_t>(problem->sensors));
     cost_.solver = this;
     for (Linear& l : lin_) l.chol.compute(SqL::Identity());
-    tiny_.options.max_num_iterations = o.max_iterations + 1;        // TinySolver counts from 1
-    tiny_.options.function_tolerance = 0.5 * o.function_tolerance;  // its cost is chi2 / 2
-    tiny_.options.parameter_tolerance = o.parameter_tolerance;
-    tiny_.options.gradient_tolerance = o.gradient_tolerance;
-    tiny_.options.cost_threshold = 0.0;
+    configure_tiny_solver(o, &tiny_);
   }
 
   Summary solve(double* x) override {
@@ -88,12 +84,7 @@ class VarProSolver final : public SolverBase {
       }
     if constexpr (kFreeBackground)
       for (int i = 0; i < 3; ++i) x[6 * N + i] = lin->theta[3 * N + i];
-    Summary out;
-    out.iterations = s.iterations;
-    out.hit_limit = s.status == Tiny::HIT_MAX_ITERATIONS;
-    out.final_cost = s.final_cost;
-    out.initial_cost = s.initial_cost;
-    return out;
+    return summary_of<Tiny>(s);
   }
 
   // Full-problem information at x (old layout: per dipole position, moment; then B0). reuse_last: x is
