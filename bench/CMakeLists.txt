@@ -14,7 +14,7 @@ set(_cli "${PROJECT_SOURCE_DIR}/tools/magtrack-cli")
 foreach(name track_pipeline_bench track_latency_bench)
   if(TARGET ${name})
     target_sources(${name} PRIVATE "${_cli}/pipeline.cpp" "${_cli}/output.cpp" "${_cli}/exact_calibration.cpp"
-      "${_cli}/sim_wire.cpp")
+      "${_cli}/sim_wire.cpp" "${_cli}/read_loop.cpp")
     target_include_directories(${name} PRIVATE "${_cli}")
   endif()
 endforeach()

@@ -1,14 +1,28 @@
 // Latency from the arrival of a frame's last byte to its pose being handed to the application, with a
 // local transport: a producer thread writes the simulated paper array's frames (K = 8) into a pipe (or a
-// socketpair) at a fixed rate, one frame per write(); the consumer is the CLI's live path: FileTransport
-// read (poll + read) -> FrameDecoder -> Calibration::apply -> Tracker::update -> CSV row (PosePipeline).
+// socketpair) at a fixed rate, one frame per write(); the consumer is the CLI's live path, the same
+// objects `magtrack-cli track -` runs: ReadLoop (FileTransport read, blocking or busy-polling) ->
+// FrameDecoder -> Calibration::apply -> Tracker::update -> CSV row (PosePipeline, RowWriter), the rows
+// flushed after every read as for a live source, through a FILE whose writes are real write() calls to
+// /dev/null.
 // Latency = steady clock when the pose is handed out - steady clock just before the producer's write()
-// (an upper bound: it includes the write call itself). Target (issue 5): p99 <= 100 us. Reported as counters
-// p50_us, p99_us, max_us over `frames` frames per run (the first 10, warm-up and cold start, excluded),
-// and proc_p50_us / proc_p99_us: from read() returning the bytes to the pose (this process's share; the
-// rest is the kernel waking the reader, which a loaded machine delays).
+// (an upper bound: it includes the write call itself). Target (issue 5): p99 <= 100 us. Counters, over
+// `frames` frames per run (the first 10 of each run, warm-up and cold start, excluded):
+//   p50_us, p99_us, max_us   to the pose (Tracker::update returned, the row formatted): a program using
+//                            libmagtrack has it here
+//   row_p50_us, row_p99_us   to the CSV row written to the output descriptor (what `track` hands on)
+//   proc_p50_us, proc_p99_us from read() returning the bytes to the pose (this process's share; the rest
+//                            is the kernel waking the reader, which a loaded machine delays)
+//   fit_p50_us, fit_p99_us   Tracker::update alone (warm caches: ~2 us; after a sleep: several times that)
+//   minflt_per_frame         page faults while reading (0: the memory stays mapped and warm)
+// Arguments: frame rate (Hz), 0 pipe / 1 socketpair, 0 blocking reads / 1 busy poll (`track --busy-poll`:
+// spins on non-blocking reads, burning a core; it needs a free core, else it is preempted).
 //   build/release/bench/track_latency_bench --benchmark_repetitions=5
+// Measured 2026-12-13, 2-core VM shared with two builds (load average 3 to 5), medians of 5 repetitions
+// in one run; see docs/cli.md (Speed) for the figures and what they mean.
 #include <benchmark/benchmark.h>
+#include <fcntl.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -27,6 +41,7 @@
 #include "exact_calibration.hpp"
 #include "output.hpp"
 #include "pipeline.hpp"
+#include "read_loop.hpp"
 #include "sim_wire.hpp"
 
 namespace {
@@ -54,23 +69,63 @@ struct Frames {
   }
 };
 
+using SentTimes = std::vector<std::atomic<std::uint64_t>>;
+
 // Hands each frame to the pipeline, then notes when its pose is out.
 struct TimedSink final : FrameSink {
   cli::PosePipeline* pipeline = nullptr;
-  const std::vector<std::atomic<std::uint64_t>>* written = nullptr;
+  const SentTimes* written = nullptr;
   std::vector<double> latency_us;
   std::vector<double> processing_us;  // from read() returning the bytes to the pose: this process's part
+  std::vector<double> fit_us;
   void on_frame(const RawFrame& raw) override {
     pipeline->on_frame(raw);
     const std::uint64_t done = steady_now_ns();
-    const std::uint64_t sent = (*written)[raw.sequence].load(std::memory_order_acquire);
+    const std::uint64_t sent = raw.sequence < written->size() ? (*written)[raw.sequence].load(std::memory_order_acquire) : 0;
     if (raw.sequence >= 10 && sent != 0 && done >= sent) {
       latency_us.push_back(static_cast<double>(done - sent) * 1e-3);
       processing_us.push_back(static_cast<double>(done - raw.receive_time_ns) * 1e-3);
+      fit_us.push_back(pipeline->last_fit_us());
     }
   }
   void on_gap(const SequenceGap& g) override { pipeline->on_gap(g); }
   void on_reject(const Rejection& r) override { pipeline->on_reject(r); }
+};
+
+// The CLI's output as a FILE (fopencookie): each write is a real write() to /dev/null, after which the
+// time is noted for every row in it (its `seq`, the second CSV field, names the frame).
+struct RowClock {
+  int fd = -1;
+  const SentTimes* written = nullptr;
+  std::vector<double> latency_us;
+  // Parser state across writes (a row may be split between two).
+  std::size_t field = 0;
+  std::uint64_t seq = 0;
+  bool digits = false;
+
+  static ssize_t write(void* cookie, const char* data, std::size_t size) {
+    auto* self = static_cast<RowClock*>(cookie);
+    const ssize_t w = ::write(self->fd, data, size);
+    const std::uint64_t now = steady_now_ns();
+    for (std::size_t i = 0; i < size; ++i) {
+      const char c = data[i];
+      if (c == '\n') {
+        if (self->digits && self->seq >= 10 && self->seq < self->written->size()) {
+          const std::uint64_t sent = (*self->written)[self->seq].load(std::memory_order_acquire);
+          if (sent != 0 && now >= sent) self->latency_us.push_back(static_cast<double>(now - sent) * 1e-3);
+        }
+        self->field = 0;
+        self->seq = 0;
+        self->digits = false;
+      } else if (c == ',') {
+        ++self->field;
+      } else if (self->field == 1 && c >= '0' && c <= '9') {
+        self->seq = self->seq * 10 + static_cast<std::uint64_t>(c - '0');
+        self->digits = true;
+      }
+    }
+    return w;
+  }
 };
 
 double quantile(std::vector<double> v, double q) {
@@ -80,12 +135,19 @@ double quantile(std::vector<double> v, double q) {
   return v[std::clamp<std::size_t>(rank, 1, v.size()) - 1];
 }
 
-// range(0): frame rate, Hz; range(1): 0 pipe, 1 socketpair.
+long minor_faults() {
+  rusage u{};
+  ::getrusage(RUSAGE_THREAD, &u);
+  return u.ru_minflt;
+}
+
+// range(0): frame rate, Hz; range(1): 0 pipe, 1 socketpair; range(2): 0 blocking reads, 1 busy poll.
 void BM_LatencyLastByteToPose(benchmark::State& state) {
   const double rate = static_cast<double>(state.range(0));
   static const Frames frames(2000);
   const std::size_t n = std::min(static_cast<std::size_t>(rate), frames.wire.size());  // up to 1 s of frames
-  std::vector<double> all, processing;
+  std::vector<double> all, rows, processing, fits;
+  long faults = 0;
   for (auto _ : state) {
     int fds[2];
     const bool socket = state.range(1) != 0;
@@ -93,60 +155,84 @@ void BM_LatencyLastByteToPose(benchmark::State& state) {
       state.SkipWithError("no pipe");
       return;
     }
-    std::vector<std::atomic<std::uint64_t>> written(n);
-    std::FILE* devnull = std::fopen("/dev/null", "wb");
-    cli::RowWriter writer(devnull, cli::OutputFormat::kCsv, cli::pose_columns(false, false));
-    cli::PipelineOptions popt;
-    cli::PosePipeline pipeline(frames.geometry, frames.calibration, frames.tracker, writer, popt);
-    TimedSink sink;
-    sink.pipeline = &pipeline;
-    sink.written = &written;
-    sink.latency_us.reserve(n);
-    sink.processing_us.reserve(n);
-    FileTransport transport(fds[0], socket ? "socketpair" : "pipe", /*owned=*/true);
-    DecoderOptions dopt;
-    dopt.sensors = frames.geometry.size();
-    dopt.aligned_start = true;
-    FrameDecoder decoder(dopt);
-
-    std::thread producer([&] {
-      const auto start = std::chrono::steady_clock::now();
-      for (std::size_t i = 0; i < n; ++i) {
-        std::this_thread::sleep_until(start + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                                                  std::chrono::duration<double>(static_cast<double>(i) / rate)));
-        const std::vector<std::uint8_t>& f = frames.wire[i];
-        // Stamped before the write (the consumer may have the pose before write() returns here): the
-        // latency includes the write call, an upper bound on the time since the last byte arrived.
-        written[i].store(steady_now_ns(), std::memory_order_release);
-        const ssize_t w = ::write(fds[1], f.data(), f.size());
-        if (w != static_cast<ssize_t>(f.size())) break;
-      }
-      ::close(fds[1]);
-    });
-    std::vector<std::uint8_t> buf(4096);
-    for (;;) {
-      const ReadResult r = transport.read(buf, std::chrono::milliseconds(100));
-      if (r.bytes > 0) decoder.feed(std::span<const std::uint8_t>(buf.data(), r.bytes), sink, r.receive_time_ns);
-      if (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected) break;
+    SentTimes written(n);
+    RowClock row_clock;
+    row_clock.fd = ::open("/dev/null", O_WRONLY | O_CLOEXEC);
+    row_clock.written = &written;
+    row_clock.latency_us.reserve(n);
+    std::FILE* out = ::fopencookie(&row_clock, "w", cookie_io_functions_t{nullptr, &RowClock::write, nullptr, nullptr});
+    if (out == nullptr || row_clock.fd < 0) {
+      state.SkipWithError("no output");
+      return;
     }
-    producer.join();
-    writer.flush();
-    std::fclose(devnull);
-    all.insert(all.end(), sink.latency_us.begin(), sink.latency_us.end());
-    processing.insert(processing.end(), sink.processing_us.begin(), sink.processing_us.end());
+    {
+      cli::RowWriter writer(out, cli::OutputFormat::kCsv, cli::pose_columns(false, false));
+      cli::PipelineOptions popt;
+      cli::PosePipeline pipeline(frames.geometry, frames.calibration, frames.tracker, writer, popt);
+      TimedSink sink;
+      sink.pipeline = &pipeline;
+      sink.written = &written;
+      sink.latency_us.reserve(n);
+      sink.processing_us.reserve(n);
+      sink.fit_us.reserve(n);
+      FileTransport transport(fds[0], socket ? "socketpair" : "pipe", /*owned=*/true);
+      DecoderOptions dopt;
+      dopt.sensors = frames.geometry.size();
+      dopt.aligned_start = true;
+      FrameDecoder decoder(dopt);
+      cli::ReadLoopOptions lopt;  // as `track -` from a pipe: 4 KiB reads, rows flushed after each
+      lopt.flush_each_read = true;
+      lopt.busy_poll = state.range(2) != 0;
+      cli::ReadLoop loop(transport, decoder, lopt);
+
+      std::thread producer([&] {
+        const auto start = std::chrono::steady_clock::now();
+        for (std::size_t i = 0; i < n; ++i) {
+          std::this_thread::sleep_until(start + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                                                    std::chrono::duration<double>(static_cast<double>(i) / rate)));
+          const std::vector<std::uint8_t>& f = frames.wire[i];
+          // Stamped before the write (the consumer may have the pose before write() returns here): the
+          // latency includes the write call, an upper bound on the time since the last byte arrived.
+          written[i].store(steady_now_ns(), std::memory_order_release);
+          const ssize_t w = ::write(fds[1], f.data(), f.size());
+          if (w != static_cast<ssize_t>(f.size())) break;
+        }
+        ::close(fds[1]);
+      });
+      const long faults_before = minor_faults();
+      (void)loop.run(sink, &writer, [] { return false; });
+      faults += minor_faults() - faults_before;
+      producer.join();
+      writer.flush();
+      all.insert(all.end(), sink.latency_us.begin(), sink.latency_us.end());
+      processing.insert(processing.end(), sink.processing_us.begin(), sink.processing_us.end());
+      fits.insert(fits.end(), sink.fit_us.begin(), sink.fit_us.end());
+    }
+    std::fclose(out);
+    ::close(row_clock.fd);
+    rows.insert(rows.end(), row_clock.latency_us.begin(), row_clock.latency_us.end());
   }
   state.counters["frames"] = static_cast<double>(all.size());
   state.counters["p50_us"] = quantile(all, 0.5);
   state.counters["p99_us"] = quantile(all, 0.99);
   state.counters["max_us"] = all.empty() ? std::nan("") : *std::max_element(all.begin(), all.end());
+  state.counters["row_p50_us"] = quantile(rows, 0.5);
+  state.counters["row_p99_us"] = quantile(rows, 0.99);
   // The part after read() returned (decode, calibrate, fit, format): without the kernel's wake-up.
   state.counters["proc_p50_us"] = quantile(processing, 0.5);
   state.counters["proc_p99_us"] = quantile(processing, 0.99);
+  state.counters["fit_p50_us"] = quantile(fits, 0.5);
+  state.counters["fit_p99_us"] = quantile(fits, 0.99);
+  state.counters["minflt_per_frame"] = all.empty() ? std::nan("") : static_cast<double>(faults) / static_cast<double>(all.size());
 }
 BENCHMARK(BM_LatencyLastByteToPose)
-    ->Args({200, 0})
-    ->Args({1000, 0})
-    ->Args({1000, 1})
+    ->ArgNames({"rate", "socket", "busy"})
+    ->Args({200, 0, 0})
+    ->Args({1000, 0, 0})
+    ->Args({1000, 1, 0})
+    ->Args({200, 0, 1})
+    ->Args({1000, 0, 1})
+    ->Args({1000, 1, 1})
     ->Iterations(1)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();

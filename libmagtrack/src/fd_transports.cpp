@@ -1,6 +1,7 @@
 // Transports over file descriptors: serial tty (termios), TCP client, spawned process (pipes).
 // One poll()-based reader/writer; the three differ only in how they open and what end-of-stream means
-// (a tty that reads EOF or EIO was unplugged; a pipe or socket that reads EOF ended).
+// (a tty that reads EOF or EIO was unplugged; a pipe or socket that reads EOF ended). The descriptors are
+// non-blocking: a zero-timeout read of a socket or pipe skips the poll().
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <netdb.h>
@@ -78,10 +79,15 @@ class FdTransport : public Transport {
   ReadResult read(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept override {
     if (ended_) return ReadResult{0, end_status_, 0};
     if (out.empty()) return ReadResult{};
-    pollfd p{read_fd_, POLLIN, 0};
-    const int r = ::poll(&p, 1, to_poll_ms(timeout));
-    if (r == 0 || (r < 0 && errno == EINTR)) return ReadResult{};
-    if (r < 0) return end(ReadStatus::kDisconnected);
+    // A zero timeout (a busy-polling reader) on a socket or pipe, both opened non-blocking: the read alone,
+    // one system call. A tty needs the poll first: with VMIN = VTIME = 0 its read() returns 0 both when
+    // nothing arrived and after a hang-up; poll() tells them apart.
+    if (timeout.count() > 0 || kind_ == Kind::kTty) {
+      pollfd p{read_fd_, POLLIN, 0};
+      const int r = ::poll(&p, 1, to_poll_ms(timeout));
+      if (r == 0 || (r < 0 && errno == EINTR)) return ReadResult{};
+      if (r < 0) return end(ReadStatus::kDisconnected);
+    }
     const ssize_t n = ::read(read_fd_, out.data(), out.size());
     if (n > 0) {
       counters_.bytes_read += static_cast<std::uint64_t>(n);

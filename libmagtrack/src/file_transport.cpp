@@ -4,6 +4,7 @@
 #include <fcntl.h>
 #include <poll.h>
 #include <sys/stat.h>
+#include <sys/uio.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -60,7 +61,9 @@ void FileTransport::init() {
     if (owned_) ::close(fd_);
     throw Error(description_ + " is a directory, not a file");
   }
-  pollable_ = !(::fstat(fd_, &st) == 0 && S_ISREG(st.st_mode));
+  const bool have_stat = ::fstat(fd_, &st) == 0;
+  pollable_ = !(have_stat && S_ISREG(st.st_mode));
+  nowait_reads_ = have_stat && (S_ISFIFO(st.st_mode) || S_ISSOCK(st.st_mode));
   if (options_.frame_rate_hz > 0.0) buf_.resize(options_.read_bytes);
 }
 
@@ -74,6 +77,18 @@ void FileTransport::write(std::span<const std::uint8_t> /*bytes*/) {
 
 ReadResult FileTransport::read_raw(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept {
   ReadResult r;
+  ssize_t n = 0;
+  if (pollable_ && timeout.count() <= 0 && nowait_reads_) {
+    // A zero timeout (a busy-polling reader) on a pipe or socket: one non-blocking read, no poll(), and
+    // the descriptor's flags stay as they are (stdin may be shared). Where the kernel refuses RWF_NOWAIT
+    // (EOPNOTSUPP: an old kernel), poll() + read() as below.
+    iovec v{out.data(), out.size()};
+    do {
+      n = ::preadv2(fd_, &v, 1, -1, RWF_NOWAIT);
+    } while (n < 0 && errno == EINTR);
+    if (n >= 0 || (errno != EOPNOTSUPP && errno != EINVAL)) return finish_read(n);
+    nowait_reads_ = false;
+  }
   if (pollable_) {
     pollfd p{fd_, POLLIN, 0};
     const auto ms = std::chrono::ceil<std::chrono::milliseconds>(timeout).count();
@@ -88,10 +103,14 @@ ReadResult FileTransport::read_raw(std::span<std::uint8_t> out, std::chrono::mic
       return r;
     }
   }
-  ssize_t n = 0;
   do {
     n = ::read(fd_, out.data(), out.size());
   } while (n < 0 && errno == EINTR);
+  return finish_read(n);
+}
+
+ReadResult FileTransport::finish_read(long n) noexcept {
+  ReadResult r;
   r.receive_time_ns = steady_now_ns();
   if (n > 0) {
     r.bytes = static_cast<std::size_t>(n);

@@ -389,6 +389,27 @@ TEST_F(Cli, RecordThenReplayGivesTheBytesBackBitForBit) {
   EXPECT_EQ(Bytes(piped.out.begin(), piped.out.end()), bin);
 }
 
+// `track -` from a pipe, blocking or busy-polling (--busy-poll), and from a file redirected to stdin (read
+// in blocks): the same rows. --busy-poll says what it did in the summary and refuses --simulate.
+TEST_F(Cli, TrackBusyPollFromAPipeGivesTheSameRows) {
+  ASSERT_EQ(run_cli("record --simulate --frames 300 -o sim.mtrec -q").exit_code, 0);
+  ASSERT_EQ(run_cli("replay sim.mtrec -q -o sim.bin").exit_code, 0);
+  const std::string args = "track - --rate 100 --calibration sim:1 --no-timing";
+  const CliRun redirected = run_cli(args + " -q < sim.bin");
+  ASSERT_EQ(redirected.exit_code, 0) << redirected.err;
+  const CliRun piped = run_cli("cat sim.bin | '" + kCli + "' " + args + " -q");
+  ASSERT_EQ(piped.exit_code, 0) << piped.err;
+  const CliRun busy = run_cli("cat sim.bin | '" + kCli + "' " + args + " --busy-poll");
+  ASSERT_EQ(busy.exit_code, 0) << busy.err;
+  EXPECT_EQ(parse_csv(redirected.out).rows.size(), 299u);  // frame 0 is skipped (joined mid-stream)
+  EXPECT_EQ(piped.out, redirected.out);
+  EXPECT_EQ(busy.out, redirected.out);
+  EXPECT_NE(busy.err.find("busy poll:"), std::string::npos) << busy.err;
+  const CliRun simulated = run_cli("track --simulate --busy-poll --frames 5");
+  EXPECT_EQ(simulated.exit_code, 2);
+  EXPECT_NE(simulated.err.find("--busy-poll"), std::string::npos) << simulated.err;
+}
+
 TEST_F(Cli, TrackFromARecordingEqualsTrackFromItsRawBytes) {
   ASSERT_EQ(run_cli("record --simulate --frames 400 -o sim.mtrec -q").exit_code, 0);
   ASSERT_EQ(run_cli("replay sim.mtrec -q -o sim.bin").exit_code, 0);

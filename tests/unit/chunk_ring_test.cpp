@@ -60,6 +60,39 @@ TEST(ChunkRing, WaitTimesOutEmptyAndWakesOnNotify) {
   EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(30));
 }
 
+// A busy-polling consumer (USB transport read with a zero timeout): wait_readable(0) answers at once,
+// and spinning on it receives every chunk a producer thread pushes, in order.
+TEST(ChunkRing, ZeroTimeoutWaitAnswersAtOnceAndASpinningConsumerGetsEverything) {
+  ChunkRing ring(64, 16);
+  for (int i = 0; i < 1000; ++i) ASSERT_FALSE(ring.wait_readable(std::chrono::microseconds(0)));
+  constexpr int kChunks = 2000;
+  std::thread producer([&] {
+    for (int i = 0; i < kChunks; ++i) {
+      const std::uint8_t b[2] = {static_cast<std::uint8_t>(i), static_cast<std::uint8_t>(i >> 8)};
+      while (!ring.push(b, static_cast<std::uint64_t>(i))) std::this_thread::yield();  // full: wait, do not drop
+      if (i % 100 == 0) std::this_thread::sleep_for(std::chrono::microseconds(200));
+    }
+  });
+  int next = 0;
+  std::uint64_t spins = 0;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  while (next < kChunks && std::chrono::steady_clock::now() < deadline) {
+    if (!ring.wait_readable(std::chrono::microseconds(0))) {
+      ++spins;
+      continue;
+    }
+    std::uint8_t out[2];
+    std::uint64_t t = 0;
+    ASSERT_EQ(ring.pop(out, t), 2u);
+    ASSERT_EQ(out[0] | (out[1] << 8), next);
+    ASSERT_EQ(t, static_cast<std::uint64_t>(next));
+    ++next;
+  }
+  producer.join();
+  EXPECT_EQ(next, kChunks);
+  EXPECT_GT(spins, 0u);
+}
+
 // A producer thread pushes 64-byte chunks (one slot each, so each is stored or dropped whole), chunk i
 // stamped with time i and filled with a pattern of i, as fast as it can; the consumer pops one slot at a
 // time, sometimes slowly. Every chunk either arrives intact and in order or is counted as dropped.

@@ -238,6 +238,70 @@ TEST(TcpTransport, RefusedConnectionSaysSo) {
   EXPECT_THAT(error_of([] { (void)open_transport("tcp:no-such-host.invalid:1"); }), HasSubstr("cannot resolve"));
 }
 
+// --- zero-timeout reads (a busy-polling reader) --------------------------------------------------------
+
+// Spins on zero-timeout reads until `n` bytes came or the stream ended (bounded); *empty counts the
+// reads that found nothing.
+std::string spin_n(Transport& t, std::size_t n, ReadStatus* last, std::size_t* empty) {
+  std::string out;
+  std::uint8_t buf[256];
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  while (out.size() < n && std::chrono::steady_clock::now() < deadline) {
+    const ReadResult r = t.read(buf, 0us);
+    out.append(reinterpret_cast<const char*>(buf), r.bytes);
+    *last = r.status;
+    if (r.bytes == 0 && r.status == ReadStatus::kTimeout) ++*empty;
+    if (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected) break;
+  }
+  return out;
+}
+
+TEST(ZeroTimeoutReads, TtySocketAndPipeNeverWaitAndTellQuietFromEnd) {
+  std::uint8_t buf[16];
+  {  // tty: nothing yet is a timeout, not a hang-up (its read() returns 0 for both; the poll tells them apart)
+    Pty pty;
+    auto t = open_tty(pty.slave_path);
+    for (int i = 0; i < 100; ++i) ASSERT_EQ(t->read(buf, 0us).status, ReadStatus::kTimeout);
+    ASSERT_EQ(::write(pty.master, "abc", 3), 3);
+    ReadStatus last = ReadStatus::kData;
+    std::size_t empty = 0;
+    EXPECT_EQ(spin_n(*t, 3, &last, &empty), "abc");
+    ::close(pty.master);
+    pty.master = -1;
+    (void)spin_n(*t, 1, &last, &empty);
+    EXPECT_EQ(last, ReadStatus::kDisconnected);
+  }
+  {  // tcp
+    LoopbackServer server;
+    std::thread acceptor([&] { server.accept_one(); });
+    auto t = open_transport("tcp:127.0.0.1:" + std::to_string(server.port));
+    acceptor.join();
+    ASSERT_GE(server.peer, 0);
+    for (int i = 0; i < 100; ++i) ASSERT_EQ(t->read(buf, 0us).status, ReadStatus::kTimeout);
+    std::thread sender([&] {
+      std::this_thread::sleep_for(20ms);
+      ::send(server.peer, "ok 1\r\n", 6, 0);
+    });
+    ReadStatus last = ReadStatus::kData;
+    std::size_t empty = 0;
+    EXPECT_EQ(spin_n(*t, 6, &last, &empty), "ok 1\r\n");
+    sender.join();
+    EXPECT_GT(empty, 0u);  // it spun while the sender slept
+    ::close(server.peer);
+    server.peer = -1;
+    (void)spin_n(*t, 1, &last, &empty);
+    EXPECT_EQ(last, ReadStatus::kEnd);
+  }
+  {  // a spawned program's pipe
+    auto t = open_process({"/bin/sh", "-c", "sleep 0.05; printf 'ok done\\r\\n'"});
+    ReadStatus last = ReadStatus::kData;
+    std::size_t empty = 0;
+    EXPECT_EQ(spin_n(*t, 100, &last, &empty), "ok done\r\n");
+    EXPECT_EQ(last, ReadStatus::kEnd);
+    EXPECT_GT(empty, 0u);
+  }
+}
+
 // --- process ----------------------------------------------------------------------------------------
 
 TEST(ProcessTransport, SpawnedProgramIsTheStream) {

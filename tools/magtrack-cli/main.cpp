@@ -148,6 +148,9 @@ int main(int argc, char** argv) {
   track->add_option("--speed", track_cfg.speed, "With --realtime on a recording: replay this many times faster")
       ->check(kPositive)
       ->capture_default_str();
+  track->add_flag("--busy-poll", track_cfg.busy_poll,
+                  "Source: wait for bytes by spinning on non-blocking reads instead of sleeping (lowest latency; "
+                  "burns a whole CPU core while it runs; docs/cli.md, Speed)");
   track->footer("Examples:\n  magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv\n"
                 "  magtrack-cli track rec:session.mtrec -o poses.csv\n  cat capture.bin | magtrack-cli track - --rate 100\n");
 

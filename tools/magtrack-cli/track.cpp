@@ -13,6 +13,7 @@
 #include <deque>
 #include <memory>
 #include <thread>
+#include <sys/stat.h>
 #include <unistd.h>
 #include <vector>
 
@@ -25,6 +26,7 @@
 
 #include "exact_calibration.hpp"
 #include "pipeline.hpp"
+#include "read_loop.hpp"
 #include "sim_wire.hpp"
 #include "source.hpp"
 
@@ -111,6 +113,11 @@ void print_timing(const PosePipeline& p, double wall_s) {
              "{:.2f} us per frame for the rest)\n",
              h.quantile(0.5), h.quantile(0.99), wall_s, wall_s > 0.0 ? rows / wall_s : 0.0,
              wall_s > 0.0 ? 100.0 * fit_s / wall_s : 0.0, rows > 0.0 ? (wall_s - fit_s) / rows * 1e6 : 0.0);
+}
+
+bool stdin_is_regular_file() {
+  struct stat st {};
+  return ::fstat(STDIN_FILENO, &st) == 0 && S_ISREG(st.st_mode);
 }
 
 bool live_view_wanted(bool quiet, bool to_stdout) {
@@ -244,18 +251,16 @@ int run_from_source(const TrackConfig& cfg) {
   if (nominal && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", src.spec, calibration_origin);
 
-  const bool flush_rows = src.live || cfg.realtime || src.spec == "-";
-  std::vector<std::uint8_t> buf(flush_rows ? 4096 : 256 * 1024);
+  // Rows go out after every read when someone may be waiting for them (a device, a paced replay, a pipe
+  // on stdin); a file, also one redirected to stdin, is read and written in large blocks.
+  ReadLoopOptions ro;
+  ro.flush_each_read = src.live || cfg.realtime || (src.spec == "-" && !stdin_is_regular_file());
+  ro.buffer_bytes = ro.flush_each_read ? 4096 : 256 * 1024;
+  ro.busy_poll = cfg.busy_poll;
+  ReadLoop loop(*src.transport, decoder, ro);
   InterruptScope interrupt;
   const auto wall_start = std::chrono::steady_clock::now();
-  ReadStatus last = ReadStatus::kData;
-  while (g_stop == 0 && !pipeline.done()) {
-    const ReadResult r = src.transport->read(buf, std::chrono::milliseconds(100));
-    if (r.bytes > 0) decoder.feed(std::span<const std::uint8_t>(buf.data(), r.bytes), pipeline, r.receive_time_ns);
-    if (flush_rows && r.bytes > 0) writer.flush();
-    last = r.status;
-    if (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected) break;
-  }
+  const ReadStatus last = loop.run(pipeline, &writer, [&] { return g_stop != 0 || pipeline.done(); });
   live.clear();
   writer.flush();
   output.finish();
@@ -272,6 +277,9 @@ int run_from_source(const TrackConfig& cfg) {
                  src.reader->stats().describe());
     else
       fmt::print(stderr, "  source    {}: {} bytes\n", src.transport->description(), src.transport->counters().bytes_read);
+    if (cfg.busy_poll)
+      fmt::print(stderr, "  reading   busy poll: {} reads brought bytes, {} found none\n", loop.stats().reads,
+                 loop.stats().empty_reads);
     print_common_summary(decoder, pipeline, k, cfg.max_chi2_dof);
     print_timing(pipeline, wall);
     fmt::print(stderr, "  temp      {}\n", temperature.message());
@@ -302,6 +310,8 @@ int run_track(const TrackConfig& cfg) {
   if (cfg.simulate) {
     if (!cfg.source.empty())
       throw UsageError(fmt::format("--simulate and a source ('{}') exclude each other; give one", cfg.source));
+    if (cfg.busy_poll)
+      throw UsageError("--busy-poll applies to a source (a device, a pipe on stdin); --simulate reads no transport");
     return run_simulated(cfg);
   }
   if (cfg.source.empty())

@@ -47,6 +47,7 @@ struct TrackConfig {
   double corrupt = 0.0;           // probability per frame of one flipped bit on the wire
   double max_chi2_dof = 10.0;     // 0: the Tracker's chi-square test
   double noise_model_ut = 0.0;    // source: the fit's noise sigma per axis, uT (0: 0.15 uT + quantisation)
+  bool busy_poll = false;         // source: spin on non-blocking reads (lowest latency; burns a core)
   // The board's temperature, degC (NaN: unknown). Checked against the calibration's (the "recalibrate"
   // alert). Simulated: the array runs at this temperature (its sensor errors drift) while its calibration
   // stays the one taken at the reference temperature.

@@ -90,11 +90,13 @@ class ChunkRing {
   }
 
   // Consumer: returns when data is there, notify() was called, or the timeout passed (true if not empty).
+  // A zero timeout (a busy-polling reader) makes no system call.
   bool wait_readable(std::chrono::microseconds timeout) noexcept {
     if (!empty()) return true;
+    if (timeout.count() <= 0) return false;
     waiting_.store(true, std::memory_order_relaxed);
     std::atomic_thread_fence(std::memory_order_seq_cst);  // pairs with the producer's fence
-    if (empty() && timeout.count() > 0) {
+    if (empty()) {
       pollfd p{event_fd_, POLLIN, 0};
       const auto ms = std::chrono::ceil<std::chrono::milliseconds>(timeout).count();
       (void)::poll(&p, 1, static_cast<int>(std::min<long long>(ms, 1 << 30)));

@@ -8,8 +8,10 @@
 // Files carry no timestamps: read() stamps each chunk with the steady clock when it was read. Paced
 // (FileTransportOptions::frame_rate_hz > 0) it hands out one frame per period: the bytes up to and
 // including the next 0xFF terminator (docs/protocol.md), so a capture plays at the device's rate.
-// Pipes and terminals honour the read timeout (poll); a regular file never waits. End of file is kEnd; a
-// read error is kDisconnected (error() says which). Read-only: write() throws.
+// Pipes and terminals honour the read timeout (poll); a regular file never waits. A zero timeout on a pipe
+// or socket is one non-blocking read (preadv2 RWF_NOWAIT, no poll), so a busy-polling reader costs one
+// system call per attempt. End of file is kEnd; a read error is kDisconnected (error() says which).
+// Read-only: write() throws.
 #pragma once
 
 #include <chrono>
@@ -55,10 +57,13 @@ class FileTransport final : public Transport {
   // Reads into out, waiting up to `timeout` on a pipe; sets status.
   ReadResult read_raw(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept;
   ReadResult read_paced(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept;
+  // The result of read() returning n (stamped now; counted; EAGAIN is a timeout).
+  ReadResult finish_read(long n) noexcept;
 
   int fd_ = -1;
   bool owned_ = false;
   bool pollable_ = false;  // not a regular file: wait with poll()
+  bool nowait_reads_ = false;  // a pipe or socket: zero-timeout reads are preadv2(RWF_NOWAIT)
   std::string description_;
   FileTransportOptions options_;
   TransportCounters counters_{};
