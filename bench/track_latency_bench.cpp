@@ -18,8 +18,15 @@
 // Arguments: frame rate (Hz), 0 pipe / 1 socketpair, 0 blocking reads / 1 busy poll (`track --busy-poll`:
 // spins on non-blocking reads, burning a core; it needs a free core, else it is preempted).
 //   build/release/bench/track_latency_bench --benchmark_repetitions=5
-// Measured 2026-12-13, 2-core VM shared with two builds (load average 3 to 5), medians of 5 repetitions
-// in one run; see docs/cli.md (Speed) for the figures and what they mean.
+// Measured 2026-12-13 10:32 UTC, 2-core VM shared with two builds (load average 3.1), medians of 5
+// repetitions in one run (us; docs/cli.md, Speed, has the whole table and what it means):
+//   200 Sa/s pipe blocking     p50 44  p99 155   max 233   proc p50 25  p99 64   fit p50 14  p99 32
+//   1000 Sa/s pipe blocking    p50 60  p99 882   max 1092  proc p50 18  p99 36   fit p50 9.8 p99 18
+//   1000 Sa/s socket blocking  p50 45  p99 1015  max 1832  proc p50 17  p99 43   fit p50 9.2 p99 23
+//   1000 Sa/s pipe busy poll   p50 15  p99 3965  max 5037  proc p50 4.4 p99 31   fit p50 2.2 p99 12
+//   1000 Sa/s socket busy poll p50 14  p99 3992  max 5349  proc p50 4.4 p99 34   fit p50 2.1 p99 13
+// rows out (row_p50_us) about 1-3 us after the pose; minflt_per_frame 0. The p99 is other processes
+// taking the core (the busy poll's spinning thread is preempted for milliseconds), not the path.
 #include <benchmark/benchmark.h>
 #include <fcntl.h>
 #include <sys/resource.h>

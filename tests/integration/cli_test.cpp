@@ -67,6 +67,21 @@ CliRun run_cli(const std::string& args) {
   return r;
 }
 
+// The same with stdin a pipe from `producer` (a shell command run in the scratch directory).
+CliRun run_cli_piped(const std::string& producer, const std::string& args) {
+  const fs::path dir = scratch_dir();
+  const fs::path out = dir / "stdout.txt";
+  const fs::path err = dir / "stderr.txt";
+  const std::string cmd = "cd '" + dir.string() + "' && " + producer + " | '" + kCli + "' " + args + " >'" +
+                          out.string() + "' 2>'" + err.string() + "'";
+  const int status = std::system(cmd.c_str());
+  CliRun r;
+  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  r.out = read_file(out);
+  r.err = read_file(err);
+  return r;
+}
+
 std::vector<std::string> split(const std::string& s, char sep) {
   std::vector<std::string> parts;
   std::string cur;
@@ -397,9 +412,9 @@ TEST_F(Cli, TrackBusyPollFromAPipeGivesTheSameRows) {
   const std::string args = "track - --rate 100 --calibration sim:1 --no-timing";
   const CliRun redirected = run_cli(args + " -q < sim.bin");
   ASSERT_EQ(redirected.exit_code, 0) << redirected.err;
-  const CliRun piped = run_cli("cat sim.bin | '" + kCli + "' " + args + " -q");
+  const CliRun piped = run_cli_piped("cat sim.bin", args + " -q");
   ASSERT_EQ(piped.exit_code, 0) << piped.err;
-  const CliRun busy = run_cli("cat sim.bin | '" + kCli + "' " + args + " --busy-poll");
+  const CliRun busy = run_cli_piped("cat sim.bin", args + " --busy-poll");
   ASSERT_EQ(busy.exit_code, 0) << busy.err;
   EXPECT_EQ(parse_csv(redirected.out).rows.size(), 299u);  // frame 0 is skipped (joined mid-stream)
   EXPECT_EQ(piped.out, redirected.out);
