@@ -14,12 +14,11 @@ non-orthogonality, rotation), side by side.
 
   bench/compare_nelder_mead.py [--build-dir build/release] [--readings 2000] [--seed 1000]
 
-numpy and scipy come from PyPI into the venv inside the build folder that bench/compare_scipy.py uses
-(created on first use); build the C++ side with: cmake --build --preset release --target calibration_set
+numpy and scipy come from PyPI into the venv inside the build folder (bench/scipy_venv.py, shared with
+bench/compare_scipy.py; created on first use); build the C++ side with: cmake --build --preset release --target calibration_set
 """
 import argparse
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -27,27 +26,8 @@ import tempfile
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-def ensure_scipy(build_dir: pathlib.Path) -> None:
-    """numpy and scipy from the venv bench/compare_scipy.py creates (build_dir/scipy-venv), re-running this
-    script inside it (made on first use, as compare_scipy.py does)."""
-    try:
-        import numpy  # noqa: F401
-        import scipy  # noqa: F401
-        return
-    except ImportError:
-        pass
-    venv = build_dir / "scipy-venv"
-    python = venv / "bin" / "python"
-    if os.environ.get("MAGTRACK_SCIPY_VENV") == "1":
-        sys.exit("compare_nelder_mead: numpy/scipy still missing inside the venv")
-    if not python.exists():
-        print(f"compare_nelder_mead: creating {venv} and installing numpy, scipy from PyPI", file=sys.stderr)
-        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-        subprocess.run([str(python), "-m", "pip", "install", "--quiet", "numpy", "scipy"], check=True)
-    env = dict(os.environ, MAGTRACK_SCIPY_VENV="1")
-    os.execve(str(python), [str(python), __file__, *sys.argv[1:]], env)
+sys.path.insert(0, str(ROOT / "bench"))
+from scipy_venv import ensure_scipy  # noqa: E402
 
 
 def main() -> int:
@@ -58,7 +38,7 @@ def main() -> int:
     ap.add_argument("--max-evaluations", type=int, default=40000, help="Nelder-Mead budget per problem")
     args = ap.parse_args()
     build_dir = pathlib.Path(args.build_dir)
-    ensure_scipy(build_dir)
+    ensure_scipy(build_dir, __file__, "compare_nelder_mead")
 
     import numpy as np
     from scipy.optimize import minimize

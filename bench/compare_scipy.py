@@ -8,12 +8,11 @@ median time per fit of each, their ratio, and the precision of each (spread of t
 
   bench/compare_scipy.py [--build-dir build/release] [--frames 2000] [--z-mm 27] [--seed 1]
 
-numpy and scipy come from PyPI into a venv inside the build folder (created on first use); the C++ side
+numpy and scipy come from PyPI into a venv inside the build folder (bench/scipy_venv.py; created on first use); the C++ side
 is build/<preset>/bench/fit_frames (build it with: cmake --build --preset release --target fit_frames).
 """
 import argparse
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -21,25 +20,8 @@ import tempfile
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-def ensure_scipy(build_dir: pathlib.Path) -> None:
-    try:
-        import numpy  # noqa: F401
-        import scipy  # noqa: F401
-        return
-    except ImportError:
-        pass
-    venv = build_dir / "scipy-venv"
-    python = venv / "bin" / "python"
-    if os.environ.get("MAGTRACK_SCIPY_VENV") == "1":
-        sys.exit("compare_scipy: numpy/scipy still missing inside the venv")
-    if not python.exists():
-        print(f"compare_scipy: creating {venv} and installing numpy, scipy from PyPI", file=sys.stderr)
-        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-        subprocess.run([str(python), "-m", "pip", "install", "--quiet", "numpy", "scipy"], check=True)
-    env = dict(os.environ, MAGTRACK_SCIPY_VENV="1")
-    os.execve(str(python), [str(python), __file__, *sys.argv[1:]], env)
+sys.path.insert(0, str(ROOT / "bench"))
+from scipy_venv import ensure_scipy  # noqa: E402
 
 
 def main() -> int:
@@ -51,7 +33,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     build_dir = pathlib.Path(args.build_dir)
-    ensure_scipy(build_dir)
+    ensure_scipy(build_dir, __file__, "compare_scipy")
 
     import numpy as np
     from scipy.optimize import least_squares

@@ -64,6 +64,7 @@ if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
       -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer-check
       -DCMAKE_GENERATOR=${CMAKE_GENERATOR}
       -DCXX=${CMAKE_CXX_COMPILER}
+      -DWITH_TOOLS=${MAGTRACK_BUILD_TOOLS}
       -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_consumer.cmake)
   set_tests_properties(integration_install_consumer PROPERTIES LABELS "integration" TIMEOUT 600)
 

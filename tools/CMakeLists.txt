@@ -10,3 +10,9 @@ foreach(tool magtrack-cli magtrack-calibrate)
     endif()
   endif()
 endforeach()
+
+# magtrack-fw-sim (the firmware on the simulated board, firmware/CMakeLists.txt) is what `sim:` runs;
+# installed beside the tools, where the installed magtrack-cli looks first (docs/devices.md).
+if(MAGTRACK_INSTALL AND TARGET magtrack-fw-sim)
+  install(TARGETS magtrack-fw-sim RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+endif()

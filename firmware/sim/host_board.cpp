@@ -14,6 +14,13 @@ void RotatingFieldFeed::update(std::uint32_t now_ms, drivers::ist8308::Range, Si
   }
 }
 
+bool SimThermometer::read_decicelsius(std::int32_t& t) {
+  if (!present_) return false;
+  const double c = start_c_ + ramp_c_per_s_ * static_cast<double>(clock_.now_ms()) / 1000.0;
+  t = static_cast<std::int32_t>(std::lround(c * 10.0));
+  return true;
+}
+
 drivers::ParallelI2cConfig HostBoard::eeprom_bus_config() {
   drivers::ParallelI2cConfig c;
   c.sda[0] = 1u << 11;  // as on the board: PB11 SDA, PB10 SCL
@@ -31,8 +38,9 @@ HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& f
       sampler_(sensors_, io),
       sampler_task_(sampler_),
       sensor_task_(scheduler_.add(sampler_task_, app::Period::per_second(app::Console::kDefaultRate), 0, false)),
+      thermometer_(board_.clock),
       console_(app::ConsoleContext{io, board_.clock, sensors_, sampler_, scheduler_, sensor_task_, "sim",
-                                   nullptr, &recorder_, nullptr}) {
+                                   &thermometer_, &recorder_, nullptr}) {
   eeprom_port_.attach(eeprom_chip_, 10, 11);
   board_.populate(populated);
   (void)sensors_.init(drivers::ist8308::Range::k500uT);  // the map says who answered

@@ -37,6 +37,24 @@ class RotatingFieldFeed final : public SensorFeed {
   void update(std::uint32_t now_ms, drivers::ist8308::Range range, SimSensorBoard& board) override;
 };
 
+// The board's thermometer: absent (no reading, "err no temperature") until set(); then start_c plus
+// ramp_c_per_s times the board clock's seconds, in 0.1 degC like the STM32's sensor reports it.
+class SimThermometer final : public hw::Thermometer {
+ public:
+  explicit SimThermometer(hw::Clock& clock) : clock_(clock) {}
+  void set(double start_c, double ramp_c_per_s) {
+    present_ = true;
+    start_c_ = start_c;
+    ramp_c_per_s_ = ramp_c_per_s;
+  }
+  bool read_decicelsius(std::int32_t& t) override;
+
+ private:
+  hw::Clock& clock_;
+  bool present_ = false;
+  double start_c_ = 0.0, ramp_c_per_s_ = 0.0;
+};
+
 class HostBoard {
  public:
   HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& feed);
@@ -51,6 +69,7 @@ class HostBoard {
   app::Sampler& sampler() { return sampler_; }
   app::Console& console() { return console_; }
   SimEeprom& eeprom_chip() { return eeprom_chip_; }
+  SimThermometer& thermometer() { return thermometer_; }
 
  private:
   class SamplerTask final : public app::Task {
@@ -79,6 +98,7 @@ class HostBoard {
   SamplerTask sampler_task_;
   app::Scheduler scheduler_;
   app::Scheduler::TaskId sensor_task_;
+  SimThermometer thermometer_;
   app::Console console_;
 };
 

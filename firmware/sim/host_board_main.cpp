@@ -1,8 +1,11 @@
 // magtrack-fw-sim: the firmware application on the simulated board as a program. Commands on stdin,
 // replies and frames on stdout, in real time: a stand-in device for host tools and demos.
 //   magtrack-fw-sim [--sensors MASK] [--seconds N] [--scene rotating|paper-circle] [--seed N] [--eeprom FILE]
+//                   [--temperature DEGC] [--temperature-ramp DEGC_PER_S]
 // --eeprom FILE keeps the simulated 24M01's contents in FILE (loaded at start if it exists, saved at
 // exit), so a calibration recording outlives the process like it outlives a power cycle.
+// --temperature gives the board a thermometer reading DEGC at start, changing by --temperature-ramp per
+// second (without --temperature it has none: `temp` answers "err no temperature").
 // --scene paper-circle (only when built inside the magtrack tree) feeds the sensors from libmagtrack's
 // synthetic sensor model: the paper's 3 + 5 array with random sensor errors, the magnet on the
 // paper's Fig. 5 circle; sensor id k sits on bus k.
@@ -35,7 +38,7 @@ using namespace magtrack::fw;
   std::fprintf(stderr,
                "magtrack-fw-sim: %s\n"
                "usage: magtrack-fw-sim [--sensors MASK] [--seconds N] [--scene rotating|paper-circle] [--seed N] "
-               "[--eeprom FILE]\n",
+               "[--eeprom FILE] [--temperature DEGC] [--temperature-ramp DEGC_PER_S]\n",
                why);
   std::exit(2);
 }
@@ -68,6 +71,8 @@ int main(int argc, char** argv) {
   std::string scene = "rotating";
   unsigned long long seed = 1;
   std::string eeprom_file;
+  bool have_temperature = false;
+  double temperature_c = 0.0, ramp_c_per_s = 0.0;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (i + 1 >= argc) usage(("missing value after " + a).c_str());
@@ -77,6 +82,8 @@ int main(int argc, char** argv) {
     else if (a == "--scene") scene = v;
     else if (a == "--seed") seed = std::strtoull(v, nullptr, 0);
     else if (a == "--eeprom") eeprom_file = v;
+    else if (a == "--temperature") have_temperature = true, temperature_c = std::strtod(v, nullptr);
+    else if (a == "--temperature-ramp") ramp_c_per_s = std::strtod(v, nullptr);
     else usage(("unknown option " + a).c_str());
   }
   if (mask == 0 || mask > 0xFF) usage("--sensors must be a bus mask 0x01..0xFF");
@@ -100,6 +107,7 @@ int main(int argc, char** argv) {
   auto io = std::make_unique<util::RingTransport<8192, 1024>>();
   sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), *feed);
   if (!eeprom_file.empty()) load_eeprom(eeprom_file, host.eeprom_chip().memory());
+  if (have_temperature) host.thermometer().set(temperature_c, ramp_c_per_s);
   ::fcntl(STDIN_FILENO, F_SETFL, ::fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
 
   const auto start = std::chrono::steady_clock::now();

@@ -17,6 +17,7 @@
 #include "sim/ram_eeprom.hpp"
 #include "sim/sim_eeprom.hpp"
 #include "sim/sim_sensor_board.hpp"
+#include "tests/console_fixture.hpp"
 
 namespace magtrack::fw {
 namespace {
@@ -230,8 +231,10 @@ TEST(CalImageSender, AnEepromFailureKeepsTheLengthAndSpoilsTheCrc) {
 }
 
 // ---- The whole path through the console.
-class RecordingTest : public ::testing::Test {
+// The transport is smaller than a dump: the dump must pace itself.
+class RecordingTest : public testing::BasicConsoleFixture<util::RingTransport<512, 64>> {
  protected:
+  RecordingTest() : BasicConsoleFixture(0x0B, &recorder) {}
   static drivers::ParallelI2cConfig eeprom_bus() {
     drivers::ParallelI2cConfig c;
     c.sda[0] = 1u << 11;
@@ -240,21 +243,7 @@ class RecordingTest : public ::testing::Test {
   }
   void SetUp() override {
     eeprom_port.attach(chip, 10, 11);
-    board.populate(0x0B);
-    (void)sensors.init(drivers::ist8308::Range::k500uT);
-    sensor_task = scheduler.add(task, app::Period::per_second(100), 0, false);
-    console = std::make_unique<app::Console>(app::ConsoleContext{
-        transport, board.clock, sensors, sampler, scheduler, sensor_task, "sim", nullptr, &recorder});
-  }
-  std::string command(const std::string& line) {
-    transport.host_send(reinterpret_cast<const std::uint8_t*>(line.data()), line.size());
-    console->poll(board.clock.now_ms());
-    return take();
-  }
-  std::string take() {
-    std::string out(transport.pending(), '\0');
-    transport.host_receive(reinterpret_cast<std::uint8_t*>(out.data()), out.size());
-    return out;
+    BasicConsoleFixture::SetUp();
   }
   void run_ms(int ms) {
     for (int i = 0; i < ms; ++i) {
@@ -262,15 +251,7 @@ class RecordingTest : public ::testing::Test {
       scheduler.run_due(board.clock.now_ms());
     }
   }
-  struct SensorTask final : app::Task {
-    explicit SensorTask(app::Sampler& s) : sampler(s) {}
-    void run(std::uint32_t) override { sampler.tick(); }
-    app::Sampler& sampler;
-  };
 
-  sim::SimSensorBoard board;
-  drivers::Ist8308Config config;
-  drivers::Ist8308Array sensors{board.i2c, board.clock, config};
   sim::SimGpioPort eeprom_port;
   sim::SimEeprom chip{0, 2};
   const drivers::ParallelI2cConfig eeprom_bus_config = eeprom_bus();
@@ -278,12 +259,6 @@ class RecordingTest : public ::testing::Test {
   drivers::Eeprom24m01Config eeprom_config;
   drivers::Eeprom24m01 eeprom{eeprom_i2c, board.clock, eeprom_config};
   CalRecorder recorder{eeprom};
-  util::RingTransport<512, 64> transport;  // smaller than a dump: the dump must pace itself
-  app::Sampler sampler{sensors, transport};
-  SensorTask task{sampler};
-  app::Scheduler scheduler;
-  app::Scheduler::TaskId sensor_task = 0;
-  std::unique_ptr<app::Console> console;
 };
 
 TEST_F(RecordingTest, RecordStopCalDump) {

@@ -6,46 +6,16 @@
 #include <string>
 
 #include "app/command_parser.hpp"
-#include "app/console.hpp"
-#include "sim/sim_sensor_board.hpp"
-#include "util/ring_buffer.hpp"
+#include "tests/console_fixture.hpp"
 
 namespace magtrack::fw {
 namespace {
 
 namespace ist = drivers::ist8308;
 
-class ConsoleConfigTest : public ::testing::Test {
+class ConsoleConfigTest : public testing::ConsoleFixture {
  protected:
-  void SetUp() override {
-    board.populate(0b0000'0111);
-    (void)sensors.init(ist::Range::k500uT);
-    sensor_task = scheduler.add(sampler_task, app::Period::per_second(100), 0, false);
-    console = std::make_unique<app::Console>(
-        app::ConsoleContext{transport, board.clock, sensors, sampler, scheduler, sensor_task, "sim"});
-  }
-  std::string command(const std::string& line) {
-    transport.host_send(reinterpret_cast<const std::uint8_t*>(line.data()), line.size());
-    console->poll(board.clock.now_ms());
-    std::string out(transport.pending(), '\0');
-    transport.host_receive(reinterpret_cast<std::uint8_t*>(out.data()), out.size());
-    return out;
-  }
-  struct SamplerTask final : app::Task {
-    explicit SamplerTask(app::Sampler& s) : sampler(s) {}
-    void run(std::uint32_t) override { sampler.tick(); }
-    app::Sampler& sampler;
-  };
-
-  sim::SimSensorBoard board;
-  drivers::Ist8308Config config;
-  drivers::Ist8308Array sensors{board.i2c, board.clock, config};
-  util::RingTransport<8192, 256> transport;
-  app::Sampler sampler{sensors, transport};
-  SamplerTask sampler_task{sampler};
-  app::Scheduler scheduler;
-  app::Scheduler::TaskId sensor_task = 0;
-  std::unique_ptr<app::Console> console;
+  ConsoleConfigTest() : ConsoleFixture(0b0000'0111) {}
 };
 
 TEST_F(ConsoleConfigTest, FilterGoesToEverySensorAndSurvivesAScan) {

@@ -6,49 +6,15 @@
 
 #include <string>
 
-#include "util/ring_buffer.hpp"
 #include "magtrack/wire.hpp"
-#include "sim/sim_sensor_board.hpp"
+#include "tests/console_fixture.hpp"
 
 namespace magtrack::fw {
 namespace {
 
-class ConsoleTest : public ::testing::Test {
+class ConsoleTest : public testing::ConsoleFixture {
  protected:
-  void SetUp() override {
-    board.populate(0b0011'1101);
-    (void)sensors.init(drivers::ist8308::Range::k500uT);
-    sensor_task = scheduler.add(sampler_task, app::Period::per_second(100), 0, false);
-    console = std::make_unique<app::Console>(app::ConsoleContext{
-        transport, board.clock, sensors, sampler, scheduler, sensor_task, "sim"});
-  }
-
-  std::string command(const std::string& line) {
-    transport.host_send(reinterpret_cast<const std::uint8_t*>(line.data()), line.size());
-    console->poll(board.clock.now_ms());
-    return take();
-  }
-  std::string take() {
-    std::string out(transport.pending(), '\0');
-    transport.host_receive(reinterpret_cast<std::uint8_t*>(out.data()), out.size());
-    return out;
-  }
-
-  struct SamplerTask final : app::Task {
-    explicit SamplerTask(app::Sampler& s) : sampler(s) {}
-    void run(std::uint32_t) override { sampler.tick(); }
-    app::Sampler& sampler;
-  };
-
-  sim::SimSensorBoard board;
-  drivers::Ist8308Config config;
-  drivers::Ist8308Array sensors{board.i2c, board.clock, config};
-  util::RingTransport<8192, 256> transport;
-  app::Sampler sampler{sensors, transport};
-  SamplerTask sampler_task{sampler};
-  app::Scheduler scheduler;
-  app::Scheduler::TaskId sensor_task = 0;
-  std::unique_ptr<app::Console> console;
+  ConsoleTest() : ConsoleFixture(0b0011'1101) {}
 };
 
 TEST_F(ConsoleTest, IdAndMap) {

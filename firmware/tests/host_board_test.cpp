@@ -38,6 +38,20 @@ TEST_F(HostBoardTest, AnswersLikeTheBoard) {
   EXPECT_EQ(run("id\r\nmap\r\n", 20), "ok magtrack-fw 0.1.0 sim k=6\r\nok map 0x77 k=6\r\n");
 }
 
+// The simulated thermometer: absent until set (the console's refusal), then its start value plus the
+// ramp times the board's seconds, answered while frames stream too.
+TEST_F(HostBoardTest, ThermometerIsAbsentUntilSetThenFollowsItsRamp) {
+  EXPECT_EQ(run("temp\r\n", 20), "err no temperature\r\n");
+  host.thermometer().set(21.5, 0.5);  // now = 20 ms: 21.51 C
+  EXPECT_EQ(run("temp\r\n", 20), "ok temp 21.5\r\n");
+  run("", 1960);  // 2000 ms: 22.5 C
+  EXPECT_EQ(run("temp\r\n", 10), "ok temp 22.5\r\n");
+  host.thermometer().set(-3.0, -1.0);  // 2010 ms: -5.01 C
+  const std::string out = run("start\r\ntemp\r\n", 100);
+  EXPECT_EQ(out.substr(0, 10), "ok start\r\n");
+  EXPECT_NE(out.find("ok temp -5.0\r\n"), std::string::npos);
+}
+
 TEST_F(HostBoardTest, StreamsDecodableFramesOfTheFeedsField) {
   const std::string out = run("rate 50\r\nstart\r\n", 1000);
   const std::string head = "ok rate 50\r\nok start\r\n";

@@ -7,7 +7,9 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <cstring>
 
+#include "magtrack/frame_decoder.hpp"  // steady_now_ns
 #include "magtrack/wire.hpp"
 
 namespace magtrack {
@@ -430,13 +432,18 @@ std::size_t DeviceClient::take_buffered(std::span<std::uint8_t> out, std::uint64
 }
 
 DeviceStream::DeviceStream(std::unique_ptr<Transport> device, DeviceClientOptions options)
-    : device_(std::move(device)), client_(*device_, options) {
+    : device_(std::move(device)), options_(options), client_(*device_, options) {
   client_.stop();
   client_.set_binary();
   identity_ = client_.command("id");
   (void)parse_identity_reply(identity_);  // a magtrack device, or an error saying what answered
   map_ = client_.sensor_map();
   if (map_.sensors == 0) throw Error(device_->description() + ": the device found no sensors (check the cabling, then 'scan')");
+  try {
+    start_temperature_c_ = client_.temperature_c();
+  } catch (const DeviceError&) {
+    // "err no temperature": a board without a thermometer; nothing to compare with the calibration.
+  }
   client_.start();
 }
 
@@ -448,11 +455,124 @@ DeviceStream::~DeviceStream() {
   }
 }
 
+bool DeviceStream::request_temperature() {
+  const std::uint64_t now = steady_now_ns();
+  if (temperature_pending_) {
+    const auto waited = std::chrono::nanoseconds(now - temperature_sent_ns_);
+    if (waited < options_.reply_timeout) return false;
+    ++readings_.unanswered;  // the reply was lost (the device drops a reply it has no room for)
+  }
+  static constexpr std::uint8_t kTemp[] = {'t', 'e', 'm', 'p', '\r', '\n'};
+  device_->write(kTemp);
+  temperature_pending_ = true;
+  temperature_sent_ns_ = now;
+  ++readings_.requested;
+  return true;
+}
+
+void DeviceStream::on_reply(const std::uint8_t* line, std::size_t n, std::uint64_t time_ns) noexcept {
+  const std::string_view text(reinterpret_cast<const char*>(line), n);
+  if (temperature_pending_ && text.starts_with("ok temp ")) {
+    double v = 0.0;
+    const std::string_view number = text.substr(8);
+    const auto r = std::from_chars(number.data(), number.data() + number.size(), v);
+    if (r.ec == std::errc{} && r.ptr == number.data() + number.size() && std::isfinite(v)) {
+      temperature_pending_ = false;
+      ++readings_.answered;
+      readings_.last_c = v;
+      readings_.last_time_ns = time_ns;
+      return;
+    }
+  } else if (temperature_pending_ && text.starts_with("err")) {
+    temperature_pending_ = false;
+    ++readings_.unavailable;
+    return;
+  }
+  ++readings_.other_replies;
+}
+
+std::size_t DeviceStream::take_out_replies(std::uint8_t* buf, std::size_t n, std::uint64_t time_ns) noexcept {
+  auto printable = [](std::uint8_t c) { return c >= 0x20 && c < 0x7F; };
+  // Whether p[0..len) can still grow into a reply line: "ok" or "err", then a blank or the end, all
+  // printable, a '\r' only as the last byte.
+  auto may_be_reply = [&](const std::uint8_t* p, std::size_t len) {
+    bool ok_form = true, err_form = true;
+    for (std::size_t j = 0; j < len; ++j) {
+      const std::uint8_t c = p[j];
+      if (!printable(c) && !(c == '\r' && j + 1 == len)) return false;
+      if (j < 2) ok_form = ok_form && c == "ok"[j];
+      if (j == 2) ok_form = ok_form && (c == ' ' || c == '\r');
+      if (j < 3) err_form = err_form && c == "err"[j];
+      if (j == 3) err_form = err_form && (c == ' ' || c == '\r');
+    }
+    return ok_form || err_form;
+  };
+  std::size_t w = 0, piece = 0;  // write position; start of the piece in progress
+  auto keep = [&](std::size_t end) {  // hands out buf[piece..end)
+    if (w != piece) std::memmove(buf + w, buf + piece, end - piece);
+    w += end - piece;
+    piece = end;
+  };
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::uint8_t b = buf[i];
+    if (b == wire::kTerminator) {
+      keep(i + 1);
+      piece_passed_ = false;
+    } else if (b == '\n' && (i > piece ? buf[i - 1] == '\r' : (i == 0 && last_was_cr_))) {
+      // A line. Taken out when it is a reply; handed out otherwise (data lines, banners).
+      const std::size_t len = i + 1 - piece;
+      if (!piece_passed_ && len >= 4 && may_be_reply(buf + piece, len - 1)) {
+        on_reply(buf + piece, len - 2, time_ns);
+        piece = i + 1;
+      } else {
+        keep(i + 1);
+      }
+      piece_passed_ = false;
+    }
+  }
+  last_was_cr_ = n > 0 && buf[n - 1] == '\r';
+  const std::size_t tail = n - piece;
+  if (tail > 0 && !piece_passed_ && tail <= held_.size() && may_be_reply(buf + piece, tail)) {
+    std::memcpy(held_.data(), buf + piece, tail);
+    held_n_ = tail;
+    held_time_ns_ = time_ns;
+  } else if (tail > 0) {
+    keep(n);
+    piece_passed_ = true;
+  }
+  return w;
+}
+
 ReadResult DeviceStream::read(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept {
+  if (out.size() <= held_.size()) {  // too small to cut in: plain bytes (no command is asked then)
+    std::uint64_t t = 0;
+    const std::size_t n = client_.take_buffered(out, t);
+    if (n > 0) return ReadResult{n, ReadStatus::kData, t};
+    return device_->read(out, timeout);
+  }
+  const std::size_t held = held_n_;
+  std::memcpy(out.data(), held_.data(), held);
+  held_n_ = 0;
   std::uint64_t t = 0;
-  const std::size_t n = client_.take_buffered(out, t);
-  if (n > 0) return ReadResult{n, ReadStatus::kData, t};
-  return device_->read(out, timeout);
+  ReadResult r;
+  r.bytes = client_.take_buffered(out.subspan(held), t);
+  if (r.bytes > 0) {
+    r.status = ReadStatus::kData;
+    r.receive_time_ns = t;
+  } else {
+    r = device_->read(out.subspan(held), timeout);
+  }
+  if (r.bytes == 0) {
+    if (held > 0 && (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected)) {
+      piece_passed_ = true;  // the end: what was held is no reply after all
+      return ReadResult{held, ReadStatus::kData, held_time_ns_};
+    }
+    std::memcpy(held_.data(), out.data(), held);
+    held_n_ = held;
+    return r;
+  }
+  const std::size_t n = take_out_replies(out.data(), held + r.bytes, r.receive_time_ns);
+  return ReadResult{n, n > 0 ? ReadStatus::kData : ReadStatus::kTimeout, n > 0 ? r.receive_time_ns : 0};
 }
 
 }  // namespace magtrack

@@ -41,6 +41,7 @@ enum FieldTag : std::uint16_t {
   kFieldStartUnixNs = 6,    // 8 bytes, signed
   kFieldStartSteadyNs = 7,  // 8 bytes
   kFieldNote = 8,
+  kFieldStartsAtFrame = 9,  // 1 byte: 1 when the first chunk's first byte begins a frame (since 1.1)
 };
 
 inline void put_u16(std::uint8_t* p, std::uint16_t v) noexcept {

@@ -163,6 +163,11 @@ void RecordingReader::read_header() {
         else
           metadata_.start_steady_ns = get_u64(p + at + 6);
         break;
+      case kFieldStartsAtFrame:
+        if (n != 1 || p[at + 6] > 1)
+          throw Error(where + "the header is malformed (field " + std::to_string(tag) + " is not one byte 0 or 1)");
+        metadata_.starts_at_frame = p[at + 6] == 1;
+        break;
       default: ++metadata_.unknown_fields; break;
     }
     at += 6 + n;

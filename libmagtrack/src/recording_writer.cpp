@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
 #include <cerrno>
 #include <cstring>
 #include <utility>
@@ -88,6 +89,10 @@ std::vector<std::uint8_t> encode_header(const RecordingMetadata& m) {
   put_text_field(fields, kFieldNote, m.note);
   if (m.start_unix_ns != 0) put_u64_field(fields, kFieldStartUnixNs, static_cast<std::uint64_t>(m.start_unix_ns));
   if (m.start_steady_ns != 0) put_u64_field(fields, kFieldStartSteadyNs, m.start_steady_ns);
+  if (m.starts_at_frame) {
+    const std::array<std::uint8_t, 1> one{1};
+    put_field(fields, kFieldStartsAtFrame, one);
+  }
   if (fields.size() > kRecordingMaxHeaderBytes)
     throw Error("recording header: " + std::to_string(fields.size()) + " bytes of metadata, at most " +
                 std::to_string(kRecordingMaxHeaderBytes) + " (geometry and calibration JSON are that large?)");

@@ -18,6 +18,26 @@ foreach(f include/magtrack/wire.hpp include/magtrack/version.hpp lib/cmake/magtr
     message(FATAL_ERROR "not installed: ${f}")
   endif()
 endforeach()
+if(WITH_TOOLS)
+  # The tools, and the simulated device beside them: the installed magtrack-cli must find and run the
+  # installed magtrack-fw-sim for `sim:` (nothing from the build tree on the way: MAGTRACK_FW_SIM unset,
+  # PATH without the build tree).
+  foreach(f bin/magtrack-cli bin/magtrack-calibrate bin/magtrack-fw-sim)
+    if(NOT EXISTS "${prefix}/${f}")
+      message(FATAL_ERROR "not installed: ${f}")
+    endif()
+  endforeach()
+  unset(ENV{MAGTRACK_FW_SIM})
+  set(saved_path "$ENV{PATH}")
+  set(ENV{PATH} "/usr/bin:/bin")
+  execute_process(COMMAND "${prefix}/bin/magtrack-cli" info -d "sim:--sensors 0x0F"
+                  RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  message(STATUS "$ magtrack-cli info -d sim (installed)\n${out}${err}")
+  if(NOT rc EQUAL 0 OR NOT out MATCHES "K = 4, map 0x0F")
+    message(FATAL_ERROR "the installed magtrack-cli could not run the installed magtrack-fw-sim (${rc})")
+  endif()
+  set(ENV{PATH} "${saved_path}")
+endif()
 file(GLOB shared "${prefix}/lib/libmagtrack.so*")
 if(NOT shared)
   message(FATAL_ERROR "shared library not installed")

@@ -21,6 +21,7 @@
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
+#include "calibration_sets.hpp"
 
 namespace magtrack {
 namespace {
@@ -81,19 +82,8 @@ constexpr double kB0Ut = 46.5188;  // |kDefaultEarthField| in uT, what --field-u
 // The paper's array with random sensor errors, turned to n random attitudes in the default earth field.
 CalibrationSet record(std::size_t n, std::uint64_t seed) {
   const sim::SyntheticArray array = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), seed);
-  sim::Rng rng(seed + 100);
-  CalibrationSet set(array.size());
-  set.lsb_per_ut = array.lsb_per_tesla() * 1e-6;
-  set.full_scale_ut = sim::full_scale(array.range) * 1e6;
-  set.temperature_c = 21.5;
+  CalibrationSet set = testing::random_attitude_set(array, n, seed + 100, 21.5);
   set.ids = {0, 1, 2, 3, 4, 5, 6, 7};
-  for (std::size_t i = 0; i < n; ++i) {
-    const Eigen::Matrix3d q =
-        Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized().toRotationMatrix();
-    sim::SceneState state;
-    state.background = q.transpose() * sim::kDefaultEarthField;
-    set.add(array.sample(state, rng, i).counts);
-  }
   return set;
 }
 

@@ -443,33 +443,41 @@ TEST_F(Cli, TrackFromARecordingEqualsTrackFromItsRawBytes) {
   }
   const CliRun with_file = run_cli("track file:sim.bin --rate 100 --calibration cal.json --no-timing -q");
   ASSERT_EQ(with_file.exit_code, 0) << with_file.err;
-  EXPECT_EQ(rec.out, with_file.out);
   std::ofstream(scratch_dir() / "bad-cal.json") << R"({"format":"magtrack-calibration","version":1})";
   const CliRun bad_cal = run_cli("track file:sim.bin --calibration bad-cal.json -q");
   EXPECT_EQ(bad_cal.exit_code, 2) << bad_cal.err;
   EXPECT_NE(bad_cal.err.find("bad-cal.json"), std::string::npos) << bad_cal.err;
-  EXPECT_EQ(rec.out, raw.out);
-  EXPECT_EQ(rec.out, piped.out);
   EXPECT_EQ(rec.out, plain.out);
-  // The same rows as the simulated run: the bytes before the first terminator are a partial frame to a
-  // receiver that joins mid-stream, so frame 0 is skipped.
+  // The recording says it starts at a frame boundary (record --simulate made it), so frame 0 is tracked:
+  // the same rows as the simulated run, exactly.
+  magtrack::RecordingReader header(scratch_dir() / "sim.mtrec");
+  EXPECT_TRUE(header.metadata().starts_at_frame);
   const CliRun simulated = run_cli("track --simulate --frames 400 --no-timing -q");
   ASSERT_EQ(simulated.exit_code, 0);
   const Csv a = parse_csv(rec.out), b = parse_csv(simulated.out);
   ASSERT_EQ(a.header, b.header);
-  ASSERT_EQ(a.rows.size(), 399u);
-  EXPECT_EQ(a.rows[0][a.col("seq")], "1");
-  for (std::size_t i = 0; i < a.rows.size(); ++i) {
-    EXPECT_EQ(a.rows[i][a.col("status")], "converged") << "row " << i;
-    // Frame 1 is a cold start in one run and a warm fit in the other; from then on both track the same data.
-    if (i >= 1) {
-      EXPECT_NEAR(a.num(i, "x_mm"), b.num(i + 1, "x_mm"), 5e-3) << "row " << i;
-    }
+  ASSERT_EQ(a.rows.size(), 400u);
+  EXPECT_EQ(a.rows[0][a.col("seq")], "0");
+  EXPECT_EQ(rec.out, simulated.out);
+  for (std::size_t i = 0; i < a.rows.size(); ++i) EXPECT_EQ(a.rows[i][a.col("status")], "converged") << "row " << i;
+  // The raw bytes carry no such statement: to a receiver that may have joined mid-stream the bytes before
+  // the first terminator are a partial frame, so frame 0 is discarded (never a frame that was not sent).
+  EXPECT_EQ(raw.out, piped.out);
+  EXPECT_EQ(raw.out, with_file.out);
+  const Csv c = parse_csv(raw.out);
+  ASSERT_EQ(c.rows.size(), 399u);
+  EXPECT_EQ(c.rows[0][c.col("seq")], "1");
+  for (std::size_t i = 1; i < c.rows.size(); ++i) {
+    // Frame 1 is a cold start here and a warm fit there; from then on both track the same data.
+    EXPECT_NEAR(c.num(i, "x_mm"), a.num(i + 1, "x_mm"), 5e-3) << "row " << i;
   }
-  // Host time without --rate: the recorded receive times, 10 ms apart at 100 Hz (to the ns rounding).
+  // Host time without --rate: the recorded receive times, 10 ms apart at 100 Hz. A frame gets the time of
+  // the chunk that carries its terminator; the simulated wire's chunks (1..128 bytes, stamped with the
+  // latest frame's time) hold up to 2 frames more, so a frame's time is up to 2 periods late: 20 ms, plus
+  // the ns rounding.
   const Csv host = parse_csv(run_cli("track rec:sim.mtrec --no-timing -q").out);
-  ASSERT_EQ(host.rows.size(), 399u);
-  EXPECT_NEAR(host.num(398, "time_s") - host.num(0, "time_s"), 3.98, 0.011);
+  ASSERT_EQ(host.rows.size(), 400u);
+  EXPECT_NEAR(host.num(399, "time_s") - host.num(0, "time_s"), 3.99, 0.021);
 }
 
 TEST_F(Cli, BadStreamsGiveCountedDropsOrClearErrors) {
@@ -542,13 +550,13 @@ TEST_F(Cli, BadStreamsGiveCountedDropsOrClearErrors) {
   EXPECT_NE(r.err.find("TRUNCATED"), std::string::npos) << r.err;
   csv = parse_csv(r.out);
   {
-    magtrack::RecordingReader cut(dir / "cut.mtrec");  // what is left of it: whole frames, less the first
+    magtrack::RecordingReader cut(dir / "cut.mtrec");  // what is left of it: whole frames, from the first
     magtrack::RecordingChunk chunk;
     std::size_t bytes = 0;
     while (cut.next(chunk)) bytes += chunk.bytes.size();
     EXPECT_TRUE(cut.stats().truncated_tail);
     EXPECT_GT(bytes / f, 100u);
-    EXPECT_EQ(csv.rows.size(), bytes / f - 1);
+    EXPECT_EQ(csv.rows.size(), bytes / f);
   }
   r = run_cli("replay --info cut.mtrec");
   EXPECT_EQ(r.exit_code, 0) << r.err;
@@ -595,13 +603,13 @@ TEST_F(Cli, StreamWritesRawCountsOrCalibratedField) {
   ASSERT_EQ(csv.header.size(), 2u + 24u + 2u);
   EXPECT_EQ(csv.header[2], "x0");
   EXPECT_EQ(csv.header[25], "z7");
-  ASSERT_EQ(csv.rows.size(), 49u);
+  ASSERT_EQ(csv.rows.size(), 50u);  // the recording starts at a frame: frame 0 is kept
   // The raw counts are the frames' counts, as the library decodes them from the replayed bytes.
   ASSERT_EQ(run_cli("replay sim.mtrec -q -o sim.bin").exit_code, 0);
   const std::vector<magtrack::RawFrame> frames = decode(read_bytes(scratch_dir() / "sim.bin"));
   ASSERT_EQ(frames.size(), 50u);
   for (std::size_t i = 0; i < csv.rows.size(); ++i)
-    for (std::size_t c = 0; c < 24; ++c) EXPECT_EQ(csv.num(i, csv.header[2 + c]), frames[i + 1].counts[c]);
+    for (std::size_t c = 0; c < 24; ++c) EXPECT_EQ(csv.num(i, csv.header[2 + c]), frames[i].counts[c]);
 
   // The field: the simulator's noise-free field at the sensors (the static scene: magnet at (5, -4, 30) mm,
   // moment along (1, 0.5, 0.8), default background), within the noise (0.15 uT) and quantisation.

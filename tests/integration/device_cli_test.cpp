@@ -13,6 +13,9 @@
 #include <sstream>
 #include <string>
 
+#include <magtrack/geometry.hpp>
+#include <magtrack/recording.hpp>
+
 namespace {
 
 namespace fs = std::filesystem;
@@ -179,6 +182,97 @@ TEST_F(DeviceCli, TrackAndRecordLiveFromTheSimulatedDevice) {
   r = run("track tcp:127.0.0.1:1 --frames 1");  // nothing listens there
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_THAT(r.err, HasSubstr("connection refused"));
+}
+
+// track from a live device asks it for its identity, sensor map and temperature before streaming and
+// its temperature again while streaming: a board warming by 20 C/s passes the calibration's 25 C + 5 C
+// within the run and raises the alert, and the replies amid the frames cost no frame.
+TEST_F(DeviceCli, LiveTrackReadsTheDeviceTemperatureBeforeAndWhileStreaming) {
+  CliRun r = run("track 'sim:--scene paper-circle --temperature 25 --temperature-ramp 20' --calibration sim:1 "
+                 "--frames 150 --temperature-interval 0.05 --no-timing -o poses.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("C at start"));  // asked before `start`
+  EXPECT_THAT(r.err, HasSubstr("read "));
+  EXPECT_THAT(r.err, HasSubstr("times while streaming"));
+  EXPECT_THAT(r.err, HasSubstr("magtrack-cli: warning: temperature"));
+  EXPECT_THAT(r.err, HasSubstr("above the calibration's 25.0 C (more than 5.0 C): recalibrate"));
+  EXPECT_THAT(r.err, HasSubstr("0 rejected"));
+  EXPECT_THAT(r.err, HasSubstr("0 missing in 0 gaps"));
+  std::istringstream lines(slurp(dir_ / "poses.csv"));
+  std::string row;
+  std::getline(lines, row);
+  int rows = 0;
+  unsigned first_seq = 99999;
+  while (std::getline(lines, row)) {
+    double t = 0;
+    unsigned seq = 0;
+    ASSERT_EQ(std::sscanf(row.c_str(), "%lf,%u", &t, &seq), 2) << row;
+    if (rows++ == 0) first_seq = seq;
+  }
+  EXPECT_EQ(rows, 150);
+  EXPECT_EQ(first_seq, 0u);  // `start` begins at seq 0, and the stream's first frame is kept
+
+  // --temperature on the command line wins over the device (and nothing is asked while streaming).
+  r = run("track 'sim:--scene paper-circle --temperature 40' --calibration sim:1 --frames 20 --temperature 26 -o p.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("temperature 26.0 C is 1.0 C above the calibration's 25.0 C (within 5.0 C)"));
+  EXPECT_THAT(r.err, Not(HasSubstr("while streaming")));
+  // A board without a thermometer: said, and no alert.
+  r = run("track 'sim:--scene paper-circle' --calibration sim:1 --frames 20 --temperature-interval 0.05 -o p.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("the device has no thermometer"));
+  EXPECT_THAT(r.err, HasSubstr("temperature unknown"));
+  EXPECT_THAT(r.err, Not(HasSubstr("warning: temperature")));
+}
+
+// The device's sensor map decides K and the columns; when it is not the array's, track says which
+// sensors are missing on which side before it starts.
+TEST_F(DeviceCli, LiveTrackRefusesADeviceWhoseSensorsAreNotTheArrays) {
+  CliRun r = run("track 'sim:--sensors 0x7F' --frames 5 -o p.csv");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("sensor map 0x7F"));
+  EXPECT_THAT(r.err, HasSubstr("the device has no sensor 7 of the array"));
+  EXPECT_THAT(r.err, Not(HasSubstr("the array has no sensor")));
+  // An array of 6 sensors (ids 0..5) for a board with 8.
+  magtrack::SensorArray six = magtrack::SensorArray::paper_3_plus_5();
+  six.sensors.resize(6);
+  six.name = "six";
+  std::ofstream(dir_ / "six.json") << six.to_json();
+  r = run("track sim --array six.json --frames 5 -o p.csv");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("the array has no sensor 6, 7 of the device"));
+  r = run("track 'sim:--sensors 0x3F' --array six.json --sensors 4 --frames 5 -o p.csv");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("--sensors 4: the device sends frames of K = 6"));
+  // The matching array: tracked (nominal calibration; the rotating scene has no magnet, so no pose is
+  // asserted here, only that the frames of K = 6 are decoded).
+  r = run("track 'sim:--sensors 0x3F' --array six.json --frames 5 -o p.csv");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("0 rejected"));
+}
+
+// record from a device: the recording says it starts at a frame (DeviceStream sent `start` itself), so
+// track from it keeps the first frame: every whole frame recorded becomes a row.
+TEST_F(DeviceCli, RecordingOfALiveDeviceKeepsItsFirstFrame) {
+  CliRun r = run("record 'sim:--scene paper-circle' --frames 20 -o live.mtrec");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::size_t bytes = 0;
+  {
+    magtrack::RecordingReader reader(dir_ / "live.mtrec");
+    EXPECT_TRUE(reader.metadata().starts_at_frame);
+    magtrack::RecordingChunk c;
+    while (reader.next(c)) bytes += c.bytes.size();
+  }
+  ASSERT_GE(bytes, 20u * 53u);
+  r = run("track live.mtrec --calibration sim:1 --no-timing -o rows.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("0 rejected"));
+  std::istringstream lines(slurp(dir_ / "rows.csv"));
+  std::string row;
+  std::size_t rows = 0;
+  std::getline(lines, row);
+  while (std::getline(lines, row)) ++rows;
+  EXPECT_EQ(rows, bytes / 53u);
 }
 
 TEST_F(DeviceCli, MissingDevicesAndBadSpecsAreClearErrors) {

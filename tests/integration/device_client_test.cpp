@@ -11,8 +11,11 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <functional>
+#include <memory>
+#include <optional>
 #include <mutex>
 #include <string>
 #include <thread>
@@ -330,6 +333,130 @@ TEST(DeviceClientScripted, ImageErrorsTruncationAndAbsurdSizes) {
               ::testing::ThrowsMessage<Error>(HasSubstr("stalled: 400 of 1000 bytes")));
 }
 
+// --- DeviceStream: replies taken out of a streaming byte stream -------------------------------------
+
+// A device in memory that answers DeviceStream's start-up commands at once and, once started, hands out a
+// fixed stream cut into reads at the given lengths (the rest in one read), then ends. Commands sent
+// while streaming get no answer from it: their replies are part of the scripted stream.
+class SplitPeer final : public Transport {
+ public:
+  SplitPeer(std::string stream, std::vector<std::size_t> reads) : stream_(std::move(stream)), reads_(std::move(reads)) {}
+  ReadResult read(std::span<std::uint8_t> out, std::chrono::microseconds) noexcept override {
+    std::size_t n = 0;
+    if (!replies_.empty()) {
+      n = std::min(out.size(), replies_.size());
+      std::copy_n(replies_.begin(), n, out.begin());
+      replies_.erase(0, n);
+    } else if (streaming_ && at_ < stream_.size()) {
+      n = std::min({out.size(), stream_.size() - at_, next_ < reads_.size() ? reads_[next_] : stream_.size()});
+      ++next_;
+      std::copy_n(stream_.begin() + static_cast<std::ptrdiff_t>(at_), n, out.begin());
+      at_ += n;
+    } else {
+      return ReadResult{0, streaming_ ? ReadStatus::kEnd : ReadStatus::kTimeout, 0};
+    }
+    return ReadResult{n, ReadStatus::kData, ++time_};
+  }
+  void write(std::span<const std::uint8_t> bytes) override {
+    sent_.append(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+    for (std::size_t end; (end = sent_.find("\r\n")) != std::string::npos;) {
+      const std::string line = sent_.substr(0, end);
+      sent_.erase(0, end + 2);
+      lines_.push_back(line);
+      if (streaming_) continue;
+      if (line == "id") replies_ += "ok magtrack-fw 0.1.0 sim k=1\r\n";
+      else if (line == "map") replies_ += "ok map 0x01 k=1\r\n";
+      else if (line == "temp") replies_ += "ok temp 21.0\r\n";
+      else replies_ += "ok " + std::string(line == "binary" ? "binary" : line) + "\r\n";
+      if (line == "start") streaming_ = true;
+    }
+  }
+  std::string description() const override { return "split peer"; }
+  TransportCounters counters() const override { return {}; }
+  bool writable() const override { return true; }
+  const std::vector<std::string>& lines() const { return lines_; }
+
+ private:
+  std::string stream_, sent_, replies_;
+  std::vector<std::size_t> reads_;
+  std::size_t at_ = 0, next_ = 0;
+  bool streaming_ = false;
+  std::vector<std::string> lines_;
+  std::uint64_t time_ = 0;
+};
+
+struct StreamRun {
+  std::vector<RawFrame> frames;
+  DecoderCounters counters;
+  DeviceStream::Readings readings;
+  std::vector<std::string> lines;
+};
+
+StreamRun run_split(const std::string& stream, std::vector<std::size_t> reads, bool ask) {
+  auto owned = std::make_unique<SplitPeer>(stream, std::move(reads));
+  SplitPeer& peer = *owned;
+  DeviceStream ds(std::move(owned));
+  EXPECT_EQ(ds.start_temperature_c(), std::optional<double>(21.0));
+  if (ask) {
+    EXPECT_TRUE(ds.request_temperature());
+    EXPECT_FALSE(ds.request_temperature());  // one outstanding at a time
+  }
+  StreamRun run;
+  FrameDecoder decoder(DecoderOptions{1, 0, true});
+  std::uint8_t buf[512];
+  for (int guard = 0; guard < 100000; ++guard) {
+    const ReadResult r = ds.read(buf, 1ms);
+    decoder.feed(std::span<const std::uint8_t>(buf, r.bytes), [&](const RawFrame& f) { run.frames.push_back(f); },
+                 [](const SequenceGap&) {}, r.receive_time_ns);
+    if (r.status == ReadStatus::kEnd) break;
+  }
+  run.counters = decoder.counters();
+  run.readings = ds.readings();
+  run.lines = peer.lines();
+  return run;
+}
+
+// The reply to a `temp` sent while frames stream is taken out of the stream wherever the reads cut it,
+// and every frame, including one that begins with the bytes "err ", reaches the decoder unchanged.
+TEST(DeviceStreamScripted, TemperatureReplyIsTakenOutOfTheStreamAtEverySplit) {
+  const std::string look_alike = frame(4793, {-1776, 5, -5});  // starts with "err "
+  ASSERT_EQ(look_alike.substr(0, 4), "err ");
+  const std::string f1 = frame(1, {1, 2, 3}), f2 = frame(4794, {7, 8, 9}), f3 = frame(4795, {-1, -2, -3});
+  const std::string stream = f1 + look_alike + "ok temp 23.5\r\n" + f2 + f3;
+  std::vector<std::vector<std::size_t>> splits;
+  for (std::size_t p = 1; p < stream.size(); ++p) splits.push_back({p});
+  splits.push_back(std::vector<std::size_t>(stream.size(), 1));  // one byte per read
+  for (const auto& reads : splits) {
+    const StreamRun run = run_split(stream, reads, /*ask=*/true);
+    const std::string where = "first read " + std::to_string(reads[0]) + " of " + std::to_string(reads.size());
+    ASSERT_EQ(run.frames.size(), 4u) << where;
+    EXPECT_EQ(run.frames[1].sequence - run.frames[0].sequence, 4792u) << where;
+    EXPECT_EQ(run.frames[3].count(0, 2), -3) << where;
+    EXPECT_EQ(run.counters.frames_rejected(), 0u) << where;
+    EXPECT_EQ(run.counters.bytes_discarded, 0u) << where;
+    EXPECT_EQ(run.counters.bytes_fed, f1.size() + look_alike.size() + f2.size() + f3.size()) << where;
+    EXPECT_EQ(run.readings.requested, 1u) << where;
+    EXPECT_EQ(run.readings.answered, 1u) << where;
+    EXPECT_DOUBLE_EQ(run.readings.last_c, 23.5) << where;
+  }
+  const StreamRun run = run_split(stream, {}, true);
+  EXPECT_EQ(run.lines, (std::vector<std::string>{"stop", "binary", "id", "map", "temp", "start", "temp"}));
+}
+
+// A refusal answers the request; a reply nobody asked for is taken out too (counted); a line that is no
+// reply (an ASCII data line) and a piece cut off by the end of the stream are handed out as they are.
+TEST(DeviceStreamScripted, RefusalsUnaskedRepliesAndOtherLines) {
+  const std::string f1 = frame(1, {1, 2, 3}), f2 = frame(2, {4, 5, 6});
+  StreamRun run = run_split(f1 + "err no temperature\r\n" + f2 + "ok stop\r\n" + "17 1 2 3\r\n" + f2 + "ok te", {}, true);
+  EXPECT_EQ(run.readings.unavailable, 1u);
+  EXPECT_EQ(run.readings.answered, 0u);
+  EXPECT_EQ(run.readings.other_replies, 1u);
+  ASSERT_EQ(run.frames.size(), 2u);  // the data line merges with the frame behind it: one rejected run
+  EXPECT_EQ(run.counters.frames_rejected(), 1u);
+  EXPECT_EQ(run.counters.bytes_fed, f1.size() + f2.size() + 10u + f2.size() + 5u);
+  EXPECT_EQ(run.counters.bytes_accepted, f1.size() + f2.size());
+}
+
 // --- the real firmware console: magtrack-fw-sim through the sim: transport -------------------------
 
 TEST(DeviceClientSim, TheFirmwareConsoleAnswersEveryCommand) {
@@ -440,6 +567,41 @@ TEST(DeviceStreamSim, StartsIdentifiesAndHandsOutEveryByteOfTheStream) {
   EXPECT_EQ(frames, 20u);
   EXPECT_EQ(decoder.counters().frames_rejected(), 0u);
   EXPECT_EQ(decoder.counters().bytes_discarded, 0u);
+}
+
+// The real console: the temperature asked before `start` and again while frames stream, every frame kept.
+TEST(DeviceStreamSim, TemperatureWhileStreamingCostsNoFrame) {
+  DeviceStream stream(open_transport("sim:--sensors 0x03 --temperature 21.5"));
+  ASSERT_TRUE(stream.start_temperature_c().has_value());
+  EXPECT_DOUBLE_EQ(*stream.start_temperature_c(), 21.5);
+  FrameDecoder decoder(DecoderOptions{2, 0, true});
+  std::size_t frames = 0;
+  std::uint8_t buf[4096];
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while ((frames < 60 || stream.readings().answered < 3) && std::chrono::steady_clock::now() < deadline) {
+    if (frames % 10 == 0) (void)stream.request_temperature();
+    const ReadResult r = stream.read(buf, 100ms);
+    ASSERT_TRUE(r.status == ReadStatus::kData || r.status == ReadStatus::kTimeout);
+    decoder.feed(std::span<const std::uint8_t>(buf, r.bytes), [&](const RawFrame&) { ++frames; },
+                 [](const SequenceGap&) {}, r.receive_time_ns);
+  }
+  EXPECT_GE(stream.readings().answered, 3u);
+  EXPECT_DOUBLE_EQ(stream.readings().last_c, 21.5);
+  EXPECT_EQ(stream.readings().other_replies, 0u);
+  EXPECT_EQ(decoder.counters().frames_rejected(), 0u);
+  EXPECT_EQ(decoder.counters().bytes_discarded, 0u);
+  EXPECT_EQ(decoder.counters().frames_missing, 0u);
+}
+
+TEST(DeviceStreamSim, ABoardWithoutThermometerSaysSo) {
+  DeviceStream stream(open_transport("sim:--sensors 0x01"));
+  EXPECT_FALSE(stream.start_temperature_c().has_value());
+  EXPECT_TRUE(stream.request_temperature());
+  std::uint8_t buf[4096];
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (stream.readings().unavailable == 0 && std::chrono::steady_clock::now() < deadline) (void)stream.read(buf, 100ms);
+  EXPECT_EQ(stream.readings().unavailable, 1u);
+  EXPECT_EQ(stream.readings().answered, 0u);
 }
 
 TEST(DeviceStreamSim, SomethingElseOnTheOtherEndIsRefused) {

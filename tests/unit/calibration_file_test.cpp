@@ -20,6 +20,7 @@
 #include "magtrack/error.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
+#include "calibration_sets.hpp"
 
 namespace magtrack {
 namespace {
@@ -29,19 +30,7 @@ using nlohmann::json;
 // A synthetic calibration recording: the paper's array with random sensor errors, turned to n random
 // attitudes in the default earth field.
 CalibrationSet record(std::size_t n, std::uint64_t seed, const sim::SyntheticArray& array) {
-  sim::Rng rng(seed);
-  CalibrationSet set(array.size());
-  set.lsb_per_ut = array.lsb_per_tesla() * 1e-6;
-  set.full_scale_ut = sim::full_scale(array.range) * 1e6;
-  set.temperature_c = 23.4;
-  for (std::size_t i = 0; i < n; ++i) {
-    const Eigen::Matrix3d q =
-        Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized().toRotationMatrix();
-    sim::SceneState state;
-    state.background = q.transpose() * sim::kDefaultEarthField;
-    set.add(array.sample(state, rng, i).counts);
-  }
-  return set;
+  return testing::random_attitude_set(array, n, seed, 23.4);
 }
 
 sim::SyntheticArray device() { return sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), 5); }

@@ -242,6 +242,44 @@ TEST(Recording, HandBuiltFileFromTheDocumentedLayoutIsRead) {
   EXPECT_EQ(r.stats().recorded_bytes, 6u);
 }
 
+// Version 1.1's starts_at_frame: written only when true, read back; a 1.0 file (no such field) reads as
+// unknown (false), so its first partial frame is still discarded by the decoder; a malformed field is
+// a header error.
+TEST(Recording, StartsAtFrameRoundTripsAndOlderFilesReadAsUnknown) {
+  RecordingMetadata m = sample_metadata();
+  for (const bool aligned : {false, true}) {
+    m.starts_at_frame = aligned;
+    const Bytes file = write_memory(sample_chunks(3, 2), m);
+    RecordingReader r{std::span<const std::uint8_t>(file)};
+    EXPECT_EQ(r.metadata().starts_at_frame, aligned);
+    EXPECT_EQ(r.metadata().version_minor, 1);
+    EXPECT_EQ(r.metadata().unknown_fields, 0u);
+  }
+  auto hand_file = [](std::initializer_list<std::uint8_t> value, std::uint16_t minor) {
+    Bytes fields;
+    put_le(fields, 9, 2);
+    put_le(fields, value.size(), 4);
+    fields.insert(fields.end(), value);
+    Bytes f = hand_header(1, minor, fields);
+    hand_record(f, 'C', {1, 2, 0xFF}, 42);
+    return f;
+  };
+  const Bytes old_file = hand_header(1, 0, {});  // a 1.0 header has no field 9
+  EXPECT_FALSE(RecordingReader{std::span<const std::uint8_t>(old_file)}.metadata().starts_at_frame);
+  const Bytes yes = hand_file({1}, 1);
+  EXPECT_TRUE(RecordingReader{std::span<const std::uint8_t>(yes)}.metadata().starts_at_frame);
+  const Bytes no = hand_file({0}, 1);
+  EXPECT_FALSE(RecordingReader{std::span<const std::uint8_t>(no)}.metadata().starts_at_frame);
+  for (const Bytes& bad : {hand_file({2}, 1), hand_file({1, 0}, 1), hand_file({}, 1)}) {
+    try {
+      RecordingReader r{std::span<const std::uint8_t>(bad)};
+      ADD_FAILURE() << "a malformed field 9 was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("field 9 is not one byte 0 or 1"), std::string::npos) << e.what();
+    }
+  }
+}
+
 TEST(Recording, TruncatedAtEveryByteDeliversEveryCompleteRecordAndReportsTheCut) {
   const std::vector<Chunk> chunks = sample_chunks(12, 3);
   const Bytes file = write_memory(chunks, sample_metadata(), /*with_event=*/false);

@@ -296,6 +296,8 @@ Source open_device_source(const std::string& spec) {
   try {
     auto stream = std::make_unique<DeviceStream>(open_transport(spec));
     s.device_id = stream->identity();
+    s.device = stream.get();
+    s.starts_at_frame = true;  // DeviceStream hands out what follows its own `ok start` reply
     s.transport = std::move(stream);
   } catch (const Error& e) {
     throw RuntimeFailure(e.what());

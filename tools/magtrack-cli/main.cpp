@@ -144,7 +144,12 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 64));
   track->add_option("--temperature", track_cfg.temperature_c,
                     "The board's temperature, degC: checked against the calibration's (the 'recalibrate' alert); "
-                    "simulated: the array runs at it while its calibration stays at the reference 25 C");
+                    "simulated: the array runs at it while its calibration stays at the reference 25 C; "
+                    "default for a device: the device's own reading");
+  track->add_option("--temperature-interval", track_cfg.temperature_interval_s,
+                    "Live device: ask its temperature every this many seconds while streaming (0: only at the start)")
+      ->check(CLI::Range(0.0, 86400.0))
+      ->capture_default_str();
   track->add_option("--speed", track_cfg.speed, "With --realtime on a recording: replay this many times faster")
       ->check(kPositive)
       ->capture_default_str();

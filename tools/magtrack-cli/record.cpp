@@ -116,6 +116,7 @@ int run_record(const RecordConfig& cfg) {
     if (meta.calibration_json.empty()) meta.calibration_json = calibration_to_json(exact_calibration(wire.array()));
     meta.start_unix_ns = unix_now_ns();
     meta.start_steady_ns = steady_now_ns();
+    meta.starts_at_frame = true;  // the simulated wire starts with a whole frame
     RecordingWriter writer(cfg.output, meta, wopt);
     // Receive times: the device clock (sequence / rate) from the start, or the real arrival when paced.
     std::uint64_t frame_time = meta.start_steady_ns;
@@ -156,11 +157,13 @@ int run_record(const RecordConfig& cfg) {
                                                                                : src.transport->description();
   meta.start_unix_ns = unix_now_ns();
   meta.start_steady_ns = steady_now_ns();
+  meta.starts_at_frame = src.starts_at_frame;  // every byte read is recorded, from the first on
   RecordingWriter writer(cfg.output, meta, wopt);
   // The decoder only counts frames here (the recording keeps the raw bytes), so K is the one given or
   // the one the stream shows: a device with fewer sensors than the array must not stall --frames.
   DecoderOptions dopt;
   dopt.sensors = cfg.sensors;
+  dopt.aligned_start = src.starts_at_frame;
   FrameDecoder decoder(dopt);
   CountingSink counter;
   std::vector<std::uint8_t> buf(64 * 1024);
@@ -267,6 +270,7 @@ int run_stream(const StreamConfig& cfg) {
   dopt.sensors = cfg.sensors != 0 ? cfg.sensors : array.size();
   if (dopt.sensors == array.size())
     for (const SensorPlacement& s : array.sensors) dopt.sensor_map |= SensorMap{1} << static_cast<unsigned>(s.id);
+  dopt.aligned_start = src.starts_at_frame;
   FrameDecoder decoder(dopt);
   OutputFile output(cfg.output);
   const std::size_t columns = field ? array.size() : dopt.sensors;

@@ -62,6 +62,7 @@ Source open_source(const std::string& spec_in, const SourceOptions& options) {
   if (auto* replay = dynamic_cast<RecordingReplay*>(s.transport.get())) {
     s.recording = &replay->metadata();
     s.reader = &replay->reader();
+    s.starts_at_frame = s.recording->starts_at_frame;
   }
   return s;
 }

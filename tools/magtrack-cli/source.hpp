@@ -8,6 +8,7 @@
 #include <string>
 
 #include <magtrack/calibration.hpp>
+#include <magtrack/device_client.hpp>
 #include <magtrack/geometry.hpp>
 #include <magtrack/recording.hpp>
 #include <magtrack/transport.hpp>
@@ -27,6 +28,11 @@ struct Source {
   std::string device_id;                  // a live device's `id` reply (device_commands.cpp)
   const RecordingMetadata* recording = nullptr;  // the recording's header, for rec:
   const RecordingReader* reader = nullptr;       // its reader (damage statistics)
+  DeviceStream* device = nullptr;                 // a live device: its identity, sensor map, temperature
+  // The first byte read begins a frame (a device this program started, a recording that says so):
+  // DecoderOptions::aligned_start. False when unknown (raw files, stdin): the decoder then discards up
+  // to the first 0xFF.
+  bool starts_at_frame = false;
 };
 
 // Opens `spec`: rec:PATH, file:PATH, - (stdin), a plain path (a recording when it starts like one, else a

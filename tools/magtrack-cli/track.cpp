@@ -12,6 +12,7 @@
 #include <cstring>
 #include <deque>
 #include <memory>
+#include <optional>
 #include <thread>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -25,6 +26,7 @@
 #include <magtrack/wire.hpp>
 
 #include "exact_calibration.hpp"
+#include "live_device.hpp"
 #include "pipeline.hpp"
 #include "read_loop.hpp"
 #include "sim_wire.hpp"
@@ -232,20 +234,33 @@ int run_from_source(const TrackConfig& cfg) {
   const double sigma_t = (cfg.noise_model_ut > 0.0 ? cfg.noise_model_ut : 0.15) * 1e-6;
   const TrackerOptions topt = tracker_options(std::sqrt(sigma_t * sigma_t + lsb_t * lsb_t / 12.0), cfg.max_chi2_dof, k);
 
-  FrameDecoder decoder(decoder_options(array, cfg.sensors));
+  // A live device: K, map and temperature are the device's (checked against the array and calibration).
+  DecoderOptions dopt = decoder_options(array, cfg.sensors);
+  dopt.aligned_start = src.starts_at_frame;
+  double temperature_c = cfg.temperature_c;
+  const bool watch_device = src.device != nullptr && !std::isfinite(cfg.temperature_c);
+  if (src.device != nullptr) {
+    dopt = device_decoder_options(src.device->sensor_map(), array, calibration, cfg.sensors);
+    if (watch_device && src.device->start_temperature_c()) temperature_c = *src.device->start_temperature_c();
+  }
+  FrameDecoder decoder(dopt);
   OutputFile output(cfg.output);
   RowWriter writer(output.get(), cfg.format, pose_columns(cfg.no_timing, false));
   PipelineOptions popt;
   popt.no_timing = cfg.no_timing;
   popt.rate_hz = cfg.source_rate_hz;
   popt.max_rows = cfg.frames;
-  popt.temperature_c = cfg.temperature_c;
+  popt.temperature_c = temperature_c;
   PosePipeline pipeline(array, std::move(calibration), topt, writer, popt);
-  const TemperatureCheck temperature = check_temperature(pipeline.calibration(), cfg.temperature_c);
+  TemperatureCheck temperature = check_temperature(pipeline.calibration(), temperature_c);
   if (temperature.recalibrate()) {
     pipeline.set_alert("RECALIBRATE");
     if (!cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", temperature.message());
   }
+  std::optional<TemperatureWatch> watch;
+  if (watch_device)
+    watch.emplace(*src.device, pipeline.calibration(),
+                  std::chrono::milliseconds(std::llround(cfg.temperature_interval_s * 1000.0)));
   LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
   pipeline.set_live(&live, &decoder);
   if (nominal && !cfg.quiet)
@@ -260,7 +275,23 @@ int run_from_source(const TrackConfig& cfg) {
   ReadLoop loop(*src.transport, decoder, ro);
   InterruptScope interrupt;
   const auto wall_start = std::chrono::steady_clock::now();
-  const ReadStatus last = loop.run(pipeline, &writer, [&] { return g_stop != 0 || pipeline.done(); });
+  // A live device's temperature is asked every few seconds; the check runs once per new reading (poll()
+  // only compares the clock otherwise).
+  auto check_temperature_now = [&] {
+    if (!watch || !watch->poll(std::chrono::steady_clock::now())) return;
+    const bool was = temperature.recalibrate();
+    temperature = watch->check();
+    if (temperature.recalibrate() == was) return;
+    pipeline.set_alert(temperature.recalibrate() ? "RECALIBRATE" : "");
+    if (!cfg.quiet && temperature.recalibrate()) {
+      live.clear();
+      fmt::print(stderr, "magtrack-cli: warning: {}\n", temperature.message());
+    }
+  };
+  const ReadStatus last = loop.run(pipeline, &writer, [&] {
+    check_temperature_now();
+    return g_stop != 0 || pipeline.done();
+  });
   live.clear();
   writer.flush();
   output.finish();
@@ -282,7 +313,7 @@ int run_from_source(const TrackConfig& cfg) {
                  loop.stats().empty_reads);
     print_common_summary(decoder, pipeline, k, cfg.max_chi2_dof);
     print_timing(pipeline, wall);
-    fmt::print(stderr, "  temp      {}\n", temperature.message());
+    fmt::print(stderr, "  temp      {}{}\n", temperature.message(), watch ? "; " + watch->describe() : std::string());
     if (!output.is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", s.rows, cfg.output);
   }
   if (last == ReadStatus::kDisconnected)

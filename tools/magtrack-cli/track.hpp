@@ -52,6 +52,9 @@ struct TrackConfig {
   // alert). Simulated: the array runs at this temperature (its sensor errors drift) while its calibration
   // stays the one taken at the reference temperature.
   double temperature_c = std::numeric_limits<double>::quiet_NaN();
+  // A live device: its temperature is asked before the stream starts and every this many seconds while
+  // it runs (0: only before), unless --temperature gives it (live_device.hpp).
+  double temperature_interval_s = 10.0;
 };
 
 // The array of --array FILE (the paper's 3 + 5 array when empty); a bad file is a UsageError that says

@@ -12,10 +12,12 @@
 // stream ending, a disconnect or a reply that does not parse throw magtrack::Error saying which.
 #pragma once
 
+#include <array>
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
 #include <functional>
+#include <limits>
 #include <optional>
 #include <span>
 #include <string>
@@ -168,9 +170,17 @@ class DeviceClient {
 };
 
 // A live device as a frame source: takes a writable transport to a magtrack device, stops whatever it
-// was doing, selects binary frames, asks its identity and sensor map, then starts the stream. read()
-// first hands out the bytes that arrived right behind the `ok start` reply, then the transport's. The
-// destructor sends `stop` (best effort, errors ignored), so the device does not keep streaming.
+// was doing, selects binary frames, asks its identity, sensor map and temperature, then starts the
+// stream. read() first hands out the bytes that arrived right behind the `ok start` reply, then the
+// transport's: the first byte handed out begins a frame (DecoderOptions::aligned_start). The destructor
+// sends `stop` (best effort, errors ignored), so the device does not keep streaming.
+//
+// Commands while streaming: request_temperature() sends `temp`; read() takes reply lines out of the
+// stream and hands out everything else unchanged (docs/protocol.md, "Replies stay unambiguous": a frame
+// never contains '\r', so a piece ending in "\r\n" that starts with "ok"/"err" is never part of a
+// frame). The cut is kept across reads: a piece that may still become a reply line is held back until
+// its end shows, which never delays a frame (a frame is complete only at its 0xFF, which releases it).
+// No allocation, no lock, one pass over the bytes per read.
 class DeviceStream final : public Transport {
  public:
   explicit DeviceStream(std::unique_ptr<Transport> device, DeviceClientOptions options = {});
@@ -186,12 +196,49 @@ class DeviceStream final : public Transport {
 
   const std::string& identity() const { return identity_; }  // the `id` reply, e.g. "magtrack-fw 0.1.0 sim k=8"
   const DeviceSensorMap& sensor_map() const { return map_; }
+  // The board's temperature asked before `start`, degC; nullopt when the board has none ("err no
+  // temperature").
+  const std::optional<double>& start_temperature_c() const { return start_temperature_c_; }
+
+  // Temperature readings while streaming (request_temperature() and the replies read() took out).
+  struct Readings {
+    std::uint64_t requested = 0;    // `temp` commands sent
+    std::uint64_t answered = 0;     // "ok temp <t>" replies
+    std::uint64_t unavailable = 0;  // "err ..." replies to them (e.g. "err no temperature")
+    std::uint64_t unanswered = 0;   // requests given up after reply_timeout (a reply lost or never sent)
+    std::uint64_t other_replies = 0;  // reply lines that answered nothing asked here (taken out too)
+    double last_c = std::numeric_limits<double>::quiet_NaN();  // the latest answer
+    std::uint64_t last_time_ns = 0;                            // when it arrived (steady ns)
+  };
+  // Sends `temp` unless a request is outstanding (one unanswered for reply_timeout is given up and
+  // counted). Returns whether it sent. Throws magtrack::Error when the device cannot be written.
+  bool request_temperature();
+  const Readings& readings() const noexcept { return readings_; }
 
  private:
+  // Takes reply lines out of buf[0..n) (held bytes first), holds back a possible reply's beginning;
+  // returns the bytes left to hand out.
+  std::size_t take_out_replies(std::uint8_t* buf, std::size_t n, std::uint64_t time_ns) noexcept;
+  void on_reply(const std::uint8_t* line, std::size_t n, std::uint64_t time_ns) noexcept;
+
+  static constexpr std::size_t kMaxHeldReply = 256;  // longer pieces are no reply of interest: passed on
+
   std::unique_ptr<Transport> device_;
+  DeviceClientOptions options_;
   DeviceClient client_;
   std::string identity_;
   DeviceSensorMap map_;
+  std::optional<double> start_temperature_c_;
+  Readings readings_;
+  bool temperature_pending_ = false;
+  std::uint64_t temperature_sent_ns_ = 0;
+  // The reply cut across reads: bytes held back, whether the piece in progress was already handed out
+  // (it is then no reply), whether the last byte seen was '\r'.
+  std::array<std::uint8_t, kMaxHeldReply> held_{};
+  std::size_t held_n_ = 0;
+  std::uint64_t held_time_ns_ = 0;
+  bool piece_passed_ = false;
+  bool last_was_cr_ = false;
 };
 
 }  // namespace magtrack

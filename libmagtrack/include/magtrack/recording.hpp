@@ -33,7 +33,7 @@
 namespace magtrack {
 
 inline constexpr std::uint16_t kRecordingVersionMajor = 1;  // readers refuse a newer major version
-inline constexpr std::uint16_t kRecordingVersionMinor = 0;  // newer minor versions only add fields/records
+inline constexpr std::uint16_t kRecordingVersionMinor = 1;  // newer minor versions only add fields/records
 inline constexpr std::size_t kRecordingMaxChunkBytes = std::size_t{1} << 20;  // payload of one chunk record
 inline constexpr std::size_t kRecordingMaxEventBytes = 4096;                  // text of one event record
 inline constexpr std::size_t kRecordingMaxHeaderBytes = std::size_t{16} << 20;  // header metadata
@@ -46,6 +46,11 @@ struct RecordingMetadata {
   std::string calibration_json;  // a calibration file's text (docs/calibration.md)
   std::string software;          // what wrote the file, e.g. "magtrack-cli 0.4.0"
   std::string note;              // free text from the user
+  // The first recorded byte begins a frame (the recorder opened the device and sent `start` itself, or
+  // the source is a simulator), so a decoder may take the bytes before the first 0xFF as a frame
+  // (DecoderOptions::aligned_start). False when unknown (e.g. a raw capture; every 1.0 file): then
+  // they are the tail of a frame that began before the recording and must be discarded. Since 1.1.
+  bool starts_at_frame = false;
   std::int64_t start_unix_ns = 0;     // wall clock (UTC, ns since 1970) when the recording began
   std::uint64_t start_steady_ns = 0;  // the steady clock (steady_now_ns()) at that moment: the chunk
                                       // times are on that clock, so unix time = start_unix_ns +
