@@ -15,7 +15,7 @@ namespace ist = drivers::ist8308;
 
 class ConsoleConfigTest : public testing::ConsoleFixture {
  protected:
-  ConsoleConfigTest() : ConsoleFixture(0b0000'0111) {}
+  ConsoleConfigTest() : BasicConsoleFixture(0b0000'0111) {}
 };
 
 TEST_F(ConsoleConfigTest, FilterGoesToEverySensorAndSurvivesAScan) {

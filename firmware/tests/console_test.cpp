@@ -14,7 +14,7 @@ namespace {
 
 class ConsoleTest : public testing::ConsoleFixture {
  protected:
-  ConsoleTest() : ConsoleFixture(0b0011'1101) {}
+  ConsoleTest() : BasicConsoleFixture(0b0011'1101) {}
 };
 
 TEST_F(ConsoleTest, IdAndMap) {

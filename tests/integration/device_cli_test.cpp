@@ -12,6 +12,7 @@
 #include <fstream>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include <magtrack/geometry.hpp>
 #include <magtrack/recording.hpp>
@@ -34,6 +35,16 @@ std::string slurp(const fs::path& p) {
   std::ostringstream s;
   s << in.rdbuf();
   return s.str();
+}
+
+// The rows of a CSV file below its header line.
+std::vector<std::string> csv_rows(const fs::path& p) {
+  std::istringstream lines(slurp(p));
+  std::vector<std::string> rows;
+  std::string row;
+  std::getline(lines, row);
+  while (std::getline(lines, row)) rows.push_back(row);
+  return rows;
 }
 
 class DeviceCli : public ::testing::Test {
@@ -198,18 +209,11 @@ TEST_F(DeviceCli, LiveTrackReadsTheDeviceTemperatureBeforeAndWhileStreaming) {
   EXPECT_THAT(r.err, HasSubstr("above the calibration's 25.0 C (more than 5.0 C): recalibrate"));
   EXPECT_THAT(r.err, HasSubstr("0 rejected"));
   EXPECT_THAT(r.err, HasSubstr("0 missing in 0 gaps"));
-  std::istringstream lines(slurp(dir_ / "poses.csv"));
-  std::string row;
-  std::getline(lines, row);
-  int rows = 0;
-  unsigned first_seq = 99999;
-  while (std::getline(lines, row)) {
-    double t = 0;
-    unsigned seq = 0;
-    ASSERT_EQ(std::sscanf(row.c_str(), "%lf,%u", &t, &seq), 2) << row;
-    if (rows++ == 0) first_seq = seq;
-  }
-  EXPECT_EQ(rows, 150);
+  const std::vector<std::string> rows = csv_rows(dir_ / "poses.csv");
+  ASSERT_EQ(rows.size(), 150u);
+  double t = 0;
+  unsigned first_seq = 0;
+  ASSERT_EQ(std::sscanf(rows[0].c_str(), "%lf,%u", &t, &first_seq), 2) << rows[0];
   EXPECT_EQ(first_seq, 0u);  // `start` begins at seq 0, and the stream's first frame is kept
 
   // --temperature on the command line wins over the device (and nothing is asked while streaming).
@@ -267,12 +271,7 @@ TEST_F(DeviceCli, RecordingOfALiveDeviceKeepsItsFirstFrame) {
   r = run("track live.mtrec --calibration sim:1 --no-timing -o rows.csv");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_THAT(r.err, HasSubstr("0 rejected"));
-  std::istringstream lines(slurp(dir_ / "rows.csv"));
-  std::string row;
-  std::size_t rows = 0;
-  std::getline(lines, row);
-  while (std::getline(lines, row)) ++rows;
-  EXPECT_EQ(rows, bytes / 53u);
+  EXPECT_EQ(csv_rows(dir_ / "rows.csv").size(), bytes / 53u);
 }
 
 TEST_F(DeviceCli, MissingDevicesAndBadSpecsAreClearErrors) {
