@@ -233,6 +233,12 @@ TEST_F(Cli, EverySceneTracks) {
   }
 }
 
+TEST_F(Cli, SummaryNamesTheOutputFile) {
+  const CliRun r = run_cli("track --simulate --frames 5 -o poses.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("5 rows -> poses.csv"), std::string::npos) << r.err;
+}
+
 TEST_F(Cli, JsonLinesCarryTheSameColumns) {
   const CliRun r = run_cli("track --simulate --frames 20 --format jsonl --quiet -o poses.jsonl");
   ASSERT_EQ(r.exit_code, 0) << r.err;

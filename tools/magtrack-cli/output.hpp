@@ -24,7 +24,7 @@ class OutputFile {
  public:
   explicit OutputFile(const std::string& path);
   std::FILE* get() const { return out_; }
-  bool is_stdout() const { return owned_ == nullptr; }
+  bool is_stdout() const { return path_ == "-"; }
   // Flushes and closes; throws RuntimeFailure when anything written was lost (disk full, closed pipe).
   void finish();
 
