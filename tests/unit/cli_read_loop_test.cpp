@@ -28,46 +28,8 @@
 #include "read_loop.hpp"
 #include "sim_wire.hpp"
 
-// ---- allocation counting: every global operator new form in this executable goes through here ----
-namespace {
-std::atomic<long> g_allocations{0};
-std::atomic<bool> g_counting{false};
+#include "allocation_counter.hpp"
 
-[[gnu::noinline]] void* counted_alloc(std::size_t n, std::size_t align) {
-  if (g_counting.load(std::memory_order_relaxed)) g_allocations.fetch_add(1, std::memory_order_relaxed);
-  if (n == 0) n = 1;
-  if (align <= alignof(std::max_align_t)) return std::malloc(n);
-  return std::aligned_alloc(align, (n + align - 1) / align * align);
-}
-[[gnu::noinline]] void counted_free(void* p) noexcept { std::free(p); }
-}  // namespace
-
-void* operator new(std::size_t n) {
-  if (void* p = counted_alloc(n, 0)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t n) {
-  if (void* p = counted_alloc(n, 0)) return p;
-  throw std::bad_alloc();
-}
-void* operator new(std::size_t n, std::align_val_t a) {
-  if (void* p = counted_alloc(n, static_cast<std::size_t>(a))) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t n, std::align_val_t a) {
-  if (void* p = counted_alloc(n, static_cast<std::size_t>(a))) return p;
-  throw std::bad_alloc();
-}
-void* operator new(std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n, 0); }
-void* operator new[](std::size_t n, const std::nothrow_t&) noexcept { return counted_alloc(n, 0); }
-void operator delete(void* p) noexcept { counted_free(p); }
-void operator delete[](void* p) noexcept { counted_free(p); }
-void operator delete(void* p, std::size_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::size_t) noexcept { counted_free(p); }
-void operator delete(void* p, std::align_val_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::align_val_t) noexcept { counted_free(p); }
-void operator delete(void* p, std::size_t, std::align_val_t) noexcept { counted_free(p); }
-void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { counted_free(p); }
 
 namespace {
 
@@ -284,14 +246,17 @@ TEST(ReadLoop, NoAllocationPerFrameOnceWarm) {
     pipe.close_write();
     // Warm-up: the first frames (cold start of the tracker, the output's first writes).
     EXPECT_EQ(loop.run(pipeline, &writer, [&] { return pipeline.stats().rows >= 20; }), ReadStatus::kTimeout);
-    g_allocations = 0;
-    g_counting = true;
-    const ReadStatus last = loop.run(pipeline, &writer, [] { return false; });
-    g_counting = false;
+    long allocations = 0;
+    ReadStatus last = ReadStatus::kData;
+    {
+      CountAllocations counter;
+      last = loop.run(pipeline, &writer, [] { return false; });
+      allocations = counter.count();
+    }
     EXPECT_EQ(last, ReadStatus::kEnd);
     EXPECT_EQ(pipeline.stats().rows, 200u);
     EXPECT_GT(loop.stats().reads, 100u);
-    EXPECT_EQ(g_allocations.load(), 0) << (busy ? "busy poll" : "blocking");
+    EXPECT_EQ(allocations, 0) << (busy ? "busy poll" : "blocking");
     EXPECT_EQ(pipeline.tracker().counters().cold_starts, 1u);  // warm throughout: the path measured is the live one
   }
 }

@@ -16,22 +16,7 @@
 #include <stdexcept>
 #include <vector>
 
-// Counts heap allocations so a test can check that decoding allocates nothing per frame. (GCC's
-// -Wmismatched-new-delete cannot see that these replacements pair malloc with free.)
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-#endif
-namespace {
-std::atomic<std::uint64_t> g_allocations{0};
-}  // namespace
-
-void* operator new(std::size_t n) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  if (void* p = std::malloc(n == 0 ? 1 : n)) return p;
-  throw std::bad_alloc();
-}
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+#include "allocation_counter.hpp"
 
 namespace {
 
@@ -548,10 +533,10 @@ TEST(FrameDecoder, NoAllocationWhileDecoding) {
     void on_frame(const RawFrame& f) override { n += f.sensors; }
     void on_gap(const SequenceGap& g) override { n += g.missing; }
   } sink;
-  const std::uint64_t before = g_allocations.load();
+  CountAllocations counter;
   for (std::size_t pos = 0; pos < messy.size(); pos += 100)
     d.feed(std::span<const std::uint8_t>(messy.data() + pos, std::min<std::size_t>(100, messy.size() - pos)), sink);
-  EXPECT_EQ(g_allocations.load(), before);
+  EXPECT_EQ(counter.count(), 0);
   EXPECT_GT(d.counters().frames_accepted, 1500u);
 }
 
