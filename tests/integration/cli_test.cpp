@@ -52,13 +52,14 @@ fs::path scratch_dir() {
   return dir;
 }
 
-// Runs magtrack-cli with `args` (shell syntax) in a scratch directory; captures stdout and stderr.
-CliRun run_cli(const std::string& args) {
+// Runs magtrack-cli with `args` (shell syntax) in a scratch directory, its stdin a pipe from `producer`
+// (a shell command run there) when one is given; captures stdout and stderr.
+CliRun run_cli_piped(const std::string& producer, const std::string& args) {
   const fs::path dir = scratch_dir();
   const fs::path out = dir / "stdout.txt";
   const fs::path err = dir / "stderr.txt";
-  const std::string cmd = "cd '" + dir.string() + "' && '" + kCli + "' " + args + " >'" + out.string() + "' 2>'" +
-                          err.string() + "'";
+  const std::string cmd = "cd '" + dir.string() + "' && " + (producer.empty() ? "" : producer + " | ") + "'" + kCli +
+                          "' " + args + " >'" + out.string() + "' 2>'" + err.string() + "'";
   const int status = std::system(cmd.c_str());
   CliRun r;
   r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
@@ -67,20 +68,7 @@ CliRun run_cli(const std::string& args) {
   return r;
 }
 
-// The same with stdin a pipe from `producer` (a shell command run in the scratch directory).
-CliRun run_cli_piped(const std::string& producer, const std::string& args) {
-  const fs::path dir = scratch_dir();
-  const fs::path out = dir / "stdout.txt";
-  const fs::path err = dir / "stderr.txt";
-  const std::string cmd = "cd '" + dir.string() + "' && " + producer + " | '" + kCli + "' " + args + " >'" +
-                          out.string() + "' 2>'" + err.string() + "'";
-  const int status = std::system(cmd.c_str());
-  CliRun r;
-  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  r.out = read_file(out);
-  r.err = read_file(err);
-  return r;
-}
+CliRun run_cli(const std::string& args) { return run_cli_piped("", args); }
 
 std::vector<std::string> split(const std::string& s, char sep) {
   std::vector<std::string> parts;
