@@ -8,17 +8,6 @@ foreach(b ${benches})
     fmt::fmt)
 endforeach()
 
-# The CLI's pipeline benchmarked in-process (track_pipeline_bench, track_latency_bench): its sources are
-# compiled in (tools/magtrack-cli is an executable, not a library).
-set(_cli "${PROJECT_SOURCE_DIR}/tools/magtrack-cli")
-foreach(name track_pipeline_bench track_latency_bench)
-  if(TARGET ${name})
-    target_sources(${name} PRIVATE "${_cli}/pipeline.cpp" "${_cli}/output.cpp" "${_cli}/exact_calibration.cpp"
-      "${_cli}/sim_wire.cpp" "${_cli}/read_loop.cpp")
-    target_include_directories(${name} PRIVATE "${_cli}")
-  endif()
-endforeach()
-
 # The C++ side of bench/compare_scipy.py (not a Google Benchmark: it fits a frame file and prints results).
 add_executable(fit_frames fit_frames.cpp)
 target_link_libraries(fit_frames PRIVATE magtrack::magtrack_static magtrack_warnings)

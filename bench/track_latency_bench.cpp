@@ -1,10 +1,10 @@
 // Latency from the arrival of a frame's last byte to its pose being handed to the application, with a
 // local transport: a producer thread writes the simulated paper array's frames (K = 8) into a pipe (or a
 // socketpair) at a fixed rate, one frame per write(); the consumer is the CLI's live path, the same
-// objects `magtrack-cli track -` runs: ReadLoop (FileTransport read, blocking or busy-polling) ->
-// FrameDecoder -> Calibration::apply -> Tracker::update -> CSV row (PosePipeline, RowWriter), the rows
-// flushed after every read as for a live source, through a FILE whose writes are real write() calls to
-// /dev/null.
+// objects `magtrack-cli track -` runs: a Session (FileTransport read, blocking or busy-polling ->
+// FrameDecoder -> Calibration::apply -> Tracker::update) -> CSV row (PoseRowWriter), the rows flushed at
+// the end of every read's frames as for a live source, through a FILE whose writes are real write()
+// calls to /dev/null.
 // Latency = steady clock when the pose is handed out - steady clock just before the producer's write()
 // (an upper bound: it includes the write call itself). Target (issue 5): p99 <= 100 us. Counters, over
 // `frames` frames per run (the first 10 of each run, warm-up and cold start, excluded):
@@ -45,11 +45,9 @@
 #include <magtrack/file_transport.hpp>
 #include <magtrack/frame_decoder.hpp>
 
-#include "exact_calibration.hpp"
-#include "output.hpp"
-#include "pipeline.hpp"
-#include "read_loop.hpp"
-#include "sim_wire.hpp"
+#include <magtrack/pose_output.hpp>
+#include <magtrack/session.hpp>
+#include <magtrack/sim_device.hpp>
 
 namespace {
 
@@ -61,8 +59,8 @@ struct Frames {
   Calibration calibration;
   TrackerOptions tracker;
   explicit Frames(std::size_t n) {
-    cli::SimulatedWire sim(geometry, "circle", 1, 0.15, 200.0, 0.0);
-    calibration = cli::exact_calibration(sim.array());
+    sim::SimulatedWire sim(geometry, "circle", 1, 0.15, 200.0, 0.0);
+    calibration = sim::exact_calibration(sim.array());
     std::vector<std::uint8_t> all;
     for (std::size_t i = 0; i < n; ++i) {
       sim.next_frame();
@@ -78,25 +76,22 @@ struct Frames {
 
 using SentTimes = std::vector<std::atomic<std::uint64_t>>;
 
-// Hands each frame to the pipeline, then notes when its pose is out.
-struct TimedSink final : FrameSink {
-  cli::PosePipeline* pipeline = nullptr;
+// Notes when each frame's pose is out.
+struct PoseTimes {
   const SentTimes* written = nullptr;
   std::vector<double> latency_us;
   std::vector<double> processing_us;  // from read() returning the bytes to the pose: this process's part
   std::vector<double> fit_us;
-  void on_frame(const RawFrame& raw) override {
-    pipeline->on_frame(raw);
+  void on_pose(const SessionFrame& f) {
     const std::uint64_t done = steady_now_ns();
+    const RawFrame& raw = *f.raw;
     const std::uint64_t sent = raw.sequence < written->size() ? (*written)[raw.sequence].load(std::memory_order_acquire) : 0;
     if (raw.sequence >= 10 && sent != 0 && done >= sent) {
       latency_us.push_back(static_cast<double>(done - sent) * 1e-3);
       processing_us.push_back(static_cast<double>(done - raw.receive_time_ns) * 1e-3);
-      fit_us.push_back(pipeline->last_fit_us());
+      fit_us.push_back(f.fit_us);
     }
   }
-  void on_gap(const SequenceGap& g) override { pipeline->on_gap(g); }
-  void on_reject(const Rejection& r) override { pipeline->on_reject(r); }
 };
 
 // The CLI's output as a FILE (fopencookie): each write is a real write() to /dev/null, after which the
@@ -173,24 +168,20 @@ void BM_LatencyLastByteToPose(benchmark::State& state) {
       return;
     }
     {
-      cli::RowWriter writer(out, cli::OutputFormat::kCsv, cli::pose_columns(false, false));
-      cli::PipelineOptions popt;
-      cli::PosePipeline pipeline(frames.geometry, frames.calibration, frames.tracker, writer, popt);
-      TimedSink sink;
-      sink.pipeline = &pipeline;
-      sink.written = &written;
-      sink.latency_us.reserve(n);
-      sink.processing_us.reserve(n);
-      sink.fit_us.reserve(n);
-      FileTransport transport(fds[0], socket ? "socketpair" : "pipe", /*owned=*/true);
-      DecoderOptions dopt;
-      dopt.sensors = frames.geometry.size();
-      dopt.aligned_start = true;
-      FrameDecoder decoder(dopt);
-      cli::ReadLoopOptions lopt;  // as `track -` from a pipe: 4 KiB reads, rows flushed after each
-      lopt.flush_each_read = true;
-      lopt.busy_poll = state.range(2) != 0;
-      cli::ReadLoop loop(transport, decoder, lopt);
+      PoseRowWriter rows_out(out, OutputFormat::kCsv, false, false);
+      PoseTimes times;
+      times.written = &written;
+      times.latency_us.reserve(n);
+      times.processing_us.reserve(n);
+      times.fit_us.reserve(n);
+      SessionOptions options;  // as `track -` from a pipe: 4 KiB reads, rows flushed after each read's frames
+      options.array = frames.geometry;
+      options.calibration = frames.calibration;
+      options.tracker = frames.tracker;
+      options.busy_poll = state.range(2) != 0;
+      options.read_bytes = 4096;
+      Session session(std::make_unique<FileTransport>(fds[0], socket ? "socketpair" : "pipe", /*owned=*/true), options,
+                      /*starts_at_frame=*/true);
 
       std::thread producer([&] {
         const auto start = std::chrono::steady_clock::now();
@@ -207,13 +198,17 @@ void BM_LatencyLastByteToPose(benchmark::State& state) {
         ::close(fds[1]);
       });
       const long faults_before = minor_faults();
-      (void)loop.run(sink, &writer, [] { return false; });
+      session.run([&](const SessionFrame& f) {
+        rows_out.write(f);
+        times.on_pose(f);
+        if (f.end_of_burst) rows_out.flush();
+      });
       faults += minor_faults() - faults_before;
       producer.join();
-      writer.flush();
-      all.insert(all.end(), sink.latency_us.begin(), sink.latency_us.end());
-      processing.insert(processing.end(), sink.processing_us.begin(), sink.processing_us.end());
-      fits.insert(fits.end(), sink.fit_us.begin(), sink.fit_us.end());
+      rows_out.flush();
+      all.insert(all.end(), times.latency_us.begin(), times.latency_us.end());
+      processing.insert(processing.end(), times.processing_us.begin(), times.processing_us.end());
+      fits.insert(fits.end(), times.fit_us.begin(), times.fit_us.end());
     }
     std::fclose(out);
     ::close(row_clock.fd);

@@ -1,5 +1,5 @@
-// `magtrack-cli track rec:FILE` in-process: recording reader -> FrameDecoder -> Calibration::apply ->
-// Tracker -> CSV rows (the CLI's own PosePipeline and RowWriter, tools/magtrack-cli), on one core.
+// `magtrack-cli track rec:FILE` in-process: a Session on the recording (reader -> FrameDecoder ->
+// Calibration::apply -> Tracker) -> CSV rows (PoseRowWriter), the path the CLI runs, on one core.
 // Target (issue 5): >= 200,000 frames/s end to end for K = 8. Counters split the time per frame into the
 // fit (Tracker::update) and everything else (reading, decoding, calibration, formatting, writing).
 // The frames: the simulated paper array (seed 1, circle scene, 100 Hz), recorded in memory in the chunks
@@ -15,13 +15,16 @@
 #include <memory>
 #include <vector>
 
-#include <magtrack/frame_decoder.hpp>
-#include <magtrack/recording.hpp>
+#include <stdlib.h>
+#include <unistd.h>
 
-#include "exact_calibration.hpp"
-#include "output.hpp"
-#include "pipeline.hpp"
-#include "sim_wire.hpp"
+#include <string>
+
+#include <magtrack/frame_decoder.hpp>
+#include <magtrack/pose_output.hpp>
+#include <magtrack/recording.hpp>
+#include <magtrack/session.hpp>
+#include <magtrack/sim_device.hpp>
 
 namespace {
 
@@ -48,11 +51,12 @@ class MemorySink final : public RecordingSink {
 struct Fixture {
   SensorArray geometry = SensorArray::paper_3_plus_5();
   std::vector<std::uint8_t> recording;
+  std::string path;  // the recording as a file (what `track rec:FILE` reads)
   Calibration calibration;
   TrackerOptions tracker;
   Fixture() {
-    cli::SimulatedWire wire(geometry, "circle", 1, 0.15, kRate, 0.0);
-    calibration = cli::exact_calibration(wire.array());
+    sim::SimulatedWire wire(geometry, "circle", 1, 0.15, kRate, 0.0);
+    calibration = sim::exact_calibration(wire.array());
     {
       RecordingWriter w(std::make_unique<MemorySink>(&recording), {});
       std::uint64_t t = 1'000'000'000;
@@ -67,6 +71,24 @@ struct Fixture {
     const double lsb = 1.0 / wire.array().lsb_per_tesla();
     tracker.fit.noise_sigma = std::sqrt(0.15e-6 * 0.15e-6 + lsb * lsb / 12.0);
     tracker.max_chi2_per_dof = 10.0;
+    char name[] = "/tmp/track_pipeline_bench_XXXXXX";
+    const int fd = ::mkstemp(name);
+    if (fd >= 0) {
+      path = name;
+      if (::write(fd, recording.data(), recording.size()) != static_cast<ssize_t>(recording.size())) path.clear();
+      ::close(fd);
+    }
+  }
+  ~Fixture() {
+    if (!path.empty()) ::unlink(path.c_str());
+  }
+  SessionOptions session_options() const {
+    SessionOptions o;
+    o.source = "rec:" + path;
+    o.array = geometry;
+    o.calibration = calibration;
+    o.tracker = tracker;
+    return o;
   }
 };
 
@@ -81,23 +103,14 @@ void BM_TrackRecordingToCsv(benchmark::State& state) {
   double fit_s = 0.0, rows = 0.0, wall_s = 0.0;
   for (auto _ : state) {
     const auto t0 = std::chrono::steady_clock::now();
-    RecordingReader reader{std::span<const std::uint8_t>(f.recording)};
-    FrameDecoder decoder([&] {
-      DecoderOptions o;
-      o.sensors = f.geometry.size();
-      return o;
-    }());
-    cli::RowWriter writer(devnull, cli::OutputFormat::kCsv, cli::pose_columns(/*no_timing=*/true, false));
-    cli::PipelineOptions popt;
-    popt.no_timing = true;
-    cli::PosePipeline pipeline(f.geometry, f.calibration, f.tracker, writer, popt);
-    RecordingChunk chunk;
-    while (reader.next(chunk)) decoder.feed(chunk.bytes, pipeline, chunk.receive_time_ns);
-    writer.flush();
+    Session session(f.session_options());
+    PoseRowWriter rows_out(devnull, OutputFormat::kCsv, /*no_timing=*/true, false);
+    session.run([&](const SessionFrame& frame) { rows_out.write(frame); });
+    rows_out.flush();
     wall_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    fit_s += pipeline.stats().fit_us.sum() * 1e-6;
-    rows += static_cast<double>(pipeline.stats().rows);
-    if (pipeline.stats().rows != kFrames - 1) state.SkipWithError("frames lost");
+    fit_s += session.counters().fit_us.sum() * 1e-6;
+    rows += static_cast<double>(session.counters().frames);
+    if (session.counters().frames != kFrames - 1) state.SkipWithError("frames lost");  // unaligned start: the first is skipped
   }
   std::fclose(devnull);
   state.SetItemsProcessed(static_cast<std::int64_t>(rows));
@@ -121,11 +134,11 @@ void BM_PipelineWithoutFit(benchmark::State& state) {
     DecoderOptions o;
     o.sensors = f.geometry.size();
     FrameDecoder decoder(o);
-    cli::RowWriter writer(devnull, cli::OutputFormat::kCsv, cli::pose_columns(true, false));
+    RowWriter writer(devnull, OutputFormat::kCsv, pose_columns(true, false));
     struct Sink final : FrameSink {
       const Calibration* cal;
       FieldFrame* field;
-      cli::RowWriter* writer;
+      RowWriter* writer;
       std::vector<double>* values;
       std::uint64_t n = 0;
       void on_frame(const RawFrame& raw) override {

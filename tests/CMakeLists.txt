@@ -28,15 +28,6 @@ foreach(label unit integration slow)
   endforeach()
 endforeach()
 
-# Tests of magtrack-cli's internals (tests/unit/cli_*_test.cpp) compile its sources in: the CLI is an
-# executable, not a library (as bench/ does for its pipeline benchmarks).
-set(_cli "${PROJECT_SOURCE_DIR}/tools/magtrack-cli")
-if(TARGET unit_cli_read_loop_test)
-  target_sources(unit_cli_read_loop_test PRIVATE "${_cli}/read_loop.cpp" "${_cli}/pipeline.cpp" "${_cli}/output.cpp"
-    "${_cli}/exact_calibration.cpp" "${_cli}/sim_wire.cpp")
-  target_include_directories(unit_cli_read_loop_test PRIVATE "${_cli}")
-endif()
-
 # Integration tests that run the tools need them built first.
 if(TARGET integration_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_cli_test magtrack-cli)

@@ -706,4 +706,21 @@ ConsistencyReport consistency(const Calibration& calibration, const CalibrationS
   return rep;
 }
 
+Calibration nominal_calibration(const SensorArray& array, double lsb_per_ut, double full_scale_ut) {
+  Calibration c;
+  c.lsb_per_ut = lsb_per_ut;
+  c.full_scale_ut = full_scale_ut;
+  c.accepted = true;
+  c.sensors.resize(array.size());
+  for (std::size_t k = 0; k < array.size(); ++k) {
+    SensorCalibration& s = c.sensors[k];
+    s.T = Eigen::Matrix3d::Identity() * (1e-6 / lsb_per_ut);
+    s.R = array.sensors[k].orientation;
+    s.accepted = true;
+    c.ids.push_back(array.sensors[k].id);
+  }
+  c.summary = "nominal calibration (datasheet sensitivity, no offsets, nominal orientations)";
+  return c;
+}
+
 }  // namespace magtrack

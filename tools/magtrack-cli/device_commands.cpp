@@ -280,31 +280,6 @@ int run_config(const ConfigOptions& o) {
 
 }  // namespace
 
-bool is_device_spec(const std::string& spec) {
-  try {
-    const TransportSpec::Kind k = parse_transport_spec(spec).kind;
-    return k != TransportSpec::Kind::kFile && k != TransportSpec::Kind::kStdin && k != TransportSpec::Kind::kRecording;
-  } catch (const Error&) {
-    return false;
-  }
-}
-
-Source open_device_source(const std::string& spec) {
-  Source s;
-  s.spec = spec;
-  s.live = true;
-  try {
-    auto stream = std::make_unique<DeviceStream>(open_transport(spec));
-    s.device_id = stream->identity();
-    s.device = stream.get();
-    s.starts_at_frame = true;  // DeviceStream hands out what follows its own `ok start` reply
-    s.transport = std::move(stream);
-  } catch (const Error& e) {
-    throw RuntimeFailure(e.what());
-  }
-  return s;
-}
-
 void register_device_commands(CLI::App& app) {
   // The option structs live as long as the program (the callbacks run after parsing).
   static DeviceOptions info_opts;

@@ -9,17 +9,9 @@
 
 #include <string>
 
-#include "source.hpp"
 
 namespace magtrack::cli {
 
 void register_device_commands(CLI::App& app);
-
-// True when `spec` names a live device (usb..., tty:, /dev/..., tcp:, exec:, sim...; docs/devices.md).
-bool is_device_spec(const std::string& spec);
-// A live device as a source for track / stream / record: opened, identified, switched to binary frames
-// and started (magtrack::DeviceStream; stopped again when the source is closed). Throws RuntimeFailure
-// (track.hpp) saying what to do when the device cannot be opened or does not answer.
-Source open_device_source(const std::string& spec);
 
 }  // namespace magtrack::cli

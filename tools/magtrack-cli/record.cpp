@@ -1,49 +1,30 @@
 #include "record.hpp"
 
 #include <fmt/format.h>
-#include <nlohmann/json.hpp>
 #include <unistd.h>
 
 #include <chrono>
 #include <cmath>
-#include <csignal>
 #include <cstdio>
 #include <fstream>
+#include <memory>
 #include <sstream>
-#include <thread>
 #include <vector>
 
 #include <magtrack/calibration_file.hpp>
 #include <magtrack/error.hpp>
+#include <magtrack/file_transport.hpp>
 #include <magtrack/frame_decoder.hpp>
 #include <magtrack/recording.hpp>
+#include <magtrack/session.hpp>
+#include <magtrack/sim_device.hpp>
 #include <magtrack/version.hpp>
 
-#include "exact_calibration.hpp"
-#include "pipeline.hpp"
-#include "sim_wire.hpp"
-#include "source.hpp"
+#include "output.hpp"
 #include "track.hpp"
 
 namespace magtrack::cli {
 namespace {
-
-volatile std::sig_atomic_t g_stop = 0;
-extern "C" void on_sigint_record(int) { g_stop = 1; }
-
-class InterruptScope {
- public:
-  InterruptScope() {
-    g_stop = 0;
-    previous_ = std::signal(SIGINT, on_sigint_record);
-  }
-  ~InterruptScope() { std::signal(SIGINT, previous_); }
-  InterruptScope(const InterruptScope&) = delete;
-  InterruptScope& operator=(const InterruptScope&) = delete;
-
- private:
-  void (*previous_)(int) = nullptr;
-};
 
 std::string read_text(const std::string& path, const char* what) {
   std::ifstream in(path, std::ios::binary);
@@ -57,32 +38,63 @@ std::int64_t unix_now_ns() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
-void check_positive(double x, const char* option) {
-  if (!(x > 0.0) || !std::isfinite(x)) throw UsageError(fmt::format("{} {}: must be a positive number", option, x));
-}
-
-// Counts decoded frames (and what the decoder rejects) while recording; nothing is converted.
-struct CountingSink final : FrameSink {
-  std::uint64_t frames = 0;
-  void on_frame(const RawFrame&) override { ++frames; }
-  void on_gap(const SequenceGap&) override {}
-};
-
 void print_writer_summary(const RecordingWriter& w, const std::string& path) {
   const RecordingWriterCounters& c = w.counters();
   fmt::print(stderr, "  recording {} chunks, {} bytes -> {} ({} bytes on disk, {} writes)\n", c.chunks, c.bytes, path,
              c.file_bytes, c.flushes);
 }
 
-}  // namespace
+// The recording's writer as the session's byte observer: every byte read is recorded, from the first
+// on; a writer that fails stops the session.
+class RecordingObserver final : public ByteObserver {
+ public:
+  RecordingObserver(RecordingWriter& writer, Session& session) : writer_(writer), session_(session) {}
+  void on_bytes(std::span<const std::uint8_t> bytes, std::uint64_t receive_time_ns) override {
+    if (!writer_.add(bytes, receive_time_ns)) session_.stop();
+  }
+  void on_idle() override {
+    if (!writer_.poll()) session_.stop();
+  }
 
-int run_record(const RecordConfig& cfg) {
-  if (cfg.output.empty()) throw UsageError("record: give the recording file with -o FILE");
-  if (cfg.simulate == !cfg.source.empty())
-    throw UsageError("record: give either a source (rec:FILE, file:FILE, -, a device) or --simulate");
-  if (cfg.duration_s < 0.0 || !std::isfinite(cfg.duration_s)) throw UsageError("--duration: must be >= 0 seconds");
-  if (cfg.flush_ms <= 0) throw UsageError("--flush-ms: must be a positive number of milliseconds");
+ private:
+  RecordingWriter& writer_;
+  Session& session_;
+};
 
+SessionOptions record_session_options(const RecordConfig& cfg) {
+  SessionOptions o;
+  o.calibrate = false;
+  o.track = false;
+  o.realtime = cfg.realtime;
+  o.max_duration_s = cfg.duration_s;
+  if (cfg.simulate) {
+    SimulationOptions sim;
+    sim.scene = cfg.scene;
+    sim.seed = cfg.seed;
+    sim.noise_ut = cfg.noise_ut;
+    sim.rate_hz = cfg.rate_hz;
+    sim.corrupt = cfg.corrupt;
+    sim.frames = cfg.frames;
+    o.simulation = sim;
+    o.array_file = cfg.array_file;
+  } else {
+    o.source = cfg.source;
+    o.frame_rate_hz = cfg.rate_hz;
+    o.max_frames = cfg.frames;
+    // The decoder only counts frames here (the recording keeps the raw bytes), so K is the one given or
+    // the one the stream shows: a device with fewer sensors than the array must not stall --frames.
+    o.sensors = cfg.sensors;
+    o.sensors_from_stream = true;
+    o.array_file = cfg.array_file;
+  }
+  return o;
+}
+
+// The header: what the source is, its geometry and a calibration, when known. A simulated source (the
+// in-process array, a sim: board fed by the synthetic model) stores its exact calibration and an
+// identity that names its seed, so the recording tracks as well as the live source.
+RecordingMetadata record_metadata(const RecordConfig& cfg, const Session& s) {
+  const Source& src = s.source();
   RecordingMetadata meta;
   meta.software = std::string("magtrack-cli ") + library_version();
   meta.note = cfg.note;
@@ -94,105 +106,54 @@ int run_record(const RecordConfig& cfg) {
       throw UsageError(fmt::format("--calibration {}: {} (docs/calibration.md)", cfg.calibration_file, e.what()));
     }
   }
-  RecordingWriterOptions wopt;
-  wopt.flush_interval = std::chrono::milliseconds(cfg.flush_ms);
-  const auto wall_start = std::chrono::steady_clock::now();
-  InterruptScope interrupt;
-  auto out_of_time = [&] {
-    return cfg.duration_s > 0.0 &&
-           std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count() >= cfg.duration_s;
-  };
-
-  if (cfg.simulate) {
-    check_positive(cfg.rate_hz, "--rate");
-    if (!(cfg.noise_ut >= 0.0)) throw UsageError("--noise-uT: must be >= 0");
-    if (cfg.frames == 0 && cfg.duration_s == 0.0 && !cfg.realtime)
-      throw UsageError("record --simulate: give --frames N or --duration S (the simulator never ends)");
-    const SensorArray geometry = load_array(cfg.array_file);
-    SimulatedWire wire(geometry, cfg.scene, cfg.seed, cfg.noise_ut, cfg.rate_hz, cfg.corrupt);
-    meta.device_id = cfg.device_id.empty() ? simulated_device_id(cfg.seed, cfg.noise_ut, cfg.rate_hz, geometry) : cfg.device_id;
-    meta.transport = fmt::format("simulated array (scene {}, {} Hz)", cfg.scene, cfg.rate_hz);
-    meta.geometry_json = geometry.to_json();
-    if (meta.calibration_json.empty()) meta.calibration_json = calibration_to_json(exact_calibration(wire.array()));
-    meta.start_unix_ns = unix_now_ns();
-    meta.start_steady_ns = steady_now_ns();
-    meta.starts_at_frame = true;  // the simulated wire starts with a whole frame
-    RecordingWriter writer(cfg.output, meta, wopt);
-    // Receive times: the device clock (sequence / rate) from the start, or the real arrival when paced.
-    std::uint64_t frame_time = meta.start_steady_ns;
-    auto add = [&](std::span<const std::uint8_t> chunk) {
-      writer.add(chunk, cfg.realtime ? steady_now_ns() : frame_time);
-    };
-    std::uint64_t i = 0;
-    for (; (cfg.frames == 0 || i < cfg.frames) && g_stop == 0 && !out_of_time() && !writer.failed(); ++i) {
-      if (cfg.realtime)
-        std::this_thread::sleep_until(wall_start + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                                                       std::chrono::duration<double>(static_cast<double>(i) / cfg.rate_hz)));
-      wire.next_frame();
-      frame_time = meta.start_steady_ns + static_cast<std::uint64_t>(std::llround(static_cast<double>(i) * 1e9 / cfg.rate_hz));
-      wire.take_chunks(add);
-    }
-    wire.take_chunks(add, /*all=*/true);
-    const bool ok = writer.close();
-    if (!cfg.quiet) {
-      fmt::print(stderr, "magtrack-cli record --simulate: {} frames of scene {} at {} Hz, seed {}{}\n", i, cfg.scene,
-                 cfg.rate_hz, cfg.seed, g_stop != 0 ? " (interrupted)" : "");
-      print_writer_summary(writer, cfg.output);
-    }
-    if (!ok) throw RuntimeFailure(fmt::format("{}; the recording holds what was written before", writer.error()));
-    return 0;
-  }
-
-  SourceOptions so;
-  so.realtime = cfg.realtime;
-  so.rate_hz = cfg.rate_hz;
-  Source src = open_source(cfg.source, so);
-  std::string origin;
-  const SensorArray array = choose_array(cfg.array_file, src.recording, &origin);
-  meta.geometry_json = (cfg.array_file.empty() && src.recording != nullptr) ? src.recording->geometry_json
-                       : (!cfg.array_file.empty() ? array.to_json() : std::string());
-  if (meta.calibration_json.empty() && src.recording != nullptr) meta.calibration_json = src.recording->calibration_json;
-  meta.device_id = !cfg.device_id.empty() ? cfg.device_id : (src.recording != nullptr ? src.recording->device_id : src.device_id);
+  meta.device_id = !cfg.device_id.empty() ? cfg.device_id : src.device_id;
   meta.transport = src.recording != nullptr && !src.recording->transport.empty() ? src.recording->transport
                                                                                : src.transport->description();
+  if (src.recording != nullptr && cfg.array_file.empty()) meta.geometry_json = src.recording->geometry_json;
+  else if (!cfg.array_file.empty() || src.simulated_seed) meta.geometry_json = s.array().to_json();
+  if (meta.calibration_json.empty() && src.recording != nullptr) meta.calibration_json = src.recording->calibration_json;
+  if (meta.calibration_json.empty() && src.simulated_seed)
+    meta.calibration_json = calibration_to_json(
+        sim::exact_calibration(sim::SyntheticArray::with_random_errors(s.array(), *src.simulated_seed)));
   meta.start_unix_ns = unix_now_ns();
   meta.start_steady_ns = steady_now_ns();
-  meta.starts_at_frame = src.starts_at_frame;  // every byte read is recorded, from the first on
+  meta.starts_at_frame = src.starts_at_frame;
+  return meta;
+}
+
+}  // namespace
+
+int run_record(const RecordConfig& cfg) {
+  if (cfg.output.empty()) throw UsageError("record: give the recording file with -o FILE");
+  if (cfg.simulate == !cfg.source.empty())
+    throw UsageError("record: give either a source (rec:FILE, file:FILE, -, a device) or --simulate");
+  if (cfg.duration_s < 0.0 || !std::isfinite(cfg.duration_s)) throw UsageError("--duration: must be >= 0 seconds");
+  if (cfg.flush_ms <= 0) throw UsageError("--flush-ms: must be a positive number of milliseconds");
+  if (cfg.simulate && cfg.frames == 0 && cfg.duration_s == 0.0 && !cfg.realtime)
+    throw UsageError("record --simulate: give --frames N or --duration S (the simulator never ends)");
+
+  const std::unique_ptr<Session> session = open_session(record_session_options(cfg));
+  Session& s = *session;
+  const RecordingMetadata meta = record_metadata(cfg, s);
+  RecordingWriterOptions wopt;
+  wopt.flush_interval = std::chrono::milliseconds(cfg.flush_ms);
   RecordingWriter writer(cfg.output, meta, wopt);
-  // The decoder only counts frames here (the recording keeps the raw bytes), so K is the one given or
-  // the one the stream shows: a device with fewer sensors than the array must not stall --frames.
-  DecoderOptions dopt;
-  dopt.sensors = cfg.sensors;
-  dopt.aligned_start = src.starts_at_frame;
-  FrameDecoder decoder(dopt);
-  CountingSink counter;
-  std::vector<std::uint8_t> buf(64 * 1024);
-  ReadStatus last = ReadStatus::kData;
-  while (g_stop == 0 && !out_of_time() && (cfg.frames == 0 || counter.frames < cfg.frames)) {
-    const ReadResult r = src.transport->read(buf, std::chrono::milliseconds(100));
-    if (r.bytes > 0) {
-      const std::span<const std::uint8_t> chunk(buf.data(), r.bytes);
-      if (!writer.add(chunk, r.receive_time_ns)) break;
-      decoder.feed(chunk, counter, r.receive_time_ns);
-    } else if (!writer.poll()) {
-      break;
-    }
-    last = r.status;
-    if (r.status == ReadStatus::kDisconnected) writer.add_event("disconnected", steady_now_ns());
-    if (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected) break;
-  }
+  RecordingObserver observer(writer, s);
+  s.set_byte_observer(&observer);
+  InterruptScope interrupt(&s);
+  s.run([](const SessionFrame&) {});
+  if (s.end() == SessionEnd::kSourceFailed) writer.add_event("disconnected", steady_now_ns());
   const bool ok = writer.close();
   if (!cfg.quiet) {
-    const DecoderCounters& c = decoder.counters();
-    fmt::print(stderr, "magtrack-cli record {}: {} frames decoded ({} rejected, {} missing){}\n", src.spec,
-               c.frames_accepted, c.frames_rejected(), c.frames_missing, g_stop != 0 ? " (interrupted)" : "");
+    const DecoderCounters& c = s.decoder_counters();
+    fmt::print(stderr, "magtrack-cli record {}: {} frames decoded ({} rejected, {} missing){}\n", s.source().spec,
+               c.frames_accepted, c.frames_rejected(), c.frames_missing, InterruptScope::interrupted() ? " (interrupted)" : "");
     print_writer_summary(writer, cfg.output);
-    if (src.reader != nullptr) fmt::print(stderr, "  source    {}\n", src.reader->stats().describe());
+    if (s.source().reader != nullptr) fmt::print(stderr, "  source    {}\n", s.source().reader->stats().describe());
   }
   if (!ok) throw RuntimeFailure(fmt::format("{}; the recording holds what was written before", writer.error()));
-  if (last == ReadStatus::kDisconnected)
-    throw RuntimeFailure(fmt::format("{} failed mid-stream; the recording holds everything before it",
-                                     src.transport->description()));
+  if (s.end() == SessionEnd::kSourceFailed)
+    throw RuntimeFailure(fmt::format("{}; the recording holds everything before it", s.end_message()));
   return 0;
 }
 
@@ -251,90 +212,69 @@ int run_replay(const ReplayConfig& cfg) {
   return 0;
 }
 
+namespace {
+
+SessionOptions stream_session_options(const StreamConfig& cfg) {
+  SessionOptions o;
+  o.source = cfg.source;
+  o.calibrate = cfg.field || !cfg.calibration_file.empty();
+  o.track = false;
+  o.calibration_file = cfg.calibration_file;
+  o.array_file = cfg.array_file;
+  o.sensors = cfg.sensors;
+  o.frame_rate_hz = cfg.rate_hz;
+  o.realtime = cfg.realtime;
+  o.speed = cfg.speed;
+  o.max_frames = cfg.frames;
+  return o;
+}
+
+// One row of a frame: raw counts, or the field in uT (nan for an invalid reading).
+void stream_row(const SessionFrame& f, std::vector<double>& values) {
+  values.clear();
+  values.push_back(f.time_s);
+  values.push_back(static_cast<double>(f.raw->sequence));
+  if (f.field != nullptr) {
+    const FieldFrame& frame = *f.field;
+    for (std::size_t k = 0; k < frame.size(); ++k)
+      for (Eigen::Index i = 0; i < 3; ++i)
+        values.push_back(frame.valid[k] != 0 ? frame.field(i, static_cast<Eigen::Index>(k)) * 1e6 : std::nan(""));
+  } else {
+    for (std::int16_t c : f.raw->raw()) values.push_back(c);
+  }
+  values.push_back(static_cast<double>(f.missing_before));
+  values.push_back(static_cast<double>(f.rejected_before));
+}
+
+}  // namespace
+
 int run_stream(const StreamConfig& cfg) {
-  SourceOptions so;
-  so.realtime = cfg.realtime;
-  so.rate_hz = cfg.rate_hz;
-  so.speed = cfg.speed;
-  Source src = open_source(cfg.source, so);
-  std::string array_origin, cal_origin;
-  const SensorArray array = choose_array(cfg.array_file, src.recording, &array_origin);
+  const std::unique_ptr<Session> session = open_session(stream_session_options(cfg));
+  Session& s = *session;
   const bool field = cfg.field || !cfg.calibration_file.empty();
-  bool nominal = false;
-  Calibration cal;
-  if (field) {
-    cal = choose_calibration(cfg.calibration_file, src.recording, array, &cal_origin, &nominal);
-    if (nominal && !cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", src.spec, cal_origin);
-  }
-  DecoderOptions dopt;
-  dopt.sensors = cfg.sensors != 0 ? cfg.sensors : array.size();
-  if (dopt.sensors == array.size())
-    for (const SensorPlacement& s : array.sensors) dopt.sensor_map |= SensorMap{1} << static_cast<unsigned>(s.id);
-  dopt.aligned_start = src.starts_at_frame;
-  FrameDecoder decoder(dopt);
+  if (s.nominal_calibration() && !cfg.quiet)
+    fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", s.source().spec, s.calibration_origin());
   OutputFile output(cfg.output);
-  const std::size_t columns = field ? array.size() : dopt.sensors;
-  RowWriter writer(output.get(), cfg.format, stream_columns(columns, field));
-
-  struct Sink final : FrameSink {
-    const StreamConfig& cfg;
-    RowWriter& writer;
-    const Calibration* cal;
-    FieldFrame frame;
-    std::vector<double> values;
-    std::uint64_t rows = 0, missing = 0, rejected = 0;
-    bool first = true;
-    std::uint64_t t0 = 0;
-    Sink(const StreamConfig& c, RowWriter& w, const Calibration* k, std::size_t n) : cfg(c), writer(w), cal(k), frame(n) {
-      values.reserve(3 * n + 4);
-    }
-    void on_frame(const RawFrame& raw) override {
-      if (cfg.frames != 0 && rows >= cfg.frames) return;
-      if (first) first = false, t0 = raw.receive_time_ns;
-      values.clear();
-      values.push_back(cfg.rate_hz > 0.0 ? static_cast<double>(raw.sequence) / cfg.rate_hz
-                                         : static_cast<double>(raw.receive_time_ns - std::min(t0, raw.receive_time_ns)) * 1e-9);
-      values.push_back(static_cast<double>(raw.sequence));
-      if (cal != nullptr) {
-        cal->apply(raw, frame);
-        for (std::size_t k = 0; k < frame.size(); ++k)
-          for (Eigen::Index i = 0; i < 3; ++i)
-            values.push_back(frame.valid[k] != 0 ? frame.field(i, static_cast<Eigen::Index>(k)) * 1e6 : std::nan(""));
-      } else {
-        for (std::int16_t c : raw.raw()) values.push_back(c);
-      }
-      values.push_back(static_cast<double>(missing));
-      values.push_back(static_cast<double>(rejected));
-      missing = rejected = 0;
-      writer.write(std::span<const double>(values), std::span<const std::string_view>());
-      ++rows;
-    }
-    void on_gap(const SequenceGap& g) override { missing += g.missing; }
-    void on_reject(const Rejection&) override { ++rejected; }
-  } sink(cfg, writer, field ? &cal : nullptr, array.size());
-
-  const bool flush_rows = src.live || cfg.realtime || src.spec == "-";
-  std::vector<std::uint8_t> buf(flush_rows ? 4096 : 256 * 1024);
-  InterruptScope interrupt;
-  ReadStatus last = ReadStatus::kData;
-  while (g_stop == 0 && (cfg.frames == 0 || sink.rows < cfg.frames)) {
-    const ReadResult r = src.transport->read(buf, std::chrono::milliseconds(100));
-    if (r.bytes > 0) decoder.feed(std::span<const std::uint8_t>(buf.data(), r.bytes), sink, r.receive_time_ns);
-    if (flush_rows && r.bytes > 0) writer.flush();
-    last = r.status;
-    if (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected) break;
-  }
+  RowWriter writer(output.get(), cfg.format, stream_columns(field ? s.array().size() : s.decoder_options().sensors, field));
+  std::vector<double> values;
+  values.reserve(3 * wire::kMaxSensors + 4);
+  const bool flush_rows = s.source().live || cfg.realtime || s.source().spec == "-";
+  InterruptScope interrupt(&s);
+  s.run([&](const SessionFrame& f) {
+    stream_row(f, values);
+    writer.write(std::span<const double>(values), std::span<const std::string_view>());
+    if (flush_rows && f.end_of_burst) writer.flush();
+  });
   writer.flush();
   output.finish();
   if (!cfg.quiet) {
-    const DecoderCounters& c = decoder.counters();
+    const DecoderCounters& c = s.decoder_counters();
     fmt::print(stderr, "magtrack-cli stream {}: {} rows ({}), {} frames decoded, {} rejected, {} missing in {} gaps\n",
-               src.spec, sink.rows, field ? "field, uT; calibration: " + cal_origin : std::string("raw counts"),
+               s.source().spec, writer.rows(), field ? "field, uT; calibration: " + s.calibration_origin() : std::string("raw counts"),
                c.frames_accepted, c.frames_rejected(), c.frames_missing, c.gaps);
-    if (src.reader != nullptr) fmt::print(stderr, "  source    {}\n", src.reader->stats().describe());
+    if (s.source().reader != nullptr) fmt::print(stderr, "  source    {}\n", s.source().reader->stats().describe());
   }
-  if (last == ReadStatus::kDisconnected)
-    throw RuntimeFailure(fmt::format("{} failed mid-stream", src.transport->description()));
+  if (s.end() == SessionEnd::kSourceFailed) throw RuntimeFailure(s.end_message());
   return 0;
 }
 

@@ -1,14 +1,18 @@
-// `track`: bytes -> FrameDecoder -> Calibration -> Tracker -> rows, from the simulated array
-// (`--simulate`: the simulator's wire bytes, fed in random chunks) or from a source (a recording, a raw
-// byte file, stdin or a device; source.hpp). `demo` is `track --simulate` with fixed settings.
+// `track`: a magtrack::Session (the library's bytes -> FrameDecoder -> Calibration -> Tracker path) from
+// the simulated array (`--simulate`) or a source (a recording, a raw byte file, stdin or a device), its
+// poses written as rows, a live line and a summary on stderr. `demo` is `track --simulate` with fixed
+// settings.
 #pragma once
 
 #include <cstdint>
 #include <limits>
+#include <memory>
 #include <stdexcept>
 #include <string>
 
+#include "magtrack/error.hpp"
 #include "magtrack/geometry.hpp"
+#include "magtrack/session.hpp"
 #include "output.hpp"
 
 namespace magtrack::cli {
@@ -63,5 +67,22 @@ SensorArray load_array(const std::string& file);
 
 // Runs the pipeline; returns the exit code. Throws UsageError / RuntimeFailure.
 int run_track(const TrackConfig& config);
+
+// Opens a session; a library Error becomes a UsageError (bad input) or a RuntimeFailure (unavailable).
+std::unique_ptr<Session> open_session(const SessionOptions& options);
+
+// While the object lives, SIGINT stops `session` (the summary is still printed). interrupted() says
+// whether it did.
+class InterruptScope {
+ public:
+  explicit InterruptScope(Session* session);
+  ~InterruptScope();
+  InterruptScope(const InterruptScope&) = delete;
+  InterruptScope& operator=(const InterruptScope&) = delete;
+  static bool interrupted() noexcept;
+
+ private:
+  void (*previous_)(int) = nullptr;
+};
 
 }  // namespace magtrack::cli

@@ -33,6 +33,7 @@
 
 #include "magtrack/dipole_fit.hpp"  // RobustLoss
 #include "magtrack/field_frame.hpp"
+#include "magtrack/geometry.hpp"
 #include "magtrack/raw_frame.hpp"
 
 namespace magtrack {
@@ -228,5 +229,9 @@ const char* to_string(TemperatureCheck::Verdict v);
 
 TemperatureCheck check_temperature(const Calibration& calibration, double temperature_c,
                                    double threshold_c = kDefaultRecalibrationThresholdC) noexcept;
+
+// A calibration with the datasheet sensitivity, zero offsets and the array's nominal orientations: the
+// fallback when nothing better is known (errors of a few % and some uT: say so to the user).
+Calibration nominal_calibration(const SensorArray& array, double lsb_per_ut = 6.6, double full_scale_ut = 500.0);
 
 }  // namespace magtrack

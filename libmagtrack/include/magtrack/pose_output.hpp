@@ -1,0 +1,98 @@
+// Poses (and raw or calibrated readings) as rows: CSV (a header line, then one line per frame) or JSON
+// Lines (one object per frame). The columns are documented in docs/cli.md ("Output").
+//
+// Fast enough for 200,000+ frames/s: rows are formatted with compiled fmt formats (no locale, no
+// allocation once the buffer has grown) into one reused buffer, written in blocks of 64 KiB.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <cstdio>
+#include <memory>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "magtrack/session.hpp"
+#include "magtrack/tracker.hpp"
+
+namespace magtrack {
+
+enum class OutputFormat { kCsv, kJsonl };
+
+// One output column: its name and how its number is printed (fmt spec without braces, e.g. ".4f"; empty
+// for a text column).
+struct Column {
+  std::string name;
+  std::string spec;
+};
+
+// The pose columns, in order. Always: time_s seq x_mm y_mm z_mm mx my mz m_abs theta_deg phi_deg b0x_uT
+// b0y_uT b0z_uT residual_uT chi2_dof sx_mm sy_mm sz_mm status missing rejected; then fit_us unless
+// `no_timing`; then the truth columns when `truth` (true_x_mm true_y_mm true_z_mm true_mx true_my
+// true_mz true_b0x_uT true_b0y_uT true_b0z_uT err_mm crb_mm). "status" is the only text column.
+std::vector<Column> pose_columns(bool no_timing, bool truth);
+
+// Readings (`stream`): time_s seq then x<k> y<k> z<k> per sensor column, counts; with `field`, the field
+// instead: bx<k>_uT by<k>_uT bz<k>_uT per array sensor (nan when not valid); then missing rejected.
+std::vector<Column> stream_columns(std::size_t sensors, bool field);
+
+// The status column: "converged" for an accepted pose (tracking or reacquired), else the Tracker's reason
+// ("lost", "magnet_absent", "invalid_frame").
+const char* status_name(TrackStatus status) noexcept;
+
+class RowWriter {
+ public:
+  // Writes to `out` (not owned). The CSV header is written by the constructor. Rows are buffered:
+  // written when 64 KiB are pending, by flush(), and by the destructor.
+  RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> columns);
+  ~RowWriter();
+  RowWriter(const RowWriter&) = delete;
+  RowWriter& operator=(const RowWriter&) = delete;
+
+  // values: one per column except the text columns (same order, skipping them); non-finite numbers
+  // print as "nan" in CSV and null in JSON. No allocation once the buffer has grown to its size.
+  void write(std::span<const double> values, std::string_view status);
+  // Several text columns (every column with an empty spec), filled from `texts` in order.
+  void write(std::span<const double> values, std::span<const std::string_view> texts);
+  void write(const std::vector<double>& values, const std::vector<std::string_view>& texts) {
+    write(std::span<const double>(values), std::span<const std::string_view>(texts));
+  }
+  // Writes the pending rows to the FILE and flushes it (for live output).
+  void flush();
+  const std::vector<Column>& columns() const { return columns_; }
+  std::uint64_t rows() const { return rows_; }
+
+ private:
+  // How a number column is printed: fixed with 0..6 decimals, or exponent with 6.
+  enum class Kind : std::uint8_t { kText, kF0, kF1, kF3, kF4, kF5, kF6, kE6, kOther };
+  void write_pending();
+
+  std::FILE* out_;
+  OutputFormat format_;
+  std::vector<Column> columns_;
+  std::vector<Kind> kinds_;
+  std::vector<std::string> formats_;  // "{:<spec>}" for kOther
+  std::vector<std::string> keys_;     // JSON: "\"name\":"
+  struct Buffer;
+  std::unique_ptr<Buffer> buffer_;
+  std::uint64_t rows_ = 0;
+};
+
+// Writes a session's tracked frames as pose rows (pose_columns(no_timing, truth)). No allocation.
+class PoseRowWriter {
+ public:
+  PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth);
+  // frame.pose must be set (a tracking session).
+  void write(const SessionFrame& frame) noexcept;
+  void flush() { writer_.flush(); }
+  std::uint64_t rows() const { return writer_.rows(); }
+
+ private:
+  RowWriter writer_;
+  bool no_timing_, truth_;
+  std::array<double, 48> values_{};
+};
+
+}  // namespace magtrack

@@ -1,0 +1,36 @@
+#include "live_line.hpp"
+
+#include <fmt/format.h>
+
+#include <cstdio>
+
+#include <magtrack/pose_output.hpp>
+
+namespace magtrack::cli {
+
+void LiveLine::show(std::uint64_t frames_done, const Pose& pose, double fit_us, std::uint64_t drops,
+                    const char* alert) {
+  const auto now = std::chrono::steady_clock::now();
+  const double dt = std::chrono::duration<double>(now - last_).count();
+  const double instant = dt > 0.0 ? static_cast<double>(frames_done - frames_at_last_) / dt : 0.0;
+  rate_ = rate_ == 0.0 ? instant : 0.7 * rate_ + 0.3 * instant;  // smooths the decoder's chunk bursts
+  last_ = now;
+  frames_at_last_ = frames_done;
+  const DipoleFitResult& r = pose.fit;
+  const DipoleEstimate& d = r.dipoles[0];
+  fmt::print(stderr,
+             "\r\033[K{:7.1f} fr/s  pos ({:7.2f} {:7.2f} {:7.2f}) mm  |m| {:.3e} A m^2  B0 {:5.1f} uT  "
+             "res {:.3f} uT  fit {:6.1f} us  drops {}  {}{}{}",
+             rate_, d.position.x() * 1e3, d.position.y() * 1e3, d.position.z() * 1e3, d.moment_magnitude,
+             r.background.norm() * 1e6, r.residual_rms * 1e6, fit_us, drops, status_name(pose.status),
+             alert != nullptr ? "  " : "", alert != nullptr ? alert : "");
+  std::fflush(stderr);
+  shown_ = true;
+}
+
+void LiveLine::clear() {
+  if (shown_) fmt::print(stderr, "\r\033[K");
+  shown_ = false;
+}
+
+}  // namespace magtrack::cli
