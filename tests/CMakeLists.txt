@@ -36,7 +36,7 @@ if(TARGET integration_calibrate_tool_test AND TARGET magtrack-calibrate)
   add_dependencies(integration_calibrate_tool_test magtrack-calibrate)
 endif()
 # Tests that talk to the simulated device (sim: transport) need magtrack-fw-sim (firmware host build).
-foreach(t unit_transports_test integration_device_client_test integration_device_cli_test)
+foreach(t unit_transports_test integration_device_client_test integration_device_cli_test integration_session_test)
   if(TARGET ${t} AND TARGET magtrack-fw-sim)
     add_dependencies(${t} magtrack-fw-sim)
   endif()

@@ -314,3 +314,38 @@ TEST_F(DeviceCli, EverySubcommandHasHelp) {
 }
 
 }  // namespace
+
+namespace {
+
+// A recording of the simulated board (its sensors fed by the synthetic model) stores the exact
+// calibration and an identity that names the seed, so tracking the recording converges on every frame
+// like tracking the board live.
+TEST_F(DeviceCli, ARecordingOfTheSimulatedBoardTracksOnEveryFrame) {
+  const CliRun rec = run("record 'sim:--scene paper-circle --seed 3' --frames 200 -o s.mtrec");
+  ASSERT_EQ(rec.exit_code, 0) << rec.err;
+  const CliRun info = run("replay s.mtrec --info");
+  ASSERT_EQ(info.exit_code, 0) << info.err;
+  EXPECT_THAT(info.err, HasSubstr("magtrack-sim seed 3"));
+  EXPECT_THAT(info.err, Not(HasSubstr("calibration none")));
+  const CliRun tr = run("track s.mtrec --no-timing -o s.csv");
+  ASSERT_EQ(tr.exit_code, 0) << tr.err;
+  EXPECT_THAT(tr.err, HasSubstr("calibration: the recording's"));
+  const std::vector<std::string> rows = csv_rows(dir_ / "s.csv");
+  ASSERT_GE(rows.size(), 200u);
+  for (const std::string& row : rows) EXPECT_THAT(row, HasSubstr(",converged,")) << row;
+}
+
+// Tracked live, the simulated board's own exact calibration is used (its seed is in the spec), and a
+// board that ends its stream by itself (--seconds) is a failure: exit 1, the rows before it kept.
+TEST_F(DeviceCli, LiveSimulatedBoardUsesItsExactCalibrationAndItsEndIsAFailure) {
+  const CliRun tr = run("track 'sim:--scene paper-circle --seed 2 --seconds 2' --no-timing -o live.csv");
+  EXPECT_EQ(tr.exit_code, 1) << tr.err;
+  EXPECT_THAT(tr.err, HasSubstr("exact calibration (seed 2)"));
+  EXPECT_THAT(tr.err, HasSubstr("stream ended (a live device never ends it by itself)"));
+  EXPECT_THAT(tr.err, HasSubstr("rows before it were written"));
+  const std::vector<std::string> rows = csv_rows(dir_ / "live.csv");
+  ASSERT_GE(rows.size(), 20u);  // 2 s of board time at its default rate
+  for (const std::string& row : rows) EXPECT_THAT(row, HasSubstr(",converged,")) << row;
+}
+
+}  // namespace
