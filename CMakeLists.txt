@@ -50,6 +50,7 @@ endif()
 
 if(MAGTRACK_BUILD_TESTS)
   enable_testing()
+  add_subdirectory(examples)  # built and run by ctest (tests/CMakeLists.txt)
   add_subdirectory(tests)
 endif()
 

@@ -45,6 +45,24 @@ if(TARGET integration_device_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_device_cli_test magtrack-cli)
 endif()
 
+# The example programs (examples/), run as a user would: the Session one from the source root.
+if(TARGET example_track_simulated)
+  add_test(NAME example_track_simulated COMMAND example_track_simulated WORKING_DIRECTORY "${PROJECT_SOURCE_DIR}")
+  add_test(NAME example_fit_frame COMMAND example_fit_frame)
+  add_test(NAME example_calibrate COMMAND example_calibrate --simulate "${CMAKE_CURRENT_BINARY_DIR}/example-calibration.json")
+  add_test(NAME example_track_source COMMAND example_track_source "sim:--scene paper-circle --seed 2" 50)
+  # The first ```cpp block of README.md is examples/track_simulated.cpp, verbatim.
+  add_test(NAME example_readme_block
+    COMMAND ${CMAKE_COMMAND} -DREADME=${PROJECT_SOURCE_DIR}/README.md
+      -DEXAMPLE=${PROJECT_SOURCE_DIR}/examples/track_simulated.cpp -P ${CMAKE_CURRENT_SOURCE_DIR}/check_readme_example.cmake)
+  set_tests_properties(example_track_simulated example_fit_frame example_calibrate example_track_source
+    example_readme_block PROPERTIES LABELS "examples")
+  if(TARGET magtrack-fw-sim)
+    set_tests_properties(example_track_source PROPERTIES ENVIRONMENT "MAGTRACK_FW_SIM=$<TARGET_FILE:magtrack-fw-sim>")
+    add_dependencies(example_track_source magtrack-fw-sim)
+  endif()
+endif()
+
 if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
   # Installs the project into a scratch prefix, then configures and builds tests/consumer against it
   # with find_package(magtrack CONFIG) and pkg-config, and runs the result.
@@ -56,6 +74,8 @@ if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
       -DCMAKE_GENERATOR=${CMAKE_GENERATOR}
       -DCXX=${CMAKE_CXX_COMPILER}
       -DWITH_TOOLS=${MAGTRACK_BUILD_TOOLS}
+      -DEXAMPLES_SOURCE_DIR=${PROJECT_SOURCE_DIR}/examples
+      -DSOURCE_ROOT=${PROJECT_SOURCE_DIR}
       -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_consumer.cmake)
   set_tests_properties(integration_install_consumer PROPERTIES LABELS "integration" TIMEOUT 600)
 

@@ -2,6 +2,8 @@
 
 #include <fmt/format.h>
 
+#include <Eigen/Geometry>
+
 #include <charconv>
 #include <cmath>
 
@@ -73,6 +75,23 @@ Calibration exact_calibration(const SyntheticArray& array) {
   }
   c.summary = "exact calibration of the simulated array (the simulator's own sensor errors)";
   return c;
+}
+
+CalibrationSet attitude_calibration_set(const SyntheticArray& array, std::size_t n, std::uint64_t seed,
+                                        double temperature_c) {
+  Rng rng(seed);
+  CalibrationSet set(array.size());
+  set.lsb_per_ut = array.lsb_per_tesla() * 1e-6;
+  set.full_scale_ut = full_scale(array.range) * 1e6;
+  set.temperature_c = temperature_c;
+  for (std::size_t i = 0; i < n; ++i) {
+    const Eigen::Matrix3d q =
+        Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized().toRotationMatrix();
+    SceneState state;
+    state.background = q.transpose() * kDefaultEarthField;
+    set.add(array.sample(state, rng, i).counts);
+  }
+  return set;
 }
 
 std::string simulated_device_id(std::uint64_t seed, double noise_ut, double rate_hz, const SensorArray& array) {

@@ -49,6 +49,19 @@ run(${CMAKE_COMMAND} --build "${WORK_DIR}/build")
 run("${WORK_DIR}/build/consumer_shared")
 run("${WORK_DIR}/build/consumer_static")
 
+# The examples against the installed package; the Session example runs from the source root as the
+# README says (it reads examples/paper-3x5.json).
+run(${CMAKE_COMMAND} -S "${EXAMPLES_SOURCE_DIR}" -B "${WORK_DIR}/examples" -G "${CMAKE_GENERATOR}"
+    -DCMAKE_CXX_COMPILER=${CXX} -DCMAKE_PREFIX_PATH=${prefix} -DCMAKE_BUILD_TYPE=Release)
+run(${CMAKE_COMMAND} --build "${WORK_DIR}/examples")
+execute_process(COMMAND "${WORK_DIR}/examples/track_simulated" WORKING_DIRECTORY "${SOURCE_ROOT}" RESULT_VARIABLE rc
+                OUTPUT_VARIABLE out ERROR_VARIABLE err)
+message(STATUS "$ track_simulated (installed package, from the source root)\n${out}${err}")
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "the README's example failed against the installed package (${rc})")
+endif()
+run("${WORK_DIR}/examples/fit_frame")
+
 # pkg-config route: compile and link the same program by hand.
 set(ENV{PKG_CONFIG_PATH} "${prefix}/lib/pkgconfig")
 execute_process(COMMAND pkg-config --cflags --libs magtrack RESULT_VARIABLE rc OUTPUT_VARIABLE flags

@@ -41,6 +41,12 @@ std::string simulated_device_id(std::uint64_t seed, double noise_ut, double rate
 // The seed named by such an identity, or nothing for another device.
 std::optional<std::uint64_t> simulated_device_seed(std::string_view device_id);
 
+// A calibration acquisition of `array` (with its sensor errors): the board turned to n random attitudes
+// in the default earth field (kDefaultEarthField), noise from Rng(seed); the set has the array's
+// sensitivity and full scale and `temperature_c`, no ids (a caller sets them when it needs them).
+CalibrationSet attitude_calibration_set(const SyntheticArray& array, std::size_t n, std::uint64_t seed,
+                                        double temperature_c = kReferenceTemperatureC);
+
 // The simulated device on the wire: the synthetic array (sensor errors from the seed) samples a scene,
 // every frame is encoded with the wire codec (optionally with one flipped bit), and the byte stream is
 // cut into chunks of 1..128 bytes (seeded) like USB packets.

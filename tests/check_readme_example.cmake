@@ -1,0 +1,16 @@
+# The first ```cpp block of README (-DREADME) must be the file -DEXAMPLE, verbatim: the README's C++
+# snippet is a program that ctest builds and runs (examples/), so it cannot rot.
+file(READ "${README}" readme)
+file(READ "${EXAMPLE}" example)
+string(FIND "${readme}" "```cpp\n" start)
+if(start EQUAL -1)
+  message(FATAL_ERROR "${README} has no ```cpp block")
+endif()
+math(EXPR start "${start} + 7")
+string(SUBSTRING "${readme}" ${start} -1 rest)
+string(FIND "${rest}" "```" stop)
+string(SUBSTRING "${rest}" 0 ${stop} block)
+if(NOT block STREQUAL example)
+  message(FATAL_ERROR "the first ```cpp block of ${README} is not ${EXAMPLE} verbatim; copy the file into the README")
+endif()
+message(STATUS "README's C++ block is ${EXAMPLE}")
