@@ -5,11 +5,18 @@ include(CMakePackageConfigHelpers)
 
 set(MAGTRACK_CMAKE_DIR "${CMAKE_INSTALL_LIBDIR}/cmake/magtrack")
 
-install(TARGETS magtrack_shared magtrack_static
+# Two export sets: the shared libraries need only Eigen from a user (their other dependencies are inside
+# them); the static ones carry Ceres, fmt, nlohmann_json, libusb and Threads along, so the package config
+# looks for those only to offer the static targets (magtrackConfig.cmake.in).
+install(TARGETS magtrack_core_shared magtrack_shared
   EXPORT magtrackTargets
   LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR}
+  INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(TARGETS magtrack_core_static magtrack_static
+  EXPORT magtrackStaticTargets
+  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 install(DIRECTORY "${PROJECT_SOURCE_DIR}/libmagtrack/include/magtrack"
   DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} FILES_MATCHING PATTERN "*.hpp")
@@ -17,6 +24,7 @@ install(FILES "${PROJECT_BINARY_DIR}/generated/magtrack/version.hpp"
   DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/magtrack)
 
 install(EXPORT magtrackTargets NAMESPACE magtrack:: DESTINATION ${MAGTRACK_CMAKE_DIR})
+install(EXPORT magtrackStaticTargets NAMESPACE magtrack:: DESTINATION ${MAGTRACK_CMAKE_DIR})
 configure_package_config_file(cmake/magtrackConfig.cmake.in
   "${PROJECT_BINARY_DIR}/magtrackConfig.cmake" INSTALL_DESTINATION ${MAGTRACK_CMAKE_DIR})
 write_basic_package_version_file("${PROJECT_BINARY_DIR}/magtrackConfigVersion.cmake"
@@ -36,7 +44,9 @@ else()
   set(MAGTRACK_PC_INCLUDEDIR "\${prefix}/${CMAKE_INSTALL_INCLUDEDIR}")
 endif()
 configure_file(cmake/magtrack.pc.in "${PROJECT_BINARY_DIR}/magtrack.pc" @ONLY)
-install(FILES "${PROJECT_BINARY_DIR}/magtrack.pc" DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
+configure_file(cmake/magtrack-core.pc.in "${PROJECT_BINARY_DIR}/magtrack-core.pc" @ONLY)
+install(FILES "${PROJECT_BINARY_DIR}/magtrack.pc" "${PROJECT_BINARY_DIR}/magtrack-core.pc"
+  DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 
 # udev rule: lets members of 'plugdev' (and the logged-in seat user) open the device without root.
 install(FILES "${PROJECT_SOURCE_DIR}/packaging/udev/70-magtrack.rules"

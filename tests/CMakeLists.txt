@@ -45,6 +45,14 @@ if(TARGET integration_device_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_device_cli_test magtrack-cli)
 endif()
 
+# The shared libraries export the public API only (hidden visibility, MAGTRACK_EXPORT).
+if(NOT MAGTRACK_SANITIZE)
+  add_test(NAME integration_exported_symbols
+    COMMAND ${CMAKE_COMMAND} -DCORE=$<TARGET_FILE:magtrack_core_shared> -DIO=$<TARGET_FILE:magtrack_shared>
+      -DNM=${CMAKE_NM} -DREADELF=${CMAKE_READELF} -P ${CMAKE_CURRENT_SOURCE_DIR}/check_exports.cmake)
+  set_tests_properties(integration_exported_symbols PROPERTIES LABELS "integration")
+endif()
+
 # The example programs (examples/), run as a user would: the Session one from the source root.
 if(TARGET example_track_simulated)
   add_test(NAME example_track_simulated COMMAND example_track_simulated WORKING_DIRECTORY "${PROJECT_SOURCE_DIR}")

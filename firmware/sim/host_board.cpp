@@ -48,8 +48,20 @@ HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& f
 }
 
 void HostBoard::step(std::uint32_t now_ms) {
-  const std::uint32_t ahead = now_ms - board_.clock.now_ms();
-  if (ahead < 0x8000'0000u) board_.clock.advance_ms(ahead);
+  // The board's time has no gaps: when the host comes late (a loaded machine preempted this process),
+  // every millisecond since the last step is run in turn, as the real board, with a CPU of its own, would
+  // have run it. Jumping the clock instead made the sampler find its sensors not ready, or skip slots:
+  // frames missing that the board itself would never have lost.
+  bool ran = false;
+  for (std::uint32_t ahead = now_ms - board_.clock.now_ms(); ahead != 0 && ahead < 0x8000'0000u; --ahead) {
+    board_.clock.advance_ms(1);
+    run_now();
+    ran = true;
+  }
+  if (!ran) run_now();  // no time passed: still serve the console (input may have arrived)
+}
+
+void HostBoard::run_now() {
   feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
   scheduler_.run_due(board_.clock.now_ms());
 }

@@ -61,7 +61,8 @@ class HostBoard {
   HostBoard(const HostBoard&) = delete;
   HostBoard& operator=(const HostBoard&) = delete;
 
-  // Advances the board to now_ms (never backwards) and runs every task that is due.
+  // Advances the board to now_ms (never backwards) one millisecond at a time, running every task due at
+  // each, so a late call loses no board time.
   void step(std::uint32_t now_ms);
 
   SimSensorBoard& board() { return board_; }
@@ -72,6 +73,8 @@ class HostBoard {
   SimThermometer& thermometer() { return thermometer_; }
 
  private:
+  void run_now();  // the sensor feed and the tasks due at the board's current time
+
   class SamplerTask final : public app::Task {
    public:
     explicit SamplerTask(app::Sampler& s) : sampler_(s) {}

@@ -6,3 +6,8 @@ add_executable(consumer_shared main.cpp)
 target_link_libraries(consumer_shared PRIVATE magtrack::magtrack)
 add_executable(consumer_static main.cpp)
 target_link_libraries(consumer_static PRIVATE magtrack::magtrack_static)
+# The maths alone: an app that only fits (examples/fit_frame.cpp), shared and static.
+add_executable(consumer_core "${FIT_EXAMPLE}")
+target_link_libraries(consumer_core PRIVATE magtrack::core)
+add_executable(consumer_core_static "${FIT_EXAMPLE}")
+target_link_libraries(consumer_core_static PRIVATE magtrack::core_static)

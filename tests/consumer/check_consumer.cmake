@@ -13,7 +13,7 @@ file(REMOVE_RECURSE "${WORK_DIR}")
 run(${CMAKE_COMMAND} --install "${MAGTRACK_BINARY_DIR}" --prefix "${prefix}")
 
 foreach(f include/magtrack/wire.hpp include/magtrack/version.hpp lib/cmake/magtrack/magtrackConfig.cmake
-          lib/pkgconfig/magtrack.pc lib/libmagtrack.a lib/udev/rules.d/70-magtrack.rules)
+          lib/pkgconfig/magtrack.pc lib/pkgconfig/magtrack-core.pc lib/libmagtrack.a lib/libmagtrack_core.a include/magtrack/magtrack.hpp lib/udev/rules.d/70-magtrack.rules)
   if(NOT EXISTS "${prefix}/${f}")
     message(FATAL_ERROR "not installed: ${f}")
   endif()
@@ -44,10 +44,18 @@ if(NOT shared)
 endif()
 
 run(${CMAKE_COMMAND} -S "${CONSUMER_SOURCE_DIR}" -B "${WORK_DIR}/build" -G "${CMAKE_GENERATOR}"
-    -DCMAKE_CXX_COMPILER=${CXX} -DCMAKE_PREFIX_PATH=${prefix} -DCMAKE_BUILD_TYPE=Release)
+    -DCMAKE_CXX_COMPILER=${CXX} -DCMAKE_PREFIX_PATH=${prefix} -DCMAKE_BUILD_TYPE=Release
+    -DFIT_EXAMPLE=${EXAMPLES_SOURCE_DIR}/fit_frame.cpp)
 run(${CMAKE_COMMAND} --build "${WORK_DIR}/build")
 run("${WORK_DIR}/build/consumer_shared")
 run("${WORK_DIR}/build/consumer_static")
+# An app that only fits links magtrack::core: it runs, and it does not even load libusb.
+run("${WORK_DIR}/build/consumer_core")
+run("${WORK_DIR}/build/consumer_core_static")
+execute_process(COMMAND readelf -d "${WORK_DIR}/build/consumer_core" OUTPUT_VARIABLE dyn)
+if(dyn MATCHES "libusb" OR dyn MATCHES "libmagtrack\\.so")
+  message(FATAL_ERROR "consumer_core (magtrack::core) needs libusb or libmagtrack.so:\n${dyn}")
+endif()
 
 # The examples against the installed package; the Session example runs from the source root as the
 # README says (it reads examples/paper-3x5.json).
@@ -72,3 +80,29 @@ endif()
 separate_arguments(flags UNIX_COMMAND "${flags}")
 run(${CXX} -std=c++20 "${CONSUMER_SOURCE_DIR}/main.cpp" ${flags} -Wl,-rpath,${prefix}/lib -o "${WORK_DIR}/consumer_pc")
 run("${WORK_DIR}/consumer_pc")
+
+# magtrack-core alone by pkg-config (the fit example).
+execute_process(COMMAND pkg-config --cflags --libs magtrack-core RESULT_VARIABLE rc OUTPUT_VARIABLE flags
+                OUTPUT_STRIP_TRAILING_WHITESPACE)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "pkg-config --cflags --libs magtrack-core failed")
+endif()
+separate_arguments(flags UNIX_COMMAND "${flags}")
+run(${CXX} -std=c++20 "${EXAMPLES_SOURCE_DIR}/fit_frame.cpp" ${flags} -Wl,-rpath,${prefix}/lib -o "${WORK_DIR}/fit_pc")
+run("${WORK_DIR}/fit_pc")
+
+# pkg-config --static: the static libraries with everything they need, the Session example (I/O and
+# core), run from the source root.
+execute_process(COMMAND pkg-config --static --cflags --libs magtrack RESULT_VARIABLE rc OUTPUT_VARIABLE flags
+                OUTPUT_STRIP_TRAILING_WHITESPACE)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "pkg-config --static --cflags --libs magtrack failed")
+endif()
+separate_arguments(flags UNIX_COMMAND "${flags}")
+list(TRANSFORM flags REPLACE "^-lmagtrack$" "${prefix}/lib/libmagtrack.a")
+list(TRANSFORM flags REPLACE "^-lmagtrack_core$" "${prefix}/lib/libmagtrack_core.a")
+run(${CXX} -std=c++20 "${EXAMPLES_SOURCE_DIR}/track_simulated.cpp" ${flags} -o "${WORK_DIR}/track_static_pc")
+execute_process(COMMAND "${WORK_DIR}/track_static_pc" WORKING_DIRECTORY "${SOURCE_ROOT}" RESULT_VARIABLE rc)
+if(NOT rc EQUAL 0)
+  message(FATAL_ERROR "the example linked with pkg-config --static failed (${rc})")
+endif()

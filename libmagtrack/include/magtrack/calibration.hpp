@@ -22,6 +22,8 @@
 // docs/calibration.md gives the objective, the units and the quality figures.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <cstddef>
@@ -40,7 +42,7 @@ namespace magtrack {
 
 // ---------------------------------------------------------------------------------------------------
 // The recording a calibration is computed from.
-struct CalibrationSet {
+struct MAGTRACK_EXPORT CalibrationSet {
   std::size_t sensors = 0;              // K
   // Row-major, reading n occupies counts[3K n .. 3K n + 3K): x0 y0 z0 x1 y1 z1 ... (RawFrame layout).
   std::vector<std::int16_t> counts;
@@ -73,7 +75,7 @@ enum class CalibrationResidual : std::uint8_t {
   kGeometric   // B0 - |b|: the distance to the sphere
 };
 
-struct CalibrationOptions {
+struct MAGTRACK_EXPORT CalibrationOptions {
   // Ambient field modulus B0, uT. NaN: arbitrary scale; B0 is then set to the mean field the sensors
   // report at their nominal sensitivity (after the offsets are removed), and the result says so.
   double field_magnitude_ut = std::numeric_limits<double>::quiet_NaN();
@@ -113,7 +115,7 @@ struct CalibrationOptions {
 };
 
 // One sensor's calibration and quality.
-struct SensorCalibration {
+struct MAGTRACK_EXPORT SensorCalibration {
   Eigen::Vector3d offset = Eigen::Vector3d::Zero();     // O, counts
   Eigen::Matrix3d T = Eigen::Matrix3d::Identity();      // lower-triangular, positive diagonal, T per count
   Eigen::Matrix3d R = Eigen::Matrix3d::Identity();      // sensor k axes -> sensor 0 axes (R_0 = I)
@@ -142,7 +144,7 @@ struct SensorCalibration {
   std::vector<std::string> reasons;  // plain words, one per failed gate (empty when accepted)
 };
 
-struct Calibration {
+struct MAGTRACK_EXPORT Calibration {
   std::vector<SensorCalibration> sensors;
   std::vector<int> ids;             // physical slot of each sensor (default 0..K-1), for RawFrame maps
   // Sensor 0's axes -> output frame (identity: fields come out in sensor 0's axes). Set it to sensor 0's
@@ -181,14 +183,14 @@ struct Calibration {
 // fewer than 10 readings (each sensor's ellipsoid has 9 parameters), or every reading identical.
 // Anything else (a degenerate sensor, poor coverage, ...) gives a result with accepted == false and
 // the reasons.
-Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options = {});
+MAGTRACK_EXPORT Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options = {});
 
 // The table of Calibration::summary (per sensor: offsets uT, gains, non-orthogonality, Euler angles,
 // residuals, coverage, condition, sqrt(E_k), verdict; then the verdict and the reasons).
-std::string describe_calibration(const Calibration& calibration);
+MAGTRACK_EXPORT std::string describe_calibration(const Calibration& calibration);
 
 // Eq. 4 on any homogeneous-field recording taken with this calibration's device.
-struct ConsistencyReport {
+struct MAGTRACK_EXPORT ConsistencyReport {
   std::vector<double> e;             // E_k, T^2 (NaN when sensor k had fewer than 2 usable readings)
   std::vector<double> rms_ut;        // sqrt(E_k), uT
   std::vector<std::uint8_t> alert;   // 1: anomalously large
@@ -197,7 +199,7 @@ struct ConsistencyReport {
   std::string message;               // e.g. "sensor 5 is inconsistent (2.3 uT rms against 0.3 uT): ..."
   bool any_alert() const;
 };
-ConsistencyReport consistency(const Calibration& calibration, const CalibrationSet& recording,
+MAGTRACK_EXPORT ConsistencyReport consistency(const Calibration& calibration, const CalibrationSet& recording,
                               const CalibrationOptions& options = {});
 
 // ---------------------------------------------------------------------------------------------------
@@ -207,7 +209,7 @@ ConsistencyReport consistency(const Calibration& calibration, const CalibrationS
 // so, never a false alert. No allocation, never throws (cheap enough for every frame).
 inline constexpr double kDefaultRecalibrationThresholdC = 5.0;
 
-struct TemperatureCheck {
+struct MAGTRACK_EXPORT TemperatureCheck {
   enum class Verdict : std::uint8_t {
     kOk,           // within the threshold
     kRecalibrate,  // |reading - calibration| > threshold
@@ -225,13 +227,13 @@ struct TemperatureCheck {
   // 5.0 C): recalibrate".
   std::string message() const;
 };
-const char* to_string(TemperatureCheck::Verdict v);
+MAGTRACK_EXPORT const char* to_string(TemperatureCheck::Verdict v);
 
-TemperatureCheck check_temperature(const Calibration& calibration, double temperature_c,
+MAGTRACK_EXPORT TemperatureCheck check_temperature(const Calibration& calibration, double temperature_c,
                                    double threshold_c = kDefaultRecalibrationThresholdC) noexcept;
 
 // A calibration with the datasheet sensitivity, zero offsets and the array's nominal orientations: the
 // fallback when nothing better is known (errors of a few % and some uT: say so to the user).
-Calibration nominal_calibration(const SensorArray& array, double lsb_per_ut = 6.6, double full_scale_ut = 500.0);
+MAGTRACK_EXPORT Calibration nominal_calibration(const SensorArray& array, double lsb_per_ut = 6.6, double full_scale_ut = 500.0);
 
 }  // namespace magtrack

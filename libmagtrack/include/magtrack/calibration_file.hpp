@@ -8,6 +8,8 @@
 // triangular"); nothing is ever half-read silently.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <cstddef>
 #include <cstdint>
 #include <filesystem>
@@ -21,7 +23,7 @@
 namespace magtrack {
 
 // ---- EEPROM image -----------------------------------------------------------------------------------
-struct CalibrationImageInfo {
+struct MAGTRACK_EXPORT CalibrationImageInfo {
   unsigned rate_hz = 0;          // recording rate, Sa/s
   unsigned sensor_map = 0;       // bit i: sensor on bus i
   unsigned range_code = 0;       // 0: +-500 uT, 1: +-200 uT
@@ -33,47 +35,47 @@ struct CalibrationImageInfo {
 // CalibrationSet: counts in record order, ids = the bus numbers of the sensor map (ascending), the range's
 // lsb_per_ut and full scale, the temperature (NaN when unknown). Throws magtrack::Error: truncated, bad
 // magic, unknown version, k out of range, map/k mismatch, unknown range, count beyond the image, bad CRC.
-CalibrationSet read_calibration_image(std::span<const std::uint8_t> bytes, CalibrationImageInfo* info = nullptr);
-CalibrationSet load_calibration_image(const std::filesystem::path& path, CalibrationImageInfo* info = nullptr);
+MAGTRACK_EXPORT CalibrationSet read_calibration_image(std::span<const std::uint8_t> bytes, CalibrationImageInfo* info = nullptr);
+MAGTRACK_EXPORT CalibrationSet load_calibration_image(const std::filesystem::path& path, CalibrationImageInfo* info = nullptr);
 
 // The inverse (what the firmware's recorder writes), for tools and tests. The set needs K <= 8, ids empty
 // or distinct in 0..7 ascending (the sensor map's bus order), N <= 2000, lsb_per_ut 6.6 or 13.2, counts in
 // the 14-bit range. Throws magtrack::Error otherwise.
-std::vector<std::uint8_t> make_calibration_image(const CalibrationSet& set, unsigned rate_hz = 10);
+MAGTRACK_EXPORT std::vector<std::uint8_t> make_calibration_image(const CalibrationSet& set, unsigned rate_hz = 10);
 
 // True when the bytes start with the image magic "MTCL" (how magtrack-calibrate tells an image from a CSV).
-bool looks_like_calibration_image(std::span<const std::uint8_t> bytes);
+MAGTRACK_EXPORT bool looks_like_calibration_image(std::span<const std::uint8_t> bytes);
 
 // ---- CSV of raw counts --------------------------------------------------------------------------------
 // A header line naming the columns s<id>x,s<id>y,s<id>z for each sensor (ids distinct, 0..63, e.g.
 // s0x,s0y,s0z,s1x,...), then one line per reading of 3K integer counts in [-8192, 8191]. Blank lines and
 // lines starting with '#' are ignored; CR LF is accepted. The range and temperature are not in the file:
 // the set gets lsb_per_ut / full_scale_ut / temperature_c as passed here.
-CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut = 6.6, double full_scale_ut = 500.0,
+MAGTRACK_EXPORT CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut = 6.6, double full_scale_ut = 500.0,
                                     double temperature_c = std::numeric_limits<double>::quiet_NaN());
-CalibrationSet load_calibration_csv(const std::filesystem::path& path, double lsb_per_ut = 6.6,
+MAGTRACK_EXPORT CalibrationSet load_calibration_csv(const std::filesystem::path& path, double lsb_per_ut = 6.6,
                                     double full_scale_ut = 500.0,
                                     double temperature_c = std::numeric_limits<double>::quiet_NaN());
-std::string to_calibration_csv(const CalibrationSet& set);
+MAGTRACK_EXPORT std::string to_calibration_csv(const CalibrationSet& set);
 
 // ---- Geometry ------------------------------------------------------------------------------------------
 // `options` with nominal_orientations and sensor_ids taken from the array, matched to the set's columns by
 // id (set.ids; when empty, the set's columns are taken to be the array's sensors in order, and get the
 // array's ids). Throws magtrack::Error when an id of the set is not in the array, or (without ids) the
 // sizes differ.
-CalibrationOptions options_for_array(const SensorArray& array, const CalibrationSet& set,
+MAGTRACK_EXPORT CalibrationOptions options_for_array(const SensorArray& array, const CalibrationSet& set,
                                      CalibrationOptions options = {});
 
 // ---- Calibration file (JSON) ----------------------------------------------------------------------------
 inline constexpr int kCalibrationFileVersion = 1;
 
-std::string calibration_to_json(const Calibration& calibration);
+MAGTRACK_EXPORT std::string calibration_to_json(const Calibration& calibration);
 // Validates everything (types, sizes, finite numbers, T lower-triangular with a positive diagonal, R and
 // reference_orientation rotations, R of sensor 0 the identity, ids distinct in 0..63, positive range and
 // B0); errors name the field, e.g. "sensors[3].T_tesla_per_count: not lower triangular".
 // Calibration::summary is rebuilt from the loaded values (describe_calibration).
-Calibration calibration_from_json(const std::string& text);
-void save_calibration(const Calibration& calibration, const std::filesystem::path& path);
-Calibration load_calibration(const std::filesystem::path& path);  // errors start with the path
+MAGTRACK_EXPORT Calibration calibration_from_json(const std::string& text);
+MAGTRACK_EXPORT void save_calibration(const Calibration& calibration, const std::filesystem::path& path);
+MAGTRACK_EXPORT Calibration load_calibration(const std::filesystem::path& path);  // errors start with the path
 
 }  // namespace magtrack

@@ -9,6 +9,8 @@
 // it is waiting, so a busy stream costs no system call per chunk. Linux only (eventfd).
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <poll.h>
 #include <sys/eventfd.h>
 #include <unistd.h>
@@ -26,7 +28,7 @@
 
 namespace magtrack {
 
-class ChunkRing {
+class MAGTRACK_EXPORT ChunkRing {
  public:
   // slots: number of chunks the ring holds (>= 2); slot_bytes: the most bytes one slot holds (a longer
   // push is split over several slots).

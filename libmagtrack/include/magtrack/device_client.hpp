@@ -12,6 +12,8 @@
 // stream ending, a disconnect or a reply that does not parse throw magtrack::Error saying which.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <array>
 #include <chrono>
 #include <cstddef>
@@ -30,7 +32,7 @@
 namespace magtrack {
 
 // The device answered "err <reason>".
-class DeviceError : public Error {
+class MAGTRACK_EXPORT DeviceError : public Error {
  public:
   DeviceError(const std::string& command, const std::string& reason)
       : Error("device refused '" + command + "': " + reason), command_(command), reason_(reason) {}
@@ -41,33 +43,33 @@ class DeviceError : public Error {
   std::string command_, reason_;
 };
 
-struct DeviceClientOptions {
+struct MAGTRACK_EXPORT DeviceClientOptions {
   std::chrono::milliseconds reply_timeout{2000};   // per command; per chunk during an image download
   std::size_t max_segment = 4096;                  // longer runs without 0xFF or "\r\n" are garbage
   std::size_t max_image_bytes = std::size_t{1} << 20;  // a larger announced image is refused
   bool IsValid() const { return reply_timeout.count() > 0 && max_segment >= 512 && max_image_bytes > 0; }
 };
 
-struct DeviceIdentity {
+struct MAGTRACK_EXPORT DeviceIdentity {
   std::string firmware;  // "magtrack-fw"
   std::string version;   // "0.1.0"
   std::string board;     // "stm32f405", "sim"
   std::size_t sensors = 0;
 };
 
-struct DeviceSensorMap {
+struct MAGTRACK_EXPORT DeviceSensorMap {
   std::uint32_t map = 0;  // bit b: a sensor answered on bus b
   std::size_t sensors = 0;
 };
 
-struct DeviceStatus {
+struct MAGTRACK_EXPORT DeviceStatus {
   std::uint64_t frames = 0, sensor_failures = 0, transport_full = 0, clamped = 0;
   std::uint32_t last_errors = 0;  // bus mask of the last failure
   unsigned rate = 0;              // Sa/s
 };
 
 // `cal`: the calibration recording in the EEPROM.
-struct CalibrationStatus {
+struct MAGTRACK_EXPORT CalibrationStatus {
   unsigned count = 0;           // records
   std::size_t sensors = 0;      // K
   std::uint32_t map = 0;
@@ -77,7 +79,7 @@ struct CalibrationStatus {
 };
 
 // `read`: one measurement, binary frame or ASCII line, whichever format is set.
-struct OneShotReading {
+struct MAGTRACK_EXPORT OneShotReading {
   unsigned seq = 0;
   std::vector<std::int16_t> counts;  // x0 y0 z0 x1 ... (3K)
   std::vector<std::uint8_t> bytes;   // as received (the frame with its 0xFF, or the line)
@@ -85,12 +87,12 @@ struct OneShotReading {
 };
 
 // Parsers of the reply texts (after "ok "), public for tests and tools. Throw magtrack::Error.
-DeviceIdentity parse_identity_reply(std::string_view text);
-DeviceSensorMap parse_map_reply(std::string_view text);
-DeviceStatus parse_status_reply(std::string_view text);
-CalibrationStatus parse_cal_reply(std::string_view text);
+MAGTRACK_EXPORT DeviceIdentity parse_identity_reply(std::string_view text);
+MAGTRACK_EXPORT DeviceSensorMap parse_map_reply(std::string_view text);
+MAGTRACK_EXPORT DeviceStatus parse_status_reply(std::string_view text);
+MAGTRACK_EXPORT CalibrationStatus parse_cal_reply(std::string_view text);
 
-class DeviceClient {
+class MAGTRACK_EXPORT DeviceClient {
  public:
   // Bytes that are not the reply (frames, ASCII data lines, banners, garbage), with their receive time.
   using StreamSink = std::function<void(std::span<const std::uint8_t> bytes, std::uint64_t receive_time_ns)>;
@@ -181,7 +183,7 @@ class DeviceClient {
 // frame). The cut is kept across reads: a piece that may still become a reply line is held back until
 // its end shows, which never delays a frame (a frame is complete only at its 0xFF, which releases it).
 // No allocation, no lock, one pass over the bytes per read.
-class DeviceStream final : public Transport {
+class MAGTRACK_EXPORT DeviceStream final : public Transport {
  public:
   explicit DeviceStream(std::unique_ptr<Transport> device, DeviceClientOptions options = {});
   ~DeviceStream() override;

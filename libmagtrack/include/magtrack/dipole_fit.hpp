@@ -30,6 +30,8 @@
 // small vectors per iteration.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <array>
@@ -60,7 +62,7 @@ enum class BackgroundModel : std::uint8_t {
 
 enum class RobustLoss : std::uint8_t { kNone, kHuber, kCauchy };
 
-struct DipoleFitOptions {
+struct MAGTRACK_EXPORT DipoleFitOptions {
   int num_dipoles = 1;
   MomentModel moment_model = MomentModel::kFree;
   double moment_magnitude = 0.0;  // A m^2, for kKnownMagnitude (all dipoles)
@@ -99,16 +101,16 @@ enum class FitTermination : std::uint8_t {
   kNonFiniteInput,     // a valid sensor's field or the initial guess is NaN or infinite
   kInvalidInput,       // fewer valid field components than parameters, or a bad initial guess
 };
-const char* to_string(FitTermination t);
+MAGTRACK_EXPORT const char* to_string(FitTermination t);
 
 // What the fit starts from (and, as DipoleFitResult::state(), what it found).
-struct DipoleState {
+struct MAGTRACK_EXPORT DipoleState {
   int num_dipoles = 1;
   std::array<Dipole, kMaxDipoles> dipoles{};
   Eigen::Vector3d background = Eigen::Vector3d::Zero();  // T
 };
 
-struct DipoleEstimate {
+struct MAGTRACK_EXPORT DipoleEstimate {
   Eigen::Vector3d position = Eigen::Vector3d::Zero();  // m
   Eigen::Vector3d moment = Eigen::Vector3d::Zero();    // A m^2
   double moment_magnitude = 0.0;                       // A m^2
@@ -121,7 +123,7 @@ struct DipoleEstimate {
   double sigma_moment_magnitude = std::numeric_limits<double>::quiet_NaN();
 };
 
-struct DipoleFitResult {
+struct MAGTRACK_EXPORT DipoleFitResult {
   FitTermination termination = FitTermination::kInvalidInput;
   int num_dipoles = 0;
   std::array<DipoleEstimate, kMaxDipoles> dipoles{};
@@ -150,7 +152,7 @@ struct DipoleFitResult {
   std::string summary() const;
 };
 
-class DipoleFit {
+class MAGTRACK_EXPORT DipoleFit {
  public:
   // Throws magtrack::Error when options.IsValid() fails or the array is invalid.
   DipoleFit(SensorArray array, DipoleFitOptions options);

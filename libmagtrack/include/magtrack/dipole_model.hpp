@@ -8,6 +8,8 @@
 // at short range a finite magnet departs from the point dipole (see sim.hpp's cylinder model).
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <cmath>
@@ -16,21 +18,21 @@ namespace magtrack {
 
 inline constexpr double kMu0Over4Pi = 1e-7;  // T m / A
 
-struct Dipole {
+struct MAGTRACK_EXPORT Dipole {
   Eigen::Vector3d position = Eigen::Vector3d::Zero();  // m
   Eigen::Vector3d moment = Eigen::Vector3d::Zero();    // A m^2
 };
 
 // Field of one dipole at `sensor` (m), in tesla.
-Eigen::Vector3d dipole_field(const Eigen::Vector3d& sensor, const Dipole& dipole);
+MAGTRACK_EXPORT Eigen::Vector3d dipole_field(const Eigen::Vector3d& sensor, const Dipole& dipole);
 
 // Field and its derivatives with respect to the dipole position and moment (SI).
-struct DipoleFieldJacobian {
+struct MAGTRACK_EXPORT DipoleFieldJacobian {
   Eigen::Vector3d field;
   Eigen::Matrix3d d_position;  // dB / dr (magnet position), T/m
   Eigen::Matrix3d d_moment;    // dB / dm, T/(A m^2)
 };
-DipoleFieldJacobian dipole_field_jacobian(const Eigen::Vector3d& sensor, const Dipole& dipole);
+MAGTRACK_EXPORT DipoleFieldJacobian dipole_field_jacobian(const Eigen::Vector3d& sensor, const Dipole& dipole);
 
 // Scaled kernel, generic in the scalar type: d = sensor - magnet (any length unit L), m (moment unit M),
 // out = c (3 (m.d) d / |d|^5 - m / |d|^3). With L = mm, M = mA m^2 and out in uT, c = 1e5.

@@ -7,6 +7,8 @@
 // be done: a device that does not answer, an unwritable output; exit 1).
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <stdexcept>
 #include <string>
 
@@ -14,7 +16,7 @@ namespace magtrack {
 
 enum class ErrorKind { kInvalidInput, kUnavailable };
 
-class Error : public std::runtime_error {
+class MAGTRACK_EXPORT Error : public std::runtime_error {
  public:
   explicit Error(const std::string& what, ErrorKind kind = ErrorKind::kInvalidInput)
       : std::runtime_error(what), kind_(kind) {}

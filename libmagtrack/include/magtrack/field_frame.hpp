@@ -1,6 +1,8 @@
 // A calibrated reading of the whole array: one field vector per sensor, in tesla, in the array frame.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <cstdint>
@@ -9,7 +11,7 @@
 
 namespace magtrack {
 
-struct FieldFrame {
+struct MAGTRACK_EXPORT FieldFrame {
   std::uint64_t sequence = 0;  // unwrapped frame counter
   double time = 0.0;           // s, host receive time (or scene time for synthetic frames)
   // Column k is sensor k of the SensorArray (same order), tesla. Sized once, reused frame after frame.

@@ -14,6 +14,8 @@
 // Read-only: write() throws.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -28,13 +30,13 @@
 
 namespace magtrack {
 
-struct FileTransportOptions {
+struct MAGTRACK_EXPORT FileTransportOptions {
   double frame_rate_hz = 0.0;   // 0: as fast as the reader asks; > 0: one frame per 1 / rate seconds
   std::size_t read_bytes = 64 * 1024;  // bytes asked of the file per read (>= 64; paced mode's buffer)
   bool IsValid(std::string* error = nullptr) const;
 };
 
-class FileTransport final : public Transport {
+class MAGTRACK_EXPORT FileTransport final : public Transport {
  public:
   // "-" is standard input. Throws magtrack::Error when the file cannot be opened (saying why).
   explicit FileTransport(const std::string& path, FileTransportOptions options = {});
@@ -80,7 +82,7 @@ class FileTransport final : public Transport {
 };
 
 // Pacing and replay choices for open_file_transport().
-struct FileSourceOptions {
+struct MAGTRACK_EXPORT FileSourceOptions {
   double frame_rate_hz = 0.0;  // file: and -: 0 fast, > 0 paced at that frame rate
   bool realtime = false;       // rec: pace by the recorded timestamps
   double speed = 1.0;          // rec: with realtime, that many times faster than recorded
@@ -88,9 +90,9 @@ struct FileSourceOptions {
 
 // Opens "file:PATH", "-" or "rec:PATH". Returns nullptr when `spec` is none of these (another transport's
 // spec); throws magtrack::Error when it is one of them and cannot be opened (the message says why).
-std::unique_ptr<Transport> open_file_transport(std::string_view spec, const FileSourceOptions& options = {});
+MAGTRACK_EXPORT std::unique_ptr<Transport> open_file_transport(std::string_view spec, const FileSourceOptions& options = {});
 
 // True for the specs open_file_transport() opens.
-bool is_file_spec(std::string_view spec) noexcept;
+MAGTRACK_EXPORT bool is_file_spec(std::string_view spec) noexcept;
 
 }  // namespace magtrack

@@ -16,6 +16,8 @@
 // Full description: docs/protocol.md, "Binary data frames" and "Receiver".
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <array>
 #include <chrono>
 #include <concepts>
@@ -30,7 +32,7 @@ namespace magtrack {
 
 // A discontinuity in the accepted frames' sequence numbers: `missing` frames were sent (by sequence number)
 // between two accepted frames but not accepted (lost in transport, rejected, or never sent).
-struct SequenceGap {
+struct MAGTRACK_EXPORT SequenceGap {
   std::uint16_t wire_seq_before = 0;   // last accepted frame before the gap
   std::uint16_t wire_seq_after = 0;    // the frame after the gap (delivered right after this event)
   std::uint64_t sequence_before = 0;   // the same two, unwrapped (RawFrame::sequence)
@@ -41,7 +43,7 @@ struct SequenceGap {
 };
 
 // A run of bytes that was discarded as a rejected frame.
-struct Rejection {
+struct MAGTRACK_EXPORT Rejection {
   wire::FrameStatus reason = wire::FrameStatus::kWrongLength;
   bool overlong = false;               // wrong length found because the run outgrew the longest frame;
                                        // the rest of it up to the next 0xFF is discarded too
@@ -50,7 +52,7 @@ struct Rejection {
   std::uint64_t stream_offset = 0;     // byte offset of the run's first byte
 };
 
-struct DecoderCounters {
+struct MAGTRACK_EXPORT DecoderCounters {
   std::uint64_t bytes_fed = 0;
   std::uint64_t bytes_accepted = 0;           // bytes of accepted frames, terminators included
   std::uint64_t bytes_discarded = 0;          // all other decided bytes: sync + rejected runs (+ terminators)
@@ -72,7 +74,7 @@ struct DecoderCounters {
 
 // Receives the decoder's output. Called synchronously from feed(); the RawFrame reference is valid only
 // during the call (copy it to keep it).
-class FrameSink {
+class MAGTRACK_EXPORT FrameSink {
  public:
   virtual ~FrameSink() = default;
   virtual void on_frame(const RawFrame& frame) = 0;
@@ -80,7 +82,7 @@ class FrameSink {
   virtual void on_reject(const Rejection& /*rejection*/) {}
 };
 
-struct DecoderOptions {
+struct MAGTRACK_EXPORT DecoderOptions {
   std::size_t sensors = 0;      // K (1..wire::kMaxSensors); 0: infer from the first good frame, then lock
   SensorMap sensor_map = 0;     // 0: default_sensor_map(K). Nonzero: its popcount is K (and must equal
                                 // `sensors` when both are given)
@@ -95,7 +97,7 @@ inline std::uint64_t steady_now_ns() noexcept {
           .count());
 }
 
-class FrameDecoder {
+class MAGTRACK_EXPORT FrameDecoder {
  public:
   // Throws std::invalid_argument when sensors > wire::kMaxSensors or sensors and sensor_map disagree.
   explicit FrameDecoder(DecoderOptions options = {});

@@ -6,6 +6,8 @@
 // (Equation 3 of the paper) measures it, so the nominal value here is what the PCB layout says.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <filesystem>
@@ -14,13 +16,13 @@
 
 namespace magtrack {
 
-struct SensorPlacement {
+struct MAGTRACK_EXPORT SensorPlacement {
   int id = 0;                                              // physical slot on the device (0..63)
   Eigen::Vector3d position = Eigen::Vector3d::Zero();       // m, array frame
   Eigen::Matrix3d orientation = Eigen::Matrix3d::Identity();  // sensor axes -> array frame
 };
 
-class SensorArray {
+class MAGTRACK_EXPORT SensorArray {
  public:
   std::string name;
   std::vector<SensorPlacement> sensors;

@@ -5,6 +5,8 @@
 // allocation once the buffer has grown) into one reused buffer, written in blocks of 64 KiB.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <array>
 #include <cstdint>
 #include <cstdio>
@@ -23,7 +25,7 @@ enum class OutputFormat { kCsv, kJsonl };
 
 // One output column: its name and how its number is printed (fmt spec without braces, e.g. ".4f"; empty
 // for a text column).
-struct Column {
+struct MAGTRACK_EXPORT Column {
   std::string name;
   std::string spec;
 };
@@ -32,17 +34,17 @@ struct Column {
 // b0y_uT b0z_uT residual_uT chi2_dof sx_mm sy_mm sz_mm status missing rejected; then fit_us unless
 // `no_timing`; then the truth columns when `truth` (true_x_mm true_y_mm true_z_mm true_mx true_my
 // true_mz true_b0x_uT true_b0y_uT true_b0z_uT err_mm crb_mm). "status" is the only text column.
-std::vector<Column> pose_columns(bool no_timing, bool truth);
+MAGTRACK_EXPORT std::vector<Column> pose_columns(bool no_timing, bool truth);
 
 // Readings (`stream`): time_s seq then x<k> y<k> z<k> per sensor column, counts; with `field`, the field
 // instead: bx<k>_uT by<k>_uT bz<k>_uT per array sensor (nan when not valid); then missing rejected.
-std::vector<Column> stream_columns(std::size_t sensors, bool field);
+MAGTRACK_EXPORT std::vector<Column> stream_columns(std::size_t sensors, bool field);
 
 // The status column: "converged" for an accepted pose (tracking or reacquired), else the Tracker's reason
 // ("lost", "magnet_absent", "invalid_frame").
-const char* status_name(TrackStatus status) noexcept;
+MAGTRACK_EXPORT const char* status_name(TrackStatus status) noexcept;
 
-class RowWriter {
+class MAGTRACK_EXPORT RowWriter {
  public:
   // Writes to `out` (not owned). The CSV header is written by the constructor. Rows are buffered:
   // written when 64 KiB are pending, by flush(), and by the destructor.
@@ -81,7 +83,7 @@ class RowWriter {
 };
 
 // Writes a session's tracked frames as pose rows (pose_columns(no_timing, truth)). No allocation.
-class PoseRowWriter {
+class MAGTRACK_EXPORT PoseRowWriter {
  public:
   PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth);
   // frame.pose must be set (a tracking session).

@@ -18,6 +18,8 @@
 // Everything SI (m, A m^2, T). Not real-time: allocates freely.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <cstddef>
@@ -33,7 +35,7 @@ namespace magtrack {
 
 // Evenly spaced levels min, min + step, ... up to max (inclusive, with a 1e-9 relative tolerance).
 // min == max gives one level.
-struct GridAxis {
+struct MAGTRACK_EXPORT GridAxis {
   double min = 0.0;   // m
   double max = 0.0;   // m
   double step = 1e-3;  // m, > 0
@@ -41,7 +43,7 @@ struct GridAxis {
   std::size_t count() const;
 };
 
-struct PrecisionMapOptions {
+struct MAGTRACK_EXPORT PrecisionMapOptions {
   // The box of magnet positions (array frame). Default: the Tracker's working volume above the paper array.
   GridAxis x{-25e-3, 25e-3, 5e-3};
   GridAxis y{-25e-3, 25e-3, 5e-3};
@@ -80,7 +82,7 @@ struct PrecisionMapOptions {
 };
 
 // Cramer-Rao 1-sigma figures at one point for one moment direction, or combined over directions.
-struct PrecisionFigures {
+struct MAGTRACK_EXPORT PrecisionFigures {
   static constexpr double kInf = std::numeric_limits<double>::infinity();
   double position = kInf;                                  // m, sqrt(trace) of the position covariance
   Eigen::Vector3d position_axis = Eigen::Vector3d::Constant(kInf);  // m, per axis
@@ -89,10 +91,10 @@ struct PrecisionFigures {
 };
 
 enum class RuleVerdict : std::uint8_t { kOk, kTooFar, kTooNear };
-const char* to_string(RuleVerdict v);  // "ok", "too_far", "too_near"
+MAGTRACK_EXPORT const char* to_string(RuleVerdict v);  // "ok", "too_far", "too_near"
 
 // Paper Section 4 figures: |B_dipole(r_k)| / |B0| over the sensors.
-struct RuleFigures {
+struct MAGTRACK_EXPORT RuleFigures {
   double ratio_max = 0.0;     // largest over sensors
   double ratio_median = 0.0;  // median over sensors
   int sensors_in_range = 0;   // sensors with ratio in [1/10, 10]
@@ -106,9 +108,9 @@ enum class PointStatus : std::uint8_t {
   kSingular,  // the information matrix is singular for at least one direction (worst case infinite)
   kTooClose,  // nearer than min_sensor_distance to a sensor: not evaluated (figures infinite)
 };
-const char* to_string(PointStatus s);  // "ok", "singular", "too_close"
+MAGTRACK_EXPORT const char* to_string(PointStatus s);  // "ok", "singular", "too_close"
 
-struct PrecisionPoint {
+struct MAGTRACK_EXPORT PrecisionPoint {
   Eigen::Vector3d position = Eigen::Vector3d::Zero();  // m
   PointStatus status = PointStatus::kTooClose;
   double nearest_sensor = 0.0;  // m, distance to the nearest sensor
@@ -125,7 +127,7 @@ struct PrecisionPoint {
   RuleFigures rule_median;  // ratio_max, ratio_median, counts: medians over directions; verdict from those
 };
 
-struct PrecisionMap {
+struct MAGTRACK_EXPORT PrecisionMap {
   PrecisionMapOptions options;
   std::vector<double> xs, ys, zs;  // the grid levels, m
   std::vector<PrecisionPoint> points;  // x fastest, then y, then z
@@ -137,11 +139,11 @@ struct PrecisionMap {
 
 // Throws magtrack::Error when the options are invalid, the array is invalid, or the array has fewer
 // field components than the model has parameters.
-PrecisionMap precision_map(const SensorArray& array, const PrecisionMapOptions& options);
+MAGTRACK_EXPORT PrecisionMap precision_map(const SensorArray& array, const PrecisionMapOptions& options);
 
 // The rule figures of one magnet (position, moment) against background `b0` on `array`'s sensors, for a
 // model with `parameters` parameters.
-RuleFigures rule_of_thumb(const SensorArray& array, const Eigen::Vector3d& position, const Eigen::Vector3d& moment,
+MAGTRACK_EXPORT RuleFigures rule_of_thumb(const SensorArray& array, const Eigen::Vector3d& position, const Eigen::Vector3d& moment,
                           const Eigen::Vector3d& b0, int parameters);
 
 }  // namespace magtrack

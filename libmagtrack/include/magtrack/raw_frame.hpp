@@ -5,6 +5,8 @@
 // caller wants a copy (the decoder hands out a const reference to its own frame).
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <array>
 #include <bit>
 #include <cstddef>
@@ -25,7 +27,7 @@ constexpr SensorMap default_sensor_map(std::size_t k) noexcept {
   return k >= 64 ? ~SensorMap{0} : ((SensorMap{1} << k) - 1u);
 }
 
-struct RawFrame {
+struct MAGTRACK_EXPORT RawFrame {
   static constexpr std::size_t kMaxSensors = wire::kMaxSensors;
 
   std::uint16_t wire_seq = 0;          // sequence number as sent, modulo wire::kSeqModulo (14 bit)

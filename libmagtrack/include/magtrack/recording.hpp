@@ -17,6 +17,8 @@
 // SensorArray::from_json and the calibration file API.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -39,7 +41,7 @@ inline constexpr std::size_t kRecordingMaxEventBytes = 4096;                  //
 inline constexpr std::size_t kRecordingMaxHeaderBytes = std::size_t{16} << 20;  // header metadata
 
 // What the header says about the session. Every field is optional (empty / 0 when unknown).
-struct RecordingMetadata {
+struct MAGTRACK_EXPORT RecordingMetadata {
   std::string device_id;         // the device's reply to `id` (docs/protocol.md), when it was asked
   std::string transport;         // Transport::description() of the source, e.g. "usb 1209:4d54 serial ..."
   std::string geometry_json;     // SensorArray::to_json() (docs/geometry.md)
@@ -63,7 +65,7 @@ struct RecordingMetadata {
 // ---------------------------------------------------------------------------------------------------
 // Writing.
 
-struct RecordingWriterOptions {
+struct MAGTRACK_EXPORT RecordingWriterOptions {
   std::size_t buffer_bytes = 64 * 1024;  // buffer size; flushed when full (4 KiB .. 64 MiB)
   // The longest a record waits in the buffer before it is written (checked by add() and poll()), > 0.
   std::chrono::milliseconds flush_interval{200};
@@ -73,7 +75,7 @@ struct RecordingWriterOptions {
 };
 
 // Where a writer's bytes go (a file by default; tests use sinks that fail).
-class RecordingSink {
+class MAGTRACK_EXPORT RecordingSink {
  public:
   virtual ~RecordingSink() = default;
   // Writes `bytes`; returns how many were written: all, or fewer with the reason in *error (e.g. "No
@@ -85,9 +87,9 @@ class RecordingSink {
 };
 
 // Creates (or truncates) `path` for writing. Throws magtrack::Error when it cannot, saying why.
-std::unique_ptr<RecordingSink> open_recording_file(const std::filesystem::path& path);
+MAGTRACK_EXPORT std::unique_ptr<RecordingSink> open_recording_file(const std::filesystem::path& path);
 
-struct RecordingWriterCounters {
+struct MAGTRACK_EXPORT RecordingWriterCounters {
   std::uint64_t chunks = 0;         // chunk records accepted by add()
   std::uint64_t bytes = 0;          // their payload bytes
   std::uint64_t events = 0;
@@ -98,7 +100,7 @@ struct RecordingWriterCounters {
   std::uint64_t lost_bytes = 0;     // their payload bytes
 };
 
-class RecordingWriter {
+class MAGTRACK_EXPORT RecordingWriter {
  public:
   // Writes the header at once. Throws magtrack::Error for invalid options, metadata too large, or a
   // header the sink refuses.
@@ -148,18 +150,18 @@ class RecordingWriter {
 // ---------------------------------------------------------------------------------------------------
 // Reading.
 
-struct RecordingChunk {
+struct MAGTRACK_EXPORT RecordingChunk {
   std::uint64_t receive_time_ns = 0;
   std::span<const std::uint8_t> bytes;  // valid until the next next() call
   std::uint64_t file_offset = 0;        // of the record
 };
 
-struct RecordedEvent {
+struct MAGTRACK_EXPORT RecordedEvent {
   std::uint64_t time_ns = 0;
   std::string text;
 };
 
-struct RecordingReadStats {
+struct MAGTRACK_EXPORT RecordingReadStats {
   std::uint64_t chunks = 0;              // chunk records delivered
   std::uint64_t bytes = 0;               // their payload bytes
   std::uint64_t events = 0;
@@ -181,7 +183,7 @@ struct RecordingReadStats {
   std::string describe() const;
 };
 
-class RecordingReader {
+class MAGTRACK_EXPORT RecordingReader {
  public:
   // Opens and reads the header. Throws magtrack::Error: cannot open; not a recording (with what the
   // file starts with); a newer major version; header cut off or damaged (check mismatch).
@@ -216,7 +218,7 @@ class RecordingReader {
 // ---------------------------------------------------------------------------------------------------
 // Replay.
 
-struct ReplayOptions {
+struct MAGTRACK_EXPORT ReplayOptions {
   bool realtime = false;  // pace by the recorded timestamps; false: as fast as the reader asks
   double speed = 1.0;     // with realtime: replay this many times faster than recorded (> 0)
   bool IsValid(std::string* error = nullptr) const;
@@ -225,7 +227,7 @@ struct ReplayOptions {
 // The recorded chunks, in order, each with its recorded receive time (a read() with a smaller buffer gets
 // a chunk in pieces, all with that time). kEnd after the last chunk. Read-only: write() throws. The
 // counters' bytes_dropped are the damaged and cut-off bytes the reader skipped.
-class RecordingReplay final : public Transport {
+class MAGTRACK_EXPORT RecordingReplay final : public Transport {
  public:
   explicit RecordingReplay(const std::filesystem::path& path, ReplayOptions options = {});  // see RecordingReader
   RecordingReplay(std::unique_ptr<RecordingReader> reader, std::string description, ReplayOptions options = {});

@@ -28,6 +28,8 @@
 // latency, the caches stay warm, but it burns a core (docs/cli.md, Speed).
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <atomic>
 #include <chrono>
 #include <cstdint>
@@ -52,7 +54,7 @@ namespace magtrack {
 
 // The in-process simulated array (sim_device.hpp): the synthetic sensor model samples a scene, its
 // frames go through the wire codec and reach the decoder in USB-packet-sized chunks.
-struct SimulationOptions {
+struct MAGTRACK_EXPORT SimulationOptions {
   std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating
   std::uint64_t seed = 1;           // sensor errors, noise and chunking
   double noise_ut = 0.15;           // white noise per axis, uT
@@ -65,7 +67,7 @@ struct SimulationOptions {
   bool IsValid(std::string* why) const;
 };
 
-struct SessionOptions {
+struct MAGTRACK_EXPORT SessionOptions {
   // The source: a spec (source.hpp), or `simulation` (then `source` stays empty).
   std::string source;
   std::optional<SimulationOptions> simulation;
@@ -123,10 +125,10 @@ enum class SessionEnd : std::uint8_t {
   kStopped,       // stop() was called
   kSourceFailed,  // the source failed or a live device's stream ended (end_message() says which)
 };
-const char* to_string(SessionEnd end) noexcept;
+MAGTRACK_EXPORT const char* to_string(SessionEnd end) noexcept;
 
 // Nearest-rank quantiles of fit times from a fixed histogram (0.1 us bins up to 10 ms, then overflow).
-class TimeHistogram {
+class MAGTRACK_EXPORT TimeHistogram {
  public:
   TimeHistogram() : bins_(kBins + 1, 0) {}
   void add(double us) noexcept {
@@ -149,7 +151,7 @@ class TimeHistogram {
 };
 
 // One frame as the session hands it out. Valid until the next call of next().
-struct SessionFrame {
+struct MAGTRACK_EXPORT SessionFrame {
   const RawFrame* raw = nullptr;
   const FieldFrame* field = nullptr;  // calibrated field (nullptr when calibrate is off)
   const Pose* pose = nullptr;         // the tracker's pose (nullptr when track is off)
@@ -169,7 +171,7 @@ struct SessionFrame {
   bool end_of_burst = false;
 };
 
-struct SessionCounters {
+struct MAGTRACK_EXPORT SessionCounters {
   std::uint64_t frames = 0;             // frames handed out
   std::uint64_t excluded_readings = 0;  // sensor readings the calibration marked invalid
   std::uint64_t reads = 0;              // reads that brought bytes
@@ -182,14 +184,14 @@ struct SessionCounters {
 };
 
 // Receives every read's bytes before they are decoded (a recorder keeps the raw stream).
-class ByteObserver {
+class MAGTRACK_EXPORT ByteObserver {
  public:
   virtual ~ByteObserver() = default;
   virtual void on_bytes(std::span<const std::uint8_t> bytes, std::uint64_t receive_time_ns) = 0;
   virtual void on_idle() {}  // a read brought nothing
 };
 
-class Session {
+class MAGTRACK_EXPORT Session {
  public:
   // Opens the source and prepares every stage. Throws magtrack::Error: kInvalidInput for bad options, a
   // bad spec, array or calibration, a device whose sensors are not the array's; kUnavailable for a device

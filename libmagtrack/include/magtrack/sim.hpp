@@ -13,6 +13,8 @@
 // (lower-triangular). Hence B = R T (V - O) recovers the field exactly up to noise and quantisation.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <cstddef>
@@ -32,7 +34,7 @@ namespace magtrack::sim {
 // ---------------------------------------------------------------------------------------------------
 // Random numbers: std::mt19937_64 (bit-exact by the standard) and our own samplers, so a seed gives
 // the same scene on every platform (std::normal_distribution is implementation-defined).
-class Rng {
+class MAGTRACK_EXPORT Rng {
  public:
   explicit Rng(std::uint64_t seed) : engine_(seed) {}
   double uniform();                              // [0, 1), 53 random bits
@@ -53,8 +55,8 @@ class Rng {
 // IST8308 range. Sensitivities: 13.2 LSB/uT at +-200 uT, 6.6 LSB/uT at +-500 uT (docs/simulation.md
 // gives the sources and what is assumed). Readings travel as 14-bit counts in [-8192, 8191].
 enum class Range : std::uint8_t { k200uT, k500uT };
-double full_scale(Range r);          // T (200e-6 or 500e-6)
-double sensitivity(Range r);         // LSB per tesla (13.2e6 or 6.6e6)
+MAGTRACK_EXPORT double full_scale(Range r);          // T (200e-6 or 500e-6)
+MAGTRACK_EXPORT double sensitivity(Range r);         // LSB per tesla (13.2e6 or 6.6e6)
 inline constexpr int kCountMin = -8192;
 inline constexpr int kCountMax = 8191;
 
@@ -67,7 +69,7 @@ inline constexpr double kDefaultNoiseSigma = 0.15e-6;   // T per axis
 
 // ---------------------------------------------------------------------------------------------------
 // One sensor's departures from ideal. All angles in radians.
-struct SensorErrorOptions {
+struct MAGTRACK_EXPORT SensorErrorOptions {
   double offset_sigma = kTypicalOffset;            // T per axis (normal)
   double gain_sigma = 0.03;                        // relative, per axis (normal): gains 1 +- 3 %
   double non_orthogonality_max = 1.0 * 0.017453292519943295;  // uniform in +-, each of 3 angles
@@ -77,7 +79,7 @@ struct SensorErrorOptions {
   double offset_tempco_sigma = kOffsetTempco;      // T/degC per axis (normal)
 };
 
-struct SensorErrorModel {
+struct MAGTRACK_EXPORT SensorErrorModel {
   Eigen::Vector3d offset = Eigen::Vector3d::Zero();  // T, sensor axes, at kReferenceTemperatureC
   Eigen::Vector3d gain = Eigen::Vector3d::Ones();    // scale factor per axis (1 = datasheet sensitivity)
   // Non-orthogonality (a, b, c): the y axis is tilted by a towards x (in the xy plane); the z axis by b
@@ -112,11 +114,11 @@ inline constexpr double kDefaultMagnetDiameter = 2e-3;   // m
 inline constexpr double kDefaultMagnetThickness = 0.5e-3;  // m
 inline constexpr double kDefaultRemanence = 1.3;         // T
 // |m| = Br V / mu0 of a uniformly magnetised cylinder, A m^2.
-double cylinder_moment(double diameter, double thickness, double remanence);
-double default_magnet_moment();  // about 1.625e-3 A m^2
+MAGTRACK_EXPORT double cylinder_moment(double diameter, double thickness, double remanence);
+MAGTRACK_EXPORT double default_magnet_moment();  // about 1.625e-3 A m^2
 
 // How a magnet's field is computed.
-struct MagnetShape {
+struct MAGTRACK_EXPORT MagnetShape {
   enum class Model : std::uint8_t { kPointDipole, kCylinder };
   Model model = Model::kPointDipole;
   double diameter = kDefaultMagnetDiameter;   // m (cylinder only)
@@ -137,15 +139,15 @@ struct MagnetShape {
 // Field (T) at `point` of a cylinder uniformly magnetised along its axis, centred at magnet.position, axis
 // along magnet.moment, with total moment magnet.moment (M = |m| / V). Computed from the two face charges
 // sigma = +-M by Gauss-Legendre (radius) x trapezoid (angle) quadrature. Valid outside the magnet.
-Eigen::Vector3d cylinder_field(const Eigen::Vector3d& point, const Dipole& magnet, double diameter, double thickness,
+MAGTRACK_EXPORT Eigen::Vector3d cylinder_field(const Eigen::Vector3d& point, const Dipole& magnet, double diameter, double thickness,
                                int radial_nodes = 24, int angular_nodes = 64);
 
 // Field of one magnet of either shape.
-Eigen::Vector3d magnet_field(const Eigen::Vector3d& point, const Dipole& magnet, const MagnetShape& shape);
+MAGTRACK_EXPORT Eigen::Vector3d magnet_field(const Eigen::Vector3d& point, const Dipole& magnet, const MagnetShape& shape);
 
 // ---------------------------------------------------------------------------------------------------
 // Scenes. Everything is in the array frame; time in seconds.
-class MagnetTrajectory {
+class MAGTRACK_EXPORT MagnetTrajectory {
  public:
   using Function = std::function<Dipole(double)>;
 
@@ -176,7 +178,7 @@ class MagnetTrajectory {
 // A typical laboratory background: about 46 uT, mostly vertical (array frame = world frame at rest).
 inline const Eigen::Vector3d kDefaultEarthField{0.0, 20e-6, -42e-6};
 
-class BackgroundField {
+class MAGTRACK_EXPORT BackgroundField {
  public:
   using Function = std::function<Eigen::Vector3d(double)>;
 
@@ -197,15 +199,15 @@ class BackgroundField {
 };
 
 // The array's attitude (array -> world) under rotating_array(period, turns, axis) at time t.
-Eigen::Matrix3d rotating_array_attitude(double t, double period, double turns, const Eigen::Vector3d& axis);
+MAGTRACK_EXPORT Eigen::Matrix3d rotating_array_attitude(double t, double period, double turns, const Eigen::Vector3d& axis);
 
-struct Magnet {
+struct MAGTRACK_EXPORT Magnet {
   MagnetTrajectory trajectory;
   MagnetShape shape = {};
 };
 
 // The truth at one instant.
-struct SceneState {
+struct MAGTRACK_EXPORT SceneState {
   double time = 0.0;
   std::vector<Dipole> dipoles;       // array frame
   std::vector<MagnetShape> shapes;   // same size as dipoles
@@ -215,7 +217,7 @@ struct SceneState {
   Eigen::Vector3d field_at(const Eigen::Vector3d& point) const;
 };
 
-struct Scene {
+struct MAGTRACK_EXPORT Scene {
   std::vector<Magnet> magnets;
   BackgroundField background = BackgroundField::constant();
 
@@ -229,7 +231,7 @@ struct Scene {
 
 // ---------------------------------------------------------------------------------------------------
 // The simulated device.
-struct SyntheticFrame {
+struct MAGTRACK_EXPORT SyntheticFrame {
   std::uint64_t sequence = 0;
   double time = 0.0;
   double temperature_c = kReferenceTemperatureC;
@@ -245,7 +247,7 @@ struct SyntheticFrame {
   SceneState state;
 };
 
-class SyntheticArray {
+class MAGTRACK_EXPORT SyntheticArray {
  public:
   SensorArray geometry;                   // nominal: what a tracker is told
   std::vector<SensorErrorModel> errors;   // one per sensor (same order)
@@ -282,10 +284,10 @@ class SyntheticArray {
 // The frame as FrameDecoder would hand it out: sensor_map has bit `id` set for every sensor, columns in
 // ascending id order (the wire order; counts are reordered if the geometry lists ids otherwise),
 // wire_seq = sequence mod 16384. Throws magtrack::Error if frame and geometry disagree in size.
-RawFrame to_raw_frame(const SyntheticFrame& frame, const SensorArray& geometry, std::uint64_t receive_time_ns = 0);
+MAGTRACK_EXPORT RawFrame to_raw_frame(const SyntheticFrame& frame, const SensorArray& geometry, std::uint64_t receive_time_ns = 0);
 
 // Frames at a fixed rate: frame i is the scene at t0 + i / rate_hz, noise from Rng(seed).
-class SyntheticStream {
+class MAGTRACK_EXPORT SyntheticStream {
  public:
   SyntheticStream(SyntheticArray array, Scene scene, std::uint64_t seed, double rate_hz = 100.0, double t0 = 0.0);
   SyntheticFrame next();

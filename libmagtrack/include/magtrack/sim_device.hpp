@@ -10,6 +10,8 @@
 // sensor errors, so a recording of it can be tracked later with the same exact calibration.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <array>
 #include <cstdint>
 #include <limits>
@@ -28,29 +30,29 @@ namespace magtrack::sim {
 
 // The scenes by name: "circle" (paper Fig. 5), "static" (the magnet held still, tilted, off axis),
 // "zsweep" (Fig. 7), "rotating" (Fig. 6). Throws magtrack::Error (kInvalidInput) naming the known ones.
-Scene scene_by_name(std::string_view name);
+MAGTRACK_EXPORT Scene scene_by_name(std::string_view name);
 // The names scene_by_name() knows, in that order.
-std::span<const std::string_view> scene_names() noexcept;
+MAGTRACK_EXPORT std::span<const std::string_view> scene_names() noexcept;
 
 // The exact calibration of `array` at its current temperature: every sensor accepted, ids = the
 // array's sensor ids, output in the array frame.
-Calibration exact_calibration(const SyntheticArray& array);
+MAGTRACK_EXPORT Calibration exact_calibration(const SyntheticArray& array);
 
 // The identity of a simulated device: names the seed (and the rest of its settings).
-std::string simulated_device_id(std::uint64_t seed, double noise_ut, double rate_hz, const SensorArray& array);
+MAGTRACK_EXPORT std::string simulated_device_id(std::uint64_t seed, double noise_ut, double rate_hz, const SensorArray& array);
 // The seed named by such an identity, or nothing for another device.
-std::optional<std::uint64_t> simulated_device_seed(std::string_view device_id);
+MAGTRACK_EXPORT std::optional<std::uint64_t> simulated_device_seed(std::string_view device_id);
 
 // A calibration acquisition of `array` (with its sensor errors): the board turned to n random attitudes
 // in the default earth field (kDefaultEarthField), noise from Rng(seed); the set has the array's
 // sensitivity and full scale and `temperature_c`, no ids (a caller sets them when it needs them).
-CalibrationSet attitude_calibration_set(const SyntheticArray& array, std::size_t n, std::uint64_t seed,
+MAGTRACK_EXPORT CalibrationSet attitude_calibration_set(const SyntheticArray& array, std::size_t n, std::uint64_t seed,
                                         double temperature_c = kReferenceTemperatureC);
 
 // The simulated device on the wire: the synthetic array (sensor errors from the seed) samples a scene,
 // every frame is encoded with the wire codec (optionally with one flipped bit), and the byte stream is
 // cut into chunks of 1..128 bytes (seeded) like USB packets.
-class SimulatedWire {
+class MAGTRACK_EXPORT SimulatedWire {
  public:
   // temperature_c: the board's temperature (NaN: the simulator's reference temperature). Throws
   // magtrack::Error for an unknown scene or an array the wire format cannot carry.

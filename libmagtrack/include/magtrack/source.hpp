@@ -11,6 +11,8 @@
 // something else with the bytes.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <cstdint>
 #include <memory>
 #include <optional>
@@ -27,7 +29,7 @@
 
 namespace magtrack {
 
-struct SourceOptions {
+struct MAGTRACK_EXPORT SourceOptions {
   bool realtime = false;   // rec: pace by the recorded times; file: / -: pace at rate_hz
   double rate_hz = 0.0;    // the device's frame rate (pacing raw files with realtime)
   double speed = 1.0;      // rec: with realtime
@@ -35,7 +37,7 @@ struct SourceOptions {
   bool IsValid(std::string* why) const;
 };
 
-struct Source {
+struct MAGTRACK_EXPORT Source {
   std::unique_ptr<Transport> transport;
   std::string spec;                        // as opened ("rec:x.mtrec", "file:x.bin", "-", a device spec)
   bool live = false;                       // a device: it never ends its stream by itself
@@ -53,40 +55,40 @@ struct Source {
 
 // Opens `spec`. Throws magtrack::Error: kInvalidInput for a spec or file that cannot be used (with what
 // to do), kUnavailable for a device that cannot be opened or does not answer.
-Source open_source(const std::string& spec, const SourceOptions& options = {});
+MAGTRACK_EXPORT Source open_source(const std::string& spec, const SourceOptions& options = {});
 
 // True when `spec` names a live device (usb..., tty:, /dev/..., tcp:, exec:, sim...).
-bool is_device_spec(std::string_view spec);
+MAGTRACK_EXPORT bool is_device_spec(std::string_view spec);
 // True when the file at `path` starts with the recording magic (docs/recording.md).
-bool is_recording_file(const std::string& path);
+MAGTRACK_EXPORT bool is_recording_file(const std::string& path);
 // The seed of the synthetic sensor errors a `sim:` spec's board uses, when its scene is fed by the
 // synthetic model (--scene paper-circle or tumble; --seed N, default 1); nothing otherwise.
-std::optional<std::uint64_t> simulated_seed_of_spec(std::string_view spec);
+MAGTRACK_EXPORT std::optional<std::uint64_t> simulated_seed_of_spec(std::string_view spec);
 
 // The array file at `path` (the paper's 3 + 5 array when empty). Throws magtrack::Error naming the file
 // and where the format is described.
-SensorArray load_array_file(const std::string& path);
+MAGTRACK_EXPORT SensorArray load_array_file(const std::string& path);
 
 // The array for a run: `array_file`, else the recording's geometry, else the paper's 3 + 5 array.
 // *origin says which ("--array FILE", "the recording", "default").
-SensorArray choose_array(const std::string& array_file, const Source& source, std::string* origin);
+MAGTRACK_EXPORT SensorArray choose_array(const std::string& array_file, const Source& source, std::string* origin);
 
 // The calibration for a run: `calibration_file` (or sim:SEED, the exact calibration of the simulated
 // device with that seed), else the recording's calibration, else the exact one of a simulated source,
 // else the nominal one (*nominal set; *origin says so). Its sensor ids must cover the array's.
-Calibration choose_calibration(const std::string& calibration_file, const Source& source, const SensorArray& array,
+MAGTRACK_EXPORT Calibration choose_calibration(const std::string& calibration_file, const Source& source, const SensorArray& array,
                                std::string* origin, bool* nominal);
 
 // The decoder options for a live device's frames: its K and sensor map, aligned. Throws magtrack::Error
 // when the device's sensors are not the array's and the calibration's (which ids are missing on which
 // side, and what to do). `frame_sensors` (0: not given) must equal the device's K.
-DecoderOptions device_decoder_options(const DeviceSensorMap& device, const SensorArray& array,
+MAGTRACK_EXPORT DecoderOptions device_decoder_options(const DeviceSensorMap& device, const SensorArray& array,
                                       const Calibration& calibration, std::size_t frame_sensors);
 // The decoder options for frames of `array` (frame_sensors 0 or the array's size: its ids as the map;
 // else K = frame_sensors with columns as slots 0..K-1).
-DecoderOptions array_decoder_options(const SensorArray& array, std::size_t frame_sensors);
+MAGTRACK_EXPORT DecoderOptions array_decoder_options(const SensorArray& array, std::size_t frame_sensors);
 
 // "0, 1, 5" for the bits of `map` ("none" when empty).
-std::string sensor_ids(SensorMap map);
+MAGTRACK_EXPORT std::string sensor_ids(SensorMap map);
 
 }  // namespace magtrack

@@ -30,6 +30,8 @@
 // models). One dipole only.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <Eigen/Core>
 
 #include <cstdint>
@@ -43,7 +45,7 @@
 
 namespace magtrack {
 
-struct TrackerOptions {
+struct MAGTRACK_EXPORT TrackerOptions {
   DipoleFitOptions fit;  // num_dipoles must be 1
 
   // Cold-start working volume: axis-aligned box, array frame, m. The default is the space above the
@@ -101,9 +103,9 @@ enum class TrackStatus : std::uint8_t {
   kMagnetAbsent,  // the background alone explains the frame, or |m| < min_moment
   kInvalidFrame,  // wrong size, a non-finite valid sensor, too few valid sensors
 };
-const char* to_string(TrackStatus s);
+MAGTRACK_EXPORT const char* to_string(TrackStatus s);
 
-struct Pose {
+struct MAGTRACK_EXPORT Pose {
   TrackStatus status = TrackStatus::kInvalidFrame;
   std::uint64_t sequence = 0;  // of the frame
   double time = 0.0;           // of the frame, s
@@ -119,7 +121,7 @@ struct Pose {
   bool ok() const { return status == TrackStatus::kTracking || status == TrackStatus::kReacquired; }
 };
 
-struct TrackerCounters {
+struct MAGTRACK_EXPORT TrackerCounters {
   std::uint64_t frames = 0;         // update() calls
   std::uint64_t warm_fits = 0;      // frames where a warm fit was tried
   std::uint64_t tracked = 0;        // kTracking
@@ -130,7 +132,7 @@ struct TrackerCounters {
   std::uint64_t invalid = 0;        // kInvalidFrame
 };
 
-class Tracker {
+class MAGTRACK_EXPORT Tracker {
  public:
   // Throws magtrack::Error when the options are invalid for the array (or the array is).
   Tracker(SensorArray array, TrackerOptions options);

@@ -6,6 +6,8 @@
 // with it and the recorder stores it. read() never throws: the real-time path sees a status.
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -25,7 +27,7 @@ enum class ReadStatus : std::uint8_t {
   kDisconnected,  // the device vanished (unplugged, I/O error); reopen to continue; bytes may be > 0
 };
 
-struct ReadResult {
+struct MAGTRACK_EXPORT ReadResult {
   std::size_t bytes = 0;
   ReadStatus status = ReadStatus::kTimeout;
   std::uint64_t receive_time_ns = 0;  // steady-clock ns (steady_now_ns()) when the last of these bytes
@@ -33,14 +35,14 @@ struct ReadResult {
 };
 
 // Counters every transport keeps; nothing is lost silently.
-struct TransportCounters {
+struct MAGTRACK_EXPORT TransportCounters {
   std::uint64_t bytes_read = 0;
   std::uint64_t bytes_written = 0;
   std::uint64_t bytes_dropped = 0;   // arrived but lost before read() (e.g. the reader ring was full)
   std::uint64_t reconnects = 0;
 };
 
-class Transport {
+class MAGTRACK_EXPORT Transport {
  public:
   virtual ~Transport() = default;
   // Up to out.size() bytes as soon as any are available, waiting at most `timeout` (0: poll).

@@ -14,6 +14,8 @@
 // The transports are Linux implementations (termios, poll, eventfd, posix_spawn, libusb-1.0).
 #pragma once
 
+#include "magtrack/export.hpp"
+
 #include <chrono>
 #include <cstdint>
 #include <memory>
@@ -29,7 +31,7 @@ namespace magtrack {
 inline constexpr std::uint16_t kMagtrackUsbVid = 0x1209;
 inline constexpr std::uint16_t kMagtrackUsbPid = 0x4d54;
 
-struct UsbOptions {
+struct MAGTRACK_EXPORT UsbOptions {
   std::size_t transfers = 4;            // bulk-IN transfers kept in flight
   std::size_t transfer_bytes = 4096;    // size of each (a multiple of the 64-byte packet)
   std::size_t ring_slots = 256;         // reader ring: slots of transfer_bytes each (1 MB by default)
@@ -43,7 +45,7 @@ struct UsbOptions {
   }
 };
 
-struct TransportOptions {
+struct MAGTRACK_EXPORT TransportOptions {
   UsbOptions usb;
   unsigned baud = 115200;                          // tty: line speed (ignored by USB CDC-ACM ports)
   std::chrono::milliseconds connect_timeout{3000};  // tcp: connect
@@ -57,7 +59,7 @@ struct TransportOptions {
 };
 
 // The parsed form of a spec (what open_transport dispatches on).
-struct TransportSpec {
+struct MAGTRACK_EXPORT TransportSpec {
   enum class Kind : std::uint8_t { kUsb, kTty, kTcp, kExec, kSim, kFile, kStdin, kRecording };
   Kind kind = Kind::kUsb;
   std::uint16_t vid = kMagtrackUsbVid;  // usb
@@ -70,34 +72,34 @@ struct TransportSpec {
 };
 
 // Throws magtrack::Error for a malformed or unknown spec; the message lists the accepted forms.
-TransportSpec parse_transport_spec(std::string_view spec);
+MAGTRACK_EXPORT TransportSpec parse_transport_spec(std::string_view spec);
 // The accepted forms, one per line (for --help texts and error messages).
-std::string transport_spec_help();
+MAGTRACK_EXPORT std::string transport_spec_help();
 
 // Opens the transport a spec names. Throws magtrack::Error with what to do when it cannot
 // ("no magtrack device found: is it plugged in? ...", "permission denied: ...", "connection refused").
-std::unique_ptr<Transport> open_transport(std::string_view spec, const TransportOptions& options = {});
-std::unique_ptr<Transport> open_transport(const TransportSpec& spec, const TransportOptions& options = {});
+MAGTRACK_EXPORT std::unique_ptr<Transport> open_transport(std::string_view spec, const TransportOptions& options = {});
+MAGTRACK_EXPORT std::unique_ptr<Transport> open_transport(const TransportSpec& spec, const TransportOptions& options = {});
 
 // The individual openers (open_transport calls these).
-std::unique_ptr<Transport> open_usb(std::uint16_t vid, std::uint16_t pid, const std::string& serial,
+MAGTRACK_EXPORT std::unique_ptr<Transport> open_usb(std::uint16_t vid, std::uint16_t pid, const std::string& serial,
                                     const UsbOptions& options = {});
-std::unique_ptr<Transport> open_tty(const std::string& path, unsigned baud = 115200,
+MAGTRACK_EXPORT std::unique_ptr<Transport> open_tty(const std::string& path, unsigned baud = 115200,
                                     std::chrono::milliseconds write_timeout = std::chrono::milliseconds(2000));
-std::unique_ptr<Transport> open_tcp(const std::string& host, std::uint16_t port,
+MAGTRACK_EXPORT std::unique_ptr<Transport> open_tcp(const std::string& host, std::uint16_t port,
                                     std::chrono::milliseconds connect_timeout = std::chrono::milliseconds(3000),
                                     std::chrono::milliseconds write_timeout = std::chrono::milliseconds(2000));
 // Spawns argv[0] (looked up on PATH if it has no '/') with its stdin and stdout as the stream; its
 // stderr is the caller's. It runs in its own process group. Closing the transport closes the program's
 // stdin, then sends its process group SIGTERM if it has not exited within a second, SIGKILL after
 // another (its output is read and dropped meanwhile, so it cannot block on a full pipe).
-std::unique_ptr<Transport> open_process(const std::vector<std::string>& argv,
+MAGTRACK_EXPORT std::unique_ptr<Transport> open_process(const std::vector<std::string>& argv,
                                         std::chrono::milliseconds write_timeout = std::chrono::milliseconds(2000));
 // Where magtrack-fw-sim is (see TransportOptions::sim_program); throws magtrack::Error if nowhere.
-std::string find_fw_sim(const std::string& configured = {});
+MAGTRACK_EXPORT std::string find_fw_sim(const std::string& configured = {});
 
 // An attached device, for `magtrack-cli list`.
-struct DeviceEntry {
+struct MAGTRACK_EXPORT DeviceEntry {
   enum class Kind : std::uint8_t { kUsb, kTty };
   Kind kind = Kind::kUsb;
   std::string spec;         // what opens it: "usb:<serial>" or "tty:/dev/ttyACM0"
@@ -108,12 +110,12 @@ struct DeviceEntry {
   std::string port_path;    // usb: "1-2.3"
   std::string note;         // e.g. "no permission to open (see packaging/udev/70-magtrack.rules)"
 };
-struct DeviceList {
+struct MAGTRACK_EXPORT DeviceList {
   std::vector<DeviceEntry> devices;
   std::string usb_error;    // non-empty when libusb could not be used at all (then only ttys are listed)
 };
 // USB devices with the given VID:PID and every /dev/ttyACM* (any device: a tty does not say whose it is
 // without sysfs; for ttys with a USB parent, vid/pid are filled from sysfs when readable).
-DeviceList list_devices(std::uint16_t vid = kMagtrackUsbVid, std::uint16_t pid = kMagtrackUsbPid);
+MAGTRACK_EXPORT DeviceList list_devices(std::uint16_t vid = kMagtrackUsbVid, std::uint16_t pid = kMagtrackUsbPid);
 
 }  // namespace magtrack

@@ -1,0 +1,52 @@
+# The shared libraries export the public API and nothing else: no Ceres, fmt, Eigen or nlohmann_json
+# instantiations, no internals (fit_detail, anonymous namespaces); libmagtrack_core needs no libusb.
+#   cmake -DCORE=libmagtrack_core.so -DIO=libmagtrack.so -DNM=nm -DREADELF=readelf -P check_exports.cmake
+function(exported lib out)
+  execute_process(COMMAND ${NM} -D --defined-only -C "${lib}" RESULT_VARIABLE rc OUTPUT_VARIABLE text)
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "${NM} -D ${lib} failed (${rc})")
+  endif()
+  set(${out} "${text}" PARENT_SCOPE)
+endfunction()
+
+foreach(lib CORE IO)
+  exported("${${lib}}" text)
+  # A symbol of another library: its name (after an optional "typeinfo for" and a template's return
+  # type) is in that library's namespace. An internal one: fit_detail, detail or an anonymous namespace
+  # in its name (before the parameter list).
+  set(other "\n[0-9a-f]+ [A-Za-z] ((typeinfo name for|typeinfo for|vtable for|VTT for|guard variable for) )?([^ (]+ )?(ceres|fmt|Eigen|nlohmann|google|gflags)::[^\n]*")
+  set(internal "\n[0-9a-f]+ [A-Za-z] [^(\n]*(fit_detail::|magtrack::detail::|anonymous namespace)[^\n]*")
+  string(REGEX MATCHALL "${other}" leaks "\n${text}")
+  string(REGEX MATCHALL "${internal}" internals "\n${text}")
+  list(APPEND leaks ${internals})
+  list(LENGTH leaks n)
+  if(n GREATER 0)
+    list(SUBLIST leaks 0 10 first)
+    string(REPLACE ";" "\n" first "${first}")
+    message(FATAL_ERROR "${${lib}} exports ${n} symbols that are not magtrack's public API, e.g.\n${first}")
+  endif()
+  set(${lib}_TEXT "${text}")
+endforeach()
+
+# What the public headers promise is there (a sample from each layer).
+foreach(sym "magtrack::DipoleFit::fit(" "magtrack::Tracker::update(" "magtrack::calibrate(" "magtrack::sim::exact_calibration("
+            "magtrack::FrameDecoder::feed(" "magtrack::SensorArray::load(")
+  string(FIND "${CORE_TEXT}" "${sym}" at)
+  if(at EQUAL -1)
+    message(FATAL_ERROR "${CORE} does not export ${sym}")
+  endif()
+endforeach()
+foreach(sym "magtrack::Session::next(" "magtrack::open_transport(" "magtrack::RecordingWriter::" "magtrack::open_source(")
+  string(FIND "${IO_TEXT}" "${sym}" at)
+  if(at EQUAL -1)
+    message(FATAL_ERROR "${IO} does not export ${sym}")
+  endif()
+endforeach()
+
+execute_process(COMMAND ${READELF} -d "${CORE}" OUTPUT_VARIABLE dyn)
+if(dyn MATCHES "libusb")
+  message(FATAL_ERROR "${CORE} needs libusb; the maths library must not")
+endif()
+string(REGEX MATCHALL "\n" lines "${CORE_TEXT}${IO_TEXT}")
+list(LENGTH lines count)
+message(STATUS "exports ok: ${count} public symbols in ${CORE} and ${IO}")
