@@ -1,8 +1,10 @@
 # magtrack: host library, tools, tests and (as a cross sub-build) the STM32 firmware, in one tree.
 cmake_minimum_required(VERSION 3.22)
 
+# The version, in one place: the VERSION file (the firmware's CMakeLists.txt reads it too).
+file(STRINGS "${CMAKE_CURRENT_SOURCE_DIR}/VERSION" MAGTRACK_VERSION LIMIT_COUNT 1)
 project(magtrack
-  VERSION 0.1.0
+  VERSION ${MAGTRACK_VERSION}
   DESCRIPTION "Real-time magnetic dipole tracking with an array of 3-axis magnetometers"
   HOMEPAGE_URL "https://example.invalid/magtrack"
   LANGUAGES C CXX)

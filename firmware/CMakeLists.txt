@@ -4,7 +4,8 @@
 #     the portable modules as magtrack_fw_portable, the simulated board (sim/) and the GoogleTest tests.
 # Works both as a top-level project and as a subdirectory of the magtrack tree.
 cmake_minimum_required(VERSION 3.22)
-project(magtrack_firmware VERSION 0.1.0 LANGUAGES C CXX)
+file(STRINGS "${CMAKE_CURRENT_LIST_DIR}/../VERSION" MAGTRACK_FW_VERSION_STRING LIMIT_COUNT 1)  # the one version
+project(magtrack_firmware VERSION ${MAGTRACK_FW_VERSION_STRING} LANGUAGES C CXX)
 
 if(NOT DEFINED CMAKE_CXX_STANDARD)
   set(CMAKE_CXX_STANDARD 20)

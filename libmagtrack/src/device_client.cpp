@@ -161,7 +161,7 @@ CalibrationStatus parse_cal_reply(std::string_view text) {
 
 DeviceClient::DeviceClient(Transport& transport, DeviceClientOptions options)
     : transport_(transport), options_(options), in_(4096) {
-  if (!options_.IsValid()) throw Error("DeviceClient: invalid options (reply_timeout > 0, max_segment >= 512)");
+  if (std::string why; !options_.IsValid(&why)) throw Error("DeviceClient: " + why);
   if (!transport_.writable()) throw Error(transport_.description() + ": cannot send commands (read-only)");
 }
 

@@ -82,7 +82,7 @@ bool SourceOptions::IsValid(std::string* why) const {
   };
   if (!(rate_hz >= 0.0) || !std::isfinite(rate_hz)) return bad("rate_hz must be zero (unknown) or a positive number");
   if (!(speed > 0.0) || !std::isfinite(speed)) return bad("speed must be a positive number");
-  if (!transport.IsValid()) return bad("invalid TransportOptions");
+  if (!transport.IsValid(why)) return false;
   return true;
 }
 

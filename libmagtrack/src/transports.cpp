@@ -73,8 +73,26 @@ std::string read_line_file(const std::filesystem::path& p) {
 
 }  // namespace
 
-bool TransportOptions::IsValid() const {
-  return usb.IsValid() && baud > 0 && connect_timeout.count() > 0 && write_timeout.count() > 0;
+bool UsbOptions::IsValid(std::string* error) const {
+  auto bad = [&](const char* why) {
+    if (error != nullptr) *error = why;
+    return false;
+  };
+  if (transfers < 1 || transfers > 64) return bad("usb: transfers must be 1..64");
+  if (transfer_bytes < 64 || transfer_bytes % 64 != 0 || transfer_bytes > (1u << 20))
+    return bad("usb: transfer_bytes must be a multiple of 64 up to 1 MiB");
+  if (ring_slots < 2) return bad("usb: ring_slots must be >= 2");
+  if (reconnect_poll.count() <= 0 || write_timeout.count() <= 0) return bad("usb: reconnect_poll and write_timeout must be > 0");
+  return true;
+}
+
+bool TransportOptions::IsValid(std::string* error) const {
+  if (!usb.IsValid(error)) return false;
+  if (baud == 0 || connect_timeout.count() <= 0 || write_timeout.count() <= 0) {
+    if (error != nullptr) *error = "baud, connect_timeout and write_timeout must be > 0";
+    return false;
+  }
+  return true;
 }
 
 std::string transport_spec_help() {
@@ -176,7 +194,7 @@ std::unique_ptr<Transport> open_transport(std::string_view spec, const Transport
 }
 
 std::unique_ptr<Transport> open_transport(const TransportSpec& spec, const TransportOptions& options) {
-  if (!options.IsValid()) throw Error("open_transport: invalid TransportOptions");
+  if (std::string why; !options.IsValid(&why)) throw Error("open_transport: " + why);
   switch (spec.kind) {
     case TransportSpec::Kind::kUsb: return open_usb(spec.vid, spec.pid, spec.serial, options.usb);
     case TransportSpec::Kind::kTty: return open_tty(spec.path, options.baud, options.write_timeout);

@@ -118,7 +118,7 @@ class UsbTransport final : public Transport {
   UsbTransport(std::uint16_t vid, std::uint16_t pid, std::string serial, const UsbOptions& options)
       : vid_(vid), pid_(pid), wanted_serial_(std::move(serial)), options_(options),
         ring_(options.ring_slots, options.transfer_bytes) {
-    if (!options.IsValid()) throw Error("usb: invalid UsbOptions (transfers 1..64, transfer_bytes a multiple of 64)");
+    if (std::string why; !options.IsValid(&why)) throw Error(why);
     open_device(wanted_serial_);
   }
   ~UsbTransport() override { close_device(); }

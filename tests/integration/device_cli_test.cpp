@@ -199,25 +199,21 @@ TEST_F(DeviceCli, TrackAndRecordLiveFromTheSimulatedDevice) {
 // its temperature again while streaming: a board warming by 20 C/s passes the calibration's 25 C + 5 C
 // within the run and raises the alert, and the replies amid the frames cost no frame.
 TEST_F(DeviceCli, LiveTrackReadsTheDeviceTemperatureBeforeAndWhileStreaming) {
+  // 400 frames (4 s of the board's 100 Sa/s): long enough that requests sent once the host's read loop
+  // runs are answered while it streams, even when a slow host (a sanitizer build) starts the loop with a
+  // second of frames already waiting.
   CliRun r = run("track 'sim:--scene paper-circle --temperature 25 --temperature-ramp 20' --calibration sim:1 "
-                 "--frames 150 --temperature-interval 0.05 --no-timing -o poses.csv");
+                 "--frames 400 --temperature-interval 0.05 --no-timing -o poses.csv");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_THAT(r.err, HasSubstr("C at start"));  // asked before `start`
   EXPECT_THAT(r.err, HasSubstr("0 rejected"));  // taking the replies out never cuts into a frame
-#if defined(__SANITIZE_ADDRESS__)
-  // Under AddressSanitizer (CI's asan preset: host ~50x slower, fits of ~2 ms against frames every 5 ms,
-  // the board simulated in real time) the readings while streaming depend on timing: one run saw 3
-  // readings and 3 reported one-frame gaps, another no reading answered at all. The full-speed builds
-  // (the default preset) assert all of it; the cause under the sanitizer is still open.
-#else
   EXPECT_THAT(r.err, HasSubstr("read "));
   EXPECT_THAT(r.err, HasSubstr("times while streaming"));
   EXPECT_THAT(r.err, HasSubstr("magtrack-cli: warning: temperature"));
   EXPECT_THAT(r.err, HasSubstr("above the calibration's 25.0 C (more than 5.0 C): recalibrate"));
-  EXPECT_THAT(r.err, HasSubstr("0 missing in 0 gaps"));
-#endif
+  EXPECT_THAT(r.err, HasSubstr("0 missing in 0 gaps"));  // the simulated board loses no frame (HostBoard::step)
   const std::vector<std::string> rows = csv_rows(dir_ / "poses.csv");
-  ASSERT_EQ(rows.size(), 150u);
+  ASSERT_EQ(rows.size(), 400u);
   double t = 0;
   unsigned first_seq = 0;
   ASSERT_EQ(std::sscanf(rows[0].c_str(), "%lf,%u", &t, &first_seq), 2) << rows[0];

@@ -47,7 +47,11 @@ struct MAGTRACK_EXPORT DeviceClientOptions {
   std::chrono::milliseconds reply_timeout{2000};   // per command; per chunk during an image download
   std::size_t max_segment = 4096;                  // longer runs without 0xFF or "\r\n" are garbage
   std::size_t max_image_bytes = std::size_t{1} << 20;  // a larger announced image is refused
-  bool IsValid() const { return reply_timeout.count() > 0 && max_segment >= 512 && max_image_bytes > 0; }
+  bool IsValid(std::string* error = nullptr) const {
+    const bool ok = reply_timeout.count() > 0 && max_segment >= 512 && max_image_bytes > 0;
+    if (!ok && error != nullptr) *error = "reply_timeout must be > 0, max_segment >= 512, max_image_bytes > 0";
+    return ok;
+  }
 };
 
 struct MAGTRACK_EXPORT DeviceIdentity {

@@ -64,7 +64,7 @@ struct MAGTRACK_EXPORT SimulationOptions {
   // (its sensor errors drift) while its calibration stays the one taken at the reference temperature.
   double temperature_c = std::numeric_limits<double>::quiet_NaN();
   std::uint64_t frames = 1000;      // frames to make (0: until stopped)
-  bool IsValid(std::string* why) const;
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct MAGTRACK_EXPORT SessionOptions {
@@ -114,7 +114,7 @@ struct MAGTRACK_EXPORT SessionOptions {
   std::size_t read_bytes = 0;       // bytes asked per read; 0: 4 KiB for live and paced sources, 256 KiB else
   std::chrono::microseconds read_wait{std::chrono::milliseconds(100)};  // longest blocking read
 
-  bool IsValid(std::string* why) const;
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 enum class SessionEnd : std::uint8_t {

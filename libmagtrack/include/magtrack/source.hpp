@@ -34,7 +34,7 @@ struct MAGTRACK_EXPORT SourceOptions {
   double rate_hz = 0.0;    // the device's frame rate (pacing raw files with realtime)
   double speed = 1.0;      // rec: with realtime
   TransportOptions transport;  // devices: USB, tty, TCP, process and sim settings
-  bool IsValid(std::string* why) const;
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct MAGTRACK_EXPORT Source {

@@ -38,11 +38,7 @@ struct MAGTRACK_EXPORT UsbOptions {
   bool reconnect = false;               // after an unplug, wait for the same device and reopen it
   std::chrono::milliseconds reconnect_poll{250};  // how often to look for it again
   std::chrono::milliseconds write_timeout{1000};
-  bool IsValid() const {
-    return transfers >= 1 && transfers <= 64 && transfer_bytes >= 64 && transfer_bytes % 64 == 0 &&
-           transfer_bytes <= (1u << 20) && ring_slots >= 2 && reconnect_poll.count() > 0 &&
-           write_timeout.count() > 0;
-  }
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct MAGTRACK_EXPORT TransportOptions {
@@ -55,7 +51,7 @@ struct MAGTRACK_EXPORT TransportOptions {
   // MAGTRACK_FW_SIM overrides the search too.
   std::string sim_program;
   FileSourceOptions file;  // file:, -, rec: pacing (magtrack/file_transport.hpp)
-  bool IsValid() const;
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // The parsed form of a spec (what open_transport dispatches on).
