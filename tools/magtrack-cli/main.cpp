@@ -64,8 +64,9 @@ const CLI::Validator kProbability(
     "0..1", "probability");
 
 const char* const kSourceHelp =
-    "Source: rec:FILE (a recording), file:FILE (raw frame bytes), - (stdin), or a plain path (a recording when it "
-    "is one, else raw bytes)";
+    "Source: rec:FILE (a recording), file:FILE (raw frame bytes), - (stdin), a plain path (a recording when it "
+    "is one, else raw bytes), or a device: usb, usb:SERIAL, tty:/dev/ttyACM0, tcp:HOST:PORT, exec:CMD, 'sim:ARGS' "
+    "(docs/devices.md)";
 
 // Options shared by `track` and `demo`.
 void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format) {
@@ -116,18 +117,14 @@ int run(F&& body) {
   }
 }
 
-}  // namespace
+// The exit code of the subcommand that ran (its callback sets it).
+int g_exit_code = kExitUsage;
 
-int main(int argc, char** argv) {
-  CLI::App app{"magtrack-cli: track a permanent magnet with a magnetometer array", "magtrack-cli"};
-  app.set_version_flag("--version", std::string("magtrack-cli ") + magtrack::library_version());
-  app.require_subcommand(1);
-  app.footer("Exit codes: 0 ok, 1 runtime failure, 2 usage error or bad input. Documentation: docs/cli.md\n");
-
-  // track
-  magtrack::cli::TrackConfig track_cfg;
-  std::string track_format = "csv";
-  std::uint64_t track_frames = 1000;
+void register_track(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::TrackConfig track_cfg;
+  static std::string track_format = "csv";
+  static std::uint64_t track_frames = 1000;
   CLI::App* track = app.add_subcommand("track", "Track the magnet and write one pose per frame");
   track->add_option("source", track_cfg.source, kSourceHelp);
   track->add_flag("--simulate", track_cfg.simulate,
@@ -159,8 +156,22 @@ int main(int argc, char** argv) {
   track->footer("Examples:\n  magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv\n"
                 "  magtrack-cli track rec:session.mtrec -o poses.csv\n  cat capture.bin | magtrack-cli track - --rate 100\n");
 
-  // record
-  magtrack::cli::RecordConfig record_cfg;
+  track->callback([track, track_frames_opt] {
+    track_cfg.frames = track_frames;
+    if (!track_cfg.simulate) {
+      // With a source, --frames limits the rows (default: all), --rate is the device's, --noise-uT the model's.
+      if (track_frames_opt->count() == 0) track_cfg.frames = 0;
+      if (track->get_option("--rate")->count() != 0) track_cfg.source_rate_hz = track_cfg.rate_hz;
+      if (track->get_option("--noise-uT")->count() != 0) track_cfg.noise_model_ut = track_cfg.noise_ut;
+    }
+    track_cfg.format = kFormats.at(track_format);
+    g_exit_code = run([] { return magtrack::cli::run_track(track_cfg); });
+  });
+}
+
+void register_record(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::RecordConfig record_cfg;
   CLI::App* record = app.add_subcommand("record", "Record a source (or the simulated array) to a recording file (docs/recording.md)");
   record->add_option("source", record_cfg.source, kSourceHelp);
   record->add_flag("--simulate", record_cfg.simulate, "Record the simulated array (the same device as track --simulate)");
@@ -198,8 +209,12 @@ int main(int argc, char** argv) {
   record->footer("Examples:\n  magtrack-cli record --simulate --frames 10000 -o sim.mtrec\n"
                  "  magtrack-cli record file:capture.bin --device-id 'bench unit 3' -o capture.mtrec\n");
 
-  // replay
-  magtrack::cli::ReplayConfig replay_cfg;
+  record->callback([] { g_exit_code = run([] { return magtrack::cli::run_record(record_cfg); }); });
+}
+
+void register_replay(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::ReplayConfig replay_cfg;
   CLI::App* replay = app.add_subcommand("replay", "Re-emit a recording's raw bytes (bit-for-bit) and describe it");
   replay->add_option("recording", replay_cfg.recording, "The recording (FILE or rec:FILE)")->required();
   replay->add_option("-o,--output", replay_cfg.output, "Where the bytes go; - for stdout")->capture_default_str();
@@ -209,9 +224,13 @@ int main(int argc, char** argv) {
   replay->add_flag("-q,--quiet", replay_cfg.quiet, "No summary on stderr");
   replay->footer("Examples:\n  magtrack-cli replay session.mtrec -o session.bin\n  magtrack-cli replay --info session.mtrec\n");
 
-  // stream
-  magtrack::cli::StreamConfig stream_cfg;
-  std::string stream_format = "csv";
+  replay->callback([] { g_exit_code = run([] { return magtrack::cli::run_replay(replay_cfg); }); });
+}
+
+void register_stream(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::StreamConfig stream_cfg;
+  static std::string stream_format = "csv";
   CLI::App* stream = app.add_subcommand("stream", "Write one row of raw counts (or calibrated field, uT) per frame");
   stream->add_option("source", stream_cfg.source, kSourceHelp)->required();
   stream->add_flag("--field", stream_cfg.field, "Field in uT in the array frame (calibrated) instead of raw counts");
@@ -227,18 +246,34 @@ int main(int argc, char** argv) {
   stream->add_option("-o,--output", stream_cfg.output, "Output file; - for stdout")->capture_default_str();
   stream->add_flag("-q,--quiet", stream_cfg.quiet, "No summary on stderr");
 
-  // demo
-  magtrack::cli::TrackConfig demo_cfg;
-  std::string demo_format = "csv";
+  stream->callback([] {
+    stream_cfg.format = kFormats.at(stream_format);
+    g_exit_code = run([] { return magtrack::cli::run_stream(stream_cfg); });
+  });
+}
+
+void register_demo(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::TrackConfig demo_cfg;
+  static std::string demo_format = "csv";
   demo_cfg.output = "demo.csv";
   CLI::App* demo = app.add_subcommand(
       "demo", "Same as 'track --simulate --frames 2000 --scene circle -o demo.csv', with the summary");
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(demo, demo_cfg, demo_format);
 
-  // plan
-  magtrack::cli::PlanConfig plan_cfg;
-  std::string plan_format = "table";
+  demo->callback([] {
+    demo_cfg.simulate = true;
+    demo_cfg.frames = 2000;
+    demo_cfg.format = kFormats.at(demo_format);
+    g_exit_code = run([] { return magtrack::cli::run_track(demo_cfg); });
+  });
+}
+
+void register_plan(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::PlanConfig plan_cfg;
+  static std::string plan_format = "table";
   CLI::App* plan = app.add_subcommand(
       "plan", "Map the Cramer-Rao position precision of an array over a box of magnet positions (no device)");
   plan->add_option("--array", plan_cfg.array_file, "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
@@ -263,6 +298,29 @@ int main(int argc, char** argv) {
   plan->add_option("-o,--output", plan_cfg.output, "Output file; - for stdout")->capture_default_str();
   plan->footer("Example: magtrack-cli plan --z-mm 20:40:5 --noise-uT 0.15 --params 8\n");
 
+  plan->callback([] {
+    const std::map<std::string, magtrack::cli::PlanFormat> formats{{"table", magtrack::cli::PlanFormat::kTable},
+                                                                   {"csv", magtrack::cli::PlanFormat::kCsv},
+                                                                   {"jsonl", magtrack::cli::PlanFormat::kJsonl}};
+    plan_cfg.format = formats.at(plan_format);
+    g_exit_code = run([] { return magtrack::cli::run_plan(plan_cfg); });
+  });
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"magtrack-cli: track a permanent magnet with a magnetometer array", "magtrack-cli"};
+  app.set_version_flag("--version", std::string("magtrack-cli ") + magtrack::library_version());
+  app.require_subcommand(1);
+  app.footer("Exit codes: 0 ok, 1 runtime failure, 2 usage error or bad input. Documentation: docs/cli.md\n");
+
+  register_track(app);
+  register_record(app);
+  register_replay(app);
+  register_stream(app);
+  register_demo(app);
+  register_plan(app);
   magtrack::cli::register_device_commands(app);  // list, info, download, acquire, config
 
   // CLI11 reports an unknown first word only as "A subcommand is required"; name it instead.
@@ -286,35 +344,5 @@ int main(int argc, char** argv) {
     return rc == 0 ? kExitOk : kExitUsage;
   }
 
-  if (*track) {
-    track_cfg.frames = track_frames;
-    if (!track_cfg.simulate) {
-      // With a source, --frames limits the rows (default: all), --rate is the device's, --noise-uT the model's.
-      if (track_frames_opt->count() == 0) track_cfg.frames = 0;
-      if (track->get_option("--rate")->count() != 0) track_cfg.source_rate_hz = track_cfg.rate_hz;
-      if (track->get_option("--noise-uT")->count() != 0) track_cfg.noise_model_ut = track_cfg.noise_ut;
-    }
-    track_cfg.format = kFormats.at(track_format);
-    return run([&] { return magtrack::cli::run_track(track_cfg); });
-  }
-  if (*record) return run([&] { return magtrack::cli::run_record(record_cfg); });
-  if (*replay) return run([&] { return magtrack::cli::run_replay(replay_cfg); });
-  if (*stream) {
-    stream_cfg.format = kFormats.at(stream_format);
-    return run([&] { return magtrack::cli::run_stream(stream_cfg); });
-  }
-  if (*demo) {
-    demo_cfg.simulate = true;
-    demo_cfg.frames = 2000;
-    demo_cfg.format = kFormats.at(demo_format);
-    return run([&] { return magtrack::cli::run_track(demo_cfg); });
-  }
-  if (*plan) {
-    const std::map<std::string, magtrack::cli::PlanFormat> formats{{"table", magtrack::cli::PlanFormat::kTable},
-                                                                   {"csv", magtrack::cli::PlanFormat::kCsv},
-                                                                   {"jsonl", magtrack::cli::PlanFormat::kJsonl}};
-    plan_cfg.format = formats.at(plan_format);
-    return run([&] { return magtrack::cli::run_plan(plan_cfg); });
-  }
-  return kExitUsage;
+  return g_exit_code;
 }
