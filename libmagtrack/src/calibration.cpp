@@ -366,7 +366,10 @@ std::string describe_calibration(const Calibration& cal) {
   return out;
 }
 
-Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options) {
+namespace {
+
+// The set and the options fit together; else magtrack::Error saying what is wrong.
+void check_calibration_input(const CalibrationSet& set, const CalibrationOptions& options) {
   std::string error;
   if (!options.IsValid(&error)) throw Error(error);
   const std::size_t kk = set.sensors;
@@ -394,11 +397,14 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
     throw Error(fmt::format("calibration set: all {} readings are identical: the array was not turned, or the "
                             "data are not sensor readings",
                             nn));
-
   if (!options.nominal_orientations.empty() && options.nominal_orientations.size() != kk)
     throw Error(fmt::format("CalibrationOptions: nominal_orientations has {} entries for {} sensors",
                             options.nominal_orientations.size(), kk));
+}
 
+// The sensors' slot ids: the options', else the set's, else 0..K-1; duplicates and bad slots refused.
+std::vector<int> calibration_ids(const CalibrationSet& set, const CalibrationOptions& options) {
+  const std::size_t kk = set.sensors;
   const auto check_ids = [kk](const std::vector<int>& ids, const char* what) {
     if (ids.empty()) return;
     if (ids.size() != kk) throw Error(fmt::format("{}: {} ids for {} sensors", what, ids.size(), kk));
@@ -413,92 +419,108 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
   check_ids(options.sensor_ids, "CalibrationOptions::sensor_ids");
   if (!set.ids.empty() && !options.sensor_ids.empty() && set.ids != options.sensor_ids)
     throw Error("CalibrationOptions::sensor_ids differ from the calibration set's ids");
-  const std::vector<int>& ids = !options.sensor_ids.empty() ? options.sensor_ids : set.ids;
+  const std::vector<int>& given = !options.sensor_ids.empty() ? options.sensor_ids : set.ids;
+  std::vector<int> ids(kk);
+  for (std::size_t k = 0; k < kk; ++k) ids[k] = given.empty() ? static_cast<int>(k) : given[k];
+  return ids;
+}
 
-  Calibration cal;
-  if (!options.nominal_orientations.empty()) cal.reference_orientation = options.nominal_orientations[0];
-  cal.sensors.resize(kk);
-  cal.ids.resize(kk);
-  for (std::size_t k = 0; k < kk; ++k) cal.ids[k] = ids.empty() ? static_cast<int>(k) : ids[k];
-  cal.library_version = library_version();
-  cal.lsb_per_ut = set.lsb_per_ut;
-  cal.full_scale_ut = set.full_scale_ut;
-  cal.temperature_c = set.temperature_c;
-  cal.readings = nn;
+// What every stage works on: each sensor's unsaturated readings, which readings those are, its
+// ellipsoid's closed-form start, whether it is still in the fit, and its T in uT per count.
+struct CalibrationWork {
+  std::size_t kk = 0, nn = 0;
+  std::vector<Eigen::Matrix3Xd> raw;
+  std::vector<std::vector<std::uint8_t>> use;
+  std::vector<EllipsoidStart> start;
+  std::vector<std::uint8_t> fitted;
+  std::vector<Eigen::Matrix3d> t_ut;
+};
 
-  // Readings per sensor, unsaturated only.
-  std::vector<Eigen::Matrix3Xd> raw(kk);
-  std::vector<std::vector<std::uint8_t>> use(kk, std::vector<std::uint8_t>(nn, 0));
-  for (std::size_t k = 0; k < kk; ++k) {
+CalibrationWork unsaturated_readings(const CalibrationSet& set, Calibration& cal) {
+  CalibrationWork w;
+  w.kk = set.sensors;
+  w.nn = set.readings();
+  w.raw.resize(w.kk);
+  w.use.assign(w.kk, std::vector<std::uint8_t>(w.nn, 0));
+  w.start.resize(w.kk);
+  w.fitted.assign(w.kk, 0);
+  w.t_ut.assign(w.kk, Eigen::Matrix3d::Identity());
+  for (std::size_t k = 0; k < w.kk; ++k) {
     std::size_t m = 0;
-    for (std::size_t n = 0; n < nn; ++n) {
-      use[k][n] = set.is_saturated(n, k) ? 0 : 1;
-      m += use[k][n];
+    for (std::size_t n = 0; n < w.nn; ++n) {
+      w.use[k][n] = set.is_saturated(n, k) ? 0 : 1;
+      m += w.use[k][n];
     }
-    raw[k].resize(3, static_cast<Eigen::Index>(m));
+    w.raw[k].resize(3, static_cast<Eigen::Index>(m));
     Eigen::Index c = 0;
-    for (std::size_t n = 0; n < nn; ++n) {
-      if (!use[k][n]) continue;
-      raw[k].col(c++) = Eigen::Vector3d(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+    for (std::size_t n = 0; n < w.nn; ++n) {
+      if (!w.use[k][n]) continue;
+      w.raw[k].col(c++) = Eigen::Vector3d(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
     }
     cal.sensors[k].samples = m;
-    cal.sensors[k].saturated = nn - m;
+    cal.sensors[k].saturated = w.nn - m;
   }
+  return w;
+}
 
-  // Stage 1a: closed-form starts.
-  std::vector<EllipsoidStart> start(kk);
-  std::vector<std::uint8_t> fitted(kk, 0);
-  for (std::size_t k = 0; k < kk; ++k) {
+// Stage 1a: the closed-form (algebraic) ellipsoid of every sensor with enough readings.
+void closed_form_starts(const CalibrationOptions& options, CalibrationWork& w, Calibration& cal) {
+  for (std::size_t k = 0; k < w.kk; ++k) {
     SensorCalibration& s = cal.sensors[k];
     if (s.samples < kMinFitReadings) {
-      s.reasons.push_back(fmt::format("too few unsaturated readings ({} of {}; at least {} needed)", s.samples, nn,
+      s.reasons.push_back(fmt::format("too few unsaturated readings ({} of {}; at least {} needed)", s.samples, w.nn,
                                       options.min_samples));
       continue;
     }
-    start[k] = algebraic_ellipsoid(raw[k]);
-    if (!start[k].ok) {
-      s.reasons.push_back(start[k].why);
+    w.start[k] = algebraic_ellipsoid(w.raw[k]);
+    if (!w.start[k].ok) {
+      s.reasons.push_back(w.start[k].why);
       continue;
     }
-    fitted[k] = 1;
+    w.fitted[k] = 1;
   }
+}
 
-  // B0: given, or arbitrary (the geometric-mean radius at nominal sensitivity, averaged over sensors).
+// B0: given, or arbitrary (the geometric-mean radius at nominal sensitivity, averaged over sensors).
+void choose_field_magnitude(const CalibrationSet& set, const CalibrationOptions& options, const CalibrationWork& w,
+                            Calibration& cal) {
   if (!std::isnan(options.field_magnitude_ut)) {
     cal.field_magnitude_ut = options.field_magnitude_ut;
     cal.field_magnitude_given = true;
-  } else {
-    double sum = 0.0;
-    std::size_t m = 0;
-    for (std::size_t k = 0; k < kk; ++k) {
-      if (!fitted[k]) continue;
-      sum += 1.0 / (std::cbrt(start[k].unit_t.determinant()) * set.lsb_per_ut);
-      ++m;
-    }
-    cal.field_magnitude_ut = m > 0 ? sum / static_cast<double>(m) : 1.0;
-    cal.field_magnitude_given = false;
+    return;
   }
-  const double b0 = cal.field_magnitude_ut;
+  double sum = 0.0;
+  std::size_t m = 0;
+  for (std::size_t k = 0; k < w.kk; ++k) {
+    if (!w.fitted[k]) continue;
+    sum += 1.0 / (std::cbrt(w.start[k].unit_t.determinant()) * set.lsb_per_ut);
+    ++m;
+  }
+  cal.field_magnitude_ut = m > 0 ? sum / static_cast<double>(m) : 1.0;
+  cal.field_magnitude_given = false;
+}
 
-  // Stage 1b: Ceres refinement and the per-sensor quality.
-  std::vector<Eigen::Matrix3d> t_ut(kk, Eigen::Matrix3d::Identity());  // uT per count
-  for (std::size_t k = 0; k < kk; ++k) {
-    if (!fitted[k]) continue;
+// Stage 1b: Ceres refinement of each ellipsoid (Eq. 1) and the sensor's figures.
+void refine_ellipsoids(const CalibrationSet& set, const CalibrationOptions& options, CalibrationWork& w,
+                       Calibration& cal) {
+  const double b0 = cal.field_magnitude_ut;
+  for (std::size_t k = 0; k < w.kk; ++k) {
+    if (!w.fitted[k]) continue;
     SensorCalibration& s = cal.sensors[k];
-    Eigen::Vector3d o = start[k].offset;
-    Eigen::Matrix3d t = start[k].unit_t * b0;
-    const RefineResult r = calibration_detail::refine_ellipsoid(raw[k], b0, options.residual, options.loss,
+    Eigen::Vector3d o = w.start[k].offset;
+    Eigen::Matrix3d t = w.start[k].unit_t * b0;
+    const RefineResult r = calibration_detail::refine_ellipsoid(w.raw[k], b0, options.residual, options.loss,
                                                                 options.loss_scale_ut, options.max_iterations, o, t);
     s.iterations += r.iterations;
     for (Eigen::Index i = 0; i < 3; ++i)
       if (t(i, i) < 0.0) t.row(i) *= -1.0;  // same |T (V - O)|; the positive-diagonal representative
     if (!o.allFinite() || !t.allFinite() || !(t.diagonal().minCoeff() > 0.0)) {
       s.reasons.push_back("the ellipsoid fit did not converge to a usable result");
-      fitted[k] = 0;
+      w.fitted[k] = 0;
       continue;
     }
     if (!r.converged) s.reasons.push_back("the ellipsoid fit did not converge within max_iterations");
-    t_ut[k] = t;
+    w.t_ut[k] = t;
     s.offset = o;
     s.T = t * 1e-6;
     const Eigen::Matrix3d inv = t.inverse();  // counts per uT
@@ -507,126 +529,153 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
     s.non_orthogonality_deg = Eigen::Vector3d(std::asin(dirs(1, 0)), std::asin(dirs(2, 0)), std::asin(dirs(2, 1))) *
                               kRadToDeg;
     s.offset_ut = t * o;
-    const Eigen::Matrix3Xd b = t * (raw[k].colwise() - o);
-    s.residual_rms_ut =
-        std::sqrt((b.colwise().norm().array() - b0).square().sum() / static_cast<double>(b.cols()));
+    const Eigen::Matrix3Xd b = t * (w.raw[k].colwise() - o);
+    s.residual_rms_ut = std::sqrt((b.colwise().norm().array() - b0).square().sum() / static_cast<double>(b.cols()));
     s.coverage = sphere_coverage(b, options.coverage_bands);
-    s.condition = fit_condition(raw[k], o, t);
+    s.condition = fit_condition(w.raw[k], o, t);
   }
+}
 
-  // Stage 2: rotations onto sensor 0.
-  if (fitted[0]) {
-    for (std::size_t k = 1; k < kk; ++k) {
-      if (!fitted[k]) continue;
-      SensorCalibration& s = cal.sensors[k];
-      Eigen::Index m = 0;
-      for (std::size_t n = 0; n < nn; ++n) m += (use[0][n] && use[k][n]) ? 1 : 0;
-      if (m < 3) {
-        s.reasons.push_back("too few readings shared with sensor 0 to align it");
-        continue;
-      }
-      Eigen::Matrix3Xd bref(3, m), bk(3, m);
-      Eigen::Index c = 0;
-      for (std::size_t n = 0; n < nn; ++n) {
-        if (!(use[0][n] && use[k][n])) continue;
-        const Eigen::Vector3d v0(set.count(n, 0, 0), set.count(n, 0, 1), set.count(n, 0, 2));
-        const Eigen::Vector3d vk(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
-        bref.col(c) = t_ut[0] * (v0 - cal.sensors[0].offset);
-        bk.col(c) = t_ut[k] * (vk - s.offset);
-        ++c;
-      }
-      const Eigen::Matrix3d h = bref * bk.transpose();
-      const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h);
-      if (!(svd.singularValues()(1) > 1e-6 * svd.singularValues()(0)))
-        s.reasons.push_back("the field directions seen do not determine its rotation (the array turned too little)");
-      Eigen::Matrix3d rot = kabsch(h);
-      if (options.refine_alignment) {
-        const RefineResult r = calibration_detail::refine_rotation(bref, bk, options.loss, options.loss_scale_ut,
-                                                                   options.max_iterations, rot);
-        s.iterations += r.iterations;
-      }
-      s.R = rot;
-      s.euler_deg = euler_zyx_deg(rot);
-      if (!options.nominal_orientations.empty()) {
-        const Eigen::Matrix3d nominal = options.nominal_orientations[0].transpose() * options.nominal_orientations[k];
-        const double cosine = std::clamp(((nominal.transpose() * rot).trace() - 1.0) * 0.5, -1.0, 1.0);
-        s.mounting_deg = std::acos(cosine) * kRadToDeg;
-      }
-      s.alignment_rms_ut = std::sqrt((bref - rot * bk).colwise().squaredNorm().sum() / static_cast<double>(m));
-    }
-  }
-
-  // Consistency (Eq. 4) on the calibration set itself, over the fitted sensors.
-  {
-    std::vector<Eigen::Matrix3Xd> fields(kk, Eigen::Matrix3Xd::Zero(3, static_cast<Eigen::Index>(nn)));
-    std::vector<std::uint8_t> valid(nn * kk, 0);
-    for (std::size_t k = 0; k < kk; ++k) {
-      if (!fitted[k] || !fitted[0]) continue;
-      const Eigen::Matrix3d m = cal.sensors[k].R * t_ut[k];
-      for (std::size_t n = 0; n < nn; ++n) {
-        if (!use[k][n]) continue;
-        const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
-        fields[k].col(static_cast<Eigen::Index>(n)) = m * (v - cal.sensors[k].offset);
-        valid[n * kk + k] = 1;
-      }
-    }
-    ConsistencyReport rep;
-    consistency_core(fields, valid, nn, options, rep);
-    for (std::size_t k = 0; k < kk; ++k) {
-      cal.sensors[k].consistency = rep.e[k];
-      cal.sensors[k].consistency_alert = rep.alert[k] != 0;
-    }
-  }
-
-  // Quality gates.
-  for (std::size_t k = 0; k < kk; ++k) {
+// Stage 2 (Eq. 3): each sensor's rotation onto sensor 0 from the readings both have.
+void align_onto_reference(const CalibrationSet& set, const CalibrationOptions& options, const CalibrationWork& w,
+                          Calibration& cal) {
+  if (!w.fitted[0]) return;
+  for (std::size_t k = 1; k < w.kk; ++k) {
+    if (!w.fitted[k]) continue;
     SensorCalibration& s = cal.sensors[k];
-    if (fitted[k]) {
-      if (s.samples < options.min_samples)
-        s.reasons.push_back(fmt::format("too few unsaturated readings ({}; at least {})", s.samples, options.min_samples));
-      if (s.coverage < options.min_coverage)
-        s.reasons.push_back(fmt::format("poor coverage: the field visited {:.0f} % of the sphere's cells (at least "
-                                        "{:.0f} %): turn the array in every direction",
-                                        100 * s.coverage, 100 * options.min_coverage));
-      if (!(s.condition <= options.max_condition))
-        s.reasons.push_back(fmt::format("ill-conditioned fit (condition {:.3g} > {:.3g}): turn the array in every "
-                                        "direction",
-                                        s.condition, options.max_condition));
-      if (!(s.residual_rms_ut <= options.max_residual_ut))
-        s.reasons.push_back(fmt::format("residual {:.2f} uT rms above {:.2f} uT: the field was not homogeneous, or "
-                                        "the sensor is faulty",
-                                        s.residual_rms_ut, options.max_residual_ut));
-      if (k > 0 && !(s.alignment_rms_ut <= options.max_alignment_residual_ut))
-        s.reasons.push_back(fmt::format("alignment residual {:.2f} uT rms above {:.2f} uT", s.alignment_rms_ut,
-                                        options.max_alignment_residual_ut));
-      if (!(s.offset_ut.norm() <= options.max_offset_ut))
-        s.reasons.push_back(fmt::format("offset {:.1f} uT out of bounds (at most {:.1f} uT)", s.offset_ut.norm(),
-                                        options.max_offset_ut));
-      if (!((s.gain.array() - 1.0).abs().maxCoeff() <= options.max_gain_deviation))
-        s.reasons.push_back(fmt::format("gain ({:.3f}, {:.3f}, {:.3f}) out of bounds (1 +- {:.2f}){}", s.gain(0),
-                                        s.gain(1), s.gain(2), options.max_gain_deviation,
-                                        cal.field_magnitude_given ? "" : "; is lsb_per_ut the range used?"));
-      if (!(s.non_orthogonality_deg.cwiseAbs().maxCoeff() <= options.max_non_orthogonality_deg))
-        s.reasons.push_back(fmt::format("non-orthogonality {:.2f} deg out of bounds (at most {:.2f} deg)",
-                                        s.non_orthogonality_deg.cwiseAbs().maxCoeff(),
-                                        options.max_non_orthogonality_deg));
-      if (k > 0 && !options.nominal_orientations.empty() && !(s.mounting_deg <= options.max_mounting_deg))
-        s.reasons.push_back(fmt::format("turned {:.1f} deg away from its nominal orientation (at most {:.1f} deg): "
-                                        "mounted the wrong way, or the geometry is wrong",
-                                        s.mounting_deg, options.max_mounting_deg));
-      if (s.consistency_alert)
-        s.reasons.push_back(fmt::format("inconsistent with the other sensors (E_k = {:.3g} uT^2)", s.consistency * 1e12));
+    Eigen::Index m = 0;
+    for (std::size_t n = 0; n < w.nn; ++n) m += (w.use[0][n] && w.use[k][n]) ? 1 : 0;
+    if (m < 3) {
+      s.reasons.push_back("too few readings shared with sensor 0 to align it");
+      continue;
     }
+    Eigen::Matrix3Xd bref(3, m), bk(3, m);
+    Eigen::Index c = 0;
+    for (std::size_t n = 0; n < w.nn; ++n) {
+      if (!(w.use[0][n] && w.use[k][n])) continue;
+      const Eigen::Vector3d v0(set.count(n, 0, 0), set.count(n, 0, 1), set.count(n, 0, 2));
+      const Eigen::Vector3d vk(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+      bref.col(c) = w.t_ut[0] * (v0 - cal.sensors[0].offset);
+      bk.col(c) = w.t_ut[k] * (vk - s.offset);
+      ++c;
+    }
+    const Eigen::Matrix3d h = bref * bk.transpose();
+    const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h);
+    if (!(svd.singularValues()(1) > 1e-6 * svd.singularValues()(0)))
+      s.reasons.push_back("the field directions seen do not determine its rotation (the array turned too little)");
+    Eigen::Matrix3d rot = kabsch(h);
+    if (options.refine_alignment) {
+      const RefineResult r = calibration_detail::refine_rotation(bref, bk, options.loss, options.loss_scale_ut,
+                                                                 options.max_iterations, rot);
+      s.iterations += r.iterations;
+    }
+    s.R = rot;
+    s.euler_deg = euler_zyx_deg(rot);
+    if (!options.nominal_orientations.empty()) {
+      const Eigen::Matrix3d nominal = options.nominal_orientations[0].transpose() * options.nominal_orientations[k];
+      const double cosine = std::clamp(((nominal.transpose() * rot).trace() - 1.0) * 0.5, -1.0, 1.0);
+      s.mounting_deg = std::acos(cosine) * kRadToDeg;
+    }
+    s.alignment_rms_ut = std::sqrt((bref - rot * bk).colwise().squaredNorm().sum() / static_cast<double>(m));
+  }
+}
+
+// Consistency (Eq. 4) on the calibration set itself, over the fitted sensors.
+void self_consistency(const CalibrationSet& set, const CalibrationOptions& options, const CalibrationWork& w,
+                      Calibration& cal) {
+  std::vector<Eigen::Matrix3Xd> fields(w.kk, Eigen::Matrix3Xd::Zero(3, static_cast<Eigen::Index>(w.nn)));
+  std::vector<std::uint8_t> valid(w.nn * w.kk, 0);
+  for (std::size_t k = 0; k < w.kk; ++k) {
+    if (!w.fitted[k] || !w.fitted[0]) continue;
+    const Eigen::Matrix3d m = cal.sensors[k].R * w.t_ut[k];
+    for (std::size_t n = 0; n < w.nn; ++n) {
+      if (!w.use[k][n]) continue;
+      const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+      fields[k].col(static_cast<Eigen::Index>(n)) = m * (v - cal.sensors[k].offset);
+      valid[n * w.kk + k] = 1;
+    }
+  }
+  ConsistencyReport rep;
+  consistency_core(fields, valid, w.nn, options, rep);
+  for (std::size_t k = 0; k < w.kk; ++k) {
+    cal.sensors[k].consistency = rep.e[k];
+    cal.sensors[k].consistency_alert = rep.alert[k] != 0;
+  }
+}
+
+// The quality gates of one fitted sensor: a reason for each figure out of its bound.
+void gate_sensor(std::size_t k, const CalibrationOptions& options, bool field_given, SensorCalibration& s) {
+  if (s.samples < options.min_samples)
+    s.reasons.push_back(fmt::format("too few unsaturated readings ({}; at least {})", s.samples, options.min_samples));
+  if (s.coverage < options.min_coverage)
+    s.reasons.push_back(fmt::format("poor coverage: the field visited {:.0f} % of the sphere's cells (at least "
+                                    "{:.0f} %): turn the array in every direction",
+                                    100 * s.coverage, 100 * options.min_coverage));
+  if (!(s.condition <= options.max_condition))
+    s.reasons.push_back(fmt::format("ill-conditioned fit (condition {:.3g} > {:.3g}): turn the array in every "
+                                    "direction",
+                                    s.condition, options.max_condition));
+  if (!(s.residual_rms_ut <= options.max_residual_ut))
+    s.reasons.push_back(fmt::format("residual {:.2f} uT rms above {:.2f} uT: the field was not homogeneous, or "
+                                    "the sensor is faulty",
+                                    s.residual_rms_ut, options.max_residual_ut));
+  if (k > 0 && !(s.alignment_rms_ut <= options.max_alignment_residual_ut))
+    s.reasons.push_back(fmt::format("alignment residual {:.2f} uT rms above {:.2f} uT", s.alignment_rms_ut,
+                                    options.max_alignment_residual_ut));
+  if (!(s.offset_ut.norm() <= options.max_offset_ut))
+    s.reasons.push_back(fmt::format("offset {:.1f} uT out of bounds (at most {:.1f} uT)", s.offset_ut.norm(),
+                                    options.max_offset_ut));
+  if (!((s.gain.array() - 1.0).abs().maxCoeff() <= options.max_gain_deviation))
+    s.reasons.push_back(fmt::format("gain ({:.3f}, {:.3f}, {:.3f}) out of bounds (1 +- {:.2f}){}", s.gain(0), s.gain(1),
+                                    s.gain(2), options.max_gain_deviation,
+                                    field_given ? "" : "; is lsb_per_ut the range used?"));
+  if (!(s.non_orthogonality_deg.cwiseAbs().maxCoeff() <= options.max_non_orthogonality_deg))
+    s.reasons.push_back(fmt::format("non-orthogonality {:.2f} deg out of bounds (at most {:.2f} deg)",
+                                    s.non_orthogonality_deg.cwiseAbs().maxCoeff(), options.max_non_orthogonality_deg));
+  if (k > 0 && !options.nominal_orientations.empty() && !(s.mounting_deg <= options.max_mounting_deg))
+    s.reasons.push_back(fmt::format("turned {:.1f} deg away from its nominal orientation (at most {:.1f} deg): "
+                                    "mounted the wrong way, or the geometry is wrong",
+                                    s.mounting_deg, options.max_mounting_deg));
+  if (s.consistency_alert)
+    s.reasons.push_back(fmt::format("inconsistent with the other sensors (E_k = {:.3g} uT^2)", s.consistency * 1e12));
+}
+
+// The verdicts: per sensor, then the whole (nothing is accepted without the reference sensor 0).
+void apply_quality_gates(const CalibrationOptions& options, const CalibrationWork& w, Calibration& cal) {
+  for (std::size_t k = 0; k < w.kk; ++k) {
+    SensorCalibration& s = cal.sensors[k];
+    if (w.fitted[k]) gate_sensor(k, options, cal.field_magnitude_given, s);
     s.accepted = s.reasons.empty();
   }
-  if (!cal.sensors[0].accepted)
-    cal.reasons.emplace_back("sensor 0 (the reference every rotation refers to) is rejected");
-  for (std::size_t k = 0; k < kk; ++k)
+  if (!cal.sensors[0].accepted) cal.reasons.emplace_back("sensor 0 (the reference every rotation refers to) is rejected");
+  for (std::size_t k = 0; k < w.kk; ++k)
     for (const auto& r : cal.sensors[k].reasons) cal.reasons.push_back(fmt::format("sensor {}: {}", k, r));
   cal.accepted = cal.reasons.empty();
   if (!cal.sensors[0].accepted)
     for (auto& s : cal.sensors) s.accepted = false;  // no common frame without the reference
+}
 
+}  // namespace
+
+Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options) {
+  check_calibration_input(set, options);
+  Calibration cal;
+  if (!options.nominal_orientations.empty()) cal.reference_orientation = options.nominal_orientations[0];
+  cal.sensors.resize(set.sensors);
+  cal.ids = calibration_ids(set, options);
+  cal.library_version = library_version();
+  cal.lsb_per_ut = set.lsb_per_ut;
+  cal.full_scale_ut = set.full_scale_ut;
+  cal.temperature_c = set.temperature_c;
+  cal.readings = set.readings();
+
+  CalibrationWork work = unsaturated_readings(set, cal);
+  closed_form_starts(options, work, cal);
+  choose_field_magnitude(set, options, work, cal);
+  refine_ellipsoids(set, options, work, cal);
+  align_onto_reference(set, options, work, cal);
+  self_consistency(set, options, work, cal);
+  apply_quality_gates(options, work, cal);
   cal.summary = describe_calibration(cal);
   return cal;
 }
