@@ -5,6 +5,11 @@ namespace magtrack::fw::app {
 void Buttons::sample() {
   const hw::PinMask raw = port_.read();
   const auto down = static_cast<hw::PinMask>((active_low_ ? static_cast<hw::PinMask>(~raw) : raw) & pins_);
+  if (!started_) {
+    started_ = true;
+    stable_ = down;
+    return;
+  }
   for (unsigned p = 0; p < 16; ++p) {
     const auto bit = static_cast<hw::PinMask>(1u << p);
     if ((pins_ & bit) == 0) continue;

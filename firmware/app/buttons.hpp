@@ -1,5 +1,7 @@
 // Debounced buttons (paper Section 8, "Read buttons", every 5 ms): a pin changes state only after
-// `samples` consecutive reads agree, and presses are latched until taken.
+// `samples` consecutive reads agree, and presses are latched until taken. The first sample is taken as
+// the buttons' state, not as a change: a button held at power-up (P0, the calibration request) is not
+// a press; it has to be released and pressed again to count.
 #pragma once
 
 #include <cstdint>
@@ -22,6 +24,7 @@ class Buttons {
   hw::PinMask pins_;
   bool active_low_;
   std::uint8_t samples_;
+  bool started_ = false;
   hw::PinMask stable_ = 0;
   hw::PinMask presses_ = 0;
   std::uint8_t count_[16] = {};
