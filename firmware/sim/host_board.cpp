@@ -28,30 +28,40 @@ drivers::ParallelI2cConfig HostBoard::eeprom_bus_config() {
   return c;
 }
 
-HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& feed)
+HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& feed, const HostBoardOptions& options)
     : feed_(feed),
       sensors_(board_.i2c, board_.clock, sensor_config_),
       eeprom_chip_(0, 2),
       eeprom_bus_(eeprom_port_, board_.delay, eeprom_bus_cfg_),
       eeprom_(eeprom_bus_, board_.clock, eeprom_config_),
       recorder_(eeprom_),
-      sampler_(sensors_, io),
-      sampler_task_(sampler_),
-      sensor_task_(scheduler_.add(sampler_task_, app::Period::per_second(app::Console::kDefaultRate), 0, false)),
       thermometer_(board_.clock),
-      console_(app::ConsoleContext{io, board_.clock, sensors_, sampler_, scheduler_, sensor_task_, "sim",
-                                   &thermometer_, &recorder_, nullptr}) {
+      options_(options),
+      app_(app::BoardParts{io, board_.clock, sensors_, control_, SimControlPort::kPins, "sim", &thermometer_,
+                           &recorder_, nullptr, nullptr}) {
   eeprom_port_.attach(eeprom_chip_, 10, 11);
+  if (options_.eeprom_image.size() == SimEeprom::kSize) eeprom_chip_.memory() = options_.eeprom_image;
+  options_.eeprom_image.clear();
   board_.populate(populated);
-  (void)sensors_.init(drivers::ist8308::Range::k500uT);  // the map says who answered
-  scheduler_.add(console_, app::Period::every_ms(10), 0);
+  const drivers::SensorErrors init = sensors_.init(drivers::ist8308::Range::k500uT);  // the map says who answered
+  if (options_.thermometer) thermometer_.set(options_.temperature_c, options_.temperature_ramp_c_per_s);
+  control_.usb_power = options_.usb_power;
+  control_.p0_down = options_.hold_p0;
+  p0_held_from_power_up_ = options_.hold_p0;
+  // As board/stm32f405/main.cpp: power-up, then the application.
+  app_.start(app::power_up(control_, SimControlPort::kPins), init.no_sensors);
 }
 
 void HostBoard::step(std::uint32_t now_ms) {
+  if (powered_off()) return;
   const std::uint32_t ahead = now_ms - board_.clock.now_ms();
   if (ahead < 0x8000'0000u) board_.clock.advance_ms(ahead);
+  if (p0_held_from_power_up_ && board_.clock.now_ms() >= options_.p0_release_ms) {
+    control_.p0_down = false;  // the user lets go of the button held at power-up (once)
+    p0_held_from_power_up_ = false;
+  }
   feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
-  scheduler_.run_due(board_.clock.now_ms());
+  app_.run_due(board_.clock.now_ms());
 }
 
 }  // namespace magtrack::fw::sim

@@ -1,16 +1,19 @@
-// The whole firmware application on the simulated board: the real parallel I2C engine, IST8308
-// driver, sampler, console and scheduler, on a simulated GPIO port with simulated IST8308s and a
-// simulated 24M01, wired like board/stm32f405/main.cpp does it. Drive it with step(now_ms); talk to
-// it through the ByteTransport given. What the sensors measure comes from a SensorFeed.
+// The whole firmware application on the simulated board: app::Application (the same tasks as
+// board/stm32f405/main.cpp runs: sampler, console, buttons, power/LED/P0, temperature, scheduler) with
+// the real parallel I2C engine and IST8308 driver, on a simulated GPIO port with simulated IST8308s, a
+// simulated 24M01 and a simulated control port (buttons, USB power sense, battery hold, LED). Drive it
+// with step(now_ms); talk to it through the ByteTransport given. What the sensors measure comes from a
+// SensorFeed.
 #pragma once
 
 #include <cstdint>
 #include <memory>
+#include <vector>
 
+#include "app/application.hpp"
 #include "app/cal_recorder.hpp"
 #include "app/console.hpp"
 #include "app/sampler.hpp"
-#include "app/scheduler.hpp"
 #include "drivers/eeprom_24m01.hpp"
 #include "drivers/ist8308.hpp"
 #include "sim/sim_eeprom.hpp"
@@ -55,9 +58,51 @@ class SimThermometer final : public hw::Thermometer {
   double start_c_ = 0.0, ramp_c_per_s_ = 0.0;
 };
 
+// The board's control port (port A's pins as on the real board): inputs the simulation sets (buttons,
+// VBUS), outputs the firmware drives (battery hold, LED).
+class SimControlPort final : public hw::GpioPort {
+ public:
+  static constexpr app::ControlPins kPins{1u << 0, 1u << 1, 1u << 9, 1u << 4, 1u << 5};
+
+  hw::PinMask read() override {
+    hw::PinMask v = latch_;
+    v = static_cast<hw::PinMask>(p0_down ? v & ~kPins.button_p0 : v | kPins.button_p0);
+    v = static_cast<hw::PinMask>(v | kPins.button_power);  // released (pulled up)
+    v = static_cast<hw::PinMask>(usb_power ? v | kPins.vbus_sense : v & ~kPins.vbus_sense);
+    return v;
+  }
+  void set_reset(hw::PinMask set, hw::PinMask reset) override {
+    const bool was_on = led_on();
+    latch_ = static_cast<hw::PinMask>((latch_ & ~reset) | set);  // a pin in both masks is set, as on the STM32
+    if (!was_on && led_on()) ++led_flashes_;
+  }
+
+  bool led_on() const { return (latch_ & kPins.led) != 0; }
+  bool battery_held() const { return (latch_ & kPins.battery_hold) != 0; }
+  unsigned led_flashes() const { return led_flashes_; }  // off -> on transitions
+
+  bool p0_down = false;
+  bool usb_power = true;
+
+ private:
+  hw::PinMask latch_ = 0;  // outputs start low: LED off, battery hold open
+  unsigned led_flashes_ = 0;
+};
+
+struct HostBoardOptions {
+  bool usb_power = true;  // VBUS present: powered by the host, never switches itself off
+  bool hold_p0 = false;   // P0 held at power-up: the calibration recording (paper Section 6)
+  std::uint32_t p0_release_ms = 1000;  // when the held P0 is let go (board time)
+  // A thermometer from power-up (SimThermometer::set), so a boot-time recording's header has it too.
+  bool thermometer = false;
+  double temperature_c = 0.0, temperature_ramp_c_per_s = 0.0;
+  // The EEPROM's contents at power-up (SimEeprom::kSize bytes); empty: an erased chip.
+  std::vector<std::uint8_t> eeprom_image;
+};
+
 class HostBoard {
  public:
-  HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& feed);
+  HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& feed, const HostBoardOptions& options = {});
   HostBoard(const HostBoard&) = delete;
   HostBoard& operator=(const HostBoard&) = delete;
 
@@ -66,21 +111,17 @@ class HostBoard {
 
   SimSensorBoard& board() { return board_; }
   drivers::Ist8308Array& sensors() { return sensors_; }
-  app::Sampler& sampler() { return sampler_; }
-  app::Console& console() { return console_; }
+  app::Sampler& sampler() { return app_.sampler(); }
+  app::Console& console() { return app_.console(); }
   SimEeprom& eeprom_chip() { return eeprom_chip_; }
   SimThermometer& thermometer() { return thermometer_; }
+  SimControlPort& control() { return control_; }
+  app::Application& application() { return app_; }
+  // The board switched itself off: battery hold released with no USB power (the real board loses its
+  // supply there; the simulated one stops running its tasks).
+  bool powered_off() const { return !control_.battery_held() && !control_.usb_power; }
 
  private:
-  class SamplerTask final : public app::Task {
-   public:
-    explicit SamplerTask(app::Sampler& s) : sampler_(s) {}
-    void run(std::uint32_t) override { sampler_.tick(); }
-
-   private:
-    app::Sampler& sampler_;
-  };
-
   static drivers::ParallelI2cConfig eeprom_bus_config();
 
   SensorFeed& feed_;
@@ -94,12 +135,11 @@ class HostBoard {
   drivers::Eeprom24m01Config eeprom_config_{};
   drivers::Eeprom24m01 eeprom_;
   app::CalRecorder recorder_;
-  app::Sampler sampler_;
-  SamplerTask sampler_task_;
-  app::Scheduler scheduler_;
-  app::Scheduler::TaskId sensor_task_;
   SimThermometer thermometer_;
-  app::Console console_;
+  SimControlPort control_;
+  HostBoardOptions options_;
+  bool p0_held_from_power_up_ = false;
+  app::Application app_;
 };
 
 }  // namespace magtrack::fw::sim

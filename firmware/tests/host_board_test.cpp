@@ -17,6 +17,13 @@ namespace {
 
 class HostBoardTest : public ::testing::Test {
  protected:
+  // The board greets its host at power-up, as the real one does.
+  void SetUp() override {
+    std::uint8_t buf[256];
+    const std::size_t n = io.host_receive(buf, sizeof buf);
+    ASSERT_EQ(std::string(reinterpret_cast<char*>(buf), n), "magtrack-fw 0.1.0 ready\r\n");
+  }
+
   std::string run(const std::string& input, std::uint32_t ms) {
     io.host_send(reinterpret_cast<const std::uint8_t*>(input.data()), input.size());
     std::string out;
@@ -39,17 +46,21 @@ TEST_F(HostBoardTest, AnswersLikeTheBoard) {
 }
 
 // The simulated thermometer: absent until set (the console's refusal), then its start value plus the
-// ramp times the board's seconds, answered while frames stream too.
+// ramp times the board's seconds, answered while frames stream too. As on the real board the console
+// answers with the temperature task's latest reading (every 100 ms).
 TEST_F(HostBoardTest, ThermometerIsAbsentUntilSetThenFollowsItsRamp) {
   EXPECT_EQ(run("temp\r\n", 20), "err no temperature\r\n");
-  host.thermometer().set(21.5, 0.5);  // now = 20 ms: 21.51 C
-  EXPECT_EQ(run("temp\r\n", 20), "ok temp 21.5\r\n");
-  run("", 1960);  // 2000 ms: 22.5 C
-  EXPECT_EQ(run("temp\r\n", 10), "ok temp 22.5\r\n");
-  host.thermometer().set(-3.0, -1.0);  // 2010 ms: -5.01 C
+  host.thermometer().set(21.5, 1.0);  // now = 20 ms
+  EXPECT_EQ(run("temp\r\n", 20), "err no temperature\r\n") << "not read by the task yet";
+  run("", 60);  // the task reads it at 100 ms: 21.6 C
+  EXPECT_EQ(run("temp\r\n", 20), "ok temp 21.6\r\n");
+  run("", 1880);  // 2000 ms: 23.5 C
+  EXPECT_EQ(run("temp\r\n", 10), "ok temp 23.5\r\n");
+  host.thermometer().set(-3.0, -1.0);  // 2010 ms
+  run("", 100);                        // read at 2100 ms: -5.1 C
   const std::string out = run("start\r\ntemp\r\n", 100);
   EXPECT_EQ(out.substr(0, 10), "ok start\r\n");
-  EXPECT_NE(out.find("ok temp -5.0\r\n"), std::string::npos);
+  EXPECT_NE(out.find("ok temp -5.1\r\n"), std::string::npos);
 }
 
 TEST_F(HostBoardTest, StreamsDecodableFramesOfTheFeedsField) {

@@ -1,12 +1,7 @@
-// Firmware entry (paper Figure 3): MCU init, sensor map and sensor init, then the cooperative
-// scheduler forever: buttons 5 ms, console 10 ms, misc 1 s, sensors at the conversion rate,
-// temperature 100 ms.
-#include "app/buttons.hpp"
+// Firmware entry (paper Figure 3): MCU init, sensor map and sensor init, then the application
+// (app/application.hpp: the same tasks as the simulated board) on the cooperative scheduler forever.
+#include "app/application.hpp"
 #include "app/cal_recorder.hpp"
-#include "app/console.hpp"
-#include "app/sampler.hpp"
-#include "app/scheduler.hpp"
-#include "app/temperature_task.hpp"
 #include "board/stm32f405/adc.hpp"
 #include "board/stm32f405/board_tasks.hpp"
 #include "board/stm32f405/otg_fs_device.hpp"
@@ -23,19 +18,10 @@
 
 namespace {
 using namespace magtrack::fw;
-using board::ButtonsTask;
-using board::ConsoleTask;
 using board::Links;
-using board::MiscTask;
-using board::SensorTask;
 
-constexpr long kCalRate = 10;  // Cal_rate: 2000 records in 200 s
-
-void write_text(hw::ByteTransport& out, const char* s) {
-  std::size_t n = 0;
-  while (s[n] != '\0') ++n;
-  out.write(reinterpret_cast<const std::uint8_t*>(s), n);
-}
+constexpr app::ControlPins kControlPins{board::kButtonP0, board::kButtonPower, board::kVbusSense,
+                                        board::kBatteryHold, board::kLed};
 
 }  // namespace
 
@@ -49,10 +35,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   control.make_push_pull_outputs(board::kLed | board::kBatteryHold);
   control.make_inputs_pull_up(board::kButtonP0 | board::kButtonPower);
   clock.delay_us(20);  // let the pull-ups charge the button lines
-  const hw::PinMask at_power_up = control.read();
-  const bool usb_power = (at_power_up & board::kVbusSense) != 0;
-  if (!usb_power) control.set_reset(board::kBatteryHold, 0);  // started by the power button: hold on
-  const bool calibration = (at_power_up & board::kButtonP0) == 0;  // cal_Flag: P0 held at power-up
+  const bool calibration = app::power_up(control, kControlPins);  // battery hold, cal_Flag (P0 held)
 
   static stm32::Stm32GpioPort port_b(stm32::gpio::kPortB);
   port_b.make_alternate(board::kUsartPins, board::kUsartAf);
@@ -87,41 +70,19 @@ extern "C" [[noreturn]] void magtrack_main() {
   static stm32::AdcThermometer adc_thermometer(adc);
   control.make_analog(board::kSupplySense);
   static stm32::AdcVoltage supply(adc, board::kSupplyAdcChannel, board::kSupplyDividerTop, board::kSupplyDividerBottom);
-  static app::TemperatureTask temperature(adc_thermometer);
 
   // ---- Sensor map and sensor init
   static const drivers::Ist8308Config sensor_cfg{};
   static drivers::Ist8308Array sensors(sensor_buses, clock, sensor_cfg);
   const drivers::SensorErrors init_errors = sensors.init(drivers::ist8308::Range::k500uT);
 
-  // ---- Tasks
-  static app::Sampler sampler(sensors, io);
-  static app::Scheduler scheduler;
-  static app::Buttons buttons(control, board::kButtonP0 | board::kButtonPower, /*active_low=*/true);
-  static ButtonsTask buttons_task(buttons);
-  static SensorTask sensor_task(sampler);
-  const std::uint32_t now = clock.now_ms();
-  scheduler.add(buttons_task, app::Period::every_ms(5), now);
-  const app::Scheduler::TaskId sensor_id =
-      scheduler.add(sensor_task, app::Period::per_second(app::Console::kDefaultRate), now, false);
-  static app::Console console(app::ConsoleContext{io, clock, sensors, sampler, scheduler, sensor_id, "stm32f405",
-                                                  &temperature, &recorder, &supply});
-  static MiscTask misc_task(control, buttons, sampler, console, calibration);
-  static ConsoleTask console_task(links, console);
-  scheduler.add(console_task, app::Period::every_ms(10), now);
-  scheduler.add(misc_task, app::Period::every_ms(1000), now);
-  scheduler.add(temperature, app::Period::every_ms(100), now);
-
-  write_text(io, "magtrack-fw " MAGTRACK_FW_VERSION " ready\r\n");
-  if (init_errors.no_sensors) write_text(io, "warning: no sensors found\r\n");
-  if (calibration) {
-    temperature.run(now);  // the calibration temperature goes into the recording's header
-    console.set_rate(kCalRate, now);
-    console.start_recording(now);
-  }
+  // ---- The application
+  static app::Application application(app::BoardParts{io, clock, sensors, control, kControlPins, "stm32f405",
+                                                      &adc_thermometer, &recorder, &supply, &links});
+  application.start(calibration, init_errors.no_sensors);
 
   for (;;) {
-    scheduler.run_due(clock.now_ms());
+    application.run_due(clock.now_ms());
     links.poll();  // keep USB and the UART busy between tasks
   }
 }

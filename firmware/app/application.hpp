@@ -1,0 +1,123 @@
+// The firmware application (paper Figure 3), one assembly for every board: the real one
+// (board/stm32f405/main.cpp) and the simulated one (sim/HostBoard) build their hardware and hand it
+// here, so both run the same tasks in the same order: buttons 5 ms, sensors at the conversion rate,
+// console 10 ms, power/LED/P0 1 s, temperature 100 ms.
+#pragma once
+
+#include <cstdint>
+
+#include "app/buttons.hpp"
+#include "app/cal_recorder.hpp"
+#include "app/console.hpp"
+#include "app/power_task.hpp"
+#include "app/sampler.hpp"
+#include "app/scheduler.hpp"
+#include "app/temperature_task.hpp"
+#include "drivers/ist8308.hpp"
+#include "hw/byte_transport.hpp"
+#include "hw/clock.hpp"
+#include "hw/gpio_port.hpp"
+#include "hw/thermometer.hpp"
+#include "hw/voltage_sensor.hpp"
+
+namespace magtrack::fw::app {
+
+// Moves bytes between the board's links and their buffers (USB and UART polling on the real board);
+// the console task polls it before and after handling commands.
+class LinkPoller {
+ public:
+  virtual ~LinkPoller() = default;
+  virtual void poll() = 0;
+
+ protected:
+  LinkPoller() = default;
+  LinkPoller(const LinkPoller&) = default;
+  LinkPoller& operator=(const LinkPoller&) = default;
+};
+
+// What a board provides. Optional parts may be null.
+struct BoardParts {
+  hw::ByteTransport& io;
+  hw::Clock& clock;
+  drivers::Ist8308Array& sensors;  // initialised (the sensor map is known)
+  hw::GpioPort& control;           // buttons, VBUS sense, battery hold, LED
+  ControlPins pins;
+  const char* board_name;
+  hw::Thermometer* thermometer = nullptr;
+  CalRecorder* recorder = nullptr;
+  hw::VoltageSensor* supply = nullptr;
+  LinkPoller* links = nullptr;
+};
+
+class Application {
+ public:
+  static constexpr long kCalRate = 10;  // Cal_rate: 2000 records in 200 s
+
+  // Registers the tasks (first runs one period after the clock's now); touches no pin yet.
+  explicit Application(const BoardParts& parts);
+  Application(const Application&) = delete;
+  Application& operator=(const Application&) = delete;
+
+  // After power_up() (power_task.hpp) gave cal_Flag: the banner ("warning: no sensors found" when none
+  // answered) and, in calibration mode, the recording at Cal_rate.
+  void start(bool calibration, bool no_sensors);
+  // The main loop's body: every task that is due.
+  void run_due(std::uint32_t now_ms) { scheduler_.run_due(now_ms); }
+
+  bool calibration_mode() const { return power_.calibration(); }
+  Console& console() { return console_; }
+  Sampler& sampler() { return sampler_; }
+  Scheduler& scheduler() { return scheduler_; }
+  const PowerTask& power() const { return power_; }
+
+ private:
+  class ButtonsTask final : public Task {
+   public:
+    explicit ButtonsTask(Buttons& b) : buttons_(b) {}
+    void run(std::uint32_t) override { buttons_.sample(); }
+
+   private:
+    Buttons& buttons_;
+  };
+  class SensorTask final : public Task {
+   public:
+    explicit SensorTask(Sampler& s) : sampler_(s) {}
+    void run(std::uint32_t) override { sampler_.tick(); }
+
+   private:
+    Sampler& sampler_;
+  };
+  class ConsoleTask final : public Task {
+   public:
+    ConsoleTask(LinkPoller* links, Console& console) : links_(links), console_(console) {}
+    void run(std::uint32_t now_ms) override;
+
+   private:
+    LinkPoller* links_;
+    Console& console_;
+  };
+  Scheduler::TaskId add_early_tasks();
+  // Without a thermometer the console answers "err no temperature".
+  hw::Thermometer* console_thermometer() { return parts_.thermometer != nullptr ? &temperature_ : nullptr; }
+  void write_text(const char* s);
+
+  class NoThermometer final : public hw::Thermometer {
+   public:
+    bool read_decicelsius(std::int32_t&) override { return false; }
+  };
+
+  BoardParts parts_;
+  NoThermometer no_thermometer_;
+  Sampler sampler_;
+  Scheduler scheduler_;
+  Buttons buttons_;
+  ButtonsTask buttons_task_;
+  SensorTask sensor_task_;
+  Scheduler::TaskId sensor_id_;
+  TemperatureTask temperature_;
+  Console console_;
+  ConsoleTask console_task_;
+  PowerTask power_;
+};
+
+}  // namespace magtrack::fw::app

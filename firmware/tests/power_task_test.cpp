@@ -1,0 +1,129 @@
+// The power / LED / P0 state machine (app/power_task, paper Sections 6 and 8) as the board runs it:
+// the whole application on the simulated board (sim/HostBoard), its control port watched from outside.
+#include "app/power_task.hpp"
+
+#include <gtest/gtest.h>
+
+#include <string>
+
+#include "magtrack/cal_image.hpp"
+#include "sim/host_board.hpp"
+#include "util/ring_buffer.hpp"
+
+namespace magtrack::fw {
+namespace {
+
+constexpr std::uint32_t kFullRecordingMs = 2000 * 100;  // 2000 records at Cal_rate = 10 Sa/s
+
+class PowerTest : public ::testing::Test {
+ protected:
+  std::unique_ptr<sim::HostBoard> boot(bool hold_p0, bool usb_power) {
+    sim::HostBoardOptions o;
+    o.hold_p0 = hold_p0;
+    o.usb_power = usb_power;
+    auto b = std::make_unique<sim::HostBoard>(io, 0x0F, feed, o);
+    drain();
+    return b;
+  }
+  // Runs the board to `until_ms` (or until it is off); returns the time it stopped at.
+  std::uint32_t run_until(sim::HostBoard& b, std::uint32_t until_ms) {
+    while (now < until_ms && !b.powered_off()) {
+      b.step(++now);
+      drain();
+    }
+    return now;
+  }
+  void drain() {
+    std::uint8_t buf[512];
+    while (std::size_t n = io.host_receive(buf, sizeof buf)) out.append(reinterpret_cast<char*>(buf), n);
+  }
+  std::string command(sim::HostBoard& b, const std::string& line) {
+    out.clear();
+    io.host_send(reinterpret_cast<const std::uint8_t*>(line.data()), line.size());
+    run_until(b, now + 30);
+    return out;
+  }
+
+  util::RingTransport<8192, 256> io;
+  sim::RotatingFieldFeed feed;
+  std::uint32_t now = 0;
+  std::string out;
+};
+
+// The paper's battery-mode calibration: P0 held at power-up, no USB. The board records a full
+// acquisition at Cal_rate by itself, flashing its LED, then 30 s later switches itself off.
+TEST_F(PowerTest, HeldP0OnBatteryRecordsAFullAcquisitionThenSwitchesOff) {
+  auto b = boot(/*hold_p0=*/true, /*usb_power=*/false);
+  EXPECT_TRUE(b->application().calibration_mode());
+  EXPECT_TRUE(b->control().battery_held()) << "started from the power button: the battery hold closes at once";
+  EXPECT_NE(out.find("ok record capacity 2000"), std::string::npos) << out;
+  // P0 is let go at 1 s (HostBoardOptions::p0_release_ms): that is no press, the recording goes on.
+  run_until(*b, kFullRecordingMs - 1000);
+  EXPECT_TRUE(b->sampler().recording()) << "still recording at " << now << " ms";
+  const std::uint32_t flashes = b->control().led_flashes();
+  EXPECT_GE(flashes, (kFullRecordingMs - 1000) / 2000 - 1) << "the LED flashes (toggles once a second)";
+  run_until(*b, kFullRecordingMs + 2000);
+  EXPECT_FALSE(b->sampler().recording()) << "full";
+  EXPECT_TRUE(b->control().battery_held()) << "holds on for the grace period";
+  const std::uint32_t off = run_until(*b, kFullRecordingMs + 60'000);
+  ASSERT_TRUE(b->powered_off());
+  // Off between 30 and 32 s (the task's one-second granularity) after the recording ended.
+  EXPECT_GE(off, kFullRecordingMs + app::PowerTask::kGraceSeconds * 1000);
+  EXPECT_LE(off, kFullRecordingMs + (app::PowerTask::kGraceSeconds + 2) * 1000);
+  // The EEPROM holds the whole recording, valid.
+  const auto& mem = b->eeprom_chip().memory();
+  cal_image::Header h;
+  ASSERT_EQ(cal_image::check_image(mem.data(), mem.size(), h), cal_image::ImageStatus::kOk);
+  EXPECT_EQ(h.count, 2000u);
+  EXPECT_EQ(h.rate, 10u);
+  EXPECT_EQ(h.k, 4u);
+}
+
+// USB power arriving keeps the board on after the recording (and releases the battery).
+TEST_F(PowerTest, UsbPowerKeepsTheBoardOn) {
+  auto b = boot(true, false);
+  run_until(*b, 5000);
+  b->control().usb_power = true;  // plugged in
+  run_until(*b, 7000);
+  EXPECT_FALSE(b->control().battery_held()) << "on USB power the battery is released";
+  run_until(*b, kFullRecordingMs + 60'000);
+  EXPECT_FALSE(b->powered_off());
+  EXPECT_FALSE(b->sampler().recording());
+}
+
+// A P0 press (after the held one was let go) ends the recording early; what was recorded stays valid,
+// and the board still switches off 30 s later on battery.
+TEST_F(PowerTest, APressOfP0EndsTheRecordingEarly) {
+  auto b = boot(true, false);
+  run_until(*b, 10'000);
+  b->control().p0_down = true;  // pressed
+  run_until(*b, 10'100);
+  b->control().p0_down = false;
+  run_until(*b, 12'000);  // the power task (once a second) has seen it
+  EXPECT_FALSE(b->sampler().recording());
+  const auto& mem = b->eeprom_chip().memory();
+  cal_image::Header h;
+  ASSERT_EQ(cal_image::check_image(mem.data(), mem.size(), h), cal_image::ImageStatus::kOk);
+  EXPECT_GE(h.count, 95u);  // about 10 s at 10 Sa/s
+  EXPECT_LE(h.count, 111u);
+  run_until(*b, 60'000);
+  EXPECT_TRUE(b->powered_off());
+}
+
+// Without P0 there is no calibration mode: no recording by itself, and a board on battery stays on.
+TEST_F(PowerTest, WithoutP0TheBoardNeitherRecordsNorSwitchesOff) {
+  auto b = boot(false, false);
+  EXPECT_FALSE(b->application().calibration_mode());
+  EXPECT_TRUE(b->control().battery_held());
+  run_until(*b, 60'000);
+  EXPECT_FALSE(b->powered_off());
+  EXPECT_FALSE(b->sampler().recording());
+  EXPECT_EQ(command(*b, "cal\r\n"), "err no recording\r\n");
+  // On USB power from the start the battery hold is never closed.
+  now = 0;
+  auto usb = boot(false, true);
+  EXPECT_FALSE(usb->control().battery_held());
+}
+
+}  // namespace
+}  // namespace magtrack::fw
