@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <numbers>
 #include <utility>
 
@@ -128,6 +129,33 @@ BackgroundField BackgroundField::rotating_array(const Eigen::Vector3d& world_fie
   return BackgroundField([=](double t) -> Eigen::Vector3d {
     return rotating_array_attitude(t, period, turns, axis).transpose() * world_field;
   });
+}
+
+namespace {
+// Keyframe i of a tumble: a uniform random rotation (a normalised 4-d Gaussian) from its own generator.
+Eigen::Quaterniond tumble_keyframe(std::uint64_t seed, std::int64_t i) {
+  Rng rng(seed * 0x9E3779B97F4A7C15ull + static_cast<std::uint64_t>(i) * 0xBF58476D1CE4E5B9ull + 0x94D049BB133111EBull);
+  const double w = rng.normal(), x = rng.normal(), y = rng.normal(), z = rng.normal();
+  return Eigen::Quaterniond(w, x, y, z).normalized();
+}
+}  // namespace
+
+Eigen::Matrix3d tumbling_attitude(double t, std::uint64_t seed, double dwell) {
+  const double u = t / dwell;
+  const double i = std::floor(u);
+  const double f = u - i;
+  const double eased = f * f * (3.0 - 2.0 * f);  // smoothstep: the angular velocity is 0 at the keyframes
+  const auto k = static_cast<std::int64_t>(i);
+  const Eigen::Quaterniond a = tumble_keyframe(seed, k);
+  Eigen::Quaterniond b = tumble_keyframe(seed, k + 1);
+  if (a.dot(b) < 0.0) b.coeffs() = -b.coeffs();  // the shorter way round
+  return a.slerp(eased, b).toRotationMatrix();
+}
+
+BackgroundField BackgroundField::tumbling(const Eigen::Vector3d& world_field, std::uint64_t seed, double dwell) {
+  if (!(dwell > 0.0) || !std::isfinite(dwell)) throw Error("BackgroundField::tumbling: dwell must be positive");
+  return BackgroundField(
+      [=](double t) -> Eigen::Vector3d { return tumbling_attitude(t, seed, dwell).transpose() * world_field; });
 }
 
 BackgroundField BackgroundField::custom(Function f) {

@@ -8,6 +8,7 @@
 #include <Eigen/Geometry>
 #include <Eigen/LU>
 
+#include <algorithm>
 #include <cmath>
 #include <numbers>
 #include <utility>
@@ -403,6 +404,54 @@ TEST(SyntheticArray, RejectsBadGeometry) {
   SensorArray g = SensorArray::paper_3_plus_5();
   g.sensors.resize(2);
   EXPECT_THROW(SyntheticArray{g}, Error);
+}
+
+}  // namespace
+}  // namespace magtrack::sim
+
+namespace magtrack::sim {
+namespace {
+
+// The calibration scene of magtrack-fw-sim (--scene tumble): smooth, random, and covering the sphere.
+TEST(Scene, TumblingBackgroundIsSmoothRandomAndCoversTheSphere) {
+  const Eigen::Vector3d world = kDefaultEarthField.normalized() * 46.5e-6;
+  const double dwell = 2.0;
+  const BackgroundField b = BackgroundField::tumbling(world, 4, dwell);
+  auto angle = [](const Eigen::Matrix3d& a, const Eigen::Matrix3d& c) {
+    return Eigen::AngleAxisd(a.transpose() * c).angle();
+  };
+  // Eased slerp between keyframes at most pi apart: the angular speed never exceeds 1.5 pi / dwell.
+  const double max_rate = 1.5 * std::numbers::pi / dwell;
+  const double dt = 0.01;
+  Eigen::Matrix3d prev = tumbling_attitude(-1.0, 4, dwell);
+  std::vector<int> cells(200, 0);
+  for (int i = 1; i <= 20000; ++i) {  // 200 s, as a 2000-record recording at 10 Sa/s
+    const double t = -1.0 + i * dt;
+    const Eigen::Matrix3d a = tumbling_attitude(t, 4, dwell);
+    ASSERT_NEAR((a.transpose() * a - Eigen::Matrix3d::Identity()).norm(), 0.0, 1e-12);
+    ASSERT_NEAR(a.determinant(), 1.0, 1e-12);
+    ASSERT_LE(angle(prev, a), max_rate * dt * (1.0 + 1e-9)) << "t = " << t;
+    prev = a;
+    const Eigen::Vector3d v = b.at(t);
+    ASSERT_NEAR(v.norm(), world.norm(), 1e-12 * world.norm());
+    // The 200 equal-area cells of the calibration's coverage figure (10 bands in z, 20 sectors).
+    const Eigen::Vector3d u = v.normalized();
+    const int band = std::min(9, static_cast<int>((u.z() + 1.0) / 2.0 * 10.0));
+    const int sector = std::min(19, static_cast<int>((std::atan2(u.y(), u.x()) + std::numbers::pi) / (2 * std::numbers::pi) * 20.0));
+    ++cells[static_cast<std::size_t>(band * 20 + sector)];
+  }
+  // At every keyframe it comes to rest: over 1 ms it turns by a second-order amount only.
+  for (int k = -1; k < 5; ++k) {
+    const double t = k * dwell;
+    EXPECT_LT(angle(tumbling_attitude(t, 4, dwell), tumbling_attitude(t + 1e-3, 4, dwell)), 1e-5);
+  }
+  // It reaches every part of the sphere (the calibration's gate wants half the cells).
+  const auto visited = std::count_if(cells.begin(), cells.end(), [](int c) { return c > 0; });
+  EXPECT_GE(visited, 180);
+  // Deterministic from its seed, and the seed matters.
+  EXPECT_EQ(tumbling_attitude(37.3, 4, dwell), tumbling_attitude(37.3, 4, dwell));
+  EXPECT_GT(angle(tumbling_attitude(37.3, 4, dwell), tumbling_attitude(37.3, 5, dwell)), 1e-3);
+  EXPECT_THROW(BackgroundField::tumbling(world, 4, 0.0), magtrack::Error);
 }
 
 }  // namespace

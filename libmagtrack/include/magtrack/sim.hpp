@@ -187,6 +187,10 @@ class BackgroundField {
   // in one period. The background in the array frame is attitude(t)^T * world_field.
   static BackgroundField rotating_array(const Eigen::Vector3d& world_field = kDefaultEarthField, double period = 20.0,
                                         double turns = 1.0, const Eigen::Vector3d& axis = Eigen::Vector3d::UnitX());
+  // The array turned smoothly through random attitudes (a calibration by hand, docs/calibration.md) in a
+  // constant world field: tumbling_attitude(t, seed, dwell). The background in the array frame is
+  // attitude(t)^T * world_field, so its modulus is constant.
+  static BackgroundField tumbling(const Eigen::Vector3d& world_field, std::uint64_t seed, double dwell = 2.0);
   static BackgroundField custom(Function f);
 
   Eigen::Vector3d at(double t) const { return f_(t); }
@@ -198,6 +202,11 @@ class BackgroundField {
 
 // The array's attitude (array -> world) under rotating_array(period, turns, axis) at time t.
 Eigen::Matrix3d rotating_array_attitude(double t, double period, double turns, const Eigen::Vector3d& axis);
+// A smooth random tumble: uniformly random attitudes (keyframes, one every `dwell` s, each drawn from
+// its own seed so any t costs the same), joined by the shortest rotation with an eased angle (zero
+// angular velocity at every keyframe: the motion and its rate are continuous). Deterministic from seed;
+// defined for every t (t < 0 included).
+Eigen::Matrix3d tumbling_attitude(double t, std::uint64_t seed, double dwell = 2.0);
 
 struct Magnet {
   MagnetTrajectory trajectory;
