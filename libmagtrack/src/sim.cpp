@@ -103,6 +103,7 @@ SyntheticArray SyntheticArray::with_random_errors(SensorArray g, std::uint64_t s
   SyntheticArray a(std::move(g));
   Rng rng(seed);
   for (SensorErrorModel& e : a.errors) e = SensorErrorModel::random(rng, options);
+  if (options.reference_sensor_aligned && !a.errors.empty()) a.errors.front().mounting_rotation.setZero();
   return a;
 }
 

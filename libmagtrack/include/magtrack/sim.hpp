@@ -75,6 +75,13 @@ struct SensorErrorOptions {
   double position_sigma = 0.0;                     // m per axis (normal); 0: sensors where the PCB says
   double gain_tempco = kGainTempco;                // 1/degC, same for all axes
   double offset_tempco_sigma = kOffsetTempco;      // T/degC per axis (normal)
+  // SyntheticArray::with_random_errors: the first sensor of the geometry (the calibration's sensor 0)
+  // gets no mounting rotation (its draw is made and discarded, so the other sensors' errors are those
+  // of the seed either way): the array frame is then the reference sensor's frame, the only frame a
+  // homogeneous-field calibration can realise (Eq. 3 refers every sensor to sensor 0), so a calibration
+  // measured on the simulated device is right for tracking with it. false: sensor 0 is misaligned too,
+  // a systematic rotation of every calibrated field that no field calibration can see.
+  bool reference_sensor_aligned = true;
 };
 
 struct SensorErrorModel {
