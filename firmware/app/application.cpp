@@ -41,12 +41,14 @@ void Application::write_text(const char* s) {
   parts_.io.write(reinterpret_cast<const std::uint8_t*>(s), n);
 }
 
-void Application::start(bool calibration, bool no_sensors) {
+void Application::start(bool calibration, bool no_sensors, bool greet) {
   power_.set_calibration(calibration);
   const std::uint32_t now = parts_.clock.now_ms();
   temperature_.run(now);  // a reading from the start (and the calibration's, into the recording's header)
-  write_text("magtrack-fw " MAGTRACK_FW_VERSION " ready\r\n");
-  if (no_sensors) write_text("warning: no sensors found\r\n");
+  if (greet) {
+    write_text("magtrack-fw " MAGTRACK_FW_VERSION " ready\r\n");
+    if (no_sensors) write_text("warning: no sensors found\r\n");
+  }
   if (calibration) {
     console_.set_rate(kCalRate, now);
     console_.start_recording(now);

@@ -59,8 +59,8 @@ class Application {
   Application& operator=(const Application&) = delete;
 
   // After power_up() (power_task.hpp) gave cal_Flag: the banner ("warning: no sensors found" when none
-  // answered) and, in calibration mode, the recording at Cal_rate.
-  void start(bool calibration, bool no_sensors);
+  // answered) when `greet`, and, in calibration mode, the recording at Cal_rate.
+  void start(bool calibration, bool no_sensors, bool greet = true);
   // The main loop's body: every task that is due.
   void run_due(std::uint32_t now_ms) { scheduler_.run_due(now_ms); }
 

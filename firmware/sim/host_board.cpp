@@ -48,8 +48,10 @@ HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& f
   control_.usb_power = options_.usb_power;
   control_.p0_down = options_.hold_p0;
   p0_held_from_power_up_ = options_.hold_p0;
-  // As board/stm32f405/main.cpp: power-up, then the application.
-  app_.start(app::power_up(control_, SimControlPort::kPins), init.no_sensors);
+  // As board/stm32f405/main.cpp: power-up, then the application. No banner: the simulated board is a
+  // USB device whose port is not open yet at power-up, where the real board's banner is dropped too
+  // (its UART shows it); hosts see a clean stream from their first command.
+  app_.start(app::power_up(control_, SimControlPort::kPins), init.no_sensors, /*greet=*/false);
 }
 
 void HostBoard::step(std::uint32_t now_ms) {

@@ -17,11 +17,10 @@ namespace {
 
 class HostBoardTest : public ::testing::Test {
  protected:
-  // The board greets its host at power-up, as the real one does.
+  // Nothing before the host's first command (no banner: see HostBoard's constructor).
   void SetUp() override {
     std::uint8_t buf[256];
-    const std::size_t n = io.host_receive(buf, sizeof buf);
-    ASSERT_EQ(std::string(reinterpret_cast<char*>(buf), n), "magtrack-fw 0.1.0 ready\r\n");
+    ASSERT_EQ(io.host_receive(buf, sizeof buf), 0u);
   }
 
   std::string run(const std::string& input, std::uint32_t ms) {
