@@ -67,7 +67,8 @@ add_library(magtrack_fw_sim STATIC
   sim/sim_register_device.cpp
   sim/sim_ist8308.cpp
   sim/sim_eeprom.cpp
-  sim/host_board.cpp)
+  sim/host_board.cpp
+  sim/tcp_listener.cpp)
 target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 if(NOT DEFINED MAGTRACK_BUILD_TESTS)
@@ -89,9 +90,16 @@ if(MAGTRACK_BUILD_TESTS)
   endforeach()
 endif()
 
-# magtrack-fw-sim: the application on the simulated board as a program (stdin/stdout, real time).
+# magtrack-fw-sim: the application on the simulated board as a program (stdin/stdout or TCP, real time or
+# faster). Its command line is CLI11, like the tools'.
+if(NOT TARGET CLI11::CLI11)
+  find_package(CLI11 CONFIG QUIET)
+  if(NOT CLI11_FOUND)
+    message(FATAL_ERROR "magtrack firmware: CLI11 not found (magtrack-fw-sim). Install the Debian package: apt-get install libcli11-dev")
+  endif()
+endif()
 add_executable(magtrack-fw-sim sim/host_board_main.cpp)
-target_link_libraries(magtrack-fw-sim PRIVATE magtrack_fw_sim ${MAGTRACK_FW_WARNINGS})
+target_link_libraries(magtrack-fw-sim PRIVATE magtrack_fw_sim CLI11::CLI11 ${MAGTRACK_FW_WARNINGS})
 if(TARGET magtrack::magtrack_static)
   # Inside the magtrack tree the sensors can be fed from the library's synthetic sensor model.
   target_sources(magtrack-fw-sim PRIVATE sim/library_feed.cpp)

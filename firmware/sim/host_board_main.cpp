@@ -1,29 +1,30 @@
-// magtrack-fw-sim: the firmware application on the simulated board as a program. Commands on stdin,
-// replies and frames on stdout, in real time: a stand-in device for host tools and demos.
-//   magtrack-fw-sim [--sensors MASK] [--seconds N] [--scene rotating|paper-circle] [--seed N] [--eeprom FILE]
-//                   [--temperature DEGC] [--temperature-ramp DEGC_PER_S]
-// --eeprom FILE keeps the simulated 24M01's contents in FILE (loaded at start if it exists, saved at
-// exit), so a calibration recording outlives the process like it outlives a power cycle.
-// --temperature gives the board a thermometer reading DEGC at start, changing by --temperature-ramp per
-// second (without --temperature it has none: `temp` answers "err no temperature").
-// --scene paper-circle (only when built inside the magtrack tree) feeds the sensors from libmagtrack's
-// synthetic sensor model: the paper's 3 + 5 array with random sensor errors, the magnet on the
-// paper's Fig. 5 circle; sensor id k sits on bus k.
-#include <fcntl.h>
+// magtrack-fw-sim: the firmware application on the simulated board as a program, a stand-in device for
+// host tools and demos. Commands on stdin, replies and frames on stdout; `--help` lists the options
+// (firmware/README.md and docs/devices.md describe them).
+//
+// Time: the board's millisecond clock runs `--speed` times the wall clock, stepped one millisecond at a
+// time so every task, conversion and EEPROM poll sees the same board time as at speed 1. When the host
+// cannot keep up the board runs slower than asked (never skipping board time), so a slow machine or a
+// sanitizer build changes how long a run takes, not what the board does.
 #include <poll.h>
 #include <unistd.h>
 
+#include <CLI/CLI.hpp>
+
 #include <chrono>
+#include <cmath>
+#include <csignal>
 #include <cstdio>
 #include <cstdlib>
-#include <cstring>
 #include <fstream>
 #include <iterator>
 #include <memory>
+#include <optional>
 #include <string>
-#include <thread>
+#include <vector>
 
 #include "sim/host_board.hpp"
+#include "sim/tcp_listener.hpp"
 #include "util/ring_buffer.hpp"
 
 #ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
@@ -34,23 +35,108 @@ namespace {
 
 using namespace magtrack::fw;
 
-[[noreturn]] void usage(const char* why) {
-  std::fprintf(stderr,
-               "magtrack-fw-sim: %s\n"
-               "usage: magtrack-fw-sim [--sensors MASK] [--seconds N] [--scene rotating|paper-circle] [--seed N] "
-               "[--eeprom FILE] [--temperature DEGC] [--temperature-ramp DEGC_PER_S]\n",
-               why);
+struct Options {
+  unsigned long mask = 0xFF;
+  double seconds = 0;  // board seconds; 0: until stdin closes
+  std::string scene = "rotating";
+  std::uint64_t seed = 1;
+  std::string eeprom_file;
+  std::optional<double> temperature_c;
+  double ramp_c_per_s = 0.0;
+  std::optional<double> field_ut;
+  double speed = 1.0;
+  std::string listen;  // tcp:HOST:PORT, or empty: stdin/stdout
+  bool hold_p0 = false;
+};
+
+[[noreturn]] void fail(const std::string& why) {
+  std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", why.c_str());
   std::exit(2);
 }
 
-// Loads the EEPROM image; a missing file is an erased chip, a file of another size an error.
+// A finite number in [lo, hi]: CLI11's Range lets NaN through (every comparison with it is false).
+CLI::Validator finite_in(double lo, double hi) {
+  return CLI::Validator(
+      [lo, hi](std::string& s) -> std::string {
+        char* end = nullptr;
+        const double v = std::strtod(s.c_str(), &end);
+        if (end == s.c_str() || *end != '\0') return "'" + s + "' is not a number";
+        if (!std::isfinite(v) || v < lo || v > hi)
+          return "'" + s + "' is outside " + CLI::detail::to_string(lo) + ".." + CLI::detail::to_string(hi);
+        return std::string();
+      },
+      "FLOAT in [" + CLI::detail::to_string(lo) + ", " + CLI::detail::to_string(hi) + "]");
+}
+
+Options parse_options(int argc, char** argv) {
+  Options o;
+  CLI::App app{"magtrack-fw-sim: the magtrack firmware application on a simulated board (firmware/README.md)",
+               "magtrack-fw-sim"};
+  app.add_option("--sensors", o.mask, "Buses with a sensor, a mask 0x01..0xFF (scene rotating)")
+      ->check(CLI::Range(1ul, 0xFFul))
+      ->capture_default_str();
+  app.add_option("--seconds", o.seconds, "Stop after this many seconds of board time (0: when stdin closes)")
+      ->check(finite_in(0.0, 1e9))
+      ->capture_default_str();
+  std::vector<std::string> scenes = {"rotating"};
+#ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
+  scenes.insert(scenes.end(), {"paper-circle", "tumble"});
+#endif
+  app.add_option("--scene", o.scene,
+                 "What the sensors see: rotating (a 5 uT field turning over a fixed background), paper-circle "
+                 "(the paper's 3 + 5 array, the magnet on its Fig. 5 circle), tumble (the same array turned "
+                 "smoothly through random attitudes in a homogeneous field: a calibration recording)")
+      ->check(CLI::IsMember(scenes))
+      ->capture_default_str();
+  app.add_option("--seed", o.seed, "Seed of the sensor errors (the same in every scene), the noise and the tumble")
+      ->check(CLI::Validator(
+          [](std::string& s) {  // CLI11 would wrap "-1" around to 2^64 - 1
+            return !s.empty() && s[0] != '-' && s[0] != '+' ? std::string() : "'" + s + "' is no seed (0..2^64-1)";
+          },
+          "0..2^64-1"))
+      ->capture_default_str();
+  app.add_option("--field-uT", o.field_ut, "Scene tumble: the homogeneous field's modulus, uT (default 46.5)")
+      ->check(finite_in(1.0, 400.0));
+  app.add_option("--speed", o.speed, "Run the board this many times faster than real time (its clock, the "
+                                     "sampler and the EEPROM timing alike)")
+      ->check(finite_in(0.01, 1000.0))
+      ->capture_default_str();
+  app.add_option("--eeprom", o.eeprom_file, "Keep the simulated EEPROM in FILE: loaded at start if it exists, "
+                                            "saved at exit (a recording outlives the process)");
+  app.add_option("--listen", o.listen, "Serve the board on tcp:HOST:PORT (port 0: any free one, printed on "
+                                      "stderr) instead of stdin/stdout, one host at a time; it keeps running, "
+                                      "and keeps its state, between connections until SIGTERM or SIGINT");
+  app.add_flag("--hold-p0", o.hold_p0, "Button P0 held at power-up, on battery (no USB power): the board records "
+                                       "a calibration at Cal_rate by itself, flashes its LED, and 30 s after "
+                                       "the recording ends switches itself off; the program then exits 0");
+  app.add_option("--temperature", o.temperature_c, "Give the board a thermometer reading DEGC at start")
+      ->check(finite_in(-40.0, 125.0));
+  app.add_option("--temperature-ramp", o.ramp_c_per_s, "Thermometer change per second of board time, DEGC/s")
+      ->check(finite_in(-100.0, 100.0))
+      ->capture_default_str();
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int rc = app.exit(e);
+    std::exit(rc == 0 ? 0 : 2);  // --help: 0; any usage error: 2, as the tools
+  }
+  if (o.field_ut && o.scene != "tumble") fail("--field-uT applies to --scene tumble only");
+  if (!o.listen.empty()) {
+    std::string host, error;
+    std::uint16_t port = 0;
+    if (!sim::parse_listen_spec(o.listen, host, port, error)) fail("--listen " + error);
+  }
+  return o;
+}
+
+// Loads the EEPROM image; a missing file is an erased chip (left empty), a file of another size an error.
 void load_eeprom(const std::string& path, std::vector<std::uint8_t>& mem) {
   std::ifstream in(path, std::ios::binary);
   if (!in) return;
   const std::vector<std::uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  if (bytes.size() != mem.size())
-    usage(("--eeprom " + path + ": " + std::to_string(bytes.size()) + " bytes, expected " + std::to_string(mem.size()))
-              .c_str());
+  if (bytes.size() != sim::SimEeprom::kSize)
+    fail("--eeprom " + path + ": " + std::to_string(bytes.size()) + " bytes, expected " +
+         std::to_string(sim::SimEeprom::kSize) + " (a 24M01 image)");
   mem = bytes;
 }
 
@@ -63,79 +149,177 @@ void save_eeprom(const std::string& path, const std::vector<std::uint8_t>& mem) 
     std::fprintf(stderr, "magtrack-fw-sim: cannot save the EEPROM to %s\n", path.c_str());
 }
 
+// The feed for --scene; library scenes also decide which buses carry a sensor.
+std::unique_ptr<sim::SensorFeed> make_feed(const Options& o, unsigned long& mask) {
+  if (o.scene == "rotating") return std::make_unique<sim::RotatingFieldFeed>();
+#ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
+  auto library = std::make_unique<sim::LibraryFeed>(o.scene == "tumble"
+                                                        ? sim::LibraryFeed::tumble(o.seed, o.field_ut.value_or(46.5))
+                                                        : sim::LibraryFeed::paper_circle(o.seed));
+  mask = library->buses();
+  return library;
+#else
+  (void)mask;
+  fail("--scene " + o.scene + " needs libmagtrack (build inside the magtrack tree)");
+#endif
+}
+
+using HostIo = sim::TcpListener::Io;
+
+// The board's wall-clock pacing: board time = speed x wall time, but never more than kMaxStepMs of
+// board time per call, so a host that falls behind slows the board down instead of skipping time.
+class BoardClock {
+ public:
+  explicit BoardClock(double speed) : speed_(speed), last_(std::chrono::steady_clock::now()) {}
+  // Board milliseconds to run now.
+  std::uint32_t due_ms() {
+    const auto now = std::chrono::steady_clock::now();
+    debt_ms_ += std::chrono::duration<double, std::milli>(now - last_).count() * speed_;
+    last_ = now;
+    if (debt_ms_ > kMaxStepMs) debt_ms_ = kMaxStepMs;
+    const auto whole = static_cast<std::uint32_t>(debt_ms_);
+    debt_ms_ -= whole;
+    return whole;
+  }
+
+ private:
+  static constexpr double kMaxStepMs = 200.0;
+  double speed_;
+  std::chrono::steady_clock::time_point last_;
+  double debt_ms_ = 0.0;
+};
+
+volatile std::sig_atomic_t g_stop = 0;
+extern "C" void on_signal(int) { g_stop = 1; }
+
+// The stdin/stdout link: returns false once the program should end (stdout gone, or stdin closed when
+// that is what ends the run).
+class StdioLink {
+ public:
+  explicit StdioLink(HostIo& io) : io_(io) {}
+  bool input_open() const { return input_open_; }
+  // Waits up to timeout_ms for input, then moves what arrived into the board.
+  void pump_in(int timeout_ms) {
+    if (!input_open_) {
+      if (timeout_ms > 0) ::poll(nullptr, 0, timeout_ms);
+      return;
+    }
+    pollfd p{STDIN_FILENO, POLLIN, 0};
+    if (::poll(&p, 1, timeout_ms) > 0) {
+      std::uint8_t in[256];
+      const ssize_t n = ::read(STDIN_FILENO, in, sizeof in);
+      if (n > 0) backlog_.insert(backlog_.end(), in, in + n);
+      else if (n == 0 || (p.revents & (POLLHUP | POLLERR)) != 0) input_open_ = false;
+    }
+    feed_backlog();
+  }
+  // Whatever the board sent goes to stdout; false when the reader went away.
+  bool pump_out() {
+    feed_backlog();
+    std::uint8_t out[1024];
+    bool wrote = false;
+    for (std::size_t n; (n = io_.host_receive(out, sizeof out)) != 0;) {
+      if (std::fwrite(out, 1, n, stdout) != n) return false;
+      wrote = true;
+    }
+    if (wrote && std::fflush(stdout) != 0) return false;
+    return true;
+  }
+
+ private:
+  // The board's receive ring is small: keep what does not fit yet instead of dropping it.
+  void feed_backlog() {
+    if (backlog_.empty()) return;
+    const std::size_t n = io_.host_send(backlog_.data(), backlog_.size());
+    backlog_.erase(backlog_.begin(), backlog_.begin() + static_cast<std::ptrdiff_t>(n));
+  }
+  HostIo& io_;
+  std::vector<std::uint8_t> backlog_;
+  bool input_open_ = true;
+};
+
+// Runs the board on `link` until the run is over: --seconds of board time, stdin closed (stdin link,
+// without --hold-p0), the reader gone, a signal, or the board switching itself off.
+template <typename Link>
+void run_board(const Options& o, sim::HostBoard& host, Link& link) {
+  BoardClock clock(o.speed);
+  const auto end_ms = static_cast<std::uint64_t>(std::llround(o.seconds * 1000.0));
+  std::uint64_t board_ms = 0;
+  while (g_stop == 0) {
+    if (end_ms > 0 && board_ms >= end_ms) return;
+    if (end_ms == 0 && !o.hold_p0 && !link.input_open()) return;
+    if (host.powered_off()) {
+      std::fprintf(stderr, "magtrack-fw-sim: the board switched itself off (battery, no USB power) after %.1f s\n",
+                   static_cast<double>(board_ms) / 1000.0);
+      return;
+    }
+    link.pump_in(1);
+    for (std::uint32_t n = clock.due_ms(); n > 0 && !host.powered_off(); --n) {
+      host.step(static_cast<std::uint32_t>(++board_ms));
+      if (!link.pump_out()) return;
+      if (end_ms > 0 && board_ms >= end_ms) break;
+    }
+  }
+}
+
+// TcpListener as a run_board link: the input never "closes" (hosts come and go).
+class ListenLink {
+ public:
+  ListenLink(sim::TcpListener& l) : listener_(l) {}
+  bool input_open() const { return true; }
+  void pump_in(int timeout_ms) { listener_.pump_in(timeout_ms); }
+  bool pump_out() {
+    listener_.pump_out();
+    return true;
+  }
+
+ private:
+  sim::TcpListener& listener_;
+};
+
+int run(const Options& o, unsigned long mask, sim::SensorFeed& feed) {
+  auto io = std::make_unique<HostIo>();
+  sim::HostBoardOptions bo;
+  bo.hold_p0 = o.hold_p0;
+  bo.usb_power = !o.hold_p0;  // --hold-p0 is the battery-mode calibration
+  if (o.temperature_c) {
+    bo.thermometer = true;
+    bo.temperature_c = *o.temperature_c;
+    bo.temperature_ramp_c_per_s = o.ramp_c_per_s;
+  }
+  // The EEPROM's contents are there before the board powers up (a boot-time recording replaces them).
+  if (!o.eeprom_file.empty()) load_eeprom(o.eeprom_file, bo.eeprom_image);
+  sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), feed, bo);
+  if (o.listen.empty()) {
+    StdioLink link(*io);
+    run_board(o, host, link);
+  } else {
+    std::string host_name, error;
+    std::uint16_t port = 0;
+    (void)sim::parse_listen_spec(o.listen, host_name, port, error);
+    std::unique_ptr<sim::TcpListener> listener;
+    try {
+      listener = std::make_unique<sim::TcpListener>(host_name, port, *io);
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
+      return 1;
+    }
+    std::fprintf(stderr, "magtrack-fw-sim: listening on tcp:%s:%u\n", host_name.c_str(), listener->port());
+    ListenLink link(*listener);
+    run_board(o, host, link);
+  }
+  if (!o.eeprom_file.empty()) save_eeprom(o.eeprom_file, host.eeprom_chip().memory());
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
-  unsigned long mask = 0xFF;
-  double seconds = 0;  // 0: until stdin closes
-  std::string scene = "rotating";
-  unsigned long long seed = 1;
-  std::string eeprom_file;
-  bool have_temperature = false;
-  double temperature_c = 0.0, ramp_c_per_s = 0.0;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (i + 1 >= argc) usage(("missing value after " + a).c_str());
-    const char* v = argv[++i];
-    if (a == "--sensors") mask = std::strtoul(v, nullptr, 0);
-    else if (a == "--seconds") seconds = std::strtod(v, nullptr);
-    else if (a == "--scene") scene = v;
-    else if (a == "--seed") seed = std::strtoull(v, nullptr, 0);
-    else if (a == "--eeprom") eeprom_file = v;
-    else if (a == "--temperature") have_temperature = true, temperature_c = std::strtod(v, nullptr);
-    else if (a == "--temperature-ramp") ramp_c_per_s = std::strtod(v, nullptr);
-    else usage(("unknown option " + a).c_str());
-  }
-  if (mask == 0 || mask > 0xFF) usage("--sensors must be a bus mask 0x01..0xFF");
-
-  std::unique_ptr<sim::SensorFeed> feed;
-  if (scene == "rotating") {
-    feed = std::make_unique<sim::RotatingFieldFeed>();
-  } else if (scene == "paper-circle") {
-#ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
-    auto library = std::make_unique<sim::LibraryFeed>(seed);
-    mask = library->buses();
-    feed = std::move(library);
-#else
-    usage("--scene paper-circle needs libmagtrack (build inside the magtrack tree)");
-#endif
-  } else {
-    usage(("unknown scene " + scene).c_str());
-  }
-  (void)seed;
-
-  auto io = std::make_unique<util::RingTransport<8192, 1024>>();
-  sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), *feed);
-  if (!eeprom_file.empty()) load_eeprom(eeprom_file, host.eeprom_chip().memory());
-  if (have_temperature) host.thermometer().set(temperature_c, ramp_c_per_s);
-  ::fcntl(STDIN_FILENO, F_SETFL, ::fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
-
-  const auto start = std::chrono::steady_clock::now();
-  bool input_open = true;
-  bool output_open = true;
-  while (output_open) {
-    const auto elapsed = std::chrono::steady_clock::now() - start;
-    const auto ms = std::chrono::duration_cast<std::chrono::milliseconds>(elapsed).count();
-    if (seconds > 0 && static_cast<double>(ms) >= seconds * 1000.0) break;
-    if (seconds <= 0 && !input_open) break;
-
-    if (input_open) {
-      std::uint8_t in[256];
-      const ssize_t n = ::read(STDIN_FILENO, in, sizeof in);
-      if (n > 0) io->host_send(in, static_cast<std::size_t>(n));
-      else if (n == 0) input_open = false;
-    }
-    host.step(static_cast<std::uint32_t>(ms));
-    std::uint8_t out[1024];
-    for (std::size_t n; (n = io->host_receive(out, sizeof out)) != 0;) {
-      if (std::fwrite(out, 1, n, stdout) != n) {  // the reader went away
-        output_open = false;
-        break;
-      }
-    }
-    std::fflush(stdout);
-    std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  }
-  if (!eeprom_file.empty()) save_eeprom(eeprom_file, host.eeprom_chip().memory());
-  return 0;
+  const Options o = parse_options(argc, argv);
+  std::signal(SIGTERM, on_signal);
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGPIPE, SIG_IGN);
+  unsigned long mask = o.mask;
+  const std::unique_ptr<sim::SensorFeed> feed = make_feed(o, mask);
+  return run(o, mask, *feed);
 }

@@ -1,14 +1,26 @@
 #include "sim/library_feed.hpp"
 
 #include <cstddef>
+#include <utility>
 #include <vector>
 
 namespace magtrack::fw::sim {
 
-LibraryFeed::LibraryFeed(std::uint64_t seed)
+LibraryFeed::LibraryFeed(std::uint64_t seed, magtrack::sim::Scene scene)
     : array_(magtrack::sim::SyntheticArray::with_random_errors(magtrack::SensorArray::paper_3_plus_5(), seed)),
-      scene_(magtrack::sim::Scene::paper_circle()),
+      scene_(std::move(scene)),
       rng_(seed + 1) {}
+
+LibraryFeed LibraryFeed::paper_circle(std::uint64_t seed) { return LibraryFeed(seed, magtrack::sim::Scene::paper_circle()); }
+
+LibraryFeed LibraryFeed::tumble(std::uint64_t seed, double field_ut) {
+  magtrack::sim::Scene scene;
+  const Eigen::Vector3d world = magtrack::sim::kDefaultEarthField.normalized() * (field_ut * 1e-6);
+  // The attitudes get their own stream (seed + 2): the sensor errors (seed) and the noise (seed + 1)
+  // stay those of every other scene with this seed.
+  scene.background = magtrack::sim::BackgroundField::tumbling(world, seed + 2);
+  return LibraryFeed(seed, std::move(scene));
+}
 
 hw::BusMask LibraryFeed::buses() const {
   unsigned m = 0;

@@ -11,10 +11,18 @@ namespace magtrack::fw::sim {
 
 class LibraryFeed final : public SensorFeed {
  public:
-  // The paper's 3 + 5 array with random errors from `seed`, the magnet on the Fig. 5 circle.
-  explicit LibraryFeed(std::uint64_t seed);
+  // The paper's 3 + 5 array with random errors from `seed` (the same errors whatever the scene, so a
+  // calibration taken in one scene is right for the others), noise from `seed + 1`, seeing `scene`.
+  LibraryFeed(std::uint64_t seed, magtrack::sim::Scene scene);
+  // Paper Fig. 5: the magnet on its 10 mm circle at z = 26 mm over the still array.
+  static LibraryFeed paper_circle(std::uint64_t seed);
+  // No magnet; the array tumbled through random attitudes (from `seed`) in a homogeneous field of
+  // `field_ut` along the default earth field's direction: a calibration by hand (docs/calibration.md).
+  static LibraryFeed tumble(std::uint64_t seed, double field_ut);
+
   // Buses that carry a sensor (sensor id k on bus k).
   hw::BusMask buses() const;
+  const magtrack::sim::SyntheticArray& array() const { return array_; }
   void update(std::uint32_t now_ms, drivers::ist8308::Range range, SimSensorBoard& board) override;
 
  private:
