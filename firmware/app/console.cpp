@@ -215,6 +215,8 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       pos = append_hex8(line, sizeof line, pos, s.last_errors.all());
       pos = append_text(line, sizeof line, pos, " rate=");
       pos = append_int(line, sizeof line, pos, rate_);
+      // Whether a calibration recording is running: a host waits on it (`magtrack-cli acquire --wait`).
+      pos = append_text(line, sizeof line, pos, ctx_.sampler.recording() ? " recording=1" : " recording=0");
       pos = append_text(line, sizeof line, pos, "\r\n");
       send_line(line, pos);
       return;

@@ -119,7 +119,7 @@ TEST_F(ConsoleTest, StartStreamsAtTheSetRateUntilStop) {
     scheduler.run_due(board.clock.now_ms());
   }
   EXPECT_EQ(take(), "");
-  EXPECT_EQ(command("status\n"), "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50\r\n");
+  EXPECT_EQ(command("status\n"), "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50 recording=0\r\n");
 }
 
 class FixedThermometer final : public hw::Thermometer {

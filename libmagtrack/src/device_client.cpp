@@ -118,7 +118,7 @@ DeviceSensorMap parse_map_reply(std::string_view text) {
 }
 
 DeviceStatus parse_status_reply(std::string_view text) {
-  // "status frames=.. sensor_failures=.. transport_full=.. clamped=.. last_errors=0x.. rate=.."
+  // "status frames=.. sensor_failures=.. transport_full=.. clamped=.. last_errors=0x.. rate=.. [recording=0|1]"
   const auto w = words(text);
   if (w.empty() || w[0] != "status") bad_reply("status", text);
   DeviceStatus s;
@@ -128,6 +128,12 @@ DeviceStatus parse_status_reply(std::string_view text) {
   s.clamped = keyed<std::uint64_t>(w, "clamped", "status", text);
   s.last_errors = keyed<std::uint32_t>(w, "last_errors", "status", text);
   s.rate = keyed<unsigned>(w, "rate", "status", text);
+  for (std::string_view x : w) {
+    if (const auto v = value_of(x, "recording")) {
+      if (*v != "0" && *v != "1") bad_reply("status", text);
+      s.recording = *v == "1";
+    }
+  }
   return s;
 }
 

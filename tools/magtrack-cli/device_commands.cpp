@@ -217,7 +217,19 @@ struct AcquireOptions {
   double seconds = 0.0;
   bool status_only = false;
   bool stop = false;
+  bool wait = false;
 };
+
+// Polls the device until its calibration recording is over (full, stopped, or P0): `status` says
+// `recording=0`; firmware without that field is polled with `cal`, which answers once the image is
+// valid. Every poll is a command with its own reply timeout, so a device that goes away is an error.
+void wait_for_recording(DeviceClient& c) {
+  for (;;) {
+    const DeviceStatus st = c.status();
+    if (st.recording ? !*st.recording : c.calibration_status().has_value()) return;
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  }
+}
 
 int run_acquire(const AcquireOptions& o) {
   Session s = open_session(o.device);
@@ -240,6 +252,14 @@ int run_acquire(const AcquireOptions& o) {
   const unsigned capacity = c.start_recording();
   fmt::print("recording    started: up to {} records at {} Sa/s ({:.0f} s until full)\n", capacity, rate,
              rate == 0 ? 0.0 : capacity / static_cast<double>(rate));
+  if (o.wait) {
+    std::fflush(stdout);
+    wait_for_recording(c);
+    const auto cal = c.calibration_status();
+    if (!cal) throw Error("the recording ended without a valid image in the EEPROM (an EEPROM failure?): record again");
+    fmt::print("calibration  {}\n", describe_cal(*cal));
+    return kExitOk;
+  }
   if (o.seconds <= 0.0) {
     fmt::print("             it stops when full, with 'magtrack-cli acquire --stop' or with button P0; "
                "'magtrack-cli acquire --status' shows it afterwards\n");
@@ -332,10 +352,18 @@ void register_device_commands(CLI::App& app) {
   add_device_options(acquire, acquire_opts.device);
   acquire->add_option("--rate", acquire_opts.rate, "Recording rate, Sa/s (1..50: the EEPROM's write time)")
       ->check(CLI::Range(1u, 50u));
-  acquire->add_option("--seconds", acquire_opts.seconds, "Record this long, then stop and show the result")
-      ->check(CLI::PositiveNumber);
+  auto* seconds_opt =
+      acquire->add_option("--seconds", acquire_opts.seconds, "Record this long, then stop and show the result")
+          ->check(CLI::PositiveNumber);
   auto* status_flag = acquire->add_flag("--status", acquire_opts.status_only, "Only show the stored recording");
-  acquire->add_flag("--stop", acquire_opts.stop, "Stop a running recording and show it")->excludes(status_flag);
+  auto* stop_flag =
+      acquire->add_flag("--stop", acquire_opts.stop, "Stop a running recording and show it")->excludes(status_flag);
+  acquire
+      ->add_flag("--wait", acquire_opts.wait,
+                 "Return when the recording is complete (full, stopped, or button P0), then show it")
+      ->excludes(seconds_opt)
+      ->excludes(status_flag)
+      ->excludes(stop_flag);
   acquire->footer("Example: magtrack-cli acquire --rate 10 --seconds 200   (move the array through all orientations)\n");
   acquire->callback([] { run_and_exit([] { return run_acquire(acquire_opts); }); });
 

@@ -64,6 +64,7 @@ struct DeviceStatus {
   std::uint64_t frames = 0, sensor_failures = 0, transport_full = 0, clamped = 0;
   std::uint32_t last_errors = 0;  // bus mask of the last failure
   unsigned rate = 0;              // Sa/s
+  std::optional<bool> recording;  // a calibration recording is running (absent from older firmware)
 };
 
 // `cal`: the calibration recording in the EEPROM.
