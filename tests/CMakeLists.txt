@@ -53,6 +53,14 @@ endforeach()
 if(TARGET integration_device_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_device_cli_test magtrack-cli)
 endif()
+# The virtual device's flow (docs/walkthrough.md) runs all three programs.
+if(TARGET integration_virtual_device_test)
+  foreach(tool magtrack-fw-sim magtrack-cli magtrack-calibrate)
+    if(TARGET ${tool})
+      add_dependencies(integration_virtual_device_test ${tool})
+    endif()
+  endforeach()
+endif()
 
 if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
   # Installs the project into a scratch prefix, then configures and builds tests/consumer against it

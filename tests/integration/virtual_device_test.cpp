@@ -1,0 +1,333 @@
+// The virtual device (issue 11): magtrack-fw-sim's command line, one board served over TCP across host
+// connections, and the product's flow without hardware exactly as docs/walkthrough.md gives it:
+// acquire a calibration on the device, download the image, magtrack-calibrate it, track with it.
+//
+// Waiting is by events (a listener accepting, a process ending, a command returning), with generous
+// bounds for a loaded machine or a sanitizer build; no test asserts a duration. --speed 50 makes the
+// 200 s acquisition a few seconds of wall time (longer under a sanitizer: the board then simply runs
+// slower than asked, never skipping board time).
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <Eigen/Geometry>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <numbers>
+#include <optional>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <magtrack/calibration_file.hpp>
+#include <magtrack/device_client.hpp>
+#include <magtrack/geometry.hpp>
+#include <magtrack/sim.hpp>
+#include <magtrack/transports.hpp>
+
+#include "process.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using magtrack::testing::BackgroundProcess;
+using magtrack::testing::slurp_file;
+using ::testing::HasSubstr;
+using namespace std::chrono_literals;
+
+const std::string kBin = MAGTRACK_BINARY_DIR;
+const std::string kSim = kBin + "/firmware-host/magtrack-fw-sim";
+constexpr double kDeg = std::numbers::pi / 180.0;
+
+struct ShellRun {
+  int exit_code = -1;
+  std::string out, err;
+};
+
+class VirtualDevice : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+    dir_ = fs::temp_directory_path() / ("magtrack_vdev_" + std::to_string(::getpid()) + "_" + info->name());
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  // Runs a shell command line in the scratch folder with the build's tools first on PATH, so the
+  // documented commands run as written.
+  ShellRun sh(const std::string& line) {
+    const fs::path out = dir_ / "stdout.txt", err = dir_ / "stderr.txt";
+    const std::string cmd = "cd '" + dir_.string() + "' && PATH='" + kBin + "/tools:" + kBin +
+                            "/firmware-host':\"$PATH\" && { " + line + " ; } >'" + out.string() + "' 2>'" +
+                            err.string() + "' </dev/null";
+    const int status = std::system(cmd.c_str());
+    ShellRun r;
+    r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    r.out = slurp_file(out);
+    r.err = slurp_file(err);
+    return r;
+  }
+
+  // `magtrack-fw-sim --listen tcp:127.0.0.1:PORT <args>` in the background on a free port, once it
+  // accepts connections. A port taken between choosing and binding it is retried with another.
+  std::unique_ptr<BackgroundProcess> listen(const std::vector<std::string>& args, std::uint16_t& port) {
+    for (int attempt = 0; attempt < 5; ++attempt) {
+      port = magtrack::testing::free_tcp_port();
+      std::vector<std::string> argv = {kSim, "--listen", "tcp:127.0.0.1:" + std::to_string(port)};
+      argv.insert(argv.end(), args.begin(), args.end());
+      auto p = std::make_unique<BackgroundProcess>(argv, dir_, dir_ / "sim.out", dir_ / "sim.err");
+      if (!p->started()) break;
+      if (magtrack::testing::wait_for_listener(port, 120s, p.get())) return p;
+      const std::string err = p->stderr_text();
+      p->stop();
+      if (err.find("in use") == std::string::npos) {
+        ADD_FAILURE() << "magtrack-fw-sim did not listen: " << err;
+        return nullptr;
+      }
+    }
+    ADD_FAILURE() << "no free port for magtrack-fw-sim --listen";
+    return nullptr;
+  }
+
+  fs::path dir_;
+};
+
+// ---- the command line --------------------------------------------------------------------------
+
+TEST_F(VirtualDevice, FwSimHelpListsEveryOption) {
+  const ShellRun r = sh("magtrack-fw-sim --help");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  for (const char* o : {"--sensors", "--seconds", "--scene", "--seed", "--eeprom", "--temperature",
+                        "--temperature-ramp", "--field-uT", "--speed", "--listen", "--hold-p0", "tumble",
+                        "paper-circle", "rotating"})
+    EXPECT_THAT(r.out, HasSubstr(o));
+}
+
+TEST_F(VirtualDevice, FwSimRefusesBadNumbersNamingTheOption) {
+  struct Bad {
+    const char* args;
+    const char* option;
+  };
+  for (const Bad& b : {Bad{"--speed nan", "--speed"}, Bad{"--speed inf", "--speed"}, Bad{"--speed 0", "--speed"},
+                       Bad{"--speed 2000", "--speed"}, Bad{"--seconds -1", "--seconds"},
+                       Bad{"--seconds nan", "--seconds"}, Bad{"--temperature nan", "--temperature"},
+                       Bad{"--temperature 300", "--temperature"}, Bad{"--temperature-ramp inf", "--temperature-ramp"},
+                       Bad{"--scene tumble --field-uT -inf", "--field-uT"}, Bad{"--scene tumble --field-uT 0", "--field-uT"},
+                       Bad{"--scene tumble --field-uT 12abc", "--field-uT"}, Bad{"--sensors 0", "--sensors"},
+                       Bad{"--sensors 0x100", "--sensors"}, Bad{"--scene moon", "--scene"},
+                       Bad{"--seed -1", "--seed"}, Bad{"--listen udp:127.0.0.1:1", "--listen"},
+                       Bad{"--listen tcp:127.0.0.1:70000", "--listen"}, Bad{"--listen tcp:127.0.0.1", "--listen"},
+                       Bad{"--field-uT 40", "--field-uT"}, Bad{"--speed", "--speed"}, Bad{"--bogus 1", "--bogus"}}) {
+    const ShellRun r = sh(std::string("magtrack-fw-sim ") + b.args);
+    EXPECT_EQ(r.exit_code, 2) << b.args << ": " << r.err;
+    EXPECT_THAT(r.err, HasSubstr(b.option)) << b.args;
+  }
+}
+
+// Every spelling the program took before it moved to CLI11 still works.
+TEST_F(VirtualDevice, FwSimKeepsItsExistingOptionSpellings) {
+  const ShellRun r = sh("printf 'id\\r\\ntemp\\r\\n' | magtrack-fw-sim --sensors 0x0F --seconds 0.5 --scene rotating "
+                   "--seed 3 --eeprom old.eeprom --temperature 20 --temperature-ramp 0.1");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("ok magtrack-fw 0.1.0 sim k=4"));
+  EXPECT_THAT(r.out, HasSubstr("ok temp 20."));
+  EXPECT_EQ(fs::file_size(dir_ / "old.eeprom"), 128u * 1024u);  // saved at exit
+}
+
+// ---- one board across connections ----------------------------------------------------------------
+
+TEST_F(VirtualDevice, ListenServesOneBoardAcrossConnections) {
+  std::uint16_t port = 0;
+  auto sim = listen({"--sensors", "0x0F", "--speed", "40", "--eeprom", "kept.eeprom"}, port);
+  ASSERT_TRUE(sim);
+  const std::string spec = "tcp:127.0.0.1:" + std::to_string(port);
+  {  // first host: a setting
+    auto t = magtrack::open_transport(spec);
+    magtrack::DeviceClient c(*t);
+    EXPECT_EQ(c.identify().sensors, 4u);
+    EXPECT_EQ(c.set_rate(50), 50u);
+  }
+  {  // second host: the same board remembers it; it starts a recording (40 s of board time) and leaves
+    auto t = magtrack::open_transport(spec);
+    magtrack::DeviceClient c(*t);
+    EXPECT_EQ(c.status().rate, 50u);
+    EXPECT_EQ(c.start_recording(), 2000u);
+    EXPECT_EQ(c.status().recording, std::optional<bool>(true));
+    EXPECT_FALSE(c.calibration_status()) << "still recording: no valid image yet";
+  }
+  {  // third host: waits for the recording to complete, connection after connection
+    const auto limit = std::chrono::steady_clock::now() + 300s;
+    for (bool recording = true; recording;) {
+      auto t = magtrack::open_transport(spec);
+      magtrack::DeviceClient c(*t);
+      recording = c.status().recording.value_or(false);
+      ASSERT_LT(std::chrono::steady_clock::now(), limit) << "the recording did not complete";
+      if (recording) std::this_thread::sleep_for(100ms);
+    }
+  }
+  std::optional<magtrack::CalibrationStatus> cal;
+  {  // another host: the recording is there, complete
+    auto t = magtrack::open_transport(spec);
+    magtrack::DeviceClient c(*t);
+    cal = c.calibration_status();
+    ASSERT_TRUE(cal);
+    EXPECT_EQ(cal->count, 2000u);
+    EXPECT_EQ(cal->rate, 50u);
+    EXPECT_EQ(cal->sensors, 4u);
+  }
+  EXPECT_EQ(sim->stop(), 0) << sim->stderr_text();  // SIGTERM: saves the EEPROM and exits 0
+  // The image outlives the process: a new board on the same file holds it.
+  auto t = magtrack::open_transport("sim:--eeprom '" + (dir_ / "kept.eeprom").string() + "'");
+  magtrack::DeviceClient c(*t);
+  const auto again = c.calibration_status();
+  ASSERT_TRUE(again);
+  EXPECT_EQ(again->count, cal->count);
+}
+
+TEST_F(VirtualDevice, ListenRefusesAPortInUse) {
+  std::uint16_t port = 0;
+  auto first = listen({"--sensors", "0x01"}, port);
+  ASSERT_TRUE(first);
+  const ShellRun r = sh("magtrack-fw-sim --listen tcp:127.0.0.1:" + std::to_string(port));
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_THAT(r.err, HasSubstr("in use"));
+}
+
+// ---- the flow ------------------------------------------------------------------------------------
+
+// Per-axis errors of a calibration file against the simulator's exact calibration for `seed` (the
+// sensor errors every scene of that seed shares), as docs/calibration.md defines them: offsets (nT),
+// gains, non-orthogonality angles (deg), and the rotation R_0^T R_k of every sensor k >= 1 (deg).
+struct CalibrationErrors {
+  std::vector<double> offset_nt, gain, nonorth_deg, rotation_deg;
+};
+
+CalibrationErrors errors_against_truth(const magtrack::Calibration& cal, std::uint64_t seed) {
+  const magtrack::sim::SyntheticArray a =
+      magtrack::sim::SyntheticArray::with_random_errors(magtrack::SensorArray::paper_3_plus_5(), seed);
+  CalibrationErrors e;
+  EXPECT_EQ(cal.sensors.size(), a.size());
+  for (std::size_t k = 0; k < std::min(cal.sensors.size(), a.size()); ++k) {
+    EXPECT_EQ(cal.ids.at(k), a.geometry.sensors[k].id);
+    const magtrack::SensorCalibration& c = cal.sensors[k];
+    const Eigen::Vector3d off = (a.T(k) * (c.offset - a.O(k))).cwiseAbs() * 1e9;
+    const Eigen::Vector3d gain = (c.gain - a.errors[k].gain).cwiseAbs();
+    const Eigen::Vector3d non = (c.non_orthogonality_deg - a.errors[k].non_orthogonality / kDeg).cwiseAbs();
+    for (int i = 0; i < 3; ++i) {
+      e.offset_nt.push_back(off[i]);
+      e.gain.push_back(gain[i]);
+      e.nonorth_deg.push_back(non[i]);
+    }
+    if (k > 0) e.rotation_deg.push_back(Eigen::AngleAxisd(c.R.transpose() * a.R(0).transpose() * a.R(k)).angle() / kDeg);
+  }
+  return e;
+}
+
+// docs/calibration.md's bounds (offset 20 nT, gain 0.05 %, non-orthogonality and rotation 0.05 deg) sit
+// at about 3 standard deviations of each value at N = 2000 and 0.15 uT noise, so as in its accuracy test
+// (tests/slow/calibration_accuracy_test.cpp) the 97th percentile of each figure must be within the
+// bound (of 24 values: all but at most one) and every value within 1.5 times it.
+void expect_within_the_bounds(const CalibrationErrors& e, const std::string& what) {
+  const auto check = [&](std::vector<double> v, double bound, const char* name, double scale, const char* unit) {
+    std::sort(v.begin(), v.end());
+    const double p97 = v[static_cast<std::size_t>(0.97 * static_cast<double>(v.size() - 1))];
+    std::printf("%s: %s worst %.4f %s, 97th percentile %.4f (bound %.4f)\n", what.c_str(), name, scale * v.back(), unit,
+                scale * p97, scale * bound);
+    EXPECT_LT(p97, bound) << what << ": " << name;
+    EXPECT_LT(v.back(), 1.5 * bound) << what << ": " << name;
+  };
+  check(e.offset_nt, 20.0, "offset", 1.0, "nT");
+  check(e.gain, 0.05e-2, "gain", 100.0, "%");
+  check(e.nonorth_deg, 0.05, "non-orthogonality", 1.0, "deg");
+  check(e.rotation_deg, 0.05, "rotation", 1.0, "deg");
+}
+
+// The tracked run: at least 99 % of the frames converged, median chi2/dof below 1.5 (about 1 when the
+// calibration and the noise model are right).
+void expect_a_good_run(const fs::path& csv, const std::string& what) {
+  std::istringstream lines(slurp_file(csv));
+  std::string header;
+  std::getline(lines, header);
+  std::vector<std::string> cols;
+  for (std::istringstream h(header); std::getline(h, cols.emplace_back(), ',');) {
+  }
+  const auto col = [&](const std::string& name) {
+    return static_cast<std::size_t>(std::find(cols.begin(), cols.end(), name) - cols.begin());
+  };
+  const std::size_t status = col("status"), chi2 = col("chi2_dof");
+  ASSERT_LT(status, cols.size()) << header;
+  ASSERT_LT(chi2, cols.size()) << header;
+  std::size_t rows = 0, converged = 0;
+  std::vector<double> chi2s;
+  for (std::string row; std::getline(lines, row);) {
+    std::vector<std::string> f;
+    for (std::istringstream r(row); std::getline(r, f.emplace_back(), ',');) {
+    }
+    ++rows;
+    if (f.size() > status && f[status] == "converged") ++converged;
+    if (f.size() > chi2) chi2s.push_back(std::strtod(f[chi2].c_str(), nullptr));
+  }
+  ASSERT_EQ(rows, 2000u) << what;
+  std::nth_element(chi2s.begin(), chi2s.begin() + static_cast<std::ptrdiff_t>(chi2s.size() / 2), chi2s.end());
+  const double median = chi2s[chi2s.size() / 2];
+  const double fraction = static_cast<double>(converged) / static_cast<double>(rows);
+  std::printf("%s: %zu of %zu frames converged (%.2f %%), median chi2/dof %.3f\n", what.c_str(), converged, rows,
+              100 * fraction, median);
+  EXPECT_GE(fraction, 0.99) << what;
+  EXPECT_LT(median, 1.5) << what;
+}
+
+// docs/walkthrough.md, "Calibrate, then track": one running board for acquire and download.
+TEST_F(VirtualDevice, FlowAcquireDownloadCalibrateTrack) {
+  std::uint16_t port = 0;
+  auto sim = listen({"--scene", "tumble", "--seed", "4", "--speed", "50", "--eeprom", "dev.eeprom"}, port);
+  ASSERT_TRUE(sim);
+  const std::string dev = "tcp:127.0.0.1:" + std::to_string(port);
+  ShellRun r = sh("magtrack-cli acquire -d " + dev + " --rate 10 --wait");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("calibration  2000 records, K = 8, map 0xFF, range 500 uT, 10 Sa/s"));
+  r = sh("magtrack-cli download -d " + dev + " -o cal.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = sh("magtrack-calibrate cal.img --field-uT 46.5 -o cal.json --report cal.svg");
+  ASSERT_EQ(r.exit_code, 0) << r.out << r.err;  // accepted
+  EXPECT_THAT(r.out, HasSubstr("verdict: accepted"));
+  EXPECT_TRUE(fs::exists(dir_ / "cal.svg"));
+  expect_within_the_bounds(errors_against_truth(magtrack::load_calibration(dir_ / "cal.json"), 4),
+                           "tumble seed 4 via --listen");
+  r = sh("magtrack-cli track 'sim:--scene paper-circle --seed 4' --calibration cal.json --frames 2000 -o run.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  expect_a_good_run(dir_ / "run.csv", "paper-circle seed 4 with the tumble's calibration");
+
+  // The board kept the image in its EEPROM file: a new board on it holds the same recording.
+  EXPECT_EQ(sim->stop(), 0) << sim->stderr_text();
+  r = sh("magtrack-cli download -d 'sim:--eeprom dev.eeprom' -o again.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(slurp_file(dir_ / "again.img"), slurp_file(dir_ / "cal.img"));
+}
+
+// The same flow with the paper's battery-mode calibration: P0 held at power-up, the board records by
+// itself, switches itself off and the program exits; the image is fetched from its EEPROM file.
+TEST_F(VirtualDevice, FlowHoldP0DownloadCalibrateTrack) {
+  ShellRun r = sh("magtrack-fw-sim --scene tumble --seed 4 --speed 50 --hold-p0 --eeprom p0.eeprom");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("switched itself off"));
+  EXPECT_THAT(r.out, HasSubstr("ok record capacity 2000"));
+  r = sh("magtrack-cli download -d 'sim:--eeprom p0.eeprom' -o p0.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("2000 records, K = 8, map 0xFF, range 500 uT, 10 Sa/s"));
+  r = sh("magtrack-calibrate p0.img --field-uT 46.5 -o p0.json");
+  ASSERT_EQ(r.exit_code, 0) << r.out << r.err;
+  expect_within_the_bounds(errors_against_truth(magtrack::load_calibration(dir_ / "p0.json"), 4), "tumble seed 4, P0");
+  r = sh("magtrack-cli track 'sim:--scene paper-circle --seed 4' --calibration p0.json --frames 2000 -o p0.csv");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  expect_a_good_run(dir_ / "p0.csv", "paper-circle seed 4 with the P0 calibration");
+}
+
+}  // namespace
