@@ -214,6 +214,12 @@ TEST(DeviceClientScripted, ReplyParsersRejectWhatTheFirmwareNeverSends) {
   EXPECT_THROW(parse_map_reply("map 0x3D k=4"), Error);  // popcount disagrees
   EXPECT_THROW(parse_map_reply("map zz k=1"), Error);
   EXPECT_THROW(parse_status_reply("status frames=1"), Error);
+  // recording=: absent from older firmware (unknown), else 0 or 1.
+  const std::string st = "status frames=1 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=10";
+  EXPECT_FALSE(parse_status_reply(st).recording.has_value());
+  EXPECT_EQ(parse_status_reply(st + " recording=1").recording, std::optional<bool>(true));
+  EXPECT_EQ(parse_status_reply(st + " recording=0").recording, std::optional<bool>(false));
+  EXPECT_THROW(parse_status_reply(st + " recording=2"), Error);
   EXPECT_THROW(parse_cal_reply("cal n=1 k=1 map=0x01 range=300 rate=1 temp=none"), Error);
   EXPECT_THROW(parse_cal_reply("cal n=1 k=1 map=0x01 range=500 rate=1"), Error);
   const CalibrationStatus none = parse_cal_reply("cal n=0 k=3 map=0x07 range=500 rate=10 temp=none");

@@ -200,6 +200,19 @@ TEST_F(VirtualDevice, ListenRefusesAPortInUse) {
   EXPECT_THAT(r.err, HasSubstr("in use"));
 }
 
+// acquire --wait returns once the recording is complete, and prints it; it is no companion of
+// --seconds, --status or --stop.
+TEST_F(VirtualDevice, AcquireWaitReturnsWhenTheRecordingIsComplete) {
+  ShellRun r = sh("magtrack-cli acquire -d 'sim:--sensors 0x07 --speed 50' --rate 50 --wait");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("recording    started: up to 2000 records at 50 Sa/s"));
+  EXPECT_THAT(r.out, HasSubstr("calibration  2000 records, K = 3, map 0x07, range 500 uT, 50 Sa/s"));
+  for (const char* other : {"--seconds 1", "--status", "--stop"}) {
+    r = sh(std::string("magtrack-cli acquire -d sim --wait ") + other);
+    EXPECT_EQ(r.exit_code, 2) << other;
+  }
+}
+
 // ---- the flow ------------------------------------------------------------------------------------
 
 // Per-axis errors of a calibration file against the simulator's exact calibration for `seed` (the
