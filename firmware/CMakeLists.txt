@@ -91,12 +91,14 @@ if(MAGTRACK_BUILD_TESTS)
 endif()
 
 # magtrack-fw-sim: the application on the simulated board as a program (stdin/stdout or TCP, real time or
-# faster). Its command line is CLI11, like the tools'.
+# faster). Its command line is CLI11, like the tools' (which make CLI11 required in a full build); without
+# it only the program is left out.
 if(NOT TARGET CLI11::CLI11)
   find_package(CLI11 CONFIG QUIET)
-  if(NOT CLI11_FOUND)
-    message(FATAL_ERROR "magtrack firmware: CLI11 not found (magtrack-fw-sim). Install the Debian package: apt-get install libcli11-dev")
-  endif()
+endif()
+if(NOT TARGET CLI11::CLI11)
+  message(STATUS "magtrack firmware: magtrack-fw-sim not built: CLI11 not found (apt-get install libcli11-dev)")
+  return()
 endif()
 add_executable(magtrack-fw-sim sim/host_board_main.cpp)
 target_link_libraries(magtrack-fw-sim PRIVATE magtrack_fw_sim CLI11::CLI11 ${MAGTRACK_FW_WARNINGS})

@@ -192,8 +192,7 @@ class BoardClock {
 volatile std::sig_atomic_t g_stop = 0;
 extern "C" void on_signal(int) { g_stop = 1; }
 
-// The stdin/stdout link: returns false once the program should end (stdout gone, or stdin closed when
-// that is what ends the run).
+// The stdin/stdout link. Its input closes at end of file; pump_out() fails once stdout's reader is gone.
 class StdioLink {
  public:
   explicit StdioLink(HostIo& io) : io_(io) {}
@@ -265,7 +264,7 @@ void run_board(const Options& o, sim::HostBoard& host, Link& link) {
 // TcpListener as a run_board link: the input never "closes" (hosts come and go).
 class ListenLink {
  public:
-  ListenLink(sim::TcpListener& l) : listener_(l) {}
+  explicit ListenLink(sim::TcpListener& l) : listener_(l) {}
   bool input_open() const { return true; }
   void pump_in(int timeout_ms) { listener_.pump_in(timeout_ms); }
   bool pump_out() {
