@@ -44,6 +44,14 @@ endforeach()
 if(TARGET integration_device_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_device_cli_test magtrack-cli)
 endif()
+# The virtual device's flow (docs/walkthrough.md) runs all three programs.
+if(TARGET integration_virtual_device_test)
+  foreach(tool magtrack-fw-sim magtrack-cli magtrack-calibrate)
+    if(TARGET ${tool})
+      add_dependencies(integration_virtual_device_test ${tool})
+    endif()
+  endforeach()
+endif()
 
 # The shared libraries export the public API only (hidden visibility, MAGTRACK_EXPORT).
 if(NOT MAGTRACK_SANITIZE)

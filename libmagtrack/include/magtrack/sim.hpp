@@ -77,6 +77,13 @@ struct MAGTRACK_EXPORT SensorErrorOptions {
   double position_sigma = 0.0;                     // m per axis (normal); 0: sensors where the PCB says
   double gain_tempco = kGainTempco;                // 1/degC, same for all axes
   double offset_tempco_sigma = kOffsetTempco;      // T/degC per axis (normal)
+  // SyntheticArray::with_random_errors: the first sensor of the geometry (the calibration's sensor 0)
+  // gets no mounting rotation (its draw is made and discarded, so the other sensors' errors are those
+  // of the seed either way): the array frame is then the reference sensor's frame, the only frame a
+  // homogeneous-field calibration can realise (Eq. 3 refers every sensor to sensor 0), so a calibration
+  // measured on the simulated device is right for tracking with it. false: sensor 0 is misaligned too,
+  // a systematic rotation of every calibrated field that no field calibration can see.
+  bool reference_sensor_aligned = true;
 };
 
 struct MAGTRACK_EXPORT SensorErrorModel {
@@ -189,6 +196,10 @@ class MAGTRACK_EXPORT BackgroundField {
   // in one period. The background in the array frame is attitude(t)^T * world_field.
   static BackgroundField rotating_array(const Eigen::Vector3d& world_field = kDefaultEarthField, double period = 20.0,
                                         double turns = 1.0, const Eigen::Vector3d& axis = Eigen::Vector3d::UnitX());
+  // The array turned smoothly through random attitudes (a calibration by hand, docs/calibration.md) in a
+  // constant world field: tumbling_attitude(t, seed, dwell). The background in the array frame is
+  // attitude(t)^T * world_field, so its modulus is constant.
+  static BackgroundField tumbling(const Eigen::Vector3d& world_field, std::uint64_t seed, double dwell = 2.0);
   static BackgroundField custom(Function f);
 
   Eigen::Vector3d at(double t) const { return f_(t); }
@@ -200,6 +211,11 @@ class MAGTRACK_EXPORT BackgroundField {
 
 // The array's attitude (array -> world) under rotating_array(period, turns, axis) at time t.
 MAGTRACK_EXPORT Eigen::Matrix3d rotating_array_attitude(double t, double period, double turns, const Eigen::Vector3d& axis);
+// A smooth random tumble: uniformly random attitudes (keyframes, one every `dwell` s, each drawn from
+// its own seed so any t costs the same), joined by the shortest rotation with an eased angle (zero
+// angular velocity at every keyframe: the motion and its rate are continuous). Deterministic from seed;
+// defined for every t (t < 0 included).
+MAGTRACK_EXPORT Eigen::Matrix3d tumbling_attitude(double t, std::uint64_t seed, double dwell = 2.0);
 
 struct MAGTRACK_EXPORT Magnet {
   MagnetTrajectory trajectory;
