@@ -390,7 +390,7 @@ TEST(UsbTransport, NoDeviceAttachedIsAClearMessage) {
   EXPECT_TRUE(UsbOptions{}.IsValid());
   TransportOptions o;
   o.usb = bad;
-  EXPECT_THAT(error_of([&] { (void)open_transport("usb", o); }), HasSubstr("invalid"));
+  EXPECT_THAT(error_of([&] { (void)open_transport("usb", o); }), HasSubstr("transfer_bytes must be a multiple of 64"));
 }
 
 TEST(ListDevices, NoMagtrackDeviceListedHere) {
