@@ -132,7 +132,7 @@ void BM_PipelineWithoutFit(benchmark::State& state) {
   for (auto _ : state) {
     RecordingReader reader{std::span<const std::uint8_t>(f.recording)};
     DecoderOptions o;
-    o.sensors = f.geometry.size();
+    o.num_sensors = f.geometry.size();
     FrameDecoder decoder(o);
     RowWriter writer(devnull, OutputFormat::kCsv, pose_columns(true, false));
     struct Sink final : FrameSink {

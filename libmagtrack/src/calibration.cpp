@@ -239,21 +239,21 @@ void consistency_core(const std::vector<Eigen::Matrix3Xd>& fields, const std::ve
 
 // ---------------------------------------------------------------------------------------------------
 void CalibrationSet::add(std::span<const std::int16_t> reading, std::span<const std::uint8_t> saturation) {
-  if (sensors == 0 || reading.size() != 3 * sensors)
-    throw Error(fmt::format("CalibrationSet::add: expected {} counts (3 per sensor), got {}", 3 * sensors,
+  if (num_sensors == 0 || reading.size() != 3 * num_sensors)
+    throw Error(fmt::format("CalibrationSet::add: expected {} counts (3 per sensor), got {}", 3 * num_sensors,
                             reading.size()));
-  if (!saturation.empty() && saturation.size() != sensors)
-    throw Error(fmt::format("CalibrationSet::add: expected {} saturation flags, got {}", sensors, saturation.size()));
-  if (saturation.empty() && !saturated.empty()) saturated.resize(saturated.size() + sensors, 0);
+  if (!saturation.empty() && saturation.size() != num_sensors)
+    throw Error(fmt::format("CalibrationSet::add: expected {} saturation flags, got {}", num_sensors, saturation.size()));
+  if (saturation.empty() && !saturated.empty()) saturated.resize(saturated.size() + num_sensors, 0);
   if (!saturation.empty()) {
-    saturated.resize(readings() * sensors, 0);
+    saturated.resize(readings() * num_sensors, 0);
     saturated.insert(saturated.end(), saturation.begin(), saturation.end());
   }
   counts.insert(counts.end(), reading.begin(), reading.end());
 }
 
 bool CalibrationSet::is_saturated(std::size_t reading, std::size_t sensor) const {
-  if (!saturated.empty() && saturated[reading * sensors + sensor] != 0) return true;
+  if (!saturated.empty() && saturated[reading * num_sensors + sensor] != 0) return true;
   const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
   for (std::size_t i = 0; i < 3; ++i)
     if (count_saturated(count(reading, sensor, i), limit)) return true;
@@ -322,7 +322,7 @@ void Calibration::apply(const RawFrame& frame, FieldFrame& out) const {
   for (std::size_t k = 0; k < k_count; ++k) out.valid[k] = 0;
   out.field.setZero();
   out.sequence = frame.sequence;
-  for (std::size_t c = 0; c < frame.sensors && c < RawFrame::kMaxSensors; ++c) {
+  for (std::size_t c = 0; c < frame.num_sensors && c < RawFrame::kMaxSensors; ++c) {
     const std::size_t slot = sensor_slot(frame.sensor_map, c);
     std::size_t k = k_count;
     for (std::size_t i = 0; i < k_count; ++i) {
@@ -346,7 +346,7 @@ void Calibration::apply(const RawFrame& frame, FieldFrame& out) const {
 std::string describe_calibration(const Calibration& cal) {
   const std::size_t kk = cal.size();
   std::string out = fmt::format("{} readings, {} sensors, {} parameters; B0 = {:.3f} uT ({}); {}\n", cal.readings, kk,
-                                cal.parameter_count(), cal.field_magnitude_ut,
+                                cal.num_parameters(), cal.field_magnitude_ut,
                                 cal.field_magnitude_given ? "given" : "arbitrary: the mean field at nominal sensitivity",
                                 std::isfinite(cal.temperature_c) ? fmt::format("taken at {:.1f} C", cal.temperature_c)
                                                                  : std::string("temperature unknown"));
@@ -372,7 +372,7 @@ namespace {
 void check_calibration_input(const CalibrationSet& set, const CalibrationOptions& options) {
   std::string error;
   if (!options.IsValid(&error)) throw Error(error);
-  const std::size_t kk = set.sensors;
+  const std::size_t kk = set.num_sensors;
   if (kk == 0) throw Error("calibration set: no sensors (K = 0)");
   if (kk > 64) throw Error(fmt::format("calibration set: {} sensors, at most 64 supported", kk));
   if (set.counts.size() % (3 * kk) != 0)
@@ -404,7 +404,7 @@ void check_calibration_input(const CalibrationSet& set, const CalibrationOptions
 
 // The sensors' slot ids: the options', else the set's, else 0..K-1; duplicates and bad slots refused.
 std::vector<int> calibration_ids(const CalibrationSet& set, const CalibrationOptions& options) {
-  const std::size_t kk = set.sensors;
+  const std::size_t kk = set.num_sensors;
   const auto check_ids = [kk](const std::vector<int>& ids, const char* what) {
     if (ids.empty()) return;
     if (ids.size() != kk) throw Error(fmt::format("{}: {} ids for {} sensors", what, ids.size(), kk));
@@ -438,7 +438,7 @@ struct CalibrationWork {
 
 CalibrationWork unsaturated_readings(const CalibrationSet& set, Calibration& cal) {
   CalibrationWork w;
-  w.kk = set.sensors;
+  w.kk = set.num_sensors;
   w.nn = set.readings();
   w.raw.resize(w.kk);
   w.use.assign(w.kk, std::vector<std::uint8_t>(w.nn, 0));
@@ -661,7 +661,7 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
   check_calibration_input(set, options);
   Calibration cal;
   if (!options.nominal_orientations.empty()) cal.reference_orientation = options.nominal_orientations[0];
-  cal.sensors.resize(set.sensors);
+  cal.sensors.resize(set.num_sensors);
   cal.ids = calibration_ids(set, options);
   cal.library_version = library_version();
   cal.lsb_per_ut = set.lsb_per_ut;
@@ -732,8 +732,8 @@ ConsistencyReport consistency(const Calibration& calibration, const CalibrationS
   std::string error;
   if (!options.IsValid(&error)) throw Error(error);
   const std::size_t kk = calibration.size();
-  if (recording.sensors != kk)
-    throw Error(fmt::format("consistency: the recording has {} sensors, the calibration {}", recording.sensors, kk));
+  if (recording.num_sensors != kk)
+    throw Error(fmt::format("consistency: the recording has {} sensors, the calibration {}", recording.num_sensors, kk));
   if (kk == 0 || recording.counts.size() % (3 * kk) != 0)
     throw Error("consistency: the recording's counts are not a whole number of readings");
   const std::size_t nn = recording.readings();

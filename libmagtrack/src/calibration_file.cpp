@@ -121,7 +121,7 @@ CalibrationSet load_calibration_image(const std::filesystem::path& path, Calibra
 
 std::vector<std::uint8_t> make_calibration_image(const CalibrationSet& set, unsigned rate_hz) {
   namespace ci = cal_image;
-  const std::size_t kk = set.sensors;
+  const std::size_t kk = set.num_sensors;
   if (kk == 0 || kk > ci::kMaxSensors)
     throw Error(fmt::format("image: {} sensors, an image holds 1..{}", kk, ci::kMaxSensors));
   if (set.counts.size() % (3 * kk) != 0) throw Error("image: the counts are not a whole number of readings");
@@ -227,14 +227,14 @@ CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut, 
         }
         names.emplace_back(cell);
       }
-      set.sensors = set.ids.size();
+      set.num_sensors = set.ids.size();
       header_done = true;
       row.resize(cells.size());
       continue;
     }
     if (cells.size() != names.size())
       throw Error(fmt::format("line {}: {} values, expected {} ({} sensors x 3 axes: {}..{})", line_no, cells.size(),
-                              names.size(), set.sensors, names.front(), names.back()));
+                              names.size(), set.num_sensors, names.front(), names.back()));
     for (std::size_t c = 0; c < cells.size(); ++c) {
       const std::string_view cell = cells[c];
       int v = 0;
@@ -264,12 +264,12 @@ CalibrationSet load_calibration_csv(const std::filesystem::path& path, double ls
 
 std::string to_calibration_csv(const CalibrationSet& set) {
   std::string out;
-  for (std::size_t k = 0; k < set.sensors; ++k) {
+  for (std::size_t k = 0; k < set.num_sensors; ++k) {
     const int id = set.ids.empty() ? static_cast<int>(k) : set.ids[k];
     out += fmt::format("{}s{}x,s{}y,s{}z", k == 0 ? "" : ",", id, id, id);
   }
   out += '\n';
-  const std::size_t width = 3 * set.sensors;
+  const std::size_t width = 3 * set.num_sensors;
   for (std::size_t n = 0; n < set.readings(); ++n) {
     for (std::size_t i = 0; i < width; ++i) out += fmt::format("{}{}", i == 0 ? "" : ",", set.counts[n * width + i]);
     out += '\n';
@@ -282,9 +282,9 @@ CalibrationOptions options_for_array(const SensorArray& array, const Calibration
   options.nominal_orientations.clear();
   options.sensor_ids.clear();
   if (set.ids.empty()) {
-    if (array.size() != set.sensors)
+    if (array.size() != set.num_sensors)
       throw Error(fmt::format("sensor array '{}' has {} sensors, the recording {} (and no sensor ids to match them by)",
-                              array.name, array.size(), set.sensors));
+                              array.name, array.size(), set.num_sensors));
     for (const auto& s : array.sensors) {
       options.nominal_orientations.push_back(s.orientation);
       options.sensor_ids.push_back(s.id);
@@ -422,7 +422,7 @@ std::string calibration_to_json(const Calibration& cal) {
   j["field_magnitude_ut"] = cal.field_magnitude_ut;
   j["field_magnitude_given"] = cal.field_magnitude_given;
   j["readings"] = cal.readings;
-  j["parameters"] = cal.parameter_count();
+  j["parameters"] = cal.num_parameters();
   j["accepted"] = cal.accepted;
   j["reasons"] = cal.reasons;
   j["reference_orientation"] = mat3(cal.reference_orientation);

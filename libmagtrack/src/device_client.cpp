@@ -102,7 +102,7 @@ DeviceIdentity parse_identity_reply(std::string_view text) {
   id.version = std::string(w[1]);
   for (std::size_t i = 2; i + 1 < w.size(); ++i) id.board += (id.board.empty() ? "" : " ") + std::string(w[i]);
   const auto k = value_of(w.back(), "k");
-  if (!k || !parse_uint(*k, id.sensors)) bad_reply("id", text);
+  if (!k || !parse_uint(*k, id.num_sensors)) bad_reply("id", text);
   return id;
 }
 
@@ -112,7 +112,7 @@ DeviceSensorMap parse_map_reply(std::string_view text) {
   DeviceSensorMap m;
   if (w.size() != 3 || w[0] != "map" || !parse_uint(w[1], m.map)) bad_reply("map", text);
   const auto k = value_of(w[2], "k");
-  if (!k || !parse_uint(*k, m.sensors) || static_cast<std::size_t>(__builtin_popcount(m.map)) != m.sensors)
+  if (!k || !parse_uint(*k, m.num_sensors) || static_cast<std::size_t>(__builtin_popcount(m.map)) != m.num_sensors)
     bad_reply("map", text);
   return m;
 }
@@ -143,7 +143,7 @@ CalibrationStatus parse_cal_reply(std::string_view text) {
   if (w.empty() || w[0] != "cal") bad_reply("cal", text);
   CalibrationStatus c;
   c.count = keyed<unsigned>(w, "n", "cal", text);
-  c.sensors = keyed<std::size_t>(w, "k", "cal", text);
+  c.num_sensors = keyed<std::size_t>(w, "k", "cal", text);
   c.map = keyed<std::uint32_t>(w, "map", "cal", text);
   c.range_ut = keyed<unsigned>(w, "range", "cal", text);
   c.rate = keyed<unsigned>(w, "rate", "cal", text);
@@ -444,7 +444,7 @@ DeviceStream::DeviceStream(std::unique_ptr<Transport> device, DeviceClientOption
   identity_ = client_.command("id");
   (void)parse_identity_reply(identity_);  // a magtrack device, or an error saying what answered
   map_ = client_.sensor_map();
-  if (map_.sensors == 0) throw Error(device_->description() + ": the device found no sensors (check the cabling, then 'scan')");
+  if (map_.num_sensors == 0) throw Error(device_->description() + ": the device found no sensors (check the cabling, then 'scan')");
   try {
     start_temperature_c_ = client_.temperature_c();
   } catch (const DeviceError&) {

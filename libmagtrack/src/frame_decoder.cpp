@@ -1,22 +1,23 @@
 #include "magtrack/frame_decoder.hpp"
 
 #include <cstring>
-#include <stdexcept>
 #include <string>
+
+#include "magtrack/error.hpp"
 
 namespace magtrack {
 
 namespace {
 
 std::size_t given_sensors(const DecoderOptions& o) {
-  if (o.sensors > wire::kMaxSensors)
-    throw std::invalid_argument("FrameDecoder: sensors = " + std::to_string(o.sensors) + " exceeds " +
+  if (o.num_sensors > wire::kMaxSensors)
+    throw Error("FrameDecoder: sensors = " + std::to_string(o.num_sensors) + " exceeds " +
                                 std::to_string(wire::kMaxSensors));
-  if (o.sensor_map == 0) return o.sensors;
+  if (o.sensor_map == 0) return o.num_sensors;
   const std::size_t from_map = sensor_count(o.sensor_map);
-  if (o.sensors != 0 && o.sensors != from_map)
-    throw std::invalid_argument("FrameDecoder: sensor_map has " + std::to_string(from_map) + " sensors, sensors = " +
-                                std::to_string(o.sensors));
+  if (o.num_sensors != 0 && o.num_sensors != from_map)
+    throw Error("FrameDecoder: sensor_map has " + std::to_string(from_map) + " sensors, sensors = " +
+                                std::to_string(o.num_sensors));
   return from_map;
 }
 
@@ -158,7 +159,7 @@ void FrameDecoder::finish_run(const std::uint8_t* body, std::size_t n, FrameSink
   counters_.bytes_accepted += n + 1;
   frame_.wire_seq = wire_seq;
   frame_.sequence = sequence;
-  frame_.sensors = static_cast<std::uint16_t>(k);
+  frame_.num_sensors = static_cast<std::uint16_t>(k);
   frame_.sensor_map = map_ != 0 ? map_ : default_sensor_map(k);
   frame_.receive_time_ns = receive_time_ns;
   sink.on_frame(frame_);

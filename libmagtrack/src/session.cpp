@@ -70,8 +70,8 @@ bool SessionOptions::IsValid(std::string* why) const {
                                    : fmt::format("a simulation and a source ('{}') exclude each other; give one", source));
   if (simulation && !simulation->IsValid(why)) return false;
   if (track && !calibrate) return bad(why, "tracking needs the calibration stage");
-  if (sensors > wire::kMaxSensors)
-    return bad(why, fmt::format("--sensors {}: the wire format carries 1..{} sensors", sensors, wire::kMaxSensors));
+  if (num_sensors > wire::kMaxSensors)
+    return bad(why, fmt::format("--sensors {}: the wire format carries 1..{} sensors", num_sensors, wire::kMaxSensors));
   if (!(speed > 0.0) || !std::isfinite(speed)) return bad(why, "--speed: must be a positive number (1: as recorded)");
   if (!finite_at_least(frame_rate_hz, 0.0)) return bad(why, "--rate: must be a positive number of frames per second");
   if (!finite_at_least(noise_model_ut, 0.0)) return bad(why, "--noise-model-uT: must be zero or a positive number");
@@ -349,14 +349,14 @@ void Session::make_stages(const SessionOptions& o) {
   // Decoder: a live device's K and map (checked against the array and the calibration), else the array's.
   DecoderOptions dopt;
   if (source_.device != nullptr && o.calibrate) {
-    dopt = device_decoder_options(source_.device->sensor_map(), array_, calibration_, o.sensors);
+    dopt = device_decoder_options(source_.device->sensor_map(), array_, calibration_, o.num_sensors);
   } else if (source_.device != nullptr) {
-    dopt.sensors = source_.device->sensor_map().sensors;
+    dopt.num_sensors = source_.device->sensor_map().num_sensors;
     dopt.sensor_map = source_.device->sensor_map().map;
-  } else if (!o.calibrate && o.sensors == 0 && o.sensors_from_stream) {
-    dopt.sensors = 0;  // decode-only with nothing said: K from the stream
+  } else if (!o.calibrate && o.num_sensors == 0 && o.sensors_from_stream) {
+    dopt.num_sensors = 0;  // decode-only with nothing said: K from the stream
   } else {
-    dopt = array_decoder_options(array_, o.sensors);
+    dopt = array_decoder_options(array_, o.num_sensors);
   }
   dopt.aligned_start = source_.starts_at_frame;
   decoder_options_ = dopt;
@@ -573,10 +573,10 @@ std::optional<std::string> Session::no_frames_reason() const {
   if (c.frames_accepted != 0 || c.bytes_fed == 0) return std::nullopt;
   std::string hint;
   const std::uint64_t run = counters_.reject_spacing;
-  if (c.rejected_wrong_length > 0 && run >= 11 && (run - 5) % 6 == 0 && (run - 5) / 6 != decoder_->sensors())
+  if (c.rejected_wrong_length > 0 && run >= 11 && (run - 5) % 6 == 0 && (run - 5) / 6 != decoder_->num_sensors())
     hint = fmt::format("; its runs are {} bytes long, frames of K = {} sensors, but K = {} was expected (--array or "
                        "--sensors)",
-                       run, (run - 5) / 6, decoder_->sensors());
+                       run, (run - 5) / 6, decoder_->num_sensors());
   else
     hint = "; is it a stream of binary frames (docs/protocol.md)? a recording is read with rec:FILE";
   return fmt::format("{}: no frame could be decoded from {} bytes ({} runs rejected){}", source_.spec, c.bytes_fed,

@@ -192,7 +192,7 @@ RawFrame to_raw_frame(const SyntheticFrame& frame, const SensorArray& geometry, 
   RawFrame raw;
   raw.wire_seq = static_cast<std::uint16_t>(frame.sequence % wire::kSeqModulo);
   raw.sequence = frame.sequence;
-  raw.sensors = static_cast<std::uint16_t>(n);
+  raw.num_sensors = static_cast<std::uint16_t>(n);
   raw.receive_time_ns = receive_time_ns;
   std::vector<std::size_t> order(n);
   for (std::size_t k = 0; k < n; ++k) order[k] = k;

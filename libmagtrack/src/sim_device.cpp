@@ -134,7 +134,7 @@ std::size_t SimulatedWire::next_chunk_size() { return static_cast<std::size_t>(1
 SyntheticFrame SimulatedWire::next_frame() {
   SyntheticFrame f = stream_.next();
   const RawFrame raw = to_raw_frame(f, geometry_);
-  const std::size_t n = wire::encode_frame(raw.wire_seq, raw.counts.data(), raw.sensors, bytes_.data(), bytes_.size());
+  const std::size_t n = wire::encode_frame(raw.wire_seq, raw.counts.data(), raw.num_sensors, bytes_.data(), bytes_.size());
   if (n == 0) throw Error(fmt::format("frame {}: the wire encoder refused it (internal error)", frames_), ErrorKind::kUnavailable);
   if (corrupt_ > 0.0 && corrupt_rng_.uniform() < corrupt_) {
     const std::size_t at = static_cast<std::size_t>(corrupt_rng_.next_u64() % (n - 1));  // never the terminator

@@ -258,7 +258,7 @@ DecoderOptions device_decoder_options(const DeviceSensorMap& device, const Senso
   if (frame_sensors != 0 && frame_sensors != k)
     throw Error(fmt::format("--sensors {}: the device sends frames of K = {} (map 0x{:02X})", frame_sensors, k, dev));
   DecoderOptions o;
-  o.sensors = k;
+  o.num_sensors = k;
   o.sensor_map = dev;
   o.aligned_start = true;
   return o;
@@ -267,10 +267,10 @@ DecoderOptions device_decoder_options(const DeviceSensorMap& device, const Senso
 DecoderOptions array_decoder_options(const SensorArray& array, std::size_t frame_sensors) {
   DecoderOptions o;
   if (frame_sensors == 0 || frame_sensors == array.size()) {
-    o.sensors = array.size();
+    o.num_sensors = array.size();
     o.sensor_map = ids_of_array(array);
   } else {
-    o.sensors = frame_sensors;  // columns are slots 0..K-1
+    o.num_sensors = frame_sensors;  // columns are slots 0..K-1
   }
   return o;
 }

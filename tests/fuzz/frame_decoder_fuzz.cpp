@@ -58,8 +58,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (size < 2) return 0;
   DecoderOptions opt;
   switch (data[0] & 3u) {
-    case 2: opt.sensors = 8; break;
-    case 3: opt.sensors = 1 + data[1] % wire::kMaxSensors; break;
+    case 2: opt.num_sensors = 8; break;
+    case 3: opt.num_sensors = 1 + data[1] % wire::kMaxSensors; break;
     default: break;
   }
   opt.aligned_start = (data[0] & 4u) != 0;
@@ -109,16 +109,16 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   std::size_t k_seen = 0;
   for (std::size_t i = 0; i < a.frames.size(); ++i) {
     const RawFrame& f = a.frames[i];
-    if (f.sensors == 0 || f.sensors > wire::kMaxSensors) fail("bad K");
-    if (k_seen != 0 && f.sensors != k_seen) fail("K changed after lock");
-    k_seen = f.sensors;
-    if (opt.sensors != 0 && f.sensors != opt.sensors) fail("K differs from the given one");
-    if (f.sensor_map != default_sensor_map(f.sensors)) fail("sensor map");
+    if (f.num_sensors == 0 || f.num_sensors > wire::kMaxSensors) fail("bad K");
+    if (k_seen != 0 && f.num_sensors != k_seen) fail("K changed after lock");
+    k_seen = f.num_sensors;
+    if (opt.num_sensors != 0 && f.num_sensors != opt.num_sensors) fail("K differs from the given one");
+    if (f.sensor_map != default_sensor_map(f.num_sensors)) fail("sensor map");
     if (f.receive_time_ns != 7) fail("receive time");
     if (i > 0 && f.sequence <= a.frames[i - 1].sequence) fail("sequence not increasing");
     if (f.sequence % wire::kSeqModulo != f.wire_seq) fail("unwrapped sequence disagrees with wire seq");
-    const std::size_t n = wire::encode_frame(f.wire_seq, f.counts.data(), f.sensors, buf, sizeof buf);
-    if (n != wire::frame_size(f.sensors)) fail("accepted frame does not re-encode");
+    const std::size_t n = wire::encode_frame(f.wire_seq, f.counts.data(), f.num_sensors, buf, sizeof buf);
+    if (n != wire::frame_size(f.num_sensors)) fail("accepted frame does not re-encode");
     if (std::search(stream.begin(), stream.end(), buf, buf + n) == stream.end()) fail("accepted frame not in input");
   }
   return 0;

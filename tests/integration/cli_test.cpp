@@ -344,7 +344,7 @@ void write_bytes(const fs::path& p, const Bytes& b) {
 // Frames the library's decoder finds in `bytes` (K = 8).
 std::vector<magtrack::RawFrame> decode(const Bytes& bytes) {
   magtrack::DecoderOptions opt;
-  opt.sensors = 8;
+  opt.num_sensors = 8;
   opt.aligned_start = true;
   magtrack::FrameDecoder d(opt);
   std::vector<magtrack::RawFrame> frames;

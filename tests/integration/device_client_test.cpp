@@ -176,10 +176,10 @@ TEST(DeviceClientScripted, EveryReplyParses) {
   EXPECT_EQ(id.firmware, "magtrack-fw");
   EXPECT_EQ(id.version, "0.1.0");
   EXPECT_EQ(id.board, "stm32f405");
-  EXPECT_EQ(id.sensors, 8u);
+  EXPECT_EQ(id.num_sensors, 8u);
   const DeviceSensorMap m = client.sensor_map();
   EXPECT_EQ(m.map, 0x3Du);
-  EXPECT_EQ(m.sensors, 5u);
+  EXPECT_EQ(m.num_sensors, 5u);
   const DeviceStatus s = client.status();
   EXPECT_EQ(s.frames, 12u);
   EXPECT_EQ(s.sensor_failures, 1u);
@@ -193,7 +193,7 @@ TEST(DeviceClientScripted, EveryReplyParses) {
   const auto cal = client.calibration_status();
   ASSERT_TRUE(cal.has_value());
   EXPECT_EQ(cal->count, 1234u);
-  EXPECT_EQ(cal->sensors, 8u);
+  EXPECT_EQ(cal->num_sensors, 8u);
   EXPECT_EQ(cal->map, 0xFFu);
   EXPECT_EQ(cal->range_ut, 200u);
   EXPECT_EQ(cal->rate, 10u);
@@ -474,9 +474,9 @@ TEST(DeviceClientSim, TheFirmwareConsoleAnswersEveryCommand) {
   const DeviceIdentity id = client.identify();
   EXPECT_EQ(id.firmware, "magtrack-fw");
   EXPECT_EQ(id.board, "sim");
-  EXPECT_EQ(id.sensors, 5u);
+  EXPECT_EQ(id.num_sensors, 5u);
   EXPECT_EQ(client.sensor_map().map, 0x3Du);
-  EXPECT_EQ(client.scan().sensors, 5u);
+  EXPECT_EQ(client.scan().num_sensors, 5u);
   EXPECT_EQ(client.set_rate(50), 50u);
   EXPECT_EQ(client.set_range(200), 200u);
   EXPECT_EQ(client.set_filter(1), 1u);
@@ -515,7 +515,7 @@ TEST(DeviceClientSim, TheFirmwareConsoleAnswersEveryCommand) {
   client.stop();
   EXPECT_GE(got.frames.size(), 5u);
   EXPECT_EQ(got.decoder.counters().frames_rejected(), 0u);
-  for (const RawFrame& f : got.frames) EXPECT_EQ(f.sensors, 5u);
+  for (const RawFrame& f : got.frames) EXPECT_EQ(f.num_sensors, 5u);
 }
 
 TEST(DeviceClientSim, CalibrationRecordingAndImage) {
@@ -529,7 +529,7 @@ TEST(DeviceClientSim, CalibrationRecordingAndImage) {
   const auto cal = client.calibration_status();
   ASSERT_TRUE(cal.has_value());
   EXPECT_GE(cal->count, 3u);
-  EXPECT_EQ(cal->sensors, 4u);
+  EXPECT_EQ(cal->num_sensors, 4u);
   EXPECT_EQ(cal->map, 0x0Fu);
   EXPECT_EQ(cal->rate, 20u);
   EXPECT_FALSE(cal->temperature_c.has_value());  // no thermometer on the simulated board
@@ -537,13 +537,13 @@ TEST(DeviceClientSim, CalibrationRecordingAndImage) {
   // The EEPROM image (docs/calibration-image.md): 16-byte header, then the records; its CRC checks out.
   ASSERT_GE(image.size(), 16u);
   EXPECT_EQ(std::string(image.begin(), image.begin() + 4), "MTCL");
-  EXPECT_EQ(image.size(), 16u + std::size_t{cal->count} * cal->sensors * 6u);
+  EXPECT_EQ(image.size(), 16u + std::size_t{cal->count} * cal->num_sensors * 6u);
   CalibrationImageInfo info;
   const CalibrationSet set = read_calibration_image(image, &info);
   EXPECT_EQ(info.sensor_map, 0x0Fu);
   EXPECT_EQ(info.rate_hz, 20u);
   EXPECT_EQ(info.image_bytes, image.size());
-  EXPECT_EQ(set.sensors, 4u);
+  EXPECT_EQ(set.num_sensors, 4u);
   EXPECT_EQ(set.counts.size(), std::size_t{cal->count} * 12u);
   client.stop();  // still talking after the raw bytes
 }

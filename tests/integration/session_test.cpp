@@ -99,7 +99,7 @@ TEST(Session, DecodeOnlyHandsOutRawFramesWithoutPoses) {
   s.run([&](const SessionFrame& f) {
     EXPECT_EQ(f.pose, nullptr);
     EXPECT_EQ(f.field, nullptr);
-    EXPECT_EQ(f.raw->sensors, 8u);
+    EXPECT_EQ(f.raw->num_sensors, 8u);
     ++n;
   });
   EXPECT_EQ(n, 10u);

@@ -151,7 +151,7 @@ TEST_F(VirtualDevice, ListenServesOneBoardAcrossConnections) {
   {  // first host: a setting
     auto t = magtrack::open_transport(spec);
     magtrack::DeviceClient c(*t);
-    EXPECT_EQ(c.identify().sensors, 4u);
+    EXPECT_EQ(c.identify().num_sensors, 4u);
     EXPECT_EQ(c.set_rate(50), 50u);
   }
   {  // second host: the same board remembers it; it starts a recording (40 s of board time) and leaves
@@ -180,7 +180,7 @@ TEST_F(VirtualDevice, ListenServesOneBoardAcrossConnections) {
     ASSERT_TRUE(cal);
     EXPECT_EQ(cal->count, 2000u);
     EXPECT_EQ(cal->rate, 50u);
-    EXPECT_EQ(cal->sensors, 4u);
+    EXPECT_EQ(cal->num_sensors, 4u);
   }
   EXPECT_EQ(sim->stop(), 0) << sim->stderr_text();  // SIGTERM: saves the EEPROM and exits 0
   // The image outlives the process: a new board on the same file holds it.

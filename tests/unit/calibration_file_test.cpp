@@ -65,7 +65,7 @@ TEST(CalImage, RoundTripThroughTheImage) {
   EXPECT_EQ(image[4], 2);
   CalibrationImageInfo info;
   const CalibrationSet back = read_calibration_image(image, &info);
-  EXPECT_EQ(back.sensors, 8u);
+  EXPECT_EQ(back.num_sensors, 8u);
   EXPECT_EQ(back.counts, set.counts);
   EXPECT_EQ(back.ids, set.ids);
   EXPECT_DOUBLE_EQ(back.lsb_per_ut, 6.6);
@@ -166,7 +166,7 @@ TEST(CalibrationCsv, RoundTripAndFormat) {
   EXPECT_EQ(csv.substr(0, csv.find('\n')),
             "s0x,s0y,s0z,s1x,s1y,s1z,s2x,s2y,s2z,s3x,s3y,s3z,s4x,s4y,s4z,s5x,s5y,s5z,s6x,s6y,s6z,s9x,s9y,s9z");
   const CalibrationSet back = read_calibration_csv(csv, 13.2, 200.0, 21.0);
-  EXPECT_EQ(back.sensors, 8u);
+  EXPECT_EQ(back.num_sensors, 8u);
   EXPECT_EQ(back.ids, set.ids);
   EXPECT_EQ(back.counts, set.counts);
   EXPECT_DOUBLE_EQ(back.lsb_per_ut, 13.2);

@@ -92,7 +92,7 @@ TEST(Calibration, RecoversTheSyntheticModel) {
   const CalibrationSet set = record(a, 2000, 5);
   const Calibration cal = calibrate(set, known_b0());
   ASSERT_TRUE(cal.accepted) << cal.summary;
-  EXPECT_EQ(cal.parameter_count(), 93u);
+  EXPECT_EQ(cal.num_parameters(), 93);
   EXPECT_TRUE(cal.field_magnitude_given);
   const Errors e = recovery_errors(a, cal);
   std::printf("max errors: offset %.2f nT, gain %.4f %%, non-orthogonality %.4f deg, rotation %.4f deg\n",
@@ -116,7 +116,7 @@ TEST(Calibration, GeometricResidualAndRobustLossAlsoRecover) {
   CalibrationSet set = record(a, 300, 6);
   // 2 % of the readings of every sensor corrupted by a 20 uT glitch on every axis.
   for (std::size_t n = 0; n < set.readings(); n += 50)
-    for (std::size_t i = 0; i < 3 * set.sensors; ++i) set.counts[3 * set.sensors * n + i] += 130;
+    for (std::size_t i = 0; i < 3 * set.num_sensors; ++i) set.counts[3 * set.num_sensors * n + i] += 130;
   CalibrationOptions o = known_b0();
   o.residual = CalibrationResidual::kGeometric;
   o.consistency_alert_ut = 3.0;
@@ -175,7 +175,7 @@ TEST(Calibration, ApplyGivesTheFieldInTheCommonFrameWithoutReallocating) {
   const sim::SyntheticFrame f = a.sample(state, rng, 7);
   RawFrame raw = to_raw_frame(f, a.geometry);
   raw.sensor_map &= ~(SensorMap{1} << 2);
-  raw.sensors = static_cast<std::uint16_t>(a.size() - 1);
+  raw.num_sensors = static_cast<std::uint16_t>(a.size() - 1);
   std::size_t c = 0;
   for (std::size_t k = 0; k < a.size(); ++k) {
     if (k == 2) continue;
@@ -192,7 +192,7 @@ TEST(Calibration, ApplyGivesTheFieldInTheCommonFrameWithoutReallocating) {
 TEST(Calibration, StuckAxisInTheSetRejectsThatSensorWithAReason) {
   const sim::SyntheticArray a = device(15);
   CalibrationSet set = record(a, 600, 9);
-  for (std::size_t n = 0; n < set.readings(); ++n) set.counts[3 * set.sensors * n + 3 * 3 + 1] = 42;
+  for (std::size_t n = 0; n < set.readings(); ++n) set.counts[3 * set.num_sensors * n + 3 * 3 + 1] = 42;
   const Calibration cal = calibrate(set, known_b0());
   EXPECT_FALSE(cal.accepted);
   EXPECT_FALSE(cal.sensors[3].accepted);
@@ -212,7 +212,7 @@ TEST(Calibration, ConsistencyFlagsAStuckAxisInALaterRecording) {
   CalibrationSet later = record(a, 300, 11);
   const ConsistencyReport good = consistency(cal, later, o);
   EXPECT_FALSE(good.any_alert()) << good.message;
-  for (std::size_t n = 0; n < later.readings(); ++n) later.counts[3 * later.sensors * n + 3 * 6 + 2] = -100;
+  for (std::size_t n = 0; n < later.readings(); ++n) later.counts[3 * later.num_sensors * n + 3 * 6 + 2] = -100;
   const ConsistencyReport bad = consistency(cal, later, o);
   for (std::size_t k = 0; k < a.size(); ++k) EXPECT_EQ(bad.alert[k], k == 6 ? 1 : 0) << k << bad.message;
   EXPECT_NE(bad.message.find("sensor 6"), std::string::npos);
@@ -247,7 +247,7 @@ TEST(Calibration, PoorCoverageIsRejected) {
 TEST(Calibration, SaturatedReadingsAreCountedAndDropped) {
   const sim::SyntheticArray a = device(19);
   CalibrationSet set = record(a, 600, 15);
-  for (std::size_t n = 0; n < 40; ++n) set.counts[3 * set.sensors * n + 3 * 2] = 8191;
+  for (std::size_t n = 0; n < 40; ++n) set.counts[3 * set.num_sensors * n + 3 * 2] = 8191;
   const Calibration cal = calibrate(set, known_b0());
   EXPECT_EQ(cal.sensors[2].saturated, 40u);
   EXPECT_EQ(cal.sensors[2].samples, 560u);
@@ -296,7 +296,7 @@ TEST(Calibration, BadInputGivesAClearError) {
   // One sensor whose readings never change: a reason, not an exception.
   CalibrationSet dead = record(a, 300, 19);
   for (std::size_t n = 0; n < dead.readings(); ++n)
-    for (std::size_t i = 0; i < 3; ++i) dead.counts[3 * dead.sensors * n + 3 * 7 + i] = 17;
+    for (std::size_t i = 0; i < 3; ++i) dead.counts[3 * dead.num_sensors * n + 3 * 7 + i] = 17;
   const Calibration cal = calibrate(dead, known_b0());
   EXPECT_FALSE(cal.sensors[7].accepted);
   ASSERT_FALSE(cal.sensors[7].reasons.empty());

@@ -1,5 +1,6 @@
 // FrameDecoder: incremental decoding, synchronisation, K inference and lock, counters, gap reporting,
 // and what CRC-8 plus the word range checks guarantee against corruption.
+#include <magtrack/error.hpp>
 #include <magtrack/frame_decoder.hpp>
 #include <magtrack/raw_frame.hpp>
 #include <magtrack/wire.hpp>
@@ -45,7 +46,7 @@ Sent make_frame(std::mt19937& rng, std::size_t k, unsigned seq) {
 }
 
 bool same_payload(const RawFrame& f, const Sent& s) {
-  return f.wire_seq == s.seq && f.sensors * 3u == s.xyz.size() && std::equal(s.xyz.begin(), s.xyz.end(), f.raw().begin());
+  return f.wire_seq == s.seq && f.num_sensors * 3u == s.xyz.size() && std::equal(s.xyz.begin(), s.xyz.end(), f.raw().begin());
 }
 
 struct Event {
@@ -168,7 +169,7 @@ TEST(FrameDecoder, DecodesCleanStreamAfterSync) {
     const RawFrame& f = d.rec.frames[i];
     EXPECT_TRUE(same_payload(f, s.sent[i])) << i;
     EXPECT_EQ(f.sequence, 5u + i);
-    EXPECT_EQ(f.sensors, 8u);
+    EXPECT_EQ(f.num_sensors, 8u);
     EXPECT_EQ(f.sensor_map, 0xFFu);
     EXPECT_EQ(f.receive_time_ns, 1234u);
   }
@@ -240,7 +241,7 @@ TEST(FrameDecoder, RandomChunkingsEqualOneShot) {
   for (bool aligned : {false, true}) {
     for (std::size_t k : {std::size_t{0}, std::size_t{6}}) {
       DecoderOptions opt;
-      opt.sensors = k;
+      opt.num_sensors = k;
       opt.aligned_start = aligned;
       const auto one = decode(s.bytes, opt);
       ASSERT_GT(one.counters.frames_accepted, 200u);
@@ -286,9 +287,9 @@ TEST(FrameDecoder, InfersKThenLocksIt) {
 
   FrameDecoder dec;
   Recorder rec;
-  EXPECT_EQ(dec.sensors(), 0u);
+  EXPECT_EQ(dec.num_sensors(), 0u);
   dec.feed(stream, rec);
-  EXPECT_EQ(dec.sensors(), 3u);
+  EXPECT_EQ(dec.num_sensors(), 3u);
   EXPECT_EQ(dec.sensor_map(), 0b111u);
 }
 
@@ -300,7 +301,7 @@ TEST(FrameDecoder, GivenKRejectsOtherLengthsFromTheStart) {
   append(stream, b.bytes);
   append(stream, c.bytes);
   DecoderOptions opt;
-  opt.sensors = 5;
+  opt.num_sensors = 5;
   const auto d = decode(stream, opt);
   ASSERT_EQ(d.rec.frames.size(), 1u);
   EXPECT_TRUE(same_payload(d.rec.frames[0], b));
@@ -309,7 +310,7 @@ TEST(FrameDecoder, GivenKRejectsOtherLengthsFromTheStart) {
   // K = 64 is the largest K and decodes with inference.
   const auto e = decode(stream, {});
   EXPECT_EQ(e.rec.frames.size(), 1u);
-  opt.sensors = 64;
+  opt.num_sensors = 64;
   const auto f = decode(stream, opt);
   ASSERT_EQ(f.rec.frames.size(), 1u);
   EXPECT_TRUE(same_payload(f.rec.frames[0], c));
@@ -328,12 +329,12 @@ TEST(FrameDecoder, SensorMapOption) {
   EXPECT_EQ(sensor_slot(d.rec.frames[0].sensor_map, 0), 1u);
   EXPECT_EQ(sensor_slot(d.rec.frames[0].sensor_map, 2), 6u);
   EXPECT_EQ(sensor_slot(d.rec.frames[0].sensor_map, 3), RawFrame::kMaxSensors);
-  EXPECT_EQ(FrameDecoder(opt).sensors(), 3u);  // the map implies K
-  opt.sensors = 4;
-  EXPECT_THROW(FrameDecoder{opt}, std::invalid_argument);
+  EXPECT_EQ(FrameDecoder(opt).num_sensors(), 3u);  // the map implies K
+  opt.num_sensors = 4;
+  EXPECT_THROW(FrameDecoder{opt}, Error);
   DecoderOptions too_many;
-  too_many.sensors = wire::kMaxSensors + 1;
-  EXPECT_THROW(FrameDecoder{too_many}, std::invalid_argument);
+  too_many.num_sensors = wire::kMaxSensors + 1;
+  EXPECT_THROW(FrameDecoder{too_many}, Error);
   EXPECT_EQ(default_sensor_map(0), 0u);
   EXPECT_EQ(default_sensor_map(8), 0xFFu);
   EXPECT_EQ(default_sensor_map(64), ~SensorMap{0});
@@ -425,7 +426,7 @@ TEST(FrameDecoder, InjectedTerminatorSplitsFrameIntoTwoRejections) {
     for (std::size_t k : {std::size_t{0}, std::size_t{8}}) {
       DecoderOptions opt;
       opt.aligned_start = true;
-      opt.sensors = k;
+      opt.num_sensors = k;
       const auto r = decode(stream, opt);
       if (at == 0 || at == wire::frame_size(8) - 1) {  // an empty run before or after the intact frame
         EXPECT_EQ(r.counters.frames_accepted, 4u);
@@ -454,7 +455,7 @@ TEST(FrameDecoder, OverlongGarbageIsDiscardedWithBoundedMemory) {
   std::mt19937 rng(20);
   for (std::size_t k : {std::size_t{0}, std::size_t{8}}) {
     DecoderOptions opt;
-    opt.sensors = k;
+    opt.num_sensors = k;
     FrameDecoder d(opt);
     Recorder rec;
     const Stream a = clean_stream(rng, 8, 3);
@@ -511,10 +512,10 @@ TEST(FrameDecoder, CallableOverloadAndReset) {
   d.feed(s.bytes, [&](const RawFrame&) { ++frames; }, [&](const SequenceGap&) { ++gaps; });
   EXPECT_EQ(frames, 10u);
   EXPECT_EQ(gaps, 0u);
-  EXPECT_EQ(d.sensors(), 3u);
+  EXPECT_EQ(d.num_sensors(), 3u);
   d.reset();
   EXPECT_EQ(d.counters(), DecoderCounters{});
-  EXPECT_EQ(d.sensors(), 0u);
+  EXPECT_EQ(d.num_sensors(), 0u);
   EXPECT_FALSE(d.synchronized());
   d.feed(s.bytes, [&](const RawFrame&) { ++frames; }, [&](const SequenceGap&) { ++gaps; });
   EXPECT_EQ(frames, 20u);
@@ -530,7 +531,7 @@ TEST(FrameDecoder, NoAllocationWhileDecoding) {
   FrameDecoder d;
   struct Counting final : FrameSink {
     std::uint64_t n = 0;
-    void on_frame(const RawFrame& f) override { n += f.sensors; }
+    void on_frame(const RawFrame& f) override { n += f.num_sensors; }
     void on_gap(const SequenceGap& g) override { n += g.missing; }
   } sink;
   CountAllocations counter;
@@ -580,7 +581,7 @@ TEST_P(SingleBitFlip, EveryFlipIsRejectedAndNothingElseIsLost) {
   const std::size_t n = wire::frame_size(k);
   DecoderOptions opt;
   opt.aligned_start = true;
-  opt.sensors = give_k ? k : 0;
+  opt.num_sensors = give_k ? k : 0;
   for (std::size_t victim : {std::size_t{1}, std::size_t{2}}) {
     for (std::size_t bit = 0; bit < 8 * n; ++bit) {
       Bytes stream = s.bytes;
@@ -616,7 +617,7 @@ TEST(FrameDecoder, EveryBurstUpTo8BitsIsRejectedWithLockedK) {
   const std::size_t n = wire::frame_size(k);
   DecoderOptions opt;
   opt.aligned_start = true;
-  opt.sensors = k;
+  opt.num_sensors = k;
   std::size_t cases = 0;
   // Bursts start in frame 1 (they may run into frame 2); burst length L, first and last bit flipped.
   for (std::size_t start = 0; start < 8 * n; ++start) {
@@ -764,7 +765,7 @@ TEST_P(CorruptionCampaign, AcceptsExactlyTheIntactFrames) {
   for (std::uint32_t seed = 100; seed < 104; ++seed) {
     const Campaign c = corrupt_stream(seed * 7 + static_cast<std::uint32_t>(param), k, 5000, give_k ? 0 : 3);
     DecoderOptions opt;
-    opt.sensors = give_k ? k : 0;
+    opt.num_sensors = give_k ? k : 0;
     std::mt19937 rng(seed);
     const auto r = decode_chunked(c.stream, opt, rng, 97);
     std::vector<const Sent*> expected;

@@ -388,7 +388,7 @@ TEST(SyntheticArray, RawFrameInWireOrder) {
   for (int i = 0; i < 3; ++i) f = s.next();
   f.sequence = 16390;
   const RawFrame raw = to_raw_frame(f, g, 1234);
-  EXPECT_EQ(raw.sensors, 8);
+  EXPECT_EQ(raw.num_sensors, 8);
   EXPECT_EQ(raw.sensor_map, SensorMap{0xFF} - SensorMap{1u << 7} + (SensorMap{1} << 40));
   EXPECT_EQ(raw.wire_seq, 6);
   EXPECT_EQ(raw.sequence, 16390u);

@@ -107,7 +107,7 @@ int run(const Config& cfg) {
   }
   if (std::isfinite(cfg.temperature_c)) set.temperature_c = cfg.temperature_c;
 
-  const std::size_t kk = set.sensors, nn = set.readings();
+  const std::size_t kk = set.num_sensors, nn = set.readings();
   const std::size_t parameters = 12 * kk - 3;
   if (nn < parameters)
     throw BadInput(fmt::format("{}: {} readings of {} sensors, fewer than the {} parameters to determine (9K + 3(K - 1)); "

@@ -93,7 +93,7 @@ template <typename F>
 std::string hex_map(std::uint32_t map) { return fmt::format("0x{:02X}", map); }
 
 std::string describe_cal(const CalibrationStatus& c) {
-  return fmt::format("{} records, K = {}, map {}, range {} uT, {} Sa/s, temperature {}", c.count, c.sensors,
+  return fmt::format("{} records, K = {}, map {}, range {} uT, {} Sa/s, temperature {}", c.count, c.num_sensors,
                      hex_map(c.map), c.range_ut, c.rate,
                      c.temperature_c ? fmt::format("{:.1f} degC", *c.temperature_c) : std::string("not measured"));
 }
@@ -130,7 +130,7 @@ int run_info(const DeviceOptions& o) {
   const DeviceStatus st = c.status();
   fmt::print("device       {}\n", s.transport->description());
   fmt::print("firmware     {} {} on {}\n", id.firmware, id.version, id.board);
-  fmt::print("sensors      K = {}, map {}\n", map.sensors, hex_map(map.map));
+  fmt::print("sensors      K = {}, map {}\n", map.num_sensors, hex_map(map.map));
   fmt::print("rate         {} Sa/s\n", st.rate);
   fmt::print("counters     {} frames sent, {} sensor failures, {} transport full, {} clamped, last errors {}\n",
              st.frames, st.sensor_failures, st.transport_full, st.clamped, hex_map(st.last_errors));
@@ -292,7 +292,7 @@ int run_config(const ConfigOptions& o) {
   if (!o.rate && !o.range && !o.filter && !o.osr) {
     const DeviceSensorMap map = c.sensor_map();
     fmt::print("rate         {} Sa/s\n", c.status().rate);
-    fmt::print("sensors      K = {}, map {}\n", map.sensors, hex_map(map.map));
+    fmt::print("sensors      K = {}, map {}\n", map.num_sensors, hex_map(map.map));
     fmt::print("             (range, filter and oversampling are set, not read back: pass --range, --filter, --osr)\n");
   }
   return kExitOk;

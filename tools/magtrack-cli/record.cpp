@@ -83,7 +83,7 @@ SessionOptions record_session_options(const RecordConfig& cfg) {
     o.max_frames = cfg.frames;
     // The decoder only counts frames here (the recording keeps the raw bytes), so K is the one given or
     // the one the stream shows: a device with fewer sensors than the array must not stall --frames.
-    o.sensors = cfg.sensors;
+    o.num_sensors = cfg.sensors;
     o.sensors_from_stream = true;
     o.array_file = cfg.array_file;
   }
@@ -221,7 +221,7 @@ SessionOptions stream_session_options(const StreamConfig& cfg) {
   o.track = false;
   o.calibration_file = cfg.calibration_file;
   o.array_file = cfg.array_file;
-  o.sensors = cfg.sensors;
+  o.num_sensors = cfg.sensors;
   o.frame_rate_hz = cfg.rate_hz;
   o.realtime = cfg.realtime;
   o.speed = cfg.speed;
@@ -255,7 +255,7 @@ int run_stream(const StreamConfig& cfg) {
   if (s.nominal_calibration() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", s.source().spec, s.calibration_origin());
   OutputFile output(cfg.output);
-  RowWriter writer(output.get(), cfg.format, stream_columns(field ? s.array().size() : s.decoder_options().sensors, field));
+  RowWriter writer(output.get(), cfg.format, stream_columns(field ? s.array().size() : s.decoder_options().num_sensors, field));
   std::vector<double> values;
   values.reserve(3 * wire::kMaxSensors + 4);
   const bool flush_rows = s.source().live || cfg.realtime || s.source().spec == "-";

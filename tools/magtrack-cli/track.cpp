@@ -57,7 +57,7 @@ SessionOptions session_options(const TrackConfig& cfg) {
     o.noise_model_ut = cfg.noise_model_ut;
     o.temperature_c = cfg.temperature_c;
     o.temperature_interval_s = cfg.temperature_interval_s;
-    o.sensors = cfg.sensors;
+    o.num_sensors = cfg.sensors;
     o.busy_poll = cfg.busy_poll;
     o.speed = cfg.speed;
   }

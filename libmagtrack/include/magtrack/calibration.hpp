@@ -43,7 +43,7 @@ namespace magtrack {
 // ---------------------------------------------------------------------------------------------------
 // The recording a calibration is computed from.
 struct MAGTRACK_EXPORT CalibrationSet {
-  std::size_t sensors = 0;              // K
+  std::size_t num_sensors = 0;          // K
   // Row-major, reading n occupies counts[3K n .. 3K n + 3K): x0 y0 z0 x1 y1 z1 ... (RawFrame layout).
   std::vector<std::int16_t> counts;
   // Optional, empty or K per reading: bit i set when axis i of that sensor saturated in that reading.
@@ -58,13 +58,13 @@ struct MAGTRACK_EXPORT CalibrationSet {
   std::vector<int> ids;
 
   CalibrationSet() = default;
-  explicit CalibrationSet(std::size_t k) : sensors(k) {}
+  explicit CalibrationSet(std::size_t k) : num_sensors(k) {}
 
-  std::size_t readings() const { return sensors == 0 ? 0 : counts.size() / (3 * sensors); }
+  std::size_t readings() const { return num_sensors == 0 ? 0 : counts.size() / (3 * num_sensors); }
   // Appends one reading (3K counts; saturation flags: empty or K). Throws magtrack::Error on a size mismatch.
   void add(std::span<const std::int16_t> reading, std::span<const std::uint8_t> saturation = {});
   std::int16_t count(std::size_t reading, std::size_t sensor, std::size_t axis) const {
-    return counts[3 * sensors * reading + 3 * sensor + axis];
+    return counts[3 * num_sensors * reading + 3 * sensor + axis];
   }
   // True when that sensor's reading is saturated (flag or count at the limit).
   bool is_saturated(std::size_t reading, std::size_t sensor) const;
@@ -166,7 +166,7 @@ struct MAGTRACK_EXPORT Calibration {
 
   std::size_t size() const { return sensors.size(); }
   // Number of calibration parameters, 9K + 3(K - 1) (Section 5).
-  std::size_t parameter_count() const { return sensors.empty() ? 0 : 12 * sensors.size() - 3; }
+  int num_parameters() const { return sensors.empty() ? 0 : static_cast<int>(12 * sensors.size() - 3); }
 
   // Raw counts of the K sensors (3K, x0 y0 z0 ...) -> out (tesla, output frame). out is resized only when
   // its size differs from K (no allocation otherwise). valid[k] = 0 for a rejected sensor, or one with a

@@ -58,12 +58,12 @@ struct MAGTRACK_EXPORT DeviceIdentity {
   std::string firmware;  // "magtrack-fw"
   std::string version;   // "0.1.0"
   std::string board;     // "stm32f405", "sim"
-  std::size_t sensors = 0;
+  std::size_t num_sensors = 0;
 };
 
 struct MAGTRACK_EXPORT DeviceSensorMap {
   std::uint32_t map = 0;  // bit b: a sensor answered on bus b
-  std::size_t sensors = 0;
+  std::size_t num_sensors = 0;
 };
 
 struct MAGTRACK_EXPORT DeviceStatus {
@@ -76,7 +76,7 @@ struct MAGTRACK_EXPORT DeviceStatus {
 // `cal`: the calibration recording in the EEPROM.
 struct MAGTRACK_EXPORT CalibrationStatus {
   unsigned count = 0;           // records
-  std::size_t sensors = 0;      // K
+  std::size_t num_sensors = 0;      // K
   std::uint32_t map = 0;
   unsigned range_ut = 0;        // 200 or 500
   unsigned rate = 0;            // Sa/s

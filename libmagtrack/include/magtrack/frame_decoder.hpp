@@ -83,7 +83,7 @@ class MAGTRACK_EXPORT FrameSink {
 };
 
 struct MAGTRACK_EXPORT DecoderOptions {
-  std::size_t sensors = 0;      // K (1..wire::kMaxSensors); 0: infer from the first good frame, then lock
+  std::size_t num_sensors = 0;  // K (1..wire::kMaxSensors); 0: infer from the first good frame, then lock
   SensorMap sensor_map = 0;     // 0: default_sensor_map(K). Nonzero: its popcount is K (and must equal
                                 // `sensors` when both are given)
   bool aligned_start = false;   // the stream starts at a frame boundary (e.g. a recording): the bytes
@@ -99,7 +99,7 @@ inline std::uint64_t steady_now_ns() noexcept {
 
 class MAGTRACK_EXPORT FrameDecoder {
  public:
-  // Throws std::invalid_argument when sensors > wire::kMaxSensors or sensors and sensor_map disagree.
+  // Throws magtrack::Error when sensors > wire::kMaxSensors or sensors and sensor_map disagree.
   explicit FrameDecoder(DecoderOptions options = {});
 
   // Decodes `bytes`, calling `sink` for every frame, gap and rejection completed by them. Frames whose
@@ -124,7 +124,7 @@ class MAGTRACK_EXPORT FrameDecoder {
 
   const DecoderCounters& counters() const noexcept { return counters_; }
   // K in force: the given one, or the inferred one once locked; 0 before that.
-  std::size_t sensors() const noexcept { return k_; }
+  std::size_t num_sensors() const noexcept { return k_; }
   SensorMap sensor_map() const noexcept { return map_ != 0 ? map_ : default_sensor_map(k_); }
   bool synchronized() const noexcept { return state_ != State::kUnsynced; }
   // Bytes fed but not yet decided (the current run, while it can still become a frame).

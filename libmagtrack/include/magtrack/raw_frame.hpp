@@ -33,7 +33,7 @@ struct MAGTRACK_EXPORT RawFrame {
   std::uint16_t wire_seq = 0;          // sequence number as sent, modulo wire::kSeqModulo (14 bit)
   std::uint64_t sequence = 0;          // unwrapped: starts at the first accepted frame's wire_seq and
                                        // advances by the (mod 16384) distance between accepted frames
-  std::uint16_t sensors = 0;           // K, columns in this frame (1..kMaxSensors)
+  std::uint16_t num_sensors = 0;       // K, columns in this frame (1..kMaxSensors)
   SensorMap sensor_map = 0;            // which physical slots the K columns are (popcount == K)
   std::uint64_t receive_time_ns = 0;   // host receive time as given to FrameDecoder::feed (steady clock ns
                                        // by convention; see steady_now_ns())
@@ -41,10 +41,10 @@ struct MAGTRACK_EXPORT RawFrame {
 
   // The 3K valid raw counts.
   constexpr std::span<const std::int16_t> raw() const noexcept {
-    return std::span<const std::int16_t>(counts.data(), std::size_t{3} * std::size_t{sensors});
+    return std::span<const std::int16_t>(counts.data(), std::size_t{3} * std::size_t{num_sensors});
   }
   constexpr std::span<std::int16_t> raw() noexcept {
-    return std::span<std::int16_t>(counts.data(), std::size_t{3} * std::size_t{sensors});
+    return std::span<std::int16_t>(counts.data(), std::size_t{3} * std::size_t{num_sensors});
   }
   // Raw count of column `sensor` (0..K-1), axis 0 = x, 1 = y, 2 = z. No bounds check.
   constexpr std::int16_t count(std::size_t sensor, std::size_t axis) const noexcept {
@@ -53,10 +53,10 @@ struct MAGTRACK_EXPORT RawFrame {
 
   // Equal when every field and the 3K valid counts agree (counts past 3K are ignored).
   friend constexpr bool operator==(const RawFrame& a, const RawFrame& b) noexcept {
-    if (a.wire_seq != b.wire_seq || a.sequence != b.sequence || a.sensors != b.sensors ||
+    if (a.wire_seq != b.wire_seq || a.sequence != b.sequence || a.num_sensors != b.num_sensors ||
         a.sensor_map != b.sensor_map || a.receive_time_ns != b.receive_time_ns)
       return false;
-    const std::size_t n = std::size_t{3} * std::size_t{a.sensors};
+    const std::size_t n = std::size_t{3} * std::size_t{a.num_sensors};
     for (std::size_t i = 0; i < n && i < a.counts.size(); ++i)
       if (a.counts[i] != b.counts[i]) return false;
     return true;

@@ -79,8 +79,8 @@ struct MAGTRACK_EXPORT SessionOptions {
   // recording's, else a simulated source's exact one, else the nominal one (Session::nominal_calibration()).
   std::optional<Calibration> calibration;
   std::string calibration_file;
-  std::size_t sensors = 0;          // K of the frames (0: the array's; a device: must be its K)
-  bool sensors_from_stream = false; // decode only (calibrate off), sensors 0: K is the stream's
+  std::size_t num_sensors = 0;      // K of the frames (0: the array's; a device: must be its K)
+  bool sensors_from_stream = false; // decode only (calibrate off), num_sensors 0: K is the stream's
 
   // Pacing and time.
   bool realtime = false;            // simulation: at rate_hz; rec: by the recorded times; file: / -: at frame_rate_hz
