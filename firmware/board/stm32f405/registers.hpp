@@ -19,6 +19,17 @@ namespace scb {
 inline constexpr std::uintptr_t kVtor = 0xE000ED08;
 inline constexpr std::uintptr_t kCpacr = 0xE000ED88;  // FPU access: CP10/CP11 full access = 0xF << 20
 }  // namespace scb
+namespace scb_debug {
+inline constexpr std::uintptr_t kDemcr = 0xE000EDFC;  // TRCENA bit24: powers the DWT and ITM
+inline constexpr std::uint32_t kDemcrTrcena = 1u << 24;
+}  // namespace scb_debug
+namespace dwt {  // data watchpoint and trace unit (ARMv7-M ARM C1.8)
+inline constexpr std::uintptr_t kCtrl = 0xE0001000;    // CYCCNTENA bit0
+inline constexpr std::uintptr_t kCyccnt = 0xE0001004;  // free-running core cycle counter
+inline constexpr std::uintptr_t kLar = 0xE0001FB0;     // lock access: 0xC5ACCE55 unlocks (where implemented)
+inline constexpr std::uint32_t kCtrlCyccntena = 1u << 0;
+inline constexpr std::uint32_t kLarKey = 0xC5ACCE55;
+}  // namespace dwt
 namespace systick {
 inline constexpr std::uintptr_t kCtrl = 0xE000E010;  // ENABLE bit0, TICKINT bit1, CLKSOURCE bit2
 inline constexpr std::uintptr_t kLoad = 0xE000E014;

@@ -1,15 +1,19 @@
 #include "board/stm32f405/systick_clock.hpp"
 
-#include "board/stm32f405/registers.hpp"
-
 namespace {
 volatile std::uint32_t g_ms = 0;
 
-// One spin iteration is ~4 cycles (subs + bne + nop, with flash wait states hidden by the ART cache).
-constexpr std::uint32_t kCyclesPerLoop = 4;
-
-inline void spin(std::uint32_t loops) {
-  for (std::uint32_t i = loops; i != 0; --i) __asm volatile("nop");
+// Enables CYCCNT (DEMCR.TRCENA powers the DWT, DWT_CTRL.CYCCNTENA starts the counter) and checks
+// that it counts.
+bool start_cycle_counter() {
+  using namespace magtrack::fw::stm32;
+  reg<scb_debug::kDemcr>() |= scb_debug::kDemcrTrcena;
+  reg<dwt::kLar>() = dwt::kLarKey;
+  reg<dwt::kCyccnt>() = 0;
+  reg<dwt::kCtrl>() |= dwt::kCtrlCyccntena;
+  const std::uint32_t before = reg<dwt::kCyccnt>();
+  for (int i = 0; i < 16; ++i) __asm volatile("nop");
+  return reg<dwt::kCyccnt>() != before;
 }
 }  // namespace
 
@@ -17,7 +21,7 @@ extern "C" void SysTick_Handler() { g_ms = g_ms + 1; }
 
 namespace magtrack::fw::stm32 {
 
-SysTickClock::SysTickClock(std::uint32_t core_hz) : loops_per_us_(core_hz / 1'000'000 / kCyclesPerLoop) {
+SysTickClock::SysTickClock(std::uint32_t core_hz) : core_hz_(core_hz), has_cycles_(start_cycle_counter()) {
   reg<systick::kLoad>() = core_hz / 1000 - 1;
   reg<systick::kVal>() = 0;
   reg<systick::kCtrl>() = 0x7;  // processor clock, interrupt, enable
@@ -25,11 +29,18 @@ SysTickClock::SysTickClock(std::uint32_t core_hz) : loops_per_us_(core_hz / 1'00
 
 std::uint32_t SysTickClock::now_ms() { return g_ms; }
 
-void SysTickClock::delay_us(std::uint32_t us) { spin(us * loops_per_us_); }
-
-SpinDelay::SpinDelay(std::uint32_t core_hz, std::uint32_t ns)
-    : loops_(static_cast<std::uint32_t>(static_cast<std::uint64_t>(core_hz) * ns / 1'000'000'000u / kCyclesPerLoop)) {}
-
-void SpinDelay::wait() { spin(loops_); }
+void SysTickClock::delay_us(std::uint32_t us) {
+  if (has_cycles_) {
+    DwtCycleCounter counter;
+    hw::wait_us(counter, core_hz_, us);
+    return;
+  }
+  // No cycle counter: whole milliseconds of SysTick, one more than asked (the current one is partial).
+  const std::uint32_t ms = us / 1000;
+  if (ms == 0) return;
+  const std::uint32_t start = g_ms;
+  while (g_ms - start <= ms) {
+  }
+}
 
 }  // namespace magtrack::fw::stm32

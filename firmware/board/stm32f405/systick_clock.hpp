@@ -1,31 +1,48 @@
-// hw::Clock on the target: SysTick interrupt every millisecond, busy waits by calibrated loops.
+// hw::Clock on the target: SysTick interrupt every millisecond; busy waits on the DWT cycle counter
+// (CYCCNT), so a wait lasts the cycles it asks for whatever code the compiler made of the loop.
 #pragma once
 
 #include <cstdint>
 
+#include "board/stm32f405/registers.hpp"
 #include "hw/clock.hpp"
+#include "hw/cycle_wait.hpp"
 
 namespace magtrack::fw::stm32 {
 
+struct DwtCycleCounter {
+  std::uint32_t read() { return reg<dwt::kCyccnt>(); }
+};
+
 class SysTickClock final : public hw::Clock {
  public:
-  // Starts SysTick at 1 kHz from the core clock.
+  // Starts SysTick at 1 kHz from the core clock and the DWT cycle counter.
   explicit SysTickClock(std::uint32_t core_hz);
   std::uint32_t now_ms() override;
   void delay_us(std::uint32_t us) override;
 
+  std::uint32_t core_hz() const { return core_hz_; }
+  // False where CYCCNT does not count (QEMU does not emulate the DWT): waits shorter than a
+  // millisecond then return at once and longer ones use the millisecond counter.
+  bool has_cycle_counter() const { return has_cycles_; }
+
  private:
-  std::uint32_t loops_per_us_;
+  std::uint32_t core_hz_;
+  bool has_cycles_;
 };
 
-// Half an SCL period as a calibrated spin loop.
-class SpinDelay final : public hw::BitDelay {
+// Half an SCL period: at least `ns` on the cycle counter, measured from the call.
+class CycleDelay final : public hw::BitDelay {
  public:
-  SpinDelay(std::uint32_t core_hz, std::uint32_t ns);
-  void wait() override;
+  CycleDelay(const SysTickClock& clock, std::uint32_t ns)
+      : cycles_(clock.has_cycle_counter() ? hw::cycles_for_ns(clock.core_hz(), ns) : 0) {}
+  void wait() override {
+    DwtCycleCounter counter;
+    if (cycles_ != 0) hw::wait_cycles(counter, cycles_);
+  }
 
  private:
-  std::uint32_t loops_;
+  std::uint32_t cycles_;
 };
 
 }  // namespace magtrack::fw::stm32
