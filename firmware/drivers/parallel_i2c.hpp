@@ -22,13 +22,13 @@ namespace magtrack::fw::drivers {
 struct ParallelI2cConfig {
   std::array<hw::PinMask, hw::kMaxBuses> sda{};  // one pin per bus; 0 = bus not wired
   std::array<hw::PinMask, hw::kMaxBuses> scl{};  // SCL pin of each bus (the same pin when shared)
-  std::uint32_t stretch_timeout_polls = 2000;    // polls of SCL (one half-period wait each)
+  std::uint32_t stretch_timeout_polls = 2000;    // polls of SCL (one wait_low each)
 };
 
 class ParallelI2c final : public hw::I2cBuses {
  public:
-  // half_period: waits half an SCL period (>= 1.3 us keeps SCL low long enough for 400 kHz fast mode).
-  ParallelI2c(hw::GpioPort& port, hw::BitDelay& half_period, const ParallelI2cConfig& config);
+  // bit_waits: the SCL low / high waits (fast mode: >= 1.3 us / >= 0.6 us).
+  ParallelI2c(hw::GpioPort& port, hw::BitDelay& bit_waits, const ParallelI2cConfig& config);
 
   hw::BusMask wired() const override { return wired_; }
   hw::I2cResult write(hw::BusMask buses, std::uint8_t addr7, const std::uint8_t* data, std::size_t n) override;
@@ -42,12 +42,21 @@ class ParallelI2c final : public hw::I2cBuses {
   struct Txn {
     hw::BusMask clocked = 0;  // buses whose SCL we toggle (involved, not timed out or stuck)
     hw::BusMask active = 0;   // buses whose SDA we drive and sample (clocked and not NAKed)
+    // Their pins, kept with the masks so that a bit costs no per-bus loop (see update_pins).
+    hw::PinMask scl_pins = 0;    // SCL of the clocked buses
+    hw::PinMask sda_clocked = 0; // SDA of the clocked buses
+    hw::PinMask sda_active = 0;  // SDA of the active buses
     hw::I2cResult result{};
   };
 
   hw::PinMask sda_of(hw::BusMask buses) const;
   hw::PinMask scl_of(hw::BusMask buses) const;
+  Txn begin(hw::BusMask buses) const;
+  void update_pins(Txn& t) const;
+  void unclock(Txn& t, hw::BusMask buses, hw::BusMask& reason);
+  hw::BusMask sda_reads(const Txn& t, hw::PinMask levels, bool level) const;
   void scl_release(Txn& t);
+  hw::PinMask clock_high(Txn& t);
   void scl_low(const Txn& t);
   void drop(Txn& t, hw::BusMask buses, hw::BusMask& reason);
   void start(Txn& t);
@@ -61,6 +70,7 @@ class ParallelI2c final : public hw::I2cBuses {
   hw::BitDelay& delay_;
   const ParallelI2cConfig& config_;
   hw::BusMask wired_ = 0;
+  bool sda_is_bus_pin_ = true;  // bus b's SDA is pin b (the board's layout): bytes by transpose
 };
 
 }  // namespace magtrack::fw::drivers

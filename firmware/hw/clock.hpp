@@ -25,12 +25,16 @@ class Clock {
   Clock& operator=(const Clock&) = default;
 };
 
-// The I2C engine's quarter-bit wait (a few hundred nanoseconds): a separate, tiny interface so the
-// target can spin a calibrated loop and the host can make it free.
+// The I2C engine's bit waits (about a microsecond): a separate, tiny interface so the target can wait
+// on its cycle counter and the host can make them free (or count them, for the timing model).
+// Each wait lasts at least its time from the call, so the code around it only lengthens a phase.
 class BitDelay {
  public:
   virtual ~BitDelay() = default;
-  virtual void wait() = 0;
+  // SCL low, bus free between STOP and START (fast mode: t_LOW, t_BUF >= 1.3 us).
+  virtual void wait_low() = 0;
+  // SCL high, START/STOP setup and hold (fast mode: t_HIGH, t_SU;STA, t_HD;STA, t_SU;STO >= 0.6 us).
+  virtual void wait_high() = 0;
 
  protected:
   BitDelay() = default;

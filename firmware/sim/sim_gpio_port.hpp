@@ -46,8 +46,10 @@ class SimGpioPort final : public hw::GpioPort {
 // Free half-period delay for the host (the simulation is event driven, not timed).
 class NoDelay final : public hw::BitDelay {
  public:
-  void wait() override { ++waits; }
-  std::size_t waits = 0;
+  void wait_low() override { ++low_waits; }
+  void wait_high() override { ++high_waits; }
+  std::size_t low_waits = 0;
+  std::size_t high_waits = 0;
 };
 
 }  // namespace magtrack::fw::sim

@@ -186,6 +186,52 @@ TEST(ParallelI2cPerBusScl, StretchTimeoutHitsOnlyThatBus) {
   EXPECT_EQ(d[3]->reg(0x05), 0x42);
 }
 
+// The board's layout (bus b's SDA on pin b) takes the transpose path; any other layout the per-bus
+// loop. Both must give every bus its own bytes, including bytes with a single bit set or clear.
+TEST(ParallelI2cPinLayout, ScrambledSdaPinsReadEachBusItsOwnBytes) {
+  sim::SimGpioPort port;
+  sim::NoDelay delay;
+  ParallelI2cConfig c;
+  constexpr unsigned kScl = 0;
+  for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
+    c.sda[b] = static_cast<hw::PinMask>(1u << (15 - b));  // bus 0 on pin 15 ... bus 7 on pin 8
+    c.scl[b] = static_cast<hw::PinMask>(1u << kScl);
+  }
+  c.stretch_timeout_polls = 30;
+  ParallelI2c i2c(port, delay, c);
+  std::array<std::unique_ptr<SimRegisterDevice>, hw::kMaxBuses> d;
+  for (unsigned b = 0; b < hw::kMaxBuses; ++b) {
+    d[b] = std::make_unique<SimRegisterDevice>(kAddr);
+    port.attach(*d[b], kScl, 15 - b);
+    d[b]->set_reg(0x40, static_cast<std::uint8_t>(1u << b));
+    d[b]->set_reg(0x41, static_cast<std::uint8_t>(~(1u << b)));
+    d[b]->set_reg(0x42, static_cast<std::uint8_t>(0x3C ^ (b * 0x29)));
+  }
+  const std::uint8_t reg = 0x40;
+  std::array<std::uint8_t, hw::kMaxBuses * 3> rx{};
+  ASSERT_EQ(i2c.write_read(0xFF, kAddr, &reg, 1, rx.data(), 3).ok, 0xFF);
+  for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
+    EXPECT_EQ(rx[b * 3 + 0], static_cast<std::uint8_t>(1u << b)) << "bus " << b;
+    EXPECT_EQ(rx[b * 3 + 1], static_cast<std::uint8_t>(~(1u << b))) << "bus " << b;
+    EXPECT_EQ(rx[b * 3 + 2], static_cast<std::uint8_t>(0x3C ^ (b * 0x29))) << "bus " << b;
+  }
+}
+
+TEST_F(ParallelI2cTest, SingleBitBytesSurviveTheTranspose) {
+  attach_all();
+  for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
+    devices[b]->set_reg(0x40, static_cast<std::uint8_t>(0x80u >> b));
+    devices[b]->set_reg(0x41, static_cast<std::uint8_t>(~(0x80u >> b)));
+  }
+  const std::uint8_t reg = 0x40;
+  std::array<std::uint8_t, hw::kMaxBuses * 2> rx{};
+  ASSERT_EQ(i2c.write_read(0xFF, kAddr, &reg, 1, rx.data(), 2).ok, 0xFF);
+  for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
+    EXPECT_EQ(rx[b * 2], static_cast<std::uint8_t>(0x80u >> b)) << "bus " << b;
+    EXPECT_EQ(rx[b * 2 + 1], static_cast<std::uint8_t>(~(0x80u >> b))) << "bus " << b;
+  }
+}
+
 TEST_F(ParallelI2cTest, SdaStuckLowIsReportedAsStuck) {
   attach_all();
   devices[4]->set_hold_sda(true);

@@ -69,15 +69,15 @@ extern "C" [[noreturn]] void magtrack_main() {
 
   static stm32::Stm32GpioPort sensor_port(board::kSensorPort);
   sensor_port.make_open_drain_outputs(board::kSensorSdaPins | board::kSensorSclPin);
-  // 1.4 us half periods: SCL low >= 1.3 us as fast-mode I2C requires, ~350 kHz with call overhead.
-  static stm32::CycleDelay half_bit(clock, board::kI2cHalfPeriodNs);
+  // Fast-mode bit timing on the cycle counter (see pinout.hpp).
+  static stm32::CycleDelay sensor_bit_waits(clock, board::kI2cLowNs, board::kI2cHighNs);
   static const drivers::ParallelI2cConfig sensor_bus_cfg = board::sensor_bus_config();
-  static drivers::ParallelI2c sensor_buses(sensor_port, half_bit, sensor_bus_cfg);
+  static drivers::ParallelI2c sensor_buses(sensor_port, sensor_bit_waits, sensor_bus_cfg);
   sensor_buses.release_all();
 
-  static stm32::CycleDelay eeprom_half_bit(clock, board::kI2cHalfPeriodNs);
+  static stm32::CycleDelay eeprom_bit_waits(clock, board::kI2cLowNs, board::kI2cHighNs);
   static const drivers::ParallelI2cConfig eeprom_bus_cfg = board::eeprom_bus_config();
-  static drivers::ParallelI2c eeprom_bus(port_b, eeprom_half_bit, eeprom_bus_cfg);
+  static drivers::ParallelI2c eeprom_bus(port_b, eeprom_bit_waits, eeprom_bus_cfg);
   eeprom_bus.release_all();
   static const drivers::Eeprom24m01Config eeprom_cfg{};
   static drivers::Eeprom24m01 eeprom(eeprom_bus, clock, eeprom_cfg);

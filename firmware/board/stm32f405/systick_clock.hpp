@@ -31,18 +31,22 @@ class SysTickClock final : public hw::Clock {
   bool has_cycles_;
 };
 
-// Half an SCL period: at least `ns` on the cycle counter, measured from the call.
+// The I2C bit waits on the cycle counter: at least `low_ns` / `high_ns`, measured from the call.
 class CycleDelay final : public hw::BitDelay {
  public:
-  CycleDelay(const SysTickClock& clock, std::uint32_t ns)
-      : cycles_(clock.has_cycle_counter() ? hw::cycles_for_ns(clock.core_hz(), ns) : 0) {}
-  void wait() override {
-    DwtCycleCounter counter;
-    if (cycles_ != 0) hw::wait_cycles(counter, cycles_);
-  }
+  CycleDelay(const SysTickClock& clock, std::uint32_t low_ns, std::uint32_t high_ns)
+      : low_(clock.has_cycle_counter() ? hw::cycles_for_ns(clock.core_hz(), low_ns) : 0),
+        high_(clock.has_cycle_counter() ? hw::cycles_for_ns(clock.core_hz(), high_ns) : 0) {}
+  void wait_low() override { wait(low_); }
+  void wait_high() override { wait(high_); }
 
  private:
-  std::uint32_t cycles_;
+  static void wait(std::uint32_t cycles) {
+    DwtCycleCounter counter;
+    if (cycles != 0) hw::wait_cycles(counter, cycles);
+  }
+  std::uint32_t low_;
+  std::uint32_t high_;
 };
 
 }  // namespace magtrack::fw::stm32
