@@ -7,6 +7,11 @@
 // gets a STOP) and reported in I2cResult::nacked. Clock stretching waits at most
 // `stretch_timeout_polls` polls, then the bus is reported in I2cResult::timeout; nothing can hang.
 // Pins must be configured open-drain with pull-ups (the board does that) and be idle high.
+//
+// The engine is a template over its port and its waits: the host instantiates it on the interfaces
+// (ParallelI2c: hw::GpioPort + hw::BitDelay, any simulated backend), the board on its final classes
+// so that the BSRR/IDR accesses and the cycle-counter waits are inlined into the bit loop (the same
+// source either way; definitions in parallel_i2c_impl.hpp).
 #pragma once
 
 #include <array>
@@ -19,16 +24,25 @@
 
 namespace magtrack::fw::drivers {
 
+// The waits for fast-mode timing (I2C spec: SCL low and bus free >= 1.3 us, SCL high and START/STOP
+// setup/hold >= 0.6 us). The high wait is longer than the minimum so that, with the fewest cycles the
+// bit loop can take (its instruction count), the clock period stays >= 2.5 us (<= 400 kHz); see
+// firmware/README.md "Bus timing" and tests/i2c_timing_test.cpp.
+inline constexpr std::uint32_t kFastModeLowNs = 1300;
+inline constexpr std::uint32_t kFastModeHighNs = 1000;
+
 struct ParallelI2cConfig {
   std::array<hw::PinMask, hw::kMaxBuses> sda{};  // one pin per bus; 0 = bus not wired
   std::array<hw::PinMask, hw::kMaxBuses> scl{};  // SCL pin of each bus (the same pin when shared)
   std::uint32_t stretch_timeout_polls = 2000;    // polls of SCL (one wait_low each)
 };
 
-class ParallelI2c final : public hw::I2cBuses {
+// Port: read() / set_reset() as hw::GpioPort; Waits: wait_low() / wait_high() as hw::BitDelay.
+template <class Port, class Waits>
+class BasicParallelI2c final : public hw::I2cBuses {
  public:
   // bit_waits: the SCL low / high waits (fast mode: >= 1.3 us / >= 0.6 us).
-  ParallelI2c(hw::GpioPort& port, hw::BitDelay& bit_waits, const ParallelI2cConfig& config);
+  BasicParallelI2c(Port& port, Waits& bit_waits, const ParallelI2cConfig& config);
 
   hw::BusMask wired() const override { return wired_; }
   hw::I2cResult write(hw::BusMask buses, std::uint8_t addr7, const std::uint8_t* data, std::size_t n) override;
@@ -66,11 +80,15 @@ class ParallelI2c final : public hw::I2cBuses {
   void read_byte(Txn& t, std::uint8_t* rx, std::size_t nrx, std::size_t index, bool ack);
   hw::I2cResult finish(Txn& t);
 
-  hw::GpioPort& port_;
-  hw::BitDelay& delay_;
+  Port& port_;
+  Waits& delay_;
   const ParallelI2cConfig& config_;
   hw::BusMask wired_ = 0;
   bool sda_is_bus_pin_ = true;  // bus b's SDA is pin b (the board's layout): bytes by transpose
 };
+
+// The engine on the interfaces: host tests and simulated boards.
+using ParallelI2c = BasicParallelI2c<hw::GpioPort, hw::BitDelay>;
+extern template class BasicParallelI2c<hw::GpioPort, hw::BitDelay>;
 
 }  // namespace magtrack::fw::drivers

@@ -28,7 +28,7 @@ inline constexpr std::uint32_t kMaxWaitCycles = 0x8000'0000u;
 
 // Waits until `cycles` (<= kMaxWaitCycles) have passed since the call.
 template <class Counter>
-void wait_cycles(Counter& counter, std::uint32_t cycles) {
+[[gnu::always_inline]] inline void wait_cycles(Counter& counter, std::uint32_t cycles) {
   const std::uint32_t start = counter.read();
   while (!cycles_elapsed(start, counter.read(), cycles)) {
   }

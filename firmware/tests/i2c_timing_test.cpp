@@ -17,6 +17,7 @@
 
 #include "drivers/ist8308.hpp"
 #include "drivers/parallel_i2c.hpp"
+#include "hw/cycle_wait.hpp"
 #include "sim/fake_clock.hpp"
 #include "sim/sim_gpio_port.hpp"
 #include "sim/sim_ist8308.hpp"
@@ -25,21 +26,26 @@ namespace magtrack::fw {
 namespace {
 
 constexpr std::uint32_t kCoreHz = 168'000'000;
-// The board's waits (board/stm32f405/pinout.hpp) in cycles, rounded up as hw::cycles_for_ns does.
-constexpr std::uint32_t kLowCycles = 219;   // 1.3 us
-constexpr std::uint32_t kHighCycles = 101;  // 0.6 us
+// The board's waits in cycles, as the target's CycleDelay computes them.
+constexpr std::uint32_t kLowCycles = hw::cycles_for_ns(kCoreHz, drivers::kFastModeLowNs);
+constexpr std::uint32_t kHighCycles = hw::cycles_for_ns(kCoreHz, drivers::kFastModeHighNs);
+static_assert(kLowCycles == 219 && kHighCycles == 168);
 
-// Costs from the listing (cycles; Cortex-M4: 1 per ALU op and store, 2 per load, 4 per taken branch,
-// call or return, 1 + N per push/pop of N registers).
+// The code the target runs around the waits, from the listing of the compiled engine
+// (BasicParallelI2c<Stm32GpioPort, CycleDelay>: write_byte / read_byte bit loops, clock_high,
+// scl_low, the inlined CycleDelay waits). "min" counts instructions (each takes >= 1 cycle), "max"
+// Cortex-M4 cycles: 2 per load, 4 per taken branch, call or return, 1 + N per push/pop of N
+// registers, 1 otherwise, plus the wait loop's 8-cycle granularity. Charged with each wait.
 struct Costs {
-  std::uint32_t wait_extra = 0;  // CycleDelay::wait_*: call glue, setup, loop granularity, return
-  std::uint32_t port_op = 0;     // one set_reset() or read() with its share of the engine's bit code
-  std::uint32_t read_byte = 0;   // read_byte: entry/exit, transpose of the 8 samples, per-bus stores
-  std::uint32_t write_byte = 0;  // write_byte: entry/exit and the ACK test
-  std::uint32_t transaction = 0; // write()/write_read() entry, pin masks, finish, driver bookkeeping
+  std::uint32_t low_code = 0;     // SCL low phase outside the wait: previous fall .. this rise
+  std::uint32_t high_code = 0;    // SCL high phase outside the wait: rise .. fall
+  std::uint32_t read_byte = 0;    // per byte read: entry/exit, transpose of the 8 samples, stores
+  std::uint32_t write_byte = 0;   // per byte written: entry/exit, ACK test
+  std::uint32_t transaction = 0;  // write()/write_read() entry, pin masks, rx clearing, finish, driver
 };
-constexpr Costs kFree{};
-constexpr Costs kListing{31, 37, 215, 35, 400};
+constexpr Costs kWaitsOnly{};
+constexpr Costs kListingMin{23, 19, 0, 0, 0};
+constexpr Costs kListingMax{60, 51, 230, 30, 1000};
 
 struct Edge {
   std::uint64_t t;  // cycles
@@ -49,14 +55,12 @@ struct Edge {
 // Time advances by the cost of each operation; every level change of SCL or SDA is recorded.
 class TimedPort final : public hw::GpioPort {
  public:
-  TimedPort(sim::SimGpioPort& port, const Costs& costs, std::uint64_t& now) : port_(port), costs_(costs), now_(now) {}
+  TimedPort(sim::SimGpioPort& port, std::uint64_t& now) : port_(port), now_(now) {}
   hw::PinMask read() override {
-    now_ += costs_.port_op;
     ++ops;
     return port_.read();
   }
   void set_reset(hw::PinMask set, hw::PinMask reset) override {
-    now_ += costs_.port_op;
     ++ops;
     port_.set_reset(set, reset);
     const hw::PinMask l = port_.levels();
@@ -70,7 +74,6 @@ class TimedPort final : public hw::GpioPort {
 
  private:
   sim::SimGpioPort& port_;
-  const Costs& costs_;
   std::uint64_t& now_;
 };
 
@@ -78,11 +81,11 @@ class TimedWaits final : public hw::BitDelay {
  public:
   TimedWaits(const Costs& costs, std::uint64_t& now) : costs_(costs), now_(now) {}
   void wait_low() override {
-    now_ += kLowCycles + costs_.wait_extra;
+    now_ += kLowCycles + costs_.low_code;
     ++lows;
   }
   void wait_high() override {
-    now_ += kHighCycles + costs_.wait_extra;
+    now_ += kHighCycles + costs_.high_code;
     ++highs;
   }
   std::uint64_t lows = 0, highs = 0;
@@ -113,7 +116,7 @@ struct Board {
   sim::SimGpioPort sim;
   std::array<std::unique_ptr<sim::SimIst8308>, hw::kMaxBuses> sensors;
   const drivers::ParallelI2cConfig config = bus_config();
-  TimedPort port{sim, costs, now};
+  TimedPort port{sim, now};
   TimedWaits waits{costs, now};
   drivers::ParallelI2c i2c{port, waits, config};
   sim::FakeClock clock;
@@ -147,7 +150,7 @@ void init_and_arm(Board& b) {
 double us(std::uint64_t cycles) { return static_cast<double>(cycles) * 1e6 / kCoreHz; }
 
 TEST(I2cTiming, FastModeMinimumsHoldFromTheWaitsAlone) {
-  Board b(kFree);
+  Board b(kWaitsOnly);
   init_and_arm(b);
   b.tick();
   const std::vector<Edge>& e = b.port.edges;
@@ -185,8 +188,25 @@ TEST(I2cTiming, FastModeMinimumsHoldFromTheWaitsAlone) {
   EXPECT_GE(us(min_stop_setup), 0.6);
 }
 
-TEST(I2cTiming, OneEightSensorReadWithTheListingCosts) {
-  Board b(kListing);
+std::uint64_t min_clock_period(const std::vector<Edge>& e) {
+  std::uint64_t min_period = ~0ull, last_rise = 0;
+  for (std::size_t i = 1; i < e.size(); ++i)
+    if (!e[i - 1].scl && e[i].scl) {
+      if (last_rise != 0) min_period = std::min(min_period, e[i].t - last_rise);
+      last_rise = e[i].t;
+    }
+  return min_period;
+}
+
+TEST(I2cTiming, TheClockStaysAtOrBelow400kHzWithTheFewestCyclesTheCodeCanTake) {
+  Board b(kListingMin);
+  init_and_arm(b);
+  b.tick();
+  EXPECT_GE(us(min_clock_period(b.port.edges)), 2.5) << "SCL above 400 kHz";
+}
+
+TEST(I2cTiming, OneEightSensorReadFitsIn400usWithTheMostCyclesTheCodeCanTake) {
+  Board b(kListingMax);
   init_and_arm(b);
   const std::uint64_t cycles = b.tick();
   // What the engine does per tick: the bus clocks (9 per byte: 6 written + 7 read bytes = 117) with
@@ -194,20 +214,19 @@ TEST(I2cTiming, OneEightSensorReadWithTheListingCosts) {
   // STOP (2 low + 1 high) waits.
   EXPECT_EQ(b.waits.lows, 117u + 2 * (1 + 2) + 1);
   EXPECT_EQ(b.waits.highs, 117u + 2 * (1 + 1) + 2);
-  // The clock period: rise to rise, with the code between the waits.
-  std::uint64_t min_period = ~0ull, last_rise = 0;
-  const std::vector<Edge>& e = b.port.edges;
-  for (std::size_t i = 1; i < e.size(); ++i)
-    if (!e[i - 1].scl && e[i].scl) {
-      if (last_rise != 0) min_period = std::min(min_period, e[i].t - last_rise);
-      last_rise = e[i].t;
-    }
-  EXPECT_GE(us(min_period), 2.5) << "SCL above 400 kHz";
   const double t = us(cycles);
   EXPECT_LE(t, 400.0) << "one 8-sensor read takes " << t << " us";
-  std::printf("one 8-sensor tick (read + trigger): %llu cycles = %.1f us; %llu port ops, %llu + %llu waits\n",
+  std::printf("one 8-sensor tick (read + trigger), upper bound: %llu cycles = %.1f us; %llu port ops, %llu + %llu waits\n",
               static_cast<unsigned long long>(cycles), t, static_cast<unsigned long long>(b.port.ops),
               static_cast<unsigned long long>(b.waits.lows), static_cast<unsigned long long>(b.waits.highs));
+}
+
+TEST(I2cTiming, LowerBoundOfTheRead) {
+  Board b(kListingMin);
+  init_and_arm(b);
+  const double t = us(b.tick());
+  EXPECT_GE(t, 117 * 2.5);  // 117 clocks at 400 kHz at the very least
+  std::printf("one 8-sensor tick (read + trigger), lower bound: %.1f us\n", t);
 }
 
 }  // namespace

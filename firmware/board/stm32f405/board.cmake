@@ -7,6 +7,7 @@ add_executable(magtrack-fw
   ${_board}/system_clock.cpp
   ${_board}/systick_clock.cpp
   ${_board}/stm32_gpio_port.cpp
+  ${_board}/stm32_parallel_i2c.cpp
   ${_board}/usart_transport.cpp
   ${_board}/adc.cpp
   ${_board}/otg_fs_device.cpp

@@ -12,6 +12,7 @@
 #include "board/stm32f405/otg_fs_device.hpp"
 #include "board/stm32f405/pinout.hpp"
 #include "board/stm32f405/stm32_gpio_port.hpp"
+#include "board/stm32f405/stm32_parallel_i2c.hpp"
 #include "board/stm32f405/system_clock.hpp"
 #include "board/stm32f405/systick_clock.hpp"
 #include "board/stm32f405/usart_transport.hpp"
@@ -72,12 +73,12 @@ extern "C" [[noreturn]] void magtrack_main() {
   // Fast-mode bit timing on the cycle counter (see pinout.hpp).
   static stm32::CycleDelay sensor_bit_waits(clock, board::kI2cLowNs, board::kI2cHighNs);
   static const drivers::ParallelI2cConfig sensor_bus_cfg = board::sensor_bus_config();
-  static drivers::ParallelI2c sensor_buses(sensor_port, sensor_bit_waits, sensor_bus_cfg);
+  static stm32::Stm32ParallelI2c sensor_buses(sensor_port, sensor_bit_waits, sensor_bus_cfg);
   sensor_buses.release_all();
 
   static stm32::CycleDelay eeprom_bit_waits(clock, board::kI2cLowNs, board::kI2cHighNs);
   static const drivers::ParallelI2cConfig eeprom_bus_cfg = board::eeprom_bus_config();
-  static drivers::ParallelI2c eeprom_bus(port_b, eeprom_bit_waits, eeprom_bus_cfg);
+  static stm32::Stm32ParallelI2c eeprom_bus(port_b, eeprom_bit_waits, eeprom_bus_cfg);
   eeprom_bus.release_all();
   static const drivers::Eeprom24m01Config eeprom_cfg{};
   static drivers::Eeprom24m01 eeprom(eeprom_bus, clock, eeprom_cfg);

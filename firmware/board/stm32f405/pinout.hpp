@@ -8,11 +8,9 @@
 
 namespace magtrack::fw::board {
 
-// Bit-banged I2C waits (fast mode minimums: SCL low and bus free >= 1.3 us, SCL high and START/STOP
-// setup/hold >= 0.6 us). The engine's own code adds >= 0.7 us per clock on top (firmware/README.md),
-// so the clock stays below 400 kHz.
-inline constexpr std::uint32_t kI2cLowNs = 1300;
-inline constexpr std::uint32_t kI2cHighNs = 600;
+// Bit-banged I2C waits: fast-mode timing (drivers/parallel_i2c.hpp, firmware/README.md "Bus timing").
+inline constexpr std::uint32_t kI2cLowNs = drivers::kFastModeLowNs;
+inline constexpr std::uint32_t kI2cHighNs = drivers::kFastModeHighNs;
 
 // Sensor buses: PC0..PC7 = SDA of sensors 0..7, PC8 = shared SCL (all on GPIOC, so one BSRR write
 // drives every bus and one IDR read samples every bus).

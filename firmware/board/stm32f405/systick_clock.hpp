@@ -11,7 +11,7 @@
 namespace magtrack::fw::stm32 {
 
 struct DwtCycleCounter {
-  std::uint32_t read() { return reg<dwt::kCyccnt>(); }
+  [[gnu::always_inline]] std::uint32_t read() { return reg<dwt::kCyccnt>(); }
 };
 
 class SysTickClock final : public hw::Clock {
@@ -37,11 +37,12 @@ class CycleDelay final : public hw::BitDelay {
   CycleDelay(const SysTickClock& clock, std::uint32_t low_ns, std::uint32_t high_ns)
       : low_(clock.has_cycle_counter() ? hw::cycles_for_ns(clock.core_hz(), low_ns) : 0),
         high_(clock.has_cycle_counter() ? hw::cycles_for_ns(clock.core_hz(), high_ns) : 0) {}
-  void wait_low() override { wait(low_); }
-  void wait_high() override { wait(high_); }
+  // Inlined into the I2C engine's bit loop (it is instantiated on this final class).
+  [[gnu::always_inline]] void wait_low() override { wait(low_); }
+  [[gnu::always_inline]] void wait_high() override { wait(high_); }
 
  private:
-  static void wait(std::uint32_t cycles) {
+  [[gnu::always_inline]] static void wait(std::uint32_t cycles) {
     DwtCycleCounter counter;
     if (cycles != 0) hw::wait_cycles(counter, cycles);
   }
