@@ -8,7 +8,7 @@
 
 namespace magtrack::fw::app {
 namespace {
-constexpr std::size_t kLineMax = 160;
+constexpr std::size_t kLineMax = 256;  // the longest reply is `status` (~230 characters at most)
 
 std::size_t append_hex8(char* out, std::size_t cap, std::size_t pos, unsigned v) {
   constexpr char kDigits[] = "0123456789ABCDEF";
@@ -200,25 +200,9 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       ctx_.sampler.set_format(OutputFormat::kAscii);
       reply("ok ascii");
       return;
-    case CommandKind::kStatus: {
-      const SamplerStats& s = ctx_.sampler.stats();
-      char line[kLineMax];
-      std::size_t pos = append_text(line, sizeof line, 0, "ok status frames=");
-      pos = append_int(line, sizeof line, pos, static_cast<long>(s.frames_sent));
-      pos = append_text(line, sizeof line, pos, " sensor_failures=");
-      pos = append_int(line, sizeof line, pos, static_cast<long>(s.sensor_failures));
-      pos = append_text(line, sizeof line, pos, " transport_full=");
-      pos = append_int(line, sizeof line, pos, static_cast<long>(s.transport_full));
-      pos = append_text(line, sizeof line, pos, " clamped=");
-      pos = append_int(line, sizeof line, pos, static_cast<long>(s.clamped));
-      pos = append_text(line, sizeof line, pos, " last_errors=");
-      pos = append_hex8(line, sizeof line, pos, s.last_errors.all());
-      pos = append_text(line, sizeof line, pos, " rate=");
-      pos = append_int(line, sizeof line, pos, rate_);
-      pos = append_text(line, sizeof line, pos, "\r\n");
-      send_line(line, pos);
+    case CommandKind::kStatus:
+      describe_status();
       return;
-    }
     case CommandKind::kTemp: {
       std::int32_t t = 0;
       if (ctx_.thermometer == nullptr || !ctx_.thermometer->read_decicelsius(t)) {
@@ -293,6 +277,31 @@ void Console::start_recording(std::uint32_t now_ms) {
   ctx_.sampler.set_recorder(ctx_.recorder);
   ctx_.sampler.start();
   ctx_.scheduler.set_enabled(ctx_.sensor_task, true, now_ms);
+}
+
+// "ok status frames=.. sensor_failures=.. transport_full=.. clamped=.. last_errors=0x.. rate=..
+//  overruns=<skipped task runs> worst_task_us=<longest single task run>"
+void Console::describe_status() {
+  const SamplerStats& s = ctx_.sampler.stats();
+  char line[kLineMax];
+  std::size_t pos = append_text(line, sizeof line, 0, "ok status frames=");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(s.frames_sent));
+  pos = append_text(line, sizeof line, pos, " sensor_failures=");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(s.sensor_failures));
+  pos = append_text(line, sizeof line, pos, " transport_full=");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(s.transport_full));
+  pos = append_text(line, sizeof line, pos, " clamped=");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(s.clamped));
+  pos = append_text(line, sizeof line, pos, " last_errors=");
+  pos = append_hex8(line, sizeof line, pos, s.last_errors.all());
+  pos = append_text(line, sizeof line, pos, " rate=");
+  pos = append_int(line, sizeof line, pos, rate_);
+  pos = append_text(line, sizeof line, pos, " overruns=");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.scheduler.total_skipped()));
+  pos = append_text(line, sizeof line, pos, " worst_task_us=");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.scheduler.worst_us()));
+  pos = append_text(line, sizeof line, pos, "\r\n");
+  send_line(line, pos);
 }
 
 // "ok cal n=<count> k=<k> map=0x.. range=<uT> rate=<Sa/s> temp=<0.1 degC or none>"

@@ -51,6 +51,7 @@ class Console final : public Task {
  private:
   void execute(const Command& c, std::uint32_t now_ms);
   void describe_recording();
+  void describe_status();
   void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
   bool send_line(const char* line, std::size_t n);  // false when it did not fit (nothing written)
 

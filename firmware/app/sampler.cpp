@@ -27,6 +27,11 @@ void Sampler::tick() {
   pending_ = true;
 }
 
+void Sampler::skip_slots(std::uint32_t slots) {
+  if (!running_) return;
+  seq_ = static_cast<unsigned>((seq_ + slots % wire::kSeqModulo) % wire::kSeqModulo);
+}
+
 bool Sampler::read_once(hw::Clock& clock) {
   const drivers::SensorErrors e = sensors_.trigger();
   if (e.any()) {

@@ -11,6 +11,7 @@
 #include <cstdint>
 
 #include "app/cal_recorder.hpp"
+#include "app/scheduler.hpp"
 #include "drivers/ist8308.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
@@ -45,6 +46,9 @@ class Sampler {
 
   // The sensor task body (period = 1 / rate).
   void tick();
+  // Sampling slots the scheduler dropped (it was more than a period behind): their sequence
+  // numbers are spent, so the host sees the gap.
+  void skip_slots(std::uint32_t slots);
   // On-demand measurement: trigger, wait for the conversion, read, send one frame. False on failure.
   bool read_once(hw::Clock& clock);
 
@@ -65,6 +69,17 @@ class Sampler {
   bool pending_ = false;  // a measurement was triggered and not read yet
   unsigned seq_ = 0;
   SamplerStats stats_{};
+};
+
+// The sensor task: a sampler tick per run; slots the scheduler skips advance the sequence number.
+class SamplerTask final : public Task {
+ public:
+  explicit SamplerTask(Sampler& s) : sampler_(s) {}
+  void run(std::uint32_t) override { sampler_.tick(); }
+  void skipped(std::uint32_t runs) override { sampler_.skip_slots(runs); }
+
+ private:
+  Sampler& sampler_;
 };
 
 }  // namespace magtrack::fw::app

@@ -30,37 +30,68 @@ void Scheduler::set_enabled(TaskId id, bool enabled, std::uint32_t now_ms) {
   e.enabled = enabled;
 }
 
-// Run number done+1 of the interval is due at origin + (done+1) * ms / count.
-bool Scheduler::due(const Entry& e, std::uint32_t now_ms) {
+// Runs of the current interval whose time has come: run k (1-based) is due at origin + k * ms / count.
+std::uint64_t Scheduler::owed(const Entry& e, std::uint32_t now_ms) {
   const std::uint32_t diff = now_ms - e.origin;
-  if (diff >= 0x8000'0000u) return false;  // now is before the origin (set from a later timestamp)
-  const std::uint64_t elapsed = diff;
-  return elapsed * e.period.count >= static_cast<std::uint64_t>(e.done + 1) * e.period.ms;
+  if (diff >= 0x8000'0000u) return 0;  // now is before the origin (set from a later timestamp)
+  return static_cast<std::uint64_t>(diff) * e.period.count / e.period.ms;
+}
+
+// Marks the runs up to `owed_runs` as made and moves the origin over the whole intervals passed,
+// so the task keeps its time grid (and its exact average rate) across skips.
+void Scheduler::advance(Entry& e, std::uint64_t owed_runs) {
+  const std::uint64_t intervals = owed_runs / e.period.count;
+  e.origin += static_cast<std::uint32_t>(intervals * e.period.ms);
+  e.done = static_cast<std::uint32_t>(owed_runs % e.period.count);
+}
+
+void Scheduler::run_timed(Entry& e, std::uint32_t now_ms) {
+  ++e.runs;
+  if (clock_ == nullptr) {
+    e.task->run(now_ms);
+    return;
+  }
+  const std::uint32_t t0 = clock_->now_us();
+  e.task->run(now_ms);
+  const std::uint32_t took = clock_->now_us() - t0;
+  if (took > e.worst_us) e.worst_us = took;
 }
 
 std::size_t Scheduler::run_due(std::uint32_t now_ms) {
   std::size_t ran = 0;
   for (std::size_t i = 0; i < used_; ++i) {
     Entry& e = tasks_[i];
-    if (!e.enabled || !due(e, now_ms)) continue;
-    ++e.done;
-    if (e.done >= e.period.count) {  // interval complete: the next one starts where this one ended
-      e.origin += e.period.ms;
-      e.done = 0;
-    }
-    // More than a whole interval behind (a long blocking task, a debugger halt): drop the backlog.
-    const std::uint32_t behind = now_ms - e.origin;
-    if (behind >= e.period.ms && behind < 0x8000'0000u) {
-      const std::uint64_t missed = static_cast<std::uint64_t>(behind) * e.period.count / e.period.ms;
-      e.skipped += static_cast<std::uint32_t>(missed);
-      e.origin = now_ms;
-      e.done = 0;
-    }
-    ++e.runs;
-    e.task->run(now_ms);
+    if (!e.enabled) continue;
+    const std::uint64_t n = owed(e, now_ms);
+    if (n <= e.done) continue;
+    // Run done+1 is due; every run owed beyond it means the task is a period or more behind
+    // (a long blocking task, a debugger halt): those are dropped, this one runs now.
+    const std::uint64_t missed = n - e.done - 1;
+    e.skipped += static_cast<std::uint32_t>(missed);
+    advance(e, n);
+    if (missed != 0) e.task->skipped(static_cast<std::uint32_t>(missed));
+    run_timed(e, now_ms);
     ++ran;
   }
   return ran;
+}
+
+std::uint32_t Scheduler::total_skipped() const {
+  std::uint32_t n = 0;
+  for (std::size_t i = 0; i < used_; ++i) n += tasks_[i].skipped;
+  return n;
+}
+
+Scheduler::TaskId Scheduler::worst_task() const {
+  TaskId worst = kInvalid;
+  for (std::size_t i = 0; i < used_; ++i)
+    if (worst == kInvalid || tasks_[i].worst_us > tasks_[worst].worst_us) worst = i;
+  return worst;
+}
+
+std::uint32_t Scheduler::worst_us() const {
+  const TaskId id = worst_task();
+  return id == kInvalid ? 0 : tasks_[id].worst_us;
 }
 
 }  // namespace magtrack::fw::app

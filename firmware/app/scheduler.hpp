@@ -4,11 +4,15 @@
 // A period is "count runs per `ms` milliseconds" so rates that do not divide 1000 (e.g. 150 Sa/s)
 // keep their exact average rate without drift. Times are a wrapping 32-bit millisecond counter:
 // all comparisons use differences, so the 49.7-day wrap-around is invisible. A task that falls more
-// than one full interval behind skips the missed runs (counted in skipped()) instead of bursting.
+// than one of its periods behind (a second run is already due) runs once and skips the missed runs
+// (counted in skipped(), "overruns") instead of bursting; it stays on its time grid. With a clock,
+// every run is timed and the longest kept (worst_us()).
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
+
+#include "hw/clock.hpp"
 
 namespace magtrack::fw::app {
 
@@ -16,6 +20,9 @@ class Task {
  public:
   virtual ~Task() = default;
   virtual void run(std::uint32_t now_ms) = 0;
+  // Called before a run that comes after `runs` skipped ones (a task that counts slots, e.g. a
+  // sequence number, keeps counting them).
+  virtual void skipped(std::uint32_t runs) { (void)runs; }
 
  protected:
   Task() = default;
@@ -36,6 +43,9 @@ class Scheduler {
   using TaskId = std::size_t;
   static constexpr TaskId kInvalid = kMaxTasks;
 
+  // clock: times each run (now_us) for worst_us(); nullptr = no timing.
+  explicit Scheduler(hw::Clock* clock = nullptr) : clock_(clock) {}
+
   // Registers a task; its first run is one period after now_ms. Returns kInvalid when the table is full.
   TaskId add(Task& task, Period period, std::uint32_t now_ms, bool enabled = true);
   // Changes the period; the new one counts from now_ms.
@@ -49,6 +59,11 @@ class Scheduler {
 
   std::uint32_t runs(TaskId id) const { return id < used_ ? tasks_[id].runs : 0; }
   std::uint32_t skipped(TaskId id) const { return id < used_ ? tasks_[id].skipped : 0; }
+  std::uint32_t worst_us(TaskId id) const { return id < used_ ? tasks_[id].worst_us : 0; }
+  // Over all tasks: missed runs, and the longest single run (and whose it was).
+  std::uint32_t total_skipped() const;
+  std::uint32_t worst_us() const;
+  TaskId worst_task() const;
 
  private:
   struct Entry {
@@ -59,9 +74,13 @@ class Scheduler {
     bool enabled = false;
     std::uint32_t runs = 0;
     std::uint32_t skipped = 0;
+    std::uint32_t worst_us = 0;
   };
-  static bool due(const Entry& e, std::uint32_t now_ms);
+  static std::uint64_t owed(const Entry& e, std::uint32_t now_ms);
+  static void advance(Entry& e, std::uint64_t owed_runs);
+  void run_timed(Entry& e, std::uint32_t now_ms);
 
+  hw::Clock* clock_;
   Entry tasks_[kMaxTasks];
   std::size_t used_ = 0;
 };

@@ -12,6 +12,10 @@ class Clock {
   // Milliseconds since boot; wraps around modulo 2^32 (after ~49.7 days). Compare with differences.
   virtual std::uint32_t now_ms() = 0;
 
+  // Microseconds since boot, wrapping modulo 2^32 (every ~71.6 minutes): for measuring short
+  // durations with differences. Backends without a finer counter derive it from now_ms().
+  virtual std::uint32_t now_us() { return now_ms() * 1000u; }
+
   // Busy-waits at least `us` microseconds.
   virtual void delay_us(std::uint32_t us) = 0;
 

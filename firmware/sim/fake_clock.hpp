@@ -11,6 +11,7 @@ class FakeClock final : public hw::Clock {
  public:
   explicit FakeClock(std::uint32_t start_ms = 0) : ms_(start_ms) {}
   std::uint32_t now_ms() override { return ms_; }
+  std::uint32_t now_us() override { return ms_ * 1000u + us_; }
   void delay_us(std::uint32_t us) override {
     us_ += us;
     ms_ += us_ / 1000;

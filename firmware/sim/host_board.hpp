@@ -72,15 +72,6 @@ class HostBoard {
   SimThermometer& thermometer() { return thermometer_; }
 
  private:
-  class SamplerTask final : public app::Task {
-   public:
-    explicit SamplerTask(app::Sampler& s) : sampler_(s) {}
-    void run(std::uint32_t) override { sampler_.tick(); }
-
-   private:
-    app::Sampler& sampler_;
-  };
-
   static drivers::ParallelI2cConfig eeprom_bus_config();
 
   SensorFeed& feed_;
@@ -95,7 +86,7 @@ class HostBoard {
   drivers::Eeprom24m01 eeprom_;
   app::CalRecorder recorder_;
   app::Sampler sampler_;
-  SamplerTask sampler_task_;
+  app::SamplerTask sampler_task_;
   app::Scheduler scheduler_;
   app::Scheduler::TaskId sensor_task_;
   SimThermometer thermometer_;

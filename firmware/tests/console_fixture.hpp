@@ -43,19 +43,13 @@ class BasicConsoleFixture : public ::testing::Test {
     return out;
   }
 
-  struct SamplerTask final : app::Task {
-    explicit SamplerTask(app::Sampler& s) : sampler(s) {}
-    void run(std::uint32_t) override { sampler.tick(); }
-    app::Sampler& sampler;
-  };
-
   sim::SimSensorBoard board;
   drivers::Ist8308Config config;
   drivers::Ist8308Array sensors{board.i2c, board.clock, config};
   Transport transport;
   app::Sampler sampler{sensors, transport};
-  SamplerTask sampler_task{sampler};
-  app::Scheduler scheduler;
+  app::SamplerTask sampler_task{sampler};
+  app::Scheduler scheduler{&board.clock};
   app::Scheduler::TaskId sensor_task = 0;
   std::unique_ptr<app::Console> console;
 

@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <sstream>
 #include <string>
 
 #include "magtrack/wire.hpp"
@@ -119,7 +120,54 @@ TEST_F(ConsoleTest, StartStreamsAtTheSetRateUntilStop) {
     scheduler.run_due(board.clock.now_ms());
   }
   EXPECT_EQ(take(), "");
-  EXPECT_EQ(command("status\n"), "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50\r\n");
+  EXPECT_EQ(command("status\n"),
+            "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50 overruns=0 "
+            "worst_task_us=0\r\n");
+}
+
+// A 45 ms stall of the loop at 200 Sa/s: one slot is sampled at its end, the other 8 are skipped,
+// show in `status` as overruns and in the stream as a sequence gap (not as 9 frames in a burst).
+TEST_F(ConsoleTest, AStallSkipsSlotsVisiblyInsteadOfBursting) {
+  EXPECT_EQ(command("ascii\n"), "ok ascii\r\n");
+  EXPECT_EQ(command("rate 200\n"), "ok rate 200\r\n");
+  EXPECT_EQ(command("start\n"), "ok start\r\n");
+  auto run_ms = [this](int n) {
+    for (int ms = 0; ms < n; ++ms) {
+      board.clock.advance_ms(1);
+      scheduler.run_due(board.clock.now_ms());
+    }
+  };
+  run_ms(50);
+  board.clock.advance_ms(45);  // the loop was blocked
+  run_ms(50);
+  std::vector<unsigned> seqs;
+  std::istringstream lines(take());
+  for (std::string line; std::getline(lines, line);) seqs.push_back(static_cast<unsigned>(std::stoul(line)));
+  std::size_t gaps = 0;
+  for (std::size_t i = 1; i < seqs.size(); ++i) {
+    if (seqs[i] == seqs[i - 1] + 1) continue;
+    ++gaps;
+    EXPECT_EQ(seqs[i] - seqs[i - 1], 9u) << "8 slots skipped";
+  }
+  EXPECT_EQ(gaps, 1u);
+  EXPECT_EQ(seqs.size(), (50u + 45u + 50u) / 5u - 8u - 1u) << "one line per slot sampled, the first only triggers";
+  const std::string status = command("status\n");
+  EXPECT_NE(status.find(" overruns=8 "), std::string::npos) << status;
+}
+
+TEST_F(ConsoleTest, StatusReportsTheLongestTaskRun) {
+  struct Busy final : app::Task {
+    explicit Busy(sim::FakeClock& c) : clock(c) {}
+    void run(std::uint32_t) override { clock.delay_us(830); }
+    sim::FakeClock& clock;
+  } busy(board.clock);
+  scheduler.add(busy, app::Period::every_ms(10), board.clock.now_ms());
+  for (int ms = 0; ms < 30; ++ms) {
+    board.clock.advance_ms(1);
+    scheduler.run_due(board.clock.now_ms());
+  }
+  const std::string status = command("status\n");
+  EXPECT_NE(status.find(" worst_task_us=830\r\n"), std::string::npos) << status;
 }
 
 class FixedThermometer final : public hw::Thermometer {

@@ -7,6 +7,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "sim/fake_clock.hpp"
+
 namespace magtrack::fw {
 namespace {
 
@@ -102,6 +104,85 @@ TEST(Scheduler, ABacklogIsSkippedNotBurst) {
   EXPECT_GT(s.skipped(id), 15u);
   run_for(s, 103, 10);
   EXPECT_THAT(t.times, ::testing::ElementsAre(5u, 100u, 105u, 110u));
+}
+
+// The case: 200 Sa/s, the loop blocked for 45 ms. The interval of a rate task is a whole
+// second, but "behind" is measured in its own period (5 ms): one run at the end of the stall, the
+// other 8 owed runs skipped, then back on the 5 ms grid. Not 9 runs back to back.
+TEST(Scheduler, ARateTaskMoreThanAPeriodBehindSkipsTheBacklog) {
+  Scheduler s;
+  RecordingTask t;
+  const auto id = s.add(t, Period::per_second(200), 0);
+  run_for(s, 1, 10);  // runs at 5 and 10
+  s.run_due(55);      // blocked from 10 to 55: runs 3..11 are owed
+  run_for(s, 55, 11);
+  EXPECT_THAT(t.times, ::testing::ElementsAre(5u, 10u, 55u, 60u, 65u));
+  EXPECT_EQ(s.skipped(id), 8u);
+  EXPECT_EQ(s.total_skipped(), 8u);
+}
+
+TEST(Scheduler, LessThanAPeriodLateIsNotASkip) {
+  Scheduler s;
+  RecordingTask t;
+  const auto id = s.add(t, Period::per_second(200), 0);
+  s.run_due(9);  // 4 ms late for the run due at 5; the one due at 10 is not due yet
+  run_for(s, 10, 6);
+  EXPECT_THAT(t.times, ::testing::ElementsAre(9u, 10u, 15u));
+  EXPECT_EQ(s.skipped(id), 0u);
+}
+
+TEST(Scheduler, SkippingKeepsTheGridAndTheAverageRate) {
+  Scheduler s;
+  RecordingTask t;
+  const auto id = s.add(t, Period::per_second(150), 0);
+  run_for(s, 1, 500);
+  s.run_due(1500);  // a 1 s stall across an interval boundary
+  run_for(s, 1501, 1500);  // up to t = 3000
+  // 450 slots in 3 s: the ones run plus the ones skipped, none lost or doubled.
+  EXPECT_EQ(t.times.size() + s.skipped(id), 450u);
+  for (std::size_t i = 1; i < t.times.size(); ++i) {
+    if (t.times[i - 1] == 1500 || t.times[i] == 1500) continue;  // the late run at the stall's end
+    const std::uint32_t gap = t.times[i] - t.times[i - 1];
+    EXPECT_TRUE(gap == 6 || gap == 7) << "gap " << gap << " at " << t.times[i];
+  }
+}
+
+// A task that takes `us` of the (fake) clock to run.
+class BusyTask final : public app::Task {
+ public:
+  BusyTask(sim::FakeClock& c, std::uint32_t us) : clock(c), us_each(us) {}
+  void run(std::uint32_t) override { clock.delay_us(us_each); }
+  sim::FakeClock& clock;
+  std::uint32_t us_each;
+};
+
+TEST(Scheduler, TheLongestRunOfEachTaskIsMeasured) {
+  sim::FakeClock clock(0xFFFF'FFF0u);  // the microsecond counter wraps during the test
+  Scheduler s(&clock);
+  BusyTask quick(clock, 40), slow(clock, 650);
+  const auto q = s.add(quick, Period::every_ms(5), clock.now_ms());
+  const auto w = s.add(slow, Period::per_second(200), clock.now_ms());
+  for (int i = 0; i < 200; ++i) {
+    clock.advance_ms(1);
+    s.run_due(clock.now_ms());
+  }
+  slow.us_each = 1200;  // one long run
+  clock.advance_ms(5);
+  s.run_due(clock.now_ms());
+  slow.us_each = 650;
+  EXPECT_EQ(s.worst_us(q), 40u);
+  EXPECT_EQ(s.worst_us(w), 1200u);
+  EXPECT_EQ(s.worst_us(), 1200u);
+  EXPECT_EQ(s.worst_task(), w);
+}
+
+TEST(Scheduler, WithoutAClockNothingIsTimed) {
+  sim::FakeClock clock;
+  Scheduler s;
+  BusyTask slow(clock, 650);
+  s.add(slow, Period::every_ms(5), 0);
+  run_for(s, 0, 20);
+  EXPECT_EQ(s.worst_us(), 0u);
 }
 
 TEST(Scheduler, TableIsBounded) {

@@ -58,14 +58,7 @@ class ConsoleTask final : public app::Task {
   app::Console& console_;
 };
 
-class SensorTask final : public app::Task {
- public:
-  explicit SensorTask(app::Sampler& s) : sampler_(s) {}
-  void run(std::uint32_t) override { sampler_.tick(); }
-
- private:
-  app::Sampler& sampler_;
-};
+using SensorTask = app::SamplerTask;
 
 // Power and calibration (paper Sections 6 and 8), once a second. Started from the power button (no
 // USB), the battery hold was closed at boot; once USB power is present the battery is released. In

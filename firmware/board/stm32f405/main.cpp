@@ -97,7 +97,7 @@ extern "C" [[noreturn]] void magtrack_main() {
 
   // ---- Tasks
   static app::Sampler sampler(sensors, io);
-  static app::Scheduler scheduler;
+  static app::Scheduler scheduler(&clock);  // timed: worst task run time in `status`
   static app::Buttons buttons(control, board::kButtonP0 | board::kButtonPower, /*active_low=*/true);
   static ButtonsTask buttons_task(buttons);
   static SensorTask sensor_task(sampler);

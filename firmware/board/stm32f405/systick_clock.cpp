@@ -29,6 +29,18 @@ SysTickClock::SysTickClock(std::uint32_t core_hz) : core_hz_(core_hz), has_cycle
 
 std::uint32_t SysTickClock::now_ms() { return g_ms; }
 
+std::uint32_t SysTickClock::now_us() {
+  const std::uint32_t load = reg<systick::kLoad>();
+  const std::uint32_t per_us = hw::cycles_per_us(core_hz_);
+  for (;;) {
+    const std::uint32_t ms = g_ms;
+    const std::uint32_t val = reg<systick::kVal>();
+    if (g_ms != ms) continue;  // the millisecond ended between the two reads
+    // ms * 1000 wraps consistently: 2^32 ms * 1000 is a multiple of 2^32.
+    return ms * 1000u + (load - val) / per_us;
+  }
+}
+
 void SysTickClock::delay_us(std::uint32_t us) {
   if (has_cycles_) {
     DwtCycleCounter counter;

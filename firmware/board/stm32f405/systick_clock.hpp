@@ -19,6 +19,9 @@ class SysTickClock final : public hw::Clock {
   // Starts SysTick at 1 kHz from the core clock and the DWT cycle counter.
   explicit SysTickClock(std::uint32_t core_hz);
   std::uint32_t now_ms() override;
+  // The millisecond count plus the SysTick down-counter's progress into the current millisecond
+  // (call from thread mode: the SysTick interrupt must be able to run).
+  std::uint32_t now_us() override;
   void delay_us(std::uint32_t us) override;
 
   std::uint32_t core_hz() const { return core_hz_; }
