@@ -113,6 +113,10 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       else reply("err rate: sensors", ctx_.sensors.sensor_map(), true, " not all reconfigured");
       return;
     case CommandKind::kRange: {
+      if (ctx_.sampler.running()) {  // frames already sent are scaled with the old range
+        reply("err running: range would change the scale mid-stream, stop first");
+        return;
+      }
       const auto range = c.arg == 200 ? drivers::ist8308::Range::k200uT : drivers::ist8308::Range::k500uT;
       const drivers::SensorErrors e = ctx_.sensors.set_range(range);
       if (e.any()) reply("err range: sensors", e.all(), true, " failed");
@@ -152,9 +156,12 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       stop_streaming(now_ms);
       reply("ok stop");
       return;
-    case CommandKind::kRecord:
-      start_recording(now_ms);
+    case CommandKind::kRecord: {
+      const RecordStart r = start_recording(now_ms);
+      if (r.error != nullptr) reply(r.error, r.number);
+      else reply("ok record capacity", ctx_.recorder->capacity());
       return;
+    }
     case CommandKind::kCal:
       describe_recording();
       return;
@@ -248,19 +255,11 @@ void Console::stop_streaming(std::uint32_t now_ms) {
   }
 }
 
-void Console::start_recording(std::uint32_t now_ms) {
-  if (ctx_.recorder == nullptr) {
-    reply("err no eeprom");
-    return;
-  }
-  if (ctx_.sampler.running()) {
-    reply("err running");
-    return;
-  }
-  if (ctx_.sensors.sensor_map() == 0) {
-    reply("err no sensors");
-    return;
-  }
+Console::RecordStart Console::start_recording(std::uint32_t now_ms) {
+  if (ctx_.recorder == nullptr) return {"err no eeprom"};
+  if (ctx_.sampler.running()) return {"err running"};
+  if (ctx_.sensors.sensor_map() == 0) return {"err no sensors"};
+  if (rate_ > kMaxRecordRate) return {"err record: at most 50 Sa/s (each record blocks for an EEPROM write), rate is", rate_};
   CalHeader h;
   h.k = static_cast<std::uint8_t>(ctx_.sensors.sensor_count());
   h.sensor_map = ctx_.sensors.sensor_map();
@@ -269,18 +268,15 @@ void Console::start_recording(std::uint32_t now_ms) {
   std::int32_t t = 0;
   if (ctx_.thermometer != nullptr && ctx_.thermometer->read_decicelsius(t)) h.temperature = static_cast<std::int16_t>(t);
   const hw::EepromStatus s = ctx_.recorder->begin(h);
-  if (s != hw::EepromStatus::kOk) {
-    reply("err eeprom", static_cast<long>(s));
-    return;
-  }
-  reply("ok record capacity", ctx_.recorder->capacity());
+  if (s != hw::EepromStatus::kOk) return {"err eeprom", static_cast<long>(s)};
   ctx_.sampler.set_recorder(ctx_.recorder);
   ctx_.sampler.start();
   ctx_.scheduler.set_enabled(ctx_.sensor_task, true, now_ms);
+  return {};
 }
 
 // "ok status frames=.. sensor_failures=.. transport_full=.. clamped=.. last_errors=0x.. rate=..
-//  overruns=<skipped task runs> worst_task_us=<longest single task run>"
+//  overruns=<skipped task runs> worst_task_us=<longest single task run> data_overruns=<STAT DOR seen>"
 void Console::describe_status() {
   const SamplerStats& s = ctx_.sampler.stats();
   char line[kLineMax];
@@ -300,6 +296,8 @@ void Console::describe_status() {
   pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.scheduler.total_skipped()));
   pos = append_text(line, sizeof line, pos, " worst_task_us=");
   pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.scheduler.worst_us()));
+  pos = append_text(line, sizeof line, pos, " data_overruns=");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.data_overruns()));
   pos = append_text(line, sizeof line, pos, "\r\n");
   send_line(line, pos);
 }

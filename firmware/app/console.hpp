@@ -35,6 +35,8 @@ struct ConsoleContext {
 class Console final : public Task {
  public:
   static constexpr long kDefaultRate = 100;
+  // Highest rate `record` accepts: a record is an EEPROM write that blocks the loop for ~5 ms.
+  static constexpr long kMaxRecordRate = 50;
   explicit Console(const ConsoleContext& ctx) : ctx_(ctx) {}
 
   void run(std::uint32_t now_ms) override { poll(now_ms); }
@@ -45,7 +47,13 @@ class Console final : public Task {
   // The actions behind commands, for the board's own use (calibration started by button P0).
   // 1..200 Sa/s; also sets the sensors' over-sampling to suit. False if a sensor refused.
   bool set_rate(long rate, std::uint32_t now_ms);
-  void start_recording(std::uint32_t now_ms);
+  // Starts a calibration recording at the current rate. Sends nothing itself (the board starts
+  // one at power-up, when no host asked); the `record` command replies from the result.
+  struct RecordStart {
+    const char* error = nullptr;  // nullptr: started; else the `err` reply's text
+    long number = -1;             // appended to the error when >= 0
+  };
+  RecordStart start_recording(std::uint32_t now_ms);
   void stop_streaming(std::uint32_t now_ms);
 
  private:

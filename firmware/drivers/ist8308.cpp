@@ -28,16 +28,62 @@ hw::BusMask Ist8308Array::write_reg(hw::BusMask buses, std::uint8_t reg, std::ui
   return r.ok;
 }
 
-hw::BusMask Ist8308Array::verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e) {
+// Reads one register of every bus in `buses` at once; returns the buses that answered.
+hw::BusMask Ist8308Array::read_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t* values, SensorErrors& e) {
   if (buses == 0) return 0;
-  std::uint8_t rx[hw::kMaxBuses] = {};
-  const hw::I2cResult r = buses_.write_read(buses, config_.address, &reg, 1, rx, 1);
+  const hw::I2cResult r = buses_.write_read(buses, config_.address, &reg, 1, values, 1);
   classify(r, e);
+  return r.ok;
+}
+
+hw::BusMask Ist8308Array::verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e) {
+  std::uint8_t rx[hw::kMaxBuses] = {};
+  const hw::BusMask answered = read_reg(buses, reg, rx, e);
   hw::BusMask good = 0;
   for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
-    if ((r.ok & bit(b)) == 0) continue;
+    if ((answered & bit(b)) == 0) continue;
     if (rx[b] == value) good = static_cast<hw::BusMask>(good | bit(b));
     else e.verify_failed = static_cast<hw::BusMask>(e.verify_failed | bit(b));
+  }
+  return good;
+}
+
+// SRST, then CNTL3 polled once a millisecond until SRST reads 0 on every bus (the reset routine is
+// done; writes before that would be lost), for at most reset_timeout_ms. Returns the buses done.
+hw::BusMask Ist8308Array::soft_reset(hw::BusMask buses, SensorErrors& e) {
+  hw::BusMask pending = write_reg(buses, ist8308::reg::kCntl3, ist8308::kSoftReset, e);
+  hw::BusMask done = 0;
+  for (std::uint32_t ms = 0; pending != 0; ++ms) {
+    std::uint8_t cntl3[hw::kMaxBuses] = {};
+    const hw::BusMask answered = read_reg(pending, ist8308::reg::kCntl3, cntl3, e);
+    for (std::size_t b = 0; b < hw::kMaxBuses; ++b)
+      if ((answered & bit(b)) != 0 && (cntl3[b] & ist8308::kSoftReset) == 0) done = static_cast<hw::BusMask>(done | bit(b));
+    pending = static_cast<hw::BusMask>(answered & ~done);
+    if (pending == 0) break;
+    if (ms >= config_.reset_timeout_ms) {
+      e.verify_failed = static_cast<hw::BusMask>(e.verify_failed | pending);
+      break;
+    }
+    clock_.delay_ms(1);
+  }
+  return done;
+}
+
+// Read-modify-write clearing `bits` of `reg` (the other bits kept, per sensor), then verified.
+hw::BusMask Ist8308Array::clear_bits(hw::BusMask buses, std::uint8_t reg, std::uint8_t bits, SensorErrors& e) {
+  std::uint8_t values[hw::kMaxBuses] = {};
+  hw::BusMask todo = read_reg(buses, reg, values, e);
+  hw::BusMask good = 0;
+  // One parallel write per distinct value (normally one for all).
+  while (todo != 0) {
+    std::size_t first = 0;
+    while ((todo & bit(first)) == 0) ++first;
+    const auto value = static_cast<std::uint8_t>(values[first] & ~bits);
+    hw::BusMask same = 0;
+    for (std::size_t b = first; b < hw::kMaxBuses; ++b)
+      if ((todo & bit(b)) != 0 && values[b] == values[first]) same = static_cast<hw::BusMask>(same | bit(b));
+    todo = static_cast<hw::BusMask>(todo & ~same);
+    good = static_cast<hw::BusMask>(good | verify_reg(write_reg(same, reg, value, e), reg, value, e));
   }
   return good;
 }
@@ -61,9 +107,9 @@ SensorErrors Ist8308Array::init(ist8308::Range range) {
     else e.wrong_id = static_cast<hw::BusMask>(e.wrong_id | bit(b));
   }
 
-  // 2. Soft reset (the same routine as power-on), then the configuration.
-  found = write_reg(found, ist8308::reg::kCntl3, ist8308::kSoftReset, e);
-  if (found != 0) clock_.delay_ms(config_.reset_wait_ms);
+  // 2. Soft reset (the same routine as power-on), out of suspend, then the configuration.
+  found = soft_reset(found, e);
+  found = clear_bits(found, ist8308::reg::kActr, ist8308::kActrSuspend, e);
   const std::uint8_t cntl1 = ist8308::filter_register(filter_);
   const auto cntl4 = static_cast<std::uint8_t>(range);
   const std::uint8_t osr = ist8308::osr_register(osr_);
@@ -141,6 +187,7 @@ SensorErrors Ist8308Array::read(Ist8308Samples& out) {
   for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
     if ((r.ok & bit(b)) == 0) continue;
     const std::uint8_t* p = rx + b * kBytes;
+    if ((p[0] & ist8308::kStatDor) != 0) ++data_overruns_;
     if ((p[0] & ist8308::kStatDrdy) == 0 || (armed & bit(b)) == 0) {
       e.not_ready = static_cast<hw::BusMask>(e.not_ready | bit(b));
       continue;

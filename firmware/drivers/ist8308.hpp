@@ -21,7 +21,7 @@ struct Ist8308Config {
   std::uint8_t address = ist8308::kAddress;
   ist8308::Osr osr = ist8308::Osr::k8;           // initial ratio (set_osr changes it): up to 200 Sa/s
   ist8308::Filter filter = ist8308::Filter::kOff;
-  std::uint32_t reset_wait_ms = 5;               // after soft reset, before configuring
+  std::uint32_t reset_timeout_ms = ist8308::kResetMaxMs;  // SRST is polled every ms for this long
 };
 
 struct SensorErrors {
@@ -47,8 +47,10 @@ class Ist8308Array {
  public:
   Ist8308Array(hw::I2cBuses& buses, hw::Clock& clock, const Ist8308Config& config);
 
-  // Probes every wired bus (WAI), soft-resets and configures the IST8308s found, reads the
-  // configuration back and builds the sensor map of the ones that passed.
+  // Probes every wired bus (WAI), soft-resets the IST8308s found (polling SRST until the reset
+  // routine is done, bounded), takes them out of suspend (ACTR), configures them, reads the
+  // configuration back and builds the sensor map of the ones that passed. A sensor whose reset does
+  // not finish or whose suspend bit does not clear is verify_failed.
   [[nodiscard]] SensorErrors init(ist8308::Range range);
   // Writes the range to every mapped sensor (and verifies it).
   [[nodiscard]] SensorErrors set_range(ist8308::Range range);
@@ -70,18 +72,25 @@ class Ist8308Array {
   // How long a triggered measurement takes with the current ratio (one-shot reads wait this long).
   std::uint32_t conversion_ms() const { return ist8308::conversion_ms(osr_); }
   const Ist8308Config& config() const { return config_; }
+  // Readings whose STAT had DOR set (a measurement finished before the previous one was read, so
+  // one was lost), summed over the sensors since boot.
+  std::uint32_t data_overruns() const { return data_overruns_; }
 
  private:
   void classify(const hw::I2cResult& r, SensorErrors& e) const;
   hw::BusMask write_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e);
   hw::BusMask verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e);
   SensorErrors check_mapped() const;
+  hw::BusMask soft_reset(hw::BusMask buses, SensorErrors& e);
+  hw::BusMask clear_bits(hw::BusMask buses, std::uint8_t reg, std::uint8_t bits, SensorErrors& e);
+  hw::BusMask read_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t* values, SensorErrors& e);
 
   hw::I2cBuses& buses_;
   hw::Clock& clock_;
   const Ist8308Config& config_;
   hw::BusMask map_ = 0;
   hw::BusMask armed_ = 0;  // sensors that accepted the last trigger and were not read since
+  std::uint32_t data_overruns_ = 0;
   ist8308::Range range_ = ist8308::Range::k500uT;
   ist8308::Osr osr_;
   ist8308::Filter filter_;

@@ -23,8 +23,11 @@ inline constexpr std::uint8_t kOsrCntl = 0x41;  // OSR_Y[5:3], OSR_XZ[2:0]
 }  // namespace reg
 
 inline constexpr std::uint8_t kStatDrdy = 0x01;
-inline constexpr std::uint8_t kStatDor = 0x02;
-inline constexpr std::uint8_t kSoftReset = 0x01;
+inline constexpr std::uint8_t kStatDor = 0x02;      // a measurement finished before the previous was read
+inline constexpr std::uint8_t kSoftReset = 0x01;    // CNTL3 SRST: reads 1 until the reset routine is done
+inline constexpr std::uint8_t kActrSuspend = 0x02;  // ACTR SUSPEND_EN: must be 0 to measure
+// The reset routine (power-on or SRST) takes at most 50 ms (as the PX4/ArduPilot drivers allow).
+inline constexpr std::uint32_t kResetMaxMs = 50;
 
 // CNTL2 MODE values.
 inline constexpr std::uint8_t kModeStandby = 0x00;

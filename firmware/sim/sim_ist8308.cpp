@@ -13,6 +13,17 @@ void SimIst8308::power_on_reset() {
   regs_.fill(0);
   regs_[ist::reg::kWai] = ist::kDeviceId;
   regs_[ist::reg::kOsrCntl] = ist::osr_register(ist::Osr::k16);  // datasheet default
+  regs_[ist::reg::kActr] = reset_actr_;
+  pending_ = false;
+}
+
+// Ends a soft reset whose time has come; true while it is still running.
+bool SimIst8308::resetting() {
+  if (!in_reset_) return false;
+  if (reset_stuck_ || (clock_ != nullptr && static_cast<std::int32_t>(clock_->now_ms() - reset_done_at_) < 0)) return true;
+  in_reset_ = false;
+  power_on_reset();
+  return false;
 }
 
 std::int16_t SimIst8308::counts_for(double ut) const {
@@ -35,7 +46,7 @@ void SimIst8308::measure() {
 }
 
 void SimIst8308::write_reg(std::uint8_t r, std::uint8_t v) {
-  if (r == ignored_reg_) return;
+  if (r == ignored_reg_ || resetting()) return;  // writes during the reset routine are lost
   switch (r) {
     case ist::reg::kWai:
     case ist::reg::kStat:
@@ -44,11 +55,20 @@ void SimIst8308::write_reg(std::uint8_t r, std::uint8_t v) {
       if ((v & ist::kSoftReset) != 0) {
         ++soft_resets_;
         power_on_reset();
+        if (reset_stuck_ || (clock_ != nullptr && reset_ms_ > 0)) {
+          in_reset_ = true;
+          reset_done_at_ = clock_ != nullptr ? clock_->now_ms() + reset_ms_ : 0;
+        }
       }
       return;
     case ist::reg::kCntl2:
       regs_[r] = static_cast<std::uint8_t>(v & 0x1Fu);
+      if ((regs_[ist::reg::kActr] & ist::kActrSuspend) != 0) {
+        regs_[r] = ist::kModeStandby;  // suspended: no measurement
+        return;
+      }
       if (regs_[r] == ist::kModeSingle) {
+        complete_pending();  // a measurement finished before this trigger sets DRDY (and DOR if unread)
         for (int i = 0; i < 3; ++i) sampled_[i] = field_[i];
         if (clock_ == nullptr) {
           measure();
@@ -78,6 +98,7 @@ bool SimIst8308::data_ready() {
 }
 
 std::uint8_t SimIst8308::read_reg(std::uint8_t r) {
+  if (resetting()) return r == ist::reg::kCntl3 ? ist::kSoftReset : 0;
   complete_pending();
   const std::uint8_t v = regs_[r];
   if (r == ist::reg::kDataXL + 5)  // reading the last data byte ends the read-out

@@ -1,5 +1,7 @@
-// Register model of an IST8308 on a simulated bus: WAI, STAT (DRDY/DOR), data registers, CNTL1..4,
-// OSRCNTL, soft reset and single-measurement mode. The field it "sees" is set in microtesla and
+// Register model of an IST8308 on a simulated bus: WAI, STAT (DRDY/DOR), data registers, ACTR
+// (suspend), CNTL1..4, OSRCNTL, soft reset and single-measurement mode. With a clock, the soft reset
+// takes time: SRST reads 1 and other writes are lost until it is done; a suspended part ignores
+// triggers. The field it "sees" is set in microtesla and
 // converted with the configured range's sensitivity, like the part does.
 #pragma once
 
@@ -23,6 +25,12 @@ class SimIst8308 final : public SimRegisterDevice {
   void set_raw_counts(std::int16_t x, std::int16_t y, std::int16_t z) { raw_ = {x, y, z}; raw_set_ = true; }
   void set_who_am_i(std::uint8_t id) { regs_[0x00] = id; }
   void set_ignore_writes_to(std::uint8_t reg) { ignored_reg_ = reg; }  // a faulty register
+  // How long a soft reset takes (with a clock); a stuck part never finishes it.
+  void set_reset_ms(std::uint32_t ms) { reset_ms_ = ms; }
+  void set_reset_stuck(bool stuck) { reset_stuck_ = stuck; }
+  // ACTR after a reset (e.g. kActrSuspend: a part that comes up suspended).
+  void set_reset_actr(std::uint8_t v) { reset_actr_ = v; regs_[0x20] = v; }
+  bool resetting();
   unsigned measurements() const { return measurements_; }
   // DRDY as the master would read it now (completes a measurement whose time has come).
   bool data_ready();
@@ -49,6 +57,11 @@ class SimIst8308 final : public SimRegisterDevice {
   int ignored_reg_ = -1;
   unsigned measurements_ = 0;
   unsigned soft_resets_ = 0;
+  std::uint32_t reset_ms_ = 0;
+  bool reset_stuck_ = false;
+  bool in_reset_ = false;
+  std::uint32_t reset_done_at_ = 0;
+  std::uint8_t reset_actr_ = 0;
 };
 
 }  // namespace magtrack::fw::sim

@@ -16,6 +16,7 @@ namespace magtrack::fw::sim {
 class SimSensorBoard {
  public:
   static constexpr unsigned kSclPin = 8;
+  static constexpr std::uint32_t kSensorResetMs = 3;  // soft reset time of the timed sensors
 
   static drivers::ParallelI2cConfig bus_config() {
     drivers::ParallelI2cConfig c;
@@ -36,7 +37,10 @@ class SimSensorBoard {
     for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
       if ((buses & (1u << b)) == 0 || sensors[b]) continue;
       sensors[b] = std::make_unique<SimIst8308>();
-      if (timed_conversions) sensors[b]->set_clock(&clock);
+      if (timed_conversions) {
+        sensors[b]->set_clock(&clock);
+        sensors[b]->set_reset_ms(kSensorResetMs);
+      }
       port.attach(*sensors[b], kSclPin, static_cast<unsigned>(b));
     }
   }

@@ -344,11 +344,35 @@ TEST_F(RecordingTest, RecordingStopsByItselfWhenTheEepromIsFull) {
   CalRecorder small(tiny);
   console = std::make_unique<app::Console>(app::ConsoleContext{
       transport, board.clock, sensors, sampler, scheduler, sensor_task, "sim", nullptr, &small});
+  EXPECT_EQ(command("rate 50\n"), "ok rate 50\r\n");
   EXPECT_EQ(command("record\n"), "ok record capacity 5\r\n");
   run_ms(200);
   EXPECT_FALSE(sampler.running());
   EXPECT_EQ(sampler.stats().records, 5u);
-  EXPECT_EQ(command("cal\n"), "ok cal n=5 k=3 map=0x0B range=500 rate=100 temp=none\r\n");
+  EXPECT_EQ(command("cal\n"), "ok cal n=5 k=3 map=0x0B range=500 rate=50 temp=none\r\n");
+}
+
+// Each record is an EEPROM write that blocks the loop: above 50 Sa/s the slots could not be kept.
+TEST_F(RecordingTest, RecordAbove50SaPerSecondIsRefusedWithTheReason) {
+  EXPECT_EQ(command("rate 51\n"), "ok rate 51\r\n");
+  EXPECT_EQ(command("record\n"),
+            "err record: at most 50 Sa/s (each record blocks for an EEPROM write), rate is 51\r\n");
+  EXPECT_FALSE(sampler.running());
+  EXPECT_FALSE(sampler.recording());
+  EXPECT_EQ(command("rate 50\n"), "ok rate 50\r\n");
+  EXPECT_EQ(command("record\n"), "ok record capacity 2000\r\n");
+  EXPECT_TRUE(sampler.recording());
+}
+
+// At power-up with P0 held the board starts the recording itself: nothing is sent (an unsolicited
+// "ok" line would be taken by the host as the reply to its first command).
+TEST_F(RecordingTest, ARecordingStartedByTheBoardSendsNoLine) {
+  ASSERT_TRUE(console->set_rate(10, board.clock.now_ms()));
+  EXPECT_EQ(console->start_recording(board.clock.now_ms()).error, nullptr);
+  EXPECT_TRUE(sampler.recording());
+  run_ms(300);
+  EXPECT_EQ(take(), "");
+  EXPECT_EQ(command("stop\n"), "ok stop\r\n");
 }
 
 TEST_F(RecordingTest, NoEepromOnTheBoard) {

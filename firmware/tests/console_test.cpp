@@ -87,6 +87,36 @@ TEST_F(ConsoleTest, RangeGoesToTheSensors) {
   EXPECT_EQ(command("range 500\n"), "err range: sensors 0x04 failed\r\n");
 }
 
+// Frames already on their way were scaled with the old range: changing it mid-stream would mix
+// scales under one stream, so it is refused until `stop`.
+TEST_F(ConsoleTest, RangeWhileStreamingIsRefusedWithTheReason) {
+  EXPECT_EQ(command("start\n"), "ok start\r\n");
+  EXPECT_EQ(command("range 200\n"), "err running: range would change the scale mid-stream, stop first\r\n");
+  for (const auto& s : board.sensors) {
+    if (!s) continue;
+    EXPECT_EQ(s->reg(drivers::ist8308::reg::kCntl4), 0x00) << "not written";
+  }
+  EXPECT_EQ(command("stop\n"), "ok stop\r\n");
+  EXPECT_EQ(command("range 200\n"), "ok range 200\r\n");
+  for (const auto& s : board.sensors) {
+    if (!s) continue;
+    EXPECT_EQ(s->reg(drivers::ist8308::reg::kCntl4), 0x01);
+  }
+}
+
+TEST_F(ConsoleTest, StatusReportsDataOverruns) {
+  EXPECT_NE(command("status\n").find(" data_overruns=0\r\n"), std::string::npos);
+  ASSERT_FALSE(sensors.trigger().any());  // two measurements, the first never read
+  board.clock.advance_ms(sensors.conversion_ms());
+  ASSERT_FALSE(sensors.trigger().any());
+  board.clock.advance_ms(sensors.conversion_ms());
+  drivers::Ist8308Samples out{};
+  ASSERT_FALSE(sensors.read(out).any());
+  const std::string status = command("status\n");
+  EXPECT_NE(status.find(" data_overruns=" + std::to_string(sensors.sensor_count()) + "\r\n"), std::string::npos)
+      << status;
+}
+
 TEST_F(ConsoleTest, OneShotReadAnswersWithABinaryFrame) {
   board.sensors[0]->set_field_ut(10.0, 20.0, 30.0);
   const std::string out = command("read\n");
@@ -122,7 +152,7 @@ TEST_F(ConsoleTest, StartStreamsAtTheSetRateUntilStop) {
   EXPECT_EQ(take(), "");
   EXPECT_EQ(command("status\n"),
             "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50 overruns=0 "
-            "worst_task_us=0\r\n");
+            "worst_task_us=0 data_overruns=0\r\n");
 }
 
 // A 45 ms stall of the loop at 200 Sa/s: one slot is sampled at its end, the other 8 are skipped,
@@ -167,7 +197,7 @@ TEST_F(ConsoleTest, StatusReportsTheLongestTaskRun) {
     scheduler.run_due(board.clock.now_ms());
   }
   const std::string status = command("status\n");
-  EXPECT_NE(status.find(" worst_task_us=830\r\n"), std::string::npos) << status;
+  EXPECT_NE(status.find(" worst_task_us=830 "), std::string::npos) << status;
 }
 
 class FixedThermometer final : public hw::Thermometer {

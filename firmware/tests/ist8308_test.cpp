@@ -44,7 +44,74 @@ TEST_F(Ist8308Test, InitMapsAllEightSensorsAndConfiguresThem) {
     EXPECT_EQ(s->reg(ist::reg::kCntl1), 0x00);
     EXPECT_EQ(s->reg(ist::reg::kCntl2), ist::kModeStandby);
   }
-  EXPECT_GE(board.clock.now_ms(), config.reset_wait_ms) << "waited after the soft reset";
+  EXPECT_GE(board.clock.now_ms(), sim::SimSensorBoard::kSensorResetMs) << "waited for the soft reset";
+  EXPECT_LE(board.clock.now_ms(), sim::SimSensorBoard::kSensorResetMs + 1) << "and not longer (SRST polled)";
+}
+
+// The old driver waited a fixed 5 ms: a part that takes 20 ms would have lost its configuration.
+TEST_F(Ist8308Test, ASoftResetLongerThanAFixedWaitIsPolledUntilDone) {
+  board.populate(0xFF);
+  board.sensors[2]->set_reset_ms(20);
+  const drivers::SensorErrors e = sensors.init(ist::Range::k200uT);
+  EXPECT_FALSE(e.any());
+  EXPECT_EQ(sensors.sensor_map(), 0xFF);
+  EXPECT_EQ(board.sensors[2]->reg(ist::reg::kCntl4), 0x01);
+  EXPECT_GE(board.clock.now_ms(), 20u);
+  EXPECT_LE(board.clock.now_ms(), 21u);
+}
+
+TEST_F(Ist8308Test, ASoftResetThatNeverFinishesIsReportedAfter50ms) {
+  board.populate(0xFF);
+  board.sensors[5]->set_reset_stuck(true);
+  const drivers::SensorErrors e = sensors.init(ist::Range::k500uT);
+  EXPECT_EQ(e.verify_failed, 0x20);
+  EXPECT_EQ(sensors.sensor_map(), 0xDF);
+  EXPECT_GE(board.clock.now_ms(), ist::kResetMaxMs);
+  EXPECT_LE(board.clock.now_ms(), ist::kResetMaxMs + 1) << "bounded";
+}
+
+TEST_F(Ist8308Test, APartThatComesUpSuspendedIsWokenAndItsOtherActrBitsKept) {
+  board.populate(0xFF);
+  board.sensors[1]->set_reset_actr(ist::kActrSuspend | 0x80);
+  board.sensors[6]->set_reset_actr(ist::kActrSuspend);
+  ASSERT_FALSE(sensors.init(ist::Range::k500uT).any());
+  EXPECT_EQ(board.sensors[1]->reg(ist::reg::kActr), 0x80);
+  EXPECT_EQ(board.sensors[6]->reg(ist::reg::kActr), 0x00);
+  for (auto& s : board.sensors) s->set_field_ut(10.0, -20.0, 30.0);
+  ASSERT_FALSE(sensors.trigger().any());
+  board.clock.advance_ms(sensors.conversion_ms());
+  Ist8308Samples out{};
+  ASSERT_FALSE(sensors.read(out).any()) << "a suspended part would not have measured";
+  EXPECT_EQ(out[1].x, board.sensors[1]->counts_for(10.0));
+  EXPECT_EQ(out[6].z, board.sensors[6]->counts_for(30.0));
+}
+
+TEST_F(Ist8308Test, ASuspendBitThatDoesNotClearIsReported) {
+  board.populate(0xFF);
+  board.sensors[4]->set_reset_actr(ist::kActrSuspend);
+  board.sensors[4]->set_ignore_writes_to(ist::reg::kActr);
+  const drivers::SensorErrors e = sensors.init(ist::Range::k500uT);
+  EXPECT_EQ(e.verify_failed, 0x10);
+  EXPECT_EQ(sensors.sensor_map(), 0xEF);
+}
+
+TEST_F(Ist8308Test, DataOverrunsAreCounted) {
+  init_with(0xFF);
+  auto measure = [this] {
+    ASSERT_FALSE(sensors.trigger().any());
+    board.clock.advance_ms(sensors.conversion_ms());
+  };
+  Ist8308Samples out{};
+  measure();
+  ASSERT_FALSE(sensors.read(out).any());
+  EXPECT_EQ(sensors.data_overruns(), 0u);
+  measure();
+  measure();  // the first of these two was never read: DOR on every sensor
+  ASSERT_FALSE(sensors.read(out).any()) << "the newest measurement is still good";
+  EXPECT_EQ(sensors.data_overruns(), 8u);
+  measure();
+  ASSERT_FALSE(sensors.read(out).any());
+  EXPECT_EQ(sensors.data_overruns(), 8u) << "reading the data clears DOR";
 }
 
 TEST_F(Ist8308Test, SensorMapHasOnlyConnectedSensorsAndErrorsNameTheOthers) {

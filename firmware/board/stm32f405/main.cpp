@@ -118,7 +118,8 @@ extern "C" [[noreturn]] void magtrack_main() {
   if (calibration) {
     temperature.run(now);  // the calibration temperature goes into the recording's header
     console.set_rate(kCalRate, now);
-    console.start_recording(now);
+    // Silent (no host asked for it): `cal` and `status` show the recording, or why there is none.
+    (void)console.start_recording(now);
   }
 
   for (;;) {
