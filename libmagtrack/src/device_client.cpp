@@ -61,6 +61,15 @@ T keyed(const std::vector<std::string_view>& w, std::string_view key, std::strin
   bad_reply(what, text);
 }
 
+// Like keyed(), for keys that older firmware does not send: absent is nullopt, malformed an error.
+template <typename T>
+std::optional<T> keyed_if_present(const std::vector<std::string_view>& w, std::string_view key, std::string_view what,
+                                  std::string_view text) {
+  for (std::string_view x : w)
+    if (value_of(x, key)) return keyed<T>(w, key, what, text);
+  return std::nullopt;
+}
+
 bool is_reply_line(const std::vector<std::uint8_t>& line) {
   auto starts = [&](std::string_view p) {
     if (line.size() < p.size() || !std::equal(p.begin(), p.end(), line.begin())) return false;
@@ -118,7 +127,8 @@ DeviceSensorMap parse_map_reply(std::string_view text) {
 }
 
 DeviceStatus parse_status_reply(std::string_view text) {
-  // "status frames=.. sensor_failures=.. transport_full=.. clamped=.. last_errors=0x.. rate=.."
+  // "status frames=.. sensor_failures=.. transport_full=.. clamped=.. last_errors=0x.. rate=.. [overruns=..
+  //  worst_task_us=.. data_overruns=..]"
   const auto w = words(text);
   if (w.empty() || w[0] != "status") bad_reply("status", text);
   DeviceStatus s;
@@ -128,6 +138,9 @@ DeviceStatus parse_status_reply(std::string_view text) {
   s.clamped = keyed<std::uint64_t>(w, "clamped", "status", text);
   s.last_errors = keyed<std::uint32_t>(w, "last_errors", "status", text);
   s.rate = keyed<unsigned>(w, "rate", "status", text);
+  s.overruns = keyed_if_present<std::uint64_t>(w, "overruns", "status", text);
+  s.worst_task_us = keyed_if_present<std::uint64_t>(w, "worst_task_us", "status", text);
+  s.data_overruns = keyed_if_present<std::uint64_t>(w, "data_overruns", "status", text);
   return s;
 }
 

@@ -79,6 +79,8 @@ TEST_F(DeviceCli, InfoDescribesTheSimulatedBoard) {
   EXPECT_THAT(r.out, HasSubstr("on sim"));
   EXPECT_THAT(r.out, HasSubstr("sensors      K = 4, map 0x0F"));
   EXPECT_THAT(r.out, HasSubstr("rate         100 Sa/s"));
+  EXPECT_THAT(r.out, HasSubstr("timing       0 skipped task runs, longest task "));
+  EXPECT_THAT(r.out, HasSubstr(" us, 0 sensor data overruns"));
   EXPECT_THAT(r.out, HasSubstr("temperature  n/a (no temperature)"));
   EXPECT_THAT(r.out, HasSubstr("calibration  no recording in the EEPROM"));
 }

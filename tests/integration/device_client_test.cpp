@@ -187,6 +187,7 @@ TEST(DeviceClientScripted, EveryReplyParses) {
   EXPECT_EQ(s.clamped, 3u);
   EXPECT_EQ(s.last_errors, 4u);
   EXPECT_EQ(s.rate, 100u);
+  EXPECT_FALSE(s.overruns.has_value()) << "an older firmware's reply has no such key";
   EXPECT_DOUBLE_EQ(client.temperature_c(), -3.5);
   EXPECT_DOUBLE_EQ(client.supply_volts(), 3.712);
   EXPECT_EQ(client.start_recording(), 2000u);
@@ -214,6 +215,15 @@ TEST(DeviceClientScripted, ReplyParsersRejectWhatTheFirmwareNeverSends) {
   EXPECT_THROW(parse_map_reply("map 0x3D k=4"), Error);  // popcount disagrees
   EXPECT_THROW(parse_map_reply("map zz k=1"), Error);
   EXPECT_THROW(parse_status_reply("status frames=1"), Error);
+  EXPECT_THROW(parse_status_reply("status frames=1 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 "
+                                  "rate=1 overruns=x"),
+               Error);
+  const DeviceStatus st = parse_status_reply(
+      "status frames=1 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=200 overruns=8 "
+      "worst_task_us=391 data_overruns=2");
+  EXPECT_EQ(st.overruns, 8u);
+  EXPECT_EQ(st.worst_task_us, 391u);
+  EXPECT_EQ(st.data_overruns, 2u);
   EXPECT_THROW(parse_cal_reply("cal n=1 k=1 map=0x01 range=300 rate=1 temp=none"), Error);
   EXPECT_THROW(parse_cal_reply("cal n=1 k=1 map=0x01 range=500 rate=1"), Error);
   const CalibrationStatus none = parse_cal_reply("cal n=0 k=3 map=0x07 range=500 rate=10 temp=none");

@@ -134,6 +134,9 @@ int run_info(const DeviceOptions& o) {
   fmt::print("rate         {} Sa/s\n", st.rate);
   fmt::print("counters     {} frames sent, {} sensor failures, {} transport full, {} clamped, last errors {}\n",
              st.frames, st.sensor_failures, st.transport_full, st.clamped, hex_map(st.last_errors));
+  if (st.overruns && st.worst_task_us && st.data_overruns)
+    fmt::print("timing       {} skipped task runs, longest task {} us, {} sensor data overruns\n", *st.overruns,
+               *st.worst_task_us, *st.data_overruns);
   auto optional_reading = [&](const char* name, auto&& get) {
     try {
       fmt::print("{:<12} {}\n", name, get());

@@ -64,6 +64,10 @@ struct DeviceStatus {
   std::uint64_t frames = 0, sensor_failures = 0, transport_full = 0, clamped = 0;
   std::uint32_t last_errors = 0;  // bus mask of the last failure
   unsigned rate = 0;              // Sa/s
+  // Reported by firmware 0.1.0 builds from the fw-silicon work on; absent from older replies.
+  std::optional<std::uint64_t> overruns;       // task runs the board's scheduler skipped (it was behind)
+  std::optional<std::uint64_t> worst_task_us;  // longest single task run on the board
+  std::optional<std::uint64_t> data_overruns;  // sensor measurements lost (IST8308 STAT DOR)
 };
 
 // `cal`: the calibration recording in the EEPROM.
