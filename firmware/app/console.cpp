@@ -1,6 +1,7 @@
 #include "app/console.hpp"
 
 #include "app/ascii_format.hpp"
+#include "magtrack/wire.hpp"
 
 #ifndef MAGTRACK_FW_VERSION
 #define MAGTRACK_FW_VERSION "0.0.0"
@@ -109,6 +110,7 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       return;
     }
     case CommandKind::kRate:
+      if (ctx_.sampler.running() && refuse_for_link(c.arg, ctx_.sampler.format())) return;
       if (set_rate(c.arg, now_ms)) reply("ok rate", rate_);
       else reply("err rate: sensors", ctx_.sensors.sensor_map(), true, " not all reconfigured");
       return;
@@ -148,6 +150,7 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
         reply("err no sensors");
         return;
       }
+      if (refuse_for_link(rate_, ctx_.sampler.format())) return;
       reply("ok start");
       ctx_.sampler.start();
       ctx_.scheduler.set_enabled(ctx_.sensor_task, true, now_ms);
@@ -204,6 +207,7 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       reply("ok binary");
       return;
     case CommandKind::kAscii:
+      if (ctx_.sampler.running() && refuse_for_link(rate_, OutputFormat::kAscii)) return;
       ctx_.sampler.set_format(OutputFormat::kAscii);
       reply("ok ascii");
       return;
@@ -236,6 +240,32 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       reply("ok commands: id map scan rate<1..200> range<200|500> filter<0..3> osr<1..32> start stop read bin ascii status temp supply record cal dump image help");
       return;
   }
+}
+
+std::uint32_t Console::stream_bytes_per_second(std::size_t k, long rate, OutputFormat format) {
+  // ASCII: the longest line (5-digit seq, then " -8192" per value).
+  const std::size_t per_slot = format == OutputFormat::kBinary ? wire::frame_size(k) : 5 + 6 * 3 * k + 2;
+  return static_cast<std::uint32_t>(per_slot * static_cast<std::size_t>(rate));
+}
+
+// "err link: <need> B/s for <k> sensors at <rate> Sa/s, over 90 % of the link's <capacity> B/s: lower
+// the rate or use USB" when the stream would not fit the output link (the UART; USB is not limited).
+bool Console::refuse_for_link(long rate, OutputFormat format) {
+  const std::uint32_t capacity = ctx_.io.bytes_per_second();
+  const std::uint32_t need = stream_bytes_per_second(ctx_.sensors.sensor_count(), rate, format);
+  if (capacity == 0 || 100ull * need <= static_cast<std::uint64_t>(kMaxLinkSharePercent) * capacity) return false;
+  char line[kLineMax];
+  std::size_t pos = append_text(line, sizeof line, 0, "err link: ");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(need));
+  pos = append_text(line, sizeof line, pos, " B/s for ");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.sensor_count()));
+  pos = append_text(line, sizeof line, pos, " sensors at ");
+  pos = append_int(line, sizeof line, pos, rate);
+  pos = append_text(line, sizeof line, pos, " Sa/s, over 90 % of the link's ");
+  pos = append_int(line, sizeof line, pos, static_cast<long>(capacity));
+  pos = append_text(line, sizeof line, pos, " B/s: lower the rate or use USB\r\n");
+  send_line(line, pos);
+  return true;
 }
 
 bool Console::set_rate(long rate, std::uint32_t now_ms) {

@@ -37,6 +37,10 @@ class Console final : public Task {
   static constexpr long kDefaultRate = 100;
   // Highest rate `record` accepts: a record is an EEPROM write that blocks the loop for ~5 ms.
   static constexpr long kMaxRecordRate = 50;
+  // Share of a rate-limited link (the UART) a stream may take; the rest is for replies and slack.
+  static constexpr std::uint32_t kMaxLinkSharePercent = 90;
+  // What a stream of k sensors at `rate` Sa/s takes, in bytes per second (ASCII: the longest lines).
+  static std::uint32_t stream_bytes_per_second(std::size_t k, long rate, OutputFormat format);
   explicit Console(const ConsoleContext& ctx) : ctx_(ctx) {}
 
   void run(std::uint32_t now_ms) override { poll(now_ms); }
@@ -60,6 +64,7 @@ class Console final : public Task {
   void execute(const Command& c, std::uint32_t now_ms);
   void describe_recording();
   void describe_status();
+  bool refuse_for_link(long rate, OutputFormat format);  // replies the `err link` line when it refuses
   void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
   bool send_line(const char* line, std::size_t n);  // false when it did not fit (nothing written)
 

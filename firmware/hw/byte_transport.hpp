@@ -18,6 +18,8 @@ class ByteTransport {
   virtual std::size_t read(std::uint8_t* data, std::size_t n) = 0;
   // Whether a host is listening (e.g. a USB port opened). Always true for a wire.
   virtual bool connected() const { return true; }
+  // What the link can carry, in bytes per second; 0 when no line rate limits it (USB, a buffer).
+  virtual std::uint32_t bytes_per_second() const { return 0; }
 
  protected:
   ByteTransport() = default;

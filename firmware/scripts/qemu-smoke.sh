@@ -9,8 +9,12 @@ elf=$1
 qemu=${2:-qemu-system-arm}
 out=$(mktemp)
 trap 'rm -f "$out"' EXIT
-(sleep 1; printf 'id\r\nmap\r\nrate 0\r\nrate 150\r\nstart\r\nstatus\r\n'; sleep 1) |
-  timeout 6 "$qemu" -M netduinoplus2 -nographic -monitor none -serial stdio -kernel "$elf" >"$out" 2>&1 || true
+# Then 200 `status` in bursts of 10 (80 bytes back to back, faster than the console task reads them):
+# received by the USART1 interrupt into the ring, every one must be answered.
+(sleep 1; printf 'id\r\nmap\r\nrate 0\r\nrate 150\r\nstart\r\nstatus\r\n'; sleep 0.5
+ i=0; while [ $i -lt 20 ]; do printf 'status\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\n'; sleep 0.1; i=$((i + 1)); done
+ sleep 1) |
+  timeout 10 "$qemu" -M netduinoplus2 -nographic -monitor none -serial stdio -kernel "$elf" >"$out" 2>&1 || true
 status=0
 for expected in 'magtrack-fw [0-9.]* ready' 'ok magtrack-fw [0-9.]* stm32f405 k=0' 'ok map 0x00 k=0' \
                 'err out of range' 'ok rate 150' 'err no sensors' 'ok status frames=0 .* rate=150'; do
@@ -19,6 +23,11 @@ for expected in 'magtrack-fw [0-9.]* ready' 'ok magtrack-fw [0-9.]* stm32f405 k=
     status=1
   fi
 done
+answered=$(grep -c 'ok status frames=0 ' "$out" || true)
+if [ "$answered" -ne 201 ]; then
+  echo "status answered $answered times, expected 201"
+  status=1
+fi
 if [ $status -ne 0 ]; then
   echo "---- QEMU output:"
   cat "$out"

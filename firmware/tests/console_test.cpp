@@ -264,3 +264,50 @@ TEST(ConsoleNoSensors, StartIsRefused) {
 
 }  // namespace
 }  // namespace magtrack::fw
+
+namespace magtrack::fw {
+namespace {
+
+// A transport with the UART's line rate (115200 baud 8N1: 11520 B/s).
+class UartLikeTransport final : public hw::ByteTransport {
+ public:
+  std::size_t writable() const override { return ring.writable(); }
+  std::size_t write(const std::uint8_t* d, std::size_t n) override { return ring.write(d, n); }
+  std::size_t read(std::uint8_t* d, std::size_t n) override { return ring.read(d, n); }
+  std::uint32_t bytes_per_second() const override { return 11520; }
+  std::size_t host_send(const std::uint8_t* d, std::size_t n) { return ring.host_send(d, n); }
+  std::size_t host_receive(std::uint8_t* d, std::size_t n) { return ring.host_receive(d, n); }
+  std::size_t pending() const { return ring.pending(); }
+  util::RingTransport<8192, 256> ring;
+};
+
+class ConsoleOverUartTest : public testing::BasicConsoleFixture<UartLikeTransport> {
+ protected:
+  ConsoleOverUartTest() : BasicConsoleFixture(0xFF) {}
+};
+
+// 8 sensors at 200 Sa/s are 53-byte frames, 10600 B/s: 92 % of the UART, no room for replies.
+TEST_F(ConsoleOverUartTest, AStreamTheLinkCannotCarryIsRefusedWithTheNumbers) {
+  EXPECT_EQ(command("rate 200\n"), "ok rate 200\r\n");
+  EXPECT_EQ(command("start\n"),
+            "err link: 10600 B/s for 8 sensors at 200 Sa/s, over 90 % of the link's 11520 B/s: lower the rate or "
+            "use USB\r\n");
+  EXPECT_FALSE(sampler.running());
+  EXPECT_EQ(command("rate 100\n"), "ok rate 100\r\n");
+  EXPECT_EQ(command("start\n"), "ok start\r\n");
+  // While streaming: a rate or a format that would not fit is refused and nothing changes.
+  EXPECT_EQ(command("rate 200\n").substr(0, 20), "err link: 10600 B/s ");
+  EXPECT_EQ(console->rate(), 100);
+  EXPECT_EQ(command("ascii\n").substr(0, 20), "err link: 15100 B/s ");
+  EXPECT_EQ(sampler.format(), app::OutputFormat::kBinary);
+  EXPECT_EQ(command("stop\n").substr(0, 7), "ok stop");
+}
+
+TEST(ConsoleStreamSize, BytesPerSecondOfEachFormat) {
+  EXPECT_EQ(app::Console::stream_bytes_per_second(8, 200, app::OutputFormat::kBinary), 53u * 200);
+  EXPECT_EQ(app::Console::stream_bytes_per_second(1, 10, app::OutputFormat::kBinary), 11u * 10);
+  EXPECT_EQ(app::Console::stream_bytes_per_second(8, 100, app::OutputFormat::kAscii), 151u * 100);
+}
+
+}  // namespace
+}  // namespace magtrack::fw

@@ -18,6 +18,7 @@ class TransportSwitch final : public hw::ByteTransport {
     return got + fallback_.read(data + got, n - got);
   }
   bool connected() const override { return primary_.connected() || fallback_.connected(); }
+  std::uint32_t bytes_per_second() const override { return active().bytes_per_second(); }
   bool on_primary() const { return primary_.connected(); }
 
  private:

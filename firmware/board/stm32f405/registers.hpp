@@ -30,6 +30,12 @@ inline constexpr std::uintptr_t kLar = 0xE0001FB0;     // lock access: 0xC5ACCE5
 inline constexpr std::uint32_t kCtrlCyccntena = 1u << 0;
 inline constexpr std::uint32_t kLarKey = 0xC5ACCE55;
 }  // namespace dwt
+namespace nvic {
+inline constexpr std::uintptr_t kIser0 = 0xE000E100;  // set-enable, one bit per IRQ, 32 per register
+inline constexpr std::uintptr_t iser(unsigned irq) { return kIser0 + 4 * (irq / 32); }
+inline constexpr std::uint32_t iser_bit(unsigned irq) { return 1u << (irq % 32); }
+inline constexpr unsigned kUsart1Irq = 37;  // RM0090 Table 61 (vector table position 37)
+}  // namespace nvic
 namespace systick {
 inline constexpr std::uintptr_t kCtrl = 0xE000E010;  // ENABLE bit0, TICKINT bit1, CLKSOURCE bit2
 inline constexpr std::uintptr_t kLoad = 0xE000E014;
@@ -74,10 +80,17 @@ inline Reg& at(std::uintptr_t port, std::uintptr_t offset) { return *reinterpret
 // ---- USART1 (0x4001 1000, APB2)
 namespace usart1 {
 inline constexpr std::uintptr_t kBase = 0x40011000;
-inline constexpr std::uintptr_t kSr = kBase + 0x00;   // RXNE bit5, TXE bit7
+inline constexpr std::uintptr_t kSr = kBase + 0x00;   // ORE bit3, RXNE bit5, TXE bit7
 inline constexpr std::uintptr_t kDr = kBase + 0x04;
 inline constexpr std::uintptr_t kBrr = kBase + 0x08;
-inline constexpr std::uintptr_t kCr1 = kBase + 0x0C;  // RE bit2, TE bit3, UE bit13
+inline constexpr std::uintptr_t kCr1 = kBase + 0x0C;  // RE bit2, TE bit3, RXNEIE bit5, UE bit13
+inline constexpr std::uint32_t kSrOre = 1u << 3;
+inline constexpr std::uint32_t kSrRxne = 1u << 5;
+inline constexpr std::uint32_t kSrTxe = 1u << 7;
+inline constexpr std::uint32_t kCr1Re = 1u << 2;
+inline constexpr std::uint32_t kCr1Te = 1u << 3;
+inline constexpr std::uint32_t kCr1Rxneie = 1u << 5;
+inline constexpr std::uint32_t kCr1Ue = 1u << 13;
 }  // namespace usart1
 
 // ---- ADC1 (0x4001 2000, APB2) and the common registers (0x4001 2300)

@@ -14,6 +14,7 @@ extern InitFn __init_array_start[], __init_array_end[];
 [[noreturn]] void Default_Handler();
 [[noreturn]] void HardFault_Handler();
 void SysTick_Handler();
+void USART1_IRQHandler();  // board/stm32f405/usart_transport.cpp
 }
 
 extern "C" [[noreturn]] void Default_Handler() {
@@ -43,8 +44,9 @@ namespace {
 using Vector = void (*)();
 constexpr std::uint32_t kVectors = 16 + 82;  // core exceptions + STM32F405 IRQs
 }  // namespace
+static_assert(magtrack::fw::stm32::nvic::kUsart1Irq == 37, "USART1_IRQHandler's place in g_vectors below");
 
-// Core exceptions; every peripheral IRQ goes to Default_Handler (the firmware polls).
+// Core exceptions; peripheral IRQs go to Default_Handler except USART1 (receive interrupt).
 extern "C" __attribute__((section(".isr_vector"), used)) const Vector g_vectors[kVectors] = {
     reinterpret_cast<Vector>(&_estack),  // initial stack pointer
     Reset_Handler,
@@ -59,9 +61,13 @@ extern "C" __attribute__((section(".isr_vector"), used)) const Vector g_vectors[
     nullptr,
     Default_Handler,  // PendSV
     SysTick_Handler,
-#define MAGTRACK_D4 Default_Handler, Default_Handler, Default_Handler, Default_Handler,
+#define MAGTRACK_D1 Default_Handler,
+#define MAGTRACK_D4 MAGTRACK_D1 MAGTRACK_D1 MAGTRACK_D1 MAGTRACK_D1
 #define MAGTRACK_D20 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4
-    MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D20 Default_Handler, Default_Handler,  // IRQ 0..81
+    MAGTRACK_D20 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D1  // IRQ 0..36
+    USART1_IRQHandler,                                                        // IRQ 37
+    MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D4                                     // IRQ 38..81
 #undef MAGTRACK_D20
 #undef MAGTRACK_D4
+#undef MAGTRACK_D1
 };
