@@ -44,7 +44,8 @@ set(MAGTRACK_FW_PORTABLE_SOURCES
   app/console.cpp
   app/ascii_format.cpp
   app/buttons.cpp
-  app/cal_recorder.cpp)
+  app/cal_recorder.cpp
+  app/fault_record.cpp)
 
 add_library(magtrack_fw_portable STATIC ${MAGTRACK_FW_PORTABLE_SOURCES})
 target_include_directories(magtrack_fw_portable PUBLIC

@@ -9,7 +9,7 @@
 
 namespace magtrack::fw::app {
 namespace {
-constexpr std::size_t kLineMax = 256;  // the longest reply is `status` (~230 characters at most)
+constexpr std::size_t kLineMax = 384;  // the longest reply is `status` with a fault (~330 characters)
 
 std::size_t append_hex8(char* out, std::size_t cap, std::size_t pos, unsigned v) {
   constexpr char kDigits[] = "0123456789ABCDEF";
@@ -306,7 +306,8 @@ Console::RecordStart Console::start_recording(std::uint32_t now_ms) {
 }
 
 // "ok status frames=.. sensor_failures=.. transport_full=.. clamped=.. last_errors=0x.. rate=..
-//  overruns=<skipped task runs> worst_task_us=<longest single task run> data_overruns=<STAT DOR seen>"
+//  overruns=<skipped task runs> worst_task_us=<longest single task run> data_overruns=<STAT DOR seen>
+//  reset=<RCC_CSR cause> fault=<none | kind fault_pc=0x.. fault_lr=.. fault_cfsr=.. fault_hfsr=.. ...>"
 void Console::describe_status() {
   const SamplerStats& s = ctx_.sampler.stats();
   char line[kLineMax];
@@ -328,6 +329,15 @@ void Console::describe_status() {
   pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.scheduler.worst_us()));
   pos = append_text(line, sizeof line, pos, " data_overruns=");
   pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.data_overruns()));
+  pos = append_text(line, sizeof line, pos, " reset=");
+  pos = append_text(line, sizeof line, pos, ctx_.reset_cause != nullptr ? ctx_.reset_cause : "unknown");
+  pos = append_text(line, sizeof line, pos, " fault=");
+  if (ctx_.last_fault == nullptr || !valid(*ctx_.last_fault)) {
+    pos = append_text(line, sizeof line, pos, "none");
+  } else if (pos < sizeof line) {
+    const std::size_t n = describe(*ctx_.last_fault, line + pos, sizeof line - pos);
+    pos = n == 0 ? sizeof line + 1 : pos + n;
+  }
   pos = append_text(line, sizeof line, pos, "\r\n");
   send_line(line, pos);
 }

@@ -9,6 +9,7 @@
 
 #include "app/cal_recorder.hpp"
 #include "app/command_parser.hpp"
+#include "app/fault_record.hpp"
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
 #include "drivers/ist8308.hpp"
@@ -30,6 +31,8 @@ struct ConsoleContext {
   hw::Thermometer* thermometer = nullptr;  // optional
   CalRecorder* recorder = nullptr;         // optional (board with an EEPROM)
   hw::VoltageSensor* supply = nullptr;     // optional
+  const char* reset_cause = nullptr;       // optional: why the MCU last reset (RCC_CSR)
+  const FaultRecord* last_fault = nullptr; // optional: what the fault handler left before that reset
 };
 
 class Console final : public Task {

@@ -72,8 +72,25 @@ std::size_t Scheduler::run_due(std::uint32_t now_ms) {
     if (missed != 0) e.task->skipped(static_cast<std::uint32_t>(missed));
     run_timed(e, now_ms);
     ++ran;
+    if (canary_ != nullptr && *canary_ != canary_value_) {
+      stack_overflow_ = true;  // memory below the stack is no longer trustworthy: run nothing more
+      break;
+    }
   }
   return ran;
+}
+
+bool Scheduler::on_time(std::uint32_t now_ms, std::uint32_t deadline_ms) const {
+  if (stack_overflow_) return false;
+  for (std::size_t i = 0; i < used_; ++i) {
+    const Entry& e = tasks_[i];
+    if (!e.enabled || owed(e, now_ms) <= e.done) continue;
+    // Due time of run done+1: the first ms at which owed() counts it.
+    const std::uint64_t k = e.done + 1ull;
+    const auto due = static_cast<std::uint32_t>(e.origin + (k * e.period.ms + e.period.count - 1) / e.period.count);
+    if (now_ms - due > deadline_ms) return false;
+  }
+  return true;
 }
 
 std::uint32_t Scheduler::total_skipped() const {

@@ -65,6 +65,18 @@ class Scheduler {
   std::uint32_t worst_us() const;
   TaskId worst_task() const;
 
+  // Whether every enabled task is on time: none has had a run due for longer than deadline_ms.
+  // Call before run_due(); the watchdog is fed only then, so a loop that stalls (a task blocking
+  // for too long, again and again) ends in a reset. False too once the stack canary is gone.
+  bool on_time(std::uint32_t now_ms, std::uint32_t deadline_ms) const;
+
+  // Stack guard: a word at the stack's limit holding `expected`, checked after every run.
+  void set_stack_canary(const volatile std::uint32_t* word, std::uint32_t expected) {
+    canary_ = word;
+    canary_value_ = expected;
+  }
+  bool stack_intact() const { return !stack_overflow_; }
+
  private:
   struct Entry {
     Task* task = nullptr;
@@ -81,6 +93,9 @@ class Scheduler {
   void run_timed(Entry& e, std::uint32_t now_ms);
 
   hw::Clock* clock_;
+  const volatile std::uint32_t* canary_ = nullptr;
+  std::uint32_t canary_value_ = 0;
+  bool stack_overflow_ = false;
   Entry tasks_[kMaxTasks];
   std::size_t used_ = 0;
 };

@@ -105,7 +105,7 @@ TEST_F(ConsoleTest, RangeWhileStreamingIsRefusedWithTheReason) {
 }
 
 TEST_F(ConsoleTest, StatusReportsDataOverruns) {
-  EXPECT_NE(command("status\n").find(" data_overruns=0\r\n"), std::string::npos);
+  EXPECT_NE(command("status\n").find(" data_overruns=0 "), std::string::npos);
   ASSERT_FALSE(sensors.trigger().any());  // two measurements, the first never read
   board.clock.advance_ms(sensors.conversion_ms());
   ASSERT_FALSE(sensors.trigger().any());
@@ -113,7 +113,7 @@ TEST_F(ConsoleTest, StatusReportsDataOverruns) {
   drivers::Ist8308Samples out{};
   ASSERT_FALSE(sensors.read(out).any());
   const std::string status = command("status\n");
-  EXPECT_NE(status.find(" data_overruns=" + std::to_string(sensors.sensor_count()) + "\r\n"), std::string::npos)
+  EXPECT_NE(status.find(" data_overruns=" + std::to_string(sensors.sensor_count()) + " "), std::string::npos)
       << status;
 }
 
@@ -152,7 +152,7 @@ TEST_F(ConsoleTest, StartStreamsAtTheSetRateUntilStop) {
   EXPECT_EQ(take(), "");
   EXPECT_EQ(command("status\n"),
             "ok status frames=49 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=50 overruns=0 "
-            "worst_task_us=0 data_overruns=0\r\n");
+            "worst_task_us=0 data_overruns=0 reset=unknown fault=none\r\n");
 }
 
 // A 45 ms stall of the loop at 200 Sa/s: one slot is sampled at its end, the other 8 are skipped,
@@ -307,6 +307,35 @@ TEST(ConsoleStreamSize, BytesPerSecondOfEachFormat) {
   EXPECT_EQ(app::Console::stream_bytes_per_second(8, 200, app::OutputFormat::kBinary), 53u * 200);
   EXPECT_EQ(app::Console::stream_bytes_per_second(1, 10, app::OutputFormat::kBinary), 11u * 10);
   EXPECT_EQ(app::Console::stream_bytes_per_second(8, 100, app::OutputFormat::kAscii), 151u * 100);
+}
+
+}  // namespace
+}  // namespace magtrack::fw
+
+namespace magtrack::fw {
+namespace {
+
+class ConsoleAfterAFaultTest : public testing::ConsoleFixture {
+ protected:
+  ConsoleAfterAFaultTest() : BasicConsoleFixture(0x01) {}
+};
+
+// The board passes what it found at boot (RCC_CSR, the record in backup SRAM) to the console.
+TEST_F(ConsoleAfterAFaultTest, StatusNamesTheResetCauseAndTheLastFault) {
+  app::FaultRecord r;
+  r.kind = app::FaultKind::kUsageFault;
+  r.pc = 0x0800'4F2A;
+  r.cfsr = 0x0200'0000;  // DIVBYZERO
+  app::seal(r);
+  console = std::make_unique<app::Console>(app::ConsoleContext{transport, board.clock, sensors, sampler, scheduler,
+                                                               sensor_task, "sim", nullptr, nullptr, nullptr,
+                                                               "software", &r});
+  const std::string status = command("status\n");
+  EXPECT_NE(status.find(" reset=software fault=usagefault fault_pc=0x08004f2a fault_lr=0x00000000 "
+                        "fault_cfsr=0x02000000 "),
+            std::string::npos)
+      << status;
+  EXPECT_EQ(status.substr(status.size() - 2), "\r\n");
 }
 
 }  // namespace

@@ -185,6 +185,49 @@ TEST(Scheduler, WithoutAClockNothingIsTimed) {
   EXPECT_EQ(s.worst_us(), 0u);
 }
 
+TEST(SchedulerDeadline, OnTimeWhileEveryDueRunIsWithinItsDeadline) {
+  Scheduler s;
+  RecordingTask fast, slow;
+  s.add(fast, Period::per_second(200), 0);
+  s.add(slow, Period::every_ms(1000), 0);
+  for (std::uint32_t t = 0; t <= 3000; ++t) {
+    EXPECT_TRUE(s.on_time(t, 50)) << "t " << t;
+    s.run_due(t);
+  }
+  // The loop stalls: the fast task's run due at 3005 is 51 ms late at 3056.
+  EXPECT_TRUE(s.on_time(3055, 50));
+  EXPECT_FALSE(s.on_time(3056, 50));
+  s.run_due(3056);
+  EXPECT_TRUE(s.on_time(3057, 50)) << "caught up";
+}
+
+TEST(SchedulerDeadline, DisabledTasksHaveNoDeadlineAndWrapIsInvisible) {
+  Scheduler s;
+  RecordingTask t, off;
+  const std::uint32_t start = 0xFFFF'FFF0u;
+  s.add(t, Period::every_ms(10), start);
+  s.add(off, Period::every_ms(1), start, false);
+  EXPECT_TRUE(s.on_time(start + 20, 50));  // due at start + 10, 10 ms late (across the wrap)
+  EXPECT_FALSE(s.on_time(start + 61, 50));
+}
+
+TEST(SchedulerStackGuard, AnOverwrittenCanaryStopsTheTasksAndTheWatchdogFeed) {
+  Scheduler s;
+  RecordingTask a, b;
+  s.add(a, Period::every_ms(5), 0);
+  s.add(b, Period::every_ms(5), 0);
+  volatile std::uint32_t canary = 0xC0FF'EE00u;
+  s.set_stack_canary(&canary, 0xC0FF'EE00u);
+  run_for(s, 0, 11);
+  EXPECT_TRUE(s.stack_intact());
+  EXPECT_TRUE(s.on_time(11, 50));
+  canary = 0x1234;  // the stack grew into it
+  EXPECT_EQ(s.run_due(15), 1u) << "nothing runs after the run that found it";
+  EXPECT_FALSE(s.stack_intact());
+  EXPECT_FALSE(s.on_time(16, 50));
+  EXPECT_EQ(b.times.size(), 2u);
+}
+
 TEST(Scheduler, TableIsBounded) {
   Scheduler s;
   RecordingTask t;
