@@ -4,6 +4,7 @@ set(_board "${CMAKE_CURRENT_SOURCE_DIR}/board/stm32f405")
 add_executable(magtrack-fw
   ${_board}/startup.cpp
   ${_board}/runtime.cpp
+  ${_board}/faults.cpp
   ${_board}/system_clock.cpp
   ${_board}/systick_clock.cpp
   ${_board}/stm32_gpio_port.cpp

@@ -9,6 +9,7 @@
 #include "app/temperature_task.hpp"
 #include "board/stm32f405/adc.hpp"
 #include "board/stm32f405/board_tasks.hpp"
+#include "board/stm32f405/faults.hpp"
 #include "board/stm32f405/otg_fs_device.hpp"
 #include "board/stm32f405/pinout.hpp"
 #include "board/stm32f405/stm32_gpio_port.hpp"
@@ -31,6 +32,9 @@ using board::MiscTask;
 using board::SensorTask;
 
 constexpr long kCalRate = 10;  // Cal_rate: 2000 records in 200 s
+// The watchdog is fed only while no task is later than this; it resets after ~1 s without a feed.
+constexpr std::uint32_t kTaskDeadlineMs = 100;
+constexpr std::uint32_t kWatchdogMs = 1000;
 
 void write_text(hw::ByteTransport& out, const char* s) {
   std::size_t n = 0;
@@ -43,6 +47,9 @@ void write_text(hw::ByteTransport& out, const char* s) {
 extern "C" [[noreturn]] void magtrack_main() {
   // ---- MCU init
   const stm32::SystemClock clk = stm32::init_system_clock();
+  static const stm32::BootReport boot = stm32::read_boot_report();
+  stm32::enable_fault_handlers();
+  (void)stm32::ensure_brownout_level3();  // best effort: the default (BOR off) still boots
   static stm32::SysTickClock clock(clk.core_hz);
   stm32::enable_gpio_clocks(0x7);  // GPIOA, GPIOB, GPIOC
 
@@ -106,7 +113,8 @@ extern "C" [[noreturn]] void magtrack_main() {
   const app::Scheduler::TaskId sensor_id =
       scheduler.add(sensor_task, app::Period::per_second(app::Console::kDefaultRate), now, false);
   static app::Console console(app::ConsoleContext{io, clock, sensors, sampler, scheduler, sensor_id, "stm32f405",
-                                                  &temperature, &recorder, &supply});
+                                                  &temperature, &recorder, &supply,
+                                                  app::reset_cause_name(boot.cause), &boot.fault});
   static MiscTask misc_task(control, buttons, sampler, console, calibration);
   static ConsoleTask console_task(links, console);
   scheduler.add(console_task, app::Period::every_ms(10), now);
@@ -122,8 +130,13 @@ extern "C" [[noreturn]] void magtrack_main() {
     (void)console.start_recording(now);
   }
 
+  scheduler.set_stack_canary(stm32::place_stack_canary(), stm32::kStackCanary);
+  stm32::start_watchdog(kWatchdogMs);
   for (;;) {
-    scheduler.run_due(clock.now_ms());
+    const std::uint32_t t = clock.now_ms();
+    if (scheduler.on_time(t, kTaskDeadlineMs)) stm32::feed_watchdog();
+    scheduler.run_due(t);
+    if (!scheduler.stack_intact()) stm32::fault_reset(app::FaultKind::kStackOverflow);
     links.poll();  // keep USB and the UART busy between tasks
   }
 }

@@ -16,8 +16,18 @@ inline Reg& reg() {
 
 // ---- Cortex-M4 system control space
 namespace scb {
+inline constexpr std::uintptr_t kIcsr = 0xE000ED04;  // PENDSTSET bit26: SysTick exception pending
+inline constexpr std::uint32_t kIcsrPendstset = 1u << 26;
 inline constexpr std::uintptr_t kVtor = 0xE000ED08;
+inline constexpr std::uintptr_t kAircr = 0xE000ED0C;  // VECTKEY 0x05FA << 16, SYSRESETREQ bit2
+inline constexpr std::uintptr_t kShcsr = 0xE000ED24;  // MEMFAULTENA 16, BUSFAULTENA 17, USGFAULTENA 18
+inline constexpr std::uintptr_t kCfsr = 0xE000ED28;   // MMFSR | BFSR << 8 | UFSR << 16
+inline constexpr std::uintptr_t kHfsr = 0xE000ED2C;
+inline constexpr std::uintptr_t kMmfar = 0xE000ED34;
+inline constexpr std::uintptr_t kBfar = 0xE000ED38;
 inline constexpr std::uintptr_t kCpacr = 0xE000ED88;  // FPU access: CP10/CP11 full access = 0xF << 20
+inline constexpr std::uint32_t kAircrReset = (0x05FAu << 16) | (1u << 2);
+inline constexpr std::uint32_t kShcsrFaultsEnabled = (1u << 16) | (1u << 17) | (1u << 18);
 }  // namespace scb
 namespace scb_debug {
 inline constexpr std::uintptr_t kDemcr = 0xE000EDFC;  // TRCENA bit24: powers the DWT and ITM
@@ -42,10 +52,34 @@ inline constexpr std::uintptr_t kLoad = 0xE000E014;
 inline constexpr std::uintptr_t kVal = 0xE000E018;
 }  // namespace systick
 
-// ---- FLASH interface (0x4002 3C00)
+// ---- FLASH interface (0x4002 3C00), RM0090 3.9
 namespace flash {
 inline constexpr std::uintptr_t kAcr = 0x40023C00;  // LATENCY[2:0], PRFTEN bit8, ICEN bit9, DCEN bit10
+inline constexpr std::uintptr_t kOptkeyr = 0x40023C08;
+inline constexpr std::uintptr_t kSr = 0x40023C0C;     // BSY bit16
+inline constexpr std::uintptr_t kOptcr = 0x40023C14;  // OPTLOCK bit0, OPTSTRT bit1, BOR_LEV[3:2]
+inline constexpr std::uint32_t kOptKey1 = 0x08192A3B;
+inline constexpr std::uint32_t kOptKey2 = 0x4C5D6E7F;
+inline constexpr std::uint32_t kSrBsy = 1u << 16;
+inline constexpr std::uint32_t kOptcrLock = 1u << 0;
+inline constexpr std::uint32_t kOptcrStart = 1u << 1;
+inline constexpr std::uint32_t kOptcrBorMask = 0x3u << 2;  // 00 = level 3 (2.70 V) ... 11 = off (default)
 }
+
+// ---- PWR (0x4000 7000) and backup SRAM (0x4002 4000, 4 KB)
+namespace pwr {
+inline constexpr std::uintptr_t kCr = 0x40007000;  // DBP bit8: write access to the backup domain
+inline constexpr std::uint32_t kCrDbp = 1u << 8;
+}  // namespace pwr
+inline constexpr std::uintptr_t kBackupSram = 0x40024000;
+
+// ---- IWDG (0x4000 3000), RM0090 19.4; clocked by the LSI (~32 kHz, 17..47 kHz)
+namespace iwdg {
+inline constexpr std::uintptr_t kKr = 0x40003000;   // 0xCCCC start, 0x5555 unlock PR/RLR, 0xAAAA reload
+inline constexpr std::uintptr_t kPr = 0x40003004;   // prescaler: 4 << PR
+inline constexpr std::uintptr_t kRlr = 0x40003008;  // reload, 12 bits
+inline constexpr std::uintptr_t kSr = 0x4000300C;   // PVU bit0, RVU bit1: update in progress
+}  // namespace iwdg
 
 // ---- RCC (0x4002 3800)
 namespace rcc {
@@ -53,10 +87,14 @@ inline constexpr std::uintptr_t kBase = 0x40023800;
 inline constexpr std::uintptr_t kCr = kBase + 0x00;       // HSION 0, HSIRDY 1, HSEON 16, HSERDY 17, PLLON 24, PLLRDY 25
 inline constexpr std::uintptr_t kPllcfgr = kBase + 0x04;  // PLLM[5:0], PLLN[14:6], PLLP[17:16], PLLSRC 22, PLLQ[27:24]
 inline constexpr std::uintptr_t kCfgr = kBase + 0x08;     // SW[1:0], SWS[3:2], HPRE[7:4], PPRE1[12:10], PPRE2[15:13]
-inline constexpr std::uintptr_t kAhb1enr = kBase + 0x30;  // GPIOAEN 0, GPIOBEN 1, GPIOCEN 2
+inline constexpr std::uintptr_t kAhb1enr = kBase + 0x30;  // GPIOAEN 0, GPIOBEN 1, GPIOCEN 2, BKPSRAMEN 18
 inline constexpr std::uintptr_t kAhb2enr = kBase + 0x34;  // OTGFSEN 7
-inline constexpr std::uintptr_t kApb1enr = kBase + 0x40;
+inline constexpr std::uintptr_t kApb1enr = kBase + 0x40;  // PWREN 28
 inline constexpr std::uintptr_t kApb2enr = kBase + 0x44;  // USART1EN 4
+inline constexpr std::uintptr_t kCsr = kBase + 0x74;      // reset flags [31:25], RMVF bit24 clears them
+inline constexpr std::uint32_t kCsrRmvf = 1u << 24;
+inline constexpr std::uint32_t kAhb1BkpsramEn = 1u << 18;
+inline constexpr std::uint32_t kApb1PwrEn = 1u << 28;
 }  // namespace rcc
 
 // ---- GPIO ports (0x4002 0000 + 0x400 * n)

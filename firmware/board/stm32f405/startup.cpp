@@ -12,16 +12,15 @@ extern InitFn __init_array_start[], __init_array_end[];
 [[noreturn]] void magtrack_main();  // board/stm32f405/main.cpp
 [[noreturn]] void Reset_Handler();
 [[noreturn]] void Default_Handler();
-[[noreturn]] void HardFault_Handler();
+void HardFault_Handler();   // board/stm32f405/faults.cpp: record, release the battery, reset
+void MemManage_Handler();
+void BusFault_Handler();
+void UsageFault_Handler();
 void SysTick_Handler();
 void USART1_IRQHandler();  // board/stm32f405/usart_transport.cpp
 }
 
 extern "C" [[noreturn]] void Default_Handler() {
-  for (;;) {
-  }
-}
-extern "C" [[noreturn]] void HardFault_Handler() {
   for (;;) {
   }
 }
@@ -52,9 +51,9 @@ extern "C" __attribute__((section(".isr_vector"), used)) const Vector g_vectors[
     Reset_Handler,
     Default_Handler,    // NMI
     HardFault_Handler,  // HardFault
-    Default_Handler,    // MemManage
-    Default_Handler,    // BusFault
-    Default_Handler,    // UsageFault
+    MemManage_Handler,
+    BusFault_Handler,
+    UsageFault_Handler,
     nullptr, nullptr, nullptr, nullptr,
     Default_Handler,  // SVCall
     Default_Handler,  // DebugMonitor

@@ -10,6 +10,7 @@ MEMORY
 
 _stack_size = 8K;
 _estack = ORIGIN(RAM) + LENGTH(RAM);
+_stack_limit = _estack - _stack_size;  /* the scheduler's stack canary lives here */
 
 SECTIONS
 {

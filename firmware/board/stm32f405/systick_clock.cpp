@@ -34,10 +34,17 @@ std::uint32_t SysTickClock::now_us() {
   const std::uint32_t per_us = hw::cycles_per_us(core_hz_);
   for (;;) {
     const std::uint32_t ms = g_ms;
-    const std::uint32_t val = reg<systick::kVal>();
-    if (g_ms != ms) continue;  // the millisecond ended between the two reads
+    std::uint32_t val = reg<systick::kVal>();
+    std::uint32_t whole = ms;
+    // The counter wrapped but its interrupt has not run yet (it is pending, or masked): the value
+    // read may be from either side of the wrap, a second read is from after it.
+    if ((reg<scb::kIcsr>() & scb::kIcsrPendstset) != 0) {
+      val = reg<systick::kVal>();
+      whole = ms + 1;
+    }
+    if (g_ms != ms) continue;  // the interrupt ran in between: read again
     // ms * 1000 wraps consistently: 2^32 ms * 1000 is a multiple of 2^32.
-    return ms * 1000u + (load - val) / per_us;
+    return whole * 1000u + (load - val) / per_us;
   }
 }
 
