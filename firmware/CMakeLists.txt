@@ -1,7 +1,8 @@
 # magtrack firmware.
 #   * Cross build (cmake/arm-none-eabi.cmake): the STM32F405RG image magtrack-fw.elf/.bin/.hex.
 #   * Host build (add_subdirectory from the top level, or this folder on its own with the host compiler):
-#     the portable modules as magtrack_fw_portable, the simulated board (sim/) and the GoogleTest tests.
+#     the portable layers (magtrack_fw_hw, _util, _drivers, _app; magtrack_fw_portable = all of them),
+#     the simulated board (magtrack_fw_sim) and the GoogleTest tests.
 # Works both as a top-level project and as a subdirectory of the magtrack tree.
 cmake_minimum_required(VERSION 3.22)
 project(magtrack_firmware VERSION 0.1.0 LANGUAGES C CXX)
@@ -32,12 +33,38 @@ else()
   set(MAGTRACK_FW_WARNINGS magtrack_fw_warnings)
 endif()
 
-# Portable modules: no registers, no heap, no exceptions; compiled for the target and for the host.
-set(MAGTRACK_FW_PORTABLE_SOURCES
+# ---- Layers. Each one's headers are seen through a folder that holds only that layer (a symbolic
+# link to it), so a target sees its own layer and the layers it links, and no others: app/ cannot
+# include board/, drivers/ cannot include app/, hw/ includes nothing of the firmware.
+#   hw (interfaces)  <-  util  <-  drivers  <-  app  <-  board (target) / sim (host)
+set(MAGTRACK_FW_LAYERS "${CMAKE_CURRENT_BINARY_DIR}/layers")
+function(magtrack_fw_layer_view target scope layer)
+  set(view "${MAGTRACK_FW_LAYERS}/${layer}")
+  if(NOT EXISTS "${view}/${layer}")
+    file(MAKE_DIRECTORY "${view}")
+    file(CREATE_LINK "${CMAKE_CURRENT_SOURCE_DIR}/${layer}" "${view}/${layer}" SYMBOLIC)
+  endif()
+  target_include_directories(${target} ${scope} "${view}")
+endfunction()
+
+add_library(magtrack_fw_hw INTERFACE)
+magtrack_fw_layer_view(magtrack_fw_hw INTERFACE hw)
+target_compile_features(magtrack_fw_hw INTERFACE cxx_std_20)
+
+add_library(magtrack_fw_util INTERFACE)
+magtrack_fw_layer_view(magtrack_fw_util INTERFACE util)
+target_link_libraries(magtrack_fw_util INTERFACE magtrack_fw_hw)
+
+# No registers, no heap, no exceptions; compiled for the target and for the host.
+add_library(magtrack_fw_drivers STATIC
   drivers/parallel_i2c.cpp
   drivers/ist8308.cpp
   drivers/eeprom_24m01.cpp
-  drivers/usb_cdc_acm.cpp
+  drivers/usb_cdc_acm.cpp)
+magtrack_fw_layer_view(magtrack_fw_drivers PUBLIC drivers)
+target_link_libraries(magtrack_fw_drivers PUBLIC magtrack_fw_hw magtrack_fw_util PRIVATE ${MAGTRACK_FW_WARNINGS})
+
+add_library(magtrack_fw_app STATIC
   app/scheduler.cpp
   app/sampler.cpp
   app/command_parser.cpp
@@ -46,13 +73,14 @@ set(MAGTRACK_FW_PORTABLE_SOURCES
   app/buttons.cpp
   app/cal_recorder.cpp
   app/fault_record.cpp)
+magtrack_fw_layer_view(magtrack_fw_app PUBLIC app)
+target_include_directories(magtrack_fw_app PUBLIC "${MAGTRACK_FW_WIRE_INCLUDE}")
+target_compile_definitions(magtrack_fw_app PRIVATE MAGTRACK_FW_VERSION="${PROJECT_VERSION}")
+target_link_libraries(magtrack_fw_app PUBLIC magtrack_fw_drivers magtrack_fw_hw PRIVATE ${MAGTRACK_FW_WARNINGS})
 
-add_library(magtrack_fw_portable STATIC ${MAGTRACK_FW_PORTABLE_SOURCES})
-target_include_directories(magtrack_fw_portable PUBLIC
-  "${CMAKE_CURRENT_SOURCE_DIR}" "${MAGTRACK_FW_WIRE_INCLUDE}")
-target_compile_features(magtrack_fw_portable PUBLIC cxx_std_20)
-target_compile_definitions(magtrack_fw_portable PRIVATE MAGTRACK_FW_VERSION="${PROJECT_VERSION}")
-target_link_libraries(magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
+# Everything portable (what the board and the simulated board build on).
+add_library(magtrack_fw_portable INTERFACE)
+target_link_libraries(magtrack_fw_portable INTERFACE magtrack_fw_app magtrack_fw_drivers magtrack_fw_util magtrack_fw_hw)
 
 if(CMAKE_CROSSCOMPILING)
   include(board/stm32f405/board.cmake)
@@ -67,6 +95,7 @@ add_library(magtrack_fw_sim STATIC
   sim/sim_ist8308.cpp
   sim/sim_eeprom.cpp
   sim/host_board.cpp)
+magtrack_fw_layer_view(magtrack_fw_sim PUBLIC sim)
 target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 if(NOT DEFINED MAGTRACK_BUILD_TESTS)
@@ -78,10 +107,28 @@ if(MAGTRACK_BUILD_TESTS)
   endif()
   enable_testing()
   include(GoogleTest)
+  # The layers' boundaries: probes compiled with one layer's usage requirements only. The allowed
+  # one is part of the build; the forbidden ones are built by the tests and must fail.
+  add_library(firmware_layer_probe_ok OBJECT tests/layers/app_sees_its_layers.cpp)
+  target_link_libraries(firmware_layer_probe_ok PRIVATE magtrack_fw_app)
+  foreach(probe app_includes_board:magtrack_fw_app drivers_includes_app:magtrack_fw_drivers)
+    string(REPLACE ":" ";" probe "${probe}")
+    list(GET probe 0 file)
+    list(GET probe 1 layer)
+    add_library(firmware_layer_probe_${file} OBJECT EXCLUDE_FROM_ALL tests/layers/${file}.cpp)
+    target_link_libraries(firmware_layer_probe_${file} PRIVATE ${layer})
+    add_test(NAME firmware_layer_${file}_is_refused
+      COMMAND "${CMAKE_COMMAND}" --build "${CMAKE_BINARY_DIR}" --target firmware_layer_probe_${file})
+    # Refused for the right reason (the header is not found), not for any failure; serial, since it
+    # runs the build tool in the build tree.
+    set_tests_properties(firmware_layer_${file}_is_refused PROPERTIES
+      PASS_REGULAR_EXPRESSION "(No such file or directory|file not found)" RUN_SERIAL TRUE LABELS firmware)
+  endforeach()
   file(GLOB _fw_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/tests/*_test.cpp")
   foreach(t ${_fw_tests})
     get_filename_component(name "${t}" NAME_WE)
     add_executable(firmware_${name} "${t}")
+    magtrack_fw_layer_view(firmware_${name} PRIVATE tests)
     target_link_libraries(firmware_${name} PRIVATE magtrack_fw_sim ${MAGTRACK_FW_WARNINGS}
       GTest::gmock GTest::gtest_main)
     gtest_discover_tests(firmware_${name} PROPERTIES LABELS firmware DISCOVERY_TIMEOUT 60)

@@ -1,7 +1,9 @@
 # Cross build of the STM32F405RG image (included from firmware/CMakeLists.txt when CMAKE_CROSSCOMPILING).
 set(_board "${CMAKE_CURRENT_SOURCE_DIR}/board/stm32f405")
 
-add_executable(magtrack-fw
+# The board layer: everything that touches a register. An object library, so that the vector table
+# and the handlers (referenced by nothing but the hardware) are always linked.
+add_library(magtrack_fw_board OBJECT
   ${_board}/startup.cpp
   ${_board}/runtime.cpp
   ${_board}/faults.cpp
@@ -13,13 +15,17 @@ add_executable(magtrack-fw
   ${_board}/adc.cpp
   ${_board}/otg_fs_device.cpp
   ${_board}/main.cpp)
+magtrack_fw_layer_view(magtrack_fw_board PUBLIC board)
+target_compile_definitions(magtrack_fw_board PRIVATE MAGTRACK_FW_VERSION="${PROJECT_VERSION}")
+target_link_libraries(magtrack_fw_board PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
+
+add_executable(magtrack-fw $<TARGET_OBJECTS:magtrack_fw_board>)
 set_target_properties(magtrack-fw PROPERTIES SUFFIX ".elf")
-target_link_libraries(magtrack-fw PRIVATE magtrack_fw_portable ${MAGTRACK_FW_WARNINGS})
-target_compile_definitions(magtrack-fw PRIVATE MAGTRACK_FW_VERSION="${PROJECT_VERSION}")
+target_link_libraries(magtrack-fw PRIVATE magtrack_fw_portable)
 target_link_options(magtrack-fw PRIVATE
   "-T${_board}/stm32f405rg.ld" "-Wl,-Map=$<TARGET_FILE_DIR:magtrack-fw>/magtrack-fw.map" "-Wl,--print-memory-usage")
 set_property(TARGET magtrack-fw APPEND PROPERTY LINK_DEPENDS "${_board}/stm32f405rg.ld")
-target_compile_definitions(magtrack_fw_portable PUBLIC MAGTRACK_FW_TARGET=1)
+target_compile_definitions(magtrack_fw_drivers PUBLIC MAGTRACK_FW_TARGET=1)
 
 if(NOT CMAKE_OBJCOPY)
   find_program(CMAKE_OBJCOPY arm-none-eabi-objcopy REQUIRED)
