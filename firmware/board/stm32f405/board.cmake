@@ -39,7 +39,8 @@ add_custom_command(TARGET magtrack-fw POST_BUILD
   COMMAND "${CMAKE_OBJCOPY}" -O ihex "$<TARGET_FILE:magtrack-fw>" "$<TARGET_FILE_DIR:magtrack-fw>/magtrack-fw.hex"
   COMMAND "${CMAKE_SIZE}" "$<TARGET_FILE:magtrack-fw>"
   COMMAND "${CMAKE_COMMAND}" -DELF=$<TARGET_FILE:magtrack-fw> -DSIZE=${CMAKE_SIZE}
-          -DFLASH_BYTES=1048576 -DRAM_BYTES=131072 -P "${_board}/print_usage.cmake"
+          -DFLASH_BYTES=1048576 -DRAM_BYTES=131072 -DFLASH_BUDGET=65536 -DRAM_BUDGET=32768
+          -P "${_board}/print_usage.cmake"
   BYPRODUCTS "${CMAKE_CURRENT_BINARY_DIR}/magtrack-fw.bin" "${CMAKE_CURRENT_BINARY_DIR}/magtrack-fw.hex"
   COMMENT "magtrack-fw: .bin, .hex and memory use"
   VERBATIM)
