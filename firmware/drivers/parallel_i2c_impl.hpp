@@ -220,7 +220,7 @@ void BasicParallelI2c<Port, Waits>::read_byte(Txn& t, std::uint8_t* rx, std::siz
   } else {
     for (std::size_t b = 0; b < hw::kMaxBuses; ++b)
       for (const hw::PinMask levels : samples)
-        bytes[b] = static_cast<std::uint8_t>((bytes[b] << 1u) | ((levels & config_.sda[b]) != 0 ? 1u : 0u));
+        bytes[b] = static_cast<std::uint8_t>((static_cast<unsigned>(bytes[b]) << 1u) | ((levels & config_.sda[b]) != 0 ? 1u : 0u));
   }
   for (std::size_t b = 0; b < hw::kMaxBuses; ++b)
     if ((t.active & i2c_detail::bit(b)) != 0) rx[b * nrx + index] = bytes[b];
