@@ -47,11 +47,19 @@ HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& f
   scheduler_.add(console_, app::Period::every_ms(10), 0);
 }
 
+// The board lives every millisecond up to now_ms, as a real one would have while the host process
+// was not scheduled: a hiccup of the host delays the output, it does not make the board skip sampling
+// slots. More than a second behind (a stopped process), it jumps and the scheduler skips as on a stall.
 void HostBoard::step(std::uint32_t now_ms) {
-  const std::uint32_t ahead = now_ms - board_.clock.now_ms();
-  if (ahead < 0x8000'0000u) board_.clock.advance_ms(ahead);
-  feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
-  scheduler_.run_due(board_.clock.now_ms());
+  constexpr std::uint32_t kMaxCatchUpMs = 1000;
+  auto behind = [&] { return static_cast<std::int32_t>(now_ms - board_.clock.now_ms()); };
+  if (behind() > static_cast<std::int32_t>(kMaxCatchUpMs))
+    board_.clock.advance_ms(static_cast<std::uint32_t>(behind()) - kMaxCatchUpMs);
+  do {
+    if (behind() > 0) board_.clock.advance_ms(1);  // tasks' busy waits may have moved it already
+    feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
+    scheduler_.run_due(board_.clock.now_ms());
+  } while (behind() > 0);
 }
 
 }  // namespace magtrack::fw::sim

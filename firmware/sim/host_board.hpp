@@ -61,7 +61,7 @@ class HostBoard {
   HostBoard(const HostBoard&) = delete;
   HostBoard& operator=(const HostBoard&) = delete;
 
-  // Advances the board to now_ms (never backwards) and runs every task that is due.
+  // Advances the board to now_ms (never backwards) a millisecond at a time, running the tasks due.
   void step(std::uint32_t now_ms);
 
   SimSensorBoard& board() { return board_; }
