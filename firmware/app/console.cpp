@@ -82,33 +82,40 @@ void Console::reply(const char* text, long number, bool hex, const char* tail) {
 
 void Console::execute(const Command& c, std::uint32_t now_ms) {
   switch (c.kind) {
-    case CommandKind::kId: {
-      char line[kLineMax];
-      std::size_t pos = append_text(line, sizeof line, 0, "ok magtrack-fw " MAGTRACK_FW_VERSION " ");
-      pos = append_text(line, sizeof line, pos, ctx_.board_name);
-      pos = append_text(line, sizeof line, pos, " k=");
-      pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.sensor_count()));
-      pos = append_text(line, sizeof line, pos, "\r\n");
-      send_line(line, pos);
+    case CommandKind::kRate:
+    case CommandKind::kRange:
+    case CommandKind::kFilter:
+    case CommandKind::kOsr:
+      configure(c, now_ms);
       return;
-    }
+    case CommandKind::kStart:
+    case CommandKind::kStop:
+    case CommandKind::kRecord:
+    case CommandKind::kRead:
+    case CommandKind::kBinary:
+    case CommandKind::kAscii:
+      stream_command(c, now_ms);
+      return;
+    case CommandKind::kCal:
+    case CommandKind::kDump:
+    case CommandKind::kImage:
+      recording_command(c);
+      return;
+    case CommandKind::kId:
     case CommandKind::kScan:
-      if (ctx_.sampler.running()) {
-        reply("err running");
-        return;
-      }
-      (void)ctx_.sensors.init(ctx_.sensors.range());  // absent buses are expected; the map says who answered
-      [[fallthrough]];
-    case CommandKind::kMap: {
-      char line[kLineMax];
-      std::size_t pos = append_text(line, sizeof line, 0, "ok map ");
-      pos = append_hex8(line, sizeof line, pos, ctx_.sensors.sensor_map());
-      pos = append_text(line, sizeof line, pos, " k=");
-      pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.sensor_count()));
-      pos = append_text(line, sizeof line, pos, "\r\n");
-      send_line(line, pos);
+    case CommandKind::kMap:
+    case CommandKind::kStatus:
+    case CommandKind::kTemp:
+    case CommandKind::kSupply:
+    case CommandKind::kHelp:
+      info_command(c);
       return;
-    }
+  }
+}
+
+// rate, range, filter, osr: the sensors' settings.
+void Console::configure(const Command& c, std::uint32_t now_ms) {
+  switch (c.kind) {
     case CommandKind::kRate:
       if (ctx_.sampler.running() && refuse_for_link(c.arg, ctx_.sampler.format())) return;
       if (set_rate(c.arg, now_ms)) reply("ok rate", rate_);
@@ -141,6 +148,14 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       else reply(filter ? "ok filter" : "ok osr", c.arg);
       return;
     }
+    default:
+      return;
+  }
+}
+
+// start, stop, record, read, bin, ascii: what the sampler sends and where.
+void Console::stream_command(const Command& c, std::uint32_t now_ms) {
+  switch (c.kind) {
     case CommandKind::kStart:
       if (ctx_.sampler.running()) {
         reply("err running");
@@ -165,6 +180,30 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       else reply("ok record capacity", ctx_.recorder->capacity());
       return;
     }
+    case CommandKind::kRead:
+      if (ctx_.sampler.running()) {
+        reply("err running");
+        return;
+      }
+      if (!ctx_.sampler.read_once(ctx_.clock)) reply("err read: sensors", ctx_.sampler.stats().last_errors.all(), true, " failed");
+      return;
+    case CommandKind::kBinary:
+      ctx_.sampler.set_format(OutputFormat::kBinary);
+      reply("ok binary");
+      return;
+    case CommandKind::kAscii:
+      if (ctx_.sampler.running() && refuse_for_link(rate_, OutputFormat::kAscii)) return;
+      ctx_.sampler.set_format(OutputFormat::kAscii);
+      reply("ok ascii");
+      return;
+    default:
+      return;
+  }
+}
+
+// cal, dump, image: the calibration recording in the EEPROM.
+void Console::recording_command(const Command& c) {
+  switch (c.kind) {
     case CommandKind::kCal:
       describe_recording();
       return;
@@ -195,22 +234,41 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       else image_.cancel();  // the line did not fit: send no bytes either
       return;
     }
-    case CommandKind::kRead:
+    default:
+      return;
+  }
+}
+
+// id, map, scan, status, temp, supply, help: what the board is and how it is doing.
+void Console::info_command(const Command& c) {
+  switch (c.kind) {
+    case CommandKind::kId: {
+      char line[kLineMax];
+      std::size_t pos = append_text(line, sizeof line, 0, "ok magtrack-fw " MAGTRACK_FW_VERSION " ");
+      pos = append_text(line, sizeof line, pos, ctx_.board_name);
+      pos = append_text(line, sizeof line, pos, " k=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.sensor_count()));
+      pos = append_text(line, sizeof line, pos, "\r\n");
+      send_line(line, pos);
+      return;
+    }
+    case CommandKind::kScan:
       if (ctx_.sampler.running()) {
         reply("err running");
         return;
       }
-      if (!ctx_.sampler.read_once(ctx_.clock)) reply("err read: sensors", ctx_.sampler.stats().last_errors.all(), true, " failed");
+      (void)ctx_.sensors.init(ctx_.sensors.range());  // absent buses are expected; the map says who answered
+      [[fallthrough]];
+    case CommandKind::kMap: {
+      char line[kLineMax];
+      std::size_t pos = append_text(line, sizeof line, 0, "ok map ");
+      pos = append_hex8(line, sizeof line, pos, ctx_.sensors.sensor_map());
+      pos = append_text(line, sizeof line, pos, " k=");
+      pos = append_int(line, sizeof line, pos, static_cast<long>(ctx_.sensors.sensor_count()));
+      pos = append_text(line, sizeof line, pos, "\r\n");
+      send_line(line, pos);
       return;
-    case CommandKind::kBinary:
-      ctx_.sampler.set_format(OutputFormat::kBinary);
-      reply("ok binary");
-      return;
-    case CommandKind::kAscii:
-      if (ctx_.sampler.running() && refuse_for_link(rate_, OutputFormat::kAscii)) return;
-      ctx_.sampler.set_format(OutputFormat::kAscii);
-      reply("ok ascii");
-      return;
+    }
     case CommandKind::kStatus:
       describe_status();
       return;
@@ -238,6 +296,8 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
     }
     case CommandKind::kHelp:
       reply("ok commands: id map scan rate<1..200> range<200|500> filter<0..3> osr<1..32> start stop read bin ascii status temp supply record cal dump image help");
+      return;
+    default:
       return;
   }
 }

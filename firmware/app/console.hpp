@@ -65,6 +65,10 @@ class Console final : public Task {
 
  private:
   void execute(const Command& c, std::uint32_t now_ms);
+  void configure(const Command& c, std::uint32_t now_ms);
+  void stream_command(const Command& c, std::uint32_t now_ms);
+  void recording_command(const Command& c);
+  void info_command(const Command& c);
   void describe_recording();
   void describe_status();
   bool refuse_for_link(long rate, OutputFormat format);  // replies the `err link` line when it refuses
