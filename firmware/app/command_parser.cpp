@@ -55,6 +55,7 @@ constexpr Entry kCommands[] = {
     {"image", CommandKind::kImage, false},   {"help", CommandKind::kHelp, false},
     {"filter", CommandKind::kFilter, true},  {"osr", CommandKind::kOsr, true},
     {"oversampling", CommandKind::kOsr, true},
+    {"fault", CommandKind::kFault, false},
 };
 
 bool in_range(CommandKind kind, long v) {

@@ -28,7 +28,7 @@ namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
   kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kImage, kScan, kSupply, kHelp,
-  kFilter, kOsr
+  kFilter, kOsr, kFault
 };
 
 enum class ParseError : std::uint8_t {

@@ -23,6 +23,10 @@ std::size_t append_hex8(char* out, std::size_t cap, std::size_t pos, unsigned v)
 }  // namespace
 
 void Console::poll(std::uint32_t now_ms) {
+  if (fault_.requested) {
+    if (fault_due()) ctx_.inject_fault();
+    return;  // nothing else is done meanwhile
+  }
   if (dumper_.active()) {
     dumper_.step(ctx_.io);
     return;  // commands wait until the dump is out (they stay in the receive buffer)
@@ -109,6 +113,15 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
     case CommandKind::kSupply:
     case CommandKind::kHelp:
       info_command(c);
+      return;
+    case CommandKind::kFault:
+      if (ctx_.inject_fault == nullptr) {
+        reply("err fault: no fault injection on this board");
+        return;
+      }
+      fault_.writable_when_out = ctx_.io.writable();
+      reply("ok fault: the board faults on purpose and resets");
+      fault_.requested = true;
       return;
   }
 }
@@ -295,11 +308,17 @@ void Console::info_command(const Command& c) {
       return;
     }
     case CommandKind::kHelp:
-      reply("ok commands: id map scan rate<1..200> range<200|500> filter<0..3> osr<1..32> start stop read bin ascii status temp supply record cal dump image help");
+      reply("ok commands: id map scan rate<1..200> range<200|500> filter<0..3> osr<1..32> start stop read bin ascii status temp supply record cal dump image fault help");
       return;
     default:
       return;
   }
+}
+
+bool Console::fault_due() {
+  constexpr unsigned kMaxPolls = 100;  // 1 s of console polls
+  if (ctx_.io.writable() >= fault_.writable_when_out) ++fault_.polls_drained;
+  return fault_.polls_drained >= 2 || ++fault_.polls >= kMaxPolls;
 }
 
 std::uint32_t Console::stream_bytes_per_second(std::size_t k, long rate, OutputFormat format) {

@@ -33,6 +33,7 @@ struct ConsoleContext {
   hw::VoltageSensor* supply = nullptr;     // optional
   const char* reset_cause = nullptr;       // optional: why the MCU last reset (RCC_CSR)
   const FaultRecord* last_fault = nullptr; // optional: what the fault handler left before that reset
+  void (*inject_fault)() = nullptr;        // optional: `fault` (debug) calls it; it does not return
 };
 
 class Console final : public Task {
@@ -83,6 +84,15 @@ class Console final : public Task {
   CalDumper dumper_{ctx_.recorder};
   CalImageSender image_{ctx_.recorder};
   long rate_ = kDefaultRate;
+  // `fault` (debug): answered first; the fault comes once the reply has left the transport plus one
+  // poll (the UART's last byte in its shift register), or a second after the request at the latest.
+  struct FaultRequest {
+    bool requested = false;
+    std::size_t writable_when_out = 0;  // writable() once the reply is gone
+    unsigned polls = 0;
+    unsigned polls_drained = 0;
+  } fault_;
+  bool fault_due();
 };
 
 }  // namespace magtrack::fw::app

@@ -13,19 +13,23 @@ trap 'rm -f "$out"' EXIT
 # received by the USART1 interrupt into the ring, every one must be answered.
 (sleep 1; printf 'id\r\nmap\r\nrate 0\r\nrate 150\r\nstart\r\nstatus\r\n'; sleep 0.5
  i=0; while [ $i -lt 20 ]; do printf 'status\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\nstatus\r\n'; sleep 0.1; i=$((i + 1)); done
- sleep 1) |
-  timeout 10 "$qemu" -M netduinoplus2 -nographic -monitor none -serial stdio -kernel "$elf" >"$out" 2>&1 || true
+ # The fault path: `fault` executes an undefined instruction; the handler records it and resets; the
+ # next boot's `status` names it (QEMU has no backup SRAM: the record's copy in .noinit RAM carries it).
+ sleep 1; printf 'fault\r\n'; sleep 1.5; printf 'status\r\n'; sleep 1) |
+  timeout 14 "$qemu" -M netduinoplus2 -nographic -monitor none -serial stdio -kernel "$elf" >"$out" 2>&1 || true
 status=0
 for expected in 'magtrack-fw [0-9.]* ready' 'ok magtrack-fw [0-9.]* stm32f405 k=0' 'ok map 0x00 k=0' \
-                'err out of range' 'ok rate 150' 'err no sensors' 'ok status frames=0 .* rate=150'; do
+                'err out of range' 'ok rate 150' 'err no sensors' 'ok status frames=0 .* rate=150 .* fault=none' \
+                'ok fault: the board faults on purpose and resets' \
+                'ok status .* fault=usagefault fault_pc=0x08[0-9a-f]* .*fault_cfsr=0x00010000'; do
   if ! grep -q "$expected" "$out"; then
     echo "missing: $expected"
     status=1
   fi
 done
-answered=$(grep -c 'ok status frames=0 ' "$out" || true)
+answered=$(grep -c 'ok status frames=0 .* fault=none' "$out" || true)
 if [ "$answered" -ne 201 ]; then
-  echo "status answered $answered times, expected 201"
+  echo "status answered $answered times before the fault, expected 201"
   status=1
 fi
 if [ $status -ne 0 ]; then

@@ -340,3 +340,50 @@ TEST_F(ConsoleAfterAFaultTest, StatusNamesTheResetCauseAndTheLastFault) {
 
 }  // namespace
 }  // namespace magtrack::fw
+
+namespace magtrack::fw {
+namespace {
+
+int g_faults = 0;
+void count_fault() { ++g_faults; }
+
+class ConsoleFaultTest : public testing::ConsoleFixture {
+ protected:
+  ConsoleFaultTest() : BasicConsoleFixture(0x01) {}
+  void use_injector() {
+    console = std::make_unique<app::Console>(app::ConsoleContext{transport, board.clock, sensors, sampler, scheduler,
+                                                                 sensor_task, "sim", nullptr, nullptr, nullptr,
+                                                                 nullptr, nullptr, &count_fault});
+    g_faults = 0;
+  }
+};
+
+// The debug command: answered, and only once the answer has left (else the reset would cut it).
+TEST_F(ConsoleFaultTest, FaultIsAnsweredThenInjectedOnceTheReplyIsOut) {
+  use_injector();
+  transport.host_send(reinterpret_cast<const std::uint8_t*>("fault\n"), 6);
+  console->poll(board.clock.now_ms());
+  EXPECT_EQ(g_faults, 0);
+  console->poll(board.clock.now_ms());
+  EXPECT_EQ(g_faults, 0) << "the reply is still queued";
+  EXPECT_EQ(take(), "ok fault: the board faults on purpose and resets\r\n");
+  console->poll(board.clock.now_ms());
+  EXPECT_EQ(g_faults, 0) << "one more poll for the UART's last byte";
+  console->poll(board.clock.now_ms());
+  EXPECT_EQ(g_faults, 1);
+}
+
+TEST_F(ConsoleFaultTest, AReplyThatNeverLeavesDoesNotHoldTheFaultForever) {
+  use_injector();
+  transport.host_send(reinterpret_cast<const std::uint8_t*>("fault\n"), 6);
+  console->poll(board.clock.now_ms());  // takes the command
+  for (int i = 0; i < 100 && g_faults == 0; ++i) console->poll(board.clock.now_ms());
+  EXPECT_EQ(g_faults, 1) << "within a second of polls";
+}
+
+TEST_F(ConsoleFaultTest, BoardsWithoutFaultInjectionSaySo) {
+  EXPECT_EQ(command("fault\n"), "err fault: no fault injection on this board\r\n");
+}
+
+}  // namespace
+}  // namespace magtrack::fw

@@ -9,6 +9,9 @@ namespace magtrack::fw::stm32 {
 namespace {
 
 app::FaultRecord* backup_record() { return reinterpret_cast<app::FaultRecord*>(kBackupSram); }  // NOLINT
+// A second copy in main SRAM, which a reset does not clear either: where backup SRAM is not there
+// (QEMU leaves it unimplemented) the record still reaches the next boot.
+__attribute__((section(".noinit"))) app::FaultRecord g_fault_copy;
 
 void enable_backup_sram() {
   reg<rcc::kApb1enr>() |= rcc::kApb1PwrEn;
@@ -31,6 +34,7 @@ void enable_backup_sram() {
   r.bfar = reg<scb::kBfar>();
   app::seal(r);
   *backup_record() = r;
+  g_fault_copy = r;
   // Off when on battery (the hold is what keeps it on); on USB power the reset below restarts it.
   gpio::at(board::kControlPort, gpio::kBsrr) = static_cast<std::uint32_t>(board::kBatteryHold) << 16;
   __asm volatile("dsb" ::: "memory");
@@ -48,11 +52,19 @@ BootReport read_boot_report() {
   reg<rcc::kCsr>() |= rcc::kCsrRmvf;
   enable_backup_sram();
   b.fault = *backup_record();
+  if (!app::valid(b.fault)) b.fault = g_fault_copy;
   *backup_record() = app::FaultRecord{};
+  g_fault_copy = app::FaultRecord{};
   return b;
 }
 
 void enable_fault_handlers() { reg<scb::kShcsr>() |= scb::kShcsrFaultsEnabled; }
+
+void inject_usage_fault() {
+  __asm volatile("udf #0");  // permanently undefined instruction: UsageFault (UNDEFINSTR)
+  for (;;) {
+  }
+}
 
 void fault_reset(app::FaultKind kind) {
   const auto pc = reinterpret_cast<std::uintptr_t>(__builtin_return_address(0));

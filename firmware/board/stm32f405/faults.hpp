@@ -21,6 +21,9 @@ BootReport read_boot_report();
 // MemManage, BusFault and UsageFault get their own handlers (else they escalate to HardFault).
 void enable_fault_handlers();
 
+// The `fault` debug command's action: executes an undefined instruction (a UsageFault).
+[[noreturn]] void inject_usage_fault();
+
 // Records `kind` (with the caller's return address as pc), releases the battery hold and resets.
 [[noreturn]] void fault_reset(app::FaultKind kind);
 

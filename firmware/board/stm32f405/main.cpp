@@ -114,7 +114,8 @@ extern "C" [[noreturn]] void magtrack_main() {
       scheduler.add(sensor_task, app::Period::per_second(app::Console::kDefaultRate), now, false);
   static app::Console console(app::ConsoleContext{io, clock, sensors, sampler, scheduler, sensor_id, "stm32f405",
                                                   &temperature, &recorder, &supply,
-                                                  app::reset_cause_name(boot.cause), &boot.fault});
+                                                  app::reset_cause_name(boot.cause), &boot.fault,
+                                                  &stm32::inject_usage_fault});
   static MiscTask misc_task(control, buttons, sampler, console, calibration);
   static ConsoleTask console_task(links, console);
   scheduler.add(console_task, app::Period::every_ms(10), now);

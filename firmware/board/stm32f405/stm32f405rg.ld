@@ -56,12 +56,19 @@ SECTIONS
     _ebss = .;
   } > RAM
 
+  /* Not zeroed at boot: survives a reset (a copy of the fault record, see faults.cpp). */
+  .noinit (NOLOAD) : ALIGN(4)
+  {
+    *(.noinit .noinit.*)
+    . = ALIGN(4);
+  } > RAM
+
   /* The stack is reserved so the size report (and the linker) catches RAM overflow. */
   .stack (NOLOAD) : ALIGN(8)
   {
     . = . + _stack_size;
   } > RAM
-  ASSERT(_ebss + _stack_size <= _estack, "RAM overflow: .data + .bss + stack exceed 128 KB")
+  ASSERT(ADDR(.stack) + _stack_size <= _estack, "RAM overflow: .data + .bss + .noinit + stack exceed 128 KB")
 
   /DISCARD/ : { *(.ARM.attributes) }
 }
