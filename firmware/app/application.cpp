@@ -5,6 +5,7 @@ namespace magtrack::fw::app {
 Application::Application(const BoardParts& parts)
     : parts_(parts),
       sampler_(parts_.sensors, parts_.io),
+      scheduler_(&parts_.clock),  // timed: the worst task run in `status`
       buttons_(parts_.control, static_cast<hw::PinMask>(parts_.pins.button_p0 | parts_.pins.button_power),
                /*active_low=*/true),
       buttons_task_(buttons_),
@@ -12,7 +13,8 @@ Application::Application(const BoardParts& parts)
       sensor_id_(add_early_tasks()),
       temperature_(parts_.thermometer != nullptr ? *parts_.thermometer : no_thermometer_),
       console_(ConsoleContext{parts_.io, parts_.clock, parts_.sensors, sampler_, scheduler_, sensor_id_,
-                              parts_.board_name, console_thermometer(), parts_.recorder, parts_.supply}),
+                              parts_.board_name, console_thermometer(), parts_.recorder, parts_.supply,
+                              parts_.reset_cause, parts_.last_fault, parts_.inject_fault}),
       console_task_(parts_.links, console_),
       power_(parts_.control, parts_.pins, buttons_, sampler_, console_) {
   const std::uint32_t now = parts_.clock.now_ms();
@@ -51,7 +53,8 @@ void Application::start(bool calibration, bool no_sensors, bool greet) {
   }
   if (calibration) {
     console_.set_rate(kCalRate, now);
-    console_.start_recording(now);
+    // Silent (no host asked for it): `cal` and `status` show the recording, or why there is none.
+    (void)console_.start_recording(now);
   }
 }
 

@@ -9,6 +9,7 @@
 #include "app/buttons.hpp"
 #include "app/cal_recorder.hpp"
 #include "app/console.hpp"
+#include "app/fault_record.hpp"
 #include "app/power_task.hpp"
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
@@ -47,6 +48,9 @@ struct BoardParts {
   CalRecorder* recorder = nullptr;
   hw::VoltageSensor* supply = nullptr;
   LinkPoller* links = nullptr;
+  const char* reset_cause = nullptr;        // why the MCU last reset (RCC_CSR), for `status`
+  const FaultRecord* last_fault = nullptr;  // what the fault handler saved before that reset
+  void (*inject_fault)() = nullptr;         // `fault` (debug): faults on purpose; does not return
 };
 
 class Application {
@@ -79,14 +83,6 @@ class Application {
    private:
     Buttons& buttons_;
   };
-  class SensorTask final : public Task {
-   public:
-    explicit SensorTask(Sampler& s) : sampler_(s) {}
-    void run(std::uint32_t) override { sampler_.tick(); }
-
-   private:
-    Sampler& sampler_;
-  };
   class ConsoleTask final : public Task {
    public:
     ConsoleTask(LinkPoller* links, Console& console) : links_(links), console_(console) {}
@@ -112,7 +108,7 @@ class Application {
   Scheduler scheduler_;
   Buttons buttons_;
   ButtonsTask buttons_task_;
-  SensorTask sensor_task_;
+  SamplerTask sensor_task_;
   Scheduler::TaskId sensor_id_;
   TemperatureTask temperature_;
   Console console_;

@@ -9,6 +9,7 @@
 
 #include "app/cal_recorder.hpp"
 #include "app/command_parser.hpp"
+#include "app/fault_record.hpp"
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
 #include "drivers/ist8308.hpp"
@@ -30,11 +31,20 @@ struct ConsoleContext {
   hw::Thermometer* thermometer = nullptr;  // optional
   CalRecorder* recorder = nullptr;         // optional (board with an EEPROM)
   hw::VoltageSensor* supply = nullptr;     // optional
+  const char* reset_cause = nullptr;       // optional: why the MCU last reset (RCC_CSR)
+  const FaultRecord* last_fault = nullptr; // optional: what the fault handler left before that reset
+  void (*inject_fault)() = nullptr;        // optional: `fault` (debug) calls it; it does not return
 };
 
 class Console final : public Task {
  public:
   static constexpr long kDefaultRate = 100;
+  // Highest rate `record` accepts: a record is an EEPROM write that blocks the loop for ~5 ms.
+  static constexpr long kMaxRecordRate = 50;
+  // Share of a rate-limited link (the UART) a stream may take; the rest is for replies and slack.
+  static constexpr std::uint32_t kMaxLinkSharePercent = 90;
+  // What a stream of k sensors at `rate` Sa/s takes, in bytes per second (ASCII: the longest lines).
+  static std::uint32_t stream_bytes_per_second(std::size_t k, long rate, OutputFormat format);
   explicit Console(const ConsoleContext& ctx) : ctx_(ctx) {}
 
   void run(std::uint32_t now_ms) override { poll(now_ms); }
@@ -45,12 +55,24 @@ class Console final : public Task {
   // The actions behind commands, for the board's own use (calibration started by button P0).
   // 1..200 Sa/s; also sets the sensors' over-sampling to suit. False if a sensor refused.
   bool set_rate(long rate, std::uint32_t now_ms);
-  void start_recording(std::uint32_t now_ms);
+  // Starts a calibration recording at the current rate. Sends nothing itself (the board starts
+  // one at power-up, when no host asked); the `record` command replies from the result.
+  struct RecordStart {
+    const char* error = nullptr;  // nullptr: started; else the `err` reply's text
+    long number = -1;             // appended to the error when >= 0
+  };
+  RecordStart start_recording(std::uint32_t now_ms);
   void stop_streaming(std::uint32_t now_ms);
 
  private:
   void execute(const Command& c, std::uint32_t now_ms);
+  void configure(const Command& c, std::uint32_t now_ms);
+  void stream_command(const Command& c, std::uint32_t now_ms);
+  void recording_command(const Command& c);
+  void info_command(const Command& c);
   void describe_recording();
+  void describe_status();
+  bool refuse_for_link(long rate, OutputFormat format);  // replies the `err link` line when it refuses
   void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
   bool send_line(const char* line, std::size_t n);  // false when it did not fit (nothing written)
 
@@ -62,6 +84,15 @@ class Console final : public Task {
   CalDumper dumper_{ctx_.recorder};
   CalImageSender image_{ctx_.recorder};
   long rate_ = kDefaultRate;
+  // `fault` (debug): answered first; the fault comes once the reply has left the transport plus one
+  // poll (the UART's last byte in its shift register), or a second after the request at the latest.
+  struct FaultRequest {
+    bool requested = false;
+    std::size_t writable_when_out = 0;  // writable() once the reply is gone
+    unsigned polls = 0;
+    unsigned polls_drained = 0;
+  } fault_;
+  bool fault_due();
 };
 
 }  // namespace magtrack::fw::app

@@ -54,16 +54,27 @@ HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& f
   app_.start(app::power_up(control_, SimControlPort::kPins), init.no_sensors, /*greet=*/false);
 }
 
+// The board lives every millisecond up to now_ms, as a real one would have while the host process
+// was not scheduled: a hiccup of the host delays the output, it does not make the board skip sampling
+// slots. More than a second behind (a stopped process), it jumps and the scheduler skips as on a stall.
 void HostBoard::step(std::uint32_t now_ms) {
-  if (powered_off()) return;
-  const std::uint32_t ahead = now_ms - board_.clock.now_ms();
-  if (ahead < 0x8000'0000u) board_.clock.advance_ms(ahead);
-  if (p0_held_from_power_up_ && board_.clock.now_ms() >= options_.p0_release_ms) {
-    control_.p0_down = false;  // the user lets go of the button held at power-up (once)
-    p0_held_from_power_up_ = false;
-  }
-  feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
-  app_.run_due(board_.clock.now_ms());
+  // The board's time has no gaps: every millisecond up to now_ms runs in turn (a host that comes late,
+  // a loaded machine, costs the board no slots), up to a second of catch-up; tasks' busy waits may have
+  // moved the clock already.
+  constexpr std::uint32_t kMaxCatchUpMs = 1000;
+  auto behind = [&] { return static_cast<std::int32_t>(now_ms - board_.clock.now_ms()); };
+  if (behind() > static_cast<std::int32_t>(kMaxCatchUpMs))
+    board_.clock.advance_ms(static_cast<std::uint32_t>(behind()) - kMaxCatchUpMs);
+  do {
+    if (powered_off()) return;
+    if (behind() > 0) board_.clock.advance_ms(1);
+    if (p0_held_from_power_up_ && board_.clock.now_ms() >= options_.p0_release_ms) {
+      control_.p0_down = false;  // the user lets go of the button held at power-up (once)
+      p0_held_from_power_up_ = false;
+    }
+    feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
+    app_.run_due(board_.clock.now_ms());
+  } while (behind() > 0);
 }
 
 }  // namespace magtrack::fw::sim

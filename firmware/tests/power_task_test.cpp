@@ -56,7 +56,8 @@ TEST_F(PowerTest, HeldP0OnBatteryRecordsAFullAcquisitionThenSwitchesOff) {
   auto b = boot(/*hold_p0=*/true, /*usb_power=*/false);
   EXPECT_TRUE(b->application().calibration_mode());
   EXPECT_TRUE(b->control().battery_held()) << "started from the power button: the battery hold closes at once";
-  EXPECT_NE(out.find("ok record capacity 2000"), std::string::npos) << out;
+  EXPECT_TRUE(b->sampler().recording()) << "the boot-time recording runs";
+  EXPECT_EQ(out.find("ok record"), std::string::npos) << "silently: no host asked for it (" << out << ")";
   // P0 is let go at 1 s (HostBoardOptions::p0_release_ms): that is no press, the recording goes on.
   run_until(*b, kFullRecordingMs - 1000);
   EXPECT_TRUE(b->sampler().recording()) << "still recording at " << now << " ms";

@@ -40,6 +40,7 @@ namespace fs = std::filesystem;
 using magtrack::testing::BackgroundProcess;
 using magtrack::testing::slurp_file;
 using ::testing::HasSubstr;
+using ::testing::Not;
 using namespace std::chrono_literals;
 
 const std::string kBin = MAGTRACK_BINARY_DIR;
@@ -331,7 +332,7 @@ TEST_F(VirtualDevice, FlowHoldP0DownloadCalibrateTrack) {
   ShellRun r = sh("magtrack-fw-sim --scene tumble --seed 4 --speed 50 --hold-p0 --eeprom p0.eeprom");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_THAT(r.err, HasSubstr("switched itself off"));
-  EXPECT_THAT(r.out, HasSubstr("ok record capacity 2000"));
+  EXPECT_THAT(r.out, Not(HasSubstr("ok record")));  // the board records silently (no host asked)
   r = sh("magtrack-cli download -d 'sim:--eeprom p0.eeprom' -o p0.img");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_THAT(r.err, HasSubstr("2000 records, K = 8, map 0xFF, range 500 uT, 10 Sa/s"));

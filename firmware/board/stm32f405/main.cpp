@@ -4,9 +4,11 @@
 #include "app/cal_recorder.hpp"
 #include "board/stm32f405/adc.hpp"
 #include "board/stm32f405/board_tasks.hpp"
+#include "board/stm32f405/faults.hpp"
 #include "board/stm32f405/otg_fs_device.hpp"
 #include "board/stm32f405/pinout.hpp"
 #include "board/stm32f405/stm32_gpio_port.hpp"
+#include "board/stm32f405/stm32_parallel_i2c.hpp"
 #include "board/stm32f405/system_clock.hpp"
 #include "board/stm32f405/systick_clock.hpp"
 #include "board/stm32f405/usart_transport.hpp"
@@ -22,12 +24,18 @@ using board::Links;
 
 constexpr app::ControlPins kControlPins{board::kButtonP0, board::kButtonPower, board::kVbusSense,
                                         board::kBatteryHold, board::kLed};
+// The watchdog is fed only while no task is later than this; it resets after ~1 s without a feed.
+constexpr std::uint32_t kTaskDeadlineMs = 100;
+constexpr std::uint32_t kWatchdogMs = 1000;
 
 }  // namespace
 
 extern "C" [[noreturn]] void magtrack_main() {
   // ---- MCU init
   const stm32::SystemClock clk = stm32::init_system_clock();
+  static const stm32::BootReport boot = stm32::read_boot_report();
+  stm32::enable_fault_handlers();
+  (void)stm32::ensure_brownout_level3();  // best effort: the default (BOR off) still boots
   static stm32::SysTickClock clock(clk.core_hz);
   stm32::enable_gpio_clocks(0x7);  // GPIOA, GPIOB, GPIOC
 
@@ -52,15 +60,15 @@ extern "C" [[noreturn]] void magtrack_main() {
 
   static stm32::Stm32GpioPort sensor_port(board::kSensorPort);
   sensor_port.make_open_drain_outputs(board::kSensorSdaPins | board::kSensorSclPin);
-  // 1.4 us half periods: SCL low >= 1.3 us as fast-mode I2C requires, ~350 kHz with call overhead.
-  static stm32::SpinDelay half_bit(clk.core_hz, board::kI2cHalfPeriodNs);
+  // Fast-mode bit timing on the cycle counter (see pinout.hpp).
+  static stm32::CycleDelay sensor_bit_waits(clock, board::kI2cLowNs, board::kI2cHighNs);
   static const drivers::ParallelI2cConfig sensor_bus_cfg = board::sensor_bus_config();
-  static drivers::ParallelI2c sensor_buses(sensor_port, half_bit, sensor_bus_cfg);
+  static stm32::Stm32ParallelI2c sensor_buses(sensor_port, sensor_bit_waits, sensor_bus_cfg);
   sensor_buses.release_all();
 
-  static stm32::SpinDelay eeprom_half_bit(clk.core_hz, board::kI2cHalfPeriodNs);
+  static stm32::CycleDelay eeprom_bit_waits(clock, board::kI2cLowNs, board::kI2cHighNs);
   static const drivers::ParallelI2cConfig eeprom_bus_cfg = board::eeprom_bus_config();
-  static drivers::ParallelI2c eeprom_bus(port_b, eeprom_half_bit, eeprom_bus_cfg);
+  static stm32::Stm32ParallelI2c eeprom_bus(port_b, eeprom_bit_waits, eeprom_bus_cfg);
   eeprom_bus.release_all();
   static const drivers::Eeprom24m01Config eeprom_cfg{};
   static drivers::Eeprom24m01 eeprom(eeprom_bus, clock, eeprom_cfg);
@@ -77,12 +85,22 @@ extern "C" [[noreturn]] void magtrack_main() {
   const drivers::SensorErrors init_errors = sensors.init(drivers::ist8308::Range::k500uT);
 
   // ---- The application
-  static app::Application application(app::BoardParts{io, clock, sensors, control, kControlPins, "stm32f405",
-                                                      &adc_thermometer, &recorder, &supply, &links});
+  app::BoardParts parts{io, clock, sensors, control, kControlPins, "stm32f405", &adc_thermometer, &recorder, &supply,
+                        &links};
+  parts.reset_cause = app::reset_cause_name(boot.cause);
+  parts.last_fault = &boot.fault;
+  parts.inject_fault = &stm32::inject_usage_fault;
+  static app::Application application(parts);
   application.start(calibration, init_errors.no_sensors);
+  app::Scheduler& scheduler = application.scheduler();
 
+  scheduler.set_stack_canary(stm32::place_stack_canary(), stm32::kStackCanary);
+  stm32::start_watchdog(kWatchdogMs);
   for (;;) {
-    application.run_due(clock.now_ms());
+    const std::uint32_t t = clock.now_ms();
+    if (scheduler.on_time(t, kTaskDeadlineMs)) stm32::feed_watchdog();
+    application.run_due(t);
+    if (!scheduler.stack_intact()) stm32::fault_reset(app::FaultKind::kStackOverflow);
     links.poll();  // keep USB and the UART busy between tasks
   }
 }

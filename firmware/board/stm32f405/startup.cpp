@@ -12,15 +12,15 @@ extern InitFn __init_array_start[], __init_array_end[];
 [[noreturn]] void magtrack_main();  // board/stm32f405/main.cpp
 [[noreturn]] void Reset_Handler();
 [[noreturn]] void Default_Handler();
-[[noreturn]] void HardFault_Handler();
+void HardFault_Handler();   // board/stm32f405/faults.cpp: record, release the battery, reset
+void MemManage_Handler();
+void BusFault_Handler();
+void UsageFault_Handler();
 void SysTick_Handler();
+void USART1_IRQHandler();  // board/stm32f405/usart_transport.cpp
 }
 
 extern "C" [[noreturn]] void Default_Handler() {
-  for (;;) {
-  }
-}
-extern "C" [[noreturn]] void HardFault_Handler() {
   for (;;) {
   }
 }
@@ -43,25 +43,30 @@ namespace {
 using Vector = void (*)();
 constexpr std::uint32_t kVectors = 16 + 82;  // core exceptions + STM32F405 IRQs
 }  // namespace
+static_assert(magtrack::fw::stm32::nvic::kUsart1Irq == 37, "USART1_IRQHandler's place in g_vectors below");
 
-// Core exceptions; every peripheral IRQ goes to Default_Handler (the firmware polls).
+// Core exceptions; peripheral IRQs go to Default_Handler except USART1 (receive interrupt).
 extern "C" __attribute__((section(".isr_vector"), used)) const Vector g_vectors[kVectors] = {
     reinterpret_cast<Vector>(&_estack),  // initial stack pointer
     Reset_Handler,
     Default_Handler,    // NMI
     HardFault_Handler,  // HardFault
-    Default_Handler,    // MemManage
-    Default_Handler,    // BusFault
-    Default_Handler,    // UsageFault
+    MemManage_Handler,
+    BusFault_Handler,
+    UsageFault_Handler,
     nullptr, nullptr, nullptr, nullptr,
     Default_Handler,  // SVCall
     Default_Handler,  // DebugMonitor
     nullptr,
     Default_Handler,  // PendSV
     SysTick_Handler,
-#define MAGTRACK_D4 Default_Handler, Default_Handler, Default_Handler, Default_Handler,
+#define MAGTRACK_D1 Default_Handler,
+#define MAGTRACK_D4 MAGTRACK_D1 MAGTRACK_D1 MAGTRACK_D1 MAGTRACK_D1
 #define MAGTRACK_D20 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4
-    MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D20 Default_Handler, Default_Handler,  // IRQ 0..81
+    MAGTRACK_D20 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D4 MAGTRACK_D1  // IRQ 0..36
+    USART1_IRQHandler,                                                        // IRQ 37
+    MAGTRACK_D20 MAGTRACK_D20 MAGTRACK_D4                                     // IRQ 38..81
 #undef MAGTRACK_D20
 #undef MAGTRACK_D4
+#undef MAGTRACK_D1
 };
