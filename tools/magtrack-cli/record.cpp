@@ -76,7 +76,6 @@ SessionOptions record_session_options(const RecordConfig& cfg) {
     sim.corrupt = cfg.corrupt;
     sim.frames = cfg.frames;
     o.simulation = sim;
-    o.array_file = cfg.array_file;
   } else {
     o.source = cfg.source;
     o.frame_rate_hz = cfg.rate_hz;
@@ -85,8 +84,8 @@ SessionOptions record_session_options(const RecordConfig& cfg) {
     // the one the stream shows: a device with fewer sensors than the array must not stall --frames.
     o.num_sensors = cfg.sensors;
     o.sensors_from_stream = true;
-    o.array_file = cfg.array_file;
   }
+  o.array_file = cfg.array_file;
   return o;
 }
 
