@@ -1,6 +1,6 @@
-// magtrack-cli: tracking from the command line. Thin: argument parsing here, the pipeline in track.cpp
-// and pipeline.cpp, recording/replay/stream in record.cpp, sources in source.cpp, the precision planner
-// in plan.cpp.
+// magtrack-cli: tracking from the command line. Thin: argument parsing here (one register_<subcommand>
+// each), printing in track.cpp (track, demo), record.cpp (record, replay, stream), plan.cpp and
+// device_commands.cpp; the pipeline is the library's magtrack::Session.
 //
 // Exit codes: 0 ok (also --help, --version), 1 runtime failure, 2 usage error or bad input.
 #include <CLI/CLI.hpp>

@@ -57,7 +57,7 @@ struct TrackConfig {
   // stays the one taken at the reference temperature.
   double temperature_c = std::numeric_limits<double>::quiet_NaN();
   // A live device: its temperature is asked before the stream starts and every this many seconds while
-  // it runs (0: only before), unless --temperature gives it (live_device.hpp).
+  // it runs (0: only before), unless --temperature gives it (magtrack::Session).
   double temperature_interval_s = 10.0;
 };
 
