@@ -315,7 +315,7 @@ void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out,
   }
 }
 
-void Calibration::apply(const RawFrame& frame, FieldFrame& out) const {
+void Calibration::apply(const RawFrame& frame, FieldFrame& out) const noexcept {
   const std::size_t k_count = sensors.size();
   if (out.size() != k_count) out.resize(k_count);
   const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;

@@ -387,7 +387,7 @@ DipoleFit::~DipoleFit() = default;
 DipoleFit::DipoleFit(DipoleFit&&) noexcept = default;
 DipoleFit& DipoleFit::operator=(DipoleFit&&) noexcept = default;
 
-bool DipoleFit::fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* result) {
+bool DipoleFit::fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* result) noexcept {
   return impl_->fit(frame, initial, result);
 }
 bool DipoleFit::cramer_rao_bound(const DipoleState& truth, DipoleFitResult* bound,

@@ -667,7 +667,7 @@ Tracker::~Tracker() = default;
 Tracker::Tracker(Tracker&&) noexcept = default;
 Tracker& Tracker::operator=(Tracker&&) noexcept = default;
 
-const Pose& Tracker::update(const FieldFrame& frame) { return impl_->update(frame); }
+const Pose& Tracker::update(const FieldFrame& frame) noexcept { return impl_->update(frame); }
 
 void Tracker::reset() { impl_->drop(); }
 

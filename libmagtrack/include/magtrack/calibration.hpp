@@ -175,7 +175,7 @@ struct MAGTRACK_EXPORT Calibration {
              std::span<const std::uint8_t> saturation = {}) const;
   // A decoded frame: column c is slot sensor_slot(frame.sensor_map, c); sensors absent from the frame
   // get valid = 0. Also copies sequence. Never throws, no allocation when out has K columns.
-  void apply(const RawFrame& frame, FieldFrame& out) const;
+  void apply(const RawFrame& frame, FieldFrame& out) const noexcept;
 };
 
 // Computes the calibration. Throws magtrack::Error for input no calibration can come from: invalid

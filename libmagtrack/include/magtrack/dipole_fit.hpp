@@ -162,7 +162,7 @@ class MAGTRACK_EXPORT DipoleFit {
 
   // Fits `frame` (frame.size() == array size) starting from `initial`. Writes *result, returns
   // result->ok(). No allocation, no throw.
-  bool fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* result);
+  bool fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* result) noexcept;
 
   // Cramer-Rao lower bound at `truth`: the covariance F^-1, F = J^T S^-1 J evaluated at the truth with
   // the options' noise model S, over the sensors with valid[k] != 0 (all when `valid` is empty). Fills

@@ -142,7 +142,7 @@ class MAGTRACK_EXPORT Tracker {
 
   // Processes one frame; the returned reference stays valid until the next update(). No throw, no
   // allocation.
-  const Pose& update(const FieldFrame& frame);
+  const Pose& update(const FieldFrame& frame) noexcept;
 
   // Forgets the track: the next frame cold starts. Counters are kept.
   void reset();
