@@ -238,7 +238,14 @@ class Session::QueueSink final : public FrameSink {
       return;
     }
     Queued& q = items_[size_++];
-    q.raw = raw;
+    // The header and the 3K counts in use (not the whole 64-sensor array: this runs for every frame).
+    q.raw.wire_seq = raw.wire_seq;
+    q.raw.sequence = raw.sequence;
+    q.raw.num_sensors = raw.num_sensors;
+    q.raw.sensor_map = raw.sensor_map;
+    q.raw.receive_time_ns = raw.receive_time_ns;
+    const std::span<const std::int16_t> counts = raw.raw();
+    std::copy(counts.begin(), counts.end(), q.raw.counts.begin());
     q.missing = std::exchange(missing_, 0);
     q.rejected = std::exchange(rejected_, 0);
   }
