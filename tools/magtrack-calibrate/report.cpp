@@ -38,82 +38,95 @@ double percentile(std::vector<double> v, double q) {
   return v[i];
 }
 
-}  // namespace
+// Where the parts of the page go.
+struct Layout {
+  std::size_t rows = 0;
+  double width = 0, scatter_top = 70.0, charts_top = 0, chart_h = 240.0, height = 0;
+};
 
-std::string svg_report(const CalibrationSet& set, const Calibration& cal, const CalibrationOptions& options,
-                       const std::string& title) {
-  const std::size_t kk = cal.size();
-  const std::size_t nn = set.readings();
-  const double b0 = cal.field_magnitude_ut;
-  const std::size_t rows = (kk + kPanelsPerRow - 1) / kPanelsPerRow;
-  const double width = 2 * kMargin + kPanelsPerRow * kPanel;
-  const double scatter_top = 70.0;
-  const double charts_top = scatter_top + static_cast<double>(rows) * kPanel + 30.0;
-  const double chart_h = 240.0;
-  const double height = charts_top + chart_h + 60.0;
+Layout layout_for(std::size_t sensors) {
+  Layout l;
+  l.rows = (sensors + kPanelsPerRow - 1) / kPanelsPerRow;
+  l.width = 2 * kMargin + kPanelsPerRow * kPanel;
+  l.charts_top = l.scatter_top + static_cast<double>(l.rows) * kPanel + 30.0;
+  l.height = l.charts_top + l.chart_h + 60.0;
+  return l;
+}
 
+// The title, the summary line and the legend.
+std::string page_header(const Layout& l, const CalibrationSet& set, const Calibration& cal, const std::string& title) {
   std::string svg = fmt::format(
       "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{:.0f}\" height=\"{:.0f}\" viewBox=\"0 0 {:.0f} {:.0f}\" "
       "font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n",
-      width, height, width, height);
+      l.width, l.height, l.width, l.height);
   svg += fmt::format("<text x=\"{}\" y=\"24\" font-size=\"16\" font-weight=\"bold\">{}</text>\n", kMargin, escape(title));
   svg += fmt::format(
       "<text x=\"{}\" y=\"42\">{} readings, {} sensors, B0 = {:.2f} uT ({}); verdict: <tspan fill=\"{}\" "
       "font-weight=\"bold\">{}</tspan></text>\n",
-      kMargin, nn, kk, b0, cal.field_magnitude_given ? "given" : "arbitrary scale", cal.accepted ? "#1a7f37" : "#cf222e",
-      cal.accepted ? "accepted" : "rejected");
+      kMargin, set.readings(), cal.size(), cal.field_magnitude_ut, cal.field_magnitude_given ? "given" : "arbitrary scale",
+      cal.accepted ? "#1a7f37" : "#cf222e", cal.accepted ? "accepted" : "rejected");
   svg += fmt::format(
       "<text x=\"{}\" y=\"58\" fill=\"#555\">Readings within 0.35 B0 of each sensor's xy plane, projected on it: "
       "<tspan fill=\"#999\">raw (counts / nominal LSB per uT)</tspan>, <tspan fill=\"#0969da\">corrected T (V - O)"
       "</tspan>; the circle has radius B0.</text>\n",
       kMargin);
+  return svg;
+}
 
-  // ---- Scatter panels.
-  std::vector<double> residuals;
-  for (std::size_t k = 0; k < kk; ++k) {
-    const SensorCalibration& s = cal.sensors[k];
-    const double x0 = kMargin + static_cast<double>(k % kPanelsPerRow) * kPanel;
-    const double y0 = scatter_top + static_cast<double>(k / kPanelsPerRow) * kPanel;
-    const double cx = x0 + kPanel / 2, cy = y0 + kPanel / 2 + 6;
-    const double scale = (kPanel / 2 - 22) / (1.25 * b0);  // px per uT
-    const int id = k < cal.ids.size() ? cal.ids[k] : static_cast<int>(k);
-    svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"none\" "
-                       "stroke=\"#ddd\"/>\n",
-                       x0 + 2, y0 + 2, kPanel - 4, kPanel - 4);
-    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">sensor {} (id {}){}</text>\n", x0 + 8,
-                       y0 + 16, k, id, s.accepted ? "" : " REJECTED");
-    svg += fmt::format("<line x1=\"{0:.1f}\" y1=\"{1:.1f}\" x2=\"{2:.1f}\" y2=\"{1:.1f}\" stroke=\"#eee\"/>"
-                       "<line x1=\"{3:.1f}\" y1=\"{4:.1f}\" x2=\"{3:.1f}\" y2=\"{5:.1f}\" stroke=\"#eee\"/>\n",
-                       x0 + 6, cy, x0 + kPanel - 6, cx, y0 + 22, y0 + kPanel - 6);
-    svg += fmt::format("<circle cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"{:.1f}\" fill=\"none\" stroke=\"#1a7f37\" "
-                       "stroke-dasharray=\"3,3\"/>\n",
-                       cx, cy, b0 * scale);
-    const bool fitted = sensor_fitted(s);
-    const Eigen::Matrix3d t_ut = s.T * 1e6;
-    std::string raw_pts, cor_pts;
-    std::size_t drawn = 0;
-    const std::size_t step = std::max<std::size_t>(1, nn / (3 * kMaxPoints));
-    for (std::size_t n = 0; n < nn; n += 1) {
-      if (set.is_saturated(n, k)) continue;
-      const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
-      const Eigen::Vector3d b = t_ut * (v - s.offset);
-      if (fitted) residuals.push_back(b0 - b.norm());
-      if (n % step != 0 || drawn >= kMaxPoints) continue;
-      const Eigen::Vector3d raw = v / set.lsb_per_ut;
-      const Eigen::Vector3d plane = fitted ? b : raw;
-      if (std::abs(plane(2)) > 0.35 * b0) continue;
-      ++drawn;
-      raw_pts += fmt::format("M{:.1f} {:.1f}h0", cx + raw(0) * scale, cy - raw(1) * scale);
-      if (fitted) cor_pts += fmt::format("M{:.1f} {:.1f}h0", cx + b(0) * scale, cy - b(1) * scale);
-    }
-    svg += fmt::format("<path d=\"{}\" stroke=\"#999\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", raw_pts);
-    if (fitted)
-      svg += fmt::format("<path d=\"{}\" stroke=\"#0969da\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", cor_pts);
-    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">res {:.3f} uT, cover {:.2f}</text>\n", x0 + 8,
-                       y0 + kPanel - 10, s.residual_rms_ut, s.coverage);
+// Sensor k's scatter panel; its stage-1 residuals are appended to `residuals`.
+std::string scatter_panel(const Layout& l, const CalibrationSet& set, const Calibration& cal, std::size_t k,
+                          std::vector<double>& residuals) {
+  const std::size_t nn = set.readings();
+  const double b0 = cal.field_magnitude_ut;
+  const double scatter_top = l.scatter_top;
+  std::string svg;
+  const SensorCalibration& s = cal.sensors[k];
+  const double x0 = kMargin + static_cast<double>(k % kPanelsPerRow) * kPanel;
+  const double y0 = scatter_top + static_cast<double>(k / kPanelsPerRow) * kPanel;
+  const double cx = x0 + kPanel / 2, cy = y0 + kPanel / 2 + 6;
+  const double scale = (kPanel / 2 - 22) / (1.25 * b0);  // px per uT
+  const int id = k < cal.ids.size() ? cal.ids[k] : static_cast<int>(k);
+  svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"none\" "
+                     "stroke=\"#ddd\"/>\n",
+                     x0 + 2, y0 + 2, kPanel - 4, kPanel - 4);
+  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">sensor {} (id {}){}</text>\n", x0 + 8,
+                     y0 + 16, k, id, s.accepted ? "" : " REJECTED");
+  svg += fmt::format("<line x1=\"{0:.1f}\" y1=\"{1:.1f}\" x2=\"{2:.1f}\" y2=\"{1:.1f}\" stroke=\"#eee\"/>"
+                     "<line x1=\"{3:.1f}\" y1=\"{4:.1f}\" x2=\"{3:.1f}\" y2=\"{5:.1f}\" stroke=\"#eee\"/>\n",
+                     x0 + 6, cy, x0 + kPanel - 6, cx, y0 + 22, y0 + kPanel - 6);
+  svg += fmt::format("<circle cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"{:.1f}\" fill=\"none\" stroke=\"#1a7f37\" "
+                     "stroke-dasharray=\"3,3\"/>\n",
+                     cx, cy, b0 * scale);
+  const bool fitted = sensor_fitted(s);
+  const Eigen::Matrix3d t_ut = s.T * 1e6;
+  std::string raw_pts, cor_pts;
+  std::size_t drawn = 0;
+  const std::size_t step = std::max<std::size_t>(1, nn / (3 * kMaxPoints));
+  for (std::size_t n = 0; n < nn; n += 1) {
+    if (set.is_saturated(n, k)) continue;
+    const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+    const Eigen::Vector3d b = t_ut * (v - s.offset);
+    if (fitted) residuals.push_back(b0 - b.norm());
+    if (n % step != 0 || drawn >= kMaxPoints) continue;
+    const Eigen::Vector3d raw = v / set.lsb_per_ut;
+    const Eigen::Vector3d plane = fitted ? b : raw;
+    if (std::abs(plane(2)) > 0.35 * b0) continue;
+    ++drawn;
+    raw_pts += fmt::format("M{:.1f} {:.1f}h0", cx + raw(0) * scale, cy - raw(1) * scale);
+    if (fitted) cor_pts += fmt::format("M{:.1f} {:.1f}h0", cx + b(0) * scale, cy - b(1) * scale);
   }
+  svg += fmt::format("<path d=\"{}\" stroke=\"#999\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", raw_pts);
+  if (fitted)
+    svg += fmt::format("<path d=\"{}\" stroke=\"#0969da\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", cor_pts);
+  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">res {:.3f} uT, cover {:.2f}</text>\n", x0 + 8,
+                     y0 + kPanel - 10, s.residual_rms_ut, s.coverage);
+  return svg;
+}
 
-  // ---- Residual histogram (left half).
+// The histogram of the stage-1 residuals of every fitted sensor (left half).
+std::string residual_histogram(const Layout& l, const std::vector<double>& residuals) {
+  const double width = l.width, charts_top = l.charts_top, chart_h = l.chart_h;
+  std::string svg;
   const double hx = kMargin, hw = width / 2 - 2 * kMargin, hy = charts_top;
   svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">Stage-1 residuals B0 - |b| (uT), all fitted "
                      "sensors</text>\n",
@@ -147,7 +160,14 @@ std::string svg_report(const CalibrationSet& set, const Calibration& cal, const 
                        residuals.size(), outside ? fmt::format(", {} outside the plotted range", outside) : "");
   }
 
-  // ---- sqrt(E_k) per sensor (right half).
+  return svg;
+}
+
+// sqrt(E_k) per sensor against the alert threshold (right half).
+std::string consistency_chart(const Layout& l, const Calibration& cal, const CalibrationOptions& options) {
+  const std::size_t kk = cal.size();
+  const double width = l.width, charts_top = l.charts_top, chart_h = l.chart_h;
+  std::string svg;
   const double ex = width / 2 + kMargin, ew = width / 2 - 2 * kMargin, ey = charts_top;
   svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">Consistency sqrt(E_k) (Eq. 4), uT</text>\n",
                      ex, ey);
@@ -182,6 +202,19 @@ std::string svg_report(const CalibrationSet& set, const Calibration& cal, const 
   svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"black\"/>\n", ex, base,
                      ex + ew, base);
   svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">sensor index</text>\n", ex, base + 30);
+  return svg;
+}
+
+}  // namespace
+
+std::string svg_report(const CalibrationSet& set, const Calibration& cal, const CalibrationOptions& options,
+                       const std::string& title) {
+  const Layout l = layout_for(cal.size());
+  std::string svg = page_header(l, set, cal, title);
+  std::vector<double> residuals;
+  for (std::size_t k = 0; k < cal.size(); ++k) svg += scatter_panel(l, set, cal, k, residuals);
+  svg += residual_histogram(l, residuals);
+  svg += consistency_chart(l, cal, options);
   svg += "</svg>\n";
   return svg;
 }
