@@ -33,7 +33,7 @@
 #include <string>
 #include <vector>
 
-#include "magtrack/dipole_fit.hpp"  // RobustLoss
+#include "magtrack/types.hpp"  // RobustLoss
 #include "magtrack/field_frame.hpp"
 #include "magtrack/geometry.hpp"
 #include "magtrack/raw_frame.hpp"

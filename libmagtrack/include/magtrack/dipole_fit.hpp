@@ -31,6 +31,7 @@
 #pragma once
 
 #include "magtrack/export.hpp"
+#include "magtrack/types.hpp"
 
 #include <Eigen/Core>
 
@@ -60,7 +61,6 @@ enum class BackgroundModel : std::uint8_t {
   kFixed            // B0 = background_vector, 0 parameters
 };
 
-enum class RobustLoss : std::uint8_t { kNone, kHuber, kCauchy };
 
 struct MAGTRACK_EXPORT DipoleFitOptions {
   int num_dipoles = 1;
@@ -94,14 +94,6 @@ struct MAGTRACK_EXPORT DipoleFitOptions {
   int num_parameters() const;
 };
 
-enum class FitTermination : std::uint8_t {
-  kConverged,          // a tolerance was met
-  kHitIterationLimit,  // max_iterations reached first
-  kDiverged,           // left the valid region (too close to a sensor, too far, non-finite)
-  kNonFiniteInput,     // a valid sensor's field or the initial guess is NaN or infinite
-  kInvalidInput,       // fewer valid field components than parameters, or a bad initial guess
-};
-MAGTRACK_EXPORT const char* to_string(FitTermination t);
 
 // What the fit starts from (and, as DipoleFitResult::state(), what it found).
 struct MAGTRACK_EXPORT DipoleState {

@@ -26,5 +26,6 @@
 #include "magtrack/tracker.hpp"           // warm start, cold start, loss of track
 #include "magtrack/transport.hpp"         // the byte-stream interface
 #include "magtrack/transports.hpp"        // open_transport(spec): USB, tty, TCP, exec, sim
+#include "magtrack/types.hpp"             // the enums several headers share
 #include "magtrack/version.hpp"
 #include "magtrack/wire.hpp"              // the frame codec (shared with the firmware)

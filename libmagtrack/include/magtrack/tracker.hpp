@@ -31,6 +31,7 @@
 #pragma once
 
 #include "magtrack/export.hpp"
+#include "magtrack/types.hpp"
 
 #include <Eigen/Core>
 
@@ -96,14 +97,6 @@ struct MAGTRACK_EXPORT TrackerOptions {
   bool IsValid(std::size_t sensors, std::string* error) const;
 };
 
-enum class TrackStatus : std::uint8_t {
-  kTracking,      // warm fit accepted
-  kReacquired,    // cold start succeeded (first frame, or after a loss)
-  kLost,          // no acceptable fit, warm or cold
-  kMagnetAbsent,  // the background alone explains the frame, or |m| < min_moment
-  kInvalidFrame,  // wrong size, a non-finite valid sensor, too few valid sensors
-};
-MAGTRACK_EXPORT const char* to_string(TrackStatus s);
 
 struct MAGTRACK_EXPORT Pose {
   TrackStatus status = TrackStatus::kInvalidFrame;
