@@ -68,14 +68,7 @@ SessionOptions record_session_options(const RecordConfig& cfg) {
   o.realtime = cfg.realtime;
   o.max_duration_s = cfg.duration_s;
   if (cfg.simulate) {
-    SimulationOptions sim;
-    sim.scene = cfg.scene;
-    sim.seed = cfg.seed;
-    sim.noise_ut = cfg.noise_ut;
-    sim.rate_hz = cfg.rate_hz;
-    sim.corrupt = cfg.corrupt;
-    sim.frames = cfg.frames;
-    o.simulation = sim;
+    o.simulation = simulation_of(cfg);
   } else {
     o.source = cfg.source;
     o.frame_rate_hz = cfg.rate_hz;

@@ -41,15 +41,8 @@ bool live_view_wanted(bool quiet, bool to_stdout) {
 SessionOptions session_options(const TrackConfig& cfg) {
   SessionOptions o;
   if (cfg.simulate) {
-    SimulationOptions sim;
-    sim.scene = cfg.scene;
-    sim.seed = cfg.seed;
-    sim.noise_ut = cfg.noise_ut;
-    sim.rate_hz = cfg.rate_hz;
-    sim.corrupt = cfg.corrupt;
-    sim.temperature_c = cfg.temperature_c;
-    sim.frames = cfg.frames;
-    o.simulation = sim;
+    o.simulation = simulation_of(cfg);
+    o.simulation->temperature_c = cfg.temperature_c;
   } else {
     o.source = cfg.source;
     o.frame_rate_hz = cfg.source_rate_hz;

@@ -68,6 +68,20 @@ SensorArray load_array(const std::string& file);
 // Runs the pipeline; returns the exit code. Throws UsageError / RuntimeFailure.
 int run_track(const TrackConfig& config);
 
+// The in-process simulation a command's --scene, --seed, --noise-uT, --rate, --corrupt and --frames
+// describe (TrackConfig, RecordConfig).
+template <class Config>
+SimulationOptions simulation_of(const Config& c) {
+  SimulationOptions sim;
+  sim.scene = c.scene;
+  sim.seed = c.seed;
+  sim.noise_ut = c.noise_ut;
+  sim.rate_hz = c.rate_hz;
+  sim.corrupt = c.corrupt;
+  sim.frames = c.frames;
+  return sim;
+}
+
 // Opens a session; a library Error becomes a UsageError (bad input) or a RuntimeFailure (unavailable).
 std::unique_ptr<Session> open_session(const SessionOptions& options);
 
