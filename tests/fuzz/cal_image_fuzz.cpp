@@ -55,10 +55,15 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     ci::Header out;
     if (ci::check_image(img.data(), img.size(), out) != ci::ImageStatus::kOk) fail("a valid image is rejected");
     if (out.count != h.count || out.crc != h.crc) fail("fields read back differ");
-    // Any flipped bit of an accepted image is detected.
+    // A flipped bit of an accepted image is detected: always, where it leaves the CRC's message the same
+    // length (CRC-16 finds every single-bit error); in the count field it changes how many records the
+    // CRC covers, so a different message may share the CRC (probability 2^-16; the fuzzer found one,
+    // docs/calibration-image.md). There, an accepted image must still be a consistent one (check()).
     const std::size_t bit = (static_cast<std::size_t>(data[0]) * 131u) % (8 * ci::image_bytes(h.k, h.count));
     img[bit / 8] = static_cast<std::uint8_t>(img[bit / 8] ^ (1u << (bit % 8)));
-    if (ci::check_image(img.data(), img.size(), out) == ci::ImageStatus::kOk) fail("a flipped bit went unnoticed");
+    const bool in_count = bit / 8 == ci::kCountOffset || bit / 8 == ci::kCountOffset + 1;
+    if (!in_count && ci::check_image(img.data(), img.size(), out) == ci::ImageStatus::kOk)
+      fail("a flipped bit went unnoticed");
     check(img.data(), img.size());
   }
   return 0;
