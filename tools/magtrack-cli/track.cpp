@@ -92,8 +92,7 @@ void print_common_summary(const Session& s, double max_chi2) {
              max_chi2 > 0.0 ? fmt::format("{}", max_chi2) : std::string("chi-square test"));
 }
 
-// wall_s: the run's wall time; paced_s: the part of it spent waiting for the pace (--realtime), left
-// out of the per-frame cost of the rest.
+// wall_s: the run's wall time (with --realtime it includes the waits for the pace).
 void print_timing(const Session& s, double wall_s) {
   const TimeHistogram& h = s.counters().fit_us;
   const double rows = static_cast<double>(s.counters().frames);
