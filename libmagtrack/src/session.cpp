@@ -294,8 +294,7 @@ void Session::open(const SessionOptions& options, std::unique_ptr<Transport> tra
     source_.spec = transport->description();
     source_.transport = std::move(transport);
     source_.starts_at_frame = starts_at_frame;
-    array_ = options.array ? *options.array : load_array_file(options.array_file);
-    array_origin_ = options.array ? "given" : (options.array_file.empty() ? "default" : "--array " + options.array_file);
+    use_given_array(options);
   } else {
     open_source(options);
   }
@@ -306,10 +305,15 @@ void Session::open(const SessionOptions& options, std::unique_ptr<Transport> tra
 
 Session::~Session() = default;
 
+// The array of the options (given, or --array FILE, else the paper's), for sources that bring none.
+void Session::use_given_array(const SessionOptions& o) {
+  array_ = o.array ? *o.array : load_array_file(o.array_file);
+  array_origin_ = o.array ? "given" : (o.array_file.empty() ? "default" : "--array " + o.array_file);
+}
+
 void Session::open_source(const SessionOptions& o) {
   if (o.simulation) {
-    array_ = o.array ? *o.array : load_array_file(o.array_file);
-    array_origin_ = o.array ? "given" : (o.array_file.empty() ? "default" : "--array " + o.array_file);
+    use_given_array(o);
     auto sim = std::make_unique<SimulatedSource>(array_, *o.simulation, o.realtime);
     simulation_ = sim.get();
     source_.spec = "--simulate";

@@ -256,6 +256,7 @@ class MAGTRACK_EXPORT Session {
 
   void open(const SessionOptions& options, std::unique_ptr<Transport> transport, bool starts_at_frame);
   void open_source(const SessionOptions& options);
+  void use_given_array(const SessionOptions& options);
   void choose_array_and_calibration(const SessionOptions& options);
   void make_stages(const SessionOptions& options);
   bool fill() noexcept;
