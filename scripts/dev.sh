@@ -35,7 +35,8 @@ case "$cmd" in
   demo)
     setup
     build default
-    exec build/default/tools/magtrack-cli demo
+    # --force: the demo replaces the demo.csv of its last run (the one file it is documented to write).
+    exec build/default/tools/magtrack-cli demo --force
     ;;
   bench)
     setup

@@ -66,6 +66,10 @@ if(TARGET example_track_simulated)
   add_test(NAME example_track_simulated COMMAND example_track_simulated WORKING_DIRECTORY "${PROJECT_SOURCE_DIR}")
   add_test(NAME example_fit_frame COMMAND example_fit_frame)
   add_test(NAME example_calibrate COMMAND example_calibrate --simulate "${CMAKE_CURRENT_BINARY_DIR}/example-calibration.json")
+  # The example never replaces an existing file (save_calibration's default): the last run's goes first.
+  add_test(NAME example_calibrate_clean COMMAND ${CMAKE_COMMAND} -E rm -f "${CMAKE_CURRENT_BINARY_DIR}/example-calibration.json")
+  set_tests_properties(example_calibrate_clean PROPERTIES FIXTURES_SETUP example_calibration_file LABELS "examples")
+  set_tests_properties(example_calibrate PROPERTIES FIXTURES_REQUIRED example_calibration_file)
   add_test(NAME example_track_source COMMAND example_track_source "sim:--scene paper-circle --seed 2" 50)
   # The first ```cpp block of README.md is examples/track_simulated.cpp, verbatim.
   add_test(NAME example_readme_block

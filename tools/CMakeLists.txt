@@ -3,6 +3,7 @@ foreach(tool magtrack-cli magtrack-calibrate)
   file(GLOB srcs CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${tool}/*.cpp")
   if(srcs)
     add_executable(${tool} ${srcs})
+    target_include_directories(${tool} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}/common")
     target_link_libraries(${tool} PRIVATE magtrack::magtrack_static magtrack_warnings CLI11::CLI11 fmt::fmt
       nlohmann_json::nlohmann_json)
     if(MAGTRACK_INSTALL)

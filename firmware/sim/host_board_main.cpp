@@ -7,15 +7,18 @@
 // cannot keep up the board runs slower than asked (never skipping board time), so a slow machine or a
 // sanitizer build changes how long a run takes, not what the board does.
 #include <poll.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
 
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <fstream>
 #include <iterator>
 #include <memory>
@@ -130,23 +133,39 @@ Options parse_options(int argc, char** argv) {
 }
 
 // Loads the EEPROM image; a missing file is an erased chip (left empty), a file of another size an error.
+// The size is checked before reading, and only a regular file is read (/dev/zero or a FIFO would not end).
 void load_eeprom(const std::string& path, std::vector<std::uint8_t>& mem) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return;
-  const std::vector<std::uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  if (bytes.size() != sim::SimEeprom::kSize)
-    fail("--eeprom " + path + ": " + std::to_string(bytes.size()) + " bytes, expected " +
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0) return;
+  if (!S_ISREG(st.st_mode)) fail("--eeprom " + path + ": not a regular file (give the file the EEPROM is kept in)");
+  if (static_cast<std::uint64_t>(st.st_size) != sim::SimEeprom::kSize)
+    fail("--eeprom " + path + ": " + std::to_string(st.st_size) + " bytes, expected " +
          std::to_string(sim::SimEeprom::kSize) + " (a 24M01 image)");
-  mem = bytes;
+  std::ifstream in(path, std::ios::binary);
+  std::vector<std::uint8_t> bytes(sim::SimEeprom::kSize);
+  if (!in.read(reinterpret_cast<char*>(bytes.data()), static_cast<std::streamsize>(bytes.size())))
+    fail("--eeprom " + path + ": cannot read it");
+  mem = std::move(bytes);
 }
 
+// Written to a new temporary beside it (mkstemp: O_EXCL, never through a planted link), then renamed.
 void save_eeprom(const std::string& path, const std::vector<std::uint8_t>& mem) {
-  const std::string tmp = path + ".tmp";
-  std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-  out.write(reinterpret_cast<const char*>(mem.data()), static_cast<std::streamsize>(mem.size()));
-  out.close();
-  if (!out || std::rename(tmp.c_str(), path.c_str()) != 0)
-    std::fprintf(stderr, "magtrack-fw-sim: cannot save the EEPROM to %s\n", path.c_str());
+  std::string tmpl = path + ".XXXXXX";
+  const int fd = ::mkstemp(tmpl.data());
+  bool ok = fd >= 0;
+  for (std::size_t done = 0; ok && done < mem.size();) {
+    const ssize_t n = ::write(fd, mem.data() + done, mem.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    ok = n > 0;
+    if (ok) done += static_cast<std::size_t>(n);
+  }
+  if (fd >= 0) ok = ::close(fd) == 0 && ok;
+  ok = ok && std::rename(tmpl.c_str(), path.c_str()) == 0;
+  if (!ok) {
+    const int err = errno;
+    if (fd >= 0) ::unlink(tmpl.c_str());
+    std::fprintf(stderr, "magtrack-fw-sim: cannot save the EEPROM to %s: %s\n", path.c_str(), std::strerror(err));
+  }
 }
 
 // The feed for --scene; library scenes also decide which buses carry a sensor.

@@ -11,12 +11,15 @@
 #include <charconv>
 #include <cmath>
 #include <fstream>
+#include <initializer_list>
 #include <limits>
 #include <sstream>
 
 #include "magtrack/cal_image.hpp"
 #include "magtrack/error.hpp"
+#include "magtrack/files.hpp"
 #include "magtrack/version.hpp"
+#include "json_parse.hpp"
 
 namespace magtrack {
 
@@ -24,14 +27,6 @@ namespace {
 
 using nlohmann::json;
 
-std::string read_whole_file(const std::filesystem::path& path, const char* what) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw Error(fmt::format("{}: cannot open {}", path.string(), what));
-  std::ostringstream s;
-  s << in.rdbuf();
-  if (in.bad()) throw Error(fmt::format("{}: read error", path.string()));
-  return s.str();
-}
 
 // Rethrows a reader's error with the path in front.
 template <typename F>
@@ -112,7 +107,7 @@ CalibrationSet read_calibration_image(std::span<const std::uint8_t> bytes, Calib
 }
 
 CalibrationSet load_calibration_image(const std::filesystem::path& path, CalibrationImageInfo* info) {
-  const std::string bytes = read_whole_file(path, "the calibration image");
+  const std::string bytes = read_regular_file(path, kMaxCalibrationImageBytes, "calibration image");
   return with_path(path, [&] {
     return read_calibration_image(
         std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(bytes.data()), bytes.size()), info);
@@ -188,12 +183,16 @@ CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut, 
   set.full_scale_ut = full_scale_ut;
   set.temperature_c = temperature_c;
   std::size_t line_no = 0;
-  std::size_t start = 0;
+  // A byte-order mark (spreadsheets write one) is not part of the header.
+  std::size_t start = text.starts_with("\xEF\xBB\xBF") ? 3 : 0;
   bool header_done = false;
   std::vector<std::int16_t> row;
   while (start < text.size()) {
     std::size_t end = text.find('\n', start);
     if (end == std::string::npos) end = text.size();
+    if (end - start > kMaxCalibrationCsvLineBytes)
+      throw Error(fmt::format("line {}: longer than {} bytes, the limit for a calibration CSV line (docs/cli.md, Limits)",
+                              line_no + 1, kMaxCalibrationCsvLineBytes));
     const std::string_view line = trim(std::string_view(text).substr(start, end - start));
     start = end + 1;
     ++line_no;
@@ -232,6 +231,9 @@ CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut, 
       row.resize(cells.size());
       continue;
     }
+    if (set.readings() >= kMaxCalibrationCsvRows)
+      throw Error(fmt::format("line {}: more than {} readings, the limit for a calibration CSV (docs/cli.md, Limits)",
+                              line_no, kMaxCalibrationCsvRows));
     if (cells.size() != names.size())
       throw Error(fmt::format("line {}: {} values, expected {} ({} sensors x 3 axes: {}..{})", line_no, cells.size(),
                               names.size(), set.num_sensors, names.front(), names.back()));
@@ -258,7 +260,7 @@ CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut, 
 
 CalibrationSet load_calibration_csv(const std::filesystem::path& path, double lsb_per_ut, double full_scale_ut,
                                     double temperature_c) {
-  const std::string text = read_whole_file(path, "the CSV file");
+  const std::string text = read_regular_file(path, kMaxCalibrationCsvBytes, "calibration CSV file");
   return with_path(path, [&] { return read_calibration_csv(text, lsb_per_ut, full_scale_ut, temperature_c); });
 }
 
@@ -325,6 +327,17 @@ class Reader {
     const auto it = obj.find(key);
     if (it == obj.end()) throw Error(fmt::format("{}: missing", join(path, key)));
     return *it;
+  }
+  // Refuses any key of `obj` not in `allowed`.
+  void only(const json& obj, const std::string& path, std::initializer_list<const char*> allowed) const {
+    if (!obj.is_object()) throw Error(fmt::format("{}: expected an object", path.empty() ? "(top level)" : path));
+    for (auto it = obj.begin(); it != obj.end(); ++it) {
+      bool known = false;
+      for (const char* a : allowed) known = known || it.key() == a;
+      if (!known)
+        throw Error(fmt::format("{}: unknown field (misspelt? the fields are listed in docs/calibration.md)",
+                                path.empty() ? printable(it.key(), 60) : path + "." + printable(it.key(), 60)));
+    }
   }
   static std::string join(const std::string& path, const char* key) {
     return path.empty() ? std::string(key) : path + "." + key;
@@ -459,12 +472,18 @@ std::string calibration_to_json(const Calibration& cal) {
 Calibration calibration_from_json(const std::string& text) {
   json j;
   try {
-    j = json::parse(text);
-  } catch (const json::parse_error& e) {
-    throw Error(fmt::format("not valid JSON: {}", e.what()));
+    j = detail::parse_json_naming_fields(text);
+  } catch (const Error& e) {
+    const std::string what = e.what();
+    // A syntax error says so; a number out of range names its field (json_parse.hpp).
+    throw Error(what.find("JSON parse error") != std::string::npos ? "not valid JSON: " + what : what);
   }
   const Reader rd;
   if (!j.is_object()) throw Error("(top level): expected an object");
+  // Unknown fields are refused (a misspelt field would otherwise be ignored silently), as in array files.
+  rd.only(j, "", {"format", "version", "library_version", "device_serial", "date", "temperature_c", "range",
+                  "field_magnitude_ut", "field_magnitude_given", "readings", "parameters", "accepted", "reasons",
+                  "reference_orientation", "sensors"});
   if (rd.string(j, "", "format") != kFormatName)
     throw Error(fmt::format("format: expected \"{}\" (not a magtrack calibration file)", kFormatName));
   const long long version = rd.integer(j, "", "version");
@@ -476,6 +495,7 @@ Calibration calibration_from_json(const std::string& text) {
   cal.date = rd.string(j, "", "date");
   cal.temperature_c = rd.number(j, "", "temperature_c", true);
   const json& range = rd.at(j, "", "range");
+  rd.only(range, "range", {"lsb_per_ut", "full_scale_ut"});
   cal.lsb_per_ut = rd.positive(range, "range", "lsb_per_ut");
   cal.full_scale_ut = rd.positive(range, "range", "full_scale_ut");
   cal.field_magnitude_ut = rd.positive(j, "", "field_magnitude_ut");
@@ -491,6 +511,7 @@ Calibration calibration_from_json(const std::string& text) {
     const std::string p = fmt::format("sensors[{}]", k);
     const json& o = sensors[k];
     if (!o.is_object()) throw Error(fmt::format("{}: expected an object", p));
+    rd.only(o, p, {"id", "offset_counts", "T_tesla_per_count", "R", "accepted", "reasons", "derived", "quality"});
     SensorCalibration s;
     const long long id = rd.integer(o, p, "id");
     if (id < 0 || id > 63) throw Error(fmt::format("{}.id: {} is no sensor slot (0..63)", p, id));
@@ -510,6 +531,7 @@ Calibration calibration_from_json(const std::string& text) {
     s.reasons = rd.strings(o, p, "reasons");
     const std::string pd = p + ".derived";
     const json& d = rd.at(o, p, "derived");
+    rd.only(d, pd, {"offset_ut", "gain", "non_orthogonality_deg", "euler_deg", "mounting_deg"});
     s.offset_ut = rd.vector3(d, pd, "offset_ut");
     s.gain = rd.vector3(d, pd, "gain");
     s.non_orthogonality_deg = rd.vector3(d, pd, "non_orthogonality_deg");
@@ -517,6 +539,8 @@ Calibration calibration_from_json(const std::string& text) {
     s.mounting_deg = rd.number(d, pd, "mounting_deg");
     const std::string pq = p + ".quality";
     const json& q = rd.at(o, p, "quality");
+    rd.only(q, pq, {"samples", "saturated", "residual_rms_ut", "alignment_rms_ut", "coverage", "condition",
+                    "consistency_t2", "consistency_alert", "iterations"});
     s.samples = rd.count(q, pq, "samples");
     s.saturated = rd.count(q, pq, "saturated");
     s.residual_rms_ut = rd.number(q, pq, "residual_rms_ut");
@@ -535,17 +559,12 @@ Calibration calibration_from_json(const std::string& text) {
   return cal;
 }
 
-void save_calibration(const Calibration& calibration, const std::filesystem::path& path) {
-  const std::string text = calibration_to_json(calibration);
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  if (!out) throw Error(fmt::format("{}: cannot open for writing", path.string()));
-  out << text;
-  out.close();
-  if (!out) throw Error(fmt::format("{}: write error", path.string()));
+void save_calibration(const Calibration& calibration, const std::filesystem::path& path, Overwrite overwrite) {
+  write_file_atomically(path, calibration_to_json(calibration), overwrite);
 }
 
 Calibration load_calibration(const std::filesystem::path& path) {
-  const std::string text = read_whole_file(path, "the calibration file");
+  const std::string text = read_regular_file(path, kMaxJsonFileBytes, "calibration file");
   return with_path(path, [&] { return calibration_from_json(text); });
 }
 

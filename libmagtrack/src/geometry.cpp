@@ -14,6 +14,8 @@
 #include <vector>
 
 #include "magtrack/error.hpp"
+#include "magtrack/files.hpp"
+#include "json_parse.hpp"
 
 namespace magtrack {
 namespace {
@@ -124,52 +126,7 @@ void SensorArray::validate() const {
 }
 
 SensorArray SensorArray::from_json(const std::string& text) {
-  // Track where the parser is (e.g. "sensors[3].position_mm[1]") so that syntax errors and numbers that
-  // overflow a double (1e999, the only way to write an infinity in JSON) name their field too.
-  struct Level {
-    bool array = false;
-    std::size_t index = 0;
-    std::string key;
-  };
-  std::vector<Level> path;
-  const auto parse_position = [&path] {
-    std::string w;
-    for (const Level& l : path) {
-      if (l.array) w += fmt::format("[{}]", l.index);
-      else if (!l.key.empty()) w += (w.empty() ? "" : ".") + l.key;
-    }
-    return w;
-  };
-  const auto completed_value = [&path] {
-    if (!path.empty() && path.back().array) ++path.back().index;
-  };
-  const json::parser_callback_t track = [&](int, json::parse_event_t event, json& parsed) {
-    switch (event) {
-      case json::parse_event_t::object_start: path.push_back({false, 0, {}}); break;
-      case json::parse_event_t::array_start: path.push_back({true, 0, {}}); break;
-      case json::parse_event_t::key:
-        if (!path.empty()) path.back().key = parsed.get<std::string>();
-        break;
-      case json::parse_event_t::object_end:
-      case json::parse_event_t::array_end:
-        if (!path.empty()) path.pop_back();
-        completed_value();
-        break;
-      case json::parse_event_t::value: completed_value(); break;
-    }
-    return true;
-  };
-  json doc;
-  try {
-    doc = json::parse(text, track);
-  } catch (const json::parse_error& e) {
-    const std::string w = parse_position();
-    throw Error(fmt::format("{}{}JSON parse error at byte {}: {}", w, w.empty() ? "" : ": ", e.byte, e.what()));
-  } catch (const json::out_of_range&) {
-    fail(parse_position(), "expected a finite number (value out of the range of a double)");
-  } catch (const json::exception& e) {
-    throw Error(fmt::format("JSON error: {}", e.what()));
-  }
+  const json doc = detail::parse_json_naming_fields(text);
   if (!doc.is_object()) fail("(document)", "expected a JSON object");
   check_keys(doc, {"format", "version", "name", "units", "description", "sensors"}, "");
 
@@ -236,17 +193,9 @@ SensorArray SensorArray::from_json(const std::string& text) {
 }
 
 SensorArray SensorArray::load(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) {
-    std::error_code ec;
-    const bool exists = std::filesystem::exists(path, ec);
-    throw Error(fmt::format("{}: cannot open sensor array file ({})", path.string(),
-                            exists ? "not readable" : "no such file"));
-  }
-  std::ostringstream ss;
-  ss << in.rdbuf();
+  const std::string text = read_regular_file(path, kMaxJsonFileBytes, "sensor array file");
   try {
-    return from_json(ss.str());
+    return from_json(text);
   } catch (const Error& e) {
     throw Error(fmt::format("{}: {}", path.string(), e.what()));
   }
@@ -278,13 +227,8 @@ std::string SensorArray::to_json() const {
   return out;
 }
 
-void SensorArray::save(const std::filesystem::path& path) const {
-  const std::string text = to_json();
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  if (!out) throw Error(fmt::format("{}: cannot open for writing", path.string()));
-  out << text;
-  out.flush();
-  if (!out) throw Error(fmt::format("{}: write failed", path.string()));
+void SensorArray::save(const std::filesystem::path& path, Overwrite overwrite) const {
+  write_file_atomically(path, to_json(), overwrite);
 }
 
 SensorArray SensorArray::paper_3_plus_5() {

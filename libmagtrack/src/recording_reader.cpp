@@ -317,6 +317,10 @@ std::string RecordingReadStats::describe() const {
          " bytes lost; the writer was interrupted or the disk was full)";
   else if (!end_record && finished)
     s += "; no end record (the writer did not close the file: interrupted, or still being written)";
+  if (counts_disagree())
+    s += "; INCOMPLETE: the end record counts " + std::to_string(recorded_chunks) + " chunks, " +
+         std::to_string(recorded_bytes) + " bytes, the file holds " + std::to_string(chunks) + " chunks, " +
+         std::to_string(bytes) + " bytes (records were cut out, or the writer lost them)";
   if (unknown_records != 0) s += "; " + std::to_string(unknown_records) + " records of a newer version skipped";
   return s;
 }

@@ -15,6 +15,10 @@ bool ReplayOptions::IsValid(std::string* error) const {
     if (error != nullptr) *error = "replay speed must be a positive number (1: as recorded)";
     return false;
   }
+  if (max_wait.count() <= 0) {
+    if (error != nullptr) *error = "replay max_wait must be positive";
+    return false;
+  }
   return true;
 }
 
@@ -49,7 +53,18 @@ ReadResult RecordingReplay::read(std::span<std::uint8_t> out, std::chrono::micro
     }
     // Recorded times that go backwards (clock steps, edited files) are delivered at once.
     const std::uint64_t since = chunk_.receive_time_ns > first_time_ns_ ? chunk_.receive_time_ns - first_time_ns_ : 0;
-    const std::uint64_t due = wall_start_ns_ + static_cast<std::uint64_t>(static_cast<double>(since) / options_.speed);
+    const std::uint64_t paced = since > skipped_ns_ ? since - skipped_ns_ : 0;
+    // In double (a jump of 1e18 ns at speed 0.001 overflows 64 bits), clamped below 2^63.
+    const double wait_ns = std::min(static_cast<double>(paced) / options_.speed, 9.0e18);
+    std::uint64_t due = wall_start_ns_ + static_cast<std::uint64_t>(wait_ns);
+    const auto cap_ns = static_cast<std::uint64_t>(std::chrono::nanoseconds(options_.max_wait).count());
+    if (due > now + cap_ns) {
+      // The recorded time jumps further than the longest wait: wait that long, skip (and count) the rest.
+      const double excess_ns = static_cast<double>(due - (now + cap_ns));
+      skipped_ns_ += static_cast<std::uint64_t>(std::min(excess_ns * options_.speed, 9.0e18));
+      due = now + cap_ns;
+      ++waits_capped_;
+    }
     if (now < due) {
       const auto wait = std::chrono::nanoseconds(due - now);
       if (wait > timeout) {
@@ -75,6 +90,8 @@ TransportCounters RecordingReplay::counters() const {
   TransportCounters c;
   c.bytes_read = bytes_read_;
   c.bytes_dropped = reader_->stats().damaged_bytes + reader_->stats().tail_bytes;
+  c.waits_capped = waits_capped_;
+  c.skipped_s = static_cast<double>(skipped_ns_) * 1e-9;
   return c;
 }
 

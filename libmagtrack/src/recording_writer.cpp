@@ -10,6 +10,7 @@
 
 #include "crc32c.hpp"
 #include "magtrack/error.hpp"
+#include "magtrack/files.hpp"
 #include "magtrack/frame_decoder.hpp"
 #include "magtrack/recording.hpp"
 #include "recording_format.hpp"
@@ -21,12 +22,8 @@ using namespace detail;
 
 class FileSink final : public RecordingSink {
  public:
-  explicit FileSink(const std::filesystem::path& path) : path_(path.string()) {
-    fd_ = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-    if (fd_ < 0)
-      throw Error("cannot create recording '" + path_ + "': " + std::strerror(errno) +
-                  "; check that the directory exists and is writable");
-  }
+  FileSink(const std::filesystem::path& path, Overwrite overwrite)
+      : path_(path.string()), fd_(open_output_file(path, overwrite, "recording")) {}
   ~FileSink() override {
     if (fd_ >= 0) ::close(fd_);
   }
@@ -120,13 +117,13 @@ bool RecordingWriterOptions::IsValid(std::string* error) const {
   return true;
 }
 
-std::unique_ptr<RecordingSink> open_recording_file(const std::filesystem::path& path) {
-  return std::make_unique<FileSink>(path);
+std::unique_ptr<RecordingSink> open_recording_file(const std::filesystem::path& path, Overwrite overwrite) {
+  return std::make_unique<FileSink>(path, overwrite);
 }
 
 RecordingWriter::RecordingWriter(const std::filesystem::path& path, const RecordingMetadata& metadata,
                                  RecordingWriterOptions options)
-    : RecordingWriter(open_recording_file(path), metadata, options) {}
+    : RecordingWriter(open_recording_file(path, options.overwrite), metadata, options) {}
 
 RecordingWriter::RecordingWriter(std::unique_ptr<RecordingSink> sink, const RecordingMetadata& metadata,
                                  RecordingWriterOptions options)
@@ -136,7 +133,7 @@ RecordingWriter::RecordingWriter(std::unique_ptr<RecordingSink> sink, const Reco
   if (!options_.IsValid(&why)) throw Error(why);
   const std::vector<std::uint8_t> header = encode_header(metadata);
   if (sink_->write(header, &why) != header.size())
-    throw Error("cannot write the recording header to '" + sink_->description() + "': " + why);
+    throw Error("cannot write the recording header to '" + sink_->description() + "': " + why, ErrorKind::kUnavailable);
   counters_.file_bytes += header.size();
   buffer_.resize(options_.buffer_bytes);
 }

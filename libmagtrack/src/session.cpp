@@ -80,6 +80,8 @@ bool SessionOptions::IsValid(std::string* why) const {
   if (!finite_at_least(temperature_interval_s, 0.0))
     return bad(why, "--temperature-interval: must be zero or a positive number of seconds");
   if (std::isinf(temperature_c)) return bad(why, "--temperature: must be a finite number of degC");
+  if (!finite_at_least(silence_warning_s, 0.0) || !finite_at_least(silence_timeout_s, 0.0))
+    return bad(why, "--timeout-ms / --silence-timeout: must be zero or a positive time");
   if (read_bytes != 0 && (read_bytes < 64 || read_bytes > (std::size_t{64} << 20)))
     return bad(why, "read_bytes must be 64 B .. 64 MiB (0: chosen by the source)");
   if (!busy_poll && read_wait.count() <= 0) return bad(why, "a blocking read needs a positive read_wait");
@@ -301,6 +303,7 @@ void Session::open(const SessionOptions& options, std::unique_ptr<Transport> tra
   choose_array_and_calibration(options);
   make_stages(options);
   start_ = std::chrono::steady_clock::now();
+  last_bytes_ = start_;
 }
 
 Session::~Session() = default;
@@ -354,6 +357,26 @@ void Session::choose_array_and_calibration(const SessionOptions& o) {
   if (calibration_.size() != array_.size())
     throw Error(fmt::format("the calibration has {} sensors, the array {}; give the matching --array or --calibration",
                             calibration_.size(), array_.size()));
+  check_rejected_calibration();
+}
+
+// A calibration its own quality gates rejected (written with magtrack-calibrate --force) is used only for
+// the sensors it accepts, and said so; with none accepted every frame would be invalid: an error.
+void Session::check_rejected_calibration() {
+  if (calibration_.accepted) return;
+  std::string rejected, accepted;
+  for (std::size_t k = 0; k < calibration_.size(); ++k) {
+    const std::string id = std::to_string(calibration_.ids.empty() ? static_cast<int>(k) : calibration_.ids[k]);
+    std::string& list = calibration_.sensors[k].accepted ? accepted : rejected;
+    list += (list.empty() ? "" : ", ") + id;
+  }
+  if (accepted.empty())
+    throw Error(fmt::format("the calibration ({}) was rejected by its quality gates and accepts no sensor, so every "
+                            "frame would be invalid: calibrate again (docs/calibrate.md)",
+                            calibration_origin_));
+  calibration_warning_ = fmt::format(
+      "the calibration ({}) was rejected by its quality gates: using only its accepted sensors {} (rejected: {})",
+      calibration_origin_, accepted, rejected);
 }
 
 void Session::make_stages(const SessionOptions& o) {
@@ -446,11 +469,44 @@ bool Session::read_once() noexcept {
     if (options_.busy_poll && r.status == ReadStatus::kTimeout) spin_pause();
   }
   poll_temperature();
+  watch_silence(r.bytes > 0);
   if (r.status == ReadStatus::kEnd || r.status == ReadStatus::kDisconnected) {
     source_done_ = true;
     source_status_ = r.status;
   }
   return r.bytes > 0;
+}
+
+// A live device streams continuously: bytes that stop coming are reported (warning, then the end).
+void Session::watch_silence(bool got_bytes) noexcept {
+  if (!source_.live || (options_.silence_warning_s <= 0.0 && options_.silence_timeout_s <= 0.0)) return;
+  const auto now = std::chrono::steady_clock::now();
+  const double silent_s = std::chrono::duration<double>(now - last_bytes_).count();
+  if (got_bytes) {
+    if (silent_) {
+      silent_ = false;
+      counters_.longest_silence_s = std::max(counters_.longest_silence_s, silent_s);
+      if (silence_observer_ != nullptr) silence_observer_->on_resumed(silent_s);
+    }
+    last_bytes_ = now;
+    return;
+  }
+  if (silent_) counters_.longest_silence_s = std::max(counters_.longest_silence_s, silent_s);
+  const double warn_s = options_.silence_warning_s > 0.0 ? options_.silence_warning_s : options_.silence_timeout_s;
+  if (!silent_ && silent_s >= warn_s) {
+    silent_ = true;
+    ++counters_.silences;
+    counters_.longest_silence_s = std::max(counters_.longest_silence_s, silent_s);
+    if (silence_observer_ != nullptr) silence_observer_->on_silence(silent_s);
+  }
+  if (options_.silence_timeout_s > 0.0 && silent_s >= options_.silence_timeout_s) {
+    try {
+      finish(SessionEnd::kSourceFailed,
+             fmt::format("{}: no data for {:.1f} s (the silence timeout)", source_.transport->description(), silent_s));
+    } catch (const std::exception&) {
+      finish(SessionEnd::kSourceFailed);
+    }
+  }
 }
 
 // A live device never ends its stream by itself: its end is a failure, as is an I/O error anywhere.
@@ -581,7 +637,15 @@ void Session::process(const Queued& q) noexcept {
 
 std::optional<std::string> Session::no_frames_reason() const {
   const DecoderCounters& c = decoder_->counters();
-  if (c.frames_accepted != 0 || c.bytes_fed == 0) return std::nullopt;
+  if (c.frames_accepted != 0) return std::nullopt;
+  if (c.bytes_fed == 0) {
+    if (end_ != SessionEnd::kEndOfStream) return std::nullopt;
+    return fmt::format("{}: no data to decode ({})", source_.spec,
+                       source_.recording != nullptr
+                           ? "the recording holds no data: header only, or every record damaged; replay --info "
+                             "describes it"
+                           : "the source is empty");
+  }
   std::string hint;
   const std::uint64_t run = counters_.reject_spacing;
   if (c.rejected_wrong_length > 0 && run >= 11 && (run - 5) % 6 == 0 && (run - 5) / 6 != decoder_->num_sensors())

@@ -1,5 +1,9 @@
 #include "magtrack/source.hpp"
 
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <fmt/format.h>
 
 #include <array>
@@ -96,11 +100,39 @@ bool is_device_spec(std::string_view spec) {
 }
 
 bool is_recording_file(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
+  // Only a regular file is looked into: opening a FIFO would wait for a writer (O_NONBLOCK prevents it).
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK);
+  if (fd < 0) return false;
+  struct stat st {};
   std::array<char, 8> magic{};
-  in.read(magic.data(), magic.size());
-  return in.gcount() == 8 && static_cast<unsigned char>(magic[0]) == 0x89 &&
-         std::string_view(magic.data() + 1, 5) == "MTREC";
+  const bool regular = ::fstat(fd, &st) == 0 && S_ISREG(st.st_mode);
+  const ssize_t n = regular ? ::read(fd, magic.data(), magic.size()) : 0;
+  ::close(fd);
+  return n == 8 && static_cast<unsigned char>(magic[0]) == 0x89 && std::string_view(magic.data() + 1, 5) == "MTREC";
+}
+
+std::vector<std::filesystem::path> files_read_by_source(std::string_view spec) {
+  TransportSpec parsed;
+  try {
+    parsed = parse_transport_spec(spec);
+  } catch (const Error&) {
+    // A plain path (track x.mtrec): the file it names.
+    std::error_code ec;
+    if (std::filesystem::exists(std::filesystem::path(spec), ec)) return {std::filesystem::path(spec)};
+    return {};
+  }
+  switch (parsed.kind) {
+    case TransportSpec::Kind::kFile:
+    case TransportSpec::Kind::kRecording:
+    case TransportSpec::Kind::kTty: return {parsed.path};
+    case TransportSpec::Kind::kSim:
+      for (std::size_t i = 0; i + 1 < parsed.args.size(); ++i)
+        if (parsed.args[i] == "--eeprom") return {parsed.args[i + 1]};
+      for (const std::string& a : parsed.args)
+        if (a.starts_with("--eeprom=")) return {a.substr(9)};
+      return {};
+    default: return {};
+  }
 }
 
 std::optional<std::uint64_t> simulated_seed_of_spec(std::string_view spec) {

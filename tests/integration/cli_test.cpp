@@ -578,12 +578,12 @@ TEST_F(Cli, TemperatureFarFromTheCalibrationsRaisesTheRecalibrateAlert) {
   CliRun r = run_cli("track --simulate --frames 50 --no-timing -o x.csv");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(r.err.find("recalibrate"), std::string::npos) << r.err;
-  r = run_cli("track --simulate --frames 50 --no-timing --temperature 36 -o x.csv");
+  r = run_cli("track --simulate --frames 50 --no-timing --temperature 36 -o x.csv --force");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.err.find("11.0 C above the calibration's 25.0 C"), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("recalibrate"), std::string::npos) << r.err;
   ASSERT_EQ(run_cli("record --simulate --frames 50 -o sim.mtrec -q").exit_code, 0);
-  r = run_cli("track rec:sim.mtrec --temperature 18 -o x.csv");
+  r = run_cli("track rec:sim.mtrec --temperature 18 -o x.csv --force");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(r.err.find("below the calibration's 25.0 C"), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("recalibrate"), std::string::npos) << r.err;

@@ -227,7 +227,7 @@ TEST_F(DeviceCli, LiveTrackReadsTheDeviceTemperatureBeforeAndWhileStreaming) {
   EXPECT_THAT(r.err, HasSubstr("temperature 26.0 C is 1.0 C above the calibration's 25.0 C (within 5.0 C)"));
   EXPECT_THAT(r.err, Not(HasSubstr("while streaming")));
   // A board without a thermometer: said, and no alert.
-  r = run("track 'sim:--scene paper-circle' --calibration sim:1 --frames 20 --temperature-interval 0.05 -o p.csv");
+  r = run("track 'sim:--scene paper-circle' --calibration sim:1 --frames 20 --temperature-interval 0.05 -o p.csv --force");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_THAT(r.err, HasSubstr("the device has no thermometer"));
   EXPECT_THAT(r.err, HasSubstr("temperature unknown"));

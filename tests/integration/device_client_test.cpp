@@ -14,6 +14,7 @@
 #include <algorithm>
 #include <atomic>
 #include <functional>
+#include <future>
 #include <memory>
 #include <optional>
 #include <mutex>
@@ -273,9 +274,13 @@ TEST(DeviceClientScripted, SilenceGarbageAndDisconnectAreClearErrors) {
 }
 
 TEST(DeviceClientScripted, LateReplyIsNotTakenForTheNextOne) {
-  ScriptedPeer peer([](const std::string& line) -> std::string {
+  // The peer answers `status` only once the client has given up on it (an event, not a duration), so
+  // the late line is always in the stream before map's reply, whatever the machine's load.
+  std::promise<void> client_gave_up;
+  std::shared_future<void> gave_up = client_gave_up.get_future().share();
+  ScriptedPeer peer([gave_up](const std::string& line) -> std::string {
     if (line == "status") {
-      std::this_thread::sleep_for(400ms);  // after the client gave up
+      gave_up.wait();
       return "ok status frames=1 sensor_failures=0 transport_full=0 clamped=0 last_errors=0x00 rate=1\r\n";
     }
     if (line == "map") return "ok map 0x01 k=1\r\n";
@@ -283,10 +288,10 @@ TEST(DeviceClientScripted, LateReplyIsNotTakenForTheNextOne) {
   });
   auto t = open_transport(peer.spec());
   DeviceClientOptions o;
-  o.reply_timeout = 150ms;
+  o.reply_timeout = 1s;
   DeviceClient client(*t, o);
   EXPECT_THROW(client.status(), Error);
-  std::this_thread::sleep_for(400ms);
+  client_gave_up.set_value();
   EXPECT_EQ(client.sensor_map().map, 1u);  // the late status line was drained, not parsed as map's
   EXPECT_EQ(client.counters().stale_replies, 1u);
 }

@@ -55,6 +55,7 @@ class BackgroundProcess {
   BackgroundProcess& operator=(const BackgroundProcess&) = delete;
 
   bool started() const { return pid_ > 0; }
+  pid_t pid() const { return pid_; }
   std::string stderr_text() const { return slurp_file(err_file_); }
 
   // True (with its exit status) when the process has ended; false while it runs.

@@ -247,7 +247,7 @@ TEST(SensorArray, FileErrors) {
   std::filesystem::remove(bad);
 
   EXPECT_THAT(error_of([] { SensorArray::paper_3_plus_5().save("/nonexistent-dir/x/array.json"); }),
-              HasSubstr("cannot open for writing"));
+              HasSubstr("cannot write"));
 }
 
 }  // namespace

@@ -23,8 +23,10 @@
 #include "magtrack/calibration.hpp"
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/error.hpp"
+#include "magtrack/files.hpp"
 #include "magtrack/geometry.hpp"
 #include "magtrack/version.hpp"
+#include "number_options.hpp"
 #include "report.hpp"
 
 namespace {
@@ -46,18 +48,46 @@ struct Config {
   std::string residual = "algebraic";
   std::string report;
   bool force = false;
+  bool overwrite = false;  // replace existing -o / --report files
 };
 
 struct BadInput : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+// An image is at most 1 MiB, a CSV at most 256 MiB (docs/cli.md, Limits); only a regular file is read.
 std::string read_bytes(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw BadInput(fmt::format("{}: cannot open", path));
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
+  try {
+    return magtrack::read_regular_file(path, magtrack::kMaxCalibrationCsvBytes, "calibration recording");
+  } catch (const magtrack::Error& e) {
+    throw BadInput(e.what());
+  }
+}
+
+// Refuses outputs that are the input (or --array), or that exist without --overwrite.
+void check_outputs(const Config& cfg) {
+  const std::vector<std::filesystem::path> inputs{cfg.input, cfg.array_file};
+  for (const std::string& out : {cfg.output, cfg.report}) {
+    if (out.empty()) continue;
+    try {
+      magtrack::refuse_output_over_input(out, inputs);
+    } catch (const magtrack::Error& e) {
+      throw BadInput(e.what());
+    }
+    if (cfg.output == cfg.report) throw BadInput(fmt::format("-o and --report are the same file '{}'", out));
+    std::error_code ec;
+    if (!cfg.overwrite && std::filesystem::exists(out, ec) && !std::filesystem::is_character_file(out, ec))
+      throw BadInput(fmt::format("'{}' already exists and would be replaced: use --overwrite to replace it, or write "
+                                 "elsewhere", out));
+  }
+}
+
+void write_output(const std::string& path, const std::string& bytes, bool overwrite) {
+  try {
+    magtrack::write_file_atomically(path, bytes, overwrite ? magtrack::Overwrite::kReplace : magtrack::Overwrite::kRefuse);
+  } catch (const magtrack::Error& e) {
+    throw BadInput(e.what());
+  }
 }
 
 // A file with the magic, or with bytes no CSV has (NUL, other control characters), is read as an image.
@@ -83,8 +113,12 @@ std::string utc_now() {
 std::string fmt_temperature(double t) { return std::isfinite(t) ? fmt::format("{:.1f} C", t) : "unknown"; }
 
 int run(const Config& cfg) {
+  check_outputs(cfg);
   const std::string bytes = read_bytes(cfg.input);
   const bool image = cfg.input_format == "image" || (cfg.input_format == "auto" && is_binary(bytes));
+  if (image && bytes.size() > magtrack::kMaxCalibrationImageBytes)
+    throw BadInput(fmt::format("{}: {} bytes, over the 1 MiB limit for a calibration image (docs/cli.md, Limits)",
+                               cfg.input, bytes.size()));
   magtrack::CalibrationSet set;
   std::string source;
   try {
@@ -144,17 +178,18 @@ int run(const Config& cfg) {
   fmt::print("{}", cal.summary);
 
   if (!cfg.report.empty()) {
-    std::ofstream out(cfg.report, std::ios::binary | std::ios::trunc);
-    out << magtrack::calibrate_tool::svg_report(set, cal, options,
-                                                "magtrack calibration: " + std::filesystem::path(cfg.input).filename().string());
-    out.close();
-    if (!out) throw BadInput(fmt::format("{}: cannot write the report", cfg.report));
+    write_output(cfg.report,
+                 magtrack::calibrate_tool::svg_report(set, cal, options,
+                                                      "magtrack calibration: " +
+                                                          std::filesystem::path(cfg.input).filename().string()),
+                 cfg.overwrite);
     fmt::print("report: {}\n", cfg.report);
   }
   if (!cfg.output.empty()) {
     if (cal.accepted || cfg.force) {
       try {
-        magtrack::save_calibration(cal, cfg.output);
+        magtrack::save_calibration(cal, cfg.output,
+                                   cfg.overwrite ? magtrack::Overwrite::kReplace : magtrack::Overwrite::kRefuse);
       } catch (const magtrack::Error& e) {
         throw BadInput(e.what());
       }
@@ -186,9 +221,9 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({200, 500}));
   app.add_option("--field-uT", cfg.field_ut, "Ambient field modulus B0, uT (scalar magnetometer or geomagnetic model); "
                                              "default: arbitrary scale")
-      ->check(CLI::PositiveNumber);
+      ->check(magtrack::tools::number_in(0.0, 1000.0, true, "uT"));
   app.add_option("--temperature", cfg.temperature_c, "Temperature of the recording, degC (overrides the image's)")
-      ->check(CLI::Range(-60.0, 150.0));
+      ->check(magtrack::tools::number_in(-60.0, 150.0, false, "degC"));
   app.add_option("--serial", cfg.serial, "Device serial number, stored in the calibration file");
   app.add_option("--array", cfg.array_file, "Sensor array JSON (docs/geometry.md): ids and nominal orientations; the "
                                             "calibration then outputs the array frame and checks each mounting")
@@ -201,9 +236,13 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--report", cfg.report, "Write an SVG report (raw and corrected points, residuals, E_k)");
   app.add_flag("--force", cfg.force, "Write the calibration file even when a quality gate rejects it");
+  app.add_flag("--overwrite", cfg.overwrite,
+               "Replace existing -o and --report files (never the input; --force keeps its meaning: write a rejected "
+               "calibration)");
   app.footer("Exit codes: 0 accepted, 1 rejected by a quality gate, 2 usage error or unreadable input.\n"
              "Example: magtrack-calibrate cal.bin --field-uT 48.2 --serial 42 -o cal.json --report cal.svg\n"
              "Documentation: docs/calibrate.md\n");
+  magtrack::tools::refuse_non_finite_numbers(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -17,7 +17,10 @@
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/device_client.hpp"
 #include "magtrack/error.hpp"
+#include "magtrack/files.hpp"
+#include "magtrack/source.hpp"
 #include "magtrack/transports.hpp"
+#include "number_options.hpp"
 #include "track.hpp"
 
 namespace magtrack::cli {
@@ -129,7 +132,7 @@ int run_info(const DeviceOptions& o) {
   const DeviceSensorMap map = c.sensor_map();
   const DeviceStatus st = c.status();
   fmt::print("device       {}\n", s.transport->description());
-  fmt::print("firmware     {} {} on {}\n", id.firmware, id.version, id.board);
+  fmt::print("firmware     {} {} on {}\n", printable(id.firmware), printable(id.version), printable(id.board));
   fmt::print("sensors      K = {}, map {}\n", map.num_sensors, hex_map(map.map));
   fmt::print("rate         {} Sa/s\n", st.rate);
   fmt::print("counters     {} frames sent, {} sensor failures, {} transport full, {} clamped, last errors {}\n",
@@ -161,6 +164,12 @@ struct DownloadOptions {
 };
 
 int run_download(const DownloadOptions& o) {
+  try {
+    const std::vector<std::filesystem::path> inputs = files_read_by_source(o.device.device);
+    refuse_output_over_input(o.output, inputs);
+  } catch (const Error& e) {
+    throw UsageProblem(e.what());
+  }
   if (!o.force && std::filesystem::exists(o.output))
     throw UsageProblem(fmt::format("'{}' exists: choose another file or pass --force", o.output));
   Session s = open_session(o.device);
@@ -193,19 +202,16 @@ int run_download(const DownloadOptions& o) {
     throw Error(fmt::format("the downloaded image is not valid ({}): download again; if it persists, record again",
                             e.what()));
   }
-  // Write beside the target, then rename: a failed or interrupted download never leaves half a file.
-  const std::string tmp = o.output + ".part";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw Error(fmt::format("cannot write '{}'", tmp));
-    out.write(reinterpret_cast<const char*>(image.data()), static_cast<std::streamsize>(image.size()));
-    out.flush();
-    if (!out) {
-      std::filesystem::remove(tmp);
-      throw Error(fmt::format("writing '{}' failed (disk full?)", tmp));
-    }
+  // Written to a new temporary beside the target (O_EXCL: never through a planted file or link), then
+  // renamed: a failed or interrupted download never leaves half a file.
+  try {
+    write_file_atomically(o.output,
+                          std::string_view(reinterpret_cast<const char*>(image.data()), image.size()),
+                          o.force ? Overwrite::kReplace : Overwrite::kRefuse);
+  } catch (const Error& e) {
+    if (e.kind() == ErrorKind::kInvalidInput) throw UsageProblem(e.what());
+    throw;
   }
-  std::filesystem::rename(tmp, o.output);
   if (!o.quiet)
     fmt::print(stderr, "magtrack-cli download: {} bytes ({}; CRC ok) in {:.1f} s -> {}\n", image.size(),
                describe_cal(*cal), seconds, o.output);
@@ -332,7 +338,7 @@ void register_device_commands(CLI::App& app) {
       ->check(CLI::Range(1u, 50u));
   auto* seconds_opt =
       acquire->add_option("--seconds", acquire_opts.seconds, "Record this long, then stop and show the result")
-          ->check(CLI::PositiveNumber);
+          ->check(magtrack::tools::number_in(0.0, 1e6, true, "s"));
   auto* status_flag = acquire->add_flag("--status", acquire_opts.status_only, "Only show the stored recording");
   auto* stop_flag =
       acquire->add_flag("--stop", acquire_opts.stop, "Stop a running recording and show it")->excludes(status_flag);

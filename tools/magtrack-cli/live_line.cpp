@@ -34,3 +34,26 @@ void LiveLine::clear() {
 }
 
 }  // namespace magtrack::cli
+
+namespace magtrack::cli {
+
+void SilenceWarner::on_silence(double silent_s) {
+  if (quiet_) return;
+  if (live_ != nullptr) live_->clear();
+  fmt::print(stderr, "magtrack-cli: warning: no data from {} for {:.1f} s (is it still streaming?)\n", source_, silent_s);
+}
+
+void SilenceWarner::on_resumed(double silent_s) {
+  if (quiet_) return;
+  if (live_ != nullptr) live_->clear();
+  fmt::print(stderr, "magtrack-cli: data from {} again after {:.1f} s of silence\n", source_, silent_s);
+}
+
+void SilenceWarner::print_summary(const Session& s) {
+  const SessionCounters& c = s.counters();
+  if (c.silences == 0) return;
+  fmt::print(stderr, "  silence   {} silent spell{} (no byte for --timeout-ms or longer), longest {:.1f} s\n", c.silences,
+             c.silences == 1 ? "" : "s", c.longest_silence_s);
+}
+
+}  // namespace magtrack::cli

@@ -4,6 +4,10 @@
 #include <chrono>
 #include <cstdint>
 
+#include <string>
+#include <utility>
+
+#include <magtrack/session.hpp>
 #include <magtrack/tracker.hpp>
 
 namespace magtrack::cli {
@@ -24,6 +28,23 @@ class LiveLine {
   std::chrono::steady_clock::time_point last_;
   std::uint64_t frames_at_last_ = 0;
   double rate_ = 0.0;
+};
+
+// Says on stderr when a live source falls silent and when it is back (Session's SilenceObserver), and
+// the silent spells in the summary.
+class SilenceWarner final : public SilenceObserver {
+ public:
+  SilenceWarner(std::string source, bool quiet, LiveLine* live = nullptr)
+      : source_(std::move(source)), quiet_(quiet), live_(live) {}
+  void on_silence(double silent_s) override;
+  void on_resumed(double silent_s) override;
+  // "  silence   2 silent spells (no byte for 2.0 s or more), longest 20.3 s", or nothing.
+  static void print_summary(const Session& s);
+
+ private:
+  std::string source_;
+  bool quiet_;
+  LiveLine* live_;
 };
 
 }  // namespace magtrack::cli

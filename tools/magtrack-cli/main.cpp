@@ -16,6 +16,7 @@
 #include <string>
 
 #include "device_commands.hpp"
+#include "number_options.hpp"
 #include "magtrack/version.hpp"
 #include "plan.hpp"
 #include "record.hpp"
@@ -32,41 +33,45 @@ const std::map<std::string, magtrack::cli::OutputFormat> kFormats{{"csv", magtra
 
 // Number validators with messages that say what is wanted (CLI11's own print the whole double range).
 using magtrack::cli::parse_number;
-const CLI::Validator kPositive(
-    [](std::string& text) -> std::string {
-      double x = 0.0;
-      if (!parse_number(text, x) || !(x > 0.0)) return "'" + text + "' is not a positive number";
-      return {};
-    },
-    "POSITIVE", "positive");
-const CLI::Validator kNonNegative(
-    [](std::string& text) -> std::string {
-      double x = 0.0;
-      if (!parse_number(text, x) || !(x >= 0.0)) return "'" + text + "' is not zero or a positive number";
-      return {};
-    },
-    ">=0", "non-negative");
 const CLI::Validator kCount(
     [](std::string& text) -> std::string {
       const bool digits = !text.empty() && text.find_first_not_of("0123456789") == std::string::npos;
       errno = 0;
       if (digits) static_cast<void>(std::strtoull(text.c_str(), nullptr, 10));
-      if (!digits || errno == ERANGE) return "'" + text + "' is not a whole number in 0..2^64-1";
+      if (!digits || errno == ERANGE) return magtrack::tools::shown(text) + " is not a whole number in 0..2^64-1";
       return {};
     },
     "COUNT", "count");
 const CLI::Validator kProbability(
     [](std::string& text) -> std::string {
       double x = 0.0;
-      if (!parse_number(text, x) || !(x >= 0.0 && x <= 1.0)) return "'" + text + "' is not a probability in [0, 1]";
+      if (!parse_number(text, x) || !(x >= 0.0 && x <= 1.0)) return magtrack::tools::shown(text) + " is not a probability in [0, 1]";
       return {};
     },
     "0..1", "probability");
+
+using magtrack::tools::number_in;
+const CLI::Validator kRateHz = number_in(0.0, 100'000.0, true, "Hz");
+const CLI::Validator kNoiseUt = number_in(0.0, 1000.0, false, "uT");
+const CLI::Validator kTemperatureC = number_in(-60.0, 150.0, false, "degC");
+const CLI::Validator kSpeed = number_in(0.0, 1e6, true, "x real time");
+const CLI::Validator kChi2 = number_in(0.0, 1e6, false, "");
 
 const char* const kSourceHelp =
     "Source: rec:FILE (a recording), file:FILE (raw frame bytes), - (stdin), a plain path (a recording when it "
     "is one, else raw bytes), or a device: usb, usb:SERIAL, tty:/dev/ttyACM0, tcp:HOST:PORT, exec:CMD, 'sim:ARGS' "
     "(docs/devices.md)";
+
+// --timeout-ms and --silence-timeout of the commands that read a source (a live one can fall silent).
+void add_silence_options(CLI::App* cmd, double& timeout_ms, double& silence_timeout_s) {
+  cmd->add_option("--timeout-ms", timeout_ms, "Live source: warn when no byte has come for this long, ms (0: never)")
+      ->check(CLI::Range(0.0, 86'400'000.0))
+      ->capture_default_str();
+  cmd->add_option("--silence-timeout", silence_timeout_s,
+                  "Live source: end the run with exit code 1 after this many seconds without a byte (0: never)")
+      ->check(CLI::Range(0.0, 86'400.0))
+      ->capture_default_str();
+}
 
 // Options shared by `track` and `demo`.
 void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format) {
@@ -74,13 +79,13 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
       ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
       ->capture_default_str();
   cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)")
-      ->check(kPositive)
+      ->check(kRateHz)
       ->capture_default_str();
   cmd->add_option("--seed", cfg.seed, "Seed of the sensor errors, noise and transport (same seed, same output)")
       ->check(kCount)
       ->capture_default_str();
   cmd->add_option("--noise-uT", cfg.noise_ut, "Sensor noise per axis, uT (simulated; with a source: the fit's noise model)")
-      ->check(kNonNegative)
+      ->check(kNoiseUt)
       ->capture_default_str();
   cmd->add_option("--array", cfg.array_file,
                   "Sensor array JSON file (docs/geometry.md); default: the recording's, else the paper 3+5 array")
@@ -97,7 +102,7 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
       ->check(kProbability)
       ->capture_default_str();
   cmd->add_option("--max-chi2", cfg.max_chi2_dof, "A fit with a larger chi2/dof is lost: re-run the cold start (0: the Tracker's chi-square test)")
-      ->check(kNonNegative)
+      ->check(kChi2)
       ->capture_default_str();
 }
 
@@ -133,6 +138,7 @@ void register_track(CLI::App& app) {
       track->add_option("--frames", track_frames, "Frames to simulate (0: until Ctrl-C); with a source: at most this many (default all)")
           ->check(kCount)
           ->capture_default_str();
+  track->add_flag("--force", track_cfg.force, "Replace the output file if it exists (never an input)");
   track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(track, track_cfg, track_format);
   track->add_option("--calibration", track_cfg.calibration_file,
@@ -142,14 +148,16 @@ void register_track(CLI::App& app) {
   track->add_option("--temperature", track_cfg.temperature_c,
                     "The board's temperature, degC: checked against the calibration's (the 'recalibrate' alert); "
                     "simulated: the array runs at it while its calibration stays at the reference 25 C; "
-                    "default for a device: the device's own reading");
+                    "default for a device: the device's own reading")
+      ->check(kTemperatureC);
   track->add_option("--temperature-interval", track_cfg.temperature_interval_s,
                     "Live device: ask its temperature every this many seconds while streaming (0: only at the start)")
       ->check(CLI::Range(0.0, 86400.0))
       ->capture_default_str();
   track->add_option("--speed", track_cfg.speed, "With --realtime on a recording: replay this many times faster")
-      ->check(kPositive)
+      ->check(kSpeed)
       ->capture_default_str();
+  add_silence_options(track, track_cfg.timeout_ms, track_cfg.silence_timeout_s);
   track->add_flag("--busy-poll", track_cfg.busy_poll,
                   "Source: wait for bytes by spinning on non-blocking reads instead of sleeping (lowest latency; "
                   "burns a whole CPU core while it runs; docs/cli.md, Speed)");
@@ -176,20 +184,21 @@ void register_record(CLI::App& app) {
   record->add_option("source", record_cfg.source, kSourceHelp);
   record->add_flag("--simulate", record_cfg.simulate, "Record the simulated array (the same device as track --simulate)");
   record->add_option("-o,--output", record_cfg.output, "The recording file to write")->required();
+  record->add_flag("--force", record_cfg.force, "Replace the output file if it exists (never an input)");
   record->add_option("--frames", record_cfg.frames, "Stop after this many frames (0: at the end of the source, or Ctrl-C)")
       ->check(kCount)
       ->capture_default_str();
   record->add_option("--duration", record_cfg.duration_s, "Stop after this many seconds (0: no limit)")
-      ->check(kNonNegative)
+      ->check(number_in(0.0, 1e7, false, "s"))
       ->capture_default_str();
   record->add_option("--scene", record_cfg.scene, "Simulated scene: circle, static, zsweep, rotating")
       ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
       ->capture_default_str();
   record->add_option("--rate", record_cfg.rate_hz, "Simulated frame rate, Hz (raw byte sources: the pace of --realtime)")
-      ->check(kPositive)
+      ->check(kRateHz)
       ->capture_default_str();
   record->add_option("--seed", record_cfg.seed, "Seed of the simulated device")->check(kCount)->capture_default_str();
-  record->add_option("--noise-uT", record_cfg.noise_ut, "Simulated sensor noise per axis, uT")->check(kNonNegative)->capture_default_str();
+  record->add_option("--noise-uT", record_cfg.noise_ut, "Simulated sensor noise per axis, uT")->check(kNoiseUt)->capture_default_str();
   record->add_option("--corrupt", record_cfg.corrupt, "Simulated: probability per frame of one flipped bit")
       ->check(kProbability)
       ->capture_default_str();
@@ -205,6 +214,7 @@ void register_record(CLI::App& app) {
   record->add_option("--flush-ms", record_cfg.flush_ms, "Longest time data waits in the buffer before it is written, ms")
       ->check(CLI::Range(1, 60000))
       ->capture_default_str();
+  add_silence_options(record, record_cfg.timeout_ms, record_cfg.silence_timeout_s);
   record->add_flag("-q,--quiet", record_cfg.quiet, "No summary on stderr");
   record->footer("Examples:\n  magtrack-cli record --simulate --frames 10000 -o sim.mtrec\n"
                  "  magtrack-cli record file:capture.bin --device-id 'bench unit 3' -o capture.mtrec\n");
@@ -217,10 +227,11 @@ void register_replay(CLI::App& app) {
   static magtrack::cli::ReplayConfig replay_cfg;
   CLI::App* replay = app.add_subcommand("replay", "Re-emit a recording's raw bytes (bit-for-bit) and describe it");
   replay->add_option("recording", replay_cfg.recording, "The recording (FILE or rec:FILE)")->required();
+  replay->add_flag("--force", replay_cfg.force, "Replace the output file if it exists (never an input)");
   replay->add_option("-o,--output", replay_cfg.output, "Where the bytes go; - for stdout")->capture_default_str();
   replay->add_flag("--info", replay_cfg.info, "Only describe the recording (header, content, damage); emit no bytes");
   replay->add_flag("--realtime", replay_cfg.realtime, "Emit the chunks at their recorded times");
-  replay->add_option("--speed", replay_cfg.speed, "With --realtime: this many times faster")->check(kPositive)->capture_default_str();
+  replay->add_option("--speed", replay_cfg.speed, "With --realtime: this many times faster")->check(kSpeed)->capture_default_str();
   replay->add_flag("-q,--quiet", replay_cfg.quiet, "No summary on stderr");
   replay->footer("Examples:\n  magtrack-cli replay session.mtrec -o session.bin\n  magtrack-cli replay --info session.mtrec\n");
 
@@ -238,12 +249,14 @@ void register_stream(CLI::App& app) {
   stream->add_option("--array", stream_cfg.array_file, "Sensor array JSON file (default: the recording's, else the paper array)")
       ->check(CLI::ExistingFile);
   stream->add_option("--sensors", stream_cfg.sensors, "K, sensors per frame (default: the array's)")->check(CLI::Range(1, 64));
-  stream->add_option("--rate", stream_cfg.rate_hz, "The device's frame rate: time_s = seq / rate (default: host time)")->check(kPositive);
+  stream->add_option("--rate", stream_cfg.rate_hz, "The device's frame rate: time_s = seq / rate (default: host time)")->check(kRateHz);
   stream->add_flag("--realtime", stream_cfg.realtime, "Pace in wall-clock time (a recording by its times, raw bytes at --rate)");
-  stream->add_option("--speed", stream_cfg.speed, "With --realtime on a recording: this many times faster")->check(kPositive);
+  stream->add_option("--speed", stream_cfg.speed, "With --realtime on a recording: this many times faster")->check(kSpeed);
   stream->add_option("--frames", stream_cfg.frames, "At most this many rows (0: all)")->check(kCount);
   stream->add_option("--format", stream_format, "Output format: csv or jsonl")->check(CLI::IsMember({"csv", "jsonl"}))->capture_default_str();
+  stream->add_flag("--force", stream_cfg.force, "Replace the output file if it exists (never an input)");
   stream->add_option("-o,--output", stream_cfg.output, "Output file; - for stdout")->capture_default_str();
+  add_silence_options(stream, stream_cfg.timeout_ms, stream_cfg.silence_timeout_s);
   stream->add_flag("-q,--quiet", stream_cfg.quiet, "No summary on stderr");
 
   stream->callback([] {
@@ -259,6 +272,7 @@ void register_demo(CLI::App& app) {
   demo_cfg.output = "demo.csv";
   CLI::App* demo = app.add_subcommand(
       "demo", "Same as 'track --simulate --frames 2000 --scene circle -o demo.csv', with the summary");
+  demo->add_flag("--force", demo_cfg.force, "Replace the output file if it exists (never an input)");
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
   add_sim_options(demo, demo_cfg, demo_format);
 
@@ -283,9 +297,9 @@ void register_plan(CLI::App& app) {
   plan->add_option("--y-mm", plan_cfg.y_mm, "Magnet y levels, mm")->capture_default_str();
   plan->add_option("--z-mm", plan_cfg.z_mm, "Magnet z levels, mm (one table per level)")->capture_default_str();
   plan->add_option("--moment-Am2", plan_cfg.moment_am2, "Magnet moment |m|, A m^2 (default: the paper's 2 x 0.5 mm NdFeB disc)")
-      ->check(kPositive)
+      ->check(number_in(0.0, 1000.0, true, "A m^2"))
       ->capture_default_str();
-  plan->add_option("--noise-uT", plan_cfg.noise_ut, "Sensor noise per axis, uT")->check(kPositive)->capture_default_str();
+  plan->add_option("--noise-uT", plan_cfg.noise_ut, "Sensor noise per axis, uT")->check(number_in(0.0, 1000.0, true, "uT"))->capture_default_str();
   plan->add_option("--b0-uT", plan_cfg.b0_ut, "Ambient (background) field X,Y,Z in the array frame, uT")
       ->capture_default_str();
   plan->add_option("--params", plan_cfg.params,
@@ -295,6 +309,7 @@ void register_plan(CLI::App& app) {
   plan->add_option("--format", plan_format, "Output format: table, csv or jsonl")
       ->check(CLI::IsMember({"table", "csv", "jsonl"}))
       ->capture_default_str();
+  plan->add_flag("--force", plan_cfg.force, "Replace the output file if it exists (never an input)");
   plan->add_option("-o,--output", plan_cfg.output, "Output file; - for stdout")->capture_default_str();
   plan->footer("Example: magtrack-cli plan --z-mm 20:40:5 --noise-uT 0.15 --params 8\n");
 
@@ -322,6 +337,7 @@ int main(int argc, char** argv) {
   register_demo(app);
   register_plan(app);
   magtrack::cli::register_device_commands(app);  // list, info, download, acquire, config
+  magtrack::tools::refuse_non_finite_numbers(app);
 
   // CLI11 reports an unknown first word only as "A subcommand is required"; name it instead.
   if (argc > 1 && argv[1][0] != '-') {

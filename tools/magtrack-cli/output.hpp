@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include <magtrack/pose_output.hpp>
 
@@ -14,11 +15,18 @@ using magtrack::Column;
 using magtrack::OutputFormat;
 using magtrack::RowWriter;
 
-// Where rows go: stdout for "-", else a file opened for writing (closed with the object). Throws
+// Refuses, before anything is opened, an output that would destroy what the user owns: the same file
+// as one of the inputs (a source spec's files, --array, --calibration; by device and inode, so links are
+// caught), or an existing file without --force. Throws UsageError (exit 2).
+void check_output(const std::string& output, bool force, const std::vector<std::string>& source_specs,
+                  const std::vector<std::string>& input_files);
+
+// Where rows go: stdout for "-", else a file opened for writing (closed with the object): created new,
+// or an existing file replaced only with `force` (magtrack::open_output_file). Throws UsageError or
 // RuntimeFailure (track.hpp) with what to do when the file cannot be opened.
 class OutputFile {
  public:
-  explicit OutputFile(const std::string& path);
+  OutputFile(const std::string& path, bool force);
   std::FILE* get() const { return out_; }
   bool is_stdout() const { return path_ == "-"; }
   // Flushes and closes; throws RuntimeFailure when anything written was lost (disk full, closed pipe).

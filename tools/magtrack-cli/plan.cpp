@@ -224,7 +224,8 @@ int run_plan(const PlanConfig& cfg) {
     throw UsageError(e.what());
   }
 
-  OutputFile output(cfg.output);
+  check_output(cfg.output, cfg.force, {}, {cfg.array_file});
+  OutputFile output(cfg.output, cfg.force);
   std::FILE* out = output.get();
   switch (cfg.format) {
     case PlanFormat::kTable: write_table(out, array, map); break;

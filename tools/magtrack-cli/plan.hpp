@@ -21,6 +21,7 @@ struct PlanConfig {
   int params = 9;                   // 9 | 8 | 7
   PlanFormat format = PlanFormat::kTable;
   std::string output = "-";
+  bool force = false;
 };
 
 // Parses "A:B:STEP" (or "A") in mm into a GridAxis in metres; throws UsageError naming `option`.

@@ -3,11 +3,13 @@
 #include <fmt/format.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <sstream>
 #include <vector>
 
@@ -20,6 +22,9 @@
 #include <magtrack/sim_device.hpp>
 #include <magtrack/version.hpp>
 
+#include <magtrack/files.hpp>
+
+#include "live_line.hpp"
 #include "output.hpp"
 #include "track.hpp"
 
@@ -27,11 +32,20 @@ namespace magtrack::cli {
 namespace {
 
 std::string read_text(const std::string& path, const char* what) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw UsageError(fmt::format("{} {}: cannot read it", what, path));
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
+  try {
+    return read_regular_file(path, kMaxJsonFileBytes, "calibration file");
+  } catch (const Error& e) {
+    throw UsageError(fmt::format("{}: {}", what, e.what()));
+  }
+}
+
+RecordingWriter open_writer(const std::string& path, const RecordingMetadata& meta, const RecordingWriterOptions& options) {
+  try {
+    return RecordingWriter(path, meta, options);
+  } catch (const Error& e) {
+    if (e.kind() == ErrorKind::kInvalidInput) throw UsageError(e.what());
+    throw RuntimeFailure(e.what());
+  }
 }
 
 std::int64_t unix_now_ns() {
@@ -77,6 +91,8 @@ SessionOptions record_session_options(const RecordConfig& cfg) {
     // the one the stream shows: a device with fewer sensors than the array must not stall --frames.
     o.num_sensors = cfg.sensors;
     o.sensors_from_stream = true;
+    o.silence_warning_s = cfg.timeout_ms * 1e-3;
+    o.silence_timeout_s = cfg.silence_timeout_s;
   }
   o.array_file = cfg.array_file;
   return o;
@@ -124,14 +140,18 @@ int run_record(const RecordConfig& cfg) {
   if (cfg.simulate && cfg.frames == 0 && cfg.duration_s == 0.0 && !cfg.realtime)
     throw UsageError("record --simulate: give --frames N or --duration S (the simulator never ends)");
 
+  check_output(cfg.output, cfg.force, {cfg.source}, {cfg.array_file, cfg.calibration_file});
   const std::unique_ptr<Session> session = open_session(record_session_options(cfg));
   Session& s = *session;
   const RecordingMetadata meta = record_metadata(cfg, s);
   RecordingWriterOptions wopt;
   wopt.flush_interval = std::chrono::milliseconds(cfg.flush_ms);
-  RecordingWriter writer(cfg.output, meta, wopt);
+  wopt.overwrite = cfg.force ? Overwrite::kReplace : Overwrite::kRefuse;
+  RecordingWriter writer = open_writer(cfg.output, meta, wopt);
   RecordingObserver observer(writer, s);
   s.set_byte_observer(&observer);
+  SilenceWarner silence(s.source().spec, cfg.quiet);
+  s.set_silence_observer(&silence);
   InterruptScope interrupt(&s);
   s.run([](const SessionFrame&) {});
   if (s.end() == SessionEnd::kSourceFailed) writer.add_event("disconnected", steady_now_ns());
@@ -142,10 +162,13 @@ int run_record(const RecordConfig& cfg) {
                c.frames_accepted, c.frames_rejected(), c.frames_missing, InterruptScope::interrupted() ? " (interrupted)" : "");
     print_writer_summary(writer, cfg.output);
     if (s.source().reader != nullptr) fmt::print(stderr, "  source    {}\n", s.source().reader->stats().describe());
+    SilenceWarner::print_summary(s);
   }
   if (!ok) throw RuntimeFailure(fmt::format("{}; the recording holds what was written before", writer.error()));
   if (s.end() == SessionEnd::kSourceFailed)
     throw RuntimeFailure(fmt::format("{}; the recording holds everything before it", s.end_message()));
+  if (const std::optional<std::string> why = s.no_frames_reason())
+    throw UsageError(fmt::format("{}; the recording '{}' holds the bytes read", *why, cfg.output));
   return 0;
 }
 
@@ -156,6 +179,7 @@ int run_replay(const ReplayConfig& cfg) {
   if (!ro.IsValid()) throw UsageError("--speed: must be a positive number (1: as recorded)");
   std::string path = cfg.recording;
   if (path.starts_with("rec:")) path = path.substr(4);
+  if (!cfg.info) check_output(cfg.output, cfg.force, {}, {path});
   std::unique_ptr<RecordingReplay> replay;
   try {
     replay = std::make_unique<RecordingReplay>(path, ro);
@@ -168,17 +192,19 @@ int run_replay(const ReplayConfig& cfg) {
     if (cfg.output == "-" && isatty(STDOUT_FILENO) != 0)
       throw UsageError("replay writes the recorded bytes (binary) to stdout, which is a terminal; redirect it, give "
                        "-o FILE, or use --info to describe the recording");
-    output = std::make_unique<OutputFile>(cfg.output);
+    output = std::make_unique<OutputFile>(cfg.output, cfg.force);
     out = output->get();
   }
   std::vector<std::uint8_t> buf(kRecordingMaxChunkBytes);
-  std::uint64_t first = 0, last_time = 0, chunks = 0;
+  std::uint64_t first = 0, last_time = 0, latest = 0, chunks = 0, backwards = 0;
   for (;;) {
     const ReadResult r = replay->read(buf, std::chrono::milliseconds(100));
     if (r.status == ReadStatus::kEnd) break;
     if (r.bytes == 0) continue;
-    if (chunks == 0) first = r.receive_time_ns;
+    if (chunks == 0) first = latest = r.receive_time_ns;
+    if (chunks > 0 && r.receive_time_ns < last_time) ++backwards;  // a clock step or a damaged file
     last_time = r.receive_time_ns;
+    latest = std::max(latest, last_time);
     ++chunks;
     if (out != nullptr) {
       std::fwrite(buf.data(), 1, r.bytes, out);
@@ -189,16 +215,21 @@ int run_replay(const ReplayConfig& cfg) {
   const RecordingMetadata& m = replay->metadata();
   const RecordingReadStats& s = replay->reader().stats();
   if (!cfg.quiet || cfg.info) {
-    fmt::print(stderr, "magtrack-cli replay {}: format {}.{}, written by {}\n", path, m.version_major, m.version_minor,
-               m.software.empty() ? std::string("?") : m.software);
-    fmt::print(stderr, "  device    {}\n", m.device_id.empty() ? std::string("(unknown)") : m.device_id);
-    fmt::print(stderr, "  transport {}\n", m.transport.empty() ? std::string("(unknown)") : m.transport);
+    // The header's text is the file's, not ours: printed with control characters escaped.
+    fmt::print(stderr, "magtrack-cli replay {}: format {}.{}, written by {}\n", printable(path), m.version_major,
+               m.version_minor, m.software.empty() ? std::string("?") : printable(m.software));
+    fmt::print(stderr, "  device    {}\n", m.device_id.empty() ? std::string("(unknown)") : printable(m.device_id));
+    fmt::print(stderr, "  transport {}\n", m.transport.empty() ? std::string("(unknown)") : printable(m.transport));
     fmt::print(stderr, "  geometry  {}; calibration {}\n",
                m.geometry_json.empty() ? std::string("none") : fmt::format("{} bytes of JSON", m.geometry_json.size()),
                m.calibration_json.empty() ? std::string("none") : fmt::format("{} bytes of JSON", m.calibration_json.size()));
-    if (!m.note.empty()) fmt::print(stderr, "  note      {}\n", m.note);
-    fmt::print(stderr, "  content   {}; {:.3f} s recorded\n", s.describe(),
-               chunks > 1 ? static_cast<double>(last_time - first) * 1e-9 : 0.0);
+    if (!m.note.empty()) fmt::print(stderr, "  note      {}\n", printable(m.note, 1000));
+    fmt::print(stderr, "  content   {}; {:.3f} s recorded{}\n", s.describe(),
+               static_cast<double>(latest - first) * 1e-9,
+               backwards == 0 ? std::string() : fmt::format(" (the time goes backwards {} times)", backwards));
+    if (const TransportCounters tc = replay->counters(); tc.waits_capped > 0)
+      fmt::print(stderr, "  pacing    the recorded time jumped ahead {} times: waited {} ms each, skipped {:.3g} s\n",
+                 tc.waits_capped, ro.max_wait.count(), tc.skipped_s);
     if (out != nullptr && cfg.output != "-") fmt::print(stderr, "  output    {} bytes -> {}\n", s.bytes, cfg.output);
   }
   return 0;
@@ -218,6 +249,8 @@ SessionOptions stream_session_options(const StreamConfig& cfg) {
   o.realtime = cfg.realtime;
   o.speed = cfg.speed;
   o.max_frames = cfg.frames;
+  o.silence_warning_s = cfg.timeout_ms * 1e-3;
+  o.silence_timeout_s = cfg.silence_timeout_s;
   return o;
 }
 
@@ -241,16 +274,21 @@ void stream_row(const SessionFrame& f, std::vector<double>& values) {
 }  // namespace
 
 int run_stream(const StreamConfig& cfg) {
+  check_output(cfg.output, cfg.force, {cfg.source}, {cfg.array_file, cfg.calibration_file});
   const std::unique_ptr<Session> session = open_session(stream_session_options(cfg));
   Session& s = *session;
   const bool field = cfg.field || !cfg.calibration_file.empty();
   if (s.nominal_calibration() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", s.source().spec, s.calibration_origin());
-  OutputFile output(cfg.output);
+  if (!s.calibration_warning().empty() && !cfg.quiet)
+    fmt::print(stderr, "magtrack-cli: warning: {}\n", s.calibration_warning());
+  OutputFile output(cfg.output, cfg.force);
   RowWriter writer(output.get(), cfg.format, stream_columns(field ? s.array().size() : s.decoder_options().num_sensors, field));
   std::vector<double> values;
   values.reserve(3 * wire::kMaxSensors + 4);
   const bool flush_rows = s.source().live || cfg.realtime || s.source().spec == "-";
+  SilenceWarner silence(s.source().spec, cfg.quiet);
+  s.set_silence_observer(&silence);
   InterruptScope interrupt(&s);
   s.run([&](const SessionFrame& f) {
     stream_row(f, values);
@@ -265,8 +303,11 @@ int run_stream(const StreamConfig& cfg) {
                s.source().spec, writer.rows(), field ? "field, uT; calibration: " + s.calibration_origin() : std::string("raw counts"),
                c.frames_accepted, c.frames_rejected(), c.frames_missing, c.gaps);
     if (s.source().reader != nullptr) fmt::print(stderr, "  source    {}\n", s.source().reader->stats().describe());
+    SilenceWarner::print_summary(s);
   }
-  if (s.end() == SessionEnd::kSourceFailed) throw RuntimeFailure(s.end_message());
+  if (s.end() == SessionEnd::kSourceFailed)
+    throw RuntimeFailure(fmt::format("{}; the {} rows before it were written", s.end_message(), writer.rows()));
+  if (const std::optional<std::string> why = s.no_frames_reason()) throw UsageError(*why);
   return 0;
 }
 

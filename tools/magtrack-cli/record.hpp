@@ -29,6 +29,9 @@ struct RecordConfig {
   std::size_t sensors = 0;        // K of the frames, for the frame count (0: the array's)
   int flush_ms = 200;
   bool quiet = false;
+  bool force = false;             // replace an existing output file
+  double timeout_ms = 2000.0;     // live source: warn after this long without a byte
+  double silence_timeout_s = 0.0; // live source: end the run (exit 1) after this long without a byte (0: never)
 };
 int run_record(const RecordConfig& config);
 
@@ -39,6 +42,7 @@ struct ReplayConfig {
   bool realtime = false;
   double speed = 1.0;
   bool quiet = false;
+  bool force = false;
 };
 int run_replay(const ReplayConfig& config);
 
@@ -55,6 +59,9 @@ struct StreamConfig {
   OutputFormat format = OutputFormat::kCsv;
   std::string output = "-";
   bool quiet = false;
+  bool force = false;
+  double timeout_ms = 2000.0;
+  double silence_timeout_s = 0.0;
 };
 int run_stream(const StreamConfig& config);
 

@@ -13,6 +13,7 @@
 #include <unistd.h>
 
 #include <magtrack/error.hpp>
+#include <magtrack/files.hpp>
 #include <magtrack/pose_output.hpp>
 #include <magtrack/session.hpp>
 #include <magtrack/source.hpp>
@@ -53,6 +54,8 @@ SessionOptions session_options(const TrackConfig& cfg) {
     o.num_sensors = cfg.sensors;
     o.busy_poll = cfg.busy_poll;
     o.speed = cfg.speed;
+    o.silence_warning_s = cfg.timeout_ms * 1e-3;
+    o.silence_timeout_s = cfg.silence_timeout_s;
   }
   o.array_file = cfg.array_file;
   o.calibration_file = cfg.calibration_file;
@@ -127,15 +130,19 @@ void print_source_summary(const TrackConfig& cfg, const Session& s, double wall_
              InterruptScope::interrupted() ? " (interrupted)" : "");
   if (src.recording != nullptr)
     fmt::print(stderr, "  source    recording of '{}' via {}; {}\n",
-               src.recording->device_id.empty() ? std::string("unknown device") : src.recording->device_id,
-               src.recording->transport.empty() ? std::string("?") : src.recording->transport,
+               src.recording->device_id.empty() ? std::string("unknown device") : printable(src.recording->device_id),
+               src.recording->transport.empty() ? std::string("?") : printable(src.recording->transport),
                src.reader->stats().describe());
   else
     fmt::print(stderr, "  source    {}: {} bytes\n", src.transport->description(), src.transport->counters().bytes_read);
+  if (const TransportCounters tc = src.transport->counters(); tc.waits_capped > 0)
+    fmt::print(stderr, "  pacing    the recorded time jumped ahead {} times: waited {} ms each, skipped {:.3g} s\n",
+               tc.waits_capped, ReplayOptions{}.max_wait.count(), tc.skipped_s);
   if (cfg.busy_poll)
     fmt::print(stderr, "  reading   busy poll: {} reads brought bytes, {} found none\n", s.counters().reads,
                s.counters().empty_reads);
   print_common_summary(s, cfg.max_chi2_dof);
+  SilenceWarner::print_summary(s);
   print_timing(s, wall_s);
   const std::string readings = s.temperature_readings();
   fmt::print(stderr, "  temp      {}{}\n", s.temperature().message(), readings.empty() ? std::string() : "; " + readings);
@@ -165,15 +172,20 @@ std::unique_ptr<Session> open_session(const SessionOptions& options) {
 
 int run_track(const TrackConfig& cfg) {
   check_config(cfg);
+  check_output(cfg.output, cfg.force, {cfg.source}, {cfg.array_file, cfg.calibration_file});
   const std::unique_ptr<Session> session = open_session(session_options(cfg));
   Session& s = *session;
-  OutputFile output(cfg.output);
+  OutputFile output(cfg.output, cfg.force);
   PoseRowWriter rows(output.get(), cfg.format, cfg.no_timing, cfg.truth);
   bool recalibrate = s.temperature().recalibrate();
   if (recalibrate && !cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", s.temperature().message());
   if (s.nominal_calibration() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", s.source().spec, s.calibration_origin());
+  if (!s.calibration_warning().empty() && !cfg.quiet)
+    fmt::print(stderr, "magtrack-cli: warning: {}\n", s.calibration_warning());
   LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
+  SilenceWarner silence(s.source().spec, cfg.quiet, &live);
+  s.set_silence_observer(&silence);
 
   // Rows go out after every read when someone may be waiting for them (a device, a paced replay or
   // simulation, a pipe on stdin); a file, also one redirected to stdin, is read and written in blocks.

@@ -43,6 +43,9 @@ struct TrackConfig {
   std::size_t sensors = 0;        // source: K of the frames (0: the array's)
   OutputFormat format = OutputFormat::kCsv;
   std::string output = "-";       // "-": stdout
+  bool force = false;             // replace an existing output file
+  double timeout_ms = 2000.0;     // live source: warn after this long without a byte
+  double silence_timeout_s = 0.0; // live source: end the run (exit 1) after this long without a byte (0: never)
   bool quiet = false;
   bool no_timing = false;
   bool truth = false;

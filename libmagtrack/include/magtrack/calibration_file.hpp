@@ -75,7 +75,8 @@ MAGTRACK_EXPORT std::string calibration_to_json(const Calibration& calibration);
 // B0); errors name the field, e.g. "sensors[3].T_tesla_per_count: not lower triangular".
 // Calibration::summary is rebuilt from the loaded values (describe_calibration).
 MAGTRACK_EXPORT Calibration calibration_from_json(const std::string& text);
-MAGTRACK_EXPORT void save_calibration(const Calibration& calibration, const std::filesystem::path& path);
+MAGTRACK_EXPORT void save_calibration(const Calibration& calibration, const std::filesystem::path& path,
+                                      Overwrite overwrite = Overwrite::kRefuse);
 MAGTRACK_EXPORT Calibration load_calibration(const std::filesystem::path& path);  // errors start with the path
 
 }  // namespace magtrack

@@ -7,6 +7,7 @@
 #pragma once
 
 #include "magtrack/export.hpp"
+#include "magtrack/files.hpp"
 
 #include <Eigen/Core>
 
@@ -41,7 +42,8 @@ class MAGTRACK_EXPORT SensorArray {
   static SensorArray from_json(const std::string& text);
   static SensorArray load(const std::filesystem::path& path);
   std::string to_json() const;
-  void save(const std::filesystem::path& path) const;
+  // Written whole (temporary, then renamed); an existing file only with Overwrite::kReplace.
+  void save(const std::filesystem::path& path, Overwrite overwrite = Overwrite::kRefuse) const;
 
   // The paper's prototype (Section 11): 3 sensors on the z = 0 board, 5 on the z = 16 mm board.
   // Positions are the project's choice, documented in docs/geometry.md and examples/paper-3x5.json.

@@ -30,6 +30,7 @@
 #include <string_view>
 #include <vector>
 
+#include "magtrack/files.hpp"
 #include "magtrack/transport.hpp"
 
 namespace magtrack {
@@ -70,6 +71,8 @@ struct MAGTRACK_EXPORT RecordingWriterOptions {
   // The longest a record waits in the buffer before it is written (checked by add() and poll()), > 0.
   std::chrono::milliseconds flush_interval{200};
   bool sync = false;  // fsync after every flush (survives a power cut too; slower)
+  // An existing recording at the path is replaced only with kReplace (magtrack/files.hpp).
+  Overwrite overwrite = Overwrite::kRefuse;
 
   bool IsValid(std::string* error = nullptr) const;
 };
@@ -86,8 +89,10 @@ class MAGTRACK_EXPORT RecordingSink {
   virtual std::string description() const = 0;
 };
 
-// Creates (or truncates) `path` for writing. Throws magtrack::Error when it cannot, saying why.
-MAGTRACK_EXPORT std::unique_ptr<RecordingSink> open_recording_file(const std::filesystem::path& path);
+// Creates `path` for writing (an existing file only with kReplace; magtrack/files.hpp open_output_file).
+// Throws magtrack::Error when it cannot, saying why.
+MAGTRACK_EXPORT std::unique_ptr<RecordingSink> open_recording_file(const std::filesystem::path& path,
+                                                                   Overwrite overwrite = Overwrite::kRefuse);
 
 struct MAGTRACK_EXPORT RecordingWriterCounters {
   std::uint64_t chunks = 0;         // chunk records accepted by add()
@@ -177,8 +182,13 @@ struct MAGTRACK_EXPORT RecordingReadStats {
   std::uint64_t recorded_chunks = 0;     // as stated by the end record (0 without one)
   std::uint64_t recorded_bytes = 0;
 
-  // Nothing damaged, nothing cut off, closed by its writer.
-  bool clean() const noexcept { return end_record && damaged_regions == 0 && !truncated_tail; }
+  // The end record's counts disagree with what the file holds: records were cut out (or lost by the
+  // writer), though every check that remains is good.
+  bool counts_disagree() const noexcept {
+    return end_record && (recorded_chunks != chunks || recorded_bytes != bytes);
+  }
+  // Nothing damaged, nothing cut off or missing, closed by its writer.
+  bool clean() const noexcept { return end_record && damaged_regions == 0 && !truncated_tail && !counts_disagree(); }
   // One line for people: "1200 chunks, 63600 bytes; clean" or what was wrong and where.
   std::string describe() const;
 };
@@ -221,6 +231,9 @@ class MAGTRACK_EXPORT RecordingReader {
 struct MAGTRACK_EXPORT ReplayOptions {
   bool realtime = false;  // pace by the recorded timestamps; false: as fast as the reader asks
   double speed = 1.0;     // with realtime: replay this many times faster than recorded (> 0)
+  // With realtime: the longest wait for one chunk. A recorded time that jumps further ahead (a clock
+  // step, a damaged or edited file) is waited for this long only; the rest is skipped and counted.
+  std::chrono::milliseconds max_wait{2000};
   bool IsValid(std::string* error = nullptr) const;
 };
 
@@ -252,6 +265,8 @@ class MAGTRACK_EXPORT RecordingReplay final : public Transport {
   bool paced_start_ = false;
   std::uint64_t first_time_ns_ = 0;   // recorded time of the first chunk
   std::uint64_t wall_start_ns_ = 0;   // steady time it was handed out
+  std::uint64_t skipped_ns_ = 0;      // recorded time not waited for (jumps beyond max_wait)
+  std::uint64_t waits_capped_ = 0;
   std::uint64_t bytes_read_ = 0;
 };
 

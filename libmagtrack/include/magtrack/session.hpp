@@ -114,6 +114,12 @@ struct MAGTRACK_EXPORT SessionOptions {
   std::size_t read_bytes = 0;       // bytes asked per read; 0: 4 KiB for live and paced sources, 256 KiB else
   std::chrono::microseconds read_wait{std::chrono::milliseconds(100)};  // longest blocking read
 
+  // Silence of a live source (no byte for this long; a device streams continuously): a warning at
+  // silence_warning_s (counted; a SilenceObserver hears it), the end (kSourceFailed) at
+  // silence_timeout_s. 0: never.
+  double silence_warning_s = 2.0;
+  double silence_timeout_s = 0.0;
+
   bool IsValid(std::string* error = nullptr) const;
 };
 
@@ -181,6 +187,18 @@ struct MAGTRACK_EXPORT SessionCounters {
   std::uint64_t error_count = 0, bound_count = 0;
   double squared_error_sum_mm2 = 0.0, bound_sum_mm = 0.0;
   std::uint64_t reject_spacing = 0;     // bytes between the last two rejected runs' starts
+  // A live source's silent spells (no byte for silence_warning_s or longer) and the longest silence, s.
+  std::uint64_t silences = 0;
+  double longest_silence_s = 0.0;
+};
+
+// Hears a live source fall silent (no byte for silence_warning_s) and come back. Called from the
+// thread that calls next(), at most twice per silent spell (never per frame).
+class MAGTRACK_EXPORT SilenceObserver {
+ public:
+  virtual ~SilenceObserver() = default;
+  virtual void on_silence(double silent_s) = 0;  // silent for silence_warning_s now
+  virtual void on_resumed(double silent_s) = 0;  // bytes again after silent_s of silence
 };
 
 // Receives every read's bytes before they are decoded (a recorder keeps the raw stream).
@@ -219,8 +237,9 @@ class MAGTRACK_EXPORT Session {
   // Why it ended, for people ("tcp 127.0.0.1:7700: the device's stream ended (a live device never ends
   // by itself)"); empty while running.
   const std::string& end_message() const noexcept { return end_message_; }
-  // When no frame at all could be decoded from the bytes read: why, with a hint (e.g. frames of another
-  // K); nothing when frames were decoded or no byte was read.
+  // When no frame at all could be decoded: why, with a hint (frames of another K; an empty file or a
+  // recording without data). Nothing when frames were decoded, or when no byte was read before a stop
+  // or a limit.
   std::optional<std::string> no_frames_reason() const;
 
   // What the session opened and chose.
@@ -230,6 +249,8 @@ class MAGTRACK_EXPORT Session {
   const Calibration& calibration() const noexcept { return calibration_; }
   const std::string& calibration_origin() const noexcept { return calibration_origin_; }
   bool nominal_calibration() const noexcept { return nominal_; }
+  // Set when the calibration is one its quality gates rejected (only its accepted sensors are used).
+  const std::string& calibration_warning() const noexcept { return calibration_warning_; }
   const TrackerOptions& tracker_options() const noexcept { return tracker_options_; }
   const DecoderOptions& decoder_options() const noexcept { return decoder_options_; }
   bool simulated() const noexcept { return simulation_ != nullptr; }
@@ -247,6 +268,7 @@ class MAGTRACK_EXPORT Session {
 
   // The recorder's hook (nullptr: none); call before the first next().
   void set_byte_observer(ByteObserver* observer) noexcept { observer_ = observer; }
+  void set_silence_observer(SilenceObserver* observer) noexcept { silence_observer_ = observer; }
 
  private:
   class SimulatedSource;
@@ -258,6 +280,7 @@ class MAGTRACK_EXPORT Session {
   void open_source(const SessionOptions& options);
   void use_given_array(const SessionOptions& options);
   void choose_array_and_calibration(const SessionOptions& options);
+  void check_rejected_calibration();
   void make_stages(const SessionOptions& options);
   bool fill() noexcept;
   bool read_once() noexcept;
@@ -265,6 +288,7 @@ class MAGTRACK_EXPORT Session {
   void end_of_source() noexcept;
   void process(const Queued& q) noexcept;
   void poll_temperature() noexcept;
+  void watch_silence(bool got_bytes) noexcept;
   static void spin_pause() noexcept;
 
   SessionOptions options_;
@@ -274,6 +298,7 @@ class MAGTRACK_EXPORT Session {
   std::string array_origin_;
   Calibration calibration_;
   std::string calibration_origin_;
+  std::string calibration_warning_;
   bool nominal_ = false;
   TrackerOptions tracker_options_;
   DecoderOptions decoder_options_;
@@ -287,6 +312,9 @@ class MAGTRACK_EXPORT Session {
   SessionFrame frame_;
   SessionCounters counters_;
   ByteObserver* observer_ = nullptr;
+  SilenceObserver* silence_observer_ = nullptr;
+  std::chrono::steady_clock::time_point last_bytes_;
+  bool silent_ = false;
 
   std::vector<std::uint8_t> buffer_;
   std::size_t read_len_ = 0, feed_pos_ = 0;

@@ -40,6 +40,10 @@ struct MAGTRACK_EXPORT TransportCounters {
   std::uint64_t bytes_written = 0;
   std::uint64_t bytes_dropped = 0;   // arrived but lost before read() (e.g. the reader ring was full)
   std::uint64_t reconnects = 0;
+  // A paced replay whose recorded time jumps ahead by more than its longest wait (ReplayOptions::max_wait)
+  // waits only that long and goes on: how often it did, and the recorded time it skipped, s.
+  std::uint64_t waits_capped = 0;
+  double skipped_s = 0.0;
 };
 
 class MAGTRACK_EXPORT Transport {
