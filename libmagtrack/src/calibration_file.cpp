@@ -54,6 +54,10 @@ CalibrationSet read_calibration_image(std::span<const std::uint8_t> bytes, Calib
     case ci::ImageStatus::kTruncatedHeader:
       throw Error(fmt::format("image: truncated: {} bytes, fewer than the 16-byte header", bytes.size()));
     case ci::ImageStatus::kBadMagic:
+      if (std::all_of(bytes.begin(), bytes.end(), [](std::uint8_t b) { return b == 0xFF; }))
+        throw Error(fmt::format("image: all {} bytes are 0xFF: an erased EEPROM, it holds no recording (record one "
+                                "with 'magtrack-cli acquire' or button P0, then download it)",
+                                bytes.size()));
       throw Error(fmt::format("image: bad magic {:02X} {:02X} {:02X} {:02X}, expected \"MTCL\" (not a calibration "
                               "image, or a recording that was never finished)",
                               bytes[0], bytes[1], bytes[2], bytes[3]));

@@ -317,6 +317,29 @@ TEST_F(Reliability, ASilentDeviceIsReportedAndTheSilenceTimeoutEndsTheRun) {
   EXPECT_GT(lines_in(dir_ / "live.csv"), 20u);
 }
 
+// A live source killed mid-stream (the board's process gets SIGKILL) ends the run as a failure: exit 1,
+// the reason, and the rows before it kept.
+TEST_F(Reliability, ALiveSourceThatDiesMidStreamIsAFailure) {
+  magtrack::testing::BackgroundProcess cli_run(
+      {kCli, "track", "sim:--scene paper-circle", "--no-timing", "-o", (dir_ / "live.csv").string()}, dir_,
+      dir_ / "out.txt", dir_ / "err.txt");
+  ASSERT_TRUE(cli_run.started());
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  std::vector<pid_t> board;
+  while (std::chrono::steady_clock::now() < deadline) {
+    board = children_of(cli_run.pid());
+    if (!board.empty() && fs::exists(dir_ / "live.csv") && lines_in(dir_ / "live.csv") > 20) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_EQ(board.size(), 1u) << cli_run.stderr_text();
+  ASSERT_EQ(::kill(board[0], SIGKILL), 0);
+  const int code = cli_run.wait(std::chrono::seconds(60));
+  const std::string err = cli_run.stderr_text();
+  EXPECT_EQ(code, 1) << err;
+  EXPECT_THAT(err, HasSubstr("rows before it were written"));
+  EXPECT_GT(lines_in(dir_ / "live.csv"), 20u);
+}
+
 // ---- Strict, safe input handling ---------------------------------------------------------------------
 
 TEST_F(Reliability, CalibrationFilesAreStrictAndErrorsNameTheFileAndTheField) {
@@ -372,6 +395,32 @@ TEST_F(Reliability, UntrustedTextIsPrintedEscaped) {
   EXPECT_EQ(r.err.find(std::string(1, '\0')), std::string::npos);
   EXPECT_THAT(r.err, HasSubstr("evil\\x1b[2J\\x0d\\x0amagtrack-cli: fake line"));
   EXPECT_THAT(r.err, HasSubstr("bell\\x07 nul\\x00 end"));
+}
+
+TEST_F(Reliability, MessagesNameTheRealReason) {
+  fs::create_directories(dir_ / "cal.json");
+  ToolRun r = cli("track --simulate --frames 5 --calibration cal.json -o a.csv");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("cal.json: is a directory, not a calibration file"));
+  // An erased EEPROM (every byte 0xFF) is an image, and said to be empty; a CSV may start with a BOM.
+  std::ofstream(dir_ / "erased.img", std::ios::binary) << std::string(4096, '\xff');
+  r = calibrate("erased.img");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("all 4096 bytes are 0xFF: an erased EEPROM"));
+  std::ofstream(dir_ / "bom.csv", std::ios::binary) << "\xef\xbb\xbfs0x,s0y,s0z\n1,2,3\n";
+  r = calibrate("bom.csv");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("1 readings of 1 sensors"));  // the header was read: the BOM is no column
+  // Receive times that go backwards: a duration, not 2^64 ns.
+  {
+    magtrack::RecordingWriter w(dir_ / "back.mtrec", {});
+    const std::vector<std::uint8_t> a{1}, b{2};
+    ASSERT_TRUE(w.add(a, 50'000'000'000ull));
+    ASSERT_TRUE(w.add(b, 30'000'000'000ull));
+    ASSERT_TRUE(w.close());
+  }
+  r = cli("replay --info back.mtrec");
+  EXPECT_THAT(r.err, HasSubstr("0.000 s recorded (the time goes backwards 1 times)"));
 }
 
 }  // namespace

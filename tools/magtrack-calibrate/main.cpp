@@ -97,6 +97,7 @@ bool is_binary(const std::string& bytes) {
   for (std::size_t i = 0; i < bytes.size() && i < 4096; ++i) {
     const std::uint8_t c = p[i];
     if (c < 0x20 && c != '\n' && c != '\r' && c != '\t') return true;
+    if (c == 0xFF || c == 0xFE) return true;  // never in UTF-8 text: an (erased) EEPROM image
   }
   return false;
 }
