@@ -106,3 +106,27 @@ if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
       -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_subdir.cmake)
   set_tests_properties(integration_add_subdirectory_consumer PROPERTIES LABELS "integration;slow" TIMEOUT 900)
 endif()
+
+# Every marked shell block of README.md and docs/*.md, run as written on the virtual device, and the
+# output the docs show checked (tests/docs/run_doc_blocks.py; the convention: docs/doc-tests.md). One
+# test per document, so they run in parallel and a failure names the document.
+if(TARGET magtrack-cli AND TARGET magtrack-calibrate AND TARGET magtrack-fw-sim AND NOT MAGTRACK_SANITIZE)
+  find_program(MAGTRACK_PYTHON3 NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
+  find_program(MAGTRACK_PYTHON3 NAMES python3)
+  if(MAGTRACK_PYTHON3)
+    set(_runner "${CMAKE_CURRENT_SOURCE_DIR}/docs/run_doc_blocks.py")
+    add_test(NAME docs_runner_self_test COMMAND ${MAGTRACK_PYTHON3} ${_runner} --self-test)
+    set_tests_properties(docs_runner_self_test PROPERTIES LABELS "docs;integration")
+    file(GLOB _docs CONFIGURE_DEPENDS "${PROJECT_SOURCE_DIR}/docs/*.md")
+    foreach(doc "${PROJECT_SOURCE_DIR}/README.md" ${_docs})
+      get_filename_component(_name "${doc}" NAME_WE)
+      add_test(NAME docs_${_name}
+        COMMAND ${MAGTRACK_PYTHON3} ${_runner} --source-dir ${PROJECT_SOURCE_DIR}
+          --path $<TARGET_FILE_DIR:magtrack-cli> --path $<TARGET_FILE_DIR:magtrack-calibrate>
+          --path $<TARGET_FILE_DIR:magtrack-fw-sim> --env MAGTRACK_FW_SIM=$<TARGET_FILE:magtrack-fw-sim> "${doc}")
+      set_tests_properties(docs_${_name} PROPERTIES LABELS "docs;integration" TIMEOUT 600)
+    endforeach()
+  else()
+    message(STATUS "magtrack: the docs tests need python3 (not found): not added")
+  endif()
+endif()
