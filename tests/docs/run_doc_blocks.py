@@ -246,6 +246,8 @@ class DocRunner:
             return False
         job = self.jobs[int(m.group(1)) - 1]
         code = job.stop(signal.SIGTERM)
+        if self.verbose:
+            print(f"  kill %{m.group(1)}  exit {code}", flush=True)
         if code != 0:
             self.fail(where, f"job '{job.command}' exited {code} on SIGTERM:\n{tail(''.join(job.err))}")
             return False
@@ -268,6 +270,8 @@ class DocRunner:
                     break
             time.sleep(0.05)
         code = job.stop(signal.SIGINT)
+        if self.verbose:
+            print(f"  ran  {command}  until a row, then Ctrl-C: exit {code}", flush=True)
         if rows < 1 or code != 0:
             self.fail(where, f"'{command}': {rows} rows in {m.group('file')}, exit {code} after Ctrl-C:\n"
                              f"{tail(''.join(job.err))}")
@@ -418,7 +422,7 @@ def main():
     if not args.docs or not args.source_dir:
         ap.error("give the documents and --source-dir")
     env = dict(os.environ)
-    env["PATH"] = os.pathsep.join(args.path + [env.get("PATH", "/usr/bin:/bin")])
+    env["PATH"] = os.pathsep.join([os.path.abspath(p) for p in args.path] + [env.get("PATH", "/usr/bin:/bin")])
     for kv in args.env:
         name, _, value = kv.partition("=")
         env[name] = value
@@ -433,7 +437,7 @@ def main():
             print(f"FAIL {e}")
             all_ok = False
             continue
-        runner = DocRunner(name, args.source_dir, env, args.verbose)
+        runner = DocRunner(name, os.path.abspath(args.source_dir), env, args.verbose)
         ok = runner.run(blocks)
         counts = ", ".join(f"{v} {k}" for k, v in runner.counts.items())
         kept = f" (scratch folder kept: {runner.scratch})" if not ok else ""
