@@ -11,6 +11,7 @@
 #include <fstream>
 #include <memory>
 #include <optional>
+#include <sstream>
 #include <string>
 #include <thread>
 
@@ -37,8 +38,22 @@ struct DeviceOptions {
   unsigned timeout_ms = 2000;
 };
 
+// The device forms of the library's spec list: a file, stdin or a recording is refused as a device,
+// so the help does not offer them.
+std::string device_spec_help() {
+  std::istringstream all(transport_spec_help());
+  std::string devices;
+  for (std::string line; std::getline(all, line);) {
+    const std::size_t start = line.find_first_not_of(' ');
+    const std::string spec = start == std::string::npos ? "" : line.substr(start, line.find(' ', start) - start);
+    if (spec == "-" || spec.rfind("file:", 0) == 0 || spec.rfind("rec:", 0) == 0) continue;
+    devices += line + "\n";
+  }
+  return devices;
+}
+
 void add_device_options(CLI::App* cmd, DeviceOptions& o) {
-  cmd->add_option("-d,--device", o.device, "Device spec (default: the one magtrack USB device):\n" + transport_spec_help())
+  cmd->add_option("-d,--device", o.device, "Device spec (default: the one magtrack USB device):\n" + device_spec_help())
       ->capture_default_str();
   cmd->add_option("--timeout-ms", o.timeout_ms, "Reply timeout per command, ms")
       ->check(CLI::Range(1u, 600000u))

@@ -68,22 +68,27 @@ const char* const kSourceHelp =
     "is one, else raw bytes), or a device: usb, usb:SERIAL, tty:/dev/ttyACM0, tcp:HOST:PORT, exec:CMD, 'sim:ARGS' "
     "(docs/devices.md)";
 
-// Options shared by `track` and `demo`.
-void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format) {
+// Options shared by `track` and `demo`. `demo` has no source, so its help speaks of the simulation only.
+enum class Sources { kSimulatedOnly, kAlsoASource };
+void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format, Sources sources) {
+  const bool source = sources == Sources::kAlsoASource;
   cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
       ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
       ->capture_default_str();
-  cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)")
+  cmd->add_option("--rate", cfg.rate_hz, source ? "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)"
+                                                : "Simulated frame rate, Hz")
       ->check(kPositive)
       ->capture_default_str();
   cmd->add_option("--seed", cfg.seed, "Seed of the sensor errors, noise and transport (same seed, same output)")
       ->check(kCount)
       ->capture_default_str();
-  cmd->add_option("--noise-uT", cfg.noise_ut, "Sensor noise per axis, uT (simulated; with a source: the fit's noise model)")
+  cmd->add_option("--noise-uT", cfg.noise_ut, source ? "Sensor noise per axis, uT (simulated; with a source: the fit's noise model)"
+                                                     : "Sensor noise per axis, uT (the simulation and the fit's noise model)")
       ->check(kNonNegative)
       ->capture_default_str();
   cmd->add_option("--array", cfg.array_file,
-                  "Sensor array JSON file (docs/geometry.md); default: the recording's, else the paper 3+5 array")
+                  source ? "Sensor array JSON file (docs/geometry.md); default: the recording's, else the paper 3+5 array"
+                         : "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
       ->check(CLI::ExistingFile);
   cmd->add_option("--format", format, "Output format: csv or jsonl")
       ->check(CLI::IsMember({"csv", "jsonl"}))
@@ -92,7 +97,8 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
   cmd->add_flag("--no-timing", cfg.no_timing, "Omit the fit_us column (output then depends on the arguments only)");
   cmd->add_flag("--truth", cfg.truth, "Append the simulator's truth, the position error and the Cramer-Rao bound");
   cmd->add_flag("--realtime", cfg.realtime,
-                "Pace in wall-clock time: the simulated device at --rate, a recording by its times, raw bytes at --rate");
+                source ? "Pace in wall-clock time: the simulated device at --rate, a recording by its times, raw bytes at --rate"
+                       : "Pace the simulated device at --rate in wall-clock time");
   cmd->add_option("--corrupt", cfg.corrupt, "Probability per frame of one flipped bit on the wire (exercises the decoder)")
       ->check(kProbability)
       ->capture_default_str();
@@ -134,7 +140,7 @@ void register_track(CLI::App& app) {
           ->check(kCount)
           ->capture_default_str();
   track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
-  add_sim_options(track, track_cfg, track_format);
+  add_sim_options(track, track_cfg, track_format, Sources::kAlsoASource);
   track->add_option("--calibration", track_cfg.calibration_file,
                     "Calibration file (docs/calibration.md), or sim:SEED (the simulated device's own); default: the recording's");
   track->add_option("--sensors", track_cfg.sensors, "K, sensors per frame of the source (default: the array's)")
@@ -260,7 +266,7 @@ void register_demo(CLI::App& app) {
   CLI::App* demo = app.add_subcommand(
       "demo", "Same as 'track --simulate --frames 2000 --scene circle -o demo.csv', with the summary");
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
-  add_sim_options(demo, demo_cfg, demo_format);
+  add_sim_options(demo, demo_cfg, demo_format, Sources::kSimulatedOnly);
 
   demo->callback([] {
     demo_cfg.simulate = true;
