@@ -405,6 +405,7 @@ void Session::make_stages(const SessionOptions& o) {
   // Reads: small and flushed for sources someone waits on, large for files.
   const bool waited_on = source_.live || o.realtime || source_.spec == "-" || simulation_ != nullptr;
   buffer_.resize(o.read_bytes != 0 ? o.read_bytes : (waited_on ? 4096 : 256 * 1024));
+  paced_ = source_.live || o.realtime || source_.spec == "-";
   timeout_ = o.busy_poll ? std::chrono::microseconds(0) : o.read_wait;
   if (simulation_ != nullptr) options_.frame_rate_hz = o.simulation->rate_hz;
 }
@@ -433,7 +434,9 @@ void Session::poll_temperature() noexcept {
 }
 
 bool Session::read_once() noexcept {
+  const std::uint64_t before_ns = paced_ ? steady_now_ns() : 0;
   const ReadResult r = source_.transport->read(buffer_, timeout_);
+  if (paced_) counters_.wait_ns += steady_now_ns() - before_ns;
   if (r.bytes > 0) {
     ++counters_.reads;
     if (observer_ != nullptr) observer_->on_bytes(std::span<const std::uint8_t>(buffer_.data(), r.bytes), r.receive_time_ns);

@@ -2,6 +2,7 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -92,15 +93,20 @@ void print_common_summary(const Session& s, double max_chi2) {
              max_chi2 > 0.0 ? fmt::format("{}", max_chi2) : std::string("chi-square test"));
 }
 
-// wall_s: the run's wall time (with --realtime it includes the waits for the pace).
+// wall_s: the run's wall time. A source that sets the pace (a device, stdin, --realtime) is waited for;
+// that time (counters().wait_ns) is neither fitting nor "the rest", so both are shares of the time worked.
 void print_timing(const Session& s, double wall_s) {
   const TimeHistogram& h = s.counters().fit_us;
   const double rows = static_cast<double>(s.counters().frames);
   const double fit_s = h.sum() * 1e-6;
-  fmt::print(stderr, "  fit time  median {:.1f} us, p99 {:.1f} us; {:.2f} s wall, {:.0f} frames/s ({:.0f} % of it fitting, "
+  const double wait_s = static_cast<double>(s.counters().wait_ns) * 1e-9;
+  const double work_s = std::max(wall_s - wait_s, 0.0);
+  const std::string waited =
+      wait_s > 0.0 ? fmt::format("; {:.2f} s waiting for the source, {:.2f} s working", wait_s, work_s) : std::string();
+  fmt::print(stderr, "  fit time  median {:.1f} us, p99 {:.1f} us; {:.2f} s wall, {:.0f} frames/s{} ({:.0f} % of it fitting, "
              "{:.2f} us per frame for the rest)\n",
-             h.quantile(0.5), h.quantile(0.99), wall_s, wall_s > 0.0 ? rows / wall_s : 0.0,
-             wall_s > 0.0 ? 100.0 * fit_s / wall_s : 0.0, rows > 0.0 ? (wall_s - fit_s) / rows * 1e6 : 0.0);
+             h.quantile(0.5), h.quantile(0.99), wall_s, wall_s > 0.0 ? rows / wall_s : 0.0, waited,
+             work_s > 0.0 ? 100.0 * fit_s / work_s : 0.0, rows > 0.0 ? std::max(work_s - fit_s, 0.0) / rows * 1e6 : 0.0);
 }
 
 void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wall_s) {

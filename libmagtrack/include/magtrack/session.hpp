@@ -176,6 +176,9 @@ struct MAGTRACK_EXPORT SessionCounters {
   std::uint64_t excluded_readings = 0;  // sensor readings the calibration marked invalid
   std::uint64_t reads = 0;              // reads that brought bytes
   std::uint64_t empty_reads = 0;        // reads that brought nothing (timeouts; busy poll: the spins)
+  // Time inside the reads of a source that sets the pace (a live device, stdin, realtime): waiting for
+  // its bytes, not work of the session (0 for files and the unpaced simulation, whose reads are work).
+  std::uint64_t wait_ns = 0;
   TimeHistogram fit_us;                 // fits of valid frames
   // Simulation: converged frames with truth, their squared position errors (mm^2) and bounds (mm).
   std::uint64_t error_count = 0, bound_count = 0;
@@ -292,6 +295,7 @@ class MAGTRACK_EXPORT Session {
   std::size_t read_len_ = 0, feed_pos_ = 0;
   std::uint64_t read_time_ns_ = 0;
   bool source_done_ = false;
+  bool paced_ = false;  // the source sets the pace: time in its reads is waiting (counters_.wait_ns)
   ReadStatus source_status_ = ReadStatus::kData;
   bool have_first_time_ = false;
   std::uint64_t first_time_ns_ = 0;
