@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "sim/host_board.hpp"
+#include "sim/link_faults.hpp"
 #include "sim/tcp_listener.hpp"
 #include "util/ring_buffer.hpp"
 
@@ -47,6 +48,7 @@ struct Options {
   double speed = 1.0;
   std::string listen;  // tcp:HOST:PORT, or empty: stdin/stdout
   bool hold_p0 = false;
+  sim::FaultPlan faults;  // --fault: what the link does to the board's output
 };
 
 [[noreturn]] void fail(const std::string& why) {
@@ -114,6 +116,14 @@ Options parse_options(int argc, char** argv) {
   app.add_option("--temperature-ramp", o.ramp_c_per_s, "Thermometer change per second of board time, DEGC/s")
       ->check(finite_in(-100.0, 100.0))
       ->capture_default_str();
+  std::vector<std::string> fault_specs;
+  app.add_option("--fault", fault_specs,
+                 "A faulty link (repeatable), on the stream the board sends after its 'ok start' reply, times "
+                 "in board seconds from that reply, seeded by --seed: drop:RATE (each byte lost with probability RATE), garbage:RATE (a "
+                 "random byte inserted), stall:AT_S:FOR_S (nothing sent for FOR_S, those frames lost), "
+                 "disconnect:AT_S (the link closes: the program ends, or --listen drops the host). The link's "
+                 "counts are printed on stderr at the end")
+      ->type_name("FAULT");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -121,6 +131,9 @@ Options parse_options(int argc, char** argv) {
     std::exit(rc == 0 ? 0 : 2);  // --help: 0; any usage error: 2, as the tools
   }
   if (o.field_ut && o.scene != "tumble") fail("--field-uT applies to --scene tumble only");
+  o.faults.seed = o.seed;
+  for (const std::string& f : fault_specs)
+    if (std::string why; !sim::add_fault(f, o.faults, why)) fail("--fault " + why);
   if (!o.listen.empty()) {
     std::string host, error;
     std::uint16_t port = 0;
@@ -195,7 +208,7 @@ extern "C" void on_signal(int) { g_stop = 1; }
 // The stdin/stdout link. Its input closes at end of file; pump_out() fails once stdout's reader is gone.
 class StdioLink {
  public:
-  explicit StdioLink(HostIo& io) : io_(io) {}
+  StdioLink(HostIo& io, sim::LinkFaults* faults) : io_(io), faults_(faults) {}
   bool input_open() const { return input_open_; }
   // Waits up to timeout_ms for input, then moves what arrived into the board.
   void pump_in(int timeout_ms) {
@@ -212,17 +225,25 @@ class StdioLink {
     }
     feed_backlog();
   }
-  // Whatever the board sent goes to stdout; false when the reader went away.
-  bool pump_out() {
+  // Whatever the board sent (at board time now_ms) goes to stdout, through the faults if any; false when
+  // the reader went away or the link disconnected.
+  bool pump_out(std::uint64_t now_ms) {
     feed_backlog();
-    std::uint8_t out[1024];
+    std::uint8_t board[1024];
     bool wrote = false;
-    for (std::size_t n; (n = io_.host_receive(out, sizeof out)) != 0;) {
-      if (std::fwrite(out, 1, n, stdout) != n) return false;
-      wrote = true;
+    for (std::size_t n; (n = io_.host_receive(board, sizeof board)) != 0;) {
+      const std::uint8_t* out = board;
+      if (faults_ != nullptr) {
+        faulty_.clear();
+        faults_->apply(board, n, now_ms, faulty_);
+        out = faulty_.data();
+        n = faulty_.size();
+      }
+      if (n > 0 && std::fwrite(out, 1, n, stdout) != n) return false;
+      wrote = wrote || n > 0;
     }
     if (wrote && std::fflush(stdout) != 0) return false;
-    return true;
+    return faults_ == nullptr || !faults_->disconnected();
   }
 
  private:
@@ -233,7 +254,8 @@ class StdioLink {
     backlog_.erase(backlog_.begin(), backlog_.begin() + static_cast<std::ptrdiff_t>(n));
   }
   HostIo& io_;
-  std::vector<std::uint8_t> backlog_;
+  sim::LinkFaults* faults_;
+  std::vector<std::uint8_t> backlog_, faulty_;
   bool input_open_ = true;
 };
 
@@ -255,7 +277,7 @@ void run_board(const Options& o, sim::HostBoard& host, Link& link) {
     link.pump_in(1);
     for (std::uint32_t n = clock.due_ms(); n > 0 && !host.powered_off(); --n) {
       host.step(static_cast<std::uint32_t>(++board_ms));
-      if (!link.pump_out()) return;
+      if (!link.pump_out(board_ms)) return;
       if (end_ms > 0 && board_ms >= end_ms) break;
     }
   }
@@ -267,8 +289,8 @@ class ListenLink {
   explicit ListenLink(sim::TcpListener& l) : listener_(l) {}
   bool input_open() const { return true; }
   void pump_in(int timeout_ms) { listener_.pump_in(timeout_ms); }
-  bool pump_out() {
-    listener_.pump_out();
+  bool pump_out(std::uint64_t now_ms) {
+    listener_.pump_out(now_ms);
     return true;
   }
 
@@ -289,8 +311,11 @@ int run(const Options& o, unsigned long mask, sim::SensorFeed& feed) {
   // The EEPROM's contents are there before the board powers up (a boot-time recording replaces them).
   if (!o.eeprom_file.empty()) load_eeprom(o.eeprom_file, bo.eeprom_image);
   sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), feed, bo);
+  std::optional<sim::LinkFaults> faults;
+  if (o.faults.any()) faults.emplace(o.faults);
+  sim::LinkFaults* const link_faults = faults ? &*faults : nullptr;
   if (o.listen.empty()) {
-    StdioLink link(*io);
+    StdioLink link(*io, link_faults);
     run_board(o, host, link);
   } else {
     std::string host_name, error;
@@ -303,11 +328,13 @@ int run(const Options& o, unsigned long mask, sim::SensorFeed& feed) {
       std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
       return 1;
     }
+    listener->set_faults(link_faults);
     std::fprintf(stderr, "magtrack-fw-sim: listening on tcp:%s:%u\n", host_name.c_str(), listener->port());
     ListenLink link(*listener);
     run_board(o, host, link);
   }
   if (!o.eeprom_file.empty()) save_eeprom(o.eeprom_file, host.eeprom_chip().memory());
+  if (faults) std::fprintf(stderr, "magtrack-fw-sim: %s\n", faults->report().c_str());
   return 0;
 }
 

@@ -105,6 +105,7 @@ void TcpListener::pump_in(int timeout_ms) {
         ::setsockopt(fd, SOL_SOCKET, SO_SNDTIMEO, &limit, sizeof limit);
         client_ = fd;
         ++connections_;
+        if (faults_ != nullptr) faults_->restart();
         // What the board wrote while nobody listened is stale for this host.
         std::uint8_t junk[1024];
         while (io_.host_receive(junk, sizeof junk) != 0) {
@@ -126,11 +127,19 @@ void TcpListener::feed_backlog() {
   backlog_.erase(backlog_.begin(), backlog_.begin() + static_cast<std::ptrdiff_t>(n));
 }
 
-void TcpListener::pump_out() {
+void TcpListener::pump_out(std::uint64_t now_ms) {
   feed_backlog();
-  std::uint8_t out[1024];
-  for (std::size_t n; (n = io_.host_receive(out, sizeof out)) != 0;) {
+  std::uint8_t board[1024];
+  for (std::size_t got; (got = io_.host_receive(board, sizeof board)) != 0;) {
     if (client_ < 0) continue;  // nobody listening: dropped
+    const std::uint8_t* out = board;
+    std::size_t n = got;
+    if (faults_ != nullptr) {
+      faulty_.clear();
+      faults_->apply(board, got, now_ms, faulty_);
+      out = faulty_.data();
+      n = faulty_.size();
+    }
     std::size_t sent = 0;
     while (sent < n) {
       const ssize_t w = ::send(client_, out + sent, n - sent, MSG_NOSIGNAL);
@@ -143,6 +152,7 @@ void TcpListener::pump_out() {
         break;
       }
     }
+    if (faults_ != nullptr && faults_->disconnected() && client_ >= 0) drop_client();
   }
 }
 

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "sim/link_faults.hpp"
 #include "util/ring_buffer.hpp"
 
 namespace magtrack::fw::sim {
@@ -32,8 +33,11 @@ class TcpListener {
   // Waits up to timeout_ms for a connection or for bytes, accepts a waiting host when none is
   // connected, and moves what it sent into the board.
   void pump_in(int timeout_ms);
-  // Sends what the board wrote to the host (or drops it when none is connected).
-  void pump_out();
+  // Sends what the board wrote (at board time now_ms) to the host, or drops it when none is connected.
+  void pump_out(std::uint64_t now_ms);
+  // The bytes to a host pass through `faults` (--fault); each connection starts its plan again, and a
+  // planned disconnect closes the connection (the board runs on; the next host can connect).
+  void set_faults(LinkFaults* faults) { faults_ = faults; }
 
  private:
   void feed_backlog();
@@ -45,6 +49,8 @@ class TcpListener {
   std::uint16_t port_ = 0;
   std::uint64_t connections_ = 0;
   std::vector<std::uint8_t> backlog_;  // received, not yet taken by the board's small receive ring
+  LinkFaults* faults_ = nullptr;
+  std::vector<std::uint8_t> faulty_;  // the bytes after the faults
 };
 
 }  // namespace magtrack::fw::sim
