@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <regex>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -146,6 +147,26 @@ TEST_F(Cli, HelpOnEverySubcommand) {
     EXPECT_NE(r.out.find("Usage:"), std::string::npos) << args;
   }
   EXPECT_NE(run_cli("track --help").out.find("--simulate"), std::string::npos);
+  // demo takes no source: its help speaks of the simulation only.
+  const std::string demo = run_cli("demo --help").out;
+  for (const char* word : {"source", "recording", "raw bytes"}) EXPECT_EQ(demo.find(word), std::string::npos) << word << ":\n" << demo;
+}
+
+// The timing line splits the wall time: a paced run (--realtime) waits for its frames, and that wait
+// is neither fitting nor "the rest"; an unpaced one waits for nothing. (The figures are read, not bounded.)
+TEST_F(Cli, TheTimingLineLeavesTheWaitForAPacedSourceOut) {
+  const CliRun paced = run_cli("track --simulate --realtime --frames 20 --no-timing -o /dev/null");
+  ASSERT_EQ(paced.exit_code, 0) << paced.err;
+  std::smatch m;
+  const std::regex line(R"(([0-9.]+) s wall, [0-9]+ frames/s; ([0-9.]+) s waiting for the source, ([0-9.]+) s working \()");
+  ASSERT_TRUE(std::regex_search(paced.err, m, line)) << paced.err;
+  const double wall = std::stod(m[1]), wait = std::stod(m[2]), work = std::stod(m[3]);
+  EXPECT_GT(wait, 0.0);
+  EXPECT_NEAR(wait + work, wall, 0.011) << "wait + work = wall, to the printed 0.01 s";
+  const CliRun unpaced = run_cli("track --simulate --frames 20 --no-timing -o /dev/null");
+  ASSERT_EQ(unpaced.exit_code, 0) << unpaced.err;
+  EXPECT_NE(unpaced.err.find("s wall"), std::string::npos) << unpaced.err;
+  EXPECT_EQ(unpaced.err.find("waiting for the source"), std::string::npos) << unpaced.err;
 }
 
 TEST_F(Cli, SameArgumentsGiveIdenticalOutput) {

@@ -309,6 +309,9 @@ TEST_F(DeviceCli, EverySubcommandHasHelp) {
     EXPECT_THAT(r.out, HasSubstr("Usage")) << sub;
   }
   EXPECT_THAT(run("info --help").out, HasSubstr("tcp:HOST:PORT"));
+  // The device specs only: a file, stdin or a recording is refused as a device, so -d does not offer them.
+  for (const char* not_a_device : {"file:PATH", "rec:PATH", "raw bytes from stdin"})
+    EXPECT_THAT(run("info --help").out, Not(HasSubstr(not_a_device))) << not_a_device;
 }
 
 }  // namespace
