@@ -17,6 +17,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <functional>
 #include <iterator>
 #include <memory>
 #include <optional>
@@ -30,6 +31,7 @@
 
 #ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
 #include "sim/library_feed.hpp"
+#include "sim/recording_start_feed.hpp"
 #endif
 
 namespace {
@@ -163,14 +165,24 @@ void save_eeprom(const std::string& path, const std::vector<std::uint8_t>& mem) 
 }
 
 // The feed for --scene; library scenes also decide which buses carry a sensor.
-std::unique_ptr<sim::SensorFeed> make_feed(const Options& o, unsigned long& mask) {
-  if (o.scene == "rotating") return std::make_unique<sim::RotatingFieldFeed>();
+struct SceneFeed {
+  std::unique_ptr<sim::SensorFeed> feed;
+  std::function<void(const app::Sampler&)> watch_recordings;  // set for a feed that restarts with them
+};
+
+SceneFeed make_feed(const Options& o, unsigned long& mask) {
+  if (o.scene == "rotating") return {std::make_unique<sim::RotatingFieldFeed>(), nullptr};
 #ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
-  auto library = std::make_unique<sim::LibraryFeed>(o.scene == "tumble"
-                                                        ? sim::LibraryFeed::tumble(o.seed, o.field_ut.value_or(46.5))
-                                                        : sim::LibraryFeed::paper_circle(o.seed));
+  if (o.scene == "tumble") {  // the board is turned from its recording's start: a reproducible recording
+    auto tumble = std::make_unique<sim::RecordingStartFeed<sim::LibraryFeed>>(
+        sim::LibraryFeed::tumble(o.seed, o.field_ut.value_or(46.5)));
+    mask = tumble->feed().buses();
+    auto* watcher = tumble.get();
+    return {std::move(tumble), [watcher](const app::Sampler& s) { watcher->watch(s); }};
+  }
+  auto library = std::make_unique<sim::LibraryFeed>(sim::LibraryFeed::paper_circle(o.seed));
   mask = library->buses();
-  return library;
+  return {std::move(library), nullptr};
 #else
   (void)mask;
   fail("--scene " + o.scene + " needs libmagtrack (build inside the magtrack tree)");
@@ -298,7 +310,7 @@ class ListenLink {
   sim::TcpListener& listener_;
 };
 
-int run(const Options& o, unsigned long mask, sim::SensorFeed& feed) {
+int run(const Options& o, unsigned long mask, const SceneFeed& scene) {
   auto io = std::make_unique<HostIo>();
   sim::HostBoardOptions bo;
   bo.hold_p0 = o.hold_p0;
@@ -310,7 +322,8 @@ int run(const Options& o, unsigned long mask, sim::SensorFeed& feed) {
   }
   // The EEPROM's contents are there before the board powers up (a boot-time recording replaces them).
   if (!o.eeprom_file.empty()) load_eeprom(o.eeprom_file, bo.eeprom_image);
-  sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), feed, bo);
+  sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), *scene.feed, bo);
+  if (scene.watch_recordings) scene.watch_recordings(host.sampler());
   std::optional<sim::LinkFaults> faults;
   if (o.faults.any()) faults.emplace(o.faults);
   sim::LinkFaults* const link_faults = faults ? &*faults : nullptr;
@@ -346,6 +359,6 @@ int main(int argc, char** argv) {
   std::signal(SIGINT, on_signal);
   std::signal(SIGPIPE, SIG_IGN);
   unsigned long mask = o.mask;
-  const std::unique_ptr<sim::SensorFeed> feed = make_feed(o, mask);
-  return run(o, mask, *feed);
+  const SceneFeed scene = make_feed(o, mask);
+  return run(o, mask, scene);
 }

@@ -214,6 +214,33 @@ TEST_F(VirtualDevice, AcquireWaitReturnsWhenTheRecordingIsComplete) {
   }
 }
 
+// The tumble starts with the recording (the board is turned from the moment it records), so what a
+// recording holds depends on the seed only, not on when the host's command arrived: the same seed
+// through a sim: spec and through a board served over TCP gives the same image, byte for byte. This is
+// what keeps the flow's calibration figures below from varying run to run.
+TEST_F(VirtualDevice, AcquisitionsOfOneSeedAreIdenticalWhateverTheHostTiming) {
+  ShellRun r = sh("magtrack-cli acquire -d 'sim:--scene tumble --seed 4 --speed 50 --eeprom a.eeprom' --rate 10 --wait");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = sh("magtrack-cli download -d 'sim:--eeprom a.eeprom' -o a.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::uint16_t port = 0;
+  auto sim = listen({"--scene", "tumble", "--seed", "4", "--speed", "50"}, port);
+  ASSERT_TRUE(sim);
+  const std::string dev = "tcp:127.0.0.1:" + std::to_string(port);
+  r = sh("magtrack-cli config -d " + dev + " --rate 10 && magtrack-cli acquire -d " + dev + " --wait");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = sh("magtrack-cli download -d " + dev + " -o b.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string a = slurp_file(dir_ / "a.img"), b = slurp_file(dir_ / "b.img");
+  EXPECT_EQ(a.size(), 96016u);
+  EXPECT_TRUE(a == b) << "two acquisitions of seed 4 differ";
+  // A recording of another seed is another recording (the comparison can fail).
+  r = sh("magtrack-cli acquire -d 'sim:--scene tumble --seed 5 --speed 50 --eeprom c.eeprom' --rate 10 --wait && "
+         "magtrack-cli download -d 'sim:--eeprom c.eeprom' -o c.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_FALSE(slurp_file(dir_ / "c.img") == a);
+}
+
 // ---- the flow ------------------------------------------------------------------------------------
 
 // Per-axis errors of a calibration file against the simulator's exact calibration for `seed` (the
