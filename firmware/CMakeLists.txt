@@ -99,7 +99,8 @@ add_library(magtrack_fw_sim STATIC
   sim/sim_eeprom.cpp
   sim/host_board.cpp
   sim/tcp_listener.cpp
-  sim/link_faults.cpp)
+  sim/link_faults.cpp
+  sim/pty_listener.cpp)
 magtrack_fw_layer_view(magtrack_fw_sim PUBLIC sim)
 target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 

@@ -26,6 +26,7 @@
 
 #include "sim/host_board.hpp"
 #include "sim/link_faults.hpp"
+#include "sim/pty_listener.hpp"
 #include "sim/tcp_listener.hpp"
 #include "util/ring_buffer.hpp"
 
@@ -48,7 +49,7 @@ struct Options {
   double ramp_c_per_s = 0.0;
   std::optional<double> field_ut;
   double speed = 1.0;
-  std::string listen;  // tcp:HOST:PORT, or empty: stdin/stdout
+  std::string listen;  // tcp:HOST:PORT, pty, or empty: stdin/stdout
   bool hold_p0 = false;
   sim::FaultPlan faults;  // --fault: what the link does to the board's output
 };
@@ -108,8 +109,9 @@ Options parse_options(int argc, char** argv) {
   app.add_option("--eeprom", o.eeprom_file, "Keep the simulated EEPROM in FILE: loaded at start if it exists, "
                                             "saved at exit (a recording outlives the process)");
   app.add_option("--listen", o.listen, "Serve the board on tcp:HOST:PORT (port 0: any free one, printed on "
-                                      "stderr) instead of stdin/stdout, one host at a time; it keeps running, "
-                                      "and keeps its state, between connections until SIGTERM or SIGINT");
+                                      "stderr), or on a pseudo-terminal with 'pty' (its path printed on stderr: "
+                                      "tty:/dev/pts/N), instead of stdin/stdout, one host at a time; it keeps "
+                                      "running, and keeps its state, between connections until SIGTERM or SIGINT");
   app.add_flag("--hold-p0", o.hold_p0, "Button P0 held at power-up, on battery (no USB power): the board records "
                                        "a calibration at Cal_rate by itself, flashes its LED, and 30 s after "
                                        "the recording ends switches itself off; the program then exits 0");
@@ -136,7 +138,7 @@ Options parse_options(int argc, char** argv) {
   o.faults.seed = o.seed;
   for (const std::string& f : fault_specs)
     if (std::string why; !sim::add_fault(f, o.faults, why)) fail("--fault " + why);
-  if (!o.listen.empty()) {
+  if (!o.listen.empty() && o.listen != "pty") {
     std::string host, error;
     std::uint16_t port = 0;
     if (!sim::parse_listen_spec(o.listen, host, port, error)) fail("--listen " + error);
@@ -295,10 +297,11 @@ void run_board(const Options& o, sim::HostBoard& host, Link& link) {
   }
 }
 
-// TcpListener as a run_board link: the input never "closes" (hosts come and go).
+// A TcpListener or PtyListener as a run_board link: the input never "closes" (hosts come and go).
+template <typename Listener>
 class ListenLink {
  public:
-  explicit ListenLink(sim::TcpListener& l) : listener_(l) {}
+  explicit ListenLink(Listener& l) : listener_(l) {}
   bool input_open() const { return true; }
   void pump_in(int timeout_ms) { listener_.pump_in(timeout_ms); }
   bool pump_out(std::uint64_t now_ms) {
@@ -307,8 +310,43 @@ class ListenLink {
   }
 
  private:
-  sim::TcpListener& listener_;
+  Listener& listener_;
 };
+
+// --listen tcp:HOST:PORT; false when the address cannot be bound (said on stderr).
+bool serve_tcp(const Options& o, sim::HostBoard& host, HostIo& io, sim::LinkFaults* faults) {
+  std::string host_name, error;
+  std::uint16_t port = 0;
+  (void)sim::parse_listen_spec(o.listen, host_name, port, error);
+  std::unique_ptr<sim::TcpListener> listener;
+  try {
+    listener = std::make_unique<sim::TcpListener>(host_name, port, io);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
+    return false;
+  }
+  listener->set_faults(faults);
+  std::fprintf(stderr, "magtrack-fw-sim: listening on tcp:%s:%u\n", host_name.c_str(), listener->port());
+  ListenLink<sim::TcpListener> link(*listener);
+  run_board(o, host, link);
+  return true;
+}
+
+// --listen pty; false when no pseudo-terminal can be made (said on stderr).
+bool serve_pty(const Options& o, sim::HostBoard& host, HostIo& io, sim::LinkFaults* faults) {
+  std::unique_ptr<sim::PtyListener> listener;
+  try {
+    listener = std::make_unique<sim::PtyListener>(io);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
+    return false;
+  }
+  listener->set_faults(faults);
+  std::fprintf(stderr, "magtrack-fw-sim: listening on tty:%s\n", listener->path().c_str());
+  ListenLink<sim::PtyListener> link(*listener);
+  run_board(o, host, link);
+  return true;
+}
 
 int run(const Options& o, unsigned long mask, const SceneFeed& scene) {
   auto io = std::make_unique<HostIo>();
@@ -330,21 +368,8 @@ int run(const Options& o, unsigned long mask, const SceneFeed& scene) {
   if (o.listen.empty()) {
     StdioLink link(*io, link_faults);
     run_board(o, host, link);
-  } else {
-    std::string host_name, error;
-    std::uint16_t port = 0;
-    (void)sim::parse_listen_spec(o.listen, host_name, port, error);
-    std::unique_ptr<sim::TcpListener> listener;
-    try {
-      listener = std::make_unique<sim::TcpListener>(host_name, port, *io);
-    } catch (const std::exception& e) {
-      std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
-      return 1;
-    }
-    listener->set_faults(link_faults);
-    std::fprintf(stderr, "magtrack-fw-sim: listening on tcp:%s:%u\n", host_name.c_str(), listener->port());
-    ListenLink link(*listener);
-    run_board(o, host, link);
+  } else if (!(o.listen == "pty" ? serve_pty(o, host, *io, link_faults) : serve_tcp(o, host, *io, link_faults))) {
+    return 1;
   }
   if (!o.eeprom_file.empty()) save_eeprom(o.eeprom_file, host.eeprom_chip().memory());
   if (faults) std::fprintf(stderr, "magtrack-fw-sim: %s\n", faults->report().c_str());

@@ -17,7 +17,7 @@ namespace magtrack::fw::sim {
 bool parse_listen_spec(const std::string& spec, std::string& host, std::uint16_t& port, std::string& error) {
   const std::string prefix = "tcp:";
   if (spec.compare(0, prefix.size(), prefix) != 0) {
-    error = "'" + spec + "': expected tcp:HOST:PORT (e.g. tcp:127.0.0.1:7700)";
+    error = "'" + spec + "': expected tcp:HOST:PORT (e.g. tcp:127.0.0.1:7700) or pty";
     return false;
   }
   const std::string rest = spec.substr(prefix.size());

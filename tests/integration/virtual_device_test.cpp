@@ -192,6 +192,38 @@ TEST_F(VirtualDevice, ListenServesOneBoardAcrossConnections) {
   EXPECT_EQ(again->count, cal->count);
 }
 
+// --listen pty: the board on a pseudo-terminal, as a USB board is on /dev/ttyACM0; hosts open and
+// close its tty one after another and talk to the same board.
+TEST_F(VirtualDevice, ListenOnAPseudoTerminalServesOneBoardAcrossOpens) {
+  BackgroundProcess sim({kSim, "--listen", "pty", "--scene", "paper-circle", "--seed", "2", "--speed", "10"}, dir_,
+                        dir_ / "sim.out", dir_ / "sim.err");
+  ASSERT_TRUE(sim.started());
+  const std::string marker = "listening on tty:";
+  std::string err;
+  for (const auto limit = std::chrono::steady_clock::now() + 60s; err.find('\n', err.find(marker)) == std::string::npos;) {
+    int code = 0;
+    ASSERT_FALSE(sim.exited(code)) << "magtrack-fw-sim ended (exit " << code << "): " << err;
+    ASSERT_LT(std::chrono::steady_clock::now(), limit) << "no pseudo-terminal: " << err;
+    std::this_thread::sleep_for(20ms);
+    err = sim.stderr_text();
+    if (err.find(marker) == std::string::npos) err.clear();
+  }
+  const std::size_t at = err.find(marker) + marker.size() - 4;  // from "tty:"
+  const std::string dev = err.substr(at, err.find('\n', at) - at);
+  ASSERT_THAT(dev, ::testing::StartsWith("tty:/dev/pts/"));
+  ShellRun r = sh("magtrack-cli config -d " + dev + " --rate 50");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = sh("magtrack-cli info -d " + dev);  // another host, the same board: the setting is kept
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("50 Sa/s"));
+  r = sh("magtrack-cli track " + dev + " --calibration sim:2 --frames 100 --no-timing -q -o run.csv");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  const std::string rows = slurp_file(dir_ / "run.csv");
+  EXPECT_EQ(std::count(rows.begin(), rows.end(), '\n'), 101) << "a header and 100 rows";
+  EXPECT_EQ(rows.find(",lost,"), std::string::npos) << "every frame tracked";
+  EXPECT_EQ(sim.stop(), 0) << sim.stderr_text();
+}
+
 TEST_F(VirtualDevice, ListenRefusesAPortInUse) {
   std::uint16_t port = 0;
   auto first = listen({"--sensors", "0x01"}, port);
