@@ -78,8 +78,12 @@ def parse_marker(body, where):
         if not eq:
             raise DocError(f"{where}: doctest marker word '{word}' is not key=value")
         attrs[key] = value
-    if kind not in ("run", "hardware", "skip", "output"):
+    allowed = {"run": set(), "hardware": set(), "skip": {"reason"}, "output": {"cmd", "stream", "vary"}}
+    if kind not in allowed:
         raise DocError(f"{where}: doctest marker '{kind}': expected run, hardware, skip or output")
+    for key in attrs:
+        if key not in allowed[kind]:
+            raise DocError(f"{where}: a '{kind}' marker takes no '{key}'")
     if kind == "skip" and not attrs.get("reason"):
         raise DocError(f"{where}: a skipped block needs reason=\"...\"")
     if kind == "output" and not attrs.get("cmd"):
@@ -92,6 +96,9 @@ def parse_marker(body, where):
 def parse_blocks(path, text):
     """The fenced blocks of a document, each with the marker on the line before it (if any)."""
     blocks, lines = [], text.splitlines()
+    for k, line in enumerate(lines):
+        if MARKER.match(line) and (k + 1 == len(lines) or not FENCE.match(lines[k + 1])):
+            raise DocError(f"{path}:{k + 1}: a doctest marker must be on the line right before a fenced block")
     i = 0
     while i < len(lines):
         m = FENCE.match(lines[i])
@@ -404,6 +411,13 @@ def self_test():
         pass
     blocks = parse_blocks("t.md", "<!-- doctest: skip reason=\"slow\" -->\n```sh\nls\n```\n```\nout\n```\n")
     check([b.kind for b in blocks] == ["skip", None], "markers attach to the next block only")
+    for bad in ("<!-- doctest: run -->\n\n```sh\nls\n```\n", "<!-- doctest: output cmd=ls varry=x -->\n```\nx\n```\n",
+                "<!-- doctest: skip -->\n```sh\nls\n```\n", "<!-- doctest: runn -->\n```sh\nls\n```\n"):
+        try:
+            parse_blocks("t.md", bad)
+            check(False, f"a bad marker is refused: {bad!r}")
+        except DocError:
+            pass
     print("self-test", "passed" if ok else "FAILED")
     return ok
 
