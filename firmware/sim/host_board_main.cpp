@@ -20,6 +20,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <iterator>
 #include <memory>
 #include <optional>
@@ -27,11 +28,14 @@
 #include <vector>
 
 #include "sim/host_board.hpp"
+#include "sim/link_faults.hpp"
+#include "sim/pty_listener.hpp"
 #include "sim/tcp_listener.hpp"
 #include "util/ring_buffer.hpp"
 
 #ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
 #include "sim/library_feed.hpp"
+#include "sim/recording_start_feed.hpp"
 #endif
 
 namespace {
@@ -48,8 +52,9 @@ struct Options {
   double ramp_c_per_s = 0.0;
   std::optional<double> field_ut;
   double speed = 1.0;
-  std::string listen;  // tcp:HOST:PORT, or empty: stdin/stdout
+  std::string listen;  // tcp:HOST:PORT, pty, or empty: stdin/stdout
   bool hold_p0 = false;
+  sim::FaultPlan faults;  // --fault: what the link does to the board's output
 };
 
 [[noreturn]] void fail(const std::string& why) {
@@ -107,8 +112,9 @@ Options parse_options(int argc, char** argv) {
   app.add_option("--eeprom", o.eeprom_file, "Keep the simulated EEPROM in FILE: loaded at start if it exists, "
                                             "saved at exit (a recording outlives the process)");
   app.add_option("--listen", o.listen, "Serve the board on tcp:HOST:PORT (port 0: any free one, printed on "
-                                      "stderr) instead of stdin/stdout, one host at a time; it keeps running, "
-                                      "and keeps its state, between connections until SIGTERM or SIGINT");
+                                      "stderr), or on a pseudo-terminal with 'pty' (its path printed on stderr: "
+                                      "tty:/dev/pts/N), instead of stdin/stdout, one host at a time; it keeps "
+                                      "running, and keeps its state, between connections until SIGTERM or SIGINT");
   app.add_flag("--hold-p0", o.hold_p0, "Button P0 held at power-up, on battery (no USB power): the board records "
                                        "a calibration at Cal_rate by itself, flashes its LED, and 30 s after "
                                        "the recording ends switches itself off; the program then exits 0");
@@ -117,6 +123,14 @@ Options parse_options(int argc, char** argv) {
   app.add_option("--temperature-ramp", o.ramp_c_per_s, "Thermometer change per second of board time, DEGC/s")
       ->check(finite_in(-100.0, 100.0))
       ->capture_default_str();
+  std::vector<std::string> fault_specs;
+  app.add_option("--fault", fault_specs,
+                 "A faulty link (repeatable), on the stream the board sends after its 'ok start' reply, times "
+                 "in board seconds from that reply, seeded by --seed: drop:RATE (each byte lost with probability RATE), garbage:RATE (a "
+                 "random byte inserted), stall:AT_S:FOR_S (nothing sent for FOR_S, those frames lost), "
+                 "disconnect:AT_S (the link closes: the program ends, or --listen drops the host). The link's "
+                 "counts are printed on stderr at the end")
+      ->type_name("FAULT");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -124,7 +138,10 @@ Options parse_options(int argc, char** argv) {
     std::exit(rc == 0 ? 0 : 2);  // --help: 0; any usage error: 2, as the tools
   }
   if (o.field_ut && o.scene != "tumble") fail("--field-uT applies to --scene tumble only");
-  if (!o.listen.empty()) {
+  o.faults.seed = o.seed;
+  for (const std::string& f : fault_specs)
+    if (std::string why; !sim::add_fault(f, o.faults, why)) fail("--fault " + why);
+  if (!o.listen.empty() && o.listen != "pty") {
     std::string host, error;
     std::uint16_t port = 0;
     if (!sim::parse_listen_spec(o.listen, host, port, error)) fail("--listen " + error);
@@ -169,14 +186,24 @@ void save_eeprom(const std::string& path, const std::vector<std::uint8_t>& mem) 
 }
 
 // The feed for --scene; library scenes also decide which buses carry a sensor.
-std::unique_ptr<sim::SensorFeed> make_feed(const Options& o, unsigned long& mask) {
-  if (o.scene == "rotating") return std::make_unique<sim::RotatingFieldFeed>();
+struct SceneFeed {
+  std::unique_ptr<sim::SensorFeed> feed;
+  std::function<void(const app::Sampler&)> watch_recordings;  // set for a feed that restarts with them
+};
+
+SceneFeed make_feed(const Options& o, unsigned long& mask) {
+  if (o.scene == "rotating") return {std::make_unique<sim::RotatingFieldFeed>(), nullptr};
 #ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
-  auto library = std::make_unique<sim::LibraryFeed>(o.scene == "tumble"
-                                                        ? sim::LibraryFeed::tumble(o.seed, o.field_ut.value_or(46.5))
-                                                        : sim::LibraryFeed::paper_circle(o.seed));
+  if (o.scene == "tumble") {  // the board is turned from its recording's start: a reproducible recording
+    auto tumble = std::make_unique<sim::RecordingStartFeed<sim::LibraryFeed>>(
+        sim::LibraryFeed::tumble(o.seed, o.field_ut.value_or(46.5)));
+    mask = tumble->feed().buses();
+    auto* watcher = tumble.get();
+    return {std::move(tumble), [watcher](const app::Sampler& s) { watcher->watch(s); }};
+  }
+  auto library = std::make_unique<sim::LibraryFeed>(sim::LibraryFeed::paper_circle(o.seed));
   mask = library->buses();
-  return library;
+  return {std::move(library), nullptr};
 #else
   (void)mask;
   fail("--scene " + o.scene + " needs libmagtrack (build inside the magtrack tree)");
@@ -214,7 +241,7 @@ extern "C" void on_signal(int) { g_stop = 1; }
 // The stdin/stdout link. Its input closes at end of file; pump_out() fails once stdout's reader is gone.
 class StdioLink {
  public:
-  explicit StdioLink(HostIo& io) : io_(io) {}
+  StdioLink(HostIo& io, sim::LinkFaults* faults) : io_(io), faults_(faults) {}
   bool input_open() const { return input_open_; }
   // Waits up to timeout_ms for input, then moves what arrived into the board.
   void pump_in(int timeout_ms) {
@@ -231,17 +258,25 @@ class StdioLink {
     }
     feed_backlog();
   }
-  // Whatever the board sent goes to stdout; false when the reader went away.
-  bool pump_out() {
+  // Whatever the board sent (at board time now_ms) goes to stdout, through the faults if any; false when
+  // the reader went away or the link disconnected.
+  bool pump_out(std::uint64_t now_ms) {
     feed_backlog();
-    std::uint8_t out[1024];
+    std::uint8_t board[1024];
     bool wrote = false;
-    for (std::size_t n; (n = io_.host_receive(out, sizeof out)) != 0;) {
-      if (std::fwrite(out, 1, n, stdout) != n) return false;
-      wrote = true;
+    for (std::size_t n; (n = io_.host_receive(board, sizeof board)) != 0;) {
+      const std::uint8_t* out = board;
+      if (faults_ != nullptr) {
+        faulty_.clear();
+        faults_->apply(board, n, now_ms, faulty_);
+        out = faulty_.data();
+        n = faulty_.size();
+      }
+      if (n > 0 && std::fwrite(out, 1, n, stdout) != n) return false;
+      wrote = wrote || n > 0;
     }
     if (wrote && std::fflush(stdout) != 0) return false;
-    return true;
+    return faults_ == nullptr || !faults_->disconnected();
   }
 
  private:
@@ -252,7 +287,8 @@ class StdioLink {
     backlog_.erase(backlog_.begin(), backlog_.begin() + static_cast<std::ptrdiff_t>(n));
   }
   HostIo& io_;
-  std::vector<std::uint8_t> backlog_;
+  sim::LinkFaults* faults_;
+  std::vector<std::uint8_t> backlog_, faulty_;
   bool input_open_ = true;
 };
 
@@ -274,28 +310,64 @@ void run_board(const Options& o, sim::HostBoard& host, Link& link) {
     link.pump_in(1);
     for (std::uint32_t n = clock.due_ms(); n > 0 && !host.powered_off(); --n) {
       host.step(static_cast<std::uint32_t>(++board_ms));
-      if (!link.pump_out()) return;
+      if (!link.pump_out(board_ms)) return;
       if (end_ms > 0 && board_ms >= end_ms) break;
     }
   }
 }
 
-// TcpListener as a run_board link: the input never "closes" (hosts come and go).
+// A TcpListener or PtyListener as a run_board link: the input never "closes" (hosts come and go).
+template <typename Listener>
 class ListenLink {
  public:
-  explicit ListenLink(sim::TcpListener& l) : listener_(l) {}
+  explicit ListenLink(Listener& l) : listener_(l) {}
   bool input_open() const { return true; }
   void pump_in(int timeout_ms) { listener_.pump_in(timeout_ms); }
-  bool pump_out() {
-    listener_.pump_out();
+  bool pump_out(std::uint64_t now_ms) {
+    listener_.pump_out(now_ms);
     return true;
   }
 
  private:
-  sim::TcpListener& listener_;
+  Listener& listener_;
 };
 
-int run(const Options& o, unsigned long mask, sim::SensorFeed& feed) {
+// --listen tcp:HOST:PORT; false when the address cannot be bound (said on stderr).
+bool serve_tcp(const Options& o, sim::HostBoard& host, HostIo& io, sim::LinkFaults* faults) {
+  std::string host_name, error;
+  std::uint16_t port = 0;
+  (void)sim::parse_listen_spec(o.listen, host_name, port, error);
+  std::unique_ptr<sim::TcpListener> listener;
+  try {
+    listener = std::make_unique<sim::TcpListener>(host_name, port, io);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
+    return false;
+  }
+  listener->set_faults(faults);
+  std::fprintf(stderr, "magtrack-fw-sim: listening on tcp:%s:%u\n", host_name.c_str(), listener->port());
+  ListenLink<sim::TcpListener> link(*listener);
+  run_board(o, host, link);
+  return true;
+}
+
+// --listen pty; false when no pseudo-terminal can be made (said on stderr).
+bool serve_pty(const Options& o, sim::HostBoard& host, HostIo& io, sim::LinkFaults* faults) {
+  std::unique_ptr<sim::PtyListener> listener;
+  try {
+    listener = std::make_unique<sim::PtyListener>(io);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
+    return false;
+  }
+  listener->set_faults(faults);
+  std::fprintf(stderr, "magtrack-fw-sim: listening on tty:%s\n", listener->path().c_str());
+  ListenLink<sim::PtyListener> link(*listener);
+  run_board(o, host, link);
+  return true;
+}
+
+int run(const Options& o, unsigned long mask, const SceneFeed& scene) {
   auto io = std::make_unique<HostIo>();
   sim::HostBoardOptions bo;
   bo.hold_p0 = o.hold_p0;
@@ -307,26 +379,19 @@ int run(const Options& o, unsigned long mask, sim::SensorFeed& feed) {
   }
   // The EEPROM's contents are there before the board powers up (a boot-time recording replaces them).
   if (!o.eeprom_file.empty()) load_eeprom(o.eeprom_file, bo.eeprom_image);
-  sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), feed, bo);
+  sim::HostBoard host(*io, static_cast<hw::BusMask>(mask), *scene.feed, bo);
+  if (scene.watch_recordings) scene.watch_recordings(host.sampler());
+  std::optional<sim::LinkFaults> faults;
+  if (o.faults.any()) faults.emplace(o.faults);
+  sim::LinkFaults* const link_faults = faults ? &*faults : nullptr;
   if (o.listen.empty()) {
-    StdioLink link(*io);
+    StdioLink link(*io, link_faults);
     run_board(o, host, link);
-  } else {
-    std::string host_name, error;
-    std::uint16_t port = 0;
-    (void)sim::parse_listen_spec(o.listen, host_name, port, error);
-    std::unique_ptr<sim::TcpListener> listener;
-    try {
-      listener = std::make_unique<sim::TcpListener>(host_name, port, *io);
-    } catch (const std::exception& e) {
-      std::fprintf(stderr, "magtrack-fw-sim: error: %s\n", e.what());
-      return 1;
-    }
-    std::fprintf(stderr, "magtrack-fw-sim: listening on tcp:%s:%u\n", host_name.c_str(), listener->port());
-    ListenLink link(*listener);
-    run_board(o, host, link);
+  } else if (!(o.listen == "pty" ? serve_pty(o, host, *io, link_faults) : serve_tcp(o, host, *io, link_faults))) {
+    return 1;
   }
   if (!o.eeprom_file.empty()) save_eeprom(o.eeprom_file, host.eeprom_chip().memory());
+  if (faults) std::fprintf(stderr, "magtrack-fw-sim: %s\n", faults->report().c_str());
   return 0;
 }
 
@@ -338,6 +403,6 @@ int main(int argc, char** argv) {
   std::signal(SIGINT, on_signal);
   std::signal(SIGPIPE, SIG_IGN);
   unsigned long mask = o.mask;
-  const std::unique_ptr<sim::SensorFeed> feed = make_feed(o, mask);
-  return run(o, mask, *feed);
+  const SceneFeed scene = make_feed(o, mask);
+  return run(o, mask, scene);
 }

@@ -192,6 +192,38 @@ TEST_F(VirtualDevice, ListenServesOneBoardAcrossConnections) {
   EXPECT_EQ(again->count, cal->count);
 }
 
+// --listen pty: the board on a pseudo-terminal, as a USB board is on /dev/ttyACM0; hosts open and
+// close its tty one after another and talk to the same board.
+TEST_F(VirtualDevice, ListenOnAPseudoTerminalServesOneBoardAcrossOpens) {
+  BackgroundProcess sim({kSim, "--listen", "pty", "--scene", "paper-circle", "--seed", "2", "--speed", "10"}, dir_,
+                        dir_ / "sim.out", dir_ / "sim.err");
+  ASSERT_TRUE(sim.started());
+  const std::string marker = "listening on tty:";
+  std::string err;
+  for (const auto limit = std::chrono::steady_clock::now() + 60s; err.find('\n', err.find(marker)) == std::string::npos;) {
+    int code = 0;
+    ASSERT_FALSE(sim.exited(code)) << "magtrack-fw-sim ended (exit " << code << "): " << err;
+    ASSERT_LT(std::chrono::steady_clock::now(), limit) << "no pseudo-terminal: " << err;
+    std::this_thread::sleep_for(20ms);
+    err = sim.stderr_text();
+    if (err.find(marker) == std::string::npos) err.clear();
+  }
+  const std::size_t at = err.find(marker) + marker.size() - 4;  // from "tty:"
+  const std::string dev = err.substr(at, err.find('\n', at) - at);
+  ASSERT_THAT(dev, ::testing::StartsWith("tty:/dev/pts/"));
+  ShellRun r = sh("magtrack-cli config -d " + dev + " --rate 50");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = sh("magtrack-cli info -d " + dev);  // another host, the same board: the setting is kept
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.out, HasSubstr("50 Sa/s"));
+  r = sh("magtrack-cli track " + dev + " --calibration sim:2 --frames 100 --no-timing -q -o run.csv");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  const std::string rows = slurp_file(dir_ / "run.csv");
+  EXPECT_EQ(std::count(rows.begin(), rows.end(), '\n'), 101) << "a header and 100 rows";
+  EXPECT_EQ(rows.find(",lost,"), std::string::npos) << "every frame tracked";
+  EXPECT_EQ(sim.stop(), 0) << sim.stderr_text();
+}
+
 TEST_F(VirtualDevice, ListenRefusesAPortInUse) {
   std::uint16_t port = 0;
   auto first = listen({"--sensors", "0x01"}, port);
@@ -212,6 +244,33 @@ TEST_F(VirtualDevice, AcquireWaitReturnsWhenTheRecordingIsComplete) {
     r = sh(std::string("magtrack-cli acquire -d sim --wait ") + other);
     EXPECT_EQ(r.exit_code, 2) << other;
   }
+}
+
+// The tumble starts with the recording (the board is turned from the moment it records), so what a
+// recording holds depends on the seed only, not on when the host's command arrived: the same seed
+// through a sim: spec and through a board served over TCP gives the same image, byte for byte. This is
+// what keeps the flow's calibration figures below from varying run to run.
+TEST_F(VirtualDevice, AcquisitionsOfOneSeedAreIdenticalWhateverTheHostTiming) {
+  ShellRun r = sh("magtrack-cli acquire -d 'sim:--scene tumble --seed 4 --speed 50 --eeprom a.eeprom' --rate 10 --wait");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = sh("magtrack-cli download -d 'sim:--eeprom a.eeprom' -o a.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::uint16_t port = 0;
+  auto sim = listen({"--scene", "tumble", "--seed", "4", "--speed", "50"}, port);
+  ASSERT_TRUE(sim);
+  const std::string dev = "tcp:127.0.0.1:" + std::to_string(port);
+  r = sh("magtrack-cli config -d " + dev + " --rate 10 && magtrack-cli acquire -d " + dev + " --wait");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = sh("magtrack-cli download -d " + dev + " -o b.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string a = slurp_file(dir_ / "a.img"), b = slurp_file(dir_ / "b.img");
+  EXPECT_EQ(a.size(), 96016u);
+  EXPECT_TRUE(a == b) << "two acquisitions of seed 4 differ";
+  // A recording of another seed is another recording (the comparison can fail).
+  r = sh("magtrack-cli acquire -d 'sim:--scene tumble --seed 5 --speed 50 --eeprom c.eeprom' --rate 10 --wait && "
+         "magtrack-cli download -d 'sim:--eeprom c.eeprom' -o c.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_FALSE(slurp_file(dir_ / "c.img") == a);
 }
 
 // ---- the flow ------------------------------------------------------------------------------------

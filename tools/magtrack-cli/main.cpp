@@ -73,22 +73,27 @@ void add_silence_options(CLI::App* cmd, double& timeout_ms, double& silence_time
       ->capture_default_str();
 }
 
-// Options shared by `track` and `demo`.
-void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format) {
+// Options shared by `track` and `demo`. `demo` has no source, so its help speaks of the simulation only.
+enum class Sources { kSimulatedOnly, kAlsoASource };
+void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format, Sources sources) {
+  const bool source = sources == Sources::kAlsoASource;
   cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
       ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
       ->capture_default_str();
-  cmd->add_option("--rate", cfg.rate_hz, "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)")
+  cmd->add_option("--rate", cfg.rate_hz, source ? "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)"
+                                                : "Simulated frame rate, Hz")
       ->check(kRateHz)
       ->capture_default_str();
   cmd->add_option("--seed", cfg.seed, "Seed of the sensor errors, noise and transport (same seed, same output)")
       ->check(kCount)
       ->capture_default_str();
-  cmd->add_option("--noise-uT", cfg.noise_ut, "Sensor noise per axis, uT (simulated; with a source: the fit's noise model)")
+  cmd->add_option("--noise-uT", cfg.noise_ut, source ? "Sensor noise per axis, uT (simulated; with a source: the fit's noise model)"
+                                                     : "Sensor noise per axis, uT (the simulation and the fit's noise model)")
       ->check(kNoiseUt)
       ->capture_default_str();
   cmd->add_option("--array", cfg.array_file,
-                  "Sensor array JSON file (docs/geometry.md); default: the recording's, else the paper 3+5 array")
+                  source ? "Sensor array JSON file (docs/geometry.md); default: the recording's, else the paper 3+5 array"
+                         : "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
       ->check(CLI::ExistingFile);
   cmd->add_option("--format", format, "Output format: csv or jsonl")
       ->check(CLI::IsMember({"csv", "jsonl"}))
@@ -97,7 +102,8 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
   cmd->add_flag("--no-timing", cfg.no_timing, "Omit the fit_us column (output then depends on the arguments only)");
   cmd->add_flag("--truth", cfg.truth, "Append the simulator's truth, the position error and the Cramer-Rao bound");
   cmd->add_flag("--realtime", cfg.realtime,
-                "Pace in wall-clock time: the simulated device at --rate, a recording by its times, raw bytes at --rate");
+                source ? "Pace in wall-clock time: the simulated device at --rate, a recording by its times, raw bytes at --rate"
+                       : "Pace the simulated device at --rate in wall-clock time");
   cmd->add_option("--corrupt", cfg.corrupt, "Probability per frame of one flipped bit on the wire (exercises the decoder)")
       ->check(kProbability)
       ->capture_default_str();
@@ -140,7 +146,7 @@ void register_track(CLI::App& app) {
           ->capture_default_str();
   track->add_flag("--force", track_cfg.force, "Replace the output file if it exists (never an input)");
   track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
-  add_sim_options(track, track_cfg, track_format);
+  add_sim_options(track, track_cfg, track_format, Sources::kAlsoASource);
   track->add_option("--calibration", track_cfg.calibration_file,
                     "Calibration file (docs/calibration.md), or sim:SEED (the simulated device's own); default: the recording's");
   track->add_option("--sensors", track_cfg.sensors, "K, sensors per frame of the source (default: the array's)")
@@ -274,7 +280,7 @@ void register_demo(CLI::App& app) {
       "demo", "Same as 'track --simulate --frames 2000 --scene circle -o demo.csv', with the summary");
   demo->add_flag("--force", demo_cfg.force, "Replace the output file if it exists (never an input)");
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
-  add_sim_options(demo, demo_cfg, demo_format);
+  add_sim_options(demo, demo_cfg, demo_format, Sources::kSimulatedOnly);
 
   demo->callback([] {
     demo_cfg.simulate = true;
