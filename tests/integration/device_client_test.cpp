@@ -71,6 +71,8 @@ class ScriptedPeer {
     return lines_;
   }
   void close_connection() { ::shutdown(peer_, SHUT_RDWR); }
+  // Replies handed to the socket so far (on loopback they are then in the client's receive queue).
+  int replies_sent() const { return replies_sent_.load(); }
 
  private:
   void serve() {
@@ -95,6 +97,7 @@ class ScriptedPeer {
           return;
         }
         if (!out.empty() && ::send(peer_, out.data(), out.size(), MSG_NOSIGNAL) < 0) return;
+        ++replies_sent_;
       }
     }
   }
@@ -104,6 +107,7 @@ class ScriptedPeer {
   std::uint16_t port_ = 0;
   std::thread thread_;
   std::atomic<bool> stop_{false};
+  std::atomic<int> replies_sent_{0};
   std::mutex mutex_;
   std::vector<std::string> lines_;
 };
@@ -274,8 +278,9 @@ TEST(DeviceClientScripted, SilenceGarbageAndDisconnectAreClearErrors) {
 }
 
 TEST(DeviceClientScripted, LateReplyIsNotTakenForTheNextOne) {
-  // The peer answers `status` only once the client has given up on it (an event, not a duration), so
-  // the late line is always in the stream before map's reply, whatever the machine's load.
+  // The peer answers `status` only once the client has given up on it, and `map` is sent only once that
+  // late line is queued (events, not durations), so the client's drain before `map` always meets it,
+  // whatever the machine's load.
   std::promise<void> client_gave_up;
   std::shared_future<void> gave_up = client_gave_up.get_future().share();
   ScriptedPeer peer([gave_up](const std::string& line) -> std::string {
@@ -292,6 +297,7 @@ TEST(DeviceClientScripted, LateReplyIsNotTakenForTheNextOne) {
   DeviceClient client(*t, o);
   EXPECT_THROW(client.status(), Error);
   client_gave_up.set_value();
+  while (peer.replies_sent() < 1) std::this_thread::yield();  // the late line is queued before `map` goes out
   EXPECT_EQ(client.sensor_map().map, 1u);  // the late status line was drained, not parsed as map's
   EXPECT_EQ(client.counters().stale_replies, 1u);
 }

@@ -224,7 +224,7 @@ TEST_F(DeviceFaults, OverTcpADisconnectClosesTheConnectionAndTheBoardRunsOn) {
   const std::string dev = "tcp:127.0.0.1:" + m[1].str();
   unsigned long long rows = 0;
   for (int host = 0; host < 2; ++host) {
-    const ShellRun r = sh("magtrack-cli track " + dev + " --calibration sim:4 --temperature-interval 0 --no-timing -o run.csv");
+    const ShellRun r = sh("magtrack-cli track " + dev + " --calibration sim:4 --temperature-interval 0 --no-timing -o run.csv --force");
     EXPECT_EQ(r.exit_code, 1) << "host " << host << ": " << r.err;
     HostBooks books;
     ASSERT_TRUE(parse_host(r.err, slurp_file(dir_ / "run.csv"), books)) << r.err;
