@@ -287,6 +287,19 @@ std::size_t lines_in(const fs::path& p) {
   return static_cast<std::size_t>(std::count(text.begin(), text.end(), '\n'));
 }
 
+// Waits (for events: the rows file growing, at most a minute) until `cli_run` has written 20 rows to
+// `rows`; returns its child processes then (the simulated board of a sim: source).
+std::vector<pid_t> board_once_rows_arrive(magtrack::testing::BackgroundProcess& cli_run, const fs::path& rows) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  std::vector<pid_t> board;
+  while (std::chrono::steady_clock::now() < deadline) {
+    board = children_of(cli_run.pid());
+    if (!board.empty() && fs::exists(rows) && lines_in(rows) > 20) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  return board;
+}
+
 // A device that stops sending (its process stopped with SIGSTOP: the bytes simply stop, as from a hung
 // board) is warned about after --timeout-ms, and --silence-timeout ends the run: exit 1, rows kept.
 TEST_F(Reliability, ASilentDeviceIsReportedAndTheSilenceTimeoutEndsTheRun) {
@@ -296,13 +309,7 @@ TEST_F(Reliability, ASilentDeviceIsReportedAndTheSilenceTimeoutEndsTheRun) {
       dir_, dir_ / "out.txt", dir_ / "err.txt");
   ASSERT_TRUE(cli_run.started());
   // Wait for rows (an event: the file grows), then stop the board.
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
-  std::vector<pid_t> board;
-  while (std::chrono::steady_clock::now() < deadline) {
-    board = children_of(cli_run.pid());
-    if (!board.empty() && fs::exists(dir_ / "live.csv") && lines_in(dir_ / "live.csv") > 20) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  const std::vector<pid_t> board = board_once_rows_arrive(cli_run, dir_ / "live.csv");
   ASSERT_EQ(board.size(), 1u) << cli_run.stderr_text();
   ASSERT_GT(lines_in(dir_ / "live.csv"), 20u) << cli_run.stderr_text();
   ASSERT_EQ(::kill(board[0], SIGSTOP), 0);
@@ -324,13 +331,7 @@ TEST_F(Reliability, ALiveSourceThatDiesMidStreamIsAFailure) {
       {kCli, "track", "sim:--scene paper-circle", "--no-timing", "-o", (dir_ / "live.csv").string()}, dir_,
       dir_ / "out.txt", dir_ / "err.txt");
   ASSERT_TRUE(cli_run.started());
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
-  std::vector<pid_t> board;
-  while (std::chrono::steady_clock::now() < deadline) {
-    board = children_of(cli_run.pid());
-    if (!board.empty() && fs::exists(dir_ / "live.csv") && lines_in(dir_ / "live.csv") > 20) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  const std::vector<pid_t> board = board_once_rows_arrive(cli_run, dir_ / "live.csv");
   ASSERT_EQ(board.size(), 1u) << cli_run.stderr_text();
   ASSERT_EQ(::kill(board[0], SIGKILL), 0);
   const int code = cli_run.wait(std::chrono::seconds(60));

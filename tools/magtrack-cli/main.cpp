@@ -32,7 +32,7 @@ const std::map<std::string, magtrack::cli::OutputFormat> kFormats{{"csv", magtra
                                                                    {"jsonl", magtrack::cli::OutputFormat::kJsonl}};
 
 // Number validators with messages that say what is wanted (CLI11's own print the whole double range).
-using magtrack::cli::parse_number;
+using magtrack::tools::parse_finite;
 const CLI::Validator kCount(
     [](std::string& text) -> std::string {
       const bool digits = !text.empty() && text.find_first_not_of("0123456789") == std::string::npos;
@@ -45,7 +45,7 @@ const CLI::Validator kCount(
 const CLI::Validator kProbability(
     [](std::string& text) -> std::string {
       double x = 0.0;
-      if (!parse_number(text, x) || !(x >= 0.0 && x <= 1.0)) return magtrack::tools::shown(text) + " is not a probability in [0, 1]";
+      if (!parse_finite(text, x) || !(x >= 0.0 && x <= 1.0)) return magtrack::tools::shown(text) + " is not a probability in [0, 1]";
       return {};
     },
     "0..1", "probability");

@@ -3,7 +3,6 @@
 #include <fmt/format.h>
 
 #include <cerrno>
-#include <cmath>
 #include <cstring>
 #include <exception>
 #include <filesystem>
@@ -65,16 +64,6 @@ void OutputFile::finish() {
   if (write_failed)
     throw RuntimeFailure(fmt::format("writing {} failed (disk full or closed pipe?)",
                                      path_ == "-" ? std::string("stdout") : "'" + path_ + "'"));
-}
-
-bool parse_number(const std::string& text, double& x) {
-  try {
-    std::size_t used = 0;
-    x = std::stod(text, &used);
-    return used == text.size() && std::isfinite(x);
-  } catch (const std::exception&) {
-    return false;
-  }
 }
 
 }  // namespace magtrack::cli

@@ -41,7 +41,4 @@ class OutputFile {
   std::FILE* out_ = stdout;
 };
 
-// The whole of `text` as a finite number.
-bool parse_number(const std::string& text, double& x);
-
 }  // namespace magtrack::cli

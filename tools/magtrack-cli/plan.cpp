@@ -17,6 +17,7 @@
 
 #include "magtrack/error.hpp"
 #include "magtrack/geometry.hpp"
+#include "number_options.hpp"
 #include "output.hpp"
 #include "track.hpp"
 
@@ -44,7 +45,7 @@ Eigen::Vector3d parse_b0_ut(const std::string& text) {
   const std::vector<std::string> parts = split(text, ',');
   Eigen::Vector3d b = Eigen::Vector3d::Zero();
   bool ok = parts.size() == 3;
-  for (std::size_t i = 0; ok && i < 3; ++i) ok = parse_number(parts[i], b[static_cast<Eigen::Index>(i)]);
+  for (std::size_t i = 0; ok && i < 3; ++i) ok = tools::parse_finite(parts[i], b[static_cast<Eigen::Index>(i)]);
   if (!ok) throw UsageError(fmt::format("--b0-uT '{}': expected three numbers X,Y,Z in uT, e.g. 0,20,-42", text));
   return b * 1e-6;
 }
@@ -185,7 +186,7 @@ GridAxis parse_range_mm(const std::string& option, const std::string& text) {
   const std::vector<std::string> parts = split(text, ':');
   double v[3] = {0.0, 0.0, 1.0};
   bool ok = parts.size() == 1 || parts.size() == 3;
-  for (std::size_t i = 0; ok && i < parts.size(); ++i) ok = parse_number(parts[i], v[i]);
+  for (std::size_t i = 0; ok && i < parts.size(); ++i) ok = tools::parse_finite(parts[i], v[i]);
   if (!ok)
     throw UsageError(fmt::format("{} '{}': expected START:END:STEP in mm (e.g. -25:25:5) or one value", option, text));
   if (parts.size() == 1) v[1] = v[0];
