@@ -19,6 +19,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <numbers>
 #include <optional>
 #include <sstream>
@@ -401,6 +402,35 @@ TEST_F(VirtualDevice, FlowHoldP0DownloadCalibrateTrack) {
   r = sh("magtrack-cli track 'sim:--scene paper-circle --seed 4' --calibration p0.json --frames 2000 -o p0.csv");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   expect_a_good_run(dir_ / "p0.csv", "paper-circle seed 4 with the P0 calibration");
+}
+
+// download writes its image to a new temporary (O_EXCL) and renames it: a link planted where the old
+// code put its temporary, or at the target itself, is never written through; an existing file needs
+// --force, and the device's own EEPROM file is never the output.
+TEST_F(VirtualDevice, DownloadNeverWritesThroughALinkNorOverTheDevicesEeprom) {
+  ShellRun r = sh("magtrack-fw-sim --scene tumble --seed 4 --speed 50 --hold-p0 --eeprom p0.eeprom");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::ofstream(dir_ / "victim.txt") << "keep me";
+  fs::create_symlink(dir_ / "victim.txt", dir_ / "dl.img.part");
+  r = sh("magtrack-cli download -d 'sim:--eeprom p0.eeprom' -o dl.img");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(slurp_file(dir_ / "victim.txt"), "keep me");
+  const std::string image = slurp_file(dir_ / "dl.img");
+  EXPECT_GT(image.size(), 16u);
+  r = sh("magtrack-cli download -d 'sim:--eeprom p0.eeprom' -o dl.img");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("exists"));
+  const std::string eeprom = slurp_file(dir_ / "p0.eeprom");
+  r = sh("magtrack-cli download -d 'sim:--eeprom p0.eeprom' -o p0.eeprom --force");
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("would destroy the input"));
+  EXPECT_EQ(slurp_file(dir_ / "p0.eeprom"), eeprom);
+  fs::create_symlink(dir_ / "victim.txt", dir_ / "linked.img");
+  r = sh("magtrack-cli download -d 'sim:--eeprom p0.eeprom' -o linked.img --force");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_FALSE(fs::is_symlink(dir_ / "linked.img"));  // the link was replaced, not followed
+  EXPECT_EQ(slurp_file(dir_ / "linked.img"), image);
+  EXPECT_EQ(slurp_file(dir_ / "victim.txt"), "keep me");
 }
 
 }  // namespace
