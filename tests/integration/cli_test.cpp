@@ -162,7 +162,8 @@ TEST_F(Cli, TheTimingLineLeavesTheWaitForAPacedSourceOut) {
   ASSERT_TRUE(std::regex_search(paced.err, m, line)) << paced.err;
   const double wall = std::stod(m[1]), wait = std::stod(m[2]), work = std::stod(m[3]);
   EXPECT_GT(wait, 0.0);
-  EXPECT_NEAR(wait + work, wall, 0.011) << "wait + work = wall, to the printed 0.01 s";
+  // Each figure is rounded to 0.01 s (+-0.005), so the identity holds within three half-units.
+  EXPECT_NEAR(wait + work, wall, 0.0151) << "wait + work = wall\n" << paced.err;
   const CliRun unpaced = run_cli("track --simulate --frames 20 --no-timing -o /dev/null");
   ASSERT_EQ(unpaced.exit_code, 0) << unpaced.err;
   EXPECT_NE(unpaced.err.find("s wall"), std::string::npos) << unpaced.err;
