@@ -365,14 +365,18 @@ def compare_output(expected, actual, vary):
         actual.pop()
     best = [0, None]  # the furthest expected line reached, and the actual line there
 
-    def match(i, j):
+    def match(i, j):  # recursion only at each "...", so long outputs do not nest deeply
+        while i < len(expected) and expected[i].strip() != "...":
+            if i > best[0]:
+                best[0], best[1] = i, j
+            if j >= len(actual) or not lines_match(expected[i], actual[j], vary):
+                return False
+            i, j = i + 1, j + 1
         if i > best[0]:
             best[0], best[1] = i, j
         if i == len(expected):
             return j == len(actual)
-        if expected[i].strip() == "...":
-            return any(match(i + 1, k) for k in range(j, len(actual) + 1))
-        return j < len(actual) and lines_match(expected[i], actual[j], vary) and match(i + 1, j + 1)
+        return any(match(i + 1, k) for k in range(j, len(actual) + 1))
 
     if match(0, 0):
         return None
@@ -401,6 +405,9 @@ def self_test():
     check(compare_output(["a", "...", "z"], ["a", "b", "c", "z"], []) is None, "... takes lines")
     check(compare_output(["a", "..."], ["a"], []) is None, "... takes no line")
     check(compare_output(["a"], ["a", "b"], []) is not None, "extra output fails")
+    long = [f"row {k}" for k in range(5000)]
+    check(compare_output(long, long, []) is None, "a long output matches without deep recursion")
+    check(compare_output(["row 0", "...", "row 4999"], long, []) is None, "... spans a long output")
     check(compare_output(["a", "b"], ["a"], []) is not None, "missing output fails")
     check(split_comment("echo '#x' # c") == ("echo '#x'", "c"), "a quoted # is no comment")
     check(logical_lines(["a \\", "  b", "# c", ""]) == ["a    b"], "continuations join, comments go")
