@@ -2,7 +2,7 @@
 // and disconnects the link between the real firmware and the host, and magtrack-cli track reports each:
 // the books balance (every frame the board sent is decoded or counted missing, or was lost after the
 // last intact one), every rejected run is counted, a disconnect is an error (exit code 1) that keeps the
-// rows before it, a stall shows as one gap and the run goes on.
+// rows before it, a stall is a warning and one gap, and the run goes on.
 //
 // The board prints its own books on stderr at exit (`magtrack-fw-sim: link: N frames sent, ...`), which
 // a sim: source shares with magtrack-cli. Waiting is by events (a process ending, a line printed); the
@@ -186,12 +186,16 @@ TEST_F(DeviceFaults, ADisconnectIsAnErrorThatKeepsTheRowsBeforeIt) {
 }
 
 // A stall: the link sends nothing for 3 s of board time and the frames of that time are lost; the host
-// sees one gap of exactly those frames, then tracks on.
-// TODO(issue 13): a stall longer than the silence timeout must also print a warning (the Session's
-// silence warning, not in magtrack-cli yet); assert it here once it exists.
-TEST_F(DeviceFaults, AStallIsOneGapAndTheRunGoesOn) {
-  const ShellRun r = track("--fault stall:5:3", "--frames 1000");
+// warns of the silence (it is longer than --timeout-ms: 3 s of board time at --speed 10 is at least
+// 300 ms of wall time, as the board never skips time), sees one gap of exactly those frames, and tracks on.
+TEST_F(DeviceFaults, AStallIsAWarningAndOneGapAndTheRunGoesOn) {
+  const ShellRun r = track("--fault stall:5:3", "--frames 1000 --timeout-ms 100");
   EXPECT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("magtrack-cli: warning: no data from")) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("again after")) << r.err;
+  std::smatch spells;
+  ASSERT_TRUE(std::regex_search(r.err, spells, std::regex(R"(silence +(\d+) silent spell)"))) << r.err;
+  EXPECT_GE(std::stoul(spells[1]), 1u) << "the stall (a loaded machine may add spells of its own)";
   LinkBooks link;
   HostBooks host;
   ASSERT_TRUE(parse_link(r.err, link)) << r.err;
@@ -224,10 +228,11 @@ TEST_F(DeviceFaults, OverTcpADisconnectClosesTheConnectionAndTheBoardRunsOn) {
   const std::string dev = "tcp:127.0.0.1:" + m[1].str();
   unsigned long long rows = 0;
   for (int host = 0; host < 2; ++host) {
-    const ShellRun r = sh("magtrack-cli track " + dev + " --calibration sim:4 --temperature-interval 0 --no-timing -o run.csv");
+    const std::string csv = "run" + std::to_string(host) + ".csv";
+    const ShellRun r = sh("magtrack-cli track " + dev + " --calibration sim:4 --temperature-interval 0 --no-timing -o " + csv);
     EXPECT_EQ(r.exit_code, 1) << "host " << host << ": " << r.err;
     HostBooks books;
-    ASSERT_TRUE(parse_host(r.err, slurp_file(dir_ / "run.csv"), books)) << r.err;
+    ASSERT_TRUE(parse_host(r.err, slurp_file(dir_ / csv), books)) << r.err;
     EXPECT_GE(books.rows, 490u) << "host " << host << ": 5 s at 100 Sa/s";
     EXPECT_EQ(books.missing + books.rejected, 0u) << "host " << host;
     rows += books.rows;
