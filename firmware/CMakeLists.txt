@@ -85,6 +85,18 @@ target_link_libraries(magtrack_fw_app PUBLIC magtrack_fw_drivers magtrack_fw_hw 
 add_library(magtrack_fw_portable INTERFACE)
 target_link_libraries(magtrack_fw_portable INTERFACE magtrack_fw_app magtrack_fw_drivers magtrack_fw_util magtrack_fw_hw)
 
+# The simulated hardware that needs no heap and no OS (open-drain port, bit-level I2C slave, IST8308
+# model, the paper's circle scene, the memory EEPROM, the control port): compiled for the host's
+# simulated board and its tests, and for the QEMU image, where it stands in for what QEMU does not emulate.
+add_library(magtrack_fw_sim_models STATIC
+  sim/sim_gpio_port.cpp
+  sim/sim_i2c_device.cpp
+  sim/sim_register_device.cpp
+  sim/sim_ist8308.cpp
+  sim/paper_circle_scene.cpp)
+magtrack_fw_layer_view(magtrack_fw_sim_models PUBLIC sim)
+target_link_libraries(magtrack_fw_sim_models PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
+
 if(CMAKE_CROSSCOMPILING)
   include(board/stm32f405/board.cmake)
   return()
@@ -92,15 +104,10 @@ endif()
 
 # ---- host: simulated board and tests -------------------------------------------------------------
 add_library(magtrack_fw_sim STATIC
-  sim/sim_gpio_port.cpp
-  sim/sim_i2c_device.cpp
-  sim/sim_register_device.cpp
-  sim/sim_ist8308.cpp
   sim/sim_eeprom.cpp
   sim/host_board.cpp
   sim/tcp_listener.cpp)
-magtrack_fw_layer_view(magtrack_fw_sim PUBLIC sim)
-target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
+target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_sim_models magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 if(NOT DEFINED MAGTRACK_BUILD_TESTS)
   set(MAGTRACK_BUILD_TESTS ON)
@@ -137,6 +144,11 @@ if(MAGTRACK_BUILD_TESTS)
       GTest::gmock GTest::gtest_main)
     gtest_discover_tests(firmware_${name} PROPERTIES LABELS firmware DISCOVERY_TIMEOUT 60)
   endforeach()
+  # Inside the magtrack tree, the QEMU image's scene is also compared with the library's.
+  if(TARGET magtrack::core_static)
+    target_link_libraries(firmware_paper_circle_scene_test PRIVATE magtrack::core_static)
+    target_compile_definitions(firmware_paper_circle_scene_test PRIVATE MAGTRACK_FW_TEST_WITH_LIBRARY=1)
+  endif()
 endif()
 
 # magtrack-fw-sim: the application on the simulated board as a program (stdin/stdout or TCP, real time or

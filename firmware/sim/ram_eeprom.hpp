@@ -1,7 +1,9 @@
-// hw::Eeprom in host memory, any size, with a switch to make it fail: for tests about the users of
-// an EEPROM rather than about the bus.
+// hw::Eeprom in memory, with a switch to make it fail: for the users of an EEPROM rather than the bus.
+// MemoryEeprom works on storage its owner gives (no heap: the QEMU image's EEPROM is a static array);
+// RamEeprom owns host memory of any size, for tests.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <vector>
 
@@ -9,29 +11,49 @@
 
 namespace magtrack::fw::sim {
 
-class RamEeprom final : public hw::Eeprom {
+class MemoryEeprom : public hw::Eeprom {
  public:
-  explicit RamEeprom(std::uint32_t size) : mem_(size, 0xFF) {}
-  std::uint32_t size() const override { return static_cast<std::uint32_t>(mem_.size()); }
+  // Erased (0xFF) on construction, like a new chip.
+  MemoryEeprom(std::uint8_t* storage, std::uint32_t size) : mem_(storage), size_(size) {
+    for (std::uint32_t i = 0; i < size_; ++i) mem_[i] = 0xFF;
+  }
+  MemoryEeprom(const MemoryEeprom&) = delete;
+  MemoryEeprom& operator=(const MemoryEeprom&) = delete;
+
+  std::uint32_t size() const override { return size_; }
   hw::EepromStatus read(std::uint32_t addr, std::uint8_t* data, std::size_t n) override {
     if (fail) return hw::EepromStatus::kBusError;
-    if (addr > size() || n > size() - addr) return hw::EepromStatus::kOutOfRange;
+    if (addr > size_ || n > size_ - addr) return hw::EepromStatus::kOutOfRange;
     for (std::size_t i = 0; i < n; ++i) data[i] = mem_[addr + i];
     return hw::EepromStatus::kOk;
   }
   hw::EepromStatus write(std::uint32_t addr, const std::uint8_t* data, std::size_t n) override {
     if (fail) return hw::EepromStatus::kBusError;
-    if (addr > size() || n > size() - addr) return hw::EepromStatus::kOutOfRange;
+    if (addr > size_ || n > size_ - addr) return hw::EepromStatus::kOutOfRange;
     for (std::size_t i = 0; i < n; ++i) mem_[addr + i] = data[i];
     ++writes;
     return hw::EepromStatus::kOk;
   }
-  std::vector<std::uint8_t>& memory() { return mem_; }
   bool fail = false;
   unsigned writes = 0;
 
  private:
-  std::vector<std::uint8_t> mem_;
+  std::uint8_t* mem_;
+  std::uint32_t size_;
+};
+
+namespace detail {
+// Built before MemoryEeprom (a base listed first), so the storage exists when it is handed over.
+struct HostEepromStorage {
+  explicit HostEepromStorage(std::uint32_t size) : bytes(size) {}
+  std::vector<std::uint8_t> bytes;
+};
+}  // namespace detail
+
+class RamEeprom final : private detail::HostEepromStorage, public MemoryEeprom {
+ public:
+  explicit RamEeprom(std::uint32_t size) : HostEepromStorage(size), MemoryEeprom(bytes.data(), size) {}
+  std::vector<std::uint8_t>& memory() { return bytes; }
 };
 
 }  // namespace magtrack::fw::sim

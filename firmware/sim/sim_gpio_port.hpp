@@ -1,11 +1,12 @@
 // Host backend of hw::GpioPort: a simulated open-drain port with pull-ups. Each line's level is high
 // unless the master's output latch or an attached simulated device pulls it low (wired AND). Devices
 // see every level change, so bit-level I2C slaves can be attached to any (SCL, SDA) pin pair.
+// No heap (a fixed table of devices): it also runs inside the QEMU image (board/qemu_netduinoplus2).
 #pragma once
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
-#include <vector>
 
 #include "hw/clock.hpp"
 #include "hw/gpio_port.hpp"
@@ -16,11 +17,15 @@ class SimI2cDevice;
 
 class SimGpioPort final : public hw::GpioPort {
  public:
+  static constexpr std::size_t kMaxDevices = 16;  // one per SDA line of a 16-pin port
+
   hw::PinMask read() override;
   void set_reset(hw::PinMask set, hw::PinMask reset) override;
 
-  // Attaches a device to the lines scl_pin / sda_pin (pin numbers 0..15). The device must outlive the port.
-  void attach(SimI2cDevice& device, unsigned scl_pin, unsigned sda_pin);
+  // Attaches a device to the lines scl_pin / sda_pin (pin numbers 0..15). The device must outlive the
+  // port. False (nothing attached) when the port already has kMaxDevices.
+  bool attach(SimI2cDevice& device, unsigned scl_pin, unsigned sda_pin);
+  std::size_t devices() const { return count_; }
 
   hw::PinMask levels() const;            // current line levels, without counting as a read
   hw::PinMask latch() const { return latch_; }
@@ -38,7 +43,8 @@ class SimGpioPort final : public hw::GpioPort {
 
   hw::PinMask latch_ = 0xFFFF;  // output data register: 1 = released
   hw::PinMask forced_low_ = 0;
-  std::vector<Attached> devices_;
+  std::array<Attached, kMaxDevices> devices_{};
+  std::size_t count_ = 0;
   std::size_t reads_ = 0;
   std::size_t writes_ = 0;
 };

@@ -69,6 +69,7 @@ void SimIst8308::write_reg(std::uint8_t r, std::uint8_t v) {
       }
       if (regs_[r] == ist::kModeSingle) {
         complete_pending();  // a measurement finished before this trigger sets DRDY (and DOR if unread)
+        if (source_ != nullptr) source_->field_ut(slot_, clock_ != nullptr ? clock_->now_ms() : 0, field_);
         for (int i = 0; i < 3; ++i) sampled_[i] = field_[i];
         if (clock_ == nullptr) {
           measure();

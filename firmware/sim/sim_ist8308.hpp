@@ -1,16 +1,30 @@
 // Register model of an IST8308 on a simulated bus: WAI, STAT (DRDY/DOR), data registers, ACTR
 // (suspend), CNTL1..4, OSRCNTL, soft reset and single-measurement mode. With a clock, the soft reset
 // takes time: SRST reads 1 and other writes are lost until it is done; a suspended part ignores
-// triggers. The field it "sees" is set in microtesla and
-// converted with the configured range's sensitivity, like the part does.
+// triggers. The field it "sees" is set in microtesla (or asked from a FieldSource at each trigger) and
+// converted with the configured range's sensitivity, like the part does. No heap: it also runs inside
+// the QEMU image.
 #pragma once
 
 #include <cstdint>
 
-#include "sim/fake_clock.hpp"
+#include "hw/clock.hpp"
 #include "sim/sim_register_device.hpp"
 
 namespace magtrack::fw::sim {
+
+// The field (uT, the sensor's axes) that the sensor in `slot` sees at `now_ms`, asked when a
+// measurement is triggered: a scene computed on demand rather than pushed to every sensor each tick.
+class FieldSource {
+ public:
+  virtual ~FieldSource() = default;
+  virtual void field_ut(unsigned slot, std::uint32_t now_ms, double out[3]) = 0;
+
+ protected:
+  FieldSource() = default;
+  FieldSource(const FieldSource&) = default;
+  FieldSource& operator=(const FieldSource&) = default;
+};
 
 class SimIst8308 final : public SimRegisterDevice {
  public:
@@ -18,9 +32,12 @@ class SimIst8308 final : public SimRegisterDevice {
 
   // With a clock, a triggered measurement takes the time its over-sampling ratio needs (data and
   // DRDY appear only then); without one it is instantaneous.
-  void set_clock(FakeClock* clock) { clock_ = clock; }
+  void set_clock(hw::Clock* clock) { clock_ = clock; }
 
   void set_field_ut(double x, double y, double z) { field_[0] = x; field_[1] = y; field_[2] = z; }
+  // From now on each trigger samples source->field_ut(slot, the clock's now, ...) (set_field_ut's
+  // value is then overwritten); null goes back to the set field.
+  void set_field_source(FieldSource* source, unsigned slot) { source_ = source; slot_ = slot; }
   // Makes the next measurements output these counts whatever the field (e.g. a glitching part).
   void set_raw_counts(std::int16_t x, std::int16_t y, std::int16_t z) { raw_ = {x, y, z}; raw_set_ = true; }
   void set_who_am_i(std::uint8_t id) { regs_[0x00] = id; }
@@ -47,7 +64,9 @@ class SimIst8308 final : public SimRegisterDevice {
   void measure();
   void complete_pending();
 
-  FakeClock* clock_ = nullptr;
+  hw::Clock* clock_ = nullptr;
+  FieldSource* source_ = nullptr;
+  unsigned slot_ = 0;
   double sampled_[3] = {0, 0, 0};  // the field when the measurement was triggered
   bool pending_ = false;
   std::uint32_t ready_at_ = 0;

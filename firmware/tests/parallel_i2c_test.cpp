@@ -7,6 +7,7 @@
 #include <memory>
 
 #include "sim/sim_gpio_port.hpp"
+#include "sim/sim_ist8308.hpp"
 #include "sim/sim_register_device.hpp"
 
 namespace magtrack::fw {
@@ -254,6 +255,23 @@ TEST_F(ParallelI2cTest, ReadWithoutRegisterPhaseContinuesFromPointer) {
   EXPECT_EQ(r.ok, 0x01);
   EXPECT_EQ(rx[0], 0xAB);
   EXPECT_EQ(rx[1], 0xCD);
+}
+
+}  // namespace
+}  // namespace magtrack::fw
+
+namespace magtrack::fw {
+namespace {
+
+// The simulated port has a fixed table (no heap, it also runs in the QEMU image): a device beyond it
+// is refused, not silently lost.
+TEST(SimGpioPort, RefusesADeviceBeyondItsTable) {
+  sim::SimGpioPort port;
+  sim::SimIst8308 devices[sim::SimGpioPort::kMaxDevices + 1];
+  for (std::size_t i = 0; i < sim::SimGpioPort::kMaxDevices; ++i)
+    EXPECT_TRUE(port.attach(devices[i], 0, static_cast<unsigned>(i % 16)));
+  EXPECT_FALSE(port.attach(devices[sim::SimGpioPort::kMaxDevices], 0, 1));
+  EXPECT_EQ(port.devices(), sim::SimGpioPort::kMaxDevices);
 }
 
 }  // namespace

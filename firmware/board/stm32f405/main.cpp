@@ -5,6 +5,7 @@
 #include "board/stm32f405/adc.hpp"
 #include "board/stm32f405/board_tasks.hpp"
 #include "board/stm32f405/faults.hpp"
+#include "board/stm32f405/main_loop.hpp"
 #include "board/stm32f405/otg_fs_device.hpp"
 #include "board/stm32f405/pinout.hpp"
 #include "board/stm32f405/stm32_gpio_port.hpp"
@@ -24,9 +25,6 @@ using board::Links;
 
 constexpr app::ControlPins kControlPins{board::kButtonP0, board::kButtonPower, board::kVbusSense,
                                         board::kBatteryHold, board::kLed};
-// The watchdog is fed only while no task is later than this; it resets after ~1 s without a feed.
-constexpr std::uint32_t kTaskDeadlineMs = 100;
-constexpr std::uint32_t kWatchdogMs = 1000;
 
 }  // namespace
 
@@ -92,15 +90,5 @@ extern "C" [[noreturn]] void magtrack_main() {
   parts.inject_fault = &stm32::inject_usage_fault;
   static app::Application application(parts);
   application.start(calibration, init_errors.no_sensors);
-  app::Scheduler& scheduler = application.scheduler();
-
-  scheduler.set_stack_canary(stm32::place_stack_canary(), stm32::kStackCanary);
-  stm32::start_watchdog(kWatchdogMs);
-  for (;;) {
-    const std::uint32_t t = clock.now_ms();
-    if (scheduler.on_time(t, kTaskDeadlineMs)) stm32::feed_watchdog();
-    application.run_due(t);
-    if (!scheduler.stack_intact()) stm32::fault_reset(app::FaultKind::kStackOverflow);
-    links.poll();  // keep USB and the UART busy between tasks
-  }
+  stm32::run_application(application, clock, links);
 }

@@ -1,7 +1,10 @@
-# Prints "magtrack-fw: flash N / 1048576 B (x.y %), RAM M / 131072 B (x.y %)" from arm-none-eabi-size -A,
+# Prints "NAME: flash N / 1048576 B (x.y %), RAM M / 131072 B (x.y %)" from arm-none-eabi-size -A,
 # and fails the build when the image is over its budget (FLASH_BUDGET / RAM_BUDGET bytes, issue 12:
 # 64 KB of flash, 32 KB of static RAM with the stack).
 # Flash = .isr_vector + .text + .ARM.exidx + .init_array + .data (load image); RAM = .data + .bss + .stack.
+if(NOT DEFINED NAME)
+  set(NAME magtrack-fw)
+endif()
 execute_process(COMMAND "${SIZE}" -A "${ELF}" OUTPUT_VARIABLE out RESULT_VARIABLE rc)
 if(NOT rc EQUAL 0)
   message(FATAL_ERROR "arm-none-eabi-size failed on ${ELF}")
@@ -29,10 +32,10 @@ math(EXPR flash_i "${flash_pm} / 10")
 math(EXPR flash_f "${flash_pm} % 10")
 math(EXPR ram_i "${ram_pm} / 10")
 math(EXPR ram_f "${ram_pm} % 10")
-message("magtrack-fw: flash ${flash} / ${FLASH_BYTES} B (${flash_i}.${flash_f} %), RAM ${ram} / ${RAM_BYTES} B (${ram_i}.${ram_f} %)")
+message("${NAME}: flash ${flash} / ${FLASH_BYTES} B (${flash_i}.${flash_f} %), RAM ${ram} / ${RAM_BYTES} B (${ram_i}.${ram_f} %)")
 if(DEFINED FLASH_BUDGET AND DEFINED RAM_BUDGET)
-  message("magtrack-fw: budget flash ${flash} <= ${FLASH_BUDGET} B, RAM ${ram} <= ${RAM_BUDGET} B")
+  message("${NAME}: budget flash ${flash} <= ${FLASH_BUDGET} B, RAM ${ram} <= ${RAM_BUDGET} B")
   if(flash GREATER FLASH_BUDGET OR ram GREATER RAM_BUDGET)
-    message(FATAL_ERROR "magtrack-fw is over its memory budget")
+    message(FATAL_ERROR "${NAME} is over its memory budget")
   endif()
 endif()

@@ -131,6 +131,19 @@ inline constexpr std::uint32_t kCr1Rxneie = 1u << 5;
 inline constexpr std::uint32_t kCr1Ue = 1u << 13;
 }  // namespace usart1
 
+// ---- TIM2 (0x4000 0000, APB1): a 32-bit general-purpose timer (RM0090 18.4)
+namespace tim2 {
+inline constexpr std::uintptr_t kBase = 0x40000000;
+inline constexpr std::uintptr_t kCr1 = kBase + 0x00;  // CEN bit0
+inline constexpr std::uintptr_t kEgr = kBase + 0x14;  // UG bit0: reload the prescaler now
+inline constexpr std::uintptr_t kCnt = kBase + 0x24;
+inline constexpr std::uintptr_t kPsc = kBase + 0x28;  // counter clock = input / (PSC + 1)
+inline constexpr std::uintptr_t kArr = kBase + 0x2C;
+inline constexpr std::uint32_t kCr1Cen = 1u << 0;
+inline constexpr std::uint32_t kEgrUg = 1u << 0;
+inline constexpr std::uint32_t kRccApb1enrTim2en = 1u << 0;
+}  // namespace tim2
+
 // ---- ADC1 (0x4001 2000, APB2) and the common registers (0x4001 2300)
 namespace adc1 {
 inline constexpr std::uintptr_t kBase = 0x40012000;
