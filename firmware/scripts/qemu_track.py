@@ -1,0 +1,174 @@
+#!/usr/bin/env python3
+"""Boots magtrack-fw-qemu.elf (the real application with simulated sensors, board/qemu_netduinoplus2) on
+QEMU's netduinoplus2 with USART1 on a TCP socket, and tracks the magnet through it with the host tools:
+`magtrack-cli info` identifies the board, `config --rate` sets the rate, `track` streams 300 frames and
+fits them with the nominal calibration. Passes when every frame is decoded (none rejected), at least 95 %
+converge, the poses lie on the scene's 10 mm circle at z = 26 mm, and the frames come at the set rate by
+the host's clock (so the image's millisecond clock runs at the wall rate).
+
+Every wait is for an event: QEMU starts paused (-S) and daemonized, so it returns once its sockets
+listen (or fails at once when the port is taken: another port is tried); this script connects to the
+serial port, lets the guest run (QMP "cont") and reads the boot banner, so the board is listening before
+magtrack-cli sends its first byte (bytes sent before the firmware enables USART1 are dropped).
+
+usage: qemu_track.py <magtrack-fw-qemu.elf> <magtrack-cli> [qemu-system-arm]
+Exit code 77 (ctest: skipped) when qemu-system-arm is not installed.
+"""
+import csv
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+
+RATE = 100
+FRAMES = 300
+BOOT_TIMEOUT_S = 20  # a bound on a failure, not a wait: the banner ends it
+
+
+def fail(message, outputs=()):
+    print(f"FAILED: {message}")
+    for name, text in outputs:
+        print(f"---- {name}\n{text}")
+    sys.exit(1)
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_qemu(qemu, elf, work):
+    """QEMU paused, daemonized: returns (port, pid, qmp socket path) once its sockets listen."""
+    pidfile, qmp = os.path.join(work, "qemu.pid"), os.path.join(work, "qmp.sock")
+    for attempt in range(20):
+        port = free_port()
+        r = subprocess.run([qemu, "-M", "netduinoplus2", "-display", "none", "-monitor", "none", "-S",
+                            "-kernel", elf, "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off",
+                            "-qmp", f"unix:{qmp},server=on,wait=off", "-daemonize", "-pidfile", pidfile],
+                           capture_output=True, text=True)
+        if r.returncode == 0:
+            with open(pidfile) as f:
+                return port, int(f.read().strip()), qmp
+        if not re.search(r"address already in use|failed to bind|available port", r.stderr, re.I):
+            fail(f"QEMU did not start: {r.stderr.strip()}")
+    fail("QEMU found no free port in 20 attempts")
+
+
+def qmp_command(sock_path, command):
+    with socket.socket(socket.AF_UNIX) as s:
+        s.settimeout(BOOT_TIMEOUT_S)
+        s.connect(sock_path)
+        f = s.makefile("rw")
+        json.loads(f.readline())  # greeting
+        for c in ("qmp_capabilities", command):
+            f.write(json.dumps({"execute": c}) + "\n")
+            f.flush()
+            while True:  # skip events until the command's reply
+                reply = json.loads(f.readline())
+                if "return" in reply or "error" in reply:
+                    break
+            if "error" in reply:
+                fail(f"QMP {c}: {reply['error']}")
+
+
+def boot(port, qmp):
+    """Lets the paused guest run while connected to its serial port; returns its boot banner."""
+    with socket.create_connection(("127.0.0.1", port), timeout=BOOT_TIMEOUT_S) as s:
+        qmp_command(qmp, "cont")
+        seen = b""
+        while b" ready\r\n" not in seen:
+            try:
+                chunk = s.recv(256)
+            except socket.timeout:
+                chunk = b""
+            if not chunk:
+                fail(f"no boot banner within {BOOT_TIMEOUT_S} s (got {seen!r})")
+            seen += chunk
+        return seen.decode(errors="replace").strip()
+
+
+def run(cli, *args):
+    r = subprocess.run([cli, *args], capture_output=True, text=True, timeout=60)
+    out = r.stdout + r.stderr
+    if r.returncode != 0:
+        fail(f"magtrack-cli {' '.join(args)} exited {r.returncode}", [("output", out)])
+    return out
+
+
+def frames_per_second(rows):
+    """The board's frame rate by the host's clock: sequence numbers advance at the board's rate (skipped
+    slots included), time_s is the host's receive time. The least-squares slope of seq over time, so a
+    frame received late (a busy host) moves it by a fraction of what it would move the end points'."""
+    t = [float(r["time_s"]) for r in rows]
+    q = [float(r["seq"]) for r in rows]
+    tm, qm = sum(t) / len(t), sum(q) / len(q)
+    return sum((a - tm) * (b - qm) for a, b in zip(t, q)) / sum((a - tm) ** 2 for a in t)
+
+
+def check_rows(path):
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if len(rows) != FRAMES:
+        fail(f"{len(rows)} rows, expected {FRAMES}")
+    converged = [r for r in rows if r["status"] == "converged"]
+    off_radius = max(abs(math.hypot(float(r["x_mm"]), float(r["y_mm"])) - 10.0) for r in converged)
+    off_height = max(abs(float(r["z_mm"]) - 26.0) for r in converged)
+    measured = frames_per_second(rows)
+    print(f"qemu_track: {len(rows)} rows, {len(converged)} converged; converged poses within {off_radius:.3f} mm "
+          f"of the circle's radius and {off_height:.3f} mm of its height; {measured:.1f} frames/s by the host's "
+          f"clock at rate {RATE} (the board's clock runs {measured / RATE:.3f} x the wall clock)")
+    if len(converged) < 0.95 * FRAMES:
+        fail(f"{len(converged)} of {FRAMES} frames converged, fewer than 95 %")
+    if off_radius > 0.2 or off_height > 0.2:
+        fail("a converged pose is more than 0.2 mm off the scene's circle")
+    if not 0.9 * RATE <= measured <= 1.1 * RATE:
+        fail(f"{measured:.1f} frames/s is more than 10 % off the set rate {RATE}")
+
+
+def main():
+    if len(sys.argv) < 3:
+        sys.exit(__doc__)
+    elf, cli = sys.argv[1], sys.argv[2]
+    qemu = sys.argv[3] if len(sys.argv) > 3 else "qemu-system-arm"
+    if shutil.which(qemu) is None:
+        print(f"SKIPPED: {qemu} not found (Debian: apt-get install qemu-system-arm); the QEMU image was not run")
+        sys.exit(77)
+    work = tempfile.mkdtemp(prefix="magtrack-qemu-")
+    pid = None
+    try:
+        port, pid, qmp = start_qemu(qemu, elf, work)
+        print(f"qemu_track: {boot(port, qmp)} (serial on tcp:127.0.0.1:{port})")
+        device = f"tcp:127.0.0.1:{port}"
+
+        info = run(cli, "info", "-d", device)
+        if "qemu-netduinoplus2" not in info or not re.search(r"^sensors +K = 8, map 0xFF", info, re.M):
+            fail("info does not show the QEMU board with 8 sensors", [("info", info)])
+        config = run(cli, "config", "-d", device, "--rate", str(RATE))
+        if not re.search(rf"^rate +{RATE} Sa/s", config, re.M):
+            fail(f"the board did not confirm rate {RATE}", [("config", config)])
+
+        csv_path = os.path.join(work, "track.csv")
+        track = run(cli, "track", device, "--frames", str(FRAMES), "-o", csv_path)
+        if not re.search(rf"decoder +{FRAMES} frames decoded, 0 rejected", track):
+            fail(f"not {FRAMES} frames decoded without a rejected one", [("track", track)])
+        print("\n".join(l for l in track.splitlines() if re.match(r"\s*(decoder|fits)", l)))
+        check_rows(csv_path)
+        print("qemu_track: ok")
+    finally:
+        if pid is not None:
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
