@@ -37,8 +37,12 @@ constexpr const char* kManufacturer = "magtrack";
 constexpr const char* kProduct = "magtrack sensor array";
 
 // Standard and CDC requests.
-constexpr std::uint8_t kGetStatus = 0, kSetAddress = 5, kGetDescriptor = 6, kGetConfiguration = 8,
+constexpr std::uint8_t kGetStatus = 0, kClearFeature = 1, kSetFeature = 3, kSetAddress = 5, kGetDescriptor = 6, kGetConfiguration = 8,
                        kSetConfiguration = 9, kGetInterface = 10, kSetInterface = 11;
+constexpr std::uint16_t kEndpointHalt = 0;  // feature selector
+constexpr std::uint8_t halt_bit(std::uint8_t ep_addr) {
+  return static_cast<std::uint8_t>(1u << ((ep_addr & 0x3u) + ((ep_addr & 0x80u) != 0 ? 4u : 0u)));
+}
 constexpr std::uint8_t kSetLineCoding = 0x20, kGetLineCoding = 0x21, kSetControlLineState = 0x22,
                        kSendBreak = 0x23;
 
@@ -53,12 +57,43 @@ std::size_t UsbCdcAcm::write(const std::uint8_t* data, std::size_t n) {
 
 std::size_t UsbCdcAcm::read(std::uint8_t* data, std::size_t n) {
   const std::size_t got = rx_.pop(data, n);
-  if (out_waiting_ && rx_.free() >= kPacket) {
-    out_waiting_ = false;
-    usb_.arm_out(kDataOut);
-  }
+  if (out_waiting_ && !halted(kDataOut)) arm_data_out();
   return got;
 }
+
+// Arms the bulk OUT endpoint when the receive buffer has room for a whole packet, else remembers to.
+void UsbCdcAcm::arm_data_out() {
+  out_waiting_ = rx_.free() < kPacket;
+  if (!out_waiting_) usb_.arm_out(kDataOut);
+}
+
+bool UsbCdcAcm::halted(std::uint8_t ep_addr) const { return (halted_ & halt_bit(ep_addr)) != 0; }
+
+void UsbCdcAcm::set_vbus(bool present) {
+  if (present == vbus_) return;
+  vbus_ = present;
+  if (!present) deconfigure();  // unplugged: the host is gone
+  usb_.set_pull_up(present);
+}
+
+// Back to the default state's view of the data: no configuration, port closed, nothing queued.
+void UsbCdcAcm::deconfigure() {
+  configuration_ = 0;
+  dtr_ = false;
+  suspended_ = false;
+  halted_ = 0;
+  in_busy_ = false;
+  last_in_len_ = 0;
+  out_waiting_ = false;
+  tx_.clear();
+}
+
+void UsbCdcAcm::on_suspend() {
+  suspended_ = true;
+  tx_.clear();  // the host is not reading: what it finds on resume should be new
+}
+
+void UsbCdcAcm::on_resume() { suspended_ = false; }
 
 std::uint32_t UsbCdcAcm::baud() const {
   return static_cast<std::uint32_t>(line_coding_[0]) | (static_cast<std::uint32_t>(line_coding_[1]) << 8) |
@@ -66,7 +101,7 @@ std::uint32_t UsbCdcAcm::baud() const {
 }
 
 void UsbCdcAcm::poll() {
-  if (!configured() || in_busy_) return;
+  if (!configured() || in_busy_ || suspended_ || halted(kDataIn)) return;
   std::uint8_t packet[kPacket];
   const std::size_t n = tx_.pop(packet, kPacket);
   if (n == 0 && last_in_len_ != kPacket) return;  // nothing to send, no transfer to terminate
@@ -78,13 +113,9 @@ void UsbCdcAcm::poll() {
 }
 
 void UsbCdcAcm::on_bus_reset() {
-  configuration_ = 0;
-  dtr_ = false;
+  deconfigure();
   ctrl_in_active_ = false;
   expect_line_coding_ = false;
-  in_busy_ = false;
-  last_in_len_ = 0;
-  out_waiting_ = false;
   usb_.set_address(0);
   usb_.open_endpoint(0x00, hw::UsbEpType::kControl, kPacket);
   usb_.open_endpoint(0x80, hw::UsbEpType::kControl, kPacket);
@@ -153,16 +184,49 @@ void UsbCdcAcm::set_configuration(std::uint8_t value) {
   configuration_ = value;
   in_busy_ = false;
   last_in_len_ = 0;
+  halted_ = 0;  // (re)opening the endpoints clears their halt and data toggle
   if (value == 0) return;
   usb_.open_endpoint(kDataOut, hw::UsbEpType::kBulk, kPacket);
   usb_.open_endpoint(kDataIn, hw::UsbEpType::kBulk, kPacket);
   usb_.open_endpoint(kNotify, hw::UsbEpType::kInterrupt, 8);
-  usb_.arm_out(kDataOut);
+  arm_data_out();
+}
+
+// DTR is the host's "port open". When it falls, whatever is queued was meant for the reader that
+// left: dropped, so the next one that opens the port starts with fresh frames.
+void UsbCdcAcm::set_control_lines(std::uint16_t w_value) {
+  const bool dtr = (w_value & 0x1u) != 0;
+  if (dtr_ && !dtr) tx_.clear();
+  dtr_ = dtr;
+}
+
+// EP0 always; the data and notification endpoints once configured (USB 2.0 9.4: other endpoints are a
+// request error in the Address state).
+bool UsbCdcAcm::endpoint_exists(std::uint8_t ep_addr) const {
+  if ((ep_addr & 0x7Fu) == 0) return true;
+  return configured() && (ep_addr == kDataOut || ep_addr == kDataIn || ep_addr == kNotify);
+}
+
+bool UsbCdcAcm::set_halt(std::uint8_t ep_addr, bool halt) {
+  if (!endpoint_exists(ep_addr)) return false;
+  if ((ep_addr & 0x7Fu) == 0) return true;  // the default pipe's halt need not be implemented (9.4.5): accepted, no effect
+  if (halt) {
+    halted_ = static_cast<std::uint8_t>(halted_ | halt_bit(ep_addr));
+    usb_.stall(ep_addr);  // a queued IN packet is dropped with it
+    if (ep_addr == kDataIn) in_busy_ = false;
+    return true;
+  }
+  halted_ = static_cast<std::uint8_t>(halted_ & ~halt_bit(ep_addr));
+  usb_.clear_stall(ep_addr);  // also resets the data toggle, halted or not
+  if (ep_addr == kDataOut) arm_data_out();
+  if (ep_addr == kDataIn) poll();
+  return true;
 }
 
 void UsbCdcAcm::on_setup(const std::uint8_t* s) {
   const std::uint8_t request_type = s[0], request = s[1];
   const auto w_value = static_cast<std::uint16_t>(s[2] | (s[3] << 8));
+  const auto w_index = static_cast<std::uint16_t>(s[4] | (s[5] << 8));
   const auto w_length = static_cast<std::uint16_t>(s[6] | (s[7] << 8));
   ctrl_in_active_ = false;
   expect_line_coding_ = false;
@@ -175,9 +239,20 @@ void UsbCdcAcm::on_setup(const std::uint8_t* s) {
       if (request == kGetStatus) return control_in(kZero, 2, w_length);
       break;
     case 0x81:  // interface
-    case 0x82:  // endpoint
       if (request == kGetStatus) return control_in(kZero, 2, w_length);
-      if (request == kGetInterface && request_type == 0x81) return control_in(kZero, 1, w_length);
+      if (request == kGetInterface) return control_in(kZero, 1, w_length);
+      break;
+    case 0x82:  // endpoint: GET_STATUS says whether it is halted
+      if (request == kGetStatus && endpoint_exists(lo(w_index))) {
+        ctrl_buf_[0] = halted(lo(w_index)) ? 1 : 0;
+        ctrl_buf_[1] = 0;
+        return control_in(ctrl_buf_, 2, w_length);
+      }
+      break;
+    case 0x02:  // host to device, standard, endpoint: the halt feature
+      if ((request == kSetFeature || request == kClearFeature) && w_value == kEndpointHalt &&
+          set_halt(lo(w_index), request == kSetFeature))
+        return control_status_in();
       break;
     case 0x00:  // host to device, standard, device
       if (request == kSetAddress) {
@@ -199,7 +274,7 @@ void UsbCdcAcm::on_setup(const std::uint8_t* s) {
         return;
       }
       if (request == kSetControlLineState) {
-        dtr_ = (w_value & 0x1u) != 0;
+        set_control_lines(w_value);
         return control_status_in();
       }
       if (request == kSendBreak) return control_status_in();
@@ -225,8 +300,7 @@ void UsbCdcAcm::on_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n)
   }
   if (ep != (kDataOut & 0x7Fu)) return;
   rx_.push(data, n);  // armed only with room for a whole packet, so this always fits
-  if (rx_.free() >= kPacket) usb_.arm_out(kDataOut);
-  else out_waiting_ = true;
+  if (!halted(kDataOut)) arm_data_out();
 }
 
 void UsbCdcAcm::on_in_done(std::uint8_t ep) {

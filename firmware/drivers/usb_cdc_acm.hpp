@@ -4,8 +4,14 @@
 // Standard and CDC control requests on endpoint 0 (multi-packet IN data stages with a closing
 // zero-length packet, OUT data stage for SET_LINE_CODING), a bulk pair for the data (0x01 OUT,
 // 0x81 IN, 64 bytes) and the interrupt notification endpoint 0x82 that ACM requires (never used).
-// Unsupported requests stall. Output is accepted only while the host has the port open (DTR set),
-// so a closed port drops frames (counted by the sampler) instead of sending stale data later.
+// Unsupported requests stall. Output is accepted only while the host has the port open (DTR set) and
+// the bus is not suspended, so a closed port drops frames (counted by the sampler) instead of sending
+// stale data later; what was queued is dropped when DTR falls or the bus suspends.
+//
+// Chapter 9 (USB 2.0): the D+ pull-up is on only while VBUS is present (set_vbus: the board also runs
+// on battery, and a device must not drive D+ into an unpowered host); SET_FEATURE / CLEAR_FEATURE
+// (ENDPOINT_HALT) halt and resume the data endpoints (clearing resets the data toggle) and GET_STATUS
+// reports the halt; suspend and resume come from the controller.
 #pragma once
 
 #include <cstddef>
@@ -35,8 +41,15 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
   // Starts the next bulk IN packet if the endpoint is free: call from the main loop.
   void poll();
 
+  // The board's VBUS sense (call it from the main loop with the pin's level): the pull-up follows it,
+  // and losing VBUS is a disconnect (deconfigured, queued output dropped).
+  void set_vbus(bool present);
+  bool vbus() const { return vbus_; }
+
   bool configured() const { return configuration_ != 0; }
-  bool connected() const override { return configured() && dtr_; }
+  bool suspended() const { return suspended_; }
+  bool connected() const override { return configured() && dtr_ && !suspended_; }
+  bool halted(std::uint8_t ep_addr) const;
   std::uint32_t baud() const;  // what the host set (meaningless for USB, reported for completeness)
 
   // UsbDeviceEvents
@@ -44,6 +57,8 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
   void on_setup(const std::uint8_t* setup) override;
   void on_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n) override;
   void on_in_done(std::uint8_t ep) override;
+  void on_suspend() override;
+  void on_resume() override;
 
  private:
   void control_in(const std::uint8_t* data, std::size_t n, std::uint16_t w_length);
@@ -52,6 +67,12 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
   void control_stall();
   bool get_descriptor(std::uint16_t w_value, std::uint16_t w_length);
   void set_configuration(std::uint8_t value);
+  void set_control_lines(std::uint16_t w_value);
+  bool endpoint_exists(std::uint8_t ep_addr) const;
+  // SET_FEATURE / CLEAR_FEATURE(ENDPOINT_HALT) on ep_addr; false: a request error (stall).
+  bool set_halt(std::uint8_t ep_addr, bool halt);
+  void arm_data_out();
+  void deconfigure();
 
   hw::UsbDeviceController& usb_;
   const char* serial_;
@@ -60,6 +81,9 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
 
   std::uint8_t configuration_ = 0;
   bool dtr_ = false;
+  bool vbus_ = false;
+  bool suspended_ = false;
+  std::uint8_t halted_ = 0;  // bit n: OUT endpoint n, bit 4 + n: IN endpoint n
   std::uint8_t line_coding_[7] = {0x00, 0xC2, 0x01, 0x00, 0, 0, 8};  // 115200 8N1
 
   // Control transfer state.

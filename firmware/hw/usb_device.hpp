@@ -22,8 +22,14 @@ class UsbDeviceController {
   virtual bool write_packet(std::uint8_t ep, const std::uint8_t* data, std::size_t n) = 0;
   // OUT endpoints NAK until armed; arming accepts one packet.
   virtual void arm_out(std::uint8_t ep) = 0;
-  // Stalls ep_addr (0x80 | n for IN); a control endpoint's stall clears with the next SETUP.
+  // Stalls ep_addr (0x80 | n for IN); a control endpoint's stall clears with the next SETUP. A stalled
+  // IN endpoint drops the packet it had queued.
   virtual void stall(std::uint8_t ep_addr) = 0;
+  // Ends a non-control endpoint's stall (CLEAR_FEATURE(ENDPOINT_HALT)) and resets its data toggle to
+  // DATA0, as USB 2.0 9.4.5 requires.
+  virtual void clear_stall(std::uint8_t ep_addr) = 0;
+  // The D+ pull-up that tells the host a full-speed device is attached (soft connect / disconnect).
+  virtual void set_pull_up(bool on) = 0;
 
  protected:
   UsbDeviceController() = default;
@@ -38,6 +44,8 @@ class UsbDeviceEvents {
   virtual void on_setup(const std::uint8_t* setup) = 0;  // the 8 bytes of a SETUP packet
   virtual void on_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n) = 0;
   virtual void on_in_done(std::uint8_t ep) = 0;  // the host took the last IN packet of ep
+  virtual void on_suspend() = 0;                 // the bus has been idle for 3 ms (USB 2.0 7.1.7.6)
+  virtual void on_resume() = 0;                  // bus activity again after a suspend
 
  protected:
   UsbDeviceEvents() = default;

@@ -28,10 +28,20 @@ class FakeController final : public hw::UsbDeviceController {
     return true;
   }
   void arm_out(std::uint8_t ep) override { armed[ep & 0x7F] = true; }
-  void stall(std::uint8_t ep) override { stalls.push_back(ep); }
+  void stall(std::uint8_t ep) override {
+    stalls.push_back(ep);
+    if (ep == 0x81 && pending[1]) {  // a stalled IN endpoint drops its queued packet
+      in[1].pop_back();
+      pending[1] = false;
+    }
+  }
+  void clear_stall(std::uint8_t ep) override { cleared.push_back(ep); }
+  void set_pull_up(bool on) override { pull_up = on; ++pull_up_changes; }
 
   std::uint8_t address = 0xFF;
-  std::vector<std::uint8_t> opened, stalls;
+  bool pull_up = false;
+  unsigned pull_up_changes = 0;
+  std::vector<std::uint8_t> opened, stalls, cleared;
   bool pending[4] = {};
   bool armed[4] = {};
   std::deque<Bytes> in[4];
@@ -67,14 +77,16 @@ class UsbCdcAcmTest : public ::testing::Test {
     return data;
   }
   // A control write without data stage: SETUP then the device's IN status ZLP.
-  bool control_write(std::uint8_t type, std::uint8_t req, std::uint16_t value) {
+  bool control_write(std::uint8_t type, std::uint8_t req, std::uint16_t value, std::uint16_t index = 0) {
     const std::uint8_t setup[8] = {type, req, static_cast<std::uint8_t>(value), static_cast<std::uint8_t>(value >> 8),
-                                   0, 0, 0, 0};
+                                   static_cast<std::uint8_t>(index), static_cast<std::uint8_t>(index >> 8), 0, 0};
     const std::size_t stalls = usb.stalls.size();
     packets.clear();
     cdc.on_setup(setup);
     const Bytes status = take_in(0);
-    return usb.stalls.size() == stalls && packets.size() == 1 && status.empty();
+    bool ep0_stalled = false;  // a request error; stalls of other endpoints are a halt's effect
+    for (std::size_t i = stalls; i < usb.stalls.size(); ++i) ep0_stalled = ep0_stalled || (usb.stalls[i] & 0x7F) == 0;
+    return !ep0_stalled && packets.size() == 1 && status.empty();
   }
   void enumerate() {
     control_read(0x80, 6, 0x0100, 64);
@@ -219,6 +231,126 @@ TEST_F(UsbCdcAcmTest, BusResetDeconfigures) {
   EXPECT_FALSE(cdc.configured());
   EXPECT_EQ(usb.address, 0);
   EXPECT_EQ(cdc.writable(), 0u);
+}
+
+// ---- Chapter 9: VBUS and the pull-up, endpoint halt, DTR, suspend
+
+TEST_F(UsbCdcAcmTest, ThePullUpIsOnOnlyWhileVbusIsPresent) {
+  EXPECT_FALSE(usb.pull_up) << "on battery nothing drives D+";
+  EXPECT_EQ(usb.pull_up_changes, 0u);
+  cdc.set_vbus(true);
+  EXPECT_TRUE(usb.pull_up);
+  cdc.set_vbus(true);
+  EXPECT_EQ(usb.pull_up_changes, 1u) << "set once, not at every poll";
+  enumerate();
+  const std::uint8_t b[3] = {1, 2, 3};
+  usb.pending[1] = true;  // the host has not taken the previous packet
+  ASSERT_EQ(cdc.write(b, 3), 3u);
+  cdc.set_vbus(false);  // unplugged
+  EXPECT_FALSE(usb.pull_up);
+  EXPECT_FALSE(cdc.configured());
+  EXPECT_FALSE(cdc.connected());
+  EXPECT_EQ(cdc.write(b, 3), 0u);
+  cdc.set_vbus(true);  // plugged in again: enumerated afresh, nothing old is sent
+  EXPECT_TRUE(usb.pull_up);
+  usb.pending[1] = false;
+  enumerate();
+  usb.in[1].clear();
+  cdc.poll();
+  EXPECT_TRUE(usb.in[1].empty()) << "the bytes queued before the unplug were dropped";
+}
+
+TEST_F(UsbCdcAcmTest, EndpointHaltIsSetReportedAndClearedWithTheDataToggle) {
+  enumerate();
+  const auto status = [&](std::uint8_t ep) { return control_read(0x82, 0, 0, 2, ep); };
+  EXPECT_EQ(status(0x81), (Bytes{0, 0}));
+  ASSERT_TRUE(control_write(0x02, 3, 0, 0x81));  // SET_FEATURE(ENDPOINT_HALT) on bulk IN
+  EXPECT_EQ(usb.stalls, (std::vector<std::uint8_t>{0x81}));
+  EXPECT_EQ(status(0x81), (Bytes{1, 0}));
+  EXPECT_EQ(status(0x01), (Bytes{0, 0})) << "the other endpoints are not halted";
+  EXPECT_TRUE(cdc.halted(0x81));
+  const std::uint8_t b[2] = {7, 8};
+  ASSERT_EQ(cdc.write(b, 2), 2u);
+  EXPECT_TRUE(usb.in[1].empty()) << "nothing is sent on a halted endpoint";
+  ASSERT_TRUE(control_write(0x02, 1, 0, 0x81));  // CLEAR_FEATURE(ENDPOINT_HALT)
+  EXPECT_EQ(usb.cleared, (std::vector<std::uint8_t>{0x81})) << "stall cleared, toggle reset to DATA0";
+  EXPECT_EQ(status(0x81), (Bytes{0, 0}));
+  EXPECT_EQ(take_in(1), (Bytes{7, 8})) << "sending resumes";
+}
+
+TEST_F(UsbCdcAcmTest, AHaltedBulkOutIsNotArmedUntilCleared) {
+  enumerate();
+  ASSERT_TRUE(control_write(0x02, 3, 0, 0x01));
+  EXPECT_EQ(usb.stalls, (std::vector<std::uint8_t>{0x01}));
+  EXPECT_EQ(control_read(0x82, 0, 0, 2, 0x01), (Bytes{1, 0}));
+  usb.armed[1] = false;
+  std::uint8_t got[8];
+  EXPECT_EQ(cdc.read(got, 8), 0u);
+  EXPECT_FALSE(usb.armed[1]);
+  ASSERT_TRUE(control_write(0x02, 1, 0, 0x01));
+  EXPECT_TRUE(usb.armed[1]) << "ready for the host's next packet";
+  // CLEAR_FEATURE on an endpoint that is not halted still resets its toggle.
+  ASSERT_TRUE(control_write(0x02, 1, 0, 0x82));
+  EXPECT_EQ(usb.cleared, (std::vector<std::uint8_t>{0x01, 0x82}));
+}
+
+TEST_F(UsbCdcAcmTest, HaltRequestsOnEndpointsThatDoNotExistAreRequestErrors) {
+  EXPECT_FALSE(control_write(0x02, 3, 0, 0x81)) << "not configured yet: only EP0 exists";
+  enumerate();
+  usb.stalls.clear();
+  EXPECT_FALSE(control_write(0x02, 3, 0, 0x83));
+  EXPECT_EQ(usb.stalls, (std::vector<std::uint8_t>{0x80, 0x00}));
+  usb.stalls.clear();
+  control_read(0x82, 0, 0, 2, 0x03);
+  EXPECT_EQ(usb.stalls, (std::vector<std::uint8_t>{0x80, 0x00}));
+  usb.stalls.clear();
+  EXPECT_FALSE(control_write(0x02, 3, 1, 0x81)) << "feature 1 is no endpoint feature";
+  EXPECT_TRUE(control_write(0x02, 3, 0, 0x80)) << "EP0's halt: accepted, no effect (9.4.5)";
+  EXPECT_EQ(control_read(0x82, 0, 0, 2, 0x80), (Bytes{0, 0}));
+}
+
+TEST_F(UsbCdcAcmTest, SetConfigurationClearsHalts) {
+  enumerate();
+  ASSERT_TRUE(control_write(0x02, 3, 0, 0x81));
+  ASSERT_TRUE(control_write(0x00, 9, 1));
+  EXPECT_FALSE(cdc.halted(0x81));
+}
+
+TEST_F(UsbCdcAcmTest, DroppingDtrFlushesWhatWasQueued) {
+  enumerate();
+  Bytes old(1000, 0xAA);
+  usb.pending[1] = true;  // the host stopped reading: everything stays queued
+  ASSERT_EQ(cdc.write(old.data(), old.size()), old.size());
+  ASSERT_TRUE(control_write(0x21, 0x22, 0));  // port closed
+  ASSERT_TRUE(control_write(0x21, 0x22, 3));  // and opened again
+  usb.pending[1] = false;
+  usb.in[1].clear();
+  const std::uint8_t fresh[2] = {1, 2};
+  ASSERT_EQ(cdc.write(fresh, 2), 2u);
+  EXPECT_EQ(take_in(1), (Bytes{1, 2})) << "no stale bytes for the new reader";
+}
+
+TEST_F(UsbCdcAcmTest, SuspendStopsAndDropsOutputUntilResume) {
+  enumerate();
+  const std::uint8_t b[3] = {1, 2, 3};
+  usb.pending[1] = true;
+  ASSERT_EQ(cdc.write(b, 3), 3u);
+  cdc.on_suspend();
+  EXPECT_TRUE(cdc.suspended());
+  EXPECT_FALSE(cdc.connected());
+  EXPECT_EQ(cdc.writable(), 0u);
+  EXPECT_EQ(cdc.write(b, 3), 0u);
+  usb.pending[1] = false;
+  usb.in[1].clear();
+  cdc.on_in_done(1);
+  EXPECT_TRUE(usb.in[1].empty()) << "nothing sent while suspended";
+  cdc.on_resume();
+  EXPECT_TRUE(cdc.connected()) << "still configured, port still open";
+  ASSERT_EQ(cdc.write(b + 2, 1), 1u);
+  EXPECT_EQ(take_in(1), (Bytes{3})) << "what was queued before the suspend was dropped";
+  cdc.on_suspend();
+  cdc.on_bus_reset();
+  EXPECT_FALSE(cdc.suspended()) << "a reset ends a suspend";
 }
 
 }  // namespace

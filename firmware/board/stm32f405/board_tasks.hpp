@@ -9,14 +9,17 @@
 
 namespace magtrack::fw::board {
 
-// Moves bytes between the links and their buffers: USB (when it came up) and the UART.
+// Moves bytes between the links and their buffers: USB (when it came up) and the UART; and gives the
+// USB class the VBUS sense (PA9), which its D+ pull-up follows.
 class Links final : public app::LinkPoller {
  public:
-  Links(stm32::UsartTransport& uart, stm32::OtgFsDevice& usb, drivers::UsbCdcAcm& cdc, bool usb_up)
-      : uart_(uart), usb_(usb), cdc_(cdc), usb_up_(usb_up) {}
+  Links(stm32::UsartTransport& uart, stm32::OtgFsDevice& usb, drivers::UsbCdcAcm& cdc, bool usb_up,
+        hw::GpioPort& control, hw::PinMask vbus_sense)
+      : uart_(uart), usb_(usb), cdc_(cdc), usb_up_(usb_up), control_(control), vbus_sense_(vbus_sense) {}
   void poll() override {
     uart_.poll();
     if (!usb_up_) return;
+    cdc_.set_vbus((control_.read() & vbus_sense_) != 0);
     usb_.poll();
     cdc_.poll();
   }
@@ -26,6 +29,8 @@ class Links final : public app::LinkPoller {
   stm32::OtgFsDevice& usb_;
   drivers::UsbCdcAcm& cdc_;
   bool usb_up_;
+  hw::GpioPort& control_;
+  hw::PinMask vbus_sense_;
 };
 
 }  // namespace magtrack::fw::board

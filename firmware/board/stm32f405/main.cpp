@@ -54,7 +54,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   static drivers::UsbCdcAcm cdc(usb, usb_up ? stm32::unique_id_string() : "0");
   usb.attach(cdc);
   static util::TransportSwitch io(cdc, uart);
-  static Links links(uart, usb, cdc, usb_up);
+  static Links links(uart, usb, cdc, usb_up, control, board::kVbusSense);
 
   static stm32::Stm32GpioPort sensor_port(board::kSensorPort);
   sensor_port.make_open_drain_outputs(board::kSensorSdaPins | board::kSensorSclPin);

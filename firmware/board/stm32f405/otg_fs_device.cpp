@@ -10,7 +10,8 @@ inline Reg& r(std::uintptr_t addr) { return *reinterpret_cast<Reg*>(addr); }
 constexpr std::uint32_t kEpena = 1u << 31, kEpdis = 1u << 30, kSd0pid = 1u << 28, kSnak = 1u << 27,
                         kCnak = 1u << 26, kStall = 1u << 21, kUsbaep = 1u << 15;
 constexpr std::uint32_t kRxflvl = 1u << 4, kUsbsusp = 1u << 11, kUsbrst = 1u << 12, kEnumdne = 1u << 13,
-                        kIepint = 1u << 18, kOepint = 1u << 19;
+                        kIepint = 1u << 18, kOepint = 1u << 19, kWkupint = 1u << 31;
+constexpr std::uint32_t kSdis = 1u << 1;  // DCTL: soft disconnect (DP pull-up off)
 
 bool wait_clear(std::uintptr_t addr, std::uint32_t mask) {
   for (std::uint32_t i = 0; i < 200'000; ++i)
@@ -64,10 +65,10 @@ bool OtgFsDevice::init() {
   r(otg::kDiepmsk) = 1u;                 // XFRC
   r(otg::kDoepmsk) = 1u | (1u << 3);     // XFRC, STUP
   r(otg::kDaintmsk) = 0xFFFFFFFFu;
-  r(otg::kGintmsk) = kRxflvl | kUsbsusp | kUsbrst | kEnumdne | kIepint | kOepint;
+  r(otg::kGintmsk) = kRxflvl | kUsbsusp | kUsbrst | kEnumdne | kIepint | kOepint | kWkupint;
   r(otg::kGintsts) = 0xFFFFFFFFu;
   r(otg::kGahbcfg) = 0;                  // polled: no interrupt to the NVIC
-  r(otg::kDctl) &= ~(1u << 1);           // connect (DP pull-up)
+  r(otg::kDctl) |= kSdis;                // not connected until VBUS is seen (set_pull_up)
   ready_ = true;
   return true;
 }
@@ -146,11 +147,35 @@ void OtgFsDevice::stall(std::uint8_t ep_addr) {
   if (!ready_ || n >= kEndpoints) return;
   if ((ep_addr & 0x80u) != 0) {
     std::uint32_t v = r(otg::diepctl(n)) | kStall;
-    if ((v & kEpena) != 0) v |= kEpdis;
+    const bool queued = (v & kEpena) != 0;
+    if (queued) v |= kEpdis;
     r(otg::diepctl(n)) = v;
+    if (queued && n != 0) {  // the packet it held is dropped (hw::UsbDeviceController::stall)
+      wait_clear(otg::diepctl(n), kEpena);
+      flush_tx_fifo(n);
+    }
   } else {
     r(otg::doepctl(n)) |= kStall;
   }
+}
+
+void OtgFsDevice::flush_tx_fifo(unsigned n) {
+  r(otg::kGrstctl) = (static_cast<std::uint32_t>(n) << 6) | (1u << 5);  // TXFNUM = n, TXFFLSH
+  wait_clear(otg::kGrstctl, 1u << 5);
+}
+
+void OtgFsDevice::clear_stall(std::uint8_t ep_addr) {
+  const unsigned n = ep_addr & 0x7Fu;
+  if (!ready_ || n == 0 || n >= kEndpoints) return;
+  // SD0PID: the next data packet is DATA0 (bulk and interrupt endpoints).
+  if ((ep_addr & 0x80u) != 0) r(otg::diepctl(n)) = (r(otg::diepctl(n)) & ~kStall) | kSd0pid;
+  else r(otg::doepctl(n)) = (r(otg::doepctl(n)) & ~kStall) | kSd0pid;
+}
+
+void OtgFsDevice::set_pull_up(bool on) {
+  if (!ready_) return;
+  if (on) r(otg::kDctl) &= ~kSdis;
+  else r(otg::kDctl) |= kSdis;
 }
 
 void OtgFsDevice::read_rx_fifo() {
@@ -202,7 +227,16 @@ void OtgFsDevice::poll() {
       r(otg::kDctl) |= (1u << 8);          // clear global IN NAK
       continue;
     }
-    if ((sts & kUsbsusp) != 0) r(otg::kGintsts) = kUsbsusp;
+    if ((sts & kUsbsusp) != 0) {
+      r(otg::kGintsts) = kUsbsusp;
+      if (events_ != nullptr) events_->on_suspend();
+      continue;
+    }
+    if ((sts & kWkupint) != 0) {
+      r(otg::kGintsts) = kWkupint;
+      if (events_ != nullptr) events_->on_resume();
+      continue;
+    }
     if ((sts & kRxflvl) != 0) {
       read_rx_fifo();
       continue;

@@ -20,8 +20,9 @@ class OtgFsDevice final : public hw::UsbDeviceController {
  public:
   static constexpr unsigned kEndpoints = 4;
 
-  // Clocks, pins, core reset, device mode, FIFOs, then connects (pull-up on DP). False when the core
-  // did not come out of reset (e.g. not emulated).
+  // Clocks, pins, core reset, device mode, FIFOs; the DP pull-up stays off (soft disconnect) until
+  // set_pull_up(true): the class connects only while VBUS is present. False when the core did not come
+  // out of reset (e.g. not emulated).
   bool init();
   void attach(hw::UsbDeviceEvents& events) { events_ = &events; }
   // Handles every pending core event; call often (at least every millisecond or two).
@@ -32,11 +33,14 @@ class OtgFsDevice final : public hw::UsbDeviceController {
   bool write_packet(std::uint8_t ep, const std::uint8_t* data, std::size_t n) override;
   void arm_out(std::uint8_t ep) override;
   void stall(std::uint8_t ep_addr) override;
+  void clear_stall(std::uint8_t ep_addr) override;
+  void set_pull_up(bool on) override;
 
  private:
   void bus_reset();
   void read_rx_fifo();
   void arm_setup();
+  void flush_tx_fifo(unsigned n);
 
   hw::UsbDeviceEvents* events_ = nullptr;
   bool ready_ = false;
