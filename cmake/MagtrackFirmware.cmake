@@ -31,22 +31,29 @@ if(MAGTRACK_BUILD_TESTS AND MAGTRACK_QEMU_ARM)
   set_tests_properties(firmware_qemu_smoke PROPERTIES LABELS "firmware;qemu" TIMEOUT 30)
 endif()
 
-# The QEMU image (magtrack-fw-qemu.elf: the real application with simulated sensors) streaming to the
-# host tools over a TCP socket: `magtrack-cli info`, `config` and `track` against it (firmware/scripts/
-# qemu_track.py). Registered whenever the tools are built; skipped, saying so, without qemu-system-arm.
-if(MAGTRACK_BUILD_TESTS AND MAGTRACK_BUILD_TOOLS)
-  find_package(Python3 COMPONENTS Interpreter QUIET)
-  if(NOT Python3_Interpreter_FOUND)
-    message(STATUS "magtrack: firmware_qemu_track not registered: python3 not found (apt-get install python3)")
+# The QEMU image (magtrack-fw-qemu.elf: the real application with simulated sensors) on a TCP serial port
+# (firmware/scripts/qemu_image_test.py): tracked by `magtrack-cli info`, `config` and `track`
+# (firmware_qemu_track, needs the tools), and answering every command sent while frames stream
+# (firmware_qemu_commands_while_streaming). Registered without qemu-system-arm too: then skipped, saying so.
+find_package(Python3 COMPONENTS Interpreter QUIET)
+if(MAGTRACK_BUILD_TESTS AND NOT Python3_Interpreter_FOUND)
+  message(STATUS "magtrack: the QEMU image's tests are not registered: python3 not found (apt-get install python3)")
+elseif(MAGTRACK_BUILD_TESTS)
+  if(MAGTRACK_QEMU_ARM)
+    set(_magtrack_qemu "${MAGTRACK_QEMU_ARM}")
   else()
-    if(MAGTRACK_QEMU_ARM)
-      set(_magtrack_qemu "${MAGTRACK_QEMU_ARM}")
-    else()
-      set(_magtrack_qemu qemu-system-arm)
-    endif()
+    set(_magtrack_qemu qemu-system-arm)
+  endif()
+  set(_magtrack_qemu_test "${PROJECT_SOURCE_DIR}/firmware/scripts/qemu_image_test.py")
+  set(_magtrack_qemu_elf "${PROJECT_BINARY_DIR}/firmware/magtrack-fw-qemu.elf")
+  add_test(NAME firmware_qemu_commands_while_streaming
+    COMMAND "${Python3_EXECUTABLE}" "${_magtrack_qemu_test}" commands "${_magtrack_qemu_elf}" "${_magtrack_qemu}")
+  set_tests_properties(firmware_qemu_commands_while_streaming PROPERTIES
+    LABELS "qemu;firmware" TIMEOUT 90 SKIP_RETURN_CODE 77)
+  if(MAGTRACK_BUILD_TOOLS)
     add_test(NAME firmware_qemu_track
-      COMMAND "${Python3_EXECUTABLE}" "${PROJECT_SOURCE_DIR}/firmware/scripts/qemu_track.py"
-              "${PROJECT_BINARY_DIR}/firmware/magtrack-fw-qemu.elf" "$<TARGET_FILE:magtrack-cli>" "${_magtrack_qemu}")
+      COMMAND "${Python3_EXECUTABLE}" "${_magtrack_qemu_test}" track "${_magtrack_qemu_elf}" "$<TARGET_FILE:magtrack-cli>"
+              "${_magtrack_qemu}")
     set_tests_properties(firmware_qemu_track PROPERTIES LABELS "qemu;firmware" TIMEOUT 90 SKIP_RETURN_CODE 77)
   endif()
 endif()

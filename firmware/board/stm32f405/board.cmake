@@ -82,3 +82,19 @@ if(MAGTRACK_QEMU_ARM)
     COMMAND sh "${CMAKE_CURRENT_SOURCE_DIR}/scripts/qemu-smoke.sh" "$<TARGET_FILE:magtrack-fw>" "${MAGTRACK_QEMU_ARM}")
   set_tests_properties(firmware_qemu_smoke PROPERTIES LABELS "firmware;qemu" TIMEOUT 30)
 endif()
+# The QEMU image answering every command while it streams (firmware/scripts/qemu_image_test.py; the
+# host build also tracks it with magtrack-cli). Skipped, saying so, without qemu-system-arm.
+find_package(Python3 COMPONENTS Interpreter QUIET)
+if(Python3_Interpreter_FOUND)
+  enable_testing()
+  if(MAGTRACK_QEMU_ARM)
+    set(_qemu "${MAGTRACK_QEMU_ARM}")
+  else()
+    set(_qemu qemu-system-arm)
+  endif()
+  add_test(NAME firmware_qemu_commands_while_streaming
+    COMMAND "${Python3_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/scripts/qemu_image_test.py" commands
+            "$<TARGET_FILE:magtrack-fw-qemu>" "${_qemu}")
+  set_tests_properties(firmware_qemu_commands_while_streaming PROPERTIES
+    LABELS "firmware;qemu" TIMEOUT 90 SKIP_RETURN_CODE 77)
+endif()

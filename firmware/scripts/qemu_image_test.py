@@ -1,17 +1,23 @@
 #!/usr/bin/env python3
-"""Boots magtrack-fw-qemu.elf (the real application with simulated sensors, board/qemu_netduinoplus2) on
-QEMU's netduinoplus2 with USART1 on a TCP socket, and tracks the magnet through it with the host tools:
-`magtrack-cli info` identifies the board, `config --rate` sets the rate, `track` streams 300 frames and
-fits them with the nominal calibration. Passes when every frame is decoded (none rejected), at least 95 %
-converge, the poses lie on the scene's 10 mm circle at z = 26 mm, and the frames come at the set rate by
-the host's clock (so the image's millisecond clock runs at the wall rate).
+"""Tests of magtrack-fw-qemu.elf (the real application with simulated sensors, board/qemu_netduinoplus2)
+on QEMU's netduinoplus2, USART1 on a TCP socket.
+
+track: tracks the magnet through it with the host tools: `magtrack-cli info` identifies the board,
+  `config --rate` sets the rate, `track` streams 300 frames and fits them with the nominal calibration.
+  Passes when every frame is decoded (none rejected), at least 95 % converge, the poses lie on the
+  scene's 10 mm circle at z = 26 mm, and the frames come at the set rate by the host's clock (so the
+  image's millisecond clock runs at the wall rate).
+commands: while binary frames stream at 100 Sa/s, 200 rounds of `status`, `stop`, `start` sent in one
+  burst each (faster than the console task reads them, while sensor ticks run): every command is
+  answered, in order, the reply lines intact, and frames stream again after every `start`.
 
 Every wait is for an event: QEMU starts paused (-S) and daemonized, so it returns once its sockets
 listen (or fails at once when the port is taken: another port is tried); this script connects to the
 serial port, lets the guest run (QMP "cont") and reads the boot banner, so the board is listening before
-magtrack-cli sends its first byte (bytes sent before the firmware enables USART1 are dropped).
+the first command (bytes sent before the firmware enables USART1 are dropped).
 
-usage: qemu_track.py <magtrack-fw-qemu.elf> <magtrack-cli> [qemu-system-arm]
+usage: qemu_image_test.py track <magtrack-fw-qemu.elf> <magtrack-cli> [qemu-system-arm]
+       qemu_image_test.py commands <magtrack-fw-qemu.elf> [qemu-system-arm]
 Exit code 77 (ctest: skipped) when qemu-system-arm is not installed.
 """
 import csv
@@ -121,7 +127,7 @@ def check_rows(path):
     off_radius = max(abs(math.hypot(float(r["x_mm"]), float(r["y_mm"])) - 10.0) for r in converged)
     off_height = max(abs(float(r["z_mm"]) - 26.0) for r in converged)
     measured = frames_per_second(rows)
-    print(f"qemu_track: {len(rows)} rows, {len(converged)} converged; converged poses within {off_radius:.3f} mm "
+    print(f"qemu_image_test: {len(rows)} rows, {len(converged)} converged; converged poses within {off_radius:.3f} mm "
           f"of the circle's radius and {off_height:.3f} mm of its height; {measured:.1f} frames/s by the host's "
           f"clock at rate {RATE} (the board's clock runs {measured / RATE:.3f} x the wall clock)")
     if len(converged) < 0.95 * FRAMES:
@@ -132,11 +138,89 @@ def check_rows(path):
         fail(f"{measured:.1f} frames/s is more than 10 % off the set rate {RATE}")
 
 
+class Stream:
+    """The board's byte stream cut as docs/protocol.md says: at every 0xFF (a frame) and every CR LF (a
+    line); a frame never holds CR, a line never holds 0xFF."""
+
+    def __init__(self, sock):
+        self.sock, self.buf, self.frames, self.lines = sock, b"", 0, []
+
+    def read_some(self):
+        try:
+            chunk = self.sock.recv(4096)
+        except socket.timeout:
+            chunk = b""
+        if not chunk:
+            fail(f"the board went quiet (no byte within {BOOT_TIMEOUT_S} s); lines so far: {self.lines[-5:]}")
+        self.buf += chunk
+        while True:
+            ff, crlf = self.buf.find(b"\xff"), self.buf.find(b"\r\n")
+            if ff < 0 and crlf < 0:
+                return
+            if ff >= 0 and (crlf < 0 or ff < crlf):
+                self.frames += 1
+                self.buf = self.buf[ff + 1:]
+            else:
+                self.lines.append(self.buf[:crlf].decode(errors="replace"))
+                self.buf = self.buf[crlf + 2:]
+
+
+def commands_while_streaming(port):
+    rounds = 200
+    with socket.create_connection(("127.0.0.1", port), timeout=BOOT_TIMEOUT_S) as s:
+        stream = Stream(s)
+
+        def expect(n_lines):
+            while len(stream.lines) < n_lines:
+                stream.read_some()
+
+        s.sendall(b"stop\r\nbin\r\nrate 100\r\nstart\r\n")
+        expect(4)
+        if stream.lines != ["ok stop", "ok binary", "ok rate 100", "ok start"]:
+            fail(f"set-up replies: {stream.lines}")
+        for i in range(rounds):
+            frames = stream.frames
+            while stream.frames == frames:  # streaming: a frame since the last start
+                stream.read_some()
+            s.sendall(b"status\r\nstop\r\nstart\r\n")
+            expect(4 + 3 * (i + 1))
+        s.sendall(b"stop\r\n")
+        expect(4 + 3 * rounds + 1)
+    replies = stream.lines[4:]
+    for i in range(rounds):
+        status, stop, start = replies[3 * i: 3 * i + 3]
+        if not status.startswith("ok status frames=") or not status.endswith("fault=none") or stop != "ok stop" \
+                or start != "ok start":
+            fail(f"round {i}: replies {replies[3 * i: 3 * i + 3]}")
+    print(f"qemu_image_test: {rounds} rounds of status/stop/start while streaming: all {3 * rounds} commands "
+          f"answered in order; {stream.frames} frames in between; last {replies[-4]}")
+
+
+def track(cli, port):
+    device = f"tcp:127.0.0.1:{port}"
+    info = run(cli, "info", "-d", device)
+    if "qemu-netduinoplus2" not in info or not re.search(r"^sensors +K = 8, map 0xFF", info, re.M):
+        fail("info does not show the QEMU board with 8 sensors", [("info", info)])
+    config = run(cli, "config", "-d", device, "--rate", str(RATE))
+    if not re.search(rf"^rate +{RATE} Sa/s", config, re.M):
+        fail(f"the board did not confirm rate {RATE}", [("config", config)])
+    with tempfile.TemporaryDirectory(prefix="magtrack-qemu-track-") as out:
+        csv_path = os.path.join(out, "track.csv")
+        output = run(cli, "track", device, "--frames", str(FRAMES), "-o", csv_path)
+        if not re.search(rf"decoder +{FRAMES} frames decoded, 0 rejected", output):
+            fail(f"not {FRAMES} frames decoded without a rejected one", [("track", output)])
+        print("\n".join(l for l in output.splitlines() if re.match(r"\s*(decoder|fits)", l)))
+        check_rows(csv_path)
+
+
 def main():
-    if len(sys.argv) < 3:
+    args = sys.argv[1:]
+    needs = {"track": 3, "commands": 2}
+    if not args or args[0] not in needs or len(args) < needs[args[0]]:
         sys.exit(__doc__)
-    elf, cli = sys.argv[1], sys.argv[2]
-    qemu = sys.argv[3] if len(sys.argv) > 3 else "qemu-system-arm"
+    mode, elf = args[0], args[1]
+    cli = args[2] if mode == "track" else None
+    qemu = args[needs[mode]] if len(args) > needs[mode] else "qemu-system-arm"
     if shutil.which(qemu) is None:
         print(f"SKIPPED: {qemu} not found (Debian: apt-get install qemu-system-arm); the QEMU image was not run")
         sys.exit(77)
@@ -144,23 +228,12 @@ def main():
     pid = None
     try:
         port, pid, qmp = start_qemu(qemu, elf, work)
-        print(f"qemu_track: {boot(port, qmp)} (serial on tcp:127.0.0.1:{port})")
-        device = f"tcp:127.0.0.1:{port}"
-
-        info = run(cli, "info", "-d", device)
-        if "qemu-netduinoplus2" not in info or not re.search(r"^sensors +K = 8, map 0xFF", info, re.M):
-            fail("info does not show the QEMU board with 8 sensors", [("info", info)])
-        config = run(cli, "config", "-d", device, "--rate", str(RATE))
-        if not re.search(rf"^rate +{RATE} Sa/s", config, re.M):
-            fail(f"the board did not confirm rate {RATE}", [("config", config)])
-
-        csv_path = os.path.join(work, "track.csv")
-        track = run(cli, "track", device, "--frames", str(FRAMES), "-o", csv_path)
-        if not re.search(rf"decoder +{FRAMES} frames decoded, 0 rejected", track):
-            fail(f"not {FRAMES} frames decoded without a rejected one", [("track", track)])
-        print("\n".join(l for l in track.splitlines() if re.match(r"\s*(decoder|fits)", l)))
-        check_rows(csv_path)
-        print("qemu_track: ok")
+        print(f"qemu_image_test: {boot(port, qmp)} (serial on tcp:127.0.0.1:{port})")
+        if mode == "track":
+            track(cli, port)
+        else:
+            commands_while_streaming(port)
+        print(f"qemu_image_test {mode}: ok")
     finally:
         if pid is not None:
             try:
