@@ -16,7 +16,7 @@ Application::Application(const BoardParts& parts)
                               parts_.board_name, console_thermometer(), parts_.recorder, parts_.supply,
                               parts_.reset_cause, parts_.last_fault, parts_.inject_fault}),
       console_task_(parts_.links, console_),
-      power_(parts_.control, parts_.pins, buttons_, sampler_, console_) {
+      power_(parts_.control, parts_.pins, buttons_, sampler_, console_, parts_.supply) {
   const std::uint32_t now = parts_.clock.now_ms();
   scheduler_.add(console_task_, Period::every_ms(10), now);
   scheduler_.add(power_, Period::every_ms(1000), now);

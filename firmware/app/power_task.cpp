@@ -9,15 +9,40 @@ bool power_up(hw::GpioPort& control, const ControlPins& pins) {
 }
 
 void PowerTask::run(std::uint32_t now_ms) {
+  if (off_ != PowerOff::kNone) return;  // waiting for the supply to go
   const bool usb = (control_.read() & pins_.vbus_sense) != 0;
   if (usb) control_.set_reset(0, pins_.battery_hold);  // on USB power: the battery is not needed
-  const bool p0 = (buttons_.take_presses() & pins_.button_p0) != 0;
-  if (calibration_ && sampler_.recording() && p0) console_.stop_streaming(now_ms);
+  const hw::PinMask presses = buttons_.take_presses();
+  const bool low = battery_low();  // read every run, so the count of low readings is consecutive
+  if (!usb && (presses & pins_.button_power) != 0) return switch_off(PowerOff::kPowerButton, now_ms);
+  if (!usb && low) return switch_off(PowerOff::kLowBattery, now_ms);
+  if (calibration_ && sampler_.recording() && (presses & pins_.button_p0) != 0) console_.stop_streaming(now_ms);
   if (calibration_ && !sampler_.recording()) {
     if (idle_seconds_ < kGraceSeconds) ++idle_seconds_;
-    if (idle_seconds_ >= kGraceSeconds && !usb) control_.set_reset(0, pins_.battery_hold);  // off
+    if (idle_seconds_ >= kGraceSeconds && !usb) return switch_off(PowerOff::kCalibrationDone, now_ms);
   }
-  led_ = !led_;
+  show_state();
+}
+
+bool PowerTask::battery_low() {
+  std::uint32_t mv = 0;
+  if (supply_ == nullptr || !supply_->read_millivolts(mv) || mv >= kLowBatteryMv) {
+    low_readings_ = 0;
+    return false;
+  }
+  if (low_readings_ < kLowBatteryChecks) ++low_readings_;
+  return low_readings_ >= kLowBatteryChecks;
+}
+
+void PowerTask::switch_off(PowerOff why, std::uint32_t now_ms) {
+  console_.stop_streaming(now_ms);
+  off_ = why;
+  control_.set_reset(0, static_cast<hw::PinMask>(pins_.led | pins_.battery_hold));  // on battery: off
+}
+
+// The LED: flashing (toggled once a second) while a recording runs, steadily on otherwise.
+void PowerTask::show_state() {
+  led_ = sampler_.recording() ? !led_ : true;
   control_.set_reset(led_ ? pins_.led : 0, led_ ? 0 : pins_.led);
 }
 

@@ -38,7 +38,7 @@ HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& f
       thermometer_(board_.clock),
       options_(options),
       app_(app::BoardParts{io, board_.clock, sensors_, control_, SimControlPort::kPins, "sim", &thermometer_,
-                           &recorder_, nullptr, nullptr}) {
+                           &recorder_, &supply_, nullptr}) {
   eeprom_port_.attach(eeprom_chip_, 10, 11);
   if (options_.eeprom_image.size() == SimEeprom::kSize) eeprom_chip_.memory() = options_.eeprom_image;
   options_.eeprom_image.clear();

@@ -59,6 +59,23 @@ class SimThermometer final : public hw::Thermometer {
   double start_c_ = 0.0, ramp_c_per_s_ = 0.0;
 };
 
+// The board's supply measurement: absent ("err no supply measurement") until set(), then what was set.
+class SimSupply final : public hw::VoltageSensor {
+ public:
+  void set(std::uint32_t millivolts) {
+    present_ = true;
+    mv_ = millivolts;
+  }
+  bool read_millivolts(std::uint32_t& mv) override {
+    mv = mv_;
+    return present_;
+  }
+
+ private:
+  bool present_ = false;
+  std::uint32_t mv_ = 0;
+};
+
 struct HostBoardOptions {
   bool usb_power = true;  // VBUS present: powered by the host, never switches itself off
   bool hold_p0 = false;   // P0 held at power-up: the calibration recording (paper Section 6)
@@ -85,6 +102,7 @@ class HostBoard {
   app::Console& console() { return app_.console(); }
   SimEeprom& eeprom_chip() { return eeprom_chip_; }
   SimThermometer& thermometer() { return thermometer_; }
+  SimSupply& supply() { return supply_; }
   SimControlPort& control() { return control_; }
   app::Application& application() { return app_; }
   // The board switched itself off: battery hold released with no USB power (the real board loses its
@@ -106,6 +124,7 @@ class HostBoard {
   drivers::Eeprom24m01 eeprom_;
   app::CalRecorder recorder_;
   SimThermometer thermometer_;
+  SimSupply supply_;
   SimControlPort control_;
   HostBoardOptions options_;
   bool p0_held_from_power_up_ = false;

@@ -16,7 +16,7 @@ class SimControlPort final : public hw::GpioPort {
   hw::PinMask read() override {
     hw::PinMask v = latch_;
     v = static_cast<hw::PinMask>(p0_down ? v & ~kPins.button_p0 : v | kPins.button_p0);
-    v = static_cast<hw::PinMask>(v | kPins.button_power);  // released (pulled up)
+    v = static_cast<hw::PinMask>(power_down ? v & ~kPins.button_power : v | kPins.button_power);
     v = static_cast<hw::PinMask>(usb_power ? v | kPins.vbus_sense : v & ~kPins.vbus_sense);
     return v;
   }
@@ -31,6 +31,7 @@ class SimControlPort final : public hw::GpioPort {
   unsigned led_flashes() const { return led_flashes_; }  // off -> on transitions
 
   bool p0_down = false;
+  bool power_down = false;  // the power button (released: pulled up)
   bool usb_power = true;
 
  private:

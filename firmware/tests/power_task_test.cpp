@@ -126,5 +126,96 @@ TEST_F(PowerTest, WithoutP0TheBoardNeitherRecordsNorSwitchesOff) {
   EXPECT_FALSE(usb->control().battery_held());
 }
 
+// A press of the power button (released after power-up) switches a board on battery off, cleanly:
+// streaming stopped, the LED off, the battery hold released.
+TEST_F(PowerTest, ThePowerButtonSwitchesABoardOnBatteryOff) {
+  auto b = boot(/*hold_p0=*/false, /*usb_power=*/false);
+  ASSERT_EQ(command(*b, "start\r\n").substr(0, 8), "ok start");
+  run_until(*b, 3000);
+  ASSERT_TRUE(b->sampler().running());
+  b->control().power_down = true;
+  run_until(*b, 3100);
+  b->control().power_down = false;
+  const std::uint32_t off = run_until(*b, 10'000);
+  ASSERT_TRUE(b->powered_off());
+  EXPECT_LE(off, 4200u) << "at the power task's next run after the press";
+  EXPECT_EQ(b->application().power().power_off(), app::PowerOff::kPowerButton);
+  EXPECT_FALSE(b->sampler().running());
+  EXPECT_FALSE(b->control().led_on());
+}
+
+// Pressed during a battery-mode calibration, the recording is closed first: its image stays valid.
+TEST_F(PowerTest, ThePowerButtonClosesARecordingBeforeSwitchingOff) {
+  auto b = boot(true, false);
+  run_until(*b, 8000);
+  b->control().power_down = true;
+  run_until(*b, 8100);
+  b->control().power_down = false;
+  run_until(*b, 12'000);
+  ASSERT_TRUE(b->powered_off());
+  const auto& mem = b->eeprom_chip().memory();
+  cal_image::Header h;
+  ASSERT_EQ(cal_image::check_image(mem.data(), mem.size(), h), cal_image::ImageStatus::kOk);
+  EXPECT_GE(h.count, 75u);  // about 8 s at 10 Sa/s
+  EXPECT_LE(h.count, 91u);
+}
+
+// On USB power the button cannot take the supply away: nothing happens.
+TEST_F(PowerTest, ThePowerButtonDoesNothingOnUsbPower) {
+  auto b = boot(false, true);
+  ASSERT_EQ(command(*b, "start\r\n").substr(0, 8), "ok start");
+  b->control().power_down = true;
+  run_until(*b, 2000);
+  b->control().power_down = false;
+  run_until(*b, 5000);
+  EXPECT_EQ(b->application().power().power_off(), app::PowerOff::kNone);
+  EXPECT_TRUE(b->sampler().running());
+}
+
+// A low battery during a battery-mode calibration: after kLowBatteryChecks low readings in a row the
+// recording is closed (valid image) and the board switches off; one low reading (a load dip) is not enough.
+TEST_F(PowerTest, ALowBatteryClosesTheRecordingAndSwitchesOff) {
+  auto b = boot(true, false);
+  b->supply().set(3900);
+  run_until(*b, 5000);
+  b->supply().set(app::PowerTask::kLowBatteryMv - 100);  // a dip of one reading
+  run_until(*b, 6000);
+  b->supply().set(3900);
+  run_until(*b, 10'000);
+  EXPECT_FALSE(b->powered_off()) << "one low reading is no empty battery";
+  EXPECT_TRUE(b->sampler().recording());
+  b->supply().set(app::PowerTask::kLowBatteryMv - 1);
+  const std::uint32_t off = run_until(*b, 20'000);
+  ASSERT_TRUE(b->powered_off());
+  EXPECT_GE(off, 10'000 + (app::PowerTask::kLowBatteryChecks - 1) * 1000);
+  EXPECT_LE(off, 10'000 + (app::PowerTask::kLowBatteryChecks + 1) * 1000);
+  EXPECT_EQ(b->application().power().power_off(), app::PowerOff::kLowBattery);
+  const auto& mem = b->eeprom_chip().memory();
+  cal_image::Header h;
+  ASSERT_EQ(cal_image::check_image(mem.data(), mem.size(), h), cal_image::ImageStatus::kOk);
+  EXPECT_GE(h.count, 100u);  // 10 to 13 s at 10 Sa/s
+  EXPECT_LE(h.count, 135u);
+}
+
+// On USB power a low reading (no battery, or a weak port) switches nothing off.
+TEST_F(PowerTest, ALowSupplyOnUsbPowerSwitchesNothingOff) {
+  auto b = boot(false, true);
+  b->supply().set(app::PowerTask::kLowBatteryMv - 500);
+  run_until(*b, 10'000);
+  EXPECT_EQ(b->application().power().power_off(), app::PowerOff::kNone);
+}
+
+// The LED shows acquisition: flashing while a recording runs, steadily on otherwise.
+TEST_F(PowerTest, TheLedIsSteadyWithoutARecordingAndFlashesDuringOne) {
+  auto b = boot(false, false);
+  run_until(*b, 10'000);
+  EXPECT_TRUE(b->control().led_on());
+  EXPECT_EQ(b->control().led_flashes(), 1u) << "switched on once, never off";
+  ASSERT_EQ(command(*b, "rate 10\r\n").substr(0, 10), "ok rate 10");
+  ASSERT_EQ(command(*b, "record\r\n").substr(0, 9), "ok record");
+  run_until(*b, 20'000);
+  EXPECT_GE(b->control().led_flashes(), 5u) << "toggled once a second while recording";
+}
+
 }  // namespace
 }  // namespace magtrack::fw
