@@ -51,6 +51,7 @@ struct BoardParts {
   const char* reset_cause = nullptr;        // why the MCU last reset (RCC_CSR), for `status`
   const FaultRecord* last_fault = nullptr;  // what the fault handler saved before that reset
   void (*inject_fault)() = nullptr;         // `fault` (debug): faults on purpose; does not return
+  void (*enter_bootloader)() = nullptr;     // `dfu`: restarts into the ROM bootloader; does not return
 };
 
 class Application {

@@ -56,6 +56,7 @@ constexpr Entry kCommands[] = {
     {"filter", CommandKind::kFilter, true},  {"osr", CommandKind::kOsr, true},
     {"oversampling", CommandKind::kOsr, true},
     {"fault", CommandKind::kFault, false},
+    {"dfu", CommandKind::kDfu, false},
 };
 
 bool in_range(CommandKind kind, long v) {

@@ -18,6 +18,7 @@
 //   cal               describe the recording stored in the EEPROM
 //   dump              send the stored recording as binary frames (seq = record index)
 //   image             send the stored EEPROM image: "ok image bytes=<N>", then exactly N raw bytes
+//   dfu               restart into the STM32's ROM bootloader (USB DFU) for a firmware update
 //   help              the list above
 #pragma once
 
@@ -28,7 +29,7 @@ namespace magtrack::fw::app {
 
 enum class CommandKind : std::uint8_t {
   kId, kMap, kRate, kRange, kStart, kStop, kRead, kBinary, kAscii, kStatus, kTemp, kRecord, kCal, kDump, kImage, kScan, kSupply, kHelp,
-  kFilter, kOsr, kFault
+  kFilter, kOsr, kFault, kDfu
 };
 
 enum class ParseError : std::uint8_t {

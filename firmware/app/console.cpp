@@ -23,8 +23,8 @@ std::size_t append_hex8(char* out, std::size_t cap, std::size_t pos, unsigned v)
 }  // namespace
 
 void Console::poll(std::uint32_t now_ms) {
-  if (fault_.requested) {
-    if (fault_due()) ctx_.inject_fault();
+  if (exit_.action != nullptr) {
+    if (exit_due()) exit_.action();
     return;  // nothing else is done meanwhile
   }
   if (dumper_.active()) {
@@ -115,15 +115,19 @@ void Console::execute(const Command& c, std::uint32_t now_ms) {
       info_command(c);
       return;
     case CommandKind::kFault:
-      if (ctx_.inject_fault == nullptr) {
-        reply("err fault: no fault injection on this board");
-        return;
-      }
-      fault_.writable_when_out = ctx_.io.writable();
-      reply("ok fault: the board faults on purpose and resets");
-      fault_.requested = true;
-      return;
+      if (ctx_.inject_fault == nullptr) return reply("err fault: no fault injection on this board");
+      return request_exit(ctx_.inject_fault, "ok fault: the board faults on purpose and resets");
+    case CommandKind::kDfu:
+      if (ctx_.enter_bootloader == nullptr) return reply("err dfu: no bootloader entry on this board");
+      stop_streaming(now_ms);  // the reply is the last thing the host reads from this firmware
+      return request_exit(ctx_.enter_bootloader, "ok dfu: restarting into the ROM bootloader (USB DFU)");
   }
+}
+
+void Console::request_exit(void (*action)(), const char* reply_text) {
+  exit_.writable_when_out = ctx_.io.writable();
+  reply(reply_text);
+  exit_.action = action;
 }
 
 // rate, range, filter, osr: the sensors' settings.
@@ -308,17 +312,17 @@ void Console::info_command(const Command& c) {
       return;
     }
     case CommandKind::kHelp:
-      reply("ok commands: id map scan rate<1..200> range<200|500> filter<0..3> osr<1..32> start stop read bin ascii status temp supply record cal dump image fault help");
+      reply("ok commands: id map scan rate<1..200> range<200|500> filter<0..3> osr<1..32> start stop read bin ascii status temp supply record cal dump image fault dfu help");
       return;
     default:
       return;
   }
 }
 
-bool Console::fault_due() {
+bool Console::exit_due() {
   constexpr unsigned kMaxPolls = 100;  // 1 s of console polls
-  if (ctx_.io.writable() >= fault_.writable_when_out) ++fault_.polls_drained;
-  return fault_.polls_drained >= 2 || ++fault_.polls >= kMaxPolls;
+  if (ctx_.io.writable() >= exit_.writable_when_out) ++exit_.polls_drained;
+  return exit_.polls_drained >= 2 || ++exit_.polls >= kMaxPolls;
 }
 
 std::uint32_t Console::stream_bytes_per_second(std::size_t k, long rate, OutputFormat format) {

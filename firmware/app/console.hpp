@@ -34,6 +34,7 @@ struct ConsoleContext {
   const char* reset_cause = nullptr;       // optional: why the MCU last reset (RCC_CSR)
   const FaultRecord* last_fault = nullptr; // optional: what the fault handler left before that reset
   void (*inject_fault)() = nullptr;        // optional: `fault` (debug) calls it; it does not return
+  void (*enter_bootloader)() = nullptr;    // optional: `dfu` calls it; it does not return
 };
 
 class Console final : public Task {
@@ -84,15 +85,17 @@ class Console final : public Task {
   CalDumper dumper_{ctx_.recorder};
   CalImageSender image_{ctx_.recorder};
   long rate_ = kDefaultRate;
-  // `fault` (debug): answered first; the fault comes once the reply has left the transport plus one
-  // poll (the UART's last byte in its shift register), or a second after the request at the latest.
-  struct FaultRequest {
-    bool requested = false;
+  // `fault` (debug) and `dfu` leave the firmware: answered first; the action comes once the reply has
+  // left the transport plus one poll (the UART's last byte in its shift register), or a second after
+  // the request at the latest.
+  struct ExitRequest {
+    void (*action)() = nullptr;  // set: requested
     std::size_t writable_when_out = 0;  // writable() once the reply is gone
     unsigned polls = 0;
     unsigned polls_drained = 0;
-  } fault_;
-  bool fault_due();
+  } exit_;
+  void request_exit(void (*action)(), const char* reply_text);
+  bool exit_due();
 };
 
 }  // namespace magtrack::fw::app

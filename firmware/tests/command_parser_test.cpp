@@ -22,7 +22,7 @@ TEST(CommandParser, EveryCommandAndAlias) {
       {"status", CommandKind::kStatus}, {"help", CommandKind::kHelp},      {"temp", CommandKind::kTemp},
       {"scan", CommandKind::kScan},       {"record", CommandKind::kRecord},  {"cal", CommandKind::kCal},
       {"dump", CommandKind::kDump},       {"supply", CommandKind::kSupply},  {"image", CommandKind::kImage},
-      {"fault", CommandKind::kFault},
+      {"fault", CommandKind::kFault},   {"dfu", CommandKind::kDfu},
   };
   for (const auto& c : cases) {
     const app::ParseResult r = parse(c.text);

@@ -385,5 +385,32 @@ TEST_F(ConsoleFaultTest, BoardsWithoutFaultInjectionSaySo) {
   EXPECT_EQ(command("fault\n"), "err fault: no fault injection on this board\r\n");
 }
 
+int g_bootloader_entries = 0;
+void count_bootloader_entry() { ++g_bootloader_entries; }
+
+// `dfu`: streaming stops, the reply goes out, and only then does the board restart into the bootloader.
+TEST_F(ConsoleFaultTest, DfuStopsStreamingAnswersThenEntersTheBootloader) {
+  console = std::make_unique<app::Console>(app::ConsoleContext{transport, board.clock, sensors, sampler, scheduler,
+                                                               sensor_task, "sim", nullptr, nullptr, nullptr, nullptr,
+                                                               nullptr, nullptr, &count_bootloader_entry});
+  g_bootloader_entries = 0;
+  ASSERT_EQ(command("start\n"), "ok start\r\n");
+  ASSERT_TRUE(sampler.running());
+  transport.host_send(reinterpret_cast<const std::uint8_t*>("dfu\n"), 4);
+  console->poll(board.clock.now_ms());
+  EXPECT_FALSE(sampler.running()) << "no frame after the reply";
+  EXPECT_EQ(g_bootloader_entries, 0);
+  console->poll(board.clock.now_ms());
+  EXPECT_EQ(g_bootloader_entries, 0) << "the reply is still queued";
+  EXPECT_EQ(take(), "ok dfu: restarting into the ROM bootloader (USB DFU)\r\n");
+  console->poll(board.clock.now_ms());
+  console->poll(board.clock.now_ms());
+  EXPECT_EQ(g_bootloader_entries, 1);
+}
+
+TEST_F(ConsoleFaultTest, BoardsWithoutABootloaderEntrySaySo) {
+  EXPECT_EQ(command("dfu\n"), "err dfu: no bootloader entry on this board\r\n");
+}
+
 }  // namespace
 }  // namespace magtrack::fw

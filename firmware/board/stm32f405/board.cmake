@@ -10,6 +10,7 @@ add_library(magtrack_fw_board_mcu OBJECT
   ${_board}/startup.cpp
   ${_board}/runtime.cpp
   ${_board}/faults.cpp
+  ${_board}/bootloader.cpp
   ${_board}/system_clock.cpp
   ${_board}/systick_clock.cpp
   ${_board}/stm32_gpio_port.cpp

@@ -4,6 +4,7 @@
 #include "app/cal_recorder.hpp"
 #include "board/stm32f405/adc.hpp"
 #include "board/stm32f405/board_tasks.hpp"
+#include "board/stm32f405/bootloader.hpp"
 #include "board/stm32f405/faults.hpp"
 #include "board/stm32f405/main_loop.hpp"
 #include "board/stm32f405/otg_fs_device.hpp"
@@ -88,6 +89,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   parts.reset_cause = app::reset_cause_name(boot.cause);
   parts.last_fault = &boot.fault;
   parts.inject_fault = &stm32::inject_usage_fault;
+  parts.enter_bootloader = &stm32::enter_system_bootloader;
   static app::Application application(parts);
   application.start(calibration, init_errors.no_sensors);
   stm32::run_application(application, clock, links);

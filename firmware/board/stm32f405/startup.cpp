@@ -2,6 +2,7 @@
 // call magtrack_main(). The SysTick handler lives in systick_clock.cpp.
 #include <cstdint>
 
+#include "board/stm32f405/bootloader.hpp"
 #include "board/stm32f405/registers.hpp"
 
 extern "C" {
@@ -26,6 +27,8 @@ extern "C" [[noreturn]] void Default_Handler() {
 }
 
 extern "C" [[noreturn]] void Reset_Handler() {
+  // A `dfu` request from before the reset: the ROM bootloader wants the MCU as the reset left it.
+  magtrack::fw::stm32::jump_to_bootloader_if_requested();
   // FPU first: the compiler may use FP registers in the copy loops or constructors.
   magtrack::fw::stm32::reg<magtrack::fw::stm32::scb::kCpacr>() |= (0xFu << 20);
   __asm volatile("dsb\n isb" ::: "memory");
