@@ -41,6 +41,20 @@ include(GNUInstallDirs)
 include(MagtrackCompiler)
 include(MagtrackDependencies)
 
+# The Python module: ON when an interpreter with numpy, its headers and pybind11 are found (never with the
+# sanitizers: a plain python3 cannot load an ASan-instrumented module).
+include(MagtrackPython)
+if(MAGTRACK_TOP_LEVEL AND MAGTRACK_PYTHON_DEPS_FOUND AND NOT MAGTRACK_SANITIZE)
+  set(_magtrack_python_default ON)
+else()
+  set(_magtrack_python_default OFF)
+endif()
+option(MAGTRACK_BUILD_PYTHON "Build the Python module magtrack (pybind11, numpy)" ${_magtrack_python_default})
+if(MAGTRACK_BUILD_PYTHON AND NOT MAGTRACK_PYTHON_DEPS_FOUND)
+  message(FATAL_ERROR "magtrack: MAGTRACK_BUILD_PYTHON is ON but its dependencies are missing. Install the Debian "
+                      "packages: apt-get install ${MAGTRACK_PYTHON_MISSING} (or run scripts/setup-deps.sh)")
+endif()
+
 add_subdirectory(libmagtrack)
 
 # Portable firmware modules are also compiled for the host, so their tests run under ctest.
@@ -58,6 +72,10 @@ endif()
 
 if(MAGTRACK_BUILD_BENCHMARKS)
   add_subdirectory(bench)
+endif()
+
+if(MAGTRACK_BUILD_PYTHON)
+  add_subdirectory(python)
 endif()
 
 if(MAGTRACK_FUZZ)

@@ -4,12 +4,14 @@
 set -euo pipefail
 
 # libudev-dev: libusb-1.0's private dependency, for `pkg-config --static magtrack` (tests/consumer).
+# python3-dev, python3-numpy, python3-pytest, pybind11-dev: the Python module and its tests (python/).
 packages=(
   build-essential cmake ninja-build pkg-config git python3 python3-venv
   libeigen3-dev libceres-dev libusb-1.0-0-dev libudev-dev libfmt-dev
   libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev nlohmann-json3-dev
   gcc-arm-none-eabi libnewlib-arm-none-eabi libstdc++-arm-none-eabi-newlib qemu-system-arm
   clang libclang-rt-14-dev
+  python3-dev python3-numpy python3-pytest pybind11-dev
 )
 
 missing=()

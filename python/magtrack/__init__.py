@@ -1,0 +1,47 @@
+"""magtrack: track a permanent magnet (position, moment, background field) with an array of 3-axis
+magnetometers. Thin bindings over libmagtrack; SI units throughout (m, T, A m^2, s). See docs/python.md."""
+
+from ._core import (  # noqa: F401
+    Calibration,
+    Error,
+    Frames,
+    InvalidInputError,
+    Pose,
+    Recording,
+    SensorArray,
+    Session,
+    Simulation,
+    UnavailableError,
+    __version__,
+    calibrate,
+    cramer_rao_bound,
+    decode,
+    encode,
+    fit,
+    scenes,
+    simulate,
+    simulate_calibration,
+    track,
+)
+
+__all__ = [
+    "Calibration",
+    "Error",
+    "Frames",
+    "InvalidInputError",
+    "Pose",
+    "Recording",
+    "SensorArray",
+    "Session",
+    "Simulation",
+    "UnavailableError",
+    "calibrate",
+    "cramer_rao_bound",
+    "decode",
+    "encode",
+    "fit",
+    "scenes",
+    "simulate",
+    "simulate_calibration",
+    "track",
+]

@@ -1,0 +1,98 @@
+// Shared by the binding files: the exceptions, numpy argument checks that name the argument, and the
+// pose row that track(), fit() and Session hand out (one numpy structured-array row per frame).
+#pragma once
+
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <magtrack/dipole_fit.hpp>
+#include <magtrack/session.hpp>
+#include <magtrack/tracker.hpp>
+
+namespace magtrack::py_bindings {
+
+namespace py = pybind11;
+
+// ---- Exceptions ----------------------------------------------------------------------------------------
+// magtrack.Error (every library error), magtrack.InvalidInputError (also a ValueError: fix the input) and
+// magtrack.UnavailableError (also a RuntimeError: the input was fine, the run could not be done).
+struct ErrorTypes {
+  py::object error, invalid_input, unavailable;
+};
+const ErrorTypes& error_types();
+void register_errors(py::module_& m);
+
+// Raises magtrack.InvalidInputError with `message` (the C++ side throws magtrack::Error, which the
+// module's translator turns into that exception).
+[[noreturn]] void invalid(const std::string& message);
+// FileNotFoundError naming `path` when it does not exist (what: "sensor array file").
+void require_file(const std::string& path, const char* what);
+
+// ---- numpy arguments -----------------------------------------------------------------------------------
+// "(100, 7, 3)"
+std::string shape_text(const py::array& a);
+// A C-contiguous float64 copy (or view) of `obj`, which must be a real-valued array of shape
+// (N, K, 3); a single frame (K, 3) is taken as N = 1. Errors name `name`.
+py::array_t<double, py::array::c_style> frames_argument(const py::handle& obj, const char* name, std::size_t sensors);
+// The same for integer counts (any integer dtype, values within the 14-bit range) as int16.
+py::array_t<std::int16_t, py::array::c_style> counts_argument(const py::handle& obj, const char* name,
+                                                              std::size_t sensors);
+// A (N, K) boolean mask, or an empty array when obj is None.
+py::array_t<bool, py::array::c_style> mask_argument(const py::handle& obj, const char* name, std::size_t frames,
+                                                    std::size_t sensors);
+// A 3-vector (any sequence of 3 finite numbers).
+Eigen::Vector3d vector3_argument(const py::handle& obj, const char* name);
+// Raises naming the first non-finite field component of a sensor marked valid (mask empty: all valid).
+void require_finite_fields(const double* fields, const bool* mask, std::size_t frames, std::size_t sensors,
+                           const char* name);
+
+py::array_t<double> vector_array(const Eigen::Vector3d& v);
+py::array_t<double> matrix_array(const Eigen::MatrixXd& m);
+
+// ---- Pose rows -----------------------------------------------------------------------------------------
+inline constexpr std::size_t kStatusChars = 20;  // numpy U20: "hit iteration limit" is the longest
+
+// One frame's pose, SI. Dipole quantities are NaN when the frame has no dipole estimate; the background
+// ones when it has no model at all (an invalid frame), as in the CLI's pose rows (docs/cli.md).
+struct PoseRow {
+  std::uint64_t seq = 0;
+  double time = 0.0;
+  char32_t status[kStatusChars] = {};
+  double position[3], moment[3], background[3];
+  double sigma_position[3], sigma_moment[3], sigma_background[3];
+  double moment_magnitude, residual_rms, chi2_per_dof, fit_us;
+  std::int32_t iterations = 0, fits = 0;
+  bool ok = false, cold_start = false;
+  std::uint64_t missing = 0, rejected = 0;
+  // Simulated sources only (the fields are left out of the dtype otherwise).
+  double true_position[3], true_moment[3], true_background[3], error, crb;
+};
+
+// The numpy dtype of PoseRow (with or without the truth fields).
+py::dtype pose_dtype(bool truth);
+// A numpy array of the rows that owns their memory (no copy).
+py::array pose_array(std::vector<PoseRow>&& rows, bool truth);
+
+void set_status(PoseRow& row, std::string_view status) noexcept;
+// From a fit result (no tracker: status is the termination).
+void fill_row(PoseRow& row, const DipoleFitResult& fit, std::uint64_t seq, double time) noexcept;
+// From a tracker pose (status as the CLI's column: converged, lost, magnet_absent, invalid_frame).
+void fill_row(PoseRow& row, const Pose& pose, std::uint64_t seq, double time) noexcept;
+// From a session frame (adds missing, rejected, fit time and the simulation's truth).
+void fill_row(PoseRow& row, const SessionFrame& frame) noexcept;
+
+// ---- Registration --------------------------------------------------------------------------------------
+void register_geometry(py::module_& m);
+void register_calibration(py::module_& m);
+void register_fit(py::module_& m);
+void register_session(py::module_& m);
+void register_data(py::module_& m);
+
+}  // namespace magtrack::py_bindings
