@@ -26,7 +26,8 @@ if(MAGTRACK_BUILD_TESTS)
                    "(apt-get install python3-pytest)")
   else()
     set(_env "PYTHONPATH=${PROJECT_BINARY_DIR}/python" "MAGTRACK_BUILD_DIR=${PROJECT_BINARY_DIR}"
-             "MAGTRACK_SOURCE_DIR=${PROJECT_SOURCE_DIR}" "CMAKE_COMMAND=${CMAKE_COMMAND}")
+             "MAGTRACK_SOURCE_DIR=${PROJECT_SOURCE_DIR}" "CMAKE_COMMAND=${CMAKE_COMMAND}"
+             "MAGTRACK_PYTHON_INSTALL_DIR=${MAGTRACK_PYTHON_INSTALL_DIR}")
     if(TARGET magtrack-cli)
       list(APPEND _env "MAGTRACK_CLI=$<TARGET_FILE:magtrack-cli>")
     endif()
