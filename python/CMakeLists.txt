@@ -45,5 +45,12 @@ if(MAGTRACK_BUILD_TESTS)
         WORKING_DIRECTORY "${PROJECT_SOURCE_DIR}")
       set_tests_properties(python_${name} PROPERTIES LABELS python ENVIRONMENT "${_env}")
     endforeach()
+    # The worked examples (examples/python/), run as a user would from the source root.
+    foreach(example simulate_calibrate_track field_model_crosscheck)
+      add_test(NAME python_example_${example}
+        COMMAND "${Python3_EXECUTABLE}" "${PROJECT_SOURCE_DIR}/examples/python/${example}.py"
+        WORKING_DIRECTORY "${PROJECT_SOURCE_DIR}")
+      set_tests_properties(python_example_${example} PROPERTIES LABELS "python;examples" ENVIRONMENT "${_env}")
+    endforeach()
   endif()
 endif()
