@@ -169,18 +169,23 @@ Eigen::Vector3d vector3_argument(const py::handle& obj, const char* name) {
   return v;
 }
 
-void require_finite_fields(const double* fields, const bool* mask, std::size_t frames, std::size_t sensors,
-                           const char* name) {
-  for (std::size_t i = 0; i < frames; ++i) {
-    for (std::size_t k = 0; k < sensors; ++k) {
-      if (mask != nullptr && !mask[i * sensors + k]) continue;
-      const double* b = fields + 3 * (i * sensors + k);
-      if (std::isfinite(b[0]) && std::isfinite(b[1]) && std::isfinite(b[2])) continue;
-      invalid(std::string(name) + "[" + std::to_string(i) + ", " + std::to_string(k) +
-              "] is not finite; mark missing sensors with valid= (an (N, K) bool array), e.g. "
-              "valid=numpy.isfinite(fields).all(axis=2)");
-    }
+std::ptrdiff_t load_frame(const double* fields, const bool* mask, std::size_t i, std::size_t k, FieldFrame& frame) noexcept {
+  const double* src = fields + 3 * k * i;
+  std::memcpy(frame.field.data(), src, 3 * k * sizeof(double));
+  std::ptrdiff_t bad = -1;
+  for (std::size_t s = 0; s < k; ++s) {
+    const bool valid = mask == nullptr || mask[i * k + s];
+    frame.valid[s] = valid ? 1 : 0;
+    if (valid && bad < 0 && !(std::isfinite(src[3 * s]) && std::isfinite(src[3 * s + 1]) && std::isfinite(src[3 * s + 2])))
+      bad = static_cast<std::ptrdiff_t>(s);
   }
+  return bad;
+}
+
+void non_finite_field(const char* name, std::size_t frame, std::size_t sensor) {
+  invalid(std::string(name) + "[" + std::to_string(frame) + ", " + std::to_string(sensor) +
+          "] is not finite; mark missing sensors with valid= (an (N, K) bool array), e.g. "
+          "valid=numpy.isfinite(fields).all(axis=2)");
 }
 
 py::array_t<double> vector_array(const Eigen::Vector3d& v) {
@@ -199,7 +204,9 @@ py::array_t<double> matrix_array(const Eigen::MatrixXd& m) {
 
 // ---- Pose rows -----------------------------------------------------------------------------------------
 
-py::dtype pose_dtype(bool truth) {
+namespace {
+
+py::dtype make_pose_dtype(bool truth) {
   py::list names, formats, offsets;
   auto add = [&](const char* name, const char* format, std::size_t offset) {
     names.append(name);
@@ -238,6 +245,16 @@ py::dtype pose_dtype(bool truth) {
   spec["offsets"] = offsets;
   spec["itemsize"] = sizeof(PoseRow);
   return py::dtype::from_args(spec);
+}
+
+}  // namespace
+
+py::dtype pose_dtype(bool truth) {
+  // Made once per process (a small batch call should not pay for building a dtype); leaked on purpose,
+  // as Python objects must not be destroyed after the interpreter has finalised.
+  static auto* const with_truth = new py::dtype(make_pose_dtype(true));
+  static auto* const without_truth = new py::dtype(make_pose_dtype(false));
+  return truth ? *with_truth : *without_truth;
 }
 
 py::array pose_array(std::vector<PoseRow>&& rows, bool truth) {

@@ -49,9 +49,12 @@ py::array_t<bool, py::array::c_style> mask_argument(const py::handle& obj, const
                                                     std::size_t sensors);
 // A 3-vector (any sequence of 3 finite numbers).
 Eigen::Vector3d vector3_argument(const py::handle& obj, const char* name);
-// Raises naming the first non-finite field component of a sensor marked valid (mask empty: all valid).
-void require_finite_fields(const double* fields, const bool* mask, std::size_t frames, std::size_t sensors,
-                           const char* name);
+// Copies frame i of a C-contiguous (N, K, 3) field array (and its row of the (N, K) mask, nullptr: all
+// valid) into `frame` (the layouts agree: column k is 3 doubles). Returns the first sensor marked valid
+// whose field is not finite, or -1. Checked here, in the batch loop, so the input is read once.
+std::ptrdiff_t load_frame(const double* fields, const bool* mask, std::size_t i, std::size_t k, FieldFrame& frame) noexcept;
+// Raises for load_frame's finding: names fields[i, k] and how to mark missing sensors.
+[[noreturn]] void non_finite_field(const char* name, std::size_t frame, std::size_t sensor);
 
 py::array_t<double> vector_array(const Eigen::Vector3d& v);
 py::array_t<double> matrix_array(const Eigen::MatrixXd& m);

@@ -5,6 +5,7 @@
 #include <cstring>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <magtrack/dipole_fit.hpp>
@@ -86,12 +87,6 @@ std::optional<DipoleState> start_state(const py::handle& start) {
   return s;
 }
 
-// Frame i of a C-contiguous (N, K, 3) array into `frame` (the layouts agree: column k is 3 doubles).
-void load_frame(const double* fields, const bool* mask, std::size_t i, std::size_t k, FieldFrame& frame) noexcept {
-  std::memcpy(frame.field.data(), fields + 3 * k * i, 3 * k * sizeof(double));
-  for (std::size_t s = 0; s < k; ++s) frame.valid[s] = mask == nullptr || mask[i * k + s] ? 1 : 0;
-}
-
 const double* times_argument(const py::handle& obj, std::size_t n, py::array_t<double, py::array::c_style>& holder) {
   if (obj.is_none()) return nullptr;
   holder = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(obj);
@@ -110,7 +105,6 @@ py::array run_fit(const SensorArray& array, const py::handle& fields_obj, const 
   const auto n = static_cast<std::size_t>(fields.shape(0));
   auto valid = mask_argument(valid_obj, "valid", n, k);
   const bool* mask = valid.size() > 0 ? valid.data() : nullptr;
-  require_finite_fields(fields.data(), mask, n, k, "fields");
   py::array_t<double, py::array::c_style> times_holder;
   const double* times = times_argument(time_obj, n, times_holder);
 
@@ -128,12 +122,16 @@ py::array run_fit(const SensorArray& array, const py::handle& fields_obj, const 
 
   std::vector<PoseRow> rows(n);
   const double* src = fields.data();
+  std::optional<std::pair<std::size_t, std::size_t>> bad;  // (frame, sensor) of a non-finite field
   {
     py::gil_scoped_release release;
     FieldFrame frame(k);
     DipoleFitResult result;
     for (std::size_t i = 0; i < n; ++i) {
-      load_frame(src, mask, i, k, frame);
+      if (const std::ptrdiff_t s = load_frame(src, mask, i, k, frame); s >= 0) {
+        bad = {i, static_cast<std::size_t>(s)};
+        break;
+      }
       frame.sequence = i;
       frame.time = times != nullptr ? times[i] : kNan;
       bool accepted = false;
@@ -150,6 +148,7 @@ py::array run_fit(const SensorArray& array, const py::handle& fields_obj, const 
       if (cold_start && !accepted) set_status(rows[i], "cold start failed");
     }
   }
+  if (bad) non_finite_field("fields", bad->first, bad->second);
   return pose_array(std::move(rows), false);
 }
 
@@ -203,7 +202,6 @@ py::array track_fields(const SensorArray& array, const py::handle& fields_obj, c
   const auto n = static_cast<std::size_t>(fields.shape(0));
   auto valid = mask_argument(valid_obj, "valid", n, k);
   const bool* mask = valid.size() > 0 ? valid.data() : nullptr;
-  require_finite_fields(fields.data(), mask, n, k, "fields");
   py::array_t<double, py::array::c_style> times_holder;
   const double* times = times_argument(time_obj, n, times_holder);
   FitModel model;
@@ -216,16 +214,21 @@ py::array track_fields(const SensorArray& array, const py::handle& fields_obj, c
 
   std::vector<PoseRow> rows(n);
   const double* src = fields.data();
+  std::optional<std::pair<std::size_t, std::size_t>> bad;  // (frame, sensor) of a non-finite field
   {
     py::gil_scoped_release release;
     FieldFrame frame(k);
     for (std::size_t i = 0; i < n; ++i) {
-      load_frame(src, mask, i, k, frame);
+      if (const std::ptrdiff_t s = load_frame(src, mask, i, k, frame); s >= 0) {
+        bad = {i, static_cast<std::size_t>(s)};
+        break;
+      }
       frame.sequence = i;
       frame.time = times != nullptr ? times[i] : kNan;
       fill_row(rows[i], tracker.update(frame), i, frame.time);
     }
   }
+  if (bad) non_finite_field("fields", bad->first, bad->second);
   return pose_array(std::move(rows), false);
 }
 
