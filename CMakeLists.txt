@@ -43,7 +43,10 @@ include(MagtrackDependencies)
 
 # The Python module: ON when an interpreter with numpy, its headers and pybind11 are found (never with the
 # sanitizers: a plain python3 cannot load an ASan-instrumented module).
-include(MagtrackPython)
+# (Looked for only at the top level or when asked for: a parent project's tree gets no Python probe.)
+if(MAGTRACK_TOP_LEVEL OR MAGTRACK_BUILD_PYTHON)
+  include(MagtrackPython)
+endif()
 if(MAGTRACK_TOP_LEVEL AND MAGTRACK_PYTHON_DEPS_FOUND AND NOT MAGTRACK_SANITIZE)
   set(_magtrack_python_default ON)
 else()

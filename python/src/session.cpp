@@ -198,17 +198,20 @@ class PySession {
   void stop() noexcept {
     if (Session* s = session_.get()) s->stop();
   }
+  // From any thread: stops a next() or read() running in another, waits for it, then destroys the session.
   void close() {
     if (!session_) return;
     session_->stop();
-    std::unique_ptr<Session> closing;
     {
-      py::gil_scoped_release release;
-      std::lock_guard<std::mutex> lock(busy_);
-      closing = std::move(session_);
-      InterruptHub::instance().remove(closing.get());
-      closing.reset();
+      py::gil_scoped_release release;  // next() and read() take the lock without the GIL: no deadlock
+      busy_.lock();
     }
+    // The GIL and the lock are held: no other thread can be inside or about to read session_.
+    std::unique_ptr<Session> closing = std::move(session_);
+    if (closing) InterruptHub::instance().remove(closing.get());
+    busy_.unlock();
+    py::gil_scoped_release release;  // a device source may take a while to stop
+    closing.reset();
   }
 
   const Session& session() const {

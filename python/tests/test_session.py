@@ -72,6 +72,18 @@ def test_stop_from_another_thread():
     s.close()
 
 
+def test_close_while_another_thread_iterates():
+    s = mt.Session(simulate="static", frames=0, realtime=True)
+    seen = []
+    t = threading.Thread(target=lambda: seen.extend(p.seq for p in s))
+    t.start()
+    while len(seen) < 3:
+        t.join(0.05)
+    s.close()  # stops the waiting next(), waits for it, then destroys the session
+    t.join(30)
+    assert not t.is_alive() and s.closed and s.end == "closed"
+
+
 def test_ctrl_c_interrupts_a_waiting_session():
     script = textwrap.dedent("""
         import sys, magtrack as mt
