@@ -123,16 +123,25 @@ SessionOptions session_options(const SessionArgs& a) {
     o.simulation = sim;
   } else {
     o.source = py::str(py::module_::import("os").attr("fspath")(a.source)).cast<std::string>();
+    // A file source that is not there: FileNotFoundError naming it, like open() would.
+    for (const char* prefix : {"rec:", "file:"})
+      if (o.source.rfind(prefix, 0) == 0) require_file(o.source.substr(std::char_traits<char>::length(prefix)), "source file");
     o.max_frames = a.frames;
     o.temperature_c = a.temperature_c;
   }
   if (!a.array.is_none()) {
     if (py::isinstance<SensorArray>(a.array)) o.array = a.array.cast<SensorArray>();
-    else o.array_file = py::str(py::module_::import("os").attr("fspath")(a.array)).cast<std::string>();
+    else {
+      o.array_file = py::str(py::module_::import("os").attr("fspath")(a.array)).cast<std::string>();
+      require_file(o.array_file, "sensor array file");
+    }
   }
   if (!a.calibration.is_none()) {
     if (py::isinstance<Calibration>(a.calibration)) o.calibration = a.calibration.cast<Calibration>();
-    else o.calibration_file = py::str(py::module_::import("os").attr("fspath")(a.calibration)).cast<std::string>();
+    else {
+      o.calibration_file = py::str(py::module_::import("os").attr("fspath")(a.calibration)).cast<std::string>();
+      if (o.calibration_file.rfind("sim:", 0) != 0) require_file(o.calibration_file, "calibration file");
+    }
   }
   o.realtime = a.realtime;
   o.speed = a.speed;
@@ -291,6 +300,7 @@ SessionArgs args_from(py::object source, py::object simulate, py::object frames,
   a.simulate = std::move(simulate);
   a.frames_given = !frames.is_none();
   if (a.frames_given) {
+    if (!py::isinstance<py::int_>(frames)) invalid("frames: expected an int (a frame count), got " + py::repr(frames).cast<std::string>());
     const auto f = frames.cast<long long>();
     if (f < 0) invalid("frames: expected a count >= 0, got " + std::to_string(f));
     a.frames = static_cast<std::uint64_t>(f);

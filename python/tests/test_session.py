@@ -140,8 +140,16 @@ def test_session_errors(tmp_path):
     with pytest.raises(mt.InvalidInputError, match="circle"):
         mt.Session(simulate="square")
     missing = str(tmp_path / "missing.mtrec")
-    with pytest.raises(mt.Error, match="missing.mtrec"):
+    with pytest.raises(FileNotFoundError, match="missing.mtrec"):
         mt.Session("rec:" + missing)
+    with pytest.raises(FileNotFoundError, match="nope.json"):
+        mt.track(simulate="circle", array=str(tmp_path / "nope.json"))
+    with pytest.raises(FileNotFoundError, match="nocal.json"):
+        mt.Session(simulate="circle", calibration=tmp_path / "nocal.json")
+    with pytest.raises(mt.InvalidInputError, match="no file and no source"):
+        mt.track(str(tmp_path / "nothing.mtrec"))
+    with pytest.raises(ValueError, match="frames: expected an int"):
+        mt.Session(simulate="circle", frames="many")
     with pytest.raises(mt.InvalidInputError, match="array"):
         mt.track(np.zeros((3, 8, 3)))
     with pytest.raises(ValueError, match="frames"):
