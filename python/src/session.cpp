@@ -1,6 +1,7 @@
 // Session (context manager and iterator, GIL released while it waits, Ctrl-C stops it) and track().
 #include <pybind11/stl.h>
 
+#include <algorithm>
 #include <array>
 #include <atomic>
 #include <csignal>
@@ -62,7 +63,11 @@ class InterruptHub {
     const struct sigaction& prev = hub.previous_;
     if ((prev.sa_flags & SA_SIGINFO) != 0) {
       if (prev.sa_sigaction != nullptr) prev.sa_sigaction(sig, info, context);
-    } else if (prev.sa_handler != SIG_IGN && prev.sa_handler != SIG_DFL && prev.sa_handler != nullptr) {
+    } else if (prev.sa_handler == SIG_DFL) {
+      // No Python handler (an embedding that left SIGINT alone): do what the default would have done.
+      std::signal(sig, SIG_DFL);
+      std::raise(sig);
+    } else if (prev.sa_handler != SIG_IGN && prev.sa_handler != nullptr) {
       prev.sa_handler(sig);
     }
   }
@@ -187,6 +192,7 @@ class PySession {
   // Up to max_frames (0: all) remaining frames as one structured array; the GIL is released throughout.
   py::array read(std::uint64_t max_frames) {
     std::vector<PoseRow> rows;
+    if (max_frames > 0) rows.reserve(static_cast<std::size_t>(std::min<std::uint64_t>(max_frames, 1u << 20)));
     {
       py::gil_scoped_release release;
       std::lock_guard<std::mutex> lock(busy_);

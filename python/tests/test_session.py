@@ -101,6 +101,23 @@ def test_ctrl_c_interrupts_a_waiting_session():
     assert "KeyboardInterrupt" in err
 
 
+def test_ctrl_c_with_the_default_handler_ends_the_process():
+    # SIGINT left at its default (no Python handler): a waiting session does not swallow it.
+    script = textwrap.dedent("""
+        import signal, magtrack as mt
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        with mt.Session(simulate="static", frames=0, realtime=True) as s:
+            for i, pose in enumerate(s):
+                if i == 3:
+                    print("running", flush=True)
+    """)
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "running"
+    child.send_signal(signal.SIGINT)
+    child.communicate(timeout=60)
+    assert child.returncode == -signal.SIGINT
+
+
 def rss_bytes():
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
