@@ -1,6 +1,11 @@
 #include "common.hpp"
 
+#include <sys/mman.h>
+
+#include <algorithm>
 #include <cerrno>
+#include <cstdlib>
+#include <new>
 #include <cmath>
 #include <cstddef>
 #include <cstring>
@@ -262,6 +267,37 @@ py::array pose_array(std::vector<PoseRow>&& rows, bool truth) {
   py::capsule free_rows(owned, [](void* p) { delete static_cast<std::vector<PoseRow>*>(p); });
   const auto n = static_cast<py::ssize_t>(owned->size());
   return py::array(pose_dtype(truth), {n}, {static_cast<py::ssize_t>(sizeof(PoseRow))}, owned->data(), free_rows);
+}
+
+RowBuffer::RowBuffer(std::size_t n) : size_(n) {
+  constexpr std::size_t kHugePage = std::size_t{2} << 20;
+  const std::size_t bytes = std::max<std::size_t>(n, 1) * sizeof(PoseRow);
+  if (bytes >= kHugePage) {
+    const std::size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+    void* p = std::aligned_alloc(kHugePage, rounded);
+    if (p != nullptr) madvise(p, rounded, MADV_HUGEPAGE);  // a hint: without it, ordinary pages
+    rows_ = static_cast<PoseRow*>(p);
+  } else {
+    rows_ = static_cast<PoseRow*>(std::malloc(bytes));
+  }
+  if (rows_ == nullptr) throw std::bad_alloc();
+}
+
+RowBuffer::~RowBuffer() { release_memory(rows_); }
+
+PoseRow* RowBuffer::release() noexcept {
+  PoseRow* p = rows_;
+  rows_ = nullptr;
+  return p;
+}
+
+void RowBuffer::release_memory(void* rows) noexcept { std::free(rows); }
+
+py::array pose_array(RowBuffer&& buffer, bool truth) {
+  const auto n = static_cast<py::ssize_t>(buffer.size());
+  PoseRow* data = buffer.release();
+  py::capsule free_rows(data, &RowBuffer::release_memory);
+  return py::array(pose_dtype(truth), {n}, {static_cast<py::ssize_t>(sizeof(PoseRow))}, data, free_rows);
 }
 
 void set_status(PoseRow& row, std::string_view status) noexcept {

@@ -8,8 +8,10 @@
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <memory>
 #include <string>
 #include <string_view>
+#include <type_traits>
 #include <vector>
 
 #include <magtrack/dipole_fit.hpp>
@@ -64,24 +66,49 @@ inline constexpr std::size_t kStatusChars = 20;  // numpy U20: "hit iteration li
 
 // One frame's pose, SI. Dipole quantities are NaN when the frame has no dipole estimate; the background
 // ones when it has no model at all (an invalid frame), as in the CLI's pose rows (docs/cli.md).
+// Trivial on purpose (no initialisers): a batch's rows are allocated uninitialised and fill_row() sets
+// every field, so the output is written once.
 struct PoseRow {
-  std::uint64_t seq = 0;
-  double time = 0.0;
-  char32_t status[kStatusChars] = {};
+  std::uint64_t seq;
+  double time;
+  char32_t status[kStatusChars];
   double position[3], moment[3], background[3];
   double sigma_position[3], sigma_moment[3], sigma_background[3];
   double moment_magnitude, residual_rms, chi2_per_dof, fit_us;
-  std::int32_t iterations = 0, fits = 0;
-  bool ok = false, cold_start = false;
-  std::uint64_t missing = 0, rejected = 0;
+  std::int32_t iterations, fits;
+  bool ok, cold_start;
+  std::uint64_t missing, rejected;
   // Simulated sources only (the fields are left out of the dtype otherwise).
   double true_position[3], true_moment[3], true_background[3], error, crb;
 };
+
+static_assert(std::is_trivial_v<PoseRow> && std::is_standard_layout_v<PoseRow>,
+              "PoseRow is allocated uninitialised and described to numpy by offsetof");
 
 // The numpy dtype of PoseRow (with or without the truth fields).
 py::dtype pose_dtype(bool truth);
 // A numpy array of the rows that owns their memory (no copy).
 py::array pose_array(std::vector<PoseRow>&& rows, bool truth);
+// n rows, uninitialised, for a batch that fills every one; pose_array() takes them over. A large buffer
+// asks for transparent huge pages: a million rows are 392 MB, and faulting them in 4 KiB at a time costs
+// about a tenth of a microsecond per row.
+class RowBuffer {
+ public:
+  explicit RowBuffer(std::size_t n);
+  RowBuffer(const RowBuffer&) = delete;
+  RowBuffer& operator=(const RowBuffer&) = delete;
+  ~RowBuffer();
+  PoseRow& operator[](std::size_t i) noexcept { return rows_[i]; }
+  std::size_t size() const noexcept { return size_; }
+  // Hands the memory over (free it with RowBuffer::release_memory).
+  PoseRow* release() noexcept;
+  static void release_memory(void* rows) noexcept;
+
+ private:
+  PoseRow* rows_ = nullptr;
+  std::size_t size_ = 0;
+};
+py::array pose_array(RowBuffer&& rows, bool truth);
 
 void set_status(PoseRow& row, std::string_view status) noexcept;
 // From a fit result (no tracker: status is the termination).
@@ -90,6 +117,10 @@ void fill_row(PoseRow& row, const DipoleFitResult& fit, std::uint64_t seq, doubl
 void fill_row(PoseRow& row, const Pose& pose, std::uint64_t seq, double time) noexcept;
 // From a session frame (adds missing, rejected, fit time and the simulation's truth).
 void fill_row(PoseRow& row, const SessionFrame& frame) noexcept;
+
+// track()'s field-array path (fit.cpp): one Tracker over fields (N, K, 3), tesla.
+py::array track_fields(const SensorArray& array, const py::handle& fields_obj, const py::handle& valid_obj,
+                       const py::handle& time_obj, double noise_ut, double max_chi2_dof, bool predict_velocity);
 
 // ---- Registration --------------------------------------------------------------------------------------
 void register_geometry(py::module_& m);

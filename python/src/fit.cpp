@@ -120,7 +120,7 @@ py::array run_fit(const SensorArray& array, const py::handle& fields_obj, const 
     cold.emplace(array, to);
   }
 
-  std::vector<PoseRow> rows(n);
+  RowBuffer rows(n);
   const double* src = fields.data();
   std::optional<std::pair<std::size_t, std::size_t>> bad;  // (frame, sensor) of a non-finite field
   {
@@ -212,7 +212,7 @@ py::array track_fields(const SensorArray& array, const py::handle& fields_obj, c
   to.predict_velocity = predict_velocity;
   Tracker tracker(array, to);
 
-  std::vector<PoseRow> rows(n);
+  RowBuffer rows(n);
   const double* src = fields.data();
   std::optional<std::pair<std::size_t, std::size_t>> bad;  // (frame, sensor) of a non-finite field
   {

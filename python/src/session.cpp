@@ -19,9 +19,6 @@
 
 namespace magtrack::py_bindings {
 
-py::array track_fields(const SensorArray& array, const py::handle& fields_obj, const py::handle& valid_obj,
-                       const py::handle& time_obj, double noise_ut, double max_chi2_dof, bool predict_velocity);
-
 namespace {
 
 constexpr double kNan = std::numeric_limits<double>::quiet_NaN();
