@@ -262,14 +262,7 @@ py::dtype pose_dtype(bool truth) {
   return truth ? *with_truth : *without_truth;
 }
 
-py::array pose_array(std::vector<PoseRow>&& rows, bool truth) {
-  auto* owned = new std::vector<PoseRow>(std::move(rows));
-  py::capsule free_rows(owned, [](void* p) { delete static_cast<std::vector<PoseRow>*>(p); });
-  const auto n = static_cast<py::ssize_t>(owned->size());
-  return py::array(pose_dtype(truth), {n}, {static_cast<py::ssize_t>(sizeof(PoseRow))}, owned->data(), free_rows);
-}
-
-RowBuffer::RowBuffer(std::size_t n) : size_(n) {
+RowBuffer::RowBuffer(std::size_t n) : size_(n), capacity_(n) {
   constexpr std::size_t kHugePage = std::size_t{2} << 20;
   const std::size_t bytes = std::max<std::size_t>(n, 1) * sizeof(PoseRow);
   if (bytes >= kHugePage) {
@@ -284,6 +277,13 @@ RowBuffer::RowBuffer(std::size_t n) : size_(n) {
 }
 
 RowBuffer::~RowBuffer() { release_memory(rows_); }
+
+void RowBuffer::reallocate(std::size_t capacity) {
+  void* p = std::realloc(rows_, std::max<std::size_t>(capacity, 1) * sizeof(PoseRow));
+  if (p == nullptr) throw std::bad_alloc();
+  rows_ = static_cast<PoseRow*>(p);
+  capacity_ = capacity;
+}
 
 PoseRow* RowBuffer::release() noexcept {
   PoseRow* p = rows_;

@@ -87,8 +87,6 @@ static_assert(std::is_trivial_v<PoseRow> && std::is_standard_layout_v<PoseRow>,
 
 // The numpy dtype of PoseRow (with or without the truth fields).
 py::dtype pose_dtype(bool truth);
-// A numpy array of the rows that owns their memory (no copy).
-py::array pose_array(std::vector<PoseRow>&& rows, bool truth);
 // n rows, uninitialised, for a batch that fills every one; pose_array() takes them over. A large buffer
 // asks for transparent huge pages: a million rows are 392 MB, and faulting them in 4 KiB at a time costs
 // about a tenth of a microsecond per row.
@@ -100,14 +98,24 @@ class RowBuffer {
   ~RowBuffer();
   PoseRow& operator[](std::size_t i) noexcept { return rows_[i]; }
   std::size_t size() const noexcept { return size_; }
+  // One more row at the end (uninitialised), for a batch of unknown length. Grows by realloc, which
+  // moves a large block by remapping its pages rather than copying them.
+  PoseRow& push_back() {
+    if (size_ == capacity_) reallocate(capacity_ < 1024 ? 1024 : 2 * capacity_);
+    return rows_[size_++];
+  }
+  void shrink_to_fit() { if (size_ > 0 && size_ < capacity_) reallocate(size_); }
   // Hands the memory over (free it with RowBuffer::release_memory).
   PoseRow* release() noexcept;
   static void release_memory(void* rows) noexcept;
 
  private:
+  void reallocate(std::size_t capacity);
+
   PoseRow* rows_ = nullptr;
-  std::size_t size_ = 0;
+  std::size_t size_ = 0, capacity_ = 0;
 };
+// A numpy array of the rows that owns their memory (no copy).
 py::array pose_array(RowBuffer&& rows, bool truth);
 
 void set_status(PoseRow& row, std::string_view status) noexcept;

@@ -188,8 +188,7 @@ class PySession {
 
   // Up to max_frames (0: all) remaining frames as one structured array; the GIL is released throughout.
   py::array read(std::uint64_t max_frames) {
-    std::vector<PoseRow> rows;
-    if (max_frames > 0) rows.reserve(static_cast<std::size_t>(std::min<std::uint64_t>(max_frames, 1u << 20)));
+    RowBuffer rows(0);
     {
       py::gil_scoped_release release;
       std::lock_guard<std::mutex> lock(busy_);
@@ -197,9 +196,10 @@ class PySession {
         while (max_frames == 0 || rows.size() < max_frames) {
           const SessionFrame* f = session_->next();
           if (f == nullptr) break;
-          fill_row(rows.emplace_back(), *f);
+          fill_row(rows.push_back(), *f);
         }
       }
+      rows.shrink_to_fit();
     }
     const bool ended = !session_ || session_->end() != SessionEnd::kRunning;
     py::array out = pose_array(std::move(rows), truth_);
