@@ -53,6 +53,10 @@ else()
   set(_magtrack_python_default OFF)
 endif()
 option(MAGTRACK_BUILD_PYTHON "Build the Python module magtrack (pybind11, numpy)" ${_magtrack_python_default})
+if(MAGTRACK_TOP_LEVEL AND NOT MAGTRACK_BUILD_PYTHON AND NOT MAGTRACK_PYTHON_DEPS_FOUND)
+  message(STATUS "magtrack: the Python module is off (apt-get install ${MAGTRACK_PYTHON_MISSING}, or "
+                 "scripts/setup-deps.sh; then configure with -DMAGTRACK_BUILD_PYTHON=ON)")
+endif()
 if(MAGTRACK_BUILD_PYTHON AND NOT MAGTRACK_PYTHON_DEPS_FOUND)
   message(FATAL_ERROR "magtrack: MAGTRACK_BUILD_PYTHON is ON but its dependencies are missing. Install the Debian "
                       "packages: apt-get install ${MAGTRACK_PYTHON_MISSING} (or run scripts/setup-deps.sh)")
