@@ -3,7 +3,9 @@
 # links libmagtrack statically (no LD_LIBRARY_PATH, no rpath to the build tree).
 set(_pkg "${PROJECT_BINARY_DIR}/python/magtrack")
 
-pybind11_add_module(magtrack_python MODULE
+# NO_EXTRAS: no LTO and no strip in Release, so the module is compiled like the rest of the tree (and the
+# static library it links was not built for LTO).
+pybind11_add_module(magtrack_python MODULE NO_EXTRAS
   src/module.cpp src/common.cpp src/geometry_calibration.cpp src/fit.cpp src/session.cpp src/data.cpp)
 target_link_libraries(magtrack_python PRIVATE magtrack::magtrack_static magtrack_warnings)
 set_target_properties(magtrack_python PROPERTIES OUTPUT_NAME _core LIBRARY_OUTPUT_DIRECTORY "${_pkg}")
