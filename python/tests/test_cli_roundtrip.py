@@ -86,6 +86,9 @@ def test_python_files_read_by_the_cli(tmp_path, cli):
     explicit = mt.track(str(path), array=str(tmp_path / "array.json"), calibration=str(tmp_path / "cal.json"))
     assert_same_as_cli(explicit, cli_rows(cli, path, tmp_path, "--array", tmp_path / "array.json",
                                           "--calibration", tmp_path / "cal.json"))
+    # The same array and calibration given as objects instead of files.
+    objects = mt.track(str(path), array=sim.array, calibration=sim.calibration)
+    np.testing.assert_array_equal(objects["position"], explicit["position"])
 
 
 def test_decode_and_encode():
