@@ -126,10 +126,18 @@ if(TARGET magtrack-cli AND TARGET magtrack-calibrate AND TARGET magtrack-fw-sim 
     file(GLOB _docs CONFIGURE_DEPENDS "${PROJECT_SOURCE_DIR}/docs/*.md")
     foreach(doc "${PROJECT_SOURCE_DIR}/README.md" ${_docs})
       get_filename_component(_name "${doc}" NAME_WE)
+      # build/default: the docs name the default preset's tree (docs/python.md's PYTHONPATH); python3 on
+      # PATH is the interpreter the Python module was built for.
+      set(_python_path)
+      if(MAGTRACK_BUILD_PYTHON AND Python3_EXECUTABLE)
+        get_filename_component(_python_dir "${Python3_EXECUTABLE}" DIRECTORY)
+        set(_python_path --path "${_python_dir}")
+      endif()
       add_test(NAME docs_${_name}
         COMMAND ${MAGTRACK_PYTHON3} ${_runner} --source-dir ${PROJECT_SOURCE_DIR}
           --path $<TARGET_FILE_DIR:magtrack-cli> --path $<TARGET_FILE_DIR:magtrack-calibrate>
-          --path $<TARGET_FILE_DIR:magtrack-fw-sim> --env MAGTRACK_FW_SIM=$<TARGET_FILE:magtrack-fw-sim> "${doc}")
+          --path $<TARGET_FILE_DIR:magtrack-fw-sim> ${_python_path} --link build/default=${PROJECT_BINARY_DIR}
+          --env MAGTRACK_FW_SIM=$<TARGET_FILE:magtrack-fw-sim> "${doc}")
       set_tests_properties(docs_${_name} PROPERTIES LABELS "docs;integration" TIMEOUT 600)
     endforeach()
   else()

@@ -25,7 +25,7 @@ FORMATS = {"time_s": ".6f", "seq": ".0f", "mx": ".6e", "my": ".6e", "mz": ".6e",
 
 def cli_rows(cli, recording, tmp_path, *extra):
     out = tmp_path / "poses.csv"
-    run(cli, "track", f"rec:{recording}", "--no-timing", "-q", "-o", out, *extra)
+    run(cli, "track", f"rec:{recording}", "--no-timing", "-q", "--force", "-o", out, *extra)
     with open(out) as f:
         return list(csv.DictReader(f))
 

@@ -12,9 +12,11 @@ the block is for the docs test.
 
 Every ```sh / ```bash / ```shell block must carry one of the first three, so no new command escapes
 the test unnoticed. Each document runs in a scratch folder of its own (with a link `examples` to the
-source tree's examples/), the build's tools first on PATH, stdin from /dev/null.
+source tree's examples/, and those given with --link, such as build/default), the build's tools first on
+PATH, stdin from /dev/null.
 
-Commands: one logical line each (a trailing backslash continues it), run by `bash -o pipefail -c`;
+Commands: one logical line each (a trailing backslash continues it; a here-document belongs to its
+command), run by `bash -o pipefail -c`;
 they must exit 0. `CMD &` starts a background job (%1, %2, ...); a job with `--listen tcp:HOST:PORT`
 is given a free port instead (port 0) and the runner waits until it prints `listening on tcp:HOST:N`;
 the documented HOST:PORT is then replaced by HOST:N in every later command of the document.
@@ -124,10 +126,19 @@ def parse_blocks(path, text):
     return blocks
 
 
+HEREDOC = re.compile(r"<<-?\s*(['\"]?)([A-Za-z_][A-Za-z0-9_]*)\1")
+
+
 def logical_lines(lines):
-    """Command lines: backslash continuations joined, blank and comment-only lines dropped."""
-    out, pending = [], ""
+    """Command lines: backslash continuations joined, blank and comment-only lines dropped; a here-document
+    (`<<'EOF'` ... `EOF`) is part of its command, its lines kept as they are."""
+    out, pending, heredoc_end = [], "", None
     for line in lines:
+        if heredoc_end is not None:
+            out[-1] += "\n" + line
+            if line.strip() == heredoc_end:
+                heredoc_end = None
+            continue
         if line.rstrip().endswith("\\"):
             pending += line.rstrip()[:-1] + " "
             continue
@@ -135,6 +146,9 @@ def logical_lines(lines):
         pending = ""
         if line.strip() and not line.strip().startswith("#"):
             out.append(line.strip())
+            m = HEREDOC.search(line.replace("<<<", ""))
+            if m:
+                heredoc_end = m.group(2)
     return out
 
 
@@ -196,10 +210,14 @@ def tail(text, n=12):
 
 
 class DocRunner:
-    def __init__(self, path, source_dir, env, verbose):
+    def __init__(self, path, source_dir, env, verbose, links=()):
         self.path, self.source_dir, self.env, self.verbose = path, source_dir, env, verbose
         self.scratch = tempfile.mkdtemp(prefix="magtrack_doctest_")
         os.symlink(os.path.join(source_dir, "examples"), os.path.join(self.scratch, "examples"))
+        for name, target in links:  # e.g. build/default -> the build tree, as seen from the source root
+            where = os.path.join(self.scratch, name)
+            os.makedirs(os.path.dirname(where), exist_ok=True)
+            os.symlink(os.path.abspath(target), where)
         self.jobs = []
         self.addresses = {}  # documented tcp:HOST:PORT -> the one the job listens on
         self.failures = []
@@ -286,7 +304,10 @@ class DocRunner:
         return True
 
     def run_command(self, raw, where):
-        command, comment = split_comment(raw)
+        # A here-document's body is no comment: only the command's first line is looked at for one.
+        first, newline, body = raw.partition("\n")
+        command, comment = split_comment(first)
+        command += newline + body
         command = self.substitute(command)
         self.counts["commands"] += 1
         if command.endswith("&") and not command.endswith("&&"):
@@ -411,6 +432,8 @@ def self_test():
     check(compare_output(["a", "b"], ["a"], []) is not None, "missing output fails")
     check(split_comment("echo '#x' # c") == ("echo '#x'", "c"), "a quoted # is no comment")
     check(logical_lines(["a \\", "  b", "# c", ""]) == ["a    b"], "continuations join, comments go")
+    check(logical_lines(["python3 - <<'EOF'", "# kept", "x = 1", "EOF", "echo b"]) ==
+          ["python3 - <<'EOF'\n# kept\nx = 1\nEOF", "echo b"], "a here-document stays with its command")
     try:
         parse_blocks("t.md", "```sh\nls\n```\n")
         check(False, "an unmarked shell block is refused")
@@ -435,6 +458,8 @@ def main():
     ap.add_argument("--source-dir", help="the source tree (examples/ is linked into each scratch folder)")
     ap.add_argument("--path", action="append", default=[], help="a folder to put first on PATH (repeatable)")
     ap.add_argument("--env", action="append", default=[], help="NAME=VALUE for the commands (repeatable)")
+    ap.add_argument("--link", action="append", default=[],
+                    help="NAME=TARGET: a link NAME in each scratch folder (e.g. build/default=the build tree)")
     ap.add_argument("--self-test", action="store_true", help="check the runner's own matching rules")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
@@ -458,7 +483,8 @@ def main():
             print(f"FAIL {e}")
             all_ok = False
             continue
-        runner = DocRunner(name, os.path.abspath(args.source_dir), env, args.verbose)
+        links = [tuple(kv.split("=", 1)) for kv in args.link]
+        runner = DocRunner(name, os.path.abspath(args.source_dir), env, args.verbose, links)
         ok = runner.run(blocks)
         counts = ", ".join(f"{v} {k}" for k, v in runner.counts.items())
         kept = f" (scratch folder kept: {runner.scratch})" if not ok else ""
