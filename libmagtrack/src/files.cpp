@@ -8,9 +8,12 @@
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cerrno>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <random>
 #include <utility>
 #include <vector>
 
@@ -61,39 +64,47 @@ void write_all(int fd, std::string_view bytes, const std::filesystem::path& show
   }
 }
 
-// A new, empty file beside `path` that no one else has opened: mkstemp's O_EXCL never follows a link.
+// A new, empty file beside `path` that no one else has opened: a random name created with O_EXCL |
+// O_NOFOLLOW (never through a planted file or link), mode 0666 less the umask (applied by the kernel:
+// no process-wide umask() call, which would race with other threads).
 std::pair<int, std::string> create_temporary_beside(const std::filesystem::path& path) {
   const std::filesystem::path dir = path.has_parent_path() ? path.parent_path() : std::filesystem::path(".");
-  std::string name = (dir / ("." + path.filename().string() + ".XXXXXX")).string();
-  std::vector<char> buf(name.begin(), name.end());
-  buf.push_back('\0');
-  const int fd = ::mkostemp(buf.data(), O_CLOEXEC);
-  if (fd < 0)
-    throw Error(fmt::format("cannot write '{}': {}; check that the folder '{}' exists and is writable", path.string(),
-                            std::strerror(errno), dir.string()),
-                ErrorKind::kUnavailable);
-  // mkstemp makes 0600; an output is an ordinary file (0666 less the umask).
-  const mode_t mask = ::umask(0);
-  ::umask(mask);
-  (void)::fchmod(fd, 0666 & ~mask);
-  return {fd, std::string(buf.data())};
+  static std::atomic<std::uint64_t> counter{0};
+  for (int attempt = 0; attempt < 100; ++attempt) {
+    const std::uint64_t salt = (static_cast<std::uint64_t>(::getpid()) << 32) ^
+                               static_cast<std::uint64_t>(std::random_device{}()) ^ counter.fetch_add(1);
+    const std::string name = (dir / fmt::format(".{}.{:012x}.tmp", path.filename().string(), salt & 0xffffffffffffu)).string();
+    const int fd = ::open(name.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0666);
+    if (fd >= 0) return {fd, name};
+    if (errno != EEXIST) break;
+  }
+  throw Error(fmt::format("cannot write '{}': {}; check that the folder '{}' exists and is writable", path.string(),
+                          std::strerror(errno), dir.string()),
+              ErrorKind::kUnavailable);
 }
 
-// Moves the finished temporary into place. Without replacement, link(2) fails when the path appeared
-// meanwhile, so nothing that exists is ever replaced.
+// Moves the finished temporary into place. Without replacement it must not replace a path that appeared
+// meanwhile: renameat2(RENAME_NOREPLACE), else link(2) (both fail with EEXIST), else (a file system with
+// neither, e.g. vfat) a rename after a last check.
 void move_into_place(const std::string& tmp, const std::filesystem::path& path, Overwrite overwrite) {
+  int rc = 0;
   if (overwrite == Overwrite::kReplace) {
-    if (::rename(tmp.c_str(), path.c_str()) != 0) {
-      const int err = errno;
-      ::unlink(tmp.c_str());
-      throw Error(fmt::format("cannot write '{}': {}", path.string(), std::strerror(err)), ErrorKind::kUnavailable);
+    rc = ::rename(tmp.c_str(), path.c_str());
+  } else {
+    rc = ::renameat2(AT_FDCWD, tmp.c_str(), AT_FDCWD, path.c_str(), RENAME_NOREPLACE);
+    if (rc != 0 && (errno == EINVAL || errno == ENOSYS)) {
+      rc = ::link(tmp.c_str(), path.c_str());
+      if (rc == 0) {
+        ::unlink(tmp.c_str());
+        return;
+      }
+      if (errno == EPERM || errno == ENOTSUP) {
+        struct stat st {};
+        rc = ::lstat(path.c_str(), &st) == 0 ? (errno = EEXIST, -1) : ::rename(tmp.c_str(), path.c_str());
+      }
     }
-    return;
   }
-  if (::link(tmp.c_str(), path.c_str()) == 0) {
-    ::unlink(tmp.c_str());
-    return;
-  }
+  if (rc == 0) return;
   const int err = errno;
   ::unlink(tmp.c_str());
   if (err == EEXIST) throw Error(exists_message(path));
@@ -108,18 +119,27 @@ std::string link_target(const std::filesystem::path& path) {
 }  // namespace
 
 std::string read_regular_file(const std::filesystem::path& path, std::uint64_t max_bytes, std::string_view what) {
-  // O_NONBLOCK: opening a FIFO must not wait for a writer; it is refused below.
-  FdCloser fd{::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK)};
-  if (fd.fd < 0) {
-    const int err = errno;
-    if (err == ENOENT) throw Error(fmt::format("{}: cannot open {} (no such file)", path.string(), what));
-    throw Error(fmt::format("{}: cannot open {} ({})", path.string(), what, std::strerror(err)));
-  }
+  // Looked at before it is opened: opening a device can have effects (a tty, a tape) and a FIFO would
+  // wait for a writer. Opened with O_NONBLOCK | O_NOCTTY all the same, and checked again (the path may
+  // have changed in between).
   struct stat st {};
+  auto refuse_unless_regular = [&](const struct stat& s) {
+    if (!S_ISREG(s.st_mode))
+      throw Error(fmt::format("{}: is {}, not a {} (give a regular file)", path.string(), kind_of(s.st_mode), what));
+  };
+  auto cannot_open = [&](int err) {
+    const bool users_fault = err == ENOENT || err == ENOTDIR || err == ELOOP || err == ENAMETOOLONG;
+    throw Error(fmt::format("{}: cannot open {} ({})", path.string(), what,
+                            err == ENOENT ? std::string("no such file") : std::string(std::strerror(err))),
+                users_fault ? ErrorKind::kInvalidInput : ErrorKind::kUnavailable);
+  };
+  if (::stat(path.c_str(), &st) != 0) cannot_open(errno);
+  refuse_unless_regular(st);
+  FdCloser fd{::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK | O_NOCTTY)};
+  if (fd.fd < 0) cannot_open(errno);
   if (::fstat(fd.fd, &st) != 0)
-    throw Error(fmt::format("{}: cannot read {} ({})", path.string(), what, std::strerror(errno)));
-  if (!S_ISREG(st.st_mode))
-    throw Error(fmt::format("{}: is {}, not a {} (give a regular file)", path.string(), kind_of(st.st_mode), what));
+    throw Error(fmt::format("{}: cannot read {} ({})", path.string(), what, std::strerror(errno)), ErrorKind::kUnavailable);
+  refuse_unless_regular(st);
   const auto size = static_cast<std::uint64_t>(st.st_size);
   if (size > max_bytes)
     throw Error(fmt::format("{}: {} bytes, over the {} limit for a {} (docs/cli.md, Limits)", path.string(), size,
@@ -167,21 +187,25 @@ void refuse_output_over_input(const std::filesystem::path& output, std::span<con
 
 void write_file_atomically(const std::filesystem::path& path, std::string_view bytes, Overwrite overwrite) {
   struct stat st {};
+  mode_t keep_mode = 0;
   if (::lstat(path.c_str(), &st) == 0) {
     if (S_ISDIR(st.st_mode)) throw Error(fmt::format("'{}' is a directory: give a file name", path.string()));
+    if (S_ISBLK(st.st_mode)) throw Error(fmt::format("'{}' is a block device: not written", path.string()));
     if (S_ISCHR(st.st_mode) || S_ISFIFO(st.st_mode)) {
       // /dev/null or a named pipe: written as it is (it cannot be renamed over, and holds nothing).
-      FdCloser fd{::open(path.c_str(), O_WRONLY | O_CLOEXEC)};
+      FdCloser fd{::open(path.c_str(), O_WRONLY | O_CLOEXEC | O_NOCTTY)};
       if (fd.fd < 0)
         throw Error(fmt::format("cannot write '{}': {}", path.string(), std::strerror(errno)), ErrorKind::kUnavailable);
       write_all(fd.fd, bytes, path);
       return;
     }
     if (overwrite == Overwrite::kRefuse) throw Error(exists_message(path));
+    if (S_ISREG(st.st_mode)) keep_mode = st.st_mode & 07777;  // a replaced file keeps its permissions
   }
   auto [raw_fd, tmp] = create_temporary_beside(path);
   FdCloser fd{raw_fd};
   try {
+    if (keep_mode != 0) (void)::fchmod(fd.fd, keep_mode);
     write_all(fd.fd, bytes, path);
     if (::fsync(fd.fd) != 0 && errno != EINVAL)
       throw Error(fmt::format("writing '{}' failed: {}", path.string(), std::strerror(errno)), ErrorKind::kUnavailable);
@@ -194,32 +218,54 @@ void write_file_atomically(const std::filesystem::path& path, std::string_view b
   move_into_place(tmp, path, overwrite);
 }
 
+namespace {
+
+// Creates `path` anew (O_EXCL | O_NOFOLLOW: never through a planted file or link) with `mode`.
+int create_new(const std::filesystem::path& path, mode_t mode, std::string_view what) {
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, mode);
+  if (fd >= 0) return fd;
+  if (errno == EEXIST)
+    throw Error(fmt::format("'{}' appeared while it was being replaced: try again", path.string()), ErrorKind::kUnavailable);
+  throw Error(fmt::format("cannot write {} '{}': {}; check that the folder exists and is writable", what, path.string(),
+                          std::strerror(errno)),
+              ErrorKind::kUnavailable);
+}
+
+}  // namespace
+
 int open_output_file(const std::filesystem::path& path, Overwrite overwrite, std::string_view what) {
   // A new file: O_EXCL | O_NOFOLLOW, so a planted (even dangling) link is never written through.
-  int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0666);
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0666);
   if (fd >= 0) return fd;
   if (errno != EEXIST)
     throw Error(fmt::format("cannot write {} '{}': {}; check that the folder exists and is writable", what,
                             path.string(), std::strerror(errno)),
                 ErrorKind::kUnavailable);
-  struct stat target {};
-  if (::stat(path.c_str(), &target) != 0)
+  struct stat link {}, target {};
+  const bool is_link = ::lstat(path.c_str(), &link) == 0 && S_ISLNK(link.st_mode);
+  const bool has_target = ::stat(path.c_str(), &target) == 0;
+  if (is_link && !has_target)
     throw Error(fmt::format("'{}' is a link to nothing ('{}' does not exist): not following it; remove the link or "
                             "write elsewhere",
                             path.string(), link_target(path)));
+  if (!has_target)
+    throw Error(fmt::format("cannot write {} '{}': {}", what, path.string(), std::strerror(errno)), ErrorKind::kUnavailable);
   if (S_ISDIR(target.st_mode)) throw Error(fmt::format("'{}' is a directory: give a file name", path.string()));
-  if (S_ISREG(target.st_mode) && overwrite == Overwrite::kRefuse) throw Error(exists_message(path));
-  fd = ::open(path.c_str(), O_WRONLY | O_CLOEXEC);
-  if (fd < 0)
-    throw Error(fmt::format("cannot write {} '{}': {}", what, path.string(), std::strerror(errno)),
-                ErrorKind::kUnavailable);
-  FdCloser guard{fd};
-  struct stat opened {};
-  if (::fstat(fd, &opened) != 0 || opened.st_ino != target.st_ino || opened.st_dev != target.st_dev)
-    throw Error(fmt::format("'{}' changed while it was opened: try again", path.string()), ErrorKind::kUnavailable);
-  if (S_ISREG(opened.st_mode) && ::ftruncate(fd, 0) != 0)
+  if (S_ISBLK(target.st_mode)) throw Error(fmt::format("'{}' is a block device: not written", path.string()));
+  if (!S_ISREG(target.st_mode)) {
+    // A character device or a pipe (/dev/null, /dev/stdout, a FIFO): holds nothing to lose, written as it is.
+    const int dev = ::open(path.c_str(), O_WRONLY | O_CLOEXEC | O_NOCTTY);
+    if (dev < 0)
+      throw Error(fmt::format("cannot write {} '{}': {}", what, path.string(), std::strerror(errno)),
+                  ErrorKind::kUnavailable);
+    return dev;
+  }
+  if (overwrite == Overwrite::kRefuse) throw Error(exists_message(path));
+  // Replaced: the name is unlinked and created anew, so neither a link's target nor another hard link to
+  // the old file is written (truncating in place would empty every name of it).
+  if (::unlink(path.c_str()) != 0)
     throw Error(fmt::format("cannot replace '{}': {}", path.string(), std::strerror(errno)), ErrorKind::kUnavailable);
-  return guard.release();
+  return create_new(path, is_link ? 0666 : (target.st_mode & 07777), what);
 }
 
 std::string printable(std::string_view text, std::size_t max_chars) {

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "magtrack/error.hpp"
+#include "magtrack/files.hpp"
 
 namespace magtrack::detail {
 
@@ -22,7 +23,7 @@ nlohmann::json parse_json_naming_fields(const std::string& text) {
     std::string w;
     for (const Level& l : path) {
       if (l.array) w += fmt::format("[{}]", l.index);
-      else if (!l.key.empty()) w += (w.empty() ? "" : ".") + l.key;
+      else if (!l.key.empty()) w += (w.empty() ? "" : ".") + printable(l.key, 60);  // the file's text
     }
     return w;
   };

@@ -1,10 +1,14 @@
-// RecordingReader (format: recording_format.hpp, docs/recording.md). Standard library only: the fuzz
+// RecordingReader (format: recording_format.hpp, docs/recording.md). Standard library and POSIX only: the fuzz
 // target (tests/fuzz/recording_reader_fuzz.cpp) compiles this file alone.
 //
 // After the header nothing throws: next() walks the records; a record whose head is damaged starts a scan
 // for the next valid head (linear: only 20-byte heads are checked while scanning), a record with a good
 // head and a damaged payload is skipped whole, and a record cut off by the end of the file is the
 // truncated tail.
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <cerrno>
 #include <cstdio>
@@ -81,9 +85,21 @@ std::string hex_prefix(const std::uint8_t* p, std::size_t n) {
 
 RecordingReader::RecordingReader(const std::filesystem::path& path) : window_(std::make_unique<Window>()) {
   source_name_ = path.string();
-  window_->file = std::fopen(source_name_.c_str(), "rb");
-  if (window_->file == nullptr)
-    throw Error("cannot open recording '" + source_name_ + "': " + std::strerror(errno));
+  // Only a regular file: a recording is read with seeks, and a FIFO would block the open (O_NONBLOCK).
+  const int fd = ::open(source_name_.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK | O_NOCTTY);
+  if (fd < 0) throw Error("cannot open recording '" + source_name_ + "': " + std::strerror(errno));
+  struct stat st {};
+  if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+    ::close(fd);
+    throw Error("recording '" + source_name_ + "': not a regular file (a pipe or a device: give the file, or read a "
+                "stream of raw bytes with file:)");
+  }
+  window_->file = ::fdopen(fd, "rb");
+  if (window_->file == nullptr) {
+    const int err = errno;
+    ::close(fd);
+    throw Error("cannot open recording '" + source_name_ + "': " + std::strerror(err));
+  }
   window_->buf.resize(256 * 1024);
   read_header();
 }

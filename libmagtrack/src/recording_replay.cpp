@@ -15,8 +15,8 @@ bool ReplayOptions::IsValid(std::string* error) const {
     if (error != nullptr) *error = "replay speed must be a positive number (1: as recorded)";
     return false;
   }
-  if (max_wait.count() <= 0) {
-    if (error != nullptr) *error = "replay max_wait must be positive";
+  if (max_wait.count() <= 0 || max_wait > std::chrono::hours(1)) {
+    if (error != nullptr) *error = "replay max_wait must be positive and at most an hour";
     return false;
   }
   return true;

@@ -370,10 +370,15 @@ void Session::check_rejected_calibration() {
     std::string& list = calibration_.sensors[k].accepted ? accepted : rejected;
     list += (list.empty() ? "" : ", ") + id;
   }
-  if (accepted.empty())
-    throw Error(fmt::format("the calibration ({}) was rejected by its quality gates and accepts no sensor, so every "
-                            "frame would be invalid: calibrate again (docs/calibrate.md)",
-                            calibration_origin_));
+  const auto n_accepted = static_cast<std::size_t>(
+      std::count_if(calibration_.sensors.begin(), calibration_.sensors.end(), [](const auto& s) { return s.accepted; }));
+  // The 9-parameter fit needs 3 sensors (9 field components) at the least.
+  if (n_accepted < 3)
+    throw Error(fmt::format("the calibration ({}) was rejected by its quality gates and accepts {} sensor{} ({}), too "
+                            "few for a fit (3 at the least), so every frame would be invalid: calibrate again "
+                            "(docs/calibrate.md)",
+                            calibration_origin_, n_accepted, n_accepted == 1 ? "" : "s",
+                            accepted.empty() ? std::string("none") : accepted));
   calibration_warning_ = fmt::format(
       "the calibration ({}) was rejected by its quality gates: using only its accepted sensors {} (rejected: {})",
       calibration_origin_, accepted, rejected);
@@ -480,6 +485,15 @@ bool Session::read_once() noexcept {
   return r.bytes > 0;
 }
 
+// The observer runs inside noexcept reads: whatever it throws (a failed write to stderr) is dropped.
+void Session::notify_silence(bool silent, double silent_s) noexcept {
+  try {
+    if (silent) silence_observer_->on_silence(silent_s);
+    else silence_observer_->on_resumed(silent_s);
+  } catch (...) {
+  }
+}
+
 // A live device streams continuously: bytes that stop coming are reported (warning, then the end).
 void Session::watch_silence(bool got_bytes) noexcept {
   if (!source_.live || (options_.silence_warning_s <= 0.0 && options_.silence_timeout_s <= 0.0)) return;
@@ -489,18 +503,22 @@ void Session::watch_silence(bool got_bytes) noexcept {
     if (silent_) {
       silent_ = false;
       counters_.longest_silence_s = std::max(counters_.longest_silence_s, silent_s);
-      if (silence_observer_ != nullptr) silence_observer_->on_resumed(silent_s);
+      if (silence_observer_ != nullptr) notify_silence(false, silent_s);
     }
     last_bytes_ = now;
     return;
   }
   if (silent_) counters_.longest_silence_s = std::max(counters_.longest_silence_s, silent_s);
-  const double warn_s = options_.silence_warning_s > 0.0 ? options_.silence_warning_s : options_.silence_timeout_s;
+  // Warned at the first of the two (a timeout shorter than the warning still warns before it ends the run).
+  const double warn_s = options_.silence_warning_s > 0.0 && (options_.silence_timeout_s <= 0.0 ||
+                                                             options_.silence_warning_s < options_.silence_timeout_s)
+                            ? options_.silence_warning_s
+                            : options_.silence_timeout_s;
   if (!silent_ && silent_s >= warn_s) {
     silent_ = true;
     ++counters_.silences;
     counters_.longest_silence_s = std::max(counters_.longest_silence_s, silent_s);
-    if (silence_observer_ != nullptr) silence_observer_->on_silence(silent_s);
+    if (silence_observer_ != nullptr) notify_silence(true, silent_s);
   }
   if (options_.silence_timeout_s > 0.0 && silent_s >= options_.silence_timeout_s) {
     try {

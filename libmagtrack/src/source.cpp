@@ -125,6 +125,7 @@ std::vector<std::filesystem::path> files_read_by_source(std::string_view spec) {
     case TransportSpec::Kind::kFile:
     case TransportSpec::Kind::kRecording:
     case TransportSpec::Kind::kTty: return {parsed.path};
+    case TransportSpec::Kind::kStdin: return {"/dev/stdin"};  // whatever file stdin is (track - < x.mtrec)
     case TransportSpec::Kind::kSim:
       for (std::size_t i = 0; i + 1 < parsed.args.size(); ++i)
         if (parsed.args[i] == "--eeprom") return {parsed.args[i + 1]};

@@ -257,7 +257,8 @@ class PyRecording {
 
   static void write(const std::string& path, const py::handle& data, const py::handle& times_obj,
                     const std::optional<SensorArray>& array, const std::optional<Calibration>& calibration,
-                    const std::string& device_id, const std::string& note, bool starts_at_frame, double rate_hz) {
+                    const std::string& device_id, const std::string& note, bool starts_at_frame, double rate_hz,
+                    bool overwrite) {
     std::vector<std::string> chunks;
     if (py::isinstance<py::bytes>(data)) chunks.push_back(data.cast<std::string>());
     else if (py::isinstance<py::sequence>(data)) chunks = data.cast<std::vector<std::string>>();
@@ -283,7 +284,9 @@ class PyRecording {
     if (array) md.geometry_json = array->to_json();
     if (calibration) md.calibration_json = calibration_to_json(*calibration);
     py::gil_scoped_release release;
-    RecordingWriter writer(path, md);
+    RecordingWriterOptions options;
+    options.overwrite = overwrite ? Overwrite::kReplace : Overwrite::kRefuse;
+    RecordingWriter writer(path, md, options);
     for (std::size_t i = 0; i < chunks.size(); ++i)
       writer.add(std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(chunks[i].data()), chunks[i].size()),
                  times[i]);
@@ -354,9 +357,10 @@ void register_data(py::module_& m) {
       .def_static("write", &PyRecording::write, py::arg("path"), py::arg("data"), py::kw_only(),
                   py::arg("times_ns") = py::none(), py::arg("array") = py::none(), py::arg("calibration") = py::none(),
                   py::arg("device_id") = "", py::arg("note") = "", py::arg("starts_at_frame") = true,
-                  py::arg("rate_hz") = 100.0,
+                  py::arg("rate_hz") = 100.0, py::arg("overwrite") = false,
                   "Writes a recording of `data` (bytes, or a list of chunks as received, with times_ns; default "
-                  "one chunk every 1 / rate_hz s) with the array and calibration in its header.");
+                  "one chunk every 1 / rate_hz s) with the array and calibration in its header; an existing file only "
+                  "with overwrite=True.");
 }
 
 }  // namespace magtrack::py_bindings

@@ -171,7 +171,12 @@ void register_geometry(py::module_& m) {
       .def_static("from_json", &SensorArray::from_json, py::arg("text"))
       .def_static("paper", &SensorArray::paper_3_plus_5, "The paper's prototype: 3 sensors at z = 0, 5 at z = 16 mm.")
       .def("to_json", &SensorArray::to_json)
-      .def("save", [](const SensorArray& a, const std::string& path) { a.save(path); }, py::arg("path"))
+      .def("save",
+           [](const SensorArray& a, const std::string& path, bool overwrite) {
+             a.save(path, overwrite ? Overwrite::kReplace : Overwrite::kRefuse);
+           },
+           py::arg("path"), py::kw_only(), py::arg("overwrite") = false,
+           "Writes the JSON file (whole, then renamed into place); an existing file only with overwrite=True.")
       .def_readwrite("name", &SensorArray::name)
       .def_property_readonly("positions", &positions_of, "(K, 3) sensor positions, m")
       .def_property_readonly(
@@ -217,7 +222,12 @@ void register_calibration(py::module_& m) {
            "Raw counts (N, K, 3) -> field (N, K, 3), tesla, output frame; NaN for invalid readings (rejected "
            "sensor, saturated). The GIL is released.")
       .def("to_json", &calibration_to_json)
-      .def("save", [](const Calibration& c, const std::string& path) { save_calibration(c, path); }, py::arg("path"))
+      .def("save",
+           [](const Calibration& c, const std::string& path, bool overwrite) {
+             save_calibration(c, path, overwrite ? Overwrite::kReplace : Overwrite::kRefuse);
+           },
+           py::arg("path"), py::kw_only(), py::arg("overwrite") = false,
+           "Writes the calibration file (docs/calibration.md); an existing file only with overwrite=True.")
       .def_property_readonly("ids",
                              [](const Calibration& c) {
                                return py::array_t<int>(static_cast<py::ssize_t>(c.ids.size()), c.ids.data());

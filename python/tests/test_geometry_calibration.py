@@ -29,6 +29,21 @@ def test_array_round_trip(tmp_path, paper):
     assert made == paper
 
 
+def test_an_existing_file_is_replaced_only_when_asked(tmp_path, paper):
+    path = tmp_path / "a.json"
+    path.write_text("keep me")
+    with pytest.raises(ValueError, match="already exists"):
+        paper.save(str(path))
+    assert path.read_text() == "keep me"
+    paper.save(str(path), overwrite=True)
+    assert mt.SensorArray.load(str(path)) == paper
+    rec = tmp_path / "r.mtrec"
+    mt.Recording.write(str(rec), b"\x00")
+    with pytest.raises(ValueError, match="already exists"):
+        mt.Recording.write(str(rec), b"\x01")
+    mt.Recording.write(str(rec), b"\x01", overwrite=True)
+
+
 def test_array_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.json"):
         mt.SensorArray.load(str(tmp_path / "nope.json"))

@@ -297,7 +297,9 @@ TEST(DeviceClientScripted, LateReplyIsNotTakenForTheNextOne) {
   DeviceClient client(*t, o);
   EXPECT_THROW(client.status(), Error);
   client_gave_up.set_value();
-  while (peer.replies_sent() < 1) std::this_thread::yield();  // the late line is queued before `map` goes out
+  const auto deadline = std::chrono::steady_clock::now() + 30s;  // the late line is queued before `map` goes out
+  while (peer.replies_sent() < 1 && std::chrono::steady_clock::now() < deadline) std::this_thread::yield();
+  ASSERT_GE(peer.replies_sent(), 1) << "the peer never sent its late status reply";
   EXPECT_EQ(client.sensor_map().map, 1u);  // the late status line was drained, not parsed as map's
   EXPECT_EQ(client.counters().stale_replies, 1u);
 }

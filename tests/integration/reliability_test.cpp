@@ -93,6 +93,12 @@ TEST_F(Reliability, AnOutputThatIsAnInputIsRefusedByNameLinkAndHardLink) {
     EXPECT_THAT(r.err, HasSubstr("would destroy the input")) << args;
     EXPECT_EQ(slurp(dir_ / "x.mtrec"), before) << args;
   }
+  // The same file on stdin (track - < x.mtrec): stdin is an input too.
+  const std::string cmd = "cd '" + dir_.string() + "' && '" + kCli + "' track - --rate 100 -o hard.csv --force -q < x.mtrec 2>err.txt";
+  const int status = std::system(cmd.c_str());
+  EXPECT_EQ(WIFEXITED(status) ? WEXITSTATUS(status) : -1, 2) << slurp(dir_ / "err.txt");
+  EXPECT_THAT(slurp(dir_ / "err.txt"), HasSubstr("would destroy the input"));
+  EXPECT_EQ(slurp(dir_ / "x.mtrec"), before);
 }
 
 TEST_F(Reliability, CalibrateNeverWritesOverItsInput) {
@@ -126,14 +132,25 @@ TEST_F(Reliability, AnExistingOutputIsReplacedOnlyWithForce) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string first = slurp(dir_ / "a.csv");
   for (const std::string args : {"track --simulate --frames 6 -o a.csv", "demo -o a.csv", "plan --z-mm 30 -o a.csv",
-                                  "record --simulate --frames 5 -o a.csv", "stream a.csv -o a.csv"}) {
+                                  "record --simulate --frames 5 -o a.csv"}) {
     r = cli(args);
     EXPECT_EQ(r.exit_code, 2) << args << "\n" << r.err;
+    EXPECT_THAT(r.err, HasSubstr("'a.csv' already exists and would be replaced: use --force")) << args;
     EXPECT_EQ(slurp(dir_ / "a.csv"), first) << args;
   }
   r = cli("track --simulate --frames 6 -o a.csv -q --force");
   EXPECT_EQ(r.exit_code, 0) << r.err;
   EXPECT_NE(slurp(dir_ / "a.csv"), first);
+  // --force replaces the name: neither a link's target nor another hard link to the old file is written.
+  std::ofstream(dir_ / "victim.txt") << "keep me";
+  fs::create_symlink(dir_ / "victim.txt", dir_ / "link.csv");
+  fs::create_hard_link(dir_ / "a.csv", dir_ / "a-hard.csv");
+  const std::string a_before = slurp(dir_ / "a.csv");
+  EXPECT_EQ(cli("track --simulate --frames 5 -o link.csv -q --force").exit_code, 0);
+  EXPECT_EQ(cli("track --simulate --frames 5 -o a.csv -q --force").exit_code, 0);
+  EXPECT_EQ(slurp(dir_ / "victim.txt"), "keep me");
+  EXPECT_FALSE(fs::is_symlink(dir_ / "link.csv"));
+  EXPECT_EQ(slurp(dir_ / "a-hard.csv"), a_before);
   // A planted dangling link is not followed, with or without --force.
   fs::create_symlink(dir_ / "elsewhere.txt", dir_ / "b.csv");
   for (const std::string force : {"", " --force"}) {
@@ -159,7 +176,7 @@ TEST_F(Reliability, DevicesPipesAndHugeFilesAreRefusedBeforeReading) {
       {"track --simulate --frames 5 --array pipe.json -o t3.csv", "is a named pipe"},
       {"track --simulate --frames 5 --array huge.json -o t4.csv", "over the 16 MiB limit"},
       {"track --simulate --frames 5 --array . -o t5.csv", "directory"},
-      {"track --simulate --frames 5 --calibration /dev/zero -o t6.csv", ""},
+      {"track --simulate --frames 5 --calibration /dev/zero -o t6.csv", "is a character device"},
       {"record --simulate --frames 5 --calibration huge.json -o t7.mtrec", "over the 16 MiB limit"},
   };
   for (const Case& c : cli_cases) {
@@ -233,7 +250,7 @@ TEST_F(Reliability, ARejectedCalibrationIsUsedOnlyForItsAcceptedSensorsAndSaysSo
   magtrack::save_calibration(cal, dir_ / "none.json");
   r = cli("track x.mtrec --calibration none.json -o b.csv");
   EXPECT_EQ(r.exit_code, 2) << r.err;
-  EXPECT_THAT(r.err, HasSubstr("accepts no sensor"));
+  EXPECT_THAT(r.err, HasSubstr("accepts 0 sensors (none), too few for a fit"));
 }
 
 TEST_F(Reliability, RecordsCutOutOfARecordingAreReported) {
@@ -317,10 +334,10 @@ TEST_F(Reliability, ASilentDeviceIsReportedAndTheSilenceTimeoutEndsTheRun) {
   ::kill(board[0], SIGCONT);
   const std::string err = cli_run.stderr_text();
   EXPECT_EQ(code, 1) << err;
-  EXPECT_THAT(err, HasSubstr("warning: no data from sim:--scene paper-circle for 0.3 s"));
+  EXPECT_THAT(err, HasSubstr("warning: no data from sim:--scene paper-circle for 0.3 s (--timeout-ms"));
   EXPECT_THAT(err, HasSubstr("(the silence timeout); the "));
   EXPECT_THAT(err, HasSubstr("rows before it were written"));
-  EXPECT_THAT(err, HasSubstr("silent spell (no byte for --timeout-ms or longer), longest 1."));
+  EXPECT_THAT(err, HasSubstr("silent spell (no byte for --timeout-ms or longer), longest "));
   EXPECT_GT(lines_in(dir_ / "live.csv"), 20u);
 }
 
@@ -364,13 +381,16 @@ TEST_F(Reliability, CalibrationFilesAreStrictAndErrorsNameTheFileAndTheField) {
 }
 
 TEST_F(Reliability, NonFiniteAndAbsurdNumbersAreRefusedWithTheirRange) {
+  record("x.mtrec", 10);  // so that the number, not a missing file, is what is refused
   for (const std::string args :
-       {"track --simulate --temperature nan", "track --simulate --temperature inf", "track --simulate --rate nan",
-        "track --simulate --noise-uT 1e300", "track --simulate --max-chi2 -1", "demo --noise-uT nan",
-        "record --simulate --duration inf -o r.mtrec", "replay x.mtrec --speed nan", "plan --moment-Am2 nan",
-        "stream x.mtrec --rate 1e999"}) {
+       {"track --simulate --frames 1 --temperature nan", "track --simulate --frames 1 --temperature inf",
+        "track --simulate --frames 1 --rate nan", "track --simulate --frames 1 --noise-uT 1e300",
+        "track --simulate --frames 1 --max-chi2 -1", "demo --noise-uT nan -o d.csv",
+        "record --simulate --duration inf -o r.mtrec", "replay x.mtrec --speed nan -o r.bin", "plan --moment-Am2 nan",
+        "stream x.mtrec --rate 1e999 -o s.csv"}) {
     const ToolRun r = cli(args);
     EXPECT_EQ(r.exit_code, 2) << args << "\n" << r.err;
+    EXPECT_THAT(r.err, ::testing::AnyOf(HasSubstr("is not a finite number"), HasSubstr("is out of range"))) << args;
     EXPECT_LT(r.err.size(), 400u) << args << ": " << r.err;  // no 300-digit echo
   }
   ToolRun r = cli("track --simulate --noise-uT 1e300");

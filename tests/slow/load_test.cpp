@@ -99,9 +99,13 @@ class FrameStream {
 };
 
 TEST(Load, TwoMillionFramesWithOnePercentCorruptedInBoundedMemory) {
-  const fs::path dir = fs::temp_directory_path() / ("magtrack_load_test_" + std::to_string(::getpid()));
-  fs::remove_all(dir);
-  fs::create_directories(dir);
+  // The ~200 MB of recordings go with the folder however the test ends.
+  struct Scratch {
+    fs::path dir = fs::temp_directory_path() / ("magtrack_load_test_" + std::to_string(::getpid()));
+    Scratch() { fs::remove_all(dir), fs::create_directories(dir); }
+    ~Scratch() { fs::remove_all(dir); }
+  } scratch;
+  const fs::path& dir = scratch.dir;
   const std::string frames = std::to_string(kFrames);
   Finished r = run_measured({"record", "--simulate", "--frames", frames, "--seed", "5", "-o", "clean.mtrec", "-q"}, dir);
   ASSERT_EQ(r.exit_code, 0) << r.err;
@@ -147,7 +151,6 @@ TEST(Load, TwoMillionFramesWithOnePercentCorruptedInBoundedMemory) {
   EXPECT_EQ(decoded + missing + after_last, kFrames);
   EXPECT_LE(after_last, 2u);
   EXPECT_GT(rejected, kFrames / 200);  // about 1 % were corrupted, and rejected
-  fs::remove_all(dir);
 }
 
 }  // namespace

@@ -61,7 +61,7 @@ TEST(ReadRegularFile, RefusesAFileOverItsLimitBeforeReadingIt) {
   fs::resize_file(p, magtrack::kMaxJsonFileBytes + 1);  // sparse: nothing to read if the check were late
   const Error e = error_of([&] { (void)magtrack::read_regular_file(p, magtrack::kMaxJsonFileBytes, "sensor array file"); });
   EXPECT_THAT(e.what(), HasSubstr(p.string()));
-  EXPECT_THAT(e.what(), HasSubstr("over the 16 MiB limit for a sensor array file"));
+  EXPECT_THAT(e.what(), HasSubstr("16777217 bytes, over the 16 MiB limit for a sensor array file"));  // before reading
   EXPECT_EQ(e.kind(), ErrorKind::kInvalidInput);
 }
 
@@ -168,7 +168,7 @@ TEST(FilesReadBySource, NamesTheFilesOfFileSpecs) {
   EXPECT_EQ(magtrack::files_read_by_source(p.string()), std::vector<fs::path>{p});
   EXPECT_EQ(magtrack::files_read_by_source("sim:--scene tumble --eeprom b.eeprom"), std::vector<fs::path>{"b.eeprom"});
   EXPECT_TRUE(magtrack::files_read_by_source("usb").empty());
-  EXPECT_TRUE(magtrack::files_read_by_source("-").empty());
+  EXPECT_EQ(magtrack::files_read_by_source("-"), std::vector<fs::path>{"/dev/stdin"});  // whatever stdin is
 }
 
 TEST(Printable, EscapesControlCharactersAndBadUtf8KeepsText) {

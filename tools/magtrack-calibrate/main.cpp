@@ -74,7 +74,10 @@ void check_outputs(const Config& cfg) {
     } catch (const magtrack::Error& e) {
       throw BadInput(e.what());
     }
-    if (cfg.output == cfg.report) throw BadInput(fmt::format("-o and --report are the same file '{}'", out));
+    std::error_code same_ec;
+    if (!cfg.output.empty() && !cfg.report.empty() &&
+        std::filesystem::weakly_canonical(cfg.output, same_ec) == std::filesystem::weakly_canonical(cfg.report, same_ec))
+      throw BadInput(fmt::format("-o and --report are the same file '{}'", out));
     std::error_code ec;
     if (!cfg.overwrite && std::filesystem::exists(out, ec) && !std::filesystem::is_character_file(out, ec))
       throw BadInput(fmt::format("'{}' already exists and would be replaced: use --overwrite to replace it, or write "
@@ -118,8 +121,8 @@ int run(const Config& cfg) {
   const std::string bytes = read_bytes(cfg.input);
   const bool image = cfg.input_format == "image" || (cfg.input_format == "auto" && is_binary(bytes));
   if (image && bytes.size() > magtrack::kMaxCalibrationImageBytes)
-    throw BadInput(fmt::format("{}: {} bytes, over the 1 MiB limit for a calibration image (docs/cli.md, Limits)",
-                               cfg.input, bytes.size()));
+    throw BadInput(fmt::format("{}: {} bytes, over the {} MiB limit for a calibration image (docs/cli.md, Limits)",
+                               cfg.input, bytes.size(), magtrack::kMaxCalibrationImageBytes >> 20));
   magtrack::CalibrationSet set;
   std::string source;
   try {

@@ -132,8 +132,9 @@ int run_list() {
     const std::string id = d.vid != 0 ? fmt::format("{:04x}:{:04x}", d.vid, d.pid) : "-";
     std::string what = d.product;
     if (!d.note.empty()) what += (what.empty() ? "" : "; ") + d.note;
-    fmt::print("{:<36} {:<10} {:<26} {:<10} {}\n", d.spec, id, d.serial.empty() ? "-" : d.serial,
-               d.port_path.empty() ? "-" : d.port_path, what.empty() ? "-" : what);
+    // Serial and product strings are the device's: printed escaped.
+    fmt::print("{:<36} {:<10} {:<26} {:<10} {}\n", printable(d.spec), id, d.serial.empty() ? "-" : printable(d.serial),
+               d.port_path.empty() ? "-" : d.port_path, what.empty() ? "-" : printable(what));
   }
   return kExitOk;
 }

@@ -37,10 +37,11 @@ void LiveLine::clear() {
 
 namespace magtrack::cli {
 
-void SilenceWarner::on_silence(double silent_s) {
+void SilenceWarner::on_silence(double /*silent_s*/) {
   if (quiet_) return;
   if (live_ != nullptr) live_->clear();
-  fmt::print(stderr, "magtrack-cli: warning: no data from {} for {:.1f} s (is it still streaming?)\n", source_, silent_s);
+  fmt::print(stderr, "magtrack-cli: warning: no data from {} for {:g} s (--timeout-ms; is it still streaming?)\n",
+             source_, threshold_ms_ * 1e-3);
 }
 
 void SilenceWarner::on_resumed(double silent_s) {

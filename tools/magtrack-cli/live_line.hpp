@@ -34,15 +34,17 @@ class LiveLine {
 // the silent spells in the summary.
 class SilenceWarner final : public SilenceObserver {
  public:
-  SilenceWarner(std::string source, bool quiet, LiveLine* live = nullptr)
-      : source_(std::move(source)), quiet_(quiet), live_(live) {}
+  // threshold_ms: the --timeout-ms the warning names (the measured silence depends on when reads wake).
+  SilenceWarner(std::string source, double threshold_ms, bool quiet, LiveLine* live = nullptr)
+      : source_(std::move(source)), threshold_ms_(threshold_ms), quiet_(quiet), live_(live) {}
   void on_silence(double silent_s) override;
   void on_resumed(double silent_s) override;
-  // "  silence   2 silent spells (no byte for 2.0 s or more), longest 20.3 s", or nothing.
+  // "  silence   2 silent spells (no byte for --timeout-ms or longer), longest 20.3 s", or nothing.
   static void print_summary(const Session& s);
 
  private:
   std::string source_;
+  double threshold_ms_;
   bool quiet_;
   LiveLine* live_;
 };

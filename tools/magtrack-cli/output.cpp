@@ -46,8 +46,9 @@ OutputFile::OutputFile(const std::string& path, bool force) : path_(path) {
   }
   owned_.reset(::fdopen(fd, "wb"));
   if (!owned_) {
+    const int err = errno;
     ::close(fd);
-    throw RuntimeFailure(fmt::format("cannot write '{}': {}", path, std::strerror(errno)));
+    throw RuntimeFailure(fmt::format("cannot write '{}': {}", path, std::strerror(err)));
   }
   out_ = owned_.get();
 }

@@ -33,9 +33,9 @@ namespace {
 
 std::string read_text(const std::string& path, const char* what) {
   try {
-    return read_regular_file(path, kMaxJsonFileBytes, "calibration file");
+    return read_regular_file(path, kMaxJsonFileBytes, what);
   } catch (const Error& e) {
-    throw UsageError(fmt::format("{}: {}", what, e.what()));
+    throw UsageError(fmt::format("--calibration: {}", e.what()));
   }
 }
 
@@ -107,7 +107,7 @@ RecordingMetadata record_metadata(const RecordConfig& cfg, const Session& s) {
   meta.software = std::string("magtrack-cli ") + library_version();
   meta.note = cfg.note;
   if (!cfg.calibration_file.empty()) {
-    meta.calibration_json = read_text(cfg.calibration_file, "--calibration");
+    meta.calibration_json = read_text(cfg.calibration_file, "calibration file");
     try {
       static_cast<void>(calibration_from_json(meta.calibration_json));  // stored as given, once it is valid
     } catch (const Error& e) {
@@ -150,7 +150,7 @@ int run_record(const RecordConfig& cfg) {
   RecordingWriter writer = open_writer(cfg.output, meta, wopt);
   RecordingObserver observer(writer, s);
   s.set_byte_observer(&observer);
-  SilenceWarner silence(s.source().spec, cfg.quiet);
+  SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet);
   s.set_silence_observer(&silence);
   InterruptScope interrupt(&s);
   s.run([](const SessionFrame&) {});
@@ -287,7 +287,7 @@ int run_stream(const StreamConfig& cfg) {
   std::vector<double> values;
   values.reserve(3 * wire::kMaxSensors + 4);
   const bool flush_rows = s.source().live || cfg.realtime || s.source().spec == "-";
-  SilenceWarner silence(s.source().spec, cfg.quiet);
+  SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet);
   s.set_silence_observer(&silence);
   InterruptScope interrupt(&s);
   s.run([&](const SessionFrame& f) {

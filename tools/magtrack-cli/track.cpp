@@ -119,7 +119,7 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
   const double crb = c.bound_count > 0 ? c.bound_sum_mm / static_cast<double>(c.bound_count) : nan;
   fmt::print(stderr, "magtrack-cli track --simulate: scene {}, {} frames at {} Hz, array '{}' ({} sensors), seed {}, "
              "noise {} uT{}\n",
-             cfg.scene, c.frames, cfg.rate_hz, s.array().name, s.array().size(), cfg.seed, cfg.noise_ut,
+             cfg.scene, c.frames, cfg.rate_hz, printable(s.array().name), s.array().size(), cfg.seed, cfg.noise_ut,
              InterruptScope::interrupted() ? " (interrupted)" : "");
   print_common_summary(s, cfg.max_chi2_dof);
   fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
@@ -132,7 +132,7 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
 void print_source_summary(const TrackConfig& cfg, const Session& s, double wall_s) {
   const Source& src = s.source();
   fmt::print(stderr, "magtrack-cli track {}: {} frames, array '{}' ({} sensors, {}), calibration: {}{}\n", src.spec,
-             s.counters().frames, s.array().name, s.array().size(), s.array_origin(), s.calibration_origin(),
+             s.counters().frames, printable(s.array().name), s.array().size(), s.array_origin(), s.calibration_origin(),
              InterruptScope::interrupted() ? " (interrupted)" : "");
   if (src.recording != nullptr)
     fmt::print(stderr, "  source    recording of '{}' via {}; {}\n",
@@ -190,7 +190,7 @@ int run_track(const TrackConfig& cfg) {
   if (!s.calibration_warning().empty() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: {}\n", s.calibration_warning());
   LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
-  SilenceWarner silence(s.source().spec, cfg.quiet, &live);
+  SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet, &live);
   s.set_silence_observer(&silence);
 
   // Rows go out after every read when someone may be waiting for them (a device, a paced replay or

@@ -292,6 +292,7 @@ class MAGTRACK_EXPORT Session {
   void process(const Queued& q) noexcept;
   void poll_temperature() noexcept;
   void watch_silence(bool got_bytes) noexcept;
+  void notify_silence(bool silent, double silent_s) noexcept;
   static void spin_pause() noexcept;
 
   SessionOptions options_;

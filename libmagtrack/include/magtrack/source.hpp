@@ -66,8 +66,9 @@ MAGTRACK_EXPORT bool is_recording_file(const std::string& path);
 // The seed of the synthetic sensor errors a `sim:` spec's board uses, when its scene is fed by the
 // synthetic model (--scene paper-circle or tumble; --seed N, default 1); nothing otherwise.
 MAGTRACK_EXPORT std::optional<std::uint64_t> simulated_seed_of_spec(std::string_view spec);
-// The files a source spec reads (rec:FILE, file:FILE, a plain path, the --eeprom FILE of a sim: board),
-// for refuse_output_over_input (magtrack/files.hpp); none for a device, stdin or a malformed spec.
+// The files a source spec reads (rec:FILE, file:FILE, a plain path, /dev/stdin for -, the --eeprom FILE
+// of a sim: board), for refuse_output_over_input (magtrack/files.hpp); none for a device (exec: included:
+// what its program reads is not known) or a malformed spec.
 MAGTRACK_EXPORT std::vector<std::filesystem::path> files_read_by_source(std::string_view spec);
 
 // The array file at `path` (the paper's 3 + 5 array when empty). Throws magtrack::Error naming the file
