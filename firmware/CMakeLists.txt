@@ -108,7 +108,8 @@ add_library(magtrack_fw_sim STATIC
   sim/host_board.cpp
   sim/tcp_listener.cpp
   sim/link_faults.cpp
-  sim/pty_listener.cpp)
+  sim/pty_listener.cpp
+  sim/usb_host_port.cpp)
 magtrack_fw_layer_view(magtrack_fw_sim PUBLIC sim)
 target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_sim_models magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
@@ -171,4 +172,21 @@ if(TARGET magtrack::magtrack_static)
   target_sources(magtrack-fw-sim PRIVATE sim/library_feed.cpp)
   target_compile_definitions(magtrack-fw-sim PRIVATE MAGTRACK_FW_SIM_WITH_LIBRARY=1)
   target_link_libraries(magtrack-fw-sim PRIVATE magtrack::magtrack_static)
+endif()
+
+# magtrack-usb-sim: simulated boards on a umockdev-emulated USB bus (usbdevfs), so libmagtrack's libusb
+# transport runs against the firmware's real USB class in tests (tests/integration/usb_umockdev_test.cpp).
+# Needs umockdev (apt-get install umockdev libumockdev-dev) and the library's sensor model.
+find_package(PkgConfig QUIET)
+if(PkgConfig_FOUND)
+  pkg_check_modules(UMOCKDEV QUIET IMPORTED_TARGET umockdev-1.0)
+endif()
+if(UMOCKDEV_FOUND AND TARGET magtrack::magtrack_static)
+  add_executable(magtrack-usb-sim sim/usb_sim_main.cpp sim/library_feed.cpp)
+  target_link_libraries(magtrack-usb-sim PRIVATE magtrack_fw_sim magtrack::magtrack_static CLI11::CLI11
+    PkgConfig::UMOCKDEV ${MAGTRACK_FW_WARNINGS})
+  set(MAGTRACK_USB_SIM_BUILT ON CACHE INTERNAL "magtrack-usb-sim is part of the build")
+else()
+  message(STATUS "magtrack firmware: magtrack-usb-sim not built: umockdev not found (apt-get install umockdev libumockdev-dev); the USB tests will be skipped")
+  set(MAGTRACK_USB_SIM_BUILT OFF CACHE INTERNAL "magtrack-usb-sim is part of the build")
 endif()

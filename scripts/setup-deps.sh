@@ -5,6 +5,7 @@ set -euo pipefail
 
 # libudev-dev: libusb-1.0's private dependency, for `pkg-config --static magtrack` (tests/consumer).
 # python3-dev, python3-numpy, python3-pytest, pybind11-dev: the Python module and its tests (python/).
+# umockdev, libumockdev-dev: the emulated USB bus of magtrack-usb-sim, where the libusb transport is tested.
 packages=(
   build-essential cmake ninja-build pkg-config git python3 python3-venv
   libeigen3-dev libceres-dev libusb-1.0-0-dev libudev-dev libfmt-dev
@@ -12,6 +13,7 @@ packages=(
   gcc-arm-none-eabi libnewlib-arm-none-eabi libstdc++-arm-none-eabi-newlib qemu-system-arm
   clang libclang-rt-14-dev
   python3-dev python3-numpy python3-pytest pybind11-dev
+  umockdev libumockdev-dev
 )
 
 missing=()

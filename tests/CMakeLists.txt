@@ -55,6 +55,20 @@ foreach(t integration_virtual_device_test integration_device_faults_test)
   endif()
 endforeach()
 
+# The libusb transport against simulated boards on a umockdev-emulated bus (magtrack-usb-sim); the
+# test says it is skipped where umockdev was not found.
+if(TARGET integration_usb_umockdev_test)
+  if(TARGET magtrack-usb-sim)
+    target_compile_definitions(integration_usb_umockdev_test PRIVATE MAGTRACK_USB_SIM="$<TARGET_FILE:magtrack-usb-sim>")
+    add_dependencies(integration_usb_umockdev_test magtrack-usb-sim)
+  else()
+    target_compile_definitions(integration_usb_umockdev_test PRIVATE MAGTRACK_USB_SIM="")
+  endif()
+  if(TARGET magtrack-cli)
+    add_dependencies(integration_usb_umockdev_test magtrack-cli)
+  endif()
+endif()
+
 # The shared libraries export the public API only (hidden visibility, MAGTRACK_EXPORT).
 if(NOT MAGTRACK_SANITIZE)
   add_test(NAME integration_exported_symbols

@@ -6,6 +6,7 @@
 // time so every task, conversion and EEPROM poll sees the same board time as at speed 1. When the host
 // cannot keep up the board runs slower than asked (never skipping board time), so a slow machine or a
 // sanitizer build changes how long a run takes, not what the board does.
+#include <fcntl.h>
 #include <poll.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -150,18 +151,31 @@ Options parse_options(int argc, char** argv) {
 }
 
 // Loads the EEPROM image; a missing file is an erased chip (left empty), a file of another size an error.
-// The size is checked before reading, and only a regular file is read (/dev/zero or a FIFO would not end).
+// The size is checked before reading, and only a regular file is read (/dev/zero or a FIFO would not end):
+// looked at before it is opened (opening some devices has effects), and the opened file checked again, so
+// a file swapped in between is caught too.
 void load_eeprom(const std::string& path, std::vector<std::uint8_t>& mem) {
   struct stat st {};
   if (::stat(path.c_str(), &st) != 0) return;
-  if (!S_ISREG(st.st_mode)) fail("--eeprom " + path + ": not a regular file (give the file the EEPROM is kept in)");
-  if (static_cast<std::uint64_t>(st.st_size) != sim::SimEeprom::kSize)
-    fail("--eeprom " + path + ": " + std::to_string(st.st_size) + " bytes, expected " +
-         std::to_string(sim::SimEeprom::kSize) + " (a 24M01 image)");
-  std::ifstream in(path, std::ios::binary);
+  auto check = [&path](const struct stat& s) {
+    if (!S_ISREG(s.st_mode)) fail("--eeprom " + path + ": not a regular file (give the file the EEPROM is kept in)");
+    if (static_cast<std::uint64_t>(s.st_size) != sim::SimEeprom::kSize)
+      fail("--eeprom " + path + ": " + std::to_string(s.st_size) + " bytes, expected " +
+           std::to_string(sim::SimEeprom::kSize) + " (a 24M01 image)");
+  };
+  check(st);
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK | O_NOCTTY);
+  if (fd < 0) fail("--eeprom " + path + ": cannot open it: " + std::strerror(errno));
+  if (::fstat(fd, &st) != 0) fail("--eeprom " + path + ": cannot read it: " + std::strerror(errno));
+  check(st);
   std::vector<std::uint8_t> bytes(sim::SimEeprom::kSize);
-  if (!in.read(reinterpret_cast<char*>(bytes.data()), static_cast<std::streamsize>(bytes.size())))
-    fail("--eeprom " + path + ": cannot read it");
+  for (std::size_t done = 0; done < bytes.size();) {
+    const ssize_t n = ::read(fd, bytes.data() + done, bytes.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) fail("--eeprom " + path + ": cannot read it" + (n < 0 ? std::string(": ") + std::strerror(errno) : std::string(" (shorter than it was)")));
+    done += static_cast<std::size_t>(n);
+  }
+  ::close(fd);
   mem = std::move(bytes);
 }
 

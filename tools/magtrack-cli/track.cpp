@@ -160,8 +160,12 @@ InterruptScope::InterruptScope(Session* session) {
   g_interrupted = 0;
   g_session.store(session);
   previous_ = std::signal(SIGINT, on_sigint);
+  // A service manager's stop (SIGTERM) ends the run as Ctrl-C does: the summary is printed, the
+  // output closed and the device released, instead of the process dying mid-row.
+  previous_term_ = std::signal(SIGTERM, on_sigint);
 }
 InterruptScope::~InterruptScope() {
+  std::signal(SIGTERM, previous_term_);
   std::signal(SIGINT, previous_);
   g_session.store(nullptr);
 }

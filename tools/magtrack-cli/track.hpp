@@ -88,8 +88,8 @@ SimulationOptions simulation_of(const Config& c) {
 // Opens a session; a library Error becomes a UsageError (bad input) or a RuntimeFailure (unavailable).
 std::unique_ptr<Session> open_session(const SessionOptions& options);
 
-// While the object lives, SIGINT stops `session` (the summary is still printed). interrupted() says
-// whether it did.
+// While the object lives, SIGINT (Ctrl-C) and SIGTERM stop `session` (the summary is still printed).
+// interrupted() says whether one did.
 class InterruptScope {
  public:
   explicit InterruptScope(Session* session);
@@ -100,6 +100,7 @@ class InterruptScope {
 
  private:
   void (*previous_)(int) = nullptr;
+  void (*previous_term_)(int) = nullptr;
 };
 
 }  // namespace magtrack::cli
