@@ -27,6 +27,7 @@
 #include <cstdio>
 #include <cstring>
 #include <map>
+#include <sys/wait.h>
 #include <memory>
 #include <string>
 #include <vector>
@@ -44,6 +45,7 @@ constexpr unsigned kEmptyReapWaitMs = 2;
 constexpr std::uint32_t kMaxStepMs = 200;  // a host that falls behind slows the boards down
 
 struct Options {
+  std::vector<std::string> command;  // after --: run on the bus, then end with its exit status
   int devices = 1;
   std::uint64_t seed = 1;
   double speed = 1.0;
@@ -104,6 +106,9 @@ class UsbBus {
   void unplug_next();
   std::string dir() const;
   bool has_clients() const { return !clients_.empty(); }
+  void print_devices() const {
+    for (const auto& b : boards_) std::printf("device %s serial %s\n", b->devnode.c_str(), b->serial.c_str());
+  }
   // Forgets the clients whose connection is closed (their program closed the device or ended).
   void forget_closed();
 
@@ -238,7 +243,6 @@ bool UsbBus::start(std::string& why) {
       return false;
     }
     if (!add_to_sysfs(*b, descriptors, why)) return false;
-    std::printf("device %s serial %s\n", b->devnode.c_str(), b->serial.c_str());
     boards_.push_back(std::move(b));
   }
   board_ms_ = 1;
@@ -524,12 +528,64 @@ Options parse_options(int argc, char** argv) {
   app.add_option("--devices", o.devices, "boards on the bus, each with its own serial number")->check(CLI::Range(1, 8));
   app.add_option("--seed", o.seed, "sensor errors and noise of board 1 (board k: seed + 1000 (k - 1))");
   app.add_option("--speed", o.speed, "board time per wall-clock time")->check(CLI::Range(0.1, 100.0));
+  app.add_option("command", o.command,
+                 "after --: a program to run on the bus (under the umockdev preload, UMOCKDEV_DIR set); the "
+                 "bus then ends with its exit status")
+      ->expected(0, -1);
+  app.footer("Without a command the bus runs until SIGTERM or Ctrl-C; SIGUSR1 unplugs the first board still on it.\n"
+             "Example: magtrack-usb-sim --devices 2 -- magtrack-cli list\n");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     std::exit(app.exit(e));
   }
   return o;
+}
+
+// Runs `command` on the bus: under the umockdev preload, with the test bed's UMOCKDEV_DIR (and ASan's
+// link-order check off, which would refuse the preload for a sanitizer build). When it ends the loop
+// quits with its exit status (128 + N for signal N, as a shell says). False if it cannot start.
+struct CommandEnd {
+  GMainLoop* loop;
+  int* exit_code;
+};
+
+bool start_command(const std::vector<std::string>& command, const std::string& dir, GMainLoop* loop, int& exit_code) {
+  gchar** env = g_get_environ();
+  const gchar* preload = g_environ_getenv(env, "LD_PRELOAD");
+  const std::string preloads = std::string("libumockdev-preload.so.0") + (preload != nullptr ? std::string(":") + preload : "");
+  env = g_environ_setenv(env, "LD_PRELOAD", preloads.c_str(), TRUE);
+  env = g_environ_setenv(env, "UMOCKDEV_DIR", dir.c_str(), TRUE);
+  const gchar* asan = g_environ_getenv(env, "ASAN_OPTIONS");
+  const std::string asan_options = (asan != nullptr && *asan != '\0' ? std::string(asan) + ":" : "") + "verify_asan_link_order=0";
+  env = g_environ_setenv(env, "ASAN_OPTIONS", asan_options.c_str(), TRUE);
+  std::vector<gchar*> argv;
+  for (const std::string& a : command) argv.push_back(const_cast<gchar*>(a.c_str()));
+  argv.push_back(nullptr);
+  GPid pid = 0;
+  GError* error = nullptr;
+  const gboolean ok = g_spawn_async(nullptr, argv.data(), env,
+                                    static_cast<GSpawnFlags>(G_SPAWN_SEARCH_PATH | G_SPAWN_DO_NOT_REAP_CHILD |
+                                                             G_SPAWN_CHILD_INHERITS_STDIN),
+                                    nullptr, nullptr, &pid, &error);
+  g_strfreev(env);
+  if (!ok) {
+    std::fprintf(stderr, "magtrack-usb-sim: error: cannot run %s: %s\n", command.front().c_str(),
+                 error != nullptr ? error->message : "?");
+    g_clear_error(&error);
+    return false;
+  }
+  g_child_watch_add(
+      pid,
+      +[](GPid child, gint status, gpointer data) {
+        auto* end = static_cast<CommandEnd*>(data);
+        *end->exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+        g_spawn_close_pid(child);
+        g_main_loop_quit(end->loop);
+        delete end;
+      },
+      new CommandEnd{loop, &exit_code});
+  return true;
 }
 
 }  // namespace
@@ -542,9 +598,15 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "magtrack-usb-sim: error: %s\n", why.c_str());
     return 1;
   }
-  std::printf("UMOCKDEV_DIR=%s\n", bus.dir().c_str());
-  std::fflush(stdout);
   GMainLoop* loop = g_main_loop_new(nullptr, FALSE);
+  int exit_code = 0;
+  if (o.command.empty()) {
+    bus.print_devices();
+    std::printf("UMOCKDEV_DIR=%s\n", bus.dir().c_str());
+    std::fflush(stdout);
+  } else if (!start_command(o.command, bus.dir(), loop, exit_code)) {
+    return 1;
+  }
   const auto quit = +[](gpointer l) -> gboolean {
     g_main_loop_quit(static_cast<GMainLoop*>(l));
     return G_SOURCE_REMOVE;
@@ -572,5 +634,5 @@ int main(int argc, char** argv) {
   const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(1);
   for (bus.forget_closed(); bus.has_clients() && std::chrono::steady_clock::now() < end; bus.forget_closed())
     if (!g_main_context_iteration(nullptr, FALSE)) g_usleep(1000);
-  return 0;
+  return exit_code;
 }

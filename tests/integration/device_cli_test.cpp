@@ -17,6 +17,8 @@
 #include <magtrack/geometry.hpp>
 #include <magtrack/recording.hpp>
 
+#include "cli_run.hpp"
+
 namespace {
 
 namespace fs = std::filesystem;
@@ -25,27 +27,9 @@ using ::testing::Not;
 
 const std::string kCli = MAGTRACK_BINARY_DIR "/tools/magtrack-cli";
 
-struct CliRun {
-  int exit_code = -1;
-  std::string out, err;
-};
-
-std::string slurp(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
-// The rows of a CSV file below its header line.
-std::vector<std::string> csv_rows(const fs::path& p) {
-  std::istringstream lines(slurp(p));
-  std::vector<std::string> rows;
-  std::string row;
-  std::getline(lines, row);
-  while (std::getline(lines, row)) rows.push_back(row);
-  return rows;
-}
+using magtrack::testing::CliRun;
+using magtrack::testing::csv_rows;
+std::string slurp(const fs::path& p) { return magtrack::testing::slurp_file(p); }
 
 class DeviceCli : public ::testing::Test {
  protected:
@@ -58,17 +42,7 @@ class DeviceCli : public ::testing::Test {
   void TearDown() override { fs::remove_all(dir_); }
 
   // Runs magtrack-cli with `args` (shell syntax) in the scratch directory.
-  CliRun run(const std::string& args) {
-    const fs::path out = dir_ / "stdout.txt", err = dir_ / "stderr.txt";
-    const std::string cmd = "cd '" + dir_.string() + "' && '" + kCli + "' " + args + " >'" + out.string() + "' 2>'" +
-                            err.string() + "' </dev/null";
-    const int status = std::system(cmd.c_str());
-    CliRun r;
-    r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = slurp(out);
-    r.err = slurp(err);
-    return r;
-  }
+  CliRun run(const std::string& args) { return magtrack::testing::run_in(dir_, "'" + kCli + "' " + args); }
   fs::path dir_;
 };
 

@@ -7,25 +7,26 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <signal.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
-#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
 
+#include "cli_run.hpp"
 #include "process.hpp"
 
 namespace {
 
 namespace fs = std::filesystem;
 using magtrack::testing::BackgroundProcess;
+using magtrack::testing::CliRun;
+using magtrack::testing::csv_rows;
+using magtrack::testing::run_in;
 using magtrack::testing::slurp_file;
 using ::testing::HasSubstr;
 using ::testing::Not;
@@ -33,20 +34,6 @@ using ::testing::Not;
 const std::string kCli = MAGTRACK_BINARY_DIR "/tools/magtrack-cli";
 const std::string kUsbSim = MAGTRACK_USB_SIM;  // empty when umockdev was not found at configure time
 const std::string kSerial1 = "534900000000000000000001", kSerial2 = "534900000000000000000002";
-
-struct CliRun {
-  int exit_code = -1;
-  std::string out, err;
-};
-
-std::vector<std::string> csv_rows(const fs::path& p) {
-  std::istringstream lines(slurp_file(p));
-  std::vector<std::string> rows;
-  std::string row;
-  std::getline(lines, row);
-  while (std::getline(lines, row)) rows.push_back(row);
-  return rows;
-}
 
 class UsbUmockdev : public ::testing::Test {
  protected:
@@ -96,17 +83,7 @@ class UsbUmockdev : public ::testing::Test {
     return "env LD_PRELOAD=libumockdev-preload.so.0 UMOCKDEV_DIR='" + umockdev_dir_ +
            "' ASAN_OPTIONS=\"${ASAN_OPTIONS:+$ASAN_OPTIONS:}verify_asan_link_order=0\" ";
   }
-  CliRun run(const std::string& args) {
-    const fs::path out = dir_ / "stdout.txt", err = dir_ / "stderr.txt";
-    const std::string cmd = "cd '" + dir_.string() + "' && " + env() + "'" + kCli + "' " + args + " >'" +
-                            out.string() + "' 2>'" + err.string() + "' </dev/null";
-    const int status = std::system(cmd.c_str());
-    CliRun r;
-    r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = slurp_file(out);
-    r.err = slurp_file(err);
-    return r;
-  }
+  CliRun run(const std::string& args) { return run_in(dir_, env() + "'" + kCli + "' " + args); }
   // The CLI in the background (sh -c, for the environment).
   std::unique_ptr<BackgroundProcess> start_cli(const std::string& args, const std::string& name) {
     return std::make_unique<BackgroundProcess>(
