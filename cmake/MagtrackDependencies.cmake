@@ -29,6 +29,13 @@ endif()
 
 if(MAGTRACK_BUILD_TOOLS)
   magtrack_require(CLI11 DEBIAN libcli11-dev)
+  # The live view's HTTP server (magtrack-cli view, track --serve). Debian builds cpp-httplib as a shared
+  # library; its pkg-config file gives the definitions the library was built with (they change its ABI).
+  pkg_check_modules(HTTPLIB QUIET IMPORTED_TARGET cpp-httplib>=0.11)
+  if(NOT HTTPLIB_FOUND)
+    message(FATAL_ERROR "magtrack: cpp-httplib not found (magtrack-cli's live view). Install the Debian package: "
+                        "apt-get install libcpp-httplib-dev (or run scripts/setup-deps.sh)")
+  endif()
 endif()
 if(MAGTRACK_BUILD_TESTS)
   magtrack_require(GTest DEBIAN "libgtest-dev libgmock-dev")

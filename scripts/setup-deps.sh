@@ -5,6 +5,8 @@ set -euo pipefail
 
 # libudev-dev: libusb-1.0's private dependency, for `pkg-config --static magtrack` (tests/consumer).
 # python3-dev, python3-numpy, python3-pytest, pybind11-dev: the Python module and its tests (python/).
+# libcpp-httplib-dev: magtrack-cli's live view (view, track --serve); chromium, chromium-driver and
+# python3-selenium: the live view's test in a real browser (tests/browser).
 packages=(
   build-essential cmake ninja-build pkg-config git python3 python3-venv
   libeigen3-dev libceres-dev libusb-1.0-0-dev libudev-dev libfmt-dev
@@ -12,6 +14,7 @@ packages=(
   gcc-arm-none-eabi libnewlib-arm-none-eabi libstdc++-arm-none-eabi-newlib qemu-system-arm
   clang libclang-rt-14-dev
   python3-dev python3-numpy python3-pytest pybind11-dev
+  libcpp-httplib-dev chromium chromium-driver python3-selenium
 )
 
 missing=()

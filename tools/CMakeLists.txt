@@ -1,4 +1,5 @@
 # The command-line tools: thin layers of argument parsing and printing over libmagtrack.
+add_subdirectory(live)  # magtrack_live: the live view's server (magtrack-cli view, track --serve)
 foreach(tool magtrack-cli magtrack-calibrate)
   file(GLOB srcs CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${tool}/*.cpp")
   if(srcs)
@@ -6,6 +7,9 @@ foreach(tool magtrack-cli magtrack-calibrate)
     target_include_directories(${tool} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}/common")
     target_link_libraries(${tool} PRIVATE magtrack::magtrack_static magtrack_warnings CLI11::CLI11 fmt::fmt
       nlohmann_json::nlohmann_json)
+    if(tool STREQUAL "magtrack-cli")
+      target_link_libraries(${tool} PRIVATE magtrack_live)
+    endif()
     if(MAGTRACK_INSTALL)
       install(TARGETS ${tool} RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
     endif()

@@ -95,6 +95,8 @@ RowWriter::RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> co
     formats_.push_back("{:" + s + "}");
     keys_.push_back("\"" + c.name + "\":");
   }
+  line_ = std::make_unique<Buffer>();
+  if (out_ == nullptr) return;
   if (format_ == OutputFormat::kCsv) {
     std::string line;
     for (std::size_t i = 0; i < columns_.size(); ++i) {
@@ -114,53 +116,64 @@ void RowWriter::write(std::span<const double> values, std::string_view status) {
 }
 
 void RowWriter::write(std::span<const double> values, std::span<const std::string_view> texts) {
-  auto it = std::back_inserter(buffer_->b);
+  append_row(*buffer_, values, texts);
+  ++rows_;
+  if (buffer_->b.size() >= kFlushBytes) write_pending();
+}
+
+std::string_view RowWriter::format_row(std::span<const double> values, std::span<const std::string_view> texts) {
+  line_->b.clear();
+  append_row(*line_, values, texts);
+  return {line_->b.data(), line_->b.size()};
+}
+
+void RowWriter::append_row(Buffer& to, std::span<const double> values, std::span<const std::string_view> texts) {
+  fmt::memory_buffer& b = to.b;
+  auto it = std::back_inserter(b);
   const bool csv = format_ == OutputFormat::kCsv;
-  if (!csv) buffer_->b.push_back('{');
+  if (!csv) b.push_back('{');
   std::size_t v = 0;
   std::size_t t = 0;
   for (std::size_t i = 0; i < columns_.size(); ++i) {
-    if (i != 0) buffer_->b.push_back(',');
-    if (!csv) buffer_->b.append(std::string_view(keys_[i]));
+    if (i != 0) b.push_back(',');
+    if (!csv) b.append(std::string_view(keys_[i]));
     if (kinds_[i] == Kind::kText) {
       const std::string_view text = t < texts.size() ? texts[t] : std::string_view{};
       ++t;
-      if (!csv) buffer_->b.push_back('"');
-      buffer_->b.append(text);
-      if (!csv) buffer_->b.push_back('"');
+      if (!csv) b.push_back('"');
+      b.append(text);
+      if (!csv) b.push_back('"');
       continue;
     }
     const double x = v < values.size() ? values[v] : std::nan("");
     ++v;
     if (!std::isfinite(x)) {
-      buffer_->b.append(csv ? std::string_view("nan") : std::string_view("null"));
+      b.append(csv ? std::string_view("nan") : std::string_view("null"));
       continue;
     }
     switch (kinds_[i]) {
-      case Kind::kF0: append_fixed(buffer_->b, x, 0); break;
-      case Kind::kF1: append_fixed(buffer_->b, x, 1); break;
-      case Kind::kF3: append_fixed(buffer_->b, x, 3); break;
-      case Kind::kF4: append_fixed(buffer_->b, x, 4); break;
-      case Kind::kF5: append_fixed(buffer_->b, x, 5); break;
-      case Kind::kF6: append_fixed(buffer_->b, x, 6); break;
+      case Kind::kF0: append_fixed(b, x, 0); break;
+      case Kind::kF1: append_fixed(b, x, 1); break;
+      case Kind::kF3: append_fixed(b, x, 3); break;
+      case Kind::kF4: append_fixed(b, x, 4); break;
+      case Kind::kF5: append_fixed(b, x, 5); break;
+      case Kind::kF6: append_fixed(b, x, 6); break;
       case Kind::kE6: fmt::format_to(it, FMT_COMPILE("{:.6e}"), x); break;
       default: fmt::format_to(it, fmt::runtime(formats_[i]), x); break;
     }
   }
-  if (!csv) buffer_->b.push_back('}');
-  buffer_->b.push_back('\n');
-  ++rows_;
-  if (buffer_->b.size() >= kFlushBytes) write_pending();
+  if (!csv) b.push_back('}');
+  b.push_back('\n');
 }
 
 void RowWriter::write_pending() {
-  if (buffer_->b.size() != 0) std::fwrite(buffer_->b.data(), 1, buffer_->b.size(), out_);
+  if (buffer_->b.size() != 0 && out_ != nullptr) std::fwrite(buffer_->b.data(), 1, buffer_->b.size(), out_);
   buffer_->b.clear();
 }
 
 void RowWriter::flush() {
   write_pending();
-  std::fflush(out_);
+  if (out_ != nullptr) std::fflush(out_);
 }
 
 
@@ -178,7 +191,9 @@ const char* status_name(TrackStatus s) noexcept {
 PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth)
     : writer_(out, format, pose_columns(no_timing, truth)), no_timing_(no_timing), truth_(truth) {}
 
-void PoseRowWriter::write(const SessionFrame& f) noexcept {
+namespace {
+// The numbers of a pose row (pose_columns(no_timing, truth), the text column skipped); returns how many.
+std::size_t pose_row_values(const SessionFrame& f, bool no_timing, bool truth, std::array<double, 48>& values) noexcept {
   constexpr double kRadToDeg = 57.29577951308232;
   const Pose& pose = *f.pose;
   const bool have_model = pose.status != TrackStatus::kInvalidFrame;
@@ -187,7 +202,7 @@ void PoseRowWriter::write(const SessionFrame& f) noexcept {
   const DipoleEstimate& d = r.dipoles[0];
   const double nan = std::nan("");
   std::size_t n = 0;
-  auto put = [&](double x) { values_[n++] = x; };
+  auto put = [&](double x) { values[n++] = x; };
   auto v = [&](double x) { put(have_pose ? x : nan); };   // dipole quantities
   auto w = [&](double x) { put(have_model ? x : nan); };  // background model quantities
   put(f.time_s);
@@ -203,8 +218,8 @@ void PoseRowWriter::write(const SessionFrame& f) noexcept {
   for (int i = 0; i < 3; ++i) v(d.sigma_position(i) * 1e3);
   put(static_cast<double>(f.missing_before));
   put(static_cast<double>(f.rejected_before));
-  if (!no_timing_) put(f.fit_us);
-  if (truth_) {
+  if (!no_timing) put(f.fit_us);
+  if (truth) {
     const bool have_truth = f.truth != nullptr && !f.truth->dipoles.empty();
     const Dipole* t = have_truth ? &f.truth->dipoles[0] : nullptr;
     for (int i = 0; i < 3; ++i) put(t != nullptr ? t->position(i) * 1e3 : nan);
@@ -213,7 +228,25 @@ void PoseRowWriter::write(const SessionFrame& f) noexcept {
     put(f.error_mm);
     put(f.crb_mm);
   }
-  writer_.write(std::span<const double>(values_.data(), n), status_name(pose.status));
+  return n;
+}
+}  // namespace
+
+void PoseRowWriter::write(const SessionFrame& f) noexcept {
+  const std::size_t n = pose_row_values(f, no_timing_, truth_, values_);
+  writer_.write(std::span<const double>(values_.data(), n), status_name(f.pose->status));
+}
+
+PoseJsonFormatter::PoseJsonFormatter(bool no_timing, bool truth)
+    : writer_(nullptr, OutputFormat::kJsonl, pose_columns(no_timing, truth)), no_timing_(no_timing), truth_(truth) {}
+
+std::string_view PoseJsonFormatter::format(const SessionFrame& f) noexcept {
+  const std::size_t n = pose_row_values(f, no_timing_, truth_, values_);
+  const std::string_view status = status_name(f.pose->status);
+  std::string_view row = writer_.format_row(std::span<const double>(values_.data(), n),
+                                            std::span<const std::string_view>(&status, 1));
+  row.remove_suffix(1);  // the newline
+  return row;
 }
 
 }  // namespace magtrack

@@ -1,5 +1,5 @@
 // magtrack-cli: tracking from the command line. Thin: argument parsing here (one register_<subcommand>
-// each), printing in track.cpp (track, demo), record.cpp (record, replay, stream), plan.cpp and
+// each), printing in track.cpp (track, demo, view; its server in serve.cpp), record.cpp (record, replay, stream), plan.cpp and
 // device_commands.cpp; the pipeline is the library's magtrack::Session.
 //
 // Exit codes: 0 ok (also --help, --version), 1 runtime failure, 2 usage error or bad input.
@@ -75,7 +75,7 @@ void add_silence_options(CLI::App* cmd, double& timeout_ms, double& silence_time
 
 // Options shared by `track` and `demo`. `demo` has no source, so its help speaks of the simulation only.
 enum class Sources { kSimulatedOnly, kAlsoASource };
-void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format, Sources sources) {
+void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string* format, Sources sources) {
   const bool source = sources == Sources::kAlsoASource;
   cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
       ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
@@ -95,9 +95,10 @@ void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string
                   source ? "Sensor array JSON file (docs/geometry.md); default: the recording's, else the paper 3+5 array"
                          : "Sensor array JSON file (docs/geometry.md); default: the paper 3+5 array")
       ->check(CLI::ExistingFile);
-  cmd->add_option("--format", format, "Output format: csv or jsonl")
-      ->check(CLI::IsMember({"csv", "jsonl"}))
-      ->capture_default_str();
+  if (format != nullptr)
+    cmd->add_option("--format", *format, "Output format: csv or jsonl")
+        ->check(CLI::IsMember({"csv", "jsonl"}))
+        ->capture_default_str();
   cmd->add_flag("-q,--quiet", cfg.quiet, "No summary and no live line on stderr");
   cmd->add_flag("--no-timing", cfg.no_timing, "Omit the fit_us column (output then depends on the arguments only)");
   cmd->add_flag("--truth", cfg.truth, "Append the simulator's truth, the position error and the Cramer-Rao bound");
@@ -131,55 +132,104 @@ int run(F&& body) {
 // The exit code of the subcommand that ran (its callback sets it).
 int g_exit_code = kExitUsage;
 
+// The options of a tracking run, shared by `track` and `view` (everything but where rows go): the
+// source or the simulation, the array, calibration, tracker, temperature, pacing and silence. frames:
+// where --frames goes (its meaning depends on --simulate: see apply_tracking_options).
+CLI::Option* add_tracking_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string* format,
+                                  std::uint64_t& frames, const char* frames_help) {
+  cmd->add_option("source", cfg.source, kSourceHelp);
+  cmd->add_flag("--simulate", cfg.simulate,
+                "Use the simulated array (sensor errors on), through the wire format and the frame decoder");
+  CLI::Option* frames_opt = cmd->add_option("--frames", frames, frames_help)->check(kCount)->capture_default_str();
+  add_sim_options(cmd, cfg, format, Sources::kAlsoASource);
+  cmd->add_option("--calibration", cfg.calibration_file,
+                  "Calibration file (docs/calibration.md), or sim:SEED (the simulated device's own); default: the recording's");
+  cmd->add_option("--sensors", cfg.sensors, "K, sensors per frame of the source (default: the array's)")
+      ->check(CLI::Range(1, 64));
+  cmd->add_option("--temperature", cfg.temperature_c,
+                  "The board's temperature, degC: checked against the calibration's (the 'recalibrate' alert); "
+                  "simulated: the array runs at it while its calibration stays at the reference 25 C; "
+                  "default for a device: the device's own reading")
+      ->check(kTemperatureC);
+  cmd->add_option("--temperature-interval", cfg.temperature_interval_s,
+                  "Live device: ask its temperature every this many seconds while streaming (0: only at the start)")
+      ->check(CLI::Range(0.0, 86400.0))
+      ->capture_default_str();
+  cmd->add_option("--speed", cfg.speed, "With --realtime on a recording: replay this many times faster")
+      ->check(kSpeed)
+      ->capture_default_str();
+  add_silence_options(cmd, cfg.timeout_ms, cfg.silence_timeout_s);
+  cmd->add_flag("--busy-poll", cfg.busy_poll,
+                "Source: wait for bytes by spinning on non-blocking reads instead of sleeping (lowest latency; "
+                "burns a whole CPU core while it runs; docs/cli.md, Speed)");
+  cmd->add_option("--max-clients", cfg.max_clients, "Live view: event streams served at once (more are refused)")
+      ->check(CLI::Range(1, 64))
+      ->capture_default_str();
+  return frames_opt;
+}
+
+// After parsing: with a source, --frames limits the poses (default: all), --rate is the device's,
+// --noise-uT the model's.
+void apply_tracking_options(CLI::App* cmd, const CLI::Option* frames_opt, magtrack::cli::TrackConfig& cfg,
+                            std::uint64_t frames) {
+  cfg.frames = frames;
+  if (cfg.simulate) return;
+  if (frames_opt->count() == 0) cfg.frames = 0;
+  if (cmd->get_option("--rate")->count() != 0) cfg.source_rate_hz = cfg.rate_hz;
+  if (cmd->get_option("--noise-uT")->count() != 0) cfg.noise_model_ut = cfg.noise_ut;
+}
+
 void register_track(CLI::App& app) {
   // The option structs live as long as the program (the callback runs after parsing).
   static magtrack::cli::TrackConfig track_cfg;
   static std::string track_format = "csv";
   static std::uint64_t track_frames = 1000;
   CLI::App* track = app.add_subcommand("track", "Track the magnet and write one pose per frame");
-  track->add_option("source", track_cfg.source, kSourceHelp);
-  track->add_flag("--simulate", track_cfg.simulate,
-                  "Use the simulated array (sensor errors on), through the wire format and the frame decoder");
-  CLI::Option* track_frames_opt =
-      track->add_option("--frames", track_frames, "Frames to simulate (0: until Ctrl-C); with a source: at most this many (default all)")
-          ->check(kCount)
-          ->capture_default_str();
+  CLI::Option* track_frames_opt = add_tracking_options(
+      track, track_cfg, &track_format, track_frames,
+      "Frames to simulate (0: until Ctrl-C); with a source: at most this many (default all)");
   track->add_flag("--force", track_cfg.force, "Replace the output file if it exists (never an input)");
   track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
-  add_sim_options(track, track_cfg, track_format, Sources::kAlsoASource);
-  track->add_option("--calibration", track_cfg.calibration_file,
-                    "Calibration file (docs/calibration.md), or sim:SEED (the simulated device's own); default: the recording's");
-  track->add_option("--sensors", track_cfg.sensors, "K, sensors per frame of the source (default: the array's)")
-      ->check(CLI::Range(1, 64));
-  track->add_option("--temperature", track_cfg.temperature_c,
-                    "The board's temperature, degC: checked against the calibration's (the 'recalibrate' alert); "
-                    "simulated: the array runs at it while its calibration stays at the reference 25 C; "
-                    "default for a device: the device's own reading")
-      ->check(kTemperatureC);
-  track->add_option("--temperature-interval", track_cfg.temperature_interval_s,
-                    "Live device: ask its temperature every this many seconds while streaming (0: only at the start)")
-      ->check(CLI::Range(0.0, 86400.0))
-      ->capture_default_str();
-  track->add_option("--speed", track_cfg.speed, "With --realtime on a recording: replay this many times faster")
-      ->check(kSpeed)
-      ->capture_default_str();
-  add_silence_options(track, track_cfg.timeout_ms, track_cfg.silence_timeout_s);
-  track->add_flag("--busy-poll", track_cfg.busy_poll,
-                  "Source: wait for bytes by spinning on non-blocking reads instead of sleeping (lowest latency; "
-                  "burns a whole CPU core while it runs; docs/cli.md, Speed)");
+  track->add_option("--serve", track_cfg.serve,
+                    "Also serve the live view and the pose stream at [HOST:]PORT while writing rows (HOST: 127.0.0.1 "
+                    "unless given; PORT 0: any free one; docs/cli.md, Live view)");
   track->footer("Examples:\n  magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv\n"
-                "  magtrack-cli track rec:session.mtrec -o poses.csv\n  cat capture.bin | magtrack-cli track - --rate 100\n");
+                "  magtrack-cli track rec:session.mtrec -o poses.csv\n  cat capture.bin | magtrack-cli track - --rate 100\n"
+                "  magtrack-cli track usb -o poses.csv --serve 8080\n");
 
   track->callback([track, track_frames_opt] {
-    track_cfg.frames = track_frames;
-    if (!track_cfg.simulate) {
-      // With a source, --frames limits the rows (default: all), --rate is the device's, --noise-uT the model's.
-      if (track_frames_opt->count() == 0) track_cfg.frames = 0;
-      if (track->get_option("--rate")->count() != 0) track_cfg.source_rate_hz = track_cfg.rate_hz;
-      if (track->get_option("--noise-uT")->count() != 0) track_cfg.noise_model_ut = track_cfg.noise_ut;
-    }
+    apply_tracking_options(track, track_frames_opt, track_cfg, track_frames);
     track_cfg.format = kFormats.at(track_format);
     g_exit_code = run([] { return magtrack::cli::run_track(track_cfg); });
+  });
+}
+
+void register_view(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::TrackConfig view_cfg;
+  static std::uint64_t view_frames = 0;
+  static std::string view_host = "127.0.0.1";
+  static int view_port = 7790;
+  CLI::App* view = app.add_subcommand(
+      "view", "Track and show the magnet live in a web browser; serve the poses to other programs (docs/cli.md, Live view)");
+  CLI::Option* frames_opt = add_tracking_options(
+      view, view_cfg, nullptr, view_frames,
+      "Frames to simulate (0: until Ctrl-C); with a source: at most this many (default all)");
+  view->add_option("--port", view_port, "TCP port to serve on (0: any free one; the URL is printed)")
+      ->check(CLI::Range(0, 65535))
+      ->capture_default_str();
+  view->add_option("--host", view_host,
+                   "Address to listen on: 127.0.0.1 (this machine only) unless given; 0.0.0.0 for every interface")
+      ->capture_default_str();
+  view->footer("Serves until Ctrl-C, also after the source has ended (the last pose stays on the page).\n"
+               "Examples:\n  magtrack-cli view --simulate --realtime --port 8080\n"
+               "  magtrack-cli view usb --calibration board.json --port 8080\n");
+
+  view->callback([view, frames_opt] {
+    apply_tracking_options(view, frames_opt, view_cfg, view_frames);
+    const bool v6 = view_host.find(':') != std::string::npos && view_host.front() != '[';
+    view_cfg.serve = fmt::format("{}{}{}:{}", v6 ? "[" : "", view_host, v6 ? "]" : "", view_port);
+    g_exit_code = run([] { return magtrack::cli::run_view(view_cfg); });
   });
 }
 
@@ -280,7 +330,7 @@ void register_demo(CLI::App& app) {
       "demo", "Same as 'track --simulate --frames 2000 --scene circle -o demo.csv', with the summary");
   demo->add_flag("--force", demo_cfg.force, "Replace the output file if it exists (never an input)");
   demo->add_option("-o,--output", demo_cfg.output, "Output file; - for stdout")->capture_default_str();
-  add_sim_options(demo, demo_cfg, demo_format, Sources::kSimulatedOnly);
+  add_sim_options(demo, demo_cfg, &demo_format, Sources::kSimulatedOnly);
 
   demo->callback([] {
     demo_cfg.simulate = true;
@@ -337,6 +387,7 @@ int main(int argc, char** argv) {
   app.footer("Exit codes: 0 ok, 1 runtime failure, 2 usage error or bad input. Documentation: docs/cli.md\n");
 
   register_track(app);
+  register_view(app);
   register_record(app);
   register_replay(app);
   register_stream(app);

@@ -9,6 +9,7 @@
 #include <csignal>
 #include <cstdio>
 #include <memory>
+#include <optional>
 #include <string>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -20,6 +21,7 @@
 #include <magtrack/source.hpp>
 
 #include "live_line.hpp"
+#include "serve.hpp"
 
 namespace magtrack::cli {
 namespace {
@@ -156,13 +158,15 @@ void print_source_summary(const TrackConfig& cfg, const Session& s, double wall_
 
 }  // namespace
 
-InterruptScope::InterruptScope(Session* session) {
+InterruptScope::InterruptScope(Session* session, bool also_sigterm) : also_sigterm_(also_sigterm) {
   g_interrupted = 0;
   g_session.store(session);
   previous_ = std::signal(SIGINT, on_sigint);
+  if (also_sigterm_) previous_term_ = std::signal(SIGTERM, on_sigint);
 }
 InterruptScope::~InterruptScope() {
   std::signal(SIGINT, previous_);
+  if (also_sigterm_) std::signal(SIGTERM, previous_term_);
   g_session.store(nullptr);
 }
 bool InterruptScope::interrupted() noexcept { return g_interrupted != 0; }
@@ -178,18 +182,24 @@ std::unique_ptr<Session> open_session(const SessionOptions& options) {
 
 int run_track(const TrackConfig& cfg) {
   check_config(cfg);
-  check_output(cfg.output, cfg.force, {cfg.source}, {cfg.array_file, cfg.calibration_file});
+  if (cfg.rows) check_output(cfg.output, cfg.force, {cfg.source}, {cfg.array_file, cfg.calibration_file});
   const std::unique_ptr<Session> session = open_session(session_options(cfg));
   Session& s = *session;
-  OutputFile output(cfg.output, cfg.force);
-  PoseRowWriter rows(output.get(), cfg.format, cfg.no_timing, cfg.truth);
+  std::optional<OutputFile> output;
+  std::optional<PoseRowWriter> rows;
+  if (cfg.rows) {
+    output.emplace(cfg.output, cfg.force);
+    rows.emplace(output->get(), cfg.format, cfg.no_timing, cfg.truth);
+  }
+  std::optional<LiveService> live_view;
+  if (!cfg.serve.empty()) live_view.emplace(cfg, s);
   bool recalibrate = s.temperature().recalibrate();
   if (recalibrate && !cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", s.temperature().message());
   if (s.nominal_calibration() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", s.source().spec, s.calibration_origin());
   if (!s.calibration_warning().empty() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: {}\n", s.calibration_warning());
-  LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
+  LiveLine live(live_view_wanted(cfg.quiet, output && output->is_stdout()));
   SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet, &live);
   s.set_silence_observer(&silence);
 
@@ -197,11 +207,14 @@ int run_track(const TrackConfig& cfg) {
   // simulation, a pipe on stdin); a file, also one redirected to stdin, is read and written in blocks.
   const bool flush_each_read =
       s.source().live || cfg.realtime || (s.source().spec == "-" && !stdin_is_regular_file());
-  InterruptScope interrupt(&s);
+  InterruptScope interrupt(&s, cfg.serve_after_end);
   const auto wall_start = std::chrono::steady_clock::now();
   s.run([&](const SessionFrame& f) {
-    rows.write(f);
-    if (flush_each_read && f.end_of_burst) rows.flush();
+    if (rows) {
+      rows->write(f);
+      if (flush_each_read && f.end_of_burst) rows->flush();
+    }
+    if (live_view) live_view->publish(f, s);
     if (f.recalibrate != recalibrate) {
       recalibrate = f.recalibrate;
       if (recalibrate && !cfg.quiet) {
@@ -216,19 +229,38 @@ int run_track(const TrackConfig& cfg) {
     }
   });
   live.clear();
-  rows.flush();
-  output.finish();
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
+  if (rows) {
+    rows->flush();
+    output->finish();
+  }
+  if (live_view) {
+    live_view->source_ended();
+    if (cfg.serve_after_end && !InterruptScope::interrupted()) {
+      fmt::print(stderr, "magtrack-cli: the source has ended ({}); still serving its last pose: Ctrl-C to quit\n",
+                 to_string(s.end()));
+      live_view->serve_until_interrupted();
+    }
+  }
 
   if (!cfg.quiet) {
     if (cfg.simulate) print_simulated_summary(cfg, s, wall);
     else print_source_summary(cfg, s, wall);
-    if (!output.is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", rows.rows(), cfg.output);
+    if (rows && !output->is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", rows->rows(), cfg.output);
   }
+  if (live_view) live_view->finish(cfg.quiet);
+  const std::uint64_t written = rows ? rows->rows() : s.counters().frames;
   if (s.end() == SessionEnd::kSourceFailed)
-    throw RuntimeFailure(fmt::format("{}; the {} rows before it were written", s.end_message(), rows.rows()));
+    throw RuntimeFailure(fmt::format("{}; the {} {} before it were {}", s.end_message(), written,
+                                     rows ? "rows" : "poses", rows ? "written" : "served"));
   if (const std::optional<std::string> why = s.no_frames_reason()) throw UsageError(*why);
   return 0;
+}
+
+int run_view(TrackConfig cfg) {
+  cfg.rows = false;
+  cfg.serve_after_end = true;
+  return run_track(cfg);
 }
 
 SensorArray load_array(const std::string& file) {

@@ -62,6 +62,11 @@ struct TrackConfig {
   // A live device: its temperature is asked before the stream starts and every this many seconds while
   // it runs (0: only before), unless --temperature gives it (magtrack::Session).
   double temperature_interval_s = 10.0;
+  // The live view (tools/live): serve the poses over HTTP at [HOST:]PORT (empty: no server).
+  std::string serve;
+  std::size_t max_clients = 8;    // event streams at once
+  bool rows = true;               // write pose rows (`view` writes none)
+  bool serve_after_end = false;   // `view`: keep serving the last pose after the source ends, until Ctrl-C
 };
 
 // The array of --array FILE (the paper's 3 + 5 array when empty); a bad file is a UsageError that says
@@ -70,6 +75,8 @@ SensorArray load_array(const std::string& file);
 
 // Runs the pipeline; returns the exit code. Throws UsageError / RuntimeFailure.
 int run_track(const TrackConfig& config);
+// `view`: run_track without rows, serving the live view until Ctrl-C.
+int run_view(TrackConfig config);
 
 // The in-process simulation a command's --scene, --seed, --noise-uT, --rate, --corrupt and --frames
 // describe (TrackConfig, RecordConfig).
@@ -88,11 +95,11 @@ SimulationOptions simulation_of(const Config& c) {
 // Opens a session; a library Error becomes a UsageError (bad input) or a RuntimeFailure (unavailable).
 std::unique_ptr<Session> open_session(const SessionOptions& options);
 
-// While the object lives, SIGINT stops `session` (the summary is still printed). interrupted() says
-// whether it did.
+// While the object lives, SIGINT (and SIGTERM with also_sigterm) stops `session` (the summary is still
+// printed). interrupted() says whether it did.
 class InterruptScope {
  public:
-  explicit InterruptScope(Session* session);
+  explicit InterruptScope(Session* session, bool also_sigterm = false);
   ~InterruptScope();
   InterruptScope(const InterruptScope&) = delete;
   InterruptScope& operator=(const InterruptScope&) = delete;
@@ -100,6 +107,8 @@ class InterruptScope {
 
  private:
   void (*previous_)(int) = nullptr;
+  void (*previous_term_)(int) = nullptr;
+  bool also_sigterm_ = false;
 };
 
 }  // namespace magtrack::cli

@@ -47,7 +47,8 @@ MAGTRACK_EXPORT const char* status_name(TrackStatus status) noexcept;
 class MAGTRACK_EXPORT RowWriter {
  public:
   // Writes to `out` (not owned). The CSV header is written by the constructor. Rows are buffered:
-  // written when 64 KiB are pending, by flush(), and by the destructor.
+  // written when 64 KiB are pending, by flush(), and by the destructor. out == nullptr: a formatter
+  // only (format_row(); no header, and write() must not be called).
   RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> columns);
   ~RowWriter();
   RowWriter(const RowWriter&) = delete;
@@ -61,6 +62,9 @@ class MAGTRACK_EXPORT RowWriter {
   void write(const std::vector<double>& values, const std::vector<std::string_view>& texts) {
     write(std::span<const double>(values), std::span<const std::string_view>(texts));
   }
+  // Formats one row (as write() would, with its newline) into a buffer of its own and returns it, valid
+  // until the next call; nothing is written or counted. No allocation once the buffer has grown.
+  std::string_view format_row(std::span<const double> values, std::span<const std::string_view> texts);
   // Writes the pending rows to the FILE and flushes it (for live output).
   void flush();
   const std::vector<Column>& columns() const { return columns_; }
@@ -69,7 +73,9 @@ class MAGTRACK_EXPORT RowWriter {
  private:
   // How a number column is printed: fixed with 0..6 decimals, or exponent with 6.
   enum class Kind : std::uint8_t { kText, kF0, kF1, kF3, kF4, kF5, kF6, kE6, kOther };
+  struct Buffer;
   void write_pending();
+  void append_row(Buffer& to, std::span<const double> values, std::span<const std::string_view> texts);
 
   std::FILE* out_;
   OutputFormat format_;
@@ -77,8 +83,8 @@ class MAGTRACK_EXPORT RowWriter {
   std::vector<Kind> kinds_;
   std::vector<std::string> formats_;  // "{:<spec>}" for kOther
   std::vector<std::string> keys_;     // JSON: "\"name\":"
-  struct Buffer;
   std::unique_ptr<Buffer> buffer_;
+  std::unique_ptr<Buffer> line_;  // format_row()'s
   std::uint64_t rows_ = 0;
 };
 
@@ -90,6 +96,21 @@ class MAGTRACK_EXPORT PoseRowWriter {
   void write(const SessionFrame& frame) noexcept;
   void flush() { writer_.flush(); }
   std::uint64_t rows() const { return writer_.rows(); }
+
+ private:
+  RowWriter writer_;
+  bool no_timing_, truth_;
+  std::array<double, 48> values_{};
+};
+
+// One pose as one JSON object, the same keys and numbers as a JSON Lines row of PoseRowWriter (without
+// the newline): what a live stream sends per frame. No allocation once its buffer has grown.
+class MAGTRACK_EXPORT PoseJsonFormatter {
+ public:
+  PoseJsonFormatter(bool no_timing, bool truth);
+  // frame.pose must be set. Valid until the next call.
+  std::string_view format(const SessionFrame& frame) noexcept;
+  const std::vector<Column>& columns() const { return writer_.columns(); }
 
  private:
   RowWriter writer_;
