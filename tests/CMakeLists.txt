@@ -28,6 +28,24 @@ foreach(label unit integration slow)
   endforeach()
 endforeach()
 
+# The live view's server (tools/live) and magtrack-cli's view / track --serve.
+if(TARGET integration_live_server_test)
+  target_link_libraries(integration_live_server_test PRIVATE magtrack_live)
+  add_dependencies(integration_live_server_test magtrack-cli)
+endif()
+# The live view in a real browser (headless Chromium driven by Selenium; skipped without Chromium). Its
+# screenshot is the test's artefact: tests/browser/live_view.png in the build tree.
+if(TARGET magtrack-cli AND NOT MAGTRACK_SANITIZE)
+  find_program(MAGTRACK_SYSTEM_PYTHON3 NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
+  find_program(MAGTRACK_SYSTEM_PYTHON3 NAMES python3)
+  if(MAGTRACK_SYSTEM_PYTHON3)
+    add_test(NAME browser_live_view
+      COMMAND ${MAGTRACK_SYSTEM_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/browser/live_view_test.py
+        --cli $<TARGET_FILE:magtrack-cli> --artefacts ${CMAKE_CURRENT_BINARY_DIR}/browser)
+    set_tests_properties(browser_live_view PROPERTIES LABELS "integration;browser" SKIP_RETURN_CODE 77 TIMEOUT 300)
+  endif()
+endif()
+
 # Integration tests that run the tools need them built first.
 if(TARGET integration_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_cli_test magtrack-cli)

@@ -1,0 +1,159 @@
+// PosePublisher and PoseSubscription: the lines are the JSON Lines rows (same keys, same numbers), the
+// extras are appended, publishing allocates nothing, a reader that falls behind skips and counts, and
+// a reader on another thread gets an increasing, whole sequence of lines.
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include <cstdio>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <magtrack/pose_output.hpp>
+#include <magtrack/pose_publisher.hpp>
+#include <magtrack/session.hpp>
+
+#include "allocation_counter.hpp"
+
+namespace magtrack {
+namespace {
+
+SessionOptions simulated(std::uint64_t frames) {
+  SessionOptions o;
+  o.simulation = SimulationOptions{};
+  o.simulation->frames = frames;
+  return o;
+}
+
+// The JSON Lines rows `track --format jsonl --truth` writes for the same session.
+std::vector<std::string> jsonl_rows(std::uint64_t frames) {
+  Session s(simulated(frames));
+  char* data = nullptr;
+  std::size_t size = 0;
+  std::FILE* mem = open_memstream(&data, &size);
+  {
+    PoseRowWriter rows(mem, OutputFormat::kJsonl, /*no_timing=*/true, /*truth=*/true);
+    s.run([&](const SessionFrame& f) { rows.write(f); });
+    rows.flush();
+  }
+  std::fclose(mem);
+  std::vector<std::string> lines;
+  std::string text(data, size);
+  std::free(data);
+  for (std::size_t start = 0, nl; (nl = text.find('\n', start)) != std::string::npos; start = nl + 1)
+    lines.push_back(text.substr(start, nl - start));
+  return lines;
+}
+
+PosePublisherOptions options(std::size_t slots = 256) {
+  PosePublisherOptions o;
+  o.slots = slots;
+  o.no_timing = true;
+  o.truth = true;
+  return o;
+}
+
+TEST(PosePublisher, LinesAreTheJsonLinesRows) {
+  const std::vector<std::string> expected = jsonl_rows(120);
+  Session s(simulated(120));
+  PosePublisher pub(s.array().size(), options());
+  PoseSubscription sub(pub);
+  PoseSubscription with_extras(pub, /*extras=*/true);
+  std::string line;
+  std::size_t i = 0;
+  s.run([&](const SessionFrame& f) {
+    pub.publish(f, s);
+    ASSERT_EQ(sub.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);
+    EXPECT_EQ(line, expected.at(i));
+    ASSERT_EQ(with_extras.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);
+    const nlohmann::json j = nlohmann::json::parse(line);
+    const nlohmann::json row = nlohmann::json::parse(expected.at(i));
+    for (const auto& [key, value] : row.items()) EXPECT_EQ(j.at(key), value) << key;
+    ASSERT_EQ(j.size(), row.size() + 2);
+    ASSERT_EQ(j.at("b_uT").size(), s.array().size());
+    for (std::size_t k = 0; k < s.array().size(); ++k)
+      EXPECT_NEAR(j["b_uT"][k].get<double>(), f.field->field.col(static_cast<Eigen::Index>(k)).norm() * 1e6, 1e-3);
+    EXPECT_EQ(j.at("recalibrate"), false);
+    ++i;
+  });
+  EXPECT_EQ(i, expected.size());
+  EXPECT_EQ(sub.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kTimeout);
+  pub.close();
+  EXPECT_EQ(sub.next(line, std::chrono::milliseconds(1000)), PoseSubscription::Next::kClosed);
+  EXPECT_EQ(sub.delivered(), expected.size());
+  EXPECT_EQ(sub.skipped(), 0u);
+  EXPECT_EQ(pub.counters().poses, expected.size());
+}
+
+TEST(PosePublisher, PublishingAllocatesNothing) {
+  Session s(simulated(300));
+  PosePublisher pub(s.array().size(), options());
+  long allocations = -1;
+  std::uint64_t n = 0;
+  s.run([&](const SessionFrame& f) {
+    if (++n == 50) {  // after the warm-up (the formatter's buffers have grown)
+      CountAllocations counter;
+      for (int i = 0; i < 200; ++i) pub.publish(f, s);
+      allocations = counter.count();
+    } else {
+      pub.publish(f, s);
+    }
+  });
+  EXPECT_EQ(allocations, 0);
+}
+
+TEST(PosePublisher, SlowReaderSkipsToTheNewestAndCounts) {
+  Session s(simulated(1000));
+  PosePublisher pub(s.array().size(), options(/*slots=*/16));
+  PoseSubscription sub(pub);  // opened before the first pose: starts at pose 0
+  std::vector<std::uint64_t> seqs;
+  s.run([&](const SessionFrame& f) { pub.publish(f, s); seqs.push_back(f.raw->sequence); });
+  ASSERT_EQ(seqs.size(), 1000u);
+  std::string line;
+  ASSERT_EQ(sub.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);
+  EXPECT_EQ(nlohmann::json::parse(line).at("seq"), seqs.back());  // the newest, not the oldest kept
+  EXPECT_EQ(sub.skipped(), 999u);
+  EXPECT_EQ(sub.delivered(), 1u);
+  // A pose the ring has moved past is refused, not torn.
+  EXPECT_EQ(pub.read(0, line, false), PosePublisher::Read::kOverwritten);
+  EXPECT_EQ(pub.read(1000, line, false), PosePublisher::Read::kNotYet);
+}
+
+TEST(PosePublisher, ConcurrentReaderGetsWholeIncreasingLines) {
+  Session s(simulated(4000));
+  PosePublisher pub(s.array().size(), options(/*slots=*/32));
+  std::uint64_t delivered = 0, skipped = 0, bad = 0;
+  std::int64_t last_seq = -1;
+  bool started = false;
+  std::atomic<bool> reader_ready{false};
+  std::thread reader([&] {
+    PoseSubscription sub(pub, true);
+    reader_ready = true;
+    std::string line;
+    for (;;) {
+      const PoseSubscription::Next n = sub.next(line, std::chrono::seconds(10));
+      if (n != PoseSubscription::Next::kPose) break;
+      const nlohmann::json j = nlohmann::json::parse(line, nullptr, /*allow_exceptions=*/false);
+      if (j.is_discarded() || !j.contains("recalibrate")) {
+        ++bad;
+        continue;
+      }
+      const std::int64_t seq = j.at("seq").get<std::int64_t>();
+      if (seq <= last_seq) ++bad;
+      last_seq = seq;
+      started = true;
+    }
+    delivered = sub.delivered();
+    skipped = sub.skipped();
+  });
+  while (!reader_ready) std::this_thread::yield();
+  s.run([&](const SessionFrame& f) { pub.publish(f, s); });
+  pub.close();
+  reader.join();
+  EXPECT_TRUE(started);
+  EXPECT_EQ(bad, 0u);
+  EXPECT_EQ(delivered + skipped, 4000u);  // the reader began before the first pose
+}
+
+}  // namespace
+}  // namespace magtrack
