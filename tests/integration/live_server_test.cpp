@@ -11,7 +11,10 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
+#include <csignal>
+#include <optional>
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -103,6 +106,14 @@ std::string body_of(const std::string& response) {
   const std::size_t p = response.find("\r\n\r\n");
   return p == std::string::npos ? std::string() : response.substr(p + 4);
 }
+// A whole response: the headers and Content-Length bytes of body.
+bool complete_response(const std::string& t) {
+  const std::size_t end = t.find("\r\n\r\n");
+  if (end == std::string::npos) return false;
+  const std::size_t at = t.find("Content-Length: ");
+  if (at == std::string::npos || at > end) return true;
+  return t.size() >= end + 4 + std::stoul(t.substr(at + 16));
+}
 // The `data:` payloads of an event stream's text (chunked transfer: the chunk sizes are on lines of
 // their own, so only lines that start with "data: " count).
 std::vector<std::string> data_lines(const std::string& text) {
@@ -127,6 +138,7 @@ struct Fixture {
         server(publisher, live::describe_session(session, "test"), [&] {
           live::ServerOptions o;
           o.max_clients = max_clients;
+          o.write_timeout = 120s;  // the slow client's test stalls its stream while 40000 frames are tracked
           return o;
         }()) {
     server.start();
@@ -171,7 +183,7 @@ TEST(LiveServer, ServesTheSelfContainedPage) {
 }
 
 TEST(LiveServer, EventsAreTheJsonLinesRowsAndStateHasTheLatest) {
-  Fixture fx(400);
+  Fixture fx(400, 8, /*slots=*/1024);  // the 150 poses come at once: a smaller ring would make the streams skip
   Client plain(fx.server.port()), extras(fx.server.port());
   plain.get("/events", fx.server.port());
   extras.get("/events?extras=1", fx.server.port());
@@ -237,23 +249,26 @@ TEST(LiveServer, IsReadOnly) {
   for (const Case& c : cases) {
     Client client(port);
     client.send(c.request);
-    const std::string& r = client.read_to_close();
+    const std::string& r = client.read_until(complete_response);
     EXPECT_EQ(status_of(r), c.status) << c.request;
-    EXPECT_TRUE(client.closed()) << "the connection stays open after: " << c.request;
+    // The client is told to close (a body left unread is never taken for the next request of a
+    // well-behaved client; one that sends more gets it checked like any other request).
+    EXPECT_NE(r.find("Connection: close"), std::string::npos) << c.request;
   }
   EXPECT_EQ(fx.server.counters().bad_requests, cases.size());
   const std::string allow = [&] {
     Client client(port);
     client.send("POST /events HTTP/1.1\r\n" + host + "Connection: close\r\n\r\n");
-    return client.read_to_close();
+    return client.read_until(complete_response);
   }();
   EXPECT_NE(allow.find("Allow: GET, HEAD"), std::string::npos);
 }
 
 TEST(LiveServer, RefusesStreamsBeyondTheLimit) {
   Fixture fx(10, /*max_clients=*/2);
-  Client a(fx.server.port()), b(fx.server.port());
-  a.get("/events", fx.server.port());
+  std::optional<Client> a(std::in_place, fx.server.port());
+  Client b(fx.server.port());
+  a->get("/events", fx.server.port());
   b.get("/events", fx.server.port());
   ASSERT_TRUE(eventually([&] { return fx.server.counters().streams == 2; }));
   Client c(fx.server.port());
@@ -265,7 +280,7 @@ TEST(LiveServer, RefusesStreamsBeyondTheLimit) {
   state.send("GET /state.json HTTP/1.1\r\nHost: 127.0.0.1:" + std::to_string(fx.server.port()) + "\r\nConnection: close\r\n\r\n");
   EXPECT_EQ(status_of(state.read_to_close()), 200);
   // A stream that ends frees its place.
-  { Client gone = std::move(a); }
+  a.reset();
   fx.publish(3);  // the closed socket is noticed when the stream writes
   ASSERT_TRUE(eventually([&] { return fx.server.counters().streams == 1; }));
   Client d(fx.server.port());

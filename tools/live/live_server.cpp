@@ -5,6 +5,7 @@
 #include <nlohmann/json.hpp>
 
 #include <charconv>
+#include <sys/socket.h>
 #include <cmath>
 #include <string>
 
@@ -73,8 +74,14 @@ Server::Server(const PosePublisher& publisher, std::string session_json, const S
   http_->new_task_queue = [workers] { return new httplib::ThreadPool(workers); };
   http_->set_keep_alive_timeout(2);
   http_->set_read_timeout(5, 0);
-  http_->set_write_timeout(5, 0);
+  http_->set_write_timeout(static_cast<time_t>(options_.write_timeout.count()), 0);
   http_->set_payload_max_length(0);
+  // SO_REUSEADDR only: a restart binds at once, but a port another program listens on stays taken
+  // (httplib's default adds SO_REUSEPORT, with which a second server would silently share the port).
+  http_->set_socket_options([](socket_t sock) {
+    int yes = 1;
+    ::setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);
+  });
   add_routes();
   if (options_.port == 0) {
     port_ = http_->bind_to_any_port(options_.host);

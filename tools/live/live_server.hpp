@@ -36,6 +36,8 @@ struct ServerOptions {
   int port = 0;                    // 0: a free port (url() says which)
   std::size_t max_clients = 8;     // event streams at once
   std::chrono::milliseconds keepalive{15000};  // a comment line on a stream without poses this long
+  // A client that takes no byte for this long is dropped (its stream skips poses meanwhile).
+  std::chrono::seconds write_timeout{5};
 };
 
 // "[HOST:]PORT" (HOST may be a name, an IPv4 address or [IPv6]); throws std::invalid_argument naming
