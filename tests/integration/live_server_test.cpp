@@ -302,7 +302,10 @@ TEST(LiveServer, ClientThatReadsNothingSkipsPosesAndNeverHoldsPublishing) {
   fx.publisher.close();
   // Now read: the stream delivers what it could and ends at the newest pose, having skipped the rest.
   const std::string last_seq = "\"seq\":" + std::to_string(nlohmann::json::parse(rows.back()).at("seq").get<std::uint64_t>()) + ",";
-  slow.read_until([&](const std::string& t) { return t.find(last_seq) != std::string::npos; }, 60s);
+  slow.read_until([&](const std::string& t) {  // the whole event of the newest pose
+    const std::size_t at = t.find(last_seq);
+    return at != std::string::npos && t.find("\n\n", at) != std::string::npos;
+  }, 60s);
   const std::vector<std::string> got = data_lines(slow.text());
   ASSERT_FALSE(got.empty());
   EXPECT_NE(got.back().find(last_seq), std::string::npos);
