@@ -19,7 +19,9 @@ Commands: one logical line each (a trailing backslash continues it; a here-docum
 command), run by `bash -o pipefail -c`;
 they must exit 0. `CMD &` starts a background job (%1, %2, ...); a job with `--listen tcp:HOST:PORT`
 is given a free port instead (port 0) and the runner waits until it prints `listening on tcp:HOST:N`;
-the documented HOST:PORT is then replaced by HOST:N in every later command of the document.
+the documented HOST:PORT is then replaced by HOST:N in every later command of the document. So is a
+magtrack-cli job with `--port PORT` or `--serve [HOST:]PORT` (the live view): it gets port 0, the runner
+waits for `live view at http://HOST:N/`, and 127.0.0.1:PORT and localhost:PORT become ...:N.
 `kill %N` sends SIGTERM to job N, which must exit 0. A command whose comment says `until Ctrl-C` is
 run until its output file (`-o FILE`) holds a row, then sent SIGINT, and must exit 0.
 
@@ -47,6 +49,10 @@ FENCE = re.compile(r"^(?P<indent>\s*)(?P<fence>```+)(?P<info>.*)$")
 NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 LISTEN_OPTION = re.compile(r"--listen\s+tcp:(?P<host>[^\s:]+):(?P<port>\d+)")
 LISTENING_LINE = re.compile(r"listening on tcp:(?P<host>[^\s:]+):(?P<port>\d+)")
+# magtrack-cli's live view (`view --port PORT`, `track --serve [HOST:]PORT`): started on a free port too;
+# it prints "live view at http://HOST:N/".
+SERVE_OPTION = re.compile(r"(?P<flag>--port\s+|--serve\s+(?:[^\s:]+:)?)(?P<port>\d+)")
+LIVE_VIEW_LINE = re.compile(r"live view at http://(?P<host>[^\s/]+):(?P<port>\d+)/")
 OUTPUT_FILE = re.compile(r"(?:^|\s)(?:-o|--output)\s+(?P<file>\S+)")
 COMMAND_TIMEOUT_S = 180  # a bound for a hung command on a loaded machine, not a speed check
 READY_TIMEOUT_S = 60
@@ -185,7 +191,7 @@ class Job:
     def _drain(self, stream, sink):
         for line in stream:
             sink.append(line)
-            m = LISTENING_LINE.search(line)
+            m = LISTENING_LINE.search(line) or LIVE_VIEW_LINE.search(line)
             if m and self.listening is None:
                 self.listening = (m.group("host"), m.group("port"))
                 self.ready.set()
@@ -248,20 +254,28 @@ class DocRunner:
 
     def start_job(self, command, where):
         listen = LISTEN_OPTION.search(command)
+        serve = SERVE_OPTION.search(command) if not listen and "magtrack-cli" in command else None
         if listen:  # a free port instead of the documented one
             command = command[:listen.start()] + f"--listen tcp:{listen.group('host')}:0" + command[listen.end():]
+        elif serve:
+            command = command[:serve.start()] + serve.group("flag") + "0" + command[serve.end():]
         job = Job(command, self.scratch, self.env)
         self.jobs.append(job)
         if self.verbose:
             print(f"  job %{len(self.jobs)}  {command}", flush=True)
-        if not listen:
+        if not listen and not serve:
             return True
         if not job.ready.wait(READY_TIMEOUT_S) or job.listening is None:
             code = job.stop()
-            self.fail(where, f"'{command}' did not print 'listening on tcp:...' (exit {code}):\n{tail(''.join(job.err))}")
+            what = "listening on tcp:..." if listen else "live view at http://..."
+            self.fail(where, f"'{command}' did not print '{what}' (exit {code}):\n{tail(''.join(job.err))}")
             return False
-        documented = f"tcp:{listen.group('host')}:{listen.group('port')}"
-        self.addresses[documented] = f"tcp:{job.listening[0]}:{job.listening[1]}"
+        if listen:
+            documented = f"tcp:{listen.group('host')}:{listen.group('port')}"
+            self.addresses[documented] = f"tcp:{job.listening[0]}:{job.listening[1]}"
+        else:  # the URLs of the documented port, by every loopback name
+            for name in ("127.0.0.1", "localhost"):
+                self.addresses[f"{name}:{serve.group('port')}"] = f"{name}:{job.listening[1]}"
         return True
 
     def kill_job(self, command, where):
@@ -448,6 +462,12 @@ def self_test():
             check(False, f"a bad marker is refused: {bad!r}")
         except DocError:
             pass
+    m = SERVE_OPTION.search("magtrack-cli view --simulate --port 7790 -q")
+    check(m is not None and m.group("port") == "7790", "view --port is found")
+    m = SERVE_OPTION.search("magtrack-cli track --simulate --serve 127.0.0.1:8080 -o x.csv")
+    check(m is not None and m.group("port") == "8080" and m.group("flag") == "--serve 127.0.0.1:", "--serve HOST:PORT is found")
+    m = LIVE_VIEW_LINE.search("magtrack-cli: live view at http://127.0.0.1:45097/ (poses: ...)")
+    check(m is not None and m.group("port") == "45097", "the live view's URL line is read")
     print("self-test", "passed" if ok else "FAILED")
     return ok
 

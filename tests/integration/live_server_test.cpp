@@ -321,6 +321,23 @@ TEST(LiveServer, ClientThatReadsNothingSkipsPosesAndNeverHoldsPublishing) {
   EXPECT_EQ(c.delivered + c.skipped, 40000u);
 }
 
+TEST(LiveServer, CountEndsTheStream) {
+  Fixture fx(100);
+  Client c(fx.server.port());
+  c.get("/events?count=3", fx.server.port());
+  ASSERT_TRUE(eventually([&] { return fx.server.counters().streams == 1; }));
+  fx.publish(10);
+  // The chunked body ends (the zero-length chunk) after the third pose.
+  c.read_until([](const std::string& t) { return t.find("\r\n0\r\n\r\n") != std::string::npos; });
+  EXPECT_EQ(data_lines(c.text()).size(), 3u);
+  EXPECT_NE(c.text().find("\r\n0\r\n\r\n"), std::string::npos);
+  for (const char* bad : {"/events?count=0", "/events?count=x", "/events?count=-1"}) {
+    Client b(fx.server.port());
+    b.get(bad, fx.server.port());
+    EXPECT_EQ(status_of(b.read_until(complete_response)), 400) << bad;
+  }
+}
+
 TEST(LiveServer, ListenAddresses) {
   EXPECT_EQ(live::parse_listen_address("8080").port, 8080);
   EXPECT_EQ(live::parse_listen_address("8080").host, "127.0.0.1");

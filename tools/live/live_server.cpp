@@ -167,11 +167,21 @@ void Server::add_routes() {
   });
   http_->Get("/events", [this](const httplib::Request& req, httplib::Response& res) {
     const std::string extras = req.get_param_value("extras");
-    open_stream(extras == "1" || extras == "true", res);
+    const std::string count_text = req.get_param_value("count");
+    std::uint64_t count = 0;
+    if (!count_text.empty()) {
+      const auto [end, ec] = std::from_chars(count_text.data(), count_text.data() + count_text.size(), count);
+      if (ec != std::errc() || end != count_text.data() + count_text.size() || count == 0) {
+        bad_.fetch_add(1);
+        refuse(res, 400, "count: a whole number of poses, 1 or more (the stream ends after them)");
+        return;
+      }
+    }
+    open_stream(extras == "1" || extras == "true", count, res);
   });
 }
 
-void Server::open_stream(bool extras, httplib::Response& res) {
+void Server::open_stream(bool extras, std::uint64_t count, httplib::Response& res) {
   if (streams_.fetch_add(1) >= options_.max_clients) {
     streams_.fetch_sub(1);
     refused_.fetch_add(1);
@@ -190,7 +200,7 @@ void Server::open_stream(bool extras, httplib::Response& res) {
   auto state = std::make_shared<State>(State{PoseSubscription(publisher_, extras), {}, {}});
   res.set_chunked_content_provider(
       "text/event-stream",
-      [this, state](std::size_t, httplib::DataSink& sink) {
+      [this, state, count](std::size_t, httplib::DataSink& sink) {
         while (!stopping_.load()) {
           const PoseSubscription::Next n = state->sub.next(state->line, kStreamPoll);
           if (const std::uint64_t s = state->sub.skipped(); s != state->skipped_reported) {
@@ -212,7 +222,9 @@ void Server::open_stream(bool extras, httplib::Response& res) {
             continue;
           }
           state->last_sent = now;
-          return sink.write(state->event.data(), state->event.size());  // false: the client is gone
+          if (!sink.write(state->event.data(), state->event.size())) return false;  // the client is gone
+          if (count != 0 && n == PoseSubscription::Next::kPose && state->sub.delivered() >= count) sink.done();
+          return true;
         }
         return false;
       },

@@ -3,10 +3,11 @@
 //
 //   GET /            the page (HTML, CSS and JS in the binary; no external reference)
 //   GET /events      Server-Sent Events: one `data:` line per pose, the JSON object of a JSON Lines pose
-//                    row (`?extras=1`: with "b_uT" and "recalibrate" appended; the page's stream)
+//                    row (`?extras=1`: with "b_uT" and "recalibrate" appended, the page's stream;
+//                    `?count=N`: the stream ends after N poses, for scripts)
 //   GET /state.json  the latest pose (with the extras), the counters, the streams and the session
 //
-// Anything else: 404; another method: 405; a request body: 413; a Host header other than the loopback
+// Anything else: 404; another method: 405; a bad count: 400; a request body: 413; a Host header other than the loopback
 // names while bound to a loopback address: 403 (a web page elsewhere cannot reach it by DNS rebinding).
 // At most max_clients event streams at once (503 beyond). A stream that cannot keep up skips poses
 // (PoseSubscription; counted): the tracking thread never waits for a client.
@@ -78,7 +79,7 @@ class Server {
   void add_routes();
   bool allowed_host(std::string_view host) const;
   std::string state_json() const;
-  void open_stream(bool extras, httplib::Response& response);
+  void open_stream(bool extras, std::uint64_t count, httplib::Response& response);
 
   const PosePublisher& publisher_;
   std::string session_json_;

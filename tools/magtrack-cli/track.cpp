@@ -119,9 +119,9 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
   const double nan = std::nan("");
   const double rms = c.error_count > 0 ? std::sqrt(c.squared_error_sum_mm2 / static_cast<double>(c.error_count)) : nan;
   const double crb = c.bound_count > 0 ? c.bound_sum_mm / static_cast<double>(c.bound_count) : nan;
-  fmt::print(stderr, "magtrack-cli track --simulate: scene {}, {} frames at {} Hz, array '{}' ({} sensors), seed {}, "
+  fmt::print(stderr, "magtrack-cli {} --simulate: scene {}, {} frames at {} Hz, array '{}' ({} sensors), seed {}, "
              "noise {} uT{}\n",
-             cfg.scene, c.frames, cfg.rate_hz, printable(s.array().name), s.array().size(), cfg.seed, cfg.noise_ut,
+             cfg.serve_after_end ? "view" : "track", cfg.scene, c.frames, cfg.rate_hz, printable(s.array().name), s.array().size(), cfg.seed, cfg.noise_ut,
              InterruptScope::interrupted() ? " (interrupted)" : "");
   print_common_summary(s, cfg.max_chi2_dof);
   fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
@@ -133,7 +133,8 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
 
 void print_source_summary(const TrackConfig& cfg, const Session& s, double wall_s) {
   const Source& src = s.source();
-  fmt::print(stderr, "magtrack-cli track {}: {} frames, array '{}' ({} sensors, {}), calibration: {}{}\n", src.spec,
+  fmt::print(stderr, "magtrack-cli {} {}: {} frames, array '{}' ({} sensors, {}), calibration: {}{}\n",
+             cfg.serve_after_end ? "view" : "track", src.spec,
              s.counters().frames, printable(s.array().name), s.array().size(), s.array_origin(), s.calibration_origin(),
              InterruptScope::interrupted() ? " (interrupted)" : "");
   if (src.recording != nullptr)
