@@ -9,6 +9,8 @@
 #include <benchmark/benchmark.h>
 
 #include <chrono>
+#include <string>
+#include <thread>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -22,6 +24,7 @@
 
 #include <magtrack/frame_decoder.hpp>
 #include <magtrack/pose_output.hpp>
+#include <magtrack/pose_publisher.hpp>
 #include <magtrack/recording.hpp>
 #include <magtrack/session.hpp>
 #include <magtrack/sim_device.hpp>
@@ -120,6 +123,45 @@ void BM_TrackRecordingToCsv(benchmark::State& state) {
   state.counters["rest_us"] = (wall_s - fit_s) * 1e6 / rows;
 }
 BENCHMARK(BM_TrackRecordingToCsv)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// The same with the live view's publisher fed every frame (magtrack-cli track --serve): what serving
+// adds to the tracking thread. Arg 0: nobody listening; 1: a reader thread taking every pose it can
+// (a stream), so the publisher also wakes a sleeping reader.
+void BM_TrackRecordingToCsvAndPublish(benchmark::State& state) {
+  const Fixture& f = fixture();
+  std::FILE* devnull = std::fopen("/dev/null", "wb");
+  double rows = 0.0, wall_s = 0.0;
+  std::uint64_t delivered = 0, skipped = 0;
+  for (auto _ : state) {
+    const auto t0 = std::chrono::steady_clock::now();
+    Session session(f.session_options());
+    PosePublisher publisher(session.array().size());
+    std::thread reader;
+    if (state.range(0) == 1)
+      reader = std::thread([&] {
+        PoseSubscription sub(publisher, /*extras=*/true);
+        std::string line;
+        while (sub.next(line, std::chrono::seconds(5)) == PoseSubscription::Next::kPose) {}
+        delivered += sub.delivered();
+        skipped += sub.skipped();
+      });
+    PoseRowWriter rows_out(devnull, OutputFormat::kCsv, /*no_timing=*/true, false);
+    session.run([&](const SessionFrame& frame) {
+      rows_out.write(frame);
+      publisher.publish(frame, session);
+    });
+    rows_out.flush();
+    publisher.close();
+    if (reader.joinable()) reader.join();
+    wall_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    rows += static_cast<double>(session.counters().frames);
+  }
+  std::fclose(devnull);
+  state.SetItemsProcessed(static_cast<std::int64_t>(rows));
+  state.counters["total_us"] = wall_s * 1e6 / rows;
+  if (state.range(0) == 1) state.counters["skipped_share"] = static_cast<double>(skipped) / static_cast<double>(skipped + delivered);
+}
+BENCHMARK(BM_TrackRecordingToCsvAndPublish)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 // The same without the fit: what the CLI adds around Tracker::update (read, decode, calibrate, format,
 // write), measured directly.

@@ -239,7 +239,7 @@ int run_track(const TrackConfig& cfg) {
     live_view->source_ended();
     if (cfg.serve_after_end && !InterruptScope::interrupted()) {
       fmt::print(stderr, "magtrack-cli: the source has ended ({}); still serving its last pose: Ctrl-C to quit\n",
-                 to_string(s.end()));
+                 s.end() == SessionEnd::kSourceFailed ? s.end_message() : std::string(to_string(s.end())));
       live_view->serve_until_interrupted();
     }
   }
