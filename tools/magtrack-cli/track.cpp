@@ -9,6 +9,7 @@
 #include <csignal>
 #include <cstdio>
 #include <memory>
+#include <optional>
 #include <string>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -20,6 +21,7 @@
 #include <magtrack/source.hpp>
 
 #include "live_line.hpp"
+#include "serve.hpp"
 
 namespace magtrack::cli {
 namespace {
@@ -117,9 +119,9 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
   const double nan = std::nan("");
   const double rms = c.error_count > 0 ? std::sqrt(c.squared_error_sum_mm2 / static_cast<double>(c.error_count)) : nan;
   const double crb = c.bound_count > 0 ? c.bound_sum_mm / static_cast<double>(c.bound_count) : nan;
-  fmt::print(stderr, "magtrack-cli track --simulate: scene {}, {} frames at {} Hz, array '{}' ({} sensors), seed {}, "
+  fmt::print(stderr, "magtrack-cli {} --simulate: scene {}, {} frames at {} Hz, array '{}' ({} sensors), seed {}, "
              "noise {} uT{}\n",
-             cfg.scene, c.frames, cfg.rate_hz, printable(s.array().name), s.array().size(), cfg.seed, cfg.noise_ut,
+             cfg.serve_after_end ? "view" : "track", cfg.scene, c.frames, cfg.rate_hz, printable(s.array().name), s.array().size(), cfg.seed, cfg.noise_ut,
              InterruptScope::interrupted() ? " (interrupted)" : "");
   print_common_summary(s, cfg.max_chi2_dof);
   fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
@@ -131,7 +133,8 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
 
 void print_source_summary(const TrackConfig& cfg, const Session& s, double wall_s) {
   const Source& src = s.source();
-  fmt::print(stderr, "magtrack-cli track {}: {} frames, array '{}' ({} sensors, {}), calibration: {}{}\n", src.spec,
+  fmt::print(stderr, "magtrack-cli {} {}: {} frames, array '{}' ({} sensors, {}), calibration: {}{}\n",
+             cfg.serve_after_end ? "view" : "track", src.spec,
              s.counters().frames, printable(s.array().name), s.array().size(), s.array_origin(), s.calibration_origin(),
              InterruptScope::interrupted() ? " (interrupted)" : "");
   if (src.recording != nullptr)
@@ -182,18 +185,24 @@ std::unique_ptr<Session> open_session(const SessionOptions& options) {
 
 int run_track(const TrackConfig& cfg) {
   check_config(cfg);
-  check_output(cfg.output, cfg.force, {cfg.source}, {cfg.array_file, cfg.calibration_file});
+  if (cfg.rows) check_output(cfg.output, cfg.force, {cfg.source}, {cfg.array_file, cfg.calibration_file});
   const std::unique_ptr<Session> session = open_session(session_options(cfg));
   Session& s = *session;
-  OutputFile output(cfg.output, cfg.force);
-  PoseRowWriter rows(output.get(), cfg.format, cfg.no_timing, cfg.truth);
+  std::optional<OutputFile> output;
+  std::optional<PoseRowWriter> rows;
+  if (cfg.rows) {
+    output.emplace(cfg.output, cfg.force);
+    rows.emplace(output->get(), cfg.format, cfg.no_timing, cfg.truth);
+  }
+  std::optional<LiveService> live_view;
+  if (!cfg.serve.empty()) live_view.emplace(cfg, s);
   bool recalibrate = s.temperature().recalibrate();
   if (recalibrate && !cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", s.temperature().message());
   if (s.nominal_calibration() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", s.source().spec, s.calibration_origin());
   if (!s.calibration_warning().empty() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: {}\n", s.calibration_warning());
-  LiveLine live(live_view_wanted(cfg.quiet, output.is_stdout()));
+  LiveLine live(live_view_wanted(cfg.quiet, output && output->is_stdout()));
   SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet, &live);
   s.set_silence_observer(&silence);
 
@@ -204,8 +213,11 @@ int run_track(const TrackConfig& cfg) {
   InterruptScope interrupt(&s);
   const auto wall_start = std::chrono::steady_clock::now();
   s.run([&](const SessionFrame& f) {
-    rows.write(f);
-    if (flush_each_read && f.end_of_burst) rows.flush();
+    if (rows) {
+      rows->write(f);
+      if (flush_each_read && f.end_of_burst) rows->flush();
+    }
+    if (live_view) live_view->publish(f, s);
     if (f.recalibrate != recalibrate) {
       recalibrate = f.recalibrate;
       if (recalibrate && !cfg.quiet) {
@@ -220,19 +232,38 @@ int run_track(const TrackConfig& cfg) {
     }
   });
   live.clear();
-  rows.flush();
-  output.finish();
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
+  if (rows) {
+    rows->flush();
+    output->finish();
+  }
+  if (live_view) {
+    live_view->source_ended();
+    if (cfg.serve_after_end && !InterruptScope::interrupted()) {
+      fmt::print(stderr, "magtrack-cli: the source has ended ({}); still serving its last pose: Ctrl-C to quit\n",
+                 s.end() == SessionEnd::kSourceFailed ? s.end_message() : std::string(to_string(s.end())));
+      live_view->serve_until_interrupted();
+    }
+  }
 
   if (!cfg.quiet) {
     if (cfg.simulate) print_simulated_summary(cfg, s, wall);
     else print_source_summary(cfg, s, wall);
-    if (!output.is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", rows.rows(), cfg.output);
+    if (rows && !output->is_stdout()) fmt::print(stderr, "  output    {} rows -> {}\n", rows->rows(), cfg.output);
   }
+  if (live_view) live_view->finish(cfg.quiet);
+  const std::uint64_t written = rows ? rows->rows() : s.counters().frames;
   if (s.end() == SessionEnd::kSourceFailed)
-    throw RuntimeFailure(fmt::format("{}; the {} rows before it were written", s.end_message(), rows.rows()));
+    throw RuntimeFailure(fmt::format("{}; the {} {} before it were {}", s.end_message(), written,
+                                     rows ? "rows" : "poses", rows ? "written" : "served"));
   if (const std::optional<std::string> why = s.no_frames_reason()) throw UsageError(*why);
   return 0;
+}
+
+int run_view(TrackConfig cfg) {
+  cfg.rows = false;
+  cfg.serve_after_end = true;
+  return run_track(cfg);
 }
 
 SensorArray load_array(const std::string& file) {
