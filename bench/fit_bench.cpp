@@ -113,4 +113,19 @@ void BM_WarmFit_TwoMagnets_K16(benchmark::State& st) {
 }
 BENCHMARK(BM_WarmFit_TwoMagnets_K16);
 
+// Issue 16: four magnets (27 parameters) on an 8 x 4 grid at 12 mm (K = 32), <= 30 us.
+void BM_WarmFit_FourMagnets_K32(benchmark::State& st) {
+  DipoleState s = one_magnet();
+  s.num_dipoles = 4;
+  const double xs[4] = {-30e-3, -10e-3, 10e-3, 30e-3};
+  for (int j = 0; j < 4; ++j)
+    s.dipoles[static_cast<std::size_t>(j)] = {Eigen::Vector3d(xs[j] + 10e-3, (j % 2 ? 6e-3 : -6e-3), 24e-3 + 2e-3 * j),
+                                              Eigen::Vector3d(1.6e-3, 0.0, 0.0)};
+  DipoleFitOptions o;
+  o.num_dipoles = 4;
+  SensorArray a = SensorArray::grid(8, 4, 12e-3);
+  run_warm(st, a, o, s, 0.1);
+}
+BENCHMARK(BM_WarmFit_FourMagnets_K32);
+
 }  // namespace

@@ -4,7 +4,13 @@
 //                    issue 3's number (<= 200 us); the time is the mean over poses, the counters give
 //                    the per-pose median and 90th percentile (pose_median_us, pose_p90_us).
 //   BM_WarmUpdate: Tracker::update() on a slow circle (0.16 mm per frame), every frame kTracking.
+//   BM_MultiWarmUpdate/2: MultiTracker::update() on the two-magnets scene (crossing paths, 100 Hz) on the
+//                    4 x 4 grid at 15 mm (K = 16), every frame kTracking (issue 16: <= 6 us);
+//                    /4: four magnets on circles over the 8 x 4 grid at 12 mm (K = 32; <= 30 us).
+//   BM_MultiColdStart_TwoMagnets_K16: MultiTracker::cold_start() on 64 random two-magnet poses.
 #include <benchmark/benchmark.h>
+#include <magtrack/multi_tracker.hpp>
+#include <magtrack/sim.hpp>
 #include <magtrack/tracker.hpp>
 
 #include <algorithm>
@@ -98,5 +104,108 @@ void BM_WarmUpdate(benchmark::State& st) {
   st.counters["tracked_fraction"] = static_cast<double>(c.tracked) / static_cast<double>(c.frames);
 }
 BENCHMARK(BM_WarmUpdate)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond);
+
+// Frames of `scene` at 100 Hz (noisy), one closed period of `frames` frames.
+std::vector<FieldFrame> scene_frames(const DipoleFit& fit, const sim::Scene& scene, int frames, std::mt19937_64& rng) {
+  std::vector<FieldFrame> out(static_cast<std::size_t>(frames), FieldFrame(fit.array().size()));
+  for (int i = 0; i < frames; ++i) {
+    const sim::SceneState st = scene.at(0.01 * i);
+    DipoleState s;
+    s.num_dipoles = static_cast<int>(st.dipoles.size());
+    for (std::size_t j = 0; j < st.dipoles.size(); ++j) s.dipoles[j] = st.dipoles[j];
+    s.background = st.background;
+    auto& f = out[static_cast<std::size_t>(i)];
+    fit.predict(s, &f);
+    add_noise(rng, &f);
+    f.time = 0.01 * i;
+  }
+  return out;
+}
+
+// Four magnets, each on its own 6 mm circle (period 10 s) over the 8 x 4 grid, distinct moments.
+sim::Scene four_magnets() {
+  sim::Scene scene;
+  const double xs[4] = {-30e-3, -10e-3, 10e-3, 30e-3};
+  for (int j = 0; j < 4; ++j) {
+    const double x0 = xs[j], z0 = 24e-3 + 2e-3 * j, sign = j % 2 ? -1.0 : 1.0;
+    const Eigen::Vector3d u = Eigen::Vector3d(std::cos(j), std::sin(j), 0.5 * j - 0.7).normalized();
+    scene.magnets.push_back({sim::MagnetTrajectory::custom([=](double t) {
+                               const double a = sign * 2.0 * M_PI * t / 10.0;
+                               return Dipole{Eigen::Vector3d(x0 + 6e-3 * std::cos(a), 6e-3 * std::sin(a), z0), 1.6e-3 * u};
+                             }),
+                             sim::MagnetShape::point_dipole()});
+  }
+  return scene;
+}
+
+void BM_MultiWarmUpdate(benchmark::State& st) {
+  const int n = static_cast<int>(st.range(0));
+  MultiTrackerOptions o;
+  o.max_magnets = n;
+  const SensorArray array = n == 2 ? SensorArray::grid(4, 4, 15e-3) : SensorArray::grid(8, 4, 12e-3);
+  if (n != 2) {
+    o.tracker.volume_min = Eigen::Vector3d(-50e-3, -25e-3, 15e-3);
+    o.tracker.volume_max = Eigen::Vector3d(50e-3, 25e-3, 45e-3);
+  }
+  MultiTracker tracker(array, o);
+  std::mt19937_64 rng(3);
+  constexpr int kFrames = 1000;  // one period: cycling keeps the motion smooth
+  const std::vector<FieldFrame> frames =
+      scene_frames(tracker.fit(n), n == 2 ? sim::Scene::two_magnets() : four_magnets(), kFrames, rng);
+  std::vector<FieldFrame> work = frames;
+  for (int i = 0; i < 8; ++i) tracker.update(work[static_cast<std::size_t>(i)]);
+  std::size_t i = 8;
+  std::uint64_t seq = 8;
+  long fits = 0;
+  for (auto _ : st) {
+    FieldFrame& f = work[i];
+    f.sequence = seq;
+    f.time = 0.01 * static_cast<double>(seq);
+    ++seq;
+    const MultiPose& p = tracker.update(f);
+    fits += p.fits;
+    benchmark::DoNotOptimize(p);
+    i = (i + 1) % kFrames;
+  }
+  const MultiTrackerCounters& c = tracker.counters();
+  st.counters["cold_starts"] = static_cast<double>(c.cold_starts);
+  st.counters["tracked_fraction"] = static_cast<double>(c.tracked) / static_cast<double>(c.frames);
+  st.counters["fits_per_frame"] = benchmark::Counter(static_cast<double>(fits), benchmark::Counter::kAvgIterations);
+  st.counters["magnets"] = tracker.pose().num_magnets;
+}
+BENCHMARK(BM_MultiWarmUpdate)->Arg(2)->Arg(4)->Unit(benchmark::kMicrosecond);
+
+void BM_MultiColdStart_TwoMagnets_K16(benchmark::State& st) {
+  MultiTrackerOptions o;
+  o.max_magnets = 2;
+  MultiTracker tracker(SensorArray::grid(4, 4, 15e-3), o);
+  std::mt19937_64 rng(42);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  constexpr int kPoses = 64;
+  std::vector<FieldFrame> frames(kPoses, FieldFrame(16));
+  const TrackerOptions& t = o.tracker;
+  for (auto& f : frames) {
+    DipoleState s;
+    s.num_dipoles = 2;
+    do {
+      for (auto& d : s.dipoles)
+        d.position = t.volume_min + (t.volume_max - t.volume_min).cwiseProduct(Eigen::Vector3d(u(rng), u(rng), u(rng)));
+    } while ((s.dipoles[0].position - s.dipoles[1].position).norm() < 10e-3);
+    for (int j = 0; j < 2; ++j) s.dipoles[static_cast<std::size_t>(j)].moment = 1.6e-3 * random_unit(rng);
+    s.background = 48e-6 * random_unit(rng);
+    tracker.fit(2).predict(s, &f);
+    add_noise(rng, &f);
+  }
+  DipoleFitResult r;
+  std::size_t i = 0;
+  long good = 0;
+  for (auto _ : st) {
+    good += tracker.cold_start(frames[i], &r) ? 1 : 0;
+    benchmark::DoNotOptimize(r);
+    i = (i + 1) % kPoses;
+  }
+  st.counters["accepted"] = benchmark::Counter(static_cast<double>(good), benchmark::Counter::kAvgIterations);
+}
+BENCHMARK(BM_MultiColdStart_TwoMagnets_K16)->Unit(benchmark::kMicrosecond);
 
 }  // namespace

@@ -248,4 +248,20 @@ SensorArray SensorArray::paper_3_plus_5() {
   return a;
 }
 
+SensorArray SensorArray::grid(int nx, int ny, double pitch, double z, int layers, double layer_gap) {
+  if (nx < 1 || ny < 1 || layers < 1 || layers > 2 || !(pitch > 0) || !std::isfinite(pitch) || !std::isfinite(z) ||
+      !std::isfinite(layer_gap))
+    throw Error("SensorArray::grid: need nx, ny >= 1, layers 1 or 2, a positive pitch and finite heights");
+  SensorArray a;
+  a.name = layers == 1 ? fmt::format("grid-{}x{}", nx, ny) : fmt::format("grid-{}x{}x2", nx, ny);
+  for (int l = 0; l < layers; ++l)
+    for (int j = 0; j < ny; ++j)
+      for (int i = 0; i < nx; ++i)
+        a.sensors.push_back({static_cast<int>(a.sensors.size()),
+                             Eigen::Vector3d((i - 0.5 * (nx - 1)) * pitch, (j - 0.5 * (ny - 1)) * pitch, z + l * layer_gap),
+                             Eigen::Matrix3d::Identity()});
+  a.validate();
+  return a;
+}
+
 }  // namespace magtrack

@@ -6,6 +6,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstring>
+#include <algorithm>
 #include <exception>
 #include <iterator>
 #include <utility>
@@ -64,6 +65,32 @@ std::vector<Column> pose_columns(bool no_timing, bool truth) {
     for (const char* n : {"true_b0x_uT", "true_b0y_uT", "true_b0z_uT"}) c.push_back({n, ".4f"});
     c.push_back({"err_mm", ".5f"});
     c.push_back({"crb_mm", ".5f"});
+  }
+  return c;
+}
+
+std::vector<Column> multi_pose_columns(int magnets, bool no_timing, bool truth) {
+  if (magnets <= 1) return pose_columns(no_timing, truth);
+  std::vector<Column> c{{"time_s", ".6f"}, {"seq", ".0f"}};
+  static constexpr const char* kMagnet[][2] = {
+      {"x_mm", ".4f"},      {"y_mm", ".4f"},    {"z_mm", ".4f"},    {"mx", ".6e"},    {"my", ".6e"},
+      {"mz", ".6e"},        {"m_abs", ".6e"},   {"theta_deg", ".3f"}, {"phi_deg", ".3f"}, {"sx_mm", ".5f"},
+      {"sy_mm", ".5f"},     {"sz_mm", ".5f"},   {"status", ""}};
+  for (int i = 1; i <= magnets; ++i)
+    for (const auto& [name, spec] : kMagnet) c.push_back({fmt::format("m{}_{}", i, name), spec});
+  for (const char* n : {"b0x_uT", "b0y_uT", "b0z_uT", "residual_uT", "chi2_dof"}) c.push_back({n, ".4f"});
+  c.push_back({"magnets", ".0f"});
+  c.push_back({"status", ""});
+  c.push_back({"missing", ".0f"});
+  c.push_back({"rejected", ".0f"});
+  if (!no_timing) c.push_back({"fit_us", ".1f"});
+  if (truth) {
+    static constexpr const char* kTruth[][2] = {{"truth", ".0f"},   {"true_x_mm", ".4f"}, {"true_y_mm", ".4f"},
+                                                {"true_z_mm", ".4f"}, {"true_mx", ".6e"},   {"true_my", ".6e"},
+                                                {"true_mz", ".6e"},   {"err_mm", ".5f"},    {"crb_mm", ".5f"}};
+    for (int i = 1; i <= magnets; ++i)
+      for (const auto& [name, spec] : kTruth) c.push_back({fmt::format("m{}_{}", i, name), spec});
+    for (const char* n : {"true_b0x_uT", "true_b0y_uT", "true_b0z_uT"}) c.push_back({n, ".4f"});
   }
   return c;
 }
@@ -175,10 +202,68 @@ const char* status_name(TrackStatus s) noexcept {
   return "unknown";
 }
 
-PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth)
-    : writer_(out, format, pose_columns(no_timing, truth)), no_timing_(no_timing), truth_(truth) {}
+PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int magnets)
+    : writer_(out, format, multi_pose_columns(magnets, no_timing, truth)),
+      no_timing_(no_timing),
+      truth_(truth),
+      magnets_(std::max(1, std::min(magnets, kMaxDipoles))) {}
+
+void PoseRowWriter::write_multi(const SessionFrame& f) noexcept {
+  constexpr double kRadToDeg = 57.29577951308232;
+  const MultiPose& pose = *f.poses;
+  const double nan = std::nan("");
+  const bool have_model = pose.status != TrackStatus::kInvalidFrame;
+  std::size_t n = 0;
+  auto put = [&](double x) { values_[n++] = x; };
+  std::array<std::string_view, kMaxDipoles + 1> texts{};
+  put(f.time_s);
+  put(static_cast<double>(f.raw->sequence));
+  for (int i = 0; i < magnets_; ++i) {
+    const MagnetTrack& m = pose.magnets[static_cast<std::size_t>(i)];
+    const bool have = m.dipole >= 0 && have_model;
+    const DipoleEstimate& d = m.estimate;
+    auto v = [&](double x) { put(have ? x : nan); };
+    for (int a = 0; a < 3; ++a) v(d.position(a) * 1e3);
+    for (int a = 0; a < 3; ++a) v(d.moment(a));
+    v(d.moment_magnitude);
+    v(d.polar * kRadToDeg);
+    v(d.azimuth * kRadToDeg);
+    for (int a = 0; a < 3; ++a) v(d.sigma_position(a) * 1e3);
+    texts[static_cast<std::size_t>(i)] = status_name(m.status);
+  }
+  const DipoleFitResult& r = pose.fit;
+  auto w = [&](double x) { put(have_model ? x : nan); };
+  for (int a = 0; a < 3; ++a) w(r.background(a) * 1e6);
+  w(r.residual_rms * 1e6);
+  w(r.chi2_per_dof);
+  put(static_cast<double>(pose.num_magnets));
+  texts[static_cast<std::size_t>(magnets_)] = status_name(pose.status);
+  put(static_cast<double>(f.missing_before));
+  put(static_cast<double>(f.rejected_before));
+  if (!no_timing_) put(f.fit_us);
+  if (truth_) {
+    for (int i = 0; i < magnets_; ++i) {
+      const int j = f.magnet_truth[static_cast<std::size_t>(i)];
+      const Dipole* t = (f.truth != nullptr && j >= 0 && static_cast<std::size_t>(j) < f.truth->dipoles.size())
+                            ? &f.truth->dipoles[static_cast<std::size_t>(j)]
+                            : nullptr;
+      put(t != nullptr ? static_cast<double>(j + 1) : nan);
+      for (int a = 0; a < 3; ++a) put(t != nullptr ? t->position(a) * 1e3 : nan);
+      for (int a = 0; a < 3; ++a) put(t != nullptr ? t->moment(a) : nan);
+      put(t != nullptr ? f.magnet_error_mm[static_cast<std::size_t>(i)] : nan);
+      put(t != nullptr ? f.magnet_crb_mm[static_cast<std::size_t>(i)] : nan);
+    }
+    for (int a = 0; a < 3; ++a) put(f.truth != nullptr ? f.truth->background(a) * 1e6 : nan);
+  }
+  writer_.write(std::span<const double>(values_.data(), n),
+                std::span<const std::string_view>(texts.data(), static_cast<std::size_t>(magnets_) + 1));
+}
 
 void PoseRowWriter::write(const SessionFrame& f) noexcept {
+  if (magnets_ > 1) {
+    if (f.poses != nullptr) write_multi(f);
+    return;
+  }
   constexpr double kRadToDeg = 57.29577951308232;
   const Pose& pose = *f.pose;
   const bool have_model = pose.status != TrackStatus::kInvalidFrame;

@@ -60,7 +60,7 @@ bool SimulationOptions::IsValid(std::string* why) const {
   if (std::isinf(temperature_c)) return bad(why, "--temperature: must be a finite number of degC");
   const auto names = sim::scene_names();
   if (std::find(names.begin(), names.end(), scene) == names.end())
-    return bad(why, fmt::format("--scene {}: unknown scene; use circle, static, zsweep or rotating", scene));
+    return bad(why, fmt::format("--scene {}: unknown scene; use circle, static, zsweep, rotating, two-magnets or three-magnets", scene));
   return true;
 }
 
@@ -70,6 +70,7 @@ bool SessionOptions::IsValid(std::string* why) const {
                                    : fmt::format("a simulation and a source ('{}') exclude each other; give one", source));
   if (simulation && !simulation->IsValid(why)) return false;
   if (track && !calibrate) return bad(why, "tracking needs the calibration stage");
+  if (magnets < 1 || magnets > kMaxDipoles) return bad(why, fmt::format("--magnets {}: must be 1..{}", magnets, kMaxDipoles));
   if (num_sensors > wire::kMaxSensors)
     return bad(why, fmt::format("--sensors {}: the wire format carries 1..{} sensors", num_sensors, wire::kMaxSensors));
   if (!(speed > 0.0) || !std::isfinite(speed)) return bad(why, "--speed: must be a positive number (1: as recorded)");
@@ -310,6 +311,11 @@ Session::~Session() = default;
 
 // The array of the options (given, or --array FILE, else the paper's), for sources that bring none.
 void Session::use_given_array(const SessionOptions& o) {
+  if (!o.array && o.array_file.empty() && o.simulation) {
+    array_ = sim::scene_array(o.simulation->scene);
+    array_origin_ = "the scene's";
+    return;
+  }
   array_ = o.array ? *o.array : load_array_file(o.array_file);
   array_origin_ = o.array ? "given" : (o.array_file.empty() ? "default" : "--array " + o.array_file);
 }
@@ -427,7 +433,15 @@ void Session::make_stages(const SessionOptions& o) {
     }
     std::string why;
     if (!tracker_options_.IsValid(array_.size(), &why)) throw Error(fmt::format("tracker options: {}", why));
-    tracker_ = std::make_unique<Tracker>(array_, tracker_options_);
+    if (o.magnets > 1) {
+      MultiTrackerOptions mo;
+      mo.tracker = tracker_options_;
+      mo.max_magnets = o.magnets;
+      if (!mo.IsValid(array_.size(), &why)) throw Error(fmt::format("--magnets {}: {}", o.magnets, why));
+      multi_ = std::make_unique<MultiTracker>(array_, mo);
+    } else {
+      tracker_ = std::make_unique<Tracker>(array_, tracker_options_);
+    }
   }
 
   // Reads: small and flushed for sources someone waits on, large for files.
@@ -624,6 +638,10 @@ void Session::process(const Queued& q) noexcept {
   frame_.excluded_readings = field_.size() - valid;
   counters_.excluded_readings += frame_.excluded_readings;
   frame_.field = &field_;
+  if (multi_) {
+    process_multi();
+    return;
+  }
   if (!tracker_) return;
 
   const auto t0 = options_.fit_timing ? std::chrono::steady_clock::now() : std::chrono::steady_clock::time_point{};
@@ -652,6 +670,85 @@ void Session::process(const Queued& q) noexcept {
     if (std::isfinite(frame_.crb_mm)) {
       counters_.bound_sum_mm += frame_.crb_mm;
       ++counters_.bound_count;
+    }
+  }
+}
+
+// Several magnets: the MultiTracker's pose; with the simulation's truth, each identity matched to a truth
+// magnet (the assignment of least total position error), its error and its joint Cramer-Rao bound.
+void Session::process_multi() noexcept {
+  const auto t0 = options_.fit_timing ? std::chrono::steady_clock::now() : std::chrono::steady_clock::time_point{};
+  const MultiPose& pose = multi_->update(field_);
+  if (options_.fit_timing) {
+    frame_.fit_us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count();
+    if (pose.status != TrackStatus::kInvalidFrame) counters_.fit_us.add(frame_.fit_us);
+  }
+  frame_.poses = &pose;
+  const double nan = std::nan("");
+  frame_.magnet_truth.fill(-1);
+  frame_.magnet_error_mm.fill(nan);
+  frame_.magnet_crb_mm.fill(nan);
+  if (simulation_ == nullptr) return;
+  frame_.truth = simulation_->truth(frame_.raw->sequence);
+  if (frame_.truth == nullptr || frame_.truth->dipoles.empty()) return;
+  const sim::SceneState& t = *frame_.truth;
+  const int n_truth = static_cast<int>(t.dipoles.size());
+  const int n_slots = multi_->options().max_magnets;
+  // Identities in the model, matched to truth magnets: exhaustive over injective maps (<= 4! of them).
+  std::array<int, kMaxDipoles> best{-1, -1, -1, -1}, cur{-1, -1, -1, -1};
+  std::array<bool, kMaxDipoles> used{};
+  double best_cost = std::numeric_limits<double>::infinity();
+  auto search = [&](auto&& self, int i, double acc) -> void {
+    if (acc >= best_cost) return;
+    if (i == n_slots) {
+      best_cost = acc;
+      best = cur;
+      return;
+    }
+    const MagnetTrack& m = pose.magnets[static_cast<std::size_t>(i)];
+    if (!m.ok()) {
+      cur[static_cast<std::size_t>(i)] = -1;
+      self(self, i + 1, acc);
+      return;
+    }
+    bool any = false;
+    for (int j = 0; j < std::min(n_truth, kMaxDipoles); ++j) {
+      if (used[static_cast<std::size_t>(j)]) continue;
+      any = true;
+      used[static_cast<std::size_t>(j)] = true;
+      cur[static_cast<std::size_t>(i)] = j;
+      self(self, i + 1, acc + (m.estimate.position - t.dipoles[static_cast<std::size_t>(j)].position).squaredNorm());
+      used[static_cast<std::size_t>(j)] = false;
+    }
+    if (!any) {
+      cur[static_cast<std::size_t>(i)] = -1;
+      self(self, i + 1, acc);
+    }
+  };
+  search(search, 0, 0.0);
+  frame_.magnet_truth = best;
+  // The joint bound of every truth magnet (when the tracker has a fit of that many).
+  bool have_bound = false;
+  if (n_truth <= n_slots) {
+    DipoleState truth_state;
+    truth_state.num_dipoles = n_truth;
+    for (int j = 0; j < n_truth; ++j) truth_state.dipoles[static_cast<std::size_t>(j)] = t.dipoles[static_cast<std::size_t>(j)];
+    truth_state.background = t.background;
+    have_bound = multi_->fit(n_truth).cramer_rao_bound(truth_state, &bound_, field_.valid);
+  }
+  for (int i = 0; i < n_slots; ++i) {
+    const auto iu = static_cast<std::size_t>(i);
+    const int j = best[iu];
+    if (j < 0) continue;
+    const auto ju = static_cast<std::size_t>(j);
+    frame_.magnet_error_mm[iu] = (pose.magnets[iu].estimate.position - t.dipoles[ju].position).norm() * 1e3;
+    if (have_bound) frame_.magnet_crb_mm[iu] = bound_.dipoles[ju].sigma_position.norm() * 1e3;
+    if (!std::isfinite(frame_.magnet_error_mm[iu])) continue;
+    counters_.magnet_squared_error_sum_mm2[iu] += frame_.magnet_error_mm[iu] * frame_.magnet_error_mm[iu];
+    ++counters_.magnet_error_count[iu];
+    if (std::isfinite(frame_.magnet_crb_mm[iu])) {
+      counters_.magnet_squared_bound_sum_mm2[iu] += frame_.magnet_crb_mm[iu] * frame_.magnet_crb_mm[iu];
+      ++counters_.magnet_bound_count[iu];
     }
   }
 }

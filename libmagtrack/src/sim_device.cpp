@@ -12,7 +12,7 @@
 namespace magtrack::sim {
 namespace {
 
-constexpr std::array<std::string_view, 4> kSceneNames{"circle", "static", "zsweep", "rotating"};
+constexpr std::array<std::string_view, 6> kSceneNames{"circle", "static", "zsweep", "rotating", "two-magnets", "three-magnets"};
 
 // Independent seeds for the separate random streams of one run (splitmix64 of seed and stream number).
 std::uint64_t derive_seed(std::uint64_t seed, std::uint64_t stream) {
@@ -50,7 +50,14 @@ Scene scene_by_name(std::string_view name) {
   if (name == "rotating") return Scene::paper_rotating();
   if (name == "zsweep") return Scene::paper_z_sweep();
   if (name == "static") return static_scene();
-  throw Error(fmt::format("scene '{}': unknown; use circle, static, zsweep or rotating", name));
+  if (name == "two-magnets") return Scene::two_magnets();
+  if (name == "three-magnets") return Scene::three_magnets();
+  throw Error(fmt::format("scene '{}': unknown; use circle, static, zsweep, rotating, two-magnets or three-magnets", name));
+}
+
+SensorArray scene_array(std::string_view name) {
+  if (name == "two-magnets" || name == "three-magnets") return SensorArray::grid(4, 4, 15e-3, 0.0, 2);
+  return SensorArray::paper_3_plus_5();
 }
 
 Calibration exact_calibration(const SyntheticArray& array) {

@@ -205,4 +205,48 @@ Scene Scene::paper_z_sweep() {
   return s;
 }
 
+namespace {
+// A circle about the z axis at `height`, turning with `sign` (+1 anticlockwise), moment `moment_dir`
+// (unit) in the magnet's radial frame: (radial, tangential, z) components.
+MagnetTrajectory turning(double radius, double height, double period, double sign, const Eigen::Vector3d& moment_dir,
+                         double phase) {
+  const double m = default_magnet_moment();
+  const Eigen::Vector3d u = moment_dir.normalized();
+  return MagnetTrajectory::custom([=](double t) {
+    const double a = phase + sign * kTwoPi * t / period;
+    const Eigen::Vector3d radial(std::cos(a), std::sin(a), 0.0), tangential(-std::sin(a), std::cos(a), 0.0);
+    Dipole d;
+    d.position = radius * radial + Eigen::Vector3d(0.0, 0.0, height);
+    d.moment = m * (u.x() * radial + u.y() * tangential + u.z() * Eigen::Vector3d::UnitZ());
+    return d;
+  });
+}
+}  // namespace
+
+Scene Scene::two_magnets() {
+  Scene s;
+  s.magnets.push_back({turning(12e-3, 26e-3, 10.0, +1.0, Eigen::Vector3d::UnitX(), 0.0), MagnetShape::point_dipole()});
+  s.magnets.push_back(
+      {turning(12e-3, 34e-3, 10.0, -1.0, Eigen::Vector3d(0.3, 0.4, 1.0), std::numbers::pi / 2), MagnetShape::point_dipole()});
+  s.background = BackgroundField::constant();
+  return s;
+}
+
+Scene Scene::three_magnets() {
+  Scene s;
+  s.magnets.push_back({turning(12e-3, 26e-3, 10.0, +1.0, Eigen::Vector3d::UnitX(), 0.0), MagnetShape::point_dipole()});
+  s.magnets.push_back(
+      {turning(12e-3, 38e-3, 10.0, -1.0, Eigen::Vector3d(0.3, 0.4, 1.0), std::numbers::pi / 2), MagnetShape::point_dipole()});
+  const double m = default_magnet_moment();
+  s.magnets.push_back({MagnetTrajectory::custom([m](double t) {
+                         Dipole d;
+                         d.position = Eigen::Vector3d(18e-3 * std::sin(kTwoPi * t / 7.0), 0.0, 32e-3);
+                         d.moment = Eigen::Vector3d(0.0, m, 0.0);
+                         return d;
+                       }),
+                       MagnetShape::point_dipole()});
+  s.background = BackgroundField::constant();
+  return s;
+}
+
 }  // namespace magtrack::sim

@@ -682,6 +682,22 @@ bool Tracker::cold_start(const FieldFrame& frame, DipoleFitResult* result) {
   return good;
 }
 
+int Tracker::grid_minima(const FieldFrame& frame, int max_count, DipoleState* seeds) {
+  Impl& m = *impl_;
+  if (max_count < 1 || !m.load(frame)) return 0;
+  m.minima.clear();
+  m.grid_residuals();
+  for (std::size_t g = 0; g < m.grid_mm.size(); ++g)
+    if (m.is_local_minimum(static_cast<int>(g))) m.minima.emplace_back(m.grid_chi2[g], static_cast<int>(g));
+  const std::size_t n = std::min(m.minima.size(), static_cast<std::size_t>(max_count));
+  std::partial_sort(m.minima.begin(), m.minima.begin() + static_cast<std::ptrdiff_t>(n), m.minima.end());
+  for (std::size_t c = 0; c < n; ++c) {
+    m.grid_seed(static_cast<std::size_t>(m.minima[c].second));
+    seeds[c] = m.seed;
+  }
+  return static_cast<int>(n);
+}
+
 const Pose& Tracker::pose() const { return impl_->pose; }
 bool Tracker::tracking() const { return impl_->have_state; }
 const TrackerCounters& Tracker::counters() const { return impl_->counters; }

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 #include <nlohmann/json.hpp>
+#include <fmt/format.h>
 
 #include <sys/wait.h>
 
@@ -752,6 +753,69 @@ TEST_F(Cli, PlanBadRangesExitWithCodeTwoAndSayWhy) {
   }
   const CliRun r = run_cli("plan --x-mm 0 --y-mm 0 --z-mm 27 -o no-such-dir/plan.txt");
   EXPECT_EQ(r.exit_code, 1) << r.err;
+}
+
+// Several magnets: the crossing scenes on their own arrays, tracked with --magnets N. Per identity the
+// columns carry the m<i>_ prefix, the scene magnet each identity is matched to never changes (no
+// swap), and the RMS position error is within 1.2 times the RMS joint Cramer-Rao bound.
+void check_crossing_scene(const std::string& scene, int magnets, int frames) {
+  const CliRun r = run_cli(fmt::format("track --simulate --scene {} --magnets {} --frames {} --no-timing --truth", scene, magnets, frames));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Csv csv = parse_csv(r.out);
+  ASSERT_EQ(csv.rows.size(), static_cast<std::size_t>(frames));
+  std::vector<std::string> expected{"time_s", "seq"};
+  for (int i = 1; i <= magnets; ++i)
+    for (const char* c : {"x_mm", "y_mm", "z_mm", "mx", "my", "mz", "m_abs", "theta_deg", "phi_deg", "sx_mm", "sy_mm",
+                          "sz_mm", "status"})
+      expected.push_back("m" + std::to_string(i) + "_" + c);
+  for (const char* c : {"b0x_uT", "b0y_uT", "b0z_uT", "residual_uT", "chi2_dof", "magnets", "status", "missing", "rejected"})
+    expected.push_back(c);
+  for (int i = 1; i <= magnets; ++i)
+    for (const char* c : {"truth", "true_x_mm", "true_y_mm", "true_z_mm", "true_mx", "true_my", "true_mz", "err_mm", "crb_mm"})
+      expected.push_back("m" + std::to_string(i) + "_" + c);
+  for (const char* c : {"true_b0x_uT", "true_b0y_uT", "true_b0z_uT"}) expected.push_back(c);
+  ASSERT_EQ(csv.header, expected);
+  const magtrack::sim::Scene truth_scene =
+      scene == "two-magnets" ? magtrack::sim::Scene::two_magnets() : magtrack::sim::Scene::three_magnets();
+  for (int i = 1; i <= magnets; ++i) {
+    const std::string m = "m" + std::to_string(i) + "_";
+    double sq = 0.0, crb2 = 0.0;
+    const double first = csv.num(0, m + "truth");
+    for (std::size_t row = 0; row < csv.rows.size(); ++row) {
+      ASSERT_EQ(csv.rows[row][csv.col(m + "status")], "converged") << scene << " row " << row;
+      ASSERT_EQ(csv.num(row, m + "truth"), first) << scene << ": identity " << i << " swapped at row " << row;
+      // The truth columns are the scene's magnet (computed here independently).
+      const magtrack::sim::SceneState st = truth_scene.at(csv.num(row, "time_s"));
+      const Eigen::Vector3d p = st.dipoles[static_cast<std::size_t>(first - 1)].position * 1e3;
+      EXPECT_NEAR(csv.num(row, m + "true_x_mm"), p.x(), 1e-3);
+      EXPECT_NEAR(csv.num(row, m + "true_z_mm"), p.z(), 1e-3);
+      const Eigen::Vector3d fit(csv.num(row, m + "x_mm"), csv.num(row, m + "y_mm"), csv.num(row, m + "z_mm"));
+      EXPECT_NEAR((fit - p).norm(), csv.num(row, m + "err_mm"), 2e-4);
+      sq += (fit - p).squaredNorm();
+      crb2 += std::pow(csv.num(row, m + "crb_mm"), 2);
+    }
+    const double n = static_cast<double>(csv.rows.size());
+    EXPECT_LT(std::sqrt(sq / n), 1.2 * std::sqrt(crb2 / n))
+        << scene << " magnet " << i << ": RMS " << std::sqrt(sq / n) << " mm, RMS bound " << std::sqrt(crb2 / n) << " mm";
+  }
+  EXPECT_NE(r.err.find("magnet 1"), std::string::npos) << r.err;
+}
+
+TEST_F(Cli, TwoMagnetsOnCrossingPathsKeepTheirIdentitiesAtTheBound) { check_crossing_scene("two-magnets", 2, 1000); }
+TEST_F(Cli, ThreeMagnetsOnCrossingPathsKeepTheirIdentitiesAtTheBound) { check_crossing_scene("three-magnets", 3, 1000); }
+
+TEST_F(Cli, OneMagnetKeepsItsColumnsAndTooManyMagnetsAreRefused) {
+  const CliRun one = run_cli("track --simulate --frames 5 --magnets 1 --no-timing");
+  ASSERT_EQ(one.exit_code, 0) << one.err;
+  std::vector<std::string> expected = kPoseColumns;
+  EXPECT_EQ(parse_csv(one.out).header, expected);
+  const CliRun five = run_cli("track --simulate --frames 5 --magnets 5");
+  EXPECT_EQ(five.exit_code, 2) << five.err;
+  EXPECT_NE(five.err.find("--magnets"), std::string::npos) << five.err;
+  // 4 magnets need 27 parameters: the paper's 8 sensors give 24 components.
+  const CliRun small = run_cli("track --simulate --frames 5 --magnets 4");
+  EXPECT_EQ(small.exit_code, 2) << small.err;
+  EXPECT_NE(small.err.find("27 parameters"), std::string::npos) << small.err;
 }
 
 }  // namespace

@@ -8,6 +8,7 @@
 #include <utility>
 
 #include <magtrack/session.hpp>
+#include <magtrack/multi_tracker.hpp>
 #include <magtrack/tracker.hpp>
 
 namespace magtrack::cli {
@@ -20,9 +21,12 @@ class LiveLine {
     return enabled_ && std::chrono::steady_clock::now() - last_ >= std::chrono::milliseconds(100);
   }
   void show(std::uint64_t frames_done, const Pose& pose, double fit_us, std::uint64_t drops, const char* alert);
+  // Several magnets: the count and the first two magnets' positions.
+  void show(std::uint64_t frames_done, const MultiPose& pose, double fit_us, std::uint64_t drops, const char* alert);
   void clear();
 
  private:
+  void update_rate(std::uint64_t frames_done);
   bool enabled_;
   bool shown_ = false;
   std::chrono::steady_clock::time_point last_;

@@ -77,8 +77,14 @@ void add_silence_options(CLI::App* cmd, double& timeout_ms, double& silence_time
 enum class Sources { kSimulatedOnly, kAlsoASource };
 void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format, Sources sources) {
   const bool source = sources == Sources::kAlsoASource;
-  cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
-      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
+  cmd->add_option("--scene", cfg.scene,
+                  "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6), two-magnets, "
+                  "three-magnets (crossing paths, on their own arrays unless --array)")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "two-magnets", "three-magnets"}))
+      ->capture_default_str();
+  cmd->add_option("--magnets", cfg.magnets,
+                  "Magnets to track, 1..4 (N > 1: the columns of magnet i are prefixed m<i>_, docs/cli.md)")
+      ->check(CLI::Range(1, 4))
       ->capture_default_str();
   cmd->add_option("--rate", cfg.rate_hz, source ? "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)"
                                                 : "Simulated frame rate, Hz")

@@ -62,6 +62,7 @@ SessionOptions session_options(const TrackConfig& cfg) {
   o.calibration_file = cfg.calibration_file;
   o.realtime = cfg.realtime;
   o.max_chi2_dof = cfg.max_chi2_dof;
+  o.magnets = cfg.magnets;
   o.fit_timing = true;  // the summary's fit times
   return o;
 }
@@ -89,11 +90,21 @@ void print_common_summary(const Session& s, double max_chi2) {
              c.rejected_bad_check, c.frames_missing, c.gaps, c.bytes_fed);
   fmt::print(stderr, "  sensors   {} of {} sensor readings excluded (saturated or missing)\n", s.counters().excluded_readings,
              s.counters().frames * s.array().size());
+  const std::string limit = max_chi2 > 0.0 ? fmt::format("{}", max_chi2) : std::string("chi-square test");
+  if (const MultiTracker* m = s.multi_tracker()) {
+    const MultiTrackerCounters& mc = m->counters();
+    fmt::print(stderr, "  fits      {} frames converged ({} warm, {} after a cold start or with a magnet added), {} lost, "
+               "{} with no magnet, {} invalid; {} cold starts, magnets added {} times and dropped {} times, chi2/dof "
+               "limit {}\n",
+               mc.tracked + mc.reacquired, mc.tracked, mc.reacquired, mc.losses, mc.absent, mc.invalid, mc.cold_starts,
+               mc.magnets_added, mc.magnets_dropped, limit);
+    return;
+  }
   const TrackerCounters& tc = s.tracker()->counters();
   fmt::print(stderr, "  fits      {} converged ({} warm, {} after a cold start), {} lost, {} magnet absent, {} invalid "
              "frames; {} cold starts, chi2/dof limit {}\n",
              tc.tracked + tc.reacquired, tc.tracked, tc.reacquired, tc.losses, tc.absent, tc.invalid, tc.cold_starts,
-             max_chi2 > 0.0 ? fmt::format("{}", max_chi2) : std::string("chi-square test"));
+             limit);
 }
 
 // wall_s: the run's wall time. A source that sets the pace (a device, stdin, --realtime) is waited for;
@@ -122,9 +133,21 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
              cfg.scene, c.frames, cfg.rate_hz, printable(s.array().name), s.array().size(), cfg.seed, cfg.noise_ut,
              InterruptScope::interrupted() ? " (interrupted)" : "");
   print_common_summary(s, cfg.max_chi2_dof);
-  fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
-             "(ratio {:.2f})\n",
-             rms, crb, rms / crb);
+  if (s.multi_tracker() != nullptr) {
+    for (int i = 0; i < cfg.magnets; ++i) {
+      const auto iu = static_cast<std::size_t>(i);
+      const double n = static_cast<double>(c.magnet_error_count[iu]), nb = static_cast<double>(c.magnet_bound_count[iu]);
+      const double e = n > 0 ? std::sqrt(c.magnet_squared_error_sum_mm2[iu] / n) : nan;
+      const double b = nb > 0 ? std::sqrt(c.magnet_squared_bound_sum_mm2[iu] / nb) : nan;
+      fmt::print(stderr, "  magnet {}  {} frames matched to the truth: RMS error {:.4f} mm; RMS joint Cramer-Rao bound "
+                 "{:.4f} mm (ratio {:.2f})\n",
+                 i + 1, c.magnet_error_count[iu], e, b, e / b);
+    }
+  } else {
+    fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
+               "(ratio {:.2f})\n",
+               rms, crb, rms / crb);
+  }
   print_timing(s, wall_s);
   fmt::print(stderr, "  temp      {}\n", s.temperature().message());
 }
@@ -182,7 +205,7 @@ int run_track(const TrackConfig& cfg) {
   const std::unique_ptr<Session> session = open_session(session_options(cfg));
   Session& s = *session;
   OutputFile output(cfg.output, cfg.force);
-  PoseRowWriter rows(output.get(), cfg.format, cfg.no_timing, cfg.truth);
+  PoseRowWriter rows(output.get(), cfg.format, cfg.no_timing, cfg.truth, cfg.magnets);
   bool recalibrate = s.temperature().recalibrate();
   if (recalibrate && !cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", s.temperature().message());
   if (s.nominal_calibration() && !cfg.quiet)
@@ -211,8 +234,12 @@ int run_track(const TrackConfig& cfg) {
     }
     if (live.due()) {
       const DecoderCounters& c = s.decoder_counters();
-      live.show(s.counters().frames, *f.pose, f.fit_us, c.frames_rejected() + c.frames_missing,
-                recalibrate ? "RECALIBRATE" : nullptr);
+      if (f.poses != nullptr)
+        live.show(s.counters().frames, *f.poses, f.fit_us, c.frames_rejected() + c.frames_missing,
+                  recalibrate ? "RECALIBRATE" : nullptr);
+      else
+        live.show(s.counters().frames, *f.pose, f.fit_us, c.frames_rejected() + c.frames_missing,
+                  recalibrate ? "RECALIBRATE" : nullptr);
     }
   });
   live.clear();

@@ -31,7 +31,8 @@ class RuntimeFailure : public std::runtime_error {
 struct TrackConfig {
   bool simulate = false;
   std::string source;             // without --simulate: rec:FILE, file:FILE, -, a path or a device spec
-  std::string scene = "circle";   // circle | static | zsweep | rotating
+  std::string scene = "circle";   // circle | static | zsweep | rotating | two-magnets | three-magnets
+  int magnets = 1;                // magnets to track (1: today's columns; N > 1: m<i>_ columns)
   std::uint64_t frames = 1000;    // simulate: frames to make (0: until interrupted); source: at most this
                                   // many rows (0: all)
   double rate_hz = 100.0;         // simulate: the frame rate; source: see source_rate_hz

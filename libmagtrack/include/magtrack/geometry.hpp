@@ -48,6 +48,10 @@ class MAGTRACK_EXPORT SensorArray {
   // The paper's prototype (Section 11): 3 sensors on the z = 0 board, 5 on the z = 16 mm board.
   // Positions are the project's choice, documented in docs/geometry.md and examples/paper-3x5.json.
   static SensorArray paper_3_plus_5();
+  // A flat nx x ny grid at `pitch` (m) in the plane z, centred on the z axis, sensors unrotated, ids
+  // 0.. row by row (x fastest). With layers = 2, a second such board at z + layer_gap (ids continue).
+  // The arrays of the several-magnet scenes (docs/simulation.md).
+  static SensorArray grid(int nx, int ny, double pitch, double z = 0.0, int layers = 1, double layer_gap = 16e-3);
 };
 
 }  // namespace magtrack

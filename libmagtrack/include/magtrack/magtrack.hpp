@@ -24,6 +24,7 @@
 #include "magtrack/sim_device.hpp"        // the simulated device: scenes, wire, exact calibration
 #include "magtrack/source.hpp"            // opening sources, choosing array and calibration
 #include "magtrack/tracker.hpp"           // warm start, cold start, loss of track
+#include "magtrack/multi_tracker.hpp"     // several magnets, identities, a changing count
 #include "magtrack/transport.hpp"         // the byte-stream interface
 #include "magtrack/transports.hpp"        // open_transport(spec): USB, tty, TCP, exec, sim
 #include "magtrack/types.hpp"             // the enums several headers share

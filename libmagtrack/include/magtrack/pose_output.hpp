@@ -35,6 +35,14 @@ struct MAGTRACK_EXPORT Column {
 // `no_timing`; then the truth columns when `truth` (true_x_mm true_y_mm true_z_mm true_mx true_my
 // true_mz true_b0x_uT true_b0y_uT true_b0z_uT err_mm crb_mm). "status" is the only text column.
 MAGTRACK_EXPORT std::vector<Column> pose_columns(bool no_timing, bool truth);
+// Several magnets (magnets >= 2): time_s seq; per identity i = 1..magnets m<i>_x_mm m<i>_y_mm m<i>_z_mm
+// m<i>_mx m<i>_my m<i>_mz m<i>_m_abs m<i>_theta_deg m<i>_phi_deg m<i>_sx_mm m<i>_sy_mm m<i>_sz_mm
+// m<i>_status; then b0x_uT b0y_uT b0z_uT residual_uT chi2_dof magnets status missing rejected; fit_us
+// unless `no_timing`; with `truth`, per identity m<i>_truth (the scene magnet matched, 1-based)
+// m<i>_true_x_mm m<i>_true_y_mm m<i>_true_z_mm m<i>_true_mx m<i>_true_my m<i>_true_mz m<i>_err_mm
+// m<i>_crb_mm, then true_b0x_uT true_b0y_uT true_b0z_uT. The status columns are the text columns.
+// magnets = 1 gives pose_columns().
+MAGTRACK_EXPORT std::vector<Column> multi_pose_columns(int magnets, bool no_timing, bool truth);
 
 // Readings (`stream`): time_s seq then x<k> y<k> z<k> per sensor column, counts; with `field`, the field
 // instead: bx<k>_uT by<k>_uT bz<k>_uT per array sensor (nan when not valid); then missing rejected.
@@ -85,16 +93,19 @@ class MAGTRACK_EXPORT RowWriter {
 // Writes a session's tracked frames as pose rows (pose_columns(no_timing, truth)). No allocation.
 class MAGTRACK_EXPORT PoseRowWriter {
  public:
-  PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth);
-  // frame.pose must be set (a tracking session).
+  // magnets > 1: the rows of multi_pose_columns() from SessionFrame::poses.
+  PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int magnets = 1);
+  // frame.pose (one magnet) or frame.poses (several) must be set (a tracking session).
   void write(const SessionFrame& frame) noexcept;
   void flush() { writer_.flush(); }
   std::uint64_t rows() const { return writer_.rows(); }
 
  private:
+  void write_multi(const SessionFrame& frame) noexcept;
   RowWriter writer_;
   bool no_timing_, truth_;
-  std::array<double, 48> values_{};
+  int magnets_ = 1;
+  std::array<double, 160> values_{};
 };
 
 }  // namespace magtrack

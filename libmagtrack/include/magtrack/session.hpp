@@ -30,6 +30,7 @@
 
 #include "magtrack/export.hpp"
 
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cstdint>
@@ -45,6 +46,7 @@
 #include "magtrack/frame_decoder.hpp"
 #include "magtrack/geometry.hpp"
 #include "magtrack/raw_frame.hpp"
+#include "magtrack/multi_tracker.hpp"
 #include "magtrack/recording.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/source.hpp"
@@ -55,7 +57,7 @@ namespace magtrack {
 // The in-process simulated array (sim_device.hpp): the synthetic sensor model samples a scene, its
 // frames go through the wire codec and reach the decoder in USB-packet-sized chunks.
 struct MAGTRACK_EXPORT SimulationOptions {
-  std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating
+  std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating, two-magnets, three-magnets
   std::uint64_t seed = 1;           // sensor errors, noise and chunking
   double noise_ut = 0.15;           // white noise per axis, uT
   double rate_hz = 100.0;           // frame rate
@@ -72,7 +74,8 @@ struct MAGTRACK_EXPORT SessionOptions {
   std::string source;
   std::optional<SimulationOptions> simulation;
 
-  // The array: `array` when set, else `array_file`, else the recording's, else the paper's 3 + 5 array.
+  // The array: `array` when set, else `array_file`, else the recording's, else a simulated scene's
+  // (sim::scene_array), else the paper's 3 + 5 array.
   std::optional<SensorArray> array;
   std::string array_file;
   // The calibration: `calibration` when set, else `calibration_file` (a file, or sim:SEED), else the
@@ -97,6 +100,9 @@ struct MAGTRACK_EXPORT SessionOptions {
   std::optional<TrackerOptions> tracker;
   double noise_model_ut = 0.0;
   double max_chi2_dof = 10.0;       // 0: the Tracker's chi-square test
+  // Magnets to track: 1 (the Tracker, SessionFrame::pose) or up to kMaxDipoles (the MultiTracker, with
+  // the same tracker options: SessionFrame::poses).
+  int magnets = 1;
   bool fit_timing = true;           // time every fit (SessionFrame::fit_us, SessionCounters::fit_us)
 
   // Limits: the session ends (kFrameLimit, kTimeLimit) when one is reached; 0: none.
@@ -171,6 +177,13 @@ struct MAGTRACK_EXPORT SessionFrame {
   const sim::SceneState* truth = nullptr;
   double error_mm = std::numeric_limits<double>::quiet_NaN();
   double crb_mm = std::numeric_limits<double>::quiet_NaN();
+  // Several magnets (SessionOptions::magnets > 1): the MultiTracker's pose (pose is then nullptr), and
+  // per identity i the truth magnet it is matched to (index into truth->dipoles by the least total
+  // position error, -1 when not matched), its position error and its joint-fit Cramer-Rao bound, mm.
+  const MultiPose* poses = nullptr;
+  std::array<int, kMaxDipoles> magnet_truth{-1, -1, -1, -1};
+  std::array<double, kMaxDipoles> magnet_error_mm{};
+  std::array<double, kMaxDipoles> magnet_crb_mm{};
   bool recalibrate = false;           // the temperature alert is on (check_temperature)
   // No more decoded data is in hand after this frame: the next one needs another read. A consumer that
   // forwards frames as they come (a live display, a pipe) flushes its output here.
@@ -189,6 +202,10 @@ struct MAGTRACK_EXPORT SessionCounters {
   // Simulation: converged frames with truth, their squared position errors (mm^2) and bounds (mm).
   std::uint64_t error_count = 0, bound_count = 0;
   double squared_error_sum_mm2 = 0.0, bound_sum_mm = 0.0;
+  // The same per identity (several magnets), with the bound as a sum of squares (its RMS is comparable
+  // with the RMS error).
+  std::array<std::uint64_t, kMaxDipoles> magnet_error_count{}, magnet_bound_count{};
+  std::array<double, kMaxDipoles> magnet_squared_error_sum_mm2{}, magnet_squared_bound_sum_mm2{};
   std::uint64_t reject_spacing = 0;     // bytes between the last two rejected runs' starts
   // A live source's silent spells (no byte for silence_warning_s or longer) and the longest silence, s.
   std::uint64_t silences = 0;
@@ -261,7 +278,8 @@ class MAGTRACK_EXPORT Session {
   // Counters.
   const SessionCounters& counters() const noexcept { return counters_; }
   const DecoderCounters& decoder_counters() const noexcept { return decoder_->counters(); }
-  const Tracker* tracker() const noexcept { return tracker_.get(); }
+  const Tracker* tracker() const noexcept { return tracker_.get(); }  // nullptr with several magnets
+  const MultiTracker* multi_tracker() const noexcept { return multi_.get(); }  // nullptr with one
 
   // The temperature check against the calibration (updated by each reading of a live device's).
   const TemperatureCheck& temperature() const noexcept { return temperature_; }
@@ -290,6 +308,7 @@ class MAGTRACK_EXPORT Session {
   void finish(SessionEnd why, std::string message = {}) noexcept;
   void end_of_source() noexcept;
   void process(const Queued& q) noexcept;
+  void process_multi() noexcept;
   void poll_temperature() noexcept;
   void watch_silence(bool got_bytes) noexcept;
   void notify_silence(bool silent, double silent_s) noexcept;
@@ -308,6 +327,7 @@ class MAGTRACK_EXPORT Session {
   DecoderOptions decoder_options_;
   std::unique_ptr<FrameDecoder> decoder_;
   std::unique_ptr<Tracker> tracker_;
+  std::unique_ptr<MultiTracker> multi_;
   std::unique_ptr<QueueSink> queue_;
   std::unique_ptr<TemperatureWatch> watch_;
   TemperatureCheck temperature_;

@@ -243,6 +243,15 @@ struct MAGTRACK_EXPORT Scene {
   static Scene paper_circle(double height = 26e-3);              // Fig. 5, static array
   static Scene paper_rotating(double height = 29e-3);            // Fig. 6, array turning about x
   static Scene paper_z_sweep();                                   // Fig. 7
+  // Several magnets on crossing paths (docs/simulation.md), for two 4 x 4 boards at 15 mm pitch, 16 mm
+  // apart (SensorArray::grid(4, 4, 15 mm, 0, 2)):
+  //   two_magnets: A on a 12 mm circle at z = 26 mm, anticlockwise, moment radial; B on the same circle
+  //   at z = 34 mm, clockwise, moment tilted from +z: they pass 8 mm apart (one above the other) twice
+  //   in each 10 s period.
+  //   three_magnets: A and B as above at z = 26 and 38 mm, and C along the x axis at z = 32 mm
+  //   (x = 18 mm sin(2 pi t / 7 s)), moment along +y: C passes 6 mm from A and from B.
+  static Scene two_magnets();
+  static Scene three_magnets();
 };
 
 // ---------------------------------------------------------------------------------------------------

@@ -29,8 +29,13 @@
 namespace magtrack::sim {
 
 // The scenes by name: "circle" (paper Fig. 5), "static" (the magnet held still, tilted, off axis),
-// "zsweep" (Fig. 7), "rotating" (Fig. 6). Throws magtrack::Error (kInvalidInput) naming the known ones.
+// "zsweep" (Fig. 7), "rotating" (Fig. 6), "two-magnets" and "three-magnets" (Scene::two_magnets,
+// three_magnets: crossing paths). Throws magtrack::Error (kInvalidInput) naming the known ones.
 MAGTRACK_EXPORT Scene scene_by_name(std::string_view name);
+// The array a scene is simulated on when none is given: the paper's 3 + 5 array for the one-magnet
+// scenes, two 4 x 4 boards at 15 mm pitch, 16 mm apart (SensorArray::grid(4, 4, 15 mm, 0, 2): 32
+// sensors, the paper's two-board layout grown) for two-magnets and three-magnets.
+MAGTRACK_EXPORT SensorArray scene_array(std::string_view name);
 // The names scene_by_name() knows, in that order.
 MAGTRACK_EXPORT std::span<const std::string_view> scene_names() noexcept;
 

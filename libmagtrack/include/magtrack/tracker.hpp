@@ -141,6 +141,11 @@ class MAGTRACK_EXPORT Tracker {
   void reset();
   // Runs only the cold start on `frame` (no state change, no counters); true when acceptable.
   bool cold_start(const FieldFrame& frame, DipoleFitResult* result);
+  // The cold start's grid stage alone: the best (lowest chi-square) local minima of the one-magnet
+  // linear stage on `frame`, at most `max_count`, best first, as seeds (position, the linear stage's
+  // moment scaled as the cold start's seeds, background). Returns how many; 0 for an invalid frame.
+  // No state change, no allocation (MultiTracker seeds its joint fits with them).
+  int grid_minima(const FieldFrame& frame, int max_count, DipoleState* seeds);
 
   const Pose& pose() const;  // the last update()'s result
   bool tracking() const;     // a good state exists to warm start from
