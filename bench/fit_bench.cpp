@@ -1,7 +1,8 @@
 // Fit speed: warm-started fits on synthetic frames, each started from the previous frame's result (the
 // paper's tracking; no velocity prediction). Issue 3's numbers: BM_WarmFit9_K8 (the paper's 3 + 5 array)
 // <= 2 us, BM_WarmFit9_K64 (8 x 8 grid, 8 mm pitch) <= 15 us, BM_WarmFit_TwoMagnets_K16 (4 x 4 grid,
-// 15 mm pitch, 15 parameters) <= 20 us; all with the covariance. The magnets move 1 mm per frame (the
+// 15 mm pitch, 15 parameters) <= 20 us (issue 16: <= 6 us), BM_WarmFit_FourMagnets_K32 (two 4 x 4
+// boards 16 mm apart, 27 parameters; issue 16: <= 30 us); all with the covariance. The magnets move 1 mm per frame (the
 // paper's 10 mm circle in 0.1 rad steps) and their moments turn 0.1 rad per frame.
 // Release build; quote medians of repetitions:
 //   build/release/bench/fit_bench --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
@@ -113,18 +114,16 @@ void BM_WarmFit_TwoMagnets_K16(benchmark::State& st) {
 }
 BENCHMARK(BM_WarmFit_TwoMagnets_K16);
 
-// Issue 16: four magnets (27 parameters) on an 8 x 4 grid at 12 mm (K = 32), <= 30 us.
+// Issue 16: four magnets (27 parameters) over two 4 x 4 boards at 15 mm, 16 mm apart (K = 32), <= 30 us.
 void BM_WarmFit_FourMagnets_K32(benchmark::State& st) {
   DipoleState s = one_magnet();
   s.num_dipoles = 4;
-  const double xs[4] = {-30e-3, -10e-3, 10e-3, 30e-3};
   for (int j = 0; j < 4; ++j)
-    s.dipoles[static_cast<std::size_t>(j)] = {Eigen::Vector3d(xs[j] + 10e-3, (j % 2 ? 6e-3 : -6e-3), 24e-3 + 2e-3 * j),
+    s.dipoles[static_cast<std::size_t>(j)] = {Eigen::Vector3d(j % 2 ? 16e-3 : -4e-3, j / 2 ? 11e-3 : -11e-3, 27e-3 + 2e-3 * j),
                                               Eigen::Vector3d(1.6e-3, 0.0, 0.0)};
   DipoleFitOptions o;
   o.num_dipoles = 4;
-  SensorArray a = SensorArray::grid(8, 4, 12e-3);
-  run_warm(st, a, o, s, 0.1);
+  run_warm(st, SensorArray::grid(4, 4, 15e-3, 0.0, 2), o, s, 0.1);
 }
 BENCHMARK(BM_WarmFit_FourMagnets_K32);
 

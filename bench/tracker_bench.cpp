@@ -4,10 +4,11 @@
 //                    issue 3's number (<= 200 us); the time is the mean over poses, the counters give
 //                    the per-pose median and 90th percentile (pose_median_us, pose_p90_us).
 //   BM_WarmUpdate: Tracker::update() on a slow circle (0.16 mm per frame), every frame kTracking.
-//   BM_MultiWarmUpdate/2: MultiTracker::update() on the two-magnets scene (crossing paths, 100 Hz) on the
-//                    4 x 4 grid at 15 mm (K = 16), every frame kTracking (issue 16: <= 6 us);
-//                    /4: four magnets on circles over the 8 x 4 grid at 12 mm (K = 32; <= 30 us).
-//   BM_MultiColdStart_TwoMagnets_K16: MultiTracker::cold_start() on 64 random two-magnet poses.
+//   BM_MultiWarmUpdate/2: MultiTracker::update() on the two-magnets scene (crossing paths, 100 Hz) on two
+//                    2 x 4 boards at 15 mm, 16 mm apart (K = 16), every frame kTracking (issue 16:
+//                    <= 6 us); /4: four magnets on 4 mm circles over two 4 x 4 boards (K = 32; <= 30 us).
+//   BM_MultiColdStart_TwoMagnets_K32: MultiTracker::cold_start() on 64 random two-magnet poses over the
+//                    two-magnets scene's array (two 4 x 4 boards).
 #include <benchmark/benchmark.h>
 #include <magtrack/multi_tracker.hpp>
 #include <magtrack/sim.hpp>
@@ -122,16 +123,16 @@ std::vector<FieldFrame> scene_frames(const DipoleFit& fit, const sim::Scene& sce
   return out;
 }
 
-// Four magnets, each on its own 6 mm circle (period 10 s) over the 8 x 4 grid, distinct moments.
+// Four magnets, each on its own 4 mm circle (period 10 s) over (+-11, +-11) mm, distinct moments.
 sim::Scene four_magnets() {
   sim::Scene scene;
-  const double xs[4] = {-30e-3, -10e-3, 10e-3, 30e-3};
   for (int j = 0; j < 4; ++j) {
-    const double x0 = xs[j], z0 = 24e-3 + 2e-3 * j, sign = j % 2 ? -1.0 : 1.0;
+    const double x0 = j % 2 ? 11e-3 : -11e-3, y0 = j / 2 ? 11e-3 : -11e-3, z0 = 27e-3 + 2e-3 * j;
+    const double sign = j % 2 ? -1.0 : 1.0;
     const Eigen::Vector3d u = Eigen::Vector3d(std::cos(j), std::sin(j), 0.5 * j - 0.7).normalized();
     scene.magnets.push_back({sim::MagnetTrajectory::custom([=](double t) {
                                const double a = sign * 2.0 * M_PI * t / 10.0;
-                               return Dipole{Eigen::Vector3d(x0 + 6e-3 * std::cos(a), 6e-3 * std::sin(a), z0), 1.6e-3 * u};
+                               return Dipole{Eigen::Vector3d(x0 + 4e-3 * std::cos(a), y0 + 4e-3 * std::sin(a), z0), 1.6e-3 * u};
                              }),
                              sim::MagnetShape::point_dipole()});
   }
@@ -142,11 +143,7 @@ void BM_MultiWarmUpdate(benchmark::State& st) {
   const int n = static_cast<int>(st.range(0));
   MultiTrackerOptions o;
   o.max_magnets = n;
-  const SensorArray array = n == 2 ? SensorArray::grid(4, 4, 15e-3) : SensorArray::grid(8, 4, 12e-3);
-  if (n != 2) {
-    o.tracker.volume_min = Eigen::Vector3d(-50e-3, -25e-3, 15e-3);
-    o.tracker.volume_max = Eigen::Vector3d(50e-3, 25e-3, 45e-3);
-  }
+  const SensorArray array = n == 2 ? SensorArray::grid(2, 4, 15e-3, 0.0, 2) : SensorArray::grid(4, 4, 15e-3, 0.0, 2);
   MultiTracker tracker(array, o);
   std::mt19937_64 rng(3);
   constexpr int kFrames = 1000;  // one period: cycling keeps the motion smooth
@@ -175,14 +172,14 @@ void BM_MultiWarmUpdate(benchmark::State& st) {
 }
 BENCHMARK(BM_MultiWarmUpdate)->Arg(2)->Arg(4)->Unit(benchmark::kMicrosecond);
 
-void BM_MultiColdStart_TwoMagnets_K16(benchmark::State& st) {
+void BM_MultiColdStart_TwoMagnets_K32(benchmark::State& st) {
   MultiTrackerOptions o;
   o.max_magnets = 2;
-  MultiTracker tracker(SensorArray::grid(4, 4, 15e-3), o);
+  MultiTracker tracker(SensorArray::grid(4, 4, 15e-3, 0.0, 2), o);
   std::mt19937_64 rng(42);
   std::uniform_real_distribution<double> u(0.0, 1.0);
   constexpr int kPoses = 64;
-  std::vector<FieldFrame> frames(kPoses, FieldFrame(16));
+  std::vector<FieldFrame> frames(kPoses, FieldFrame(32));
   const TrackerOptions& t = o.tracker;
   for (auto& f : frames) {
     DipoleState s;
@@ -206,6 +203,6 @@ void BM_MultiColdStart_TwoMagnets_K16(benchmark::State& st) {
   }
   st.counters["accepted"] = benchmark::Counter(static_cast<double>(good), benchmark::Counter::kAvgIterations);
 }
-BENCHMARK(BM_MultiColdStart_TwoMagnets_K16)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_MultiColdStart_TwoMagnets_K32)->Unit(benchmark::kMicrosecond);
 
 }  // namespace

@@ -29,7 +29,7 @@ foreach(lib CORE IO)
 endforeach()
 
 # What the public headers promise is there (a sample from each layer).
-foreach(sym "magtrack::DipoleFit::fit(" "magtrack::Tracker::update(" "magtrack::calibrate(" "magtrack::sim::exact_calibration("
+foreach(sym "magtrack::DipoleFit::fit(" "magtrack::Tracker::update(" "magtrack::MultiTracker::update(" "magtrack::calibrate(" "magtrack::sim::exact_calibration("
             "magtrack::FrameDecoder::feed(" "magtrack::SensorArray::load(")
   string(FIND "${CORE_TEXT}" "${sym}" at)
   if(at EQUAL -1)

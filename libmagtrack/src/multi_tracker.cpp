@@ -429,7 +429,8 @@ struct MultiTracker::Impl {
       const DipoleEstimate& e = r.dipoles[static_cast<std::size_t>(j)];
       const bool continuing = slot.in_model;
       if (!continuing) ++added;
-      m.status = continuing ? TrackStatus::kTracking : TrackStatus::kReacquired;
+      // After a full cold start every magnet is found again (its identity, and history, carried on).
+      m.status = continuing && !full_cold ? TrackStatus::kTracking : TrackStatus::kReacquired;
       m.estimate = e;
       remember(&slot, e, frame, continuing);
       m.frames = slot.frames;
@@ -509,6 +510,7 @@ struct MultiTracker::Impl {
     return n;
   }
   Eigen::Vector3d last_background = Eigen::Vector3d::Zero();
+  bool full_cold = false;  // this frame's model comes from a cold start with no prior
 
   // The warm path; true when a model was accepted (pose filled).
   bool warm(const FieldFrame& frame) {
@@ -561,6 +563,7 @@ struct MultiTracker::Impl {
     pose.sequence = frame.sequence;
     pose.time = frame.time;
     pose.cold_start = false;
+    full_cold = false;
     pose.fits = 0;
     pose.background_only_chi2_per_dof = kNaN;
     if (!load(frame)) {
@@ -591,6 +594,7 @@ struct MultiTracker::Impl {
     }
     if (!pose.cold_start) ++counters.cold_starts;
     pose.cold_start = true;
+    full_cold = true;
     DipoleState none;
     none.num_dipoles = 0;
     none.background = b0;

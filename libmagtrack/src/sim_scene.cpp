@@ -236,11 +236,11 @@ Scene Scene::three_magnets() {
   Scene s;
   s.magnets.push_back({turning(12e-3, 26e-3, 10.0, +1.0, Eigen::Vector3d::UnitX(), 0.0), MagnetShape::point_dipole()});
   s.magnets.push_back(
-      {turning(12e-3, 38e-3, 10.0, -1.0, Eigen::Vector3d(0.3, 0.4, 1.0), std::numbers::pi / 2), MagnetShape::point_dipole()});
+      {turning(12e-3, 36e-3, 10.0, -1.0, Eigen::Vector3d(0.3, 0.4, 1.0), std::numbers::pi / 2), MagnetShape::point_dipole()});
   const double m = default_magnet_moment();
   s.magnets.push_back({MagnetTrajectory::custom([m](double t) {
                          Dipole d;
-                         d.position = Eigen::Vector3d(18e-3 * std::sin(kTwoPi * t / 7.0), 0.0, 32e-3);
+                         d.position = Eigen::Vector3d(18e-3 * std::sin(kTwoPi * t / 7.0), 0.0, 31e-3);
                          d.moment = Eigen::Vector3d(0.0, m, 0.0);
                          return d;
                        }),

@@ -11,16 +11,18 @@
 //   3. Warm start: the joint fit of the n tracked magnets from their predicted positions (constant
 //      velocity from each magnet's last two good poses; a failed predicted fit is retried from the last
 //      poses). Accepted (see "Model test") : every magnet kTracking.
-//      - When the chi-square passes but one magnet fails its own tests (outside the volume, moment not
-//        significant: it has left), the model without it is fitted warm; accepted: that magnet is
-//        kMagnetAbsent.
+//      - When the chi-square passes but one magnet fails its own tests (outside the volume) or is weak
+//        (its moment not significant: it has left), the model without it is fitted warm; accepted: that
+//        magnet is kMagnetAbsent. A weak magnet the smaller model cannot do without stays.
 //      - When the chi-square fails and n < max_magnets, one more magnet is looked for (step 4, from the
 //        warm fit); accepted: the new magnet is kReacquired.
-//   4. Cold start (no prior, or nothing above accepted), strongest first: the single-magnet cold start
-//      (Tracker::cold_start: a grid search and DipoleFit refinements) on the frame minus the field of the
-//      magnets found so far finds the next magnet; the joint fit of all found so far follows, then one
-//      round of re-finding each magnet against the frame minus the others' fields and a joint fit again.
-//      Magnets are added until the model passes the test or max_magnets are in it.
+//   4. Cold start (no prior, or nothing above accepted), strongest first: the one-magnet cold start
+//      (Tracker::cold_start: a grid search and DipoleFit refinements) finds the first magnet; each next
+//      one is sought on the frame minus the field of those found so far: joint fits seeded by the best
+//      local minima of the one-magnet grid there (Tracker::grid_minima), then by the one-magnet cold
+//      start there, then (for the second) by pairs of the whole frame's grid minima, then one round of
+//      re-finding each magnet against the frame minus the others. Magnets are added until the model
+//      passes the test or max_magnets are in it.
 //   5. Identities: the fitted magnets are matched to the identities (slots) by the assignment that
 //      minimises sum |p - p_pred|^2 / match_position_scale^2 + |u - u_last|^2 / match_direction_scale^2
 //      (p_pred: the slot's predicted position, u: the unit moment direction), over all assignments (at
@@ -31,9 +33,10 @@
 // Model test (model selection): a model of n magnets is accepted when its fit finished, its chi2/dof is
 // within the Tracker's loss threshold for its dof (the chi-square test), and every magnet in it lies in
 // the working volume (plus margin), has |m| within [min_moment, max_moment_ratio * expected] and is
-// significant: |m| >= significance * sigma(|m|), sigma from the fit's covariance (the Cramer-Rao bound
-// at the estimate). Magnets are added only while the smaller model fails the chi-square test, so a
-// missing magnet is never fitted to the noise; an insignificant magnet is dropped.
+// significant: the Wald statistic of its moment against zero, sqrt(m^T C_mm^-1 m) (C_mm: its block of
+// the fit's covariance, the Cramer-Rao bound at the estimate), is at least `significance`. Magnets are
+// added only while the smaller model fails the chi-square test, so a missing magnet is never fitted to
+// the noise; an insignificant magnet is dropped when the model without it passes.
 //
 // Limits: the point-dipole model; two magnets closer than about the position bound cannot be told
 // apart (the fit sees one); the cold start's success depends on the weaker magnet showing above the
@@ -65,7 +68,8 @@ struct MAGTRACK_EXPORT MultiTrackerOptions {
   // always predicts (it needs the prediction to keep identities at close passes).
   TrackerOptions tracker;
   int max_magnets = 2;  // 1..kMaxDipoles
-  // A magnet must have |m| >= significance * sigma(|m|) (see the header comment). 0: no test.
+  // A magnet's moment must stand this many sigmas above zero (the Wald statistic, see the header
+  // comment). 0: no test.
   double significance = 5.0;
   // Identity matching scales (see the header comment): m and unit-vector distance.
   double match_position_scale = 3e-3;
