@@ -372,7 +372,7 @@ struct MultiTracker::Impl {
   // The assignment of the fit's n magnets to slots with the least total cost (exhaustive: <= 4! ways).
   void assign(const DipoleFitResult& r, const FieldFrame& frame, std::array<int, kMaxDipoles>* slot_of) const {
     std::array<double, kMaxDipoles * kMaxDipoles> c{};
-    const int n = r.num_dipoles;
+    const int n = std::min(r.num_dipoles, kMaxDipoles);
     for (int j = 0; j < n; ++j)
       for (int s = 0; s < max_n; ++s)
         c[static_cast<std::size_t>(j * kMaxDipoles + s)] = cost(r.dipoles[static_cast<std::size_t>(j)], s, frame);
@@ -382,7 +382,7 @@ struct MultiTracker::Impl {
     // Depth-first over injective maps dipole -> slot.
     auto search = [&](auto&& self, int j, double acc) -> void {
       if (acc >= best_cost) return;
-      if (j == n) {
+      if (j >= n || j >= kMaxDipoles) {
         best_cost = acc;
         best_map = cur;
         return;
@@ -545,6 +545,15 @@ struct MultiTracker::Impl {
     if (v == Verdict::kWeak) {
       accept(trial, frame, TrackStatus::kTracking);
       return true;
+    }
+    if (v == Verdict::kChi2 && finished(trial) && trial.num_dipoles == n) {
+      // A magnet the warm fit lost (a close pass can pull two fits into one minimum): find each magnet
+      // again against the frame minus the others, identities kept.
+      refine_each(frame, &pose.fits);
+      if (passes(trial)) {
+        accept(trial, frame, TrackStatus::kTracking);
+        return true;
+      }
     }
     if (v == Verdict::kChi2 && n < max_n && finished(trial)) {
       // The model explains too little: a magnet has come in. Look for it from the warm fit.

@@ -700,7 +700,7 @@ void Session::process_multi() noexcept {
   double best_cost = std::numeric_limits<double>::infinity();
   auto search = [&](auto&& self, int i, double acc) -> void {
     if (acc >= best_cost) return;
-    if (i == n_slots) {
+    if (i >= n_slots || i >= kMaxDipoles) {
       best_cost = acc;
       best = cur;
       return;

@@ -240,7 +240,7 @@ Scene Scene::three_magnets() {
   const double m = default_magnet_moment();
   s.magnets.push_back({MagnetTrajectory::custom([m](double t) {
                          Dipole d;
-                         d.position = Eigen::Vector3d(18e-3 * std::sin(kTwoPi * t / 7.0), 0.0, 31e-3);
+                         d.position = Eigen::Vector3d(18e-3 * std::sin(kTwoPi * t / 7.0), 5e-3, 31e-3);
                          d.moment = Eigen::Vector3d(0.0, m, 0.0);
                          return d;
                        }),

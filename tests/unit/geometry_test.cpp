@@ -252,3 +252,27 @@ TEST(SensorArray, FileErrors) {
 
 }  // namespace
 }  // namespace magtrack
+
+namespace magtrack {
+namespace {
+
+TEST(SensorArrayGrid, BoardsOfEvenlySpacedSensors) {
+  const SensorArray one = SensorArray::grid(4, 3, 15e-3);
+  EXPECT_EQ(one.name, "grid-4x3");
+  ASSERT_EQ(one.size(), 12u);
+  EXPECT_TRUE(one.sensors[0].position.isApprox(Eigen::Vector3d(-22.5e-3, -15e-3, 0.0)));
+  EXPECT_TRUE(one.sensors[11].position.isApprox(Eigen::Vector3d(22.5e-3, 15e-3, 0.0)));
+  const SensorArray two = SensorArray::grid(4, 4, 15e-3, 1e-3, 2);
+  EXPECT_EQ(two.name, "grid-4x4x2");
+  ASSERT_EQ(two.size(), 32u);
+  for (std::size_t k = 0; k < two.size(); ++k) EXPECT_EQ(two.sensors[k].id, static_cast<int>(k));
+  EXPECT_DOUBLE_EQ(two.sensors[16].position.z(), 17e-3);  // the second board, 16 mm above the first
+  EXPECT_TRUE(two.sensors[16].position.head<2>().isApprox(two.sensors[0].position.head<2>()));
+  EXPECT_THROW(SensorArray::grid(0, 4, 15e-3), Error);
+  EXPECT_THROW(SensorArray::grid(4, 4, 0.0), Error);
+  EXPECT_THROW(SensorArray::grid(4, 4, 15e-3, 0.0, 3), Error);
+  EXPECT_THROW(SensorArray::grid(1, 2, 15e-3), Error);  // 2 sensors: validate() wants 3
+}
+
+}  // namespace
+}  // namespace magtrack

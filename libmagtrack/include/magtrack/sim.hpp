@@ -248,7 +248,7 @@ struct MAGTRACK_EXPORT Scene {
   //   two_magnets: A on a 12 mm circle at z = 26 mm, anticlockwise, moment radial; B on the same circle
   //   at z = 34 mm, clockwise, moment tilted from +z: they pass 8 mm apart (one above the other) twice
   //   in each 10 s period.
-  //   three_magnets: A and B as above at z = 26 and 36 mm, and C along the x axis at z = 31 mm
+  //   three_magnets: A and B as above at z = 26 and 36 mm, and C along x at y = 5 mm, z = 31 mm
   //   (x = 18 mm sin(2 pi t / 7 s)), moment along +y: C passes 5 mm from A and from B.
   static Scene two_magnets();
   static Scene three_magnets();
