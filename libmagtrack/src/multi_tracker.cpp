@@ -102,10 +102,32 @@ struct MultiTracker::Impl {
       sensor_s.push_back(s);
     }
     residual = FieldFrame(k);
+    make_strict_thresholds();
   }
 
   const SensorArray& arr() const { return single.array(); }
   double thr(int dof) const { return single.chi2_per_dof_threshold(dof); }
+  // The chi-square test proper (the quantile of tail probability loss_tail_probability, Wilson-Hilferty)
+  // even when a fixed max_chi2_per_dof accepts fits: the magnet count is chosen by it.
+  std::vector<double> strict;
+  bool strict_pass(const DipoleFitResult& r) const {
+    if (!finished(r) || r.dof < 1) return false;
+    return r.chi2_per_dof <= strict[std::min(static_cast<std::size_t>(r.dof), strict.size() - 1)];
+  }
+  void make_strict_thresholds() {
+    double lo = -40.0, hi = 40.0;  // z with P(Z > z) = p, by bisection
+    for (int i = 0; i < 200; ++i) {
+      const double mid = 0.5 * (lo + hi);
+      if (0.5 * std::erfc(mid / std::sqrt(2.0)) > options.tracker.loss_tail_probability) lo = mid; else hi = mid;
+    }
+    const double z = 0.5 * (lo + hi);
+    strict.assign(3 * k + 1, kInf);
+    for (std::size_t d = 1; d <= 3 * k; ++d) {
+      const double kk = static_cast<double>(d), a = 2.0 / (9.0 * kk);
+      const double t = std::max(1.0 - a + z * std::sqrt(a), 0.0);
+      strict[d] = t * t * t;
+    }
+  }
   bool background_fixed() const { return options.tracker.fit.background_model == BackgroundModel::kFixed; }
   double expected_magnitude() const {
     const DipoleFitOptions& f = options.tracker.fit;
@@ -298,14 +320,14 @@ struct MultiTracker::Impl {
         best = trial;
         have_best = true;
       }
-      if (passes(trial)) {
+      if (passes(trial) && (strict_pass(trial) || n == max_n)) {
         best = trial;
         return true;
       }
       if (!(finished(trial) && trial.num_dipoles == n)) break;
       cur = trial.state();
     }
-    return have_best && passes(best);
+    return have_best && passes(best);  // a model the strict test would grow, when no larger one did better
   }
 
   // Two magnets from pairs of the whole frame's best one-magnet grid minima.
@@ -526,6 +548,17 @@ struct MultiTracker::Impl {
     }
     int bad = -1;
     const Verdict v = test(trial, &bad);
+    if (v == Verdict::kPass && !strict_pass(trial) && n < max_n) {
+      // Accepted, but the chi-square test proper says the model explains too little: one more magnet?
+      const DipoleFitResult warm_fit = trial;
+      pose.cold_start = true;
+      ++counters.cold_starts;
+      if (greedy(frame, warm_fit.state(), &pose.fits) && best.num_dipoles > n && test(best, nullptr) == Verdict::kPass) {
+        accept(best, frame, TrackStatus::kReacquired);
+        return true;
+      }
+      trial = warm_fit;
+    }
     if (v == Verdict::kPass) {
       accept(trial, frame, TrackStatus::kTracking);
       return true;
@@ -537,7 +570,8 @@ struct MultiTracker::Impl {
       for (int j = bad; j + 1 < n; ++j) seed.dipoles[static_cast<std::size_t>(j)] = seed.dipoles[static_cast<std::size_t>(j + 1)];
       seed.num_dipoles = n - 1;
       joint(frame, seed, &pose.fits, &alt);
-      if (passes(alt)) {
+      // A weak magnet goes only when the model without it passes the chi-square test proper.
+      if (passes(alt) && (v == Verdict::kMagnet || strict_pass(alt))) {
         accept(alt, frame, TrackStatus::kTracking);
         return true;
       }

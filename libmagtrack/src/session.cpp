@@ -436,6 +436,9 @@ void Session::make_stages(const SessionOptions& o) {
     if (o.magnets > 1) {
       MultiTrackerOptions mo;
       mo.tracker = tracker_options_;
+      // The magnet count is chosen by the chi-square test: a loose fixed threshold would keep wrong
+      // minima at close passes and drop magnets the data need (max_chi2_dof is for one magnet).
+      if (!o.tracker) mo.tracker.max_chi2_per_dof = 0.0;
       mo.max_magnets = o.magnets;
       if (!mo.IsValid(array_.size(), &why)) throw Error(fmt::format("--magnets {}: {}", o.magnets, why));
       multi_ = std::make_unique<MultiTracker>(array_, mo);

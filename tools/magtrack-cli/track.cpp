@@ -97,7 +97,8 @@ void print_common_summary(const Session& s, double max_chi2) {
                "{} with no magnet, {} invalid; {} cold starts, magnets added {} times and dropped {} times, chi2/dof "
                "limit {}\n",
                mc.tracked + mc.reacquired, mc.tracked, mc.reacquired, mc.losses, mc.absent, mc.invalid, mc.cold_starts,
-               mc.magnets_added, mc.magnets_dropped, limit);
+               mc.magnets_added, mc.magnets_dropped,
+               m->options().tracker.max_chi2_per_dof > 0.0 ? limit : std::string("chi-square test"));
     return;
   }
   const TrackerCounters& tc = s.tracker()->counters();
