@@ -311,10 +311,14 @@ Session::~Session() = default;
 
 // The array of the options (given, or --array FILE, else the paper's), for sources that bring none.
 void Session::use_given_array(const SessionOptions& o) {
+  // A several-magnet scene brings its own array (sim::scene_array); the others use the default one.
   if (!o.array && o.array_file.empty() && o.simulation) {
-    array_ = sim::scene_array(o.simulation->scene);
-    array_origin_ = "the scene's";
-    return;
+    SensorArray scene_array = sim::scene_array(o.simulation->scene);
+    if (scene_array.name != SensorArray::paper_3_plus_5().name) {
+      array_ = std::move(scene_array);
+      array_origin_ = "the scene's";
+      return;
+    }
   }
   array_ = o.array ? *o.array : load_array_file(o.array_file);
   array_origin_ = o.array ? "given" : (o.array_file.empty() ? "default" : "--array " + o.array_file);
