@@ -11,7 +11,7 @@ configure_file(include/magtrack/version.hpp.in "${PROJECT_BINARY_DIR}/generated/
 
 set(_src "${CMAKE_CURRENT_SOURCE_DIR}/src")
 set(MAGTRACK_CORE_SOURCES
-  calibration.cpp calibration_file.cpp calibration_solve.cpp dipole_fit.cpp dipole_fit_lm.cpp dipole_fit_single.cpp
+  calibration.cpp calibration_file.cpp calibration_precision.cpp calibration_solve.cpp calibration_temperature.cpp dipole_fit.cpp dipole_fit_lm.cpp dipole_fit_single.cpp
   dipole_fit_varpro.cpp dipole_model.cpp files.cpp frame_decoder.cpp geometry.cpp json_parse.cpp precision.cpp sim.cpp sim_cylinder.cpp
   sim_device.cpp sim_scene.cpp tracker.cpp version.cpp)
 set(MAGTRACK_IO_SOURCES

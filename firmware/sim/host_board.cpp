@@ -14,10 +14,13 @@ void RotatingFieldFeed::update(std::uint32_t now_ms, drivers::ist8308::Range, Si
   }
 }
 
+double SimThermometer::celsius() const {
+  return start_c_ + ramp_c_per_s_ * static_cast<double>(clock_.now_ms()) / 1000.0;
+}
+
 bool SimThermometer::read_decicelsius(std::int32_t& t) {
   if (!present_) return false;
-  const double c = start_c_ + ramp_c_per_s_ * static_cast<double>(clock_.now_ms()) / 1000.0;
-  t = static_cast<std::int32_t>(std::lround(c * 10.0));
+  t = static_cast<std::int32_t>(std::lround(celsius() * 10.0));
   return true;
 }
 
@@ -72,6 +75,7 @@ void HostBoard::step(std::uint32_t now_ms) {
       control_.p0_down = false;  // the user lets go of the button held at power-up (once)
       p0_held_from_power_up_ = false;
     }
+    if (thermometer_.present()) feed_.set_temperature_c(thermometer_.celsius());  // the sensors drift with it
     feed_.update(board_.clock.now_ms(), sensors_.range(), board_);
     app_.run_due(board_.clock.now_ms());
   } while (behind() > 0);

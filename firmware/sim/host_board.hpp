@@ -27,6 +27,9 @@ class SensorFeed {
  public:
   virtual ~SensorFeed() = default;
   virtual void update(std::uint32_t now_ms, drivers::ist8308::Range range, SimSensorBoard& board) = 0;
+  // The board's temperature, degC, before each update (only while the board has a thermometer): a feed
+  // whose sensors drift with it follows it (LibraryFeed); others ignore it.
+  virtual void set_temperature_c(double /*temperature_c*/) {}
 
  protected:
   SensorFeed() = default;
@@ -52,6 +55,8 @@ class SimThermometer final : public hw::Thermometer {
     ramp_c_per_s_ = ramp_c_per_s;
   }
   bool read_decicelsius(std::int32_t& t) override;
+  bool present() const { return present_; }
+  double celsius() const;  // what the thermometer shows now (unrounded)
 
  private:
   hw::Clock& clock_;

@@ -24,6 +24,9 @@ class LibraryFeed final : public SensorFeed {
   hw::BusMask buses() const;
   const magtrack::sim::SyntheticArray& array() const { return array_; }
   void update(std::uint32_t now_ms, drivers::ist8308::Range range, SimSensorBoard& board) override;
+  // The sensors' offsets and gains drift with the board's temperature (sim.hpp's model: 0.023 %/C gains,
+  // 27 nT/C offsets per axis, each sensor its own); without a thermometer they stay at 25 C.
+  void set_temperature_c(double temperature_c) override { array_.temperature_c = temperature_c; }
 
  private:
   magtrack::sim::SyntheticArray array_;

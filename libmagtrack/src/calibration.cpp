@@ -16,6 +16,7 @@
 #include <cstdlib>
 #include <numbers>
 
+#include "calibration_precision.hpp"
 #include "calibration_solve.hpp"
 #include "magtrack/error.hpp"
 #include "magtrack/version.hpp"
@@ -25,6 +26,7 @@ namespace magtrack {
 namespace {
 
 using calibration_detail::RefineResult;
+using calibration_detail::Matrix9d;
 
 constexpr double kRadToDeg = 180.0 / std::numbers::pi;
 constexpr double kSaturationFraction = 0.98;  // |count| >= this * full scale: saturated
@@ -279,6 +281,9 @@ bool CalibrationOptions::IsValid(std::string* error) const {
     if (!(std::isfinite(p) && p > 0.0)) return fail("every max_* bound and consistency_alert_ut must be > 0");
   if (!(std::isfinite(consistency_alert_factor) && consistency_alert_factor >= 0.0))
     return fail("consistency_alert_factor must be >= 0");
+  for (const double p : {max_sigma_offset_ut, max_sigma_gain, max_sigma_angle_deg})
+    if (!(std::isfinite(p) && p > 0.0)) return fail("every max_sigma_* bound must be > 0");
+  if (precision_readings < kMinFitReadings) return fail("precision_readings must be >= 10");
   for (std::size_t k = 0; k < nominal_orientations.size(); ++k) {
     const Eigen::Matrix3d& r = nominal_orientations[k];
     if (!r.allFinite() || (r.transpose() * r - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-6 ||
@@ -293,11 +298,33 @@ bool ConsistencyReport::any_alert() const {
 }
 
 // ---------------------------------------------------------------------------------------------------
+namespace {
+
+// B = F R T (V / (1 + g dt) - O) - F R d dt of one sensor at dt degC from the reference (dt = 0: Eq. 2/3).
+Eigen::Vector3d calibrated_field(const Calibration& cal, const SensorCalibration& s, const Eigen::Vector3d& v, double dt) {
+  if (dt == 0.0) return cal.reference_orientation * (s.R * (s.T * (v - s.offset)));
+  const Eigen::Vector3d scaled = v.cwiseQuotient((Eigen::Vector3d::Ones() + s.gain_drift_per_c * dt));
+  return cal.reference_orientation * (s.R * (s.T * (scaled - s.offset) - s.offset_drift_ut_per_c * (dt * 1e-6)));
+}
+
+double drift_interval(const Calibration& cal, double temperature_c) {
+  if (!cal.temperature_compensated || !std::isfinite(temperature_c) || !std::isfinite(cal.temperature_c)) return 0.0;
+  return temperature_c - cal.temperature_c;
+}
+
+}  // namespace
+
 void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out,
                         std::span<const std::uint8_t> saturation) const {
+  apply(counts, out, saturation, std::numeric_limits<double>::quiet_NaN());
+}
+
+void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out, std::span<const std::uint8_t> saturation,
+                        double board_temperature_c) const {
   const std::size_t k_count = sensors.size();
   if (out.size() != k_count) out.resize(k_count);
   const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
+  const double dt = drift_interval(*this, board_temperature_c);
   for (std::size_t k = 0; k < k_count; ++k) {
     const auto col = static_cast<Eigen::Index>(k);
     if (3 * k + 2 >= counts.size()) {
@@ -307,7 +334,7 @@ void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out,
     }
     const SensorCalibration& s = sensors[k];
     const Eigen::Vector3d v(counts[3 * k], counts[3 * k + 1], counts[3 * k + 2]);
-    out.field.col(col) = reference_orientation * (s.R * (s.T * (v - s.offset)));
+    out.field.col(col) = calibrated_field(*this, s, v, dt);
     bool ok = s.accepted;
     for (std::size_t i = 0; i < 3; ++i) ok = ok && !count_saturated(counts[3 * k + i], limit);
     if (!saturation.empty() && (k >= saturation.size() || saturation[k] != 0)) ok = false;
@@ -316,9 +343,14 @@ void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out,
 }
 
 void Calibration::apply(const RawFrame& frame, FieldFrame& out) const noexcept {
+  apply(frame, out, std::numeric_limits<double>::quiet_NaN());
+}
+
+void Calibration::apply(const RawFrame& frame, FieldFrame& out, double board_temperature_c) const noexcept {
   const std::size_t k_count = sensors.size();
   if (out.size() != k_count) out.resize(k_count);
   const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
+  const double dt = drift_interval(*this, board_temperature_c);
   for (std::size_t k = 0; k < k_count; ++k) out.valid[k] = 0;
   out.field.setZero();
   out.sequence = frame.sequence;
@@ -335,7 +367,7 @@ void Calibration::apply(const RawFrame& frame, FieldFrame& out) const noexcept {
     if (k == k_count) continue;
     const SensorCalibration& s = sensors[k];
     const Eigen::Vector3d v(frame.count(c, 0), frame.count(c, 1), frame.count(c, 2));
-    out.field.col(static_cast<Eigen::Index>(k)) = reference_orientation * (s.R * (s.T * (v - s.offset)));
+    out.field.col(static_cast<Eigen::Index>(k)) = calibrated_field(*this, s, v, dt);
     bool ok = s.accepted;
     for (std::size_t i = 0; i < 3; ++i) ok = ok && !count_saturated(frame.count(c, i), limit);
     out.valid[k] = ok ? 1 : 0;
@@ -343,13 +375,52 @@ void Calibration::apply(const RawFrame& frame, FieldFrame& out) const noexcept {
 }
 
 // ---------------------------------------------------------------------------------------------------
+namespace {
+
+std::string temperature_words(const Calibration& cal) {
+  if (!std::isfinite(cal.temperature_c)) return "temperature unknown";
+  if (cal.temperature_compensated)
+    return fmt::format("temperature-compensated over {:.1f} to {:.1f} C (reference {:.1f} C)", cal.temperature_min_c,
+                       cal.temperature_max_c, cal.temperature_c);
+  return fmt::format("taken at {:.1f} C", cal.temperature_c);
+}
+
+// The standard errors of every sensor's parameters, and the drift coefficients when measured.
+std::string precision_table(const Calibration& cal) {
+  std::string out = "precision (1 sigma):\n k  offset nT (x y z)     gain % (x y z)           nonorth deg (a b c)    "
+                    "rotation deg (x y z)\n";
+  for (std::size_t k = 0; k < cal.size(); ++k) {
+    const SensorCalibration& s = cal.sensors[k];
+    out += fmt::format("{:2d} {:5.1f} {:5.1f} {:5.1f}   {:6.4f} {:6.4f} {:6.4f}   {:6.4f} {:6.4f} {:6.4f}   "
+                       "{:6.4f} {:6.4f} {:6.4f}\n",
+                       k, 1e3 * s.sigma_offset_ut(0), 1e3 * s.sigma_offset_ut(1), 1e3 * s.sigma_offset_ut(2),
+                       100 * s.sigma_gain(0), 100 * s.sigma_gain(1), 100 * s.sigma_gain(2), s.sigma_non_orthogonality_deg(0),
+                       s.sigma_non_orthogonality_deg(1), s.sigma_non_orthogonality_deg(2), s.sigma_rotation_deg(0),
+                       s.sigma_rotation_deg(1), s.sigma_rotation_deg(2));
+  }
+  if (!cal.temperature_compensated) return out;
+  out += "temperature drift (+- 1 sigma):\n k  offset nT/C (x y z)                      gain %/C (x y z)\n";
+  for (std::size_t k = 0; k < cal.size(); ++k) {
+    const SensorCalibration& s = cal.sensors[k];
+    std::string line = fmt::format("{:2d}", k);
+    for (Eigen::Index i = 0; i < 3; ++i)
+      line += fmt::format(" {:6.1f}+-{:<4.1f}", 1e3 * s.offset_drift_ut_per_c(i), 1e3 * s.sigma_offset_drift_ut_per_c(i));
+    line += "  ";
+    for (Eigen::Index i = 0; i < 3; ++i)
+      line += fmt::format(" {:7.4f}+-{:<6.4f}", 100 * s.gain_drift_per_c(i), 100 * s.sigma_gain_drift_per_c(i));
+    out += line + "\n";
+  }
+  return out;
+}
+
+}  // namespace
+
 std::string describe_calibration(const Calibration& cal) {
   const std::size_t kk = cal.size();
   std::string out = fmt::format("{} readings, {} sensors, {} parameters; B0 = {:.3f} uT ({}); {}\n", cal.readings, kk,
                                 cal.num_parameters(), cal.field_magnitude_ut,
                                 cal.field_magnitude_given ? "given" : "arbitrary: the mean field at nominal sensitivity",
-                                std::isfinite(cal.temperature_c) ? fmt::format("taken at {:.1f} C", cal.temperature_c)
-                                                                 : std::string("temperature unknown"));
+                                temperature_words(cal));
   out += " k  offset uT (x y z)         gain (x y z)          nonorth deg        euler deg (phi theta psi)  "
          "res uT  align uT  cover  cond    rms(E) uT  verdict\n";
   for (std::size_t k = 0; k < kk; ++k) {
@@ -361,8 +432,11 @@ std::string describe_calibration(const Calibration& cal) {
                        s.euler_deg(0), s.euler_deg(1), s.euler_deg(2), s.residual_rms_ut, s.alignment_rms_ut,
                        s.coverage, s.condition, std::sqrt(s.consistency) * 1e6, s.accepted ? "accepted" : "REJECTED");
   }
+  out += precision_table(cal);
   out += cal.accepted ? "verdict: accepted\n" : "verdict: rejected\n";
   for (const auto& r : cal.reasons) out += "  " + r + "\n";
+  if (!cal.guidance.empty()) out += "what to do:\n";
+  for (const auto& g : cal.guidance) out += "  " + g + "\n";
   return out;
 }
 
@@ -434,6 +508,8 @@ struct CalibrationWork {
   std::vector<EllipsoidStart> start;
   std::vector<std::uint8_t> fitted;
   std::vector<Eigen::Matrix3d> t_ut;
+  std::vector<Matrix9d> cov;             // Stage-1 covariance of (O, lower T), when has_cov
+  std::vector<std::uint8_t> has_cov;
 };
 
 CalibrationWork unsaturated_readings(const CalibrationSet& set, Calibration& cal) {
@@ -445,6 +521,8 @@ CalibrationWork unsaturated_readings(const CalibrationSet& set, Calibration& cal
   w.start.resize(w.kk);
   w.fitted.assign(w.kk, 0);
   w.t_ut.assign(w.kk, Eigen::Matrix3d::Identity());
+  w.cov.assign(w.kk, Matrix9d::Zero());
+  w.has_cov.assign(w.kk, 0);
   for (std::size_t k = 0; k < w.kk; ++k) {
     std::size_t m = 0;
     for (std::size_t n = 0; n < w.nn; ++n) {
@@ -533,6 +611,15 @@ void refine_ellipsoids(const CalibrationSet& set, const CalibrationOptions& opti
     s.residual_rms_ut = std::sqrt((b.colwise().norm().array() - b0).square().sum() / static_cast<double>(b.cols()));
     s.coverage = sphere_coverage(b, options.coverage_bands);
     s.condition = fit_condition(w.raw[k], o, t);
+    if (calibration_detail::ellipsoid_covariance(w.raw[k], o, t, b0, options.loss, options.loss_scale_ut,
+                                                 w.cov[k])) {
+      w.has_cov[k] = 1;
+      const calibration_detail::DerivedSigmas d = calibration_detail::derived_sigmas(o, t, set.lsb_per_ut, w.cov[k]);
+      s.sigma_offset_ut = d.offset_ut;
+      s.sigma_gain = d.gain;
+      s.sigma_non_orthogonality_deg = d.non_orthogonality_deg;
+    }
+    if (k == 0) s.sigma_rotation_deg.setZero();
   }
 }
 
@@ -549,14 +636,14 @@ void align_onto_reference(const CalibrationSet& set, const CalibrationOptions& o
       s.reasons.push_back("too few readings shared with sensor 0 to align it");
       continue;
     }
-    Eigen::Matrix3Xd bref(3, m), bk(3, m);
+    Eigen::Matrix3Xd bref(3, m), bk(3, m), raw0(3, m), rawk(3, m);
     Eigen::Index c = 0;
     for (std::size_t n = 0; n < w.nn; ++n) {
       if (!(w.use[0][n] && w.use[k][n])) continue;
-      const Eigen::Vector3d v0(set.count(n, 0, 0), set.count(n, 0, 1), set.count(n, 0, 2));
-      const Eigen::Vector3d vk(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
-      bref.col(c) = w.t_ut[0] * (v0 - cal.sensors[0].offset);
-      bk.col(c) = w.t_ut[k] * (vk - s.offset);
+      raw0.col(c) = Eigen::Vector3d(set.count(n, 0, 0), set.count(n, 0, 1), set.count(n, 0, 2));
+      rawk.col(c) = Eigen::Vector3d(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+      bref.col(c) = w.t_ut[0] * (raw0.col(c) - cal.sensors[0].offset);
+      bk.col(c) = w.t_ut[k] * (rawk.col(c) - s.offset);
       ++c;
     }
     const Eigen::Matrix3d h = bref * bk.transpose();
@@ -577,6 +664,36 @@ void align_onto_reference(const CalibrationSet& set, const CalibrationOptions& o
       s.mounting_deg = std::acos(cosine) * kRadToDeg;
     }
     s.alignment_rms_ut = std::sqrt((bref - rot * bk).colwise().squaredNorm().sum() / static_cast<double>(m));
+    if (w.has_cov[0] && w.has_cov[k])
+      s.sigma_rotation_deg = calibration_detail::rotation_sigmas_deg(raw0, rawk, cal.sensors[0].offset, w.t_ut[0],
+                                                                     w.cov[0], s.offset, w.t_ut[k], w.cov[k], rot,
+                                                                     options.loss, options.loss_scale_ut);
+  }
+}
+
+// The field directions sensor k saw, in the output frame (unit vectors, its unsaturated readings).
+Eigen::Matrix3Xd output_directions(const CalibrationWork& w, const Calibration& cal, std::size_t k) {
+  const Eigen::Matrix3d m = cal.reference_orientation * cal.sensors[k].R * w.t_ut[k];
+  Eigen::Matrix3Xd u = m * (w.raw[k].colwise() - cal.sensors[k].offset);
+  for (Eigen::Index c = 0; c < u.cols(); ++c) {
+    const double n = u.col(c).norm();
+    if (n > 0.0) u.col(c) /= n;
+  }
+  return u;
+}
+
+// Coverage advice from the reference sensor's directions (every sensor sees the same attitudes; the
+// first fitted one stands in when sensor 0 was not fitted).
+void coverage_advice(const CalibrationOptions& options, const CalibrationWork& w, Calibration& cal) {
+  for (std::size_t k = 0; k < w.kk; ++k) {
+    if (!w.fitted[k]) continue;
+    const std::string frame = options.nominal_orientations.empty() ? "sensor 0's" : "the board's";
+    const std::vector<std::string> missing = calibration_detail::missing_attitudes(output_directions(w, cal, k), frame);
+    for (const auto& line : missing) cal.guidance.push_back(line);
+    if (!missing.empty())
+      cal.guidance.emplace_back("(up and down as in a downward field, the earth's north of the equator; south of it, "
+                                "read up for down)");
+    return;
   }
 }
 
@@ -640,11 +757,51 @@ void gate_sensor(std::size_t k, const CalibrationOptions& options, bool field_gi
     s.reasons.push_back(fmt::format("inconsistent with the other sensors (E_k = {:.3g} uT^2)", s.consistency * 1e12));
 }
 
+// The precision gate of one fitted sensor: the sigmas scaled to options.precision_readings readings
+// against their bounds; each excess in plain words.
+std::vector<std::string> precision_excesses(std::size_t k, const CalibrationOptions& options, const SensorCalibration& s) {
+  std::vector<std::string> out;
+  const double scale = std::sqrt(static_cast<double>(s.samples) / static_cast<double>(options.precision_readings));
+  const auto at_n = [&](double sigma) { return sigma * scale; };
+  const std::string n_words = fmt::format("at {} readings", options.precision_readings);
+  const char* why = "the attitudes do not cover every direction evenly, or the readings are noisy";
+  const double off = s.sigma_offset_ut.maxCoeff(), gain = s.sigma_gain.maxCoeff();
+  const double non = s.sigma_non_orthogonality_deg.maxCoeff();
+  if (!std::isfinite(off) || !std::isfinite(gain) || !std::isfinite(non)) {
+    out.emplace_back("its parameters are not determined (singular normal equations): turn the array in every direction");
+    return out;
+  }
+  if (at_n(off) > options.max_sigma_offset_ut)
+    out.push_back(fmt::format("offset poorly determined: sigma {:.0f} nT ({:.0f} nT {}, at most {:.0f} nT): {}", 1e3 * off,
+                              1e3 * at_n(off), n_words, 1e3 * options.max_sigma_offset_ut, why));
+  if (at_n(gain) > options.max_sigma_gain)
+    out.push_back(fmt::format("gain poorly determined: sigma {:.3f} % ({:.3f} % {}, at most {:.3f} %): {}", 100 * gain,
+                              100 * at_n(gain), n_words, 100 * options.max_sigma_gain, why));
+  if (at_n(non) > options.max_sigma_angle_deg)
+    out.push_back(fmt::format("non-orthogonality poorly determined: sigma {:.3f} deg ({:.3f} deg {}, at most {:.3f} "
+                              "deg): {}",
+                              non, at_n(non), n_words, options.max_sigma_angle_deg, why));
+  const double rot = s.sigma_rotation_deg.maxCoeff();
+  if (k > 0 && std::isfinite(rot) && at_n(rot) > options.max_sigma_angle_deg)
+    out.push_back(fmt::format("rotation onto sensor 0 poorly determined: sigma {:.3f} deg ({:.3f} deg {}, at most "
+                              "{:.3f} deg): {}",
+                              rot, at_n(rot), n_words, options.max_sigma_angle_deg, why));
+  return out;
+}
+
 // The verdicts: per sensor, then the whole (nothing is accepted without the reference sensor 0).
 void apply_quality_gates(const CalibrationOptions& options, const CalibrationWork& w, Calibration& cal) {
   for (std::size_t k = 0; k < w.kk; ++k) {
     SensorCalibration& s = cal.sensors[k];
-    if (w.fitted[k]) gate_sensor(k, options, cal.field_magnitude_given, s);
+    if (w.fitted[k]) {
+      gate_sensor(k, options, cal.field_magnitude_given, s);
+      for (auto& e : precision_excesses(k, options, s)) {
+        if (options.precision_gate)
+          s.reasons.push_back(std::move(e));
+        else
+          cal.guidance.push_back(fmt::format("sensor {}: {} (accepted: the precision gate is off)", k, e));
+      }
+    }
     s.accepted = s.reasons.empty();
   }
   if (!cal.sensors[0].accepted) cal.reasons.emplace_back("sensor 0 (the reference every rotation refers to) is rejected");
@@ -667,6 +824,7 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
   cal.lsb_per_ut = set.lsb_per_ut;
   cal.full_scale_ut = set.full_scale_ut;
   cal.temperature_c = set.temperature_c;
+  cal.temperature_min_c = cal.temperature_max_c = set.temperature_c;
   cal.readings = set.readings();
 
   CalibrationWork work = unsaturated_readings(set, cal);
@@ -674,6 +832,7 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
   choose_field_magnitude(set, options, work, cal);
   refine_ellipsoids(set, options, work, cal);
   align_onto_reference(set, options, work, cal);
+  coverage_advice(options, work, cal);
   self_consistency(set, options, work, cal);
   apply_quality_gates(options, work, cal);
   cal.summary = describe_calibration(cal);
@@ -693,12 +852,17 @@ const char* to_string(TemperatureCheck::Verdict v) {
 TemperatureCheck check_temperature(const Calibration& calibration, double temperature_c, double threshold_c) noexcept {
   TemperatureCheck c;
   c.calibration_c = calibration.temperature_c;
+  // A file without a range (or a hand-made calibration): the one temperature.
+  c.calibration_min_c = std::isfinite(calibration.temperature_min_c) ? calibration.temperature_min_c : calibration.temperature_c;
+  c.calibration_max_c = std::isfinite(calibration.temperature_max_c) ? calibration.temperature_max_c : calibration.temperature_c;
   c.reading_c = temperature_c;
   c.threshold_c = threshold_c;
-  if (!std::isfinite(calibration.temperature_c) || !std::isfinite(temperature_c) ||
+  if (!std::isfinite(c.calibration_min_c) || !std::isfinite(c.calibration_max_c) || !std::isfinite(temperature_c) ||
       !(std::isfinite(threshold_c) && threshold_c > 0.0))
     return c;  // kUnknown
-  c.difference_c = temperature_c - calibration.temperature_c;
+  c.difference_c = temperature_c > c.calibration_max_c   ? temperature_c - c.calibration_max_c
+                   : temperature_c < c.calibration_min_c ? temperature_c - c.calibration_min_c
+                                                         : 0.0;
   c.verdict = std::abs(c.difference_c) > threshold_c ? TemperatureCheck::Verdict::kRecalibrate
                                                      : TemperatureCheck::Verdict::kOk;
   return c;
@@ -707,23 +871,55 @@ TemperatureCheck check_temperature(const Calibration& calibration, double temper
 std::string TemperatureCheck::message() const {
   if (!(std::isfinite(threshold_c) && threshold_c > 0.0))
     return fmt::format("temperature check: the threshold {} C is no positive number", threshold_c);
-  if (!std::isfinite(calibration_c) && !std::isfinite(reading_c))
+  const bool known = std::isfinite(calibration_min_c) && std::isfinite(calibration_max_c);
+  if (!known && !std::isfinite(reading_c))
     return "temperature unknown, and the calibration's too: cannot tell whether to recalibrate";
-  if (!std::isfinite(calibration_c))
+  if (!known)
     return fmt::format("temperature {:.1f} C, but the calibration's temperature is unknown: cannot tell whether "
                        "to recalibrate",
                        reading_c);
+  const bool range = calibration_max_c > calibration_min_c;
+  const std::string what = range ? fmt::format("the calibrated range {:.1f} to {:.1f} C", calibration_min_c, calibration_max_c)
+                                 : fmt::format("the calibration's {:.1f} C", calibration_min_c);
   if (!std::isfinite(reading_c))
-    return fmt::format("temperature unknown (the calibration was taken at {:.1f} C): cannot tell whether to "
-                       "recalibrate",
-                       calibration_c);
+    return fmt::format("temperature unknown (the calibration was taken at {}): cannot tell whether to recalibrate",
+                       range ? fmt::format("{:.1f} to {:.1f} C", calibration_min_c, calibration_max_c)
+                             : fmt::format("{:.1f} C", calibration_min_c));
+  if (range && difference_c == 0.0)
+    return fmt::format("temperature {:.1f} C is within {}", reading_c, what);
   const char* side = difference_c >= 0.0 ? "above" : "below";
   if (verdict == Verdict::kRecalibrate)
-    return fmt::format("temperature {:.1f} C is {:.1f} C {} the calibration's {:.1f} C (more than {:.1f} C): "
-                       "recalibrate",
-                       reading_c, std::abs(difference_c), side, calibration_c, threshold_c);
-  return fmt::format("temperature {:.1f} C is {:.1f} C {} the calibration's {:.1f} C (within {:.1f} C)", reading_c,
-                     std::abs(difference_c), side, calibration_c, threshold_c);
+    return fmt::format("temperature {:.1f} C is {:.1f} C {} {} (more than {:.1f} C): recalibrate", reading_c,
+                       std::abs(difference_c), side, what, threshold_c);
+  return fmt::format("temperature {:.1f} C is {:.1f} C {} {} (within {:.1f} C)", reading_c, std::abs(difference_c), side,
+                     what, threshold_c);
+}
+
+CoverageMap coverage_map(const Calibration& calibration, const CalibrationSet& set, std::size_t sensor, int bands) {
+  if (sensor >= calibration.size() || set.num_sensors != calibration.size())
+    throw Error(fmt::format("coverage_map: sensor {} of a calibration of {} sensors and a set of {}", sensor,
+                            calibration.size(), set.num_sensors));
+  if (bands < 1 || bands > 100) throw Error("coverage_map: bands must be in 1..100");
+  CoverageMap map;
+  map.bands = bands;
+  const auto nb = static_cast<std::size_t>(bands);
+  map.counts.assign(2 * nb * nb, 0);
+  const SensorCalibration& s = calibration.sensors[sensor];
+  const Eigen::Matrix3d m = calibration.reference_orientation * s.R * s.T;
+  for (std::size_t n = 0; n < set.readings(); ++n) {
+    if (set.is_saturated(n, sensor)) continue;
+    const Eigen::Vector3d v(set.count(n, sensor, 0), set.count(n, sensor, 1), set.count(n, sensor, 2));
+    const Eigen::Vector3d b = m * (v - s.offset);
+    const double norm = b.norm();
+    if (!(norm > 0.0)) continue;
+    const Eigen::Vector3d u = b / norm;
+    const double fz = (u(2) + 1.0) * 0.5 * static_cast<double>(bands);
+    const double fp = (std::atan2(u(1), u(0)) + std::numbers::pi) / (2 * std::numbers::pi) * 2.0 * static_cast<double>(bands);
+    const auto iz = std::min(nb - 1, static_cast<std::size_t>(std::max(0.0, fz)));
+    const auto ip = std::min(2 * nb - 1, static_cast<std::size_t>(std::max(0.0, fp)));
+    ++map.counts[iz * 2 * nb + ip];
+  }
+  return map;
 }
 
 // ---------------------------------------------------------------------------------------------------

@@ -179,6 +179,30 @@ std::vector<std::string_view> split_commas(std::string_view line) {
 
 }  // namespace
 
+namespace {
+
+// "# temperature_c: 35" gives the set its temperature unless the caller gave one; other comments are ignored.
+void read_temperature_comment(std::string_view line, std::size_t line_no, double given_c, double& temperature_c) {
+  std::string_view rest = trim(line.substr(1));
+  constexpr std::string_view key = "temperature_c:";
+  if (!rest.starts_with(key)) return;
+  rest = trim(rest.substr(key.size()));
+  double t = 0.0;
+  const char* first = rest.data();
+  if (!rest.empty() && *first == '+') ++first;
+  const auto r = std::from_chars(first, rest.data() + rest.size(), t);
+  if (rest.empty() || r.ec != std::errc() || r.ptr != rest.data() + rest.size() || !std::isfinite(t) || t < -60.0 ||
+      t > 150.0)
+    throw Error(fmt::format("line {}: '{}' is no temperature (expected '# temperature_c: <degC in -60..150>')", line_no,
+                            printable(std::string(rest), 40)));
+  if (std::isfinite(given_c)) return;
+  if (std::isfinite(temperature_c) && temperature_c != t)
+    throw Error(fmt::format("line {}: a second temperature_c ({} C after {} C)", line_no, t, temperature_c));
+  temperature_c = t;
+}
+
+}  // namespace
+
 CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut, double full_scale_ut,
                                     double temperature_c) {
   std::vector<std::string> names;
@@ -200,7 +224,11 @@ CalibrationSet read_calibration_csv(const std::string& text, double lsb_per_ut, 
     const std::string_view line = trim(std::string_view(text).substr(start, end - start));
     start = end + 1;
     ++line_no;
-    if (line.empty() || line.front() == '#') continue;
+    if (!line.empty() && line.front() == '#') {
+      read_temperature_comment(line, line_no, temperature_c, set.temperature_c);
+      continue;
+    }
+    if (line.empty()) continue;
     const std::vector<std::string_view> cells = split_commas(line);
     if (!header_done) {
       if (cells.size() % 3 != 0)
@@ -270,6 +298,7 @@ CalibrationSet load_calibration_csv(const std::filesystem::path& path, double ls
 
 std::string to_calibration_csv(const CalibrationSet& set) {
   std::string out;
+  if (std::isfinite(set.temperature_c)) out += fmt::format("# temperature_c: {}\n", set.temperature_c);
   for (std::size_t k = 0; k < set.num_sensors; ++k) {
     const int id = set.ids.empty() ? static_cast<int>(k) : set.ids[k];
     out += fmt::format("{}s{}x,s{}y,s{}z", k == 0 ? "" : ",", id, id, id);
@@ -316,6 +345,9 @@ constexpr const char* kFormatName = "magtrack-calibration";
 json number_or_null(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
 
 json vec3(const Eigen::Vector3d& v) { return json::array({v(0), v(1), v(2)}); }
+
+// Three numbers, or null when any is unknown (a sigma of a sensor that was not fitted).
+json vec3_or_null(const Eigen::Vector3d& v) { return v.allFinite() ? vec3(v) : json(nullptr); }
 
 json mat3(const Eigen::Matrix3d& m) {
   json rows = json::array();
@@ -401,6 +433,13 @@ class Reader {
     }
     return out;
   }
+  // Three non-negative numbers, or null (NaN).
+  Eigen::Vector3d sigma3(const json& obj, const std::string& path, const char* key) const {
+    if (at(obj, path, key).is_null()) return Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+    const Eigen::Vector3d v = vector3(obj, path, key);
+    if (!(v.minCoeff() >= 0.0)) throw Error(fmt::format("{}: a standard error is never negative", join(path, key)));
+    return v;
+  }
   Eigen::Matrix3d matrix3(const json& obj, const std::string& path, const char* key) const {
     const json& v = at(obj, path, key);
     if (!v.is_array() || v.size() != 3)
@@ -435,6 +474,11 @@ std::string calibration_to_json(const Calibration& cal) {
   j["device_serial"] = cal.device_serial;
   j["date"] = cal.date;
   j["temperature_c"] = number_or_null(cal.temperature_c);
+  const bool ranged = std::isfinite(cal.temperature_min_c) && std::isfinite(cal.temperature_max_c);
+  j["temperature_range_c"] = ranged ? json::array({cal.temperature_min_c, cal.temperature_max_c})
+                             : std::isfinite(cal.temperature_c) ? json::array({cal.temperature_c, cal.temperature_c})
+                                                                : json(nullptr);
+  j["temperature_compensated"] = cal.temperature_compensated;
   j["range"] = {{"lsb_per_ut", cal.lsb_per_ut}, {"full_scale_ut", cal.full_scale_ut}};
   j["field_magnitude_ut"] = cal.field_magnitude_ut;
   j["field_magnitude_given"] = cal.field_magnitude_given;
@@ -442,6 +486,7 @@ std::string calibration_to_json(const Calibration& cal) {
   j["parameters"] = cal.num_parameters();
   j["accepted"] = cal.accepted;
   j["reasons"] = cal.reasons;
+  j["guidance"] = cal.guidance;
   j["reference_orientation"] = mat3(cal.reference_orientation);
   json sensors = json::array();
   for (std::size_t k = 0; k < cal.size(); ++k) {
@@ -457,7 +502,15 @@ std::string calibration_to_json(const Calibration& cal) {
                     {"gain", vec3(s.gain)},
                     {"non_orthogonality_deg", vec3(s.non_orthogonality_deg)},
                     {"euler_deg", vec3(s.euler_deg)},
-                    {"mounting_deg", s.mounting_deg}};
+                    {"mounting_deg", s.mounting_deg},
+                    {"sigma_offset_ut", vec3_or_null(s.sigma_offset_ut)},
+                    {"sigma_gain", vec3_or_null(s.sigma_gain)},
+                    {"sigma_non_orthogonality_deg", vec3_or_null(s.sigma_non_orthogonality_deg)},
+                    {"sigma_rotation_deg", vec3_or_null(s.sigma_rotation_deg)}};
+    o["temperature"] = {{"offset_drift_ut_per_c", vec3(s.offset_drift_ut_per_c)},
+                        {"gain_drift_per_c", vec3(s.gain_drift_per_c)},
+                        {"sigma_offset_drift_ut_per_c", vec3_or_null(s.sigma_offset_drift_ut_per_c)},
+                        {"sigma_gain_drift_per_c", vec3_or_null(s.sigma_gain_drift_per_c)}};
     o["quality"] = {{"samples", s.samples},
                     {"saturated", s.saturated},
                     {"residual_rms_ut", s.residual_rms_ut},
@@ -485,19 +538,46 @@ Calibration calibration_from_json(const std::string& text) {
   const Reader rd;
   if (!j.is_object()) throw Error("(top level): expected an object");
   // Unknown fields are refused (a misspelt field would otherwise be ignored silently), as in array files.
-  rd.only(j, "", {"format", "version", "library_version", "device_serial", "date", "temperature_c", "range",
-                  "field_magnitude_ut", "field_magnitude_given", "readings", "parameters", "accepted", "reasons",
-                  "reference_orientation", "sensors"});
+  if (!j.contains("version") || !j["version"].is_number_integer() || j["version"].get<long long>() != 1)
+    rd.only(j, "", {"format", "version", "library_version", "device_serial", "date", "temperature_c",
+                    "temperature_range_c", "temperature_compensated", "range", "field_magnitude_ut",
+                    "field_magnitude_given", "readings", "parameters", "accepted", "reasons", "guidance",
+                    "reference_orientation", "sensors"});
+  else  // version 1: no precision, no temperature range or drift
+    rd.only(j, "", {"format", "version", "library_version", "device_serial", "date", "temperature_c", "range",
+                    "field_magnitude_ut", "field_magnitude_given", "readings", "parameters", "accepted", "reasons",
+                    "reference_orientation", "sensors"});
   if (rd.string(j, "", "format") != kFormatName)
     throw Error(fmt::format("format: expected \"{}\" (not a magtrack calibration file)", kFormatName));
   const long long version = rd.integer(j, "", "version");
-  if (version != kCalibrationFileVersion)
-    throw Error(fmt::format("version: {} is not a version this library reads ({})", version, kCalibrationFileVersion));
+  if (version != kCalibrationFileVersion && version != 1)
+    throw Error(fmt::format("version: {} is not a version this library reads (1 to {})", version, kCalibrationFileVersion));
+  const bool v1 = version == 1;
   Calibration cal;
   cal.library_version = rd.string(j, "", "library_version");
   cal.device_serial = rd.string(j, "", "device_serial");
   cal.date = rd.string(j, "", "date");
   cal.temperature_c = rd.number(j, "", "temperature_c", true);
+  cal.temperature_min_c = cal.temperature_max_c = cal.temperature_c;
+  if (!v1) {
+    const json& tr = rd.at(j, "", "temperature_range_c");
+    if (!tr.is_null()) {
+      if (!tr.is_array() || tr.size() != 2 || !tr[0].is_number() || !tr[1].is_number() ||
+          !std::isfinite(tr[0].get<double>()) || !std::isfinite(tr[1].get<double>()) ||
+          tr[0].get<double>() > tr[1].get<double>())
+        throw Error("temperature_range_c: expected [lowest, highest] degC, or null");
+      cal.temperature_min_c = tr[0].get<double>();
+      cal.temperature_max_c = tr[1].get<double>();
+      if (!(cal.temperature_c >= cal.temperature_min_c && cal.temperature_c <= cal.temperature_max_c))
+        throw Error("temperature_c: not within temperature_range_c");
+    } else if (std::isfinite(cal.temperature_c)) {
+      throw Error("temperature_range_c: null, but temperature_c is known");
+    }
+    cal.temperature_compensated = rd.boolean(j, "", "temperature_compensated");
+    if (cal.temperature_compensated && !std::isfinite(cal.temperature_c))
+      throw Error("temperature_compensated: true, but temperature_c is null");
+    cal.guidance = rd.strings(j, "", "guidance");
+  }
   const json& range = rd.at(j, "", "range");
   rd.only(range, "range", {"lsb_per_ut", "full_scale_ut"});
   cal.lsb_per_ut = rd.positive(range, "range", "lsb_per_ut");
@@ -515,7 +595,11 @@ Calibration calibration_from_json(const std::string& text) {
     const std::string p = fmt::format("sensors[{}]", k);
     const json& o = sensors[k];
     if (!o.is_object()) throw Error(fmt::format("{}: expected an object", p));
-    rd.only(o, p, {"id", "offset_counts", "T_tesla_per_count", "R", "accepted", "reasons", "derived", "quality"});
+    if (v1)
+      rd.only(o, p, {"id", "offset_counts", "T_tesla_per_count", "R", "accepted", "reasons", "derived", "quality"});
+    else
+      rd.only(o, p, {"id", "offset_counts", "T_tesla_per_count", "R", "accepted", "reasons", "derived", "temperature",
+                     "quality"});
     SensorCalibration s;
     const long long id = rd.integer(o, p, "id");
     if (id < 0 || id > 63) throw Error(fmt::format("{}.id: {} is no sensor slot (0..63)", p, id));
@@ -535,12 +619,36 @@ Calibration calibration_from_json(const std::string& text) {
     s.reasons = rd.strings(o, p, "reasons");
     const std::string pd = p + ".derived";
     const json& d = rd.at(o, p, "derived");
-    rd.only(d, pd, {"offset_ut", "gain", "non_orthogonality_deg", "euler_deg", "mounting_deg"});
+    if (v1)
+      rd.only(d, pd, {"offset_ut", "gain", "non_orthogonality_deg", "euler_deg", "mounting_deg"});
+    else
+      rd.only(d, pd, {"offset_ut", "gain", "non_orthogonality_deg", "euler_deg", "mounting_deg", "sigma_offset_ut",
+                      "sigma_gain", "sigma_non_orthogonality_deg", "sigma_rotation_deg"});
     s.offset_ut = rd.vector3(d, pd, "offset_ut");
     s.gain = rd.vector3(d, pd, "gain");
     s.non_orthogonality_deg = rd.vector3(d, pd, "non_orthogonality_deg");
     s.euler_deg = rd.vector3(d, pd, "euler_deg");
     s.mounting_deg = rd.number(d, pd, "mounting_deg");
+    if (!v1) {
+      s.sigma_offset_ut = rd.sigma3(d, pd, "sigma_offset_ut");
+      s.sigma_gain = rd.sigma3(d, pd, "sigma_gain");
+      s.sigma_non_orthogonality_deg = rd.sigma3(d, pd, "sigma_non_orthogonality_deg");
+      s.sigma_rotation_deg = rd.sigma3(d, pd, "sigma_rotation_deg");
+      const std::string pt = p + ".temperature";
+      const json& t = rd.at(o, p, "temperature");
+      rd.only(t, pt, {"offset_drift_ut_per_c", "gain_drift_per_c", "sigma_offset_drift_ut_per_c",
+                      "sigma_gain_drift_per_c"});
+      s.offset_drift_ut_per_c = rd.vector3(t, pt, "offset_drift_ut_per_c");
+      s.gain_drift_per_c = rd.vector3(t, pt, "gain_drift_per_c");
+      // A gain that would reach zero within 1000 C is no drift but a typo.
+      if (!(s.gain_drift_per_c.cwiseAbs().maxCoeff() < 1e-3))
+        throw Error(fmt::format("{}.gain_drift_per_c: beyond +-0.1 %/C, no sensor drifts that much", pt));
+      s.sigma_offset_drift_ut_per_c = rd.sigma3(t, pt, "sigma_offset_drift_ut_per_c");
+      s.sigma_gain_drift_per_c = rd.sigma3(t, pt, "sigma_gain_drift_per_c");
+      if (!cal.temperature_compensated && (s.offset_drift_ut_per_c != Eigen::Vector3d::Zero() ||
+                                           s.gain_drift_per_c != Eigen::Vector3d::Zero()))
+        throw Error(fmt::format("{}: drift coefficients, but temperature_compensated is false", pt));
+    }
     const std::string pq = p + ".quality";
     const json& q = rd.at(o, p, "quality");
     rd.only(q, pq, {"samples", "saturated", "residual_rms_ut", "alignment_rms_ut", "coverage", "condition",

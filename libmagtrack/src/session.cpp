@@ -616,7 +616,7 @@ void Session::process(const Queued& q) noexcept {
                                                           : -static_cast<double>(first_time_ns_ - raw.receive_time_ns) * 1e-9;
   }
   if (!options_.calibrate) return;
-  calibration_.apply(raw, field_);
+  calibration_.apply(raw, field_, temperature_.reading_c);  // a compensated calibration follows the board
   field_.time = frame_.time_s;
   field_.temperature_c = temperature_.reading_c;
   std::size_t valid = 0;

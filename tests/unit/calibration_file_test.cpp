@@ -163,8 +163,11 @@ TEST(CalibrationCsv, RoundTripAndFormat) {
   CalibrationSet set = record(30, 3, device());
   set.ids = {0, 1, 2, 3, 4, 5, 6, 9};
   const std::string csv = to_calibration_csv(set);
-  EXPECT_EQ(csv.substr(0, csv.find('\n')),
+  ASSERT_EQ(csv.substr(0, csv.find('\n')), "# temperature_c: 23.4");  // the set's temperature travels along
+  const std::string body = csv.substr(csv.find('\n') + 1);
+  EXPECT_EQ(body.substr(0, body.find('\n')),
             "s0x,s0y,s0z,s1x,s1y,s1z,s2x,s2y,s2z,s3x,s3y,s3z,s4x,s4y,s4z,s5x,s5y,s5z,s6x,s6y,s6z,s9x,s9y,s9z");
+  EXPECT_DOUBLE_EQ(read_calibration_csv(csv).temperature_c, 23.4);
   const CalibrationSet back = read_calibration_csv(csv, 13.2, 200.0, 21.0);
   EXPECT_EQ(back.num_sensors, 8u);
   EXPECT_EQ(back.ids, set.ids);
@@ -193,6 +196,13 @@ TEST(CalibrationCsv, BadFilesAreNamed) {
   expect_error(read("s0x,s0y,s0z\n1,2.5,3\n"), "line 2, column 2 (s0y): '2.5' is not an integer count");
   expect_error(read("s0x,s0y,s0z\n1,,3\n"), "line 2, column 2 (s0y): '' is not an integer count");
   expect_error(read("s0x,s0y,s0z\n1,2,9000\n"), "9000 is outside the 14-bit count range");
+  expect_error(read("# temperature_c: warm\ns0x,s0y,s0z\n1,2,3\n"), "line 1: 'warm' is no temperature");
+  expect_error(read("# temperature_c: 500\ns0x,s0y,s0z\n1,2,3\n"), "line 1: '500' is no temperature");
+  expect_error(read("# temperature_c: 15\n# temperature_c: 35\ns0x,s0y,s0z\n1,2,3\n"),
+               "line 2: a second temperature_c (35 C after 15 C)");
+  // Any other comment is a comment; the caller's temperature wins over the file's.
+  EXPECT_DOUBLE_EQ(read_calibration_csv("# temperature: 35\n# temperature_c: +35.5\ns0x,s0y,s0z\n1,2,3\n").temperature_c, 35.5);
+  EXPECT_DOUBLE_EQ(read_calibration_csv("# temperature_c: 35\ns0x,s0y,s0z\n1,2,3\n", 6.6, 500.0, 20.0).temperature_c, 20.0);
 }
 
 // ---- Calibration file -------------------------------------------------------------------------------------
@@ -255,7 +265,16 @@ TEST_F(CalibrationFileTest, JsonRoundTripIsExact) {
     EXPECT_EQ(y.iterations, x.iterations) << k;
     EXPECT_EQ(y.accepted, x.accepted) << k;
     EXPECT_EQ(y.reasons, x.reasons) << k;
+    EXPECT_EQ(y.sigma_offset_ut, x.sigma_offset_ut) << k;
+    EXPECT_EQ(y.sigma_gain, x.sigma_gain) << k;
+    EXPECT_EQ(y.sigma_non_orthogonality_deg, x.sigma_non_orthogonality_deg) << k;
+    EXPECT_EQ(y.sigma_rotation_deg, x.sigma_rotation_deg) << k;
+    EXPECT_TRUE(x.sigma_offset_ut.allFinite() && x.sigma_rotation_deg.allFinite()) << k;
   }
+  EXPECT_EQ(b.guidance, a.guidance);
+  EXPECT_EQ(b.temperature_min_c, a.temperature_min_c);
+  EXPECT_EQ(b.temperature_max_c, a.temperature_max_c);
+  EXPECT_FALSE(b.temperature_compensated);
   // ... and so the loaded calibration converts readings exactly as the computed one.
   const CalibrationSet more = record(5, 99, device());
   FieldFrame fa, fb;
@@ -275,7 +294,9 @@ TEST_F(CalibrationFileTest, SaveAndLoad) {
   EXPECT_EQ(b.sensors[5].T, cal_->sensors[5].T);
   const json j = json::parse(calibration_to_json(*cal_));
   EXPECT_EQ(j["format"], "magtrack-calibration");
-  EXPECT_EQ(j["version"], 1);
+  EXPECT_EQ(j["version"], 2);
+  EXPECT_EQ(j["sensors"][3]["derived"]["sigma_gain"].size(), 3u);
+  EXPECT_EQ(j["temperature_range_c"], json::array({23.4, 23.4}));
   EXPECT_EQ(j["parameters"], 93);
   EXPECT_EQ(j["readings"], 600);
   std::filesystem::remove(path);
@@ -293,7 +314,20 @@ TEST_F(CalibrationFileTest, BadFieldsAreNamed) {
   expect_error([] { (void)calibration_from_json("{\"format\": "); }, "not valid JSON");
   expect_error([] { (void)calibration_from_json("[1, 2]"); }, "(top level): expected an object");
   expect_error(load(edit([](json& j) { j["format"] = "other"; })), "format: expected \"magtrack-calibration\"");
-  expect_error(load(edit([](json& j) { j["version"] = 2; })), "version: 2 is not a version this library reads");
+  expect_error(load(edit([](json& j) { j["version"] = 3; })), "version: 3 is not a version this library reads (1 to 2)");
+  expect_error(load(edit([](json& j) { j["sensors"][2]["derived"]["sigma_gain"][0] = -1e-4; })),
+               "sensors[2].derived.sigma_gain: a standard error is never negative");
+  expect_error(load(edit([](json& j) { j["sensors"][2]["derived"].erase("sigma_rotation_deg"); })),
+               "sensors[2].derived.sigma_rotation_deg: missing");
+  expect_error(load(edit([](json& j) { j["sensors"][2]["temperature"]["gain_drift_per_c"][0] = 2.3e-4; })),
+               "sensors[2].temperature: drift coefficients, but temperature_compensated is false");
+  expect_error(load(edit([](json& j) { j["sensors"][2]["temperature"]["gain_drift_per_c"][0] = 0.5; })),
+               "sensors[2].temperature.gain_drift_per_c: beyond +-0.1 %/C");
+  expect_error(load(edit([](json& j) { j["temperature_range_c"] = json::array({30.0, 20.0}); })),
+               "temperature_range_c: expected [lowest, highest] degC, or null");
+  expect_error(load(edit([](json& j) { j["temperature_range_c"] = json::array({10.0, 20.0}); })),
+               "temperature_c: not within temperature_range_c");
+  expect_error(load(edit([](json& j) { j["version"] = 1; })), "guidance: unknown field");
   expect_error(load(edit([](json& j) { j.erase("range"); })), "range: missing");
   expect_error(load(edit([](json& j) { j["range"]["lsb_per_ut"] = -6.6; })), "range.lsb_per_ut: -6.6 is not positive");
   expect_error(load(edit([](json& j) { j["field_magnitude_ut"] = "46"; })), "field_magnitude_ut: expected a number");
@@ -379,6 +413,44 @@ TEST(TemperatureCheck, AlertsBeyondTheThresholdOnly) {
   EXPECT_EQ(check_temperature(cal, 27.0, 1.0).verdict, TemperatureCheck::Verdict::kRecalibrate);
   EXPECT_EQ(check_temperature(cal, 24.0).message(), "temperature 24.0 C is 1.0 C below the calibration's 25.0 C (within 5.0 C)");
   EXPECT_STREQ(to_string(TemperatureCheck::Verdict::kRecalibrate), "recalibrate");
+}
+
+// A version-1 file (before the precision and temperature fields) still loads: no sigmas, no drift.
+TEST_F(CalibrationFileTest, Version1FilesStillLoad) {
+  json j = json::parse(calibration_to_json(*cal_));
+  j["version"] = 1;
+  for (const char* key : {"temperature_range_c", "temperature_compensated", "guidance"}) j.erase(key);
+  for (auto& s : j["sensors"]) {
+    s.erase("temperature");
+    for (const char* key : {"sigma_offset_ut", "sigma_gain", "sigma_non_orthogonality_deg", "sigma_rotation_deg"})
+      s["derived"].erase(key);
+  }
+  const Calibration old = calibration_from_json(j.dump());
+  EXPECT_EQ(old.sensors[4].T, cal_->sensors[4].T);
+  EXPECT_TRUE(std::isnan(old.sensors[4].sigma_gain(0)));
+  EXPECT_FALSE(old.temperature_compensated);
+  EXPECT_EQ(old.temperature_min_c, cal_->temperature_c);
+  EXPECT_EQ(old.temperature_max_c, cal_->temperature_c);
+  EXPECT_TRUE(check_temperature(old, cal_->temperature_c + 6.0).recalibrate());
+  // A version-2 field in a version-1 file is refused (it would be ignored).
+  j["sensors"][0]["derived"]["sigma_gain"] = json::array({1e-4, 1e-4, 1e-4});
+  expect_error([&] { (void)calibration_from_json(j.dump()); }, "sensors[0].derived.sigma_gain: unknown field");
+}
+
+TEST(TemperatureCheck, AlertsOutsideTheCalibratedRangeOnly) {
+  Calibration cal;
+  cal.temperature_c = 25.0;
+  cal.temperature_min_c = 15.0;
+  cal.temperature_max_c = 35.0;
+  cal.temperature_compensated = true;
+  EXPECT_EQ(check_temperature(cal, 16.0).verdict, TemperatureCheck::Verdict::kOk);
+  EXPECT_EQ(check_temperature(cal, 16.0).message(), "temperature 16.0 C is within the calibrated range 15.0 to 35.0 C");
+  EXPECT_EQ(check_temperature(cal, 40.0).verdict, TemperatureCheck::Verdict::kOk) << "5 C beyond is not more than 5 C";
+  EXPECT_EQ(check_temperature(cal, 9.0).verdict, TemperatureCheck::Verdict::kRecalibrate);
+  const TemperatureCheck hot = check_temperature(cal, 45.0);
+  EXPECT_DOUBLE_EQ(hot.difference_c, 10.0);
+  EXPECT_EQ(hot.message(),
+            "temperature 45.0 C is 10.0 C above the calibrated range 15.0 to 35.0 C (more than 5.0 C): recalibrate");
 }
 
 TEST(TemperatureCheck, UnknownTemperatureNeverAlerts) {

@@ -1,9 +1,10 @@
-// magtrack-calibrate: a calibration recording (EEPROM image or CSV of raw counts) -> calibration file.
+// magtrack-calibrate: calibration recordings (EEPROM images or CSVs of raw counts) -> calibration file.
+// One recording: calibrate(); several, taken at different temperatures: calibrate_over_temperature().
 // Thin: reading, calibrating and the file format are libmagtrack's (calibration.hpp, calibration_file.hpp);
 // this parses arguments, prints the table and the verdict, and draws the report (report.cpp).
 //
-// Exit codes (docs/calibrate.md): 0 accepted (also --help, --version), 1 rejected by a quality gate (the
-// calibration file is then written only with --force), 2 usage error or input no calibration can come
+// Exit codes (docs/calibrate.md): 0 accepted (also --help, --version), 1 rejected by a quality gate, the
+// precision gate included unless --accept-imprecise (the calibration file is then written only with --force), 2 usage error or input no calibration can come
 // from (unreadable, corrupt, too few readings, all identical).
 #include <CLI/CLI.hpp>
 #include <fmt/core.h>
@@ -19,6 +20,7 @@
 #include <map>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "magtrack/calibration.hpp"
 #include "magtrack/calibration_file.hpp"
@@ -36,7 +38,7 @@ constexpr int kExitRejected = 1;
 constexpr int kExitBadInput = 2;
 
 struct Config {
-  std::string input;
+  std::vector<std::string> inputs;
   std::string output;
   std::string input_format = "auto";
   int range_ut = 0;  // 0: not given
@@ -49,6 +51,7 @@ struct Config {
   std::string report;
   bool force = false;
   bool overwrite = false;  // replace existing -o / --report files
+  bool accept_imprecise = false;  // the precision gate warns instead of rejecting
 };
 
 struct BadInput : std::runtime_error {
@@ -66,7 +69,8 @@ std::string read_bytes(const std::string& path) {
 
 // Refuses outputs that are the input (or --array), or that exist without --overwrite.
 void check_outputs(const Config& cfg) {
-  const std::vector<std::filesystem::path> inputs{cfg.input, cfg.array_file};
+  std::vector<std::filesystem::path> inputs(cfg.inputs.begin(), cfg.inputs.end());
+  inputs.emplace_back(cfg.array_file);
   for (const std::string& out : {cfg.output, cfg.report}) {
     if (out.empty()) continue;
     try {
@@ -116,15 +120,14 @@ std::string utc_now() {
 
 std::string fmt_temperature(double t) { return std::isfinite(t) ? fmt::format("{:.1f} C", t) : "unknown"; }
 
-int run(const Config& cfg) {
-  check_outputs(cfg);
-  const std::string bytes = read_bytes(cfg.input);
+// One recording -> CalibrationSet; `source` describes it.
+magtrack::CalibrationSet load_set(const Config& cfg, const std::string& input, std::string& source) {
+  const std::string bytes = read_bytes(input);
   const bool image = cfg.input_format == "image" || (cfg.input_format == "auto" && is_binary(bytes));
   if (image && bytes.size() > magtrack::kMaxCalibrationImageBytes)
     throw BadInput(fmt::format("{}: {} bytes, over the {} MiB limit for a calibration image (docs/cli.md, Limits)",
-                               cfg.input, bytes.size(), magtrack::kMaxCalibrationImageBytes >> 20));
+                               input, bytes.size(), magtrack::kMaxCalibrationImageBytes >> 20));
   magtrack::CalibrationSet set;
-  std::string source;
   try {
     if (image) {
       magtrack::CalibrationImageInfo info;
@@ -132,7 +135,8 @@ int run(const Config& cfg) {
           {reinterpret_cast<const std::uint8_t*>(bytes.data()), bytes.size()}, &info);
       const int image_range = info.range_code == 1 ? 200 : 500;
       if (cfg.range_ut != 0 && cfg.range_ut != image_range)
-        throw BadInput(fmt::format("--range {} disagrees with the image, recorded at +-{} uT", cfg.range_ut, image_range));
+        throw BadInput(fmt::format("{}: --range {} disagrees with the image, recorded at +-{} uT", input, cfg.range_ut,
+                                   image_range));
       source = fmt::format("EEPROM image, {} bytes, map 0x{:02X}, {} Sa/s, CRC 0x{:04X} ok", info.image_bytes,
                            info.sensor_map, info.rate_hz, info.crc);
     } else {
@@ -141,17 +145,19 @@ int run(const Config& cfg) {
       source = fmt::format("CSV, range +-{} uT{}", range, cfg.range_ut == 0 ? " (default; --range to change)" : "");
     }
   } catch (const magtrack::Error& e) {
-    throw BadInput(fmt::format("{}: {}", cfg.input, e.what()));
+    throw BadInput(fmt::format("{}: {}", input, e.what()));
   }
   if (std::isfinite(cfg.temperature_c)) set.temperature_c = cfg.temperature_c;
-
   const std::size_t kk = set.num_sensors, nn = set.readings();
   const std::size_t parameters = 12 * kk - 3;
   if (nn < parameters)
     throw BadInput(fmt::format("{}: {} readings of {} sensors, fewer than the {} parameters to determine (9K + 3(K - 1)); "
                                "record hundreds (the paper uses 2000)",
-                               cfg.input, nn, kk, parameters));
+                               input, nn, kk, parameters));
+  return set;
+}
 
+magtrack::CalibrationOptions calibration_options(const Config& cfg, const magtrack::CalibrationSet& set) {
   magtrack::CalibrationOptions options;
   if (!cfg.array_file.empty()) {
     try {
@@ -165,27 +171,56 @@ int run(const Config& cfg) {
                                      : (cfg.loss == "cauchy" ? magtrack::RobustLoss::kCauchy : magtrack::RobustLoss::kNone);
   options.residual = cfg.residual == "geometric" ? magtrack::CalibrationResidual::kGeometric
                                                  : magtrack::CalibrationResidual::kAlgebraic;
+  options.precision_gate = !cfg.accept_imprecise;
+  return options;
+}
+
+// The set the report draws: the only one, or the one nearest the reference temperature.
+std::size_t report_set(const std::vector<magtrack::CalibrationSet>& sets, const magtrack::Calibration& cal) {
+  std::size_t best = 0;
+  for (std::size_t j = 1; j < sets.size(); ++j)
+    if (std::abs(sets[j].temperature_c - cal.temperature_c) < std::abs(sets[best].temperature_c - cal.temperature_c))
+      best = j;
+  return best;
+}
+
+int run(const Config& cfg) {
+  check_outputs(cfg);
+  if (cfg.inputs.size() > 1 && std::isfinite(cfg.temperature_c))
+    throw BadInput("--temperature applies to a single recording; with several, each carries its own (an image "
+                   "records it, a CSV takes a '# temperature_c: 35' line)");
+  std::vector<magtrack::CalibrationSet> sets;
+  std::vector<std::string> sources;
+  for (const std::string& input : cfg.inputs) {
+    sources.emplace_back();
+    sets.push_back(load_set(cfg, input, sources.back()));
+  }
+  const magtrack::CalibrationOptions options = calibration_options(cfg, sets[0]);
 
   magtrack::Calibration cal;
   try {
-    cal = magtrack::calibrate(set, options);
+    cal = sets.size() == 1 ? magtrack::calibrate(sets[0], options) : magtrack::calibrate_over_temperature(sets, options);
   } catch (const magtrack::Error& e) {
-    throw BadInput(fmt::format("{}: {}", cfg.input, e.what()));
+    throw BadInput(sets.size() == 1 ? fmt::format("{}: {}", cfg.inputs[0], e.what()) : std::string(e.what()));
   }
   cal.device_serial = cfg.serial;
   cal.date = utc_now();
 
-  fmt::print("magtrack-calibrate {}: {}\n  {}\n  {} sensors (ids", magtrack::library_version(), cfg.input, source, kk);
-  for (int id : cal.ids) fmt::print(" {}", id);
-  fmt::print("), {} readings, temperature {}{}\n\n", nn, fmt_temperature(cal.temperature_c),
-             cfg.serial.empty() ? "" : ", serial " + cfg.serial);
-  fmt::print("{}", cal.summary);
+  fmt::print("magtrack-calibrate {}:", magtrack::library_version());
+  for (std::size_t j = 0; j < sets.size(); ++j) {
+    fmt::print("{}{}\n  {}\n  {} sensors (ids", j == 0 ? " " : "  ", cfg.inputs[j], sources[j], sets[j].num_sensors);
+    for (int id : cal.ids) fmt::print(" {}", id);
+    fmt::print("), {} readings, temperature {}{}\n", sets[j].readings(), fmt_temperature(sets[j].temperature_c),
+               cfg.serial.empty() ? "" : ", serial " + cfg.serial);
+  }
+  fmt::print("\n{}", cal.summary);
 
   if (!cfg.report.empty()) {
+    const std::size_t j = report_set(sets, cal);
     write_output(cfg.report,
-                 magtrack::calibrate_tool::svg_report(set, cal, options,
+                 magtrack::calibrate_tool::svg_report(sets[j], cal, options,
                                                       "magtrack calibration: " +
-                                                          std::filesystem::path(cfg.input).filename().string()),
+                                                          std::filesystem::path(cfg.inputs[j]).filename().string()),
                  cfg.overwrite);
     fmt::print("report: {}\n", cfg.report);
   }
@@ -212,9 +247,11 @@ int main(int argc, char** argv) {
   CLI::App app{"magtrack-calibrate: compute a sensor-array calibration from a recording (paper Section 5)",
                "magtrack-calibrate"};
   app.set_version_flag("--version", std::string("magtrack-calibrate ") + magtrack::library_version());
-  app.add_option("DUMP", cfg.input,
+  app.add_option("DUMP", cfg.inputs,
                  "The recording: an EEPROM image (as 'magtrack-cli download' or the console's 'image' command gives "
-                 "it; docs/calibration-image.md) or a CSV of raw counts (header s0x,s0y,s0z,s1x,...)")
+                 "it; docs/calibration-image.md) or a CSV of raw counts (header s0x,s0y,s0z,s1x,...). Several, taken "
+                 "at different temperatures (each image carries its own; a CSV takes a '# temperature_c: 35' line): a "
+                 "temperature-compensated calibration")
       ->required();
   app.add_option("-o,--output", cfg.output, "Calibration file to write (JSON, docs/calibration.md)");
   app.add_option("--input-format", cfg.input_format, "auto (image if it starts with MTCL or is binary), image or csv")
@@ -226,7 +263,8 @@ int main(int argc, char** argv) {
   app.add_option("--field-uT", cfg.field_ut, "Ambient field modulus B0, uT (scalar magnetometer or geomagnetic model); "
                                              "default: arbitrary scale")
       ->check(magtrack::tools::number_in(0.0, 1000.0, true, "uT"));
-  app.add_option("--temperature", cfg.temperature_c, "Temperature of the recording, degC (overrides the image's)")
+  app.add_option("--temperature", cfg.temperature_c,
+                 "Temperature of the recording, degC (overrides the image's or the CSV's; one recording only)")
       ->check(magtrack::tools::number_in(-60.0, 150.0, false, "degC"));
   app.add_option("--serial", cfg.serial, "Device serial number, stored in the calibration file");
   app.add_option("--array", cfg.array_file, "Sensor array JSON (docs/geometry.md): ids and nominal orientations; the "
@@ -240,11 +278,15 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--report", cfg.report, "Write an SVG report (raw and corrected points, residuals, E_k)");
   app.add_flag("--force", cfg.force, "Write the calibration file even when a quality gate rejects it");
+  app.add_flag("--accept-imprecise", cfg.accept_imprecise,
+               "Accept parameters the precision gate finds poorly determined (sigmas above the bounds of "
+               "docs/calibrate.md), with a warning; the other gates still apply");
   app.add_flag("--overwrite", cfg.overwrite,
                "Replace existing -o and --report files (never the input; --force keeps its meaning: write a rejected "
                "calibration)");
   app.footer("Exit codes: 0 accepted, 1 rejected by a quality gate, 2 usage error or unreadable input.\n"
              "Example: magtrack-calibrate cal.bin --field-uT 48.2 --serial 42 -o cal.json --report cal.svg\n"
+             "Temperature compensation: magtrack-calibrate cold.bin warm.bin -o cal.json\n"
              "Documentation: docs/calibrate.md\n");
   magtrack::tools::refuse_non_finite_numbers(app);
   try {

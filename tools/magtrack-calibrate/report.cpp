@@ -41,16 +41,78 @@ double percentile(std::vector<double> v, double q) {
 // Where the parts of the page go.
 struct Layout {
   std::size_t rows = 0;
-  double width = 0, scatter_top = 70.0, charts_top = 0, chart_h = 240.0, height = 0;
+  double width = 0, scatter_top = 70.0, maps_top = 0, charts_top = 0, chart_h = 240.0, notes_top = 0, height = 0;
 };
 
-Layout layout_for(std::size_t sensors) {
+constexpr double kMapPanel = 150.0;  // px, one sensor's coverage map (height)
+constexpr double kNoteLine = 14.0;
+
+Layout layout_for(std::size_t sensors, std::size_t notes) {
   Layout l;
   l.rows = (sensors + kPanelsPerRow - 1) / kPanelsPerRow;
   l.width = 2 * kMargin + kPanelsPerRow * kPanel;
-  l.charts_top = l.scatter_top + static_cast<double>(l.rows) * kPanel + 30.0;
-  l.height = l.charts_top + l.chart_h + 60.0;
+  l.maps_top = l.scatter_top + static_cast<double>(l.rows) * kPanel + 24.0;
+  l.charts_top = l.maps_top + static_cast<double>(l.rows) * kMapPanel + 30.0;
+  l.notes_top = l.charts_top + l.chart_h + 60.0;
+  l.height = l.notes_top + static_cast<double>(notes) * kNoteLine + 20.0;
   return l;
+}
+
+// Sensor k's field directions (output frame) on the equal-area cells: grey never visited, blue by count.
+std::string coverage_panel(const Layout& l, const CalibrationSet& set, const Calibration& cal,
+                           const CalibrationOptions& options, std::size_t k) {
+  const CoverageMap map = coverage_map(cal, set, k, options.coverage_bands);
+  const double x0 = kMargin + static_cast<double>(k % kPanelsPerRow) * kPanel;
+  const double y0 = l.maps_top + static_cast<double>(k / kPanelsPerRow) * kMapPanel;
+  const double cell = (kPanel - 30.0) / (2.0 * map.bands);
+  std::uint32_t peak = 1;
+  for (auto c : map.counts) peak = std::max(peak, c);
+  std::string svg = fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\">sensor {}: field directions</text>\n", x0 + 8, y0 + 12, k);
+  for (int b = 0; b < map.bands; ++b) {
+    for (int j = 0; j < 2 * map.bands; ++j) {
+      const std::uint32_t c = map.at(b, j);
+      const double shade = c == 0 ? 0.0 : 0.25 + 0.75 * static_cast<double>(c) / static_cast<double>(peak);
+      // z up the page: band 0 (z = -1) at the bottom.
+      svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"{}\" "
+                         "fill-opacity=\"{:.2f}\"/>\n",
+                         x0 + 8 + j * cell, y0 + 18 + (map.bands - 1 - b) * cell, cell - 0.5, cell - 0.5,
+                         c == 0 ? "#cf222e" : "#0969da", c == 0 ? 0.25 : shade);
+    }
+  }
+  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\" font-size=\"9\">z = +1 top, -1 bottom; "
+                     "azimuth -180 to 180 deg; red: never</text>\n",
+                     x0 + 8, y0 + 18 + map.bands * cell + 11);
+  return svg;
+}
+
+// The precision verdicts and the advice, one line each.
+std::vector<std::string> report_notes(const Calibration& cal) {
+  std::vector<std::string> notes;
+  for (const auto& r : cal.reasons) notes.push_back("rejected: " + r);
+  for (const auto& g : cal.guidance) notes.push_back("to do: " + g);
+  for (std::size_t k = 0; k < cal.size(); ++k) {
+    const SensorCalibration& s = cal.sensors[k];
+    notes.push_back(fmt::format("sensor {} 1-sigma: offset {:.1f} nT, gain {:.4f} %, non-orthogonality {:.4f} deg, "
+                                "rotation {:.4f} deg (largest axis){}",
+                                k, 1e3 * s.sigma_offset_ut.maxCoeff(), 100 * s.sigma_gain.maxCoeff(),
+                                s.sigma_non_orthogonality_deg.maxCoeff(), s.sigma_rotation_deg.maxCoeff(),
+                                cal.temperature_compensated
+                                    ? fmt::format("; drift offset {:.1f} nT/C, gain {:.4f} %/C",
+                                                  1e3 * s.offset_drift_ut_per_c.cwiseAbs().maxCoeff(),
+                                                  100 * s.gain_drift_per_c.cwiseAbs().maxCoeff())
+                                    : std::string()));
+  }
+  return notes;
+}
+
+std::string notes_block(const Layout& l, const std::vector<std::string>& notes) {
+  std::string svg = fmt::format("<text x=\"{}\" y=\"{:.1f}\" font-weight=\"bold\">Precision and advice</text>\n",
+                                kMargin, l.notes_top - 4);
+  for (std::size_t i = 0; i < notes.size(); ++i)
+    svg += fmt::format("<text x=\"{}\" y=\"{:.1f}\" fill=\"{}\">{}</text>\n", kMargin,
+                       l.notes_top + kNoteLine * static_cast<double>(i + 1), notes[i].starts_with("rejected") ? "#cf222e" : "#333",
+                       escape(notes[i]));
+  return svg;
 }
 
 // The title, the summary line and the legend.
@@ -209,12 +271,15 @@ std::string consistency_chart(const Layout& l, const Calibration& cal, const Cal
 
 std::string svg_report(const CalibrationSet& set, const Calibration& cal, const CalibrationOptions& options,
                        const std::string& title) {
-  const Layout l = layout_for(cal.size());
+  const std::vector<std::string> notes = report_notes(cal);
+  const Layout l = layout_for(cal.size(), notes.size());
   std::string svg = page_header(l, set, cal, title);
   std::vector<double> residuals;
   for (std::size_t k = 0; k < cal.size(); ++k) svg += scatter_panel(l, set, cal, k, residuals);
+  for (std::size_t k = 0; k < cal.size(); ++k) svg += coverage_panel(l, set, cal, options, k);
   svg += residual_histogram(l, residuals);
   svg += consistency_chart(l, cal, options);
+  svg += notes_block(l, notes);
   svg += "</svg>\n";
   return svg;
 }

@@ -109,6 +109,18 @@ struct MAGTRACK_EXPORT CalibrationOptions {
   // consistency_alert_factor * median over sensors of sqrt(E_k)).
   double consistency_alert_ut = 1.0;
   double consistency_alert_factor = 4.0;
+  // Precision gate (docs/calibration.md, "Precision"): the standard errors of a sensor's parameters,
+  // scaled to precision_readings readings (sigma * sqrt(samples / precision_readings), so the bound
+  // judges how well the attitudes and the noise determine the calibration, whatever N), must stay within
+  // these. Defaults: about 2.5 times what a full-sphere acquisition of the paper's array gives at
+  // N = 2000 and 0.15 uT noise (offset 6 nT, gain 0.012 %, angles 0.01 deg); an upper-hemisphere-only
+  // acquisition exceeds them several times over.
+  double max_sigma_offset_ut = 0.020;   // any axis, uT
+  double max_sigma_gain = 0.0003;       // any axis, relative (0.03 %)
+  double max_sigma_angle_deg = 0.03;    // non-orthogonality angles and the rotation onto sensor 0
+  std::size_t precision_readings = 2000;  // N the bounds refer to (>= 10)
+  // false: sigmas out of bounds are warnings (Calibration::guidance) instead of reasons to reject.
+  bool precision_gate = true;
 
   // False (and a message in *error, when given) for a value out of range or not finite.
   bool IsValid(std::string* error) const;
@@ -129,6 +141,24 @@ struct MAGTRACK_EXPORT SensorCalibration {
   // R = Rz(psi) Ry(theta) Rx(phi): (phi, theta, psi) in degrees, roll about x, pitch about y, yaw about z
   // (intrinsic z-y'-x'', theta in [-90, 90]).
   Eigen::Vector3d euler_deg = Eigen::Vector3d::Zero();
+
+  // Standard errors (1 sigma) from the fit's normal equations scaled by its measured residual (NaN when
+  // the sensor was not fitted). Offsets, gains and non-orthogonality from Stage 1; sigma_rotation_deg:
+  // the components, about sensor k's axes, of the rotation vector of R's error (Stage 2 noise plus the
+  // Stage-1 errors of sensors 0 and k carried through the alignment; zero for sensor 0, the reference).
+  // With an arbitrary B0 (field_magnitude_given false) they hold given that scale.
+  Eigen::Vector3d sigma_offset_ut = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector3d sigma_gain = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector3d sigma_non_orthogonality_deg = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector3d sigma_rotation_deg = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+
+  // Temperature drift (calibrate_over_temperature; zero otherwise): at temperature t, with
+  // dt = t - Calibration::temperature_c, the raw counts are divided by (1 + gain_drift_per_c * dt) per
+  // axis and the offset field offset_drift_ut_per_c * dt is subtracted (sensor axes), see apply().
+  Eigen::Vector3d offset_drift_ut_per_c = Eigen::Vector3d::Zero();  // uT/degC, sensor axes
+  Eigen::Vector3d gain_drift_per_c = Eigen::Vector3d::Zero();       // 1/degC, relative
+  Eigen::Vector3d sigma_offset_drift_ut_per_c = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector3d sigma_gain_drift_per_c = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
 
   // Quality.
   std::size_t samples = 0;          // readings used (unsaturated)
@@ -154,7 +184,13 @@ struct MAGTRACK_EXPORT Calibration {
   bool field_magnitude_given = false;  // false: B0 was arbitrary (see CalibrationOptions)
   double lsb_per_ut = 6.6;
   double full_scale_ut = 500.0;
-  double temperature_c = std::numeric_limits<double>::quiet_NaN();  // degC of the set (NaN: unknown)
+  // degC of the set (NaN: unknown); with temperature compensation, the reference temperature the drift
+  // coefficients refer to (the mean of the sets').
+  double temperature_c = std::numeric_limits<double>::quiet_NaN();
+  // The temperatures the calibration was measured over (both temperature_c for one set; NaN: unknown).
+  double temperature_min_c = std::numeric_limits<double>::quiet_NaN();
+  double temperature_max_c = std::numeric_limits<double>::quiet_NaN();
+  bool temperature_compensated = false;  // the sensors' drift coefficients are measured (several sets)
   std::size_t readings = 0;
   // Metadata for the calibration file (calibration_file.hpp); calibrate() sets library_version only.
   std::string device_serial;        // empty: unknown
@@ -162,6 +198,9 @@ struct MAGTRACK_EXPORT Calibration {
   std::string library_version;      // libmagtrack that computed it
   bool accepted = false;            // every sensor accepted
   std::vector<std::string> reasons;  // "sensor 3: ..." for each rejection, plus set-wide ones
+  // What to do about the acquisition, in plain words (missing attitudes, imprecise parameters accepted
+  // with CalibrationOptions::precision_gate = false); empty when nothing is to be done.
+  std::vector<std::string> guidance;
   std::string summary;              // several lines, a table for people
 
   std::size_t size() const { return sensors.size(); }
@@ -173,9 +212,15 @@ struct MAGTRACK_EXPORT Calibration {
   // count at full scale, or whose `saturation` bit is set (saturation: empty or K flags).
   void apply(std::span<const std::int16_t> counts, FieldFrame& out,
              std::span<const std::uint8_t> saturation = {}) const;
+  // The same at the board's temperature (degC): a temperature-compensated calibration corrects each
+  // sensor's gains and offsets for its drift from the reference temperature_c; NaN, or an uncompensated
+  // calibration: no correction (as the overload above).
+  void apply(std::span<const std::int16_t> counts, FieldFrame& out, std::span<const std::uint8_t> saturation,
+             double board_temperature_c) const;
   // A decoded frame: column c is slot sensor_slot(frame.sensor_map, c); sensors absent from the frame
   // get valid = 0. Also copies sequence. Never throws, no allocation when out has K columns.
   void apply(const RawFrame& frame, FieldFrame& out) const noexcept;
+  void apply(const RawFrame& frame, FieldFrame& out, double board_temperature_c) const noexcept;
 };
 
 // Computes the calibration. Throws magtrack::Error for input no calibration can come from: invalid
@@ -184,6 +229,30 @@ struct MAGTRACK_EXPORT Calibration {
 // Anything else (a degenerate sensor, poor coverage, ...) gives a result with accepted == false and
 // the reasons.
 MAGTRACK_EXPORT Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& options = {});
+
+// Temperature compensation: sets of the same device taken at two or more temperatures (each set's
+// temperature_c known; at least 2 C between the extremes). Each set is calibrated alone; per sensor and
+// axis, the gains and offsets are then fitted linearly in temperature (weighted by their sigmas), giving
+// the drift coefficients and their standard errors, and the calibration at the sets' mean temperature
+// (non-orthogonality and rotation: the weighted mean over the sets). A sensor is accepted when every
+// set accepts it. Throws magtrack::Error for no sets, a set without temperature, sets of different
+// sensors or ranges, a temperature span under 2 C, or a set calibrate() throws for (its index named).
+MAGTRACK_EXPORT Calibration calibrate_over_temperature(std::span<const CalibrationSet> sets,
+                                                       const CalibrationOptions& options = {});
+
+// Field directions seen by sensor k in the calibration's output frame (F R_k T_k (V - O), each reading
+// of `set` the sensor did not saturate), counted on `bands` x 2 `bands` equal-area cells: row i is the
+// band of z in [-1 + 2i / bands, -1 + 2 (i + 1) / bands), column j the azimuth atan2(y, x) in
+// [-pi + j pi / bands, ...). For the report's coverage maps.
+struct MAGTRACK_EXPORT CoverageMap {
+  int bands = 0;
+  std::vector<std::uint32_t> counts;  // bands x 2 bands, row-major
+  std::uint32_t at(int band, int sector) const {
+    return counts[static_cast<std::size_t>(band) * 2 * static_cast<std::size_t>(bands) + static_cast<std::size_t>(sector)];
+  }
+};
+MAGTRACK_EXPORT CoverageMap coverage_map(const Calibration& calibration, const CalibrationSet& set, std::size_t sensor,
+                                         int bands = 10);
 
 // The table of Calibration::summary (per sensor: offsets uT, gains, non-orthogonality, Euler angles,
 // residuals, coverage, condition, sqrt(E_k), verdict; then the verdict and the reasons).
@@ -204,22 +273,26 @@ MAGTRACK_EXPORT ConsistencyReport consistency(const Calibration& calibration, co
 
 // ---------------------------------------------------------------------------------------------------
 // Temperature (paper Section 3: offsets drift by ~27 nT/degC and gains by 0.023 %/degC, so a calibration
-// holds only near the temperature it was taken at). At tracking time, compare the board's temperature
-// with the calibration's: more than threshold_c away -> recalibrate. Unknown on either side (NaN): says
-// so, never a false alert. No allocation, never throws (cheap enough for every frame).
+// holds only near the temperatures it was taken at). At tracking time, compare the board's temperature
+// with the calibration's range [temperature_min_c, temperature_max_c] (one temperature for a single
+// set): more than threshold_c outside it -> recalibrate. Unknown on either side (NaN): says so, never a
+// false alert. No allocation, never throws (cheap enough for every frame).
 inline constexpr double kDefaultRecalibrationThresholdC = 5.0;
 
 struct MAGTRACK_EXPORT TemperatureCheck {
   enum class Verdict : std::uint8_t {
     kOk,           // within the threshold
-    kRecalibrate,  // |reading - calibration| > threshold
+    kRecalibrate,  // more than threshold outside the calibrated range
     kUnknown,      // the calibration's or the reading's temperature is unknown (or the threshold is no
                    // positive number): nothing can be said
   };
   Verdict verdict = Verdict::kUnknown;
   double calibration_c = std::numeric_limits<double>::quiet_NaN();
   double reading_c = std::numeric_limits<double>::quiet_NaN();
-  double difference_c = std::numeric_limits<double>::quiet_NaN();  // reading - calibration
+  double calibration_min_c = std::numeric_limits<double>::quiet_NaN();  // the calibrated range
+  double calibration_max_c = std::numeric_limits<double>::quiet_NaN();
+  // reading - the nearest end of the calibrated range (0 inside it; reading - calibration_c for one set)
+  double difference_c = std::numeric_limits<double>::quiet_NaN();
   double threshold_c = kDefaultRecalibrationThresholdC;
 
   bool recalibrate() const { return verdict == Verdict::kRecalibrate; }

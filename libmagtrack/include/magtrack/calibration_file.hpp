@@ -67,7 +67,9 @@ MAGTRACK_EXPORT CalibrationOptions options_for_array(const SensorArray& array, c
                                      CalibrationOptions options = {});
 
 // ---- Calibration file (JSON) ----------------------------------------------------------------------------
-inline constexpr int kCalibrationFileVersion = 1;
+// Version 2 adds the standard errors (derived.sigma_*), the temperature range, compensation and drift
+// coefficients and the guidance; version 1 files still load (no sigmas: NaN; no drift).
+inline constexpr int kCalibrationFileVersion = 2;
 
 MAGTRACK_EXPORT std::string calibration_to_json(const Calibration& calibration);
 // Validates everything (types, sizes, finite numbers, T lower-triangular with a positive diagonal, R and

@@ -61,7 +61,8 @@ struct MAGTRACK_EXPORT SimulationOptions {
   double rate_hz = 100.0;           // frame rate
   double corrupt = 0.0;             // probability per frame of one flipped bit on the wire
   // The board's temperature, degC (NaN: the simulator's reference temperature). The array runs at it
-  // (its sensor errors drift) while its calibration stays the one taken at the reference temperature.
+  // (its sensor errors drift) while its calibration stays the one taken at the reference temperature
+  // (the simulator's exact one), or the one given (a temperature-compensated file follows the drift).
   double temperature_c = std::numeric_limits<double>::quiet_NaN();
   std::uint64_t frames = 1000;      // frames to make (0: until stopped)
   bool IsValid(std::string* error = nullptr) const;
@@ -104,8 +105,9 @@ struct MAGTRACK_EXPORT SessionOptions {
   double max_duration_s = 0.0;
 
   // Temperature: the board's, degC; NaN: a live device is asked before the stream starts and every
-  // temperature_interval_s while it runs (0: only before). Checked against the calibration's
-  // (check_temperature: the "recalibrate" alert).
+  // temperature_interval_s while it runs (0: only before). Checked against the calibration's range
+  // (check_temperature: the "recalibrate" alert), and passed to Calibration::apply, so a
+  // temperature-compensated calibration corrects every frame for the drift.
   double temperature_c = std::numeric_limits<double>::quiet_NaN();
   double temperature_interval_s = 10.0;
 
