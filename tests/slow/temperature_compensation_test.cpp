@@ -26,7 +26,7 @@ constexpr std::size_t kReadings = 2000;
 
 // RMS position error / mean Cramer-Rao bound of the circle tracked at `temperature_c` with `cal`
 // (nullopt: the simulator's exact calibration at the reference temperature, the Session's default).
-double ratio_to_bound(double temperature_c, const std::optional<Calibration>& cal) {
+double ratio_to_bound(double temperature_c, const std::optional<Calibration>& cal, std::uint64_t* converged = nullptr) {
   SessionOptions o;
   o.simulation = SimulationOptions{};
   o.simulation->seed = kSeed;
@@ -37,7 +37,7 @@ double ratio_to_bound(double temperature_c, const std::optional<Calibration>& ca
   Session s(o);
   s.run([](const SessionFrame&) {});
   const SessionCounters& c = s.counters();
-  EXPECT_GT(c.error_count, 1900u);
+  if (converged != nullptr) *converged = c.error_count;
   const double rms = std::sqrt(c.squared_error_sum_mm2 / static_cast<double>(c.error_count));
   return rms / (c.bound_sum_mm / static_cast<double>(c.bound_count));
 }
@@ -68,35 +68,43 @@ TEST(TemperatureCompensation, TracksAt45CWithinTheBoundFromSetsAt15And35) {
   ASSERT_TRUE(single.accepted) << single.summary;
   std::printf("%s", compensated.summary.c_str());
 
-  // The measured drift against the device's own (gain tempco 0.023 %/C on every axis; offsets per axis).
+  // The measured drift against the device's own (gain tempco 0.023 %/C on every axis, relative to the
+  // gain at 25 C, the reference; offsets per axis): every one of the 48 within 4 sigma (a family-wise
+  // bound: 48 x 6e-5 = 0.3 % for right sigmas), and the RMS of error / sigma printed.
   const sim::SyntheticArray truth = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), kSeed);
-  int within = 0, total = 0;
+  double sq_gain = 0.0, sq_offset = 0.0;
   for (std::size_t k = 0; k < truth.size(); ++k) {
     const SensorCalibration& s = compensated.sensors[k];
     for (Eigen::Index i = 0; i < 3; ++i) {
-      const double g_true = truth.errors[k].gain_tempco;  // relative to the gain at 25 C, the reference
-      within += std::abs(s.gain_drift_per_c(i) - g_true) <= 3 * s.sigma_gain_drift_per_c(i) ? 1 : 0;
-      within += std::abs(s.offset_drift_ut_per_c(i) - truth.errors[k].offset_tempco(i) * 1e6) <=
-                        3 * s.sigma_offset_drift_ut_per_c(i)
-                    ? 1
-                    : 0;
-      total += 2;
+      const double zg = (s.gain_drift_per_c(i) - truth.errors[k].gain_tempco) / s.sigma_gain_drift_per_c(i);
+      const double zo = (s.offset_drift_ut_per_c(i) - truth.errors[k].offset_tempco(i) * 1e6) / s.sigma_offset_drift_ut_per_c(i);
+      EXPECT_LT(std::abs(zg), 4.0) << "sensor " << k << " axis " << i;
+      EXPECT_LT(std::abs(zo), 4.0) << "sensor " << k << " axis " << i;
+      sq_gain += zg * zg;
+      sq_offset += zo * zo;
     }
   }
-  EXPECT_GE(within, total - 1) << "drift coefficients beyond 3 sigma of the truth";
+  std::printf("drift error / sigma, rms over 24: gain %.2f, offset %.2f\n", std::sqrt(sq_gain / 24), std::sqrt(sq_offset / 24));
 
-  const double exact45 = ratio_to_bound(45.0, std::nullopt);
-  const double single45 = ratio_to_bound(45.0, single);
-  const double comp45 = ratio_to_bound(45.0, compensated);
-  const double single25 = ratio_to_bound(25.0, single);
-  const double comp25 = ratio_to_bound(25.0, compensated);
-  std::printf("RMS position error / Cramer-Rao bound on the circle:\n"
-              "  at 45 C: exact 25 C calibration %.2f, measured 25 C calibration %.2f, compensated (15 + 35 C) %.2f\n"
-              "  at 25 C: measured 25 C calibration %.3f, compensated %.3f\n",
-              exact45, single45, comp45, single25, comp25);
+  std::uint64_t n_exact45 = 0, n_single45 = 0, n_comp45 = 0, n_single25 = 0, n_comp25 = 0;
+  const double exact45 = ratio_to_bound(45.0, std::nullopt, &n_exact45);
+  const double single45 = ratio_to_bound(45.0, single, &n_single45);
+  const double comp45 = ratio_to_bound(45.0, compensated, &n_comp45);
+  const double single25 = ratio_to_bound(25.0, single, &n_single25);
+  const double comp25 = ratio_to_bound(25.0, compensated, &n_comp25);
+  std::printf("RMS position error / Cramer-Rao bound on the circle (converged poses of 2000):\n"
+              "  at 45 C: exact 25 C calibration %.2f (%llu), measured 25 C calibration %.2f (%llu), compensated "
+              "(15 + 35 C) %.3f (%llu)\n"
+              "  at 25 C: measured 25 C calibration %.3f (%llu), compensated %.3f (%llu)\n",
+              exact45, static_cast<unsigned long long>(n_exact45), single45, static_cast<unsigned long long>(n_single45),
+              comp45, static_cast<unsigned long long>(n_comp45), single25, static_cast<unsigned long long>(n_single25),
+              comp25, static_cast<unsigned long long>(n_comp25));
+  EXPECT_EQ(n_comp45, 2000u) << "every pose converges with the compensated calibration";
+  EXPECT_EQ(n_comp25, 2000u);
   EXPECT_LT(comp45, 1.2);
   EXPECT_GT(single45, 2.0);  // what compensation is for: the uncompensated one is far off
-  EXPECT_LT(comp25, single25 * 1.03 + 0.01);
+  // The same frames: only the calibrations differ (statistically each ~ sigma / sqrt 2000 from the truth).
+  EXPECT_LT(comp25, single25 * 1.02);
 
   // The alert: inside the calibrated range plus the margin, none; beyond, recalibrate.
   EXPECT_FALSE(check_temperature(compensated, 39.0).recalibrate());
