@@ -25,10 +25,16 @@ class RecordingStartFeed final : public SensorFeed {
     const bool recording = sampler_ != nullptr && sampler_->recording();
     if (recording && !was_recording_) {  // the recording began in the last millisecond's tasks
       feed_ = pristine_;
+      if (has_temperature_) feed_.set_temperature_c(temperature_c_);  // the board stays as warm as it is
       origin_ms_ = now_ms;
     }
     was_recording_ = recording;
     feed_.update(now_ms - origin_ms_, range, board);
+  }
+  void set_temperature_c(double temperature_c) override {
+    has_temperature_ = true;
+    temperature_c_ = temperature_c;
+    feed_.set_temperature_c(temperature_c);
   }
 
  private:
@@ -37,6 +43,8 @@ class RecordingStartFeed final : public SensorFeed {
   const app::Sampler* sampler_ = nullptr;
   bool was_recording_ = false;
   std::uint32_t origin_ms_ = 0;
+  bool has_temperature_ = false;
+  double temperature_c_ = 0.0;
 };
 
 }  // namespace magtrack::fw::sim

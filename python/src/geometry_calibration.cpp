@@ -248,6 +248,34 @@ void register_calibration(py::module_& m) {
                              [](const Calibration& c) {
                                return vectors(c.size(), [&](std::size_t i) { return c.sensors[i].gain; });
                              })
+      .def_property_readonly("sigma_offsets_ut",
+                             [](const Calibration& c) {
+                               return vectors(c.size(), [&](std::size_t i) { return c.sensors[i].sigma_offset_ut; });
+                             }, "(K, 3) 1-sigma standard errors of the offsets, uT (NaN: not fitted)")
+      .def_property_readonly("sigma_gains",
+                             [](const Calibration& c) {
+                               return vectors(c.size(), [&](std::size_t i) { return c.sensors[i].sigma_gain; });
+                             }, "(K, 3) 1-sigma standard errors of the gains (relative)")
+      .def_property_readonly("sigma_non_orthogonality_deg",
+                             [](const Calibration& c) {
+                               return vectors(c.size(), [&](std::size_t i) { return c.sensors[i].sigma_non_orthogonality_deg; });
+                             }, "(K, 3) 1-sigma standard errors of the non-orthogonality angles, deg")
+      .def_property_readonly("sigma_rotation_deg",
+                             [](const Calibration& c) {
+                               return vectors(c.size(), [&](std::size_t i) { return c.sensors[i].sigma_rotation_deg; });
+                             }, "(K, 3) 1-sigma rotation errors about each sensor's axes, deg (0 for sensor 0)")
+      .def_property_readonly("gain_drift_per_c",
+                             [](const Calibration& c) {
+                               return vectors(c.size(), [&](std::size_t i) { return c.sensors[i].gain_drift_per_c; });
+                             }, "(K, 3) relative gain drift per degC (0 unless temperature_compensated)")
+      .def_property_readonly("offset_drift_ut_per_c",
+                             [](const Calibration& c) {
+                               return vectors(c.size(), [&](std::size_t i) { return c.sensors[i].offset_drift_ut_per_c; });
+                             }, "(K, 3) offset drift, uT per degC, sensor axes (0 unless temperature_compensated)")
+      .def_readonly("temperature_compensated", &Calibration::temperature_compensated)
+      .def_readonly("temperature_min_c", &Calibration::temperature_min_c)
+      .def_readonly("temperature_max_c", &Calibration::temperature_max_c)
+      .def_readonly("guidance", &Calibration::guidance)
       .def_property_readonly("sensor_accepted",
                              [](const Calibration& c) {
                                std::vector<std::uint8_t> v;

@@ -12,6 +12,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -200,6 +201,72 @@ TEST_F(CalibrateTool, QualityGateRejectsAStuckAxisAndWritesOnlyWithForce) {
   EXPECT_FALSE(c.accepted);
   EXPECT_FALSE(c.sensors[5].accepted);
   EXPECT_TRUE(c.sensors[4].accepted);
+}
+
+// Issue 17: the board turned through the upper hemisphere only. The precision gate rejects it (exit 1)
+// and says what to do; --accept-imprecise accepts it with the warning; the report maps the coverage.
+TEST_F(CalibrateTool, UpperHemisphereIsRejectedWithAdviceAndAcceptedOnlyWhenAsked) {
+  const sim::SyntheticArray array = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), 6);
+  CalibrationSet set = testing::upper_hemisphere_set(array, 2000, 106);
+  set.ids = {0, 1, 2, 3, 4, 5, 6, 7};
+  write_bytes(dir / "half.bin", make_calibration_image(set));
+  SensorArray::paper_3_plus_5().save(dir / "array.json");
+  const ToolRun r = run_tool(dir, "half.bin --field-uT 46.5188 --array array.json -o cal.json --report half.svg");
+  EXPECT_EQ(r.exit_code, 1) << r.out << r.err;
+  EXPECT_TRUE(contains(r.out, "poorly determined: sigma")) << r.out;
+  EXPECT_TRUE(contains(r.out, "what to do:")) << r.out;
+  EXPECT_TRUE(contains(r.out, "with the board's z axis pointing down: turn it upside down and rotate it")) << r.out;
+  EXPECT_TRUE(contains(r.out, "precision (1 sigma):")) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "cal.json"));
+  const std::string svg = read_text(dir / "half.svg");
+  EXPECT_TRUE(contains(svg, "sensor 3: field directions")) << "a coverage map per sensor";
+  EXPECT_TRUE(contains(svg, "to do: ")) << "the advice in the report";
+  EXPECT_TRUE(contains(svg, "1-sigma: offset")) << "the sigmas in the report";
+
+  const ToolRun lax = run_tool(dir, "half.bin --field-uT 46.5188 --array array.json -o cal.json --accept-imprecise");
+  EXPECT_EQ(lax.exit_code, 0) << lax.out << lax.err;
+  EXPECT_TRUE(contains(lax.out, "(accepted: the precision gate is off)")) << lax.out;
+  const Calibration c = load_calibration(dir / "cal.json");
+  EXPECT_TRUE(c.accepted);
+  EXPECT_FALSE(c.guidance.empty());
+  EXPECT_GT(c.sensors[2].sigma_offset_ut.maxCoeff(), 0.020) << "the imprecise figures are in the file";
+}
+
+// Issue 17: sets at two temperatures (an image's header, a CSV's comment line) -> a compensated file.
+TEST_F(CalibrateTool, SeveralTemperaturesGiveACompensatedCalibration) {
+  sim::SyntheticArray array = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), 7);
+  array.temperature_c = 15.0;
+  CalibrationSet cold = testing::random_attitude_set(array, 1500, 201, 15.0);
+  array.temperature_c = 35.0;
+  CalibrationSet warm = testing::random_attitude_set(array, 1500, 202, 35.0);
+  cold.ids = warm.ids = {0, 1, 2, 3, 4, 5, 6, 7};
+  write_bytes(dir / "cold.bin", make_calibration_image(cold));
+  write_bytes(dir / "warm.csv", to_calibration_csv(warm));  // "# temperature_c: 35" first
+  const ToolRun r = run_tool(dir, "cold.bin warm.csv --field-uT 46.5188 -o cal.json");
+  ASSERT_EQ(r.exit_code, 0) << r.out << r.err;
+  EXPECT_TRUE(contains(r.out, "temperature 15.0 C")) << r.out;
+  EXPECT_TRUE(contains(r.out, "temperature 35.0 C")) << r.out;
+  EXPECT_TRUE(contains(r.out, "temperature-compensated over 15.0 to 35.0 C (reference 25.0 C)")) << r.out;
+  EXPECT_TRUE(contains(r.out, "temperature drift (+- 1 sigma):")) << r.out;
+  const Calibration c = load_calibration(dir / "cal.json");
+  EXPECT_TRUE(c.temperature_compensated);
+  EXPECT_DOUBLE_EQ(c.temperature_min_c, 15.0);
+  EXPECT_DOUBLE_EQ(c.temperature_max_c, 35.0);
+  EXPECT_NEAR(c.sensors[4].gain_drift_per_c(1), sim::kGainTempco, 5 * c.sensors[4].sigma_gain_drift_per_c(1));
+  EXPECT_FALSE(check_temperature(c, 39.0).recalibrate());
+
+  // --temperature names one recording's temperature: refused with several.
+  const ToolRun both = run_tool(dir, "cold.bin warm.csv --temperature 20 -o other.json");
+  EXPECT_EQ(both.exit_code, 2);
+  EXPECT_TRUE(contains(both.err, "--temperature applies to a single recording")) << both.err;
+  // A CSV without a temperature among several: named.
+  CalibrationSet unknown = warm;
+  unknown.temperature_c = std::numeric_limits<double>::quiet_NaN();
+  write_bytes(dir / "unknown.csv", to_calibration_csv(unknown));
+  const ToolRun none = run_tool(dir, "cold.bin unknown.csv -o other.json");
+  EXPECT_EQ(none.exit_code, 2);
+  EXPECT_TRUE(contains(none.err, "calibration set 1: its temperature is unknown")) << none.err;
+  EXPECT_FALSE(fs::exists(dir / "other.json"));
 }
 
 TEST_F(CalibrateTool, BadInputExitsTwoWithAMessage) {

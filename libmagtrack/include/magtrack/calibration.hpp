@@ -112,9 +112,9 @@ struct MAGTRACK_EXPORT CalibrationOptions {
   // Precision gate (docs/calibration.md, "Precision"): the standard errors of a sensor's parameters,
   // scaled to precision_readings readings (sigma * sqrt(samples / precision_readings), so the bound
   // judges how well the attitudes and the noise determine the calibration, whatever N), must stay within
-  // these. Defaults: about 2.5 times what a full-sphere acquisition of the paper's array gives at
-  // N = 2000 and 0.15 uT noise (offset 6 nT, gain 0.012 %, angles 0.01 deg); an upper-hemisphere-only
-  // acquisition exceeds them several times over.
+  // these. Defaults: above what a full-sphere acquisition of the paper's array gives at N = 2000 and
+  // 0.15 uT noise (median worst axis: offset 6.1 nT, gain 0.019 %, angles 0.017 / 0.014 deg), below an
+  // upper-hemisphere-only acquisition (21.9 nT, 0.058 %): docs/calibration.md, "Precision".
   double max_sigma_offset_ut = 0.020;   // any axis, uT
   double max_sigma_gain = 0.0003;       // any axis, relative (0.03 %)
   double max_sigma_angle_deg = 0.03;    // non-orthogonality angles and the rotation onto sensor 0
