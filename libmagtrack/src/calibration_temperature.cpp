@@ -97,8 +97,9 @@ void check_sets(std::span<const CalibrationSet> sets) {
                             lo, hi, kMinSpanC));
 }
 
-// Sensor k's calibration at the reference temperature from its calibrations at each set's.
-void combine_sensor(const std::vector<Calibration>& cals, std::size_t k, double t_ref, double lsb_per_ut,
+// Sensor k's calibration at the reference temperature from its calibrations at each set's; false (and
+// `out` left as it was) when a set did not determine the sensor's gains and offsets.
+bool combine_sensor(const std::vector<Calibration>& cals, std::size_t k, double t_ref, double lsb_per_ut,
                     SensorCalibration& out) {
   const std::size_t nj = cals.size();
   std::vector<double> dt(nj);
@@ -107,7 +108,7 @@ void combine_sensor(const std::vector<Calibration>& cals, std::size_t k, double 
     const SensorCalibration& s = cals[j].sensors[k];
     if (!s.sigma_gain.allFinite() || !s.sigma_offset_ut.allFinite() || !(s.sigma_gain.minCoeff() > 0.0) ||
         !(s.sigma_offset_ut.minCoeff() > 0.0))
-      return;  // not fitted in every set: stays as the base set's, uncompensated and rejected
+      return false;
   }
   std::vector<double> y(nj), sg(nj);
   for (Eigen::Index i = 0; i < 3; ++i) {
@@ -160,6 +161,7 @@ void combine_sensor(const std::vector<Calibration>& cals, std::size_t k, double 
   for (Eigen::Index i = 0; i < 3; ++i) out.gain(i) = inv.row(i).norm() / lsb_per_ut;
   out.offset = (t * 1e6).inverse() * out.offset_ut;  // counts: T O = the offset field at the reference
   out.sigma_rotation_deg = k == 0 ? Eigen::Vector3d::Zero() : Eigen::Vector3d(rot_w.cwiseInverse().cwiseSqrt());
+  return true;
 }
 
 }  // namespace
@@ -210,13 +212,20 @@ Calibration calibrate_over_temperature(std::span<const CalibrationSet> sets, con
       s.saturated += sj.saturated;
       for (const auto& r : sj.reasons) s.reasons.push_back(fmt::format("at {:.1f} C: {}", sets[j].temperature_c, r));
     }
-    combine_sensor(cals, k, t_ref, cal.lsb_per_ut, s);
+    if (!combine_sensor(cals, k, t_ref, cal.lsb_per_ut, s))
+      s.reasons.emplace_back("its drift cannot be measured: a set did not determine its gains and offsets");
     s.accepted = s.reasons.empty();
   }
   for (std::size_t j = 0; j < cals.size(); ++j) {
     for (const auto& r : cals[j].reasons) cal.reasons.push_back(fmt::format("set {} ({:.1f} C): {}", j, sets[j].temperature_c, r));
     for (const auto& g : cals[j].guidance) cal.guidance.push_back(fmt::format("set {} ({:.1f} C): {}", j, sets[j].temperature_c, g));
   }
+  for (std::size_t k = 0; k < cal.size(); ++k)
+    if (!cal.sensors[k].accepted && cal.sensors[k].reasons.size() == 1 &&
+        cal.sensors[k].reasons[0].starts_with("its drift cannot be measured"))
+      cal.reasons.push_back(fmt::format("sensor {}: {}", k, cal.sensors[k].reasons[0]));
+  if (!cal.sensors[0].accepted && cal.reasons.empty())
+    cal.reasons.emplace_back("sensor 0 (the reference every rotation refers to) is rejected");
   cal.accepted = cal.reasons.empty();
   if (!cal.accepted && !cal.sensors[0].accepted)
     for (auto& s : cal.sensors) s.accepted = false;
