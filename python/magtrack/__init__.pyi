@@ -49,6 +49,10 @@ class Calibration:
     lsb_per_ut: float
     full_scale_ut: float
     temperature_c: float
+    temperature_min_c: float
+    temperature_max_c: float
+    temperature_compensated: bool
+    guidance: list[str]
     readings: int
     device_serial: str
     date: str
@@ -73,6 +77,18 @@ class Calibration:
     def R(self) -> npt.NDArray[np.float64]: ...  # (K, 3, 3)
     @property
     def gains(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def sigma_offsets_ut(self) -> npt.NDArray[np.float64]: ...  # (K, 3) 1 sigma, uT
+    @property
+    def sigma_gains(self) -> npt.NDArray[np.float64]: ...  # (K, 3) 1 sigma, relative
+    @property
+    def sigma_non_orthogonality_deg(self) -> npt.NDArray[np.float64]: ...  # (K, 3)
+    @property
+    def sigma_rotation_deg(self) -> npt.NDArray[np.float64]: ...  # (K, 3), 0 for sensor 0
+    @property
+    def gain_drift_per_c(self) -> npt.NDArray[np.float64]: ...  # (K, 3) 1/degC
+    @property
+    def offset_drift_ut_per_c(self) -> npt.NDArray[np.float64]: ...  # (K, 3) uT/degC
     @property
     def sensor_accepted(self) -> npt.NDArray[np.bool_]: ...
     @property
