@@ -15,7 +15,7 @@ set(MAGTRACK_CORE_SOURCES
   dipole_fit_varpro.cpp dipole_model.cpp files.cpp frame_decoder.cpp geometry.cpp json_parse.cpp precision.cpp sim.cpp sim_cylinder.cpp
   sim_device.cpp sim_scene.cpp tracker.cpp version.cpp)
 set(MAGTRACK_IO_SOURCES
-  device_client.cpp fd_transports.cpp file_transport.cpp pose_output.cpp recording_reader.cpp recording_replay.cpp
+  device_client.cpp dfu.cpp dfu_usb.cpp fd_transports.cpp file_transport.cpp pose_output.cpp recording_reader.cpp recording_replay.cpp
   recording_writer.cpp session.cpp source.cpp transports.cpp usb_transport.cpp)
 list(TRANSFORM MAGTRACK_CORE_SOURCES PREPEND "${_src}/")
 list(TRANSFORM MAGTRACK_IO_SOURCES PREPEND "${_src}/")

@@ -8,6 +8,7 @@
 #include "magtrack/calibration_file.hpp"  // EEPROM image / CSV in, JSON calibration file in and out
 #include "magtrack/chunk_ring.hpp"        // the USB reader's lock-free ring
 #include "magtrack/device_client.hpp"     // the device's console commands, its stream
+#include "magtrack/dfu.hpp"               // firmware images and the USB DFU (DfuSe) update client
 #include "magtrack/dipole_fit.hpp"        // the dipole fits, covariance, Cramer-Rao bound
 #include "magtrack/dipole_model.hpp"      // Eq. 5 and its Jacobian
 #include "magtrack/error.hpp"             // magtrack::Error
