@@ -302,8 +302,49 @@ TEST_F(DeviceCli, MissingDevicesAndBadSpecsAreClearErrors) {
   }
 }
 
+// A valid image in the scratch directory: the vector table of magtrack-fw.bin's layout (stack at the
+// top of SRAM, every handler Thumb code in the image), then filler.
+void write_image(const fs::path& p, std::size_t bytes, std::uint32_t reset_vector = 0x0800'0189) {
+  std::vector<char> b(bytes, 0x11);
+  auto put = [&](std::size_t i, std::uint32_t w) {
+    for (std::size_t k = 0; k < 4; ++k) b[i * 4 + k] = static_cast<char>(w >> (8 * k));
+  };
+  put(0, 0x2002'0000);
+  for (std::size_t i = 1; i < 98; ++i) put(i, i == 1 ? reset_vector : 0x0800'0201);
+  std::ofstream(p, std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size()));
+}
+
+TEST_F(DeviceCli, UpdateRefusesFilesThatAreNotImagesForTheBoard) {
+  std::ofstream(dir_ / "empty.bin").close();
+  write_image(dir_ / "big.bin", 1024 * 1024 + 1);
+  write_image(dir_ / "arm.bin", 4096, 0x0000'0189);
+  const std::string elf = "\x7f" "ELF\x01\x01\x01";
+  std::ofstream(dir_ / "fw.elf", std::ios::binary) << elf << std::string(4096, '\0');
+  for (const auto& [file, why] : std::vector<std::pair<std::string, std::string>>{
+           {"empty.bin", "empty.bin: empty file"},
+           {"big.bin", "do not fit the 1024 KB flash"},
+           {"arm.bin", "reset vector 0x00000189 is not an address inside the image"},
+           {"fw.elf", "an ELF file, not a raw image"},
+           {"missing.bin", "missing.bin"},
+           {".", "firmware image"}}) {
+    const CliRun r = run("update -d sim " + file);
+    EXPECT_EQ(r.exit_code, 2) << file << ": " << r.err;
+    EXPECT_THAT(r.err, HasSubstr(why)) << file;
+  }
+  EXPECT_EQ(run("update").exit_code, 2);  // the file is required
+}
+
+TEST_F(DeviceCli, UpdateStopsWhereTheBoardHasNoBootloader) {
+  write_image(dir_ / "fw.bin", 30'000);
+  const CliRun r = run("update -d sim fw.bin");
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("fw.bin: 30000 bytes, stack 0x20020000, reset vector 0x08000189"));
+  EXPECT_THAT(r.err, HasSubstr("no bootloader entry on this board"));
+  EXPECT_THAT(r.out, Not(HasSubstr("updated")));
+}
+
 TEST_F(DeviceCli, EverySubcommandHasHelp) {
-  for (const char* sub : {"list", "info", "download", "acquire", "config"}) {
+  for (const char* sub : {"list", "info", "download", "acquire", "config", "update"}) {
     const CliRun r = run(std::string(sub) + " --help");
     EXPECT_EQ(r.exit_code, 0) << sub;
     EXPECT_THAT(r.out, HasSubstr("Usage")) << sub;

@@ -9,6 +9,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <sstream>
@@ -17,6 +18,7 @@
 
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/device_client.hpp"
+#include "magtrack/dfu.hpp"
 #include "magtrack/error.hpp"
 #include "magtrack/files.hpp"
 #include "magtrack/source.hpp"
@@ -323,6 +325,112 @@ int run_config(const ConfigOptions& o) {
   return kExitOk;
 }
 
+
+// ---- update ----------------------------------------------------------------------------------------
+
+struct UpdateOptions {
+  DeviceOptions device;
+  std::string file;
+  double wait_s = 10.0;
+  bool quiet = false;
+};
+
+// One line per phase, redrawn in place ("erase  [####....]  2 / 3 sectors").
+class UpdateBar {
+ public:
+  explicit UpdateBar(bool shown) : shown_(shown) {}
+  ~UpdateBar() { end_line(); }
+  UpdateBar(const UpdateBar&) = delete;
+  UpdateBar& operator=(const UpdateBar&) = delete;
+
+  void operator()(DfuPhase phase, std::size_t done, std::size_t total) {
+    if (!shown_) return;
+    if (phase != phase_) end_line();
+    phase_ = phase;
+    open_ = true;
+    constexpr int kWidth = 40;
+    const double f = total == 0 ? 1.0 : static_cast<double>(done) / static_cast<double>(total);
+    const int filled = static_cast<int>(f * kWidth);
+    fmt::print(stderr, "\r  {:<6} [{}{}] {:3.0f} %  {} / {} {}", dfu_phase_name(phase),
+               std::string(static_cast<std::size_t>(filled), '#'), std::string(static_cast<std::size_t>(kWidth - filled), '.'),
+               100.0 * f, done, total, phase == DfuPhase::kErase ? "sectors" : "B");
+  }
+  void end_line() {
+    if (open_) fmt::print(stderr, "\n");
+    open_ = false;
+  }
+
+ private:
+  bool shown_;
+  bool open_ = false;
+  std::optional<DfuPhase> phase_;
+};
+
+// The board restarts into its ROM bootloader on `dfu` (unless one is attached already, e.g. started by
+// BOOT0); returns what it was running, for the summary.
+std::string enter_bootloader(const UpdateOptions& o) {
+  std::size_t attached = 0;
+  try {
+    attached = count_dfu_devices();
+  } catch (const Error&) {
+    // No USB access at all: open_dfu_device() says so below, after the device had its chance.
+  }
+  if (attached > 0) return "a board already in its bootloader";
+  Session s = open_session(o.device);
+  const DeviceIdentity id = s.client->identify();
+  const std::string was = fmt::format("{} {} on {}", printable(id.firmware), printable(id.version), printable(id.board));
+  s.client->command("dfu");  // "ok dfu: restarting into the ROM bootloader (USB DFU)", or DeviceError
+  return was;
+}
+
+// The restarted firmware, once it answers again on the same device spec.
+std::optional<DeviceIdentity> wait_for_restart(const UpdateOptions& o) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(o.wait_s);
+  for (;;) {
+    try {
+      Session s = open_session(o.device);
+      return s.client->identify();
+    } catch (const UsageProblem&) {
+      throw;
+    } catch (const Error&) {
+      if (std::chrono::steady_clock::now() >= deadline) return std::nullopt;
+      std::this_thread::sleep_for(std::chrono::milliseconds(250));
+    }
+  }
+}
+
+int run_update(const UpdateOptions& o) {
+  FirmwareImage image;
+  try {
+    image = read_firmware_image(o.file);
+  } catch (const Error& e) {
+    throw UsageProblem(e.what());
+  }
+  if (!o.quiet)
+    fmt::print(stderr, "magtrack-cli update: {}: {} bytes, stack 0x{:08X}, reset vector 0x{:08X}\n", o.file,
+               image.bytes.size(), image.initial_sp, image.reset_vector);
+  const std::string was = enter_bootloader(o);
+  const auto wait = std::chrono::milliseconds(static_cast<long long>(o.wait_s * 1000.0));
+  const std::unique_ptr<DfuDevice> dfu = open_dfu_device(wait);
+  const auto t0 = std::chrono::steady_clock::now();
+  DfuFlashReport report;
+  {
+    UpdateBar bar(!o.quiet && ::isatty(STDERR_FILENO) == 1);
+    report = dfu_flash(*dfu, image, std::ref(bar));
+  }
+  dfu_leave(*dfu);
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (!o.quiet)
+    fmt::print(stderr, "magtrack-cli update: {} sectors erased, {} bytes written and verified in {:.1f} s (was: {})\n",
+               report.sectors_erased, report.bytes_verified, seconds, was);
+  const std::optional<DeviceIdentity> now = wait_for_restart(o);
+  if (!now)
+    throw Error(fmt::format("the image is written and verified, but the device did not answer on '{}' within {} s "
+                            "of the restart",
+                            o.device.device, o.wait_s));
+  fmt::print("updated: {} {} on {}\n", printable(now->firmware), printable(now->version), printable(now->board));
+  return kExitOk;
+}
 }  // namespace
 
 void register_device_commands(CLI::App& app) {
@@ -331,6 +439,7 @@ void register_device_commands(CLI::App& app) {
   static DownloadOptions download_opts;
   static AcquireOptions acquire_opts;
   static ConfigOptions config_opts;
+  static UpdateOptions update_opts;
 
   CLI::App* list = app.add_subcommand("list", "List attached magtrack devices (USB 1209:4d54) and /dev/ttyACM* ports");
   list->callback([] { run_and_exit([] { return run_list(); }); });
@@ -366,6 +475,17 @@ void register_device_commands(CLI::App& app) {
       ->excludes(stop_flag);
   acquire->footer("Example: magtrack-cli acquire --rate 10 --seconds 200   (move the array through all orientations)\n");
   acquire->callback([] { run_and_exit([] { return run_acquire(acquire_opts); }); });
+
+  CLI::App* update = app.add_subcommand("update", "Write a firmware image to the board over USB DFU, verify it and restart it");
+  add_device_options(update, update_opts.device);
+  update->add_option("file", update_opts.file, "Raw firmware image (magtrack-fw.bin)")->required();
+  update->add_option("--wait-s", update_opts.wait_s, "Wait this long for the bootloader to appear and the firmware to restart, s")
+      ->check(magtrack::tools::number_in(0.0, 600.0, true, "s"))
+      ->capture_default_str();
+  update->add_flag("-q,--quiet", update_opts.quiet, "No progress bar and no summary");
+  update->footer("The board restarts into the STM32 ROM bootloader (USB DFU 0483:df11), the image is erased, written,\n"
+                 "read back and started (docs/devices.md, \"Firmware update\"). Example: magtrack-cli update magtrack-fw.bin\n");
+  update->callback([] { run_and_exit([] { return run_update(update_opts); }); });
 
   CLI::App* config = app.add_subcommand("config", "Set the sampling rate, range, filter and over-sampling");
   add_device_options(config, config_opts.device);
