@@ -61,6 +61,7 @@ add_library(magtrack_fw_drivers STATIC
   drivers/parallel_i2c.cpp
   drivers/ist8308.cpp
   drivers/eeprom_24m01.cpp
+  drivers/usb_device_core.cpp
   drivers/usb_cdc_acm.cpp)
 magtrack_fw_layer_view(magtrack_fw_drivers PUBLIC drivers)
 target_link_libraries(magtrack_fw_drivers PUBLIC magtrack_fw_hw magtrack_fw_util PRIVATE ${MAGTRACK_FW_WARNINGS})

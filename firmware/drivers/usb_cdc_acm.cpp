@@ -32,21 +32,21 @@ constexpr std::uint8_t kConfigDescriptor[67] = {
     7, 5, UsbCdcAcm::kDataIn, 0x02, lo(UsbCdcAcm::kPacket), hi(UsbCdcAcm::kPacket), 0};
 static_assert(sizeof kConfigDescriptor == 67);
 
-constexpr std::uint8_t kLanguages[4] = {4, 3, 0x09, 0x04};  // English (US)
 constexpr const char* kManufacturer = "magtrack";
 constexpr const char* kProduct = "magtrack sensor array";
 
-// Standard and CDC requests.
-constexpr std::uint8_t kGetStatus = 0, kClearFeature = 1, kSetFeature = 3, kSetAddress = 5, kGetDescriptor = 6, kGetConfiguration = 8,
-                       kSetConfiguration = 9, kGetInterface = 10, kSetInterface = 11;
-constexpr std::uint16_t kEndpointHalt = 0;  // feature selector
-constexpr std::uint8_t halt_bit(std::uint8_t ep_addr) {
-  return static_cast<std::uint8_t>(1u << ((ep_addr & 0x3u) + ((ep_addr & 0x80u) != 0 ? 4u : 0u)));
-}
+// CDC PSTN requests (CDC 1.2 PSTN table 13).
 constexpr std::uint8_t kSetLineCoding = 0x20, kGetLineCoding = 0x21, kSetControlLineState = 0x22,
                        kSendBreak = 0x23;
+constexpr std::uint8_t kClassInterfaceOut = 0x21, kClassInterfaceIn = 0xA1;
 
 }  // namespace
+
+UsbCdcAcm::UsbCdcAcm(hw::UsbDeviceController& usb, const char* serial)
+    : usb_(usb),
+      strings_{kManufacturer, kProduct, serial},
+      descriptors_{kDeviceDescriptor, kConfigDescriptor, sizeof kConfigDescriptor, strings_, 3},
+      core_(usb, *this) {}
 
 std::size_t UsbCdcAcm::write(const std::uint8_t* data, std::size_t n) {
   if (!connected()) return 0;
@@ -67,41 +67,13 @@ void UsbCdcAcm::arm_data_out() {
   if (!out_waiting_) usb_.arm_out(kDataOut);
 }
 
-bool UsbCdcAcm::halted(std::uint8_t ep_addr) const { return (halted_ & halt_bit(ep_addr)) != 0; }
-
-void UsbCdcAcm::set_vbus(bool present) {
-  if (present == vbus_) return;
-  vbus_ = present;
-  if (!present) deconfigure();  // unplugged: the host is gone
-  usb_.set_pull_up(present);
-}
-
-// Back to the default state's view of the data: no configuration, port closed, nothing queued.
-void UsbCdcAcm::deconfigure() {
-  configuration_ = 0;
-  dtr_ = false;
-  suspended_ = false;
-  halted_ = 0;
-  in_busy_ = false;
-  last_in_len_ = 0;
-  out_waiting_ = false;
-  tx_.clear();
-}
-
-void UsbCdcAcm::on_suspend() {
-  suspended_ = true;
-  tx_.clear();  // the host is not reading: what it finds on resume should be new
-}
-
-void UsbCdcAcm::on_resume() { suspended_ = false; }
-
 std::uint32_t UsbCdcAcm::baud() const {
   return static_cast<std::uint32_t>(line_coding_[0]) | (static_cast<std::uint32_t>(line_coding_[1]) << 8) |
          (static_cast<std::uint32_t>(line_coding_[2]) << 16) | (static_cast<std::uint32_t>(line_coding_[3]) << 24);
 }
 
 void UsbCdcAcm::poll() {
-  if (!configured() || in_busy_ || suspended_ || halted(kDataIn)) return;
+  if (!configured() || in_busy_ || suspended() || halted(kDataIn)) return;
   std::uint8_t packet[kPacket];
   const std::size_t n = tx_.pop(packet, kPacket);
   if (n == 0 && last_in_len_ != kPacket) return;  // nothing to send, no transfer to terminate
@@ -112,84 +84,29 @@ void UsbCdcAcm::poll() {
   }
 }
 
-void UsbCdcAcm::on_bus_reset() {
-  deconfigure();
-  ctrl_in_active_ = false;
-  expect_line_coding_ = false;
-  usb_.set_address(0);
-  usb_.open_endpoint(0x00, hw::UsbEpType::kControl, kPacket);
-  usb_.open_endpoint(0x80, hw::UsbEpType::kControl, kPacket);
-  usb_.arm_out(0);
+bool UsbCdcAcm::has_endpoint(std::uint8_t ep_addr) const {
+  return ep_addr == kDataOut || ep_addr == kDataIn || ep_addr == kNotify;
 }
 
-void UsbCdcAcm::control_stall() {
-  ctrl_in_active_ = false;
-  expect_line_coding_ = false;
-  usb_.stall(0x80);
-  usb_.stall(0x00);
-}
-
-void UsbCdcAcm::control_in(const std::uint8_t* data, std::size_t n, std::uint16_t w_length) {
-  if (n > w_length) n = w_length;
-  ctrl_ptr_ = data;
-  ctrl_left_ = n;
-  // A data stage shorter than requested that ends on a full packet needs a closing zero-length packet.
-  ctrl_zlp_ = n < w_length && n % kPacket == 0;
-  ctrl_in_active_ = true;
-  control_in_next();
-}
-
-void UsbCdcAcm::control_in_next() {
-  if (ctrl_left_ == 0 && !ctrl_zlp_) {
-    ctrl_in_active_ = false;  // data stage done: the host's OUT status packet follows
-    usb_.arm_out(0);
-    return;
-  }
-  const std::size_t n = ctrl_left_ < kPacket ? ctrl_left_ : kPacket;
-  if (n == 0) ctrl_zlp_ = false;
-  usb_.write_packet(0, ctrl_ptr_, n);
-  ctrl_ptr_ += n;
-  ctrl_left_ -= n;
-}
-
-bool UsbCdcAcm::get_descriptor(std::uint16_t w_value, std::uint16_t w_length) {
-  const std::uint8_t type = hi(w_value), index = lo(w_value);
-  if (type == 1) {
-    control_in(kDeviceDescriptor, sizeof kDeviceDescriptor, w_length);
-    return true;
-  }
-  if (type == 2 && index == 0) {
-    control_in(kConfigDescriptor, sizeof kConfigDescriptor, w_length);
-    return true;
-  }
-  if (type != 3) return false;  // device qualifier (6) etc.: a full-speed-only device stalls
-  if (index == 0) {
-    control_in(kLanguages, sizeof kLanguages, w_length);
-    return true;
-  }
-  const char* text = index == 1 ? kManufacturer : index == 2 ? kProduct : index == 3 ? serial_ : nullptr;
-  if (text == nullptr) return false;
-  std::size_t len = 2;
-  for (; *text != '\0' && len + 2 <= sizeof ctrl_buf_; ++text, len += 2) {
-    ctrl_buf_[len] = static_cast<std::uint8_t>(*text);  // ASCII -> UTF-16LE
-    ctrl_buf_[len + 1] = 0;
-  }
-  ctrl_buf_[0] = static_cast<std::uint8_t>(len);
-  ctrl_buf_[1] = 3;
-  control_in(ctrl_buf_, len, w_length);
-  return true;
-}
-
-void UsbCdcAcm::set_configuration(std::uint8_t value) {
-  configuration_ = value;
+// Configured: open the endpoints. Deconfigured (or reset, or unplugged): the port is closed and
+// nothing queued survives.
+void UsbCdcAcm::on_configured(bool configured) {
   in_busy_ = false;
   last_in_len_ = 0;
-  halted_ = 0;  // (re)opening the endpoints clears their halt and data toggle
-  if (value == 0) return;
+  out_waiting_ = false;
+  if (!configured) {
+    dtr_ = false;
+    tx_.clear();
+    return;
+  }
   usb_.open_endpoint(kDataOut, hw::UsbEpType::kBulk, kPacket);
   usb_.open_endpoint(kDataIn, hw::UsbEpType::kBulk, kPacket);
   usb_.open_endpoint(kNotify, hw::UsbEpType::kInterrupt, 8);
   arm_data_out();
+}
+
+void UsbCdcAcm::on_suspend(bool suspended) {
+  if (suspended) tx_.clear();  // the host is not reading: what it finds on resume should be new
 }
 
 // DTR is the host's "port open". When it falls, whatever is queued was meant for the reader that
@@ -200,118 +117,50 @@ void UsbCdcAcm::set_control_lines(std::uint16_t w_value) {
   dtr_ = dtr;
 }
 
-// EP0 always; the data and notification endpoints once configured (USB 2.0 9.4: other endpoints are a
-// request error in the Address state).
-bool UsbCdcAcm::endpoint_exists(std::uint8_t ep_addr) const {
-  if ((ep_addr & 0x7Fu) == 0) return true;
-  return configured() && (ep_addr == kDataOut || ep_addr == kDataIn || ep_addr == kNotify);
-}
-
-bool UsbCdcAcm::set_halt(std::uint8_t ep_addr, bool halt) {
-  if (!endpoint_exists(ep_addr)) return false;
-  if ((ep_addr & 0x7Fu) == 0) return true;  // the default pipe's halt need not be implemented (9.4.5): accepted, no effect
-  if (halt) {
-    halted_ = static_cast<std::uint8_t>(halted_ | halt_bit(ep_addr));
-    usb_.stall(ep_addr);  // a queued IN packet is dropped with it
-    if (ep_addr == kDataIn) in_busy_ = false;
+bool UsbCdcAcm::on_class_request(UsbDeviceCore& core, const UsbSetup& s) {
+  if (s.request_type == kClassInterfaceOut) {
+    if (s.request == kSetLineCoding && s.length == sizeof line_coding_) return core.receive(s);
+    if (s.request == kSetControlLineState) {
+      set_control_lines(s.value);
+      core.acknowledge();
+      return true;
+    }
+    if (s.request == kSendBreak) {
+      core.acknowledge();
+      return true;
+    }
+  }
+  if (s.request_type == kClassInterfaceIn && s.request == kGetLineCoding) {
+    core.reply(line_coding_, sizeof line_coding_, s.length);
     return true;
   }
-  halted_ = static_cast<std::uint8_t>(halted_ & ~halt_bit(ep_addr));
-  usb_.clear_stall(ep_addr);  // also resets the data toggle, halted or not
-  if (ep_addr == kDataOut) arm_data_out();
-  if (ep_addr == kDataIn) poll();
-  return true;
+  return false;
 }
 
-void UsbCdcAcm::on_setup(const std::uint8_t* s) {
-  const std::uint8_t request_type = s[0], request = s[1];
-  const auto w_value = static_cast<std::uint16_t>(s[2] | (s[3] << 8));
-  const auto w_index = static_cast<std::uint16_t>(s[4] | (s[5] << 8));
-  const auto w_length = static_cast<std::uint16_t>(s[6] | (s[7] << 8));
-  ctrl_in_active_ = false;
-  expect_line_coding_ = false;
-  static constexpr std::uint8_t kZero[2] = {0, 0};
-
-  switch (request_type) {
-    case 0x80:  // device to host, standard, device
-      if (request == kGetDescriptor && get_descriptor(w_value, w_length)) return;
-      if (request == kGetConfiguration) return control_in(&configuration_, 1, w_length);
-      if (request == kGetStatus) return control_in(kZero, 2, w_length);
-      break;
-    case 0x81:  // interface
-      if (request == kGetStatus) return control_in(kZero, 2, w_length);
-      if (request == kGetInterface) return control_in(kZero, 1, w_length);
-      break;
-    case 0x82:  // endpoint: GET_STATUS says whether it is halted
-      if (request == kGetStatus && endpoint_exists(lo(w_index))) {
-        ctrl_buf_[0] = halted(lo(w_index)) ? 1 : 0;
-        ctrl_buf_[1] = 0;
-        return control_in(ctrl_buf_, 2, w_length);
-      }
-      break;
-    case 0x02:  // host to device, standard, endpoint: the halt feature
-      if ((request == kSetFeature || request == kClearFeature) && w_value == kEndpointHalt &&
-          set_halt(lo(w_index), request == kSetFeature))
-        return control_status_in();
-      break;
-    case 0x00:  // host to device, standard, device
-      if (request == kSetAddress) {
-        usb_.set_address(static_cast<std::uint8_t>(w_value & 0x7Fu));
-        return control_status_in();
-      }
-      if (request == kSetConfiguration && w_value <= 1) {
-        set_configuration(static_cast<std::uint8_t>(w_value));
-        return control_status_in();
-      }
-      break;
-    case 0x01:  // interface
-      if (request == kSetInterface && w_value == 0) return control_status_in();
-      break;
-    case 0x21:  // host to device, class, interface
-      if (request == kSetLineCoding && w_length == sizeof line_coding_) {
-        expect_line_coding_ = true;
-        usb_.arm_out(0);
-        return;
-      }
-      if (request == kSetControlLineState) {
-        set_control_lines(w_value);
-        return control_status_in();
-      }
-      if (request == kSendBreak) return control_status_in();
-      break;
-    case 0xA1:  // device to host, class, interface
-      if (request == kGetLineCoding) return control_in(line_coding_, sizeof line_coding_, w_length);
-      break;
-    default:
-      break;
-  }
-  control_stall();
+void UsbCdcAcm::on_control_data(const UsbSetup& s, const std::uint8_t* data, std::size_t n) {
+  if (s.request != kSetLineCoding || n != sizeof line_coding_) return;
+  for (std::size_t i = 0; i < n; ++i) line_coding_[i] = data[i];
 }
 
-void UsbCdcAcm::on_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n) {
-  if (ep == 0) {
-    if (expect_line_coding_ && n == sizeof line_coding_) {
-      for (std::size_t i = 0; i < n; ++i) line_coding_[i] = data[i];
-      expect_line_coding_ = false;
-      control_status_in();
-    }
-    usb_.arm_out(0);  // status stage of an IN transfer, or ready for the next SETUP
+void UsbCdcAcm::on_halt(std::uint8_t ep_addr, bool halted) {
+  if (halted) {
+    if (ep_addr == kDataIn) in_busy_ = false;  // the controller dropped the queued packet
     return;
   }
+  if (ep_addr == kDataOut) arm_data_out();
+  if (ep_addr == kDataIn) poll();
+}
+
+void UsbCdcAcm::on_data_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n) {
   if (ep != (kDataOut & 0x7Fu)) return;
   rx_.push(data, n);  // armed only with room for a whole packet, so this always fits
   if (!halted(kDataOut)) arm_data_out();
 }
 
-void UsbCdcAcm::on_in_done(std::uint8_t ep) {
-  if (ep == 0) {
-    if (ctrl_in_active_) control_in_next();
-    return;
-  }
-  if (ep == (kDataIn & 0x7Fu)) {
-    in_busy_ = false;
-    poll();
-  }
+void UsbCdcAcm::on_data_in_done(std::uint8_t ep) {
+  if (ep != (kDataIn & 0x7Fu)) return;
+  in_busy_ = false;
+  poll();
 }
 
 }  // namespace magtrack::fw::drivers

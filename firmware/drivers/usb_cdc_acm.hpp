@@ -1,17 +1,14 @@
 // USB CDC-ACM ("virtual serial port") device class, full speed, as a ByteTransport: the host sees
 // /dev/ttyACM* (VID 0x1209 / PID 0x4D54, packaging/udev/70-magtrack.rules).
 //
-// Standard and CDC control requests on endpoint 0 (multi-packet IN data stages with a closing
-// zero-length packet, OUT data stage for SET_LINE_CODING), a bulk pair for the data (0x01 OUT,
-// 0x81 IN, 64 bytes) and the interrupt notification endpoint 0x82 that ACM requires (never used).
-// Unsupported requests stall. Output is accepted only while the host has the port open (DTR set) and
-// the bus is not suspended, so a closed port drops frames (counted by the sampler) instead of sending
-// stale data later; what was queued is dropped when DTR falls or the bus suspends.
-//
-// Chapter 9 (USB 2.0): the D+ pull-up is on only while VBUS is present (set_vbus: the board also runs
-// on battery, and a device must not drive D+ into an unpowered host); SET_FEATURE / CLEAR_FEATURE
-// (ENDPOINT_HALT) halt and resume the data endpoints (clearing resets the data toggle) and GET_STATUS
-// reports the halt; suspend and resume come from the controller.
+// The class only: Chapter 9 (endpoint 0, standard requests, halts, VBUS and the pull-up, suspend) is
+// the device core's (drivers/usb_device_core), which this object owns and forwards the controller's
+// events to. Here: the descriptors, the CDC requests (SET/GET_LINE_CODING, SET_CONTROL_LINE_STATE,
+// SEND_BREAK), a bulk pair for the data (0x01 OUT, 0x81 IN, 64 bytes) and the interrupt notification
+// endpoint 0x82 that ACM requires (never used). Output is accepted only while the host has the port
+// open (DTR set) and the bus is not suspended, so a closed port drops frames (counted by the sampler)
+// instead of sending stale data later; what was queued is dropped when DTR falls, the bus suspends or
+// the device is deconfigured (bus reset, VBUS lost).
 #pragma once
 
 #include <cstddef>
@@ -20,10 +17,11 @@
 #include "util/ring_buffer.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/usb_device.hpp"
+#include "drivers/usb_device_core.hpp"
 
 namespace magtrack::fw::drivers {
 
-class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
+class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents, private UsbFunction {
  public:
   static constexpr std::uint16_t kVendorId = 0x1209;
   static constexpr std::uint16_t kProductId = 0x4D54;
@@ -31,7 +29,7 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
   static constexpr std::uint16_t kPacket = 64;
 
   // serial: ASCII serial-number string (e.g. from the MCU's unique ID); must outlive the object.
-  UsbCdcAcm(hw::UsbDeviceController& usb, const char* serial) : usb_(usb), serial_(serial) {}
+  UsbCdcAcm(hw::UsbDeviceController& usb, const char* serial);
 
   // ByteTransport
   std::size_t writable() const override { return connected() ? tx_.free() : 0; }
@@ -41,58 +39,48 @@ class UsbCdcAcm final : public hw::ByteTransport, public hw::UsbDeviceEvents {
   // Starts the next bulk IN packet if the endpoint is free: call from the main loop.
   void poll();
 
-  // The board's VBUS sense (call it from the main loop with the pin's level): the pull-up follows it,
-  // and losing VBUS is a disconnect (deconfigured, queued output dropped).
-  void set_vbus(bool present);
-  bool vbus() const { return vbus_; }
+  // The board's VBUS sense (call it from the main loop with the pin's level): see UsbDeviceCore.
+  void set_vbus(bool present) { core_.set_vbus(present); }
+  bool vbus() const { return core_.vbus(); }
 
-  bool configured() const { return configuration_ != 0; }
-  bool suspended() const { return suspended_; }
-  bool connected() const override { return configured() && dtr_ && !suspended_; }
-  bool halted(std::uint8_t ep_addr) const;
+  bool configured() const { return core_.configured(); }
+  bool suspended() const { return core_.suspended(); }
+  bool connected() const override { return configured() && dtr_ && !suspended(); }
+  bool halted(std::uint8_t ep_addr) const { return core_.halted(ep_addr); }
   std::uint32_t baud() const;  // what the host set (meaningless for USB, reported for completeness)
 
-  // UsbDeviceEvents
-  void on_bus_reset() override;
-  void on_setup(const std::uint8_t* setup) override;
-  void on_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n) override;
-  void on_in_done(std::uint8_t ep) override;
-  void on_suspend() override;
-  void on_resume() override;
+  // UsbDeviceEvents: the core's.
+  void on_bus_reset() override { core_.on_bus_reset(); }
+  void on_setup(const std::uint8_t* setup) override { core_.on_setup(setup); }
+  void on_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n) override { core_.on_out(ep, data, n); }
+  void on_in_done(std::uint8_t ep) override { core_.on_in_done(ep); }
+  void on_suspend() override { core_.on_suspend(); }
+  void on_resume() override { core_.on_resume(); }
 
  private:
-  void control_in(const std::uint8_t* data, std::size_t n, std::uint16_t w_length);
-  void control_in_next();
-  void control_status_in() { usb_.write_packet(0, nullptr, 0); }
-  void control_stall();
-  bool get_descriptor(std::uint16_t w_value, std::uint16_t w_length);
-  void set_configuration(std::uint8_t value);
+  // UsbFunction
+  const UsbDescriptors& descriptors() const override { return descriptors_; }
+  bool has_endpoint(std::uint8_t ep_addr) const override;
+  void on_configured(bool configured) override;
+  bool on_class_request(UsbDeviceCore& core, const UsbSetup& setup) override;
+  void on_control_data(const UsbSetup& setup, const std::uint8_t* data, std::size_t n) override;
+  void on_data_out(std::uint8_t ep, const std::uint8_t* data, std::size_t n) override;
+  void on_data_in_done(std::uint8_t ep) override;
+  void on_halt(std::uint8_t ep_addr, bool halted) override;
+  void on_suspend(bool suspended) override;
+
   void set_control_lines(std::uint16_t w_value);
-  bool endpoint_exists(std::uint8_t ep_addr) const;
-  // SET_FEATURE / CLEAR_FEATURE(ENDPOINT_HALT) on ep_addr; false: a request error (stall).
-  bool set_halt(std::uint8_t ep_addr, bool halt);
   void arm_data_out();
-  void deconfigure();
 
   hw::UsbDeviceController& usb_;
-  const char* serial_;
+  const char* strings_[3];
+  UsbDescriptors descriptors_;
+  UsbDeviceCore core_;
   util::RingBuffer<2048> tx_;
   util::RingBuffer<512> rx_;
 
-  std::uint8_t configuration_ = 0;
   bool dtr_ = false;
-  bool vbus_ = false;
-  bool suspended_ = false;
-  std::uint8_t halted_ = 0;  // bit n: OUT endpoint n, bit 4 + n: IN endpoint n
   std::uint8_t line_coding_[7] = {0x00, 0xC2, 0x01, 0x00, 0, 0, 8};  // 115200 8N1
-
-  // Control transfer state.
-  std::uint8_t ctrl_buf_[72] = {};  // string descriptors are built here
-  const std::uint8_t* ctrl_ptr_ = nullptr;
-  std::size_t ctrl_left_ = 0;
-  bool ctrl_zlp_ = false;
-  bool ctrl_in_active_ = false;
-  bool expect_line_coding_ = false;
 
   // Bulk state.
   bool in_busy_ = false;
