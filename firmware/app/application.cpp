@@ -15,7 +15,7 @@ Application::Application(const BoardParts& parts)
       console_(ConsoleContext{parts_.io, parts_.clock, parts_.sensors, sampler_, scheduler_, sensor_id_,
                               parts_.board_name, console_thermometer(), parts_.recorder, parts_.supply,
                               parts_.reset_cause, parts_.last_fault, parts_.inject_fault,
-                              parts_.enter_bootloader}),
+                              parts_.enter_bootloader, parts_.links}),
       console_task_(parts_.links, console_),
       power_(parts_.control, parts_.pins, buttons_, sampler_, console_, parts_.supply) {
   const std::uint32_t now = parts_.clock.now_ms();

@@ -17,24 +17,12 @@
 #include "drivers/ist8308.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
+#include "app/link_poller.hpp"
 #include "hw/gpio_port.hpp"
 #include "hw/thermometer.hpp"
 #include "hw/voltage_sensor.hpp"
 
 namespace magtrack::fw::app {
-
-// Moves bytes between the board's links and their buffers (USB and UART polling on the real board);
-// the console task polls it before and after handling commands.
-class LinkPoller {
- public:
-  virtual ~LinkPoller() = default;
-  virtual void poll() = 0;
-
- protected:
-  LinkPoller() = default;
-  LinkPoller(const LinkPoller&) = default;
-  LinkPoller& operator=(const LinkPoller&) = default;
-};
 
 // What a board provides. Optional parts may be null.
 struct BoardParts {

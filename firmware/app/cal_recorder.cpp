@@ -75,8 +75,29 @@ bool CalDumper::start() {
   return active_;
 }
 
-bool CalDumper::step(hw::ByteTransport& out) {
+namespace {
+
+// The step's clock: started at construction; over() once the budget is spent (never without a clock).
+class StepTimer {
+ public:
+  explicit StepTimer(const StepBudget& b) : b_(b), start_us_(b.clock != nullptr ? b.clock->now_us() : 0) {}
+  bool over() const { return b_.clock != nullptr && b_.clock->now_us() - start_us_ >= b_.budget_us; }
+  // Between two EEPROM reads: the links move what the last one produced.
+  void service() const {
+    if (b_.links != nullptr) b_.links->poll();
+  }
+
+ private:
+  const StepBudget& b_;
+  std::uint32_t start_us_;
+};
+
+}  // namespace
+
+bool CalDumper::step(hw::ByteTransport& out, const StepBudget& budget) {
   if (!active_) return false;
+  const StepTimer timer(budget);
+  timer.service();  // what start() or the last step left (a header read, a reply line)
   if (!out.connected()) {  // the host went away: drop the dump rather than wait for it forever
     active_ = false;
     return false;
@@ -92,6 +113,8 @@ bool CalDumper::step(hw::ByteTransport& out) {
     const std::size_t len = wire::encode_frame(next_, xyz, header_.k, frame, sizeof frame);
     ++next_;
     if (len != 0) out.write(frame, len);
+    timer.service();
+    if (timer.over()) break;
   }
   if (next_ >= header_.count) active_ = false;
   return active_;
@@ -106,8 +129,10 @@ bool CalImageSender::start() {
   return active_;
 }
 
-bool CalImageSender::step(hw::ByteTransport& out) {
+bool CalImageSender::step(hw::ByteTransport& out, const StepBudget& budget) {
   if (!active_) return false;
+  const StepTimer timer(budget);
+  timer.service();  // what start() or the last step left (a header read, a reply line)
   if (!out.connected()) {
     active_ = false;
     return false;
@@ -125,6 +150,8 @@ bool CalImageSender::step(hw::ByteTransport& out) {
     const std::size_t written = out.write(buf, n);
     next_ += static_cast<std::uint32_t>(written);
     if (written < n) break;
+    timer.service();
+    if (timer.over()) break;
   }
   if (next_ >= size_) active_ = false;
   return active_;

@@ -11,7 +11,9 @@
 #include <cstddef>
 #include <cstdint>
 
+#include "app/link_poller.hpp"
 #include "hw/byte_transport.hpp"
+#include "hw/clock.hpp"
 #include "hw/eeprom.hpp"
 #include "magtrack/cal_image.hpp"
 
@@ -54,6 +56,16 @@ class CalRecorder {
   bool recording_ = false;
 };
 
+// How long one step of a dump or an image may run, and what it services between its EEPROM reads:
+// the links (USB would otherwise wait for the whole step) and the clock that bounds it (the other
+// tasks, the watchdog's among them, run between steps). Without a clock a step ends when the
+// transport is full, as before.
+struct StepBudget {
+  hw::Clock* clock = nullptr;
+  std::uint32_t budget_us = 0;
+  LinkPoller* links = nullptr;
+};
+
 // Streams a stored recording as wire frames (seq = record index mod 16384) as fast as the transport
 // takes them: call step() from the console task until it returns false. A transport that disconnects
 // ends the dump.
@@ -61,7 +73,7 @@ class CalDumper {
  public:
   explicit CalDumper(CalRecorder* recorder) : recorder_(recorder) {}
   bool start();  // false when there is no recorder or nothing is stored
-  bool step(hw::ByteTransport& out);
+  bool step(hw::ByteTransport& out, const StepBudget& budget = {});
   bool active() const { return active_; }
   const CalHeader& header() const { return header_; }
 
@@ -79,7 +91,7 @@ class CalImageSender {
  public:
   explicit CalImageSender(CalRecorder* recorder) : recorder_(recorder) {}
   bool start();  // false when there is no recorder or nothing is stored
-  bool step(hw::ByteTransport& out);
+  bool step(hw::ByteTransport& out, const StepBudget& budget = {});
   void cancel() { active_ = false; }
   bool active() const { return active_; }
   std::uint32_t size() const { return size_; }  // bytes of the image

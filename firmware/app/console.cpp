@@ -28,11 +28,11 @@ void Console::poll(std::uint32_t now_ms) {
     return;  // nothing else is done meanwhile
   }
   if (dumper_.active()) {
-    dumper_.step(ctx_.io);
+    dumper_.step(ctx_.io, step_budget());
     return;  // commands wait until the dump is out (they stay in the receive buffer)
   }
   if (image_.active()) {
-    image_.step(ctx_.io);
+    image_.step(ctx_.io, step_budget());
     return;  // likewise for the image
   }
   for (;;) {
@@ -85,6 +85,7 @@ void Console::reply(const char* text, long number, bool hex, const char* tail) {
 }
 
 void Console::execute(const Command& c, std::uint32_t now_ms) {
+  ++commands_;
   switch (c.kind) {
     case CommandKind::kRate:
     case CommandKind::kRange:
@@ -231,7 +232,7 @@ void Console::recording_command(const Command& c) {
         reply("err no recording");
       } else {
         describe_recording();
-        dumper_.step(ctx_.io);
+        dumper_.step(ctx_.io, step_budget());
       }
       return;
     case CommandKind::kImage: {
@@ -247,7 +248,7 @@ void Console::recording_command(const Command& c) {
       std::size_t pos = append_text(line, sizeof line, 0, "ok image bytes=");
       pos = append_int(line, sizeof line, pos, static_cast<long>(image_.size()));
       pos = append_text(line, sizeof line, pos, "\r\n");
-      if (send_line(line, pos)) image_.step(ctx_.io);
+      if (send_line(line, pos)) image_.step(ctx_.io, step_budget());
       else image_.cancel();  // the line did not fit: send no bytes either
       return;
     }

@@ -35,6 +35,7 @@ struct ConsoleContext {
   const FaultRecord* last_fault = nullptr; // optional: what the fault handler left before that reset
   void (*inject_fault)() = nullptr;        // optional: `fault` (debug) calls it; it does not return
   void (*enter_bootloader)() = nullptr;    // optional: `dfu` calls it; it does not return
+  LinkPoller* links = nullptr;             // optional: serviced during long commands (dump, image)
 };
 
 class Console final : public Task {
@@ -46,12 +47,17 @@ class Console final : public Task {
   static constexpr std::uint32_t kMaxLinkSharePercent = 90;
   // What a stream of k sensors at `rate` Sa/s takes, in bytes per second (ASCII: the longest lines).
   static std::uint32_t stream_bytes_per_second(std::size_t k, long rate, OutputFormat format);
+  // Longest one console run spends on a dump or an image before the other tasks get their turn (the
+  // task runs every 10 ms; the links are serviced between EEPROM reads all the same).
+  static constexpr std::uint32_t kLongCommandStepUs = 8000;
   explicit Console(const ConsoleContext& ctx) : ctx_(ctx) {}
 
   void run(std::uint32_t now_ms) override { poll(now_ms); }
   // Handles every byte received so far.
   void poll(std::uint32_t now_ms);
   long rate() const { return rate_; }
+  // Commands handled since boot (the power policy's sign of a host at work).
+  std::uint32_t commands() const { return commands_; }
 
   // The actions behind commands, for the board's own use (calibration started by button P0).
   // 1..200 Sa/s; also sets the sensors' over-sampling to suit. False if a sensor refused.
@@ -76,6 +82,7 @@ class Console final : public Task {
   bool refuse_for_link(long rate, OutputFormat format);  // replies the `err link` line when it refuses
   void reply(const char* text, long number = -1, bool hex = false, const char* tail = nullptr);
   bool send_line(const char* line, std::size_t n);  // false when it did not fit (nothing written)
+  StepBudget step_budget() const { return {&ctx_.clock, kLongCommandStepUs, ctx_.links}; }
 
   ConsoleContext ctx_;
   LineAssembler lines_;
@@ -85,6 +92,7 @@ class Console final : public Task {
   CalDumper dumper_{ctx_.recorder};
   CalImageSender image_{ctx_.recorder};
   long rate_ = kDefaultRate;
+  std::uint32_t commands_ = 0;
   // `fault` (debug) and `dfu` leave the firmware: answered first; the action comes once the reply has
   // left the transport plus one poll (the UART's last byte in its shift register), or a second after
   // the request at the latest.
