@@ -21,7 +21,10 @@ void Sampler::stop() {
 
 void Sampler::tick() {
   if (!running_) return;
-  if (pending_) read_and_send();
+  if (pending_) {
+    sensors_.wait_for_conversion(kMaxConversionWaitUs);  // after a late tick this one comes early: keep its frame
+    read_and_send();
+  }
   const drivers::SensorErrors e = sensors_.trigger();
   if (e.any()) stats_.last_errors = e;
   pending_ = true;

@@ -32,6 +32,10 @@ struct SamplerStats {
 
 class Sampler {
  public:
+  // Longest a tick waits for a conversion that is not done yet (a tick that comes early after a late
+  // one): half a slot at 200 Sa/s. More than that is left only when the over-sampling is too slow for
+  // the rate, and then the slot is lost (not_ready) rather than the loop stalled.
+  static constexpr std::uint32_t kMaxConversionWaitUs = 2500;
   Sampler(drivers::Ist8308Array& sensors, hw::ByteTransport& out) : sensors_(sensors), out_(out) {}
 
   void start();

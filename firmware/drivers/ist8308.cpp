@@ -171,7 +171,15 @@ SensorErrors Ist8308Array::trigger() {
   SensorErrors e = check_mapped();
   if (e.any()) return e;
   armed_ = write_reg(map_, ist8308::reg::kCntl2, ist8308::kModeSingle, e);
+  triggered_us_ = clock_.now_us();
   return e;
+}
+
+void Ist8308Array::wait_for_conversion(std::uint32_t max_wait_us) {
+  if (armed_ == 0) return;
+  const std::uint32_t conversion_us = conversion_ms() * 1000u;
+  const std::uint32_t elapsed_us = clock_.now_us() - triggered_us_;  // wraps like the clock
+  if (elapsed_us < conversion_us && conversion_us - elapsed_us <= max_wait_us) clock_.delay_us(conversion_us - elapsed_us);
 }
 
 SensorErrors Ist8308Array::read(Ist8308Samples& out) {

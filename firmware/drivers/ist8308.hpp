@@ -60,6 +60,11 @@ class Ist8308Array {
   [[nodiscard]] SensorErrors set_filter(ist8308::Filter filter);
   // Starts one measurement on every mapped sensor at once.
   [[nodiscard]] SensorErrors trigger();
+  // Waits out what is left of the conversion time since the last trigger() when that is at most
+  // max_wait_us (nothing once it has passed, when nothing is armed, or when more is left: a ratio too
+  // slow for the rate must not stall the loop): a read that comes early, after a late tick, then finds
+  // the measurement done instead of losing the frame.
+  void wait_for_conversion(std::uint32_t max_wait_us);
   // Reads STAT and X/Y/Z of every mapped sensor at once; out[b] is valid for buses in map & ~errors.
   // A sensor whose last trigger() failed is not_ready even if it still holds older, unread data.
   [[nodiscard]] SensorErrors read(Ist8308Samples& out);
@@ -90,6 +95,7 @@ class Ist8308Array {
   const Ist8308Config& config_;
   hw::BusMask map_ = 0;
   hw::BusMask armed_ = 0;  // sensors that accepted the last trigger and were not read since
+  std::uint32_t triggered_us_ = 0;  // when the last trigger's write ended
   std::uint32_t data_overruns_ = 0;
   ist8308::Range range_ = ist8308::Range::k500uT;
   ist8308::Osr osr_;

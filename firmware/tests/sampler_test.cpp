@@ -169,6 +169,39 @@ TEST_F(SamplerTest, ReadingsBeyondTheWireRangeAreClamped) {
   EXPECT_EQ(sampler.stats().clamped, 2u);
 }
 
+// A tick that ran 2 ms late (another task, a host that did not schedule QEMU) is followed by the next
+// on the time grid, 3 ms later at 200 Sa/s: sooner than the 5 ms conversion. The read waits out the
+// remaining 2 ms (and no more) instead of finding the sensors not ready and losing the frame. A read
+// further ahead of the conversion than the bound does not wait: that slot is lost, the loop not stalled.
+TEST_F(SamplerTest, ATickThatComesEarlyWaitsForTheConversionAndKeepsItsFrame) {
+  init(0xFF);
+  ASSERT_EQ(sensors.conversion_ms(), 5u) << "OSR 8 after init";
+  sampler.start();
+  tick();  // triggers
+  tick();  // a frame
+  board.clock.advance_ms(3);
+  std::uint32_t before_us = board.clock.now_us();
+  sampler.tick();
+  EXPECT_EQ(board.clock.now_us() - before_us, 2000u) << "the rest of the conversion, no more";
+  tick();
+  EXPECT_EQ(sampler.stats().sensor_failures, 0u);
+  const std::vector<Frame> f = frames(8);
+  ASSERT_EQ(f.size(), 3u);
+  for (std::size_t i = 0; i < f.size(); ++i) EXPECT_EQ(f[i].seq, i) << "no gap";
+  // On time: nothing is waited.
+  board.clock.advance_ms(10);
+  before_us = board.clock.now_us();
+  sampler.tick();
+  EXPECT_EQ(board.clock.now_us() - before_us, 0u);
+  // 4 ms early (1 ms after the trigger): more than the bound is left, so the slot is lost at once.
+  board.clock.advance_ms(1);
+  before_us = board.clock.now_us();
+  sampler.tick();
+  EXPECT_EQ(board.clock.now_us() - before_us, 0u);
+  EXPECT_EQ(sampler.stats().sensor_failures, 1u);
+  EXPECT_EQ(sampler.stats().last_errors.not_ready, 0xFF);
+}
+
 TEST_F(SamplerTest, OneShotReadWaitsForTheConversion) {
   init(0x03);
   const std::uint32_t before = board.clock.now_ms();
