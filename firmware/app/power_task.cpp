@@ -16,6 +16,7 @@ void PowerTask::run(std::uint32_t now_ms) {
   const bool low = battery_low();  // read every run, so the count of low readings is consecutive
   if (!usb && (presses & pins_.button_power) != 0) return switch_off(PowerOff::kPowerButton, now_ms);
   if (!usb && low) return switch_off(PowerOff::kLowBattery, now_ms);
+  if (idle_too_long(usb)) return switch_off(PowerOff::kIdle, now_ms);
   if (calibration_ && sampler_.recording() && (presses & pins_.button_p0) != 0) console_.stop_streaming(now_ms);
   if (calibration_ && !sampler_.recording()) {
     if (idle_seconds_ < kGraceSeconds) ++idle_seconds_;
@@ -32,6 +33,14 @@ bool PowerTask::battery_low() {
   }
   if (low_readings_ < kLowBatteryChecks) ++low_readings_;
   return low_readings_ >= kLowBatteryChecks;
+}
+
+bool PowerTask::idle_too_long(bool usb) {
+  const std::uint32_t commands = console_.commands();
+  const bool active = usb || calibration_ || sampler_.running() || commands != commands_seen_;
+  commands_seen_ = commands;
+  unused_seconds_ = active ? 0 : unused_seconds_ + 1;
+  return unused_seconds_ >= kIdleOffSeconds;
 }
 
 void PowerTask::switch_off(PowerOff why, std::uint32_t now_ms) {

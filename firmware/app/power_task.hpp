@@ -5,7 +5,9 @@
 // ended the board releases the battery hold, which switches it off, unless USB power has arrived.
 // On battery the board also switches itself off, cleanly (streaming stopped, a recording closed with
 // its image valid), when the power button is pressed and when the measured supply stays below
-// kLowBatteryMv for kLowBatteryChecks runs in a row. The LED flashes while a recording runs (the
+// kLowBatteryMv for kLowBatteryChecks runs in a row, and when it is left idle (outside calibration
+// mode, not streaming, no console command) for kIdleOffSeconds: a board switched on by mistake does
+// not drain its battery. The LED flashes while a recording runs (the
 // paper's "a flashing LED denotes acquisition") and is steadily on otherwise.
 #pragma once
 
@@ -34,7 +36,7 @@ struct ControlPins {
 bool power_up(hw::GpioPort& control, const ControlPins& pins);
 
 // Why the board switched itself off (kNone: it has not).
-enum class PowerOff : std::uint8_t { kNone, kCalibrationDone, kPowerButton, kLowBattery };
+enum class PowerOff : std::uint8_t { kNone, kCalibrationDone, kPowerButton, kLowBattery, kIdle };
 
 class PowerTask final : public Task {
  public:
@@ -46,6 +48,9 @@ class PowerTask final : public Task {
   // Consecutive low readings (one a second) before acting: a load dip or one noisy conversion is no
   // empty battery.
   static constexpr std::uint32_t kLowBatteryChecks = 3;
+  // On battery outside calibration mode: this long without streaming or a console command switches
+  // the board off (the calibration mode has its own kGraceSeconds).
+  static constexpr std::uint32_t kIdleOffSeconds = 600;
 
   // supply may be null (no measurement: no low-battery policy).
   PowerTask(hw::GpioPort& control, const ControlPins& pins, Buttons& buttons, Sampler& sampler, Console& console,
@@ -63,6 +68,9 @@ class PowerTask final : public Task {
 
  private:
   bool battery_low();
+  // Counts the seconds on battery without activity (streaming, a command); true once they reach
+  // kIdleOffSeconds.
+  bool idle_too_long(bool usb);
   // Stops streaming (closing a recording: its image stays valid), the LED off, the battery released.
   void switch_off(PowerOff why, std::uint32_t now_ms);
   void show_state();
@@ -76,6 +84,8 @@ class PowerTask final : public Task {
   bool calibration_ = false;
   std::uint32_t idle_seconds_ = 0;
   std::uint32_t low_readings_ = 0;
+  std::uint32_t unused_seconds_ = 0;
+  std::uint32_t commands_seen_ = 0;
   bool led_ = false;
   PowerOff off_ = PowerOff::kNone;
 };

@@ -126,6 +126,30 @@ TEST_F(PowerTest, WithoutP0TheBoardNeitherRecordsNorSwitchesOff) {
   EXPECT_FALSE(usb->control().battery_held());
 }
 
+// A board switched on by its power button and left alone (no stream, no command) switches itself off
+// after kIdleOffSeconds; a command restarts the count, and a stream keeps it on.
+TEST_F(PowerTest, ABoardLeftIdleOnBatterySwitchesItselfOff) {
+  constexpr std::uint32_t kIdleMs = app::PowerTask::kIdleOffSeconds * 1000;
+  auto b = boot(false, false);
+  run_until(*b, kIdleMs - 10'000);
+  ASSERT_FALSE(b->powered_off());
+  ASSERT_EQ(command(*b, "status\r\n").substr(0, 9), "ok status");
+  const std::uint32_t last_command = now;
+  const std::uint32_t off = run_until(*b, 3 * kIdleMs);
+  ASSERT_TRUE(b->powered_off());
+  EXPECT_EQ(b->application().power().power_off(), app::PowerOff::kIdle);
+  EXPECT_GE(off, last_command + kIdleMs - 1000);
+  EXPECT_LE(off, last_command + kIdleMs + 2000);
+  EXPECT_FALSE(b->control().battery_held());
+
+  now = 0;
+  auto streaming = boot(false, false);
+  ASSERT_EQ(command(*streaming, "rate 1\r\n").substr(0, 9), "ok rate 1");
+  ASSERT_EQ(command(*streaming, "start\r\n").substr(0, 8), "ok start");
+  run_until(*streaming, kIdleMs + 30'000);
+  EXPECT_FALSE(streaming->powered_off()) << "streaming is not idle";
+}
+
 // A press of the power button (released after power-up) switches a board on battery off, cleanly:
 // streaming stopped, the LED off, the battery hold released.
 TEST_F(PowerTest, ThePowerButtonSwitchesABoardOnBatteryOff) {
