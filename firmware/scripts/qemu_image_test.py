@@ -16,8 +16,16 @@ listen (or fails at once when the port is taken: another port is tried); this sc
 serial port, lets the guest run (QMP "cont") and reads the boot banner, so the board is listening before
 the first command (bytes sent before the firmware enables USART1 are dropped).
 
+smoke: the board's own image (magtrack-fw.elf, no sensors under QEMU, which does not emulate the F4's
+  GPIO): identity, map, a refused and an accepted rate, `start` refused without sensors, 200 `status` in
+  bursts of 10 (faster than the console task reads them: received by the USART1 interrupt into the
+  ring), then the fault path (`fault`, the reset, the next boot's `status` names the UsageFault) and the
+  bootloader entry (`dfu`: QEMU has no system memory, so the jump bus-faults at 0x1FFF0000 and the next
+  boot's `status` says so). Each command waits for its reply, each reset for the next boot's banner.
+
 usage: qemu_image_test.py track <magtrack-fw-qemu.elf> <magtrack-cli> [qemu-system-arm]
        qemu_image_test.py commands <magtrack-fw-qemu.elf> [qemu-system-arm]
+       qemu_image_test.py smoke <magtrack-fw.elf> [qemu-system-arm]
 Exit code 77 (ctest: skipped) when qemu-system-arm is not installed.
 """
 import csv
@@ -196,6 +204,55 @@ def commands_while_streaming(port):
           f"answered in order; {stream.frames} frames in between; last {replies[-4]}")
 
 
+def smoke(port):
+    with socket.create_connection(("127.0.0.1", port), timeout=BOOT_TIMEOUT_S) as s:
+        stream = Stream(s)
+        seen = [0]  # lines already matched or skipped
+
+        def expect(pattern):
+            """The next line matching `pattern` (lines before it are skipped: a banner has several)."""
+            while True:
+                while seen[0] < len(stream.lines):
+                    line = stream.lines[seen[0]]
+                    seen[0] += 1
+                    if re.search(pattern, line):
+                        return line
+                stream.read_some()
+
+        def command(text, pattern):
+            s.sendall(text.encode() + b"\r\n")
+            return expect(pattern)
+
+        command("id", r"^ok magtrack-fw [0-9.]+ stm32f405 k=0")
+        command("map", r"^ok map 0x00 k=0")
+        command("rate 0", r"^err out of range")
+        command("rate 150", r"^ok rate 150")
+        command("start", r"^err no sensors")
+        command("status", r"^ok status frames=0 .* rate=150 .* fault=none")
+        bursts, per_burst = 20, 10
+        for _ in range(bursts):
+            first = len(stream.lines)
+            s.sendall(b"status\r\n" * per_burst)
+            while len(stream.lines) < first + per_burst:
+                stream.read_some()
+            replies = stream.lines[first:first + per_burst]
+            if any(not re.search(r"^ok status frames=0 .* fault=none$", r) for r in replies):
+                fail(f"a burst of {per_burst} status: {replies}")
+            seen[0] = len(stream.lines)
+        command("fault", r"^ok fault: the board faults on purpose and resets")
+        expect(r"magtrack-fw [0-9.]+ ready")
+        fault = command("status", r"^ok status ")
+        if not re.search(r"fault=usagefault fault_pc=0x08[0-9a-f]* .*fault_cfsr=0x00010000", fault):
+            fail(f"the boot after `fault` does not name the UsageFault: {fault}")
+        command("dfu", r"^ok dfu: restarting into the ROM bootloader")
+        expect(r"magtrack-fw [0-9.]+ ready")
+        dfu = command("status", r"^ok status ")
+        if not re.search(r"fault=hardfault .*fault_bfar=0x1fff0000", dfu):
+            fail(f"the boot after `dfu` does not show the jump into system memory: {dfu}")
+    print(f"qemu_image_test: {bursts * per_burst} status in bursts of {per_burst} answered; fault path: {fault}; "
+          f"dfu: {dfu}")
+
+
 def track(cli, port):
     device = f"tcp:127.0.0.1:{port}"
     info = run(cli, "info", "-d", device)
@@ -215,7 +272,7 @@ def track(cli, port):
 
 def main():
     args = sys.argv[1:]
-    needs = {"track": 3, "commands": 2}
+    needs = {"track": 3, "commands": 2, "smoke": 2}
     if not args or args[0] not in needs or len(args) < needs[args[0]]:
         sys.exit(__doc__)
     mode, elf = args[0], args[1]
@@ -231,6 +288,8 @@ def main():
         print(f"qemu_image_test: {boot(port, qmp)} (serial on tcp:127.0.0.1:{port})")
         if mode == "track":
             track(cli, port)
+        elif mode == "smoke":
+            smoke(port)
         else:
             commands_while_streaming(port)
         print(f"qemu_image_test {mode}: ok")
