@@ -126,7 +126,8 @@ if(MAGTRACK_BUILD_TESTS)
   # one is part of the build; the forbidden ones are built by the tests and must fail.
   add_library(firmware_layer_probe_ok OBJECT tests/layers/app_sees_its_layers.cpp)
   target_link_libraries(firmware_layer_probe_ok PRIVATE magtrack_fw_app)
-  foreach(probe app_includes_board:magtrack_fw_app drivers_includes_app:magtrack_fw_drivers)
+  foreach(probe app_includes_board:magtrack_fw_app app_includes_sim:magtrack_fw_app drivers_includes_app:magtrack_fw_drivers
+                drivers_includes_board:magtrack_fw_drivers util_includes_drivers:magtrack_fw_util hw_includes_util:magtrack_fw_hw)
     string(REPLACE ":" ";" probe "${probe}")
     list(GET probe 0 file)
     list(GET probe 1 layer)
