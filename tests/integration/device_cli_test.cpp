@@ -343,6 +343,22 @@ TEST_F(DeviceCli, UpdateStopsWhereTheBoardHasNoBootloader) {
   EXPECT_THAT(r.out, Not(HasSubstr("updated")));
 }
 
+// The image the build makes (firmware cross build) passes the checks; its .elf and .hex are refused.
+TEST_F(DeviceCli, UpdateAcceptsTheBuiltImageOnly) {
+  const fs::path bin = MAGTRACK_BINARY_DIR "/firmware/magtrack-fw.bin";
+  if (!fs::exists(bin)) GTEST_SKIP() << bin << " not built (configured without the firmware)";
+  CliRun r = run("update -d sim '" + bin.string() + "'");
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_THAT(r.err, HasSubstr("stack 0x20020000, reset vector 0x0800"));
+  EXPECT_THAT(r.err, HasSubstr("no bootloader entry on this board"));
+  r = run("update -d sim '" + (bin.parent_path() / "magtrack-fw.elf").string() + "'");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("an ELF file"));
+  r = run("update -d sim '" + (bin.parent_path() / "magtrack-fw.hex").string() + "'");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("an Intel HEX file"));
+}
+
 TEST_F(DeviceCli, EverySubcommandHasHelp) {
   for (const char* sub : {"list", "info", "download", "acquire", "config", "update"}) {
     const CliRun r = run(std::string(sub) + " --help");
