@@ -16,7 +16,8 @@ set(MAGTRACK_CORE_SOURCES
   geometry.cpp json_parse.cpp multi_tracker.cpp precision.cpp sim.cpp sim_cylinder.cpp
   sim_device.cpp sim_scene.cpp tracker.cpp version.cpp)
 set(MAGTRACK_IO_SOURCES
-  device_client.cpp fd_transports.cpp file_transport.cpp pose_output.cpp pose_publisher.cpp recording_reader.cpp recording_replay.cpp
+  device_client.cpp dfu.cpp dfu_usb.cpp fd_transports.cpp file_transport.cpp pose_output.cpp pose_publisher.cpp
+  recording_reader.cpp recording_replay.cpp
   recording_writer.cpp session.cpp source.cpp transports.cpp usb_transport.cpp)
 list(TRANSFORM MAGTRACK_CORE_SOURCES PREPEND "${_src}/")
 list(TRANSFORM MAGTRACK_IO_SOURCES PREPEND "${_src}/")
