@@ -264,7 +264,9 @@ def track(cli, port):
     with tempfile.TemporaryDirectory(prefix="magtrack-qemu-track-") as out:
         csv_path = os.path.join(out, "track.csv")
         output = run(cli, "track", device, "--frames", str(FRAMES), "-o", csv_path)
-        if not re.search(rf"decoder +{FRAMES} frames decoded, 0 rejected", output):
+        # At least FRAMES: the chunk that completes the run may carry a frame more, decoded but not tracked.
+        decoded = re.search(r"decoder +(\d+) frames decoded, 0 rejected", output)
+        if not decoded or int(decoded.group(1)) < FRAMES:
             fail(f"not {FRAMES} frames decoded without a rejected one", [("track", output)])
         print("\n".join(l for l in output.splitlines() if re.match(r"\s*(decoder|fits)", l)))
         check_rows(csv_path)
