@@ -43,6 +43,7 @@ using namespace magtrack::fw;
 
 constexpr unsigned kEmptyReapWaitMs = 2;
 constexpr std::uint32_t kMaxStepMs = 200;  // a host that falls behind slows the boards down
+constexpr std::chrono::milliseconds kMaxTickWork{2};
 
 struct Options {
   std::vector<std::string> command;  // after --: run on the bus, then end with its exit status
@@ -488,11 +489,17 @@ void UsbBus::tick() {
   if (board_debt_ms_ > kMaxStepMs) board_debt_ms_ = kMaxStepMs;
   const auto steps = static_cast<std::uint32_t>(board_debt_ms_);
   board_debt_ms_ -= steps;
-  for (std::uint32_t s = 0; s < steps; ++s) {
+  // At most kMaxTickWork of boards per tick, the rest left for the next: a slow host (two boards in a
+  // sanitizer build) lets the boards fall behind the wall clock instead of holding up every usbfs answer
+  // for a long burst of board time.
+  const auto work_end = std::chrono::steady_clock::now() + kMaxTickWork;
+  std::uint32_t done = 0;
+  for (; done < steps && (done == 0 || std::chrono::steady_clock::now() < work_end); ++done) {
     ++board_ms_;
     for (auto& b : boards_)
       if (b->plugged) b->host.step(board_ms_);
   }
+  board_debt_ms_ += steps - done;
   // The firmware's main loop polls its USB class; the host controller moves what is queued.
   for (auto& b : boards_) {
     if (!b->plugged) continue;
