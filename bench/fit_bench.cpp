@@ -97,6 +97,14 @@ void BM_WarmFit9_Huber_K8(benchmark::State& st) {
 }
 BENCHMARK(BM_WarmFit9_Huber_K8);
 
+// The paper's disc as a finite cylinder (closed form, LM on all 9 parameters), data from the same model.
+void BM_WarmFit9_Cylinder_K8(benchmark::State& st) {
+  DipoleFitOptions o;
+  o.magnets = {MagnetModel::cylinder(2e-3, 0.5e-3)};
+  run_warm(st, SensorArray::paper_3_plus_5(), o, one_magnet(), 0.1);
+}
+BENCHMARK(BM_WarmFit9_Cylinder_K8);
+
 void BM_WarmFit9_K64(benchmark::State& st) {
   run_warm(st, grid_array(8, 8e-3), DipoleFitOptions{}, one_magnet(), 0.1);
 }

@@ -3,7 +3,9 @@
 //   BM_ColdStart_K8: Tracker::cold_start() on 256 random poses in the default working volume (cycled),
 //                    issue 3's number (<= 200 us); the time is the mean over poses, the counters give
 //                    the per-pose median and 90th percentile (pose_median_us, pose_p90_us).
-//   BM_WarmUpdate: Tracker::update() on a slow circle (0.16 mm per frame), every frame kTracking.
+//   BM_WarmUpdate: Tracker::update() on a slow circle (0.16 mm per frame), every frame kTracking; arg 0
+//                  plain warm start, 1 predict_velocity, 2 the cv motion filter, 3 ca, 4 ca with a
+//                  fixed-lag smoother of 10 frames.
 #include <benchmark/benchmark.h>
 #include <magtrack/tracker.hpp>
 
@@ -69,7 +71,10 @@ BENCHMARK(BM_ColdStart_K8)->Unit(benchmark::kMicrosecond);
 
 void BM_WarmUpdate(benchmark::State& st) {
   TrackerOptions o;
-  o.predict_velocity = st.range(0) != 0;
+  o.predict_velocity = st.range(0) == 1;
+  if (st.range(0) == 2) o.motion.model = MotionModel::kConstantVelocity;
+  if (st.range(0) >= 3) o.motion.model = MotionModel::kConstantAcceleration;
+  if (st.range(0) == 4) o.motion.smoother_lag = 10;
   Tracker tracker(SensorArray::paper_3_plus_5(), o);
   std::mt19937_64 rng(1);
   constexpr int kFrames = 512;
@@ -97,6 +102,6 @@ void BM_WarmUpdate(benchmark::State& st) {
   st.counters["cold_starts"] = static_cast<double>(c.cold_starts);
   st.counters["tracked_fraction"] = static_cast<double>(c.tracked) / static_cast<double>(c.frames);
 }
-BENCHMARK(BM_WarmUpdate)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_WarmUpdate)->Arg(0)->Arg(1)->Arg(2)->Arg(3)->Arg(4)->Unit(benchmark::kMicrosecond);
 
 }  // namespace

@@ -12,7 +12,8 @@ configure_file(include/magtrack/version.hpp.in "${PROJECT_BINARY_DIR}/generated/
 set(_src "${CMAKE_CURRENT_SOURCE_DIR}/src")
 set(MAGTRACK_CORE_SOURCES
   calibration.cpp calibration_file.cpp calibration_solve.cpp dipole_fit.cpp dipole_fit_lm.cpp dipole_fit_single.cpp
-  dipole_fit_varpro.cpp dipole_model.cpp files.cpp frame_decoder.cpp geometry.cpp json_parse.cpp precision.cpp sim.cpp sim_cylinder.cpp
+  dipole_fit_varpro.cpp dipole_model.cpp files.cpp frame_decoder.cpp geometry.cpp json_parse.cpp magnet_model.cpp motion_filter.cpp precision.cpp sim.cpp
+  sim_cylinder.cpp
   sim_device.cpp sim_scene.cpp tracker.cpp version.cpp)
 set(MAGTRACK_IO_SOURCES
   device_client.cpp fd_transports.cpp file_transport.cpp pose_output.cpp recording_reader.cpp recording_replay.cpp

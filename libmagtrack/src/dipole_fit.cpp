@@ -17,7 +17,8 @@ using namespace fit_detail;
 
 std::unique_ptr<SolverBase> make_solver(const Problem* p, const DipoleFitOptions& o) {
   // Free moments, free or fixed background, plain least squares: variable projection, all fixed-size.
-  if (!p->moment_on_sphere && p->background_model != BackgroundModel::kKnownMagnitude && p->loss == RobustLoss::kNone)
+  if (!p->moment_on_sphere && p->background_model != BackgroundModel::kKnownMagnitude && p->loss == RobustLoss::kNone &&
+      !p->any_finite)
     return p->num_dipoles == 1 ? make_single_dipole_solver(p, o) : make_varpro_solver(p, o);
   return make_full_solver(p, o);
 }
@@ -75,6 +76,13 @@ bool DipoleFitOptions::IsValid(std::size_t sensors, std::string* error) const {
     return fail("tolerances must be >= 0");
   if (!(min_sensor_distance >= 0) || !(max_distance > min_sensor_distance))
     return fail("need 0 <= min_sensor_distance < max_distance");
+  if (magnets.size() > 1 && magnets.size() != static_cast<std::size_t>(num_dipoles))
+    return fail(fmt::format("magnets has {} entries for {} dipoles (give none, one, or one per dipole)", magnets.size(),
+                            num_dipoles));
+  for (const MagnetModel& m : magnets) {
+    std::string why;
+    if (!m.IsValid(&why)) return fail("magnets: " + why);
+  }
   if (3 * static_cast<int>(sensors) < num_parameters())
     return fail(fmt::format("{} sensors give {} field components, fewer than the {} parameters", sensors,
                             3 * sensors, num_parameters()));
@@ -150,10 +158,25 @@ struct DipoleFit::Impl {
     p.background_fixed = options.background_vector * kFieldScale;
     p.loss = options.loss;
     p.loss_scale2 = options.loss_scale * options.loss_scale;
+    for (int j = 0; j < p.num_dipoles; ++j) {
+      const MagnetModel& m = magnet(j);
+      const auto ju = static_cast<std::size_t>(j);
+      p.finite[ju] = m.finite();
+      p.radius_mm[ju] = 0.5 * m.diameter * kLengthScale;
+      p.half_height_mm[ju] = 0.5 * m.height * kLengthScale;
+      p.any_finite = p.any_finite || m.finite();
+    }
     solver = make_solver(&problem, options);
   }
 
   bool fit(const FieldFrame& frame, const DipoleState& initial, DipoleFitResult* out);
+  // Magnet j's model (a point dipole when none is given).
+  const MagnetModel& magnet(int j) const {
+    static const MagnetModel kDipole{};
+    if (options.magnets.empty() || (options.magnets.size() > 1 && j >= static_cast<int>(options.magnets.size())))
+      return kDipole;
+    return options.magnets.size() == 1 ? options.magnets.front() : options.magnets[static_cast<std::size_t>(j)];
+  }
   void fill_covariance(const double* x, const MaxMat& inverse, DipoleFitResult* out) const;
   // Sets the per-frame weights (0 for invalid/excluded sensors); returns the number of active sensors.
   int set_weights(const std::vector<std::uint8_t>& valid);
@@ -363,8 +386,12 @@ bool DipoleFit::Impl::fit(const FieldFrame& frame, const DipoleState& initial, D
       continue;
     }
     const double min_d2 = options.min_sensor_distance * options.min_sensor_distance;
-    for (const auto& sensor : array.sensors)
+    const MagnetModel& model = magnet(j);
+    for (const auto& sensor : array.sensors) {
       if ((sensor.position - e.position).squaredNorm() < min_d2) valid_region = false;
+      if (model.shape != MagnetModel::Shape::kPointDipole && model.contains(sensor.position - e.position, e.direction))
+        valid_region = false;
+    }
   }
   if (!valid_region) return finish(FitTermination::kDiverged);
 
@@ -401,7 +428,7 @@ void DipoleFit::predict(const DipoleState& state, FieldFrame* frame) const {
   for (std::size_t k = 0; k < n; ++k) {
     Eigen::Vector3d b = state.background;
     for (int j = 0; j < state.num_dipoles; ++j)
-      b += dipole_field(array().sensors[k].position, state.dipoles[static_cast<std::size_t>(j)]);
+      b += magnet_field(array().sensors[k].position, state.dipoles[static_cast<std::size_t>(j)], impl_->magnet(j));
     frame->field.col(static_cast<Eigen::Index>(k)) = b;
   }
 }

@@ -74,6 +74,11 @@ struct Problem {
   double background_radius = 0.0;   // uT
   Eigen::Vector3d background_fixed = Eigen::Vector3d::Zero();  // uT
 
+  // Per magnet: a finite (cylinder) model, its radius and half height in mm.
+  std::array<bool, kMaxDipoles> finite{};
+  std::array<double, kMaxDipoles> radius_mm{}, half_height_mm{};
+  bool any_finite = false;
+
   RobustLoss loss = RobustLoss::kNone;
   double loss_scale2 = 9.0;  // delta^2, in whitened units
   bool robust = true;        // apply the loss (off for the plain chi-square and the covariance)
@@ -156,8 +161,13 @@ struct Problem {
       Eigen::Vector3d b = bg;
       for (int j = 0; j < num_dipoles; ++j) {
         const auto ju = static_cast<std::size_t>(j);
-        dipole_field_jacobian_scaled(sensor_mm.col(k) - pos[ju], mom[ju], kScaledFieldConstant, &field,
-                                     want_h ? &dB_dd : nullptr, &dB_dm);
+        if (finite[ju]) {
+          cylinder_field_jacobian(sensor_mm.col(k) - pos[ju], mom[ju], radius_mm[ju], half_height_mm[ju],
+                                  kScaledFieldConstant, &field, want_h ? &dB_dd : nullptr, want_h ? &dB_dm : nullptr);
+        } else {
+          dipole_field_jacobian_scaled(sensor_mm.col(k) - pos[ju], mom[ju], kScaledFieldConstant, &field,
+                                       want_h ? &dB_dd : nullptr, &dB_dm);
+        }
         b += field;
         if (NP == 9 || !want_h) continue;  // the 9-parameter path uses dB_dd and dB_dm directly
         const int o = j * dipole_stride;

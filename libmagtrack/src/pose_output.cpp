@@ -4,6 +4,7 @@
 #include <fmt/format.h>
 
 #include <cerrno>
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <exception>
@@ -67,6 +68,23 @@ std::vector<Column> pose_columns(bool no_timing, bool truth) {
   }
   return c;
 }
+
+std::vector<Column> motion_columns(bool truth) {
+  std::vector<Column> c;
+  for (const char* n : {"fit_x_mm", "fit_y_mm", "fit_z_mm"}) c.push_back({n, ".4f"});
+  for (const char* n : {"vx_mm_s", "vy_mm_s", "vz_mm_s"}) c.push_back({n, ".3f"});
+  if (truth) c.push_back({"filter_err_mm", ".5f"});
+  return c;
+}
+
+namespace {
+std::vector<Column> all_pose_columns(bool no_timing, bool truth, bool motion) {
+  std::vector<Column> c = pose_columns(no_timing, truth);
+  if (motion)
+    for (Column& m : motion_columns(truth)) c.push_back(std::move(m));
+  return c;
+}
+}  // namespace
 
 std::vector<Column> stream_columns(std::size_t sensors, bool field) {
   std::vector<Column> c{{"time_s", ".6f"}, {"seq", ".0f"}};
@@ -175,10 +193,16 @@ const char* status_name(TrackStatus s) noexcept {
   return "unknown";
 }
 
-PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth)
-    : writer_(out, format, pose_columns(no_timing, truth)), no_timing_(no_timing), truth_(truth) {}
+PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int motion_lag)
+    : writer_(out, format, all_pose_columns(no_timing, truth, motion_lag >= 0)),
+      no_timing_(no_timing),
+      truth_(truth),
+      motion_lag_(motion_lag) {
+  motion_at_ = pose_columns(no_timing, truth).size() - 1;  // the text column "status" takes no value
+  if (motion_lag > 0) held_.resize(static_cast<std::size_t>(motion_lag) + 1);
+}
 
-void PoseRowWriter::write(const SessionFrame& f) noexcept {
+std::size_t PoseRowWriter::fill(const SessionFrame& f, Values& values) const noexcept {
   constexpr double kRadToDeg = 57.29577951308232;
   const Pose& pose = *f.pose;
   const bool have_model = pose.status != TrackStatus::kInvalidFrame;
@@ -187,7 +211,7 @@ void PoseRowWriter::write(const SessionFrame& f) noexcept {
   const DipoleEstimate& d = r.dipoles[0];
   const double nan = std::nan("");
   std::size_t n = 0;
-  auto put = [&](double x) { values_[n++] = x; };
+  auto put = [&](double x) { values[n++] = x; };
   auto v = [&](double x) { put(have_pose ? x : nan); };   // dipole quantities
   auto w = [&](double x) { put(have_model ? x : nan); };  // background model quantities
   put(f.time_s);
@@ -213,7 +237,79 @@ void PoseRowWriter::write(const SessionFrame& f) noexcept {
     put(f.error_mm);
     put(f.crb_mm);
   }
-  writer_.write(std::span<const double>(values_.data(), n), status_name(pose.status));
+  if (motion_lag_ >= 0) {
+    for (int i = 0; i < 7; ++i) put(nan);
+    if (!truth_) --n;
+  }
+  return n;
+}
+
+void PoseRowWriter::apply(const MotionEstimate& e, Values& values) const noexcept {
+  constexpr double kRadToDeg = 57.29577951308232;
+  const double nan = std::nan("");
+  for (int i = 0; i < 3; ++i) values[motion_at_ + static_cast<std::size_t>(i)] = values[2 + static_cast<std::size_t>(i)];
+  if (!e.valid) {
+    for (int i = 0; i < 3; ++i) values[motion_at_ + 3 + static_cast<std::size_t>(i)] = nan;
+    if (truth_) values[motion_at_ + 6] = nan;
+    return;
+  }
+  for (int i = 0; i < 3; ++i) {
+    const auto u = static_cast<std::size_t>(i);
+    values[2 + u] = e.position(i) * 1e3;
+    values[5 + u] = e.moment(i);
+    values[16 + u] = e.sigma_position(i) * 1e3;
+    values[motion_at_ + 3 + u] = e.velocity(i) * 1e3;
+  }
+  const double mn = e.moment.norm();
+  values[8] = mn;
+  values[9] = mn > 0 ? std::acos(std::clamp(e.moment.z() / mn, -1.0, 1.0)) * kRadToDeg : nan;
+  values[10] = std::atan2(e.moment.y(), e.moment.x()) * kRadToDeg;
+  if (truth_) {
+    // true_x_mm .. true_z_mm follow the timing column.
+    const std::size_t t = 21 + (no_timing_ ? 0u : 1u);
+    double e2 = 0.0;
+    for (std::size_t i = 0; i < 3; ++i) e2 += std::pow(values[2 + i] - values[t + i], 2);
+    values[motion_at_ + 6] = std::sqrt(e2);
+  }
+}
+
+void PoseRowWriter::write(const SessionFrame& f) noexcept {
+  if (motion_lag_ <= 0) {
+    const std::size_t n = fill(f, values_);
+    if (motion_lag_ == 0) apply(f.pose->motion, values_);
+    writer_.write(std::span<const double>(values_.data(), n), status_name(f.pose->status));
+    return;
+  }
+  // Smoother: hold this row; the smoother's estimate of the oldest held row is now final.
+  if (count_ == held_.size()) emit_oldest(&f.pose->smoothed);
+  Held& h = held_[(head_ + count_) % held_.size()];
+  h.count = fill(f, h.values);
+  h.sequence = f.raw->sequence;
+  h.status = status_name(f.pose->status);
+  ++count_;
+  if (count_ == held_.size()) emit_oldest(&f.pose->smoothed);
+}
+
+void PoseRowWriter::emit_oldest(const MotionEstimate* smoothed) noexcept {
+  if (count_ == 0) return;
+  Held& h = held_[head_];
+  const MotionEstimate none;
+  apply(smoothed != nullptr && smoothed->valid && smoothed->sequence == h.sequence ? *smoothed : none, h.values);
+  writer_.write(std::span<const double>(h.values.data(), h.count), h.status);
+  head_ = (head_ + 1) % held_.size();
+  --count_;
+}
+
+void PoseRowWriter::finish(MotionFilter* filter) noexcept {
+  if (motion_lag_ <= 0) return;
+  MotionEstimate e;
+  while (count_ > 0) {
+    bool have = false;
+    // The filter's remaining estimates come oldest first; skip any older than the oldest held row.
+    while (filter != nullptr && (have = filter->finish(&e)) && e.sequence < held_[head_].sequence) {
+    }
+    emit_oldest(have ? &e : nullptr);
+  }
 }
 
 }  // namespace magtrack

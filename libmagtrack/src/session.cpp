@@ -58,9 +58,10 @@ bool SimulationOptions::IsValid(std::string* why) const {
   if (!finite_at_least(noise_ut, 0.0)) return bad(why, fmt::format("--noise-uT {}: must be zero or a positive number", noise_ut));
   if (!(corrupt >= 0.0 && corrupt <= 1.0)) return bad(why, fmt::format("--corrupt {}: must be a probability in [0, 1]", corrupt));
   if (std::isinf(temperature_c)) return bad(why, "--temperature: must be a finite number of degC");
+  if (std::string m; !magnet.IsValid(&m)) return bad(why, "--sim-magnet: " + m);
   const auto names = sim::scene_names();
   if (std::find(names.begin(), names.end(), scene) == names.end())
-    return bad(why, fmt::format("--scene {}: unknown scene; use circle, static, zsweep or rotating", scene));
+    return bad(why, fmt::format("--scene {}: unknown scene; use circle, static, zsweep, rotating or fast-circle", scene));
   return true;
 }
 
@@ -95,7 +96,7 @@ bool SessionOptions::IsValid(std::string* why) const {
 class Session::SimulatedSource final : public Transport {
  public:
   SimulatedSource(const SensorArray& geometry, const SimulationOptions& o, bool realtime)
-      : wire_(geometry, o.scene, o.seed, o.noise_ut, o.rate_hz, o.corrupt, o.temperature_c),
+      : wire_(geometry, o.scene, o.seed, o.noise_ut, o.rate_hz, o.corrupt, o.temperature_c, sim::MagnetShape::from(o.magnet)),
         options_(o),
         realtime_(realtime),
         start_ns_(steady_now_ns()),
@@ -424,6 +425,8 @@ void Session::make_stages(const SessionOptions& o) {
       const double noise_ut = o.noise_model_ut > 0.0 ? o.noise_model_ut : (o.simulation ? o.simulation->noise_ut : 0.15);
       tracker_options_.fit.noise_sigma = std::sqrt(std::pow(noise_ut * 1e-6, 2) + lsb_t * lsb_t / 12.0);
       tracker_options_.max_chi2_per_dof = o.max_chi2_dof;
+      tracker_options_.fit.magnets = o.magnets;
+      tracker_options_.motion = o.motion;
     }
     std::string why;
     if (!tracker_options_.IsValid(array_.size(), &why)) throw Error(fmt::format("tracker options: {}", why));
@@ -649,6 +652,10 @@ void Session::process(const Queued& q) noexcept {
   if (pose.ok() && std::isfinite(frame_.error_mm)) {
     counters_.squared_error_sum_mm2 += frame_.error_mm * frame_.error_mm;
     ++counters_.error_count;
+    if (pose.motion.valid) {
+      counters_.filtered_squared_error_sum_mm2 += (pose.motion.position - truth_state.dipoles[0].position).squaredNorm() * 1e6;
+      ++counters_.filtered_error_count;
+    }
     if (std::isfinite(frame_.crb_mm)) {
       counters_.bound_sum_mm += frame_.crb_mm;
       ++counters_.bound_count;

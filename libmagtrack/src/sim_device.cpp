@@ -12,7 +12,7 @@
 namespace magtrack::sim {
 namespace {
 
-constexpr std::array<std::string_view, 4> kSceneNames{"circle", "static", "zsweep", "rotating"};
+constexpr std::array<std::string_view, 5> kSceneNames{"circle", "static", "zsweep", "rotating", "fast-circle"};
 
 // Independent seeds for the separate random streams of one run (splitmix64 of seed and stream number).
 std::uint64_t derive_seed(std::uint64_t seed, std::uint64_t stream) {
@@ -41,6 +41,11 @@ Scene static_scene() {
   return s;
 }
 
+Scene with_magnet(Scene s, const MagnetShape& magnet) {
+  for (Magnet& m : s.magnets) m.shape = magnet;
+  return s;
+}
+
 }  // namespace
 
 std::span<const std::string_view> scene_names() noexcept { return kSceneNames; }
@@ -50,7 +55,12 @@ Scene scene_by_name(std::string_view name) {
   if (name == "rotating") return Scene::paper_rotating();
   if (name == "zsweep") return Scene::paper_z_sweep();
   if (name == "static") return static_scene();
-  throw Error(fmt::format("scene '{}': unknown; use circle, static, zsweep or rotating", name));
+  if (name == "fast-circle") {
+    Scene s = Scene::paper_circle();
+    s.magnets.front().trajectory = MagnetTrajectory::circle(10e-3, 26e-3, 0.5);
+    return s;
+  }
+  throw Error(fmt::format("scene '{}': unknown; use circle, static, zsweep, rotating or fast-circle", name));
 }
 
 Calibration exact_calibration(const SyntheticArray& array) {
@@ -110,9 +120,11 @@ std::optional<std::uint64_t> simulated_device_seed(std::string_view id) {
 }
 
 SimulatedWire::SimulatedWire(const SensorArray& geometry, std::string_view scene, std::uint64_t seed,
-                             double noise_ut, double rate_hz, double corrupt, double temperature_c)
+                             double noise_ut, double rate_hz, double corrupt, double temperature_c,
+                             const MagnetShape& magnet)
     : geometry_(geometry),
-      stream_(make_device(geometry, seed, noise_ut, temperature_c), scene_by_name(scene), derive_seed(seed, 1), rate_hz),
+      stream_(make_device(geometry, seed, noise_ut, temperature_c), with_magnet(scene_by_name(scene), magnet),
+              derive_seed(seed, 1), rate_hz),
       rate_hz_(rate_hz),
       corrupt_(corrupt),
       chunk_rng_(derive_seed(seed, 2)),

@@ -52,9 +52,27 @@ double default_magnet_moment() {
 }
 
 Eigen::Vector3d magnet_field(const Eigen::Vector3d& point, const Dipole& magnet, const MagnetShape& shape) {
-  if (shape.model == MagnetShape::Model::kCylinder)
+  if (shape.model == MagnetShape::Model::kCylinder && shape.quadrature)
     return cylinder_field(point, magnet, shape.diameter, shape.thickness, shape.radial_nodes, shape.angular_nodes);
-  return dipole_field(point, magnet);
+  return magtrack::magnet_field(point, magnet, shape.fit_model());
+}
+
+MagnetModel MagnetShape::fit_model() const {
+  switch (model) {
+    case Model::kPointDipole: return MagnetModel::point_dipole();
+    case Model::kSphere: return MagnetModel::sphere(diameter);
+    case Model::kCylinder: return MagnetModel::cylinder(diameter, thickness);
+  }
+  return MagnetModel::point_dipole();
+}
+
+MagnetShape MagnetShape::from(const MagnetModel& m) {
+  switch (m.shape) {
+    case MagnetModel::Shape::kPointDipole: return point_dipole();
+    case MagnetModel::Shape::kSphere: return sphere(m.diameter > 0 ? m.diameter : kDefaultMagnetDiameter);
+    case MagnetModel::Shape::kCylinder: return cylinder(m.diameter, m.height);
+  }
+  return point_dipole();
 }
 
 // --- MagnetTrajectory --------------------------------------------------------------------------------

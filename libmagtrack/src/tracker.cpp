@@ -90,6 +90,7 @@ bool TrackerOptions::IsValid(std::size_t sensors, std::string* error) const {
   if (!(max_chi2_per_dof >= 0 && std::isfinite(max_chi2_per_dof))) return fail("max_chi2_per_dof must be >= 0");
   if (!(max_moment_ratio >= 0 && std::isfinite(max_moment_ratio))) return fail("max_moment_ratio must be >= 0");
   if (!(min_moment >= 0 && std::isfinite(min_moment))) return fail("min_moment must be >= 0 (A m^2)");
+  if (!motion.IsValid(error)) return false;
   return true;
 }
 
@@ -97,6 +98,7 @@ struct Tracker::Impl {
   TrackerOptions options;
   SensorArray array;
   DipoleFit fit;
+  MotionFilter motion;
   std::size_t k = 0;  // sensors
 
   // Per sensor, fixed: position (mm) and whitening weight s = weight / sigma^2 (1/uT^2; 0 = excluded).
@@ -148,7 +150,8 @@ struct Tracker::Impl {
   DipoleFitResult round_results[8];
   DipoleState seed;
 
-  Impl(SensorArray a, TrackerOptions o) : options(std::move(o)), array(std::move(a)), fit(array, options.fit) {
+  Impl(SensorArray a, TrackerOptions o)
+      : options(std::move(o)), array(std::move(a)), fit(array, options.fit), motion(options.motion) {
     std::string why;
     k = array.size();
     if (!options.IsValid(k, &why)) throw Error("TrackerOptions: " + why);
@@ -558,9 +561,10 @@ struct Tracker::Impl {
     history = 0;
   }
 
-  // The warm-start seed, with the constant-velocity prediction when on and possible.
+  // The warm-start seed, with the motion filter's or the constant-velocity prediction when on and possible.
   bool predict(const FieldFrame& frame) {
     seed = state;
+    if (motion.enabled()) return motion.predict(frame.time, frame.sequence, &seed.dipoles[0]);
     if (!options.predict_velocity || history < 2) return false;
     const double dt01 = prev_time[1] - prev_time[0];
     const double dt12 = frame.time - prev_time[1];
@@ -604,6 +608,7 @@ struct Tracker::Impl {
     pose.background_only_chi2_per_dof = kNaN;
     if (!load(frame)) {
       pose.status = TrackStatus::kInvalidFrame;
+      motion_miss(frame);
       pose.fit.termination = FitTermination::kInvalidInput;
       pose.fit.num_dipoles = 0;
       ++counters.invalid;
@@ -618,6 +623,7 @@ struct Tracker::Impl {
       pose.status = TrackStatus::kMagnetAbsent;
       ++counters.absent;
       drop();
+      motion_miss(frame);
       return pose;
     }
     if (have_state) {
@@ -644,7 +650,16 @@ struct Tracker::Impl {
     pose.status = TrackStatus::kLost;
     ++counters.losses;
     drop();
+    motion_miss(frame);
     return pose;
+  }
+
+  // The motion filter's part of a frame without an accepted fit.
+  void motion_miss(const FieldFrame& frame) {
+    if (!motion.enabled()) return;
+    motion.miss(frame.time, frame.sequence);
+    pose.motion = motion.estimate();
+    pose.smoothed = motion.smoothed();
   }
 
   const Pose& finish_good(const FieldFrame& frame, TrackStatus status) {
@@ -652,11 +667,16 @@ struct Tracker::Impl {
       pose.status = TrackStatus::kMagnetAbsent;
       ++counters.absent;
       drop();
+      motion_miss(frame);
       return pose;
     }
     pose.status = status;
     if (status == TrackStatus::kTracking) ++counters.tracked; else ++counters.reacquired;
     remember(pose.fit, frame, status == TrackStatus::kTracking);
+    if (motion.enabled()) {
+      pose.motion = motion.update(pose.fit, frame.time, frame.sequence);
+      pose.smoothed = motion.smoothed();
+    }
     return pose;
   }
 };
@@ -669,7 +689,10 @@ Tracker& Tracker::operator=(Tracker&&) noexcept = default;
 
 const Pose& Tracker::update(const FieldFrame& frame) noexcept { return impl_->update(frame); }
 
-void Tracker::reset() { impl_->drop(); }
+void Tracker::reset() {
+  impl_->drop();
+  impl_->motion.reset();
+}
 
 bool Tracker::cold_start(const FieldFrame& frame, DipoleFitResult* result) {
   if (!impl_->load(frame)) {
@@ -688,6 +711,8 @@ const TrackerCounters& Tracker::counters() const { return impl_->counters; }
 double Tracker::chi2_per_dof_threshold(int dof) const { return impl_->thr(dof); }
 std::size_t Tracker::grid_points() const { return impl_->usable_points; }
 DipoleFit& Tracker::fit() { return impl_->fit; }
+MotionFilter& Tracker::motion_filter() { return impl_->motion; }
+const MotionFilter& Tracker::motion_filter() const { return impl_->motion; }
 const TrackerOptions& Tracker::options() const { return impl_->options; }
 const SensorArray& Tracker::array() const { return impl_->fit.array(); }
 

@@ -77,8 +77,10 @@ void add_silence_options(CLI::App* cmd, double& timeout_ms, double& silence_time
 enum class Sources { kSimulatedOnly, kAlsoASource };
 void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string& format, Sources sources) {
   const bool source = sources == Sources::kAlsoASource;
-  cmd->add_option("--scene", cfg.scene, "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6)")
-      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
+  cmd->add_option("--scene", cfg.scene,
+                  "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6), fast-circle "
+                  "(Fig. 5's circle at 2 turns/s)")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "fast-circle"}))
       ->capture_default_str();
   cmd->add_option("--rate", cfg.rate_hz, source ? "Simulated frame rate, Hz; with a source: the device's rate, time_s = seq / rate (default: host time)"
                                                 : "Simulated frame rate, Hz")
@@ -167,6 +169,22 @@ void register_track(CLI::App& app) {
   track->add_flag("--busy-poll", track_cfg.busy_poll,
                   "Source: wait for bytes by spinning on non-blocking reads instead of sleeping (lowest latency; "
                   "burns a whole CPU core while it runs; docs/cli.md, Speed)");
+  track->add_option("--magnet", track_cfg.magnet,
+                    "The fit's magnet model: dipole (a point dipole), sphere (exactly a dipole), or cylinder:D_mm,H_mm "
+                    "(an axially magnetised cylinder, closed form); simulated: also the simulated magnet's")
+      ->capture_default_str();
+  track->add_option("--sim-magnet", track_cfg.sim_magnet,
+                    "Simulated: the simulated magnet's model, when it differs from --magnet (e.g. cylinder:2,0.5 data "
+                    "fitted as a dipole)");
+  track->add_option("--filter", track_cfg.filter,
+                    "Motion filter on the pose: none, cv (constant-velocity Kalman) or ca (constant acceleration); "
+                    "its estimate fills x_mm.. sz_mm and the moment, its prediction warm-starts the fit; adds "
+                    "fit_x_mm.. and vx_mm_s.. (docs/cli.md, Motion filter)")
+      ->check(CLI::IsMember({"none", "cv", "ca"}))
+      ->capture_default_str();
+  track->add_flag("--smooth{10}", track_cfg.smooth_lag,
+                  "Fixed-lag smoother: --smooth (10 frames) or --smooth=N; rows come out N frames late with the "
+                  "smoothed pose (implies --filter cv unless --filter is given)");
   track->footer("Examples:\n  magtrack-cli track --simulate --scene circle --frames 2000 -o poses.csv\n"
                 "  magtrack-cli track rec:session.mtrec -o poses.csv\n  cat capture.bin | magtrack-cli track - --rate 100\n");
 

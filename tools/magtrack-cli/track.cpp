@@ -40,11 +40,34 @@ bool live_view_wanted(bool quiet, bool to_stdout) {
   return !quiet && isatty(STDERR_FILENO) != 0 && !(to_stdout && isatty(STDOUT_FILENO) != 0);
 }
 
+MagnetModel magnet_model(const std::string& option, const std::string& text) {
+  MagnetModel m;
+  std::string why;
+  if (!parse_magnet_model(text, &m, &why)) throw UsageError(fmt::format("{} {}", option, why));
+  return m;
+}
+
+MotionFilterOptions motion_options(const TrackConfig& cfg) {
+  MotionFilterOptions m;
+  if (!parse_motion_model(cfg.filter, &m.model))
+    throw UsageError(fmt::format("--filter {}: unknown; use none, cv or ca", cfg.filter));
+  if (cfg.smooth_lag < 0 || cfg.smooth_lag > MotionFilterOptions::kMaxSmootherLag)
+    throw UsageError(fmt::format("--smooth={}: the lag must be 1 to {} frames", cfg.smooth_lag,
+                                 MotionFilterOptions::kMaxSmootherLag));
+  m.smoother_lag = cfg.smooth_lag;
+  if (cfg.smooth_lag > 0 && m.model == MotionModel::kNone) m.model = MotionModel::kConstantVelocity;
+  return m;
+}
+
 SessionOptions session_options(const TrackConfig& cfg) {
   SessionOptions o;
+  const MagnetModel magnet = magnet_model("--magnet", cfg.magnet);
+  o.magnets = {magnet};
+  o.motion = motion_options(cfg);
   if (cfg.simulate) {
     o.simulation = simulation_of(cfg);
     o.simulation->temperature_c = cfg.temperature_c;
+    o.simulation->magnet = cfg.sim_magnet.empty() ? magnet : magnet_model("--sim-magnet", cfg.sim_magnet);
   } else {
     o.source = cfg.source;
     o.frame_rate_hz = cfg.source_rate_hz;
@@ -79,6 +102,7 @@ void check_config(const TrackConfig& cfg) {
                      "see magtrack-cli track --help");
   if (cfg.corrupt != 0.0 || cfg.truth)
     throw UsageError("--corrupt and --truth need --simulate (a recorded or live source has no truth)");
+  if (!cfg.sim_magnet.empty()) throw UsageError("--sim-magnet needs --simulate (it is the simulated magnet's shape)");
 }
 
 void print_common_summary(const Session& s, double max_chi2) {
@@ -94,6 +118,17 @@ void print_common_summary(const Session& s, double max_chi2) {
              "frames; {} cold starts, chi2/dof limit {}\n",
              tc.tracked + tc.reacquired, tc.tracked, tc.reacquired, tc.losses, tc.absent, tc.invalid, tc.cold_starts,
              max_chi2 > 0.0 ? fmt::format("{}", max_chi2) : std::string("chi-square test"));
+  const TrackerOptions& to = s.tracker()->options();
+  if (!to.fit.magnets.empty() && to.fit.magnets.front().shape != MagnetModel::Shape::kPointDipole)
+    fmt::print(stderr, "  magnet    fitted as {}\n", to.fit.magnets.front().describe());
+  if (to.motion.model != MotionModel::kNone) {
+    const MotionFilterCounters& mc = s.tracker()->motion_filter().counters();
+    fmt::print(stderr, "  filter    {} Kalman filter{}: {} fits, {} (re)starts ({} by the innovation gate)\n",
+               to_string(to.motion.model),
+               to.motion.smoother_lag > 0 ? fmt::format(", fixed-lag smoother of {} frames", to.motion.smoother_lag)
+                                          : std::string(),
+               mc.updates, mc.restarts, mc.gated);
+  }
 }
 
 // wall_s: the run's wall time. A source that sets the pace (a device, stdin, --realtime) is waited for;
@@ -125,6 +160,10 @@ void print_simulated_summary(const TrackConfig& cfg, const Session& s, double wa
   fmt::print(stderr, "  position  RMS error {:.4f} mm vs the simulator's truth; mean Cramer-Rao bound {:.4f} mm "
              "(ratio {:.2f})\n",
              rms, crb, rms / crb);
+  if (c.filtered_error_count > 0)
+    fmt::print(stderr, "  filtered  RMS error {:.4f} mm of the {} filter's estimate on the same frames\n",
+               std::sqrt(c.filtered_squared_error_sum_mm2 / static_cast<double>(c.filtered_error_count)),
+               to_string(s.tracker()->options().motion.model));
   print_timing(s, wall_s);
   fmt::print(stderr, "  temp      {}\n", s.temperature().message());
 }
@@ -182,7 +221,9 @@ int run_track(const TrackConfig& cfg) {
   const std::unique_ptr<Session> session = open_session(session_options(cfg));
   Session& s = *session;
   OutputFile output(cfg.output, cfg.force);
-  PoseRowWriter rows(output.get(), cfg.format, cfg.no_timing, cfg.truth);
+  const MotionFilterOptions& motion = s.tracker()->options().motion;
+  PoseRowWriter rows(output.get(), cfg.format, cfg.no_timing, cfg.truth,
+                     motion.model == MotionModel::kNone ? -1 : motion.smoother_lag);
   bool recalibrate = s.temperature().recalibrate();
   if (recalibrate && !cfg.quiet) fmt::print(stderr, "magtrack-cli: warning: {}\n", s.temperature().message());
   if (s.nominal_calibration() && !cfg.quiet)
@@ -216,6 +257,7 @@ int run_track(const TrackConfig& cfg) {
     }
   });
   live.clear();
+  rows.finish(&s.tracker()->motion_filter());
   rows.flush();
   output.finish();
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();

@@ -62,6 +62,12 @@ struct TrackConfig {
   // A live device: its temperature is asked before the stream starts and every this many seconds while
   // it runs (0: only before), unless --temperature gives it (magtrack::Session).
   double temperature_interval_s = 10.0;
+  // The fit's magnet model (parse_magnet_model: dipole, sphere, cylinder:D_mm,H_mm); simulate: also the
+  // simulated magnet's, unless sim_magnet gives another.
+  std::string magnet = "dipole";
+  std::string sim_magnet;
+  std::string filter = "none";  // motion filter: none, cv, ca
+  int smooth_lag = 0;           // fixed-lag smoother, frames (0: off; on: the filter defaults to cv)
 };
 
 // The array of --array FILE (the paper's 3 + 5 array when empty); a bad file is a UsageError that says

@@ -44,6 +44,7 @@
 #include "magtrack/dipole_model.hpp"
 #include "magtrack/field_frame.hpp"
 #include "magtrack/geometry.hpp"
+#include "magtrack/magnet_model.hpp"
 
 namespace magtrack {
 
@@ -74,6 +75,12 @@ struct MAGTRACK_EXPORT DipoleFitOptions {
   std::vector<double> sensor_noise_sigma;  // T per axis per sensor; empty: noise_sigma for all
   std::vector<double> sensor_weight;       // extra weight per sensor (>= 0); empty: all 1
   std::vector<int> excluded_sensor_ids;    // sensors never used
+
+  // The field model of each magnet (magnet_model.hpp): empty, all point dipoles; one entry, every
+  // magnet; else one per magnet. A finite magnet (the cylinder) runs Levenberg-Marquardt on all
+  // parameters (its field is not linear in the moment's direction) with the closed-form Jacobian; a pose
+  // that puts a sensor inside a magnet is kDiverged.
+  std::vector<MagnetModel> magnets;
 
   RobustLoss loss = RobustLoss::kNone;
   double loss_scale = 3.0;  // where the robust loss departs from quadratic, in units of sigma
@@ -162,7 +169,7 @@ class MAGTRACK_EXPORT DipoleFit {
   // singular (an unobservable configuration) or the input is invalid.
   bool cramer_rao_bound(const DipoleState& truth, DipoleFitResult* bound, const std::vector<std::uint8_t>& valid = {});
 
-  // The model field (T, array frame) of `state` at every sensor of the array.
+  // The model field (T, array frame) of `state` at every sensor of the array (options' magnet models).
   void predict(const DipoleState& state, FieldFrame* frame) const;
 
   const SensorArray& array() const;

@@ -15,6 +15,8 @@
 #include "magtrack/file_transport.hpp"    // raw byte files, stdin, recordings as transports
 #include "magtrack/frame_decoder.hpp"     // wire bytes -> RawFrame
 #include "magtrack/geometry.hpp"          // the sensor array and its JSON file
+#include "magtrack/magnet_model.hpp"      // finite magnets: sphere, cylinder (closed form)
+#include "magtrack/motion_filter.hpp"     // Kalman filter and fixed-lag smoother on the pose
 #include "magtrack/pose_output.hpp"       // poses as CSV / JSON Lines rows
 #include "magtrack/precision.hpp"         // Cramer-Rao precision map of an array
 #include "magtrack/raw_frame.hpp"         // one decoded frame of raw counts

@@ -35,6 +35,10 @@ struct MAGTRACK_EXPORT Column {
 // `no_timing`; then the truth columns when `truth` (true_x_mm true_y_mm true_z_mm true_mx true_my
 // true_mz true_b0x_uT true_b0y_uT true_b0z_uT err_mm crb_mm). "status" is the only text column.
 MAGTRACK_EXPORT std::vector<Column> pose_columns(bool no_timing, bool truth);
+// With a motion filter, appended to those: fit_x_mm fit_y_mm fit_z_mm (the fit's own position; x_mm ..
+// sz_mm and the moment columns then hold the filter's estimate) vx_mm_s vy_mm_s vz_mm_s (its velocity),
+// and filter_err_mm (its position error) when `truth`.
+MAGTRACK_EXPORT std::vector<Column> motion_columns(bool truth);
 
 // Readings (`stream`): time_s seq then x<k> y<k> z<k> per sensor column, counts; with `field`, the field
 // instead: bx<k>_uT by<k>_uT bz<k>_uT per array sensor (nan when not valid); then missing rejected.
@@ -83,18 +87,39 @@ class MAGTRACK_EXPORT RowWriter {
 };
 
 // Writes a session's tracked frames as pose rows (pose_columns(no_timing, truth)). No allocation.
+// motion_lag >= 0: the tracker runs a motion filter; its estimate fills the pose columns and
+// motion_columns(truth) are added. motion_lag > 0: its fixed-lag smoother's, and every row goes out
+// motion_lag frames late (held in a ring allocated here); finish() writes the last ones.
 class MAGTRACK_EXPORT PoseRowWriter {
  public:
-  PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth);
+  PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int motion_lag = -1);
   // frame.pose must be set (a tracking session).
   void write(const SessionFrame& frame) noexcept;
+  // With the smoother: the rows still held, with the smoother's last estimates from `filter`.
+  void finish(MotionFilter* filter) noexcept;
   void flush() { writer_.flush(); }
   std::uint64_t rows() const { return writer_.rows(); }
 
  private:
+  using Values = std::array<double, 48>;
+  struct Held {
+    Values values{};
+    std::size_t count = 0;
+    std::uint64_t sequence = 0;
+    const char* status = "";
+  };
+  std::size_t fill(const SessionFrame& frame, Values& values) const noexcept;
+  // Puts estimate e into a row's pose and motion columns (the fit's position moved to fit_*_mm first).
+  void apply(const MotionEstimate& e, Values& values) const noexcept;
+  void emit_oldest(const MotionEstimate* smoothed) noexcept;
+
   RowWriter writer_;
   bool no_timing_, truth_;
-  std::array<double, 48> values_{};
+  int motion_lag_;
+  std::size_t motion_at_ = 0;  // index of fit_x_mm
+  Values values_{};
+  std::vector<Held> held_;  // ring of motion_lag + 1 rows
+  std::size_t head_ = 0, count_ = 0;
 };
 
 }  // namespace magtrack

@@ -55,7 +55,7 @@ namespace magtrack {
 // The in-process simulated array (sim_device.hpp): the synthetic sensor model samples a scene, its
 // frames go through the wire codec and reach the decoder in USB-packet-sized chunks.
 struct MAGTRACK_EXPORT SimulationOptions {
-  std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating
+  std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating, fast-circle
   std::uint64_t seed = 1;           // sensor errors, noise and chunking
   double noise_ut = 0.15;           // white noise per axis, uT
   double rate_hz = 100.0;           // frame rate
@@ -64,6 +64,8 @@ struct MAGTRACK_EXPORT SimulationOptions {
   // (its sensor errors drift) while its calibration stays the one taken at the reference temperature.
   double temperature_c = std::numeric_limits<double>::quiet_NaN();
   std::uint64_t frames = 1000;      // frames to make (0: until stopped)
+  // The simulated magnet's field model (every magnet of the scene): the point dipole, or a finite shape.
+  MagnetModel magnet;
   bool IsValid(std::string* error = nullptr) const;
 };
 
@@ -97,6 +99,9 @@ struct MAGTRACK_EXPORT SessionOptions {
   std::optional<TrackerOptions> tracker;
   double noise_model_ut = 0.0;
   double max_chi2_dof = 10.0;       // 0: the Tracker's chi-square test
+  // With the default tracker: its fit's magnet model (empty: the point dipole) and motion filter.
+  std::vector<MagnetModel> magnets;
+  MotionFilterOptions motion;
   bool fit_timing = true;           // time every fit (SessionFrame::fit_us, SessionCounters::fit_us)
 
   // Limits: the session ends (kFrameLimit, kTimeLimit) when one is reached; 0: none.
@@ -189,6 +194,9 @@ struct MAGTRACK_EXPORT SessionCounters {
   // Simulation: converged frames with truth, their squared position errors (mm^2) and bounds (mm).
   std::uint64_t error_count = 0, bound_count = 0;
   double squared_error_sum_mm2 = 0.0, bound_sum_mm = 0.0;
+  // With a motion filter: its estimates' position errors on the same frames (mm^2).
+  std::uint64_t filtered_error_count = 0;
+  double filtered_squared_error_sum_mm2 = 0.0;
   std::uint64_t reject_spacing = 0;     // bytes between the last two rejected runs' starts
   // A live source's silent spells (no byte for silence_warning_s or longer) and the longest silence, s.
   std::uint64_t silences = 0;
@@ -262,6 +270,7 @@ class MAGTRACK_EXPORT Session {
   const SessionCounters& counters() const noexcept { return counters_; }
   const DecoderCounters& decoder_counters() const noexcept { return decoder_->counters(); }
   const Tracker* tracker() const noexcept { return tracker_.get(); }
+  Tracker* tracker() noexcept { return tracker_.get(); }
 
   // The temperature check against the calibration (updated by each reading of a live device's).
   const TemperatureCheck& temperature() const noexcept { return temperature_; }

@@ -27,6 +27,7 @@
 #include "magtrack/dipole_model.hpp"
 #include "magtrack/field_frame.hpp"
 #include "magtrack/geometry.hpp"
+#include "magtrack/magnet_model.hpp"
 #include "magtrack/raw_frame.hpp"
 
 namespace magtrack::sim {
@@ -126,10 +127,13 @@ MAGTRACK_EXPORT double default_magnet_moment();  // about 1.625e-3 A m^2
 
 // How a magnet's field is computed.
 struct MAGTRACK_EXPORT MagnetShape {
-  enum class Model : std::uint8_t { kPointDipole, kCylinder };
+  enum class Model : std::uint8_t { kPointDipole, kCylinder, kSphere };
   Model model = Model::kPointDipole;
-  double diameter = kDefaultMagnetDiameter;   // m (cylinder only)
+  double diameter = kDefaultMagnetDiameter;   // m (cylinder, sphere)
   double thickness = kDefaultMagnetThickness;  // m (cylinder only)
+  // Cylinder: the closed form (magnet_model.hpp) unless `quadrature`, then the face-charge quadrature
+  // of cylinder_field with these nodes (an independent check of the closed form).
+  bool quadrature = false;
   int radial_nodes = 24;                       // Gauss-Legendre nodes over the face radius
   int angular_nodes = 64;                      // trapezoid nodes around the face
 
@@ -141,6 +145,16 @@ struct MAGTRACK_EXPORT MagnetShape {
     s.thickness = thickness;
     return s;
   }
+  // A uniformly magnetised sphere: exactly a dipole outside it.
+  static MagnetShape sphere(double diameter = kDefaultMagnetDiameter) {
+    MagnetShape s;
+    s.model = Model::kSphere;
+    s.diameter = diameter;
+    return s;
+  }
+  // The same shape as the fit's model, and back.
+  MagnetModel fit_model() const;
+  static MagnetShape from(const MagnetModel& model);
 };
 
 // Field (T) at `point` of a cylinder uniformly magnetised along its axis, centred at magnet.position, axis

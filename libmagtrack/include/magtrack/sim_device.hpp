@@ -29,7 +29,7 @@
 namespace magtrack::sim {
 
 // The scenes by name: "circle" (paper Fig. 5), "static" (the magnet held still, tilted, off axis),
-// "zsweep" (Fig. 7), "rotating" (Fig. 6). Throws magtrack::Error (kInvalidInput) naming the known ones.
+// "zsweep" (Fig. 7), "rotating" (Fig. 6), "fast-circle" (Fig. 5's circle at 2 turns per second). Throws magtrack::Error (kInvalidInput) naming the known ones.
 MAGTRACK_EXPORT Scene scene_by_name(std::string_view name);
 // The names scene_by_name() knows, in that order.
 MAGTRACK_EXPORT std::span<const std::string_view> scene_names() noexcept;
@@ -56,8 +56,10 @@ class MAGTRACK_EXPORT SimulatedWire {
  public:
   // temperature_c: the board's temperature (NaN: the simulator's reference temperature). Throws
   // magtrack::Error for an unknown scene or an array the wire format cannot carry.
+  // magnet: the field model of the scene's magnets (the scenes' own: the point dipole).
   SimulatedWire(const SensorArray& geometry, std::string_view scene, std::uint64_t seed, double noise_ut,
-                double rate_hz, double corrupt, double temperature_c = std::numeric_limits<double>::quiet_NaN());
+                double rate_hz, double corrupt, double temperature_c = std::numeric_limits<double>::quiet_NaN(),
+                const MagnetShape& magnet = MagnetShape::point_dipole());
 
   // Samples the next frame and appends its wire bytes to the stream; returns it (with the truth).
   SyntheticFrame next_frame();

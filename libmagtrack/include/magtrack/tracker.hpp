@@ -43,6 +43,7 @@
 #include "magtrack/dipole_fit.hpp"
 #include "magtrack/field_frame.hpp"
 #include "magtrack/geometry.hpp"
+#include "magtrack/motion_filter.hpp"
 
 namespace magtrack {
 
@@ -91,6 +92,12 @@ struct MAGTRACK_EXPORT TrackerOptions {
   // retried from the unpredicted last state before a cold start.
   bool predict_velocity = false;
 
+  // Motion filter (motion_filter.hpp): with a model, every accepted fit feeds a Kalman filter whose
+  // estimate is Pose::motion (and, with motion.smoother_lag > 0, Pose::smoothed), and whose prediction
+  // replaces the last pose as the warm start (predict_velocity is then unused). A failed predicted fit
+  // is retried from the last fit before a cold start, as with predict_velocity.
+  MotionFilterOptions motion;
+
   // Tracker-specific fields and the array-independent parts of `fit`; *error says what is wrong.
   bool IsValid(std::string* error) const;
   // Everything, for an array of `sensors` sensors.
@@ -110,6 +117,10 @@ struct MAGTRACK_EXPORT Pose {
   int fits = 0;             // DipoleFit::fit calls for this frame
   // The background-only model's chi2/dof for this frame (NaN for invalid frames).
   double background_only_chi2_per_dof = std::numeric_limits<double>::quiet_NaN();
+  // With a motion filter (TrackerOptions::motion): its estimate for this frame (invalid when the frame
+  // has no accepted fit), and the smoother's final estimate of the frame smoother_lag frames earlier.
+  MotionEstimate motion;
+  MotionEstimate smoothed;
 
   bool ok() const { return status == TrackStatus::kTracking || status == TrackStatus::kReacquired; }
 };
@@ -150,6 +161,10 @@ class MAGTRACK_EXPORT Tracker {
   std::size_t grid_points() const;  // cold-start grid points in use
 
   DipoleFit& fit();
+  // The motion filter (disabled unless TrackerOptions::motion has a model); at the end of a recording
+  // its finish() hands out the smoother's last estimates.
+  MotionFilter& motion_filter();
+  const MotionFilter& motion_filter() const;
   const TrackerOptions& options() const;
   const SensorArray& array() const;
 
