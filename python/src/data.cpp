@@ -322,7 +322,7 @@ void register_data(py::module_& m) {
         py::arg("noise_ut") = 0.15, py::arg("rate_hz") = 100.0, py::arg("array") = py::none(),
         py::arg("temperature_c") = kNan, py::arg("wire") = true,
         "The simulated device (the same as Session(simulate=scene, seed=seed)): counts, fields and truth as numpy "
-        "arrays. Scenes: circle, static, zsweep, rotating.");
+        "arrays. Scenes: circle, static, zsweep, rotating, fast-circle.");
   m.attr("scenes") = [] {
     py::list names;
     for (std::string_view s : sim::scene_names()) names.append(py::str(s.data(), s.size()));

@@ -227,7 +227,7 @@ TEST_F(Cli, CsvHasTheDocumentedColumnsAndTracksWithinTheCramerRaoBound) {
 }
 
 TEST_F(Cli, EverySceneTracks) {
-  for (const char* scene : {"circle", "static", "zsweep", "rotating"}) {
+  for (const char* scene : {"circle", "static", "zsweep", "rotating", "fast-circle"}) {
     const CliRun r = run_cli(std::string("track --simulate --frames 300 --quiet --no-timing --truth --scene ") + scene);
     ASSERT_EQ(r.exit_code, 0) << scene << ": " << r.err;
     const Csv csv = parse_csv(r.out);
@@ -241,6 +241,53 @@ TEST_F(Cli, EverySceneTracks) {
     const double n = static_cast<double>(csv.rows.size());
     EXPECT_LT(std::sqrt(sq / n), 3.0 * crb / n) << scene;
   }
+}
+
+// --filter and --smooth: every frame gets its row, in order; the filter's columns are there; the
+// smoothed pose (10 frames late, the last 10 at the end) is nearer the truth than the fits on the fast
+// circle; the pose columns carry the estimate, fit_*_mm the fit.
+TEST_F(Cli, MotionFilterAndSmootherRows) {
+  const std::string base = "track --simulate --scene fast-circle --frames 400 --quiet --no-timing --truth ";
+  const CliRun plain = run_cli(base);
+  const CliRun smooth = run_cli(base + "--filter ca --smooth=10");
+  ASSERT_EQ(plain.exit_code, 0) << plain.err;
+  ASSERT_EQ(smooth.exit_code, 0) << smooth.err;
+  const Csv p = parse_csv(plain.out), s = parse_csv(smooth.out);
+  ASSERT_EQ(p.rows.size(), 400u);
+  ASSERT_EQ(s.rows.size(), 400u);
+  double fit2 = 0.0, smooth2 = 0.0;
+  for (std::size_t i = 0; i < s.rows.size(); ++i) {
+    EXPECT_EQ(s.num(i, "seq"), static_cast<double>(i));
+    EXPECT_EQ(s.rows[i][s.col("fit_x_mm")], p.rows[i][p.col("x_mm")]) << "row " << i;  // the same fits
+    EXPECT_TRUE(std::isfinite(s.num(i, "vx_mm_s"))) << "row " << i;
+    const double dx = s.num(i, "x_mm") - s.num(i, "true_x_mm"), dy = s.num(i, "y_mm") - s.num(i, "true_y_mm"),
+                 dz = s.num(i, "z_mm") - s.num(i, "true_z_mm");
+    // From the printed columns (4 decimals each): within sqrt(3) * 1e-4 mm.
+    EXPECT_NEAR(s.num(i, "filter_err_mm"), std::sqrt(dx * dx + dy * dy + dz * dz), 2e-4) << "row " << i;
+    smooth2 += std::pow(s.num(i, "filter_err_mm"), 2);
+    fit2 += std::pow(s.num(i, "err_mm"), 2);
+  }
+  EXPECT_LT(smooth2, 0.8 * fit2);
+  // The speed of the circle, 2 pi 10 mm * 2 / s = 126 mm/s.
+  const double vx = s.num(200, "vx_mm_s"), vy = s.num(200, "vy_mm_s");
+  EXPECT_NEAR(std::hypot(vx, vy), 125.7, 5.0);
+}
+
+TEST_F(Cli, MagnetModelsAndTheirErrors) {
+  const CliRun disc = run_cli("track --simulate --frames 50 --quiet --no-timing --truth --magnet cylinder:2,0.5");
+  ASSERT_EQ(disc.exit_code, 0) << disc.err;
+  EXPECT_EQ(parse_csv(disc.out).rows.size(), 50u);
+  const CliRun sphere = run_cli("track --simulate --frames 20 --magnet sphere:2 -o sphere.csv");
+  ASSERT_EQ(sphere.exit_code, 0) << sphere.err;
+  for (const char* bad : {"--magnet cylinder:2", "--magnet cube", "--sim-magnet cylinder:0,1", "--filter kalman",
+                          "--smooth=-3"}) {
+    const CliRun r = run_cli(std::string("track --simulate --frames 5 --quiet ") + bad);
+    EXPECT_EQ(r.exit_code, 2) << bad << ": " << r.err;
+    EXPECT_FALSE(r.err.empty()) << bad;  // the parser or the tool says what is wrong
+  }
+  const CliRun no_sim = run_cli("track rec:missing.mtrec --sim-magnet sphere");
+  EXPECT_EQ(no_sim.exit_code, 2);
+  EXPECT_NE(no_sim.err.find("--sim-magnet needs --simulate"), std::string::npos) << no_sim.err;
 }
 
 TEST_F(Cli, SummaryNamesTheOutputFile) {

@@ -215,8 +215,8 @@ void register_record(CLI::App& app) {
   record->add_option("--duration", record_cfg.duration_s, "Stop after this many seconds (0: no limit)")
       ->check(number_in(0.0, 1e7, false, "s"))
       ->capture_default_str();
-  record->add_option("--scene", record_cfg.scene, "Simulated scene: circle, static, zsweep, rotating")
-      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
+  record->add_option("--scene", record_cfg.scene, "Simulated scene: circle, static, zsweep, rotating, fast-circle")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "fast-circle"}))
       ->capture_default_str();
   record->add_option("--rate", record_cfg.rate_hz, "Simulated frame rate, Hz (raw byte sources: the pace of --realtime)")
       ->check(kRateHz)

@@ -22,7 +22,7 @@
 // Unobservable ("blind") coordinates: a rotation of the magnet about its own dipole axis, and a rotation
 // of the array about B0, change no reading. They are not parameters and are never reported.
 //
-// Limits: the point-dipole model errs at ranges comparable to the magnet size; a fit started far from
+// Limits: the point dipole errs at ranges comparable to the magnet size (see magnets); a fit started far from
 // the truth can fall into a mirror minimum (a cold start must search, see the tracker); with fewer
 // valid field components than parameters the fit refuses (kInvalidInput). Real-time: fit() never
 // throws, and for the paper's 9, 8 and 7 parameter models and two free dipoles (15) it runs on

@@ -5,7 +5,7 @@
 // SI units here (metres, A m^2, tesla). The solvers use the same formula in scaled units (mm, mA m^2,
 // uT: the constant becomes 1e5) for conditioning; `dipole_field_scaled` is that kernel, written once as a
 // template so Ceres autodiff can check the analytic Jacobian. Valid for |d| much larger than the magnet:
-// at short range a finite magnet departs from the point dipole (see sim.hpp's cylinder model).
+// at short range a finite magnet departs from the point dipole (see magnet_model.hpp's cylinder).
 #pragma once
 
 #include "magtrack/export.hpp"

@@ -7,7 +7,7 @@
 //      weighted least squares) is tried first; when it explains the frame (chi2 within the threshold for
 //      its dof) there is no magnet signal to fit: kMagnetAbsent, and the track is dropped.
 //   3. Warm start from the last good state (optionally with the position extrapolated at constant
-//      velocity from the last two good poses). Accepted when the fit converged, chi2/dof is within the
+//      velocity from the last two good poses, or from the motion filter's prediction: TrackerOptions::motion). Accepted when the fit converged, chi2/dof is within the
 //      threshold, the position lies inside the working volume (plus volume_margin) and
 //      |m| >= min_moment: kTracking.
 //   4. Otherwise cold start: at every point of a grid over the working volume the field is linear in
