@@ -258,7 +258,8 @@ TEST_F(Cli, MotionFilterAndSmootherRows) {
   double fit2 = 0.0, smooth2 = 0.0;
   for (std::size_t i = 0; i < s.rows.size(); ++i) {
     EXPECT_EQ(s.num(i, "seq"), static_cast<double>(i));
-    EXPECT_EQ(s.rows[i][s.col("fit_x_mm")], p.rows[i][p.col("x_mm")]) << "row " << i;  // the same fits
+    // The same fits, from another warm start: equal to the print's 1e-4 mm and the fit's convergence.
+    EXPECT_NEAR(s.num(i, "fit_x_mm"), p.num(i, "x_mm"), 2e-4) << "row " << i;
     EXPECT_TRUE(std::isfinite(s.num(i, "vx_mm_s"))) << "row " << i;
     const double dx = s.num(i, "x_mm") - s.num(i, "true_x_mm"), dy = s.num(i, "y_mm") - s.num(i, "true_y_mm"),
                  dz = s.num(i, "z_mm") - s.num(i, "true_z_mm");
