@@ -51,6 +51,8 @@ class Engine {
     std::uint64_t sequence = 0;
     double innovation = kNaN;
     Block filt[2], pred[2];
+    // RTS gain to the next step, C = Pf F^T Pp'^-1 (fixed once the next step is filtered).
+    Mat gain[2];
   };
 
   Engine(const MotionFilterOptions& o, double gate) : o_(o), gate_(gate) {
@@ -102,11 +104,16 @@ class Engine {
         if (b == 0) ++c->gated;
         continue;
       }
-      state_[b] = filt;
       if (step != nullptr) {
         step->linked[b] = true;
         step->pred[b] = pred;
+        // The previous step's RTS gain: C = Pf F^T Pp^-1 = (Pp^-1 F Pf)^T (Pf, Pp symmetric).
+        if (count_ >= 2) {
+          const Eigen::LDLT<Mat> ldlt(pred.P);
+          window_[index(count_ - 2)].gain[b] = ldlt.solve(transition(dt) * state_[b].P).transpose();
+        }
       }
+      state_[b] = filt;
     }
     if (restarted[0]) {
       start_block(z[0], r[0], o_.initial_speed, o_.initial_acceleration, &state_[0]);
@@ -292,14 +299,12 @@ class Engine {
         for (int b = 0; b < 2; ++b) {
           cur[b] = s.filt[b];
           if (!(next_valid && after != nullptr && after->linked[b])) continue;
-          // C = Pf F^T Pp^-1;  xs = xf + C (xs' - xp');  Ps = Pf + C (Ps' - Pp') C^T
-          const Mat F = transition(after->dt);
-          const Eigen::LDLT<Mat> ldlt(after->pred[b].P);
-          if (ldlt.info() != Eigen::Success) continue;
-          const Mat ct = ldlt.solve(F * s.filt[b].P);  // C^T (Pf and Pp symmetric)
-          cur[b].x.noalias() += ct.transpose() * (next[b].x - after->pred[b].x);
+          // xs = xf + C (xs' - xp');  Ps = Pf + C (Ps' - Pp') C^T, C stored when the next step came.
+          const Mat& c = s.gain[b];
+          cur[b].x.noalias() += c * (next[b].x - after->pred[b].x);
           const Mat dp = next[b].P - after->pred[b].P;
-          cur[b].P.noalias() += ct.transpose() * dp * ct;
+          const Mat cdp = c * dp;
+          cur[b].P.noalias() += cdp * c.transpose();
           cur[b].P = 0.5 * (cur[b].P + cur[b].P.transpose()).eval();
         }
       }
