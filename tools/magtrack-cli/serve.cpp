@@ -29,11 +29,12 @@ live::ServerOptions server_options(const TrackConfig& cfg) {
 
 }  // namespace
 
-LiveService::LiveService(const TrackConfig& cfg, const Session& session)
+LiveService::LiveService(const TrackConfig& cfg, const Session& session, bool motion)
     : publisher_(session.array().size(), [&] {
         PosePublisherOptions o;
         o.no_timing = cfg.no_timing;
         o.truth = cfg.truth;
+        o.motion = motion;
         return o;
       }()),
       max_clients_(cfg.max_clients) {

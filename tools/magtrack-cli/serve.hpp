@@ -19,7 +19,8 @@ namespace magtrack::cli {
 class LiveService {
  public:
   // Binds the server (a bad address is a UsageError, a taken port a RuntimeFailure) and prints its URL.
-  LiveService(const TrackConfig& config, const Session& session);
+  // motion: the poses carry the motion filter's columns (its estimate, as the rows without a smoother).
+  LiveService(const TrackConfig& config, const Session& session, bool motion = false);
   ~LiveService();
   LiveService(const LiveService&) = delete;
   LiveService& operator=(const LiveService&) = delete;

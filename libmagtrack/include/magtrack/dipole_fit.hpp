@@ -22,7 +22,7 @@
 // Unobservable ("blind") coordinates: a rotation of the magnet about its own dipole axis, and a rotation
 // of the array about B0, change no reading. They are not parameters and are never reported.
 //
-// Limits: the point-dipole model errs at ranges comparable to the magnet size; a fit started far from
+// Limits: the point dipole errs at ranges comparable to the magnet size (see magnets); a fit started far from
 // the truth can fall into a mirror minimum (a cold start must search, see the tracker); with fewer
 // valid field components than parameters the fit refuses (kInvalidInput). Real-time: fit() never
 // throws, and for the paper's 9, 8 and 7 parameter models and two free dipoles (15) it runs on
@@ -44,6 +44,7 @@
 #include "magtrack/dipole_model.hpp"
 #include "magtrack/field_frame.hpp"
 #include "magtrack/geometry.hpp"
+#include "magtrack/magnet_model.hpp"
 
 namespace magtrack {
 
@@ -74,6 +75,12 @@ struct MAGTRACK_EXPORT DipoleFitOptions {
   std::vector<double> sensor_noise_sigma;  // T per axis per sensor; empty: noise_sigma for all
   std::vector<double> sensor_weight;       // extra weight per sensor (>= 0); empty: all 1
   std::vector<int> excluded_sensor_ids;    // sensors never used
+
+  // The field model of each magnet (magnet_model.hpp): empty, all point dipoles; one entry, every
+  // magnet; else one per magnet. A finite magnet (the cylinder) runs Levenberg-Marquardt on all
+  // parameters (its field is not linear in the moment's direction) with the closed-form Jacobian; a pose
+  // that puts a sensor inside a magnet is kDiverged.
+  std::vector<MagnetModel> magnets;
 
   RobustLoss loss = RobustLoss::kNone;
   double loss_scale = 3.0;  // where the robust loss departs from quadratic, in units of sigma
@@ -162,7 +169,7 @@ class MAGTRACK_EXPORT DipoleFit {
   // singular (an unobservable configuration) or the input is invalid.
   bool cramer_rao_bound(const DipoleState& truth, DipoleFitResult* bound, const std::vector<std::uint8_t>& valid = {});
 
-  // The model field (T, array frame) of `state` at every sensor of the array.
+  // The model field (T, array frame) of `state` at every sensor of the array (options' magnet models).
   void predict(const DipoleState& state, FieldFrame* frame) const;
 
   const SensorArray& array() const;

@@ -39,6 +39,7 @@ struct MAGTRACK_EXPORT PosePublisherOptions {
   std::size_t slot_bytes = 8192;   // longest pose line kept; a longer one is dropped (counted)
   bool no_timing = false;          // the pose keys: pose_columns(no_timing, truth)
   bool truth = false;
+  bool motion = false;             // with the motion filter's columns (motion_columns(truth))
 };
 
 // The publisher's counters, as readers see them (each read atomically; together they are a snapshot of

@@ -57,7 +57,7 @@ namespace magtrack {
 // The in-process simulated array (sim_device.hpp): the synthetic sensor model samples a scene, its
 // frames go through the wire codec and reach the decoder in USB-packet-sized chunks.
 struct MAGTRACK_EXPORT SimulationOptions {
-  std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating, two-magnets, three-magnets
+  std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating, fast-circle, two-magnets, three-magnets
   std::uint64_t seed = 1;           // sensor errors, noise and chunking
   double noise_ut = 0.15;           // white noise per axis, uT
   double rate_hz = 100.0;           // frame rate
@@ -66,6 +66,8 @@ struct MAGTRACK_EXPORT SimulationOptions {
   // (its sensor errors drift) while its calibration stays the one taken at the reference temperature.
   double temperature_c = std::numeric_limits<double>::quiet_NaN();
   std::uint64_t frames = 1000;      // frames to make (0: until stopped)
+  // The simulated magnet's field model (every magnet of the scene): the point dipole, or a finite shape.
+  MagnetModel magnet;
   bool IsValid(std::string* error = nullptr) const;
 };
 
@@ -103,6 +105,10 @@ struct MAGTRACK_EXPORT SessionOptions {
   // Magnets to track: 1 (the Tracker, SessionFrame::pose) or up to kMaxDipoles (the MultiTracker, with
   // the same tracker options: SessionFrame::poses).
   int magnets = 1;
+  // With the default tracker (one magnet): its fit's magnet model (empty: the point dipole) and motion
+  // filter.
+  std::vector<MagnetModel> magnet_models;
+  MotionFilterOptions motion;
   bool fit_timing = true;           // time every fit (SessionFrame::fit_us, SessionCounters::fit_us)
 
   // Limits: the session ends (kFrameLimit, kTimeLimit) when one is reached; 0: none.
@@ -206,6 +212,9 @@ struct MAGTRACK_EXPORT SessionCounters {
   // with the RMS error).
   std::array<std::uint64_t, kMaxDipoles> magnet_error_count{}, magnet_bound_count{};
   std::array<double, kMaxDipoles> magnet_squared_error_sum_mm2{}, magnet_squared_bound_sum_mm2{};
+  // With a motion filter: its estimates' position errors on the same frames (mm^2).
+  std::uint64_t filtered_error_count = 0;
+  double filtered_squared_error_sum_mm2 = 0.0;
   std::uint64_t reject_spacing = 0;     // bytes between the last two rejected runs' starts
   // A live source's silent spells (no byte for silence_warning_s or longer) and the longest silence, s.
   std::uint64_t silences = 0;
@@ -279,6 +288,7 @@ class MAGTRACK_EXPORT Session {
   const SessionCounters& counters() const noexcept { return counters_; }
   const DecoderCounters& decoder_counters() const noexcept { return decoder_->counters(); }
   const Tracker* tracker() const noexcept { return tracker_.get(); }  // nullptr with several magnets
+  Tracker* tracker() noexcept { return tracker_.get(); }
   const MultiTracker* multi_tracker() const noexcept { return multi_.get(); }  // nullptr with one
 
   // The temperature check against the calibration (updated by each reading of a live device's).

@@ -29,8 +29,9 @@
 namespace magtrack::sim {
 
 // The scenes by name: "circle" (paper Fig. 5), "static" (the magnet held still, tilted, off axis),
-// "zsweep" (Fig. 7), "rotating" (Fig. 6), "two-magnets" and "three-magnets" (Scene::two_magnets,
-// three_magnets: crossing paths). Throws magtrack::Error (kInvalidInput) naming the known ones.
+// "zsweep" (Fig. 7), "rotating" (Fig. 6), "fast-circle" (Fig. 5's circle at 2 turns per second),
+// "two-magnets" and "three-magnets" (Scene::two_magnets, three_magnets: crossing paths). Throws
+// magtrack::Error (kInvalidInput) naming the known ones.
 MAGTRACK_EXPORT Scene scene_by_name(std::string_view name);
 // The array a scene is simulated on when none is given: the paper's 3 + 5 array for the one-magnet
 // scenes, two 4 x 4 boards at 15 mm pitch, 16 mm apart (SensorArray::grid(4, 4, 15 mm, 0, 2): 32
@@ -61,8 +62,10 @@ class MAGTRACK_EXPORT SimulatedWire {
  public:
   // temperature_c: the board's temperature (NaN: the simulator's reference temperature). Throws
   // magtrack::Error for an unknown scene or an array the wire format cannot carry.
+  // magnet: the field model of the scene's magnets (the scenes' own: the point dipole).
   SimulatedWire(const SensorArray& geometry, std::string_view scene, std::uint64_t seed, double noise_ut,
-                double rate_hz, double corrupt, double temperature_c = std::numeric_limits<double>::quiet_NaN());
+                double rate_hz, double corrupt, double temperature_c = std::numeric_limits<double>::quiet_NaN(),
+                const MagnetShape& magnet = MagnetShape::point_dipole());
 
   // Samples the next frame and appends its wire bytes to the stream; returns it (with the truth).
   SyntheticFrame next_frame();
