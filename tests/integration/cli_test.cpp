@@ -350,6 +350,9 @@ TEST_F(Cli, BadArgumentsExitWithCodeTwoAndSayWhy) {
       {"track --simulate --noise-uT -1", "--noise-uT"},
       {"track --simulate --format xml", "--format"},
       {"track --simulate --bogus", "--bogus"},
+      // The motion filter follows one magnet.
+      {"track --simulate --scene two-magnets --magnets 2 --filter cv", "--filter"},
+      {"track --simulate --scene two-magnets --magnets 2 --smooth", "--smooth"},
       {"track --simulate --array does-not-exist.json", "does-not-exist.json"},
   };
   for (const auto& [args, mention] : cases) {

@@ -18,21 +18,23 @@
 namespace magtrack {
 namespace {
 
-SessionOptions simulated(std::uint64_t frames) {
+SessionOptions simulated(std::uint64_t frames, MotionModel motion = MotionModel::kNone) {
   SessionOptions o;
   o.simulation = SimulationOptions{};
   o.simulation->frames = frames;
+  o.motion.model = motion;
   return o;
 }
 
-// The JSON Lines rows `track --format jsonl --truth` writes for the same session.
-std::vector<std::string> jsonl_rows(std::uint64_t frames) {
-  Session s(simulated(frames));
+// The JSON Lines rows `track --format jsonl --truth` (with `motion`: `--filter`) writes for the same session.
+std::vector<std::string> jsonl_rows(std::uint64_t frames, MotionModel motion = MotionModel::kNone) {
+  Session s(simulated(frames, motion));
   char* data = nullptr;
   std::size_t size = 0;
   std::FILE* mem = open_memstream(&data, &size);
   {
-    PoseRowWriter rows(mem, OutputFormat::kJsonl, /*no_timing=*/true, /*truth=*/true);
+    PoseRowWriter rows(mem, OutputFormat::kJsonl, /*no_timing=*/true, /*truth=*/true, /*magnets=*/1,
+                       /*motion_lag=*/motion == MotionModel::kNone ? -1 : 0);
     s.run([&](const SessionFrame& f) { rows.write(f); });
     rows.flush();
   }
@@ -83,6 +85,28 @@ TEST(PosePublisher, LinesAreTheJsonLinesRows) {
   EXPECT_EQ(sub.delivered(), expected.size());
   EXPECT_EQ(sub.skipped(), 0u);
   EXPECT_EQ(pub.counters().poses, expected.size());
+}
+
+// With the motion filter: the same keys and numbers as track --filter's rows (fit_x_mm .. vx_mm_s ..).
+TEST(PosePublisher, MotionFilterLinesAreTheJsonLinesRows) {
+  const std::vector<std::string> expected = jsonl_rows(120, MotionModel::kConstantVelocity);
+  Session s(simulated(120, MotionModel::kConstantVelocity));
+  PosePublisherOptions o = options();
+  o.motion = true;
+  PosePublisher pub(s.array().size(), o);
+  PoseSubscription sub(pub);
+  std::string line;
+  std::size_t i = 0;
+  s.run([&](const SessionFrame& f) {
+    pub.publish(f, s);
+    ASSERT_EQ(sub.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);
+    EXPECT_EQ(line, expected.at(i));
+    ++i;
+  });
+  ASSERT_EQ(i, expected.size());
+  const nlohmann::json last = nlohmann::json::parse(expected.back());
+  for (const char* key : {"fit_x_mm", "vx_mm_s", "filter_err_mm"}) EXPECT_TRUE(last.contains(key)) << key;
+  EXPECT_TRUE(last.at("vx_mm_s").is_number()) << expected.back();
 }
 
 TEST(PosePublisher, PublishingAllocatesNothing) {
