@@ -3,10 +3,10 @@
 #include <fmt/compile.h>
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cmath>
 #include <cstring>
-#include <algorithm>
 #include <exception>
 #include <iterator>
 #include <utility>
@@ -94,6 +94,23 @@ std::vector<Column> multi_pose_columns(int magnets, bool no_timing, bool truth) 
   }
   return c;
 }
+
+std::vector<Column> motion_columns(bool truth) {
+  std::vector<Column> c;
+  for (const char* n : {"fit_x_mm", "fit_y_mm", "fit_z_mm"}) c.push_back({n, ".4f"});
+  for (const char* n : {"vx_mm_s", "vy_mm_s", "vz_mm_s"}) c.push_back({n, ".3f"});
+  if (truth) c.push_back({"filter_err_mm", ".5f"});
+  return c;
+}
+
+namespace {
+std::vector<Column> all_pose_columns(bool no_timing, bool truth, bool motion) {
+  std::vector<Column> c = pose_columns(no_timing, truth);
+  if (motion)
+    for (Column& m : motion_columns(truth)) c.push_back(std::move(m));
+  return c;
+}
+}  // namespace
 
 std::vector<Column> stream_columns(std::size_t sensors, bool field) {
   std::vector<Column> c{{"time_s", ".6f"}, {"seq", ".0f"}};
@@ -215,11 +232,17 @@ const char* status_name(TrackStatus s) noexcept {
   return "unknown";
 }
 
-PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int magnets)
-    : writer_(out, format, multi_pose_columns(magnets, no_timing, truth)),
+PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int magnets, int motion_lag)
+    : writer_(out, format,
+              magnets > 1 ? multi_pose_columns(magnets, no_timing, truth) : all_pose_columns(no_timing, truth, motion_lag >= 0)),
       no_timing_(no_timing),
       truth_(truth),
-      magnets_(std::max(1, std::min(magnets, kMaxDipoles))) {}
+      magnets_(std::max(1, std::min(magnets, kMaxDipoles))),
+      // The motion filter runs with one magnet only (the Session refuses it with several).
+      motion_lag_(magnets_ > 1 ? -1 : motion_lag) {
+  motion_at_ = pose_columns(no_timing, truth).size() - 1;  // the text column "status" takes no value
+  if (motion_lag_ > 0) held_.resize(static_cast<std::size_t>(motion_lag_) + 1);
+}
 
 void PoseRowWriter::write_multi(const SessionFrame& f) noexcept {
   constexpr double kRadToDeg = 57.29577951308232;
@@ -227,7 +250,7 @@ void PoseRowWriter::write_multi(const SessionFrame& f) noexcept {
   const double nan = std::nan("");
   const bool have_model = pose.status != TrackStatus::kInvalidFrame;
   std::size_t n = 0;
-  auto put = [&](double x) { values_[n++] = x; };
+  auto put = [&](double x) { multi_values_[n++] = x; };
   std::array<std::string_view, kMaxDipoles + 1> texts{};
   put(f.time_s);
   put(static_cast<double>(f.raw->sequence));
@@ -268,7 +291,7 @@ void PoseRowWriter::write_multi(const SessionFrame& f) noexcept {
     }
     for (int a = 0; a < 3; ++a) put(f.truth != nullptr ? f.truth->background(a) * 1e6 : nan);
   }
-  writer_.write(std::span<const double>(values_.data(), n),
+  writer_.write(std::span<const double>(multi_values_.data(), n),
                 std::span<const std::string_view>(texts.data(), static_cast<std::size_t>(magnets_) + 1));
 }
 
@@ -311,22 +334,111 @@ std::size_t pose_row_values(const SessionFrame& f, bool no_timing, bool truth, s
   }
   return n;
 }
+
+// Puts estimate e into a pose row's pose and motion columns (motion_columns() from index motion_at; the
+// fit's position moved to fit_*_mm first).
+void apply_motion(const MotionEstimate& e, std::span<double> values, std::size_t motion_at, bool no_timing, bool truth) noexcept {
+  constexpr double kRadToDeg = 57.29577951308232;
+  const double nan = std::nan("");
+  for (int i = 0; i < 3; ++i) values[motion_at + static_cast<std::size_t>(i)] = values[2 + static_cast<std::size_t>(i)];
+  if (!e.valid) {
+    for (int i = 0; i < 3; ++i) values[motion_at + 3 + static_cast<std::size_t>(i)] = nan;
+    if (truth) values[motion_at + 6] = nan;
+    return;
+  }
+  for (int i = 0; i < 3; ++i) {
+    const auto u = static_cast<std::size_t>(i);
+    values[2 + u] = e.position(i) * 1e3;
+    values[5 + u] = e.moment(i);
+    values[16 + u] = e.sigma_position(i) * 1e3;
+    values[motion_at + 3 + u] = e.velocity(i) * 1e3;
+  }
+  const double mn = e.moment.norm();
+  values[8] = mn;
+  values[9] = mn > 0 ? std::acos(std::clamp(e.moment.z() / mn, -1.0, 1.0)) * kRadToDeg : nan;
+  values[10] = std::atan2(e.moment.y(), e.moment.x()) * kRadToDeg;
+  if (truth) {
+    // true_x_mm .. true_z_mm follow the timing column.
+    const std::size_t t = 21 + (no_timing ? 0u : 1u);
+    double e2 = 0.0;
+    for (std::size_t i = 0; i < 3; ++i) e2 += std::pow(values[2 + i] - values[t + i], 2);
+    values[motion_at + 6] = std::sqrt(e2);
+  }
+}
+
+// The motion columns' place holders (nan) after a pose row of n values; returns the new count.
+std::size_t add_motion_values(std::span<double> values, std::size_t n, bool truth) noexcept {
+  const std::size_t m = truth ? 7 : 6;
+  for (std::size_t i = 0; i < m; ++i) values[n + i] = std::nan("");
+  return n + m;
+}
 }  // namespace
+
+std::size_t PoseRowWriter::fill(const SessionFrame& f, Values& values) const noexcept {
+  const std::size_t n = pose_row_values(f, no_timing_, truth_, values);
+  return motion_lag_ >= 0 ? add_motion_values(values, n, truth_) : n;
+}
+
+void PoseRowWriter::apply(const MotionEstimate& e, Values& values) const noexcept {
+  apply_motion(e, values, motion_at_, no_timing_, truth_);
+}
 
 void PoseRowWriter::write(const SessionFrame& f) noexcept {
   if (magnets_ > 1) {
     if (f.poses != nullptr) write_multi(f);
     return;
   }
-  const std::size_t n = pose_row_values(f, no_timing_, truth_, values_);
-  writer_.write(std::span<const double>(values_.data(), n), status_name(f.pose->status));
+  if (motion_lag_ <= 0) {
+    const std::size_t n = fill(f, values_);
+    if (motion_lag_ == 0) apply(f.pose->motion, values_);
+    writer_.write(std::span<const double>(values_.data(), n), status_name(f.pose->status));
+    return;
+  }
+  // Smoother: hold this row; the smoother's estimate of the oldest held row is now final.
+  if (count_ == held_.size()) emit_oldest(&f.pose->smoothed);
+  Held& h = held_[(head_ + count_) % held_.size()];
+  h.count = fill(f, h.values);
+  h.sequence = f.raw->sequence;
+  h.status = status_name(f.pose->status);
+  ++count_;
+  if (count_ == held_.size()) emit_oldest(&f.pose->smoothed);
 }
 
-PoseJsonFormatter::PoseJsonFormatter(bool no_timing, bool truth)
-    : writer_(nullptr, OutputFormat::kJsonl, pose_columns(no_timing, truth)), no_timing_(no_timing), truth_(truth) {}
+void PoseRowWriter::emit_oldest(const MotionEstimate* smoothed) noexcept {
+  if (count_ == 0) return;
+  Held& h = held_[head_];
+  const MotionEstimate none;
+  apply(smoothed != nullptr && smoothed->valid && smoothed->sequence == h.sequence ? *smoothed : none, h.values);
+  writer_.write(std::span<const double>(h.values.data(), h.count), h.status);
+  head_ = (head_ + 1) % held_.size();
+  --count_;
+}
+
+void PoseRowWriter::finish(MotionFilter* filter) noexcept {
+  if (motion_lag_ <= 0) return;
+  MotionEstimate e;
+  while (count_ > 0) {
+    bool have = false;
+    // The filter's remaining estimates come oldest first; skip any older than the oldest held row.
+    while (filter != nullptr && (have = filter->finish(&e)) && e.sequence < held_[head_].sequence) {
+    }
+    emit_oldest(have ? &e : nullptr);
+  }
+}
+
+PoseJsonFormatter::PoseJsonFormatter(bool no_timing, bool truth, bool motion)
+    : writer_(nullptr, OutputFormat::kJsonl, all_pose_columns(no_timing, truth, motion)),
+      no_timing_(no_timing),
+      truth_(truth),
+      motion_(motion),
+      motion_at_(pose_columns(no_timing, truth).size() - 1) {}
 
 std::string_view PoseJsonFormatter::format(const SessionFrame& f) noexcept {
-  const std::size_t n = pose_row_values(f, no_timing_, truth_, values_);
+  std::size_t n = pose_row_values(f, no_timing_, truth_, values_);
+  if (motion_) {
+    n = add_motion_values(values_, n, truth_);
+    apply_motion(f.pose->motion, values_, motion_at_, no_timing_, truth_);
+  }
   const std::string_view status = status_name(f.pose->status);
   std::string_view row = writer_.format_row(std::span<const double>(values_.data(), n),
                                             std::span<const std::string_view>(&status, 1));

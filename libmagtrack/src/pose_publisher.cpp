@@ -37,7 +37,7 @@ void futex_wake_all(std::atomic<std::uint32_t>& word) {
 }  // namespace
 
 PosePublisher::PosePublisher(std::size_t sensors, const PosePublisherOptions& options)
-    : formatter_(options.no_timing, options.truth),
+    : formatter_(options.no_timing, options.truth, options.motion),
       slots_(options.slots < 2 ? 2 : options.slots),
       slot_words_((options.slot_bytes + 7) / 8),
       ring_(std::make_unique<std::atomic<std::uint64_t>[]>(slots_ * (kHeaderWords + slot_words_))) {

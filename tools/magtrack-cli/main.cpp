@@ -78,9 +78,10 @@ enum class Sources { kSimulatedOnly, kAlsoASource };
 void add_sim_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg, std::string* format, Sources sources) {
   const bool source = sources == Sources::kAlsoASource;
   cmd->add_option("--scene", cfg.scene,
-                  "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6), two-magnets, "
-                  "three-magnets (crossing paths, on their own arrays unless --array)")
-      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "two-magnets", "three-magnets"}))
+                  "Simulated scene: circle (paper Fig. 5), static, zsweep (Fig. 7), rotating (Fig. 6), fast-circle "
+                  "(Fig. 5's circle at 2 turns/s), two-magnets, three-magnets (crossing paths, on their own arrays "
+                  "unless --array)")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "fast-circle", "two-magnets", "three-magnets"}))
       ->capture_default_str();
   cmd->add_option("--magnets", cfg.magnets,
                   "Magnets to track, 1..4 (N > 1: the columns of magnet i are prefixed m<i>_, docs/cli.md)")
@@ -168,6 +169,22 @@ CLI::Option* add_tracking_options(CLI::App* cmd, magtrack::cli::TrackConfig& cfg
   cmd->add_flag("--busy-poll", cfg.busy_poll,
                 "Source: wait for bytes by spinning on non-blocking reads instead of sleeping (lowest latency; "
                 "burns a whole CPU core while it runs; docs/cli.md, Speed)");
+  cmd->add_option("--magnet", cfg.magnet,
+                  "The fit's magnet model: dipole (a point dipole), sphere (exactly a dipole), or cylinder:D_mm,H_mm "
+                  "(an axially magnetised cylinder, closed form); simulated: also the simulated magnet's")
+      ->capture_default_str();
+  cmd->add_option("--sim-magnet", cfg.sim_magnet,
+                  "Simulated: the simulated magnet's model, when it differs from --magnet (e.g. cylinder:2,0.5 data "
+                  "fitted as a dipole)");
+  cmd->add_option("--filter", cfg.filter,
+                  "Motion filter on the pose (one magnet): none, cv (constant-velocity Kalman) or ca (constant "
+                  "acceleration); its estimate fills x_mm.. sz_mm and the moment, its prediction warm-starts the fit; "
+                  "adds fit_x_mm.. and vx_mm_s.. (docs/cli.md, Motion filter)")
+      ->check(CLI::IsMember({"none", "cv", "ca"}))
+      ->capture_default_str();
+  cmd->add_flag("--smooth{10}", cfg.smooth_lag,
+                "Fixed-lag smoother (one magnet): --smooth (10 frames) or --smooth=N; rows come out N frames late "
+                "with the smoothed pose (implies --filter cv unless --filter is given)");
   cmd->add_option("--max-clients", cfg.max_clients, "Live view: event streams served at once (more are refused)")
       ->check(CLI::Range(1, 64))
       ->capture_default_str();
@@ -253,8 +270,8 @@ void register_record(CLI::App& app) {
   record->add_option("--duration", record_cfg.duration_s, "Stop after this many seconds (0: no limit)")
       ->check(number_in(0.0, 1e7, false, "s"))
       ->capture_default_str();
-  record->add_option("--scene", record_cfg.scene, "Simulated scene: circle, static, zsweep, rotating")
-      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating"}))
+  record->add_option("--scene", record_cfg.scene, "Simulated scene: circle, static, zsweep, rotating, fast-circle")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "fast-circle"}))
       ->capture_default_str();
   record->add_option("--rate", record_cfg.rate_hz, "Simulated frame rate, Hz (raw byte sources: the pace of --realtime)")
       ->check(kRateHz)

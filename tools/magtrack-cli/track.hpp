@@ -68,6 +68,12 @@ struct TrackConfig {
   std::size_t max_clients = 8;    // event streams at once
   bool rows = true;               // write pose rows (`view` writes none)
   bool serve_after_end = false;   // `view`: keep serving the last pose after the source ends, until Ctrl-C
+  // The fit's magnet model (parse_magnet_model: dipole, sphere, cylinder:D_mm,H_mm); simulate: also the
+  // simulated magnet's, unless sim_magnet gives another.
+  std::string magnet = "dipole";
+  std::string sim_magnet;
+  std::string filter = "none";  // motion filter: none, cv, ca
+  int smooth_lag = 0;           // fixed-lag smoother, frames (0: off; on: the filter defaults to cv)
 };
 
 // The array of --array FILE (the paper's 3 + 5 array when empty); a bad file is a UsageError that says

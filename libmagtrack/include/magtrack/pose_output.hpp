@@ -43,6 +43,10 @@ MAGTRACK_EXPORT std::vector<Column> pose_columns(bool no_timing, bool truth);
 // m<i>_crb_mm, then true_b0x_uT true_b0y_uT true_b0z_uT. The status columns are the text columns.
 // magnets = 1 gives pose_columns().
 MAGTRACK_EXPORT std::vector<Column> multi_pose_columns(int magnets, bool no_timing, bool truth);
+// With a motion filter, appended to those: fit_x_mm fit_y_mm fit_z_mm (the fit's own position; x_mm ..
+// sz_mm and the moment columns then hold the filter's estimate) vx_mm_s vy_mm_s vz_mm_s (its velocity),
+// and filter_err_mm (its position error) when `truth`.
+MAGTRACK_EXPORT std::vector<Column> motion_columns(bool truth);
 
 // Readings (`stream`): time_s seq then x<k> y<k> z<k> per sensor column, counts; with `field`, the field
 // instead: bx<k>_uT by<k>_uT bz<k>_uT per array sensor (nan when not valid); then missing rejected.
@@ -97,35 +101,60 @@ class MAGTRACK_EXPORT RowWriter {
 };
 
 // Writes a session's tracked frames as pose rows (pose_columns(no_timing, truth)). No allocation.
+// motion_lag >= 0: the tracker runs a motion filter; its estimate fills the pose columns and
+// motion_columns(truth) are added. motion_lag > 0: its fixed-lag smoother's, and every row goes out
+// motion_lag frames late (held in a ring allocated here); finish() writes the last ones.
 class MAGTRACK_EXPORT PoseRowWriter {
  public:
-  // magnets > 1: the rows of multi_pose_columns() from SessionFrame::poses.
-  PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int magnets = 1);
+  // magnets > 1: the rows of multi_pose_columns() from SessionFrame::poses (no motion filter: motion_lag
+  // is then ignored).
+  PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing, bool truth, int magnets = 1, int motion_lag = -1);
   // frame.pose (one magnet) or frame.poses (several) must be set (a tracking session).
   void write(const SessionFrame& frame) noexcept;
+  // With the smoother: the rows still held, with the smoother's last estimates from `filter`.
+  void finish(MotionFilter* filter) noexcept;
   void flush() { writer_.flush(); }
   std::uint64_t rows() const { return writer_.rows(); }
 
  private:
+  using Values = std::array<double, 48>;
+  struct Held {
+    Values values{};
+    std::size_t count = 0;
+    std::uint64_t sequence = 0;
+    const char* status = "";
+  };
   void write_multi(const SessionFrame& frame) noexcept;
+  std::size_t fill(const SessionFrame& frame, Values& values) const noexcept;
+  // Puts estimate e into a row's pose and motion columns (the fit's position moved to fit_*_mm first).
+  void apply(const MotionEstimate& e, Values& values) const noexcept;
+  void emit_oldest(const MotionEstimate* smoothed) noexcept;
+
   RowWriter writer_;
   bool no_timing_, truth_;
   int magnets_ = 1;
-  std::array<double, 160> values_{};
+  int motion_lag_;
+  std::size_t motion_at_ = 0;  // index of fit_x_mm
+  Values values_{};
+  std::array<double, 160> multi_values_{};
+  std::vector<Held> held_;  // ring of motion_lag + 1 rows
+  std::size_t head_ = 0, count_ = 0;
 };
 
 // One pose as one JSON object, the same keys and numbers as a JSON Lines row of PoseRowWriter (without
-// the newline): what a live stream sends per frame. No allocation once its buffer has grown.
+// the newline): what a live stream sends per frame. `motion`: with the motion filter's columns (its
+// estimate, as PoseRowWriter with motion_lag 0). No allocation once its buffer has grown.
 class MAGTRACK_EXPORT PoseJsonFormatter {
  public:
-  PoseJsonFormatter(bool no_timing, bool truth);
+  PoseJsonFormatter(bool no_timing, bool truth, bool motion = false);
   // frame.pose must be set. Valid until the next call.
   std::string_view format(const SessionFrame& frame) noexcept;
   const std::vector<Column>& columns() const { return writer_.columns(); }
 
  private:
   RowWriter writer_;
-  bool no_timing_, truth_;
+  bool no_timing_, truth_, motion_;
+  std::size_t motion_at_;
   std::array<double, 48> values_{};
 };
 
