@@ -23,6 +23,7 @@
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
 #include "calibration_sets.hpp"
+#include "cli_run.hpp"
 
 namespace magtrack {
 namespace {
@@ -31,18 +32,9 @@ namespace fs = std::filesystem;
 
 const std::string kTool = MAGTRACK_BINARY_DIR "/tools/magtrack-calibrate";
 
-struct ToolRun {
-  int exit_code = -1;  // -1: did not exit normally (a crash)
-  std::string out;
-  std::string err;
-};
+using ToolRun = magtrack::testing::CliRun;
 
-std::string read_text(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+std::string read_text(const fs::path& p) { return magtrack::testing::slurp_file(p); }
 
 void write_bytes(const fs::path& p, const std::string& bytes) {
   std::ofstream out(p, std::ios::binary | std::ios::trunc);
@@ -53,27 +45,11 @@ void write_bytes(const fs::path& p, const std::vector<std::uint8_t>& bytes) {
   write_bytes(p, std::string(bytes.begin(), bytes.end()));
 }
 
-fs::path scratch_dir() {
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  fs::path dir = fs::temp_directory_path() / (std::string("magtrack_calibrate_test_") + std::to_string(getpid()) +
-                                              "_" + info->test_suite_name() + "_" + info->name());
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir;
-}
+fs::path scratch_dir() { return magtrack::testing::test_scratch_dir("magtrack_calibrate_test_"); }
 
 // Runs the tool with `args` (shell syntax) in `dir`.
 ToolRun run_tool(const fs::path& dir, const std::string& args) {
-  const fs::path out = dir / "stdout.txt";
-  const fs::path err = dir / "stderr.txt";
-  const std::string cmd =
-      "cd '" + dir.string() + "' && '" + kTool + "' " + args + " >'" + out.string() + "' 2>'" + err.string() + "'";
-  const int status = std::system(cmd.c_str());
-  ToolRun r;
-  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  r.out = read_text(out);
-  r.err = read_text(err);
-  return r;
+  return magtrack::testing::run_in(dir, "'" + kTool + "' " + args);
 }
 
 bool contains(const std::string& s, const std::string& needle) { return s.find(needle) != std::string::npos; }

@@ -25,6 +25,7 @@
 #include "magtrack/recording.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
+#include "cli_run.hpp"
 
 namespace {
 
@@ -32,42 +33,27 @@ namespace fs = std::filesystem;
 
 const std::string kCli = MAGTRACK_BINARY_DIR "/tools/magtrack-cli";
 
-struct CliRun {
-  int exit_code = -1;
-  std::string out;
-  std::string err;
-};
+using magtrack::testing::CliRun;
 
-std::string read_file(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+std::string read_file(const fs::path& p) { return magtrack::testing::slurp_file(p); }
 
+// The test's folder; every run of one test shares it (a test writes a file, then reads it with the CLI).
 fs::path scratch_dir() {
+  static std::string made_for;
   const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  // The pid keeps concurrent runs (two build trees, or ctest -j) out of each other's files.
-  fs::path dir = fs::temp_directory_path() / (std::string("magtrack_cli_test_") + std::to_string(getpid()) + "_" +
-                                              info->test_suite_name() + "_" + info->name());
-  fs::create_directories(dir);
+  const fs::path dir = fs::temp_directory_path() / (std::string("magtrack_cli_test_") + std::to_string(getpid()) + "_" +
+                                                    info->test_suite_name() + "_" + info->name());
+  if (made_for != dir.string()) {
+    made_for = dir.string();
+    return magtrack::testing::test_scratch_dir("magtrack_cli_test_");
+  }
   return dir;
 }
 
-// Runs magtrack-cli with `args` (shell syntax) in a scratch directory, its stdin a pipe from `producer`
+// Runs magtrack-cli with `args` (shell syntax) in the test's folder, its stdin a pipe from `producer`
 // (a shell command run there) when one is given; captures stdout and stderr.
 CliRun run_cli_piped(const std::string& producer, const std::string& args) {
-  const fs::path dir = scratch_dir();
-  const fs::path out = dir / "stdout.txt";
-  const fs::path err = dir / "stderr.txt";
-  const std::string cmd = "cd '" + dir.string() + "' && " + (producer.empty() ? "" : producer + " | ") + "'" + kCli +
-                          "' " + args + " >'" + out.string() + "' 2>'" + err.string() + "'";
-  const int status = std::system(cmd.c_str());
-  CliRun r;
-  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  r.out = read_file(out);
-  r.err = read_file(err);
-  return r;
+  return magtrack::testing::run_piped_in(scratch_dir(), producer, "'" + kCli + "' " + args);
 }
 
 CliRun run_cli(const std::string& args) { return run_cli_piped("", args); }

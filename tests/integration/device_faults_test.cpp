@@ -23,6 +23,7 @@
 #include <thread>
 #include <vector>
 
+#include "cli_run.hpp"
 #include "process.hpp"
 
 namespace {
@@ -36,10 +37,7 @@ using namespace std::chrono_literals;
 const std::string kBin = MAGTRACK_BINARY_DIR;
 const std::string kSim = kBin + "/firmware-host/magtrack-fw-sim";
 
-struct ShellRun {
-  int exit_code = -1;
-  std::string out, err;
-};
+using ShellRun = magtrack::testing::CliRun;
 
 // The board's books (LinkFaults::report()).
 struct LinkBooks {
@@ -107,25 +105,12 @@ bool parse_host(const std::string& err, const std::string& csv, HostBooks& h) {
 
 class DeviceFaults : public ::testing::Test {
  protected:
-  void SetUp() override {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    dir_ = fs::temp_directory_path() / ("magtrack_faults_" + std::to_string(::getpid()) + "_" + info->name());
-    fs::create_directories(dir_);
-  }
+  void SetUp() override { dir_ = magtrack::testing::test_scratch_dir("magtrack_faults_"); }
   void TearDown() override { fs::remove_all(dir_); }
 
   // A shell command line in the scratch folder, the build's tools first on PATH.
   ShellRun sh(const std::string& line) {
-    const fs::path out = dir_ / "stdout.txt", err = dir_ / "stderr.txt";
-    const std::string cmd = "cd '" + dir_.string() + "' && PATH='" + kBin + "/tools:" + kBin +
-                            "/firmware-host':\"$PATH\" && { " + line + " ; } >'" + out.string() + "' 2>'" +
-                            err.string() + "' </dev/null";
-    const int status = std::system(cmd.c_str());
-    ShellRun r;
-    r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = slurp_file(out);
-    r.err = slurp_file(err);
-    return r;
+    return magtrack::testing::run_in(dir_, magtrack::testing::with_build_tools_on_path(kBin, line));
   }
 
   // Tracks the simulated paper circle (seed 4, its exact calibration) through a link with `faults`.

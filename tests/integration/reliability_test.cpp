@@ -24,6 +24,7 @@
 #include "magtrack/recording.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/sim_device.hpp"
+#include "cli_run.hpp"
 #include "process.hpp"
 
 namespace {
@@ -35,34 +36,18 @@ using ::testing::Not;
 const std::string kCli = MAGTRACK_BINARY_DIR "/tools/magtrack-cli";
 const std::string kCalibrate = MAGTRACK_BINARY_DIR "/tools/magtrack-calibrate";
 
-struct ToolRun {
-  int exit_code = -1;
-  std::string out, err;
-};
+using ToolRun = magtrack::testing::CliRun;
 
 std::string slurp(const fs::path& p) { return magtrack::testing::slurp_file(p); }
 
 class Reliability : public ::testing::Test {
  protected:
-  void SetUp() override {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    dir_ = fs::temp_directory_path() / ("magtrack_reliability_" + std::to_string(::getpid()) + "_" + info->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
+  void SetUp() override { dir_ = magtrack::testing::test_scratch_dir("magtrack_reliability_"); }
   void TearDown() override { fs::remove_all(dir_); }
 
   // Runs `program args` (shell syntax) in the scratch folder, stdin from /dev/null.
   ToolRun run_tool(const std::string& program, const std::string& args) {
-    const fs::path out = dir_ / ".stdout", err = dir_ / ".stderr";
-    const std::string cmd = "cd '" + dir_.string() + "' && '" + program + "' " + args + " >'" + out.string() +
-                            "' 2>'" + err.string() + "' </dev/null";
-    const int status = std::system(cmd.c_str());
-    ToolRun r;
-    r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = slurp(out);
-    r.err = slurp(err);
-    return r;
+    return magtrack::testing::run_in(dir_, "'" + program + "' " + args);
   }
   ToolRun cli(const std::string& args) { return run_tool(kCli, args); }
   ToolRun calibrate(const std::string& args) { return run_tool(kCalibrate, args); }

@@ -33,6 +33,7 @@
 #include <magtrack/sim.hpp>
 #include <magtrack/transports.hpp>
 
+#include "cli_run.hpp"
 #include "process.hpp"
 
 namespace {
@@ -48,33 +49,17 @@ const std::string kBin = MAGTRACK_BINARY_DIR;
 const std::string kSim = kBin + "/firmware-host/magtrack-fw-sim";
 constexpr double kDeg = std::numbers::pi / 180.0;
 
-struct ShellRun {
-  int exit_code = -1;
-  std::string out, err;
-};
+using ShellRun = magtrack::testing::CliRun;
 
 class VirtualDevice : public ::testing::Test {
  protected:
-  void SetUp() override {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    dir_ = fs::temp_directory_path() / ("magtrack_vdev_" + std::to_string(::getpid()) + "_" + info->name());
-    fs::create_directories(dir_);
-  }
+  void SetUp() override { dir_ = magtrack::testing::test_scratch_dir("magtrack_vdev_"); }
   void TearDown() override { fs::remove_all(dir_); }
 
   // Runs a shell command line in the scratch folder with the build's tools first on PATH, so the
   // documented commands run as written.
   ShellRun sh(const std::string& line) {
-    const fs::path out = dir_ / "stdout.txt", err = dir_ / "stderr.txt";
-    const std::string cmd = "cd '" + dir_.string() + "' && PATH='" + kBin + "/tools:" + kBin +
-                            "/firmware-host':\"$PATH\" && { " + line + " ; } >'" + out.string() + "' 2>'" +
-                            err.string() + "' </dev/null";
-    const int status = std::system(cmd.c_str());
-    ShellRun r;
-    r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    r.out = slurp_file(out);
-    r.err = slurp_file(err);
-    return r;
+    return magtrack::testing::run_in(dir_, magtrack::testing::with_build_tools_on_path(kBin, line));
   }
 
   // `magtrack-fw-sim --listen tcp:127.0.0.1:PORT <args>` in the background on a free port, once it
