@@ -133,15 +133,7 @@ double fit_condition(const Eigen::Matrix3Xd& v, const Eigen::Vector3d& o, const 
     const Eigen::Vector3d b = t * d;
     const double nb = b.norm();
     if (!(nb > 0.0)) continue;
-    Eigen::Matrix<double, 9, 1> j;
-    j.head<3>() = t.transpose() * b / nb;
-    j(3) = -b(0) * d(0) / nb;
-    j(4) = -b(1) * d(0) / nb;
-    j(5) = -b(1) * d(1) / nb;
-    j(6) = -b(2) * d(0) / nb;
-    j(7) = -b(2) * d(1) / nb;
-    j(8) = -b(2) * d(2) / nb;
-    jtj.selfadjointView<Eigen::Lower>().rankUpdate(j);
+    jtj.selfadjointView<Eigen::Lower>().rankUpdate(calibration_detail::ellipsoid_jacobian_row(d, b, nb, t));
   }
   jtj = jtj.selfadjointView<Eigen::Lower>();
   const Eigen::Matrix<double, 9, 1> dg = jtj.diagonal();

@@ -18,7 +18,6 @@ namespace magtrack::calibration_detail {
 namespace {
 
 constexpr double kRadToDeg = 180.0 / std::numbers::pi;
-using Vector9d = Eigen::Matrix<double, 9, 1>;
 
 Vector9d pack(const Eigen::Vector3d& o, const Eigen::Matrix3d& t) {
   Vector9d p;
@@ -106,15 +105,7 @@ bool ellipsoid_covariance(const Eigen::Matrix3Xd& v, const Eigen::Vector3d& o, c
     const double w = robust_weight(r2, loss, loss_scale);
     sum_r2 += w * r2;
     sum_w += w;
-    Vector9d j;
-    j.head<3>() = t.transpose() * b / nb;
-    j(3) = -b(0) * d(0) / nb;
-    j(4) = -b(1) * d(0) / nb;
-    j(5) = -b(1) * d(1) / nb;
-    j(6) = -b(2) * d(0) / nb;
-    j(7) = -b(2) * d(1) / nb;
-    j(8) = -b(2) * d(2) / nb;
-    jtj.selfadjointView<Eigen::Lower>().rankUpdate(j, w);
+    jtj.selfadjointView<Eigen::Lower>().rankUpdate(ellipsoid_jacobian_row(d, b, nb, t), w);
   }
   if (!(sum_w > 9.0)) return false;
   jtj = jtj.selfadjointView<Eigen::Lower>();

@@ -29,6 +29,22 @@ namespace magtrack::calibration_detail {
 double robust_weight(double r2, RobustLoss loss, double a);
 
 using Matrix9d = Eigen::Matrix<double, 9, 9>;
+using Vector9d = Eigen::Matrix<double, 9, 1>;
+
+// The gradient of -|b| = -|T d| (d = V - O) in p = (O, t00 t10 t11 t20 t21 t22), the Stage-1 Jacobian row of
+// one reading; nb = |b| > 0. Shared by the covariance and the conditioning check so both see one model.
+inline Vector9d ellipsoid_jacobian_row(const Eigen::Vector3d& d, const Eigen::Vector3d& b, double nb,
+                                       const Eigen::Matrix3d& t) {
+  Vector9d j;
+  j.head<3>() = t.transpose() * b / nb;
+  j(3) = -b(0) * d(0) / nb;
+  j(4) = -b(1) * d(0) / nb;
+  j(5) = -b(1) * d(1) / nb;
+  j(6) = -b(2) * d(0) / nb;
+  j(7) = -b(2) * d(1) / nb;
+  j(8) = -b(2) * d(2) / nb;
+  return j;
+}
 
 // Cov(p) of one sensor's Stage 1 at (o, t); false when J^T J is singular (then cov is left untouched).
 bool ellipsoid_covariance(const Eigen::Matrix3Xd& v, const Eigen::Vector3d& o, const Eigen::Matrix3d& t, double b0,

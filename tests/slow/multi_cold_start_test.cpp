@@ -24,14 +24,7 @@
 namespace magtrack {
 namespace {
 
-Eigen::Vector3d random_unit(std::mt19937_64& rng) {
-  std::normal_distribution<double> n(0.0, 1.0);
-  Eigen::Vector3d v;
-  do {
-    v = Eigen::Vector3d(n(rng), n(rng), n(rng));
-  } while (v.norm() < 1e-6);
-  return v.normalized();
-}
+using testing::random_unit;
 
 TEST(MultiColdStart, FindsBothMagnetsAnywhereInTheWorkingVolume) {
   constexpr int kPoses = 2000;

@@ -19,6 +19,16 @@ inline DipoleState paper_static_truth(double z = 27e-3) {
   return s;
 }
 
+// A direction uniform on the sphere (normalised Gaussian draw).
+inline Eigen::Vector3d random_unit(std::mt19937_64& rng) {
+  std::normal_distribution<double> n(0.0, 1.0);
+  Eigen::Vector3d v;
+  do {
+    v = Eigen::Vector3d(n(rng), n(rng), n(rng));
+  } while (v.norm() < 1e-6);
+  return v.normalized();
+}
+
 // model field of `truth` plus white Gaussian noise of `sigma` per axis.
 inline void noisy_frame(const DipoleFit& fit, const DipoleState& truth, double sigma, std::mt19937_64& rng,
                         FieldFrame* frame) {

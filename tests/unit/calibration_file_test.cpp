@@ -21,6 +21,7 @@
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
 #include "calibration_sets.hpp"
+#include "expect_error.hpp"
 
 namespace magtrack {
 namespace {
@@ -35,15 +36,7 @@ CalibrationSet record(std::size_t n, std::uint64_t seed, const sim::SyntheticArr
 
 sim::SyntheticArray device() { return sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), 5); }
 
-// Expects f() to throw magtrack::Error whose message contains `needle`.
-void expect_error(const std::function<void()>& f, const std::string& needle) {
-  try {
-    f();
-    ADD_FAILURE() << "no error; expected one containing '" << needle << "'";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << "message: " << e.what();
-  }
-}
+using testing::expect_error;
 
 // ---- EEPROM image -------------------------------------------------------------------------------------
 TEST(CalImage, Crc16IsCcittFalse) {

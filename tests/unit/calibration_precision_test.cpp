@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "calibration_sets.hpp"
+#include "expect_error.hpp"
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/error.hpp"
 #include "magtrack/sim.hpp"
@@ -37,14 +38,7 @@ bool any_contains(const std::vector<std::string>& lines, const std::string& need
   return false;
 }
 
-void expect_error(const std::function<void()>& f, const std::string& needle) {
-  try {
-    f();
-    ADD_FAILURE() << "no error; expected one containing '" << needle << "'";
-  } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << "message: " << e.what();
-  }
-}
+using testing::expect_error;
 
 TEST(CalibrationPrecision, FullSphereReportsSigmasWithinTheGateAndNoAdvice) {
   const sim::SyntheticArray a = device();
