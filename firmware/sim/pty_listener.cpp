@@ -12,7 +12,7 @@
 
 namespace magtrack::fw::sim {
 
-PtyListener::PtyListener(Io& io) : io_(io) {
+PtyListener::PtyListener(Io& io) : link_(io) {
   master_ = ::posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK | O_CLOEXEC);
   if (master_ < 0 || ::grantpt(master_) != 0 || ::unlockpt(master_) != 0) {
     const std::string why = std::strerror(errno);
@@ -49,13 +49,10 @@ void PtyListener::pump_in(int timeout_ms) {
   if (present && !connected_) {  // a new host: what the board wrote meanwhile is stale for it
     connected_ = true;
     ++connections_;
-    if (faults_ != nullptr) faults_->restart();
-    std::uint8_t junk[1024];
-    while (io_.host_receive(junk, sizeof junk) != 0) {
-    }
+    link_.host_arrived();
   } else if (!present && connected_) {
     connected_ = false;
-    backlog_.clear();  // what a host that left had still queued is not for the next one
+    link_.host_left();
   }
   if (!connected_) {  // nothing to wait on but time: the hang-up stays until a host opens the slave
     if (timeout_ms > 0) ::poll(nullptr, 0, timeout_ms);
@@ -65,43 +62,29 @@ void PtyListener::pump_in(int timeout_ms) {
   if (::poll(&p, 1, timeout_ms) > 0 && (p.revents & POLLIN) != 0) {
     std::uint8_t in[512];
     const ssize_t n = ::read(master_, in, sizeof in);
-    if (n > 0) backlog_.insert(backlog_.end(), in, in + n);
+    if (n > 0) link_.from_host(in, static_cast<std::size_t>(n));
   }
-  feed_backlog();
+  link_.feed_backlog();
 }
 
-void PtyListener::feed_backlog() {
-  if (backlog_.empty()) return;
-  const std::size_t n = io_.host_send(backlog_.data(), backlog_.size());
-  backlog_.erase(backlog_.begin(), backlog_.begin() + static_cast<std::ptrdiff_t>(n));
+// A host that stops reading fills the pty's buffer: wait for it at most 2 s, then drop what is left.
+bool PtyListener::write_to_host(const std::uint8_t* out, std::size_t n) {
+  for (std::size_t sent = 0; sent < n;) {
+    const ssize_t w = ::write(master_, out + sent, n - sent);
+    if (w > 0) {
+      sent += static_cast<std::size_t>(w);
+      continue;
+    }
+    if (w < 0 && errno == EINTR) continue;
+    pollfd p{master_, POLLOUT, 0};
+    if (w < 0 && errno == EAGAIN && ::poll(&p, 1, 2000) > 0 && (p.revents & POLLOUT) != 0) continue;
+    break;
+  }
+  return true;  // the host stays (the hang-up check sees it leave)
 }
 
 void PtyListener::pump_out(std::uint64_t now_ms) {
-  feed_backlog();
-  std::uint8_t board[1024];
-  for (std::size_t got; (got = io_.host_receive(board, sizeof board)) != 0;) {
-    if (!connected_) continue;  // nobody has the slave open: dropped
-    const std::uint8_t* out = board;
-    std::size_t n = got;
-    if (faults_ != nullptr) {
-      faulty_.clear();
-      faults_->apply(board, got, now_ms, faulty_);
-      out = faulty_.data();
-      n = faulty_.size();
-    }
-    // A host that stops reading fills the pty's buffer: wait for it at most 2 s, then drop what is left.
-    for (std::size_t sent = 0; sent < n;) {
-      const ssize_t w = ::write(master_, out + sent, n - sent);
-      if (w > 0) {
-        sent += static_cast<std::size_t>(w);
-        continue;
-      }
-      if (w < 0 && errno == EINTR) continue;
-      pollfd p{master_, POLLOUT, 0};
-      if (w < 0 && errno == EAGAIN && ::poll(&p, 1, 2000) > 0 && (p.revents & POLLOUT) != 0) continue;
-      break;
-    }
-  }
+  link_.to_host(now_ms, connected_, [this](const std::uint8_t* out, std::size_t n) { return write_to_host(out, n); });
 }
 
 }  // namespace magtrack::fw::sim

@@ -8,14 +8,13 @@
 #include <string>
 #include <vector>
 
-#include "sim/link_faults.hpp"
-#include "util/ring_buffer.hpp"
+#include "sim/host_link.hpp"
 
 namespace magtrack::fw::sim {
 
 class PtyListener {
  public:
-  using Io = util::RingTransport<8192, 1024>;
+  using Io = HostLink::Io;
 
   // Creates the pseudo-terminal; throws std::runtime_error saying why when it cannot.
   explicit PtyListener(Io& io);
@@ -31,19 +30,17 @@ class PtyListener {
   void pump_in(int timeout_ms);
   // Sends what the board wrote (at board time now_ms) to the host, or drops it when none has the slave open.
   void pump_out(std::uint64_t now_ms);
-  void set_faults(LinkFaults* faults) { faults_ = faults; }
+  void set_faults(LinkFaults* faults) { link_.set_faults(faults); }
 
  private:
   bool host_present();  // a host has the slave open (the master sees no hang-up)
-  void feed_backlog();
+  bool write_to_host(const std::uint8_t* data, std::size_t n);
 
-  Io& io_;
+  HostLink link_;
   int master_ = -1;
   std::string path_;
   bool connected_ = false;
   std::uint64_t connections_ = 0;
-  std::vector<std::uint8_t> backlog_, faulty_;
-  LinkFaults* faults_ = nullptr;
 };
 
 }  // namespace magtrack::fw::sim

@@ -50,7 +50,7 @@ bool parse_listen_spec(const std::string& spec, std::string& host, std::uint16_t
   return true;
 }
 
-TcpListener::TcpListener(const std::string& host, std::uint16_t port, Io& io) : io_(io) {
+TcpListener::TcpListener(const std::string& host, std::uint16_t port, Io& io) : link_(io) {
   addrinfo hints{};
   hints.ai_family = AF_UNSPEC;
   hints.ai_socktype = SOCK_STREAM;
@@ -89,7 +89,7 @@ TcpListener::~TcpListener() {
 void TcpListener::drop_client() {
   if (client_ >= 0) ::close(client_);
   client_ = -1;
-  backlog_.clear();  // what a host that left had still queued is not for the next one
+  link_.host_left();
 }
 
 void TcpListener::pump_in(int timeout_ms) {
@@ -105,55 +105,37 @@ void TcpListener::pump_in(int timeout_ms) {
         ::setsockopt(fd, SOL_SOCKET, SO_SNDTIMEO, &limit, sizeof limit);
         client_ = fd;
         ++connections_;
-        if (faults_ != nullptr) faults_->restart();
-        // What the board wrote while nobody listened is stale for this host.
-        std::uint8_t junk[1024];
-        while (io_.host_receive(junk, sizeof junk) != 0) {
-        }
+        link_.host_arrived();
       }
     } else {
       std::uint8_t in[512];
       const ssize_t n = ::recv(client_, in, sizeof in, MSG_DONTWAIT);
-      if (n > 0) backlog_.insert(backlog_.end(), in, in + n);
+      if (n > 0) link_.from_host(in, static_cast<std::size_t>(n));
       else if (n == 0 || (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR)) drop_client();
     }
   }
-  feed_backlog();
+  link_.feed_backlog();
 }
 
-void TcpListener::feed_backlog() {
-  if (backlog_.empty()) return;
-  const std::size_t n = io_.host_send(backlog_.data(), backlog_.size());
-  backlog_.erase(backlog_.begin(), backlog_.begin() + static_cast<std::ptrdiff_t>(n));
+bool TcpListener::send_to_host(const std::uint8_t* out, std::size_t n) {
+  for (std::size_t sent = 0; sent < n;) {
+    const ssize_t w = ::send(client_, out + sent, n - sent, MSG_NOSIGNAL);
+    if (w > 0) {
+      sent += static_cast<std::size_t>(w);
+    } else if (!(w < 0 && errno == EINTR)) {
+      drop_client();  // gone, or not reading for 2 s
+      return false;
+    }
+  }
+  if (link_.planned_disconnect()) {
+    drop_client();
+    return false;
+  }
+  return true;
 }
 
 void TcpListener::pump_out(std::uint64_t now_ms) {
-  feed_backlog();
-  std::uint8_t board[1024];
-  for (std::size_t got; (got = io_.host_receive(board, sizeof board)) != 0;) {
-    if (client_ < 0) continue;  // nobody listening: dropped
-    const std::uint8_t* out = board;
-    std::size_t n = got;
-    if (faults_ != nullptr) {
-      faulty_.clear();
-      faults_->apply(board, got, now_ms, faulty_);
-      out = faulty_.data();
-      n = faulty_.size();
-    }
-    std::size_t sent = 0;
-    while (sent < n) {
-      const ssize_t w = ::send(client_, out + sent, n - sent, MSG_NOSIGNAL);
-      if (w > 0) {
-        sent += static_cast<std::size_t>(w);
-      } else if (w < 0 && errno == EINTR) {
-        continue;
-      } else {
-        drop_client();  // gone, or not reading for 2 s
-        break;
-      }
-    }
-    if (faults_ != nullptr && faults_->disconnected() && client_ >= 0) drop_client();
-  }
+  link_.to_host(now_ms, client_ >= 0, [this](const std::uint8_t* out, std::size_t n) { return send_to_host(out, n); });
 }
 
 }  // namespace magtrack::fw::sim

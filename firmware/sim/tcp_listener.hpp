@@ -8,8 +8,7 @@
 #include <string>
 #include <vector>
 
-#include "sim/link_faults.hpp"
-#include "util/ring_buffer.hpp"
+#include "sim/host_link.hpp"
 
 namespace magtrack::fw::sim {
 
@@ -18,7 +17,7 @@ bool parse_listen_spec(const std::string& spec, std::string& host, std::uint16_t
 
 class TcpListener {
  public:
-  using Io = util::RingTransport<8192, 1024>;
+  using Io = HostLink::Io;
 
   // Binds and listens; throws std::runtime_error saying why when it cannot (address in use, ...).
   TcpListener(const std::string& host, std::uint16_t port, Io& io);
@@ -37,20 +36,17 @@ class TcpListener {
   void pump_out(std::uint64_t now_ms);
   // The bytes to a host pass through `faults` (--fault); each connection starts its plan again, and a
   // planned disconnect closes the connection (the board runs on; the next host can connect).
-  void set_faults(LinkFaults* faults) { faults_ = faults; }
+  void set_faults(LinkFaults* faults) { link_.set_faults(faults); }
 
  private:
-  void feed_backlog();
   void drop_client();
+  bool send_to_host(const std::uint8_t* data, std::size_t n);
 
-  Io& io_;
+  HostLink link_;
   int listen_fd_ = -1;
   int client_ = -1;
   std::uint16_t port_ = 0;
   std::uint64_t connections_ = 0;
-  std::vector<std::uint8_t> backlog_;  // received, not yet taken by the board's small receive ring
-  LinkFaults* faults_ = nullptr;
-  std::vector<std::uint8_t> faulty_;  // the bytes after the faults
 };
 
 }  // namespace magtrack::fw::sim
