@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 
+#include "fake_usb_controller.hpp"
+
 #include <cstdint>
 #include <deque>
 #include <string>
@@ -12,40 +14,8 @@
 namespace magtrack::fw {
 namespace {
 
-using Bytes = std::vector<std::uint8_t>;
-
-class FakeController final : public hw::UsbDeviceController {
- public:
-  void set_address(std::uint8_t a) override { address = a; }
-  void open_endpoint(std::uint8_t ep, hw::UsbEpType, std::uint16_t max_packet) override {
-    opened.push_back(ep);
-    (void)max_packet;
-  }
-  bool write_packet(std::uint8_t ep, const std::uint8_t* data, std::size_t n) override {
-    if (pending[ep]) return false;
-    pending[ep] = true;
-    in[ep].push_back(Bytes(data, data + n));
-    return true;
-  }
-  void arm_out(std::uint8_t ep) override { armed[ep & 0x7F] = true; }
-  void stall(std::uint8_t ep) override {
-    stalls.push_back(ep);
-    if (ep == 0x81 && pending[1]) {  // a stalled IN endpoint drops its queued packet
-      in[1].pop_back();
-      pending[1] = false;
-    }
-  }
-  void clear_stall(std::uint8_t ep) override { cleared.push_back(ep); }
-  void set_pull_up(bool on) override { pull_up = on; ++pull_up_changes; }
-
-  std::uint8_t address = 0xFF;
-  bool pull_up = false;
-  unsigned pull_up_changes = 0;
-  std::vector<std::uint8_t> opened, stalls, cleared;
-  bool pending[4] = {};
-  bool armed[4] = {};
-  std::deque<Bytes> in[4];
-};
+using testing::Bytes;
+using FakeController = testing::FakeUsbController;
 
 class UsbCdcAcmTest : public ::testing::Test {
  protected:
@@ -213,7 +183,7 @@ TEST_F(UsbCdcAcmTest, BulkOutIsFlowControlled) {
   for (int i = 0; i < 64; ++i) packet[i] = static_cast<std::uint8_t>('a' + i % 26);
   int accepted = 0;
   while (usb.armed[1] && accepted < 20) {
-    usb.armed[1] = false;
+    usb.armed[1] = 0;
     cdc.on_out(1, packet, 64);
     ++accepted;
   }
@@ -283,7 +253,7 @@ TEST_F(UsbCdcAcmTest, AHaltedBulkOutIsNotArmedUntilCleared) {
   ASSERT_TRUE(control_write(0x02, 3, 0, 0x01));
   EXPECT_EQ(usb.stalls, (std::vector<std::uint8_t>{0x01}));
   EXPECT_EQ(control_read(0x82, 0, 0, 2, 0x01), (Bytes{1, 0}));
-  usb.armed[1] = false;
+  usb.armed[1] = 0;
   std::uint8_t got[8];
   EXPECT_EQ(cdc.read(got, 8), 0u);
   EXPECT_FALSE(usb.armed[1]);

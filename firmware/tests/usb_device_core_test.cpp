@@ -5,6 +5,8 @@
 
 #include <gtest/gtest.h>
 
+#include "fake_usb_controller.hpp"
+
 #include <cstdint>
 #include <deque>
 #include <string>
@@ -13,30 +15,8 @@
 namespace magtrack::fw {
 namespace {
 
-using Bytes = std::vector<std::uint8_t>;
-
-class FakeController final : public hw::UsbDeviceController {
- public:
-  void set_address(std::uint8_t a) override { address = a; }
-  void open_endpoint(std::uint8_t ep, hw::UsbEpType, std::uint16_t) override { opened.push_back(ep); }
-  bool write_packet(std::uint8_t ep, const std::uint8_t* data, std::size_t n) override {
-    if (pending[ep]) return false;
-    pending[ep] = true;
-    in[ep].push_back(Bytes(data, data + n));
-    return true;
-  }
-  void arm_out(std::uint8_t ep) override { ++armed[ep & 0x7F]; }
-  void stall(std::uint8_t ep) override { stalls.push_back(ep); }
-  void clear_stall(std::uint8_t ep) override { cleared.push_back(ep); }
-  void set_pull_up(bool on) override { pull_up = on; }
-
-  std::uint8_t address = 0xFF;
-  bool pull_up = false;
-  std::vector<std::uint8_t> opened, stalls, cleared;
-  bool pending[4] = {};
-  unsigned armed[4] = {};
-  std::deque<Bytes> in[4];
-};
+using testing::Bytes;
+using FakeController = testing::FakeUsbController;
 
 // A vendor-specific function: interface 0 with bulk 0x02 OUT and 0x83 IN.
 class VendorFunction final : public drivers::UsbFunction {
