@@ -112,14 +112,13 @@ bool is_recording_file(const std::string& path) {
 }
 
 std::vector<std::filesystem::path> files_read_by_source(std::string_view spec) {
+  // A plain path (track x.mtrec) becomes the spec open_source would open it as: one rule for both.
+  const std::string file_spec = file_spec_of(std::string(spec));
   TransportSpec parsed;
   try {
-    parsed = parse_transport_spec(spec);
+    parsed = parse_transport_spec(file_spec.empty() ? spec : std::string_view(file_spec));
   } catch (const Error&) {
-    // A plain path (track x.mtrec): the file it names.
-    std::error_code ec;
-    if (std::filesystem::exists(std::filesystem::path(spec), ec)) return {std::filesystem::path(spec)};
-    return {};
+    return {};  // no source open_source opens: it reads nothing
   }
   switch (parsed.kind) {
     case TransportSpec::Kind::kFile:
