@@ -179,6 +179,7 @@ struct DownloadOptions {
   std::string output;
   bool force = false;
   bool quiet = false;
+  ProgressMode progress = ProgressMode::kAuto;
 };
 
 int run_download(const DownloadOptions& o) {
@@ -194,23 +195,14 @@ int run_download(const DownloadOptions& o) {
   const auto cal = s.client->calibration_status();
   if (!cal)
     throw Error("the device holds no calibration recording: record one with 'magtrack-cli acquire' (or button P0)");
-  const bool bar = !o.quiet && ::isatty(STDERR_FILENO) == 1;
   const auto t0 = std::chrono::steady_clock::now();
   std::vector<std::uint8_t> image;
-  try {
-    image = s.client->download_image([&](std::size_t done, std::size_t total) {
-      if (!bar) return;
-      constexpr int kWidth = 40;
-      const double f = total == 0 ? 1.0 : static_cast<double>(done) / static_cast<double>(total);
-      const int filled = static_cast<int>(f * kWidth);
-      fmt::print(stderr, "\r  [{}{}] {:3.0f} %  {} / {} B", std::string(static_cast<std::size_t>(filled), '#'),
-                 std::string(static_cast<std::size_t>(kWidth - filled), '.'), 100.0 * f, done, total);
+  {
+    ProgressLine bar(progress_wanted(o.progress, o.quiet), "download", ProgressLine::Unit::kBytes);
+    image = s.client->download_image([&bar](std::size_t done, std::size_t total) {
+      bar.update(static_cast<double>(done), static_cast<double>(total));
     });
-  } catch (...) {
-    if (bar) fmt::print(stderr, "\n");
-    throw;
-  }
-  if (bar) fmt::print(stderr, "\n");
+  }  // the line ends here, also when the download throws
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   // Check it (magic, layout, CRC-16; docs/calibration-image.md) before it becomes a file anyone trusts.
   try {
@@ -333,36 +325,24 @@ struct UpdateOptions {
   std::string file;
   double wait_s = 10.0;
   bool quiet = false;
+  ProgressMode progress = ProgressMode::kAuto;
 };
 
-// One line per phase, redrawn in place ("erase  [####....]  2 / 3 sectors").
+// One progress line per phase ("erase  [####....]  2 / 3 sectors", then write and verify in bytes).
 class UpdateBar {
  public:
-  explicit UpdateBar(bool shown) : shown_(shown) {}
-  ~UpdateBar() { end_line(); }
-  UpdateBar(const UpdateBar&) = delete;
-  UpdateBar& operator=(const UpdateBar&) = delete;
-
+  explicit UpdateBar(bool shown) : line_(shown, "") {}
   void operator()(DfuPhase phase, std::size_t done, std::size_t total) {
-    if (!shown_) return;
-    if (phase != phase_) end_line();
-    phase_ = phase;
-    open_ = true;
-    constexpr int kWidth = 40;
-    const double f = total == 0 ? 1.0 : static_cast<double>(done) / static_cast<double>(total);
-    const int filled = static_cast<int>(f * kWidth);
-    fmt::print(stderr, "\r  {:<6} [{}{}] {:3.0f} %  {} / {} {}", dfu_phase_name(phase),
-               std::string(static_cast<std::size_t>(filled), '#'), std::string(static_cast<std::size_t>(kWidth - filled), '.'),
-               100.0 * f, done, total, phase == DfuPhase::kErase ? "sectors" : "B");
-  }
-  void end_line() {
-    if (open_) fmt::print(stderr, "\n");
-    open_ = false;
+    if (phase != phase_) {
+      phase_ = phase;
+      line_.next_phase(dfu_phase_name(phase), phase == DfuPhase::kErase ? ProgressLine::Unit::kCount : ProgressLine::Unit::kBytes,
+                       "sectors");
+    }
+    line_.update(static_cast<double>(done), static_cast<double>(total));
   }
 
  private:
-  bool shown_;
-  bool open_ = false;
+  ProgressLine line_;
   std::optional<DfuPhase> phase_;
 };
 
@@ -415,7 +395,7 @@ int run_update(const UpdateOptions& o) {
   const auto t0 = std::chrono::steady_clock::now();
   DfuFlashReport report;
   {
-    UpdateBar bar(!o.quiet && ::isatty(STDERR_FILENO) == 1);
+    UpdateBar bar(progress_wanted(o.progress, o.quiet));
     report = dfu_flash(*dfu, image, std::ref(bar));
   }
   dfu_leave(*dfu);
@@ -454,6 +434,7 @@ void register_device_commands(CLI::App& app) {
   download->add_option("-o,--output", download_opts.output, "Output file")->required();
   download->add_flag("--force", download_opts.force, "Overwrite the output file if it exists");
   download->add_flag("-q,--quiet", download_opts.quiet, "No progress bar and no summary");
+  add_progress_options(download, download_opts.progress, "the progress bar");
   download->footer("The image format is in docs/protocol.md. Example: magtrack-cli download -o cal.img\n");
   download->callback([] { run_and_exit([] { return run_download(download_opts); }); });
 
@@ -483,6 +464,7 @@ void register_device_commands(CLI::App& app) {
       ->check(magtrack::tools::number_in(0.0, 600.0, true, "s"))
       ->capture_default_str();
   update->add_flag("-q,--quiet", update_opts.quiet, "No progress bar and no summary");
+  add_progress_options(update, update_opts.progress, "the progress bars");
   update->footer("The board restarts into the STM32 ROM bootloader (USB DFU 0483:df11), the image is erased, written,\n"
                  "read back and started (docs/devices.md, \"Firmware update\"). Example: magtrack-cli update magtrack-fw.bin\n");
   update->callback([] { run_and_exit([] { return run_update(update_opts); }); });

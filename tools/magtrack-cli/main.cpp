@@ -212,6 +212,8 @@ void register_track(CLI::App& app) {
       track, track_cfg, &track_format, track_frames,
       "Frames to simulate (0: until Ctrl-C); with a source: at most this many (default all)");
   track->add_flag("--force", track_cfg.force, "Replace the output file if it exists (never an input)");
+  magtrack::cli::add_progress_options(track, track_cfg.progress,
+                       "the progress through a file source (bytes read of its size; in place of the live line)");
   track->add_option("-o,--output", track_cfg.output, "Output file; - for stdout")->capture_default_str();
   track->add_option("--serve", track_cfg.serve,
                     "Also serve the live view and the pose stream at [HOST:]PORT while writing rows (HOST: 127.0.0.1 "
@@ -270,8 +272,10 @@ void register_record(CLI::App& app) {
   record->add_option("--duration", record_cfg.duration_s, "Stop after this many seconds (0: no limit)")
       ->check(number_in(0.0, 1e7, false, "s"))
       ->capture_default_str();
-  record->add_option("--scene", record_cfg.scene, "Simulated scene: circle, static, zsweep, rotating, fast-circle")
-      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "fast-circle"}))
+  record->add_option("--scene", record_cfg.scene,
+                     "Simulated scene: circle, static, zsweep, rotating, fast-circle, two-magnets, three-magnets (the "
+                     "scenes of track --simulate; several magnets come with their own array, stored in the recording)")
+      ->check(CLI::IsMember({"circle", "static", "zsweep", "rotating", "fast-circle", "two-magnets", "three-magnets"}))
       ->capture_default_str();
   record->add_option("--rate", record_cfg.rate_hz, "Simulated frame rate, Hz (raw byte sources: the pace of --realtime)")
       ->check(kRateHz)
@@ -295,6 +299,7 @@ void register_record(CLI::App& app) {
       ->capture_default_str();
   add_silence_options(record, record_cfg.timeout_ms, record_cfg.silence_timeout_s);
   record->add_flag("-q,--quiet", record_cfg.quiet, "No summary on stderr");
+  magtrack::cli::add_progress_options(record, record_cfg.progress, "the progress (frames of --frames, else time of --duration)");
   record->footer("Examples:\n  magtrack-cli record --simulate --frames 10000 -o sim.mtrec\n"
                  "  magtrack-cli record file:capture.bin --device-id 'bench unit 3' -o capture.mtrec\n");
 

@@ -129,6 +129,39 @@ RecordingMetadata record_metadata(const RecordConfig& cfg, const Session& s) {
   return meta;
 }
 
+// record's progress: frames of --frames, else the time of --duration, else the frames so far. Checked per
+// frame by a countdown (ProgressLine::tick), the clock read rarely.
+class RecordProgress {
+ public:
+  RecordProgress(const RecordConfig& cfg, const Session& s)
+      : session_(s),
+        by_time_(cfg.frames == 0 && cfg.duration_s > 0.0),
+        total_(cfg.frames != 0 ? static_cast<double>(cfg.frames) : cfg.duration_s),
+        start_(std::chrono::steady_clock::now()),
+        line_(progress_wanted(cfg.progress, cfg.quiet), "record",
+              by_time_ ? ProgressLine::Unit::kSeconds : ProgressLine::Unit::kCount, "frames") {}
+  ~RecordProgress() {
+    line_.set_final(done(), total_);
+    line_.finish();
+  }
+  RecordProgress(const RecordProgress&) = delete;
+  RecordProgress& operator=(const RecordProgress&) = delete;
+  void tick() {
+    if (line_.tick()) line_.update(done(), total_);
+  }
+
+ private:
+  double done() const {
+    if (!by_time_) return static_cast<double>(session_.counters().frames);
+    return std::min(std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count(), total_);
+  }
+  const Session& session_;
+  bool by_time_;
+  double total_;  // 0: not known
+  std::chrono::steady_clock::time_point start_;
+  ProgressLine line_;
+};
+
 }  // namespace
 
 int run_record(const RecordConfig& cfg) {
@@ -153,7 +186,10 @@ int run_record(const RecordConfig& cfg) {
   SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet);
   s.set_silence_observer(&silence);
   InterruptScope interrupt(&s);
-  s.run([](const SessionFrame&) {});
+  {
+    RecordProgress progress(cfg, s);
+    s.run([&progress](const SessionFrame&) { progress.tick(); });
+  }
   if (s.end() == SessionEnd::kSourceFailed) writer.add_event("disconnected", steady_now_ns());
   const bool ok = writer.close();
   if (!cfg.quiet) {

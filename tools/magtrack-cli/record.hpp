@@ -7,6 +7,7 @@
 #include <string>
 
 #include "output.hpp"
+#include "progress_line.hpp"
 
 namespace magtrack::cli {
 
@@ -29,6 +30,7 @@ struct RecordConfig {
   std::size_t sensors = 0;        // K of the frames, for the frame count (0: the array's)
   int flush_ms = 200;
   bool quiet = false;
+  ProgressMode progress = ProgressMode::kAuto;  // frames of --frames, or time of --duration, on stderr
   bool force = false;             // replace an existing output file
   double timeout_ms = 2000.0;     // live source: warn after this long without a byte
   double silence_timeout_s = 0.0; // live source: end the run (exit 1) after this long without a byte (0: never)

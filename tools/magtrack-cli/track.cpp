@@ -8,15 +8,18 @@
 #include <cmath>
 #include <csignal>
 #include <cstdio>
+#include <filesystem>
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 #include <sys/stat.h>
 #include <unistd.h>
 
 #include <magtrack/error.hpp>
 #include <magtrack/files.hpp>
 #include <magtrack/pose_output.hpp>
+#include <magtrack/recording.hpp>
 #include <magtrack/session.hpp>
 #include <magtrack/source.hpp>
 
@@ -40,6 +43,24 @@ bool stdin_is_regular_file() {
 
 bool live_view_wanted(bool quiet, bool to_stdout) {
   return !quiet && isatty(STDERR_FILENO) != 0 && !(to_stdout && isatty(STDOUT_FILENO) != 0);
+}
+
+// The size of a source that is a file read as fast as it goes (rec:, file:, a plain path, stdin
+// redirected from a file), for the progress line; 0 for the others (a device, a pipe, the simulation, a
+// paced replay), which show the live line instead.
+std::uint64_t file_source_bytes(const TrackConfig& cfg, const Session& s) {
+  if (cfg.simulate || cfg.realtime || s.source().live) return 0;
+  struct stat st {};
+  if (s.source().spec == "-") return ::fstat(STDIN_FILENO, &st) == 0 && S_ISREG(st.st_mode) ? static_cast<std::uint64_t>(st.st_size) : 0;
+  const std::vector<std::filesystem::path> files = files_read_by_source(s.source().spec);
+  if (files.size() != 1 || ::stat(files[0].c_str(), &st) != 0 || !S_ISREG(st.st_mode)) return 0;
+  return static_cast<std::uint64_t>(st.st_size);
+}
+
+// The bytes of the file source read so far (a recording's reader counts its file bytes, header included).
+std::uint64_t source_bytes_read(const Session& s) {
+  if (s.source().reader != nullptr) return s.source().reader->stats().file_bytes;
+  return s.source().transport->counters().bytes_read;
 }
 
 MagnetModel magnet_model(const std::string& option, const std::string& text) {
@@ -272,7 +293,13 @@ int run_track(const TrackConfig& cfg) {
     fmt::print(stderr, "magtrack-cli: warning: no calibration for {}; using a {}\n", s.source().spec, s.calibration_origin());
   if (!s.calibration_warning().empty() && !cfg.quiet)
     fmt::print(stderr, "magtrack-cli: warning: {}\n", s.calibration_warning());
-  LiveLine live(live_view_wanted(cfg.quiet, output && output->is_stdout()));
+  // A file source shows how much of it is read (a progress line) in place of the live line.
+  const auto source_size = static_cast<double>(file_source_bytes(cfg, s));
+  const bool to_terminal = output && output->is_stdout() && isatty(STDOUT_FILENO) != 0;
+  ProgressLine progress(source_size > 0.0 && (cfg.progress == ProgressMode::kOn ||
+                                              (!to_terminal && progress_wanted(cfg.progress, cfg.quiet))),
+                        "track", ProgressLine::Unit::kBytes);
+  LiveLine live(!progress.shown() && live_view_wanted(cfg.quiet, output && output->is_stdout()));
   SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet, &live);
   s.set_silence_observer(&silence);
 
@@ -292,9 +319,11 @@ int run_track(const TrackConfig& cfg) {
       recalibrate = f.recalibrate;
       if (recalibrate && !cfg.quiet) {
         live.clear();
+        progress.clear();
         fmt::print(stderr, "magtrack-cli: warning: {}\n", s.temperature().message());
       }
     }
+    if (progress.tick()) progress.update(static_cast<double>(source_bytes_read(s)), source_size);
     if (live.due()) {
       const DecoderCounters& c = s.decoder_counters();
       if (f.poses != nullptr)
@@ -306,6 +335,8 @@ int run_track(const TrackConfig& cfg) {
     }
   });
   live.clear();
+  progress.set_final(static_cast<double>(source_bytes_read(s)), source_size);
+  progress.finish();
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
   if (rows) {
     rows->finish(s.tracker() != nullptr ? &s.tracker()->motion_filter() : nullptr);

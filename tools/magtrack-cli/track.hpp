@@ -14,6 +14,7 @@
 #include "magtrack/geometry.hpp"
 #include "magtrack/session.hpp"
 #include "output.hpp"
+#include "progress_line.hpp"
 
 namespace magtrack::cli {
 
@@ -48,6 +49,8 @@ struct TrackConfig {
   double timeout_ms = 2000.0;     // live source: warn after this long without a byte
   double silence_timeout_s = 0.0; // live source: end the run (exit 1) after this long without a byte (0: never)
   bool quiet = false;
+  // A file source read unpaced: bytes read of its size on stderr (a terminal, or --progress).
+  ProgressMode progress = ProgressMode::kAuto;
   bool no_timing = false;
   bool truth = false;
   bool realtime = false;          // simulate: pace at rate_hz; rec: by the recorded times; file: at --rate
