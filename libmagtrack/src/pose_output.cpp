@@ -20,32 +20,111 @@ struct RowWriter::Buffer {
 
 namespace {
 constexpr std::size_t kFlushBytes = 64 * 1024;
+// The most one number column can print: "-" and 309 integer digits of a .0f column near DBL_MAX, or a
+// .6f one's 316 characters ("nan", "null" and the exponent form are shorter).
+constexpr std::size_t kMaxNumberChars = 320;
+
+// The numbers are printed by hand into a buffer sized beforehand (one size check per row, none per
+// character): integers two digits at a time, fixed and exponent forms from one rounded integer.
+constexpr char kDigitPairs[] =
+    "00010203040506070809101112131415161718192021222324252627282930313233343536373839404142434445464748495051525354"
+    "555657585960616263646566676869707172737475767778798081828384858687888990919293949596979899";
+
+// v in decimal; returns the end.
+char* put_unsigned(char* p, std::uint64_t v) noexcept {
+  char tmp[20];
+  char* t = tmp + sizeof tmp;
+  while (v >= 100) {
+    const std::size_t i = static_cast<std::size_t>(v % 100) * 2;
+    v /= 100;
+    t -= 2;
+    t[0] = kDigitPairs[i];
+    t[1] = kDigitPairs[i + 1];
+  }
+  if (v >= 10) {
+    const std::size_t i = static_cast<std::size_t>(v) * 2;
+    t -= 2;
+    t[0] = kDigitPairs[i];
+    t[1] = kDigitPairs[i + 1];
+  } else {
+    *--t = static_cast<char>('0' + v);
+  }
+  const auto n = static_cast<std::size_t>(tmp + sizeof tmp - t);
+  std::memcpy(p, t, n);
+  return p + n;
+}
+
+// Exactly `n` digits of v (v < 10^n, leading zeros kept), written at p; returns the end.
+char* put_digits(char* p, std::uint64_t v, int n) noexcept {
+  for (int i = n - 1; i >= 0; --i) {
+    p[i] = static_cast<char>('0' + v % 10);
+    v /= 10;
+  }
+  return p + n;
+}
+
+// What fmt would print, for the rare numbers the fast paths leave to it.
+template <typename... Args>
+char* put_fmt(char* p, fmt::format_string<Args...> f, Args&&... args) {
+  return fmt::format_to_n(p, kMaxNumberChars, f, std::forward<Args>(args)...).out;
+}
 
 // x (finite) in fixed notation with `decimals` (0..6) digits after the point: the integer nearest to
-// x 10^decimals (halves away from zero), printed as integer digits. About 5 times faster than fmt's exact
-// shortest-digit path; the last digit can differ from the exactly rounded one only when x 10^decimals is
-// within one rounding error of a half. Beyond 9e15 fmt takes over.
-void append_fixed(fmt::memory_buffer& b, double x, int decimals) {
+// |x| 10^decimals (halves away from zero), printed as integer digits. About 5 times faster than fmt's
+// exact path; the last digit can differ from the exactly rounded one only when x 10^decimals is within
+// one rounding error of a half (the CSV has always been printed so). Beyond 9e15 fmt takes over.
+char* put_fixed(char* p, double x, int decimals) noexcept {
   static constexpr double kScale[] = {1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6};
   static constexpr std::uint64_t kDiv[] = {1, 10, 100, 1000, 10000, 100000, 1000000};
   const double scaled = x * kScale[decimals];
-  if (!(std::abs(scaled) < 9.0e15)) {
-    fmt::format_to(std::back_inserter(b), "{:.{}f}", x, decimals);
-    return;
+  const double a = std::abs(scaled);
+  if (!(a < 9.0e15)) return put_fmt(p, "{:.{}f}", x, decimals);
+  // llround(a) without the library call: a < 2^53, so floor(a) and a - floor(a) are exact.
+  const double whole_part = std::floor(a);
+  const auto v = static_cast<std::uint64_t>(whole_part) + (a - whole_part >= 0.5 ? 1u : 0u);
+  if (std::signbit(x)) *p++ = '-';
+  p = put_unsigned(p, v / kDiv[decimals]);
+  if (decimals == 0) return p;
+  *p++ = '.';
+  return put_digits(p, v % kDiv[decimals], decimals);
+}
+
+// x (finite) as fmt's "{:.6e}" prints it, byte for byte: d.dddddde+XX. |x| scaled by an exact power of
+// ten into [1e6, 1e7) with one rounding (half an ulp, < 1e-9), then rounded to an integer; a value
+// within 1e-7 of a half (where that rounding could decide), zero, and magnitudes outside
+// [1e-15, 1e28] go to fmt, which rounds exactly (tests/unit/pose_output_test.cpp checks them against it).
+char* put_exp6(char* p, double x) noexcept {
+  static constexpr double kPow10[] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
+                                      1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+  const double a = std::abs(x);
+  if (!(a >= 1e-15 && a <= 1e28)) return put_fmt(p, "{:.6e}", x);
+  int e2 = 0;
+  static_cast<void>(std::frexp(a, &e2));  // a = m 2^e2, m in [0.5, 1)
+  int e = static_cast<int>(std::floor((e2 - 1) * 0.30102999566398120));  // the decade, or one below it
+  double scaled = 0.0;
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    const int k = 6 - e;  // in -22..21 for this range
+    scaled = k >= 0 ? a * kPow10[k] : a / kPow10[-k];
+    // At a decade's edge the rounding decides the exponent too: fmt's.
+    if (std::abs(scaled - 9999999.5) < 1e-6 || std::abs(scaled - 999999.5) < 1e-6) return put_fmt(p, "{:.6e}", x);
+    if (scaled > 9999999.5) ++e;
+    else if (scaled < 999999.5) --e;
+    else break;
   }
-  const auto v = static_cast<std::uint64_t>(std::llround(std::abs(scaled)));
-  if (std::signbit(x)) b.push_back('-');
-  const std::uint64_t whole = v / kDiv[decimals];
-  std::uint64_t frac = v % kDiv[decimals];
-  fmt::format_to(std::back_inserter(b), FMT_COMPILE("{}"), whole);
-  if (decimals == 0) return;
-  char digits[8];
-  for (int i = decimals - 1; i >= 0; --i) {
-    digits[i] = static_cast<char>('0' + frac % 10);
-    frac /= 10;
-  }
-  b.push_back('.');
-  b.append(digits, digits + decimals);
+  const double t = std::floor(scaled);
+  const double f = scaled - t;
+  if (!(t >= 999999.0 && t <= 9999999.0) || std::abs(f - 0.5) < 1e-7) return put_fmt(p, "{:.6e}", x);
+  const auto r = static_cast<std::uint64_t>(t) + (f > 0.5 ? 1u : 0u);  // in [1e6, 1e7)
+  if (std::signbit(x)) *p++ = '-';
+  *p++ = static_cast<char>('0' + r / 1000000);
+  *p++ = '.';
+  p = put_digits(p, r % 1000000, 6);
+  *p++ = 'e';
+  *p++ = e < 0 ? '-' : '+';
+  const auto ae = static_cast<std::size_t>(e < 0 ? -e : e);  // < 100 here
+  *p++ = kDigitPairs[2 * ae];
+  *p++ = kDigitPairs[2 * ae + 1];
+  return p;
 }
 }  // namespace
 
@@ -138,7 +217,9 @@ RowWriter::RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> co
     kinds_.push_back(k);
     formats_.push_back("{:" + s + "}");
     keys_.push_back("\"" + c.name + "\":");
+    max_row_bytes_ += keys_.back().size() + 1 + (k == Kind::kText ? 2 : kMaxNumberChars);
   }
+  max_row_bytes_ += 3;  // braces and newline
   line_ = std::make_unique<Buffer>();
   if (out_ == nullptr) return;
   if (format_ == OutputFormat::kCsv) {
@@ -150,7 +231,7 @@ RowWriter::RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> co
     line += '\n';
     std::fwrite(line.data(), 1, line.size(), out_);
   }
-  buffer_->b.reserve(kFlushBytes + 4096);
+  buffer_->b.reserve(kFlushBytes + max_row_bytes_ + 4096);
 }
 
 RowWriter::~RowWriter() { write_pending(); }
@@ -173,41 +254,54 @@ std::string_view RowWriter::format_row(std::span<const double> values, std::span
 
 void RowWriter::append_row(Buffer& to, std::span<const double> values, std::span<const std::string_view> texts) {
   fmt::memory_buffer& b = to.b;
-  auto it = std::back_inserter(b);
+  std::size_t text_bytes = 0;
+  for (const std::string_view t : texts) text_bytes += t.size();
+  // Room for the longest row these columns and texts can make; grows the buffer only the first time.
+  const std::size_t start = b.size();
+  b.resize(start + max_row_bytes_ + 2 * text_bytes);
+  char* const first = b.data() + start;
+  char* p = first;
   const bool csv = format_ == OutputFormat::kCsv;
-  if (!csv) b.push_back('{');
+  if (!csv) *p++ = '{';
   std::size_t v = 0;
   std::size_t t = 0;
   for (std::size_t i = 0; i < columns_.size(); ++i) {
-    if (i != 0) b.push_back(',');
-    if (!csv) b.append(std::string_view(keys_[i]));
+    if (i != 0) *p++ = ',';
+    if (!csv) {
+      std::memcpy(p, keys_[i].data(), keys_[i].size());
+      p += keys_[i].size();
+    }
     if (kinds_[i] == Kind::kText) {
       const std::string_view text = t < texts.size() ? texts[t] : std::string_view{};
       ++t;
-      if (!csv) b.push_back('"');
-      b.append(text);
-      if (!csv) b.push_back('"');
+      if (!csv) *p++ = '"';
+      std::memcpy(p, text.data(), text.size());
+      p += text.size();
+      if (!csv) *p++ = '"';
       continue;
     }
     const double x = v < values.size() ? values[v] : std::nan("");
     ++v;
     if (!std::isfinite(x)) {
-      b.append(csv ? std::string_view("nan") : std::string_view("null"));
+      const std::string_view none = csv ? std::string_view("nan") : std::string_view("null");
+      std::memcpy(p, none.data(), none.size());
+      p += none.size();
       continue;
     }
     switch (kinds_[i]) {
-      case Kind::kF0: append_fixed(b, x, 0); break;
-      case Kind::kF1: append_fixed(b, x, 1); break;
-      case Kind::kF3: append_fixed(b, x, 3); break;
-      case Kind::kF4: append_fixed(b, x, 4); break;
-      case Kind::kF5: append_fixed(b, x, 5); break;
-      case Kind::kF6: append_fixed(b, x, 6); break;
-      case Kind::kE6: fmt::format_to(it, FMT_COMPILE("{:.6e}"), x); break;
-      default: fmt::format_to(it, fmt::runtime(formats_[i]), x); break;
+      case Kind::kF0: p = put_fixed(p, x, 0); break;
+      case Kind::kF1: p = put_fixed(p, x, 1); break;
+      case Kind::kF3: p = put_fixed(p, x, 3); break;
+      case Kind::kF4: p = put_fixed(p, x, 4); break;
+      case Kind::kF5: p = put_fixed(p, x, 5); break;
+      case Kind::kF6: p = put_fixed(p, x, 6); break;
+      case Kind::kE6: p = put_exp6(p, x); break;
+      default: p = fmt::format_to_n(p, kMaxNumberChars, fmt::runtime(formats_[i]), x).out; break;
     }
   }
-  if (!csv) b.push_back('}');
-  b.push_back('\n');
+  if (!csv) *p++ = '}';
+  *p++ = '\n';
+  b.resize(start + static_cast<std::size_t>(p - first));
 }
 
 void RowWriter::write_pending() {

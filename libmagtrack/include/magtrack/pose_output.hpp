@@ -97,6 +97,7 @@ class MAGTRACK_EXPORT RowWriter {
   std::vector<std::string> keys_;     // JSON: "\"name\":"
   std::unique_ptr<Buffer> buffer_;
   std::unique_ptr<Buffer> line_;  // format_row()'s
+  std::size_t max_row_bytes_ = 0;  // the longest row the columns can make, texts aside
   std::uint64_t rows_ = 0;
 };
 
