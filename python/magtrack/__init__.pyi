@@ -119,6 +119,37 @@ class Pose:
     error: float
     crb: float
 
+class MagnetPose:
+    identity: int
+    status: str
+    ok: bool
+    position: npt.NDArray[np.float64]
+    moment: npt.NDArray[np.float64]
+    sigma_position: npt.NDArray[np.float64]
+    moment_magnitude: float
+    frames: int
+    truth: Optional[int]
+    true_position: npt.NDArray[np.float64]
+    true_moment: npt.NDArray[np.float64]
+    error: float
+    crb: float
+
+class MultiPose:
+    seq: int
+    time: float
+    status: str
+    ok: bool
+    cold_start: bool
+    num_magnets: int
+    fits: int
+    background: npt.NDArray[np.float64]
+    residual_rms: float
+    chi2_per_dof: float
+    fit_us: float
+    missing: int
+    rejected: int
+    magnets: list[MagnetPose]
+
 class Session:
     def __init__(
         self,
@@ -142,12 +173,15 @@ class Session:
         max_duration_s: float = 0.0,
         timing: bool = False,
         busy_poll: bool = False,
+        magnets: int = 1,
     ) -> None: ...
     def __enter__(self) -> Session: ...
     def __exit__(self, *args: Any) -> bool: ...
-    def __iter__(self) -> Iterator[Pose]: ...
-    def __next__(self) -> Pose: ...
-    def read(self, max_frames: int = 0) -> np.ndarray: ...
+    def __iter__(self) -> Iterator[Union[Pose, MultiPose]]: ...
+    def __next__(self) -> Union[Pose, MultiPose]: ...
+    def read(self, max_frames: int = 0) -> Union[np.ndarray, list[MultiPose]]: ...
+    @property
+    def magnets(self) -> int: ...
     def stop(self) -> None: ...
     def close(self) -> None: ...
     @property

@@ -13,6 +13,8 @@
 #include <vector>
 
 #include <magtrack/error.hpp>
+#include <magtrack/multi_tracker.hpp>
+#include <magtrack/pose_output.hpp>
 #include <magtrack/session.hpp>
 
 #include "common.hpp"
@@ -104,7 +106,85 @@ struct SessionArgs {
   std::size_t num_sensors = 0;
   double noise_model_ut = 0.0, max_chi2_dof = 10.0, max_duration_s = 0.0;
   bool timing = false, busy_poll = false;
+  int magnets = 1;  // > 1: the MultiTracker (track --magnets N); frames come as MultiPose
 };
+
+// One identity of a several-magnet frame (SI), as the CLI's m<i>_ columns (NaN when not in the model).
+struct MagnetPoseRow {
+  int identity = 0;  // 1-based, the m<i>_ of the CLI's columns
+  std::string status;
+  bool ok = false;
+  std::array<double, 3> position{kNan, kNan, kNan}, moment{kNan, kNan, kNan}, sigma_position{kNan, kNan, kNan};
+  double moment_magnitude = kNan;
+  std::uint64_t frames = 0;  // consecutive frames in the model
+  // Simulated sources: the scene magnet matched to it (1-based, 0: none), its truth, error and joint bound.
+  int truth = 0;
+  std::array<double, 3> true_position{kNan, kNan, kNan}, true_moment{kNan, kNan, kNan};
+  double error = kNan, crb = kNan;
+};
+
+// One frame of a several-magnet session.
+struct MultiPoseRow {
+  std::uint64_t seq = 0;
+  double time = 0.0;
+  std::string status;
+  bool ok = false, cold_start = false;
+  int num_magnets = 0, fits = 0;
+  std::array<double, 3> background{kNan, kNan, kNan};
+  double residual_rms = kNan, chi2_per_dof = kNan, fit_us = kNan;
+  std::uint64_t missing = 0, rejected = 0;
+  std::vector<MagnetPoseRow> magnets;  // one per identity (magnets= of the Session)
+};
+
+std::array<double, 3> array3(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+// The row of a several-magnet frame: the rules of PoseRowWriter's m<i>_ columns (no model for an
+// invalid frame, no magnet quantities for an identity outside the accepted model).
+MultiPoseRow multi_row(const SessionFrame& f, int identities) {
+  const MultiPose& pose = *f.poses;
+  MultiPoseRow r;
+  r.seq = f.raw->sequence;
+  r.time = f.time_s;
+  r.status = status_name(pose.status);
+  r.ok = pose.ok();
+  r.cold_start = pose.cold_start;
+  r.num_magnets = pose.num_magnets;
+  r.fits = pose.fits;
+  const bool have_model = pose.status != TrackStatus::kInvalidFrame;
+  if (have_model) {
+    r.background = array3(pose.fit.background);
+    r.residual_rms = pose.fit.residual_rms;
+    r.chi2_per_dof = pose.fit.chi2_per_dof;
+  }
+  r.fit_us = f.fit_us > 0.0 ? f.fit_us : kNan;
+  r.missing = f.missing_before;
+  r.rejected = f.rejected_before;
+  for (int i = 0; i < identities && i < kMaxDipoles; ++i) {
+    const auto iu = static_cast<std::size_t>(i);
+    const MagnetTrack& m = pose.magnets[iu];
+    MagnetPoseRow mr;
+    mr.identity = i + 1;
+    mr.status = status_name(m.status);
+    mr.ok = m.ok();
+    mr.frames = m.frames;
+    if (m.dipole >= 0 && have_model) {
+      mr.position = array3(m.estimate.position);
+      mr.moment = array3(m.estimate.moment);
+      mr.sigma_position = array3(m.estimate.sigma_position);
+      mr.moment_magnitude = m.estimate.moment_magnitude;
+    }
+    const int j = f.magnet_truth[iu];
+    if (f.truth != nullptr && j >= 0 && static_cast<std::size_t>(j) < f.truth->dipoles.size()) {
+      mr.truth = j + 1;
+      mr.true_position = array3(f.truth->dipoles[static_cast<std::size_t>(j)].position);
+      mr.true_moment = array3(f.truth->dipoles[static_cast<std::size_t>(j)].moment);
+      mr.error = f.magnet_error_mm[iu] * 1e-3;
+      mr.crb = f.magnet_crb_mm[iu] * 1e-3;
+    }
+    r.magnets.push_back(std::move(mr));
+  }
+  return r;
+}
 
 SessionOptions session_options(const SessionArgs& a) {
   SessionOptions o;
@@ -154,6 +234,9 @@ SessionOptions session_options(const SessionArgs& a) {
   o.max_duration_s = a.max_duration_s;
   o.fit_timing = a.timing;
   o.busy_poll = a.busy_poll;
+  if (a.magnets < 1 || a.magnets > kMaxDipoles)
+    invalid("magnets: expected 1.." + std::to_string(kMaxDipoles) + ", got " + std::to_string(a.magnets));
+  o.magnets = a.magnets;
   return o;
 }
 
@@ -166,7 +249,47 @@ class PySession {
       session_ = std::make_unique<Session>(options);
     }
     truth_ = session_->simulated();
+    magnets_ = options.magnets;
     InterruptHub::instance().add(session_.get());
+  }
+
+  int magnets() const { return magnets_; }
+
+  // Several magnets: the next frame, or false at the end (then raises as next_row does).
+  bool next_multi(MultiPoseRow& row) {
+    bool have = false;
+    {
+      py::gil_scoped_release release;
+      std::lock_guard<std::mutex> lock(busy_);
+      if (!session_) return false;
+      if (const SessionFrame* f = session_->next()) {
+        row = multi_row(*f, magnets_);
+        have = true;
+      }
+    }
+    if (!have) raise_for_end();
+    return have;
+  }
+
+  // Several magnets: up to max_frames (0: all) remaining frames as a list of MultiPose.
+  py::list read_multi(std::uint64_t max_frames) {
+    std::vector<MultiPoseRow> rows;
+    {
+      py::gil_scoped_release release;
+      std::lock_guard<std::mutex> lock(busy_);
+      if (session_) {
+        while (max_frames == 0 || rows.size() < max_frames) {
+          const SessionFrame* f = session_->next();
+          if (f == nullptr) break;
+          rows.push_back(multi_row(*f, magnets_));
+        }
+      }
+    }
+    const bool ended = !session_ || session_->end() != SessionEnd::kRunning;
+    py::list out;
+    for (MultiPoseRow& r : rows) out.append(py::cast(std::move(r)));
+    if (ended) raise_for_end();
+    return out;
   }
   ~PySession() { close(); }
 
@@ -251,6 +374,7 @@ class PySession {
   std::unique_ptr<Session> session_;
   std::mutex busy_;
   bool truth_ = false;
+  int magnets_ = 1;
   bool failure_reported_ = false;
 };
 
@@ -297,7 +421,7 @@ py::dict counters_of(const Session& s) {
 SessionArgs args_from(py::object source, py::object simulate, py::object frames, std::uint64_t seed, double noise_ut,
                       double rate_hz, double corrupt, double temperature_c, py::object array, py::object calibration,
                       bool realtime, double speed, double frame_rate_hz, std::size_t num_sensors, double noise_model_ut,
-                      double max_chi2_dof, double max_duration_s, bool timing, bool busy_poll) {
+                      double max_chi2_dof, double max_duration_s, bool timing, bool busy_poll, int magnets = 1) {
   SessionArgs a;
   a.source = std::move(source);
   a.simulate = std::move(simulate);
@@ -324,6 +448,7 @@ SessionArgs args_from(py::object source, py::object simulate, py::object frames,
   a.max_duration_s = max_duration_s;
   a.timing = timing;
   a.busy_poll = busy_poll;
+  a.magnets = magnets;
   return a;
 }
 
@@ -359,17 +484,65 @@ void register_session(py::module_& m) {
                std::to_string(r.position[2] * 1e3) + ") mm>";
       });
 
+  py::class_<MagnetPoseRow>(m, "MagnetPose",
+                            "One magnet (identity) of a several-magnet frame, SI; the CLI's m<i>_ columns. NaN when "
+                            "the magnet is not in the accepted model.")
+      .def_readonly("identity", &MagnetPoseRow::identity, "1-based, kept from frame to frame")
+      .def_readonly("status", &MagnetPoseRow::status)
+      .def_readonly("ok", &MagnetPoseRow::ok)
+      .def_property_readonly("position", [](const MagnetPoseRow& r) { return three(r.position.data()); })
+      .def_property_readonly("moment", [](const MagnetPoseRow& r) { return three(r.moment.data()); })
+      .def_property_readonly("sigma_position", [](const MagnetPoseRow& r) { return three(r.sigma_position.data()); })
+      .def_readonly("moment_magnitude", &MagnetPoseRow::moment_magnitude)
+      .def_readonly("frames", &MagnetPoseRow::frames, "consecutive frames in the accepted model")
+      .def_property_readonly("truth", [](const MagnetPoseRow& r) -> py::object {
+        if (r.truth > 0) return py::int_(r.truth);
+        return py::none();
+      }, "the simulated scene's magnet matched to it (1-based), None when none")
+      .def_property_readonly("true_position", [](const MagnetPoseRow& r) { return three(r.true_position.data()); })
+      .def_property_readonly("true_moment", [](const MagnetPoseRow& r) { return three(r.true_moment.data()); })
+      .def_readonly("error", &MagnetPoseRow::error, "position error against the truth, m")
+      .def_readonly("crb", &MagnetPoseRow::crb, "joint-fit Cramer-Rao bound of the position (norm of the sigmas), m")
+      .def("__repr__", [](const MagnetPoseRow& r) {
+        return "<magtrack.MagnetPose m" + std::to_string(r.identity) + " " + r.status + " at (" +
+               std::to_string(r.position[0] * 1e3) + ", " + std::to_string(r.position[1] * 1e3) + ", " +
+               std::to_string(r.position[2] * 1e3) + ") mm>";
+      });
+
+  py::class_<MultiPoseRow>(m, "MultiPose",
+                           "One frame of a Session with magnets > 1 (SI): the accepted model and one MagnetPose per "
+                           "identity; the CLI's track --magnets N row.")
+      .def_readonly("seq", &MultiPoseRow::seq)
+      .def_readonly("time", &MultiPoseRow::time)
+      .def_readonly("status", &MultiPoseRow::status)
+      .def_readonly("ok", &MultiPoseRow::ok)
+      .def_readonly("cold_start", &MultiPoseRow::cold_start)
+      .def_readonly("num_magnets", &MultiPoseRow::num_magnets, "magnets in the accepted model")
+      .def_readonly("fits", &MultiPoseRow::fits)
+      .def_property_readonly("background", [](const MultiPoseRow& r) { return three(r.background.data()); })
+      .def_readonly("residual_rms", &MultiPoseRow::residual_rms)
+      .def_readonly("chi2_per_dof", &MultiPoseRow::chi2_per_dof)
+      .def_readonly("fit_us", &MultiPoseRow::fit_us)
+      .def_readonly("missing", &MultiPoseRow::missing)
+      .def_readonly("rejected", &MultiPoseRow::rejected)
+      .def_readonly("magnets", &MultiPoseRow::magnets, "one MagnetPose per identity")
+      .def("__repr__", [](const MultiPoseRow& r) {
+        return "<magtrack.MultiPose seq " + std::to_string(r.seq) + " " + r.status + ", " +
+               std::to_string(r.num_magnets) + " magnets>";
+      });
+
   py::class_<PySession>(m, "Session",
                         "The pipeline from a source (or the in-process simulation) to poses. A context manager "
                         "and an iterator of Pose; read() takes the rest as one structured array.")
       .def(py::init([](py::object source, py::object simulate, py::object frames, std::uint64_t seed, double noise_ut,
                        double rate_hz, double corrupt, double temperature_c, py::object array, py::object calibration,
                        bool realtime, double speed, double frame_rate_hz, std::size_t num_sensors,
-                       double noise_model_ut, double max_chi2_dof, double max_duration_s, bool timing, bool busy_poll) {
+                       double noise_model_ut, double max_chi2_dof, double max_duration_s, bool timing, bool busy_poll,
+                       int magnets) {
              return std::make_unique<PySession>(args_from(source, simulate, frames, seed, noise_ut, rate_hz, corrupt,
                                                           temperature_c, array, calibration, realtime, speed,
                                                           frame_rate_hz, num_sensors, noise_model_ut, max_chi2_dof,
-                                                          max_duration_s, timing, busy_poll));
+                                                          max_duration_s, timing, busy_poll, magnets));
            }),
            py::arg("source") = py::none(), py::kw_only(), py::arg("simulate") = py::none(),
            py::arg("frames") = py::none(), py::arg("seed") = 1, py::arg("noise_ut") = 0.15, py::arg("rate_hz") = 100.0,
@@ -377,7 +550,7 @@ void register_session(py::module_& m) {
            py::arg("calibration") = py::none(), py::arg("realtime") = false, py::arg("speed") = 1.0,
            py::arg("frame_rate_hz") = 0.0, py::arg("num_sensors") = 0, py::arg("noise_model_ut") = 0.0,
            py::arg("max_chi2_dof") = 10.0, py::arg("max_duration_s") = 0.0, py::arg("timing") = false,
-           py::arg("busy_poll") = false)
+           py::arg("busy_poll") = false, py::arg("magnets") = 1)
       .def("__enter__", [](py::object self) { return self; })
       .def("__exit__", [](PySession& s, const py::args&) {
         s.close();
@@ -385,13 +558,25 @@ void register_session(py::module_& m) {
       })
       .def("__iter__", [](py::object self) { return self; })
       .def("__next__",
-           [](PySession& s) {
+           [](PySession& s) -> py::object {
+             if (s.magnets() > 1) {
+               MultiPoseRow row;
+               if (!s.next_multi(row)) throw py::stop_iteration();
+               return py::cast(std::move(row));
+             }
              PoseRow row;
              if (!s.next_row(row)) throw py::stop_iteration();
-             return row;
+             return py::cast(row);
            })
-      .def("read", &PySession::read, py::arg("max_frames") = 0,
-           "The next max_frames (0: all remaining) poses as a structured array; the GIL is released.")
+      .def("read",
+           [](PySession& s, std::uint64_t max_frames) -> py::object {
+             if (s.magnets() > 1) return s.read_multi(max_frames);
+             return s.read(max_frames);
+           },
+           py::arg("max_frames") = 0,
+           "The next max_frames (0: all remaining) poses as a structured array (magnets > 1: a list of "
+           "MultiPose); the GIL is released.")
+      .def_property_readonly("magnets", &PySession::magnets, "identities tracked (1: Pose frames; > 1: MultiPose)")
       .def("stop", &PySession::stop, "Ends the session at the next frame or read (any thread).")
       .def("close", &PySession::close)
       .def_property_readonly("closed", &PySession::closed)
