@@ -163,6 +163,50 @@ void BM_TrackRecordingToCsvAndPublish(benchmark::State& state) {
 }
 BENCHMARK(BM_TrackRecordingToCsvAndPublish)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->UseRealTime();
 
+// The CLI's track path without the fit, measured directly in CPU time (steady on a loaded machine): the
+// Session over the recording file (read, decode, queue, calibrate) and PoseRowWriter's rows (Arg 0: CSV,
+// 1: JSON Lines, with fit_us as the CLI writes them) to /dev/null, each frame written with a pose the
+// tracker made beforehand (the first 8 frames' poses, cycled: 7 KB each, few enough to stay in cache as the pose
+// the tracker has just made is). What the fit itself costs is BM_TrackRecordingToCsv's fit_us.
+const std::vector<Pose>& tracked_poses() {
+  static const std::vector<Pose> poses = [] {
+    std::vector<Pose> p;
+    Session session(fixture().session_options());
+    while (const SessionFrame* f = session.next()) {
+      p.push_back(*f->pose);
+      if (p.size() == 8) break;
+    }
+    return p;
+  }();
+  return poses;
+}
+
+void BM_TrackPathOutsideFit(benchmark::State& state) {
+  const Fixture& f = fixture();
+  const std::vector<Pose>& poses = tracked_poses();
+  std::FILE* devnull = std::fopen("/dev/null", "wb");
+  const auto format = state.range(0) == 0 ? OutputFormat::kCsv : OutputFormat::kJsonl;
+  std::uint64_t frames = 0;
+  for (auto _ : state) {
+    SessionOptions o = f.session_options();
+    o.track = false;  // calibrated frames; the poses come from the table
+    Session session(o);
+    PoseRowWriter rows_out(devnull, format, /*no_timing=*/false, false);
+    std::size_t i = 0;
+    session.run([&](const SessionFrame& frame) {
+      SessionFrame g = frame;
+      g.pose = &poses[i++ % poses.size()];
+      rows_out.write(g);
+    });
+    rows_out.flush();
+    frames += session.counters().frames;
+  }
+  std::fclose(devnull);
+  state.SetItemsProcessed(static_cast<std::int64_t>(frames));
+  state.counters["us_per_frame"] = benchmark::Counter(static_cast<double>(frames), benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+}
+BENCHMARK(BM_TrackPathOutsideFit)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond);
+
 // The same without the fit: what the CLI adds around Tracker::update (read, decode, calibrate, format,
 // write), measured directly.
 void BM_PipelineWithoutFit(benchmark::State& state) {

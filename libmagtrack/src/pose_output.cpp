@@ -73,20 +73,28 @@ char* put_fmt(char* p, fmt::format_string<Args...> f, Args&&... args) {
 // |x| 10^decimals (halves away from zero), printed as integer digits. About 5 times faster than fmt's
 // exact path; the last digit can differ from the exactly rounded one only when x 10^decimals is within
 // one rounding error of a half (the CSV has always been printed so). Beyond 9e15 fmt takes over.
-char* put_fixed(char* p, double x, int decimals) noexcept {
-  static constexpr double kScale[] = {1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6};
-  static constexpr std::uint64_t kDiv[] = {1, 10, 100, 1000, 10000, 100000, 1000000};
-  const double scaled = x * kScale[decimals];
+template <int kDecimals>
+char* put_fixed(char* p, double x) noexcept {
+  // Constants per instance: the divisions below become multiplications.
+  constexpr double kScale = kDecimals == 0 ? 1.0 : kDecimals == 1 ? 10.0 : kDecimals == 3 ? 1e3 : kDecimals == 4 ? 1e4
+                          : kDecimals == 5 ? 1e5 : 1e6;
+  constexpr std::uint64_t kDiv = kDecimals == 0 ? 1 : kDecimals == 1 ? 10 : kDecimals == 3 ? 1000 : kDecimals == 4 ? 10000
+                               : kDecimals == 5 ? 100000 : 1000000;
+  static_assert(kDecimals == 0 || kDecimals == 1 || (kDecimals >= 3 && kDecimals <= 6), "the columns' decimals");
+  const double scaled = x * kScale;
   const double a = std::abs(scaled);
-  if (!(a < 9.0e15)) return put_fmt(p, "{:.{}f}", x, decimals);
+  if (!(a < 9.0e15)) return put_fmt(p, "{:.{}f}", x, kDecimals);
   // llround(a) without the library call: a < 2^53, so floor(a) and a - floor(a) are exact.
   const double whole_part = std::floor(a);
   const auto v = static_cast<std::uint64_t>(whole_part) + (a - whole_part >= 0.5 ? 1u : 0u);
   if (std::signbit(x)) *p++ = '-';
-  p = put_unsigned(p, v / kDiv[decimals]);
-  if (decimals == 0) return p;
-  *p++ = '.';
-  return put_digits(p, v % kDiv[decimals], decimals);
+  p = put_unsigned(p, v / kDiv);
+  if constexpr (kDecimals == 0) {
+    return p;
+  } else {
+    *p++ = '.';
+    return put_digits(p, v % kDiv, kDecimals);
+  }
 }
 
 // x (finite) as fmt's "{:.6e}" prints it, byte for byte: d.dddddde+XX. |x| scaled by an exact power of
@@ -289,12 +297,12 @@ void RowWriter::append_row(Buffer& to, std::span<const double> values, std::span
       continue;
     }
     switch (kinds_[i]) {
-      case Kind::kF0: p = put_fixed(p, x, 0); break;
-      case Kind::kF1: p = put_fixed(p, x, 1); break;
-      case Kind::kF3: p = put_fixed(p, x, 3); break;
-      case Kind::kF4: p = put_fixed(p, x, 4); break;
-      case Kind::kF5: p = put_fixed(p, x, 5); break;
-      case Kind::kF6: p = put_fixed(p, x, 6); break;
+      case Kind::kF0: p = put_fixed<0>(p, x); break;
+      case Kind::kF1: p = put_fixed<1>(p, x); break;
+      case Kind::kF3: p = put_fixed<3>(p, x); break;
+      case Kind::kF4: p = put_fixed<4>(p, x); break;
+      case Kind::kF5: p = put_fixed<5>(p, x); break;
+      case Kind::kF6: p = put_fixed<6>(p, x); break;
       case Kind::kE6: p = put_exp6(p, x); break;
       default: p = fmt::format_to_n(p, kMaxNumberChars, fmt::runtime(formats_[i]), x).out; break;
     }
