@@ -54,13 +54,21 @@ char* put_unsigned(char* p, std::uint64_t v) noexcept {
   return p + n;
 }
 
-// Exactly `n` digits of v (v < 10^n, leading zeros kept), written at p; returns the end.
-char* put_digits(char* p, std::uint64_t v, int n) noexcept {
-  for (int i = n - 1; i >= 0; --i) {
-    p[i] = static_cast<char>('0' + v % 10);
-    v /= 10;
+// Exactly kN digits of v (v < 10^kN <= 10^6, leading zeros kept), written at p, two at a time from the
+// end; returns the end.
+template <int kN>
+char* put_digits(char* p, std::uint32_t v) noexcept {
+  char* const end = p + kN;
+  char* q = end;
+  for (int i = 0; i < kN / 2; ++i) {
+    const std::size_t d = static_cast<std::size_t>(v % 100) * 2;
+    v /= 100;
+    q -= 2;
+    q[0] = kDigitPairs[d];
+    q[1] = kDigitPairs[d + 1];
   }
-  return p + n;
+  if constexpr (kN % 2 != 0) *--q = static_cast<char>('0' + v);
+  return end;
 }
 
 // What fmt would print, for the rare numbers the fast paths leave to it.
@@ -93,7 +101,7 @@ char* put_fixed(char* p, double x) noexcept {
     return p;
   } else {
     *p++ = '.';
-    return put_digits(p, v % kDiv, kDecimals);
+    return put_digits<kDecimals>(p, static_cast<std::uint32_t>(v % kDiv));
   }
 }
 
@@ -126,7 +134,7 @@ char* put_exp6(char* p, double x) noexcept {
   if (std::signbit(x)) *p++ = '-';
   *p++ = static_cast<char>('0' + r / 1000000);
   *p++ = '.';
-  p = put_digits(p, r % 1000000, 6);
+  p = put_digits<6>(p, static_cast<std::uint32_t>(r % 1000000));
   *p++ = 'e';
   *p++ = e < 0 ? '-' : '+';
   const auto ae = static_cast<std::size_t>(e < 0 ? -e : e);  // < 100 here

@@ -1,8 +1,9 @@
 // Poses (and raw or calibrated readings) as rows: CSV (a header line, then one line per frame) or JSON
 // Lines (one object per frame). The columns are documented in docs/cli.md ("Output").
 //
-// Fast enough for 200,000+ frames/s: rows are formatted with compiled fmt formats (no locale, no
-// allocation once the buffer has grown) into one reused buffer, written in blocks of 64 KiB.
+// Fast: each row is printed by hand into one reused buffer sized for the longest row (no locale, no
+// allocation once the buffer has grown; fmt's exact output byte for byte, fmt itself only for the rare
+// numbers the fast paths leave to it) and written in blocks of 64 KiB.
 #pragma once
 
 #include "magtrack/export.hpp"
