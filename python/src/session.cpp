@@ -257,35 +257,14 @@ class PySession {
 
   // Several magnets: the next frame, or false at the end (then raises as next_row does).
   bool next_multi(MultiPoseRow& row) {
-    bool have = false;
-    {
-      py::gil_scoped_release release;
-      std::lock_guard<std::mutex> lock(busy_);
-      if (!session_) return false;
-      if (const SessionFrame* f = session_->next()) {
-        row = multi_row(*f, magnets_);
-        have = true;
-      }
-    }
-    if (!have) raise_for_end();
-    return have;
+    return next_frame([&](const SessionFrame& f) { row = multi_row(f, magnets_); });
   }
 
   // Several magnets: up to max_frames (0: all) remaining frames as a list of MultiPose.
   py::list read_multi(std::uint64_t max_frames) {
     std::vector<MultiPoseRow> rows;
-    {
-      py::gil_scoped_release release;
-      std::lock_guard<std::mutex> lock(busy_);
-      if (session_) {
-        while (max_frames == 0 || rows.size() < max_frames) {
-          const SessionFrame* f = session_->next();
-          if (f == nullptr) break;
-          rows.push_back(multi_row(*f, magnets_));
-        }
-      }
-    }
-    const bool ended = !session_ || session_->end() != SessionEnd::kRunning;
+    const bool ended = read_frames(
+        max_frames, [&] { return rows.size(); }, [&](const SessionFrame& f) { rows.push_back(multi_row(f, magnets_)); });
     py::list out;
     for (MultiPoseRow& r : rows) out.append(py::cast(std::move(r)));
     if (ended) raise_for_end();
@@ -295,36 +274,15 @@ class PySession {
 
   // The next frame's row, or false at the end (then raises for a failed source or Ctrl-C).
   bool next_row(PoseRow& row) {
-    bool have = false;
-    {
-      py::gil_scoped_release release;
-      std::lock_guard<std::mutex> lock(busy_);
-      if (!session_) return false;
-      if (const SessionFrame* f = session_->next()) {
-        fill_row(row, *f);
-        have = true;
-      }
-    }
-    if (!have) raise_for_end();
-    return have;
+    return next_frame([&](const SessionFrame& f) { fill_row(row, f); });
   }
 
   // Up to max_frames (0: all) remaining frames as one structured array; the GIL is released throughout.
   py::array read(std::uint64_t max_frames) {
     RowBuffer rows(0);
-    {
-      py::gil_scoped_release release;
-      std::lock_guard<std::mutex> lock(busy_);
-      if (session_) {
-        while (max_frames == 0 || rows.size() < max_frames) {
-          const SessionFrame* f = session_->next();
-          if (f == nullptr) break;
-          fill_row(rows.push_back(), *f);
-        }
-      }
-      rows.shrink_to_fit();
-    }
-    const bool ended = !session_ || session_->end() != SessionEnd::kRunning;
+    const bool ended = read_frames(
+        max_frames, [&] { return rows.size(); }, [&](const SessionFrame& f) { fill_row(rows.push_back(), f); });
+    rows.shrink_to_fit();
     py::array out = pose_array(std::move(rows), truth_);
     if (ended) raise_for_end();
     return out;
@@ -362,6 +320,40 @@ class PySession {
   }
 
  private:
+  // The next frame handed to take(frame) without the GIL; false at the end (after raising for a failed
+  // source or Ctrl-C). One frame at a time: the lock keeps close() from another thread out.
+  template <class Take>
+  bool next_frame(Take&& take) {
+    bool have = false;
+    {
+      py::gil_scoped_release release;
+      std::lock_guard<std::mutex> lock(busy_);
+      if (!session_) return false;
+      if (const SessionFrame* f = session_->next()) {
+        take(*f);
+        have = true;
+      }
+    }
+    if (!have) raise_for_end();
+    return have;
+  }
+
+  // Frames handed to take(frame) without the GIL until count() reaches max_frames (0: all) or the
+  // source ends; true when it has ended (the caller raises for it once its rows are built).
+  template <class Count, class Take>
+  bool read_frames(std::uint64_t max_frames, Count&& count, Take&& take) {
+    py::gil_scoped_release release;
+    std::lock_guard<std::mutex> lock(busy_);
+    if (session_) {
+      while (max_frames == 0 || count() < max_frames) {
+        const SessionFrame* f = session_->next();
+        if (f == nullptr) break;
+        take(*f);
+      }
+    }
+    return !session_ || session_->end() != SessionEnd::kRunning;
+  }
+
   void raise_for_end() {
     if (!session_) return;
     if (session_->end() == SessionEnd::kStopped && PyErr_CheckSignals() != 0) throw py::error_already_set();
