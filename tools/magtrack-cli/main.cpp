@@ -19,6 +19,7 @@
 #include "number_options.hpp"
 #include "magtrack/version.hpp"
 #include "plan.hpp"
+#include "plot.hpp"
 #include "record.hpp"
 #include "track.hpp"
 
@@ -401,6 +402,31 @@ void register_plan(CLI::App& app) {
   });
 }
 
+void register_plot(CLI::App& app) {
+  // The option structs live as long as the program (the callback runs after parsing).
+  static magtrack::cli::PlotConfig plot_cfg;
+  static std::string plot_format = "auto";
+  CLI::App* plot = app.add_subcommand(
+      "plot", "Draw a run from track's rows: position, xy trail, chi2/dof and status, |m|, B0, error vs Cramer-Rao bound");
+  plot->add_option("input", plot_cfg.input, "The rows of magtrack-cli track (CSV or JSONL)")->required();
+  plot->add_option("-o,--output", plot_cfg.output, "Output file (.svg, or .html: a page with the SVG inline); - for stdout")
+      ->capture_default_str();
+  plot->add_option("--format", plot_format, "svg, html, or auto (by the output's extension; stdout: svg)")
+      ->check(CLI::IsMember({"auto", "svg", "html"}))
+      ->capture_default_str();
+  plot->add_option("--title", plot_cfg.title, "Title of the picture (default: magtrack run: FILE)");
+  plot->add_flag("--force", plot_cfg.force, "Replace the output file if it exists (never the input)");
+  plot->footer("Example:\n  magtrack-cli track --simulate --truth --frames 500 -o poses.csv\n"
+               "  magtrack-cli plot poses.csv -o run.svg\n");
+  plot->callback([] {
+    const std::map<std::string, magtrack::cli::PlotFormat> formats{{"auto", magtrack::cli::PlotFormat::kAuto},
+                                                                   {"svg", magtrack::cli::PlotFormat::kSvg},
+                                                                   {"html", magtrack::cli::PlotFormat::kHtml}};
+    plot_cfg.format = formats.at(plot_format);
+    g_exit_code = run([] { return magtrack::cli::run_plot(plot_cfg); });
+  });
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -416,6 +442,7 @@ int main(int argc, char** argv) {
   register_stream(app);
   register_demo(app);
   register_plan(app);
+  register_plot(app);
   magtrack::cli::register_device_commands(app);  // list, info, download, acquire, config
   magtrack::tools::refuse_non_finite_numbers(app);
 
