@@ -386,8 +386,8 @@ void register_plan(CLI::App& app) {
                    "Fit model: 9 (free moment and background), 8 (|m| known), 7 (|m| and |B0| known)")
       ->check(CLI::IsMember({9, 8, 7}))
       ->capture_default_str();
-  plan->add_option("--format", plan_format, "Output format: table, csv or jsonl")
-      ->check(CLI::IsMember({"table", "csv", "jsonl"}))
+  plan->add_option("--format", plan_format, "Output format: table, csv, jsonl or svg (a heat map per z level)")
+      ->check(CLI::IsMember({"table", "csv", "jsonl", "svg"}))
       ->capture_default_str();
   plan->add_flag("--force", plan_cfg.force, "Replace the output file if it exists (never an input)");
   plan->add_option("-o,--output", plan_cfg.output, "Output file; - for stdout")->capture_default_str();
@@ -396,7 +396,8 @@ void register_plan(CLI::App& app) {
   plan->callback([] {
     const std::map<std::string, magtrack::cli::PlanFormat> formats{{"table", magtrack::cli::PlanFormat::kTable},
                                                                    {"csv", magtrack::cli::PlanFormat::kCsv},
-                                                                   {"jsonl", magtrack::cli::PlanFormat::kJsonl}};
+                                                                   {"jsonl", magtrack::cli::PlanFormat::kJsonl},
+                                                                   {"svg", magtrack::cli::PlanFormat::kSvg}};
     plan_cfg.format = formats.at(plan_format);
     g_exit_code = run([] { return magtrack::cli::run_plan(plan_cfg); });
   });

@@ -19,6 +19,7 @@
 #include "magtrack/geometry.hpp"
 #include "number_options.hpp"
 #include "output.hpp"
+#include "plan_svg.hpp"
 #include "track.hpp"
 
 namespace magtrack::cli {
@@ -232,6 +233,11 @@ int run_plan(const PlanConfig& cfg) {
     case PlanFormat::kTable: write_table(out, array, map); break;
     case PlanFormat::kCsv: write_rows(out, OutputFormat::kCsv, map); break;
     case PlanFormat::kJsonl: write_rows(out, OutputFormat::kJsonl, map); break;
+    case PlanFormat::kSvg: {
+      const std::string picture = plan_svg(array, map);
+      std::fwrite(picture.data(), 1, picture.size(), out);
+      break;
+    }
   }
   output.finish();
   return 0;

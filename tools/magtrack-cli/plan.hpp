@@ -1,4 +1,5 @@
-// `plan`: the Cramer-Rao precision map of an array (libmagtrack precision.hpp) as a table, CSV or JSONL.
+// `plan`: the Cramer-Rao precision map of an array (libmagtrack precision.hpp) as a table, CSV, JSONL or an SVG
+// picture (plan_svg.hpp).
 #pragma once
 
 #include <string>
@@ -8,7 +9,7 @@
 
 namespace magtrack::cli {
 
-enum class PlanFormat { kTable, kCsv, kJsonl };
+enum class PlanFormat { kTable, kCsv, kJsonl, kSvg };
 
 struct PlanConfig {
   std::string array_file;           // empty: the paper 3+5 array
