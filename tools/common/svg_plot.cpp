@@ -143,18 +143,22 @@ std::string y_tick(const Axes& a, double v, const std::string& label) {
               fmt::format("class=\"tick y-tick\" data-value=\"{:g}\" text-anchor=\"end\"", v));
 }
 
-std::string ticks(const Axes& a, const AxisLabels& labels) {
+std::string ticks(const Axes& a, const AxisLabels& labels, int target) {
   std::string svg;
-  const std::vector<double> xs = nice_ticks(a.x);
-  const double xstep = xs.size() > 1 ? xs[1] - xs[0] : nice_step(a.x.span(), 5);
-  for (const double v : xs) svg += x_tick(a, v, tick_label(v, xstep));
+  if (!labels.x_categories.empty()) {
+    for (const auto& [v, label] : labels.x_categories) svg += x_tick(a, v, label);
+  } else {
+    const std::vector<double> xs = nice_ticks(a.x, target);
+    const double xstep = xs.size() > 1 ? xs[1] - xs[0] : nice_step(a.x.span(), target);
+    for (const double v : xs) svg += x_tick(a, v, tick_label(v, xstep));
+  }
   if (!labels.y_categories.empty()) {
     for (const auto& [v, label] : labels.y_categories) svg += y_tick(a, v, label);
   } else if (a.log_y) {
     for (const double v : log_ticks(a.y)) svg += y_tick(a, v, fmt::format("{:g}", v));
   } else {
-    const std::vector<double> ys = nice_ticks(a.y);
-    const double ystep = ys.size() > 1 ? ys[1] - ys[0] : nice_step(a.y.span(), 5);
+    const std::vector<double> ys = nice_ticks(a.y, target);
+    const double ystep = ys.size() > 1 ? ys[1] - ys[0] : nice_step(a.y.span(), target);
     for (const double v : ys) svg += y_tick(a, v, tick_label(v, ystep));
   }
   return svg;
@@ -162,13 +166,13 @@ std::string ticks(const Axes& a, const AxisLabels& labels) {
 
 }  // namespace
 
-std::string begin_axes(const Axes& a, const AxisLabels& labels, std::string_view clip_id) {
+std::string begin_axes(const Axes& a, const AxisLabels& labels, std::string_view clip_id, int tick_target) {
   const Box& b = a.box;
   std::string svg = fmt::format("<g class=\"axes\" data-title=\"{}\" data-x-min=\"{:g}\" data-x-max=\"{:g}\" "
                                 "data-y-min=\"{:g}\" data-y-max=\"{:g}\">\n",
                                 escape(labels.title), a.x.lo, a.x.hi, a.y.lo, a.y.hi);
-  svg += text(b.x, b.y - 8, labels.title, "font-weight=\"bold\"");
-  svg += ticks(a, labels);
+  if (!labels.title.empty()) svg += text(b.x, b.y - 8, labels.title, "font-weight=\"bold\"");
+  svg += ticks(a, labels, tick_target);
   svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"none\" stroke=\"#333\"/>\n",
                      b.x, b.y, b.w, b.h);
   svg += text(b.x + b.w / 2, b.y + b.h + 30, labels.x, "class=\"axis-label\" text-anchor=\"middle\"");

@@ -64,6 +64,7 @@ struct AxisLabels {
   std::string y;      // beside the y axis, with its unit
   // When given: these labels at these y values replace the numeric y ticks (a category axis).
   std::vector<std::pair<double, std::string>> y_categories;
+  std::vector<std::pair<double, std::string>> x_categories;  // the same for the x axis
 };
 
 // The opening <svg> element (white background, a default font) and the closing one.
@@ -74,8 +75,8 @@ std::string text(double x, double y, std::string_view content, std::string_view 
 
 // The plot frame, grid lines, tick marks and labels on both axes, the title and the axis labels; opens
 // <g class="axes" data-title=...> and a clip group for the data: close them with end_axes().
-// `clip_id` must be unique in the document.
-std::string begin_axes(const Axes& axes, const AxisLabels& labels, std::string_view clip_id);
+// `clip_id` must be unique in the document; `tick_target`: about how many numeric ticks per axis.
+std::string begin_axes(const Axes& axes, const AxisLabels& labels, std::string_view clip_id, int tick_target = 5);
 std::string end_axes();
 
 struct TraceStyle {

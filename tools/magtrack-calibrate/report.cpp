@@ -6,28 +6,18 @@
 #include <cmath>
 #include <vector>
 
+#include "svg_plot.hpp"
+
 namespace magtrack::calibrate_tool {
 
 namespace {
+
+namespace svg = tools::svg;
 
 constexpr double kPanel = 230.0;   // px, one sensor's scatter panel
 constexpr int kPanelsPerRow = 4;
 constexpr double kMargin = 20.0;
 constexpr std::size_t kMaxPoints = 700;  // per panel and kind, to keep the file small
-
-std::string escape(const std::string& s) {
-  std::string out;
-  for (char c : s) {
-    switch (c) {
-      case '<': out += "&lt;"; break;
-      case '>': out += "&gt;"; break;
-      case '&': out += "&amp;"; break;
-      case '"': out += "&quot;"; break;
-      default: out += c;
-    }
-  }
-  return out;
-}
 
 bool sensor_fitted(const SensorCalibration& s) { return s.T(0, 0) != 1.0 || s.T(1, 1) != 1.0; }
 
@@ -58,31 +48,38 @@ Layout layout_for(std::size_t sensors, std::size_t notes) {
   return l;
 }
 
-// Sensor k's field directions (output frame) on the equal-area cells: grey never visited, blue by count.
+// Sensor k's field directions (output frame) on the equal-area cells: red never visited, blue by count;
+// ticks: z on the left, azimuth (deg) below.
 std::string coverage_panel(const Layout& l, const CalibrationSet& set, const Calibration& cal,
                            const CalibrationOptions& options, std::size_t k) {
   const CoverageMap map = coverage_map(cal, set, k, options.coverage_bands);
   const double x0 = kMargin + static_cast<double>(k % kPanelsPerRow) * kPanel;
   const double y0 = l.maps_top + static_cast<double>(k / kPanelsPerRow) * kMapPanel;
-  const double cell = (kPanel - 30.0) / (2.0 * map.bands);
+  const double gx = x0 + 24, gy = y0 + 18;  // the grid's top left corner
+  const double cell = (kPanel - 40.0) / (2.0 * map.bands);
   std::uint32_t peak = 1;
   for (auto c : map.counts) peak = std::max(peak, c);
-  std::string svg = fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\">sensor {}: field directions</text>\n", x0 + 8, y0 + 12, k);
+  std::string out = fmt::format("<g class=\"coverage\" data-sensor=\"{}\" data-peak=\"{}\">\n", k, peak);
+  out += svg::text(x0 + 8, y0 + 12, fmt::format("sensor {}: field directions (z, azimuth)", k));
   for (int b = 0; b < map.bands; ++b) {
     for (int j = 0; j < 2 * map.bands; ++j) {
       const std::uint32_t c = map.at(b, j);
       const double shade = c == 0 ? 0.0 : 0.25 + 0.75 * static_cast<double>(c) / static_cast<double>(peak);
       // z up the page: band 0 (z = -1) at the bottom.
-      svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"{}\" "
-                         "fill-opacity=\"{:.2f}\"/>\n",
-                         x0 + 8 + j * cell, y0 + 18 + (map.bands - 1 - b) * cell, cell - 0.5, cell - 0.5,
+      out += fmt::format("<rect class=\"cell\" data-count=\"{}\" x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" "
+                         "height=\"{:.1f}\" fill=\"{}\" fill-opacity=\"{:.2f}\"/>\n",
+                         c, gx + j * cell, gy + (map.bands - 1 - b) * cell, cell - 0.5, cell - 0.5,
                          c == 0 ? "#cf222e" : "#0969da", c == 0 ? 0.25 : shade);
     }
   }
-  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\" font-size=\"9\">z = +1 top, -1 bottom; "
-                     "azimuth -180 to 180 deg; red: never</text>\n",
-                     x0 + 8, y0 + 18 + map.bands * cell + 11);
-  return svg;
+  const double gh = map.bands * cell, gw = 2 * map.bands * cell;
+  for (const auto& [z, label] : {std::pair{1.0, "+1"}, {0.0, "0"}, {-1.0, "-1"}})
+    out += svg::text(gx - 3, gy + gh * (1 - z) / 2 + 3.5, label,
+                     fmt::format("class=\"tick\" data-value=\"{:g}\" text-anchor=\"end\" font-size=\"9\"", z));
+  for (const double az : {-180.0, -90.0, 0.0, 90.0, 180.0})
+    out += svg::text(gx + gw * (az + 180) / 360, gy + gh + 10, fmt::format("{:g}", az),
+                     fmt::format("class=\"tick\" data-value=\"{:g}\" text-anchor=\"middle\" font-size=\"9\"", az));
+  return out + "</g>\n";
 }
 
 // The precision verdicts and the advice, one line each.
@@ -111,17 +108,14 @@ std::string notes_block(const Layout& l, const std::vector<std::string>& notes) 
   for (std::size_t i = 0; i < notes.size(); ++i)
     svg += fmt::format("<text x=\"{}\" y=\"{:.1f}\" fill=\"{}\">{}</text>\n", kMargin,
                        l.notes_top + kNoteLine * static_cast<double>(i + 1), notes[i].starts_with("rejected") ? "#cf222e" : "#333",
-                       escape(notes[i]));
+                       svg::escape(notes[i]));
   return svg;
 }
 
 // The title, the summary line and the legend.
 std::string page_header(const Layout& l, const CalibrationSet& set, const Calibration& cal, const std::string& title) {
-  std::string svg = fmt::format(
-      "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{:.0f}\" height=\"{:.0f}\" viewBox=\"0 0 {:.0f} {:.0f}\" "
-      "font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n",
-      l.width, l.height, l.width, l.height);
-  svg += fmt::format("<text x=\"{}\" y=\"24\" font-size=\"16\" font-weight=\"bold\">{}</text>\n", kMargin, escape(title));
+  std::string svg = svg::document_begin(l.width, l.height);
+  svg += fmt::format("<text x=\"{}\" y=\"24\" font-size=\"16\" font-weight=\"bold\">{}</text>\n", kMargin, svg::escape(title));
   svg += fmt::format(
       "<text x=\"{}\" y=\"42\">{} readings, {} sensors, B0 = {:.2f} uT ({}); verdict: <tspan fill=\"{}\" "
       "font-weight=\"bold\">{}</tspan></text>\n",
@@ -135,31 +129,42 @@ std::string page_header(const Layout& l, const CalibrationSet& set, const Calibr
   return svg;
 }
 
-// Sensor k's scatter panel; its stage-1 residuals are appended to `residuals`.
+// The median |raw reading| of sensor k, uT (the scale of a sensor without a fit).
+double median_raw_ut(const CalibrationSet& set, std::size_t k) {
+  std::vector<double> m;
+  for (std::size_t n = 0; n < set.readings(); ++n)
+    if (!set.is_saturated(n, k))
+      m.push_back(Eigen::Vector3d(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2)).norm() / set.lsb_per_ut);
+  const double v = percentile(m, 0.5);
+  return v > 0.0 ? v : 1.0;
+}
+
+// Sensor k's scatter panel with uT ticks; its stage-1 residuals are appended to `residuals`. A fitted
+// sensor: the readings near its xy plane, raw and corrected, and the circle of radius B0. A sensor
+// without a fit (rejected before its ellipsoid): every raw reading, projected, and the circle of their
+// median magnitude, so one sees what it read.
 std::string scatter_panel(const Layout& l, const CalibrationSet& set, const Calibration& cal, std::size_t k,
                           std::vector<double>& residuals) {
   const std::size_t nn = set.readings();
-  const double b0 = cal.field_magnitude_ut;
-  const double scatter_top = l.scatter_top;
-  std::string svg;
   const SensorCalibration& s = cal.sensors[k];
+  const bool fitted = sensor_fitted(s) && cal.field_magnitude_ut > 0.0;
+  const double b0 = cal.field_magnitude_ut;
+  const double ring = fitted ? b0 : median_raw_ut(set, k);
   const double x0 = kMargin + static_cast<double>(k % kPanelsPerRow) * kPanel;
-  const double y0 = scatter_top + static_cast<double>(k / kPanelsPerRow) * kPanel;
-  const double cx = x0 + kPanel / 2, cy = y0 + kPanel / 2 + 6;
-  const double scale = (kPanel / 2 - 22) / (1.25 * b0);  // px per uT
+  const double y0 = l.scatter_top + static_cast<double>(k / kPanelsPerRow) * kPanel;
   const int id = k < cal.ids.size() ? cal.ids[k] : static_cast<int>(k);
-  svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"none\" "
-                     "stroke=\"#ddd\"/>\n",
-                     x0 + 2, y0 + 2, kPanel - 4, kPanel - 4);
-  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">sensor {} (id {}){}</text>\n", x0 + 8,
-                     y0 + 16, k, id, s.accepted ? "" : " REJECTED");
-  svg += fmt::format("<line x1=\"{0:.1f}\" y1=\"{1:.1f}\" x2=\"{2:.1f}\" y2=\"{1:.1f}\" stroke=\"#eee\"/>"
-                     "<line x1=\"{3:.1f}\" y1=\"{4:.1f}\" x2=\"{3:.1f}\" y2=\"{5:.1f}\" stroke=\"#eee\"/>\n",
-                     x0 + 6, cy, x0 + kPanel - 6, cx, y0 + 22, y0 + kPanel - 6);
-  svg += fmt::format("<circle cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"{:.1f}\" fill=\"none\" stroke=\"#1a7f37\" "
+  std::string out = fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"none\" "
+                                "stroke=\"#ddd\"/>\n",
+                                x0 + 2, y0 + 2, kPanel - 4, kPanel - 4);
+  out += svg::text(x0 + 8, y0 + 16, fmt::format("sensor {} (id {}){}", k, id, s.accepted ? "" : " REJECTED"),
+                   "font-weight=\"bold\"");
+  const svg::Range range = svg::nice_range({-1.25 * ring, 1.25 * ring}, 4);
+  const double side = kPanel - 78;
+  const svg::Axes axes{{x0 + 50, y0 + 26, side, side}, range, range, false};
+  out += svg::begin_axes(axes, {"", "x (uT)", "y (uT)", {}, {}}, fmt::format("clip-sensor{}", k), 3);
+  out += fmt::format("<circle cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"{:.1f}\" fill=\"none\" stroke=\"#1a7f37\" "
                      "stroke-dasharray=\"3,3\"/>\n",
-                     cx, cy, b0 * scale);
-  const bool fitted = sensor_fitted(s);
+                     axes.px(0), axes.py(0), axes.px(ring) - axes.px(0));
   const Eigen::Matrix3d t_ut = s.T * 1e6;
   std::string raw_pts, cor_pts;
   std::size_t drawn = 0;
@@ -171,68 +176,71 @@ std::string scatter_panel(const Layout& l, const CalibrationSet& set, const Cali
     if (fitted) residuals.push_back(b0 - b.norm());
     if (n % step != 0 || drawn >= kMaxPoints) continue;
     const Eigen::Vector3d raw = v / set.lsb_per_ut;
-    const Eigen::Vector3d plane = fitted ? b : raw;
-    if (std::abs(plane(2)) > 0.35 * b0) continue;
+    if (fitted && std::abs(b(2)) > 0.35 * b0) continue;
     ++drawn;
-    raw_pts += fmt::format("M{:.1f} {:.1f}h0", cx + raw(0) * scale, cy - raw(1) * scale);
-    if (fitted) cor_pts += fmt::format("M{:.1f} {:.1f}h0", cx + b(0) * scale, cy - b(1) * scale);
+    raw_pts += fmt::format("M{:.1f} {:.1f}h0", axes.px(raw(0)), axes.py(raw(1)));
+    if (fitted) cor_pts += fmt::format("M{:.1f} {:.1f}h0", axes.px(b(0)), axes.py(b(1)));
   }
-  svg += fmt::format("<path d=\"{}\" stroke=\"#999\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", raw_pts);
+  out += fmt::format("<path class=\"raw\" data-points=\"{}\" d=\"{}\" stroke=\"#999\" stroke-width=\"2.2\" "
+                     "stroke-linecap=\"round\"/>\n",
+                     drawn, raw_pts);
   if (fitted)
-    svg += fmt::format("<path d=\"{}\" stroke=\"#0969da\" stroke-width=\"2.2\" stroke-linecap=\"round\"/>\n", cor_pts);
-  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">res {:.3f} uT, cover {:.2f}</text>\n", x0 + 8,
-                     y0 + kPanel - 10, s.residual_rms_ut, s.coverage);
-  return svg;
+    out += fmt::format("<path class=\"corrected\" d=\"{}\" stroke=\"#0969da\" stroke-width=\"2.2\" "
+                       "stroke-linecap=\"round\"/>\n",
+                       cor_pts);
+  out += svg::end_axes();
+  out += svg::text(x0 + 8, y0 + kPanel - 6,
+                   fitted ? fmt::format("res {:.3f} uT, cover {:.2f}", s.residual_rms_ut, s.coverage)
+                          : fmt::format("no fit: raw only, ring {:.1f} uT", ring),
+                   "fill=\"#555\"");
+  return out;
 }
 
-// The histogram of the stage-1 residuals of every fitted sensor (left half).
+// The histogram of the stage-1 residuals of every fitted sensor (left half), counts on the y axis.
 std::string residual_histogram(const Layout& l, const std::vector<double>& residuals) {
-  const double width = l.width, charts_top = l.charts_top, chart_h = l.chart_h;
-  std::string svg;
-  const double hx = kMargin, hw = width / 2 - 2 * kMargin, hy = charts_top;
-  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">Stage-1 residuals B0 - |b| (uT), all fitted "
-                     "sensors</text>\n",
-                     hx, hy);
-  if (!residuals.empty()) {
-    const double lim = std::max(1e-6, std::max(std::abs(percentile(residuals, 0.002)), std::abs(percentile(residuals, 0.998))));
-    constexpr int kBins = 41;
-    std::vector<std::size_t> bins(kBins, 0);
-    std::size_t outside = 0;
-    for (double r : residuals) {
-      const double f = (r + lim) / (2 * lim) * kBins;
-      if (f < 0 || f >= kBins) {
-        ++outside;
-        continue;
-      }
-      ++bins[static_cast<std::size_t>(f)];
+  const double hx = kMargin, hw = l.width / 2 - 2 * kMargin, hy = l.charts_top;
+  const std::string title = "Stage-1 residuals B0 - |b| (uT), all fitted sensors";
+  if (residuals.empty())
+    return svg::text(hx, hy, title, "font-weight=\"bold\"") +
+           svg::text(hx, hy + 20, "no sensor was fitted: no residuals (the reasons are below)", "fill=\"#cf222e\"");
+  const double lim =
+      std::max(1e-6, std::max(std::abs(percentile(residuals, 0.002)), std::abs(percentile(residuals, 0.998))));
+  const svg::Range xr = svg::nice_range({-lim, lim});
+  constexpr int kBins = 41;
+  std::vector<std::size_t> bins(kBins, 0);
+  std::size_t outside = 0;
+  for (double r : residuals) {
+    const double f = (r - xr.lo) / xr.span() * kBins;
+    if (f < 0 || f >= kBins) {
+      ++outside;
+      continue;
     }
-    const std::size_t peak = std::max<std::size_t>(1, *std::max_element(bins.begin(), bins.end()));
-    const double base = hy + chart_h - 10, top = hy + 14, bw = hw / kBins;
-    for (int i = 0; i < kBins; ++i) {
-      const double h = (base - top) * static_cast<double>(bins[static_cast<std::size_t>(i)]) / static_cast<double>(peak);
-      svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"#0969da\"/>\n",
-                         hx + i * bw, base - h, std::max(0.5, bw - 1), h);
-    }
-    svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"black\"/>\n", hx, base,
-                       hx + hw, base);
-    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\">{:.3f}</text><text x=\"{:.1f}\" y=\"{:.1f}\" "
-                       "text-anchor=\"middle\">0</text><text x=\"{:.1f}\" y=\"{:.1f}\" text-anchor=\"end\">{:.3f}</text>\n",
-                       hx, base + 14, -lim, hx + hw / 2, base + 14, hx + hw, base + 14, lim);
-    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">{} residuals{}</text>\n", hx, base + 30,
-                       residuals.size(), outside ? fmt::format(", {} outside the plotted range", outside) : "");
+    ++bins[static_cast<std::size_t>(f)];
   }
-
-  return svg;
+  const std::size_t peak = std::max<std::size_t>(1, *std::max_element(bins.begin(), bins.end()));
+  const svg::Axes axes{{hx + 52, hy + 14, hw - 60, l.chart_h - 60}, xr, svg::nice_range({0.0, static_cast<double>(peak)}),
+                       false};
+  std::string out = svg::begin_axes(axes, {title, "B0 - |b| (uT)", "count", {}, {}}, "clip-histogram");
+  const double bw = xr.span() / kBins;
+  for (int i = 0; i < kBins; ++i) {
+    const double lo = xr.lo + i * bw, count = static_cast<double>(bins[static_cast<std::size_t>(i)]);
+    out += fmt::format("<rect class=\"bar\" data-count=\"{}\" x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" "
+                       "height=\"{:.1f}\" fill=\"#0969da\"/>\n",
+                       bins[static_cast<std::size_t>(i)], axes.px(lo) + 0.5, axes.py(count),
+                       std::max(0.5, axes.px(lo + bw) - axes.px(lo) - 1), axes.py(0) - axes.py(count));
+  }
+  out += svg::end_axes();
+  out += svg::text(hx, hy + l.chart_h + 4,
+                   fmt::format("{} residuals in {} bins of {:.3g} uT{}", residuals.size(), kBins, bw,
+                               outside ? fmt::format(", {} outside the plotted range", outside) : ""),
+                   "fill=\"#555\"");
+  return out;
 }
 
 // sqrt(E_k) per sensor against the alert threshold (right half).
 std::string consistency_chart(const Layout& l, const Calibration& cal, const CalibrationOptions& options) {
   const std::size_t kk = cal.size();
-  const double width = l.width, charts_top = l.charts_top, chart_h = l.chart_h;
-  std::string svg;
-  const double ex = width / 2 + kMargin, ew = width / 2 - 2 * kMargin, ey = charts_top;
-  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" font-weight=\"bold\">Consistency sqrt(E_k) (Eq. 4), uT</text>\n",
-                     ex, ey);
+  const double ex = l.width / 2 + kMargin, ew = l.width / 2 - 2 * kMargin, ey = l.charts_top;
   std::vector<double> rms(kk, 0.0);
   std::vector<double> finite;
   for (std::size_t k = 0; k < kk; ++k) {
@@ -243,28 +251,29 @@ std::string consistency_chart(const Layout& l, const Calibration& cal, const Cal
   const double threshold = std::max(options.consistency_alert_ut, options.consistency_alert_factor * median);
   double top_value = threshold * 1.2;
   for (double r : finite) top_value = std::max(top_value, r * 1.05);
-  const double base = ey + chart_h - 10, top = ey + 14;
-  const double bw = ew / static_cast<double>(std::max<std::size_t>(kk, 1));
+  svg::AxisLabels labels{"Consistency sqrt(E_k) (Eq. 4), uT", "sensor index", "sqrt(E_k) (uT)", {}, {}};
+  for (std::size_t k = 0; k < kk; ++k) labels.x_categories.emplace_back(static_cast<double>(k), std::to_string(k));
+  const svg::Axes axes{{ex + 52, ey + 14, ew - 60, l.chart_h - 60},
+                       {-0.5, static_cast<double>(std::max<std::size_t>(kk, 1)) - 0.5},
+                       svg::nice_range({0.0, top_value}),
+                       false};
+  std::string out = svg::begin_axes(axes, labels, "clip-consistency");
   for (std::size_t k = 0; k < kk; ++k) {
-    const double v = std::isfinite(rms[k]) ? rms[k] : 0.0;
-    const double h = (base - top) * v / top_value;
+    const double v = std::isfinite(rms[k]) ? rms[k] : 0.0, x = static_cast<double>(k);
     const bool alert = cal.sensors[k].consistency_alert;
-    svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"{}\"/>\n",
-                       ex + static_cast<double>(k) * bw + 4, base - h, bw - 8, h, alert ? "#cf222e" : "#1a7f37");
-    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" text-anchor=\"middle\">{}</text>"
-                       "<text x=\"{:.1f}\" y=\"{:.1f}\" text-anchor=\"middle\" font-size=\"9\">{}</text>\n",
-                       ex + (static_cast<double>(k) + 0.5) * bw, base + 14, k, ex + (static_cast<double>(k) + 0.5) * bw,
-                       base - h - 3, std::isfinite(rms[k]) ? fmt::format("{:.2f}", rms[k]) : std::string("n/a"));
+    out += fmt::format("<rect class=\"bar\" x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"{}\"/>\n",
+                       axes.px(x - 0.35), axes.py(v), axes.px(x + 0.35) - axes.px(x - 0.35), axes.py(0) - axes.py(v),
+                       alert ? "#cf222e" : "#1a7f37");
+    out += svg::text(axes.px(x), axes.py(v) - 3, std::isfinite(rms[k]) ? fmt::format("{:.2f}", rms[k]) : "no fit",
+                     "text-anchor=\"middle\" font-size=\"9\"");
   }
-  const double ty = base - (base - top) * threshold / top_value;
-  svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"#cf222e\" "
-                     "stroke-dasharray=\"5,3\"/><text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#cf222e\" text-anchor=\"end\">"
-                     "alert above {:.2f} uT</text>\n",
-                     ex, ty, ex + ew, ty, ex + ew, ty - 4, threshold);
-  svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"black\"/>\n", ex, base,
-                     ex + ew, base);
-  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" fill=\"#555\">sensor index</text>\n", ex, base + 30);
-  return svg;
+  const double ty = axes.py(threshold);
+  out += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"#cf222e\" "
+                     "stroke-dasharray=\"5,3\"/>\n",
+                     axes.box.x, ty, axes.box.x + axes.box.w, ty);
+  out += svg::text(axes.box.x + axes.box.w - 4, ty - 4, fmt::format("alert above {:.2f} uT", threshold),
+                   "fill=\"#cf222e\" text-anchor=\"end\"");
+  return out + svg::end_axes();
 }
 
 }  // namespace
@@ -280,8 +289,7 @@ std::string svg_report(const CalibrationSet& set, const Calibration& cal, const 
   svg += residual_histogram(l, residuals);
   svg += consistency_chart(l, cal, options);
   svg += notes_block(l, notes);
-  svg += "</svg>\n";
-  return svg;
+  return svg + svg::document_end();
 }
 
 }  // namespace magtrack::calibrate_tool

@@ -72,7 +72,7 @@ std::string slice_panel(const SensorArray& array, const PrecisionMap& map, const
   const auto [xr, yr] = slice_ranges(array, map, dx, dy);
   const double col = static_cast<double>(iz % kPerRow), row = static_cast<double>(iz / kPerRow);
   const svg::Axes axes{{kLeft + col * kCellW, kTop + row * kCellH, kSlice, kSlice}, xr, yr, false};
-  std::string out = svg::begin_axes(axes, {fmt::format("z = {:.1f} mm", map.zs[iz] * 1e3), "x (mm)", "y (mm)", {}},
+  std::string out = svg::begin_axes(axes, {fmt::format("z = {:.1f} mm", map.zs[iz] * 1e3), "x (mm)", "y (mm)", {}, {}},
                                     fmt::format("clip-z{}", iz));
   for (std::size_t iy = 0; iy < map.ys.size(); ++iy) {
     for (std::size_t ix = 0; ix < map.xs.size(); ++ix) {

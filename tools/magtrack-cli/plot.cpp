@@ -194,7 +194,7 @@ std::string position_panel(const Run& r) {
   std::vector<Series> series;
   for (std::size_t i = 0; i < r.magnets.size(); ++i)
     for (std::size_t a = 0; a < 3; ++a) series.push_back({r.time, *r.magnets[i].position[a], axis_style(r, i, a)});
-  return series_panel(cell_box(0, 0), r, {"Position", "time (s)", "position (mm)", {}}, series, std::nullopt, "clip-position");
+  return series_panel(cell_box(0, 0), r, {"Position", "time (s)", "position (mm)", {}, {}}, series, std::nullopt, "clip-position");
 }
 
 // Equal scales on both axes: the smaller span widened about its centre to the other's px per mm.
@@ -214,7 +214,7 @@ std::string trail_panel(const Run& r) {
   const svg::Range xn = svg::nice_range(xr.value_or(svg::Range{-1, 1})), yn = svg::nice_range(yr.value_or(svg::Range{-1, 1}));
   const auto [x_range, y_range] = equal_aspect(xn, yn, box);
   const svg::Axes axes{box, x_range, y_range, false};
-  std::string out = svg::begin_axes(axes, {"Trail, top view (xy)", "x (mm)", "y (mm)", {}}, "clip-trail");
+  std::string out = svg::begin_axes(axes, {"Trail, top view (xy)", "x (mm)", "y (mm)", {}, {}}, "clip-trail");
   std::vector<svg::LegendEntry> legend;
   for (std::size_t i = 0; i < r.magnets.size(); ++i) {
     const MagnetColumns& m = r.magnets[i];
@@ -242,7 +242,7 @@ std::string chi2_panel(const Run& r) {
   const double top = y.hi;
   std::size_t above = 0;
   for (const double c : *r.chi2) above += c > top ? 1 : 0;
-  std::string out = series_panel(box, r, {"Fit quality", "time (s)", "chi2/dof", {}},
+  std::string out = series_panel(box, r, {"Fit quality", "time (s)", "chi2/dof", {}, {}},
                                  {{r.time, *r.chi2, {"chi2/dof", "#1f77b4", 1.3, ""}},
                                   {r.time, Values(r.time->size(), 1.0), {"1 (noise model right)", "#888", 1.0, "4,3"}}},
                                  y, "clip-chi2");
@@ -265,7 +265,7 @@ constexpr std::array<StatusKind, 4> kStatusKinds{{{"converged", "#2ca02c"},
 std::string status_panel(const Run& r) {
   const svg::Box box = cell_box(1, 1);
   if (r.status == nullptr) return svg::text(box.x, box.y, "status: no status column", "fill=\"#555\"");
-  svg::AxisLabels labels{"Status", "time (s)", "", {}};
+  svg::AxisLabels labels{"Status", "time (s)", "", {}, {}};
   std::map<std::string, std::size_t> counts;
   for (const std::string& s : *r.status) ++counts[s];
   std::vector<std::string> kinds;
@@ -304,7 +304,7 @@ std::string moment_panel(const Run& r) {
   for (std::size_t i = 0; i < r.magnets.size(); ++i)
     if (r.magnets[i].m_abs) series.push_back({r.time, scaled(*r.magnets[i].m_abs, 1e3), magnet_style(r, i, "|m|")});
   if (series.empty()) return svg::text(cell_box(0, 2).x, cell_box(0, 2).y, "|m|: no m_abs column", "fill=\"#555\"");
-  return series_panel(cell_box(0, 2), r, {"Moment |m|", "time (s)", "|m| (mA m^2)", {}}, series, std::nullopt, "clip-moment");
+  return series_panel(cell_box(0, 2), r, {"Moment |m|", "time (s)", "|m| (mA m^2)", {}, {}}, series, std::nullopt, "clip-moment");
 }
 
 std::string background_panel(const Run& r) {
@@ -313,7 +313,7 @@ std::string background_panel(const Run& r) {
   std::vector<Series> series{{r.time, norm3(r.b0), {"|B0|", "#222", 1.3, ""}}};
   for (std::size_t a = 0; a < 3; ++a)
     series.push_back({r.time, *r.b0[a], {std::string("B0") + kAxisNames[a], kAxisColours[a], 1.1, kAxisDashes[a]}});
-  return series_panel(box, r, {"Background field B0", "time (s)", "B0 (uT)", {}}, series, std::nullopt, "clip-b0");
+  return series_panel(box, r, {"Background field B0", "time (s)", "B0 (uT)", {}, {}}, series, std::nullopt, "clip-b0");
 }
 
 // Position error, its Cramer-Rao bound and the fit's own 1-sigma, on a log axis.
@@ -338,7 +338,7 @@ std::string error_panel(const Run& r) {
   y.hi = std::pow(10.0, std::ceil(std::log10(y.hi)));
   y.lo = std::max(std::pow(10.0, std::floor(std::log10(y.lo))), y.hi * 1e-4);
   if (!(y.hi > y.lo)) y.lo = y.hi / 10;
-  return series_panel(cell_box(0, 3), r, {"Position error and the Cramer-Rao bound", "time (s)", "mm (log scale)", {}}, series,
+  return series_panel(cell_box(0, 3), r, {"Position error and the Cramer-Rao bound", "time (s)", "mm (log scale)", {}, {}}, series,
                       y, "clip-error", true);
 }
 
