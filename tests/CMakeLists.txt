@@ -28,6 +28,11 @@ foreach(label unit integration slow)
   endforeach()
 endforeach()
 
+# The tools' shared SVG drawing (tools/common/svg_plot).
+if(TARGET magtrack_svg_plot)
+  magtrack_add_gtest("${CMAKE_CURRENT_SOURCE_DIR}/tools/svg_plot_test.cpp" LABEL unit LIBS magtrack_svg_plot)
+endif()
+
 # The live view's server (tools/live) and magtrack-cli's view / track --serve.
 if(TARGET integration_live_server_test)
   target_link_libraries(integration_live_server_test PRIVATE magtrack_live)

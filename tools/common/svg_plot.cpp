@@ -168,9 +168,10 @@ std::string ticks(const Axes& a, const AxisLabels& labels, int target) {
 
 std::string begin_axes(const Axes& a, const AxisLabels& labels, std::string_view clip_id, int tick_target) {
   const Box& b = a.box;
-  std::string svg = fmt::format("<g class=\"axes\" data-title=\"{}\" data-x-min=\"{:g}\" data-x-max=\"{:g}\" "
-                                "data-y-min=\"{:g}\" data-y-max=\"{:g}\">\n",
-                                escape(labels.title), a.x.lo, a.x.hi, a.y.lo, a.y.hi);
+  std::string svg = fmt::format("<g class=\"axes\" data-title=\"{}\" data-x-min=\"{:.17g}\" data-x-max=\"{:.17g}\" "
+                                "data-y-min=\"{:.17g}\" data-y-max=\"{:.17g}\" data-log-y=\"{}\" "
+                                "data-box=\"{:g} {:g} {:g} {:g}\">\n",
+                                escape(labels.title), a.x.lo, a.x.hi, a.y.lo, a.y.hi, a.log_y ? 1 : 0, b.x, b.y, b.w, b.h);
   if (!labels.title.empty()) svg += text(b.x, b.y - 8, labels.title, "font-weight=\"bold\"");
   svg += ticks(a, labels, tick_target);
   svg += fmt::format("<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"{:.1f}\" height=\"{:.1f}\" fill=\"none\" stroke=\"#333\"/>\n",
