@@ -51,6 +51,18 @@ if(TARGET magtrack-cli AND NOT MAGTRACK_SANITIZE)
   endif()
 endif()
 
+# The pictures (plot, plan --format svg, the calibration report), parsed with Python's xml.etree.
+if(TARGET magtrack-cli AND TARGET magtrack-calibrate)
+  find_program(MAGTRACK_SYSTEM_PYTHON3 NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
+  find_program(MAGTRACK_SYSTEM_PYTHON3 NAMES python3)
+  if(MAGTRACK_SYSTEM_PYTHON3)
+    add_test(NAME integration_plots
+      COMMAND ${MAGTRACK_SYSTEM_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/plots/check_plots.py
+        --cli $<TARGET_FILE:magtrack-cli> --calibrate $<TARGET_FILE:magtrack-calibrate>)
+    set_tests_properties(integration_plots PROPERTIES LABELS "integration" TIMEOUT 120)
+  endif()
+endif()
+
 # Integration tests that run the tools need them built first.
 if(TARGET integration_cli_test AND TARGET magtrack-cli)
   add_dependencies(integration_cli_test magtrack-cli)

@@ -139,15 +139,17 @@ double median_raw_ut(const CalibrationSet& set, std::size_t k) {
   return v > 0.0 ? v : 1.0;
 }
 
-// Sensor k's scatter panel with uT ticks; its stage-1 residuals are appended to `residuals`. A fitted
-// sensor: the readings near its xy plane, raw and corrected, and the circle of radius B0. A sensor
-// without a fit (rejected before its ellipsoid): every raw reading, projected, and the circle of their
-// median magnitude, so one sees what it read.
+// Sensor k's scatter panel with uT ticks; its stage-1 residuals are appended to `residuals`. An accepted
+// sensor: the readings near its xy plane, raw and corrected, and the circle of radius B0. A rejected one
+// (with or without a fit): every raw reading, projected, and the circle of their median magnitude, so
+// one sees what it read (a stuck axis is a line, a field that only turned in a plane an arc).
 std::string scatter_panel(const Layout& l, const CalibrationSet& set, const Calibration& cal, std::size_t k,
                           std::vector<double>& residuals) {
   const std::size_t nn = set.readings();
   const SensorCalibration& s = cal.sensors[k];
-  const bool fitted = sensor_fitted(s) && cal.field_magnitude_ut > 0.0;
+  // A rejected sensor's fit (if any) is not to be trusted: what it read is what tells why.
+  const bool has_fit = sensor_fitted(s) && cal.field_magnitude_ut > 0.0;
+  const bool fitted = s.accepted && has_fit;
   const double b0 = cal.field_magnitude_ut;
   const double ring = fitted ? b0 : median_raw_ut(set, k);
   const double x0 = kMargin + static_cast<double>(k % kPanelsPerRow) * kPanel;
@@ -173,7 +175,7 @@ std::string scatter_panel(const Layout& l, const CalibrationSet& set, const Cali
     if (set.is_saturated(n, k)) continue;
     const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
     const Eigen::Vector3d b = t_ut * (v - s.offset);
-    if (fitted) residuals.push_back(b0 - b.norm());
+    if (has_fit) residuals.push_back(b0 - b.norm());
     if (n % step != 0 || drawn >= kMaxPoints) continue;
     const Eigen::Vector3d raw = v / set.lsb_per_ut;
     if (fitted && std::abs(b(2)) > 0.35 * b0) continue;
@@ -191,7 +193,7 @@ std::string scatter_panel(const Layout& l, const CalibrationSet& set, const Cali
   out += svg::end_axes();
   out += svg::text(x0 + 8, y0 + kPanel - 6,
                    fitted ? fmt::format("res {:.3f} uT, cover {:.2f}", s.residual_rms_ut, s.coverage)
-                          : fmt::format("no fit: raw only, ring {:.1f} uT", ring),
+                          : fmt::format("raw only, ring {:.1f} uT", ring),
                    "fill=\"#555\"");
   return out;
 }
