@@ -139,6 +139,10 @@ TEST(SvgPlot, LegendHasOneLabelPerEntry) {
   EXPECT_EQ(count(s, "class=\"legend-label\""), 2u);
   EXPECT_NE(s.find(">m2 x</text>"), std::string::npos);
   EXPECT_NE(s.find("stroke-dasharray=\"6,3\""), std::string::npos);
+  const std::vector<svg::LegendEntry> many(9, {"m1 x", "#000", ""});
+  const std::string rows = svg::legend(10, 20, many, 200);
+  EXPECT_NE(rows.find("y=\"34.0\""), std::string::npos) << "a second row " << rows;
+  EXPECT_EQ(rows.find("y=\"62.0\""), std::string::npos) << "at most three rows " << rows;
 }
 
 TEST(SvgPlot, ColourScaleRunsFromDarkToBright) {

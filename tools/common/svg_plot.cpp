@@ -209,14 +209,20 @@ std::string trace(const Axes& a, std::span<const double> xs, std::span<const dou
                      style.dash.empty() ? std::string() : fmt::format(" stroke-dasharray=\"{}\"", escape(style.dash)));
 }
 
-std::string legend(double x, double y, std::span<const LegendEntry> entries) {
+std::string legend(double x, double y, std::span<const LegendEntry> entries, double max_width) {
   std::string svg = "<g class=\"legend\">\n";
+  const double left = x;
   for (const LegendEntry& e : entries) {
+    const double width = 34 + 6.2 * static_cast<double>(e.label.size());
+    if (max_width > 0.0 && x > left && x + width - 12 > left + max_width) {
+      x = left;
+      y += 14;
+    }
     svg += fmt::format("<line x1=\"{:.1f}\" y1=\"{:.1f}\" x2=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"{}\" stroke-width=\"2\"{}/>",
                        x, y - 4, x + 18, y - 4, escape(e.colour),
                        e.dash.empty() ? std::string() : fmt::format(" stroke-dasharray=\"{}\"", escape(e.dash)));
     svg += text(x + 22, y, e.label, "class=\"legend-label\"");
-    x += 34 + 6.2 * static_cast<double>(e.label.size());
+    x += width;
   }
   return svg + "</g>\n";
 }

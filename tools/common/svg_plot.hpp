@@ -96,8 +96,9 @@ struct LegendEntry {
   std::string colour;
   std::string dash;
 };
-// The entries in one row from (x, y) (y: the text baseline), each a line sample and its label.
-std::string legend(double x, double y, std::span<const LegendEntry> entries);
+// The entries in rows from (x, y) (y: the first row's text baseline), each a line sample and its label;
+// a new row starts where the next entry would pass x + max_width (0: one row).
+std::string legend(double x, double y, std::span<const LegendEntry> entries, double max_width = 0.0);
 
 // Maps values to colours: a perceptual blue-green-yellow ramp (viridis-like) over `range`, linear or
 // logarithmic (range positive). Values outside are clamped.

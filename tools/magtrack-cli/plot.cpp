@@ -175,7 +175,7 @@ std::string series_panel(const svg::Box& box, const Run& r, const svg::AxisLabel
     legend.push_back({s.style.label, s.style.colour, s.style.dash});
   }
   out += svg::end_axes();
-  return out + svg::legend(box.x, box.y + box.h + 50, legend);
+  return out + svg::legend(box.x, box.y + box.h + 48, legend, kCellWidth - 40);
 }
 
 // The trace style of axis a of magnet i: colour by axis with one magnet, by magnet (dash by axis) with several.
@@ -230,7 +230,7 @@ std::string trail_panel(const Run& r) {
     legend.push_back({named.label, named.colour, named.dash});
   }
   out += svg::end_axes();
-  return out + svg::legend(box.x, box.y + box.h + 50, legend);
+  return out + svg::legend(box.x, box.y + box.h + 48, legend, kCellWidth - 40);
 }
 
 std::string chi2_panel(const Run& r) {
@@ -296,7 +296,7 @@ std::string status_panel(const Run& r) {
   for (std::size_t k = 0; k < kinds.size(); ++k)
     if (counts.count(kinds[k]))
       legend.push_back({fmt::format("{} {}", kinds[k], counts[kinds[k]]), k < kStatusKinds.size() ? kStatusKinds[k].colour : "#ff7f0e", ""});
-  return out + svg::legend(box.x, box.y + box.h + 50, legend);
+  return out + svg::legend(box.x, box.y + box.h + 48, legend, kCellWidth - 40);
 }
 
 std::string moment_panel(const Run& r) {
