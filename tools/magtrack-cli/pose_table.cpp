@@ -17,7 +17,7 @@ namespace magtrack::cli {
 
 namespace {
 
-constexpr std::uint64_t kMaxPoseFileBytes = 1ull << 30;
+constexpr std::uint64_t kMaxPoseFileBytes = 256ull << 20;  // a 100 000-frame run is about 30 MB
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 // The lines of `bytes` without their line ends ("\n" or "\r\n"); a last empty line is dropped.

@@ -28,7 +28,7 @@ struct PoseTable {
 // Whether a column of this name holds words (the status columns).
 bool is_word_column(const std::string& name);
 
-// Reads `path` (at most 1 GiB): JSONL when its first non-blank character is '{', else CSV with a header
+// Reads `path` (at most 256 MiB): JSONL when its first non-blank character is '{', else CSV with a header
 // line. Throws UsageError naming the file and the line (and column) of an empty file, a header without
 // rows, a row with the wrong number of cells, a non-numeric cell in a numeric column, or a line that is
 // no JSON object.
