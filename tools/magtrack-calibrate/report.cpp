@@ -175,7 +175,7 @@ std::string scatter_panel(const Layout& l, const CalibrationSet& set, const Cali
     if (set.is_saturated(n, k)) continue;
     const Eigen::Vector3d v(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
     const Eigen::Vector3d b = t_ut * (v - s.offset);
-    if (has_fit) residuals.push_back(b0 - b.norm());
+    if (has_fit && std::isfinite(b.norm())) residuals.push_back(b0 - b.norm());
     if (n % step != 0 || drawn >= kMaxPoints) continue;
     const Eigen::Vector3d raw = v / set.lsb_per_ut;
     if (fitted && std::abs(b(2)) > 0.35 * b0) continue;
@@ -213,7 +213,7 @@ std::string residual_histogram(const Layout& l, const std::vector<double>& resid
   std::size_t outside = 0;
   for (double r : residuals) {
     const double f = (r - xr.lo) / xr.span() * kBins;
-    if (f < 0 || f >= kBins) {
+    if (!(f >= 0 && f < kBins)) {  // NaN too: never cast to an index
       ++outside;
       continue;
     }

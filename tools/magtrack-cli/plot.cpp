@@ -185,9 +185,10 @@ svg::TraceStyle axis_style(const Run& r, std::size_t i, std::size_t a) {
   return {name, several ? kMagnetColours[i % kMagnetColours.size()] : kAxisColours[a], 1.3, several ? kAxisDashes[a] : ""};
 }
 
+// The style of magnet i's series `what` ("fit", "|m|"): "m<i> " in front when there are several.
 svg::TraceStyle magnet_style(const Run& r, std::size_t i, const std::string& what) {
-  const std::string label = r.magnets.size() > 1 ? r.magnets[i].label + (what.empty() ? "" : " " + what) : what;
-  return {label.empty() ? "|m|" : label, kMagnetColours[i % kMagnetColours.size()], 1.3, ""};
+  const std::string label = r.magnets.size() > 1 ? r.magnets[i].label + " " + what : what;
+  return {label, kMagnetColours[i % kMagnetColours.size()], 1.3, ""};
 }
 
 std::string position_panel(const Run& r) {
@@ -218,9 +219,7 @@ std::string trail_panel(const Run& r) {
   std::vector<svg::LegendEntry> legend;
   for (std::size_t i = 0; i < r.magnets.size(); ++i) {
     const MagnetColumns& m = r.magnets[i];
-    const svg::TraceStyle style = magnet_style(r, i, r.magnets.size() > 1 ? "" : "fit");
-    svg::TraceStyle named = style;
-    named.label = r.magnets.size() > 1 ? m.label + " fit" : "fit";
+    const svg::TraceStyle named = magnet_style(r, i, "fit");  // "fit", or "m<i> fit"
     if (m.truth[0] && m.truth[1]) {
       const svg::TraceStyle truth{r.magnets.size() > 1 ? m.label + " truth" : "truth", "#888", 1.0, "4,3"};
       out += svg::trace(axes, *m.truth[0], *m.truth[1], truth);
