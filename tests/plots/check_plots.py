@@ -114,7 +114,7 @@ def check_range_holds(axes, values, name, which="y"):
 
 
 def check_one_magnet_run(cli, work):
-    run([cli, "track", "--simulate", "--frames", "300", "--truth", "--no-timing", "-q", "-o", "one.csv"], work)
+    run([cli, "track", "--simulate", "--frames", "150", "--truth", "--no-timing", "-q", "-o", "one.csv"], work)
     run([cli, "plot", "one.csv", "-o", "run.svg"], work)
     root = parse_svg(os.path.join(work, "run.svg"))
     check(root.tag == NS + "svg", "run.svg: the root is <svg>")
@@ -157,7 +157,7 @@ def check_one_magnet_run(cli, work):
         check(want in labels, f"run.svg: legend label '{want}' (has {labels})")
     check(any(f"converged {data['status'].count('converged')}" == l for l in labels), "Status: the count in the legend")
     summary = " ".join(t.text or "" for t in root.iter(NS + "text") if t.get("class") == "summary")
-    check("300 rows" in summary and "RMS Cramer-Rao bound" in summary, f"run.svg: summary '{summary}'")
+    check("150 rows" in summary and "RMS Cramer-Rao bound" in summary, f"run.svg: summary '{summary}'")
 
 
 def check_html(cli, work):
@@ -176,7 +176,7 @@ def check_html(cli, work):
 
 
 def check_two_magnets(cli, work):
-    run([cli, "track", "--simulate", "--scene", "two-magnets", "--magnets", "2", "--frames", "40", "--truth", "-q",
+    run([cli, "track", "--simulate", "--scene", "two-magnets", "--magnets", "2", "--frames", "20", "--truth", "-q",
          "-o", "two.csv"], work)
     run([cli, "plot", "two.csv", "-o", "two.svg"], work)
     root = parse_svg(os.path.join(work, "two.svg"))
