@@ -28,6 +28,11 @@ foreach(label unit integration slow)
   endforeach()
 endforeach()
 
+# The tools' shared SVG drawing (tools/common/svg_plot).
+if(TARGET magtrack_svg_plot)
+  magtrack_add_gtest("${CMAKE_CURRENT_SOURCE_DIR}/tools/svg_plot_test.cpp" LABEL unit LIBS magtrack_svg_plot)
+endif()
+
 # The live view's server (tools/live) and magtrack-cli's view / track --serve.
 if(TARGET integration_live_server_test)
   target_link_libraries(integration_live_server_test PRIVATE magtrack_live)
@@ -43,6 +48,18 @@ if(TARGET magtrack-cli AND NOT MAGTRACK_SANITIZE)
       COMMAND ${MAGTRACK_SYSTEM_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/browser/live_view_test.py
         --cli $<TARGET_FILE:magtrack-cli> --artefacts ${CMAKE_CURRENT_BINARY_DIR}/browser)
     set_tests_properties(browser_live_view PROPERTIES LABELS "integration;browser" SKIP_RETURN_CODE 77 TIMEOUT 300)
+  endif()
+endif()
+
+# The pictures (plot, plan --format svg, the calibration report), parsed with Python's xml.etree.
+if(TARGET magtrack-cli AND TARGET magtrack-calibrate)
+  find_program(MAGTRACK_SYSTEM_PYTHON3 NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH)
+  find_program(MAGTRACK_SYSTEM_PYTHON3 NAMES python3)
+  if(MAGTRACK_SYSTEM_PYTHON3)
+    add_test(NAME integration_plots
+      COMMAND ${MAGTRACK_SYSTEM_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/plots/check_plots.py
+        --cli $<TARGET_FILE:magtrack-cli> --calibrate $<TARGET_FILE:magtrack-calibrate>)
+    set_tests_properties(integration_plots PROPERTIES LABELS "integration" TIMEOUT 120)
   endif()
 endif()
 
