@@ -1,4 +1,26 @@
-// DipoleFit's variable-projection solver: free moments, free or fixed background, plain least squares.
+// DipoleFit's variable-projection solver for N = 2..4 free dipoles, free or fixed background, plain
+// least squares.
+//
+// Method (Golub and Pereyra 1973, with Kaufman's 1975 Jacobian): for given magnet positions p the model
+// is B_k = sum_j M_kj(p) m_j + B0, linear in theta = (m_1..m_N, B0), so theta*(p) is a small weighted
+// linear least-squares solve (its normal matrix G = sum_k w_k^2 A_k^T A_k, A_k = [M_k1 .. M_kN I]) and
+// Levenberg-Marquardt (TinySolver, on a compressed normal-equation system) runs on the 3N positions
+// alone. Kaufman's reduced Gauss-Newton matrix is the Schur complement of the full J^T J in theta and the
+// reduced gradient is the exact gradient of the projected cost, so the minimiser is that of the full
+// problem (same estimator, same precision) while the moments and background are optimal at every step.
+// The full covariance is the inverse of the full J^T J at the end, by blocks.
+//
+// Speed (the several-magnet warm fit of issue 16): the style of dipole_fit_single.cpp carried to N
+// dipoles. The frame's active sensors are gathered once per fit into contiguous per-coordinate arrays,
+// the per-dipole geometry (d = sensor - magnet, 1/r^2, c/r^3, 3c/r^5) is kept in such arrays too, and
+// every sum over sensors the fit needs is a scalar reduction over them that the compiler vectorises
+// (`omp simd`; AVX2 + FMA clones where the CPU has them):
+//   - per dipole, the diagonal blocks of G and of the Jacobian products, in the closed forms of
+//     dipole_fit_single.cpp (products of M = c5 d d^T - cr3 I and Q reduce to a few scalar, vector and
+//     symmetric accumulators);
+//   - per pair of dipoles, the off-diagonal blocks M_i M_j, Q_i Q_j and Q_i M_j, written out per sensor.
+// The small dense algebra (G's Cholesky, the Schur complement, TinySolver's step) runs on fixed-size
+// matrices. No allocation per fit.
 #include <ceres/tiny_solver.h>
 
 #include <limits>
@@ -9,20 +31,317 @@
 namespace magtrack::fit_detail {
 namespace {
 
-// Variable projection (Golub and Pereyra 1973, with Kaufman's 1975 Jacobian) for the models in which the
-// moments and the background enter linearly: free moments, free or fixed background, plain least
-// squares. For given magnet positions p the model is B_k = sum_j M_kj(p) m_j + B0, linear in
-// theta = (m_1..m_N, B0), so theta*(p) is a small weighted linear least-squares solve (its normal matrix
-// G = sum_k w_k^2 A_k^T A_k, A_k = [M_k1 .. M_kN I]) and Levenberg-Marquardt (TinySolver, through the same
-// compressed normal-equation system as Solver) runs on the 3N positions alone. Kaufman's reduced
-// Gauss-Newton matrix is the Schur complement of the full J^T J in theta, and the reduced gradient is the
-// exact gradient of the projected cost, so the minimiser is that of the full problem (same estimator,
-// same precision) while the moments and background are optimal at every step: fewer iterations, and
-// 3N-sized solver algebra. The full covariance is the inverse of the full J^T J at the end.
+using Vec3 = Eigen::Vector3d;
+using Mat3 = Eigen::Matrix3d;
+
+// The per-sensor loops are also compiled for AVX2 + FMA, chosen at load time on CPUs that have it (as in
+// dipole_fit_single.cpp). Not under the sanitizers (their runtime starts after ifunc resolvers run).
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__) && \
+    !defined(MAGTRACK_NO_TARGET_CLONES)
+#define MAGTRACK_MULTI_SENSOR_LOOP __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define MAGTRACK_MULTI_SENSOR_LOOP
+#endif
+
+Mat3 sym3(const double* s) {  // xx xy xz yy yz zz
+  Mat3 m;
+  m << s[0], s[1], s[2], s[1], s[3], s[4], s[2], s[4], s[5];
+  return m;
+}
+
+Mat3 full3(const double* s) {  // row-major xx xy xz yx yy yz zx zy zz
+  Mat3 m;
+  m << s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8];
+  return m;
+}
+
+// The frame's active sensors (positions mm, readings uT, squared weights) in contiguous arrays.
+struct Sensors {
+  int n = 0;
+  std::vector<double> sx, sy, sz, bx, by, bz, ww;
+  void resize(std::size_t k) {
+    for (auto* v : {&sx, &sy, &sz, &bx, &by, &bz, &ww}) v->assign(k, 0.0);
+  }
+};
+
+// One dipole's geometry at every active sensor: d = sensor - magnet (mm), 1/r^2, cr3 = c/r^3, c5 = 3c/r^5.
+struct Geometry {
+  double *dx, *dy, *dz, *i2, *cr3, *c5;
+};
+
+// Geometry of the dipole at (px, py, pz) into g, and its diagonal linear-stage sums, in the order
+//   S_mm (xx xy xz yy yz zz), tmm, S_mb (6), tmb, h (3):
+// G_jj = S_mm + tmm I (= sum w^2 M^2), G_Bj = S_mb - tmb I (= sum w^2 M), h_j = sum w^2 M b.
+MAGTRACK_MULTI_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geometry& g, double px, double py, double pz,
+                                                   double* out) {
+  constexpr double c = kScaledFieldConstant;
+  double mxx = 0, mxy = 0, mxz = 0, myy = 0, myz = 0, mzz = 0, tmm = 0;
+  double bxx = 0, bxy = 0, bxz = 0, byy = 0, byz = 0, bzz = 0, tmb = 0;
+  double hx = 0, hy = 0, hz = 0;
+  const int n = a.n;
+  const double *sx = a.sx.data(), *sy = a.sy.data(), *sz = a.sz.data();
+  const double *bx = a.bx.data(), *by = a.by.data(), *bz = a.bz.data(), *ww = a.ww.data();
+  double *dxo = g.dx, *dyo = g.dy, *dzo = g.dz, *i2o = g.i2, *cr3o = g.cr3, *c5o = g.c5;
+#pragma omp simd reduction(+ : mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz)
+  for (int i = 0; i < n; ++i) {
+    const double dx = sx[i] - px, dy = sy[i] - py, dz = sz[i] - pz;
+    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
+    const double i2 = 1.0 / (xx + yy + zz);
+    const double cr3 = c * i2 * std::sqrt(i2);
+    const double c5 = 3.0 * cr3 * i2;
+    dxo[i] = dx;
+    dyo[i] = dy;
+    dzo[i] = dz;
+    i2o[i] = i2;
+    cr3o[i] = cr3;
+    c5o[i] = c5;
+    const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
+    const double f = wcr3 * c5;
+    mxx += f * xx;
+    mxy += f * xy;
+    mxz += f * xz;
+    myy += f * yy;
+    myz += f * yz;
+    mzz += f * zz;
+    tmm += wcr3 * cr3;
+    bxx += wc5 * xx;
+    bxy += wc5 * xy;
+    bxz += wc5 * xz;
+    byy += wc5 * yy;
+    byz += wc5 * yz;
+    bzz += wc5 * zz;
+    tmb += wcr3;
+    const double q = wc5 * (dx * bx[i] + dy * by[i] + dz * bz[i]);
+    hx += q * dx - wcr3 * bx[i];
+    hy += q * dy - wcr3 * by[i];
+    hz += q * dz - wcr3 * bz[i];
+  }
+  const double r[17] = {mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz};
+  for (int i = 0; i < 17; ++i) out[i] = r[i];
+}
+
+// sum w^2 M_j M_l (row-major 3x3) for two dipoles' geometries, M = c5 d d^T - cr3 I.
+MAGTRACK_MULTI_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometry& gj, const Geometry& gl, double* out) {
+  double s00 = 0, s01 = 0, s02 = 0, s10 = 0, s11 = 0, s12 = 0, s20 = 0, s21 = 0, s22 = 0;
+  const int n = a.n;
+  const double* ww = a.ww.data();
+#pragma omp simd reduction(+ : s00, s01, s02, s10, s11, s12, s20, s21, s22)
+  for (int i = 0; i < n; ++i) {
+    const double jx = gj.dx[i], jy = gj.dy[i], jz = gj.dz[i], jc = gj.c5[i], jr = gj.cr3[i];
+    const double lx = gl.dx[i], ly = gl.dy[i], lz = gl.dz[i], lc = gl.c5[i], lr = gl.cr3[i];
+    // M_j M_l = c5j c5l (dj.dl) dj dl^T - c5j cr3l dj dj^T - cr3j c5l dl dl^T + cr3j cr3l I
+    const double w = ww[i];
+    const double f = w * jc * lc * (jx * lx + jy * ly + jz * lz);
+    const double fj = w * jc * lr, fl = w * jr * lc, fi = w * jr * lr;
+    s00 += f * jx * lx - fj * jx * jx - fl * lx * lx + fi;
+    s01 += f * jx * ly - fj * jx * jy - fl * lx * ly;
+    s02 += f * jx * lz - fj * jx * jz - fl * lx * lz;
+    s10 += f * jy * lx - fj * jy * jx - fl * ly * lx;
+    s11 += f * jy * ly - fj * jy * jy - fl * ly * ly + fi;
+    s12 += f * jy * lz - fj * jy * jz - fl * ly * lz;
+    s20 += f * jz * lx - fj * jz * jx - fl * lz * lx;
+    s21 += f * jz * ly - fj * jz * jy - fl * lz * ly;
+    s22 += f * jz * lz - fj * jz * jz - fl * lz * lz + fi;
+  }
+  const double r[9] = {s00, s01, s02, s10, s11, s12, s20, s21, s22};
+  for (int i = 0; i < 9; ++i) out[i] = r[i];
+}
+
+// e_k = sum_j M_kj m_j + B0 - b_k into ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
+template <int N>
+MAGTRACK_MULTI_SENSOR_LOOP void multi_residual_sums(const Sensors& a, const std::array<Geometry, static_cast<std::size_t>(N)>& g,
+                                                    const double* theta, const double* b0, double* ex, double* ey,
+                                                    double* ez, double* total_out, double* plain_out) {
+  double total = 0.0, plain = 0.0;
+  const int n = a.n;
+  const double *bx = a.bx.data(), *by = a.by.data(), *bz = a.bz.data(), *ww = a.ww.data();
+  const double b0x = b0[0], b0y = b0[1], b0z = b0[2];
+#pragma omp simd reduction(+ : total, plain)
+  for (int i = 0; i < n; ++i) {
+    double x = b0x - bx[i], y = b0y - by[i], z = b0z - bz[i];
+    for (int j = 0; j < N; ++j) {
+      const Geometry& gj = g[static_cast<std::size_t>(j)];
+      const double mx = theta[3 * j], my = theta[3 * j + 1], mz = theta[3 * j + 2];
+      const double dx = gj.dx[i], dy = gj.dy[i], dz = gj.dz[i], cr3 = gj.cr3[i];
+      const double q = gj.c5[i] * (dx * mx + dy * my + dz * mz);
+      x += q * dx - cr3 * mx;
+      y += q * dy - cr3 * my;
+      z += q * dz - cr3 * mz;
+    }
+    ex[i] = x;
+    ey[i] = y;
+    ez[i] = z;
+    const double sq = x * x + y * y + z * z;
+    plain += sq;
+    total += ww[i] * sq;
+  }
+  *total_out = total;
+  *plain_out = plain;
+}
+
+// One dipole's diagonal Jacobian-stage sums at its moment m (dipole_fit_single.cpp's jacobian_sums, with
+// e the residual of all dipoles): D = dB/dp = -c5 Q, Q = d m^T + m d^T + s I - t d d^T, s = m.d,
+// t = 5 s / r^2, and
+//   Hpp_ii = a1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I,   Hpm_ii = -m v2^T + v3 m^T + m v3^T + a3 I + S2,
+//   HpB0_i = -(v4 m^T + m v4^T) - a4 I + S3,             g_i = -(gv + gm m)
+// (a1 = sum W r^2, v1 = sum 2 W s d, a2 = sum W s^2, S1 = sum W (|m|^2 + s t) d d^T, W = w^2 c5^2,
+//  v2 = sum W r^2 d, v3 = sum w^2 c5 cr3 d, a3 = sum w^2 c5 cr3 s, S2 = sum (3 W s - w^2 c5 cr3 t) d d^T,
+//  v4 = sum w^2 c5 d, a4 = sum w^2 c5 s, S3 = sum w^2 c5 t d d^T,
+//  gv = sum w^2 c5 ((m.e - t d.e) d + s e), gm = sum w^2 c5 d.e).
+// Output order: a1 a2 a3 a4 gm, v1 v2 v3 v4 gv (3 each), S1 S2 S3 (xx xy xz yy yz zz each).
+MAGTRACK_MULTI_SENSOR_LOOP void dipole_jacobian_sums(const Sensors& a, const Geometry& g, const double* ea,
+                                                     const double* mv, double* out) {
+  const double mx = mv[0], my = mv[1], mz = mv[2];
+  const double m2 = mx * mx + my * my + mz * mz;
+  double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
+  double v1x = 0, v1y = 0, v1z = 0, v2x = 0, v2y = 0, v2z = 0, v3x = 0, v3y = 0, v3z = 0;
+  double v4x = 0, v4y = 0, v4z = 0, gvx = 0, gvy = 0, gvz = 0;
+  double s1xx = 0, s1xy = 0, s1xz = 0, s1yy = 0, s1yz = 0, s1zz = 0;
+  double s2xx = 0, s2xy = 0, s2xz = 0, s2yy = 0, s2yz = 0, s2zz = 0;
+  double s3xx = 0, s3xy = 0, s3xz = 0, s3yy = 0, s3yz = 0, s3zz = 0;
+  const int n = a.n;
+  const double *exa = ea, *eya = ea + n, *eza = ea + 2 * n, *ww = a.ww.data();
+#pragma omp simd reduction(+ : a1, a2, a3, a4, gm, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z, v4x, v4y, v4z, gvx, \
+                               gvy, gvz, s1xx, s1xy, s1xz, s1yy, s1yz, s1zz, s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, \
+                               s3xy, s3xz, s3yy, s3yz, s3zz)
+  for (int i = 0; i < n; ++i) {
+    const double dx = g.dx[i], dy = g.dy[i], dz = g.dz[i];
+    const double ex = exa[i], ey = eya[i], ez = eza[i];
+    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
+    const double r2 = xx + yy + zz;
+    const double s = mx * dx + my * dy + mz * dz;
+    const double t = 5.0 * s * g.i2[i];
+    const double wc5 = ww[i] * g.c5[i];
+    const double wq = wc5 * g.c5[i];
+    const double wx = wc5 * g.cr3[i];
+    a1 += wq * r2;
+    a2 += wq * s * s;
+    a3 += wx * s;
+    a4 += wc5 * s;
+    const double f1 = 2.0 * wq * s, f2 = wq * r2;
+    v1x += f1 * dx;
+    v1y += f1 * dy;
+    v1z += f1 * dz;
+    v2x += f2 * dx;
+    v2y += f2 * dy;
+    v2z += f2 * dz;
+    v3x += wx * dx;
+    v3y += wx * dy;
+    v3z += wx * dz;
+    v4x += wc5 * dx;
+    v4y += wc5 * dy;
+    v4z += wc5 * dz;
+    const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
+    s1xx += g1 * xx;
+    s1xy += g1 * xy;
+    s1xz += g1 * xz;
+    s1yy += g1 * yy;
+    s1yz += g1 * yz;
+    s1zz += g1 * zz;
+    s2xx += g2 * xx;
+    s2xy += g2 * xy;
+    s2xz += g2 * xz;
+    s2yy += g2 * yy;
+    s2yz += g2 * yz;
+    s2zz += g2 * zz;
+    s3xx += g3 * xx;
+    s3xy += g3 * xy;
+    s3xz += g3 * xz;
+    s3yy += g3 * yy;
+    s3yz += g3 * yz;
+    s3zz += g3 * zz;
+    const double de = dx * ex + dy * ey + dz * ez;
+    const double me = mx * ex + my * ey + mz * ez;
+    const double fd = wc5 * (me - t * de), fe = wc5 * s;
+    gvx += fd * dx + fe * ex;
+    gvy += fd * dy + fe * ey;
+    gvz += fd * dz + fe * ez;
+    gm += wc5 * de;
+  }
+  const double r[38] = {a1,   a2,   a3,   a4,   gm,   v1x,  v1y,  v1z,  v2x,  v2y,  v2z,  v3x,  v3y,
+                        v3z,  v4x,  v4y,  v4z,  gvx,  gvy,  gvz,  s1xx, s1xy, s1xz, s1yy, s1yz, s1zz,
+                        s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz};
+  for (int i = 0; i < 38; ++i) out[i] = r[i];
+}
+
+// The off-diagonal Jacobian-stage blocks of dipoles i and j (moments mi, mj), row-major 3x3 each:
+//   out[0..8]   = sum w^2 D_i^T D_j = sum w^2 c5i c5j Q_i Q_j      (Hpp_ij)
+//   out[9..17]  = sum w^2 D_i^T M_j = -sum w^2 c5i Q_i M_j         (Hpl_ij)
+//   out[18..26] = sum w^2 D_j^T M_i = -sum w^2 c5j Q_j M_i         (Hpl_ji)
+// with Q = d m^T + m d^T + (m.d) I - 5 (m.d)/r^2 d d^T (symmetric) and M = c5 d d^T - cr3 I.
+MAGTRACK_MULTI_SENSOR_LOOP void pair_jacobian_sums(const Sensors& a, const Geometry& gi, const Geometry& gj,
+                                                   const double* mi, const double* mj, double* out) {
+  double p00 = 0, p01 = 0, p02 = 0, p10 = 0, p11 = 0, p12 = 0, p20 = 0, p21 = 0, p22 = 0;
+  double u00 = 0, u01 = 0, u02 = 0, u10 = 0, u11 = 0, u12 = 0, u20 = 0, u21 = 0, u22 = 0;
+  double v00 = 0, v01 = 0, v02 = 0, v10 = 0, v11 = 0, v12 = 0, v20 = 0, v21 = 0, v22 = 0;
+  const double ix = mi[0], iy = mi[1], iz = mi[2], jx = mj[0], jy = mj[1], jz = mj[2];
+  const int n = a.n;
+  const double* ww = a.ww.data();
+#pragma omp simd reduction(+ : p00, p01, p02, p10, p11, p12, p20, p21, p22, u00, u01, u02, u10, u11, u12, u20, u21, \
+                               u22, v00, v01, v02, v10, v11, v12, v20, v21, v22)
+  for (int k = 0; k < n; ++k) {
+    const double w = ww[k];
+    // Q_i (symmetric), pre-scaled by w c5i; M_j by c5j, cr3j.
+    const double dx = gi.dx[k], dy = gi.dy[k], dz = gi.dz[k];
+    const double si = ix * dx + iy * dy + iz * dz, ti = 5.0 * si * gi.i2[k];
+    const double ci = w * gi.c5[k];
+    const double qixx = ci * (2.0 * dx * ix + si - ti * dx * dx), qiyy = ci * (2.0 * dy * iy + si - ti * dy * dy);
+    const double qizz = ci * (2.0 * dz * iz + si - ti * dz * dz);
+    const double qixy = ci * (dx * iy + ix * dy - ti * dx * dy), qixz = ci * (dx * iz + ix * dz - ti * dx * dz);
+    const double qiyz = ci * (dy * iz + iy * dz - ti * dy * dz);
+    const double ex = gj.dx[k], ey = gj.dy[k], ez = gj.dz[k];
+    const double sj = jx * ex + jy * ey + jz * ez, tj = 5.0 * sj * gj.i2[k];
+    const double cj = gj.c5[k];
+    const double qjxx = cj * (2.0 * ex * jx + sj - tj * ex * ex), qjyy = cj * (2.0 * ey * jy + sj - tj * ey * ey);
+    const double qjzz = cj * (2.0 * ez * jz + sj - tj * ez * ez);
+    const double qjxy = cj * (ex * jy + jx * ey - tj * ex * ey), qjxz = cj * (ex * jz + jx * ez - tj * ex * ez);
+    const double qjyz = cj * (ey * jz + jy * ez - tj * ey * ez);
+    // Hpp_ij += (w c5i Q_i)(c5j Q_j)
+    p00 += qixx * qjxx + qixy * qjxy + qixz * qjxz;
+    p01 += qixx * qjxy + qixy * qjyy + qixz * qjyz;
+    p02 += qixx * qjxz + qixy * qjyz + qixz * qjzz;
+    p10 += qixy * qjxx + qiyy * qjxy + qiyz * qjxz;
+    p11 += qixy * qjxy + qiyy * qjyy + qiyz * qjyz;
+    p12 += qixy * qjxz + qiyy * qjyz + qiyz * qjzz;
+    p20 += qixz * qjxx + qiyz * qjxy + qizz * qjxz;
+    p21 += qixz * qjxy + qiyz * qjyy + qizz * qjyz;
+    p22 += qixz * qjxz + qiyz * qjyz + qizz * qjzz;
+    // Hpl_ij -= (w c5i Q_i) M_j = -(c5j (Q_i d_j) d_j^T - cr3j Q_i), in the scaled Q_i
+    const double jr = gj.cr3[k];
+    const double ax = qixx * ex + qixy * ey + qixz * ez, ay = qixy * ex + qiyy * ey + qiyz * ez;
+    const double az = qixz * ex + qiyz * ey + qizz * ez;
+    u00 += jr * qixx - cj * ax * ex;
+    u01 += jr * qixy - cj * ax * ey;
+    u02 += jr * qixz - cj * ax * ez;
+    u10 += jr * qixy - cj * ay * ex;
+    u11 += jr * qiyy - cj * ay * ey;
+    u12 += jr * qiyz - cj * ay * ez;
+    u20 += jr * qixz - cj * az * ex;
+    u21 += jr * qiyz - cj * az * ey;
+    u22 += jr * qizz - cj * az * ez;
+    // Hpl_ji -= w (c5j Q_j) M_i
+    const double ir = gi.cr3[k], ic = gi.c5[k];
+    const double bx = qjxx * dx + qjxy * dy + qjxz * dz, by = qjxy * dx + qjyy * dy + qjyz * dz;
+    const double bz = qjxz * dx + qjyz * dy + qjzz * dz;
+    v00 += w * (ir * qjxx - ic * bx * dx);
+    v01 += w * (ir * qjxy - ic * bx * dy);
+    v02 += w * (ir * qjxz - ic * bx * dz);
+    v10 += w * (ir * qjxy - ic * by * dx);
+    v11 += w * (ir * qjyy - ic * by * dy);
+    v12 += w * (ir * qjyz - ic * by * dz);
+    v20 += w * (ir * qjxz - ic * bz * dx);
+    v21 += w * (ir * qjyz - ic * bz * dy);
+    v22 += w * (ir * qjzz - ic * bz * dz);
+  }
+  const double r[27] = {p00, p01, p02, p10, p11, p12, p20, p21, p22, u00, u01, u02, u10, u11,
+                        u12, u20, u21, u22, v00, v01, v02, v10, v11, v12, v20, v21, v22};
+  for (int i = 0; i < 27; ++i) out[i] = r[i];
+}
+
 template <int N, bool kFreeBackground>
 class VarProSolver final : public SolverBase {
  public:
-  static constexpr int NP = 3 * N;                            // nonlinear: positions
+  static constexpr int NP = 3 * N;                              // nonlinear: positions
   static constexpr int NL = 3 * N + (kFreeBackground ? 3 : 0);  // linear: moments, background
   static constexpr int NF = NP + NL;
   using VecP = Eigen::Matrix<double, NP, 1>;
@@ -30,6 +349,7 @@ class VarProSolver final : public SolverBase {
   using VecL = Eigen::Matrix<double, NL, 1>;
   using SqL = Eigen::Matrix<double, NL, NL>;
   using MatPL = Eigen::Matrix<double, NP, NL>;
+  using MatLP = Eigen::Matrix<double, NL, NP>;
 
   // The linear stage at one set of positions: G, its factor, theta*(p), the cost at (p, theta*).
   struct Linear {
@@ -52,15 +372,22 @@ class VarProSolver final : public SolverBase {
   using Tiny = ceres::TinySolver<Cost, SmallCholesky<NP>>;
 
   VarProSolver(const Problem* problem, const DipoleFitOptions& o) : problem_(problem) {
-    const auto slots = static_cast<std::size_t>(problem->sensors * N);
-    slots_.resize(slots);
-    e_.resize(static_cast<std::size_t>(problem->sensors));
+    const auto k = static_cast<std::size_t>(problem->sensors);
+    stride_ = k;
+    sensors_.resize(k);
+    geometry_store_.assign(6 * static_cast<std::size_t>(N) * k, 0.0);
+    for (int j = 0; j < N; ++j) {
+      double* base = geometry_store_.data() + 6 * static_cast<std::size_t>(j) * k;
+      geometry_[static_cast<std::size_t>(j)] = {base, base + k, base + 2 * k, base + 3 * k, base + 4 * k, base + 5 * k};
+    }
+    e_.assign(3 * k, 0.0);
     cost_.solver = this;
     for (Linear& l : lin_) l.chol.compute(SqL::Identity());
     configure_tiny_solver(o, &tiny_);
   }
 
   Summary solve(double* x) override {
+    gather();
     VecP p;
     for (int j = 0; j < N; ++j)
       for (int i = 0; i < 3; ++i) p[3 * j + i] = x[6 * j + i];
@@ -87,8 +414,8 @@ class VarProSolver final : public SolverBase {
     return summary_of<Tiny>(s);
   }
 
-  // Full-problem information at x (old layout: per dipole position, moment; then B0). reuse_last: x is
-  // what solve() returned; the last Jacobian evaluation stands in for it (see Solver::information).
+  // Full-problem information at x (layout: per dipole position, moment; then B0). reuse_last: x is what
+  // solve() returned; the last Jacobian evaluation stands in for it (see Solver::information).
   void information(const double* x, bool reuse_last, bool want_inverse, Information* out) override {
     VecP p;
     VecL theta;
@@ -113,6 +440,7 @@ class VarProSolver final : public SolverBase {
     }
     if (lin == nullptr) {
       // At the given moments and background (the truth, for the Cramer-Rao bound), not theta*(p).
+      gather();
       linear_stage(p.data());
       residuals(theta, &out->chi2, &out->sum_sq);
       jacobian_stage(theta, &jac_hpp_, &jac_hpl_, &grad_);
@@ -127,10 +455,9 @@ class VarProSolver final : public SolverBase {
   // Inverse of the full J^T J = [Hpp Hpl; Hpl^T G] (jac_hpp_, jac_hpl_ and lin's G) by blocks, with
   // S = Hpp - Hpl G^-1 Hpl^T (Kaufman's matrix):
   //   C_pp = S^-1,  C_lp = -G^-1 Hpl^T S^-1,  C_ll = G^-1 + G^-1 Hpl^T S^-1 Hpl G^-1
-  // into the old layout (per dipole position, moment; then B0). Singular (an unobservable direction)
-  // when a pivot^2 of the elimination falls below 1e-14 of the largest diagonal.
+  // into the layout (per dipole position, moment; then B0). Singular (an unobservable direction) when a
+  // pivot^2 of the elimination falls below 1e-14 of the largest diagonal.
   void full_inverse(const Linear& lin, Information* out) {
-    using MatLP = Eigen::Matrix<double, NL, NP>;
     if (!lin.ok) return;
     const MatLP z = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
     SqP s = jac_hpp_;
@@ -163,7 +490,8 @@ class VarProSolver final : public SolverBase {
     out->invertible = true;
   }
 
-  // TinySolver's functor body (see Solver::Cost for the compressed system).
+  // TinySolver's functor body: the compressed system J_c = [L^T; 0], r_c = [L^-1 g; sqrt(cost - |L^-1 g|^2)]
+  // with Hred = L L^T, whose normal equations are Kaufman's.
   bool evaluate(const double* x, double* r, double* J) {
     if (!(eval_valid_ && cur().p == Eigen::Map<const VecP>(x))) linear_stage(x);
     const Linear& lin = cur();
@@ -176,9 +504,9 @@ class VarProSolver final : public SolverBase {
       return lin.ok;
     }
     jacobian_stage(lin.theta, &jac_hpp_, &jac_hpl_, &grad_);
-    // Schur complement in theta: Hred = Hpp - Hpl G^-1 Hpl^T.
-    // With G = L L^T and Z = L^-1 Hpl^T: Hred = Hpp - Z^T Z.
-    const Eigen::Matrix<double, NL, NP> z = lin.chol.solve_lower(Eigen::Matrix<double, NL, NP>(jac_hpl_.transpose()));
+    // Schur complement in theta: Hred = Hpp - Hpl G^-1 Hpl^T; with G = L L^T and Z = L^-1 Hpl^T,
+    // Hred = Hpp - Z^T Z.
+    const MatLP z = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
     SqP hred = jac_hpp_;
     hred.noalias() -= z.transpose() * z;
     llt_.compute(hred);
@@ -201,70 +529,66 @@ class VarProSolver final : public SolverBase {
   }
 
  private:
-  // Per sensor and dipole, d = sensor - magnet (mm) and the radial factors of
-  //   M = dB/dm = c5 d d^T - cr3 I,   c5 = 3c/r^5, cr3 = c/r^3
-  // Every product the fit needs has a closed form in d, m and these scalars (M^2 = cr3^2 (3 d d^T / r^2 + I),
-  // and see jacobian_stage), far cheaper than 3x3 matrix products.
-  struct Slot {
-    Eigen::Vector3d d;
-    double c5, cr3, i2, r2;
-  };
-
-  static Eigen::Matrix3d moment_matrix(const Slot& s) {
-    Eigen::Matrix3d m = (s.c5 * s.d) * s.d.transpose();
-    m.diagonal().array() -= s.cr3;
-    return m;
+  // The frame's active sensors (weight > 0) into contiguous arrays; a fixed background is subtracted
+  // from the readings here.
+  void gather() {
+    const Problem& pb = *problem_;
+    int n = 0;
+    wsum_ = 0.0;
+    bsum_.setZero();
+    Sensors& a = sensors_;
+    for (int k = 0; k < pb.sensors; ++k) {
+      const double w = pb.weight[k];
+      if (w == 0.0) continue;
+      const auto i = static_cast<std::size_t>(n++);
+      Vec3 b = pb.measured.col(k);
+      if constexpr (!kFreeBackground) b -= pb.background_fixed;
+      a.sx[i] = pb.sensor_mm(0, k);
+      a.sy[i] = pb.sensor_mm(1, k);
+      a.sz[i] = pb.sensor_mm(2, k);
+      a.bx[i] = b.x();
+      a.by[i] = b.y();
+      a.bz[i] = b.z();
+      a.ww[i] = w * w;
+      wsum_ += w * w;
+      bsum_ += (w * w) * b;
+    }
+    a.n = n;
   }
 
-  // Pass 1 at positions x: the slots, G and A^T W b, theta*, residuals. Fills cur_.
+  // At positions x: the geometry, G and h = A^T W b, theta*, residuals. Fills cur().
   void linear_stage(const double* x) {
-    const Problem& pb = *problem_;
     if (cur_i_ == jac_i_) cur_i_ = 1 - jac_i_;  // keep the Jacobian point's stage
     Linear& lin = cur();
     lin.p = Eigen::Map<const VecP>(x);
     SqL& g = lin.G;
-    g.setZero();
     VecL h = VecL::Zero();
-    constexpr double c = kScaledFieldConstant;
-    double wsum = 0.0;
-    Eigen::Vector3d bsum = Eigen::Vector3d::Zero();
-    for (int k = 0; k < pb.sensors; ++k) {
-      const double w = pb.weight[k];
-      if (w == 0.0) continue;
-      const double ww = w * w;
-      Eigen::Vector3d b = pb.measured.col(k);
-      if constexpr (!kFreeBackground) b -= pb.background_fixed;
-      const auto base = static_cast<std::size_t>(k * N);
-      for (int j = 0; j < N; ++j) {
-        Slot& s = slots_[base + static_cast<std::size_t>(j)];
-        s.d = pb.sensor_mm.col(k) - Eigen::Vector3d(x + 3 * j);
-        s.r2 = s.d.squaredNorm();
-        s.i2 = 1.0 / s.r2;
-        s.cr3 = c * s.i2 * std::sqrt(s.i2);
-        s.c5 = 3.0 * s.cr3 * s.i2;
-        const double wc5 = ww * s.c5, wcr3 = ww * s.cr3;
-        // G_jj += w^2 M^2 = w^2 cr3^2 (3 d d^T / r^2 + I)
-        auto gjj = g.template block<3, 3>(3 * j, 3 * j);
-        gjj.noalias() += (wcr3 * s.c5) * (s.d * s.d.transpose());
-        gjj.diagonal().array() += wcr3 * s.cr3;
-        for (int l = 0; l < j; ++l)
-          g.template block<3, 3>(3 * j, 3 * l).noalias() +=
-              ww * moment_matrix(s) * moment_matrix(slots_[base + static_cast<std::size_t>(l)]);
-        if constexpr (kFreeBackground) {
-          auto gbj = g.template block<3, 3>(3 * N, 3 * j);
-          gbj.noalias() += (wc5 * s.d) * s.d.transpose();
-          gbj.diagonal().array() -= wcr3;
-        }
-        h.template segment<3>(3 * j) += (wc5 * s.d.dot(b)) * s.d - wcr3 * b;
+    double q[17];
+    for (int j = 0; j < N; ++j) {
+      dipole_linear_sums(sensors_, geometry_[static_cast<std::size_t>(j)], x[3 * j], x[3 * j + 1], x[3 * j + 2], q);
+      const double tmm = q[6], tmb = q[13];
+      const double gjj[6] = {q[0] + tmm, q[1], q[2], q[3] + tmm, q[4], q[5] + tmm};
+      g.template block<3, 3>(3 * j, 3 * j) = sym3(gjj);
+      if constexpr (kFreeBackground) {
+        const double gbj[6] = {q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb};
+        const Mat3 gb = sym3(gbj);
+        g.template block<3, 3>(3 * N, 3 * j) = gb;
+        g.template block<3, 3>(3 * j, 3 * N) = gb;
       }
-      wsum += ww;
-      bsum += ww * b;
+      h.template segment<3>(3 * j) = Vec3(q[14], q[15], q[16]);
     }
+    double pq[9];
+    for (int j = 1; j < N; ++j)
+      for (int l = 0; l < j; ++l) {
+        pair_linear_sums(sensors_, geometry_[static_cast<std::size_t>(j)], geometry_[static_cast<std::size_t>(l)], pq);
+        const Mat3 gjl = full3(pq);  // sum w^2 M_j M_l
+        g.template block<3, 3>(3 * j, 3 * l) = gjl;
+        g.template block<3, 3>(3 * l, 3 * j) = gjl.transpose();
+      }
     if constexpr (kFreeBackground) {
-      g.template block<3, 3>(3 * N, 3 * N).diagonal().array() += wsum;
-      h.template segment<3>(3 * N) = bsum;
+      g.template block<3, 3>(3 * N, 3 * N) = wsum_ * Mat3::Identity();
+      h.template segment<3>(3 * N) = bsum_;
     }
-    g.template triangularView<Eigen::StrictlyUpper>() = g.transpose();
     lin.chol.compute(g);
     if (lin.chol.info() != Eigen::Success) {
       SqL reg = g;
@@ -283,93 +607,60 @@ class VarProSolver final : public SolverBase {
     lin.ok = std::isfinite(lin.cost2) && lin.theta.allFinite();
   }
 
-  // e_k = A_k theta - b_k from the slots; weighted and raw sums of squares.
+  // e_k = A_k theta - b_k from the geometry; weighted and raw sums of squares.
   void residuals(const VecL& theta, double* cost2, double* raw) {
-    const Problem& pb = *problem_;
-    double total = 0.0, plain = 0.0;
-    Eigen::Vector3d bg = pb.background_fixed;
+    Vec3 bg = Vec3::Zero();  // a fixed background is already out of the readings
     if constexpr (kFreeBackground) bg = theta.template segment<3>(3 * N);
-    for (int k = 0; k < pb.sensors; ++k) {
-      const double w = pb.weight[k];
-      if (w == 0.0) continue;
-      Eigen::Vector3d e = bg - pb.measured.col(k);
-      const auto base = static_cast<std::size_t>(k * N);
-      for (int j = 0; j < N; ++j) {
-        const Slot& s = slots_[base + static_cast<std::size_t>(j)];
-        const auto m = theta.template segment<3>(3 * j);
-        e += (s.c5 * s.d.dot(m)) * s.d - s.cr3 * m;
-      }
-      e_[static_cast<std::size_t>(k)] = e;
-      const double sq = e.squaredNorm();
-      plain += sq;
-      total += w * w * sq;
-    }
-    *cost2 = total;
-    *raw = plain;
+    const auto n = static_cast<std::size_t>(sensors_.n);
+    multi_residual_sums<N>(sensors_, geometry_, theta.data(), bg.data(), e_.data(), e_.data() + n, e_.data() + 2 * n,
+                           cost2, raw);
   }
 
-  // Pass 2: the position blocks of the full J^T J and gradient at moments theta (slots and e_ of pass 1):
-  //   D_kj = dB_k/dp_j = -dB/dd = -c5 Q,  Q = d m^T + m d^T + s I - t d d^T,  s = m.d, t = 5 s / r^2
-  //   Hpp_ij += w^2 D_ki D_kj,  Hpl_il += w^2 D_ki M_kl (and w^2 D_ki for B0),  g_i += w^2 D_ki e_k.
-  // Closed forms for one dipole (Q d = r^2 m - 3 s d):
-  //   Q^2 = r^2 m m^T - 2 s (d m^T + m d^T) + (|m|^2 + s t) d d^T + s^2 I
-  //   Q M = c5 (Q d) d^T - cr3 Q
+  // The position blocks of the full J^T J and gradient at moments theta (geometry and e_ of the last
+  // linear stage): per dipole in closed form (dipole_jacobian_sums), per pair written out
+  // (pair_jacobian_sums).
   void jacobian_stage(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) const {
-    const Problem& pb = *problem_;
-    hpp->setZero();
-    hpl->setZero();
-    grad->setZero();
-    std::array<Eigen::Matrix3d, static_cast<std::size_t>(N)> q;
-    std::array<Eigen::Vector3d, static_cast<std::size_t>(N)> qd;
-    for (int k = 0; k < pb.sensors; ++k) {
-      const double w = pb.weight[k];
-      if (w == 0.0) continue;
-      const double ww = w * w;
-      const auto base = static_cast<std::size_t>(k * N);
-      const Eigen::Vector3d& e = e_[static_cast<std::size_t>(k)];
-      for (int i = 0; i < N; ++i) {
-        const auto iu = static_cast<std::size_t>(i);
-        const Slot& si = slots_[base + iu];
-        const Eigen::Vector3d& d = si.d;
-        const auto m = theta.template segment<3>(3 * i);
-        const double sdm = m.dot(d);
-        const double t = 5.0 * sdm * si.i2;
-        const double r2 = 1.0 / si.i2;
-        Eigen::Matrix3d& qi = q[iu];
-        qi.noalias() = d * m.transpose();
-        qi += qi.transpose().eval();
-        qi.noalias() -= (t * d) * d.transpose();
-        qi.diagonal().array() += sdm;
-        qd[iu] = r2 * m - (3.0 * sdm) * d;
-        const double wc5 = ww * si.c5;
-        // D_i D_i = c5^2 Q^2
-        {
-          auto hii = hpp->template block<3, 3>(3 * i, 3 * i);
-          const Eigen::Matrix3d dm = d * m.transpose();
-          hii.noalias() += (wc5 * si.c5) * (r2 * (m * m.transpose()) - (2.0 * sdm) * (dm + dm.transpose()) +
-                                            (m.squaredNorm() + sdm * t) * (d * d.transpose()));
-          hii.diagonal().array() += wc5 * si.c5 * sdm * sdm;
-        }
-        for (int j = 0; j < i; ++j)
-          hpp->template block<3, 3>(3 * j, 3 * i).noalias() +=
-              (wc5 * slots_[base + static_cast<std::size_t>(j)].c5) * (q[static_cast<std::size_t>(j)] * qi);
-        // D_i M_l = -c5_i (c5_l (Q_i d_l) d_l^T - cr3_l Q_i)
-        for (int l = 0; l < N; ++l) {
-          const Slot& sl = slots_[base + static_cast<std::size_t>(l)];
-          const Eigen::Vector3d qdl = l == i ? Eigen::Vector3d(qd[iu]) : Eigen::Vector3d(qi * sl.d);
-          hpl->template block<3, 3>(3 * i, 3 * l).noalias() -= (wc5 * sl.c5) * qdl * sl.d.transpose();
-          hpl->template block<3, 3>(3 * i, 3 * l) += (wc5 * sl.cr3) * qi;
-        }
-        if constexpr (kFreeBackground) hpl->template block<3, 3>(3 * i, 3 * N) -= wc5 * qi;
-        grad->template segment<3>(3 * i).noalias() -= wc5 * (qi * e);
+    double q[38];
+    for (int i = 0; i < N; ++i) {
+      const Vec3 m = theta.template segment<3>(3 * i);
+      dipole_jacobian_sums(sensors_, geometry_[static_cast<std::size_t>(i)], e_.data(), m.data(), q);
+      const double a1 = q[0], a2 = q[1], a3 = q[2], a4 = q[3], gm = q[4];
+      const Vec3 v1(q[5], q[6], q[7]), v2(q[8], q[9], q[10]), v3(q[11], q[12], q[13]), v4(q[14], q[15], q[16]);
+      const Vec3 gv(q[17], q[18], q[19]);
+      Mat3 hii = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() + sym3(q + 20);
+      hii.diagonal().array() += a2;
+      hpp->template block<3, 3>(3 * i, 3 * i) = hii;
+      Mat3 hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + sym3(q + 26);
+      hpm.diagonal().array() += a3;
+      hpl->template block<3, 3>(3 * i, 3 * i) = hpm;
+      if constexpr (kFreeBackground) {
+        Mat3 hpb = sym3(q + 32) - v4 * m.transpose() - m * v4.transpose();
+        hpb.diagonal().array() -= a4;
+        hpl->template block<3, 3>(3 * i, 3 * N) = hpb;
       }
+      grad->template segment<3>(3 * i) = -(gv + gm * m);
     }
-    hpp->template triangularView<Eigen::StrictlyLower>() = hpp->transpose();
+    double pq[27];
+    for (int i = 0; i < N; ++i)
+      for (int j = i + 1; j < N; ++j) {
+        pair_jacobian_sums(sensors_, geometry_[static_cast<std::size_t>(i)], geometry_[static_cast<std::size_t>(j)],
+                           theta.data() + 3 * i, theta.data() + 3 * j, pq);
+        const Mat3 pij = full3(pq);
+        hpp->template block<3, 3>(3 * i, 3 * j) = pij;
+        hpp->template block<3, 3>(3 * j, 3 * i) = pij.transpose();
+        hpl->template block<3, 3>(3 * i, 3 * j) = full3(pq + 9);
+        hpl->template block<3, 3>(3 * j, 3 * i) = full3(pq + 18);
+      }
   }
 
   const Problem* problem_;
-  std::vector<Slot> slots_;          // per sensor and dipole, sensor-major
-  std::vector<Eigen::Vector3d> e_;   // residuals (uT) of the last linear stage
+  std::size_t stride_ = 0;
+  Sensors sensors_;                        // the frame's active sensors
+  std::vector<double> geometry_store_;     // per dipole: dx dy dz i2 cr3 c5, each `stride_` long
+  std::array<Geometry, static_cast<std::size_t>(N)> geometry_{};     // views into geometry_store_ (the last linear stage's)
+  std::vector<double> e_;                  // residuals (uT) of the last linear stage: ex, ey, ez blocks
+  double wsum_ = 0.0;
+  Vec3 bsum_ = Vec3::Zero();
   // The last evaluation and the last one with a Jacobian: two buffers, swapped rather than copied.
   std::array<Linear, 2> lin_;
   int cur_i_ = 0, jac_i_ = 1;
