@@ -18,15 +18,20 @@
 //   - per dipole, the diagonal blocks of G and of the Jacobian products, in the closed forms of
 //     dipole_fit_single.cpp (products of M = c5 d d^T - cr3 I and Q reduce to a few scalar, vector and
 //     symmetric accumulators);
-//   - per pair of dipoles, the off-diagonal blocks M_i M_j, Q_i Q_j and Q_i M_j, written out per sensor.
+//   - per pair of dipoles, the off-diagonal blocks M_i M_j, Q_i Q_j and Q_i M_j, as products of the
+//     per-sensor M and c5 Q entries each dipole's own pass stored.
 // The small dense algebra (G's Cholesky, the Schur complement, TinySolver's step) runs on fixed-size
-// matrices. No allocation per fit.
+// matrices. No allocation per fit. Limits: point dipoles only (finite magnets run the full-parameter LM,
+// dipole_fit_lm.cpp); the covariance is the information at the last Jacobian evaluation (as in the other
+// solvers), one small step before the reported minimum when the last step was accepted.
+// First: it sets Eigen's GEMM threshold, which must precede every Eigen include (ceres' too), so that
+// the 9x6 to 15x12 products here stay coefficient-based instead of going through the blocked GEMM.
+#include "dipole_fit_internal.hpp"
+
 #include <ceres/tiny_solver.h>
 
 #include <limits>
 #include <vector>
-
-#include "dipole_fit_internal.hpp"
 
 namespace magtrack::fit_detail {
 namespace {
@@ -64,9 +69,13 @@ struct Sensors {
   }
 };
 
-// One dipole's geometry at every active sensor: d = sensor - magnet (mm), 1/r^2, cr3 = c/r^3, c5 = 3c/r^5.
+// One dipole's geometry at every active sensor: d = sensor - magnet (mm), 1/r^2, cr3 = c/r^3, c5 = 3c/r^5;
+// the field per unit moment M = c5 d d^T - cr3 I (m: xx xy xz yy yz zz) from the linear stage, and
+// c5 Q (q: same order; -dB/dp = c5 Q at the stage's moment) from the Jacobian stage, for the pair sums.
 struct Geometry {
   double *dx, *dy, *dz, *i2, *cr3, *c5;
+  std::array<double*, 6> m, q;
+  static constexpr std::size_t kArrays = 18;
 };
 
 // Geometry of the dipole at (px, py, pz) into g, and its diagonal linear-stage sums, in the order
@@ -95,6 +104,12 @@ MAGTRACK_MULTI_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geome
     i2o[i] = i2;
     cr3o[i] = cr3;
     c5o[i] = c5;
+    g.m[0][i] = c5 * xx - cr3;
+    g.m[1][i] = c5 * xy;
+    g.m[2][i] = c5 * xz;
+    g.m[3][i] = c5 * yy - cr3;
+    g.m[4][i] = c5 * yz;
+    g.m[5][i] = c5 * zz - cr3;
     const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
     const double f = wcr3 * c5;
     mxx += f * xx;
@@ -120,28 +135,33 @@ MAGTRACK_MULTI_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geome
   for (int i = 0; i < 17; ++i) out[i] = r[i];
 }
 
-// sum w^2 M_j M_l (row-major 3x3) for two dipoles' geometries, M = c5 d d^T - cr3 I.
-MAGTRACK_MULTI_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometry& gj, const Geometry& gl, double* out) {
+// Row-major 3x3 product of two symmetric 3x3 matrices given as (xx xy xz yy yz zz), accumulated with weight w.
+#define MAGTRACK_SYM_PRODUCT_ACCUMULATE(acc, w, a, b)                         \
+  do {                                                                        \
+    acc##00 += (w) * ((a)[0] * (b)[0] + (a)[1] * (b)[1] + (a)[2] * (b)[2]); \
+    acc##01 += (w) * ((a)[0] * (b)[1] + (a)[1] * (b)[3] + (a)[2] * (b)[4]); \
+    acc##02 += (w) * ((a)[0] * (b)[2] + (a)[1] * (b)[4] + (a)[2] * (b)[5]); \
+    acc##10 += (w) * ((a)[1] * (b)[0] + (a)[3] * (b)[1] + (a)[4] * (b)[2]); \
+    acc##11 += (w) * ((a)[1] * (b)[1] + (a)[3] * (b)[3] + (a)[4] * (b)[4]); \
+    acc##12 += (w) * ((a)[1] * (b)[2] + (a)[3] * (b)[4] + (a)[4] * (b)[5]); \
+    acc##20 += (w) * ((a)[2] * (b)[0] + (a)[4] * (b)[1] + (a)[5] * (b)[2]); \
+    acc##21 += (w) * ((a)[2] * (b)[1] + (a)[4] * (b)[3] + (a)[5] * (b)[4]); \
+    acc##22 += (w) * ((a)[2] * (b)[2] + (a)[4] * (b)[4] + (a)[5] * (b)[5]); \
+  } while (false)
+
+// sum w^2 M_j M_l (row-major 3x3) from the two dipoles' M arrays.
+MAGTRACK_MULTI_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometry& gj, const Geometry& gl,
+                                                 double* out) {
   double s00 = 0, s01 = 0, s02 = 0, s10 = 0, s11 = 0, s12 = 0, s20 = 0, s21 = 0, s22 = 0;
   const int n = a.n;
   const double* ww = a.ww.data();
+  const double *j0 = gj.m[0], *j1 = gj.m[1], *j2 = gj.m[2], *j3 = gj.m[3], *j4 = gj.m[4], *j5 = gj.m[5];
+  const double *l0 = gl.m[0], *l1 = gl.m[1], *l2 = gl.m[2], *l3 = gl.m[3], *l4 = gl.m[4], *l5 = gl.m[5];
 #pragma omp simd reduction(+ : s00, s01, s02, s10, s11, s12, s20, s21, s22)
   for (int i = 0; i < n; ++i) {
-    const double jx = gj.dx[i], jy = gj.dy[i], jz = gj.dz[i], jc = gj.c5[i], jr = gj.cr3[i];
-    const double lx = gl.dx[i], ly = gl.dy[i], lz = gl.dz[i], lc = gl.c5[i], lr = gl.cr3[i];
-    // M_j M_l = c5j c5l (dj.dl) dj dl^T - c5j cr3l dj dj^T - cr3j c5l dl dl^T + cr3j cr3l I
-    const double w = ww[i];
-    const double f = w * jc * lc * (jx * lx + jy * ly + jz * lz);
-    const double fj = w * jc * lr, fl = w * jr * lc, fi = w * jr * lr;
-    s00 += f * jx * lx - fj * jx * jx - fl * lx * lx + fi;
-    s01 += f * jx * ly - fj * jx * jy - fl * lx * ly;
-    s02 += f * jx * lz - fj * jx * jz - fl * lx * lz;
-    s10 += f * jy * lx - fj * jy * jx - fl * ly * lx;
-    s11 += f * jy * ly - fj * jy * jy - fl * ly * ly + fi;
-    s12 += f * jy * lz - fj * jy * jz - fl * ly * lz;
-    s20 += f * jz * lx - fj * jz * jx - fl * lz * lx;
-    s21 += f * jz * ly - fj * jz * jy - fl * lz * ly;
-    s22 += f * jz * lz - fj * jz * jz - fl * lz * lz + fi;
+    const double mj[6] = {j0[i], j1[i], j2[i], j3[i], j4[i], j5[i]};
+    const double ml[6] = {l0[i], l1[i], l2[i], l3[i], l4[i], l5[i]};
+    MAGTRACK_SYM_PRODUCT_ACCUMULATE(s, ww[i], mj, ml);
   }
   const double r[9] = {s00, s01, s02, s10, s11, s12, s20, s21, s22};
   for (int i = 0; i < 9; ++i) out[i] = r[i];
@@ -149,7 +169,8 @@ MAGTRACK_MULTI_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometr
 
 // e_k = sum_j M_kj m_j + B0 - b_k into ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
 template <int N>
-MAGTRACK_MULTI_SENSOR_LOOP void multi_residual_sums(const Sensors& a, const std::array<Geometry, static_cast<std::size_t>(N)>& g,
+MAGTRACK_MULTI_SENSOR_LOOP void multi_residual_sums(const Sensors& a,
+                                                    const std::array<Geometry, static_cast<std::size_t>(N)>& g,
                                                     const double* theta, const double* b0, double* ex, double* ey,
                                                     double* ez, double* total_out, double* plain_out) {
   double total = 0.0, plain = 0.0;
@@ -231,6 +252,13 @@ MAGTRACK_MULTI_SENSOR_LOOP void dipole_jacobian_sums(const Sensors& a, const Geo
     v4x += wc5 * dx;
     v4y += wc5 * dy;
     v4z += wc5 * dz;
+    const double c5 = g.c5[i];
+    g.q[0][i] = c5 * (2.0 * dx * mx + s - t * xx);
+    g.q[1][i] = c5 * (dx * my + mx * dy - t * xy);
+    g.q[2][i] = c5 * (dx * mz + mx * dz - t * xz);
+    g.q[3][i] = c5 * (2.0 * dy * my + s - t * yy);
+    g.q[4][i] = c5 * (dy * mz + my * dz - t * yz);
+    g.q[5][i] = c5 * (2.0 * dz * mz + s - t * zz);
     const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
     s1xx += g1 * xx;
     s1xy += g1 * xy;
@@ -264,79 +292,39 @@ MAGTRACK_MULTI_SENSOR_LOOP void dipole_jacobian_sums(const Sensors& a, const Geo
   for (int i = 0; i < 38; ++i) out[i] = r[i];
 }
 
-// The off-diagonal Jacobian-stage blocks of dipoles i and j (moments mi, mj), row-major 3x3 each:
-//   out[0..8]   = sum w^2 D_i^T D_j = sum w^2 c5i c5j Q_i Q_j      (Hpp_ij)
-//   out[9..17]  = sum w^2 D_i^T M_j = -sum w^2 c5i Q_i M_j         (Hpl_ij)
-//   out[18..26] = sum w^2 D_j^T M_i = -sum w^2 c5j Q_j M_i         (Hpl_ji)
-// with Q = d m^T + m d^T + (m.d) I - 5 (m.d)/r^2 d d^T (symmetric) and M = c5 d d^T - cr3 I.
+// The off-diagonal Jacobian-stage blocks of dipoles i and j from their c5 Q and M arrays (D = -c5 Q),
+// row-major 3x3 each:
+//   out[0..8]   = sum w^2 D_i^T D_j = sum w^2 (c5i Q_i)(c5j Q_j)     (Hpp_ij)
+//   out[9..17]  = sum w^2 D_i^T M_j = -sum w^2 (c5i Q_i) M_j         (Hpl_ij)
+//   out[18..26] = sum w^2 D_j^T M_i = -sum w^2 (c5j Q_j) M_i         (Hpl_ji)
 MAGTRACK_MULTI_SENSOR_LOOP void pair_jacobian_sums(const Sensors& a, const Geometry& gi, const Geometry& gj,
-                                                   const double* mi, const double* mj, double* out) {
+                                                   double* out) {
   double p00 = 0, p01 = 0, p02 = 0, p10 = 0, p11 = 0, p12 = 0, p20 = 0, p21 = 0, p22 = 0;
   double u00 = 0, u01 = 0, u02 = 0, u10 = 0, u11 = 0, u12 = 0, u20 = 0, u21 = 0, u22 = 0;
   double v00 = 0, v01 = 0, v02 = 0, v10 = 0, v11 = 0, v12 = 0, v20 = 0, v21 = 0, v22 = 0;
-  const double ix = mi[0], iy = mi[1], iz = mi[2], jx = mj[0], jy = mj[1], jz = mj[2];
   const int n = a.n;
   const double* ww = a.ww.data();
+  const double *qi0 = gi.q[0], *qi1 = gi.q[1], *qi2 = gi.q[2], *qi3 = gi.q[3], *qi4 = gi.q[4], *qi5 = gi.q[5];
+  const double *qj0 = gj.q[0], *qj1 = gj.q[1], *qj2 = gj.q[2], *qj3 = gj.q[3], *qj4 = gj.q[4], *qj5 = gj.q[5];
+  const double *mi0 = gi.m[0], *mi1 = gi.m[1], *mi2 = gi.m[2], *mi3 = gi.m[3], *mi4 = gi.m[4], *mi5 = gi.m[5];
+  const double *mj0 = gj.m[0], *mj1 = gj.m[1], *mj2 = gj.m[2], *mj3 = gj.m[3], *mj4 = gj.m[4], *mj5 = gj.m[5];
 #pragma omp simd reduction(+ : p00, p01, p02, p10, p11, p12, p20, p21, p22, u00, u01, u02, u10, u11, u12, u20, u21, \
                                u22, v00, v01, v02, v10, v11, v12, v20, v21, v22)
   for (int k = 0; k < n; ++k) {
     const double w = ww[k];
-    // Q_i (symmetric), pre-scaled by w c5i; M_j by c5j, cr3j.
-    const double dx = gi.dx[k], dy = gi.dy[k], dz = gi.dz[k];
-    const double si = ix * dx + iy * dy + iz * dz, ti = 5.0 * si * gi.i2[k];
-    const double ci = w * gi.c5[k];
-    const double qixx = ci * (2.0 * dx * ix + si - ti * dx * dx), qiyy = ci * (2.0 * dy * iy + si - ti * dy * dy);
-    const double qizz = ci * (2.0 * dz * iz + si - ti * dz * dz);
-    const double qixy = ci * (dx * iy + ix * dy - ti * dx * dy), qixz = ci * (dx * iz + ix * dz - ti * dx * dz);
-    const double qiyz = ci * (dy * iz + iy * dz - ti * dy * dz);
-    const double ex = gj.dx[k], ey = gj.dy[k], ez = gj.dz[k];
-    const double sj = jx * ex + jy * ey + jz * ez, tj = 5.0 * sj * gj.i2[k];
-    const double cj = gj.c5[k];
-    const double qjxx = cj * (2.0 * ex * jx + sj - tj * ex * ex), qjyy = cj * (2.0 * ey * jy + sj - tj * ey * ey);
-    const double qjzz = cj * (2.0 * ez * jz + sj - tj * ez * ez);
-    const double qjxy = cj * (ex * jy + jx * ey - tj * ex * ey), qjxz = cj * (ex * jz + jx * ez - tj * ex * ez);
-    const double qjyz = cj * (ey * jz + jy * ez - tj * ey * ez);
-    // Hpp_ij += (w c5i Q_i)(c5j Q_j)
-    p00 += qixx * qjxx + qixy * qjxy + qixz * qjxz;
-    p01 += qixx * qjxy + qixy * qjyy + qixz * qjyz;
-    p02 += qixx * qjxz + qixy * qjyz + qixz * qjzz;
-    p10 += qixy * qjxx + qiyy * qjxy + qiyz * qjxz;
-    p11 += qixy * qjxy + qiyy * qjyy + qiyz * qjyz;
-    p12 += qixy * qjxz + qiyy * qjyz + qiyz * qjzz;
-    p20 += qixz * qjxx + qiyz * qjxy + qizz * qjxz;
-    p21 += qixz * qjxy + qiyz * qjyy + qizz * qjyz;
-    p22 += qixz * qjxz + qiyz * qjyz + qizz * qjzz;
-    // Hpl_ij -= (w c5i Q_i) M_j = -(c5j (Q_i d_j) d_j^T - cr3j Q_i), in the scaled Q_i
-    const double jr = gj.cr3[k];
-    const double ax = qixx * ex + qixy * ey + qixz * ez, ay = qixy * ex + qiyy * ey + qiyz * ez;
-    const double az = qixz * ex + qiyz * ey + qizz * ez;
-    u00 += jr * qixx - cj * ax * ex;
-    u01 += jr * qixy - cj * ax * ey;
-    u02 += jr * qixz - cj * ax * ez;
-    u10 += jr * qixy - cj * ay * ex;
-    u11 += jr * qiyy - cj * ay * ey;
-    u12 += jr * qiyz - cj * ay * ez;
-    u20 += jr * qixz - cj * az * ex;
-    u21 += jr * qiyz - cj * az * ey;
-    u22 += jr * qizz - cj * az * ez;
-    // Hpl_ji -= w (c5j Q_j) M_i
-    const double ir = gi.cr3[k], ic = gi.c5[k];
-    const double bx = qjxx * dx + qjxy * dy + qjxz * dz, by = qjxy * dx + qjyy * dy + qjyz * dz;
-    const double bz = qjxz * dx + qjyz * dy + qjzz * dz;
-    v00 += w * (ir * qjxx - ic * bx * dx);
-    v01 += w * (ir * qjxy - ic * bx * dy);
-    v02 += w * (ir * qjxz - ic * bx * dz);
-    v10 += w * (ir * qjxy - ic * by * dx);
-    v11 += w * (ir * qjyy - ic * by * dy);
-    v12 += w * (ir * qjyz - ic * by * dz);
-    v20 += w * (ir * qjxz - ic * bz * dx);
-    v21 += w * (ir * qjyz - ic * bz * dy);
-    v22 += w * (ir * qjzz - ic * bz * dz);
+    const double qi[6] = {qi0[k], qi1[k], qi2[k], qi3[k], qi4[k], qi5[k]};
+    const double qj[6] = {qj0[k], qj1[k], qj2[k], qj3[k], qj4[k], qj5[k]};
+    const double mi[6] = {mi0[k], mi1[k], mi2[k], mi3[k], mi4[k], mi5[k]};
+    const double mj[6] = {mj0[k], mj1[k], mj2[k], mj3[k], mj4[k], mj5[k]};
+    MAGTRACK_SYM_PRODUCT_ACCUMULATE(p, w, qi, qj);
+    MAGTRACK_SYM_PRODUCT_ACCUMULATE(u, -w, qi, mj);
+    MAGTRACK_SYM_PRODUCT_ACCUMULATE(v, -w, qj, mi);
   }
   const double r[27] = {p00, p01, p02, p10, p11, p12, p20, p21, p22, u00, u01, u02, u10, u11,
                         u12, u20, u21, u22, v00, v01, v02, v10, v11, v12, v20, v21, v22};
   for (int i = 0; i < 27; ++i) out[i] = r[i];
 }
+#undef MAGTRACK_SYM_PRODUCT_ACCUMULATE
 
 template <int N, bool kFreeBackground>
 class VarProSolver final : public SolverBase {
@@ -375,10 +363,20 @@ class VarProSolver final : public SolverBase {
     const auto k = static_cast<std::size_t>(problem->sensors);
     stride_ = k;
     sensors_.resize(k);
-    geometry_store_.assign(6 * static_cast<std::size_t>(N) * k, 0.0);
+    geometry_store_.assign(Geometry::kArrays * static_cast<std::size_t>(N) * k, 0.0);
     for (int j = 0; j < N; ++j) {
-      double* base = geometry_store_.data() + 6 * static_cast<std::size_t>(j) * k;
-      geometry_[static_cast<std::size_t>(j)] = {base, base + k, base + 2 * k, base + 3 * k, base + 4 * k, base + 5 * k};
+      double* base = geometry_store_.data() + Geometry::kArrays * static_cast<std::size_t>(j) * k;
+      Geometry& g = geometry_[static_cast<std::size_t>(j)];
+      g.dx = base;
+      g.dy = base + k;
+      g.dz = base + 2 * k;
+      g.i2 = base + 3 * k;
+      g.cr3 = base + 4 * k;
+      g.c5 = base + 5 * k;
+      for (std::size_t c = 0; c < 6; ++c) {
+        g.m[c] = base + (6 + c) * k;
+        g.q[c] = base + (12 + c) * k;
+      }
     }
     e_.assign(3 * k, 0.0);
     cost_.solver = this;
@@ -619,7 +617,7 @@ class VarProSolver final : public SolverBase {
   // The position blocks of the full J^T J and gradient at moments theta (geometry and e_ of the last
   // linear stage): per dipole in closed form (dipole_jacobian_sums), per pair written out
   // (pair_jacobian_sums).
-  void jacobian_stage(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) const {
+  void jacobian_stage(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) {
     double q[38];
     for (int i = 0; i < N; ++i) {
       const Vec3 m = theta.template segment<3>(3 * i);
@@ -643,8 +641,8 @@ class VarProSolver final : public SolverBase {
     double pq[27];
     for (int i = 0; i < N; ++i)
       for (int j = i + 1; j < N; ++j) {
-        pair_jacobian_sums(sensors_, geometry_[static_cast<std::size_t>(i)], geometry_[static_cast<std::size_t>(j)],
-                           theta.data() + 3 * i, theta.data() + 3 * j, pq);
+        pair_jacobian_sums(sensors_, geometry_[static_cast<std::size_t>(i)],
+                           geometry_[static_cast<std::size_t>(j)], pq);
         const Mat3 pij = full3(pq);
         hpp->template block<3, 3>(3 * i, 3 * j) = pij;
         hpp->template block<3, 3>(3 * j, 3 * i) = pij.transpose();
@@ -656,8 +654,9 @@ class VarProSolver final : public SolverBase {
   const Problem* problem_;
   std::size_t stride_ = 0;
   Sensors sensors_;                        // the frame's active sensors
-  std::vector<double> geometry_store_;     // per dipole: dx dy dz i2 cr3 c5, each `stride_` long
-  std::array<Geometry, static_cast<std::size_t>(N)> geometry_{};     // views into geometry_store_ (the last linear stage's)
+  std::vector<double> geometry_store_;     // per dipole: Geometry's arrays, each `stride_` long
+  // Views into geometry_store_ (the last linear and Jacobian stages').
+  std::array<Geometry, static_cast<std::size_t>(N)> geometry_{};
   std::vector<double> e_;                  // residuals (uT) of the last linear stage: ex, ey, ez blocks
   double wsum_ = 0.0;
   Vec3 bsum_ = Vec3::Zero();
