@@ -2,7 +2,7 @@
 // warm fit) against the full-parameter Levenberg-Marquardt solver, an independent implementation of the
 // same least squares, reached through a Huber loss whose corner (1e6 sigma) no residual meets. On noisy
 // frames, with a sensor dropped from some, both must find the same minimum, chi-square and covariance;
-// and the fit must not allocate.
+// and the fit must not allocate; finite magnets among several fall back to the full-parameter solver.
 #include <gtest/gtest.h>
 #include <magtrack/dipole_fit.hpp>
 
@@ -125,6 +125,45 @@ TEST(MultiDipoleFit, WarmFitDoesNotAllocate) {
     EXPECT_EQ(counter.count(), 0) << n << " magnets";
     EXPECT_TRUE(ok) << r.summary();
   }
+}
+
+// Finite magnets are not linear in the moment's direction: with a cylinder among several magnets the fit
+// falls back to the full-parameter LM (closed-form cylinder Jacobian) and still finds the truth of
+// noiseless data; spheres are exactly dipoles and take the variable-projection path.
+TEST(MultiDipoleFit, FiniteMagnetsAmongSeveral) {
+  const SensorArray array = array_for(2);
+  DipoleState truth = magnets(2);
+  truth.dipoles[0].position.z() = 14e-3;  // near enough that the disc's size shows (~5 % at 14 mm)
+  DipoleFitOptions o;
+  o.num_dipoles = 2;
+  o.function_tolerance = 1e-10;  // to the bottom: noiseless data
+  o.magnets = {MagnetModel::cylinder(4e-3, 2e-3), MagnetModel::point_dipole()};
+  DipoleFit fit(array, o);
+  FieldFrame frame(array.size());
+  fit.predict(truth, &frame);
+  DipoleFitResult r;
+  ASSERT_TRUE(fit.fit(frame, perturbed(truth, 0.5e-3, 0.05, 1e-6), &r)) << r.summary();
+  for (int j = 0; j < 2; ++j) {
+    const auto ju = static_cast<std::size_t>(j);
+    EXPECT_LT((r.dipoles[ju].position - truth.dipoles[ju].position).norm(), 1e-9) << "magnet " << j;
+    EXPECT_LT((r.dipoles[ju].moment - truth.dipoles[ju].moment).norm(), 1e-7 * truth.dipoles[ju].moment.norm());
+  }
+  // The point-dipole fit of the same frame is biased by the disc's size: the model matters here.
+  DipoleFitOptions dipoles;
+  dipoles.num_dipoles = 2;
+  dipoles.function_tolerance = 1e-10;
+  DipoleFit point(array, dipoles);
+  DipoleFitResult rp;
+  point.fit(frame, perturbed(truth, 0.5e-3, 0.05, 1e-6), &rp);
+  EXPECT_GT((rp.dipoles[0].position - truth.dipoles[0].position).norm(), 1e-6);
+
+  DipoleFitOptions spheres = dipoles;
+  spheres.magnets = {MagnetModel::sphere(4e-3)};
+  DipoleFit sphere_fit(array, spheres);
+  DipoleFitResult rs;
+  ASSERT_TRUE(sphere_fit.fit(frame, perturbed(truth, 0.5e-3, 0.05, 1e-6), &rs)) << rs.summary();
+  EXPECT_LT((rs.dipoles[0].position - rp.dipoles[0].position).norm(), 1e-12);
+  EXPECT_NEAR(rs.chi2, rp.chi2, 1e-9 * rp.chi2);
 }
 
 }  // namespace
