@@ -109,6 +109,9 @@ struct Tracker::Impl {
   // Grid (mm), its shape, and per point the linear stage's result.
   struct Block {
     int first = 0, nx = 0, ny = 0, nz = 0;
+    int sensor = -1;           // near-field block: the sensor it surrounds; -1: the main grid
+    double reach_mm = 0.0;     // near-field block: its farthest point from that sensor
+    int proj_first = 0, proj_end = 0;  // its points' range in proj_points
   };
   std::vector<Block> blocks;
   std::vector<int> point_block;  // block of each grid point
@@ -128,6 +131,8 @@ struct Tracker::Impl {
   int active_sensors = 0;  // sensors with a positive weight
   std::vector<std::pair<double, int>> minima;
   std::size_t usable_points = 0;
+  std::vector<std::uint8_t> block_active;  // per block: searched on this frame (choose_blocks)
+  std::vector<double> sensor_deviation;    // per sensor, scratch of choose_blocks (uT)
 
   // Per frame: valid sensors' data (uT) and weights.
   std::vector<int> used;  // indices of sensors used this frame
@@ -177,10 +182,16 @@ struct Tracker::Impl {
       for (const Eigen::Vector3d& s : sensor_mm) {
         const Eigen::Vector3d blo = (s.array() - r).max(lo.array()).matrix();
         const Eigen::Vector3d bhi = (s.array() + r).min(hi.array()).matrix();
-        if ((blo.array() < bhi.array()).all()) add_block(blo, bhi, options.near_sensor_spacing * kMm);
+        if (!(blo.array() < bhi.array()).all()) continue;
+        add_block(blo, bhi, options.near_sensor_spacing * kMm);
+        Block& nb = blocks.back();
+        nb.sensor = static_cast<int>(&s - sensor_mm.data());
+        nb.reach_mm = ((blo - s).cwiseAbs().cwiseMax((bhi - s).cwiseAbs())).norm();
       }
     }
     grid_chi2.assign(grid_mm.size(), kInf);
+    block_active.assign(blocks.size(), 1);
+    sensor_deviation.assign(k, kInf);
     precompute_projection();
     minima.reserve(grid_mm.size());
     used.assign(k, 0);
@@ -236,6 +247,8 @@ struct Tracker::Impl {
     Eigen::Matrix3Xd r(3, cols);
     std::vector<Eigen::Matrix3d> dm(act.size());
     for (std::size_t g = 0; g < grid_mm.size(); ++g) {
+      Block& blk = blocks[static_cast<std::size_t>(point_block[g])];
+      if (static_cast<int>(g) == blk.first) blk.proj_first = blk.proj_end = static_cast<int>(proj_points.size());
       if (grid_usable[g] == 0) continue;
       Eigen::Matrix3d mm = Eigen::Matrix3d::Zero(), pm = Eigen::Matrix3d::Zero();
       double s_sum = 0.0;
@@ -260,6 +273,7 @@ struct Tracker::Impl {
       if (!pg.allFinite()) continue;
       proj.middleRows<3>(static_cast<Eigen::Index>(3 * proj_points.size())) = pg;
       proj_points.push_back(static_cast<int>(g));
+      blk.proj_end = static_cast<int>(proj_points.size());
     }
     proj.conservativeResize(static_cast<Eigen::Index>(3 * proj_points.size()), cols);
     proj_b.setZero(cols);
@@ -275,7 +289,43 @@ struct Tracker::Impl {
     return dm;
   }
 
-  // The linear stage's chi2 at every grid point (kInf where unusable or singular).
+  // Chooses the grid blocks to search on the loaded frame (block_active); true when a block was left out.
+  // The main grid always; a near-field block only when its sensor's reading departs from the frame's
+  // mean reading (the background for a fixed background) by at least half the field the expected
+  // moment makes at the block's farthest point (its weakest, equatorial field, |m| c / r^3): a magnet
+  // inside the block makes at least that much on the sensor, and most frames have no magnet near any
+  // sensor. all_blocks, an invalid or unweighted sensor, or no expected moment: every block.
+  bool choose_blocks(bool all_blocks) {
+    std::fill(block_active.begin(), block_active.end(), std::uint8_t{1});
+    const double expected = expected_magnitude();
+    if (all_blocks || !(expected > 0) || used_count == 0) return false;
+    Eigen::Vector3d ref = Eigen::Vector3d::Zero();
+    if (background_fixed()) {
+      ref = Eigen::Vector3d(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
+    } else {
+      for (int u = 0; u < used_count; ++u) ref += b_uT[static_cast<std::size_t>(u)];
+      ref /= used_count;
+    }
+    std::fill(sensor_deviation.begin(), sensor_deviation.end(), kInf);  // not used this frame: search
+    for (int u = 0; u < used_count; ++u)
+      sensor_deviation[static_cast<std::size_t>(used[static_cast<std::size_t>(u)])] =
+          (b_uT[static_cast<std::size_t>(u)] - ref).norm();
+    bool skipped = false;
+    for (std::size_t n = 0; n < blocks.size(); ++n) {
+      const Block& b = blocks[n];
+      if (b.sensor < 0) continue;
+      const double r = b.reach_mm;
+      const double weakest = kScaledFieldConstant * expected * kMilli / (r * r * r);
+      if (sensor_deviation[static_cast<std::size_t>(b.sensor)] < 0.5 * weakest) {
+        block_active[n] = 0;
+        skipped = true;
+      }
+    }
+    return skipped;
+  }
+
+  // The linear stage's chi2 at every grid point of the active blocks (kInf elsewhere, where unusable or
+  // singular).
   void grid_residuals() {
     std::fill(grid_chi2.begin(), grid_chi2.end(), kInf);
     if (!proj_points.empty() && used_count == active_sensors) {
@@ -292,18 +342,37 @@ struct Tracker::Impl {
         s_sum += sw;
       }
       const double c = background_fixed() ? bb : bb - sb.squaredNorm() / s_sum;
-      proj_z.noalias() = proj * proj_b;
-      for (std::size_t n = 0; n < proj_points.size(); ++n) {
-        const double z2 = proj_z.segment<3>(static_cast<Eigen::Index>(3 * n)).squaredNorm();
-        if (z2 > 0) grid_chi2[static_cast<std::size_t>(proj_points[n])] = c - z2;
+      for (std::size_t n = 0; n < blocks.size(); ++n) {
+        if (block_active[n] == 0) continue;
+        const Block& b = blocks[n];
+        const Eigen::Index rows = 3 * static_cast<Eigen::Index>(b.proj_end - b.proj_first);
+        if (rows == 0) continue;
+        const Eigen::Index row0 = 3 * static_cast<Eigen::Index>(b.proj_first);
+        proj_z.segment(row0, rows).noalias() = proj.middleRows(row0, rows) * proj_b;
+        for (int p = b.proj_first; p < b.proj_end; ++p) {
+          const double z2 = proj_z.segment<3>(3 * static_cast<Eigen::Index>(p)).squaredNorm();
+          if (z2 > 0) grid_chi2[static_cast<std::size_t>(proj_points[static_cast<std::size_t>(p)])] = c - z2;
+        }
       }
       return;
     }
     for (std::size_t g = 0; g < grid_mm.size(); ++g) {
-      if (grid_usable[g] == 0) continue;
+      if (grid_usable[g] == 0 || block_active[static_cast<std::size_t>(point_block[g])] == 0) continue;
       Eigen::Vector3d m, b0;
       double c = 0.0;
       if (linear_solve(grid_mm[g], &m, &b0, &c) && m.squaredNorm() > 0) grid_chi2[g] = c;
+    }
+  }
+
+  // The local minima of the active blocks' grid_chi2 into `minima` (unsorted).
+  void collect_minima() {
+    minima.clear();
+    for (std::size_t n = 0; n < blocks.size(); ++n) {
+      if (block_active[n] == 0) continue;
+      const Block& b = blocks[n];
+      const int end = b.first + b.nx * b.ny * b.nz;
+      for (int g = b.first; g < end; ++g)
+        if (is_local_minimum(g)) minima.emplace_back(grid_chi2[static_cast<std::size_t>(g)], g);
     }
   }
 
@@ -489,24 +558,35 @@ struct Tracker::Impl {
     return acceptable(*out);
   }
 
-  // The cold start on the loaded frame; the best attempt in cold_best. True when acceptable.
+  // The cold start on the loaded frame; the best attempt in cold_best. True when acceptable. First over
+  // the blocks choose_blocks picks; when that finds nothing acceptable and blocks were left out, again
+  // over the whole grid.
   bool run_cold(const FieldFrame& frame, int* fits) {
-    minima.clear();
+    bool have = false;
+    const bool partial = choose_blocks(false);
+    if (search(frame, fits, &have)) return true;
+    if (!partial) return false;
+    choose_blocks(true);
+    return search(frame, fits, &have);
+  }
+
+  // One cold-start search over the active blocks: the grid's local minima, best first, refined by the
+  // full fit until one is acceptable (an acceptable fit passes the chi-square test at the noise level,
+  // inside the volume: the remaining, higher minima are not tried), then the fallbacks below.
+  bool search(const FieldFrame& frame, int* fits, bool* have_best) {
+    bool& have = *have_best;
     grid_residuals();
-    for (std::size_t g = 0; g < grid_mm.size(); ++g)
-      if (is_local_minimum(static_cast<int>(g))) minima.emplace_back(grid_chi2[g], static_cast<int>(g));
+    collect_minima();
     const std::size_t n1 = std::min(minima.size(), static_cast<std::size_t>(options.cold_start_candidates));
     const std::size_t n2 = std::min(minima.size(), 2 * n1);
     std::partial_sort(minima.begin(), minima.begin() + static_cast<std::ptrdiff_t>(n2), minima.end());
-    bool have = false;
     const std::size_t kept = std::min<std::size_t>(n1, std::size(round_results));
     for (std::size_t c = 0; c < n1; ++c) {
       const auto g = static_cast<std::size_t>(minima[c].second);
       grid_seed(g);
       DipoleFitResult& out = c < kept ? round_results[c] : scratch;
-      refine(frame, &have, fits, &out);
+      if (refine(frame, &have, fits, &out)) return true;
     }
-    if (have && acceptable(cold_best)) return true;
     // Continue the best attempt (a start very near a sensor can stop short of the minimum).
     for (int again = 0; again < 2 && have && cold_best.num_dipoles == 1 && cold_best.dipoles[0].position.allFinite();
          ++again) {
@@ -708,10 +788,9 @@ bool Tracker::cold_start(const FieldFrame& frame, DipoleFitResult* result) {
 int Tracker::grid_minima(const FieldFrame& frame, int max_count, DipoleState* seeds) {
   Impl& m = *impl_;
   if (max_count < 1 || !m.load(frame)) return 0;
-  m.minima.clear();
+  m.choose_blocks(true);
   m.grid_residuals();
-  for (std::size_t g = 0; g < m.grid_mm.size(); ++g)
-    if (m.is_local_minimum(static_cast<int>(g))) m.minima.emplace_back(m.grid_chi2[g], static_cast<int>(g));
+  m.collect_minima();
   const std::size_t n = std::min(m.minima.size(), static_cast<std::size_t>(max_count));
   std::partial_sort(m.minima.begin(), m.minima.begin() + static_cast<std::ptrdiff_t>(n), m.minima.end());
   for (std::size_t c = 0; c < n; ++c) {
