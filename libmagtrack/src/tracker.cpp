@@ -126,11 +126,20 @@ struct Tracker::Impl {
   // with c(b) = sum s |b|^2 - |sum s b|^2 / sum s (free B0; with a fixed B0, b - B0 and no second term):
   // one matrix-vector product for the whole grid. Empty when the array is too large for it.
   std::vector<int> proj_points;
+  std::vector<int> proj_row;  // per grid point: its index in proj_points, -1 when it has none
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> proj;
   Eigen::VectorXd proj_b, proj_z;
   int active_sensors = 0;  // sensors with a positive weight
   std::vector<std::pair<double, int>> minima;
   std::size_t usable_points = 0;
+  // The first stage's lattice: every other level of the main grid on each axis (its last level always
+  // included), as main-grid point indices, x fastest; its shape and chi2.
+  std::vector<int> coarse_points;
+  int coarse_n[3] = {0, 0, 0};
+  std::vector<double> coarse_chi2;
+  // The coarse lattice's rows of proj, contiguous (zero rows where a point has none), and its product.
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> coarse_proj;
+  Eigen::VectorXd coarse_z;
   std::vector<std::uint8_t> block_active;  // per block: searched on this frame (choose_blocks)
   std::vector<double> sensor_deviation;    // per sensor, scratch of choose_blocks (uT)
 
@@ -191,8 +200,9 @@ struct Tracker::Impl {
     }
     grid_chi2.assign(grid_mm.size(), kInf);
     block_active.assign(blocks.size(), 1);
-    sensor_deviation.assign(k, kInf);
     precompute_projection();
+    make_coarse_lattice();
+    sensor_deviation.assign(k, kInf);
     minima.reserve(grid_mm.size());
     used.assign(k, 0);
     b_uT.assign(k, Eigen::Vector3d::Zero());
@@ -243,6 +253,7 @@ struct Tracker::Impl {
     // Memory cap: 32 MB of doubles (the paper array's grid needs 1.4 MB).
     if (static_cast<double>(usable_points) * 3.0 * static_cast<double>(cols) > 4e6 || act.empty()) return;
     proj.resize(static_cast<Eigen::Index>(3 * usable_points), cols);
+    proj_row.assign(grid_mm.size(), -1);
     proj_points.reserve(usable_points);
     Eigen::Matrix3Xd r(3, cols);
     std::vector<Eigen::Matrix3d> dm(act.size());
@@ -272,6 +283,7 @@ struct Tracker::Impl {
       const Eigen::Matrix3Xd pg = llt.matrixL().solve(r);
       if (!pg.allFinite()) continue;
       proj.middleRows<3>(static_cast<Eigen::Index>(3 * proj_points.size())) = pg;
+      proj_row[g] = static_cast<int>(proj_points.size());
       proj_points.push_back(static_cast<int>(g));
       blk.proj_end = static_cast<int>(proj_points.size());
     }
@@ -287,6 +299,93 @@ struct Tracker::Impl {
     Eigen::Matrix3d dm = (3.0 * kScaledFieldConstant * inv_r3 * inv_r2) * (d * d.transpose());
     dm.diagonal().array() -= kScaledFieldConstant * inv_r3;
     return dm;
+  }
+
+  void make_coarse_lattice() {
+    const Block& b = blocks.front();
+    const int shape[3] = {b.nx, b.ny, b.nz};
+    std::vector<int> levels[3];
+    for (int a = 0; a < 3; ++a) {
+      for (int i = 0; i < shape[a]; i += 2) levels[a].push_back(i);
+      if (levels[a].back() != shape[a] - 1) levels[a].push_back(shape[a] - 1);
+      coarse_n[a] = static_cast<int>(levels[a].size());
+    }
+    for (int l : levels[2])
+      for (int j : levels[1])
+        for (int i : levels[0]) coarse_points.push_back(b.first + (l * b.ny + j) * b.nx + i);
+    coarse_chi2.assign(coarse_points.size(), kInf);
+    if (proj_points.empty()) return;
+    const auto rows = static_cast<Eigen::Index>(3 * coarse_points.size());
+    coarse_proj.setZero(rows, proj.cols());
+    coarse_z.setZero(rows);
+    for (std::size_t n = 0; n < coarse_points.size(); ++n) {
+      const int row = proj_row[static_cast<std::size_t>(coarse_points[n])];
+      if (row >= 0)
+        coarse_proj.middleRows<3>(3 * static_cast<Eigen::Index>(n)) = proj.middleRows<3>(3 * static_cast<Eigen::Index>(row));
+    }
+  }
+
+  // Loads the readings into proj_b and returns c(b) (see proj); false (and no load) when the
+  // precomputed projection does not apply to the frame (not every weighted sensor valid).
+  bool load_projection(double* c) {
+    if (proj_points.empty() || used_count != active_sensors) return false;
+    const Eigen::Vector3d bfix(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
+    double bb = 0.0, s_sum = 0.0;
+    Eigen::Vector3d sb = Eigen::Vector3d::Zero();
+    for (int u = 0; u < used_count; ++u) {
+      const auto uu = static_cast<std::size_t>(u);
+      const double sw = sensor_s[static_cast<std::size_t>(used[uu])];
+      const Eigen::Vector3d b = b_uT[uu] - bfix;
+      proj_b.segment<3>(3 * u) = b;
+      bb += sw * b.squaredNorm();
+      sb += sw * b;
+      s_sum += sw;
+    }
+    *c = background_fixed() ? bb : bb - sb.squaredNorm() / s_sum;
+    return true;
+  }
+
+  // The first stage: the linear stage on the coarse lattice, its best local minimum (26 neighbours on
+  // the lattice) refined by the full fit. True when that fit is acceptable; most frames end here, at
+  // about a twentieth of the whole grid's cost.
+  bool coarse_search(const FieldFrame& frame, int* fits, bool* have) {
+    double c = 0.0;
+    if (load_projection(&c)) {
+      coarse_z.noalias() = coarse_proj * proj_b;
+      for (std::size_t n = 0; n < coarse_points.size(); ++n) {
+        const double z2 = coarse_z.segment<3>(3 * static_cast<Eigen::Index>(n)).squaredNorm();
+        coarse_chi2[n] = z2 > 0 ? c - z2 : kInf;
+      }
+    } else {
+      for (std::size_t n = 0; n < coarse_points.size(); ++n) {
+        const auto g = static_cast<std::size_t>(coarse_points[n]);
+        Eigen::Vector3d m, b0;
+        double chi2 = 0.0;
+        coarse_chi2[n] = grid_usable[g] != 0 && linear_solve(grid_mm[g], &m, &b0, &chi2) && m.squaredNorm() > 0 ? chi2 : kInf;
+      }
+    }
+    const int nx = coarse_n[0], ny = coarse_n[1], nz = coarse_n[2];
+    int best = -1;
+    for (int l = 0; l < nz; ++l)
+      for (int j = 0; j < ny; ++j)
+        for (int i = 0; i < nx; ++i) {
+          const int idx = (l * ny + j) * nx + i;
+          const double v = coarse_chi2[static_cast<std::size_t>(idx)];
+          if (!(v < kInf) || (best >= 0 && v >= coarse_chi2[static_cast<std::size_t>(best)])) continue;
+          bool minimum = true;
+          for (int dl = -1; dl <= 1 && minimum; ++dl)
+            for (int dj = -1; dj <= 1 && minimum; ++dj)
+              for (int di = -1; di <= 1 && minimum; ++di) {
+                const int ii = i + di, jj = j + dj, ll = l + dl;
+                if ((di == 0 && dj == 0 && dl == 0) || ii < 0 || jj < 0 || ll < 0 || ii >= nx || jj >= ny || ll >= nz)
+                  continue;
+                minimum = coarse_chi2[static_cast<std::size_t>((ll * ny + jj) * nx + ii)] >= v;
+              }
+          if (minimum) best = idx;
+        }
+    if (best < 0) return false;
+    grid_seed(static_cast<std::size_t>(coarse_points[static_cast<std::size_t>(best)]));
+    return refine(frame, have, fits, &scratch);
   }
 
   // Chooses the grid blocks to search on the loaded frame (block_active); true when a block was left out.
@@ -328,20 +427,8 @@ struct Tracker::Impl {
   // singular).
   void grid_residuals() {
     std::fill(grid_chi2.begin(), grid_chi2.end(), kInf);
-    if (!proj_points.empty() && used_count == active_sensors) {
-      const Eigen::Vector3d bfix(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
-      double bb = 0.0, s_sum = 0.0;
-      Eigen::Vector3d sb = Eigen::Vector3d::Zero();
-      for (int u = 0; u < used_count; ++u) {
-        const auto uu = static_cast<std::size_t>(u);
-        const double sw = sensor_s[static_cast<std::size_t>(used[uu])];
-        const Eigen::Vector3d b = b_uT[uu] - bfix;
-        proj_b.segment<3>(3 * u) = b;
-        bb += sw * b.squaredNorm();
-        sb += sw * b;
-        s_sum += sw;
-      }
-      const double c = background_fixed() ? bb : bb - sb.squaredNorm() / s_sum;
+    double c = 0.0;
+    if (load_projection(&c)) {
       for (std::size_t n = 0; n < blocks.size(); ++n) {
         if (block_active[n] == 0) continue;
         const Block& b = blocks[n];
@@ -359,8 +446,8 @@ struct Tracker::Impl {
     for (std::size_t g = 0; g < grid_mm.size(); ++g) {
       if (grid_usable[g] == 0 || block_active[static_cast<std::size_t>(point_block[g])] == 0) continue;
       Eigen::Vector3d m, b0;
-      double c = 0.0;
-      if (linear_solve(grid_mm[g], &m, &b0, &c) && m.squaredNorm() > 0) grid_chi2[g] = c;
+      double chi2 = 0.0;
+      if (linear_solve(grid_mm[g], &m, &b0, &chi2) && m.squaredNorm() > 0) grid_chi2[g] = chi2;
     }
   }
 
@@ -563,6 +650,7 @@ struct Tracker::Impl {
   // over the whole grid.
   bool run_cold(const FieldFrame& frame, int* fits) {
     bool have = false;
+    if (coarse_search(frame, fits, &have)) return true;
     const bool partial = choose_blocks(false);
     if (search(frame, fits, &have)) return true;
     if (!partial) return false;
