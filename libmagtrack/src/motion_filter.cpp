@@ -69,9 +69,9 @@ class Engine {
   bool predict(double time, std::uint64_t sequence, Dipole* out) const {
     if (!have_) return false;
     const double dt = interval(time, sequence);
-    const Mat F = transition(dt);
-    out->position = (F * state_[0].x).template head<3>();
-    out->moment = (F * state_[1].x).template head<3>();
+    const double f[3] = {1.0, dt, 0.5 * dt * dt};
+    out->position = extrapolate(state_[0].x, f, 0);
+    out->moment = extrapolate(state_[1].x, f, 0);
     return true;
   }
 
@@ -182,6 +182,13 @@ class Engine {
     return o_.default_period;
   }
 
+  // Derivative i of F x (f as in predict_block).
+  static Eigen::Vector3d extrapolate(const Vec& x, const double* f, int i) {
+    Eigen::Vector3d xi = x.template segment<3>(3 * i);
+    for (int j = i + 1; j < N; ++j) xi.noalias() += f[j - i] * x.template segment<3>(3 * j);
+    return xi;
+  }
+
   static Mat transition(double dt) {
     Mat F = Mat::Identity();
     for (int i = 0; i + 1 < N; ++i) F.template block<3, 3>(3 * i, 3 * (i + 1)).diagonal().setConstant(dt);
@@ -204,27 +211,53 @@ class Engine {
     return Q;
   }
 
+  // x' = F x, P' = F P F^T + Q. F = F_N (x) I3 (F_N upper triangular, f_ij = dt^(j-i) / (j-i)!): done
+  // on the 3x3 blocks with scalar coefficients, not as S x S products.
   static void predict_block(const Block& in, double dt, double sigma, Block* out) {
-    const Mat F = transition(dt);
-    out->x.noalias() = F * in.x;
-    const Mat fp = F * in.P;
-    out->P.noalias() = fp * F.transpose();
+    const double f[3] = {1.0, dt, 0.5 * dt * dt};
+    for (int i = 0; i < N; ++i) out->x.template segment<3>(3 * i) = extrapolate(in.x, f, i);
+    Mat fp;  // F P, by block rows
+    for (int i = 0; i < N; ++i) {
+      auto row = fp.template middleRows<3>(3 * i);
+      row = in.P.template middleRows<3>(3 * i);
+      for (int j = i + 1; j < N; ++j) row.noalias() += f[j - i] * in.P.template middleRows<3>(3 * j);
+    }
+    for (int i = 0; i < N; ++i) {  // (F P) F^T, by block columns
+      auto col = out->P.template middleCols<3>(3 * i);
+      col = fp.template middleCols<3>(3 * i);
+      for (int j = i + 1; j < N; ++j) col.noalias() += f[j - i] * fp.template middleCols<3>(3 * j);
+    }
     out->P += process(dt, sigma);
   }
 
   // Measurement of the first 3 state components; returns the innovation's chi-square.
+  // The innovation covariance S = P_pp + R is inverted by cofactors (positive definite checked by its
+  // leading minors), so the gain K = P H^T S^-1 is one S x 3 times 3 x 3 product.
   static double update_block(const Block& pred, const Eigen::Vector3d& z, const Eigen::Matrix3d& r, Block* out) {
-    const Eigen::Matrix3d s = pred.P.template topLeftCorner<3, 3>() + r;
-    const Eigen::LLT<Eigen::Matrix3d> llt(s);
-    if (llt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
+    Eigen::Matrix3d s_inv;
+    if (!spd_inverse(pred.P.template topLeftCorner<3, 3>() + r, &s_inv)) return std::numeric_limits<double>::infinity();
     const Eigen::Vector3d y = z - pred.x.template head<3>();
     const Eigen::Matrix<double, 3, S> pht_t = pred.P.template topRows<3>();  // (P H^T)^T
-    const Gain k = llt.solve(pht_t).transpose();
-    out->x = pred.x + k * y;
+    const Gain k = pht_t.transpose() * s_inv;
+    out->x = pred.x;
+    out->x.noalias() += k * y;
     out->P = pred.P;
     out->P.noalias() -= k * pht_t;
     out->P = 0.5 * (out->P + out->P.transpose()).eval();
-    return y.dot(llt.solve(y));
+    return y.dot(s_inv * y);
+  }
+
+  // Inverse of a symmetric 3x3 matrix by cofactors; false unless it is positive definite and finite.
+  static bool spd_inverse(const Eigen::Matrix3d& a, Eigen::Matrix3d* out) {
+    const double a00 = a(0, 0), a10 = 0.5 * (a(1, 0) + a(0, 1)), a20 = 0.5 * (a(2, 0) + a(0, 2));
+    const double a11 = a(1, 1), a21 = 0.5 * (a(2, 1) + a(1, 2)), a22 = a(2, 2);
+    const double c00 = a11 * a22 - a21 * a21, c10 = a20 * a21 - a10 * a22, c20 = a10 * a21 - a20 * a11;
+    const double c11 = a00 * a22 - a20 * a20, c21 = a10 * a20 - a00 * a21, c22 = a00 * a11 - a10 * a10;
+    const double det = a00 * c00 + a10 * c10 + a20 * c20;
+    if (!(a00 > 0.0 && c22 > 0.0 && det > 0.0 && std::isfinite(det))) return false;
+    const double id = 1.0 / det;
+    *out << c00 * id, c10 * id, c20 * id, c10 * id, c11 * id, c21 * id, c20 * id, c21 * id, c22 * id;
+    return out->allFinite();
   }
 
   static void start_block(const Eigen::Vector3d& z, const Eigen::Matrix3d& r, double s1, double s2, Block* out) {
