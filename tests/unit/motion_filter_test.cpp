@@ -1,7 +1,13 @@
 // MotionFilter and the Tracker with it: the fast circle (10 mm at 2 turns/s, 100 Sa/s) loses fewer
 // frames than the plain warm start and the filtered and smoothed poses have a smaller RMS error than
-// the fits; a still magnet's filtered mean is unbiased (tested against the Cramer-Rao bound); gates,
-// gaps, options; no heap allocation per frame.
+// the fits; where the plain warm start does fail (the circle at z = 20 mm with 3 of 4 frames dropped)
+// the filter's prediction avoids the cold starts; a still magnet's filtered mean is unbiased (tested
+// against the Cramer-Rao bound); gates, gaps, options; no heap allocation per frame.
+//
+// "Lost" in the tracker: a frame whose warm fit fails needs a cold start (status kReacquired when that
+// finds the magnet, kLost when it does not either). The cold start finds the magnet on every frame of
+// these scenes, so no frame is kLost with or without the filter; what the prediction saves is the cold
+// starts (not_warm below) and iterations.
 #include <gtest/gtest.h>
 #include <magtrack/error.hpp>
 #include <magtrack/motion_filter.hpp>
@@ -40,10 +46,13 @@ struct RunFigures {
   int not_warm = 0;  // frames after the first without a warm-tracked pose (a cold start was needed)
   int lost = 0;      // kLost frames
   double iterations = 0.0;  // mean LM iterations of the accepted fits
+  double fits_per_frame = 0.0;  // DipoleFit::fit calls per frame (warm, retried and cold-start fits)
   double fit_rms_mm = 0.0, filter_rms_mm = 0.0, smoothed_rms_mm = 0.0, bound_rms_mm = 0.0;
 };
 
-RunFigures run_circle(const TrackerOptions& o, double turns, double height, int frames, std::uint64_t seed) {
+// Frames i with i % keep_every != 0 are dropped (never given to the tracker) when keep_every > 1.
+RunFigures run_circle(const TrackerOptions& o, double turns, double height, int frames, std::uint64_t seed,
+                      int keep_every = 1) {
   Tracker tracker(SensorArray::paper_3_plus_5(), o);
   std::mt19937_64 rng(seed);
   FieldFrame frame(8);
@@ -58,12 +67,15 @@ RunFigures run_circle(const TrackerOptions& o, double turns, double height, int 
   };
   for (int i = 0; i < frames; ++i) {
     truths.push_back(fast_circle(i, turns, height));
+    if (keep_every > 1 && i % keep_every != 0) continue;
+    ++f.frames;
     noisy_frame(tracker.fit(), truths.back(), kSigma, rng, &frame);
     frame.sequence = static_cast<std::uint64_t>(i);
     frame.time = i / kRate;
     const Pose& pose = tracker.update(frame);
     if (i > 0 && pose.status != TrackStatus::kTracking) ++f.not_warm;
     if (pose.status == TrackStatus::kLost) ++f.lost;
+    f.fits_per_frame += pose.fits;
     if (pose.ok()) {
       f.iterations += pose.fit.iterations;
       const Eigen::Vector3d& p = truths.back().dipoles[0].position;
@@ -80,8 +92,8 @@ RunFigures run_circle(const TrackerOptions& o, double turns, double height, int 
   }
   MotionEstimate rest;
   while (tracker.motion_filter().finish(&rest)) add_smoothed(rest);
-  f.frames = frames;
   f.iterations /= std::max(nfit, 1);
+  f.fits_per_frame /= std::max(f.frames, 1);
   f.fit_rms_mm = 1e3 * std::sqrt(fit2 / std::max(nfit, 1));
   f.bound_rms_mm = 1e3 * std::sqrt(bound2 / std::max(nfit, 1));
   f.filter_rms_mm = nfilt > 0 ? 1e3 * std::sqrt(filt2 / nfilt) : std::nan("");
@@ -90,10 +102,10 @@ RunFigures run_circle(const TrackerOptions& o, double turns, double height, int 
 }
 
 void print(const char* name, const RunFigures& f) {
-  std::printf("%-20s %d frames: %d not warm-tracked (%d lost), %.2f iterations; RMS error fit %.5f mm, filter %.5f mm, "
-              "smoothed %.5f mm; bound %.5f mm\n",
-              name, f.frames, f.not_warm, f.lost, f.iterations, f.fit_rms_mm, f.filter_rms_mm, f.smoothed_rms_mm,
-              f.bound_rms_mm);
+  std::printf("%-20s %d frames: %d not warm-tracked (%d lost), %.2f fits per frame, %.2f iterations; RMS error fit "
+              "%.5f mm, filter %.5f mm, smoothed %.5f mm; bound %.5f mm\n",
+              name, f.frames, f.not_warm, f.lost, f.fits_per_frame, f.iterations, f.fit_rms_mm, f.filter_rms_mm,
+              f.smoothed_rms_mm, f.bound_rms_mm);
 }
 
 TrackerOptions with_filter(MotionModel model, int lag = 0) {
@@ -133,6 +145,41 @@ TEST(MotionFilter, FastCircleLosesFewerFramesAndCutsTheError) {
     EXPECT_LT(ca.smoothed_rms_mm, 0.85 * ca.fit_rms_mm);
     if (height > 25e-3) {
       EXPECT_LT(ca.filter_rms_mm, 0.98 * ca.fit_rms_mm);
+    }
+  }
+}
+
+TEST(MotionFilter, PredictionAvoidsTheColdStartsOfFastMotionWithDroppedFrames) {
+  // The circle at z = 20 mm with 3 of every 4 frames dropped (25 Sa/s): 4 turns/s moves the magnet
+  // 10 mm and turns its moment by 58 degrees between the frames the tracker gets. From the last pose
+  // the warm start falls outside the fit's basin on a good share of the frames (the plain warm start
+  // needed a cold start on 93 of 250 frames when this test was written, at 3 turns/s on 20); the
+  // filter's prediction is within a fraction of that step (the model error of constant velocity over
+  // one interval, a |v|^2 dt^2 / r ~ 4 mm here, and much less after the velocity has settled), so it
+  // needs them on a few frames at most, and fewer fits per frame (a cold start runs one fit or more
+  // after the failed warm fit; the mean iterations of the accepted fits are no measure here: the plain
+  // warm start's hard frames end in a cold-start fit from a near seed). No frame may be lost by either
+  // (the cold start finds the magnet).
+  constexpr int kFrames = 1000;
+  for (double turns : {3.0, 4.0}) {
+    std::printf("circle of 10 mm at %.0f turns/s, z = 20 mm, 100 Sa/s with 3 of 4 frames dropped\n", turns);
+    const RunFigures plain = run_circle(TrackerOptions{}, turns, 20e-3, kFrames, 21, 4);
+    const RunFigures cv = run_circle(with_filter(MotionModel::kConstantVelocity), turns, 20e-3, kFrames, 21, 4);
+    const RunFigures ca = run_circle(with_filter(MotionModel::kConstantAcceleration), turns, 20e-3, kFrames, 21, 4);
+    print("plain warm start", plain);
+    print("filter cv", cv);
+    print("filter ca", ca);
+    // The scene does defeat the plain warm start (else this test would show nothing).
+    EXPECT_GE(plain.not_warm, plain.frames / 20);
+    EXPECT_EQ(plain.lost, 0);
+    for (const RunFigures* f : {&cv, &ca}) {
+      EXPECT_EQ(f->lost, 0);
+      // Only the start, before the velocity is known, may need a cold start.
+      EXPECT_LE(f->not_warm, 3);
+      EXPECT_LT(f->fits_per_frame, plain.fits_per_frame);
+      // The filtered estimate is not worse than the fits (within round-off) and the fits stay at the bound.
+      EXPECT_LE(f->filter_rms_mm, 1.001 * f->fit_rms_mm);
+      EXPECT_LT(f->fit_rms_mm, 1.2 * f->bound_rms_mm);
     }
   }
 }
