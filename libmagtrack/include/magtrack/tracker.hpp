@@ -14,10 +14,18 @@
 //      the moment and background, so those are a weighted linear least-squares problem (3K x 6, solved
 //      through its normal equations with B0 eliminated: a 3x3 solve per point; when every sensor is
 //      valid, the geometry-only part is precomputed at construction and the residual of the whole grid
-//      is one matrix-vector product, chi2_g = c(b) - |P_g b|^2); the grid's local minima
-//      of that residual, best first, seed the full DipoleFit, and the lowest chi-square wins. When no seed
-//      is acceptable a second round tries the next local minima and the mirror images of the first
-//      round's results through each sensor plane. Acceptable: kReacquired; otherwise kLost.
+//      is one matrix-vector product, chi2_g = c(b) - |P_g b|^2). In three stages, each run only when
+//      the one before found nothing acceptable:
+//      a. the coarse lattice (every other level of the main grid per axis; 144 of the 2346 points):
+//         its best local minimum seeds one full DipoleFit (on the paper array this ends > 99 % of cold
+//         starts: about 1/10 of the whole search's cost);
+//      b. the main grid and the near-sensor blocks whose sensor reads a magnet near it (its reading
+//         departs from the frame's mean by at least half the field of expected_moment at the block's
+//         farthest point): the grid's local minima, best first, seed the full DipoleFit until one is
+//         acceptable; then the best attempt continued, the next local minima, and the mirror images of
+//         the first results through each sensor plane;
+//      c. stage b over every block (when b left blocks out).
+//      Acceptable: kReacquired; otherwise kLost.
 //
 // Loss threshold: chi2 <= q(1 - p, dof), the chi-square quantile with tail probability p
 // (loss_tail_probability, default 1e-4) for the fit's dof, from the Wilson-Hilferty approximation
@@ -65,11 +73,14 @@ struct MAGTRACK_EXPORT TrackerOptions {
   double grid_spacing = 5e-3;
   // Finer grid blocks (pitch near_sensor_spacing) in the cube of +-near_sensor_radius around every
   // sensor, clipped to the volume: near a sensor the coarse grid misses the narrow basin. 0: none.
+  // Searched when the sensor's reading says the magnet may be near (see the header comment), or when
+  // the rest of the search fails.
   double near_sensor_radius = 6e-3;
   double near_sensor_spacing = 1.5e-3;
   // Grid points nearer than this to a sensor are not used as seeds (m).
   double grid_min_sensor_distance = 1.5e-3;
-  // How many of the grid's best local minima are refined by the full fit (first round).
+  // How many of the grid's best local minima are refined by the full fit (stage b's first round, best
+  // first, stopping at the first acceptable fit).
   int cold_start_candidates = 4;
   // |m| of the cold-start seeds (A m^2): the linear solve's moment direction scaled to this; 0: the
   // linear solve's moment as it is. With MomentModel::kKnownMagnitude the fit's magnitude is used.
