@@ -570,11 +570,22 @@ void choose_field_magnitude(const CalibrationSet& set, const CalibrationOptions&
   cal.field_magnitude_given = false;
 }
 
+// Steps done of calibrate()'s 2K - 1 (K ellipsoids, K - 1 rotations), to the caller's progress callback.
+void report_progress(const CalibrationOptions& options, std::size_t done, std::size_t k_count, int stage) {
+  if (!options.progress) return;
+  CalibrationProgress p;
+  p.done = done;
+  p.total = k_count > 0 ? 2 * k_count - 1 : 0;
+  p.stage = stage;
+  options.progress(p);
+}
+
 // Stage 1b: Ceres refinement of each ellipsoid (Eq. 1) and the sensor's figures.
 void refine_ellipsoids(const CalibrationSet& set, const CalibrationOptions& options, CalibrationWork& w,
                        Calibration& cal) {
   const double b0 = cal.field_magnitude_ut;
   for (std::size_t k = 0; k < w.kk; ++k) {
+    if (k > 0) report_progress(options, k, w.kk, 1);
     if (!w.fitted[k]) continue;
     SensorCalibration& s = cal.sensors[k];
     Eigen::Vector3d o = w.start[k].offset;
@@ -613,54 +624,62 @@ void refine_ellipsoids(const CalibrationSet& set, const CalibrationOptions& opti
     }
     if (k == 0) s.sigma_rotation_deg.setZero();
   }
+  report_progress(options, w.kk, w.kk, 1);
+}
+
+// Sensor k's rotation onto sensor 0 (Kabsch, then Ceres), its mounting check and its sigmas.
+void align_one_onto_reference(const CalibrationSet& set, const CalibrationOptions& options, const CalibrationWork& w,
+                              std::size_t k, Calibration& cal) {
+  SensorCalibration& s = cal.sensors[k];
+  Eigen::Index m = 0;
+  for (std::size_t n = 0; n < w.nn; ++n) m += (w.use[0][n] && w.use[k][n]) ? 1 : 0;
+  if (m < 3) {
+    s.reasons.push_back("too few readings shared with sensor 0 to align it");
+    return;
+  }
+  Eigen::Matrix3Xd bref(3, m), bk(3, m), raw0(3, m), rawk(3, m);
+  Eigen::Index c = 0;
+  for (std::size_t n = 0; n < w.nn; ++n) {
+    if (!(w.use[0][n] && w.use[k][n])) continue;
+    raw0.col(c) = Eigen::Vector3d(set.count(n, 0, 0), set.count(n, 0, 1), set.count(n, 0, 2));
+    rawk.col(c) = Eigen::Vector3d(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
+    bref.col(c) = w.t_ut[0] * (raw0.col(c) - cal.sensors[0].offset);
+    bk.col(c) = w.t_ut[k] * (rawk.col(c) - s.offset);
+    ++c;
+  }
+  const Eigen::Matrix3d h = bref * bk.transpose();
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h);
+  if (!(svd.singularValues()(1) > 1e-6 * svd.singularValues()(0)))
+    s.reasons.push_back("the field directions seen do not determine its rotation (the array turned too little)");
+  Eigen::Matrix3d rot = kabsch(h);
+  if (options.refine_alignment) {
+    const RefineResult r = calibration_detail::refine_rotation(bref, bk, options.loss, options.loss_scale_ut,
+                                                               options.max_iterations, rot);
+    s.iterations += r.iterations;
+  }
+  s.R = rot;
+  s.euler_deg = euler_zyx_deg(rot);
+  if (!options.nominal_orientations.empty()) {
+    const Eigen::Matrix3d nominal = options.nominal_orientations[0].transpose() * options.nominal_orientations[k];
+    const double cosine = std::clamp(((nominal.transpose() * rot).trace() - 1.0) * 0.5, -1.0, 1.0);
+    s.mounting_deg = std::acos(cosine) * kRadToDeg;
+  }
+  s.alignment_rms_ut = std::sqrt((bref - rot * bk).colwise().squaredNorm().sum() / static_cast<double>(m));
+  if (w.has_cov[0] && w.has_cov[k])
+    s.sigma_rotation_deg = calibration_detail::rotation_sigmas_deg(raw0, rawk, cal.sensors[0].offset, w.t_ut[0],
+                                                                   w.cov[0], s.offset, w.t_ut[k], w.cov[k], rot,
+                                                                   options.loss, options.loss_scale_ut);
 }
 
 // Stage 2 (Eq. 3): each sensor's rotation onto sensor 0 from the readings both have.
 void align_onto_reference(const CalibrationSet& set, const CalibrationOptions& options, const CalibrationWork& w,
                           Calibration& cal) {
-  if (!w.fitted[0]) return;
-  for (std::size_t k = 1; k < w.kk; ++k) {
-    if (!w.fitted[k]) continue;
-    SensorCalibration& s = cal.sensors[k];
-    Eigen::Index m = 0;
-    for (std::size_t n = 0; n < w.nn; ++n) m += (w.use[0][n] && w.use[k][n]) ? 1 : 0;
-    if (m < 3) {
-      s.reasons.push_back("too few readings shared with sensor 0 to align it");
-      continue;
+  if (w.fitted[0])
+    for (std::size_t k = 1; k < w.kk; ++k) {
+      if (k > 1) report_progress(options, w.kk + k - 1, w.kk, 2);
+      if (w.fitted[k]) align_one_onto_reference(set, options, w, k, cal);
     }
-    Eigen::Matrix3Xd bref(3, m), bk(3, m), raw0(3, m), rawk(3, m);
-    Eigen::Index c = 0;
-    for (std::size_t n = 0; n < w.nn; ++n) {
-      if (!(w.use[0][n] && w.use[k][n])) continue;
-      raw0.col(c) = Eigen::Vector3d(set.count(n, 0, 0), set.count(n, 0, 1), set.count(n, 0, 2));
-      rawk.col(c) = Eigen::Vector3d(set.count(n, k, 0), set.count(n, k, 1), set.count(n, k, 2));
-      bref.col(c) = w.t_ut[0] * (raw0.col(c) - cal.sensors[0].offset);
-      bk.col(c) = w.t_ut[k] * (rawk.col(c) - s.offset);
-      ++c;
-    }
-    const Eigen::Matrix3d h = bref * bk.transpose();
-    const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h);
-    if (!(svd.singularValues()(1) > 1e-6 * svd.singularValues()(0)))
-      s.reasons.push_back("the field directions seen do not determine its rotation (the array turned too little)");
-    Eigen::Matrix3d rot = kabsch(h);
-    if (options.refine_alignment) {
-      const RefineResult r = calibration_detail::refine_rotation(bref, bk, options.loss, options.loss_scale_ut,
-                                                                 options.max_iterations, rot);
-      s.iterations += r.iterations;
-    }
-    s.R = rot;
-    s.euler_deg = euler_zyx_deg(rot);
-    if (!options.nominal_orientations.empty()) {
-      const Eigen::Matrix3d nominal = options.nominal_orientations[0].transpose() * options.nominal_orientations[k];
-      const double cosine = std::clamp(((nominal.transpose() * rot).trace() - 1.0) * 0.5, -1.0, 1.0);
-      s.mounting_deg = std::acos(cosine) * kRadToDeg;
-    }
-    s.alignment_rms_ut = std::sqrt((bref - rot * bk).colwise().squaredNorm().sum() / static_cast<double>(m));
-    if (w.has_cov[0] && w.has_cov[k])
-      s.sigma_rotation_deg = calibration_detail::rotation_sigmas_deg(raw0, rawk, cal.sensors[0].offset, w.t_ut[0],
-                                                                     w.cov[0], s.offset, w.t_ut[k], w.cov[k], rot,
-                                                                     options.loss, options.loss_scale_ut);
-  }
+  if (w.kk > 1) report_progress(options, 2 * w.kk - 1, w.kk, 2);
 }
 
 // The field directions sensor k saw, in the output frame (unit vectors, its unsaturated readings).

@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <numbers>
 #include <string>
+#include <vector>
 
 #include "magtrack/error.hpp"
 #include "magtrack/sim.hpp"
@@ -187,6 +188,32 @@ TEST(Calibration, ApplyGivesTheFieldInTheCommonFrameWithoutReallocating) {
   EXPECT_EQ(out.field.data(), data);
   for (std::size_t k = 0; k < a.size(); ++k) EXPECT_EQ(out.valid[k], (k == 2 || k == 5) ? 0 : 1) << k;
   EXPECT_LT((out.field.col(0) - f.ideal.field.col(0)).norm(), 0.3e-6);
+}
+
+TEST(Calibration, ReportsProgressOnceAStepInOrderAndLeavesTheResultAlone) {
+  const sim::SyntheticArray a = device();
+  const CalibrationSet set = record(a, 600, 5);
+  CalibrationOptions o = known_b0();
+  std::vector<CalibrationProgress> seen;
+  o.progress = [&](const CalibrationProgress& p) { seen.push_back(p); };
+  const Calibration with = calibrate(set, o);
+  const Calibration without = calibrate(set, known_b0());
+  ASSERT_EQ(seen.size(), 15u) << "8 ellipsoids and 7 rotations";
+  for (std::size_t i = 0; i < seen.size(); ++i) {
+    EXPECT_EQ(seen[i].done, i + 1);
+    EXPECT_EQ(seen[i].total, 15u);
+    EXPECT_EQ(seen[i].stage, i < 8 ? 1 : 2) << i;
+  }
+  EXPECT_EQ(with.summary, without.summary);
+  for (std::size_t k = 0; k < a.size(); ++k) EXPECT_EQ(with.sensors[k].offset, without.sensors[k].offset) << k;
+
+  // A rejected sensor still counts as a step: the display reaches its end.
+  CalibrationSet stuck = set;
+  for (std::size_t n = 0; n < stuck.readings(); ++n) stuck.counts[3 * stuck.num_sensors * n + 3 * 3 + 1] = 42;
+  seen.clear();
+  (void)calibrate(stuck, o);
+  ASSERT_FALSE(seen.empty());
+  EXPECT_EQ(seen.back().done, 15u);
 }
 
 TEST(Calibration, StuckAxisInTheSetRejectsThatSensorWithAReason) {

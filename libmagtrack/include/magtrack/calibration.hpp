@@ -28,6 +28,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <limits>
 #include <span>
 #include <string>
@@ -73,6 +74,13 @@ struct MAGTRACK_EXPORT CalibrationSet {
 enum class CalibrationResidual : std::uint8_t {
   kAlgebraic,  // Eq. 1: (B0^2 - |b|^2) / (2 B0); weights large-|b| samples a little more
   kGeometric   // B0 - |b|: the distance to the sphere
+};
+
+// Where calibrate() is: `done` of `total` refinement steps (2K - 1 for K sensors); stage 1 or 2.
+struct CalibrationProgress {
+  std::size_t done = 0;
+  std::size_t total = 0;
+  int stage = 1;
 };
 
 struct MAGTRACK_EXPORT CalibrationOptions {
@@ -121,6 +129,11 @@ struct MAGTRACK_EXPORT CalibrationOptions {
   std::size_t precision_readings = 2000;  // N the bounds refer to (>= 10)
   // false: sigmas out of bounds are warnings (Calibration::guidance) instead of reasons to reject.
   bool precision_gate = true;
+
+  // Optional: called from calibrate()'s thread after each step of the refinement (one ellipsoid of
+  // Stage 1, one rotation of Stage 2), with the steps done of the total, for a progress display. It
+  // must not throw; it cannot stop the calibration.
+  std::function<void(const CalibrationProgress&)> progress;
 
   // False (and a message in *error, when given) for a value out of range or not finite.
   bool IsValid(std::string* error) const;
