@@ -14,6 +14,7 @@
 #include <fstream>
 #include <limits>
 #include <sstream>
+#include <regex>
 #include <string>
 #include <vector>
 
@@ -121,6 +122,23 @@ TEST_F(CalibrateTool, ImageToCalibrationFileAndReport) {
   for (int k = 0; k < 8; ++k) EXPECT_TRUE(contains(svg, "sensor " + std::to_string(k) + " (id")) << k;
   EXPECT_TRUE(contains(svg, "Stage-1 residuals") && contains(svg, "Consistency sqrt(E_k)")) << "histogram and E_k chart";
   EXPECT_FALSE(contains(svg, "<script")) << "self-contained, static";
+}
+
+TEST_F(CalibrateTool, ProgressShowsTheRefinementStepsOnlyWhenAsked) {
+  const CalibrationSet set = record(1500, 1);
+  write_bytes(dir / "cal.bin", make_calibration_image(set, 10));
+  const ToolRun plain = run_tool(dir, "cal.bin -o plain.json --field-uT 46.5188");
+  ASSERT_EQ(plain.exit_code, 0) << plain.err;
+  EXPECT_FALSE(contains(plain.err, "  calibrate [")) << "not a terminal and not asked: no progress\n" << plain.err;
+  const ToolRun shown = run_tool(dir, "cal.bin -o shown.json --field-uT 46.5188 --progress");
+  ASSERT_EQ(shown.exit_code, 0) << shown.err;
+  EXPECT_EQ(shown.err.find('\r'), std::string::npos) << "not a terminal: whole lines";
+  // 8 ellipsoids and 7 rotations; the last state is always drawn.
+  EXPECT_TRUE(std::regex_search(shown.err, std::regex(R"(  calibrate \[#{40}\] 100 %  15 / 15 steps)"))) << shown.err;
+  const Calibration a = load_calibration(dir / "plain.json"), b = load_calibration(dir / "shown.json");
+  for (std::size_t k = 0; k < 8; ++k) EXPECT_EQ(a.sensors[k].T, b.sensors[k].T) << k;
+  const ToolRun both = run_tool(dir, "cal.bin -o x.json --progress --no-progress");
+  EXPECT_EQ(both.exit_code, 2) << both.err;
 }
 
 TEST_F(CalibrateTool, CsvGivesTheSameCalibrationAsTheImage) {

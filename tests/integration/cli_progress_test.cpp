@@ -27,12 +27,7 @@ const std::string kCli = std::string("'") + MAGTRACK_BINARY_DIR + "/tools/magtra
 
 class CliProgress : public ::testing::Test {
  protected:
-  void SetUp() override {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    dir_ = fs::temp_directory_path() / ("magtrack_cli_progress_" + std::to_string(::getpid()) + "_" + info->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
+  void SetUp() override { dir_ = magtrack::testing::test_scratch_dir("magtrack_cli_progress_"); }
   void TearDown() override { fs::remove_all(dir_); }
   CliRun cli(const std::string& args) const { return run_in(dir_, kCli + " " + args); }
   fs::path dir_;

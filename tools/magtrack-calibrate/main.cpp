@@ -9,6 +9,7 @@
 #include <CLI/CLI.hpp>
 #include <fmt/core.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -29,6 +30,7 @@
 #include "magtrack/geometry.hpp"
 #include "magtrack/version.hpp"
 #include "number_options.hpp"
+#include "progress_line.hpp"
 #include "report.hpp"
 
 namespace {
@@ -52,6 +54,7 @@ struct Config {
   bool force = false;
   bool overwrite = false;  // replace existing -o / --report files
   bool accept_imprecise = false;  // the precision gate warns instead of rejecting
+  magtrack::cli::ProgressMode progress = magtrack::cli::ProgressMode::kAuto;
 };
 
 struct BadInput : std::runtime_error {
@@ -195,7 +198,13 @@ int run(const Config& cfg) {
     sources.emplace_back();
     sets.push_back(load_set(cfg, input, sources.back()));
   }
-  const magtrack::CalibrationOptions options = calibration_options(cfg, sets[0]);
+  magtrack::CalibrationOptions options = calibration_options(cfg, sets[0]);
+  // Every set's refinement steps (2K - 1 each) on one line: the library counts them per set.
+  magtrack::cli::ProgressLine progress(magtrack::cli::progress_wanted(cfg.progress, false), "calibrate",
+                                       magtrack::cli::ProgressLine::Unit::kCount, "steps");
+  const double total_steps = static_cast<double>(sets.size() * (2 * std::max<std::size_t>(sets[0].num_sensors, 1) - 1));
+  double steps = 0.0;
+  if (progress.shown()) options.progress = [&](const magtrack::CalibrationProgress&) { progress.update(++steps, total_steps); };
 
   magtrack::Calibration cal;
   try {
@@ -203,6 +212,7 @@ int run(const Config& cfg) {
   } catch (const magtrack::Error& e) {
     throw BadInput(sets.size() == 1 ? fmt::format("{}: {}", cfg.inputs[0], e.what()) : std::string(e.what()));
   }
+  progress.finish();
   cal.device_serial = cfg.serial;
   cal.date = utc_now();
 
@@ -278,6 +288,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--report", cfg.report, "Write an SVG report (raw and corrected points, residuals, E_k)");
   app.add_flag("--force", cfg.force, "Write the calibration file even when a quality gate rejects it");
+  magtrack::cli::add_progress_options(&app, cfg.progress, "the calibration's progress (refinement steps done)");
   app.add_flag("--accept-imprecise", cfg.accept_imprecise,
                "Accept parameters the precision gate finds poorly determined (sigmas above the bounds of "
                "docs/calibrate.md), with a warning; the other gates still apply");
