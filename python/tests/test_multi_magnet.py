@@ -31,8 +31,9 @@ def test_two_magnets_give_one_pose_per_identity_near_the_bound():
         errors = np.array([f.magnets[i].error for f in both if np.isfinite(f.magnets[i].error)])
         bounds = np.array([f.magnets[i].crb for f in both if np.isfinite(f.magnets[i].crb)])
         assert len(errors) >= 290 and len(bounds) >= 290
-        # The RMS error against the truth, within 1.2x the RMS joint bound (issue 16's requirement; the
-        # statistical margin of 290 frames is about 1.1x).
+        # The RMS error against the truth, within 1.2x the RMS joint bound (issue 16's requirement) times
+        # the sampling margin of an RMS over 290 frames of 3-D errors: its relative spread is about
+        # 1 / sqrt(2 * 3 * 290) = 2.4 %, four of which make 1.1x; 1.2 x 1.1 = 1.32.
         rms, crb = np.sqrt(np.mean(errors**2)), np.sqrt(np.mean(bounds**2))
         assert rms < 1.3 * crb, (i, rms, crb)
         assert all(f.magnets[i].truth in (1, 2) for f in both)
