@@ -141,7 +141,11 @@ class RecordProgress {
         line_(progress_wanted(cfg.progress, cfg.quiet), "record",
               by_time_ ? ProgressLine::Unit::kSeconds : ProgressLine::Unit::kCount, "frames") {}
   ~RecordProgress() {
-    line_.set_final(done(), total_);
+    // A run that reached its --frames or --duration is complete: the session's clock, which ended it,
+    // started before this one.
+    const SessionEnd end = session_.end();
+    const bool reached = end == SessionEnd::kFrameLimit || end == SessionEnd::kTimeLimit;
+    line_.set_final(reached && total_ > 0.0 ? total_ : done(), total_);
     line_.finish();
   }
   RecordProgress(const RecordProgress&) = delete;
