@@ -15,9 +15,31 @@ jobs=$(nproc 2>/dev/null || echo 2)
 
 setup() { bash scripts/setup-deps.sh; }
 
+# A fresh build of one preset takes about this much disk (GiB): full debug info of Ceres and Eigen templates
+# in every test executable. Checked before a first build so a full disk is a clear error, not a failed link.
+disk_needed_gib() {
+  case "$1" in
+    default | asan) echo 10 ;;
+    release) echo 4 ;;
+    *) echo 2 ;;
+  esac
+}
+
+check_disk() {
+  local p=$1 dir=build/$1 need avail
+  [[ -f $dir/build.ninja ]] && return 0
+  need=$(disk_needed_gib "$p")
+  avail=$(df --output=avail -BG . | tail -1 | tr -dc '0-9')
+  if ((avail < need)); then
+    echo "scripts/dev.sh: a first build of preset '$p' needs about ${need} GiB free; $(pwd) has ${avail} GiB" >&2
+    exit 1
+  fi
+}
+
 build() {
   local p=$1
   shift
+  check_disk "$p"
   cmake --preset "$p" -DMAGTRACK_WERROR=ON "$@" >/dev/null
   cmake --build --preset "$p" --parallel "$jobs"
 }
