@@ -279,7 +279,11 @@ void UsbBus::post(gpointer self, UMockdevIoctlClient* client, Event event) {
   // Always through the queue, never at once (as g_main_context_invoke would from the loop's own thread):
   // completing a request can make umockdev read and emit the client's next one on the spot, which must
   // not run inside the handling of the last.
+  // Above the tick's priority: GLib dispatches only the most urgent ready sources, and under a slow host
+  // (a sanitizer build beside other work) the 1 ms tick is due again before it ends, so requests of a
+  // lower priority (an idle source's) would never be answered.
   GSource* source = g_idle_source_new();
+  g_source_set_priority(source, G_PRIORITY_HIGH);
   g_source_set_callback(source, &UsbBus::run_posted, p, nullptr);
   g_source_attach(source, nullptr);
   g_source_unref(source);
