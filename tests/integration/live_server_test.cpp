@@ -138,7 +138,10 @@ struct Fixture {
         server(publisher, live::describe_session(session, "test"), [&] {
           live::ServerOptions o;
           o.max_clients = max_clients;
-          o.write_timeout = 120s;  // the slow client's test stalls its stream while 40000 frames are tracked
+          // The slow client's test stalls its stream for as long as tracking 40000 frames takes (over 350 s
+          // under a sanitizer on a busy machine): a write time-out past any test's time-out, so the stall
+          // ends only by the client reading, never by the server giving up on it.
+          o.write_timeout = 3600s;
           return o;
         }()) {
     server.start();
@@ -302,9 +305,14 @@ TEST(LiveServer, ClientThatReadsNothingSkipsPosesAndNeverHoldsPublishing) {
   fx.publisher.close();
   // Now read: the stream delivers what it could and ends at the newest pose, having skipped the rest.
   const std::string last_seq = "\"seq\":" + std::to_string(nlohmann::json::parse(rows.back()).at("seq").get<std::uint64_t>()) + ",";
+  std::size_t searched = 0;  // megabytes arrive: look in the new text only
   slow.read_until([&](const std::string& t) {  // the whole event of the newest pose
-    const std::size_t at = t.find(last_seq);
-    return at != std::string::npos && t.find("\n\n", at) != std::string::npos;
+    const std::size_t at = t.find(last_seq, searched);
+    if (at == std::string::npos) {
+      searched = t.size() > last_seq.size() ? t.size() - last_seq.size() : 0;
+      return false;
+    }
+    return t.find("\n\n", at) != std::string::npos;
   }, 60s);
   const std::vector<std::string> got = data_lines(slow.text());
   ASSERT_FALSE(got.empty());
