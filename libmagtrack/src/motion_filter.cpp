@@ -52,7 +52,7 @@ class Engine {
     double innovation = kNaN;
     Block filt[2], pred[2];
     // RTS gain to the next step, C = Pf F^T Pp'^-1 (fixed once the next step is filtered).
-    Mat gain[2];
+    Mat gain[2] = {Mat::Zero(), Mat::Zero()};
   };
 
   Engine(const MotionFilterOptions& o, double gate) : o_(o), gate_(gate) {
