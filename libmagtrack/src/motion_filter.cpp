@@ -32,6 +32,7 @@ template <int N>
 class Engine {
  public:
   static constexpr int S = 3 * N;
+  static constexpr std::size_t kN = static_cast<std::size_t>(N);  // array bounds
   using Vec = Eigen::Matrix<double, S, 1>;
   using Mat = Eigen::Matrix<double, S, S>;
   using Gain = Eigen::Matrix<double, S, 3>;
@@ -94,26 +95,28 @@ class Engine {
     double nis = kNaN;
     bool restarted[2] = {start_all, start_all};
     for (int b = 0; b < 2 && !start_all; ++b) {
-      const double scale = b == 0 ? 1.0 : std::max(state_[1].x.template head<3>().norm(), 1e-12);
-      Block pred, filt;
-      predict_block(state_[b], dt, sigma_[b] * scale, &pred);
-      const double q = update_block(pred, z[b], r[b], &filt);
+      Block& st = state_[b];  // predicted and updated in place; a gated block restarts below
+      const double scale = b == 0 ? 1.0 : std::max(st.x.template head<3>().norm(), 1e-12);
+      const bool smoothing = step != nullptr;
+      Mat last_filtered;  // for the previous step's RTS gain
+      if (smoothing) last_filtered = st.P;
+      predict_in_place(&st, dt, sigma_[b] * scale);
+      if (smoothing) step->pred[b] = st;
+      const double q = update_in_place(&st, z[b], r[b]);
       if (b == 0) nis = q;
       if (!(q <= gate_)) {
         restarted[b] = true;
         if (b == 0) ++c->gated;
         continue;
       }
-      if (step != nullptr) {
+      if (smoothing) {
         step->linked[b] = true;
-        step->pred[b] = pred;
         // The previous step's RTS gain: C = Pf F^T Pp^-1 = (Pp^-1 F Pf)^T (Pf, Pp symmetric).
         if (count_ >= 2) {
-          const Eigen::LDLT<Mat> ldlt(pred.P);
-          window_[index(count_ - 2)].gain[b] = ldlt.solve(transition(dt) * state_[b].P).transpose();
+          const Eigen::LDLT<Mat> ldlt(step->pred[b].P);
+          window_[index(count_ - 2)].gain[b] = ldlt.solve(transition(dt) * last_filtered).transpose();
         }
       }
-      state_[b] = filt;
     }
     if (restarted[0]) {
       start_block(z[0], r[0], o_.initial_speed, o_.initial_acceleration, &state_[0]);
@@ -196,55 +199,77 @@ class Engine {
     return F;
   }
 
-  // Piecewise-constant white noise on the highest derivative: Q = sigma^2 g g^T per axis.
-  static Mat process(double dt, double sigma) {
-    Eigen::Matrix<double, N, 1> g;
+  // Piecewise-constant white noise on the highest derivative: Q = sigma^2 g g^T per axis, so block (i, j)
+  // of Q is q_ij I3.
+  static void process_coefficients(double dt, double sigma, double q[kN][kN]) {
+    double g[kN];
     if constexpr (N == 2) {
-      g << 0.5 * dt * dt, dt;
+      g[0] = 0.5 * dt * dt;
+      g[1] = dt;
     } else {
-      g << dt * dt * dt / 6.0, 0.5 * dt * dt, dt;
+      g[0] = dt * dt * dt / 6.0;
+      g[1] = 0.5 * dt * dt;
+      g[2] = dt;
     }
-    const Eigen::Matrix<double, N, N> q = (sigma * sigma) * (g * g.transpose());
-    Mat Q = Mat::Zero();
     for (int i = 0; i < N; ++i)
-      for (int j = 0; j < N; ++j) Q.template block<3, 3>(3 * i, 3 * j).diagonal().setConstant(q(i, j));
-    return Q;
+      for (int j = 0; j < N; ++j) q[i][j] = sigma * sigma * g[i] * g[j];
   }
 
-  // x' = F x, P' = F P F^T + Q. F = F_N (x) I3 (F_N upper triangular, f_ij = dt^(j-i) / (j-i)!): done
-  // on the 3x3 blocks with scalar coefficients, not as S x S products.
-  static void predict_block(const Block& in, double dt, double sigma, Block* out) {
+  // 3x3 block (i, j) of a state covariance.
+  static auto blk(Mat& P, int i, int j) { return P.template block<3, 3>(3 * i, 3 * j); }
+  static auto blk(const Mat& P, int i, int j) { return P.template block<3, 3>(3 * i, 3 * j); }
+
+  // Copies the upper block triangle onto the lower (the blocks below are never computed).
+  static void mirror_upper(Mat* P) {
+    for (int i = 0; i < N; ++i)
+      for (int j = i + 1; j < N; ++j) blk(*P, j, i) = blk(*P, i, j).transpose();
+  }
+
+  // x' = F x, P' = F P F^T + Q, in place. F = F_N (x) I3 (F_N upper triangular, f_ij = dt^(j-i) / (j-i)!),
+  // so block (i, j) of P' is sum over k >= i, l >= j of f[k-i] f[l-j] P_kl + q_ij I3: only the blocks
+  // i <= j are computed (the 6x6 or 9x9 products would be mostly zeros and mirror images). In place is
+  // safe in ascending (i, j) order: block (i, j) reads only blocks (k >= i, l >= j) not yet written.
+  static void predict_in_place(Block* b, double dt, double sigma) {
     const double f[3] = {1.0, dt, 0.5 * dt * dt};
-    for (int i = 0; i < N; ++i) out->x.template segment<3>(3 * i) = extrapolate(in.x, f, i);
-    Mat fp;  // F P, by block rows
+    for (int i = 0; i < N; ++i) b->x.template segment<3>(3 * i) = extrapolate(b->x, f, i);
+    double q[kN][kN];
+    process_coefficients(dt, sigma, q);
+    Mat& P = b->P;
     for (int i = 0; i < N; ++i) {
-      auto row = fp.template middleRows<3>(3 * i);
-      row = in.P.template middleRows<3>(3 * i);
-      for (int j = i + 1; j < N; ++j) row.noalias() += f[j - i] * in.P.template middleRows<3>(3 * j);
+      for (int j = i; j < N; ++j) {
+        Eigen::Matrix3d acc = blk(P, i, j);
+        for (int k = i; k < N; ++k)
+          for (int l = j; l < N; ++l)
+            if (k != i || l != j) acc.noalias() += (f[k - i] * f[l - j]) * blk(P, k, l);
+        acc.diagonal().array() += q[i][j];
+        blk(P, i, j) = acc;
+      }
     }
-    for (int i = 0; i < N; ++i) {  // (F P) F^T, by block columns
-      auto col = out->P.template middleCols<3>(3 * i);
-      col = fp.template middleCols<3>(3 * i);
-      for (int j = i + 1; j < N; ++j) col.noalias() += f[j - i] * fp.template middleCols<3>(3 * j);
-    }
-    out->P += process(dt, sigma);
+    mirror_upper(&P);
   }
 
-  // Measurement of the first 3 state components; returns the innovation's chi-square.
-  // The innovation covariance S = P_pp + R is inverted by cofactors (positive definite checked by its
-  // leading minors), so the gain K = P H^T S^-1 is one S x 3 times 3 x 3 product.
-  static double update_block(const Block& pred, const Eigen::Vector3d& z, const Eigen::Matrix3d& r, Block* out) {
-    Eigen::Matrix3d s_inv;
-    if (!spd_inverse(pred.P.template topLeftCorner<3, 3>() + r, &s_inv)) return std::numeric_limits<double>::infinity();
-    const Eigen::Vector3d y = z - pred.x.template head<3>();
-    const Eigen::Matrix<double, 3, S> pht_t = pred.P.template topRows<3>();  // (P H^T)^T
-    const Gain k = pht_t.transpose() * s_inv;
-    out->x = pred.x;
-    out->x.noalias() += k * y;
-    out->P = pred.P;
-    out->P.noalias() -= k * pht_t;
-    out->P = 0.5 * (out->P + out->P.transpose()).eval();
-    return y.dot(s_inv * y);
+  // Measurement of the first 3 state components, in place; returns the innovation's chi-square
+  // (infinite, the block untouched, if the innovation covariance is not positive definite).
+  // With H_j = P_0j (the measured row of blocks) and G = S^-1, S = P_00 + R (inverted by cofactors):
+  // x_i += H_i^T G y and P_ij -= H_i^T G H_j, on the blocks i <= j.
+  static double update_in_place(Block* b, const Eigen::Vector3d& z, const Eigen::Matrix3d& r) {
+    Mat& P = b->P;
+    Eigen::Matrix3d g;
+    if (!spd_inverse(blk(P, 0, 0) + r, &g)) return std::numeric_limits<double>::infinity();
+    const Eigen::Vector3d y = z - b->x.template head<3>();
+    const Eigen::Vector3d w = g * y;
+    Eigen::Matrix3d h[kN], gh[kN];
+    for (int j = 0; j < N; ++j) {
+      h[j] = blk(P, 0, j);
+      gh[j].noalias() = g * h[j];
+    }
+    for (int i = 0; i < N; ++i) {
+      b->x.template segment<3>(3 * i).noalias() += h[i].transpose() * w;
+      for (int j = i; j < N; ++j) blk(P, i, j).noalias() -= h[i].transpose() * gh[j];
+      blk(P, i, i) = 0.5 * (blk(P, i, i) + blk(P, i, i).transpose()).eval();
+    }
+    mirror_upper(&P);
+    return y.dot(w);
   }
 
   // Inverse of a symmetric 3x3 matrix by cofactors; false unless it is positive definite and finite.
@@ -306,8 +331,9 @@ class Engine {
 
   // When the window is full its oldest step is final: smoothed_ = its RTS estimate.
   void smooth_oldest() {
+    if (window_.empty()) return;  // no smoother: smoothed_ stays invalid
     smoothed_ = MotionEstimate{};
-    if (window_.empty() || count_ < window_.size()) return;
+    if (count_ < window_.size()) return;
     const Step& oldest = window_[index(0)];
     smoothed_.sequence = oldest.sequence;
     smoothed_.time = oldest.time;
@@ -461,17 +487,18 @@ bool MotionFilter::predict(double time, std::uint64_t sequence, Dipole* out) con
 
 const MotionEstimate& MotionFilter::update(const DipoleFitResult& fit, double time, std::uint64_t sequence) noexcept {
   Impl& m = *impl_;
-  m.estimate = MotionEstimate{};
   if (fit.num_dipoles < 1 || !fit.dipoles[0].position.allFinite() || !fit.dipoles[0].moment.allFinite()) {
     miss(time, sequence);
     return m.estimate;
   }
-  m.with(
+  // An engine's update writes every field of the estimate.
+  const bool filtered = m.with(
       [&](auto& e) {
         e.update(fit, time, sequence, &m.counters, &m.estimate);
         return true;
       },
       false);
+  if (!filtered) m.estimate = MotionEstimate{};
   return m.estimate;
 }
 

@@ -9,6 +9,7 @@
 // these scenes, so no frame is kLost with or without the filter; what the prediction saves is the cold
 // starts (not_warm below) and iterations.
 #include <gtest/gtest.h>
+#include <Eigen/LU>
 #include <magtrack/error.hpp>
 #include <magtrack/motion_filter.hpp>
 #include <magtrack/tracker.hpp>
@@ -259,6 +260,89 @@ TEST(MotionFilter, AJumpFailsTheGateAndRestartsAtTheFit) {
   EXPECT_FALSE(filter.active());
   EXPECT_FALSE(filter.predict(2.02, 202, &p));
   EXPECT_EQ(filter.counters().restarts, 3u);
+}
+
+// The filter's block-structured update against the textbook one written out densely (Bar-Shalom et al.,
+// Sections 6.3 and 6.5): x' = F x, P' = F P F^T + Q, K = P H^T (H P H^T + R)^-1, on the position
+// filter of both models, with a full (correlated) measurement covariance and uneven frame intervals.
+template <int N>
+void expect_textbook_kalman(MotionModel model) {
+  constexpr int S = 3 * N;
+  using Mat = Eigen::Matrix<double, S, S>;
+  using Vec = Eigen::Matrix<double, S, 1>;
+  MotionFilterOptions o;
+  o.model = model;
+  o.gate_probability = 1e-12;  // a wide gate: no restart in this run
+  MotionFilter filter(o);
+  const double sigma = o.position_noise_or_default();
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> n01;
+  Eigen::Matrix3d a;
+  a << 3, 1, 0.5, 0, 2, 0.7, 0, 0, 1.5;
+  const Eigen::Matrix3d r = 1e-10 * a * a.transpose();  // about 20 um, correlated axes
+  DipoleFitResult fit;
+  fit.num_dipoles = 1;
+  fit.covariance = Eigen::MatrixXd::Identity(9, 9) * 1e-12;
+  fit.covariance.topLeftCorner<3, 3>() = r;
+  fit.dipoles[0].moment = Eigen::Vector3d(1.6e-3, 0, 0);
+  Vec x = Vec::Zero();
+  Mat P = Mat::Zero();
+  double t = 0.0;
+  for (int i = 0; i < 40; ++i) {
+    const double dt = 0.01 * (1.0 + 0.5 * (i % 3));
+    t += dt;
+    const Eigen::Vector3d truth(0.05 * t, -0.02 * t + 0.3 * t * t, 26e-3);
+    fit.dipoles[0].position = truth + 1e-5 * Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
+    const MotionEstimate& e = filter.update(fit, t, static_cast<std::uint64_t>(i));
+    ASSERT_TRUE(e.valid);
+    const Eigen::Vector3d z = fit.dipoles[0].position;
+    if (i == 0) {  // the start: at the fit, the derivatives' sigmas from the options
+      x.template head<3>() = z;
+      P.template topLeftCorner<3, 3>() = r;
+      P.template block<3, 3>(3, 3) = Eigen::Matrix3d::Identity() * o.initial_speed * o.initial_speed;
+      if constexpr (N == 3) P.template block<3, 3>(6, 6) = Eigen::Matrix3d::Identity() * o.initial_acceleration * o.initial_acceleration;
+      ASSERT_TRUE(e.restarted);
+    } else {
+      Mat F = Mat::Identity();
+      F.template block<3, 3>(0, 3).diagonal().setConstant(dt);
+      Eigen::Matrix<double, N, 1> g;
+      if constexpr (N == 2) {
+        g << 0.5 * dt * dt, dt;
+      } else {
+        F.template block<3, 3>(3, 6).diagonal().setConstant(dt);
+        F.template block<3, 3>(0, 6).diagonal().setConstant(0.5 * dt * dt);
+        g << dt * dt * dt / 6.0, 0.5 * dt * dt, dt;
+      }
+      Mat Q = Mat::Zero();
+      for (int k = 0; k < N; ++k)
+        for (int l = 0; l < N; ++l) Q.template block<3, 3>(3 * k, 3 * l) = Eigen::Matrix3d::Identity() * sigma * sigma * g(k) * g(l);
+      x = F * x;
+      P = F * P * F.transpose() + Q;
+      Eigen::Matrix<double, 3, S> H = Eigen::Matrix<double, 3, S>::Zero();
+      H.template leftCols<3>().setIdentity();
+      const Eigen::Matrix3d Sm = H * P * H.transpose() + r;
+      const Eigen::Matrix<double, S, 3> K = P * H.transpose() * Sm.inverse();
+      const Eigen::Vector3d y = z - H * x;
+      EXPECT_NEAR(e.innovation_chi2, y.dot(Sm.inverse() * y), 1e-9 * (1.0 + e.innovation_chi2)) << i;
+      x += K * y;
+      P = (Mat::Identity() - K * H) * P;
+      ASSERT_FALSE(e.restarted) << i;
+    }
+    const double p_scale = P.template topLeftCorner<3, 3>().norm();
+    for (int k = 0; k < 3; ++k) {
+      EXPECT_NEAR(e.position(k), x(k), 1e-12) << i;
+      EXPECT_NEAR(e.velocity(k), x(3 + k), 1e-9) << i;
+      if constexpr (N == 3) {
+        EXPECT_NEAR(e.acceleration(k), x(6 + k), 1e-6 * (1.0 + std::abs(x(6 + k)))) << i;
+      }
+      for (int l = 0; l < 3; ++l) EXPECT_NEAR(e.position_covariance(k, l), P(k, l), 1e-9 * p_scale) << i;
+    }
+  }
+}
+
+TEST(MotionFilter, MatchesTheTextbookKalmanFilter) {
+  expect_textbook_kalman<2>(MotionModel::kConstantVelocity);
+  expect_textbook_kalman<3>(MotionModel::kConstantAcceleration);
 }
 
 TEST(MotionFilter, OptionsAreChecked) {
