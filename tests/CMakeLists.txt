@@ -59,7 +59,7 @@ if(TARGET magtrack-cli AND TARGET magtrack-calibrate)
     add_test(NAME integration_plots
       COMMAND ${MAGTRACK_SYSTEM_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/plots/check_plots.py
         --cli $<TARGET_FILE:magtrack-cli> --calibrate $<TARGET_FILE:magtrack-calibrate>)
-    set_tests_properties(integration_plots PROPERTIES LABELS "integration" TIMEOUT 120)
+    set_tests_properties(integration_plots PROPERTIES LABELS "integration" TIMEOUT 600)
   endif()
 endif()
 

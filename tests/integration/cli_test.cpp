@@ -38,17 +38,7 @@ using magtrack::testing::CliRun;
 std::string read_file(const fs::path& p) { return magtrack::testing::slurp_file(p); }
 
 // The test's folder; every run of one test shares it (a test writes a file, then reads it with the CLI).
-fs::path scratch_dir() {
-  static std::string made_for;
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const fs::path dir = fs::temp_directory_path() / (std::string("magtrack_cli_test_") + std::to_string(getpid()) + "_" +
-                                                    info->test_suite_name() + "_" + info->name());
-  if (made_for != dir.string()) {
-    made_for = dir.string();
-    return magtrack::testing::test_scratch_dir("magtrack_cli_test_");
-  }
-  return dir;
-}
+fs::path scratch_dir() { return magtrack::testing::test_scratch("magtrack_cli_test_"); }
 
 // Runs magtrack-cli with `args` (shell syntax) in the test's folder, its stdin a pipe from `producer`
 // (a shell command run there) when one is given; captures stdout and stderr.

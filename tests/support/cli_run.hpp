@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "process.hpp"
+#include "scratch_dir.hpp"
 
 namespace magtrack::testing {
 
@@ -22,18 +23,6 @@ struct CliRun {
   int exit_code = -1;  // -1: killed by a signal
   std::string out, err;
 };
-
-// A fresh, empty folder for the running test: `prefix`, the pid (concurrent ctest runs of two build trees
-// stay apart), the suite and the test's name.
-inline std::filesystem::path test_scratch_dir(std::string_view prefix) {
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  std::filesystem::path dir = std::filesystem::temp_directory_path() /
-                              (std::string(prefix) + std::to_string(::getpid()) + "_" + info->test_suite_name() + "_" +
-                               info->name());
-  std::filesystem::remove_all(dir);
-  std::filesystem::create_directories(dir);
-  return dir;
-}
 
 // `line` (shell syntax) with the build's tools first on PATH, so documented commands run as written.
 inline std::string with_build_tools_on_path(const std::string& build_dir, const std::string& line) {

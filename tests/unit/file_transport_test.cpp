@@ -15,6 +15,7 @@
 #include "magtrack/file_transport.hpp"
 #include "magtrack/recording.hpp"
 #include "magtrack/wire.hpp"
+#include "scratch_dir.hpp"
 
 namespace {
 
@@ -23,13 +24,7 @@ namespace fs = std::filesystem;
 using Bytes = std::vector<std::uint8_t>;
 using std::chrono::microseconds;
 
-fs::path scratch(const std::string& name) {
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  fs::path dir = fs::temp_directory_path() /
-                 ("magtrack_file_transport_test_" + std::to_string(getpid()) + "_" + info->name());
-  fs::create_directories(dir);
-  return dir / name;
-}
+fs::path scratch(const std::string& name) { return magtrack::testing::test_scratch("magtrack_file_transport_test_") / name; }
 
 void write_file(const fs::path& p, const Bytes& b) {
   std::ofstream(p, std::ios::binary).write(reinterpret_cast<const char*>(b.data()), static_cast<std::streamsize>(b.size()));

@@ -12,6 +12,7 @@
 #include "magtrack/error.hpp"
 #include "magtrack/files.hpp"
 #include "magtrack/source.hpp"
+#include "scratch_dir.hpp"
 
 namespace {
 
@@ -21,12 +22,7 @@ using magtrack::ErrorKind;
 using magtrack::Overwrite;
 using ::testing::HasSubstr;
 
-fs::path scratch(const std::string& name) {
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const fs::path dir = fs::temp_directory_path() / ("magtrack_files_test_" + std::to_string(getpid()) + "_" + info->name());
-  fs::create_directories(dir);
-  return dir / name;
-}
+fs::path scratch(const std::string& name) { return magtrack::testing::test_scratch("magtrack_files_test_") / name; }
 
 void write(const fs::path& p, const std::string& text) {
   std::ofstream(p, std::ios::binary) << text;

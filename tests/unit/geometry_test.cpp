@@ -14,6 +14,7 @@
 #include <string>
 
 #include "magtrack/error.hpp"
+#include "scratch_dir.hpp"
 
 namespace magtrack {
 namespace {
@@ -43,7 +44,7 @@ std::string with_sensor3(const std::string& bad) {
 }
 
 std::filesystem::path temp_path(const std::string& name) {
-  return std::filesystem::temp_directory_path() / ("magtrack_geometry_test_" + name);
+  return magtrack::testing::test_scratch("magtrack_geometry_test_") / name;
 }
 
 TEST(SensorArray, PaperLayoutIsAsDocumented) {

@@ -17,6 +17,7 @@
 
 #include "magtrack/error.hpp"
 #include "magtrack/recording.hpp"
+#include "scratch_dir.hpp"
 
 namespace {
 
@@ -50,13 +51,7 @@ class MemorySink final : public RecordingSink {
   std::size_t capacity_;
 };
 
-fs::path scratch(const std::string& name) {
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  fs::path dir = fs::temp_directory_path() /
-                 ("magtrack_recording_test_" + std::to_string(getpid()) + "_" + info->name());
-  fs::create_directories(dir);
-  return dir / name;
-}
+fs::path scratch(const std::string& name) { return magtrack::testing::test_scratch("magtrack_recording_test_") / name; }
 
 RecordingMetadata sample_metadata() {
   RecordingMetadata m;
