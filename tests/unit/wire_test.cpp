@@ -44,6 +44,40 @@ TEST(Crc8, MatchesBitwiseDefinition) {
   }
 }
 
+// The definition, one bit at a time (independent of the sliced table code under test).
+static std::uint8_t crc8_bitwise(const std::uint8_t* data, std::size_t n, unsigned crc) {
+  for (std::size_t i = 0; i < n; ++i) {
+    crc ^= data[i];
+    for (int b = 0; b < 8; ++b) crc = (crc & 0x80u) ? ((crc << 1) ^ 0x07u) & 0xFFu : (crc << 1) & 0xFFu;
+  }
+  return static_cast<std::uint8_t>(crc);
+}
+
+// crc8 folds 8 bytes at a time and finishes byte by byte: every length 0..64 (every split of the two
+// loops), every start offset (alignment), random bytes and every starting CRC value.
+TEST(Crc8, SlicedMatchesBitwiseAtEveryLengthOffsetAndStart) {
+  static constexpr std::uint8_t kCheck[] = {'1', '2', '3', '4', '5', '6', '7', '8', '9'};
+  static_assert(wire::crc8(kCheck, sizeof kCheck) == 0xF4);  // still usable at compile time
+  std::mt19937 rng(7);
+  std::vector<std::uint8_t> buf(64 + 8);
+  for (int trial = 0; trial < 8; ++trial) {
+    for (auto& b : buf) b = static_cast<std::uint8_t>(rng());
+    for (std::size_t n = 0; n <= 64; ++n) {
+      const std::size_t offset = static_cast<std::size_t>(trial) % 8;
+      for (unsigned start = 0; start < 256; ++start)
+        ASSERT_EQ(wire::crc8(buf.data() + offset, n, static_cast<std::uint8_t>(start)),
+                  crc8_bitwise(buf.data() + offset, n, start))
+            << "length " << n << ", offset " << offset << ", start " << start << ", trial " << trial;
+    }
+  }
+  // All-0xFF and all-zero runs (the table's corners).
+  const std::vector<std::uint8_t> ones(64, 0xFF), zeros(64, 0);
+  for (std::size_t n = 0; n <= 64; ++n) {
+    EXPECT_EQ(wire::crc8(ones.data(), n), crc8_bitwise(ones.data(), n, 0)) << n;
+    EXPECT_EQ(wire::crc8(zeros.data(), n, 0x5A), crc8_bitwise(zeros.data(), n, 0x5A)) << n;
+  }
+}
+
 TEST(Words, ReadingRoundTripsAtRangeEnds) {
   for (int v : {wire::kReadingMin, wire::kReadingMin + 1, -1, 0, 1, wire::kReadingMax - 1, wire::kReadingMax}) {
     std::uint8_t w[2] = {0, 0};

@@ -37,24 +37,37 @@ constexpr std::size_t sensors_for_frame_size(std::size_t n) {
 }
 
 namespace detail {
-struct Crc8Table {
-  std::uint8_t v[256];
+// Slicing by 8: kCrc8Slices.v[j][b] is the CRC of byte b followed by j zero bytes (v[0] is the classic
+// byte table). The CRC is linear, so 8 bytes fold into one CRC with 8 independent look-ups instead of
+// a chain of 8 dependent ones (the chain's load latency was most of the host decoder's time). 2 KiB.
+struct Crc8Slices {
+  std::uint8_t v[8][256];
 };
-constexpr Crc8Table make_crc8_table() {
-  Crc8Table t{};
+constexpr Crc8Slices make_crc8_slices() {
+  Crc8Slices t{};
   for (unsigned i = 0; i < 256; ++i) {
     unsigned c = i;
     for (int b = 0; b < 8; ++b) c = (c & 0x80u) ? ((c << 1) ^ 0x07u) : (c << 1);
-    t.v[i] = static_cast<std::uint8_t>(c & 0xFFu);
+    t.v[0][i] = static_cast<std::uint8_t>(c & 0xFFu);
   }
+  for (unsigned j = 1; j < 8; ++j)
+    for (unsigned i = 0; i < 256; ++i) t.v[j][i] = t.v[0][t.v[j - 1][i]];
   return t;
 }
-inline constexpr Crc8Table kCrc8Table = make_crc8_table();
+inline constexpr Crc8Slices kCrc8Slices = make_crc8_slices();
+
 }  // namespace detail
 
 // CRC-8/SMBUS-style: poly 0x07, init 0x00, no reflection, no final xor. crc8("123456789") == 0xF4.
 constexpr std::uint8_t crc8(const std::uint8_t* data, std::size_t n, std::uint8_t crc = 0) {
-  for (std::size_t i = 0; i < n; ++i) crc = detail::kCrc8Table.v[crc ^ data[i]];
+  const auto& t = detail::kCrc8Slices.v;
+  std::size_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    const std::uint8_t* d = data + i;
+    crc = static_cast<std::uint8_t>(t[7][crc ^ d[0]] ^ t[6][d[1]] ^ t[5][d[2]] ^ t[4][d[3]] ^ t[3][d[4]] ^
+                                    t[2][d[5]] ^ t[1][d[6]] ^ t[0][d[7]]);
+  }
+  for (; i < n; ++i) crc = t[0][crc ^ data[i]];
   return crc;
 }
 
@@ -131,11 +144,15 @@ constexpr FrameStatus parse_frame_body(const std::uint8_t* body, std::size_t n, 
   if (inferred == 0 || (expected_k != 0 && inferred != expected_k)) return FrameStatus::kWrongLength;
   unsigned s = 0;
   if (!get_field(body, s)) return FrameStatus::kWordOutOfRange;
+  // The readings without a branch per word (get_reading's test, folded into one flag), so the loop
+  // vectorises; xyz may be written on a rejected frame too.
+  unsigned out_of_range = 0;
   for (std::size_t i = 0; i < 3 * inferred; ++i) {
-    int v = 0;
-    if (!get_reading(body + 2 + 2 * i, v)) return FrameStatus::kWordOutOfRange;
-    xyz[i] = static_cast<std::int16_t>(v);
+    const unsigned w = (static_cast<unsigned>(body[2 + 2 * i]) << 8) | body[3 + 2 * i];
+    out_of_range |= (w & 1u) | (w - 16384u > 49150u - 16384u ? 1u : 0u);
+    xyz[i] = static_cast<std::int16_t>(static_cast<int>(w / 2u) - 16384);
   }
+  if (out_of_range != 0) return FrameStatus::kWordOutOfRange;
   unsigned check = 0;
   if (!get_field(body + n - 2, check)) return FrameStatus::kWordOutOfRange;
   if (check != crc8(body, n - 2)) return FrameStatus::kBadCheck;
