@@ -23,6 +23,8 @@ constexpr std::size_t kFlushBytes = 64 * 1024;
 // The most one number column can print: "-" and 309 integer digits of a .0f column near DBL_MAX, or a
 // .6f one's 316 characters ("nan", "null" and the exponent form are shorter).
 constexpr std::size_t kMaxNumberChars = 320;
+// JSON keys ("name":) up to this long are copied as one fixed-size block.
+constexpr std::size_t kKeyCopyBytes = 32;
 
 // The numbers are printed by hand into a buffer sized beforehand (one size check per row, none per
 // character): integers two digits at a time, fixed and exponent forms from one rounded integer.
@@ -30,28 +32,54 @@ constexpr char kDigitPairs[] =
     "00010203040506070809101112131415161718192021222324252627282930313233343536373839404142434445464748495051525354"
     "555657585960616263646566676869707172737475767778798081828384858687888990919293949596979899";
 
-// v in decimal; returns the end.
+// The decimal digits of v (1..20).
+unsigned decimal_digits(std::uint64_t v) noexcept {
+  static constexpr std::uint64_t kPow10[] = {1ull,
+                                             10ull,
+                                             100ull,
+                                             1000ull,
+                                             10000ull,
+                                             100000ull,
+                                             1000000ull,
+                                             10000000ull,
+                                             100000000ull,
+                                             1000000000ull,
+                                             10000000000ull,
+                                             100000000000ull,
+                                             1000000000000ull,
+                                             10000000000000ull,
+                                             100000000000000ull,
+                                             1000000000000000ull,
+                                             10000000000000000ull,
+                                             100000000000000000ull,
+                                             1000000000000000000ull,
+                                             10000000000000000000ull};
+  unsigned n = 1;
+  while (n < 20 && v >= kPow10[n]) ++n;
+  return n;
+}
+
+// v in decimal, written in place from its last digit (no copy through a scratch buffer: that copy's
+// library call was a tenth of the row's time); returns the end.
 char* put_unsigned(char* p, std::uint64_t v) noexcept {
-  char tmp[20];
-  char* t = tmp + sizeof tmp;
+  char* const end = p + decimal_digits(v);
+  char* q = end;
   while (v >= 100) {
     const std::size_t i = static_cast<std::size_t>(v % 100) * 2;
     v /= 100;
-    t -= 2;
-    t[0] = kDigitPairs[i];
-    t[1] = kDigitPairs[i + 1];
+    q -= 2;
+    q[0] = kDigitPairs[i];
+    q[1] = kDigitPairs[i + 1];
   }
   if (v >= 10) {
     const std::size_t i = static_cast<std::size_t>(v) * 2;
-    t -= 2;
-    t[0] = kDigitPairs[i];
-    t[1] = kDigitPairs[i + 1];
+    q -= 2;
+    q[0] = kDigitPairs[i];
+    q[1] = kDigitPairs[i + 1];
   } else {
-    *--t = static_cast<char>('0' + v);
+    *--q = static_cast<char>('0' + v);
   }
-  const auto n = static_cast<std::size_t>(tmp + sizeof tmp - t);
-  std::memcpy(p, t, n);
-  return p + n;
+  return end;
 }
 
 // Exactly kN digits of v (v < 10^kN <= 10^6, leading zeros kept), written at p, two at a time from the
@@ -232,8 +260,13 @@ RowWriter::RowWriter(std::FILE* out, OutputFormat format, std::vector<Column> co
     else if (s == ".6e") k = Kind::kE6;
     kinds_.push_back(k);
     formats_.push_back("{:" + s + "}");
-    keys_.push_back("\"" + c.name + "\":");
-    max_row_bytes_ += keys_.back().size() + 1 + (k == Kind::kText ? 2 : kMaxNumberChars);
+    // A short key is stored padded to kKeyCopyBytes and copied whole (one fixed-size move, no library
+    // call); the row's room covers the padding.
+    std::string key = "\"" + c.name + "\":";
+    const std::size_t key_room = std::max(key.size(), kKeyCopyBytes);
+    key.resize(key_room, '\0');
+    keys_.push_back(std::move(key));
+    max_row_bytes_ += key_room + 1 + (k == Kind::kText ? 2 : kMaxNumberChars);
   }
   max_row_bytes_ += 3;  // braces and newline
   line_ = std::make_unique<Buffer>();
@@ -284,8 +317,10 @@ void RowWriter::append_row(Buffer& to, std::span<const double> values, std::span
   for (std::size_t i = 0; i < columns_.size(); ++i) {
     if (i != 0) *p++ = ',';
     if (!csv) {
-      std::memcpy(p, keys_[i].data(), keys_[i].size());
-      p += keys_[i].size();
+      const std::size_t key_size = columns_[i].name.size() + 3;  // "name":
+      if (key_size <= kKeyCopyBytes) std::memcpy(p, keys_[i].data(), kKeyCopyBytes);
+      else std::memcpy(p, keys_[i].data(), key_size);
+      p += key_size;
     }
     if (kinds_[i] == Kind::kText) {
       const std::string_view text = t < texts.size() ? texts[t] : std::string_view{};
