@@ -174,3 +174,21 @@ TEST(RowWriterRows, WrittenRowsEqualFormattedRows) {
 }
 
 }  // namespace
+
+// JSON keys are copied as a fixed 32-byte block when short: names whose keys ("name":) are 31, 32 and
+// 33 bytes, and a long one, print exactly, in every position, with integers of every digit count.
+TEST(RowWriterRows, JsonKeysOfEveryLengthAroundTheBlockCopy) {
+  std::vector<Column> columns;
+  for (const std::size_t n : {std::size_t{28}, std::size_t{29}, std::size_t{30}, std::size_t{1}, std::size_t{80}})
+    columns.push_back({std::string(n, static_cast<char>('a' + columns.size())), ".0f"});
+  RowWriter w(nullptr, OutputFormat::kJsonl, columns);
+  double x = 0.0;
+  for (int digits = 1; digits <= 15; ++digits, x = x * 10.0 + 9.0) {
+    std::string want = "{";
+    for (std::size_t i = 0; i < columns.size(); ++i)
+      want += (i != 0 ? ",\"" : "\"") + columns[i].name + "\":" + fmt::format("{:.0f}", x);
+    want += "}\n";
+    const std::vector<double> values(columns.size(), x);
+    ASSERT_EQ(std::string(w.format_row(values, std::span<const std::string_view>{})), want) << digits << " digits";
+  }
+}
