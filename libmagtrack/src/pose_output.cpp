@@ -4,6 +4,7 @@
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <bit>
 #include <cerrno>
 #include <cmath>
 #include <cstring>
@@ -142,8 +143,9 @@ char* put_exp6(char* p, double x) noexcept {
                                       1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
   const double a = std::abs(x);
   if (!(a >= 1e-15 && a <= 1e28)) return put_fmt(p, "{:.6e}", x);
-  int e2 = 0;
-  static_cast<void>(std::frexp(a, &e2));  // a = m 2^e2, m in [0.5, 1)
+  // frexp's exponent (a = m 2^e2, m in [0.5, 1)) read from the bits: a is normal here (>= 1e-15), and
+  // this saves frexp's library call.
+  const int e2 = static_cast<int>((std::bit_cast<std::uint64_t>(a) >> 52) & 0x7FFu) - 1022;
   int e = static_cast<int>(std::floor((e2 - 1) * 0.30102999566398120));  // the decade, or one below it
   double scaled = 0.0;
   for (int attempt = 0; attempt < 3; ++attempt) {
