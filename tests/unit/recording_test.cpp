@@ -242,6 +242,46 @@ TEST(Recording, HandBuiltFileFromTheDocumentedLayoutIsRead) {
   EXPECT_EQ(r.stats().recorded_bytes, 6u);
 }
 
+// The reader's CRC-32C (the crc32 instruction where the CPU has it, else the tables) against the bitwise
+// reference: records of every payload length 0..64 built by hand are all read, and one flipped bit in
+// any of them makes exactly that record damaged.
+TEST(Recording, RecordChecksAgreeWithTheBitwiseCrcAtEveryLength) {
+  std::mt19937 rng(5);
+  std::vector<Bytes> payloads;
+  for (std::size_t n = 0; n <= 64; ++n) {
+    Bytes b(n);
+    for (auto& x : b) x = static_cast<std::uint8_t>(rng());
+    payloads.push_back(b);
+  }
+  auto file_of = [&](std::size_t flip_record, std::size_t flip_bit) {
+    Bytes f = hand_header(1, 0, {});
+    for (std::size_t i = 0; i < payloads.size(); ++i) {
+      Bytes p = payloads[i];
+      if (i == flip_record) p[flip_bit / 8] ^= static_cast<std::uint8_t>(1u << (flip_bit % 8));
+      hand_record(f, 'C', payloads[i], 100 + i);
+      if (i == flip_record) std::copy(p.begin(), p.end(), f.end() - 4 - static_cast<std::ptrdiff_t>(p.size()));
+    }
+    return f;
+  };
+  std::vector<Chunk> want;
+  for (std::size_t i = 1; i < payloads.size(); ++i) want.push_back({payloads[i], 100 + i});  // an empty chunk is no chunk
+  {
+    const Bytes f = file_of(payloads.size(), 0);
+    RecordingReader r{std::span<const std::uint8_t>(f)};
+    EXPECT_EQ(read_chunks(r), want);
+    EXPECT_EQ(r.stats().damaged_regions, 0u) << r.stats().describe();
+  }
+  for (std::size_t i = 1; i < payloads.size(); ++i) {
+    const std::size_t bit = static_cast<std::size_t>(rng()) % (8 * payloads[i].size());
+    const Bytes f = file_of(i, bit);
+    RecordingReader r{std::span<const std::uint8_t>(f)};
+    std::vector<Chunk> damaged = want;
+    damaged.erase(damaged.begin() + static_cast<std::ptrdiff_t>(i - 1));
+    EXPECT_EQ(read_chunks(r), damaged) << "length " << i << ", bit " << bit;
+    EXPECT_EQ(r.stats().damaged_regions, 1u) << "length " << i << ", bit " << bit;
+  }
+}
+
 // Version 1.1's starts_at_frame: written only when true, read back; a 1.0 file (no such field) reads as
 // unknown (false), so its first partial frame is still discarded by the decoder; a malformed field is
 // a header error.
