@@ -12,6 +12,7 @@
 
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <cmath>
 #include <cstdlib>
 #include <numbers>
@@ -299,6 +300,15 @@ Eigen::Vector3d calibrated_field(const Calibration& cal, const SensorCalibration
   return cal.reference_orientation * (s.R * (s.T * (scaled - s.offset) - s.offset_drift_ut_per_c * (dt * 1e-6)));
 }
 
+// The calibration's sensor for a slot: the first k with ids[k] == slot (k == slot without ids), or
+// k_count when none is.
+std::size_t sensor_index(const std::vector<int>& ids, std::size_t k_count, std::size_t slot) noexcept {
+  if (ids.empty()) return slot < k_count ? slot : k_count;
+  for (std::size_t i = 0; i < k_count; ++i)
+    if (static_cast<std::size_t>(ids[i]) == slot) return i;
+  return k_count;
+}
+
 double drift_interval(const Calibration& cal, double temperature_c) {
   if (!cal.temperature_compensated || !std::isfinite(temperature_c) || !std::isfinite(cal.temperature_c)) return 0.0;
   return temperature_c - cal.temperature_c;
@@ -346,16 +356,14 @@ void Calibration::apply(const RawFrame& frame, FieldFrame& out, double board_tem
   for (std::size_t k = 0; k < k_count; ++k) out.valid[k] = 0;
   out.field.setZero();
   out.sequence = frame.sequence;
+  SensorMap remaining = frame.sensor_map;  // column c is the map's c-th set bit (sensor_slot, one bit a step)
   for (std::size_t c = 0; c < frame.num_sensors && c < RawFrame::kMaxSensors; ++c) {
-    const std::size_t slot = sensor_slot(frame.sensor_map, c);
-    std::size_t k = k_count;
-    for (std::size_t i = 0; i < k_count; ++i) {
-      const int id = ids.empty() ? static_cast<int>(i) : ids[i];
-      if (static_cast<std::size_t>(id) == slot) {
-        k = i;
-        break;
-      }
+    std::size_t slot = RawFrame::kMaxSensors;
+    if (remaining != 0) {
+      slot = static_cast<std::size_t>(std::countr_zero(remaining));
+      remaining &= remaining - 1;
     }
+    const std::size_t k = sensor_index(ids, k_count, slot);
     if (k == k_count) continue;
     const SensorCalibration& s = sensors[k];
     const Eigen::Vector3d v(frame.count(c, 0), frame.count(c, 1), frame.count(c, 2));
