@@ -4,7 +4,12 @@
 
 // Eigen sends any product with rows + cols + depth >= 20 to its blocked GEMM, whose packing overhead
 // is most of the run time for the 9x10 and 9x3 products of a small fit (measured: 3x slower). Raise the
-// threshold for the fit's translation units, whose matrices are all at most 28 wide. Must precede Eigen.
+// threshold for the fit's translation units, whose matrices are all at most 28 wide. Must precede Eigen:
+// Eigen reads it once, when its first header is included, so a translation unit that includes Eigen (or
+// Ceres) before this header would keep the default silently; that is an error here.
+#if defined(EIGEN_CORE_H) && EIGEN_GEMM_TO_COEFFBASED_THRESHOLD < 64
+#error "dipole_fit_internal.hpp must be included before any Eigen or Ceres header (it configures Eigen)"
+#endif
 #ifndef EIGEN_GEMM_TO_COEFFBASED_THRESHOLD
 #define EIGEN_GEMM_TO_COEFFBASED_THRESHOLD 64
 #endif

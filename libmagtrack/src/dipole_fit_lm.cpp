@@ -1,7 +1,9 @@
 // DipoleFit's full-parameter Levenberg-Marquardt solver: every model, robust losses.
-#include <ceres/tiny_solver.h>
-
+// First: it sets Eigen's GEMM threshold, which must precede every Eigen include (Ceres' too), so that
+// the normal equations' 3x9 products and TinySolver's 10x9 ones stay coefficient-based.
 #include "dipole_fit_internal.hpp"
+
+#include <ceres/tiny_solver.h>
 
 namespace magtrack::fit_detail {
 namespace {

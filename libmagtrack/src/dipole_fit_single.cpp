@@ -16,12 +16,13 @@
 // - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation.
 // Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
 // searches). The model, estimator and precision are those of the full 9-parameter least squares.
+// First: dipole_fit_internal.hpp configures Eigen, which must precede every Eigen include (Ceres' too).
+#include "dipole_fit_internal.hpp"
+
 #include <ceres/tiny_solver.h>
 
 #include <limits>
 #include <vector>
-
-#include "dipole_fit_internal.hpp"
 
 namespace magtrack::fit_detail {
 namespace {
