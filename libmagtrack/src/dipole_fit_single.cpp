@@ -17,7 +17,7 @@
 // Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
 // searches). The model, estimator and precision are those of the full 9-parameter least squares.
 // First: dipole_fit_internal.hpp configures Eigen, which must precede every Eigen include (Ceres' too).
-#include "dipole_fit_internal.hpp"
+#include "dipole_fit_sums.hpp"
 
 #include <ceres/tiny_solver.h>
 
@@ -114,12 +114,6 @@ struct SpdInverse3 {
   double min_pivot2() const { return std::min({p0, p1, p2}); }
 };
 
-Mat3 sym(double xx, double xy, double xz, double yy, double yz, double zz) {
-  Mat3 m;
-  m << xx, xy, xz, xy, yy, yz, xz, yz, zz;
-  return m;
-}
-
 // Factors `a`, adding a tiny multiple of its diagonal when it is numerically singular (an unobservable
 // direction), so a step can still be taken; false when even that fails.
 template <typename Factor>
@@ -138,58 +132,13 @@ struct SensorArrays {
   void resize(std::size_t k) {
     for (auto* v : {&sx, &sy, &sz, &bx, &by, &bz, &ww, &dx, &dy, &dz, &i2, &cr3, &c5, &ex, &ey, &ez}) v->assign(k, 0.0);
   }
+  DipoleGeometryArrays geometry() { return {dx.data(), dy.data(), dz.data(), i2.data(), cr3.data(), c5.data()}; }
 };
 
-// Sums of the linear stage at magnet position (px, py, pz), in the order
-//   S_mm (xx xy xz yy yz zz), tmm, S_mb (6), tmb, h (3):
-// Gmm = S_mm + tmm I (= sum w^2 M^2 = sum w^2 cr3^2 (3 d d^T / r^2 + I)), Gmb = S_mb - tmb I (= sum w^2 M),
-// h = sum w^2 M b. Also stores the per-sensor geometry.
-MAGTRACK_SENSOR_LOOP void linear_sums(SensorArrays& a, double px, double py, double pz, double* out) {
-  constexpr double c = kScaledFieldConstant;
-  double mxx = 0, mxy = 0, mxz = 0, myy = 0, myz = 0, mzz = 0, tmm = 0;
-  double bxx = 0, bxy = 0, bxz = 0, byy = 0, byz = 0, bzz = 0, tmb = 0;
-  double hx = 0, hy = 0, hz = 0;
-  const int n = a.n;
-  const double *sx = a.sx.data(), *sy = a.sy.data(), *sz = a.sz.data();
-  const double *bx = a.bx.data(), *by = a.by.data(), *bz = a.bz.data(), *ww = a.ww.data();
-  double *dxo = a.dx.data(), *dyo = a.dy.data(), *dzo = a.dz.data();
-  double *i2o = a.i2.data(), *cr3o = a.cr3.data(), *c5o = a.c5.data();
-#pragma omp simd reduction(+ : mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz)
-  for (int i = 0; i < n; ++i) {
-    const double dx = sx[i] - px, dy = sy[i] - py, dz = sz[i] - pz;
-    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-    const double i2 = 1.0 / (xx + yy + zz);
-    const double cr3 = c * i2 * std::sqrt(i2);
-    const double c5 = 3.0 * cr3 * i2;
-    dxo[i] = dx;
-    dyo[i] = dy;
-    dzo[i] = dz;
-    i2o[i] = i2;
-    cr3o[i] = cr3;
-    c5o[i] = c5;
-    const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
-    const double f = wcr3 * c5;
-    mxx += f * xx;
-    mxy += f * xy;
-    mxz += f * xz;
-    myy += f * yy;
-    myz += f * yz;
-    mzz += f * zz;
-    tmm += wcr3 * cr3;
-    bxx += wc5 * xx;
-    bxy += wc5 * xy;
-    bxz += wc5 * xz;
-    byy += wc5 * yy;
-    byz += wc5 * yz;
-    bzz += wc5 * zz;
-    tmb += wcr3;
-    const double q = wc5 * (dx * bx[i] + dy * by[i] + dz * bz[i]);
-    hx += q * dx - wcr3 * bx[i];
-    hy += q * dy - wcr3 * by[i];
-    hz += q * dz - wcr3 * bz[i];
-  }
-  const double r[17] = {mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz};
-  for (int i = 0; i < 17; ++i) out[i] = r[i];
+// The linear stage's sums at magnet position (px, py, pz) (fit_detail::linear_sums); stores the geometry.
+MAGTRACK_SENSOR_LOOP void linear_stage_sums(SensorArrays& a, double px, double py, double pz, double* out) {
+  const SensorInputs in{a.n, a.sx.data(), a.sy.data(), a.sz.data(), a.bx.data(), a.by.data(), a.bz.data(), a.ww.data()};
+  linear_sums(in, a.geometry(), px, py, pz, out, [](int, double, double, double, double, double, double, double, double) {});
 }
 
 // e_k = M_k m + B0 - b_k into a.ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
@@ -218,92 +167,12 @@ MAGTRACK_SENSOR_LOOP void residual_sums(SensorArrays& a, const double* m, const 
   *plain_out = plain;
 }
 
-// Sums of the Jacobian stage at moment m (geometry and residuals of the last linear stage). Per sensor,
-//   D = dB/dp = -c5 Q,  Q = d m^T + m d^T + s I - t d d^T,  s = m.d,  t = 5 s / r^2,
-// and with Q d = r^2 m - 3 s d the products the blocks need have closed forms:
-//   Q^2 = r^2 m m^T - 2 s (d m^T + m d^T) + (|m|^2 + s t) d d^T + s^2 I,  Q M = c5 (Q d) d^T - cr3 Q.
-// Summed over sensors with m fixed they reduce to scalar, vector and symmetric (f d d^T) accumulators:
-//   Hpp  = a1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I    (a1 = sum W r^2, v1 = sum 2 W s d, a2 = sum W s^2,
-//                                                       S1 = sum W (|m|^2 + s t) d d^T, W = w^2 c5^2)
-//   Hpm  = -m v2^T + v3 m^T + m v3^T + a3 I + S2       (v2 = sum W r^2 d, v3 = sum w^2 c5 cr3 d,
-//                                                       a3 = sum w^2 c5 cr3 s, S2 = sum (3 W s - w^2 c5 cr3 t) d d^T)
-//   HpB0 = -(v4 m^T + m v4^T) - a4 I + S3              (v4 = sum w^2 c5 d, a4 = sum w^2 c5 s, S3 = sum w^2 c5 t d d^T)
-//   g    = -(gv + gm m)                                (gv = sum w^2 c5 ((m.e - t d.e) d + s e), gm = sum w^2 c5 d.e)
-// Output order: a1 a2 a3 a4 gm, v1 v2 v3 v4 gv (3 each), S1 S2 S3 (xx xy xz yy yz zz each).
-MAGTRACK_SENSOR_LOOP void jacobian_sums(const SensorArrays& a, const double* mv, double* out) {
-  const double mx = mv[0], my = mv[1], mz = mv[2];
-  const double m2 = mx * mx + my * my + mz * mz;
-  double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
-  double v1x = 0, v1y = 0, v1z = 0, v2x = 0, v2y = 0, v2z = 0, v3x = 0, v3y = 0, v3z = 0;
-  double v4x = 0, v4y = 0, v4z = 0, gvx = 0, gvy = 0, gvz = 0;
-  double s1xx = 0, s1xy = 0, s1xz = 0, s1yy = 0, s1yz = 0, s1zz = 0;
-  double s2xx = 0, s2xy = 0, s2xz = 0, s2yy = 0, s2yz = 0, s2zz = 0;
-  double s3xx = 0, s3xy = 0, s3xz = 0, s3yy = 0, s3yz = 0, s3zz = 0;
-  const int n = a.n;
-  const double *dxa = a.dx.data(), *dya = a.dy.data(), *dza = a.dz.data();
-  const double *i2a = a.i2.data(), *cr3a = a.cr3.data(), *c5a = a.c5.data(), *ww = a.ww.data();
-  const double *exa = a.ex.data(), *eya = a.ey.data(), *eza = a.ez.data();
-#pragma omp simd reduction(+ : a1, a2, a3, a4, gm, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z, v4x, v4y, v4z, gvx, \
-                               gvy, gvz, s1xx, s1xy, s1xz, s1yy, s1yz, s1zz, s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, \
-                               s3xy, s3xz, s3yy, s3yz, s3zz)
-  for (int i = 0; i < n; ++i) {
-    const double dx = dxa[i], dy = dya[i], dz = dza[i];
-    const double ex = exa[i], ey = eya[i], ez = eza[i];
-    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-    const double r2 = xx + yy + zz;
-    const double s = mx * dx + my * dy + mz * dz;
-    const double t = 5.0 * s * i2a[i];
-    const double wc5 = ww[i] * c5a[i];
-    const double wq = wc5 * c5a[i];
-    const double wx = wc5 * cr3a[i];
-    a1 += wq * r2;
-    a2 += wq * s * s;
-    a3 += wx * s;
-    a4 += wc5 * s;
-    const double f1 = 2.0 * wq * s, f2 = wq * r2;
-    v1x += f1 * dx;
-    v1y += f1 * dy;
-    v1z += f1 * dz;
-    v2x += f2 * dx;
-    v2y += f2 * dy;
-    v2z += f2 * dz;
-    v3x += wx * dx;
-    v3y += wx * dy;
-    v3z += wx * dz;
-    v4x += wc5 * dx;
-    v4y += wc5 * dy;
-    v4z += wc5 * dz;
-    const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
-    s1xx += g1 * xx;
-    s1xy += g1 * xy;
-    s1xz += g1 * xz;
-    s1yy += g1 * yy;
-    s1yz += g1 * yz;
-    s1zz += g1 * zz;
-    s2xx += g2 * xx;
-    s2xy += g2 * xy;
-    s2xz += g2 * xz;
-    s2yy += g2 * yy;
-    s2yz += g2 * yz;
-    s2zz += g2 * zz;
-    s3xx += g3 * xx;
-    s3xy += g3 * xy;
-    s3xz += g3 * xz;
-    s3yy += g3 * yy;
-    s3yz += g3 * yz;
-    s3zz += g3 * zz;
-    const double de = dx * ex + dy * ey + dz * ez;
-    const double me = mx * ex + my * ey + mz * ez;
-    const double fd = wc5 * (me - t * de), fe = wc5 * s;
-    gvx += fd * dx + fe * ex;
-    gvy += fd * dy + fe * ey;
-    gvz += fd * dz + fe * ez;
-    gm += wc5 * de;
-  }
-  const double r[38] = {a1,   a2,   a3,   a4,   gm,   v1x,  v1y,  v1z,  v2x,  v2y,  v2z,  v3x,  v3y,
-                        v3z,  v4x,  v4y,  v4z,  gvx,  gvy,  gvz,  s1xx, s1xy, s1xz, s1yy, s1yz, s1zz,
-                        s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz};
-  for (int i = 0; i < 38; ++i) out[i] = r[i];
+// The Jacobian stage's sums at moment m (fit_detail::jacobian_sums), from the geometry and residuals of
+// the last linear stage.
+MAGTRACK_SENSOR_LOOP void jacobian_stage_sums(SensorArrays& a, const double* mv, double* out) {
+  jacobian_sums(a.n, a.ww.data(), a.geometry(), a.ex.data(), a.ey.data(), a.ez.data(), mv, out,
+                [](int, double, double, double, double, double, double, double, double, double, double, double,
+                   double) {});
 }
 
 template <bool kFreeBackground>
@@ -475,14 +344,16 @@ class SingleDipoleSolver final : public SolverBase {
     Linear& lin = cur();
     lin.p = p;
     eval_valid_ = true;
-    double q[17];
-    linear_sums(a_, p.x(), p.y(), p.z(), q);
+    double q[kLinearSums];
+    linear_stage_sums(a_, p.x(), p.y(), p.z(), q);
     const double tmm = q[6], tmb = q[13];
-    lin.gmm = sym(q[0] + tmm, q[1], q[2], q[3] + tmm, q[4], q[5] + tmm);
+    const double gmm[6] = {q[0] + tmm, q[1], q[2], q[3] + tmm, q[4], q[5] + tmm};
+    lin.gmm = sym3(gmm);
     Vec3 h(q[14], q[15], q[16]);
     Mat3 gred = lin.gmm;
     if constexpr (kFreeBackground) {
-      lin.gmb = sym(q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb);
+      const double gmb[6] = {q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb};
+      lin.gmb = sym3(gmb);
       const double iw = 1.0 / wsum_;
       gred.noalias() -= iw * (lin.gmb * lin.gmb);
       h.noalias() -= iw * (lin.gmb * bsum_);
@@ -515,30 +386,18 @@ class SingleDipoleSolver final : public SolverBase {
   // The position blocks at lin (its moment, and the geometry and residuals the last linear stage left),
   // from jacobian_sums' closed forms, then Kaufman's reduced matrix
   //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - C X_m,  X_m = Gred^-1 C^T,  C = Hpm - Hpb Gmb / W.
-  void jacobian_stage(const Linear& lin, JacobianBlocks* out) const {
-    double q[38];
-    jacobian_sums(a_, lin.m.data(), q);
-    const double a1 = q[0], a2 = q[1], a3 = q[2], a4 = q[3], gm = q[4];
-    const Vec3 v1(q[5], q[6], q[7]), v2(q[8], q[9], q[10]), v3(q[11], q[12], q[13]), v4(q[14], q[15], q[16]);
-    const Vec3 gv(q[17], q[18], q[19]);
-    const Mat3 s1 = sym(q[20], q[21], q[22], q[23], q[24], q[25]);
-    const Mat3 s2 = sym(q[26], q[27], q[28], q[29], q[30], q[31]);
-    const Mat3 s3 = sym(q[32], q[33], q[34], q[35], q[36], q[37]);
-    const Vec3& m = lin.m;
-    // Hpp = A1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I
-    out->hpp = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() + s1;
-    out->hpp.diagonal().array() += a2;
-    // Hpm = -m v2^T + v3 m^T + m v3^T + S2 + a3 I
-    out->hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + s2;
-    out->hpm.diagonal().array() += a3;
-    // g = -(gv + gm m)
-    out->grad = -(gv + gm * m);
+  void jacobian_stage(const Linear& lin, JacobianBlocks* out) {
+    double q[kJacobianSums];
+    jacobian_stage_sums(a_, lin.m.data(), q);
+    DipoleJacobianBlocks d;
+    jacobian_blocks<kFreeBackground>(q, lin.m, &d);
+    out->hpp = d.hpp;
+    out->hpm = d.hpm;
+    if constexpr (kFreeBackground) out->hpb = d.hpb;
+    out->grad = d.grad;
     Mat3 hred = out->hpp;
     Mat3 ct = out->hpm.transpose();
     if constexpr (kFreeBackground) {
-      // HpB0 = S3 - (v4 m^T + m v4^T) - a4 I
-      out->hpb = s3 - v4 * m.transpose() - m * v4.transpose();
-      out->hpb.diagonal().array() -= a4;
       const double iw = 1.0 / wsum_;
       hred.noalias() -= iw * (out->hpb * out->hpb.transpose());
       ct.noalias() -= iw * (lin.gmb * out->hpb.transpose());  // (Hpm - Hpb Gmb / W)^T, Gmb symmetric

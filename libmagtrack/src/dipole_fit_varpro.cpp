@@ -24,9 +24,10 @@
 // matrices. No allocation per fit. Limits: point dipoles only (finite magnets run the full-parameter LM,
 // dipole_fit_lm.cpp); the covariance is the information at the last Jacobian evaluation (as in the other
 // solvers), one small step before the reported minimum when the last step was accepted.
-// First: it sets Eigen's GEMM threshold, which must precede every Eigen include (ceres' too), so that
-// the 9x6 to 15x12 products here stay coefficient-based instead of going through the blocked GEMM.
-#include "dipole_fit_internal.hpp"
+// First: dipole_fit_internal.hpp sets Eigen's GEMM threshold, which must precede every Eigen include
+// (ceres' too), so that the 9x6 to 15x12 products here stay coefficient-based instead of going through
+// the blocked GEMM.
+#include "dipole_fit_sums.hpp"
 
 #include <ceres/tiny_solver.h>
 
@@ -48,12 +49,6 @@ using Mat3 = Eigen::Matrix3d;
 #define MAGTRACK_MULTI_SENSOR_LOOP
 #endif
 
-Mat3 sym3(const double* s) {  // xx xy xz yy yz zz
-  Mat3 m;
-  m << s[0], s[1], s[2], s[1], s[3], s[4], s[2], s[4], s[5];
-  return m;
-}
-
 Mat3 full3(const double* s) {  // row-major xx xy xz yx yy yz zx zy zz
   Mat3 m;
   m << s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8];
@@ -72,67 +67,26 @@ struct Sensors {
 // One dipole's geometry at every active sensor: d = sensor - magnet (mm), 1/r^2, cr3 = c/r^3, c5 = 3c/r^5;
 // the field per unit moment M = c5 d d^T - cr3 I (m: xx xy xz yy yz zz) from the linear stage, and
 // c5 Q (q: same order; -dB/dp = c5 Q at the stage's moment) from the Jacobian stage, for the pair sums.
-struct Geometry {
-  double *dx, *dy, *dz, *i2, *cr3, *c5;
+struct Geometry : DipoleGeometryArrays {
   std::array<double*, 6> m, q;
   static constexpr std::size_t kArrays = 18;
 };
 
-// Geometry of the dipole at (px, py, pz) into g, and its diagonal linear-stage sums, in the order
-//   S_mm (xx xy xz yy yz zz), tmm, S_mb (6), tmb, h (3):
-// G_jj = S_mm + tmm I (= sum w^2 M^2), G_Bj = S_mb - tmb I (= sum w^2 M), h_j = sum w^2 M b.
+// Geometry of the dipole at (px, py, pz) into g, its field per unit moment M (g.m) and its diagonal
+// linear-stage sums (fit_detail::linear_sums): G_jj = S_mm + tmm I, G_Bj = S_mb - tmb I, h_j = sum w^2 M b.
 MAGTRACK_MULTI_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geometry& g, double px, double py, double pz,
                                                    double* out) {
-  constexpr double c = kScaledFieldConstant;
-  double mxx = 0, mxy = 0, mxz = 0, myy = 0, myz = 0, mzz = 0, tmm = 0;
-  double bxx = 0, bxy = 0, bxz = 0, byy = 0, byz = 0, bzz = 0, tmb = 0;
-  double hx = 0, hy = 0, hz = 0;
-  const int n = a.n;
-  const double *sx = a.sx.data(), *sy = a.sy.data(), *sz = a.sz.data();
-  const double *bx = a.bx.data(), *by = a.by.data(), *bz = a.bz.data(), *ww = a.ww.data();
-  double *dxo = g.dx, *dyo = g.dy, *dzo = g.dz, *i2o = g.i2, *cr3o = g.cr3, *c5o = g.c5;
-#pragma omp simd reduction(+ : mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz)
-  for (int i = 0; i < n; ++i) {
-    const double dx = sx[i] - px, dy = sy[i] - py, dz = sz[i] - pz;
-    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-    const double i2 = 1.0 / (xx + yy + zz);
-    const double cr3 = c * i2 * std::sqrt(i2);
-    const double c5 = 3.0 * cr3 * i2;
-    dxo[i] = dx;
-    dyo[i] = dy;
-    dzo[i] = dz;
-    i2o[i] = i2;
-    cr3o[i] = cr3;
-    c5o[i] = c5;
-    g.m[0][i] = c5 * xx - cr3;
-    g.m[1][i] = c5 * xy;
-    g.m[2][i] = c5 * xz;
-    g.m[3][i] = c5 * yy - cr3;
-    g.m[4][i] = c5 * yz;
-    g.m[5][i] = c5 * zz - cr3;
-    const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
-    const double f = wcr3 * c5;
-    mxx += f * xx;
-    mxy += f * xy;
-    mxz += f * xz;
-    myy += f * yy;
-    myz += f * yz;
-    mzz += f * zz;
-    tmm += wcr3 * cr3;
-    bxx += wc5 * xx;
-    bxy += wc5 * xy;
-    bxz += wc5 * xz;
-    byy += wc5 * yy;
-    byz += wc5 * yz;
-    bzz += wc5 * zz;
-    tmb += wcr3;
-    const double q = wc5 * (dx * bx[i] + dy * by[i] + dz * bz[i]);
-    hx += q * dx - wcr3 * bx[i];
-    hy += q * dy - wcr3 * by[i];
-    hz += q * dz - wcr3 * bz[i];
-  }
-  const double r[17] = {mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz};
-  for (int i = 0; i < 17; ++i) out[i] = r[i];
+  const SensorInputs in{a.n, a.sx.data(), a.sy.data(), a.sz.data(), a.bx.data(), a.by.data(), a.bz.data(), a.ww.data()};
+  double *m0 = g.m[0], *m1 = g.m[1], *m2 = g.m[2], *m3 = g.m[3], *m4 = g.m[4], *m5 = g.m[5];
+  linear_sums(in, g, px, py, pz, out,
+              [=](int i, double cr3, double c5, double xx, double xy, double xz, double yy, double yz, double zz) {
+                m0[i] = c5 * xx - cr3;
+                m1[i] = c5 * xy;
+                m2[i] = c5 * xz;
+                m3[i] = c5 * yy - cr3;
+                m4[i] = c5 * yz;
+                m5[i] = c5 * zz - cr3;
+              });
 }
 
 // Row-major 3x3 product of two symmetric 3x3 matrices given as (xx xy xz yy yz zz), accumulated with weight w.
@@ -200,96 +154,23 @@ MAGTRACK_MULTI_SENSOR_LOOP void multi_residual_sums(const Sensors& a,
   *plain_out = plain;
 }
 
-// One dipole's diagonal Jacobian-stage sums at its moment m (dipole_fit_single.cpp's jacobian_sums, with
-// e the residual of all dipoles): D = dB/dp = -c5 Q, Q = d m^T + m d^T + s I - t d d^T, s = m.d,
-// t = 5 s / r^2, and
-//   Hpp_ii = a1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I,   Hpm_ii = -m v2^T + v3 m^T + m v3^T + a3 I + S2,
-//   HpB0_i = -(v4 m^T + m v4^T) - a4 I + S3,             g_i = -(gv + gm m)
-// (a1 = sum W r^2, v1 = sum 2 W s d, a2 = sum W s^2, S1 = sum W (|m|^2 + s t) d d^T, W = w^2 c5^2,
-//  v2 = sum W r^2 d, v3 = sum w^2 c5 cr3 d, a3 = sum w^2 c5 cr3 s, S2 = sum (3 W s - w^2 c5 cr3 t) d d^T,
-//  v4 = sum w^2 c5 d, a4 = sum w^2 c5 s, S3 = sum w^2 c5 t d d^T,
-//  gv = sum w^2 c5 ((m.e - t d.e) d + s e), gm = sum w^2 c5 d.e).
-// Output order: a1 a2 a3 a4 gm, v1 v2 v3 v4 gv (3 each), S1 S2 S3 (xx xy xz yy yz zz each).
+// One dipole's diagonal Jacobian-stage sums at its moment m (fit_detail::jacobian_sums, with e the
+// residual of all dipoles), and its c5 Q (g.q; -dB/dp = c5 Q) for the pair sums.
 MAGTRACK_MULTI_SENSOR_LOOP void dipole_jacobian_sums(const Sensors& a, const Geometry& g, const double* ea,
                                                      const double* mv, double* out) {
-  const double mx = mv[0], my = mv[1], mz = mv[2];
-  const double m2 = mx * mx + my * my + mz * mz;
-  double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
-  double v1x = 0, v1y = 0, v1z = 0, v2x = 0, v2y = 0, v2z = 0, v3x = 0, v3y = 0, v3z = 0;
-  double v4x = 0, v4y = 0, v4z = 0, gvx = 0, gvy = 0, gvz = 0;
-  double s1xx = 0, s1xy = 0, s1xz = 0, s1yy = 0, s1yz = 0, s1zz = 0;
-  double s2xx = 0, s2xy = 0, s2xz = 0, s2yy = 0, s2yz = 0, s2zz = 0;
-  double s3xx = 0, s3xy = 0, s3xz = 0, s3yy = 0, s3yz = 0, s3zz = 0;
   const int n = a.n;
-  const double *exa = ea, *eya = ea + n, *eza = ea + 2 * n, *ww = a.ww.data();
-#pragma omp simd reduction(+ : a1, a2, a3, a4, gm, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z, v4x, v4y, v4z, gvx, \
-                               gvy, gvz, s1xx, s1xy, s1xz, s1yy, s1yz, s1zz, s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, \
-                               s3xy, s3xz, s3yy, s3yz, s3zz)
-  for (int i = 0; i < n; ++i) {
-    const double dx = g.dx[i], dy = g.dy[i], dz = g.dz[i];
-    const double ex = exa[i], ey = eya[i], ez = eza[i];
-    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-    const double r2 = xx + yy + zz;
-    const double s = mx * dx + my * dy + mz * dz;
-    const double t = 5.0 * s * g.i2[i];
-    const double wc5 = ww[i] * g.c5[i];
-    const double wq = wc5 * g.c5[i];
-    const double wx = wc5 * g.cr3[i];
-    a1 += wq * r2;
-    a2 += wq * s * s;
-    a3 += wx * s;
-    a4 += wc5 * s;
-    const double f1 = 2.0 * wq * s, f2 = wq * r2;
-    v1x += f1 * dx;
-    v1y += f1 * dy;
-    v1z += f1 * dz;
-    v2x += f2 * dx;
-    v2y += f2 * dy;
-    v2z += f2 * dz;
-    v3x += wx * dx;
-    v3y += wx * dy;
-    v3z += wx * dz;
-    v4x += wc5 * dx;
-    v4y += wc5 * dy;
-    v4z += wc5 * dz;
-    const double c5 = g.c5[i];
-    g.q[0][i] = c5 * (2.0 * dx * mx + s - t * xx);
-    g.q[1][i] = c5 * (dx * my + mx * dy - t * xy);
-    g.q[2][i] = c5 * (dx * mz + mx * dz - t * xz);
-    g.q[3][i] = c5 * (2.0 * dy * my + s - t * yy);
-    g.q[4][i] = c5 * (dy * mz + my * dz - t * yz);
-    g.q[5][i] = c5 * (2.0 * dz * mz + s - t * zz);
-    const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
-    s1xx += g1 * xx;
-    s1xy += g1 * xy;
-    s1xz += g1 * xz;
-    s1yy += g1 * yy;
-    s1yz += g1 * yz;
-    s1zz += g1 * zz;
-    s2xx += g2 * xx;
-    s2xy += g2 * xy;
-    s2xz += g2 * xz;
-    s2yy += g2 * yy;
-    s2yz += g2 * yz;
-    s2zz += g2 * zz;
-    s3xx += g3 * xx;
-    s3xy += g3 * xy;
-    s3xz += g3 * xz;
-    s3yy += g3 * yy;
-    s3yz += g3 * yz;
-    s3zz += g3 * zz;
-    const double de = dx * ex + dy * ey + dz * ez;
-    const double me = mx * ex + my * ey + mz * ez;
-    const double fd = wc5 * (me - t * de), fe = wc5 * s;
-    gvx += fd * dx + fe * ex;
-    gvy += fd * dy + fe * ey;
-    gvz += fd * dz + fe * ez;
-    gm += wc5 * de;
-  }
-  const double r[38] = {a1,   a2,   a3,   a4,   gm,   v1x,  v1y,  v1z,  v2x,  v2y,  v2z,  v3x,  v3y,
-                        v3z,  v4x,  v4y,  v4z,  gvx,  gvy,  gvz,  s1xx, s1xy, s1xz, s1yy, s1yz, s1zz,
-                        s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz};
-  for (int i = 0; i < 38; ++i) out[i] = r[i];
+  const double mx = mv[0], my = mv[1], mz = mv[2];
+  double *q0 = g.q[0], *q1 = g.q[1], *q2 = g.q[2], *q3 = g.q[3], *q4 = g.q[4], *q5 = g.q[5];
+  jacobian_sums(n, a.ww.data(), g, ea, ea + n, ea + 2 * n, mv, out,
+                [=](int i, double c5, double s, double t, double dx, double dy, double dz, double xx, double xy,
+                    double xz, double yy, double yz, double zz) {
+                  q0[i] = c5 * (2.0 * dx * mx + s - t * xx);
+                  q1[i] = c5 * (dx * my + mx * dy - t * xy);
+                  q2[i] = c5 * (dx * mz + mx * dz - t * xz);
+                  q3[i] = c5 * (2.0 * dy * my + s - t * yy);
+                  q4[i] = c5 * (dy * mz + my * dz - t * yz);
+                  q5[i] = c5 * (2.0 * dz * mz + s - t * zz);
+                });
 }
 
 // The off-diagonal Jacobian-stage blocks of dipoles i and j from their c5 Q and M arrays (D = -c5 Q),
@@ -561,7 +442,7 @@ class VarProSolver final : public SolverBase {
     lin.p = Eigen::Map<const VecP>(x);
     SqL& g = lin.G;
     VecL h = VecL::Zero();
-    double q[17];
+    double q[kLinearSums];
     for (int j = 0; j < N; ++j) {
       dipole_linear_sums(sensors_, geometry_[static_cast<std::size_t>(j)], x[3 * j], x[3 * j + 1], x[3 * j + 2], q);
       const double tmm = q[6], tmb = q[13];
@@ -618,25 +499,16 @@ class VarProSolver final : public SolverBase {
   // linear stage): per dipole in closed form (dipole_jacobian_sums), per pair written out
   // (pair_jacobian_sums).
   void jacobian_stage(const VecL& theta, SqP* hpp, MatPL* hpl, VecP* grad) {
-    double q[38];
+    double q[kJacobianSums];
+    DipoleJacobianBlocks d;
     for (int i = 0; i < N; ++i) {
       const Vec3 m = theta.template segment<3>(3 * i);
       dipole_jacobian_sums(sensors_, geometry_[static_cast<std::size_t>(i)], e_.data(), m.data(), q);
-      const double a1 = q[0], a2 = q[1], a3 = q[2], a4 = q[3], gm = q[4];
-      const Vec3 v1(q[5], q[6], q[7]), v2(q[8], q[9], q[10]), v3(q[11], q[12], q[13]), v4(q[14], q[15], q[16]);
-      const Vec3 gv(q[17], q[18], q[19]);
-      Mat3 hii = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() + sym3(q + 20);
-      hii.diagonal().array() += a2;
-      hpp->template block<3, 3>(3 * i, 3 * i) = hii;
-      Mat3 hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + sym3(q + 26);
-      hpm.diagonal().array() += a3;
-      hpl->template block<3, 3>(3 * i, 3 * i) = hpm;
-      if constexpr (kFreeBackground) {
-        Mat3 hpb = sym3(q + 32) - v4 * m.transpose() - m * v4.transpose();
-        hpb.diagonal().array() -= a4;
-        hpl->template block<3, 3>(3 * i, 3 * N) = hpb;
-      }
-      grad->template segment<3>(3 * i) = -(gv + gm * m);
+      jacobian_blocks<kFreeBackground>(q, m, &d);
+      hpp->template block<3, 3>(3 * i, 3 * i) = d.hpp;
+      hpl->template block<3, 3>(3 * i, 3 * i) = d.hpm;
+      if constexpr (kFreeBackground) hpl->template block<3, 3>(3 * i, 3 * N) = d.hpb;
+      grad->template segment<3>(3 * i) = d.grad;
     }
     double pq[27];
     for (int i = 0; i < N; ++i)
