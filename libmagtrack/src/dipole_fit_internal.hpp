@@ -394,6 +394,100 @@ Summary summary_of(const typename Tiny::Summary& s) {
   return out;
 }
 
+// Levenberg-Marquardt on a problem given by its normal equations (the reduced, Kaufman, system of the
+// variable-projection solvers): the method of ceres::TinySolver (Jacobi scaling fixed at the first
+// point, Nielsen's damping update as in Madsen, Nielsen and Tingleff 2004, sec. 3.2, the same
+// termination tests), iterate for iterate, but fed H and the gradient directly: TinySolver takes a
+// residual vector and Jacobian, so the solvers had to hand it a compressed (NP + 1) x NP system built
+// from a Cholesky factor of H, which it multiplied back out every evaluation.
+//   f.cost(x)                    -> cost2 = |r|^2 at x (infinite where the model is not valid there)
+//   f.normal(x, &h, &grad, &c2)  -> false when x cannot be used; else h = J^T J, grad = J^T r, c2 = |r|^2
+// LinearSolver: compute(A), solve(b) (the damped, scaled system; as TinySolver's).
+struct LmSettings {
+  int max_num_iterations = 51;
+  double function_tolerance = 0.0, parameter_tolerance = 0.0, gradient_tolerance = 0.0;
+  double initial_trust_region_radius = 1e4;
+};
+inline LmSettings lm_settings(const DipoleFitOptions& o) {
+  LmSettings s;
+  s.max_num_iterations = o.max_iterations + 1;        // counted from 1, as TinySolver
+  s.function_tolerance = 0.5 * o.function_tolerance;  // on cost2 / 2
+  s.parameter_tolerance = o.parameter_tolerance;
+  s.gradient_tolerance = o.gradient_tolerance;
+  return s;
+}
+
+template <int NP, typename LinearSolver, typename F>
+Summary levenberg_marquardt(const LmSettings& o, F& f, LinearSolver& solver, Eigen::Matrix<double, NP, 1>* xp) {
+  using Vec = Eigen::Matrix<double, NP, 1>;
+  using Sq = Eigen::Matrix<double, NP, NP>;
+  Vec& x = *xp;
+  Vec scaling = Vec::Ones(), g = Vec::Zero(), grad;
+  Sq jtj = Sq::Zero(), h;
+  double cost = 0.0, gradient_max = 0.0;
+  bool first = true;
+  // At x: the scaled normal equations jtj = S H S, g = -S grad (S = diag 1 / (1 + |J column|), from the
+  // first point). A point that cannot be used leaves the last ones in place (as TinySolver does).
+  auto update = [&]() {
+    double cost2 = 0.0;
+    if (!f.normal(x.data(), &h, &grad, &cost2)) return;
+    if (first) scaling = (1.0 + h.diagonal().array().max(0.0).sqrt()).inverse().matrix();
+    first = false;
+    jtj.noalias() = scaling.asDiagonal() * h * scaling.asDiagonal();
+    g = -scaling.cwiseProduct(grad);
+    gradient_max = g.cwiseAbs().maxCoeff();
+    cost = 0.5 * cost2;
+  };
+  Summary s;
+  update();
+  s.initial_cost = s.final_cost = cost;
+  if (gradient_max < o.gradient_tolerance) return s;
+  double u = 1.0 / o.initial_trust_region_radius, v = 2.0;
+  s.hit_limit = true;
+  for (s.iterations = 1; s.iterations < o.max_num_iterations; ++s.iterations) {
+    Sq damped = jtj;
+    for (int i = 0; i < NP; ++i) damped(i, i) += u * std::clamp(jtj(i, i), 1e-6, 1e32);
+    solver.compute(damped);
+    const Vec step = solver.solve(g);
+    const Vec dx = scaling.cwiseProduct(step);
+    const double tolerance = o.parameter_tolerance * (x.norm() + o.parameter_tolerance);
+    if (dx.norm() < tolerance) {
+      s.hit_limit = false;
+      break;
+    }
+    const Vec x_new = x + dx;
+    const double cost_new2 = f.cost(x_new.data());
+    const double cost_change = 2.0 * cost - cost_new2;
+    const double model_change = step.dot(2.0 * g - jtj * step);
+    const double rho = cost_change / model_change;
+    if (rho > 0) {
+      x = x_new;
+      if (std::abs(cost_change) < o.function_tolerance) {
+        cost = 0.5 * cost_new2;
+        s.hit_limit = false;
+        break;
+      }
+      update();
+      if (gradient_max < o.gradient_tolerance) {
+        s.hit_limit = false;
+        break;
+      }
+      const double t = 2.0 * rho - 1.0;
+      u *= std::max(1.0 / 3.0, 1.0 - t * t * t);
+      v = 2.0;
+    } else {
+      if (std::abs(cost_change) < o.function_tolerance) {
+        s.hit_limit = false;
+        break;
+      }
+      u *= v;
+      v *= 2.0;
+    }
+  }
+  s.final_cost = cost;
+  return s;
+}
+
 // The solvers (one translation unit each). All keep a pointer to *problem, which outlives them.
 // Levenberg-Marquardt on all parameters (any model, robust losses).
 std::unique_ptr<SolverBase> make_full_solver(const Problem* problem, const DipoleFitOptions& options);

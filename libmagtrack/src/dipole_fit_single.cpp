@@ -2,7 +2,7 @@
 // paper's 9-parameter fit (Eq. 5), the case tracking runs 200 to 200,000 times a second.
 //
 // Same method as dipole_fit_varpro.cpp (variable projection, Golub-Pereyra with Kaufman's Jacobian,
-// Levenberg-Marquardt by ceres::TinySolver on the magnet position alone), specialised for N = 1:
+// Levenberg-Marquardt on the magnet position alone), specialised for N = 1:
 // - the background is eliminated in closed form: for a given position and moment the best B0 is the
 //   weighted mean residual, so the moment solves the 3x3 Schur system
 //     (Gmm - Gmb Gmb / W) m = hm - Gmb bsum / W,  B0 = (bsum - Gmb m) / W
@@ -13,13 +13,13 @@
 //   are plain scalar recurrences the compiler vectorises (reductions declared with `omp simd`);
 // - the sums over sensors are closed forms in d, m and a few radial factors (see jacobian_sums),
 //   accumulated as scalars; 3x3 solves by cofactors (one division) where no factor is needed;
-// - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation.
+// - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation;
+// - Levenberg-Marquardt (levenberg_marquardt, TinySolver's method) runs on the reduced 3x3 normal
+//   equations directly, so no factor of them is formed during the iterations.
 // Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
 // searches). The model, estimator and precision are those of the full 9-parameter least squares.
 // First: dipole_fit_internal.hpp configures Eigen, which must precede every Eigen include (Ceres' too).
 #include "dipole_fit_sums.hpp"
-
-#include <ceres/tiny_solver.h>
 
 #include <limits>
 #include <vector>
@@ -39,54 +39,6 @@ using Mat3 = Eigen::Matrix3d;
 #else
 #define MAGTRACK_SENSOR_LOOP
 #endif
-
-// Cholesky factor L of a symmetric positive definite 3x3 matrix, written out, with reciprocal pivots:
-// the factor TinySolver's compressed system needs (J_c = [L^T; 0]).
-struct Chol3 {
-  double l00 = 1, l10 = 0, l11 = 1, l20 = 0, l21 = 0, l22 = 1;
-  double i0 = 1, i1 = 1, i2 = 1;
-  bool ok = true;
-
-  bool compute(const Mat3& a) {
-    ok = false;
-    const double d0 = a(0, 0);
-    if (!(d0 > 0.0)) return false;
-    l00 = std::sqrt(d0);
-    i0 = 1.0 / l00;
-    l10 = a(1, 0) * i0;
-    l20 = a(2, 0) * i0;
-    const double d1 = a(1, 1) - l10 * l10;
-    if (!(d1 > 0.0)) return false;
-    l11 = std::sqrt(d1);
-    i1 = 1.0 / l11;
-    l21 = (a(2, 1) - l20 * l10) * i1;
-    const double d2 = a(2, 2) - l20 * l20 - l21 * l21;
-    if (!(d2 > 0.0)) return false;
-    l22 = std::sqrt(d2);
-    i2 = 1.0 / l22;
-    ok = true;
-    return true;
-  }
-  // L^-1 b
-  Vec3 lower(const Vec3& b) const {
-    const double y0 = b[0] * i0;
-    const double y1 = (b[1] - l10 * y0) * i1;
-    const double y2 = (b[2] - l20 * y0 - l21 * y1) * i2;
-    return {y0, y1, y2};
-  }
-  // (L L^T)^-1 = L^-T L^-1
-  Mat3 inverse() const {
-    Mat3 li = Mat3::Zero();  // L^-1, lower triangular
-    li(0, 0) = i0;
-    li(1, 1) = i1;
-    li(2, 2) = i2;
-    li(1, 0) = -l10 * i0 * i1;
-    li(2, 1) = -l21 * i1 * i2;
-    li(2, 0) = -(l20 * i0 + l21 * li(1, 0)) * i2;
-    return li.transpose() * li;
-  }
-  double min_pivot2() const { return std::min({l00 * l00, l11 * l11, l22 * l22}); }
-};
 
 // Inverse of a symmetric positive definite 3x3 matrix by cofactors: one division, the rest independent
 // products (the Cholesky's three dependent square roots and divisions are its latency). The pivots
@@ -111,17 +63,16 @@ struct SpdInverse3 {
     return true;
   }
   Vec3 solve(const Vec3& b) const { return inv * b; }
+  Eigen::ComputationInfo info() const { return ok ? Eigen::Success : Eigen::NumericalIssue; }
   double min_pivot2() const { return std::min({p0, p1, p2}); }
 };
 
-// Factors `a`, adding a tiny multiple of its diagonal when it is numerically singular (an unobservable
-// direction), so a step can still be taken; false when even that fails.
-template <typename Factor>
-bool factor_regularised(const Mat3& a, Factor* l) {
-  if (l->compute(a)) return true;
-  Mat3 reg = a;
-  reg.diagonal().array() += 1e-12 * std::max(a.diagonal().cwiseAbs().maxCoeff(), 1e-300);
-  return l->compute(reg);
+// Factors *a, adding a tiny multiple of its diagonal when it is numerically singular (an unobservable
+// direction), so a step can still be taken (*a then holds the matrix factored); false when even that fails.
+bool factor_regularised(Mat3* a, SpdInverse3* l) {
+  if (l->compute(*a)) return true;
+  a->diagonal().array() += 1e-12 * std::max(a->diagonal().cwiseAbs().maxCoeff(), 1e-300);
+  return l->compute(*a);
 }
 
 // The frame's active sensors in contiguous arrays (positions mm, readings uT, squared weights) and,
@@ -195,42 +146,31 @@ class SingleDipoleSolver final : public SolverBase {
     Mat3 hpp = Mat3::Zero(), hpm = Mat3::Zero(), hpb = Mat3::Zero();
     Vec3 grad = Vec3::Zero();
     Mat3 xm = Mat3::Zero();  // Gred^-1 C^T, C = Hpm - Hpb Gmb / W
-    Chol3 hred;
+    Mat3 hred = Mat3::Identity();  // Kaufman's reduced matrix (regularised when singular)
+    SpdInverse3 hred_inverse;
     bool ok = false;
   };
 
-  struct Cost {
-    using Scalar = double;
-    enum { NUM_RESIDUALS = 4, NUM_PARAMETERS = 3 };
+  // levenberg_marquardt's view of the solver: the cost, and the reduced normal equations.
+  struct Reduced {
     SingleDipoleSolver* solver;
-    int NumResiduals() const { return 4; }
-    int NumParameters() const { return 3; }
-    bool operator()(const double* x, double* r, double* J) const { return solver->evaluate(x, r, J); }
+    double cost(const double* x) const { return solver->cost_at(x); }
+    bool normal(const double* x, Mat3* h, Vec3* grad, double* cost2) const { return solver->normal_at(x, h, grad, cost2); }
   };
-  // TinySolver's linear solver (its damped 3x3 normal equations), with the interface TinySolver uses.
-  struct LinearSolver {
-    SpdInverse3 l;
-    LinearSolver& compute(const Mat3& a) {
-      l.compute(a);
-      return *this;
-    }
-    Eigen::ComputationInfo info() const { return l.ok ? Eigen::Success : Eigen::NumericalIssue; }
-    Vec3 solve(const Vec3& b) const { return l.solve(b); }
-  };
-  using Tiny = ceres::TinySolver<Cost, LinearSolver>;
 
   SingleDipoleSolver(const Problem* problem, const DipoleFitOptions& o) : problem_(problem) {
     const auto k = static_cast<std::size_t>(problem->sensors);
     a_.resize(k);
-    cost_.solver = this;
-    configure_tiny_solver(o, &tiny_);
+    settings_ = lm_settings(o);
   }
 
   Summary solve(double* x) override {
     gather();
     eval_valid_ = jac_valid_ = false;
     params_ = Vec3(x[0], x[1], x[2]);
-    const auto& s = tiny_.Solve(cost_, &params_);
+    Reduced f{this};
+    SpdInverse3 damped;
+    const Summary s = levenberg_marquardt<3>(settings_, f, damped, &params_);
     const Linear* lin = nullptr;
     if (eval_valid_ && cur().p == params_) {
       lin = &cur();
@@ -245,7 +185,7 @@ class SingleDipoleSolver final : public SolverBase {
       x[3 + i] = lin->m[i];
       if constexpr (kFreeBackground) x[6 + i] = lin->b0[i];
     }
-    return summary_of<Tiny>(s);
+    return s;
   }
 
   // See Solver::information: after solve() the last evaluations stand in for the solution's.
@@ -283,31 +223,25 @@ class SingleDipoleSolver final : public SolverBase {
     if (want_inverse && b.ok) full_inverse(at, b, out);
   }
 
-  // TinySolver's functor (see Solver::Cost for the compressed 4-residual system).
-  bool evaluate(const double* x, double* r, double* J) {
+  // The cost2 at position x (infinite where the linear stage fails).
+  double cost_at(const double* x) {
+    const Eigen::Map<const Vec3> xv(x);
+    if (!(eval_valid_ && cur().p == xv)) linear_stage(xv);
+    return cur().ok ? cur().cost2 : std::numeric_limits<double>::infinity();
+  }
+
+  // Kaufman's reduced normal equations at position x; false where they cannot be formed.
+  bool normal_at(const double* x, Mat3* h, Vec3* grad, double* cost2) {
     const Eigen::Map<const Vec3> xv(x);
     if (!(eval_valid_ && cur().p == xv)) linear_stage(xv);
     const Linear& lin = cur();
-    if (J == nullptr || !lin.ok) {
-      r[0] = r[1] = r[2] = 0.0;
-      r[3] = lin.ok ? std::sqrt(lin.cost2) : std::numeric_limits<double>::infinity();
-      if (J != nullptr)
-        for (int i = 0; i < 12; ++i) J[i] = 0.0;
-      return lin.ok;
-    }
+    if (!lin.ok) return false;
     jacobian_stage(lin, &blocks_);
     jac_i_ = cur_i_;
     jac_valid_ = true;
-    const Chol3& l = blocks_.hred;
-    const Vec3 y = l.lower(blocks_.grad);
-    // Column-major 4x3 J_c = [L^T; 0].
-    J[0] = l.l00, J[1] = 0.0, J[2] = 0.0, J[3] = 0.0;
-    J[4] = l.l10, J[5] = l.l11, J[6] = 0.0, J[7] = 0.0;
-    J[8] = l.l20, J[9] = l.l21, J[10] = l.l22, J[11] = 0.0;
-    r[0] = y[0];
-    r[1] = y[1];
-    r[2] = y[2];
-    r[3] = std::sqrt(std::max(0.0, lin.cost2 - y.squaredNorm()));
+    *h = blocks_.hred;
+    *grad = blocks_.grad;
+    *cost2 = lin.cost2;
     return blocks_.ok && std::isfinite(lin.cost2);
   }
 
@@ -358,7 +292,7 @@ class SingleDipoleSolver final : public SolverBase {
       gred.noalias() -= iw * (lin.gmb * lin.gmb);
       h.noalias() -= iw * (lin.gmb * bsum_);
     }
-    lin.ok = factor_regularised(gred, &lin.gred);
+    lin.ok = factor_regularised(&gred, &lin.gred);
     if (!lin.ok) {
       lin.m.setConstant(std::numeric_limits<double>::quiet_NaN());
       lin.b0 = lin.m;
@@ -404,7 +338,8 @@ class SingleDipoleSolver final : public SolverBase {
     }
     out->xm.noalias() = lin.gred.inv * ct;
     hred.noalias() -= ct.transpose() * out->xm;
-    out->ok = factor_regularised(hred, &out->hred);
+    out->ok = factor_regularised(&hred, &out->hred_inverse);
+    out->hred = hred;
   }
 
   // Inverse of the full 9x9 (6x6 with a fixed background) J^T J from the blocks, in the layout
@@ -416,8 +351,8 @@ class SingleDipoleSolver final : public SolverBase {
     if (!lin.ok || !b.ok) return;
     double max_diag = std::max(b.hpp.diagonal().maxCoeff(), lin.gmm.diagonal().maxCoeff());
     if constexpr (kFreeBackground) max_diag = std::max(max_diag, wsum_);
-    if (!(max_diag > 0) || std::min(b.hred.min_pivot2(), lin.gred.min_pivot2()) < 1e-14 * max_diag) return;
-    const Mat3 cpp = b.hred.inverse();
+    if (!(max_diag > 0) || std::min(b.hred_inverse.min_pivot2(), lin.gred.min_pivot2()) < 1e-14 * max_diag) return;
+    const Mat3& cpp = b.hred_inverse.inv;
     const Mat3& gi = lin.gred.inv;
     const Mat3& xm = b.xm;
     const Mat3 cmp = -xm * cpp;
@@ -461,9 +396,8 @@ class SingleDipoleSolver final : public SolverBase {
   int cur_i_ = 0, jac_i_ = 1;
   bool eval_valid_ = false, jac_valid_ = false;
   JacobianBlocks blocks_;  // at jac()
-  Cost cost_;
-  Tiny tiny_;
-  typename Tiny::Parameters params_ = Tiny::Parameters::Zero();
+  LmSettings settings_;
+  Vec3 params_ = Vec3::Zero();
 };
 
 }  // namespace

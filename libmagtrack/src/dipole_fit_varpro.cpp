@@ -4,11 +4,12 @@
 // Method (Golub and Pereyra 1973, with Kaufman's 1975 Jacobian): for given magnet positions p the model
 // is B_k = sum_j M_kj(p) m_j + B0, linear in theta = (m_1..m_N, B0), so theta*(p) is a small weighted
 // linear least-squares solve (its normal matrix G = sum_k w_k^2 A_k^T A_k, A_k = [M_k1 .. M_kN I]) and
-// Levenberg-Marquardt (TinySolver, on a compressed normal-equation system) runs on the 3N positions
-// alone. Kaufman's reduced Gauss-Newton matrix is the Schur complement of the full J^T J in theta and the
+// Levenberg-Marquardt (levenberg_marquardt: TinySolver's method on the reduced normal equations) runs on
+// the 3N positions alone. Kaufman's reduced Gauss-Newton matrix is the Schur complement of the full J^T J in theta and the
 // reduced gradient is the exact gradient of the projected cost, so the minimiser is that of the full
 // problem (same estimator, same precision) while the moments and background are optimal at every step.
-// The full covariance is the inverse of the full J^T J at the end, by blocks.
+// The full covariance is the inverse of the full J^T J at the end, by blocks, reusing the last Jacobian
+// evaluation's factor of the reduced matrix.
 //
 // Speed (the several-magnet warm fit of issue 16): the style of dipole_fit_single.cpp carried to N
 // dipoles. The frame's active sensors are gathered once per fit into contiguous per-coordinate arrays,
@@ -28,8 +29,6 @@
 // (ceres' too), so that the 9x6 to 15x12 products here stay coefficient-based instead of going through
 // the blocked GEMM.
 #include "dipole_fit_sums.hpp"
-
-#include <ceres/tiny_solver.h>
 
 #include <limits>
 #include <vector>
@@ -230,15 +229,12 @@ class VarProSolver final : public SolverBase {
     bool ok = false;
   };
 
-  struct Cost {
-    using Scalar = double;
-    enum { NUM_RESIDUALS = NP + 1, NUM_PARAMETERS = NP };
+  // levenberg_marquardt's view of the solver: the cost, and the reduced normal equations.
+  struct Reduced {
     VarProSolver* solver;
-    int NumResiduals() const { return NP + 1; }
-    int NumParameters() const { return NP; }
-    bool operator()(const double* x, double* r, double* J) const { return solver->evaluate(x, r, J); }
+    double cost(const double* x) const { return solver->cost_at(x); }
+    bool normal(const double* x, SqP* h, VecP* grad, double* cost2) const { return solver->normal_at(x, h, grad, cost2); }
   };
-  using Tiny = ceres::TinySolver<Cost, SmallCholesky<NP>>;
 
   VarProSolver(const Problem* problem, const DipoleFitOptions& o) : problem_(problem) {
     const auto k = static_cast<std::size_t>(problem->sensors);
@@ -260,9 +256,8 @@ class VarProSolver final : public SolverBase {
       }
     }
     e_.assign(3 * k, 0.0);
-    cost_.solver = this;
     for (Linear& l : lin_) l.chol.compute(SqL::Identity());
-    configure_tiny_solver(o, &tiny_);
+    settings_ = lm_settings(o);
   }
 
   Summary solve(double* x) override {
@@ -273,7 +268,9 @@ class VarProSolver final : public SolverBase {
     eval_valid_ = false;
     jac_valid_ = false;
     params_ = p;
-    const auto& s = tiny_.Solve(cost_, &params_);
+    Reduced f{this};
+    SmallCholesky<NP> damped;
+    const Summary s = levenberg_marquardt<NP>(settings_, f, damped, &params_);
     const Linear* lin = nullptr;
     if (eval_valid_ && cur().p == params_) {
       lin = &cur();
@@ -290,7 +287,7 @@ class VarProSolver final : public SolverBase {
       }
     if constexpr (kFreeBackground)
       for (int i = 0; i < 3; ++i) x[6 * N + i] = lin->theta[3 * N + i];
-    return summary_of<Tiny>(s);
+    return s;
   }
 
   // Full-problem information at x (layout: per dipole position, moment; then B0). reuse_last: x is what
@@ -306,7 +303,9 @@ class VarProSolver final : public SolverBase {
     if constexpr (kFreeBackground)
       for (int i = 0; i < 3; ++i) theta[3 * N + i] = x[6 * N + i];
     const Linear* lin = nullptr;
+    bool reuse_factor = false;
     if (reuse_last && jac_valid_) {
+      reuse_factor = true;
       if (jac().p == p) {
         out->chi2 = jac().cost2;
         out->sum_sq = jac().raw;
@@ -328,21 +327,26 @@ class VarProSolver final : public SolverBase {
       lin = &cur();
     }
     out->invertible = false;
-    if (want_inverse) full_inverse(*lin, out);
+    if (want_inverse) full_inverse(*lin, reuse_factor, out);
   }
 
   // Inverse of the full J^T J = [Hpp Hpl; Hpl^T G] (jac_hpp_, jac_hpl_ and lin's G) by blocks, with
   // S = Hpp - Hpl G^-1 Hpl^T (Kaufman's matrix):
   //   C_pp = S^-1,  C_lp = -G^-1 Hpl^T S^-1,  C_ll = G^-1 + G^-1 Hpl^T S^-1 Hpl G^-1
   // into the layout (per dipole position, moment; then B0). Singular (an unobservable direction) when a
-  // pivot^2 of the elimination falls below 1e-14 of the largest diagonal.
-  void full_inverse(const Linear& lin, Information* out) {
+  // pivot^2 of the elimination falls below 1e-14 of the largest diagonal. reuse_factor: the blocks are
+  // the last Jacobian evaluation's, whose Z = L^-1 Hpl^T and factor of S (when not regularised) stand.
+  void full_inverse(const Linear& lin, bool reuse_factor, Information* out) {
     if (!lin.ok) return;
-    const MatLP z = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
-    SqP s = jac_hpp_;
-    s.noalias() -= z.transpose() * z;
-    SmallCholesky<NP> cs;
-    cs.compute(s);
+    if (!reuse_factor || jac_regularised_) {
+      jac_z_ = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
+      SqP s = jac_hpp_;
+      s.noalias() -= jac_z_.transpose() * jac_z_;
+      llt_.compute(s);
+      jac_regularised_ = false;
+    }
+    const MatLP& z = jac_z_;
+    const SmallCholesky<NP>& cs = llt_;
     const double max_diag = std::max(jac_hpp_.diagonal().maxCoeff(), lin.G.diagonal().maxCoeff());
     if (cs.info() != Eigen::Success || !(max_diag > 0) ||
         std::min(cs.min_pivot2(), lin.chol.min_pivot2()) < 1e-14 * max_diag)
@@ -369,42 +373,36 @@ class VarProSolver final : public SolverBase {
     out->invertible = true;
   }
 
-  // TinySolver's functor body: the compressed system J_c = [L^T; 0], r_c = [L^-1 g; sqrt(cost - |L^-1 g|^2)]
-  // with Hred = L L^T, whose normal equations are Kaufman's.
-  bool evaluate(const double* x, double* r, double* J) {
+  // The cost2 at positions x (infinite where the linear stage fails).
+  double cost_at(const double* x) {
+    if (!(eval_valid_ && cur().p == Eigen::Map<const VecP>(x))) linear_stage(x);
+    return cur().ok ? cur().cost2 : std::numeric_limits<double>::infinity();
+  }
+
+  // Kaufman's reduced normal equations at positions x, the Schur complement in theta:
+  // Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Z^T Z with G = L L^T and Z = L^-1 Hpl^T; its factor is kept for
+  // the covariance. False where they cannot be formed.
+  bool normal_at(const double* x, SqP* h, VecP* grad, double* cost2) {
     if (!(eval_valid_ && cur().p == Eigen::Map<const VecP>(x))) linear_stage(x);
     const Linear& lin = cur();
-    const double cost2 = lin.cost2;
-    if (J == nullptr || !lin.ok) {
-      for (int i = 0; i < NP; ++i) r[i] = 0.0;
-      r[NP] = lin.ok ? std::sqrt(cost2) : std::numeric_limits<double>::infinity();
-      if (J != nullptr)
-        for (int i = 0; i < NP * (NP + 1); ++i) J[i] = 0.0;
-      return lin.ok;
-    }
+    if (!lin.ok) return false;
     jacobian_stage(lin.theta, &jac_hpp_, &jac_hpl_, &grad_);
-    // Schur complement in theta: Hred = Hpp - Hpl G^-1 Hpl^T; with G = L L^T and Z = L^-1 Hpl^T,
-    // Hred = Hpp - Z^T Z.
-    const MatLP z = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
-    SqP hred = jac_hpp_;
-    hred.noalias() -= z.transpose() * z;
+    jac_z_ = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
+    SqP& hred = *h;
+    hred = jac_hpp_;
+    hred.noalias() -= jac_z_.transpose() * jac_z_;
     llt_.compute(hred);
-    if (llt_.info() != Eigen::Success) {
+    jac_regularised_ = llt_.info() != Eigen::Success;
+    if (jac_regularised_) {
       const double scale = std::max(hred.diagonal().cwiseAbs().maxCoeff(), 1e-300);
       hred.diagonal().array() += 1e-12 * scale;
       llt_.compute(hred);
     }
-    const VecP y = llt_.solve_lower(grad_);
-    const auto& l = llt_.lower();
-    for (int c = 0; c < NP; ++c) {
-      for (int i = 0; i < NP; ++i) J[i + c * (NP + 1)] = i <= c ? l(c, i) : 0.0;
-      J[NP + c * (NP + 1)] = 0.0;
-      r[c] = y[c];
-    }
-    r[NP] = std::sqrt(std::max(0.0, cost2 - y.squaredNorm()));
+    *grad = grad_;
+    *cost2 = lin.cost2;
     jac_i_ = cur_i_;
     jac_valid_ = true;
-    return llt_.info() == Eigen::Success && std::isfinite(cost2);
+    return llt_.info() == Eigen::Success && std::isfinite(lin.cost2);
   }
 
  private:
@@ -541,10 +539,11 @@ class VarProSolver final : public SolverBase {
   SqP jac_hpp_ = SqP::Zero();
   MatPL jac_hpl_ = MatPL::Zero();
   VecP grad_ = VecP::Zero();
-  SmallCholesky<NP> llt_;
-  Cost cost_;
-  Tiny tiny_;
-  typename Tiny::Parameters params_ = Tiny::Parameters::Zero();
+  MatLP jac_z_ = MatLP::Zero();  // L^-1 Hpl^T at the last Jacobian evaluation
+  SmallCholesky<NP> llt_;         // of its reduced matrix
+  bool jac_regularised_ = false;  // llt_ is of the regularised matrix
+  LmSettings settings_;
+  VecP params_ = VecP::Zero();
 };
 
 template <int N>
