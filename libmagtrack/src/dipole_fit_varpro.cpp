@@ -212,18 +212,27 @@ class VarProSolver final : public SolverBase {
   static constexpr int NP = 3 * N;                              // nonlinear: positions
   static constexpr int NL = 3 * N + (kFreeBackground ? 3 : 0);  // linear: moments, background
   static constexpr int NF = NP + NL;
+  static constexpr int NM = 3 * N;                              // moments
   using VecP = Eigen::Matrix<double, NP, 1>;
+  using SqM = Eigen::Matrix<double, NM, NM>;
+  using VecM = Eigen::Matrix<double, NM, 1>;
+  using MatM3 = Eigen::Matrix<double, NM, 3>;
+  using MatPM = Eigen::Matrix<double, NP, NM>;
+  using MatMP = Eigen::Matrix<double, NM, NP>;
   using SqP = Eigen::Matrix<double, NP, NP>;
   using VecL = Eigen::Matrix<double, NL, 1>;
   using SqL = Eigen::Matrix<double, NL, NL>;
   using MatPL = Eigen::Matrix<double, NP, NL>;
   using MatLP = Eigen::Matrix<double, NL, NP>;
 
-  // The linear stage at one set of positions: G, its factor, theta*(p), the cost at (p, theta*).
+  // The linear stage at one set of positions: G = [Gmm Gmb; Gmb^T W I] (the background block is W I),
+  // the factor of Gred = Gmm - Gmb Gmb^T / W (of Gmm with a fixed background: the background is
+  // eliminated in closed form, as in dipole_fit_single.cpp), theta*(p), the cost at (p, theta*).
   struct Linear {
     VecP p = VecP::Zero();
-    SqL G = SqL::Identity();
-    SmallCholesky<NL> chol;
+    SqM gmm = SqM::Identity();
+    MatM3 gmb = MatM3::Zero();
+    SmallCholesky<NM> chol;
     VecL theta = VecL::Zero();
     double cost2 = 0.0, raw = 0.0;
     bool ok = false;
@@ -256,7 +265,7 @@ class VarProSolver final : public SolverBase {
       }
     }
     e_.assign(3 * k, 0.0);
-    for (Linear& l : lin_) l.chol.compute(SqL::Identity());
+    for (Linear& l : lin_) l.chol.compute(SqM::Identity());
     settings_ = lm_settings(o);
   }
 
@@ -331,32 +340,58 @@ class VarProSolver final : public SolverBase {
   }
 
   // Inverse of the full J^T J = [Hpp Hpl; Hpl^T G] (jac_hpp_, jac_hpl_ and lin's G) by blocks, with
-  // S = Hpp - Hpl G^-1 Hpl^T (Kaufman's matrix):
-  //   C_pp = S^-1,  C_lp = -G^-1 Hpl^T S^-1,  C_ll = G^-1 + G^-1 Hpl^T S^-1 Hpl G^-1
+  // S = Hpp - Hpl G^-1 Hpl^T (Kaufman's matrix) and X = G^-1 Hpl^T:
+  //   C_pp = S^-1,  C_lp = -X S^-1,  C_ll = G^-1 + X S^-1 X^T,
+  // G^-1 and X from the background's closed-form elimination (Gred = Gmm - Gmb Gmb^T / W):
+  //   G^-1 = [Gred^-1, -Gred^-1 Gmb / W; ., I / W + Gmb^T Gred^-1 Gmb / W^2],
+  //   X_m = Gred^-1 C^T = L^-T Z,  X_b = (Hpb^T - Gmb^T X_m) / W,
   // into the layout (per dipole position, moment; then B0). Singular (an unobservable direction) when a
-  // pivot^2 of the elimination falls below 1e-14 of the largest diagonal. reuse_factor: the blocks are
-  // the last Jacobian evaluation's, whose Z = L^-1 Hpl^T and factor of S (when not regularised) stand.
+  // pivot^2 of the elimination falls below 1e-14 of the largest diagonal. reuse_factor: the blocks are the
+  // last Jacobian evaluation's, whose Z and factor of S (when not regularised) stand.
   void full_inverse(const Linear& lin, bool reuse_factor, Information* out) {
     if (!lin.ok) return;
+    [[maybe_unused]] const double iw = 1.0 / wsum_;
     if (!reuse_factor || jac_regularised_) {
-      jac_z_ = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
       SqP s = jac_hpp_;
+      MatMP ct = jac_hpl_.template leftCols<NM>().transpose();
+      if constexpr (kFreeBackground) {
+        const auto hpb = jac_hpl_.template rightCols<3>();
+        s.noalias() -= iw * (hpb * hpb.transpose());
+        ct.noalias() -= iw * (lin.gmb * hpb.transpose());
+      }
+      jac_z_ = lin.chol.solve_lower(ct);
       s.noalias() -= jac_z_.transpose() * jac_z_;
       llt_.compute(s);
       jac_regularised_ = false;
     }
-    const MatLP& z = jac_z_;
     const SmallCholesky<NP>& cs = llt_;
-    const double max_diag = std::max(jac_hpp_.diagonal().maxCoeff(), lin.G.diagonal().maxCoeff());
-    if (cs.info() != Eigen::Success || !(max_diag > 0) ||
-        std::min(cs.min_pivot2(), lin.chol.min_pivot2()) < 1e-14 * max_diag)
-      return;
+    double max_diag = std::max(jac_hpp_.diagonal().maxCoeff(), lin.gmm.diagonal().maxCoeff());
+    double min_pivot = std::min(cs.min_pivot2(), lin.chol.min_pivot2());
+    if constexpr (kFreeBackground) {
+      max_diag = std::max(max_diag, wsum_);
+      min_pivot = std::min(min_pivot, wsum_);
+    }
+    if (cs.info() != Eigen::Success || !(max_diag > 0) || min_pivot < 1e-14 * max_diag) return;
     SqP cpp;
     cs.inverse(&cpp);
-    const MatLP gz = lin.chol.solve_upper(z);  // G^-1 Hpl^T
+    MatLP gz;  // X = G^-1 Hpl^T
+    SqL gi;    // G^-1
+    SqM gi_mm;
+    lin.chol.inverse(&gi_mm);
+    gz.template topRows<NM>() = lin.chol.solve_upper(jac_z_);
+    gi.template topLeftCorner<NM, NM>() = gi_mm;
+    if constexpr (kFreeBackground) {
+      const auto hpb = jac_hpl_.template rightCols<3>();
+      gz.template bottomRows<3>() = iw * (hpb.transpose() - lin.gmb.transpose() * gz.template topRows<NM>());
+      const MatM3 gi_mb = -iw * (gi_mm * lin.gmb);
+      Mat3 gi_bb = -iw * (lin.gmb.transpose() * gi_mb);
+      gi_bb.diagonal().array() += iw;
+      gi.template topRightCorner<NM, 3>() = gi_mb;
+      gi.template bottomLeftCorner<3, NM>() = gi_mb.transpose();
+      gi.template bottomRightCorner<3, 3>() = gi_bb;
+    }
     const MatLP clp = -gz * cpp;
-    SqL cll;
-    lin.chol.inverse(&cll);
+    SqL cll = gi;
     cll.noalias() -= clp * gz.transpose();
     auto pos = [](int a) { return 6 * (a / 3) + a % 3; };
     auto lin_index = [](int a) { return a < 3 * N ? 6 * (a / 3) + 3 + a % 3 : 6 * N + (a - 3 * N); };
@@ -380,16 +415,24 @@ class VarProSolver final : public SolverBase {
   }
 
   // Kaufman's reduced normal equations at positions x, the Schur complement in theta:
-  // Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Z^T Z with G = L L^T and Z = L^-1 Hpl^T; its factor is kept for
-  // the covariance. False where they cannot be formed.
+  //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - Z^T Z,  Z = L^-1 C^T,  C = Hpm - Hpb Gmb^T / W
+  // (Gred = L L^T; with a fixed background Hpb is absent and C = Hpm). Its factor is kept for the
+  // covariance. False where they cannot be formed.
   bool normal_at(const double* x, SqP* h, VecP* grad, double* cost2) {
     if (!(eval_valid_ && cur().p == Eigen::Map<const VecP>(x))) linear_stage(x);
     const Linear& lin = cur();
     if (!lin.ok) return false;
     jacobian_stage(lin.theta, &jac_hpp_, &jac_hpl_, &grad_);
-    jac_z_ = lin.chol.solve_lower(MatLP(jac_hpl_.transpose()));
     SqP& hred = *h;
     hred = jac_hpp_;
+    MatMP ct = jac_hpl_.template leftCols<NM>().transpose();
+    if constexpr (kFreeBackground) {
+      const double iw = 1.0 / wsum_;
+      const auto hpb = jac_hpl_.template rightCols<3>();
+      hred.noalias() -= iw * (hpb * hpb.transpose());
+      ct.noalias() -= iw * (lin.gmb * hpb.transpose());
+    }
+    jac_z_ = lin.chol.solve_lower(ct);
     hred.noalias() -= jac_z_.transpose() * jac_z_;
     llt_.compute(hred);
     jac_regularised_ = llt_.info() != Eigen::Success;
@@ -433,13 +476,15 @@ class VarProSolver final : public SolverBase {
     a.n = n;
   }
 
-  // At positions x: the geometry, G and h = A^T W b, theta*, residuals. Fills cur().
+  // At positions x: the geometry, G's blocks and h = A^T W b, theta*, residuals. Fills cur(). With a free
+  // background, for given moments the best B0 is (bsum - Gmb^T m) / W, so the moments solve
+  //   Gred m = hm - Gmb bsum / W,  Gred = Gmm - Gmb Gmb^T / W.
   void linear_stage(const double* x) {
     if (cur_i_ == jac_i_) cur_i_ = 1 - jac_i_;  // keep the Jacobian point's stage
     Linear& lin = cur();
     lin.p = Eigen::Map<const VecP>(x);
-    SqL& g = lin.G;
-    VecL h = VecL::Zero();
+    SqM& g = lin.gmm;
+    VecM h;
     double q[kLinearSums];
     for (int j = 0; j < N; ++j) {
       dipole_linear_sums(sensors_, geometry_[static_cast<std::size_t>(j)], x[3 * j], x[3 * j + 1], x[3 * j + 2], q);
@@ -448,9 +493,7 @@ class VarProSolver final : public SolverBase {
       g.template block<3, 3>(3 * j, 3 * j) = sym3(gjj);
       if constexpr (kFreeBackground) {
         const double gbj[6] = {q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb};
-        const Mat3 gb = sym3(gbj);
-        g.template block<3, 3>(3 * N, 3 * j) = gb;
-        g.template block<3, 3>(3 * j, 3 * N) = gb;
+        lin.gmb.template block<3, 3>(3 * j, 0) = sym3(gbj);
       }
       h.template segment<3>(3 * j) = Vec3(q[14], q[15], q[16]);
     }
@@ -462,15 +505,16 @@ class VarProSolver final : public SolverBase {
         g.template block<3, 3>(3 * j, 3 * l) = gjl;
         g.template block<3, 3>(3 * l, 3 * j) = gjl.transpose();
       }
+    SqM gred = g;
+    [[maybe_unused]] const double iw = 1.0 / wsum_;
     if constexpr (kFreeBackground) {
-      g.template block<3, 3>(3 * N, 3 * N) = wsum_ * Mat3::Identity();
-      h.template segment<3>(3 * N) = bsum_;
+      gred.noalias() -= iw * (lin.gmb * lin.gmb.transpose());
+      h.noalias() -= iw * (lin.gmb * bsum_);
     }
-    lin.chol.compute(g);
+    lin.chol.compute(gred);
     if (lin.chol.info() != Eigen::Success) {
-      SqL reg = g;
-      reg.diagonal().array() += 1e-12 * std::max(g.diagonal().maxCoeff(), 1e-300);
-      lin.chol.compute(reg);
+      gred.diagonal().array() += 1e-12 * std::max(gred.diagonal().maxCoeff(), 1e-300);
+      lin.chol.compute(gred);
     }
     lin.ok = lin.chol.info() == Eigen::Success;
     eval_valid_ = true;
@@ -479,7 +523,9 @@ class VarProSolver final : public SolverBase {
       lin.cost2 = lin.raw = std::numeric_limits<double>::infinity();
       return;
     }
-    lin.theta = lin.chol.solve(h);
+    const VecM m = lin.chol.solve(h);
+    lin.theta.template head<NM>() = m;
+    if constexpr (kFreeBackground) lin.theta.template tail<3>() = iw * (bsum_ - lin.gmb.transpose() * m);
     residuals(lin.theta, &lin.cost2, &lin.raw);
     lin.ok = std::isfinite(lin.cost2) && lin.theta.allFinite();
   }
@@ -539,7 +585,7 @@ class VarProSolver final : public SolverBase {
   SqP jac_hpp_ = SqP::Zero();
   MatPL jac_hpl_ = MatPL::Zero();
   VecP grad_ = VecP::Zero();
-  MatLP jac_z_ = MatLP::Zero();  // L^-1 Hpl^T at the last Jacobian evaluation
+  MatMP jac_z_ = MatMP::Zero();  // Z = L^-1 C^T at the last Jacobian evaluation
   SmallCholesky<NP> llt_;         // of its reduced matrix
   bool jac_regularised_ = false;  // llt_ is of the regularised matrix
   LmSettings settings_;
