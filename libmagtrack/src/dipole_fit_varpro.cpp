@@ -352,15 +352,8 @@ class VarProSolver final : public SolverBase {
     if (!lin.ok) return;
     [[maybe_unused]] const double iw = 1.0 / wsum_;
     if (!reuse_factor || jac_regularised_) {
-      SqP s = jac_hpp_;
-      MatMP ct = jac_hpl_.template leftCols<NM>().transpose();
-      if constexpr (kFreeBackground) {
-        const auto hpb = jac_hpl_.template rightCols<3>();
-        s.noalias() -= iw * (hpb * hpb.transpose());
-        ct.noalias() -= iw * (lin.gmb * hpb.transpose());
-      }
-      jac_z_ = lin.chol.solve_lower(ct);
-      s.noalias() -= jac_z_.transpose() * jac_z_;
+      SqP s;
+      reduced_matrix(lin, &s);
       llt_.compute(s);
       jac_regularised_ = false;
     }
@@ -414,9 +407,24 @@ class VarProSolver final : public SolverBase {
     return cur().ok ? cur().cost2 : std::numeric_limits<double>::infinity();
   }
 
-  // Kaufman's reduced normal equations at positions x, the Schur complement in theta:
+  // Kaufman's reduced matrix, the Schur complement in theta of the full J^T J at the last Jacobian
+  // stage's blocks and lin's G:
   //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - Z^T Z,  Z = L^-1 C^T,  C = Hpm - Hpb Gmb^T / W
-  // (Gred = L L^T; with a fixed background Hpb is absent and C = Hpm). Its factor is kept for the
+  // (Gred = L L^T; with a fixed background Hpb is absent and C = Hpm). Leaves Z in jac_z_.
+  void reduced_matrix(const Linear& lin, SqP* hred) {
+    *hred = jac_hpp_;
+    MatMP ct = jac_hpl_.template leftCols<NM>().transpose();
+    if constexpr (kFreeBackground) {
+      const double iw = 1.0 / wsum_;
+      const auto hpb = jac_hpl_.template rightCols<3>();
+      hred->noalias() -= iw * (hpb * hpb.transpose());
+      ct.noalias() -= iw * (lin.gmb * hpb.transpose());
+    }
+    jac_z_ = lin.chol.solve_lower(ct);
+    hred->noalias() -= jac_z_.transpose() * jac_z_;
+  }
+
+  // Kaufman's reduced normal equations at positions x (reduced_matrix); its factor is kept for the
   // covariance. False where they cannot be formed.
   bool normal_at(const double* x, SqP* h, VecP* grad, double* cost2) {
     if (!(eval_valid_ && cur().p == Eigen::Map<const VecP>(x))) linear_stage(x);
@@ -424,16 +432,7 @@ class VarProSolver final : public SolverBase {
     if (!lin.ok) return false;
     jacobian_stage(lin.theta, &jac_hpp_, &jac_hpl_, &grad_);
     SqP& hred = *h;
-    hred = jac_hpp_;
-    MatMP ct = jac_hpl_.template leftCols<NM>().transpose();
-    if constexpr (kFreeBackground) {
-      const double iw = 1.0 / wsum_;
-      const auto hpb = jac_hpl_.template rightCols<3>();
-      hred.noalias() -= iw * (hpb * hpb.transpose());
-      ct.noalias() -= iw * (lin.gmb * hpb.transpose());
-    }
-    jac_z_ = lin.chol.solve_lower(ct);
-    hred.noalias() -= jac_z_.transpose() * jac_z_;
+    reduced_matrix(lin, &hred);
     llt_.compute(hred);
     jac_regularised_ = llt_.info() != Eigen::Success;
     if (jac_regularised_) {
