@@ -2,7 +2,7 @@
 // paper's 9-parameter fit (Eq. 5), the case tracking runs 200 to 200,000 times a second.
 //
 // Same method as dipole_fit_varpro.cpp (variable projection, Golub-Pereyra with Kaufman's Jacobian,
-// Levenberg-Marquardt by ceres::TinySolver on the magnet position alone), specialised for N = 1:
+// Levenberg-Marquardt on the magnet position alone), specialised for N = 1:
 // - the background is eliminated in closed form: for a given position and moment the best B0 is the
 //   weighted mean residual, so the moment solves the 3x3 Schur system
 //     (Gmm - Gmb Gmb / W) m = hm - Gmb bsum / W,  B0 = (bsum - Gmb m) / W
@@ -13,15 +13,16 @@
 //   are plain scalar recurrences the compiler vectorises (reductions declared with `omp simd`);
 // - the sums over sensors are closed forms in d, m and a few radial factors (see jacobian_sums),
 //   accumulated as scalars; 3x3 solves by cofactors (one division) where no factor is needed;
-// - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation.
+// - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation;
+// - Levenberg-Marquardt (levenberg_marquardt, TinySolver's method) runs on the reduced 3x3 normal
+//   equations directly, so no factor of them is formed during the iterations.
 // Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
 // searches). The model, estimator and precision are those of the full 9-parameter least squares.
-#include <ceres/tiny_solver.h>
+// First: dipole_fit_internal.hpp configures Eigen, which must precede every Eigen include (Ceres' too).
+#include "dipole_fit_sums.hpp"
 
 #include <limits>
 #include <vector>
-
-#include "dipole_fit_internal.hpp"
 
 namespace magtrack::fit_detail {
 namespace {
@@ -38,54 +39,6 @@ using Mat3 = Eigen::Matrix3d;
 #else
 #define MAGTRACK_SENSOR_LOOP
 #endif
-
-// Cholesky factor L of a symmetric positive definite 3x3 matrix, written out, with reciprocal pivots:
-// the factor TinySolver's compressed system needs (J_c = [L^T; 0]).
-struct Chol3 {
-  double l00 = 1, l10 = 0, l11 = 1, l20 = 0, l21 = 0, l22 = 1;
-  double i0 = 1, i1 = 1, i2 = 1;
-  bool ok = true;
-
-  bool compute(const Mat3& a) {
-    ok = false;
-    const double d0 = a(0, 0);
-    if (!(d0 > 0.0)) return false;
-    l00 = std::sqrt(d0);
-    i0 = 1.0 / l00;
-    l10 = a(1, 0) * i0;
-    l20 = a(2, 0) * i0;
-    const double d1 = a(1, 1) - l10 * l10;
-    if (!(d1 > 0.0)) return false;
-    l11 = std::sqrt(d1);
-    i1 = 1.0 / l11;
-    l21 = (a(2, 1) - l20 * l10) * i1;
-    const double d2 = a(2, 2) - l20 * l20 - l21 * l21;
-    if (!(d2 > 0.0)) return false;
-    l22 = std::sqrt(d2);
-    i2 = 1.0 / l22;
-    ok = true;
-    return true;
-  }
-  // L^-1 b
-  Vec3 lower(const Vec3& b) const {
-    const double y0 = b[0] * i0;
-    const double y1 = (b[1] - l10 * y0) * i1;
-    const double y2 = (b[2] - l20 * y0 - l21 * y1) * i2;
-    return {y0, y1, y2};
-  }
-  // (L L^T)^-1 = L^-T L^-1
-  Mat3 inverse() const {
-    Mat3 li = Mat3::Zero();  // L^-1, lower triangular
-    li(0, 0) = i0;
-    li(1, 1) = i1;
-    li(2, 2) = i2;
-    li(1, 0) = -l10 * i0 * i1;
-    li(2, 1) = -l21 * i1 * i2;
-    li(2, 0) = -(l20 * i0 + l21 * li(1, 0)) * i2;
-    return li.transpose() * li;
-  }
-  double min_pivot2() const { return std::min({l00 * l00, l11 * l11, l22 * l22}); }
-};
 
 // Inverse of a symmetric positive definite 3x3 matrix by cofactors: one division, the rest independent
 // products (the Cholesky's three dependent square roots and divisions are its latency). The pivots
@@ -110,23 +63,16 @@ struct SpdInverse3 {
     return true;
   }
   Vec3 solve(const Vec3& b) const { return inv * b; }
+  Eigen::ComputationInfo info() const { return ok ? Eigen::Success : Eigen::NumericalIssue; }
   double min_pivot2() const { return std::min({p0, p1, p2}); }
 };
 
-Mat3 sym(double xx, double xy, double xz, double yy, double yz, double zz) {
-  Mat3 m;
-  m << xx, xy, xz, xy, yy, yz, xz, yz, zz;
-  return m;
-}
-
-// Factors `a`, adding a tiny multiple of its diagonal when it is numerically singular (an unobservable
-// direction), so a step can still be taken; false when even that fails.
-template <typename Factor>
-bool factor_regularised(const Mat3& a, Factor* l) {
-  if (l->compute(a)) return true;
-  Mat3 reg = a;
-  reg.diagonal().array() += 1e-12 * std::max(a.diagonal().cwiseAbs().maxCoeff(), 1e-300);
-  return l->compute(reg);
+// Factors *a, adding a tiny multiple of its diagonal when it is numerically singular (an unobservable
+// direction), so a step can still be taken (*a then holds the matrix factored); false when even that fails.
+bool factor_regularised(Mat3* a, SpdInverse3* l) {
+  if (l->compute(*a)) return true;
+  a->diagonal().array() += 1e-12 * std::max(a->diagonal().cwiseAbs().maxCoeff(), 1e-300);
+  return l->compute(*a);
 }
 
 // The frame's active sensors in contiguous arrays (positions mm, readings uT, squared weights) and,
@@ -137,58 +83,13 @@ struct SensorArrays {
   void resize(std::size_t k) {
     for (auto* v : {&sx, &sy, &sz, &bx, &by, &bz, &ww, &dx, &dy, &dz, &i2, &cr3, &c5, &ex, &ey, &ez}) v->assign(k, 0.0);
   }
+  DipoleGeometryArrays geometry() { return {dx.data(), dy.data(), dz.data(), i2.data(), cr3.data(), c5.data()}; }
 };
 
-// Sums of the linear stage at magnet position (px, py, pz), in the order
-//   S_mm (xx xy xz yy yz zz), tmm, S_mb (6), tmb, h (3):
-// Gmm = S_mm + tmm I (= sum w^2 M^2 = sum w^2 cr3^2 (3 d d^T / r^2 + I)), Gmb = S_mb - tmb I (= sum w^2 M),
-// h = sum w^2 M b. Also stores the per-sensor geometry.
-MAGTRACK_SENSOR_LOOP void linear_sums(SensorArrays& a, double px, double py, double pz, double* out) {
-  constexpr double c = kScaledFieldConstant;
-  double mxx = 0, mxy = 0, mxz = 0, myy = 0, myz = 0, mzz = 0, tmm = 0;
-  double bxx = 0, bxy = 0, bxz = 0, byy = 0, byz = 0, bzz = 0, tmb = 0;
-  double hx = 0, hy = 0, hz = 0;
-  const int n = a.n;
-  const double *sx = a.sx.data(), *sy = a.sy.data(), *sz = a.sz.data();
-  const double *bx = a.bx.data(), *by = a.by.data(), *bz = a.bz.data(), *ww = a.ww.data();
-  double *dxo = a.dx.data(), *dyo = a.dy.data(), *dzo = a.dz.data();
-  double *i2o = a.i2.data(), *cr3o = a.cr3.data(), *c5o = a.c5.data();
-#pragma omp simd reduction(+ : mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz)
-  for (int i = 0; i < n; ++i) {
-    const double dx = sx[i] - px, dy = sy[i] - py, dz = sz[i] - pz;
-    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-    const double i2 = 1.0 / (xx + yy + zz);
-    const double cr3 = c * i2 * std::sqrt(i2);
-    const double c5 = 3.0 * cr3 * i2;
-    dxo[i] = dx;
-    dyo[i] = dy;
-    dzo[i] = dz;
-    i2o[i] = i2;
-    cr3o[i] = cr3;
-    c5o[i] = c5;
-    const double wc5 = ww[i] * c5, wcr3 = ww[i] * cr3;
-    const double f = wcr3 * c5;
-    mxx += f * xx;
-    mxy += f * xy;
-    mxz += f * xz;
-    myy += f * yy;
-    myz += f * yz;
-    mzz += f * zz;
-    tmm += wcr3 * cr3;
-    bxx += wc5 * xx;
-    bxy += wc5 * xy;
-    bxz += wc5 * xz;
-    byy += wc5 * yy;
-    byz += wc5 * yz;
-    bzz += wc5 * zz;
-    tmb += wcr3;
-    const double q = wc5 * (dx * bx[i] + dy * by[i] + dz * bz[i]);
-    hx += q * dx - wcr3 * bx[i];
-    hy += q * dy - wcr3 * by[i];
-    hz += q * dz - wcr3 * bz[i];
-  }
-  const double r[17] = {mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz};
-  for (int i = 0; i < 17; ++i) out[i] = r[i];
+// The linear stage's sums at magnet position (px, py, pz) (fit_detail::linear_sums); stores the geometry.
+MAGTRACK_SENSOR_LOOP void linear_stage_sums(SensorArrays& a, double px, double py, double pz, double* out) {
+  const SensorInputs in{a.n, a.sx.data(), a.sy.data(), a.sz.data(), a.bx.data(), a.by.data(), a.bz.data(), a.ww.data()};
+  linear_sums(in, a.geometry(), px, py, pz, out, [](int, double, double, double, double, double, double, double, double) {});
 }
 
 // e_k = M_k m + B0 - b_k into a.ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
@@ -217,92 +118,12 @@ MAGTRACK_SENSOR_LOOP void residual_sums(SensorArrays& a, const double* m, const 
   *plain_out = plain;
 }
 
-// Sums of the Jacobian stage at moment m (geometry and residuals of the last linear stage). Per sensor,
-//   D = dB/dp = -c5 Q,  Q = d m^T + m d^T + s I - t d d^T,  s = m.d,  t = 5 s / r^2,
-// and with Q d = r^2 m - 3 s d the products the blocks need have closed forms:
-//   Q^2 = r^2 m m^T - 2 s (d m^T + m d^T) + (|m|^2 + s t) d d^T + s^2 I,  Q M = c5 (Q d) d^T - cr3 Q.
-// Summed over sensors with m fixed they reduce to scalar, vector and symmetric (f d d^T) accumulators:
-//   Hpp  = a1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I    (a1 = sum W r^2, v1 = sum 2 W s d, a2 = sum W s^2,
-//                                                       S1 = sum W (|m|^2 + s t) d d^T, W = w^2 c5^2)
-//   Hpm  = -m v2^T + v3 m^T + m v3^T + a3 I + S2       (v2 = sum W r^2 d, v3 = sum w^2 c5 cr3 d,
-//                                                       a3 = sum w^2 c5 cr3 s, S2 = sum (3 W s - w^2 c5 cr3 t) d d^T)
-//   HpB0 = -(v4 m^T + m v4^T) - a4 I + S3              (v4 = sum w^2 c5 d, a4 = sum w^2 c5 s, S3 = sum w^2 c5 t d d^T)
-//   g    = -(gv + gm m)                                (gv = sum w^2 c5 ((m.e - t d.e) d + s e), gm = sum w^2 c5 d.e)
-// Output order: a1 a2 a3 a4 gm, v1 v2 v3 v4 gv (3 each), S1 S2 S3 (xx xy xz yy yz zz each).
-MAGTRACK_SENSOR_LOOP void jacobian_sums(const SensorArrays& a, const double* mv, double* out) {
-  const double mx = mv[0], my = mv[1], mz = mv[2];
-  const double m2 = mx * mx + my * my + mz * mz;
-  double a1 = 0, a2 = 0, a3 = 0, a4 = 0, gm = 0;
-  double v1x = 0, v1y = 0, v1z = 0, v2x = 0, v2y = 0, v2z = 0, v3x = 0, v3y = 0, v3z = 0;
-  double v4x = 0, v4y = 0, v4z = 0, gvx = 0, gvy = 0, gvz = 0;
-  double s1xx = 0, s1xy = 0, s1xz = 0, s1yy = 0, s1yz = 0, s1zz = 0;
-  double s2xx = 0, s2xy = 0, s2xz = 0, s2yy = 0, s2yz = 0, s2zz = 0;
-  double s3xx = 0, s3xy = 0, s3xz = 0, s3yy = 0, s3yz = 0, s3zz = 0;
-  const int n = a.n;
-  const double *dxa = a.dx.data(), *dya = a.dy.data(), *dza = a.dz.data();
-  const double *i2a = a.i2.data(), *cr3a = a.cr3.data(), *c5a = a.c5.data(), *ww = a.ww.data();
-  const double *exa = a.ex.data(), *eya = a.ey.data(), *eza = a.ez.data();
-#pragma omp simd reduction(+ : a1, a2, a3, a4, gm, v1x, v1y, v1z, v2x, v2y, v2z, v3x, v3y, v3z, v4x, v4y, v4z, gvx, \
-                               gvy, gvz, s1xx, s1xy, s1xz, s1yy, s1yz, s1zz, s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, \
-                               s3xy, s3xz, s3yy, s3yz, s3zz)
-  for (int i = 0; i < n; ++i) {
-    const double dx = dxa[i], dy = dya[i], dz = dza[i];
-    const double ex = exa[i], ey = eya[i], ez = eza[i];
-    const double xx = dx * dx, xy = dx * dy, xz = dx * dz, yy = dy * dy, yz = dy * dz, zz = dz * dz;
-    const double r2 = xx + yy + zz;
-    const double s = mx * dx + my * dy + mz * dz;
-    const double t = 5.0 * s * i2a[i];
-    const double wc5 = ww[i] * c5a[i];
-    const double wq = wc5 * c5a[i];
-    const double wx = wc5 * cr3a[i];
-    a1 += wq * r2;
-    a2 += wq * s * s;
-    a3 += wx * s;
-    a4 += wc5 * s;
-    const double f1 = 2.0 * wq * s, f2 = wq * r2;
-    v1x += f1 * dx;
-    v1y += f1 * dy;
-    v1z += f1 * dz;
-    v2x += f2 * dx;
-    v2y += f2 * dy;
-    v2z += f2 * dz;
-    v3x += wx * dx;
-    v3y += wx * dy;
-    v3z += wx * dz;
-    v4x += wc5 * dx;
-    v4y += wc5 * dy;
-    v4z += wc5 * dz;
-    const double g1 = wq * (m2 + s * t), g2 = 3.0 * wq * s - wx * t, g3 = wc5 * t;
-    s1xx += g1 * xx;
-    s1xy += g1 * xy;
-    s1xz += g1 * xz;
-    s1yy += g1 * yy;
-    s1yz += g1 * yz;
-    s1zz += g1 * zz;
-    s2xx += g2 * xx;
-    s2xy += g2 * xy;
-    s2xz += g2 * xz;
-    s2yy += g2 * yy;
-    s2yz += g2 * yz;
-    s2zz += g2 * zz;
-    s3xx += g3 * xx;
-    s3xy += g3 * xy;
-    s3xz += g3 * xz;
-    s3yy += g3 * yy;
-    s3yz += g3 * yz;
-    s3zz += g3 * zz;
-    const double de = dx * ex + dy * ey + dz * ez;
-    const double me = mx * ex + my * ey + mz * ez;
-    const double fd = wc5 * (me - t * de), fe = wc5 * s;
-    gvx += fd * dx + fe * ex;
-    gvy += fd * dy + fe * ey;
-    gvz += fd * dz + fe * ez;
-    gm += wc5 * de;
-  }
-  const double r[38] = {a1,   a2,   a3,   a4,   gm,   v1x,  v1y,  v1z,  v2x,  v2y,  v2z,  v3x,  v3y,
-                        v3z,  v4x,  v4y,  v4z,  gvx,  gvy,  gvz,  s1xx, s1xy, s1xz, s1yy, s1yz, s1zz,
-                        s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz};
-  for (int i = 0; i < 38; ++i) out[i] = r[i];
+// The Jacobian stage's sums at moment m (fit_detail::jacobian_sums), from the geometry and residuals of
+// the last linear stage.
+MAGTRACK_SENSOR_LOOP void jacobian_stage_sums(SensorArrays& a, const double* mv, double* out) {
+  jacobian_sums(a.n, a.ww.data(), a.geometry(), a.ex.data(), a.ey.data(), a.ez.data(), mv, out,
+                [](int, double, double, double, double, double, double, double, double, double, double, double,
+                   double) {});
 }
 
 template <bool kFreeBackground>
@@ -325,42 +146,31 @@ class SingleDipoleSolver final : public SolverBase {
     Mat3 hpp = Mat3::Zero(), hpm = Mat3::Zero(), hpb = Mat3::Zero();
     Vec3 grad = Vec3::Zero();
     Mat3 xm = Mat3::Zero();  // Gred^-1 C^T, C = Hpm - Hpb Gmb / W
-    Chol3 hred;
+    Mat3 hred = Mat3::Identity();  // Kaufman's reduced matrix (regularised when singular)
+    SpdInverse3 hred_inverse;
     bool ok = false;
   };
 
-  struct Cost {
-    using Scalar = double;
-    enum { NUM_RESIDUALS = 4, NUM_PARAMETERS = 3 };
+  // levenberg_marquardt's view of the solver: the cost, and the reduced normal equations.
+  struct Reduced {
     SingleDipoleSolver* solver;
-    int NumResiduals() const { return 4; }
-    int NumParameters() const { return 3; }
-    bool operator()(const double* x, double* r, double* J) const { return solver->evaluate(x, r, J); }
+    double cost(const double* x) const { return solver->cost_at(x); }
+    bool normal(const double* x, Mat3* h, Vec3* grad, double* cost2) const { return solver->normal_at(x, h, grad, cost2); }
   };
-  // TinySolver's linear solver (its damped 3x3 normal equations), with the interface TinySolver uses.
-  struct LinearSolver {
-    SpdInverse3 l;
-    LinearSolver& compute(const Mat3& a) {
-      l.compute(a);
-      return *this;
-    }
-    Eigen::ComputationInfo info() const { return l.ok ? Eigen::Success : Eigen::NumericalIssue; }
-    Vec3 solve(const Vec3& b) const { return l.solve(b); }
-  };
-  using Tiny = ceres::TinySolver<Cost, LinearSolver>;
 
   SingleDipoleSolver(const Problem* problem, const DipoleFitOptions& o) : problem_(problem) {
     const auto k = static_cast<std::size_t>(problem->sensors);
     a_.resize(k);
-    cost_.solver = this;
-    configure_tiny_solver(o, &tiny_);
+    settings_ = lm_settings(o);
   }
 
   Summary solve(double* x) override {
     gather();
     eval_valid_ = jac_valid_ = false;
     params_ = Vec3(x[0], x[1], x[2]);
-    const auto& s = tiny_.Solve(cost_, &params_);
+    Reduced f{this};
+    SpdInverse3 damped;
+    const Summary s = levenberg_marquardt<3>(settings_, f, damped, &params_);
     const Linear* lin = nullptr;
     if (eval_valid_ && cur().p == params_) {
       lin = &cur();
@@ -375,7 +185,7 @@ class SingleDipoleSolver final : public SolverBase {
       x[3 + i] = lin->m[i];
       if constexpr (kFreeBackground) x[6 + i] = lin->b0[i];
     }
-    return summary_of<Tiny>(s);
+    return s;
   }
 
   // See Solver::information: after solve() the last evaluations stand in for the solution's.
@@ -413,31 +223,25 @@ class SingleDipoleSolver final : public SolverBase {
     if (want_inverse && b.ok) full_inverse(at, b, out);
   }
 
-  // TinySolver's functor (see Solver::Cost for the compressed 4-residual system).
-  bool evaluate(const double* x, double* r, double* J) {
+  // The cost2 at position x (infinite where the linear stage fails).
+  double cost_at(const double* x) {
+    const Eigen::Map<const Vec3> xv(x);
+    if (!(eval_valid_ && cur().p == xv)) linear_stage(xv);
+    return cur().ok ? cur().cost2 : std::numeric_limits<double>::infinity();
+  }
+
+  // Kaufman's reduced normal equations at position x; false where they cannot be formed.
+  bool normal_at(const double* x, Mat3* h, Vec3* grad, double* cost2) {
     const Eigen::Map<const Vec3> xv(x);
     if (!(eval_valid_ && cur().p == xv)) linear_stage(xv);
     const Linear& lin = cur();
-    if (J == nullptr || !lin.ok) {
-      r[0] = r[1] = r[2] = 0.0;
-      r[3] = lin.ok ? std::sqrt(lin.cost2) : std::numeric_limits<double>::infinity();
-      if (J != nullptr)
-        for (int i = 0; i < 12; ++i) J[i] = 0.0;
-      return lin.ok;
-    }
+    if (!lin.ok) return false;
     jacobian_stage(lin, &blocks_);
     jac_i_ = cur_i_;
     jac_valid_ = true;
-    const Chol3& l = blocks_.hred;
-    const Vec3 y = l.lower(blocks_.grad);
-    // Column-major 4x3 J_c = [L^T; 0].
-    J[0] = l.l00, J[1] = 0.0, J[2] = 0.0, J[3] = 0.0;
-    J[4] = l.l10, J[5] = l.l11, J[6] = 0.0, J[7] = 0.0;
-    J[8] = l.l20, J[9] = l.l21, J[10] = l.l22, J[11] = 0.0;
-    r[0] = y[0];
-    r[1] = y[1];
-    r[2] = y[2];
-    r[3] = std::sqrt(std::max(0.0, lin.cost2 - y.squaredNorm()));
+    *h = blocks_.hred;
+    *grad = blocks_.grad;
+    *cost2 = lin.cost2;
     return blocks_.ok && std::isfinite(lin.cost2);
   }
 
@@ -474,19 +278,21 @@ class SingleDipoleSolver final : public SolverBase {
     Linear& lin = cur();
     lin.p = p;
     eval_valid_ = true;
-    double q[17];
-    linear_sums(a_, p.x(), p.y(), p.z(), q);
+    double q[kLinearSums];
+    linear_stage_sums(a_, p.x(), p.y(), p.z(), q);
     const double tmm = q[6], tmb = q[13];
-    lin.gmm = sym(q[0] + tmm, q[1], q[2], q[3] + tmm, q[4], q[5] + tmm);
+    const double gmm[6] = {q[0] + tmm, q[1], q[2], q[3] + tmm, q[4], q[5] + tmm};
+    lin.gmm = sym3(gmm);
     Vec3 h(q[14], q[15], q[16]);
     Mat3 gred = lin.gmm;
     if constexpr (kFreeBackground) {
-      lin.gmb = sym(q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb);
+      const double gmb[6] = {q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb};
+      lin.gmb = sym3(gmb);
       const double iw = 1.0 / wsum_;
       gred.noalias() -= iw * (lin.gmb * lin.gmb);
       h.noalias() -= iw * (lin.gmb * bsum_);
     }
-    lin.ok = factor_regularised(gred, &lin.gred);
+    lin.ok = factor_regularised(&gred, &lin.gred);
     if (!lin.ok) {
       lin.m.setConstant(std::numeric_limits<double>::quiet_NaN());
       lin.b0 = lin.m;
@@ -514,37 +320,26 @@ class SingleDipoleSolver final : public SolverBase {
   // The position blocks at lin (its moment, and the geometry and residuals the last linear stage left),
   // from jacobian_sums' closed forms, then Kaufman's reduced matrix
   //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - C X_m,  X_m = Gred^-1 C^T,  C = Hpm - Hpb Gmb / W.
-  void jacobian_stage(const Linear& lin, JacobianBlocks* out) const {
-    double q[38];
-    jacobian_sums(a_, lin.m.data(), q);
-    const double a1 = q[0], a2 = q[1], a3 = q[2], a4 = q[3], gm = q[4];
-    const Vec3 v1(q[5], q[6], q[7]), v2(q[8], q[9], q[10]), v3(q[11], q[12], q[13]), v4(q[14], q[15], q[16]);
-    const Vec3 gv(q[17], q[18], q[19]);
-    const Mat3 s1 = sym(q[20], q[21], q[22], q[23], q[24], q[25]);
-    const Mat3 s2 = sym(q[26], q[27], q[28], q[29], q[30], q[31]);
-    const Mat3 s3 = sym(q[32], q[33], q[34], q[35], q[36], q[37]);
-    const Vec3& m = lin.m;
-    // Hpp = A1 m m^T - (v1 m^T + m v1^T) + S1 + a2 I
-    out->hpp = (a1 * m) * m.transpose() - v1 * m.transpose() - m * v1.transpose() + s1;
-    out->hpp.diagonal().array() += a2;
-    // Hpm = -m v2^T + v3 m^T + m v3^T + S2 + a3 I
-    out->hpm = -m * v2.transpose() + v3 * m.transpose() + m * v3.transpose() + s2;
-    out->hpm.diagonal().array() += a3;
-    // g = -(gv + gm m)
-    out->grad = -(gv + gm * m);
+  void jacobian_stage(const Linear& lin, JacobianBlocks* out) {
+    double q[kJacobianSums];
+    jacobian_stage_sums(a_, lin.m.data(), q);
+    DipoleJacobianBlocks d;
+    jacobian_blocks<kFreeBackground>(q, lin.m, &d);
+    out->hpp = d.hpp;
+    out->hpm = d.hpm;
+    if constexpr (kFreeBackground) out->hpb = d.hpb;
+    out->grad = d.grad;
     Mat3 hred = out->hpp;
     Mat3 ct = out->hpm.transpose();
     if constexpr (kFreeBackground) {
-      // HpB0 = S3 - (v4 m^T + m v4^T) - a4 I
-      out->hpb = s3 - v4 * m.transpose() - m * v4.transpose();
-      out->hpb.diagonal().array() -= a4;
       const double iw = 1.0 / wsum_;
       hred.noalias() -= iw * (out->hpb * out->hpb.transpose());
       ct.noalias() -= iw * (lin.gmb * out->hpb.transpose());  // (Hpm - Hpb Gmb / W)^T, Gmb symmetric
     }
     out->xm.noalias() = lin.gred.inv * ct;
     hred.noalias() -= ct.transpose() * out->xm;
-    out->ok = factor_regularised(hred, &out->hred);
+    out->ok = factor_regularised(&hred, &out->hred_inverse);
+    out->hred = hred;
   }
 
   // Inverse of the full 9x9 (6x6 with a fixed background) J^T J from the blocks, in the layout
@@ -556,8 +351,8 @@ class SingleDipoleSolver final : public SolverBase {
     if (!lin.ok || !b.ok) return;
     double max_diag = std::max(b.hpp.diagonal().maxCoeff(), lin.gmm.diagonal().maxCoeff());
     if constexpr (kFreeBackground) max_diag = std::max(max_diag, wsum_);
-    if (!(max_diag > 0) || std::min(b.hred.min_pivot2(), lin.gred.min_pivot2()) < 1e-14 * max_diag) return;
-    const Mat3 cpp = b.hred.inverse();
+    if (!(max_diag > 0) || std::min(b.hred_inverse.min_pivot2(), lin.gred.min_pivot2()) < 1e-14 * max_diag) return;
+    const Mat3& cpp = b.hred_inverse.inv;
     const Mat3& gi = lin.gred.inv;
     const Mat3& xm = b.xm;
     const Mat3 cmp = -xm * cpp;
@@ -601,9 +396,8 @@ class SingleDipoleSolver final : public SolverBase {
   int cur_i_ = 0, jac_i_ = 1;
   bool eval_valid_ = false, jac_valid_ = false;
   JacobianBlocks blocks_;  // at jac()
-  Cost cost_;
-  Tiny tiny_;
-  typename Tiny::Parameters params_ = Tiny::Parameters::Zero();
+  LmSettings settings_;
+  Vec3 params_ = Vec3::Zero();
 };
 
 }  // namespace
