@@ -150,7 +150,8 @@ if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
       -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_consumer.cmake)
   set_tests_properties(integration_install_consumer PROPERTIES LABELS "integration" TIMEOUT 600)
 
-  # add_subdirectory() use without installing: the library targets only, no tests or install rules.
+  # add_subdirectory() use without installing: the library targets only, no tests or install rules. It
+  # compiles the library again (Release, no compiler cache): 7 to 14 minutes beside other tests.
   add_test(NAME integration_add_subdirectory_consumer
     COMMAND ${CMAKE_COMMAND}
       -DMAGTRACK_SOURCE_DIR=${PROJECT_SOURCE_DIR}
@@ -159,7 +160,7 @@ if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
       -DCMAKE_GENERATOR=${CMAKE_GENERATOR}
       -DCXX=${CMAKE_CXX_COMPILER}
       -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_subdir.cmake)
-  set_tests_properties(integration_add_subdirectory_consumer PROPERTIES LABELS "integration;slow" TIMEOUT 900)
+  set_tests_properties(integration_add_subdirectory_consumer PROPERTIES LABELS "integration;slow" TIMEOUT 1500)
 endif()
 
 # Every marked shell block of README.md and docs/*.md, run as written on the virtual device, and the
