@@ -30,12 +30,16 @@ inline Made& made() {
 }
 }  // namespace scratch_detail
 
+// The running test's folder name: prefix, pid, suite, test.
+inline std::filesystem::path scratch_path(std::string_view prefix) {
+  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+  return std::filesystem::temp_directory_path() /
+         (std::string(prefix) + std::to_string(::getpid()) + "_" + info->test_suite_name() + "_" + info->name());
+}
+
 // A fresh, empty folder for the running test (emptied on every call).
 inline std::filesystem::path test_scratch_dir(std::string_view prefix) {
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  std::filesystem::path dir = std::filesystem::temp_directory_path() /
-                              (std::string(prefix) + std::to_string(::getpid()) + "_" + info->test_suite_name() + "_" +
-                               info->name());
+  const std::filesystem::path dir = scratch_path(prefix);
   std::filesystem::remove_all(dir);
   std::filesystem::create_directories(dir);
   auto& dirs = scratch_detail::made().dirs;
@@ -46,14 +50,12 @@ inline std::filesystem::path test_scratch_dir(std::string_view prefix) {
 // The running test's folder: emptied on the test's first call, kept across its later calls.
 inline std::filesystem::path test_scratch(std::string_view prefix) {
   static std::string made_for;
-  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const std::string test = std::string(prefix) + info->test_suite_name() + "." + info->name();
-  if (made_for != test) {
-    made_for = test;
+  const std::filesystem::path dir = scratch_path(prefix);
+  if (made_for != dir.string()) {
+    made_for = dir.string();
     return test_scratch_dir(prefix);
   }
-  return std::filesystem::temp_directory_path() /
-         (std::string(prefix) + std::to_string(::getpid()) + "_" + info->test_suite_name() + "_" + info->name());
+  return dir;
 }
 
 }  // namespace magtrack::testing
