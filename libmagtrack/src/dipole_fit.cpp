@@ -269,17 +269,12 @@ void DipoleFit::Impl::fill_covariance(const double* x, const MaxMat& inverse, Di
   const int nsi = 6 * p.num_dipoles + 3;
   res.covariance.resize(nsi, nsi);
   if (!p.moment_on_sphere && p.background_model == BackgroundModel::kFree) {
-    // The scaled and SI parameters differ by a unit factor each: scale rows and columns.
-    std::array<double, kMaxFitParameters> unit{};
-    for (int j = 0; j < p.num_dipoles; ++j)
-      for (int i = 0; i < 3; ++i) {
-        unit[static_cast<std::size_t>(6 * j + i)] = 1.0 / kLengthScale;
-        unit[static_cast<std::size_t>(6 * j + 3 + i)] = 1.0 / kMomentScale;
-      }
-    for (int i = 0; i < 3; ++i) unit[static_cast<std::size_t>(6 * p.num_dipoles + i)] = 1.0 / kFieldScale;
-    for (int c = 0; c < nsi; ++c)
-      for (int r = 0; r < nsi; ++r)
-        res.covariance(r, c) = inverse(r, c) * unit[static_cast<std::size_t>(r)] * unit[static_cast<std::size_t>(c)];
+    // The scaled and SI parameters differ by a unit factor per 3-vector: scale the 3x3 blocks.
+    const int blocks = 2 * p.num_dipoles + 1;
+    const auto unit = [&](int b) { return b == blocks - 1 ? 1.0 / kFieldScale : b % 2 == 0 ? 1.0 / kLengthScale : 1.0 / kMomentScale; };
+    for (int bc = 0; bc < blocks; ++bc)
+      for (int br = 0; br < blocks; ++br)
+        res.covariance.block<3, 3>(3 * br, 3 * bc) = inverse.block<3, 3>(3 * br, 3 * bc) * (unit(br) * unit(bc));
   } else {
     // Charts (known |m| or |B0|): propagate through the Jacobian of the SI parameters.
     std::array<Mat32, kMaxDipoles> dmom;

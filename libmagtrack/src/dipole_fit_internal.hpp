@@ -234,6 +234,7 @@ struct Summary {
   bool hit_limit = false;
   double final_cost = 0.0;
   double initial_cost = 0.0;
+  double untaken_decrease = 0.0;  // chi2 decrease the model predicts for levenberg_marquardt's untaken step
 };
 
 using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitParameters, kMaxFitParameters>;
@@ -397,12 +398,16 @@ Summary summary_of(const typename Tiny::Summary& s) {
 // Levenberg-Marquardt on a problem given by its normal equations (the reduced, Kaufman, system of the
 // variable-projection solvers): the method of ceres::TinySolver (Jacobi scaling fixed at the first
 // point, Nielsen's damping update as in Madsen, Nielsen and Tingleff 2004, sec. 3.2, the same
-// termination tests), iterate for iterate, but fed H and the gradient directly: TinySolver takes a
+// termination tests), but fed H and the gradient directly: TinySolver takes a
 // residual vector and Jacobian, so the solvers had to hand it a compressed (NP + 1) x NP system built
 // from a Cholesky factor of H, which it multiplied back out every evaluation.
 //   f.cost(x)                    -> cost2 = |r|^2 at x (infinite where the model is not valid there)
 //   f.normal(x, &h, &grad, &c2)  -> false when x cannot be used; else h = J^T J, grad = J^T r, c2 = |r|^2
 // LinearSolver: compute(A), solve(b) (the damped, scaled system; as TinySolver's).
+// With untaken_step, one more termination test: the predicted decrease (below). When it ends the run,
+// *untaken_step is the step it did not take (else zero), Summary::untaken_decrease its predicted chi2
+// decrease, and *xp is the last evaluated point: a caller that can move its linear parameters with the
+// step (the full Gauss-Newton step) takes it without evaluating.
 struct LmSettings {
   int max_num_iterations = 51;
   double function_tolerance = 0.0, parameter_tolerance = 0.0, gradient_tolerance = 0.0;
@@ -418,7 +423,8 @@ inline LmSettings lm_settings(const DipoleFitOptions& o) {
 }
 
 template <int NP, typename LinearSolver, typename F>
-Summary levenberg_marquardt(const LmSettings& o, F& f, LinearSolver& solver, Eigen::Matrix<double, NP, 1>* xp) {
+Summary levenberg_marquardt(const LmSettings& o, F& f, LinearSolver& solver, Eigen::Matrix<double, NP, 1>* xp,
+                            Eigen::Matrix<double, NP, 1>* untaken_step = nullptr) {
   using Vec = Eigen::Matrix<double, NP, 1>;
   using Sq = Eigen::Matrix<double, NP, NP>;
   Vec& x = *xp;
@@ -439,10 +445,12 @@ Summary levenberg_marquardt(const LmSettings& o, F& f, LinearSolver& solver, Eig
     cost = 0.5 * cost2;
   };
   Summary s;
+  if (untaken_step != nullptr) untaken_step->setZero();
   update();
   s.initial_cost = s.final_cost = cost;
   if (gradient_max < o.gradient_tolerance) return s;
   double u = 1.0 / o.initial_trust_region_radius, v = 2.0;
+  bool model_confirmed = false;  // the last step was accepted and did about what the model predicted
   s.hit_limit = true;
   for (s.iterations = 1; s.iterations < o.max_num_iterations; ++s.iterations) {
     Sq damped = jtj;
@@ -455,11 +463,23 @@ Summary levenberg_marquardt(const LmSettings& o, F& f, LinearSolver& solver, Eig
       s.hit_limit = false;
       break;
     }
+    // The chi-square decrease the model predicts for this step. Below the function tolerance the step
+    // is the last one: the evaluation at x + dx would only confirm that it changed the chi-square by less
+    // than the tolerance, and stop there (LM converges quadratically here: x + dx is within ~1e-4 sigma of
+    // the minimum, x within sqrt(tolerance) = 0.07 sigma). Only when the last step confirmed the model
+    // (accepted, rho > 0.5): after a rejection, damping alone can make the prediction small.
+    const double model_change = step.dot(2.0 * g - jtj * step);
+    if (untaken_step != nullptr && model_confirmed && model_change < o.function_tolerance) {
+      *untaken_step = dx;
+      s.untaken_decrease = model_change;
+      s.hit_limit = false;
+      break;
+    }
     const Vec x_new = x + dx;
     const double cost_new2 = f.cost(x_new.data());
     const double cost_change = 2.0 * cost - cost_new2;
-    const double model_change = step.dot(2.0 * g - jtj * step);
     const double rho = cost_change / model_change;
+    model_confirmed = rho > 0.5;
     if (rho > 0) {
       x = x_new;
       if (std::abs(cost_change) < o.function_tolerance) {

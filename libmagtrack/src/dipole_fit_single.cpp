@@ -15,7 +15,9 @@
 //   accumulated as scalars; 3x3 solves by cofactors (one division) where no factor is needed;
 // - the covariance of all 9 parameters comes from the blocks of the last Jacobian evaluation;
 // - Levenberg-Marquardt (levenberg_marquardt, TinySolver's method) runs on the reduced 3x3 normal
-//   equations directly, so no factor of them is formed during the iterations.
+//   equations directly, so no factor of them is formed during the iterations; its last step, once the
+//   model predicts a chi-square change below the tolerance, is taken as the full Gauss-Newton step in all
+//   9 parameters without a new evaluation (a quarter of the sums of a warm fit).
 // Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
 // searches). The model, estimator and precision are those of the full 9-parameter least squares.
 // First: dipole_fit_internal.hpp configures Eigen, which must precede every Eigen include (Ceres' too).
@@ -170,7 +172,8 @@ class SingleDipoleSolver final : public SolverBase {
     params_ = Vec3(x[0], x[1], x[2]);
     Reduced f{this};
     SpdInverse3 damped;
-    const Summary s = levenberg_marquardt<3>(settings_, f, damped, &params_);
+    Vec3 last_step;
+    const Summary s = levenberg_marquardt<3>(settings_, f, damped, &params_, &last_step);
     const Linear* lin = nullptr;
     if (eval_valid_ && cur().p == params_) {
       lin = &cur();
@@ -180,12 +183,34 @@ class SingleDipoleSolver final : public SolverBase {
       linear_stage(params_);
       lin = &cur();
     }
+    Vec3 m = lin->m, b0 = lin->b0;
+    stepped_ = false;
+    if (!last_step.isZero() && jac_valid_ && lin == &jac() && blocks_.ok) {
+      take_last_step(last_step, &m, &b0);
+      stepped_decrease_ = s.untaken_decrease;
+    }
     for (int i = 0; i < 3; ++i) {
       x[i] = params_[i];
-      x[3 + i] = lin->m[i];
-      if constexpr (kFreeBackground) x[6 + i] = lin->b0[i];
+      x[3 + i] = m[i];
+      if constexpr (kFreeBackground) x[6 + i] = b0[i];
     }
     return s;
+  }
+
+  // The step levenberg_marquardt left untaken (it predicted a chi-square change below the tolerance),
+  // taken as the full Gauss-Newton step from jac(): the linear parameters move with the position as
+  // (dm, dB0) = -X dp, X = G^-1 Hpl^T (see full_inverse), since the gradient in them is zero there. The
+  // solution's chi-square is then the model's (jac()'s less the predicted decrease, an error of third
+  // order in the step), its covariance and unweighted residuals jac()'s (information).
+  void take_last_step(const Vec3& dp, Vec3* m, Vec3* b0) {
+    *m -= blocks_.xm * dp;
+    if constexpr (kFreeBackground) {
+      const Mat3 xb = (blocks_.hpb.transpose() - jac().gmb * blocks_.xm) / wsum_;
+      *b0 -= xb * dp;
+    }
+    params_ += dp;
+    stepped_ = true;
+    stepped_to_ = params_;
   }
 
   // See Solver::information: after solve() the last evaluations stand in for the solution's.
@@ -193,7 +218,7 @@ class SingleDipoleSolver final : public SolverBase {
     const Vec3 p(x[0], x[1], x[2]);
     const Linear* lin = nullptr;
     if (reuse_last && jac_valid_) {
-      if (jac().p == p) {
+      if (jac().p == p || (stepped_ && stepped_to_ == p)) {
         lin = &jac();
       } else if (eval_valid_ && cur().p == p) {
         lin = &cur();
@@ -202,6 +227,7 @@ class SingleDipoleSolver final : public SolverBase {
     out->invertible = false;
     if (lin != nullptr) {
       out->chi2 = lin->cost2;
+      if (stepped_ && stepped_to_ == p) out->chi2 = std::max(0.0, lin->cost2 - stepped_decrease_);
       out->sum_sq = lin->raw;
       if (want_inverse) full_inverse(jac(), blocks_, out);
       return;
@@ -398,6 +424,9 @@ class SingleDipoleSolver final : public SolverBase {
   JacobianBlocks blocks_;  // at jac()
   LmSettings settings_;
   Vec3 params_ = Vec3::Zero();
+  bool stepped_ = false;  // the last solve() took LM's untaken step from jac(), to stepped_to_
+  Vec3 stepped_to_ = Vec3::Zero();
+  double stepped_decrease_ = 0.0;  // the chi2 decrease predicted for that step
 };
 
 }  // namespace

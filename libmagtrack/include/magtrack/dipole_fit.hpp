@@ -86,8 +86,11 @@ struct MAGTRACK_EXPORT DipoleFitOptions {
   double loss_scale = 3.0;  // where the robust loss departs from quadratic, in units of sigma
 
   int max_iterations = 50;
-  // Stop when a step changes the chi-square by less than this. LM converges quadratically here, so the
-  // step that changes chi2 by 1e-2 (a move of 0.1 sigma) lands within ~1e-4 sigma of the minimum.
+  // Stop when a step changes the chi-square by less than this (for the one-magnet fit: when the
+  // Gauss-Newton model, confirmed by the last step, predicts that for the next step, which is then taken
+  // without evaluating it: chi2 is then the model's, residual_rms and the covariance those before it).
+  // LM converges quadratically here, so the step that changes chi2 by 1e-2 (a move of 0.1 sigma) lands
+  // within ~1e-4 sigma of the minimum.
   double function_tolerance = 1e-2;
   double parameter_tolerance = 1e-8;  // relative step size (TinySolver's test)
   double gradient_tolerance = 1e-12;  // max norm of the scaled gradient
