@@ -13,8 +13,8 @@ set(_src "${CMAKE_CURRENT_SOURCE_DIR}/src")
 set(MAGTRACK_CORE_SOURCES
   calibration.cpp calibration_file.cpp calibration_precision.cpp calibration_solve.cpp calibration_temperature.cpp
   dipole_fit.cpp dipole_fit_lm.cpp dipole_fit_single.cpp dipole_fit_varpro.cpp dipole_model.cpp files.cpp frame_decoder.cpp
-  geometry.cpp json_parse.cpp magnet_model.cpp motion_filter.cpp multi_tracker.cpp precision.cpp sim.cpp sim_cylinder.cpp
-  sim_device.cpp sim_scene.cpp tracker.cpp version.cpp)
+  geometry.cpp grid_projection.cpp json_parse.cpp magnet_model.cpp motion_filter.cpp multi_tracker.cpp precision.cpp
+  sim.cpp sim_cylinder.cpp sim_device.cpp sim_scene.cpp tracker.cpp version.cpp)
 set(MAGTRACK_IO_SOURCES
   device_client.cpp dfu.cpp dfu_usb.cpp fd_transports.cpp file_transport.cpp pose_output.cpp pose_publisher.cpp
   recording_reader.cpp recording_replay.cpp

@@ -10,6 +10,7 @@
 #include <utility>
 #include <vector>
 
+#include "grid_projection.hpp"
 #include "magtrack/error.hpp"
 
 namespace magtrack {
@@ -111,7 +112,7 @@ struct Tracker::Impl {
     int first = 0, nx = 0, ny = 0, nz = 0;
     int sensor = -1;           // near-field block: the sensor it surrounds; -1: the main grid
     double reach_mm = 0.0;     // near-field block: its farthest point from that sensor
-    int proj_first = 0, proj_end = 0;  // its points' range in proj_points
+    int proj_first = 0, proj_end = 0;  // its points' slots in proj_points (first: a panel's first)
   };
   std::vector<Block> blocks;
   std::vector<int> point_block;  // block of each grid point
@@ -121,25 +122,25 @@ struct Tracker::Impl {
   std::vector<double> grid_chi2;
   // Precomputed linear stage for frames in which every sensor is used (the usual case): for usable
   // point g, with a_g = L_g L_g^T the 3x3 normal matrix of the moment (B0 eliminated) and R_g the 3 x 3K
-  // map from the readings b to its right-hand side, P_g = L_g^-1 R_g (rows 3g'..3g'+2 of proj, g' the
-  // point's index in proj_points), so that the linear stage's residual is chi2_g = c(b) - |P_g b|^2
+  // map from the readings b to its right-hand side, P_g = L_g^-1 R_g (in grid_panels, at the point's
+  // slot in proj_points), so that the linear stage's residual is chi2_g = c(b) - |P_g b|^2
   // with c(b) = sum s |b|^2 - |sum s b|^2 / sum s (free B0; with a fixed B0, b - B0 and no second term):
   // one matrix-vector product for the whole grid. Empty when the array is too large for it.
-  std::vector<int> proj_points;
-  std::vector<int> proj_row;  // per grid point: its index in proj_points, -1 when it has none
-  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> proj;
-  Eigen::VectorXd proj_b, proj_z;
+  std::vector<int> proj_points;  // per slot: its grid point, -1 for a slot that pads a block's last panel
+  std::vector<int> proj_row;     // per grid point: its slot in proj_points, -1 when it has none
+  tracker_detail::ProjectionPanels grid_panels;
+  Eigen::VectorXd proj_b;
+  std::vector<double> slot_z2;  // per slot: |P_g b|^2 (scratch of grid_residuals)
   int active_sensors = 0;  // sensors with a positive weight
   std::vector<std::pair<double, int>> minima;
   std::size_t usable_points = 0;
   // The first stage's lattice: every other level of the main grid on each axis (its last level always
-  // included), as main-grid point indices, x fastest; its shape and chi2.
+  // included), as main-grid point indices, x fastest, and their chi2.
   std::vector<int> coarse_points;
-  int coarse_n[3] = {0, 0, 0};
   std::vector<double> coarse_chi2;
-  // The coarse lattice's rows of proj, contiguous (zero rows where a point has none), and its product.
-  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> coarse_proj;
-  Eigen::VectorXd coarse_z;
+  // The coarse lattice's P_g, one slot per lattice point (zeros where a point has none), and |P_g b|^2.
+  tracker_detail::ProjectionPanels coarse_panels;
+  std::vector<double> coarse_z2;
   std::vector<std::uint8_t> block_active;  // per block: searched on this frame (choose_blocks)
   std::vector<double> sensor_deviation;    // per sensor, scratch of choose_blocks (uT)
 
@@ -243,53 +244,75 @@ struct Tracker::Impl {
     blocks.push_back(b);
   }
 
-  // Fills proj / proj_points (see their comment), for the frames in which all weighted sensors are used.
+  // Fills grid_panels / proj_points (see their comment), for the frames in which all weighted sensors
+  // are used. Each block's points take consecutive slots from a panel's first, so that a block is
+  // searched by whole panels.
   void precompute_projection() {
     std::vector<int> act;
     for (std::size_t i = 0; i < k; ++i)
       if (sensor_s[i] > 0) act.push_back(static_cast<int>(i));
     active_sensors = static_cast<int>(act.size());
-    const auto cols = static_cast<Eigen::Index>(3 * act.size());
+    const int cols = static_cast<int>(3 * act.size());
     // Memory cap: 32 MB of doubles (the paper array's grid needs 1.4 MB).
-    if (static_cast<double>(usable_points) * 3.0 * static_cast<double>(cols) > 4e6 || act.empty()) return;
-    proj.resize(static_cast<Eigen::Index>(3 * usable_points), cols);
-    proj_row.assign(grid_mm.size(), -1);
-    proj_points.reserve(usable_points);
-    Eigen::Matrix3Xd r(3, cols);
+    if (static_cast<double>(usable_points) * 3.0 * cols > 4e6 || act.empty()) return;
+    std::vector<Eigen::Matrix3Xd> pg(grid_mm.size());  // empty where the point has none
     std::vector<Eigen::Matrix3d> dm(act.size());
-    for (std::size_t g = 0; g < grid_mm.size(); ++g) {
-      Block& blk = blocks[static_cast<std::size_t>(point_block[g])];
-      if (static_cast<int>(g) == blk.first) blk.proj_first = blk.proj_end = static_cast<int>(proj_points.size());
-      if (grid_usable[g] == 0) continue;
-      Eigen::Matrix3d mm = Eigen::Matrix3d::Zero(), pm = Eigen::Matrix3d::Zero();
-      double s_sum = 0.0;
-      for (std::size_t u = 0; u < act.size(); ++u) {
-        const double sw = sensor_s[static_cast<std::size_t>(act[u])];
-        dm[u] = moment_matrix(sensor_mm[static_cast<std::size_t>(act[u])] - grid_mm[g]);
-        mm.noalias() += sw * (dm[u] * dm[u]);
-        pm += sw * dm[u];
-        s_sum += sw;
+    Eigen::Matrix3Xd r(3, cols);
+    int count = 0;
+    for (std::size_t g = 0; g < grid_mm.size(); ++g)
+      if (grid_usable[g] != 0 && point_projection(grid_mm[g], act, &dm, &r, &pg[g])) ++count;
+    if (count == 0) return;
+    constexpr int kLanes = tracker_detail::ProjectionPanels::kLanes;
+    auto pad_to_panel = [&] {
+      while (proj_points.size() % kLanes != 0) proj_points.push_back(-1);
+    };
+    proj_row.assign(grid_mm.size(), -1);
+    for (Block& blk : blocks) {
+      pad_to_panel();
+      blk.proj_first = static_cast<int>(proj_points.size());
+      for (int g = blk.first; g < blk.first + blk.nx * blk.ny * blk.nz; ++g) {
+        if (pg[static_cast<std::size_t>(g)].cols() == 0) continue;
+        proj_row[static_cast<std::size_t>(g)] = static_cast<int>(proj_points.size());
+        proj_points.push_back(g);
       }
-      Eigen::Matrix3d a = mm;
-      if (!background_fixed()) a.noalias() -= (pm * pm) / s_sum;
-      const Eigen::LLT<Eigen::Matrix3d> llt(a);
-      if (llt.info() != Eigen::Success) continue;
-      for (std::size_t u = 0; u < act.size(); ++u) {
-        const double sw = sensor_s[static_cast<std::size_t>(act[u])];
-        Eigen::Matrix3d block = sw * dm[u];
-        if (!background_fixed()) block -= pm * (sw / s_sum);
-        r.middleCols<3>(static_cast<Eigen::Index>(3 * u)) = block;
-      }
-      const Eigen::Matrix3Xd pg = llt.matrixL().solve(r);
-      if (!pg.allFinite()) continue;
-      proj.middleRows<3>(static_cast<Eigen::Index>(3 * proj_points.size())) = pg;
-      proj_row[g] = static_cast<int>(proj_points.size());
-      proj_points.push_back(static_cast<int>(g));
       blk.proj_end = static_cast<int>(proj_points.size());
     }
-    proj.conservativeResize(static_cast<Eigen::Index>(3 * proj_points.size()), cols);
+    pad_to_panel();
+    grid_panels.reset(static_cast<int>(proj_points.size()), cols);
+    for (std::size_t slot = 0; slot < proj_points.size(); ++slot)
+      if (proj_points[slot] >= 0)
+        grid_panels.set(static_cast<int>(slot), pg[static_cast<std::size_t>(proj_points[slot])]);
+    slot_z2.assign(proj_points.size(), 0.0);
     proj_b.setZero(cols);
-    proj_z.setZero(proj.rows());
+  }
+
+  // P = L^-1 R at grid position p (mm) over the sensors `act` (see proj_points); false when singular.
+  // dm, r: scratch.
+  bool point_projection(const Eigen::Vector3d& p, const std::vector<int>& act, std::vector<Eigen::Matrix3d>* dm,
+                        Eigen::Matrix3Xd* r, Eigen::Matrix3Xd* out) const {
+    Eigen::Matrix3d mm = Eigen::Matrix3d::Zero(), pm = Eigen::Matrix3d::Zero();
+    double s_sum = 0.0;
+    for (std::size_t u = 0; u < act.size(); ++u) {
+      const double sw = sensor_s[static_cast<std::size_t>(act[u])];
+      (*dm)[u] = moment_matrix(sensor_mm[static_cast<std::size_t>(act[u])] - p);
+      mm.noalias() += sw * ((*dm)[u] * (*dm)[u]);
+      pm += sw * (*dm)[u];
+      s_sum += sw;
+    }
+    Eigen::Matrix3d a = mm;
+    if (!background_fixed()) a.noalias() -= (pm * pm) / s_sum;
+    const Eigen::LLT<Eigen::Matrix3d> llt(a);
+    if (llt.info() != Eigen::Success) return false;
+    for (std::size_t u = 0; u < act.size(); ++u) {
+      const double sw = sensor_s[static_cast<std::size_t>(act[u])];
+      Eigen::Matrix3d block = sw * (*dm)[u];
+      if (!background_fixed()) block -= pm * (sw / s_sum);
+      r->middleCols<3>(static_cast<Eigen::Index>(3 * u)) = block;
+    }
+    Eigen::Matrix3Xd pg = llt.matrixL().solve(*r);
+    if (!pg.allFinite()) return false;
+    *out = std::move(pg);
+    return true;
   }
 
   // dB/dm of a dipole at distance d (mm) in the scaled units: c (3 d d^T / r^5 - I / r^3).
@@ -308,27 +331,24 @@ struct Tracker::Impl {
     for (int a = 0; a < 3; ++a) {
       for (int i = 0; i < shape[a]; i += 2) levels[a].push_back(i);
       if (levels[a].back() != shape[a] - 1) levels[a].push_back(shape[a] - 1);
-      coarse_n[a] = static_cast<int>(levels[a].size());
     }
     for (int l : levels[2])
       for (int j : levels[1])
         for (int i : levels[0]) coarse_points.push_back(b.first + (l * b.ny + j) * b.nx + i);
     coarse_chi2.assign(coarse_points.size(), kInf);
-    if (proj_points.empty()) return;
-    const auto rows = static_cast<Eigen::Index>(3 * coarse_points.size());
-    coarse_proj.setZero(rows, proj.cols());
-    coarse_z.setZero(rows);
+    if (grid_panels.empty()) return;
+    coarse_panels.reset(static_cast<int>(coarse_points.size()), grid_panels.columns());
     for (std::size_t n = 0; n < coarse_points.size(); ++n) {
-      const int row = proj_row[static_cast<std::size_t>(coarse_points[n])];
-      if (row >= 0)
-        coarse_proj.middleRows<3>(3 * static_cast<Eigen::Index>(n)) = proj.middleRows<3>(3 * static_cast<Eigen::Index>(row));
+      const int slot = proj_row[static_cast<std::size_t>(coarse_points[n])];
+      if (slot >= 0) coarse_panels.copy(static_cast<int>(n), grid_panels, slot);
     }
+    coarse_z2.assign(static_cast<std::size_t>(coarse_panels.panels() * tracker_detail::ProjectionPanels::kLanes), 0.0);
   }
 
   // Loads the readings into proj_b and returns c(b) (see proj); false (and no load) when the
   // precomputed projection does not apply to the frame (not every weighted sensor valid).
   bool load_projection(double* c) {
-    if (proj_points.empty() || used_count != active_sensors) return false;
+    if (grid_panels.empty() || used_count != active_sensors) return false;
     const Eigen::Vector3d bfix(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
     double bb = 0.0, s_sum = 0.0;
     Eigen::Vector3d sb = Eigen::Vector3d::Zero();
@@ -345,17 +365,15 @@ struct Tracker::Impl {
     return true;
   }
 
-  // The first stage: the linear stage on the coarse lattice, its best local minimum (26 neighbours on
-  // the lattice) refined by the full fit. True when that fit is acceptable; most frames end here, at
+  // The first stage: the linear stage on the coarse lattice, its best local minimum refined by the full
+  // fit. True when that fit is acceptable; most frames end here, at
   // about a twentieth of the whole grid's cost.
   bool coarse_search(const FieldFrame& frame, int* fits, bool* have) {
     double c = 0.0;
     if (load_projection(&c)) {
-      coarse_z.noalias() = coarse_proj * proj_b;
-      for (std::size_t n = 0; n < coarse_points.size(); ++n) {
-        const double z2 = coarse_z.segment<3>(3 * static_cast<Eigen::Index>(n)).squaredNorm();
-        coarse_chi2[n] = z2 > 0 ? c - z2 : kInf;
-      }
+      coarse_panels.squared_norms(0, coarse_panels.panels(), proj_b.data(), coarse_z2.data());
+      for (std::size_t n = 0; n < coarse_points.size(); ++n)
+        coarse_chi2[n] = coarse_z2[n] > 0 ? c - coarse_z2[n] : kInf;
     } else {
       for (std::size_t n = 0; n < coarse_points.size(); ++n) {
         const auto g = static_cast<std::size_t>(coarse_points[n]);
@@ -364,25 +382,11 @@ struct Tracker::Impl {
         coarse_chi2[n] = grid_usable[g] != 0 && linear_solve(grid_mm[g], &m, &b0, &chi2) && m.squaredNorm() > 0 ? chi2 : kInf;
       }
     }
-    const int nx = coarse_n[0], ny = coarse_n[1], nz = coarse_n[2];
+    // The best local minimum (26 neighbours on the lattice) is the lowest point: no neighbour is below it.
     int best = -1;
-    for (int l = 0; l < nz; ++l)
-      for (int j = 0; j < ny; ++j)
-        for (int i = 0; i < nx; ++i) {
-          const int idx = (l * ny + j) * nx + i;
-          const double v = coarse_chi2[static_cast<std::size_t>(idx)];
-          if (!(v < kInf) || (best >= 0 && v >= coarse_chi2[static_cast<std::size_t>(best)])) continue;
-          bool minimum = true;
-          for (int dl = -1; dl <= 1 && minimum; ++dl)
-            for (int dj = -1; dj <= 1 && minimum; ++dj)
-              for (int di = -1; di <= 1 && minimum; ++di) {
-                const int ii = i + di, jj = j + dj, ll = l + dl;
-                if ((di == 0 && dj == 0 && dl == 0) || ii < 0 || jj < 0 || ll < 0 || ii >= nx || jj >= ny || ll >= nz)
-                  continue;
-                minimum = coarse_chi2[static_cast<std::size_t>((ll * ny + jj) * nx + ii)] >= v;
-              }
-          if (minimum) best = idx;
-        }
+    for (std::size_t n = 0; n < coarse_points.size(); ++n)
+      if (coarse_chi2[n] < kInf && (best < 0 || coarse_chi2[n] < coarse_chi2[static_cast<std::size_t>(best)]))
+        best = static_cast<int>(n);
     if (best < 0) return false;
     grid_seed(static_cast<std::size_t>(coarse_points[static_cast<std::size_t>(best)]));
     return refine(frame, have, fits, &scratch);
@@ -429,16 +433,17 @@ struct Tracker::Impl {
     std::fill(grid_chi2.begin(), grid_chi2.end(), kInf);
     double c = 0.0;
     if (load_projection(&c)) {
+      constexpr int kLanes = tracker_detail::ProjectionPanels::kLanes;
       for (std::size_t n = 0; n < blocks.size(); ++n) {
         if (block_active[n] == 0) continue;
         const Block& b = blocks[n];
-        const Eigen::Index rows = 3 * static_cast<Eigen::Index>(b.proj_end - b.proj_first);
-        if (rows == 0) continue;
-        const Eigen::Index row0 = 3 * static_cast<Eigen::Index>(b.proj_first);
-        proj_z.segment(row0, rows).noalias() = proj.middleRows(row0, rows) * proj_b;
+        const int first_panel = b.proj_first / kLanes, end_panel = (b.proj_end + kLanes - 1) / kLanes;
+        grid_panels.squared_norms(first_panel, end_panel, proj_b.data(),
+                                  slot_z2.data() + static_cast<std::ptrdiff_t>(first_panel) * kLanes);
         for (int p = b.proj_first; p < b.proj_end; ++p) {
-          const double z2 = proj_z.segment<3>(3 * static_cast<Eigen::Index>(p)).squaredNorm();
-          if (z2 > 0) grid_chi2[static_cast<std::size_t>(proj_points[static_cast<std::size_t>(p)])] = c - z2;
+          const double z2 = slot_z2[static_cast<std::size_t>(p)];
+          const int g = proj_points[static_cast<std::size_t>(p)];
+          if (g >= 0 && z2 > 0) grid_chi2[static_cast<std::size_t>(g)] = c - z2;
         }
       }
       return;
