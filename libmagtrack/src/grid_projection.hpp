@@ -1,8 +1,8 @@
 // The cold-start grid's precomputed linear stage (tracker.cpp): per grid point g a 3 x n matrix P_g
 // (n = 3 K readings) with chi2_g = c(b) - |P_g b|^2. Stored in panels of kLanes points, structure of
 // arrays, so that |P_g b|^2 for a panel is a few vector multiply-adds per reading instead of one
-// short dot product per row (the row-major matrix-vector product was a third of a cold start).
-// Not installed.
+// short dot product per row (the row-major matrix-vector product was a third of a cold start); and,
+// for single points, each P_g also row-major. Not installed.
 #pragma once
 
 #include <Eigen/Core>
@@ -26,6 +26,8 @@ class ProjectionPanels {
   // |P_g b|^2 of the points in slots [first_panel, end_panel) * kLanes into z2[0 ..), one per slot
   // (0 for slots without a matrix). b: `columns()` readings.
   void squared_norms(int first_panel, int end_panel, const double* b, double* z2) const;
+  // P_g b of the point in `slot`.
+  Eigen::Vector3d project(int slot, const double* b) const;
 
   int columns() const { return columns_; }
   int panels() const { return panels_; }
@@ -41,6 +43,7 @@ class ProjectionPanels {
   int columns_ = 0;
   int panels_ = 0;
   std::vector<double> data_;
+  std::vector<double> rows_;  // per slot, P_g row-major
 };
 
 }  // namespace magtrack::tracker_detail

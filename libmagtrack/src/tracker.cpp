@@ -129,15 +129,20 @@ struct Tracker::Impl {
   std::vector<int> proj_points;  // per slot: its grid point, -1 for a slot that pads a block's last panel
   std::vector<int> proj_row;     // per grid point: its slot in proj_points, -1 when it has none
   tracker_detail::ProjectionPanels grid_panels;
-  Eigen::VectorXd proj_b;
+  // Per slot, the linear stage's solution from z = P_g b: moment m = M_g z (M_g = L_g^-T) and background
+  // B0 = mean(b) + N_g z (N_g = -sum(s D) M_g / sum s; 0 with a fixed background).
+  std::vector<Eigen::Matrix3d> slot_moment_map, slot_background_map;
+  Eigen::VectorXd proj_b;       // the frame's readings (uT, the fixed background subtracted)
+  double proj_c = 0.0;          // their c(b)
+  Eigen::Vector3d proj_mean = Eigen::Vector3d::Zero();  // their weighted mean (0 for a fixed background)
+  bool projection_loaded = false;  // proj_b and the two above hold this frame's (load_projection)
   std::vector<double> slot_z2;  // per slot: |P_g b|^2 (scratch of grid_residuals)
   int active_sensors = 0;  // sensors with a positive weight
   std::vector<std::pair<double, int>> minima;
   std::size_t usable_points = 0;
   // The first stage's lattice: every other level of the main grid on each axis (its last level always
-  // included), as main-grid point indices, x fastest, and their chi2.
+  // included), as main-grid point indices, x fastest.
   std::vector<int> coarse_points;
-  std::vector<double> coarse_chi2;
   // The coarse lattice's P_g, one slot per lattice point (zeros where a point has none), and |P_g b|^2.
   tracker_detail::ProjectionPanels coarse_panels;
   std::vector<double> coarse_z2;
@@ -255,7 +260,7 @@ struct Tracker::Impl {
     const int cols = static_cast<int>(3 * act.size());
     // Memory cap: 32 MB of doubles (the paper array's grid needs 1.4 MB).
     if (static_cast<double>(usable_points) * 3.0 * cols > 4e6 || act.empty()) return;
-    std::vector<Eigen::Matrix3Xd> pg(grid_mm.size());  // empty where the point has none
+    std::vector<PointProjection> pg(grid_mm.size());  // p empty where the point has none
     std::vector<Eigen::Matrix3d> dm(act.size());
     Eigen::Matrix3Xd r(3, cols);
     int count = 0;
@@ -271,7 +276,7 @@ struct Tracker::Impl {
       pad_to_panel();
       blk.proj_first = static_cast<int>(proj_points.size());
       for (int g = blk.first; g < blk.first + blk.nx * blk.ny * blk.nz; ++g) {
-        if (pg[static_cast<std::size_t>(g)].cols() == 0) continue;
+        if (pg[static_cast<std::size_t>(g)].p.cols() == 0) continue;
         proj_row[static_cast<std::size_t>(g)] = static_cast<int>(proj_points.size());
         proj_points.push_back(g);
       }
@@ -279,17 +284,28 @@ struct Tracker::Impl {
     }
     pad_to_panel();
     grid_panels.reset(static_cast<int>(proj_points.size()), cols);
-    for (std::size_t slot = 0; slot < proj_points.size(); ++slot)
-      if (proj_points[slot] >= 0)
-        grid_panels.set(static_cast<int>(slot), pg[static_cast<std::size_t>(proj_points[slot])]);
+    slot_moment_map.assign(proj_points.size(), Eigen::Matrix3d::Zero());
+    slot_background_map.assign(proj_points.size(), Eigen::Matrix3d::Zero());
+    for (std::size_t slot = 0; slot < proj_points.size(); ++slot) {
+      if (proj_points[slot] < 0) continue;
+      const PointProjection& point = pg[static_cast<std::size_t>(proj_points[slot])];
+      grid_panels.set(static_cast<int>(slot), point.p);
+      slot_moment_map[slot] = point.moment_map;
+      slot_background_map[slot] = point.background_map;
+    }
     slot_z2.assign(proj_points.size(), 0.0);
     proj_b.setZero(cols);
   }
 
-  // P = L^-1 R at grid position p (mm) over the sensors `act` (see proj_points); false when singular.
-  // dm, r: scratch.
+  struct PointProjection {
+    Eigen::Matrix3Xd p;  // P_g
+    Eigen::Matrix3d moment_map, background_map;  // M_g, N_g (see slot_moment_map)
+  };
+
+  // P = L^-1 R and the maps to m and B0 at grid position p (mm) over the sensors `act` (see
+  // proj_points); false when singular. dm, r: scratch.
   bool point_projection(const Eigen::Vector3d& p, const std::vector<int>& act, std::vector<Eigen::Matrix3d>* dm,
-                        Eigen::Matrix3Xd* r, Eigen::Matrix3Xd* out) const {
+                        Eigen::Matrix3Xd* r, PointProjection* out) const {
     Eigen::Matrix3d mm = Eigen::Matrix3d::Zero(), pm = Eigen::Matrix3d::Zero();
     double s_sum = 0.0;
     for (std::size_t u = 0; u < act.size(); ++u) {
@@ -310,8 +326,13 @@ struct Tracker::Impl {
       r->middleCols<3>(static_cast<Eigen::Index>(3 * u)) = block;
     }
     Eigen::Matrix3Xd pg = llt.matrixL().solve(*r);
-    if (!pg.allFinite()) return false;
-    *out = std::move(pg);
+    const Eigen::Matrix3d moment_map = llt.matrixU().solve(Eigen::Matrix3d::Identity());  // L^-T
+    const Eigen::Matrix3d background_map =
+        background_fixed() ? Eigen::Matrix3d::Zero() : Eigen::Matrix3d(-(pm * moment_map) / s_sum);
+    if (!pg.allFinite() || !moment_map.allFinite() || !background_map.allFinite()) return false;
+    out->p = std::move(pg);
+    out->moment_map = moment_map;
+    out->background_map = background_map;
     return true;
   }
 
@@ -335,7 +356,6 @@ struct Tracker::Impl {
     for (int l : levels[2])
       for (int j : levels[1])
         for (int i : levels[0]) coarse_points.push_back(b.first + (l * b.ny + j) * b.nx + i);
-    coarse_chi2.assign(coarse_points.size(), kInf);
     if (grid_panels.empty()) return;
     coarse_panels.reset(static_cast<int>(coarse_points.size()), grid_panels.columns());
     for (std::size_t n = 0; n < coarse_points.size(); ++n) {
@@ -345,8 +365,9 @@ struct Tracker::Impl {
     coarse_z2.assign(static_cast<std::size_t>(coarse_panels.panels() * tracker_detail::ProjectionPanels::kLanes), 0.0);
   }
 
-  // Loads the readings into proj_b and returns c(b) (see proj); false (and no load) when the
-  // precomputed projection does not apply to the frame (not every weighted sensor valid).
+  // Loads the readings into proj_b, proj_c and proj_mean and returns c(b) (see proj_points); false (and
+  // no load) when the precomputed projection does not apply to the frame (not every weighted sensor
+  // valid).
   bool load_projection(double* c) {
     if (grid_panels.empty() || used_count != active_sensors) return false;
     const Eigen::Vector3d bfix(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
@@ -362,34 +383,116 @@ struct Tracker::Impl {
       s_sum += sw;
     }
     *c = background_fixed() ? bb : bb - sb.squaredNorm() / s_sum;
+    proj_c = *c;
+    proj_mean = background_fixed() ? Eigen::Vector3d::Zero() : Eigen::Vector3d(sb / s_sum);
+    projection_loaded = true;
     return true;
   }
 
   // The first stage: the linear stage on the coarse lattice, its best local minimum refined by the full
-  // fit. True when that fit is acceptable; most frames end here, at
-  // about a twentieth of the whole grid's cost.
+  // fit. True when that fit is acceptable; most frames end here, at about a twentieth of the whole grid's
+  // cost. The best local minimum (26 neighbours on the lattice) is the lowest point: no neighbour is
+  // below it.
   bool coarse_search(const FieldFrame& frame, int* fits, bool* have) {
     double c = 0.0;
-    if (load_projection(&c)) {
-      coarse_panels.squared_norms(0, coarse_panels.panels(), proj_b.data(), coarse_z2.data());
-      for (std::size_t n = 0; n < coarse_points.size(); ++n)
-        coarse_chi2[n] = coarse_z2[n] > 0 ? c - coarse_z2[n] : kInf;
-    } else {
-      for (std::size_t n = 0; n < coarse_points.size(); ++n) {
-        const auto g = static_cast<std::size_t>(coarse_points[n]);
-        Eigen::Vector3d m, b0;
-        double chi2 = 0.0;
-        coarse_chi2[n] = grid_usable[g] != 0 && linear_solve(grid_mm[g], &m, &b0, &chi2) && m.squaredNorm() > 0 ? chi2 : kInf;
+    if (!load_projection(&c)) return coarse_search_unprojected(frame, fits, have);
+    // The lowest chi2 = c - |P b|^2 is the largest |P b|^2 (0: no projection).
+    coarse_panels.squared_norms(0, coarse_panels.panels(), proj_b.data(), coarse_z2.data());
+    int best = -1;
+    double largest = 0.0;
+    for (std::size_t n = 0; n < coarse_points.size(); ++n)
+      if (coarse_z2[n] > largest) {
+        largest = coarse_z2[n];
+        best = static_cast<int>(n);
+      }
+    if (best < 0) return false;
+    // On to the main grid's nearest minimum and between its points: the fit from there takes about
+    // 3.5 iterations instead of 4.2 (from the lattice point, one in twenty took 8 or more).
+    double v = c - largest;
+    double faces[3][2];
+    const int g = descend(coarse_points[static_cast<std::size_t>(best)], &v, faces);
+    grid_seed_at(static_cast<std::size_t>(g), vertex(g, v, faces));
+    return refine(frame, have, fits, *have ? &scratch : &cold_best);
+  }
+
+  // coarse_search for a frame without the precomputed projection: a linear solve per lattice point.
+  bool coarse_search_unprojected(const FieldFrame& frame, int* fits, bool* have) {
+    int best = -1;
+    double lowest = kInf;
+    for (std::size_t n = 0; n < coarse_points.size(); ++n) {
+      const auto g = static_cast<std::size_t>(coarse_points[n]);
+      Eigen::Vector3d m, b0;
+      double chi2 = 0.0;
+      if (grid_usable[g] != 0 && linear_solve(grid_mm[g], &m, &b0, &chi2) && m.squaredNorm() > 0 && chi2 < lowest) {
+        lowest = chi2;
+        best = static_cast<int>(n);
       }
     }
-    // The best local minimum (26 neighbours on the lattice) is the lowest point: no neighbour is below it.
-    int best = -1;
-    for (std::size_t n = 0; n < coarse_points.size(); ++n)
-      if (coarse_chi2[n] < kInf && (best < 0 || coarse_chi2[n] < coarse_chi2[static_cast<std::size_t>(best)]))
-        best = static_cast<int>(n);
     if (best < 0) return false;
     grid_seed(static_cast<std::size_t>(coarse_points[static_cast<std::size_t>(best)]));
-    return refine(frame, have, fits, &scratch);
+    return refine(frame, have, fits, *have ? &scratch : &cold_best);
+  }
+
+  // The linear stage's chi2 at main-grid point g from its projection (kInf without one).
+  double point_chi2(int g) const {
+    const int slot = proj_row[static_cast<std::size_t>(g)];
+    if (slot < 0) return kInf;
+    const double z2 = grid_panels.project(slot, proj_b.data()).squaredNorm();
+    return z2 > 0 ? proj_c - z2 : kInf;
+  }
+
+  // Steepest descent over the main grid's face neighbours from point g (chi2 *v) to one without a lower
+  // face neighbour (at most kMaxSteps steps): that point, its chi2 in *v and its neighbours' in
+  // faces[axis][0] (below) and [1] (above), kInf past the grid's edge or without a projection.
+  int descend(int g, double* v, double faces[3][2]) const {
+    constexpr int kMaxSteps = 8;
+    const Block& b = blocks.front();
+    const int n[3] = {b.nx, b.ny, b.nz}, stride[3] = {1, b.nx, b.nx * b.ny};
+    int previous = -1;  // the point the last step left, whose chi2 is known
+    double previous_chi2 = kInf;
+    for (int step = 0;; ++step) {
+      const auto& ijk = point_ijk[static_cast<std::size_t>(g)];
+      int next = -1;
+      double low = *v;
+      for (int a = 0; a < 3; ++a)
+        for (int side = 0; side < 2; ++side) {
+          const int i = ijk[static_cast<std::size_t>(a)] + (side == 1 ? 1 : -1);
+          const int neighbour = g + (side == 1 ? 1 : -1) * stride[a];
+          double& f = faces[a][side];
+          f = i < 0 || i >= n[a] ? kInf : neighbour == previous ? previous_chi2 : point_chi2(neighbour);
+          if (f < low) {
+            low = f;
+            next = neighbour;
+          }
+        }
+      if (next < 0 || step == kMaxSteps) return g;
+      previous = g;
+      previous_chi2 = *v;
+      g = next;
+      *v = low;
+    }
+  }
+
+  // The seed position about main-grid point g (chi2 v, face neighbours' faces): per axis, the vertex of
+  // the parabola through log chi2 at g and its two neighbours, at most half way to one. In log chi2: the
+  // residual falls off as a power of the distance from the minimum, which a parabola in chi2 overshoots.
+  Eigen::Vector3d vertex(int g, double v, const double faces[3][2]) const {
+    const Block& b = blocks.front();
+    const int n[3] = {b.nx, b.ny, b.nz}, stride[3] = {1, b.nx, b.nx * b.ny};
+    Eigen::Vector3d p = grid_mm[static_cast<std::size_t>(g)];
+    if (!(v > 0)) return p;
+    const double lv = std::log(v);
+    for (int a = 0; a < 3; ++a) {
+      const double below = faces[a][0], above = faces[a][1];
+      if (!(below > 0 && above > 0 && below < kInf && above < kInf)) continue;
+      const double pitch = (grid_mm[static_cast<std::size_t>(b.first + (n[a] - 1) * stride[a])][a] -
+                            grid_mm[static_cast<std::size_t>(b.first)][a]) / (n[a] - 1);
+      const double lb = std::log(below), la = std::log(above);
+      const double curvature = lb - 2.0 * lv + la;
+      if (!(curvature > 0)) continue;
+      p[a] += std::clamp(0.5 * (lb - la) / curvature, -0.5, 0.5) * pitch;
+    }
+    return p;
   }
 
   // Chooses the grid blocks to search on the loaded frame (block_active); true when a block was left out.
@@ -469,11 +572,24 @@ struct Tracker::Impl {
   }
 
   // Seed from the linear stage at grid point g.
-  void grid_seed(std::size_t g) {
+  void grid_seed(std::size_t g) { grid_seed_at(g, grid_mm[g]); }
+
+  // Seed at position p (mm) with the moment and background of the linear stage at grid point g (from
+  // the precomputed projection when loaded: no solve).
+  void grid_seed_at(std::size_t g, const Eigen::Vector3d& p) {
     Eigen::Vector3d m = Eigen::Vector3d::Zero(), b0 = Eigen::Vector3d::Zero();
-    double c = 0.0;
-    linear_solve(grid_mm[g], &m, &b0, &c);
-    make_seed(grid_mm[g], m, b0);
+    const int slot = projection_loaded ? proj_row[g] : -1;
+    if (slot >= 0) {
+      const auto s = static_cast<std::size_t>(slot);
+      const Eigen::Vector3d z = grid_panels.project(slot, proj_b.data());
+      m = slot_moment_map[s] * z;
+      b0 = proj_mean + slot_background_map[s] * z +
+           Eigen::Vector3d(fixed_background_uT(0), fixed_background_uT(1), fixed_background_uT(2));
+    } else {
+      double c = 0.0;
+      linear_solve(grid_mm[g], &m, &b0, &c);
+    }
+    make_seed(p, m, b0);
   }
 
   double thr(int dof) const {
@@ -509,6 +625,7 @@ struct Tracker::Impl {
   // Fills used / b_uT; false when the frame cannot be fitted.
   bool load(const FieldFrame& frame) {
     used_count = 0;
+    projection_loaded = false;
     if (frame.valid.size() != k || static_cast<std::size_t>(frame.field.cols()) != k || frame.field.rows() != 3)
       return false;
     for (std::size_t i = 0; i < k; ++i) {
@@ -639,12 +756,13 @@ struct Tracker::Impl {
     seed.background = b0_uT / kMicro;
   }
 
-  // Refines the current seed; keeps the best in cold_best. Returns the fit's acceptability.
+  // Refines the current seed; keeps the best in cold_best. Returns the fit's acceptability. `out` may be
+  // cold_best itself when there is no best yet (no copy).
   bool refine(const FieldFrame& frame, bool* have, int* fits, DipoleFitResult* out) {
     fit.fit(frame, seed, out);
     ++*fits;
     if (!*have || better(*out, cold_best)) {
-      cold_best = *out;
+      if (out != &cold_best) cold_best = *out;
       *have = true;
     }
     return acceptable(*out);
