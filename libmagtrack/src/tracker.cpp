@@ -410,8 +410,21 @@ struct Tracker::Impl {
     // 3.5 iterations instead of 4.2 (from the lattice point, one in twenty took 8 or more).
     double v = c - largest;
     double faces[3][2];
-    const int g = descend(coarse_points[static_cast<std::size_t>(best)], &v, faces);
-    grid_seed_at(static_cast<std::size_t>(g), vertex(g, v, faces));
+    int g = descend(coarse_points[static_cast<std::size_t>(best)], &v, faces);
+    Eigen::Vector3d p = vertex(g, v, faces);
+    // Near a sensor the main grid is too coarse for the steep residual (from there the fit took 9 to 17
+    // iterations): on over the finer near-field block there, when that goes lower.
+    const int near = near_block_point(p);
+    double near_v = near >= 0 ? point_chi2(near) : kInf;
+    if (near_v < kInf) {
+      double near_faces[3][2];
+      const int near_g = descend(near, &near_v, near_faces);
+      if (near_v < v) {
+        g = near_g;
+        p = vertex(g, near_v, near_faces);
+      }
+    }
+    grid_seed_at(static_cast<std::size_t>(g), p);
     return refine(frame, have, fits, *have ? &scratch : &cold_best);
   }
 
@@ -433,7 +446,29 @@ struct Tracker::Impl {
     return refine(frame, have, fits, *have ? &scratch : &cold_best);
   }
 
-  // The linear stage's chi2 at main-grid point g from its projection (kInf without one).
+  // The point nearest p (mm) of the near-field block that holds p, of the nearest sensor's when several
+  // do; -1 when none does.
+  int near_block_point(const Eigen::Vector3d& p) const {
+    int found = -1;
+    double nearest = kInf;
+    for (const Block& b : blocks) {
+      if (b.sensor < 0) continue;
+      const int n[3] = {b.nx, b.ny, b.nz};
+      const Eigen::Vector3d& lo = grid_mm[static_cast<std::size_t>(b.first)];
+      const Eigen::Vector3d& hi = grid_mm[static_cast<std::size_t>(b.first + b.nx * b.ny * b.nz - 1)];
+      if (!((p.array() >= lo.array()).all() && (p.array() <= hi.array()).all())) continue;
+      const double d = (sensor_mm[static_cast<std::size_t>(b.sensor)] - p).squaredNorm();
+      if (d >= nearest) continue;
+      int ijk[3];
+      for (int a = 0; a < 3; ++a)
+        ijk[a] = n[a] == 1 ? 0 : static_cast<int>(std::lround((p[a] - lo[a]) / (hi[a] - lo[a]) * (n[a] - 1)));
+      nearest = d;
+      found = b.first + (ijk[2] * b.ny + ijk[1]) * b.nx + ijk[0];
+    }
+    return found;
+  }
+
+  // The linear stage's chi2 at grid point g from its projection (kInf without one).
   double point_chi2(int g) const {
     const int slot = proj_row[static_cast<std::size_t>(g)];
     if (slot < 0) return kInf;
@@ -441,12 +476,12 @@ struct Tracker::Impl {
     return z2 > 0 ? proj_c - z2 : kInf;
   }
 
-  // Steepest descent over the main grid's face neighbours from point g (chi2 *v) to one without a lower
-  // face neighbour (at most kMaxSteps steps): that point, its chi2 in *v and its neighbours' in
-  // faces[axis][0] (below) and [1] (above), kInf past the grid's edge or without a projection.
+  // Steepest descent over the face neighbours in point g's block from g (chi2 *v) to a point without a
+  // lower face neighbour (at most kMaxSteps steps): that point, its chi2 in *v and its neighbours' in
+  // faces[axis][0] (below) and [1] (above), kInf past the block's edge or without a projection.
   int descend(int g, double* v, double faces[3][2]) const {
     constexpr int kMaxSteps = 8;
-    const Block& b = blocks.front();
+    const Block& b = blocks[static_cast<std::size_t>(point_block[static_cast<std::size_t>(g)])];
     const int n[3] = {b.nx, b.ny, b.nz}, stride[3] = {1, b.nx, b.nx * b.ny};
     int previous = -1;  // the point the last step left, whose chi2 is known
     double previous_chi2 = kInf;
@@ -473,11 +508,11 @@ struct Tracker::Impl {
     }
   }
 
-  // The seed position about main-grid point g (chi2 v, face neighbours' faces): per axis, the vertex of
+  // The seed position about grid point g (chi2 v, face neighbours' faces): per axis, the vertex of
   // the parabola through log chi2 at g and its two neighbours, at most half way to one. In log chi2: the
   // residual falls off as a power of the distance from the minimum, which a parabola in chi2 overshoots.
   Eigen::Vector3d vertex(int g, double v, const double faces[3][2]) const {
-    const Block& b = blocks.front();
+    const Block& b = blocks[static_cast<std::size_t>(point_block[static_cast<std::size_t>(g)])];
     const int n[3] = {b.nx, b.ny, b.nz}, stride[3] = {1, b.nx, b.nx * b.ny};
     Eigen::Vector3d p = grid_mm[static_cast<std::size_t>(g)];
     if (!(v > 0)) return p;
