@@ -1,5 +1,7 @@
 // Tracker: warm tracking within the Cramer-Rao bound, cold start after a jump, magnet absent, bad
-// frames, options, and no heap allocation per frame (counted by a global operator new in this binary).
+// frames, the cold start by both of its paths and its seeds, options, and no heap allocation per frame
+// (counted by a global operator new in this binary).
+#include <Eigen/QR>
 #include <gtest/gtest.h>
 #include <magtrack/error.hpp>
 #include <magtrack/tracker.hpp>
@@ -148,6 +150,83 @@ TEST(Tracker, BadFramesAreInvalidAndDoNotLoseTheTrack) {
   const Pose& pose = tracker.update(nan);
   EXPECT_EQ(pose.status, TrackStatus::kTracking) << pose.fit.summary();
   EXPECT_EQ(pose.fit.num_residuals, 21);
+}
+
+// The cold start over the working volume by both of its paths: every sensor valid (the precomputed
+// projection: coarse lattice, descent over the grids, seeds from the projection) and one sensor invalid
+// (a linear solve per lattice point). Success as in the slow cold-start test: acceptable and within
+// max(1 mm, 5 sigma) of the truth, sigma from the Cramer-Rao bound for the sensors used.
+TEST(Tracker, ColdStartFindsTheMagnetWithEverySensorAndWithOneInvalid) {
+  const TrackerOptions options;
+  Tracker tracker(SensorArray::paper_3_plus_5(), options);
+  std::mt19937_64 rng(29);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  FieldFrame frame(8);
+  DipoleFitResult result, bound;
+  for (int i = 0; i < 40; ++i) {
+    DipoleState truth;
+    truth.num_dipoles = 1;
+    truth.dipoles[0].position =
+        options.volume_min + (options.volume_max - options.volume_min).cwiseProduct(Eigen::Vector3d(u(rng), u(rng), u(rng)));
+    truth.dipoles[0].moment = 1.6e-3 * testing::random_unit(rng);
+    truth.background = 48e-6 * testing::random_unit(rng);
+    noisy_frame(tracker.fit(), truth, kSigma, rng, &frame);
+    for (const bool one_invalid : {false, true}) {
+      frame.valid.assign(8, 1);
+      if (one_invalid) frame.valid[static_cast<std::size_t>(i % 8)] = 0;
+      ASSERT_TRUE(tracker.fit().cramer_rao_bound(truth, &bound, frame.valid));
+      const double tol = std::max(1e-3, 5.0 * bound.dipoles[0].sigma_position.norm());
+      EXPECT_TRUE(tracker.cold_start(frame, &result)) << "pose " << i << ", one invalid " << one_invalid;
+      EXPECT_LT((result.dipoles[0].position - truth.dipoles[0].position).norm(), tol)
+          << "pose " << i << ", one invalid " << one_invalid << ": " << result.summary();
+    }
+  }
+}
+
+// The grid's seeds carry the linear stage's moment direction and background at their position, by both
+// paths (precomputed projection, and a linear solve when a sensor is invalid): checked against the
+// weighted least-squares solution for m and B0 at that position formed here from the model's columns.
+TEST(Tracker, GridSeedsCarryTheLinearStagesMomentAndBackground) {
+  Tracker tracker(SensorArray::paper_3_plus_5(), TrackerOptions{});
+  std::mt19937_64 rng(31);
+  FieldFrame frame(8);
+  DipoleState truth = paper_static_truth();
+  truth.dipoles[0].position = Eigen::Vector3d(6e-3, -4e-3, 31e-3);
+  noisy_frame(tracker.fit(), truth, kSigma, rng, &frame);
+  for (const bool one_invalid : {false, true}) {
+    frame.valid.assign(8, 1);
+    if (one_invalid) frame.valid[2] = 0;
+    DipoleState seeds[3];
+    ASSERT_EQ(tracker.grid_minima(frame, 3, seeds), 3);
+    for (const DipoleState& seed : seeds) {
+      // Columns of the field (T) in m (A m^2) at the seed's position, then B0; rows of the valid sensors.
+      Eigen::MatrixXd a = Eigen::MatrixXd::Zero(3 * 8, 6);
+      FieldFrame column(8);
+      for (int j = 0; j < 3; ++j) {
+        DipoleState unit;
+        unit.num_dipoles = 1;
+        unit.dipoles[0].position = seed.dipoles[0].position;
+        unit.dipoles[0].moment = Eigen::Vector3d::Unit(j);
+        unit.background.setZero();
+        tracker.fit().predict(unit, &column);
+        for (int k = 0; k < 8; ++k) a.block<3, 1>(3 * k, j) = column.field.col(k);
+      }
+      for (int k = 0; k < 8; ++k) a.block<3, 3>(3 * k, 3).setIdentity();
+      Eigen::VectorXd b(3 * 8);
+      for (int k = 0; k < 8; ++k) b.segment<3>(3 * k) = frame.field.col(k);
+      for (int k = 0; k < 8; ++k)
+        if (frame.valid[static_cast<std::size_t>(k)] == 0) {
+          a.middleRows<3>(3 * k).setZero();
+          b.segment<3>(3 * k).setZero();
+        }
+      const Eigen::VectorXd x = a.colPivHouseholderQr().solve(b);
+      const Eigen::Vector3d m = x.head<3>(), b0 = x.tail<3>();
+      // Seeds have |m| = expected_moment; the direction and B0 are the linear stage's.
+      EXPECT_NEAR(seed.dipoles[0].moment.norm(), 1.6e-3, 1e-12);
+      EXPECT_LT((seed.dipoles[0].moment.normalized() - m.normalized()).norm(), 1e-9) << "one invalid " << one_invalid;
+      EXPECT_LT((seed.background - b0).norm(), 1e-9 * b0.norm() + 1e-15) << "one invalid " << one_invalid;
+    }
+  }
 }
 
 TEST(Tracker, ConstantVelocityPredictionFollowsAFastMagnet) {

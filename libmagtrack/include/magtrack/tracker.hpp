@@ -17,8 +17,10 @@
 //      is one matrix-vector product, chi2_g = c(b) - |P_g b|^2). In three stages, each run only when
 //      the one before found nothing acceptable:
 //      a. the coarse lattice (every other level of the main grid per axis; 144 of the 2346 points):
-//         its best local minimum seeds one full DipoleFit (on the paper array this ends > 99 % of cold
-//         starts: about 1/10 of the whole search's cost);
+//         from its best local minimum a descent over the main grid's face neighbours (and on over a
+//         near-field block when it ends near a sensor), then per axis the vertex of the parabola
+//         through log chi2 at the point reached and its neighbours, seeds one full DipoleFit (on the
+//         paper array this ends > 99 % of cold starts: about 1/10 of the whole search's cost);
 //      b. the main grid and the near-sensor blocks whose sensor reads a magnet near it (its reading
 //         departs from the frame's mean by at least half the field of expected_moment at the block's
 //         farthest point): the grid's local minima, best first, seed the full DipoleFit until one is
