@@ -407,7 +407,7 @@ struct Tracker::Impl {
       }
     if (best < 0) return false;
     // On to the main grid's nearest minimum and between its points: the fit from there takes about
-    // 3.5 iterations instead of 4.2 (from the lattice point, one in twenty took 8 or more).
+    // 3.2 iterations instead of 4.2 from the lattice point (of which one in twenty took 8 or more).
     double v = c - largest;
     double faces[3][2];
     int g = descend(coarse_points[static_cast<std::size_t>(best)], &v, faces);
@@ -509,8 +509,9 @@ struct Tracker::Impl {
   }
 
   // The seed position about grid point g (chi2 v, face neighbours' faces): per axis, the vertex of
-  // the parabola through log chi2 at g and its two neighbours, at most half way to one. In log chi2: the
-  // residual falls off as a power of the distance from the minimum, which a parabola in chi2 overshoots.
+  // the parabola through log chi2 at g and its two neighbours, at most half way to one. In log chi2: over
+  // a grid pitch the residual rises by orders of magnitude, which a parabola in chi2 fits worse (the fit
+  // took more iterations from its vertex).
   Eigen::Vector3d vertex(int g, double v, const double faces[3][2]) const {
     const Block& b = blocks[static_cast<std::size_t>(point_block[static_cast<std::size_t>(g)])];
     const int n[3] = {b.nx, b.ny, b.nz}, stride[3] = {1, b.nx, b.nx * b.ny};

@@ -166,8 +166,8 @@ TEST(Tracker, ColdStartFindsTheMagnetWithEverySensorAndWithOneInvalid) {
   for (int i = 0; i < 40; ++i) {
     DipoleState truth;
     truth.num_dipoles = 1;
-    truth.dipoles[0].position =
-        options.volume_min + (options.volume_max - options.volume_min).cwiseProduct(Eigen::Vector3d(u(rng), u(rng), u(rng)));
+    const Eigen::Vector3d fraction(u(rng), u(rng), u(rng));
+    truth.dipoles[0].position = options.volume_min + (options.volume_max - options.volume_min).cwiseProduct(fraction);
     truth.dipoles[0].moment = 1.6e-3 * testing::random_unit(rng);
     truth.background = 48e-6 * testing::random_unit(rng);
     noisy_frame(tracker.fit(), truth, kSigma, rng, &frame);
