@@ -258,7 +258,8 @@ struct Tracker::Impl {
       if (sensor_s[i] > 0) act.push_back(static_cast<int>(i));
     active_sensors = static_cast<int>(act.size());
     const int cols = static_cast<int>(3 * act.size());
-    // Memory cap: 32 MB of doubles (the paper array's grid needs 1.4 MB).
+    // Memory cap: 4e6 doubles per copy of the P_g (panels and rows: 64 MB; the paper array's grid needs
+    // 2 x 1.4 MB).
     if (static_cast<double>(usable_points) * 3.0 * cols > 4e6 || act.empty()) return;
     std::vector<PointProjection> pg(grid_mm.size());  // p empty where the point has none
     std::vector<Eigen::Matrix3d> dm(act.size());
