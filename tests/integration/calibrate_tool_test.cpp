@@ -96,6 +96,7 @@ TEST_F(CalibrateTool, ImageToCalibrationFileAndReport) {
       << r.out;
   EXPECT_TRUE(contains(r.out, "verdict: accepted")) << r.out;
   EXPECT_TRUE(contains(r.out, "calibration: cal.json")) << r.out;
+  EXPECT_TRUE(contains(read_text(dir / "cal.svg"), "B0 = 46.52 uT (given)"));
 
   // The file holds exactly the calibration the library computes from the same set, plus the metadata.
   const Calibration expected = calibrate(set, tool_options());
@@ -188,6 +189,9 @@ TEST_F(CalibrateTool, QualityGateRejectsAStuckAxisAndWritesOnlyWithForce) {
   EXPECT_FALSE(fs::exists(dir / "cal.json"));
   EXPECT_TRUE(fs::exists(dir / "cal.svg")) << "the report is written either way: it shows what is wrong";
   EXPECT_TRUE(contains(read_text(dir / "cal.svg"), "REJECTED"));
+  // No --field-uT: the report gives no uT figure for B0 (it is the solve's unit, not a measurement).
+  EXPECT_TRUE(contains(read_text(dir / "cal.svg"), "B0 of arbitrary scale (no --field-uT: gains relative)"));
+  EXPECT_FALSE(contains(read_text(dir / "cal.svg"), "B0 = 1.00 uT"));
 
   const ToolRun forced = run_tool(dir, "cal.bin -o cal.json --force");
   EXPECT_EQ(forced.exit_code, 1);

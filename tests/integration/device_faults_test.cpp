@@ -170,6 +170,24 @@ TEST_F(DeviceFaults, ADisconnectIsAnErrorThatKeepsTheRowsBeforeIt) {
   EXPECT_THAT(r.err, HasSubstr("magtrack-cli: error:")) << "one line saying what failed";
 }
 
+// On a terminal (script(1) gives the run one), record's progress bar is cleared before the silence
+// warnings, so each starts a line of its own instead of continuing the bar.
+TEST_F(DeviceFaults, SilenceWarningsStartALineOfTheirOwnBesideTheProgressBar) {
+  const ShellRun r = sh(
+      "script -qec \"magtrack-cli record 'sim:--scene paper-circle --seed 4 --speed 10 --fault stall:5:3' "
+      "--frames 1000 --timeout-ms 100 --progress -o run.mtrec\" /dev/null");
+  EXPECT_EQ(r.exit_code, 0) << r.out << r.err;
+  const std::string& tty = r.out;  // what the terminal showed
+  ASSERT_NE(tty.find("  record ["), std::string::npos) << "the bar is drawn on the terminal\n" << tty;
+  for (const std::string what : {"magtrack-cli: warning: no data from", "magtrack-cli: data from"}) {
+    const std::size_t at = tty.find(what);
+    ASSERT_NE(at, std::string::npos) << what << "\n" << tty;
+    ASSERT_GT(at, 0u);
+    EXPECT_TRUE(tty[at - 1] == '\r' || tty[at - 1] == '\n')
+        << "the line before it ends first: ..." << tty.substr(at > 60 ? at - 60 : 0, 120);
+  }
+}
+
 // A stall: the link sends nothing for 3 s of board time and the frames of that time are lost; the host
 // warns of the silence (it is longer than --timeout-ms: 3 s of board time at --speed 10 is at least
 // 300 ms of wall time, as the board never skips time), sees one gap of exactly those frames, and tracks on.

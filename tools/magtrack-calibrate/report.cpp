@@ -116,11 +116,15 @@ std::string notes_block(const Layout& l, const std::vector<std::string>& notes) 
 std::string page_header(const Layout& l, const CalibrationSet& set, const Calibration& cal, const std::string& title) {
   std::string svg = svg::document_begin(l.width, l.height);
   svg += fmt::format("<text x=\"{}\" y=\"24\" font-size=\"16\" font-weight=\"bold\">{}</text>\n", kMargin, svg::escape(title));
+  // Without --field-uT the field's modulus is a unit of the solve, not a measurement: no uT figure then.
+  const std::string field = cal.field_magnitude_given
+                                ? fmt::format("B0 = {:.2f} uT (given)", cal.field_magnitude_ut)
+                                : std::string("B0 of arbitrary scale (no --field-uT: gains relative)");
   svg += fmt::format(
-      "<text x=\"{}\" y=\"42\">{} readings, {} sensors, B0 = {:.2f} uT ({}); verdict: <tspan fill=\"{}\" "
+      "<text x=\"{}\" y=\"42\">{} readings, {} sensors, {}; verdict: <tspan fill=\"{}\" "
       "font-weight=\"bold\">{}</tspan></text>\n",
-      kMargin, set.readings(), cal.size(), cal.field_magnitude_ut, cal.field_magnitude_given ? "given" : "arbitrary scale",
-      cal.accepted ? "#1a7f37" : "#cf222e", cal.accepted ? "accepted" : "rejected");
+      kMargin, set.readings(), cal.size(), svg::escape(field), cal.accepted ? "#1a7f37" : "#cf222e",
+      cal.accepted ? "accepted" : "rejected");
   svg += fmt::format(
       "<text x=\"{}\" y=\"58\" fill=\"#555\">Readings within 0.35 B0 of each sensor's xy plane, projected on it: "
       "<tspan fill=\"#999\">raw (counts / nominal LSB per uT)</tspan>, <tspan fill=\"#0969da\">corrected T (V - O)"

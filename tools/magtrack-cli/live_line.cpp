@@ -64,6 +64,7 @@ namespace magtrack::cli {
 void SilenceWarner::on_silence(double /*silent_s*/) {
   if (quiet_) return;
   if (live_ != nullptr) live_->clear();
+  if (progress_ != nullptr) progress_->clear();
   fmt::print(stderr, "magtrack-cli: warning: no data from {} for {:g} s (--timeout-ms; is it still streaming?)\n",
              source_, threshold_ms_ * 1e-3);
 }
@@ -71,6 +72,7 @@ void SilenceWarner::on_silence(double /*silent_s*/) {
 void SilenceWarner::on_resumed(double silent_s) {
   if (quiet_) return;
   if (live_ != nullptr) live_->clear();
+  if (progress_ != nullptr) progress_->clear();
   fmt::print(stderr, "magtrack-cli: data from {} again after {:.1f} s of silence\n", source_, silent_s);
 }
 

@@ -11,6 +11,8 @@
 #include <magtrack/multi_tracker.hpp>
 #include <magtrack/tracker.hpp>
 
+#include "progress_line.hpp"
+
 namespace magtrack::cli {
 
 class LiveLine {
@@ -43,6 +45,9 @@ class SilenceWarner final : public SilenceObserver {
       : source_(std::move(source)), threshold_ms_(threshold_ms), quiet_(quiet), live_(live) {}
   void on_silence(double silent_s) override;
   void on_resumed(double silent_s) override;
+  // A progress line on the terminal to clear before a warning (nullptr: none), so the warning starts
+  // a line of its own rather than continuing the bar.
+  void set_progress_line(ProgressLine* progress) { progress_ = progress; }
   // "  silence   2 silent spells (no byte for --timeout-ms or longer), longest 20.3 s", or nothing.
   static void print_summary(const Session& s);
 
@@ -51,6 +56,7 @@ class SilenceWarner final : public SilenceObserver {
   double threshold_ms_;
   bool quiet_;
   LiveLine* live_;
+  ProgressLine* progress_ = nullptr;
 };
 
 }  // namespace magtrack::cli

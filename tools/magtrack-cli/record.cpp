@@ -153,6 +153,7 @@ class RecordProgress {
   void tick() {
     if (line_.tick()) line_.update(done(), total_);
   }
+  ProgressLine& line() { return line_; }
 
  private:
   double done() const {
@@ -192,7 +193,9 @@ int run_record(const RecordConfig& cfg) {
   InterruptScope interrupt(&s);
   {
     RecordProgress progress(cfg, s);
+    silence.set_progress_line(&progress.line());
     s.run([&progress](const SessionFrame&) { progress.tick(); });
+    silence.set_progress_line(nullptr);
   }
   if (s.end() == SessionEnd::kSourceFailed) writer.add_event("disconnected", steady_now_ns());
   const bool ok = writer.close();

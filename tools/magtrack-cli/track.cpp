@@ -301,6 +301,7 @@ int run_track(const TrackConfig& cfg) {
                         "track", ProgressLine::Unit::kBytes);
   LiveLine live(!progress.shown() && live_view_wanted(cfg.quiet, output && output->is_stdout()));
   SilenceWarner silence(s.source().spec, cfg.timeout_ms, cfg.quiet, &live);
+  silence.set_progress_line(&progress);  // a file on a slow mount can fall silent too
   s.set_silence_observer(&silence);
 
   // Rows go out after every read when someone may be waiting for them (a device, a paced replay or
