@@ -240,37 +240,20 @@ using MaxMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxFitP
 
 // Cholesky factorisation for small fixed sizes, in plain loops: Eigen's LLT runs its generic blocked
 // code with dynamic-size inner blocks even for a 9x9 matrix, which made it a fifth of a fit's time.
-// Loop bounds are compile-time constants for fixed sizes (fully unrolled), and the reciprocal pivots are
-// kept so that solves multiply. Same interface as the part of Eigen::LLT that TinySolver uses (compute,
-// solve, info), plus the forward half of a solve and the inverse.
+// For a fixed size the factorisation runs fully unrolled on a local array (the factor stays in
+// registers; the solvers' 6x6 and 12x12 factorisations were a fifth of the several-magnet fit), and the
+// reciprocal pivots are kept so that solves multiply. Same interface as the part of Eigen::LLT that
+// TinySolver uses (compute, solve, info), plus the forward half of a solve and the inverse.
 template <int NP>
 class SmallCholesky {
  public:
   using Square = Eigen::Matrix<double, NP, NP>;
   using Vector = Eigen::Matrix<double, NP, 1>;
   SmallCholesky& compute(const Square& a) {
-    const int n = size(a);
-    l_ = a;
-    inv_.resize(n);
-    ok_ = true;
-    for (int j = 0; j < n; ++j) {
-      double d = l_(j, j);
-      for (int k = 0; k < j; ++k) d -= l_(j, k) * l_(j, k);
-      if (!(d > 0.0)) {
-        ok_ = false;
-        return *this;
-      }
-      d = std::sqrt(d);
-      l_(j, j) = d;
-      const double inv = 1.0 / d;
-      inv_[j] = inv;
-      for (int i = j + 1; i < n; ++i) {
-        double v = l_(i, j);
-        for (int k = 0; k < j; ++k) v -= l_(i, k) * l_(j, k);
-        l_(i, j) = v * inv;
-      }
+    if constexpr (NP != Eigen::Dynamic) {
+      if (compute_unrolled(a)) return *this;
     }
-    return *this;
+    return compute_in_place(a);  // a dynamic size, or a failed factorisation (its partial factor as before)
   }
   Eigen::ComputationInfo info() const { return ok_ ? Eigen::Success : Eigen::NumericalIssue; }
   // y = L^-1 b (b may have several columns)
@@ -335,6 +318,8 @@ class SmallCholesky {
       }
   }
   const Square& lower() const { return l_; }
+  // 1 / L(i, i), as the solves use it.
+  double inverse_pivot(int i) const { return inv_[i]; }
   // Smallest pivot^2 relative to the largest diagonal of the factored matrix: ~0 means rank-deficient.
   double relative_min_pivot(const Square& a) const {
     const double max_diag = a.diagonal().maxCoeff();
@@ -342,6 +327,64 @@ class SmallCholesky {
   }
 
  private:
+  // The factor in l_ (lower triangle; the upper keeps a's entries), column by column. On a non-positive
+  // pivot it stops there, leaving the columns done factored.
+  SmallCholesky& compute_in_place(const Square& a) {
+    const int n = size(a);
+    l_ = a;
+    inv_.resize(n);
+    ok_ = true;
+    for (int j = 0; j < n; ++j) {
+      double d = l_(j, j);
+      for (int k = 0; k < j; ++k) d -= l_(j, k) * l_(j, k);
+      if (!(d > 0.0)) {
+        ok_ = false;
+        return *this;
+      }
+      d = std::sqrt(d);
+      l_(j, j) = d;
+      const double inv = 1.0 / d;
+      inv_[j] = inv;
+      for (int i = j + 1; i < n; ++i) {
+        double v = l_(i, j);
+        for (int k = 0; k < j; ++k) v -= l_(i, k) * l_(j, k);
+        l_(i, j) = v * inv;
+      }
+    }
+    return *this;
+  }
+  // The same arithmetic in the same order (so the same factor, bit for bit), on a local array the
+  // compiler unrolls and keeps in registers; false, with l_ untouched, on a non-positive pivot.
+  bool compute_unrolled(const Square& a) {
+    constexpr auto n = static_cast<std::size_t>(NP);
+    double l[n][n];
+    double inv[n];
+#pragma GCC unroll 16
+    for (int j = 0; j < NP; ++j) {
+      double d = a(j, j);
+#pragma GCC unroll 16
+      for (int k = 0; k < j; ++k) d -= l[j][k] * l[j][k];
+      if (!(d > 0.0)) return false;
+      d = std::sqrt(d);
+      l[j][j] = d;
+      inv[j] = 1.0 / d;
+#pragma GCC unroll 16
+      for (int i = j + 1; i < NP; ++i) {
+        double v = a(i, j);
+#pragma GCC unroll 16
+        for (int k = 0; k < j; ++k) v -= l[i][k] * l[j][k];
+        l[i][j] = v * inv[j];
+      }
+    }
+#pragma GCC unroll 16
+    for (int j = 0; j < NP; ++j) {
+      inv_[j] = inv[j];
+#pragma GCC unroll 16
+      for (int i = j; i < NP; ++i) l_(i, j) = l[i][j];
+    }
+    ok_ = true;
+    return true;
+  }
   template <typename M>
   static int size(const M& m) {
     if constexpr (NP == Eigen::Dynamic) {
