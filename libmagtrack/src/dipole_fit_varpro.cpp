@@ -54,6 +54,44 @@ Mat3 full3(const double* s) {  // row-major xx xy xz yx yy yz zx zy zz
   return m;
 }
 
+// Column operations for the small dense algebra below, on column-major fixed-size storage: every step is
+// an update of a whole column, y += a x, which the compiler vectorises as it stands (a dot product
+// would need reassociation), with the length a compile-time constant.
+template <int R>
+[[gnu::always_inline]] inline void axpy(double a, const double* x, double* y) {
+  for (int i = 0; i < R; ++i) y[i] += a * x[i];
+}
+template <int R>
+[[gnu::always_inline]] inline void scale_column(double a, double* y) {
+  for (int i = 0; i < R; ++i) y[i] *= a;
+}
+template <int R>
+[[gnu::always_inline]] inline void copy_column(const double* x, double* y) {
+  for (int i = 0; i < R; ++i) y[i] = x[i];
+}
+
+// A^-1 = L^-T L^-1 from A's factor, by columns: Y = L^-1 row by row (Y(i, :) = (e_i - sum_k<i L(i, k)
+// Y(k, :)) / L(i, i), held as the columns of y^T), then A^-1(:, b) = sum_i>=b Y(i, b) Y(i, :)^T.
+template <int R>
+[[gnu::always_inline]] inline void spd_inverse(const SmallCholesky<R>& f, Eigen::Matrix<double, R, R>* out) {
+  Eigen::Matrix<double, R, R> yt;  // column i: row i of L^-1
+  const auto& l = f.lower();
+  double* y = yt.data();
+    for (int i = 0; i < R; ++i) {
+    double* yi = y + i * R;
+    for (int k = 0; k < R; ++k) yi[k] = 0.0;
+    yi[i] = 1.0;
+    for (int k = 0; k < i; ++k) axpy<R>(-l(i, k), y + k * R, yi);
+    scale_column<R>(f.inverse_pivot(i), yi);
+  }
+  double* o = out->data();
+    for (int b = 0; b < R; ++b) {
+    double* ob = o + b * R;
+    for (int k = 0; k < R; ++k) ob[k] = 0.0;
+    for (int i = b; i < R; ++i) axpy<R>(yt(b, i), y + i * R, ob);
+  }
+}
+
 // The frame's active sensors (positions mm, readings uT, squared weights) in contiguous arrays.
 struct Sensors {
   int n = 0;
@@ -218,7 +256,6 @@ class VarProSolver final : public SolverBase {
   using VecM = Eigen::Matrix<double, NM, 1>;
   using MatM3 = Eigen::Matrix<double, NM, 3>;
   using MatPM = Eigen::Matrix<double, NP, NM>;
-  using MatMP = Eigen::Matrix<double, NM, NP>;
   using SqP = Eigen::Matrix<double, NP, NP>;
   using VecL = Eigen::Matrix<double, NL, 1>;
   using SqL = Eigen::Matrix<double, NL, NL>;
@@ -347,8 +384,8 @@ class VarProSolver final : public SolverBase {
   //   X_m = Gred^-1 C^T = L^-T Z,  X_b = (Hpb^T - Gmb^T X_m) / W,
   // into the layout (per dipole position, moment; then B0). Singular (an unobservable direction) when a
   // pivot^2 of the elimination falls below 1e-14 of the largest diagonal. reuse_factor: the blocks are the
-  // last Jacobian evaluation's, whose Z and factor of S (when not regularised) stand.
-  void full_inverse(const Linear& lin, bool reuse_factor, Information* out) {
+  // last Jacobian evaluation's, whose Z^T and factor of S (when not regularised) stand.
+  MAGTRACK_MULTI_SENSOR_LOOP void full_inverse(const Linear& lin, bool reuse_factor, Information* out) {
     if (!lin.ok) return;
     [[maybe_unused]] const double iw = 1.0 / wsum_;
     if (!reuse_factor || jac_regularised_) {
@@ -366,26 +403,46 @@ class VarProSolver final : public SolverBase {
     }
     if (cs.info() != Eigen::Success || !(max_diag > 0) || min_pivot < 1e-14 * max_diag) return;
     SqP cpp;
-    cs.inverse(&cpp);
-    MatLP gz;  // X = G^-1 Hpl^T
-    SqL gi;    // G^-1
-    SqM gi_mm;
-    lin.chol.inverse(&gi_mm);
-    gz.template topRows<NM>() = lin.chol.solve_upper(jac_z_);
-    gi.template topLeftCorner<NM, NM>() = gi_mm;
-    if constexpr (kFreeBackground) {
-      const auto hpb = jac_hpl_.template rightCols<3>();
-      gz.template bottomRows<3>() = iw * (hpb.transpose() - lin.gmb.transpose() * gz.template topRows<NM>());
-      const MatM3 gi_mb = -iw * (gi_mm * lin.gmb);
-      Mat3 gi_bb = -iw * (lin.gmb.transpose() * gi_mb);
-      gi_bb.diagonal().array() += iw;
-      gi.template topRightCorner<NM, 3>() = gi_mb;
-      gi.template bottomLeftCorner<3, NM>() = gi_mb.transpose();
-      gi.template bottomRightCorner<3, 3>() = gi_bb;
+    spd_inverse(cs, &cpp);
+    // X^T = (G^-1 Hpl^T)^T (NP x NL, a column per linear parameter): X_m = L^-T Z row by row from the
+    // last, X_b from it.
+    MatPL xt;
+    const auto& l = lin.chol.lower();
+        for (int b = NM - 1; b >= 0; --b) {
+      double* xb = xt.data() + b * NP;
+      copy_column<NP>(jac_zt_.data() + b * NP, xb);
+      for (int k = b + 1; k < NM; ++k) axpy<NP>(-l(k, b), xt.data() + k * NP, xb);
+      scale_column<NP>(lin.chol.inverse_pivot(b), xb);
     }
-    const MatLP clp = -gz * cpp;
+    SqL gi = SqL::Zero();  // G^-1
+    SqM gi_mm;
+    spd_inverse(lin.chol, &gi_mm);
+    for (int b = 0; b < NM; ++b) copy_column<NM>(gi_mm.data() + b * NM, gi.data() + b * NL);
+    if constexpr (kFreeBackground) {
+      for (int c = 0; c < 3; ++c) {
+        double* xb = xt.data() + (NM + c) * NP;
+        copy_column<NP>(jac_hpl_.data() + (NM + c) * NP, xb);
+        for (int b = 0; b < NM; ++b) axpy<NP>(-lin.gmb(b, c), xt.data() + b * NP, xb);
+        scale_column<NP>(iw, xb);
+        double* gb = gi.data() + (NM + c) * NL;  // G^-1_mb = -Gred^-1 Gmb / W
+        for (int b = 0; b < NM; ++b) axpy<NM>(-iw * lin.gmb(b, c), gi_mm.data() + b * NM, gb);
+        for (int a = 0; a < NM; ++a) gi(NM + c, a) = gb[a];
+      }
+      for (int c = 0; c < 3; ++c)
+        for (int d = 0; d < 3; ++d) {  // G^-1_bb = I / W - Gmb^T G^-1_mb / W
+          double v = c == d ? iw : 0.0;
+          for (int b = 0; b < NM; ++b) v -= iw * lin.gmb(b, c) * gi(b, NM + d);
+          gi(NM + c, NM + d) = v;
+        }
+    }
+    // C_lp = -X S^-1, C_ll = G^-1 + X S^-1 X^T = G^-1 - C_lp X^T, by columns.
+    MatLP x = xt.transpose();
+    MatLP clp = MatLP::Zero();
+        for (int a = 0; a < NP; ++a)
+      for (int c = 0; c < NP; ++c) axpy<NL>(-cpp(c, a), x.data() + c * NL, clp.data() + a * NL);
     SqL cll = gi;
-    cll.noalias() -= clp * gz.transpose();
+        for (int d = 0; d < NL; ++d)
+      for (int c = 0; c < NP; ++c) axpy<NL>(-x(d, c), clp.data() + c * NL, cll.data() + d * NL);
     auto pos = [](int a) { return 6 * (a / 3) + a % 3; };
     auto lin_index = [](int a) { return a < 3 * N ? 6 * (a / 3) + 3 + a % 3 : 6 * N + (a - 3 * N); };
     out->inverse.resize(NF, NF);
@@ -410,18 +467,29 @@ class VarProSolver final : public SolverBase {
   // Kaufman's reduced matrix, the Schur complement in theta of the full J^T J at the last Jacobian
   // stage's blocks and lin's G:
   //   Hred = Hpp - Hpl G^-1 Hpl^T = Hpp - Hpb Hpb^T / W - Z^T Z,  Z = L^-1 C^T,  C = Hpm - Hpb Gmb^T / W
-  // (Gred = L L^T; with a fixed background Hpb is absent and C = Hpm). Leaves Z in jac_z_.
-  void reduced_matrix(const Linear& lin, SqP* hred) {
-    *hred = jac_hpp_;
-    MatMP ct = jac_hpl_.template leftCols<NM>().transpose();
-    if constexpr (kFreeBackground) {
-      const double iw = 1.0 / wsum_;
-      const auto hpb = jac_hpl_.template rightCols<3>();
-      hred->noalias() -= iw * (hpb * hpb.transpose());
-      ct.noalias() -= iw * (lin.gmb * hpb.transpose());
+  // (Gred = L L^T; with a fixed background Hpb is absent and C = Hpm). Leaves Z^T in jac_zt_. In column
+  // operations (Eigen's expression templates for these products cost more to compile than the whole
+  // solver, and ran slower); an AVX2 clone as the sensor loops.
+  MAGTRACK_MULTI_SENSOR_LOOP void reduced_matrix(const Linear& lin, SqP* hred) {
+    const double* hpl = jac_hpl_.data();  // column c: d(gradient)/d(linear parameter c)
+    [[maybe_unused]] const double iw = 1.0 / wsum_;
+    const auto& l = lin.chol.lower();
+    double* zt = jac_zt_.data();
+        for (int a = 0; a < NM; ++a) {  // Z(a, :) = (C^T(a, :) - sum_k<a L(a, k) Z(k, :)) / L(a, a)
+      double* za = zt + a * NP;
+      copy_column<NP>(hpl + a * NP, za);
+      if constexpr (kFreeBackground)
+        for (int c = 0; c < 3; ++c) axpy<NP>(-iw * lin.gmb(a, c), hpl + (NM + c) * NP, za);
+      for (int k = 0; k < a; ++k) axpy<NP>(-l(a, k), zt + k * NP, za);
+      scale_column<NP>(lin.chol.inverse_pivot(a), za);
     }
-    jac_z_ = lin.chol.solve_lower(ct);
-    hred->noalias() -= jac_z_.transpose() * jac_z_;
+        for (int q = 0; q < NP; ++q) {
+      double* hq = hred->data() + q * NP;
+      copy_column<NP>(jac_hpp_.data() + q * NP, hq);
+      if constexpr (kFreeBackground)
+        for (int c = 0; c < 3; ++c) axpy<NP>(-iw * jac_hpl_(q, NM + c), hpl + (NM + c) * NP, hq);
+      for (int a = 0; a < NM; ++a) axpy<NP>(-jac_zt_(q, a), zt + a * NP, hq);
+    }
   }
 
   // Kaufman's reduced normal equations at positions x (reduced_matrix); its factor is kept for the
@@ -507,8 +575,15 @@ class VarProSolver final : public SolverBase {
     SqM gred = g;
     [[maybe_unused]] const double iw = 1.0 / wsum_;
     if constexpr (kFreeBackground) {
-      gred.noalias() -= iw * (lin.gmb * lin.gmb.transpose());
-      h.noalias() -= iw * (lin.gmb * bsum_);
+      const MatM3& gmb = lin.gmb;
+      for (int b = 0; b < NM; ++b) {
+        for (int a = b; a < NM; ++a) {
+          const double v = iw * (gmb(a, 0) * gmb(b, 0) + gmb(a, 1) * gmb(b, 1) + gmb(a, 2) * gmb(b, 2));
+          gred(a, b) -= v;
+          if (a != b) gred(b, a) -= v;
+        }
+        h[b] -= iw * (gmb(b, 0) * bsum_[0] + gmb(b, 1) * bsum_[1] + gmb(b, 2) * bsum_[2]);
+      }
     }
     lin.chol.compute(gred);
     if (lin.chol.info() != Eigen::Success) {
@@ -584,7 +659,7 @@ class VarProSolver final : public SolverBase {
   SqP jac_hpp_ = SqP::Zero();
   MatPL jac_hpl_ = MatPL::Zero();
   VecP grad_ = VecP::Zero();
-  MatMP jac_z_ = MatMP::Zero();  // Z = L^-1 C^T at the last Jacobian evaluation
+  MatPM jac_zt_ = MatPM::Zero();  // Z^T, Z = L^-1 C^T at the last Jacobian evaluation
   SmallCholesky<NP> llt_;         // of its reduced matrix
   bool jac_regularised_ = false;  // llt_ is of the regularised matrix
   LmSettings settings_;
