@@ -286,6 +286,7 @@ class SmallCholesky {
   double min_pivot2() const { return ok_ ? l_.diagonal().array().square().minCoeff() : 0.0; }
   // x = (L L^T)^-1 b
   Vector solve(const Vector& b) const {
+    if constexpr (NP != Eigen::Dynamic) return solve_unrolled(b);
     const int n = size(l_);
     Vector x = solve_lower(b);
     for (int i = n - 1; i >= 0; --i) {
@@ -341,9 +342,8 @@ class SmallCholesky {
         ok_ = false;
         return *this;
       }
-      d = std::sqrt(d);
-      l_(j, j) = d;
-      const double inv = 1.0 / d;
+      const double root = std::sqrt(d), inv = root * (1.0 / d);  // sqrt and division side by side
+      l_(j, j) = root;
       inv_[j] = inv;
       for (int i = j + 1; i < n; ++i) {
         double v = l_(i, j);
@@ -354,7 +354,9 @@ class SmallCholesky {
     return *this;
   }
   // The same arithmetic in the same order (so the same factor, bit for bit), on a local array the
-  // compiler unrolls and keeps in registers; false, with l_ untouched, on a non-positive pivot.
+  // compiler unrolls and keeps in registers; false, with l_ untouched, on a non-positive pivot. The
+  // pivot's reciprocal is sqrt(d) / d, not 1 / sqrt(d): the chain from one column to the next is then
+  // one square root or division, not both.
   bool compute_unrolled(const Square& a) {
     constexpr auto n = static_cast<std::size_t>(NP);
     double l[n][n];
@@ -365,9 +367,9 @@ class SmallCholesky {
 #pragma GCC unroll 16
       for (int k = 0; k < j; ++k) d -= l[j][k] * l[j][k];
       if (!(d > 0.0)) return false;
-      d = std::sqrt(d);
-      l[j][j] = d;
-      inv[j] = 1.0 / d;
+      const double root = std::sqrt(d);
+      l[j][j] = root;
+      inv[j] = root * (1.0 / d);  // 1 / root, with the division beside the square root, not after it
 #pragma GCC unroll 16
       for (int i = j + 1; i < NP; ++i) {
         double v = a(i, j);
@@ -384,6 +386,29 @@ class SmallCholesky {
     }
     ok_ = true;
     return true;
+  }
+  // solve() for a fixed size: the same arithmetic on a local vector, unrolled.
+  Vector solve_unrolled(const Vector& b) const {
+    constexpr auto n = static_cast<std::size_t>(NP);
+    double x[n];
+#pragma GCC unroll 16
+    for (int i = 0; i < NP; ++i) {
+      double v = b[i];
+#pragma GCC unroll 16
+      for (int k = 0; k < i; ++k) v -= l_(i, k) * x[k];
+      x[i] = v * inv_[i];
+    }
+#pragma GCC unroll 16
+    for (int i = NP - 1; i >= 0; --i) {
+      double v = x[i];
+#pragma GCC unroll 16
+      for (int k = i + 1; k < NP; ++k) v -= l_(k, i) * x[k];
+      x[i] = v * inv_[i];
+    }
+    Vector out;
+#pragma GCC unroll 16
+    for (int i = 0; i < NP; ++i) out[i] = x[i];
+    return out;
   }
   template <typename M>
   static int size(const M& m) {

@@ -79,8 +79,9 @@ template <typename PerSensor>
     hy += q * dy - wcr3 * by[i];
     hz += q * dz - wcr3 * bz[i];
   }
-  const double r[kLinearSums] = {mxx, mxy, mxz, myy, myz, mzz, tmm, bxx, bxy, bxz, byy, byz, bzz, tmb, hx, hy, hz};
-  for (int i = 0; i < kLinearSums; ++i) out[i] = r[i];
+  out[0] = mxx; out[1] = mxy; out[2] = mxz; out[3] = myy; out[4] = myz; out[5] = mzz; out[6] = tmm; out[7] = bxx;
+  out[8] = bxy; out[9] = bxz; out[10] = byy; out[11] = byz; out[12] = bzz; out[13] = tmb; out[14] = hx; out[15] = hy;
+  out[16] = hz;
 }
 
 // Sums of the Jacobian stage of the dipole with moment m, from its geometry g and the residuals e of the
@@ -168,10 +169,14 @@ template <typename PerSensor>
     gvz += fd * dz + fe * ez;
     gm += wc5 * de;
   }
-  const double r[kJacobianSums] = {a1,   a2,   a3,   a4,   gm,   v1x,  v1y,  v1z,  v2x,  v2y,  v2z,  v3x,  v3y,
-                                   v3z,  v4x,  v4y,  v4z,  gvx,  gvy,  gvz,  s1xx, s1xy, s1xz, s1yy, s1yz, s1zz,
-                                   s2xx, s2xy, s2xz, s2yy, s2yz, s2zz, s3xx, s3xy, s3xz, s3yy, s3yz, s3zz};
-  for (int i = 0; i < kJacobianSums; ++i) out[i] = r[i];
+  // Written one by one: through a local array, GCC copies them out with rep movs (a tenth of the
+  // sums' time at 16 sensors).
+  out[0] = a1; out[1] = a2; out[2] = a3; out[3] = a4; out[4] = gm; out[5] = v1x; out[6] = v1y; out[7] = v1z;
+  out[8] = v2x; out[9] = v2y; out[10] = v2z; out[11] = v3x; out[12] = v3y; out[13] = v3z; out[14] = v4x;
+  out[15] = v4y; out[16] = v4z; out[17] = gvx; out[18] = gvy; out[19] = gvz; out[20] = s1xx; out[21] = s1xy;
+  out[22] = s1xz; out[23] = s1yy; out[24] = s1yz; out[25] = s1zz; out[26] = s2xx; out[27] = s2xy; out[28] = s2xz;
+  out[29] = s2yy; out[30] = s2yz; out[31] = s2zz; out[32] = s3xx; out[33] = s3xy; out[34] = s3xz; out[35] = s3yy;
+  out[36] = s3yz; out[37] = s3zz;
 }
 
 // A symmetric 3x3 matrix from (xx xy xz yy yz zz).

@@ -22,7 +22,8 @@
 //   - per pair of dipoles, the off-diagonal blocks M_i M_j, Q_i Q_j and Q_i M_j, as products of the
 //     per-sensor M and c5 Q entries each dipole's own pass stored.
 // The small dense algebra (G's Cholesky, the Schur complement, TinySolver's step) runs on fixed-size
-// matrices. No allocation per fit. Limits: point dipoles only (finite magnets run the full-parameter LM,
+// matrices, the Schur complement and the covariance in column operations (axpy) that vectorise as
+// written and cost little to compile (as Eigen expressions they were most of this file's compile time). No allocation per fit. Limits: point dipoles only (finite magnets run the full-parameter LM,
 // dipole_fit_lm.cpp); the covariance is the information at the last Jacobian evaluation (as in the other
 // solvers), one small step before the reported minimum when the last step was accepted.
 // First: dipole_fit_internal.hpp sets Eigen's GEMM threshold, which must precede every Eigen include
@@ -48,12 +49,6 @@ using Mat3 = Eigen::Matrix3d;
 #define MAGTRACK_MULTI_SENSOR_LOOP
 #endif
 
-Mat3 full3(const double* s) {  // row-major xx xy xz yx yy yz zx zy zz
-  Mat3 m;
-  m << s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8];
-  return m;
-}
-
 // Column operations for the small dense algebra below, on column-major fixed-size storage: every step is
 // an update of a whole column, y += a x, which the compiler vectorises as it stands (a dot product
 // would need reassociation), with the length a compile-time constant.
@@ -77,7 +72,7 @@ template <int R>
   Eigen::Matrix<double, R, R> yt;  // column i: row i of L^-1
   const auto& l = f.lower();
   double* y = yt.data();
-    for (int i = 0; i < R; ++i) {
+  for (int i = 0; i < R; ++i) {
     double* yi = y + i * R;
     for (int k = 0; k < R; ++k) yi[k] = 0.0;
     yi[i] = 1.0;
@@ -85,7 +80,7 @@ template <int R>
     scale_column<R>(f.inverse_pivot(i), yi);
   }
   double* o = out->data();
-    for (int b = 0; b < R; ++b) {
+  for (int b = 0; b < R; ++b) {
     double* ob = o + b * R;
     for (int k = 0; k < R; ++k) ob[k] = 0.0;
     for (int i = b; i < R; ++i) axpy<R>(yt(b, i), y + i * R, ob);
@@ -154,8 +149,8 @@ MAGTRACK_MULTI_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometr
     const double ml[6] = {l0[i], l1[i], l2[i], l3[i], l4[i], l5[i]};
     MAGTRACK_SYM_PRODUCT_ACCUMULATE(s, ww[i], mj, ml);
   }
-  const double r[9] = {s00, s01, s02, s10, s11, s12, s20, s21, s22};
-  for (int i = 0; i < 9; ++i) out[i] = r[i];
+  out[0] = s00; out[1] = s01; out[2] = s02; out[3] = s10; out[4] = s11; out[5] = s12; out[6] = s20; out[7] = s21;
+  out[8] = s22;
 }
 
 // e_k = sum_j M_kj m_j + B0 - b_k into ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
@@ -238,9 +233,10 @@ MAGTRACK_MULTI_SENSOR_LOOP void pair_jacobian_sums(const Sensors& a, const Geome
     MAGTRACK_SYM_PRODUCT_ACCUMULATE(u, -w, qi, mj);
     MAGTRACK_SYM_PRODUCT_ACCUMULATE(v, -w, qj, mi);
   }
-  const double r[27] = {p00, p01, p02, p10, p11, p12, p20, p21, p22, u00, u01, u02, u10, u11,
-                        u12, u20, u21, u22, v00, v01, v02, v10, v11, v12, v20, v21, v22};
-  for (int i = 0; i < 27; ++i) out[i] = r[i];
+  out[0] = p00; out[1] = p01; out[2] = p02; out[3] = p10; out[4] = p11; out[5] = p12; out[6] = p20; out[7] = p21;
+  out[8] = p22; out[9] = u00; out[10] = u01; out[11] = u02; out[12] = u10; out[13] = u11; out[14] = u12;
+  out[15] = u20; out[16] = u21; out[17] = u22; out[18] = v00; out[19] = v01; out[20] = v02; out[21] = v10;
+  out[22] = v11; out[23] = v12; out[24] = v20; out[25] = v21; out[26] = v22;
 }
 #undef MAGTRACK_SYM_PRODUCT_ACCUMULATE
 
@@ -267,7 +263,7 @@ class VarProSolver final : public SolverBase {
   // eliminated in closed form, as in dipole_fit_single.cpp), theta*(p), the cost at (p, theta*).
   struct Linear {
     VecP p = VecP::Zero();
-    SqM gmm = SqM::Identity();
+    double gmm_max_diag = 1.0;  // the largest diagonal entry of Gmm (for the covariance's rank test)
     MatM3 gmb = MatM3::Zero();
     SmallCholesky<NM> chol;
     VecL theta = VecL::Zero();
@@ -395,7 +391,7 @@ class VarProSolver final : public SolverBase {
       jac_regularised_ = false;
     }
     const SmallCholesky<NP>& cs = llt_;
-    double max_diag = std::max(jac_hpp_.diagonal().maxCoeff(), lin.gmm.diagonal().maxCoeff());
+    double max_diag = std::max(jac_hpp_.diagonal().maxCoeff(), lin.gmm_max_diag);
     double min_pivot = std::min(cs.min_pivot2(), lin.chol.min_pivot2());
     if constexpr (kFreeBackground) {
       max_diag = std::max(max_diag, wsum_);
@@ -408,7 +404,7 @@ class VarProSolver final : public SolverBase {
     // last, X_b from it.
     MatPL xt;
     const auto& l = lin.chol.lower();
-        for (int b = NM - 1; b >= 0; --b) {
+    for (int b = NM - 1; b >= 0; --b) {
       double* xb = xt.data() + b * NP;
       copy_column<NP>(jac_zt_.data() + b * NP, xb);
       for (int k = b + 1; k < NM; ++k) axpy<NP>(-l(k, b), xt.data() + k * NP, xb);
@@ -438,10 +434,10 @@ class VarProSolver final : public SolverBase {
     // C_lp = -X S^-1, C_ll = G^-1 + X S^-1 X^T = G^-1 - C_lp X^T, by columns.
     MatLP x = xt.transpose();
     MatLP clp = MatLP::Zero();
-        for (int a = 0; a < NP; ++a)
+    for (int a = 0; a < NP; ++a)
       for (int c = 0; c < NP; ++c) axpy<NL>(-cpp(c, a), x.data() + c * NL, clp.data() + a * NL);
-    SqL cll = gi;
-        for (int d = 0; d < NL; ++d)
+    SqL& cll = gi;  // G^-1 becomes C_ll in place
+    for (int d = 0; d < NL; ++d)
       for (int c = 0; c < NP; ++c) axpy<NL>(-x(d, c), clp.data() + c * NL, cll.data() + d * NL);
     auto pos = [](int a) { return 6 * (a / 3) + a % 3; };
     auto lin_index = [](int a) { return a < 3 * N ? 6 * (a / 3) + 3 + a % 3 : 6 * N + (a - 3 * N); };
@@ -471,11 +467,11 @@ class VarProSolver final : public SolverBase {
   // operations (Eigen's expression templates for these products cost more to compile than the whole
   // solver, and ran slower); an AVX2 clone as the sensor loops.
   MAGTRACK_MULTI_SENSOR_LOOP void reduced_matrix(const Linear& lin, SqP* hred) {
-    const double* hpl = jac_hpl_.data();  // column c: d(gradient)/d(linear parameter c)
+    const double* hpl = jac_hpl_.data();  // column c: the position rows of J^T J for linear parameter c
     [[maybe_unused]] const double iw = 1.0 / wsum_;
     const auto& l = lin.chol.lower();
     double* zt = jac_zt_.data();
-        for (int a = 0; a < NM; ++a) {  // Z(a, :) = (C^T(a, :) - sum_k<a L(a, k) Z(k, :)) / L(a, a)
+    for (int a = 0; a < NM; ++a) {  // Z(a, :) = (C^T(a, :) - sum_k<a L(a, k) Z(k, :)) / L(a, a)
       double* za = zt + a * NP;
       copy_column<NP>(hpl + a * NP, za);
       if constexpr (kFreeBackground)
@@ -483,7 +479,7 @@ class VarProSolver final : public SolverBase {
       for (int k = 0; k < a; ++k) axpy<NP>(-l(a, k), zt + k * NP, za);
       scale_column<NP>(lin.chol.inverse_pivot(a), za);
     }
-        for (int q = 0; q < NP; ++q) {
+    for (int q = 0; q < NP; ++q) {
       double* hq = hred->data() + q * NP;
       copy_column<NP>(jac_hpp_.data() + q * NP, hq);
       if constexpr (kFreeBackground)
@@ -550,14 +546,14 @@ class VarProSolver final : public SolverBase {
     if (cur_i_ == jac_i_) cur_i_ = 1 - jac_i_;  // keep the Jacobian point's stage
     Linear& lin = cur();
     lin.p = Eigen::Map<const VecP>(x);
-    SqM& g = lin.gmm;
+    SqM gred;  // Gmm, then Gred
     VecM h;
     double q[kLinearSums];
     for (int j = 0; j < N; ++j) {
       dipole_linear_sums(sensors_, geometry_[static_cast<std::size_t>(j)], x[3 * j], x[3 * j + 1], x[3 * j + 2], q);
       const double tmm = q[6], tmb = q[13];
       const double gjj[6] = {q[0] + tmm, q[1], q[2], q[3] + tmm, q[4], q[5] + tmm};
-      g.template block<3, 3>(3 * j, 3 * j) = sym3(gjj);
+      gred.template block<3, 3>(3 * j, 3 * j) = sym3(gjj);
       if constexpr (kFreeBackground) {
         const double gbj[6] = {q[7] - tmb, q[8], q[9], q[10] - tmb, q[11], q[12] - tmb};
         lin.gmb.template block<3, 3>(3 * j, 0) = sym3(gbj);
@@ -568,11 +564,10 @@ class VarProSolver final : public SolverBase {
     for (int j = 1; j < N; ++j)
       for (int l = 0; l < j; ++l) {
         pair_linear_sums(sensors_, geometry_[static_cast<std::size_t>(j)], geometry_[static_cast<std::size_t>(l)], pq);
-        const Mat3 gjl = full3(pq);  // sum w^2 M_j M_l
-        g.template block<3, 3>(3 * j, 3 * l) = gjl;
-        g.template block<3, 3>(3 * l, 3 * j) = gjl.transpose();
+        for (int a = 0; a < 3; ++a)  // sum w^2 M_j M_l (row-major in pq) and its transpose
+          for (int b = 0; b < 3; ++b) gred(3 * j + a, 3 * l + b) = gred(3 * l + b, 3 * j + a) = pq[3 * a + b];
       }
-    SqM gred = g;
+    lin.gmm_max_diag = gred.diagonal().maxCoeff();
     [[maybe_unused]] const double iw = 1.0 / wsum_;
     if constexpr (kFreeBackground) {
       const MatM3& gmb = lin.gmb;
@@ -633,11 +628,12 @@ class VarProSolver final : public SolverBase {
       for (int j = i + 1; j < N; ++j) {
         pair_jacobian_sums(sensors_, geometry_[static_cast<std::size_t>(i)],
                            geometry_[static_cast<std::size_t>(j)], pq);
-        const Mat3 pij = full3(pq);
-        hpp->template block<3, 3>(3 * i, 3 * j) = pij;
-        hpp->template block<3, 3>(3 * j, 3 * i) = pij.transpose();
-        hpl->template block<3, 3>(3 * i, 3 * j) = full3(pq + 9);
-        hpl->template block<3, 3>(3 * j, 3 * i) = full3(pq + 18);
+        for (int a = 0; a < 3; ++a)  // the three row-major blocks
+          for (int b = 0; b < 3; ++b) {
+            (*hpp)(3 * i + a, 3 * j + b) = (*hpp)(3 * j + b, 3 * i + a) = pq[3 * a + b];
+            (*hpl)(3 * i + a, 3 * j + b) = pq[9 + 3 * a + b];
+            (*hpl)(3 * j + a, 3 * i + b) = pq[18 + 3 * a + b];
+          }
       }
   }
 
