@@ -354,9 +354,9 @@ class SmallCholesky {
     return *this;
   }
   // The same arithmetic in the same order (so the same factor, bit for bit), on a local array the
-  // compiler unrolls and keeps in registers; false, with l_ untouched, on a non-positive pivot. The
-  // pivot's reciprocal is sqrt(d) / d, not 1 / sqrt(d): the chain from one column to the next is then
-  // one square root or division, not both.
+  // compiler unrolls and keeps in registers (only l_'s lower triangle is written); false, with l_
+  // untouched, on a non-positive pivot. The pivot's reciprocal is sqrt(d) / d, not 1 / sqrt(d): the
+  // chain from one column to the next is then one square root or division, not both.
   bool compute_unrolled(const Square& a) {
     constexpr auto n = static_cast<std::size_t>(NP);
     double l[n][n];
