@@ -10,6 +10,7 @@
 #include <cstring>
 #include <exception>
 #include <iterator>
+#include <limits>
 #include <utility>
 
 
@@ -391,54 +392,87 @@ PoseRowWriter::PoseRowWriter(std::FILE* out, OutputFormat format, bool no_timing
   if (motion_lag_ > 0) held_.resize(static_cast<std::size_t>(motion_lag_) + 1);
 }
 
-void PoseRowWriter::write_multi(const SessionFrame& f) noexcept {
-  constexpr double kRadToDeg = 57.29577951308232;
-  const MultiPose& pose = *f.poses;
-  const double nan = std::nan("");
-  const bool have_model = pose.status != TrackStatus::kInvalidFrame;
-  std::size_t n = 0;
-  auto put = [&](double x) { multi_values_[n++] = x; };
-  std::array<std::string_view, kMaxDipoles + 1> texts{};
-  put(f.time_s);
-  put(static_cast<double>(f.raw->sequence));
-  for (int i = 0; i < magnets_; ++i) {
-    const MagnetTrack& m = pose.magnets[static_cast<std::size_t>(i)];
-    const bool have = m.dipole >= 0 && have_model;
+namespace {
+// Appends the numbers of one frame's columns to a row of several magnets' columns, for the rows
+// (PoseRowWriter) and the live stream (MultiPoseJsonFormatter) alike: the same numbers either way.
+class MultiRowValues {
+ public:
+  MultiRowValues(const SessionFrame& f, std::span<double> values) noexcept
+      : f_(f), values_(values), have_model_(f.poses->status != TrackStatus::kInvalidFrame) {}
+  std::size_t size() const noexcept { return n_; }
+
+  void frame_start() noexcept {
+    put(f_.time_s);
+    put(static_cast<double>(f_.raw->sequence));
+  }
+  // Identity i's pose: x_mm .. sz_mm (nan when it is not in the frame's model); its status is text.
+  void magnet_pose(int i) noexcept {
+    constexpr double kRadToDeg = 57.29577951308232;
+    const MagnetTrack& m = f_.poses->magnets[static_cast<std::size_t>(i)];
+    const bool have = m.dipole >= 0 && have_model_;
     const DipoleEstimate& d = m.estimate;
-    auto v = [&](double x) { put(have ? x : nan); };
+    auto v = [&](double x) { put(have ? x : kNan); };
     for (int a = 0; a < 3; ++a) v(d.position(a) * 1e3);
     for (int a = 0; a < 3; ++a) v(d.moment(a));
     v(d.moment_magnitude);
     v(d.polar * kRadToDeg);
     v(d.azimuth * kRadToDeg);
     for (int a = 0; a < 3; ++a) v(d.sigma_position(a) * 1e3);
-    texts[static_cast<std::size_t>(i)] = status_name(m.status);
   }
-  const DipoleFitResult& r = pose.fit;
-  auto w = [&](double x) { put(have_model ? x : nan); };
-  for (int a = 0; a < 3; ++a) w(r.background(a) * 1e6);
-  w(r.residual_rms * 1e6);
-  w(r.chi2_per_dof);
-  put(static_cast<double>(pose.num_magnets));
-  texts[static_cast<std::size_t>(magnets_)] = status_name(pose.status);
-  put(static_cast<double>(f.missing_before));
-  put(static_cast<double>(f.rejected_before));
-  if (!no_timing_) put(f.fit_us);
+  // The joint fit's: b0x_uT .. chi2_dof, the magnet count, then missing, rejected and fit_us (the
+  // frame's status, text, goes between the count and missing).
+  void frame_fit(bool no_timing) noexcept {
+    const DipoleFitResult& r = f_.poses->fit;
+    auto w = [&](double x) { put(have_model_ ? x : kNan); };
+    for (int a = 0; a < 3; ++a) w(r.background(a) * 1e6);
+    w(r.residual_rms * 1e6);
+    w(r.chi2_per_dof);
+    put(static_cast<double>(f_.poses->num_magnets));
+    put(static_cast<double>(f_.missing_before));
+    put(static_cast<double>(f_.rejected_before));
+    if (!no_timing) put(f_.fit_us);
+  }
+  // Identity i's truth: the scene magnet matched (1-based), its position and moment, error, bound.
+  void magnet_truth(int i) noexcept {
+    const int j = f_.magnet_truth[static_cast<std::size_t>(i)];
+    const Dipole* t = (f_.truth != nullptr && j >= 0 && static_cast<std::size_t>(j) < f_.truth->dipoles.size())
+                          ? &f_.truth->dipoles[static_cast<std::size_t>(j)]
+                          : nullptr;
+    put(t != nullptr ? static_cast<double>(j + 1) : kNan);
+    for (int a = 0; a < 3; ++a) put(t != nullptr ? t->position(a) * 1e3 : kNan);
+    for (int a = 0; a < 3; ++a) put(t != nullptr ? t->moment(a) : kNan);
+    put(t != nullptr ? f_.magnet_error_mm[static_cast<std::size_t>(i)] : kNan);
+    put(t != nullptr ? f_.magnet_crb_mm[static_cast<std::size_t>(i)] : kNan);
+  }
+  void truth_background() noexcept {
+    for (int a = 0; a < 3; ++a) put(f_.truth != nullptr ? f_.truth->background(a) * 1e6 : kNan);
+  }
+
+ private:
+  static constexpr double kNan = std::numeric_limits<double>::quiet_NaN();
+  void put(double x) noexcept { values_[n_++] = x; }
+  const SessionFrame& f_;
+  std::span<double> values_;
+  bool have_model_;
+  std::size_t n_ = 0;
+};
+}  // namespace
+
+void PoseRowWriter::write_multi(const SessionFrame& f) noexcept {
+  MultiRowValues row(f, multi_values_);
+  std::array<std::string_view, kMaxDipoles + 1> texts{};
+  row.frame_start();
+  for (int i = 0; i < magnets_; ++i) {
+    row.magnet_pose(i);
+    texts[static_cast<std::size_t>(i)] = status_name(f.poses->magnets[static_cast<std::size_t>(i)].status);
+  }
+  row.frame_fit(no_timing_);
+  texts[static_cast<std::size_t>(magnets_)] = status_name(f.poses->status);
   if (truth_) {
-    for (int i = 0; i < magnets_; ++i) {
-      const int j = f.magnet_truth[static_cast<std::size_t>(i)];
-      const Dipole* t = (f.truth != nullptr && j >= 0 && static_cast<std::size_t>(j) < f.truth->dipoles.size())
-                            ? &f.truth->dipoles[static_cast<std::size_t>(j)]
-                            : nullptr;
-      put(t != nullptr ? static_cast<double>(j + 1) : nan);
-      for (int a = 0; a < 3; ++a) put(t != nullptr ? t->position(a) * 1e3 : nan);
-      for (int a = 0; a < 3; ++a) put(t != nullptr ? t->moment(a) : nan);
-      put(t != nullptr ? f.magnet_error_mm[static_cast<std::size_t>(i)] : nan);
-      put(t != nullptr ? f.magnet_crb_mm[static_cast<std::size_t>(i)] : nan);
-    }
-    for (int a = 0; a < 3; ++a) put(f.truth != nullptr ? f.truth->background(a) * 1e6 : nan);
+    for (int i = 0; i < magnets_; ++i) row.magnet_truth(i);
+    row.truth_background();
   }
-  writer_.write(std::span<const double>(multi_values_.data(), n),
+  writer_.write(std::span<const double>(multi_values_.data(), row.size()),
                 std::span<const std::string_view>(texts.data(), static_cast<std::size_t>(magnets_) + 1));
 }
 
@@ -591,6 +625,91 @@ std::string_view PoseJsonFormatter::format(const SessionFrame& f) noexcept {
                                             std::span<const std::string_view>(&status, 1));
   row.remove_suffix(1);  // the newline
   return row;
+}
+
+namespace {
+std::vector<Column> multi_json_magnet_columns(bool truth) {
+  std::vector<Column> c{{"id", ""}};
+  for (const char* n : {"x_mm", "y_mm", "z_mm"}) c.push_back({n, ".4f"});
+  for (const char* n : {"mx", "my", "mz", "m_abs"}) c.push_back({n, ".6e"});
+  for (const char* n : {"theta_deg", "phi_deg"}) c.push_back({n, ".3f"});
+  for (const char* n : {"sx_mm", "sy_mm", "sz_mm"}) c.push_back({n, ".5f"});
+  c.push_back({"status", ""});
+  if (truth) {
+    c.push_back({"truth", ".0f"});
+    for (const char* n : {"true_x_mm", "true_y_mm", "true_z_mm"}) c.push_back({n, ".4f"});
+    for (const char* n : {"true_mx", "true_my", "true_mz"}) c.push_back({n, ".6e"});
+    for (const char* n : {"err_mm", "crb_mm"}) c.push_back({n, ".5f"});
+  }
+  return c;
+}
+
+std::vector<Column> multi_json_tail_columns(bool no_timing, bool truth) {
+  std::vector<Column> c;
+  for (const char* n : {"b0x_uT", "b0y_uT", "b0z_uT", "residual_uT", "chi2_dof"}) c.push_back({n, ".4f"});
+  c.push_back({"num_magnets", ".0f"});
+  c.push_back({"status", ""});
+  c.push_back({"missing", ".0f"});
+  c.push_back({"rejected", ".0f"});
+  if (!no_timing) c.push_back({"fit_us", ".1f"});
+  if (truth)
+    for (const char* n : {"true_b0x_uT", "true_b0y_uT", "true_b0z_uT"}) c.push_back({n, ".4f"});
+  return c;
+}
+
+constexpr std::array<std::string_view, kMaxDipoles> kMagnetIds{"m1", "m2", "m3", "m4"};
+// A formatted row without its newline, and without its braces where the object goes on.
+std::string_view row_body(std::string_view row, bool keep_open, bool keep_close) {
+  row.remove_suffix(1);  // the newline
+  if (!keep_close) row.remove_suffix(1);
+  if (!keep_open) row.remove_prefix(1);
+  return row;
+}
+}  // namespace
+
+MultiPoseJsonFormatter::MultiPoseJsonFormatter(int magnets, bool no_timing, bool truth)
+    : head_(nullptr, OutputFormat::kJsonl, {{"time_s", ".6f"}, {"seq", ".0f"}}),
+      magnet_(nullptr, OutputFormat::kJsonl, multi_json_magnet_columns(truth)),
+      tail_(nullptr, OutputFormat::kJsonl, multi_json_tail_columns(no_timing, truth)),
+      magnets_(std::clamp(magnets, 1, kMaxDipoles)),
+      no_timing_(no_timing),
+      truth_(truth) {
+  line_.reserve(4096 + 1024 * static_cast<std::size_t>(magnets_));  // a line is some 500 bytes a magnet
+}
+
+std::vector<Column> MultiPoseJsonFormatter::frame_columns() const {
+  std::vector<Column> c = head_.columns();
+  c.push_back({"magnets", ""});
+  for (const Column& t : tail_.columns()) c.push_back(t);
+  return c;
+}
+
+std::string_view MultiPoseJsonFormatter::format(const SessionFrame& f) noexcept {
+  line_.clear();
+  {
+    MultiRowValues v(f, values_);
+    v.frame_start();
+    line_ += row_body(head_.format_row(std::span<const double>(values_.data(), v.size()), {}), true, false);
+  }
+  line_ += ",\"magnets\":[";
+  for (int i = 0; i < magnets_; ++i) {
+    MultiRowValues v(f, values_);
+    v.magnet_pose(i);
+    if (truth_) v.magnet_truth(i);
+    const std::array<std::string_view, 2> texts{kMagnetIds[static_cast<std::size_t>(i)],
+                                                status_name(f.poses->magnets[static_cast<std::size_t>(i)].status)};
+    if (i != 0) line_ += ',';
+    line_ += row_body(magnet_.format_row(std::span<const double>(values_.data(), v.size()), texts), true, true);
+  }
+  line_ += "],";
+  MultiRowValues v(f, values_);
+  v.frame_fit(no_timing_);
+  if (truth_) v.truth_background();
+  const std::string_view status = status_name(f.poses->status);
+  line_ += row_body(tail_.format_row(std::span<const double>(values_.data(), v.size()),
+                                     std::span<const std::string_view>(&status, 1)),
+                    false, true);
+  return line_;
 }
 
 }  // namespace magtrack

@@ -38,6 +38,8 @@ void futex_wake_all(std::atomic<std::uint32_t>& word) {
 
 PosePublisher::PosePublisher(std::size_t sensors, const PosePublisherOptions& options)
     : formatter_(options.no_timing, options.truth, options.motion),
+      multi_(options.magnets > 1 ? std::make_unique<MultiPoseJsonFormatter>(options.magnets, options.no_timing, options.truth)
+                                 : nullptr),
       slots_(options.slots < 2 ? 2 : options.slots),
       slot_words_((options.slot_bytes + 7) / 8),
       ring_(std::make_unique<std::atomic<std::uint64_t>[]>(slots_ * (kHeaderWords + slot_words_))) {
@@ -50,7 +52,8 @@ PosePublisher::PosePublisher(std::size_t sensors, const PosePublisherOptions& op
 PosePublisher::~PosePublisher() = default;
 
 void PosePublisher::publish(const SessionFrame& f, const Session& session) noexcept {
-  const std::string_view pose = formatter_.format(f);
+  if (f.pose == nullptr && (f.poses == nullptr || !multi_)) return;  // not a frame this publisher can format
+  const std::string_view pose = multi_ && f.poses != nullptr ? multi_->format(f) : formatter_.format(f);
   extras_.clear();
   auto out = std::back_inserter(extras_);
   extras_ += "\"b_uT\":";

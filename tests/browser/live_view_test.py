@@ -4,7 +4,11 @@
 marker follows the simulated circle (radius 10 mm at z = 26 mm, one turn in 10 s: sim_scene.cpp,
 Scene::paper_circle) within the 1-sigma uncertainty the page itself shows, that the status reads
 tracking, that Pause freezes and Clear empties the trail, and that the page loads nothing from
-elsewhere. Saves a screenshot (the test's artefact) in --artefacts.
+elsewhere. Then two magnets (`view --simulate --scene two-magnets --magnets 2`): both markers follow
+their truths (the circles of radius 12 mm at z = 26 mm and 34 mm turning opposite ways: sim_scene.cpp,
+Scene::two_magnets) within a few of their 1-sigma, each labelled (m1, m2) in a colour of its own, with
+its trail, and each magnet's status reads tracking. Saves screenshots (the test's artefacts) in
+--artefacts.
 
 Every wait waits for an event (a line on stderr, a condition in the page), bounded by a deadline.
 Skipped (exit 77, ctest SKIP_RETURN_CODE) only when Chromium is not installed.
@@ -34,8 +38,13 @@ def find_chromium():
     return None
 
 
-def start_view(cli):
-    args = [cli, "view", "--simulate", "--realtime", "--truth", "--port", "0", "--frames", "0", "-q"]
+# Scene::two_magnets: the first magnet anticlockwise at z = 26 mm from angle 0, the second clockwise at
+# z = 34 mm from 90 deg, both radius 12 mm, one turn in 10 s.
+TWO_RADIUS_MM, TWO_HEIGHTS_MM, TWO_PHASES, TWO_SIGNS = 12.0, (26.0, 34.0), (0.0, math.pi / 2), (1.0, -1.0)
+
+
+def start_view(cli, extra=()):
+    args = [cli, "view", "--simulate", "--realtime", "--truth", "--port", "0", "--frames", "0", "-q", *extra]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     # The URL line comes first; readline returns as soon as it is written (or at exit).
     line = proc.stderr.readline()
@@ -126,6 +135,66 @@ def check_pause_and_clear(driver, wait):
     check(page()["trail"] == 0, f"the trail has {page()['trail']} points right after Clear trail")
     driver.find_element("id", "pause").click()
     wait.until(lambda d: page()["seq"] > frozen and page()["trail"] > 0)
+
+
+READ_MAGNETS = """
+const out = {status: document.getElementById('status').textContent,
+             time: Number(document.getElementById('v-time').textContent.split('/')[0]), magnets: []};
+for (const id of ['m1', 'm2']) {
+  const g = q => document.getElementById(q + '-' + id);
+  const m = g('top-magnet'), s = g('side-magnet'), t = g('top-truth'), ts = g('side-truth'), l = g('top-label');
+  out.magnets.push({id, status: document.getElementById('v-' + id + '-status').textContent,
+    visible: m.getAttribute('visibility'), x: Number(m.getAttribute('cx')), y: -Number(m.getAttribute('cy')),
+    z: -Number(s.getAttribute('cy')), truth: t.getAttribute('visibility'), tx: Number(t.getAttribute('cx')),
+    ty: -Number(t.getAttribute('cy')), tz: -Number(ts.getAttribute('cy')),
+    sigma: document.getElementById('v-' + id + '-sigma').textContent.split(',').map(Number),
+    label: l.textContent, label_visible: l.getAttribute('visibility'), fill: getComputedStyle(m).fill,
+    trail: Array.from(document.querySelectorAll('#top .trail[data-magnet=' + id + '] polyline'))
+                .reduce((n, p) => n + p.getAttribute('points').trim().split(/\\s+/).filter(Boolean).length, 0)});
+}
+return out;
+"""
+
+
+def two_truth_at(t, k):
+    a = TWO_PHASES[k] + TWO_SIGNS[k] * 2.0 * math.pi * t / PERIOD_S
+    return TWO_RADIUS_MM * math.cos(a), TWO_RADIUS_MM * math.sin(a), TWO_HEIGHTS_MM[k]
+
+
+def follow_two_magnets(driver, wait):
+    """Samples both markers at 20 distinct poses 0.1 s of scene time or more apart."""
+    samples = []
+    last_time = -1.0
+    for _ in range(20):
+        wait.until(lambda d: d.execute_script(READ_MAGNETS)["time"] >= last_time + 0.1)
+        p = driver.execute_script(READ_MAGNETS)
+        last_time = p["time"]
+        samples.append(p)
+    for p in samples:
+        check(p["status"] == "tracking", f"t={p['time']:.2f} s: status reads {p['status']!r}, not tracking")
+        scene_magnets = set()
+        for m in p["magnets"]:
+            where = f"t={p['time']:.2f} s, {m['id']}"
+            check(m["status"] == "tracking", f"{where}: its status reads {m['status']!r}, not tracking")
+            check(m["visible"] == "visible" and m["truth"] == "visible", f"{where}: marker or truth ring hidden")
+            check(m["label"] == m["id"] and m["label_visible"] == "visible", f"{where}: label {m['label']!r} not shown")
+            sx, sy, sz = m["sigma"]
+            err = math.hypot(m["x"] - m["tx"], m["y"] - m["ty"])
+            check(err <= SIGMAS * math.hypot(sx, sy),
+                  f"{where}: marker at ({m['x']:.3f}, {m['y']:.3f}) mm is {err:.3f} mm from its truth "
+                  f"({m['tx']:.3f}, {m['ty']:.3f}); {SIGMAS} sigma = {SIGMAS * math.hypot(sx, sy):.3f} mm")
+            check(abs(m["z"] - m["tz"]) <= SIGMAS * sz, f"{where}: side view z {m['z']:.3f} mm, its truth's {m['tz']:.3f} (sz {sz})")
+            # Its truth ring is one of the scene's magnets where the scene has it at this time.
+            k = min((0, 1), key=lambda k: abs(m["tz"] - TWO_HEIGHTS_MM[k]))
+            ex, ey, ez = two_truth_at(p["time"], k)
+            check(math.dist((m["tx"], m["ty"], m["tz"]), (ex, ey, ez)) < 2e-3,
+                  f"{where}: truth ring at ({m['tx']}, {m['ty']}, {m['tz']}), scene magnet {k + 1} at ({ex}, {ey}, {ez})")
+            scene_magnets.add(k)
+        check(scene_magnets == {0, 1}, f"t={p['time']:.2f} s: both markers follow the same scene magnet")
+        check(p["magnets"][0]["fill"] != p["magnets"][1]["fill"], f"m1 and m2 drawn in one colour {p['magnets'][0]['fill']}")
+    last = samples[-1]["magnets"]
+    check(all(m["trail"] > 10 for m in last), f"trails of {[m['trail'] for m in last]} points")
+    return samples
 
 
 def check_self_contained(driver, url):

@@ -1,7 +1,8 @@
 // The live view's HTTP server (tools/live) end to end: a real server on a free port, real client
 // sockets, poses from a real simulated Session. The stream's lines are the JSON Lines rows; state.json;
 // read-only refusals (404, 405, 413, 403); the client limit; a client that reads nothing makes its
-// stream skip (counted) while publishing goes on; and magtrack-cli's view / track --serve.
+// stream skip (counted) while publishing goes on; several magnets (the magnets as an array); and
+// magtrack-cli's view / track --serve, also with --magnets 2.
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
@@ -17,6 +18,7 @@
 #include <optional>
 #include <cstdio>
 #include <filesystem>
+#include <map>
 #include <string>
 #include <thread>
 #include <vector>
@@ -35,10 +37,14 @@ using namespace std::chrono_literals;
 
 const std::string kCli = MAGTRACK_BINARY_DIR "/tools/magtrack-cli";
 
-SessionOptions simulated(std::uint64_t frames) {
+SessionOptions simulated(std::uint64_t frames, int magnets = 1) {
   SessionOptions o;
   o.simulation = SimulationOptions{};
   o.simulation->frames = frames;
+  if (magnets > 1) {
+    o.simulation->scene = magnets == 2 ? "two-magnets" : "three-magnets";
+    o.magnets = magnets;
+  }
   return o;
 }
 
@@ -128,11 +134,12 @@ std::vector<std::string> data_lines(const std::string& text) {
 
 // A publisher and a server over a simulated session the test steps through itself.
 struct Fixture {
-  explicit Fixture(std::uint64_t frames, std::size_t max_clients = 8, std::size_t slots = 256)
-      : session(simulated(frames)), publisher(session.array().size(), [&] {
+  explicit Fixture(std::uint64_t frames, std::size_t max_clients = 8, std::size_t slots = 256, int magnets = 1)
+      : session(simulated(frames, magnets)), publisher(session.array().size(), [&] {
           PosePublisherOptions o;
           o.no_timing = true;
           o.slots = slots;
+          o.magnets = magnets;
           return o;
         }()),
         server(publisher, live::describe_session(session, "test"), [&] {
@@ -146,15 +153,17 @@ struct Fixture {
         }()) {
     server.start();
   }
-  // Publishes up to n frames; returns their JSON Lines rows (what `track --format jsonl --no-timing` writes).
+  // Publishes up to n frames; returns their JSON Lines rows (what `track --format jsonl --no-timing` writes;
+  // several magnets: MultiPoseJsonFormatter's objects).
   std::vector<std::string> publish(std::size_t n) {
     PoseJsonFormatter jsonl(/*no_timing=*/true, /*truth=*/false);
+    MultiPoseJsonFormatter multi(publisher.magnets(), /*no_timing=*/true, /*truth=*/false);
     std::vector<std::string> rows;
     while (rows.size() < n) {
       const SessionFrame* f = session.next();
       if (f == nullptr) break;
       publisher.publish(*f, session);
-      rows.emplace_back(jsonl.format(*f));
+      rows.emplace_back(f->poses != nullptr ? multi.format(*f) : jsonl.format(*f));
     }
     return rows;
   }
@@ -346,6 +355,59 @@ TEST(LiveServer, CountEndsTheStream) {
   }
 }
 
+// Several magnets: each event is the frame's object with the magnets as an array (m1, m2: the one-magnet
+// keys); the session in state.json says how many; a stream that reads late still ends at the newest pose.
+TEST(LiveServer, SeveralMagnetsComeAsAnArray) {
+  Fixture fx(400, 8, /*slots=*/32, /*magnets=*/2);
+  Client fast(fx.server.port()), slow(fx.server.port());
+  fast.get("/events?extras=1", fx.server.port());
+  slow.get("/events", fx.server.port());
+  ASSERT_TRUE(eventually([&] { return fx.server.counters().streams == 2; }));
+  std::vector<std::string> rows;
+  // In steps the fast stream keeps up with (a ring of 32); the slow one reads only at the end.
+  while (rows.size() < 300) {
+    const std::vector<std::string> step = fx.publish(10);
+    ASSERT_EQ(step.size(), 10u);
+    rows.insert(rows.end(), step.begin(), step.end());
+    fast.read_until([&](const std::string& t) { return data_lines(t).size() >= rows.size(); });
+  }
+  const std::vector<std::string> got = data_lines(fast.text());
+  ASSERT_EQ(got.size(), rows.size());
+  std::size_t both_tracked = 0;
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    const nlohmann::json j = nlohmann::json::parse(got[i]), row = nlohmann::json::parse(rows[i]);
+    ASSERT_EQ(j.at("magnets").size(), 2u);
+    EXPECT_EQ(j.at("magnets"), row.at("magnets"));
+    EXPECT_EQ(j.at("seq"), row.at("seq"));
+    EXPECT_EQ(j.at("b_uT").size(), fx.session.array().size());
+    for (std::size_t k = 0; k < 2; ++k) {
+      const nlohmann::json& m = j["magnets"][k];
+      EXPECT_EQ(m.at("id"), "m" + std::to_string(k + 1));
+      for (const char* key : {"x_mm", "y_mm", "z_mm", "sx_mm", "sy_mm", "sz_mm", "mx", "m_abs", "status"})
+        EXPECT_TRUE(m.contains(key)) << key;
+    }
+    if (j["magnets"][0]["status"] == "converged" && j["magnets"][1]["status"] == "converged") ++both_tracked;
+  }
+  EXPECT_GT(both_tracked, rows.size() / 2);
+  fx.publisher.close();
+  const std::string last_seq = "\"seq\":" + std::to_string(nlohmann::json::parse(rows.back()).at("seq").get<int>()) + ",";
+  slow.read_until([&](const std::string& t) { return t.find(last_seq) != std::string::npos; });
+  const std::vector<std::string> slow_got = data_lines(slow.text());
+  ASSERT_FALSE(slow_got.empty());
+  EXPECT_EQ(slow_got.back(), rows.back());  // without extras: the formatter's object, byte for byte
+
+  Client state(fx.server.port());
+  state.send("GET /state.json HTTP/1.1\r\nHost: 127.0.0.1:" + std::to_string(fx.server.port()) + "\r\nConnection: close\r\n\r\n");
+  const nlohmann::json s = nlohmann::json::parse(body_of(state.read_to_close()));
+  EXPECT_EQ(s.at("session").at("magnets"), 2);
+  EXPECT_EQ(s.at("pose").at("seq"), nlohmann::json::parse(rows.back()).at("seq"));
+  EXPECT_EQ(s.at("pose").at("magnets").size(), 2u);
+  const live::StreamCounters c = fx.server.counters();
+  // Each stream: every pose, sent or skipped (whether the slow one skips depends on the socket buffers;
+  // ClientThatReadsNothingSkipsPosesAndNeverHoldsPublishing makes it skip).
+  EXPECT_EQ(c.delivered + c.skipped, 2 * rows.size());
+}
+
 TEST(LiveServer, ListenAddresses) {
   EXPECT_EQ(live::parse_listen_address("8080").port, 8080);
   EXPECT_EQ(live::parse_listen_address("8080").host, "127.0.0.1");
@@ -416,6 +478,52 @@ TEST_F(LiveCli, BadAddressIsAUsageErrorAndATakenPortAFailure) {
       << second.stderr_text();
   ::kill(first.pid(), SIGINT);
   EXPECT_EQ(first.wait(60s), 0) << first.stderr_text();
+}
+
+// --magnets 2 with the live view (refused before): the stream's magnets are the rows' m1_ and m2_ columns
+// of the same frames (the same run), the session says 2.
+TEST_F(LiveCli, TrackServeWithTwoMagnets) {
+  testing::BackgroundProcess p({kCli, "track", "--simulate", "--scene", "two-magnets", "--magnets", "2", "--truth",
+                                "--realtime", "--rate", "200", "--frames", "400", "--no-timing", "--format", "jsonl",
+                                "--serve", "127.0.0.1:0", "-o", "poses.jsonl"},
+                               dir_, dir_ / "out", dir_ / "err");
+  const std::string url = wait_for_url(p);
+  ASSERT_FALSE(url.empty()) << p.stderr_text();
+  Client events(port_of(url));
+  events.get("/events?count=20", port_of(url));
+  events.read_until([](const std::string& t) { return data_lines(t).size() >= 20; });
+  Client state(port_of(url));
+  state.send("GET /state.json HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n");
+  const nlohmann::json s = nlohmann::json::parse(body_of(state.read_to_close()));
+  EXPECT_EQ(s.at("session").at("magnets"), 2);
+  EXPECT_EQ(p.wait(60s), 0) << p.stderr_text();
+  const std::vector<std::string> got = data_lines(events.text());
+  ASSERT_EQ(got.size(), 20u);
+  std::map<std::int64_t, nlohmann::json> rows;
+  for (const std::string& line : [&] {
+         std::vector<std::string> lines;
+         const std::string text = testing::slurp_file(dir_ / "poses.jsonl");
+         for (std::size_t start = 0, nl; (nl = text.find('\n', start)) != std::string::npos; start = nl + 1)
+           lines.push_back(text.substr(start, nl - start));
+         return lines;
+       }()) {
+    const nlohmann::json row = nlohmann::json::parse(line);
+    rows[row.at("seq").get<std::int64_t>()] = row;
+  }
+  EXPECT_EQ(rows.size(), 400u);
+  for (const std::string& line : got) {
+    const nlohmann::json j = nlohmann::json::parse(line);
+    const nlohmann::json& row = rows.at(j.at("seq").get<std::int64_t>());
+    ASSERT_EQ(j.at("magnets").size(), 2u);
+    for (std::size_t k = 0; k < 2; ++k) {
+      for (const auto& [key, value] : j["magnets"][k].items()) {
+        if (key == "id") continue;
+        EXPECT_EQ(value, row.at("m" + std::to_string(k + 1) + "_" + key)) << key;
+      }
+    }
+    EXPECT_EQ(j.at("num_magnets"), row.at("magnets"));
+    EXPECT_EQ(j.at("chi2_dof"), row.at("chi2_dof"));
+  }
 }
 
 TEST_F(LiveCli, ViewKeepsServingAfterTheSourceEnds) {

@@ -1,12 +1,14 @@
 // PosePublisher and PoseSubscription: the lines are the JSON Lines rows (same keys, same numbers), the
 // extras are appended, publishing allocates nothing, a reader that falls behind skips and counts, and
-// a reader on another thread gets an increasing, whole sequence of lines.
+// a reader on another thread gets an increasing, whole sequence of lines. Several magnets: the line
+// carries them as an array, each with the numbers of its m<i>_ columns in the rows.
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
 #include <cstdio>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include <magtrack/pose_output.hpp>
@@ -26,25 +28,42 @@ SessionOptions simulated(std::uint64_t frames, MotionModel motion = MotionModel:
   return o;
 }
 
-// The JSON Lines rows `track --format jsonl --truth` (with `motion`: `--filter`) writes for the same session.
-std::vector<std::string> jsonl_rows(std::uint64_t frames, MotionModel motion = MotionModel::kNone) {
-  Session s(simulated(frames, motion));
+// A simulated run of the two-magnets scene tracked with `magnets` magnets.
+SessionOptions simulated_magnets(std::uint64_t frames, int magnets, const char* scene = "two-magnets") {
+  SessionOptions o = simulated(frames);
+  o.simulation->scene = scene;
+  o.magnets = magnets;
+  return o;
+}
+
+std::vector<std::string> lines_of(const std::string& text) {
+  std::vector<std::string> lines;
+  for (std::size_t start = 0, nl; (nl = text.find('\n', start)) != std::string::npos; start = nl + 1)
+    lines.push_back(text.substr(start, nl - start));
+  return lines;
+}
+
+// The JSON Lines rows `track --format jsonl --truth --no-timing` writes for session options `o`
+// (motion_lag 0: with `--filter`).
+std::vector<std::string> jsonl_rows_of(const SessionOptions& o, int motion_lag = -1) {
+  Session s(o);
   char* data = nullptr;
   std::size_t size = 0;
   std::FILE* mem = open_memstream(&data, &size);
   {
-    PoseRowWriter rows(mem, OutputFormat::kJsonl, /*no_timing=*/true, /*truth=*/true, /*magnets=*/1,
-                       /*motion_lag=*/motion == MotionModel::kNone ? -1 : 0);
+    PoseRowWriter rows(mem, OutputFormat::kJsonl, /*no_timing=*/true, /*truth=*/true, o.magnets, motion_lag);
     s.run([&](const SessionFrame& f) { rows.write(f); });
     rows.flush();
   }
   std::fclose(mem);
-  std::vector<std::string> lines;
   std::string text(data, size);
   std::free(data);
-  for (std::size_t start = 0, nl; (nl = text.find('\n', start)) != std::string::npos; start = nl + 1)
-    lines.push_back(text.substr(start, nl - start));
-  return lines;
+  return lines_of(text);
+}
+
+// The JSON Lines rows `track --format jsonl --truth` (with `motion`: `--filter`) writes for the same session.
+std::vector<std::string> jsonl_rows(std::uint64_t frames, MotionModel motion = MotionModel::kNone) {
+  return jsonl_rows_of(simulated(frames, motion), motion == MotionModel::kNone ? -1 : 0);
 }
 
 PosePublisherOptions options(std::size_t slots = 256) {
@@ -177,6 +196,87 @@ TEST(PosePublisher, ConcurrentReaderGetsWholeIncreasingLines) {
   EXPECT_TRUE(started);
   EXPECT_EQ(bad, 0u);
   EXPECT_EQ(delivered + skipped, 4000u);  // the reader began before the first pose
+}
+
+// Several magnets: per frame the row's frame keys, and "magnets": one object per identity with that
+// identity's m<i>_ columns under the one-magnet keys (the same numbers), labelled m1, m2, ...
+void expect_line_is_the_row(const nlohmann::json& line, const nlohmann::json& row, int magnets) {
+  ASSERT_TRUE(line.at("magnets").is_array());
+  ASSERT_EQ(line.at("magnets").size(), static_cast<std::size_t>(magnets));
+  std::size_t matched = 0;
+  for (int i = 0; i < magnets; ++i) {
+    const nlohmann::json& m = line["magnets"][static_cast<std::size_t>(i)];
+    const std::string prefix = "m" + std::to_string(i + 1) + "_";
+    EXPECT_EQ(m.at("id"), "m" + std::to_string(i + 1));
+    for (const auto& [key, value] : m.items()) {
+      if (key == "id") continue;
+      EXPECT_EQ(value, row.at(prefix + key)) << prefix << key;
+      ++matched;
+    }
+  }
+  for (const auto& [key, value] : line.items()) {
+    if (key == "magnets") continue;
+    EXPECT_EQ(value, row.at(key == "num_magnets" ? "magnets" : key)) << key;
+    ++matched;
+  }
+  EXPECT_EQ(matched, row.size());  // every column of the row is in the line, once
+}
+
+TEST(PosePublisher, SeveralMagnetsLinesCarryTheRowsNumbersAsAnArray) {
+  for (const auto& [scene, magnets] : {std::pair{"two-magnets", 2}, std::pair{"three-magnets", 3}}) {
+    SCOPED_TRACE(scene);
+    const SessionOptions o = simulated_magnets(60, magnets, scene);
+    const std::vector<std::string> expected = jsonl_rows_of(o);
+    Session s(o);
+    PosePublisherOptions po = options();
+    po.magnets = magnets;
+    PosePublisher pub(s.array().size(), po);
+    ASSERT_EQ(pub.magnets(), magnets);
+    PoseSubscription sub(pub), with_extras(pub, /*extras=*/true);
+    std::string line;
+    std::size_t i = 0, tracking = 0;
+    s.run([&](const SessionFrame& f) {
+      pub.publish(f, s);
+      ASSERT_EQ(sub.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);
+      const nlohmann::json j = nlohmann::json::parse(line);
+      const nlohmann::json row = nlohmann::json::parse(expected.at(i));
+      expect_line_is_the_row(j, row, magnets);
+      ASSERT_EQ(with_extras.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);
+      const nlohmann::json e = nlohmann::json::parse(line);
+      EXPECT_EQ(e.at("magnets"), j.at("magnets"));
+      EXPECT_EQ(e.at("b_uT").size(), s.array().size());
+      EXPECT_EQ(e.at("recalibrate"), false);
+      if (j.at("status") == "converged" && j.at("num_magnets") == magnets) ++tracking;
+      ++i;
+    });
+    EXPECT_EQ(i, expected.size());
+    EXPECT_GT(tracking, expected.size() / 2);  // the lines compared are of tracked magnets, mostly
+  }
+}
+
+TEST(PosePublisher, PublishingSeveralMagnetsAllocatesNothing) {
+  Session s(simulated_magnets(200, 2));
+  PosePublisherOptions po = options();
+  po.magnets = 2;
+  PosePublisher pub(s.array().size(), po);
+  PoseSubscription sub(pub, /*extras=*/true);
+  long allocations = -1;
+  std::uint64_t n = 0;
+  std::string line;
+  s.run([&](const SessionFrame& f) {
+    if (++n == 50) {
+      CountAllocations counter;
+      for (int i = 0; i < 200; ++i) pub.publish(f, s);
+      allocations = counter.count();
+    } else {
+      pub.publish(f, s);
+    }
+  });
+  EXPECT_EQ(allocations, 0);
+  ASSERT_EQ(sub.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);  // skips to the newest
+  EXPECT_EQ(nlohmann::json::parse(line).at("magnets").size(), 2u);
+  EXPECT_GT(sub.skipped(), 0u);
+  EXPECT_EQ(pub.counters().oversize, 0u);
 }
 
 }  // namespace

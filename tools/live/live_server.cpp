@@ -60,8 +60,10 @@ std::string describe_session(const Session& session, std::string_view title) {
   for (const SensorPlacement& p : session.array().sensors)
     sensors.push_back({{"id", p.id},
                        {"position_mm", {p.position.x() * 1e3, p.position.y() * 1e3, p.position.z() * 1e3}}});
+  const MultiTracker* multi = session.multi_tracker();
   nlohmann::json j{{"title", std::string(title)},
                    {"simulated", session.simulated()},
+                   {"magnets", multi != nullptr ? multi->options().max_magnets : 1},
                    {"calibration", session.calibration_origin()},
                    {"array", {{"name", session.array().name}, {"origin", session.array_origin()}, {"sensors", sensors}}}};
   return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);

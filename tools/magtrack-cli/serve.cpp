@@ -35,6 +35,7 @@ LiveService::LiveService(const TrackConfig& cfg, const Session& session, bool mo
         o.no_timing = cfg.no_timing;
         o.truth = cfg.truth;
         o.motion = motion;
+        o.magnets = cfg.magnets;
         return o;
       }()),
       max_clients_(cfg.max_clients) {

@@ -114,8 +114,6 @@ SessionOptions session_options(const TrackConfig& cfg) {
 }
 
 void check_config(const TrackConfig& cfg) {
-  if (cfg.magnets > 1 && (cfg.serve_after_end || !cfg.serve.empty()))
-    throw UsageError("the live view shows one magnet: --magnets N > 1 goes with track's rows, not with view or --serve");
   if (cfg.magnets > 1 && (cfg.filter != "none" || cfg.smooth_lag != 0))
     throw UsageError(fmt::format("--filter/--smooth: the motion filter follows one magnet; not with --magnets {}", cfg.magnets));
   if (cfg.simulate) {

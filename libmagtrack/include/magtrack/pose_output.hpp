@@ -160,4 +160,30 @@ class MAGTRACK_EXPORT PoseJsonFormatter {
   std::array<double, 48> values_{};
 };
 
+// Several magnets' pose as one JSON object (what the live stream sends per frame with --magnets N > 1):
+// the frame's keys of a multi_pose_columns() row with the magnets as an array of objects, one per
+// identity, each with the one-magnet keys:
+//   {"time_s", "seq", "magnets": [{"id": "m1", "x_mm" .. "sz_mm", "status"[, "truth", "true_x_mm" ..
+//    "true_mz", "err_mm", "crb_mm"]}, ...], "b0x_uT" .. "chi2_dof", "num_magnets" (the row's "magnets":
+//    how many are in the model), "status", "missing", "rejected"[, "fit_us"][, "true_b0x_uT" ..]}
+// The numbers are those of PoseRowWriter's row (the m<i>_ columns of identity i). No allocation once
+// its buffers have grown.
+class MAGTRACK_EXPORT MultiPoseJsonFormatter {
+ public:
+  MultiPoseJsonFormatter(int magnets, bool no_timing, bool truth);
+  // frame.poses must be set. Valid until the next call.
+  std::string_view format(const SessionFrame& frame) noexcept;
+  int magnets() const { return magnets_; }
+  // The keys of one magnet's object, and of the frame's (the array aside), in order.
+  const std::vector<Column>& magnet_columns() const { return magnet_.columns(); }
+  std::vector<Column> frame_columns() const;
+
+ private:
+  RowWriter head_, magnet_, tail_;
+  int magnets_;
+  bool no_timing_, truth_;
+  std::array<double, 48> values_{};
+  std::string line_;
+};
+
 }  // namespace magtrack

@@ -10,8 +10,8 @@
 //   while (sub.next(line, std::chrono::seconds(1)) != PoseSubscription::Next::kClosed) send(line);
 //
 // Each pose is formatted once, on the tracking thread, as the JSON object of a JSON Lines pose row
-// (PoseJsonFormatter: the same keys and numbers as `magtrack-cli track --format jsonl`) into the next
-// slot of a fixed ring. Per frame: no allocation (once the formatter's buffer has grown), no lock, no
+// (PoseJsonFormatter: the same keys and numbers as `magtrack-cli track --format jsonl`; with several
+// magnets MultiPoseJsonFormatter's object, the magnets as an array) into the next slot of a fixed ring. Per frame: no allocation (once the formatter's buffer has grown), no lock, no
 // system call unless a reader sleeps waiting for the next pose (then one futex wake).
 //
 // Slots are sequence-locked: a reader copies a slot and checks that it was not rewritten meanwhile. A
@@ -40,6 +40,7 @@ struct MAGTRACK_EXPORT PosePublisherOptions {
   bool no_timing = false;          // the pose keys: pose_columns(no_timing, truth)
   bool truth = false;
   bool motion = false;             // with the motion filter's columns (motion_columns(truth))
+  int magnets = 1;                 // > 1: the session tracks several (SessionFrame::poses; no motion filter)
 };
 
 // The publisher's counters, as readers see them (each read atomically; together they are a snapshot of
@@ -63,7 +64,8 @@ class MAGTRACK_EXPORT PosePublisher {
   PosePublisher(const PosePublisher&) = delete;
   PosePublisher& operator=(const PosePublisher&) = delete;
 
-  // The tracking thread. frame.pose must be set; `session` gives the counters. Never blocks.
+  // The tracking thread. frame.pose (one magnet) or frame.poses (several) must be set; `session` gives
+  // the counters. Never blocks.
   void publish(const SessionFrame& frame, const Session& session) noexcept;
   // No more poses: readers get what is left, then kClosed. (Also from the tracking thread.)
   void close() noexcept;
@@ -71,7 +73,10 @@ class MAGTRACK_EXPORT PosePublisher {
   // Any thread.
   std::uint64_t published() const noexcept { return head_.load(std::memory_order_acquire); }
   PublisherCounters counters() const noexcept;
+  // The keys of a one-magnet pose (with several magnets: multi_formatter()'s).
   const std::vector<Column>& columns() const noexcept { return formatter_.columns(); }
+  int magnets() const noexcept { return multi_ ? multi_->magnets() : 1; }
+  const MultiPoseJsonFormatter* multi_formatter() const noexcept { return multi_.get(); }
   std::size_t slots() const noexcept { return slots_; }
 
   enum class Read : std::uint8_t { kPose, kNotYet, kOverwritten };
@@ -90,6 +95,7 @@ class MAGTRACK_EXPORT PosePublisher {
   void wake() noexcept;
 
   PoseJsonFormatter formatter_;
+  std::unique_ptr<MultiPoseJsonFormatter> multi_;  // several magnets
   std::size_t slots_, slot_words_;
   std::unique_ptr<std::atomic<std::uint64_t>[]> ring_;  // per slot: sequence, lengths, slot_words_ words
   std::string extras_;                                  // the tracking thread's scratch (reserved)
