@@ -240,6 +240,19 @@ def main():
         last = samples[-1]
         print(f"PASS: {len(samples)} samples over {samples[-1]['time'] - samples[0]['time']:.2f} s of the circle, "
               f"last at ({last['x']:.3f}, {last['y']:.3f}, {last['z']:.3f}) mm; screenshot {shot}")
+        if not stop_view(proc):
+            return 1
+        proc = None
+        shot = os.path.join(args.artefacts, "live_view_two_magnets.png")
+        proc, url = start_view(args.cli, ("--scene", "two-magnets", "--magnets", "2"))
+        driver.get(url)
+        wait.until(lambda d: d.execute_script(READ_MAGNETS)["status"] == "tracking")
+        two = follow_two_magnets(driver, wait)
+        driver.save_screenshot(shot)
+        check(os.path.getsize(shot) > 10000, f"the screenshot {shot} is nearly empty")
+        end = two[-1]["magnets"]
+        print(f"PASS: two magnets, {len(two)} samples over {two[-1]['time'] - two[0]['time']:.2f} s, last at "
+              + ", ".join(f"{m['id']} ({m['x']:.3f}, {m['y']:.3f}, {m['z']:.3f}) mm" for m in end) + f"; screenshot {shot}")
         return 0
     except AssertionError as e:
         if driver is not None:
@@ -249,14 +262,22 @@ def main():
     finally:
         if driver is not None:
             driver.quit()
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            print("FAIL: magtrack-cli view did not end on SIGINT")
+        if proc is not None and not stop_view(proc):
             return 1
 
+
+def stop_view(proc):
+    """Ends `magtrack-cli view` as Ctrl-C does; False (and a FAIL line) when it does not end."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+        return True
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        print("FAIL: magtrack-cli view did not end on SIGINT")
+        return False
+    finally:
+        proc.stderr.close()
 
 if __name__ == "__main__":
     sys.exit(main())
