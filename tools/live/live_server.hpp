@@ -3,7 +3,8 @@
 //
 //   GET /            the page (HTML, CSS and JS in the binary; no external reference)
 //   GET /events      Server-Sent Events: one `data:` line per pose, the JSON object of a JSON Lines pose
-//                    row (`?extras=1`: with "b_uT" and "recalibrate" appended, the page's stream;
+//                    row (several magnets: MultiPoseJsonFormatter's object, the magnets as an array;
+//                    `?extras=1`: with "b_uT" and "recalibrate" appended, the page's stream;
 //                    `?count=N`: the stream ends after N poses, for scripts)
 //   GET /state.json  the latest pose (with the extras), the counters, the streams and the session
 //
@@ -54,8 +55,8 @@ struct StreamCounters {
   std::uint64_t bad_requests = 0;   // 403, 404, 405 and 413 answers
 };
 
-// What the page needs to know of the session (array, source), as the JSON object state.json carries
-// under "session". Call before the session runs.
+// What the page needs to know of the session (array, source, how many magnets it tracks), as the JSON
+// object state.json carries under "session". Call before the session runs.
 std::string describe_session(const Session& session, std::string_view title);
 
 // The page served at GET / (tools/live/view.html).
