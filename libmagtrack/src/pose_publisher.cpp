@@ -38,8 +38,9 @@ void futex_wake_all(std::atomic<std::uint32_t>& word) {
 
 PosePublisher::PosePublisher(std::size_t sensors, const PosePublisherOptions& options)
     : formatter_(options.no_timing, options.truth, options.motion),
-      multi_(options.magnets > 1 ? std::make_unique<MultiPoseJsonFormatter>(options.magnets, options.no_timing, options.truth)
-                                 : nullptr),
+      multi_(options.magnets > 1
+                 ? std::make_unique<MultiPoseJsonFormatter>(options.magnets, options.no_timing, options.truth)
+                 : nullptr),
       slots_(options.slots < 2 ? 2 : options.slots),
       slot_words_((options.slot_bytes + 7) / 8),
       ring_(std::make_unique<std::atomic<std::uint64_t>[]>(slots_ * (kHeaderWords + slot_words_))) {

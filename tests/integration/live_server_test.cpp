@@ -184,7 +184,7 @@ TEST(LiveServer, ServesTheSelfContainedPage) {
   const std::string body = body_of(r);
   EXPECT_EQ(body.size(), live::view_page().size());
   for (const char* id : {"id=\"top\"", "id=\"side\"", "id=\"pause\"", "id=\"clear\"", "id=\"bars\"", "id=\"status\"",
-                         "EventSource(\"/events?extras=1\")"})
+                         "id=\"magnets\"", "EventSource(\"/events?extras=1\")"})
     EXPECT_NE(body.find(id), std::string::npos) << id;
   // No external reference: the only URL in it is the SVG namespace name (never fetched).
   std::size_t at = 0;

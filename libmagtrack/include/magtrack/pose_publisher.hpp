@@ -11,8 +11,9 @@
 //
 // Each pose is formatted once, on the tracking thread, as the JSON object of a JSON Lines pose row
 // (PoseJsonFormatter: the same keys and numbers as `magtrack-cli track --format jsonl`; with several
-// magnets MultiPoseJsonFormatter's object, the magnets as an array) into the next slot of a fixed ring. Per frame: no allocation (once the formatter's buffer has grown), no lock, no
-// system call unless a reader sleeps waiting for the next pose (then one futex wake).
+// magnets MultiPoseJsonFormatter's object, the magnets as an array) into the next slot of a fixed ring.
+// Per frame: no allocation (once the formatter's buffer has grown), no lock, no system call unless a
+// reader sleeps waiting for the next pose (then one futex wake).
 //
 // Slots are sequence-locked: a reader copies a slot and checks that it was not rewritten meanwhile. A
 // reader that falls more than half the ring behind (a slow network client) jumps to the newest pose;
