@@ -237,7 +237,8 @@ void register_view(CLI::App& app) {
   static std::string view_host = "127.0.0.1";
   static int view_port = 7790;
   CLI::App* view = app.add_subcommand(
-      "view", "Track and show the magnet live in a web browser; serve the poses to other programs (docs/cli.md, Live view)");
+      "view", "Track and show the magnet (or --magnets N of them) live in a web browser; serve the poses to other "
+              "programs (docs/cli.md, Live view)");
   CLI::Option* frames_opt = add_tracking_options(
       view, view_cfg, nullptr, view_frames,
       "Frames to simulate (0: until Ctrl-C); with a source: at most this many (default all)");
@@ -249,6 +250,7 @@ void register_view(CLI::App& app) {
       ->capture_default_str();
   view->footer("Serves until Ctrl-C, also after the source has ended (the last pose stays on the page).\n"
                "Examples:\n  magtrack-cli view --simulate --realtime --port 8080\n"
+               "  magtrack-cli view --simulate --scene two-magnets --magnets 2 --realtime --truth --port 8080\n"
                "  magtrack-cli view usb --calibration board.json --port 8080\n");
 
   view->callback([view, frames_opt] {
