@@ -90,15 +90,21 @@ def circle_at(t):
     return RADIUS_MM * math.cos(a), RADIUS_MM * math.sin(a)
 
 
-def follow_circle(driver, wait):
-    """Samples the drawn marker at 25 distinct poses 0.1 s of scene time or more apart."""
+def sample_page(driver, wait, script, count):
+    """What `script` reads off the page at `count` distinct poses 0.1 s of scene time or more apart."""
     samples = []
     last_time = -1.0
-    for _ in range(25):
-        wait.until(lambda d: d.execute_script(READ_PAGE)["time"] >= last_time + 0.1)
-        p = driver.execute_script(READ_PAGE)
+    for _ in range(count):
+        wait.until(lambda d: d.execute_script(script)["time"] >= last_time + 0.1)
+        p = driver.execute_script(script)
         last_time = p["time"]
         samples.append(p)
+    return samples
+
+
+def follow_circle(driver, wait):
+    """Samples the drawn marker at 25 distinct poses 0.1 s of scene time or more apart."""
+    samples = sample_page(driver, wait, READ_PAGE, 25)
     angles = []
     for p in samples:
         check(p["status"] == "tracking", f"status reads {p['status']!r}, not tracking")
@@ -163,13 +169,7 @@ def two_truth_at(t, k):
 
 def follow_two_magnets(driver, wait):
     """Samples both markers at 20 distinct poses 0.1 s of scene time or more apart."""
-    samples = []
-    last_time = -1.0
-    for _ in range(20):
-        wait.until(lambda d: d.execute_script(READ_MAGNETS)["time"] >= last_time + 0.1)
-        p = driver.execute_script(READ_MAGNETS)
-        last_time = p["time"]
-        samples.append(p)
+    samples = sample_page(driver, wait, READ_MAGNETS, 20)
     for p in samples:
         check(p["status"] == "tracking", f"t={p['time']:.2f} s: status reads {p['status']!r}, not tracking")
         scene_magnets = set()

@@ -128,13 +128,13 @@ TEST(PosePublisher, MotionFilterLinesAreTheJsonLinesRows) {
   EXPECT_TRUE(last.at("vx_mm_s").is_number()) << expected.back();
 }
 
-TEST(PosePublisher, PublishingAllocatesNothing) {
-  Session s(simulated(300));
-  PosePublisher pub(s.array().size(), options());
+// Runs s through pub; the allocations of 200 publications of its 50th frame, after the warm-up (the
+// formatter's buffers have grown).
+long allocations_of_publishing(Session& s, PosePublisher& pub) {
   long allocations = -1;
   std::uint64_t n = 0;
   s.run([&](const SessionFrame& f) {
-    if (++n == 50) {  // after the warm-up (the formatter's buffers have grown)
+    if (++n == 50) {
       CountAllocations counter;
       for (int i = 0; i < 200; ++i) pub.publish(f, s);
       allocations = counter.count();
@@ -142,7 +142,13 @@ TEST(PosePublisher, PublishingAllocatesNothing) {
       pub.publish(f, s);
     }
   });
-  EXPECT_EQ(allocations, 0);
+  return allocations;
+}
+
+TEST(PosePublisher, PublishingAllocatesNothing) {
+  Session s(simulated(300));
+  PosePublisher pub(s.array().size(), options());
+  EXPECT_EQ(allocations_of_publishing(s, pub), 0);
 }
 
 TEST(PosePublisher, SlowReaderSkipsToTheNewestAndCounts) {
@@ -260,19 +266,8 @@ TEST(PosePublisher, PublishingSeveralMagnetsAllocatesNothing) {
   po.magnets = 2;
   PosePublisher pub(s.array().size(), po);
   PoseSubscription sub(pub, /*extras=*/true);
-  long allocations = -1;
-  std::uint64_t n = 0;
   std::string line;
-  s.run([&](const SessionFrame& f) {
-    if (++n == 50) {
-      CountAllocations counter;
-      for (int i = 0; i < 200; ++i) pub.publish(f, s);
-      allocations = counter.count();
-    } else {
-      pub.publish(f, s);
-    }
-  });
-  EXPECT_EQ(allocations, 0);
+  EXPECT_EQ(allocations_of_publishing(s, pub), 0);
   ASSERT_EQ(sub.next(line, std::chrono::milliseconds(0)), PoseSubscription::Next::kPose);  // skips to the newest
   EXPECT_EQ(nlohmann::json::parse(line).at("magnets").size(), 2u);
   EXPECT_GT(sub.skipped(), 0u);
