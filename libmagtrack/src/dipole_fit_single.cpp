@@ -17,7 +17,7 @@
 // - Levenberg-Marquardt (levenberg_marquardt, TinySolver's method) runs on the reduced 3x3 normal
 //   equations directly, so no factor of them is formed during the iterations; its last step, once the
 //   model predicts a chi-square change below the tolerance, is taken as the full Gauss-Newton step in all
-//   9 parameters without a new evaluation (a quarter of the sums of a warm fit).
+//   9 parameters without a new evaluation (one of the four linear stages of a warm fit).
 // Limits: as the general solver (a start in a mirror minimum stays there; the tracker's cold start
 // searches). The model, estimator and precision are those of the full 9-parameter least squares.
 // First: dipole_fit_internal.hpp configures Eigen, which must precede every Eigen include (Ceres' too).
