@@ -162,6 +162,20 @@ return out;
 """
 
 
+def ready_script(ids):
+    """JavaScript that is true once every element of `ids` exists and the status reads tracking. The page builds
+    its marks and table cells after it has fetched the session, which can be after `driver.get` returns: the
+    read scripts would meet a missing element."""
+    return ("return " + json.dumps(ids) + ".every(q => document.getElementById(q) !== null)"
+            " && document.getElementById('status').textContent === 'tracking';")
+
+
+ONE_MAGNET_READY = ready_script(["top-magnet", "side-magnet", "top-truth", "v-time", "v-sigma"])
+TWO_MAGNETS_READY = ready_script([f"{q}-{m}" for m in ("m1", "m2")
+                                  for q in ("top-magnet", "side-magnet", "top-truth", "side-truth", "top-label")]
+                                 + [f"v-{m}-{c}" for m in ("m1", "m2") for c in ("status", "sigma")] + ["v-time"])
+
+
 def two_truth_at(t, k):
     a = TWO_PHASES[k] + TWO_SIGNS[k] * 2.0 * math.pi * t / PERIOD_S
     return TWO_RADIUS_MM * math.cos(a), TWO_RADIUS_MM * math.sin(a), TWO_HEIGHTS_MM[k]
@@ -228,7 +242,7 @@ def main():
         driver = make_driver(chromium, driver_path)
         driver.get(url)
         wait = WebDriverWait(driver, 60, poll_frequency=0.05)
-        wait.until(lambda d: d.execute_script(READ_PAGE)["status"] == "tracking")
+        wait.until(lambda d: d.execute_script(ONE_MAGNET_READY))
         samples = follow_circle(driver, wait)
         check_self_contained(driver, url)
         driver.save_screenshot(shot)
@@ -246,7 +260,7 @@ def main():
         shot = os.path.join(args.artefacts, "live_view_two_magnets.png")
         proc, url = start_view(args.cli, ("--scene", "two-magnets", "--magnets", "2"))
         driver.get(url)
-        wait.until(lambda d: d.execute_script(READ_MAGNETS)["status"] == "tracking")
+        wait.until(lambda d: d.execute_script(TWO_MAGNETS_READY))
         two = follow_two_magnets(driver, wait)
         driver.save_screenshot(shot)
         check(os.path.getsize(shot) > 10000, f"the screenshot {shot} is nearly empty")
