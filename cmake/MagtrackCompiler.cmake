@@ -33,3 +33,35 @@ if(MAGTRACK_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined)
 endif()
+
+# The linker: mold where it is installed (scripts/setup-deps.sh installs it). The tree links about 70
+# executables of 100 MB and more (static Ceres, debug info); GNU ld takes 3 to 6 s for each, mold under 1.
+# MAGTRACK_LINKER=default keeps the compiler's own choice.
+set(MAGTRACK_LINKER "auto" CACHE STRING "Linker for the host targets: auto (mold when found), mold, default")
+set_property(CACHE MAGTRACK_LINKER PROPERTY STRINGS auto mold default)
+if(MAGTRACK_LINKER STREQUAL "auto" OR MAGTRACK_LINKER STREQUAL "mold")
+  find_program(MAGTRACK_MOLD mold)
+  if(MAGTRACK_MOLD AND (CMAKE_CXX_COMPILER_ID STREQUAL "Clang" OR CMAKE_CXX_COMPILER_VERSION VERSION_GREATER_EQUAL 12))
+    add_link_options(-fuse-ld=mold)
+  elseif(MAGTRACK_LINKER STREQUAL "mold")
+    message(FATAL_ERROR "magtrack: MAGTRACK_LINKER=mold, but mold was not found or the compiler cannot use it "
+                        "(GCC >= 12 or Clang). Install the Debian package: apt-get install mold")
+  endif()
+elseif(NOT MAGTRACK_LINKER STREQUAL "default")
+  message(FATAL_ERROR "magtrack: MAGTRACK_LINKER is '${MAGTRACK_LINKER}': use auto, mold or default")
+endif()
+
+# Debug information of the code nobody steps through: the tests, benchmarks and examples get line tables
+# only (-g1: backtraces and sanitizer reports keep file and line) where the build type has debug info.
+# Full -g there costs a third more compile time and five times the object size. The library and the tools
+# keep the build type's level. MAGTRACK_TEST_DEBUG_INFO=full gives the tests full debug information.
+set(MAGTRACK_TEST_DEBUG_INFO "lines" CACHE STRING "Debug information in tests, benchmarks, examples: lines (-g1) or full")
+set_property(CACHE MAGTRACK_TEST_DEBUG_INFO PROPERTY STRINGS lines full)
+if(NOT MAGTRACK_TEST_DEBUG_INFO MATCHES "^(lines|full)$")
+  message(FATAL_ERROR "magtrack: MAGTRACK_TEST_DEBUG_INFO is '${MAGTRACK_TEST_DEBUG_INFO}': use lines or full")
+endif()
+add_library(magtrack_test_debug_info INTERFACE)
+if(MAGTRACK_TEST_DEBUG_INFO STREQUAL "lines")
+  # After the build type's -g on the command line, so it wins; nothing where the build type has none.
+  target_compile_options(magtrack_test_debug_info INTERFACE $<$<CONFIG:Debug,RelWithDebInfo>:-g1>)
+endif()

@@ -8,10 +8,11 @@ set -euo pipefail
 # umockdev, libumockdev-dev: the emulated USB bus of magtrack-usb-sim, where the libusb transport is tested.
 # libcpp-httplib-dev: magtrack-cli's live view (view, track --serve); chromium, chromium-driver and
 # python3-selenium: the live view's test in a real browser (tests/browser).
+# mold: the linker (cmake/MagtrackCompiler.cmake: about 70 large executables link in a fraction of GNU ld's time).
 # bsdutils: script(1), the pty of the progress-line test (tests/integration/device_faults_test.cpp;
 # essential in Debian, listed so that the need is written down).
 packages=(
-  build-essential cmake ninja-build pkg-config git python3 python3-venv bsdutils
+  build-essential cmake ninja-build mold pkg-config git python3 python3-venv bsdutils
   libeigen3-dev libceres-dev libusb-1.0-0-dev libudev-dev libfmt-dev
   libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev nlohmann-json3-dev
   gcc-arm-none-eabi libnewlib-arm-none-eabi libstdc++-arm-none-eabi-newlib qemu-system-arm

@@ -1,7 +1,10 @@
-# Tests: one GoogleTest executable per file; the folder gives the ctest label.
-#   unit/         fast, one concept each                      (ctest -L unit)
-#   integration/  several stages or tools end to end          (ctest -L integration)
-#   slow/         statistical runs (thousands of fits)        (ctest -L slow)
+# Tests: one GoogleTest executable per folder, which is also the ctest label; ctest lists every test by its
+# GoogleTest name (gtest_discover_tests) and runs each in a process of its own.
+#   unit/         fast, one concept each                      (ctest -L unit;        unit_tests)
+#   integration/  several stages or tools end to end          (ctest -L integration; integration_tests)
+#   slow/         statistical runs (thousands of fits)        (ctest -L slow;        slow_tests)
+# One executable per label rather than per file: about 60 links of 100 MB executables were a fifth of the
+# build (docs/ci.md). Test names are unique across a folder (the link fails otherwise).
 # Firmware tests live beside the firmware (firmware/tests, label 'firmware').
 include(GoogleTest)
 
@@ -9,34 +12,35 @@ add_library(magtrack_test_support INTERFACE)
 target_include_directories(magtrack_test_support INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}/support")
 target_compile_definitions(magtrack_test_support INTERFACE
   MAGTRACK_SOURCE_DIR="${PROJECT_SOURCE_DIR}" MAGTRACK_BINARY_DIR="${PROJECT_BINARY_DIR}")
+target_link_libraries(magtrack_test_support INTERFACE magtrack_test_debug_info)
 
-# magtrack_add_gtest(<file> LABEL <label> [LIBS ...])
-function(magtrack_add_gtest file)
-  cmake_parse_arguments(_t "" "LABEL" "LIBS" ${ARGN})
-  get_filename_component(name "${file}" NAME_WE)
-  set(target "${_t_LABEL}_${name}")
-  add_executable(${target} "${file}")
+# magtrack_add_gtest_suite(<label> SOURCES ... [LIBS ...]): the executable <label>_tests.
+# The headers every test file parses (GoogleTest, Eigen, the public API) are precompiled once for it.
+function(magtrack_add_gtest_suite label)
+  cmake_parse_arguments(_t "" "" "SOURCES;LIBS" ${ARGN})
+  set(target ${label}_tests)
+  add_executable(${target} ${_t_SOURCES} "${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp")
   target_link_libraries(${target} PRIVATE magtrack::magtrack_static magtrack_warnings magtrack_test_support
     GTest::gmock GTest::gtest_main ${_t_LIBS})
-  gtest_discover_tests(${target} PROPERTIES LABELS "${_t_LABEL}" DISCOVERY_TIMEOUT 60)
+  target_precompile_headers(${target} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}/support/test_pch.hpp")
+  gtest_discover_tests(${target} PROPERTIES LABELS "${label}" DISCOVERY_TIMEOUT 60)
 endfunction()
 
 foreach(label unit integration slow)
-  file(GLOB tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${label}/*_test.cpp")
-  foreach(t ${tests})
-    magtrack_add_gtest("${t}" LABEL ${label} LIBS fmt::fmt nlohmann_json::nlohmann_json)
-  endforeach()
+  file(GLOB _sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${label}/*_test.cpp")
+  # The tools' shared SVG drawing (tools/common/svg_plot) is unit-tested with the library.
+  if(label STREQUAL "unit" AND TARGET magtrack_svg_plot)
+    list(APPEND _sources "${CMAKE_CURRENT_SOURCE_DIR}/tools/svg_plot_test.cpp")
+  endif()
+  magtrack_add_gtest_suite(${label} SOURCES ${_sources} LIBS fmt::fmt nlohmann_json::nlohmann_json)
 endforeach()
-
-# The tools' shared SVG drawing (tools/common/svg_plot).
 if(TARGET magtrack_svg_plot)
-  magtrack_add_gtest("${CMAKE_CURRENT_SOURCE_DIR}/tools/svg_plot_test.cpp" LABEL unit LIBS magtrack_svg_plot)
+  target_link_libraries(unit_tests PRIVATE magtrack_svg_plot)
 endif()
 
 # The live view's server (tools/live) and magtrack-cli's view / track --serve.
-if(TARGET integration_live_server_test)
-  target_link_libraries(integration_live_server_test PRIVATE magtrack_live)
-  add_dependencies(integration_live_server_test magtrack-cli)
+if(TARGET magtrack_live)
+  target_link_libraries(integration_tests PRIVATE magtrack_live)
 endif()
 # The live view in a real browser (headless Chromium driven by Selenium; skipped without Chromium). Its
 # screenshot is the test's artefact: tests/browser/live_view.png in the build tree.
@@ -63,46 +67,23 @@ if(TARGET magtrack-cli AND TARGET magtrack-calibrate)
   endif()
 endif()
 
-# Integration tests that run the tools need them built first.
-if(TARGET integration_cli_test AND TARGET magtrack-cli)
-  add_dependencies(integration_cli_test magtrack-cli)
-endif()
-if(TARGET integration_calibrate_tool_test AND TARGET magtrack-calibrate)
-  add_dependencies(integration_calibrate_tool_test magtrack-calibrate)
-endif()
-# Tests that talk to the simulated device (sim: transport) need magtrack-fw-sim (firmware host build).
-foreach(t unit_transports_test integration_device_client_test integration_device_cli_test integration_session_test)
-  if(TARGET ${t} AND TARGET magtrack-fw-sim)
-    add_dependencies(${t} magtrack-fw-sim)
-  endif()
+# The tests that run the tools, the simulated device (sim: transport, magtrack-fw-sim) or the simulated USB
+# bus (magtrack-usb-sim; the test says it is skipped where umockdev was not found) need them built first.
+foreach(t unit_tests integration_tests)
+  foreach(program magtrack-cli magtrack-calibrate magtrack-fw-sim)
+    if(TARGET ${program})
+      add_dependencies(${t} ${program})
+    endif()
+  endforeach()
 endforeach()
-if(TARGET integration_device_cli_test AND TARGET magtrack-cli)
-  add_dependencies(integration_device_cli_test magtrack-cli)
+set(_usb_sim "")
+if(TARGET magtrack-usb-sim)
+  set(_usb_sim "$<TARGET_FILE:magtrack-usb-sim>")
+  add_dependencies(integration_tests magtrack-usb-sim)
 endif()
-# The virtual device's flow (docs/walkthrough.md) runs all three programs; its faults test two of them.
-foreach(t integration_virtual_device_test integration_device_faults_test)
-  if(TARGET ${t})
-    foreach(tool magtrack-fw-sim magtrack-cli magtrack-calibrate)
-      if(TARGET ${tool})
-        add_dependencies(${t} ${tool})
-      endif()
-    endforeach()
-  endif()
-endforeach()
-
-# The libusb transport against simulated boards on a umockdev-emulated bus (magtrack-usb-sim); the
-# test says it is skipped where umockdev was not found.
-if(TARGET integration_usb_umockdev_test)
-  if(TARGET magtrack-usb-sim)
-    target_compile_definitions(integration_usb_umockdev_test PRIVATE MAGTRACK_USB_SIM="$<TARGET_FILE:magtrack-usb-sim>")
-    add_dependencies(integration_usb_umockdev_test magtrack-usb-sim)
-  else()
-    target_compile_definitions(integration_usb_umockdev_test PRIVATE MAGTRACK_USB_SIM="")
-  endif()
-  if(TARGET magtrack-cli)
-    add_dependencies(integration_usb_umockdev_test magtrack-cli)
-  endif()
-endif()
+# A definition of its own: the one source file that names the program keeps the shared precompiled header.
+set_property(SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/integration/usb_umockdev_test.cpp" TARGET_DIRECTORY integration_tests
+  APPEND PROPERTY COMPILE_DEFINITIONS "MAGTRACK_USB_SIM=\"${_usb_sim}\"")
 
 # The shared libraries export the public API only (hidden visibility, MAGTRACK_EXPORT).
 if(NOT MAGTRACK_SANITIZE)
@@ -148,10 +129,12 @@ if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
       -DEXAMPLES_SOURCE_DIR=${PROJECT_SOURCE_DIR}/examples
       -DSOURCE_ROOT=${PROJECT_SOURCE_DIR}
       -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_consumer.cmake)
-  set_tests_properties(integration_install_consumer PROPERTIES LABELS "integration" TIMEOUT 600)
+  # COST: the longest tests start first, so that on two cores the run does not end on one of them alone
+  # (ctest orders by cost; a fresh tree has no measured costs yet).
+  set_tests_properties(integration_install_consumer PROPERTIES LABELS "integration" TIMEOUT 600 COST 60)
 
   # add_subdirectory() use without installing: the library targets only, no tests or install rules. It
-  # compiles the library again (Release, no compiler cache): 7 to 14 minutes beside other tests.
+  # compiles the library again, unoptimised (check_subdir.cmake): a minute or two beside other tests.
   add_test(NAME integration_add_subdirectory_consumer
     COMMAND ${CMAKE_COMMAND}
       -DMAGTRACK_SOURCE_DIR=${PROJECT_SOURCE_DIR}
@@ -160,7 +143,7 @@ if(MAGTRACK_INSTALL AND NOT MAGTRACK_SANITIZE)
       -DCMAKE_GENERATOR=${CMAKE_GENERATOR}
       -DCXX=${CMAKE_CXX_COMPILER}
       -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/check_subdir.cmake)
-  set_tests_properties(integration_add_subdirectory_consumer PROPERTIES LABELS "integration;slow" TIMEOUT 1500)
+  set_tests_properties(integration_add_subdirectory_consumer PROPERTIES LABELS "integration;slow" TIMEOUT 900 COST 200)
 endif()
 
 # Every marked shell block of README.md and docs/*.md, run as written on the virtual device, and the
@@ -188,7 +171,7 @@ if(TARGET magtrack-cli AND TARGET magtrack-calibrate AND TARGET magtrack-fw-sim 
           --path $<TARGET_FILE_DIR:magtrack-cli> --path $<TARGET_FILE_DIR:magtrack-calibrate>
           --path $<TARGET_FILE_DIR:magtrack-fw-sim> ${_python_path} --link build/default=${PROJECT_BINARY_DIR}
           --env MAGTRACK_FW_SIM=$<TARGET_FILE:magtrack-fw-sim> "${doc}")
-      set_tests_properties(docs_${_name} PROPERTIES LABELS "docs;integration" TIMEOUT 600)
+      set_tests_properties(docs_${_name} PROPERTIES LABELS "docs;integration" TIMEOUT 600 COST 20)
     endforeach()
   else()
     message(STATUS "magtrack: the docs tests need python3 (not found): not added")

@@ -19,6 +19,7 @@
 #include "magtrack/magnet_model.hpp"      // finite magnets: sphere, cylinder (closed form)
 #include "magtrack/motion_filter.hpp"     // Kalman filter and fixed-lag smoother on the pose
 #include "magtrack/pose_output.hpp"       // poses as CSV / JSON Lines rows
+#include "magtrack/pose_publisher.hpp"    // the latest pose for a reader on another thread (live view)
 #include "magtrack/precision.hpp"         // Cramer-Rao precision map of an array
 #include "magtrack/raw_frame.hpp"         // one decoded frame of raw counts
 #include "magtrack/recording.hpp"         // recordings: writer, reader

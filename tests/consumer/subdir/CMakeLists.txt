@@ -3,7 +3,7 @@
 cmake_minimum_required(VERSION 3.22)
 project(magtrack_subdir_consumer LANGUAGES CXX)
 add_subdirectory("${MAGTRACK_SOURCE_DIR}" magtrack)
-if(TARGET magtrack-cli OR TARGET unit_wire_test)
+if(TARGET magtrack-cli OR TARGET unit_tests)
   message(FATAL_ERROR "add_subdirectory(magtrack) must not build its tools or tests")
 endif()
 add_executable(consumer_subdir ../main.cpp)
