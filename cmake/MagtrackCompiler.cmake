@@ -30,6 +30,12 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_G
 endif()
 
 if(MAGTRACK_SANITIZE)
+  # GCC's flow-based -Wmaybe-uninitialized sees the sanitizers' instrumentation at -O1 and reports
+  # libstdc++'s own std::regex state (std::function members of _StateT) as maybe uninitialised. The
+  # default preset (-O2, -Werror, no instrumentation) keeps the warning on for all the same code.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(magtrack_warnings INTERFACE -Wno-maybe-uninitialized)
+  endif()
   add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined)
 endif()

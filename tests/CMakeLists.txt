@@ -14,19 +14,25 @@ target_compile_definitions(magtrack_test_support INTERFACE
   MAGTRACK_SOURCE_DIR="${PROJECT_SOURCE_DIR}" MAGTRACK_BINARY_DIR="${PROJECT_BINARY_DIR}")
 target_link_libraries(magtrack_test_support INTERFACE magtrack_test_debug_info)
 
-# magtrack_add_gtest_suite(<label> SOURCES ... [LIBS ...]): the executable <label>_tests.
-# The headers every test file parses (GoogleTest, Eigen, the public API) are precompiled once for it.
+# magtrack_add_gtest_suite(<label> SOURCES ... [LIBS ...]): the executable <label>_tests. (Precompiled
+# headers were tried: GoogleTest, Eigen and the public API precompiled made each test file 5 to 35 %
+# slower to compile, not faster: loading a 300 MB header costs more than it saves.)
 function(magtrack_add_gtest_suite label)
   cmake_parse_arguments(_t "" "" "SOURCES;LIBS" ${ARGN})
   set(target ${label}_tests)
   add_executable(${target} ${_t_SOURCES} "${CMAKE_CURRENT_SOURCE_DIR}/support/allocation_counter.cpp")
   target_link_libraries(${target} PRIVATE magtrack::magtrack_static magtrack_warnings magtrack_test_support
     GTest::gmock GTest::gtest_main ${_t_LIBS})
-  target_precompile_headers(${target} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}/support/test_pch.hpp")
   gtest_discover_tests(${target} PROPERTIES LABELS "${label}" DISCOVERY_TIMEOUT 60)
 endfunction()
 
-foreach(label unit integration slow)
+# The slow label's statistics run in the default preset only (the asan preset leaves the label out), so the
+# sanitizer build does not compile them.
+set(_labels unit integration slow)
+if(MAGTRACK_SANITIZE)
+  list(REMOVE_ITEM _labels slow)
+endif()
+foreach(label ${_labels})
   file(GLOB _sources CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${label}/*_test.cpp")
   # The tools' shared SVG drawing (tools/common/svg_plot) is unit-tested with the library.
   if(label STREQUAL "unit" AND TARGET magtrack_svg_plot)
@@ -81,7 +87,7 @@ if(TARGET magtrack-usb-sim)
   set(_usb_sim "$<TARGET_FILE:magtrack-usb-sim>")
   add_dependencies(integration_tests magtrack-usb-sim)
 endif()
-# A definition of its own: the one source file that names the program keeps the shared precompiled header.
+# A definition of its own for the one source file that names the program.
 set_property(SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/integration/usb_umockdev_test.cpp" TARGET_DIRECTORY integration_tests
   APPEND PROPERTY COMPILE_DEFINITIONS "MAGTRACK_USB_SIM=\"${_usb_sim}\"")
 

@@ -8,6 +8,7 @@
 #include <charconv>
 #include <cmath>
 #include <cstring>
+#include <span>
 
 #include "magtrack/frame_decoder.hpp"  // steady_now_ns
 #include "magtrack/wire.hpp"
@@ -70,7 +71,12 @@ std::optional<T> keyed_if_present(const std::vector<std::string_view>& w, std::s
   return std::nullopt;
 }
 
-bool is_reply_line(const std::vector<std::uint8_t>& line) {
+// A line segment's text without its "\r\n" (next_segment's lines always end in one).
+std::span<const std::uint8_t> line_text(const std::vector<std::uint8_t>& segment) {
+  return std::span<const std::uint8_t>(segment).first(segment.size() >= 2 ? segment.size() - 2 : 0);
+}
+
+bool is_reply_line(std::span<const std::uint8_t> line) {
   auto starts = [&](std::string_view p) {
     if (line.size() < p.size() || !std::equal(p.begin(), p.end(), line.begin())) return false;
     return line.size() == p.size() || line[p.size()] == ' ';
@@ -239,14 +245,9 @@ bool DeviceClient::next_segment(Segment& out, std::chrono::steady_clock::time_po
 void DeviceClient::drain() {
   Segment s;
   while (next_segment(s, std::chrono::steady_clock::now(), "queued bytes")) {
-    if (s.kind == Segment::Kind::kLine) {
-      s.bytes.resize(s.bytes.size() - 2);
-      if (is_reply_line(s.bytes)) {
-        ++counters_.stale_replies;
-        continue;
-      }
-      s.bytes.push_back('\r');
-      s.bytes.push_back('\n');
+    if (s.kind == Segment::Kind::kLine && is_reply_line(line_text(s.bytes))) {
+      ++counters_.stale_replies;
+      continue;
     }
     pass_on(s);
   }
@@ -267,14 +268,12 @@ std::string DeviceClient::await_reply(std::string_view command) {
                                                          : " (only data or unrecognised bytes arrived)"));
     }
     if (s.kind == Segment::Kind::kLine) {
-      s.bytes.resize(s.bytes.size() - 2);
-      if (is_reply_line(s.bytes)) {
-        std::string line(s.bytes.begin(), s.bytes.end());
+      const std::span<const std::uint8_t> text = line_text(s.bytes);
+      if (is_reply_line(text)) {
+        std::string line(text.begin(), text.end());
         if (line.rfind("err", 0) == 0) throw DeviceError(std::string(command), line.size() > 4 ? line.substr(4) : "");
         return line.size() > 3 ? line.substr(3) : std::string{};
       }
-      s.bytes.push_back('\r');
-      s.bytes.push_back('\n');
     }
     pass_on(s);
   }
@@ -364,7 +363,7 @@ OneShotReading DeviceClient::read_once() {
       return r;
     }
     if (s.kind == Segment::Kind::kLine) {
-      std::vector<std::uint8_t> line(s.bytes.begin(), s.bytes.end() - 2);
+      const std::span<const std::uint8_t> line = line_text(s.bytes);
       if (is_reply_line(line)) {
         const std::string text(line.begin(), line.end());
         if (text.rfind("err", 0) == 0) throw DeviceError("read", text.size() > 4 ? text.substr(4) : "");
