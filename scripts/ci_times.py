@@ -15,15 +15,15 @@ import os
 import re
 import sys
 
-# Seconds each stage of .ci/run may take on a fresh 2-core machine; docs/ci.md explains the figures. The
-# sum is 1500 s, under the 1800 s that CI allows itself and far under the 5400 s hard limit.
+# Seconds each stage of .ci/run may take on a fresh 2-core machine; docs/ci.md gives the figures measured.
+# They add up to the 1800 s that CI allows itself (the hard limit is 5400 s).
 BUDGET_S = {
-    "setup": 120,
-    "build default": 480,
-    "test default": 300,
-    "build asan": 360,
+    "setup": 90,
+    "build default": 510,
+    "test default": 270,
+    "build asan": 660,
     "test asan": 180,
-    "fuzz": 60,
+    "fuzz": 90,
 }
 TOTAL_BUDGET_S = 1800
 
