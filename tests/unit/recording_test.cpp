@@ -398,13 +398,33 @@ TEST(Recording, NewerMajorVersionSaysToUpgrade) {
   }
 }
 
+// The writer stamps its end record with the clock at close(): the same file with that record's time set
+// (checks recomputed), so that a test reads the same bytes on every run.
+Bytes with_end_time(const Bytes& file, const std::vector<std::size_t>& ends, std::size_t header, std::uint64_t time) {
+  const std::size_t start = ends.size() >= 2 ? ends[ends.size() - 2] : header;
+  EXPECT_EQ(file.at(start + 3), 'Z') << "the last record is not the end record";
+  Bytes out(file.begin(), file.begin() + static_cast<std::ptrdiff_t>(start));
+  hand_record(out, 'Z', Bytes(file.begin() + static_cast<std::ptrdiff_t>(start + 20), file.end() - 4), time);
+  return out;
+}
+
 // One damaged byte anywhere after the header costs at most the record it is in; everything delivered
 // is an original chunk, in order.
+// The end record's time is fixed: damage in the last record lets the reader scan to the end of the file,
+// and where fewer bytes than a record head are left and they start like one ("M", "MT", "MTR") it cannot
+// tell them from a record cut off there (a truncated tail). With the clock's end time about one run in
+// 256 ended so (a last byte 'M'), and the test failed then.
 TEST(Recording, DamageAnywhereLosesOnlyTheRecordItHits) {
   const std::vector<Chunk> chunks = sample_chunks(10, 5);
-  const Bytes file = write_memory(chunks, {}, /*with_event=*/false);
   std::size_t header = 0;
+  const Bytes written = write_memory(chunks, {}, /*with_event=*/false);
+  const Bytes file = with_end_time(written, record_ends(written, &header), header, 2'000'000'000);
   const std::vector<std::size_t> ends = record_ends(file, &header);
+  ASSERT_EQ(file.size(), written.size());
+  for (std::size_t left = 1; left < 20; ++left) {  // 20: a record head and its check
+    ASSERT_NE(std::memcmp(file.data() + file.size() - left, "MTR", std::min<std::size_t>(left, 3)), 0)
+        << "the file's last " << left << " bytes start like a cut-off record head";
+  }
   for (std::size_t i = header; i < file.size(); ++i) {
     for (std::uint8_t flip : {std::uint8_t{0x01}, std::uint8_t{0x80}, std::uint8_t{0xFF}}) {
       Bytes bad = file;
