@@ -3,8 +3,8 @@
 #   unit/         fast, one concept each                      (ctest -L unit;        unit_tests)
 #   integration/  several stages or tools end to end          (ctest -L integration; integration_tests)
 #   slow/         statistical runs (thousands of fits)        (ctest -L slow;        slow_tests)
-# One executable per label rather than per file: about 60 links of 100 MB executables were a fifth of the
-# build (docs/ci.md). Test names are unique across a folder (the link fails otherwise).
+# One executable per label rather than per file: about 60 links of 100 MB executables were 190 s of the
+# build's 1400 s of CPU time (docs/ci.md). Test names are unique across a folder (the link fails otherwise).
 # Firmware tests live beside the firmware (firmware/tests, label 'firmware').
 include(GoogleTest)
 
