@@ -40,8 +40,8 @@ if(MAGTRACK_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
-# The linker: mold where it is installed (scripts/setup-deps.sh installs it). The tree links about 70
-# executables of 100 MB and more (static Ceres, debug info); GNU ld takes 3 to 6 s for each, mold under 1.
+# The linker: mold where it is installed (scripts/setup-deps.sh installs it). The tree links executables
+# of 100 MB and more (static Ceres, debug info); GNU ld takes 3 to 6 s for each, mold under 1.
 # MAGTRACK_LINKER=default keeps the compiler's own choice.
 set(MAGTRACK_LINKER "auto" CACHE STRING "Linker for the host targets: auto (mold when found), mold, default")
 set_property(CACHE MAGTRACK_LINKER PROPERTY STRINGS auto mold default)

@@ -30,14 +30,12 @@ TOTAL_BUDGET_S = 1800
 
 def step_kind(output):
     """The kind of one ninja step, from its output path."""
-    if not output.endswith((".o", ".gch")):
+    if not output.endswith(".o"):
         if "magtrack_firmware" in output:
             return "firmware image (cross build)"
         if output.endswith(".a"):
             return "archive"
         return "link (+ test discovery)"
-    if output.endswith(".gch"):
-        return "precompiled headers"
     for prefix, kind in (("libmagtrack/", "compile: library"), ("tools/", "compile: tools"),
                          ("tests/", "compile: tests"), ("firmware-host/", "compile: firmware (host)"),
                          ("python/", "compile: python module"), ("bench/", "compile: benchmarks"),

@@ -8,7 +8,7 @@ set -euo pipefail
 # umockdev, libumockdev-dev: the emulated USB bus of magtrack-usb-sim, where the libusb transport is tested.
 # libcpp-httplib-dev: magtrack-cli's live view (view, track --serve); chromium, chromium-driver and
 # python3-selenium: the live view's test in a real browser (tests/browser).
-# mold: the linker (cmake/MagtrackCompiler.cmake: about 70 large executables link in a fraction of GNU ld's time).
+# mold: the linker (cmake/MagtrackCompiler.cmake: large static executables link in a fraction of GNU ld's time).
 # bsdutils: script(1), the pty of the progress-line test (tests/integration/device_faults_test.cpp;
 # essential in Debian, listed so that the need is written down).
 packages=(
