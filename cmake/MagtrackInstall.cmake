@@ -18,7 +18,7 @@ install(TARGETS magtrack_core_static magtrack_static
   EXPORT magtrackStaticTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(DIRECTORY "${PROJECT_SOURCE_DIR}/libmagtrack/include/magtrack"
+install(DIRECTORY "${PROJECT_SOURCE_DIR}/libmagtrack/core/include/magtrack" "${PROJECT_SOURCE_DIR}/libmagtrack/io/include/magtrack"
   DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} FILES_MATCHING PATTERN "*.hpp")
 install(FILES "${PROJECT_BINARY_DIR}/generated/magtrack/version.hpp"
   DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/magtrack)

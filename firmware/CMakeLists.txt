@@ -16,7 +16,7 @@ endif()
 option(MAGTRACK_WERROR "Treat compiler warnings as errors" OFF)
 
 # The wire codec is shared with the host library (one header, never copied).
-get_filename_component(MAGTRACK_FW_WIRE_INCLUDE "${CMAKE_CURRENT_SOURCE_DIR}/../libmagtrack/include" ABSOLUTE)
+get_filename_component(MAGTRACK_FW_WIRE_INCLUDE "${CMAKE_CURRENT_SOURCE_DIR}/../libmagtrack/core/include" ABSOLUTE)
 if(NOT EXISTS "${MAGTRACK_FW_WIRE_INCLUDE}/magtrack/wire.hpp")
   message(FATAL_ERROR "magtrack firmware: ${MAGTRACK_FW_WIRE_INCLUDE}/magtrack/wire.hpp not found")
 endif()

@@ -1,41 +1,55 @@
 # libmagtrack: two libraries, each built once as objects and linked shared and static.
-#   magtrack::core          the maths: wire codec and decoder, geometry, dipole model and fits, tracker,
-#                           calibration and its files, precision, the synthetic sensor model (Eigen, Ceres,
+#   magtrack::core          core/: the maths (base, wire, model, fit, track, calibration, sim; Eigen, Ceres,
 #                           fmt and nlohmann_json inside). An app that only fits links this: no libusb.
-#   magtrack::magtrack      core plus the I/O: transports (libusb, tty, TCP, process, sim), recordings,
-#                           the device client, sources, Session, pose rows.
+#   magtrack::magtrack      io/: core plus the I/O (transport, recording, device, pipeline: libusb, tty,
+#                           TCP, process, sim transports, recordings, the device client, Session, rows).
 #   magtrack::core_static, magtrack::magtrack_static   the same as static libraries.
 # Hidden visibility: the shared libraries export the MAGTRACK_EXPORT declarations of the public headers
 # only (magtrack/export.hpp); tests/check_exports.cmake checks it.
-configure_file(include/magtrack/version.hpp.in "${PROJECT_BINARY_DIR}/generated/magtrack/version.hpp" @ONLY)
+configure_file(core/include/magtrack/version.hpp.in "${PROJECT_BINARY_DIR}/generated/magtrack/version.hpp" @ONLY)
 
-set(_src "${CMAKE_CURRENT_SOURCE_DIR}/src")
-set(MAGTRACK_CORE_SOURCES
-  calibration.cpp calibration_file.cpp calibration_precision.cpp calibration_solve.cpp calibration_temperature.cpp
-  dipole_fit.cpp dipole_fit_lm.cpp dipole_fit_single.cpp dipole_fit_varpro.cpp dipole_model.cpp files.cpp frame_decoder.cpp
-  geometry.cpp grid_projection.cpp json_parse.cpp magnet_model.cpp motion_filter.cpp multi_tracker.cpp precision.cpp
-  sim.cpp sim_cylinder.cpp sim_device.cpp sim_scene.cpp tracker.cpp version.cpp)
-set(MAGTRACK_IO_SOURCES
-  device_client.cpp dfu.cpp dfu_usb.cpp fd_transports.cpp file_transport.cpp pose_output.cpp pose_publisher.cpp
-  recording_reader.cpp recording_replay.cpp
-  recording_writer.cpp session.cpp source.cpp transports.cpp usb_transport.cpp)
-list(TRANSFORM MAGTRACK_CORE_SOURCES PREPEND "${_src}/")
-list(TRANSFORM MAGTRACK_IO_SOURCES PREPEND "${_src}/")
-# Every source file belongs to one of the two lists.
-file(GLOB _all CONFIGURE_DEPENDS "${_src}/*.cpp")
-foreach(f ${_all})
-  if(NOT f IN_LIST MAGTRACK_CORE_SOURCES AND NOT f IN_LIST MAGTRACK_IO_SOURCES)
-    message(FATAL_ERROR "${f} is in neither MAGTRACK_CORE_SOURCES nor MAGTRACK_IO_SOURCES (libmagtrack/CMakeLists.txt)")
-  endif()
-endforeach()
+# Folders are targets, and the folders in them subsystems: a source belongs to the target and the
+# subsystem whose folder holds it (docs/architecture.md maps them). Each target's public headers are in
+# its include/magtrack/; its internal headers sit beside their sources and are included by subsystem
+# ("base/json_parse.hpp"). Core is compiled seeing core's headers only: an I/O header, or an internal
+# header of the I/O library, is not found there (tests/layers/ holds the probes that must fail).
+set(MAGTRACK_CORE_SUBSYSTEMS base wire model fit track calibration sim)
+set(MAGTRACK_IO_SUBSYSTEMS transport recording device pipeline)
 
-# name: core | magtrack; the objects, then a shared and a static library of them.
-function(magtrack_library name sources)
+# target_dir: core | io; the sources of its subsystems, and a check that no folder is left out.
+function(magtrack_target_sources out target_dir)
+  set(sources "")
+  foreach(sub ${ARGN})
+    file(GLOB s CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/${target_dir}/${sub}/*.cpp")
+    if(NOT s)
+      message(FATAL_ERROR "libmagtrack/${target_dir}/${sub}/ holds no source (libmagtrack/CMakeLists.txt)")
+    endif()
+    list(APPEND sources ${s})
+  endforeach()
+  file(GLOB entries LIST_DIRECTORIES true RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}/${target_dir}"
+    "${CMAKE_CURRENT_SOURCE_DIR}/${target_dir}/*")
+  foreach(e ${entries})
+    if(NOT e STREQUAL "include" AND NOT e IN_LIST ARGN)
+      message(FATAL_ERROR "libmagtrack/${target_dir}/${e} is not a subsystem of the ${target_dir} library: "
+                          "add it to MAGTRACK_${target_dir}_SUBSYSTEMS (libmagtrack/CMakeLists.txt) or move it")
+    endif()
+  endforeach()
+  set(${out} ${sources} PARENT_SCOPE)
+endfunction()
+magtrack_target_sources(MAGTRACK_CORE_SOURCES core ${MAGTRACK_CORE_SUBSYSTEMS})
+magtrack_target_sources(MAGTRACK_IO_SOURCES io ${MAGTRACK_IO_SUBSYSTEMS})
+set(MAGTRACK_CORE_INCLUDE "${CMAKE_CURRENT_SOURCE_DIR}/core/include")
+set(MAGTRACK_IO_INCLUDE "${CMAKE_CURRENT_SOURCE_DIR}/io/include")
+set(MAGTRACK_CORE_INCLUDE "${MAGTRACK_CORE_INCLUDE}" PARENT_SCOPE)
+set(MAGTRACK_IO_INCLUDE "${MAGTRACK_IO_INCLUDE}" PARENT_SCOPE)
+
+# name: core | magtrack; dir: its folder; the objects, then a shared and a static library of them.
+function(magtrack_library name dir sources)
   cmake_parse_arguments(_l "" "" "PUBLIC_LIBS;PRIVATE_LIBS;SHARED_DEPS;STATIC_DEPS" ${ARGN})
   add_library(magtrack_${name}_objects OBJECT ${sources})
   target_include_directories(magtrack_${name}_objects
-    PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/include" "${PROJECT_BINARY_DIR}/generated"
-    PRIVATE "${_src}")
+    PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/${dir}/include" "${PROJECT_BINARY_DIR}/generated"
+    PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}/${dir}")
   target_link_libraries(magtrack_${name}_objects PUBLIC Eigen3::Eigen PRIVATE magtrack_warnings ${_l_PRIVATE_LIBS})
   target_compile_features(magtrack_${name}_objects PUBLIC cxx_std_20)
   set_target_properties(magtrack_${name}_objects PROPERTIES POSITION_INDEPENDENT_CODE ON
@@ -56,7 +70,7 @@ function(magtrack_library name sources)
     set(t ${base}_${kind})
     add_library(${t} ${KIND} $<TARGET_OBJECTS:magtrack_${name}_objects>)
     target_include_directories(${t} PUBLIC
-      "$<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>"
+      "$<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/${dir}/include>"
       "$<BUILD_INTERFACE:${PROJECT_BINARY_DIR}/generated>"
       "$<INSTALL_INTERFACE:include>")
     target_compile_features(${t} PUBLIC cxx_std_20)
@@ -65,11 +79,13 @@ function(magtrack_library name sources)
   endforeach()
 endfunction()
 
-magtrack_library(core "${MAGTRACK_CORE_SOURCES}"
+magtrack_library(core core "${MAGTRACK_CORE_SOURCES}"
   PRIVATE_LIBS Ceres::ceres fmt::fmt nlohmann_json::nlohmann_json)
-magtrack_library(magtrack "${MAGTRACK_IO_SOURCES}"
+magtrack_library(magtrack io "${MAGTRACK_IO_SOURCES}"
   PRIVATE_LIBS fmt::fmt nlohmann_json::nlohmann_json PkgConfig::LIBUSB Threads::Threads)
-# The I/O library stands on core: shared on shared, static on static.
+# The I/O library stands on core: it sees core's public headers (not its internal ones), and links
+# shared on shared, static on static.
+target_include_directories(magtrack_magtrack_objects PUBLIC "${MAGTRACK_CORE_INCLUDE}")
 target_link_libraries(magtrack_shared PUBLIC magtrack_core_shared)
 target_link_libraries(magtrack_static PUBLIC magtrack_core_static)
 

@@ -91,6 +91,34 @@ endif()
 set_property(SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/integration/usb_umockdev_test.cpp" TARGET_DIRECTORY integration_tests
   APPEND PROPERTY COMPILE_DEFINITIONS "MAGTRACK_USB_SIM=\"${_usb_sim}\"")
 
+# The libraries' boundaries (libmagtrack/CMakeLists.txt): probes compiled with exactly the include path of
+# a core or an I/O source. The allowed ones are part of the build; the forbidden ones are built by the
+# tests and must fail because the header is not found.
+function(magtrack_layer_probe name objects)
+  cmake_parse_arguments(_p "REFUSED" "" "" ${ARGN})
+  set(target magtrack_layer_probe_${name})
+  if(_p_REFUSED)
+    add_library(${target} OBJECT EXCLUDE_FROM_ALL layers/${name}.cpp)
+  else()
+    add_library(${target} OBJECT layers/${name}.cpp)
+  endif()
+  target_include_directories(${target} PRIVATE $<TARGET_PROPERTY:${objects},INCLUDE_DIRECTORIES>)
+  target_link_libraries(${target} PRIVATE Eigen3::Eigen magtrack_warnings)
+  target_compile_features(${target} PRIVATE cxx_std_20)
+  if(_p_REFUSED)
+    add_test(NAME unit_layer_${name}_is_refused
+      COMMAND "${CMAKE_COMMAND}" --build "${CMAKE_BINARY_DIR}" --target ${target})
+    # Serial: it runs the build tool in the build tree.
+    set_tests_properties(unit_layer_${name}_is_refused PROPERTIES
+      PASS_REGULAR_EXPRESSION "(No such file or directory|file not found)" RUN_SERIAL TRUE LABELS unit)
+  endif()
+endfunction()
+magtrack_layer_probe(core_sees_core magtrack_core_objects)
+magtrack_layer_probe(io_sees_everything_public magtrack_magtrack_objects)
+magtrack_layer_probe(core_includes_io magtrack_core_objects REFUSED)
+magtrack_layer_probe(core_includes_io_internal magtrack_core_objects REFUSED)
+magtrack_layer_probe(io_includes_core_internal magtrack_magtrack_objects REFUSED)
+
 # The shared libraries export the public API only (hidden visibility, MAGTRACK_EXPORT).
 if(NOT MAGTRACK_SANITIZE)
   add_test(NAME integration_exported_symbols
@@ -162,6 +190,10 @@ if(TARGET magtrack-cli AND TARGET magtrack-calibrate AND TARGET magtrack-fw-sim 
     set(_runner "${CMAKE_CURRENT_SOURCE_DIR}/docs/run_doc_blocks.py")
     add_test(NAME docs_runner_self_test COMMAND ${MAGTRACK_PYTHON3} ${_runner} --self-test)
     set_tests_properties(docs_runner_self_test PROPERTIES LABELS "docs;integration")
+    # docs/architecture.md's map of every folder and library file, true to the tree.
+    add_test(NAME docs_architecture_map
+      COMMAND ${MAGTRACK_PYTHON3} ${CMAKE_CURRENT_SOURCE_DIR}/docs/check_architecture.py ${PROJECT_SOURCE_DIR})
+    set_tests_properties(docs_architecture_map PROPERTIES LABELS "docs;unit")
     file(GLOB _docs CONFIGURE_DEPENDS "${PROJECT_SOURCE_DIR}/docs/*.md")
     foreach(doc "${PROJECT_SOURCE_DIR}/README.md" ${_docs})
       get_filename_component(_name "${doc}" NAME_WE)

@@ -33,7 +33,7 @@ set(_fuzz_flags -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefi
 # magtrack_add_fuzzer(<name> <corpus dir> <sources...>): <name>.cpp defines LLVMFuzzerTestOneInput.
 function(magtrack_add_fuzzer name corpus)
   add_executable(${name} ${name}.cpp ${ARGN})
-  target_include_directories(${name} PRIVATE "${MAGTRACK_ROOT}/libmagtrack/include" "${MAGTRACK_ROOT}/libmagtrack/src")
+  target_include_directories(${name} PRIVATE "${MAGTRACK_ROOT}/libmagtrack/core/include" "${MAGTRACK_ROOT}/libmagtrack/io/include")
   target_compile_features(${name} PRIVATE cxx_std_20)
   target_compile_options(${name} PRIVATE ${_fuzz_flags} -g -O1)
   target_link_options(${name} PRIVATE ${_fuzz_flags})
@@ -51,7 +51,7 @@ function(magtrack_add_fuzzer name corpus)
   set_tests_properties(fuzz_${name} PROPERTIES LABELS "fuzz" TIMEOUT ${timeout})
 endfunction()
 
-magtrack_add_fuzzer(frame_decoder_fuzz corpus "${MAGTRACK_ROOT}/libmagtrack/src/frame_decoder.cpp")
+magtrack_add_fuzzer(frame_decoder_fuzz corpus "${MAGTRACK_ROOT}/libmagtrack/core/wire/frame_decoder.cpp")
 magtrack_add_fuzzer(cal_image_fuzz corpus)
-magtrack_add_fuzzer(recording_reader_fuzz corpus-recording "${MAGTRACK_ROOT}/libmagtrack/src/recording_reader.cpp"
-  "${MAGTRACK_ROOT}/libmagtrack/src/recording_replay.cpp")
+magtrack_add_fuzzer(recording_reader_fuzz corpus-recording "${MAGTRACK_ROOT}/libmagtrack/io/recording/recording_reader.cpp"
+  "${MAGTRACK_ROOT}/libmagtrack/io/recording/recording_replay.cpp")

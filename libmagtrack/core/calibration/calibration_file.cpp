@@ -19,7 +19,7 @@
 #include "magtrack/error.hpp"
 #include "magtrack/files.hpp"
 #include "magtrack/version.hpp"
-#include "json_parse.hpp"
+#include "base/json_parse.hpp"
 
 namespace magtrack {
 
