@@ -12,6 +12,7 @@
 //   BM_MultiColdStart_TwoMagnets_K32: MultiTracker::cold_start() on 64 random two-magnet poses over the
 //                    two-magnets scene's array (two 4 x 4 boards).
 #include <benchmark/benchmark.h>
+#include <magtrack/cold_start.hpp>
 #include <magtrack/multi_tracker.hpp>
 #include <magtrack/sim.hpp>
 #include <magtrack/tracker.hpp>
@@ -39,8 +40,8 @@ Eigen::Vector3d random_unit(std::mt19937_64& rng) {
 }
 
 void BM_ColdStart_K8(benchmark::State& st) {
-  Tracker tracker(SensorArray::paper_3_plus_5(), TrackerOptions{});
-  const TrackerOptions& o = tracker.options();
+  ColdStart cold(SensorArray::paper_3_plus_5(), TrackerOptions{});
+  const TrackerOptions& o = cold.options();
   std::mt19937_64 rng(42);
   std::uniform_real_distribution<double> u(0.0, 1.0);
   constexpr int kPoses = 256;
@@ -50,7 +51,7 @@ void BM_ColdStart_K8(benchmark::State& st) {
     s.dipoles[0].position = o.volume_min + (o.volume_max - o.volume_min).cwiseProduct(Eigen::Vector3d(u(rng), u(rng), u(rng)));
     s.dipoles[0].moment = 1.6e-3 * random_unit(rng);
     s.background = 48e-6 * random_unit(rng);
-    tracker.fit().predict(s, &f);
+    cold.fit().predict(s, &f);
     add_noise(rng, &f);
   }
   DipoleFitResult r;
@@ -60,7 +61,7 @@ void BM_ColdStart_K8(benchmark::State& st) {
   micros.reserve(1 << 20);
   for (auto _ : st) {
     const auto t0 = std::chrono::steady_clock::now();
-    good += tracker.cold_start(frames[i], &r) ? 1 : 0;
+    good += cold.search(frames[i], &r) ? 1 : 0;
     benchmark::DoNotOptimize(r);
     if (micros.size() < micros.capacity())
       micros.push_back(std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count());
@@ -72,7 +73,7 @@ void BM_ColdStart_K8(benchmark::State& st) {
     st.counters["pose_p90_us"] = micros[micros.size() * 9 / 10];
   }
   st.counters["acceptable"] = benchmark::Counter(static_cast<double>(good), benchmark::Counter::kAvgIterations);
-  st.counters["grid_points"] = static_cast<double>(tracker.grid_points());
+  st.counters["grid_points"] = static_cast<double>(cold.grid_points());
 }
 BENCHMARK(BM_ColdStart_K8)->Unit(benchmark::kMicrosecond);
 

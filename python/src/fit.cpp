@@ -8,6 +8,7 @@
 #include <utility>
 #include <vector>
 
+#include <magtrack/cold_start.hpp>
 #include <magtrack/dipole_fit.hpp>
 #include <magtrack/sim.hpp>
 #include <magtrack/tracker.hpp>
@@ -113,7 +114,7 @@ py::array run_fit(const SensorArray& array, const py::handle& fields_obj, const 
   std::optional<DipoleState> guess = start_state(start);
   DipoleFit fit(array, options);
   // A cold start (no `start`, or no good fit yet) searches the working volume like the tracker does.
-  std::optional<Tracker> cold;
+  std::optional<ColdStart> cold;
   if (!guess) {
     TrackerOptions to;
     to.fit = options;
@@ -139,7 +140,7 @@ py::array run_fit(const SensorArray& array, const py::handle& fields_obj, const 
       if (guess) {
         accepted = fit.fit(frame, *guess, &result);
       } else {
-        accepted = cold->cold_start(frame, &result);
+        accepted = cold->search(frame, &result);
       }
       if (accepted) guess = result.state();
       fill_row(rows[i], result, i, frame.time);

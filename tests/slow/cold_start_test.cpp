@@ -11,7 +11,7 @@
 // reaches 25-100 mm and failures there are of the data, not of the search: over z in [18, 60] mm the
 // rate was 99.87 %, every failure at z > 47 mm.
 #include <gtest/gtest.h>
-#include <magtrack/tracker.hpp>
+#include <magtrack/cold_start.hpp>
 
 #include <algorithm>
 #include <chrono>
@@ -31,7 +31,7 @@ TEST(ColdStart, FindsTheMagnetAnywhereInTheWorkingVolume) {
   constexpr int kPoses = 10000;
   constexpr double kSigma = 0.15e-6;
   const TrackerOptions options;
-  Tracker tracker(SensorArray::paper_3_plus_5(), options);
+  ColdStart cold(SensorArray::paper_3_plus_5(), options);
   std::mt19937_64 rng(20261213);
   std::uniform_real_distribution<double> ux(options.volume_min.x(), options.volume_max.x());
   std::uniform_real_distribution<double> uy(options.volume_min.y(), options.volume_max.y());
@@ -47,13 +47,13 @@ TEST(ColdStart, FindsTheMagnetAnywhereInTheWorkingVolume) {
     truth.dipoles[0].position = Eigen::Vector3d(ux(rng), uy(rng), uz(rng));
     truth.dipoles[0].moment = 1.6e-3 * random_unit(rng);
     truth.background = 48e-6 * random_unit(rng);
-    testing::noisy_frame(tracker.fit(), truth, kSigma, rng, &frame);
+    testing::noisy_frame(cold.fit(), truth, kSigma, rng, &frame);
     const auto t0 = std::chrono::steady_clock::now();
-    const bool acceptable = tracker.cold_start(frame, &result);
+    const bool acceptable = cold.search(frame, &result);
     const auto t1 = std::chrono::steady_clock::now();
     micros.push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
     double sigma = 0.0;
-    if (tracker.fit().cramer_rao_bound(truth, &bound)) {
+    if (cold.fit().cramer_rao_bound(truth, &bound)) {
       sigma = bound.dipoles[0].sigma_position.norm();
     } else {
       ++no_bound;
@@ -61,7 +61,7 @@ TEST(ColdStart, FindsTheMagnetAnywhereInTheWorkingVolume) {
     const double tol = std::max(1e-3, 5.0 * sigma);
     const double err = (result.dipoles[0].position - truth.dipoles[0].position).norm();
     double nearest = 1.0;
-    for (const auto& s : tracker.array().sensors) nearest = std::min(nearest, (s.position - truth.dipoles[0].position).norm());
+    for (const auto& s : cold.array().sensors) nearest = std::min(nearest, (s.position - truth.dipoles[0].position).norm());
     if (acceptable && err <= tol) {
       ++success;
       continue;
@@ -82,7 +82,7 @@ TEST(ColdStart, FindsTheMagnetAnywhereInTheWorkingVolume) {
   std::printf(
       "cold start: %d / %d poses succeeded (%.3f %%): %d not acceptable, %d acceptable but too far, %d without a "
       "bound; %zu grid points; time median %.0f us, p90 %.0f us, max %.0f us\n",
-      success, kPoses, 100.0 * rate, not_acceptable, too_far, no_bound, tracker.grid_points(),
+      success, kPoses, 100.0 * rate, not_acceptable, too_far, no_bound, cold.grid_points(),
       micros[micros.size() / 2], micros[micros.size() * 9 / 10], micros.back());
   EXPECT_GE(rate, 0.999);
 }

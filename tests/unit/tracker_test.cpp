@@ -3,6 +3,7 @@
 // (counted by a global operator new in this binary).
 #include <Eigen/QR>
 #include <gtest/gtest.h>
+#include <magtrack/cold_start.hpp>
 #include <magtrack/error.hpp>
 #include <magtrack/tracker.hpp>
 
@@ -156,9 +157,9 @@ TEST(Tracker, BadFramesAreInvalidAndDoNotLoseTheTrack) {
 // projection: coarse lattice, descent over the grids, seeds from the projection) and one sensor invalid
 // (a linear solve per lattice point). Success as in the slow cold-start test: acceptable and within
 // max(1 mm, 5 sigma) of the truth, sigma from the Cramer-Rao bound for the sensors used.
-TEST(Tracker, ColdStartFindsTheMagnetWithEverySensorAndWithOneInvalid) {
+TEST(ColdStart, FindsTheMagnetWithEverySensorAndWithOneInvalid) {
   const TrackerOptions options;
-  Tracker tracker(SensorArray::paper_3_plus_5(), options);
+  ColdStart cold(SensorArray::paper_3_plus_5(), options);
   std::mt19937_64 rng(29);
   std::uniform_real_distribution<double> u(0.0, 1.0);
   FieldFrame frame(8);
@@ -170,13 +171,13 @@ TEST(Tracker, ColdStartFindsTheMagnetWithEverySensorAndWithOneInvalid) {
     truth.dipoles[0].position = options.volume_min + (options.volume_max - options.volume_min).cwiseProduct(fraction);
     truth.dipoles[0].moment = 1.6e-3 * testing::random_unit(rng);
     truth.background = 48e-6 * testing::random_unit(rng);
-    noisy_frame(tracker.fit(), truth, kSigma, rng, &frame);
+    noisy_frame(cold.fit(), truth, kSigma, rng, &frame);
     for (const bool one_invalid : {false, true}) {
       frame.valid.assign(8, 1);
       if (one_invalid) frame.valid[static_cast<std::size_t>(i % 8)] = 0;
-      ASSERT_TRUE(tracker.fit().cramer_rao_bound(truth, &bound, frame.valid));
+      ASSERT_TRUE(cold.fit().cramer_rao_bound(truth, &bound, frame.valid));
       const double tol = std::max(1e-3, 5.0 * bound.dipoles[0].sigma_position.norm());
-      EXPECT_TRUE(tracker.cold_start(frame, &result)) << "pose " << i << ", one invalid " << one_invalid;
+      EXPECT_TRUE(cold.search(frame, &result)) << "pose " << i << ", one invalid " << one_invalid;
       EXPECT_LT((result.dipoles[0].position - truth.dipoles[0].position).norm(), tol)
           << "pose " << i << ", one invalid " << one_invalid << ": " << result.summary();
     }
@@ -186,18 +187,18 @@ TEST(Tracker, ColdStartFindsTheMagnetWithEverySensorAndWithOneInvalid) {
 // The grid's seeds carry the linear stage's moment direction and background at their position, by both
 // paths (precomputed projection, and a linear solve when a sensor is invalid): checked against the
 // weighted least-squares solution for m and B0 at that position formed here from the model's columns.
-TEST(Tracker, GridSeedsCarryTheLinearStagesMomentAndBackground) {
-  Tracker tracker(SensorArray::paper_3_plus_5(), TrackerOptions{});
+TEST(ColdStart, GridSeedsCarryTheLinearStagesMomentAndBackground) {
+  ColdStart cold(SensorArray::paper_3_plus_5(), TrackerOptions{});
   std::mt19937_64 rng(31);
   FieldFrame frame(8);
   DipoleState truth = paper_static_truth();
   truth.dipoles[0].position = Eigen::Vector3d(6e-3, -4e-3, 31e-3);
-  noisy_frame(tracker.fit(), truth, kSigma, rng, &frame);
+  noisy_frame(cold.fit(), truth, kSigma, rng, &frame);
   for (const bool one_invalid : {false, true}) {
     frame.valid.assign(8, 1);
     if (one_invalid) frame.valid[2] = 0;
     DipoleState seeds[3];
-    ASSERT_EQ(tracker.grid_minima(frame, 3, seeds), 3);
+    ASSERT_EQ(cold.grid_minima(frame, 3, seeds), 3);
     for (const DipoleState& seed : seeds) {
       // Columns of the field (T) in m (A m^2) at the seed's position, then B0; rows of the valid sensors.
       Eigen::MatrixXd a = Eigen::MatrixXd::Zero(3 * 8, 6);
@@ -208,7 +209,7 @@ TEST(Tracker, GridSeedsCarryTheLinearStagesMomentAndBackground) {
         unit.dipoles[0].position = seed.dipoles[0].position;
         unit.dipoles[0].moment = Eigen::Vector3d::Unit(j);
         unit.background.setZero();
-        tracker.fit().predict(unit, &column);
+        cold.fit().predict(unit, &column);
         for (int k = 0; k < 8; ++k) a.block<3, 1>(3 * k, j) = column.field.col(k);
       }
       for (int k = 0; k < 8; ++k) a.block<3, 3>(3 * k, 3).setIdentity();
@@ -261,7 +262,10 @@ TEST(Tracker, ChiSquareThresholdIsTheTailQuantile) {
   fixed.max_chi2_per_dof = 4.0;
   Tracker t2(SensorArray::paper_3_plus_5(), fixed);
   EXPECT_EQ(t2.chi2_per_dof_threshold(15), 4.0);
-  EXPECT_GT(tracker.grid_points(), 500u);
+  // The cold start tests its fits by the same thresholds.
+  const ColdStart cold(SensorArray::paper_3_plus_5(), TrackerOptions{});
+  EXPECT_EQ(cold.chi2_per_dof_threshold(15), tracker.chi2_per_dof_threshold(15));
+  EXPECT_GT(cold.grid_points(), 500u);
 }
 
 TEST(Tracker, OptionsValidationNamesTheProblem) {

@@ -1,12 +1,12 @@
-// Sensor-array calibration (calibration.hpp, docs/calibration.md): input checks, the closed-form starts
-// (algebraic ellipsoid fit, Kabsch/Wahba), quality figures, consistency (Eq. 4) and apply(). The Ceres
-// refinements live in calibration_solve.cpp.
+// Sensor-array calibration (calibration.hpp, docs/calibration.md): the set, the options, and calibrate():
+// input checks, the closed-form starts (calibration_closed_form.cpp), the Ceres refinements
+// (calibration_solve.cpp), quality figures and gates, self-consistency (Eq. 4). apply() is in
+// calibration_apply.cpp, the texts, checks and consistency() in calibration_report.cpp.
 #include "magtrack/calibration.hpp"
 
 #include <fmt/format.h>
 
-#include <Eigen/Cholesky>
-#include <Eigen/Eigenvalues>
+#include <Eigen/Core>
 #include <Eigen/LU>
 #include <Eigen/SVD>
 
@@ -17,222 +17,28 @@
 #include <cstdlib>
 #include <numbers>
 
-#include "calibration_precision.hpp"
-#include "calibration_solve.hpp"
+#include "calibration/calibration_internal.hpp"
+#include "calibration/calibration_precision.hpp"
+#include "calibration/calibration_solve.hpp"
 #include "magtrack/error.hpp"
 #include "magtrack/version.hpp"
 
 namespace magtrack {
 
-namespace {
-
-using calibration_detail::RefineResult;
+using calibration_detail::algebraic_ellipsoid;
+using calibration_detail::consistency_core;
+using calibration_detail::count_saturated;
+using calibration_detail::EllipsoidStart;
+using calibration_detail::euler_zyx_deg;
+using calibration_detail::fit_condition;
+using calibration_detail::kabsch;
+using calibration_detail::kMinFitReadings;
 using calibration_detail::Matrix9d;
+using calibration_detail::kRadToDeg;
+using calibration_detail::kSaturationFraction;
+using calibration_detail::RefineResult;
+using calibration_detail::sphere_coverage;
 
-constexpr double kRadToDeg = 180.0 / std::numbers::pi;
-constexpr double kSaturationFraction = 0.98;  // |count| >= this * full scale: saturated
-constexpr std::size_t kMinFitReadings = 10;   // 9 parameters per ellipsoid, plus one
-
-bool count_saturated(int c, double limit) {
-  return c <= -8192 || c >= 8191 || std::abs(static_cast<double>(c)) >= limit;
-}
-
-struct EllipsoidStart {
-  bool ok = false;
-  std::string why;
-  Eigen::Vector3d offset = Eigen::Vector3d::Zero();  // counts
-  Eigen::Matrix3d unit_t = Eigen::Matrix3d::Identity();  // lower-triangular, maps the ellipsoid to the unit sphere
-};
-
-// Lower-triangular T with T^T T = M (M symmetric positive definite), positive diagonal.
-bool lower_factor(const Eigen::Matrix3d& m, Eigen::Matrix3d& t) {
-  Eigen::Matrix3d p = Eigen::Matrix3d::Zero();
-  p(0, 2) = p(1, 1) = p(2, 0) = 1.0;
-  const Eigen::LLT<Eigen::Matrix3d> llt(p * m * p);
-  if (llt.info() != Eigen::Success) return false;
-  const Eigen::Matrix3d l = llt.matrixL();
-  t = p * l.transpose() * p;
-  return true;
-}
-
-// Algebraic fit of x^T A x + 2 g^T x + c = 0 (10 coefficients, unit norm) to centred, scaled readings.
-EllipsoidStart algebraic_ellipsoid(const Eigen::Matrix3Xd& v) {
-  EllipsoidStart out;
-  const Eigen::Vector3d mean = v.rowwise().mean();
-  const double scale = std::sqrt((v.colwise() - mean).squaredNorm() / static_cast<double>(v.cols()));
-  if (!(scale > 0.5)) {  // less than half a count of spread
-    out.why = "all its readings are (nearly) identical: the sensor does not respond, or the array was not turned";
-    return out;
-  }
-  Eigen::Matrix<double, 10, 10> s = Eigen::Matrix<double, 10, 10>::Zero();
-  for (Eigen::Index n = 0; n < v.cols(); ++n) {
-    const Eigen::Vector3d x = (v.col(n) - mean) / scale;
-    Eigen::Matrix<double, 10, 1> d;
-    d << x(0) * x(0), x(1) * x(1), x(2) * x(2), 2 * x(0) * x(1), 2 * x(0) * x(2), 2 * x(1) * x(2), 2 * x(0),
-        2 * x(1), 2 * x(2), 1.0;
-    s.selfadjointView<Eigen::Lower>().rankUpdate(d);
-  }
-  s = s.selfadjointView<Eigen::Lower>();
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 10, 10>> es(s);
-  if (es.info() != Eigen::Success) {
-    out.why = "the ellipsoid fit failed numerically";
-    return out;
-  }
-  // A second (near-)zero eigenvalue: the readings lie on a family of quadrics (a plane or a curve).
-  if (es.eigenvalues()(1) < 1e-9 * es.eigenvalues()(9)) {
-    out.why = "its readings do not determine an ellipsoid (they lie on a plane or a curve: stuck axis, or too "
-              "little rotation)";
-    return out;
-  }
-  const Eigen::Matrix<double, 10, 1> p = es.eigenvectors().col(0);
-  Eigen::Matrix3d a;
-  a << p(0), p(3), p(4), p(3), p(1), p(5), p(4), p(5), p(2);
-  const Eigen::Vector3d g(p(6), p(7), p(8));
-  const Eigen::FullPivLU<Eigen::Matrix3d> lu(a);
-  if (!lu.isInvertible()) {
-    out.why = "its readings fit a degenerate quadric, not an ellipsoid (stuck axis or too little rotation)";
-    return out;
-  }
-  const Eigen::Vector3d centre = -lu.solve(g);
-  const double k = centre.dot(a * centre) - p(9);
-  const Eigen::Matrix3d m = a / k;
-  Eigen::Matrix3d t;
-  if (!std::isfinite(k) || k == 0.0 || !lower_factor(m, t)) {
-    out.why = "its readings fit a hyperboloid, not an ellipsoid (stuck axis or too little rotation)";
-    return out;
-  }
-  out.offset = mean + scale * centre;
-  out.unit_t = t / scale;
-  out.ok = true;
-  return out;
-}
-
-// Equal-area cells: `bands` bands of equal height in z times 2 `bands` sectors in azimuth.
-double sphere_coverage(const Eigen::Matrix3Xd& b, int bands) {
-  const auto nb = static_cast<std::size_t>(bands);
-  std::vector<std::uint8_t> hit(2 * nb * nb, 0);
-  for (Eigen::Index n = 0; n < b.cols(); ++n) {
-    const double norm = b.col(n).norm();
-    if (!(norm > 0.0)) continue;
-    const Eigen::Vector3d u = b.col(n) / norm;
-    const double fz = (u(2) + 1.0) * 0.5 * static_cast<double>(bands);
-    const double fp = (std::atan2(u(1), u(0)) + std::numbers::pi) / (2 * std::numbers::pi) * 2.0 * static_cast<double>(bands);
-    const auto iz = std::min(nb - 1, static_cast<std::size_t>(std::max(0.0, fz)));
-    const auto ip = std::min(2 * nb - 1, static_cast<std::size_t>(std::max(0.0, fp)));
-    hit[iz * 2 * nb + ip] = 1;
-  }
-  std::size_t visited = 0;
-  for (const auto h : hit) visited += h;
-  return static_cast<double>(visited) / static_cast<double>(hit.size());
-}
-
-// Condition number of the column-scaled Jacobian of r = B0 - |T (V - O)| in (O, lower T).
-double fit_condition(const Eigen::Matrix3Xd& v, const Eigen::Vector3d& o, const Eigen::Matrix3d& t) {
-  Eigen::Matrix<double, 9, 9> jtj = Eigen::Matrix<double, 9, 9>::Zero();
-  for (Eigen::Index n = 0; n < v.cols(); ++n) {
-    const Eigen::Vector3d d = v.col(n) - o;
-    const Eigen::Vector3d b = t * d;
-    const double nb = b.norm();
-    if (!(nb > 0.0)) continue;
-    jtj.selfadjointView<Eigen::Lower>().rankUpdate(calibration_detail::ellipsoid_jacobian_row(d, b, nb, t));
-  }
-  jtj = jtj.selfadjointView<Eigen::Lower>();
-  const Eigen::Matrix<double, 9, 1> dg = jtj.diagonal();
-  for (int i = 0; i < 9; ++i) {
-    if (!(dg(i) > 0.0)) return std::numeric_limits<double>::infinity();
-  }
-  const Eigen::Matrix<double, 9, 1> s = dg.cwiseSqrt().cwiseInverse();
-  const Eigen::Matrix<double, 9, 9> scaled = s.asDiagonal() * jtj * s.asDiagonal();
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> es(scaled, Eigen::EigenvaluesOnly);
-  const double lo = es.eigenvalues()(0), hi = es.eigenvalues()(8);
-  if (!(lo > 0.0)) return std::numeric_limits<double>::infinity();
-  return std::sqrt(hi / lo);
-}
-
-Eigen::Matrix3d kabsch(const Eigen::Matrix3d& h) {
-  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
-  Eigen::Vector3d d(1.0, 1.0, (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1.0 : 1.0);
-  return svd.matrixU() * d.asDiagonal() * svd.matrixV().transpose();
-}
-
-Eigen::Vector3d euler_zyx_deg(const Eigen::Matrix3d& r) {
-  const double theta = std::asin(std::clamp(-r(2, 0), -1.0, 1.0));
-  const double phi = std::atan2(r(2, 1), r(2, 2));
-  const double psi = std::atan2(r(1, 0), r(0, 0));
-  return Eigen::Vector3d(phi, theta, psi) * kRadToDeg;
-}
-
-double median_of(std::array<double, 64>& buf, std::size_t n) {
-  const auto mid = static_cast<std::ptrdiff_t>(n / 2);
-  std::nth_element(buf.begin(), buf.begin() + mid, buf.begin() + static_cast<std::ptrdiff_t>(n));
-  const double hi = buf[n / 2];
-  if (n % 2 == 1) return hi;
-  const double lo = *std::max_element(buf.begin(), buf.begin() + mid);
-  return 0.5 * (lo + hi);
-}
-
-// Eq. 4 over per-sensor fields (3 x N each, uT, common frame), valid flags (N x K), usable sensors.
-void consistency_core(const std::vector<Eigen::Matrix3Xd>& fields, const std::vector<std::uint8_t>& valid,
-                      std::size_t readings, const CalibrationOptions& options, ConsistencyReport& rep) {
-  const std::size_t k_count = fields.size();
-  rep.e.assign(k_count, 0.0);
-  rep.rms_ut.assign(k_count, 0.0);
-  rep.alert.assign(k_count, 0);
-  std::vector<std::size_t> used(k_count, 0);
-  std::array<double, 64> buf{};
-  rep.readings = 0;
-  for (std::size_t n = 0; n < readings; ++n) {
-    std::size_t nv = 0;
-    for (std::size_t k = 0; k < k_count && k < 64; ++k) nv += valid[n * k_count + k];
-    if (nv < 3) continue;
-    ++rep.readings;
-    Eigen::Vector3d med;
-    for (Eigen::Index i = 0; i < 3; ++i) {
-      std::size_t m = 0;
-      for (std::size_t k = 0; k < k_count && k < 64; ++k)
-        if (valid[n * k_count + k]) buf[m++] = fields[k](i, static_cast<Eigen::Index>(n));
-      med(i) = median_of(buf, m);
-    }
-    for (std::size_t k = 0; k < k_count; ++k) {
-      if (!valid[n * k_count + k]) continue;
-      rep.e[k] += (fields[k].col(static_cast<Eigen::Index>(n)) - med).squaredNorm();
-      ++used[k];
-    }
-  }
-  std::vector<double> finite;
-  for (std::size_t k = 0; k < k_count; ++k) {
-    if (used[k] < 2) {
-      rep.e[k] = rep.rms_ut[k] = std::numeric_limits<double>::quiet_NaN();
-      continue;
-    }
-    rep.e[k] /= static_cast<double>(used[k] - 1);  // uT^2
-    rep.rms_ut[k] = std::sqrt(rep.e[k]);
-    rep.e[k] *= 1e-12;                             // T^2
-    finite.push_back(rep.rms_ut[k]);
-  }
-  double med_rms = 0.0;
-  if (!finite.empty()) {
-    std::sort(finite.begin(), finite.end());
-    const std::size_t h = finite.size() / 2;
-    med_rms = finite.size() % 2 ? finite[h] : 0.5 * (finite[h - 1] + finite[h]);
-  }
-  rep.threshold_ut = std::max(options.consistency_alert_ut, options.consistency_alert_factor * med_rms);
-  rep.message.clear();
-  for (std::size_t k = 0; k < k_count; ++k) {
-    if (std::isfinite(rep.rms_ut[k]) && rep.rms_ut[k] > rep.threshold_ut) {
-      rep.alert[k] = 1;
-      rep.message += fmt::format(
-          "sensor {} is inconsistent with the others ({:.2f} uT rms from the median against a threshold of {:.2f} "
-          "uT): it has drifted or moved; recalibrate or exclude it\n",
-          k, rep.rms_ut[k], rep.threshold_ut);
-    }
-  }
-  if (rep.message.empty()) rep.message = fmt::format("all sensors consistent (threshold {:.2f} uT)", rep.threshold_ut);
-}
-
-}  // namespace
-
-// ---------------------------------------------------------------------------------------------------
 void CalibrationSet::add(std::span<const std::int16_t> reading, std::span<const std::uint8_t> saturation) {
   if (num_sensors == 0 || reading.size() != 3 * num_sensors)
     throw Error(fmt::format("CalibrationSet::add: expected {} counts (3 per sensor), got {}", 3 * num_sensors,
@@ -284,160 +90,6 @@ bool CalibrationOptions::IsValid(std::string* error) const {
       return fail(fmt::format("nominal_orientations[{}] is not a rotation", k));
   }
   return true;
-}
-
-bool ConsistencyReport::any_alert() const {
-  return std::any_of(alert.begin(), alert.end(), [](std::uint8_t a) { return a != 0; });
-}
-
-// ---------------------------------------------------------------------------------------------------
-namespace {
-
-// B = F R T (V / (1 + g dt) - O) - F R d dt of one sensor at dt degC from the reference (dt = 0: Eq. 2/3).
-Eigen::Vector3d calibrated_field(const Calibration& cal, const SensorCalibration& s, const Eigen::Vector3d& v, double dt) {
-  if (dt == 0.0) return cal.reference_orientation * (s.R * (s.T * (v - s.offset)));
-  const Eigen::Vector3d scaled = v.cwiseQuotient((Eigen::Vector3d::Ones() + s.gain_drift_per_c * dt));
-  return cal.reference_orientation * (s.R * (s.T * (scaled - s.offset) - s.offset_drift_ut_per_c * (dt * 1e-6)));
-}
-
-// The calibration's sensor for a slot: the first k with ids[k] == slot (k == slot without ids), or
-// k_count when none is.
-std::size_t sensor_index(const std::vector<int>& ids, std::size_t k_count, std::size_t slot) noexcept {
-  if (ids.empty()) return slot < k_count ? slot : k_count;
-  for (std::size_t i = 0; i < k_count; ++i)
-    if (static_cast<std::size_t>(ids[i]) == slot) return i;
-  return k_count;
-}
-
-double drift_interval(const Calibration& cal, double temperature_c) {
-  if (!cal.temperature_compensated || !std::isfinite(temperature_c) || !std::isfinite(cal.temperature_c)) return 0.0;
-  return temperature_c - cal.temperature_c;
-}
-
-}  // namespace
-
-void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out,
-                        std::span<const std::uint8_t> saturation) const {
-  apply(counts, out, saturation, std::numeric_limits<double>::quiet_NaN());
-}
-
-void Calibration::apply(std::span<const std::int16_t> counts, FieldFrame& out, std::span<const std::uint8_t> saturation,
-                        double board_temperature_c) const {
-  const std::size_t k_count = sensors.size();
-  if (out.size() != k_count) out.resize(k_count);
-  const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
-  const double dt = drift_interval(*this, board_temperature_c);
-  for (std::size_t k = 0; k < k_count; ++k) {
-    const auto col = static_cast<Eigen::Index>(k);
-    if (3 * k + 2 >= counts.size()) {
-      out.valid[k] = 0;
-      out.field.col(col).setZero();
-      continue;
-    }
-    const SensorCalibration& s = sensors[k];
-    const Eigen::Vector3d v(counts[3 * k], counts[3 * k + 1], counts[3 * k + 2]);
-    out.field.col(col) = calibrated_field(*this, s, v, dt);
-    bool ok = s.accepted;
-    for (std::size_t i = 0; i < 3; ++i) ok = ok && !count_saturated(counts[3 * k + i], limit);
-    if (!saturation.empty() && (k >= saturation.size() || saturation[k] != 0)) ok = false;
-    out.valid[k] = ok ? 1 : 0;
-  }
-}
-
-void Calibration::apply(const RawFrame& frame, FieldFrame& out) const noexcept {
-  apply(frame, out, std::numeric_limits<double>::quiet_NaN());
-}
-
-void Calibration::apply(const RawFrame& frame, FieldFrame& out, double board_temperature_c) const noexcept {
-  const std::size_t k_count = sensors.size();
-  if (out.size() != k_count) out.resize(k_count);
-  const double limit = kSaturationFraction * full_scale_ut * lsb_per_ut;
-  const double dt = drift_interval(*this, board_temperature_c);
-  for (std::size_t k = 0; k < k_count; ++k) out.valid[k] = 0;
-  out.field.setZero();
-  out.sequence = frame.sequence;
-  SensorMap remaining = frame.sensor_map;  // column c is the map's c-th set bit (sensor_slot, one bit a step)
-  for (std::size_t c = 0; c < frame.num_sensors && c < RawFrame::kMaxSensors; ++c) {
-    std::size_t slot = RawFrame::kMaxSensors;
-    if (remaining != 0) {
-      slot = static_cast<std::size_t>(std::countr_zero(remaining));
-      remaining &= remaining - 1;
-    }
-    const std::size_t k = sensor_index(ids, k_count, slot);
-    if (k == k_count) continue;
-    const SensorCalibration& s = sensors[k];
-    const Eigen::Vector3d v(frame.count(c, 0), frame.count(c, 1), frame.count(c, 2));
-    out.field.col(static_cast<Eigen::Index>(k)) = calibrated_field(*this, s, v, dt);
-    bool ok = s.accepted;
-    for (std::size_t i = 0; i < 3; ++i) ok = ok && !count_saturated(frame.count(c, i), limit);
-    out.valid[k] = ok ? 1 : 0;
-  }
-}
-
-// ---------------------------------------------------------------------------------------------------
-namespace {
-
-std::string temperature_words(const Calibration& cal) {
-  if (!std::isfinite(cal.temperature_c)) return "temperature unknown";
-  if (cal.temperature_compensated)
-    return fmt::format("temperature-compensated over {:.1f} to {:.1f} C (reference {:.1f} C)", cal.temperature_min_c,
-                       cal.temperature_max_c, cal.temperature_c);
-  return fmt::format("taken at {:.1f} C", cal.temperature_c);
-}
-
-// The standard errors of every sensor's parameters, and the drift coefficients when measured.
-std::string precision_table(const Calibration& cal) {
-  std::string out = "precision (1 sigma):\n k  offset nT (x y z)     gain % (x y z)           nonorth deg (a b c)    "
-                    "rotation deg (x y z)\n";
-  for (std::size_t k = 0; k < cal.size(); ++k) {
-    const SensorCalibration& s = cal.sensors[k];
-    out += fmt::format("{:2d} {:5.1f} {:5.1f} {:5.1f}   {:6.4f} {:6.4f} {:6.4f}   {:6.4f} {:6.4f} {:6.4f}   "
-                       "{:6.4f} {:6.4f} {:6.4f}\n",
-                       k, 1e3 * s.sigma_offset_ut(0), 1e3 * s.sigma_offset_ut(1), 1e3 * s.sigma_offset_ut(2),
-                       100 * s.sigma_gain(0), 100 * s.sigma_gain(1), 100 * s.sigma_gain(2), s.sigma_non_orthogonality_deg(0),
-                       s.sigma_non_orthogonality_deg(1), s.sigma_non_orthogonality_deg(2), s.sigma_rotation_deg(0),
-                       s.sigma_rotation_deg(1), s.sigma_rotation_deg(2));
-  }
-  if (!cal.temperature_compensated) return out;
-  out += "temperature drift (+- 1 sigma):\n k  offset nT/C (x y z)                      gain %/C (x y z)\n";
-  for (std::size_t k = 0; k < cal.size(); ++k) {
-    const SensorCalibration& s = cal.sensors[k];
-    std::string line = fmt::format("{:2d}", k);
-    for (Eigen::Index i = 0; i < 3; ++i)
-      line += fmt::format(" {:6.1f}+-{:<4.1f}", 1e3 * s.offset_drift_ut_per_c(i), 1e3 * s.sigma_offset_drift_ut_per_c(i));
-    line += "  ";
-    for (Eigen::Index i = 0; i < 3; ++i)
-      line += fmt::format(" {:7.4f}+-{:<6.4f}", 100 * s.gain_drift_per_c(i), 100 * s.sigma_gain_drift_per_c(i));
-    out += line + "\n";
-  }
-  return out;
-}
-
-}  // namespace
-
-std::string describe_calibration(const Calibration& cal) {
-  const std::size_t kk = cal.size();
-  std::string out = fmt::format("{} readings, {} sensors, {} parameters; B0 = {:.3f} uT ({}); {}\n", cal.readings, kk,
-                                cal.num_parameters(), cal.field_magnitude_ut,
-                                cal.field_magnitude_given ? "given" : "arbitrary: the mean field at nominal sensitivity",
-                                temperature_words(cal));
-  out += " k  offset uT (x y z)         gain (x y z)          nonorth deg        euler deg (phi theta psi)  "
-         "res uT  align uT  cover  cond    rms(E) uT  verdict\n";
-  for (std::size_t k = 0; k < kk; ++k) {
-    const SensorCalibration& s = cal.sensors[k];
-    out += fmt::format("{:2d} {:7.3f} {:7.3f} {:7.3f}  {:6.4f} {:6.4f} {:6.4f}  {:6.3f} {:6.3f} {:6.3f}  "
-                       "{:7.3f} {:7.3f} {:7.3f}  {:6.3f}  {:7.3f}  {:5.2f}  {:6.2f}  {:8.3f}  {}\n",
-                       k, s.offset_ut(0), s.offset_ut(1), s.offset_ut(2), s.gain(0), s.gain(1), s.gain(2),
-                       s.non_orthogonality_deg(0), s.non_orthogonality_deg(1), s.non_orthogonality_deg(2),
-                       s.euler_deg(0), s.euler_deg(1), s.euler_deg(2), s.residual_rms_ut, s.alignment_rms_ut,
-                       s.coverage, s.condition, std::sqrt(s.consistency) * 1e6, s.accepted ? "accepted" : "REJECTED");
-  }
-  out += precision_table(cal);
-  out += cal.accepted ? "verdict: accepted\n" : "verdict: rejected\n";
-  for (const auto& r : cal.reasons) out += "  " + r + "\n";
-  if (!cal.guidance.empty()) out += "what to do:\n";
-  for (const auto& g : cal.guidance) out += "  " + g + "\n";
-  return out;
 }
 
 namespace {
@@ -856,135 +508,6 @@ Calibration calibrate(const CalibrationSet& set, const CalibrationOptions& optio
   apply_quality_gates(options, work, cal);
   cal.summary = describe_calibration(cal);
   return cal;
-}
-
-// ---------------------------------------------------------------------------------------------------
-const char* to_string(TemperatureCheck::Verdict v) {
-  switch (v) {
-    case TemperatureCheck::Verdict::kOk: return "ok";
-    case TemperatureCheck::Verdict::kRecalibrate: return "recalibrate";
-    case TemperatureCheck::Verdict::kUnknown: return "unknown";
-  }
-  return "unknown";
-}
-
-TemperatureCheck check_temperature(const Calibration& calibration, double temperature_c, double threshold_c) noexcept {
-  TemperatureCheck c;
-  c.calibration_c = calibration.temperature_c;
-  // A file without a range (or a hand-made calibration): the one temperature.
-  c.calibration_min_c = std::isfinite(calibration.temperature_min_c) ? calibration.temperature_min_c : calibration.temperature_c;
-  c.calibration_max_c = std::isfinite(calibration.temperature_max_c) ? calibration.temperature_max_c : calibration.temperature_c;
-  c.reading_c = temperature_c;
-  c.threshold_c = threshold_c;
-  if (!std::isfinite(c.calibration_min_c) || !std::isfinite(c.calibration_max_c) || !std::isfinite(temperature_c) ||
-      !(std::isfinite(threshold_c) && threshold_c > 0.0))
-    return c;  // kUnknown
-  c.difference_c = temperature_c > c.calibration_max_c   ? temperature_c - c.calibration_max_c
-                   : temperature_c < c.calibration_min_c ? temperature_c - c.calibration_min_c
-                                                         : 0.0;
-  c.verdict = std::abs(c.difference_c) > threshold_c ? TemperatureCheck::Verdict::kRecalibrate
-                                                     : TemperatureCheck::Verdict::kOk;
-  return c;
-}
-
-std::string TemperatureCheck::message() const {
-  if (!(std::isfinite(threshold_c) && threshold_c > 0.0))
-    return fmt::format("temperature check: the threshold {} C is no positive number", threshold_c);
-  const bool known = std::isfinite(calibration_min_c) && std::isfinite(calibration_max_c);
-  if (!known && !std::isfinite(reading_c))
-    return "temperature unknown, and the calibration's too: cannot tell whether to recalibrate";
-  if (!known)
-    return fmt::format("temperature {:.1f} C, but the calibration's temperature is unknown: cannot tell whether "
-                       "to recalibrate",
-                       reading_c);
-  const bool range = calibration_max_c > calibration_min_c;
-  const std::string what = range ? fmt::format("the calibrated range {:.1f} to {:.1f} C", calibration_min_c, calibration_max_c)
-                                 : fmt::format("the calibration's {:.1f} C", calibration_min_c);
-  if (!std::isfinite(reading_c))
-    return fmt::format("temperature unknown (the calibration was taken at {}): cannot tell whether to recalibrate",
-                       range ? fmt::format("{:.1f} to {:.1f} C", calibration_min_c, calibration_max_c)
-                             : fmt::format("{:.1f} C", calibration_min_c));
-  if (range && difference_c == 0.0)
-    return fmt::format("temperature {:.1f} C is within {}", reading_c, what);
-  const char* side = difference_c >= 0.0 ? "above" : "below";
-  if (verdict == Verdict::kRecalibrate)
-    return fmt::format("temperature {:.1f} C is {:.1f} C {} {} (more than {:.1f} C): recalibrate", reading_c,
-                       std::abs(difference_c), side, what, threshold_c);
-  return fmt::format("temperature {:.1f} C is {:.1f} C {} {} (within {:.1f} C)", reading_c, std::abs(difference_c), side,
-                     what, threshold_c);
-}
-
-CoverageMap coverage_map(const Calibration& calibration, const CalibrationSet& set, std::size_t sensor, int bands) {
-  if (sensor >= calibration.size() || set.num_sensors != calibration.size())
-    throw Error(fmt::format("coverage_map: sensor {} of a calibration of {} sensors and a set of {}", sensor,
-                            calibration.size(), set.num_sensors));
-  if (bands < 1 || bands > 100) throw Error("coverage_map: bands must be in 1..100");
-  CoverageMap map;
-  map.bands = bands;
-  const auto nb = static_cast<std::size_t>(bands);
-  map.counts.assign(2 * nb * nb, 0);
-  const SensorCalibration& s = calibration.sensors[sensor];
-  const Eigen::Matrix3d m = calibration.reference_orientation * s.R * s.T;
-  for (std::size_t n = 0; n < set.readings(); ++n) {
-    if (set.is_saturated(n, sensor)) continue;
-    const Eigen::Vector3d v(set.count(n, sensor, 0), set.count(n, sensor, 1), set.count(n, sensor, 2));
-    const Eigen::Vector3d b = m * (v - s.offset);
-    const double norm = b.norm();
-    if (!(norm > 0.0)) continue;
-    const Eigen::Vector3d u = b / norm;
-    const double fz = (u(2) + 1.0) * 0.5 * static_cast<double>(bands);
-    const double fp = (std::atan2(u(1), u(0)) + std::numbers::pi) / (2 * std::numbers::pi) * 2.0 * static_cast<double>(bands);
-    const auto iz = std::min(nb - 1, static_cast<std::size_t>(std::max(0.0, fz)));
-    const auto ip = std::min(2 * nb - 1, static_cast<std::size_t>(std::max(0.0, fp)));
-    ++map.counts[iz * 2 * nb + ip];
-  }
-  return map;
-}
-
-// ---------------------------------------------------------------------------------------------------
-ConsistencyReport consistency(const Calibration& calibration, const CalibrationSet& recording,
-                              const CalibrationOptions& options) {
-  std::string error;
-  if (!options.IsValid(&error)) throw Error(error);
-  const std::size_t kk = calibration.size();
-  if (recording.num_sensors != kk)
-    throw Error(fmt::format("consistency: the recording has {} sensors, the calibration {}", recording.num_sensors, kk));
-  if (kk == 0 || recording.counts.size() % (3 * kk) != 0)
-    throw Error("consistency: the recording's counts are not a whole number of readings");
-  const std::size_t nn = recording.readings();
-  std::vector<Eigen::Matrix3Xd> fields(kk, Eigen::Matrix3Xd::Zero(3, static_cast<Eigen::Index>(nn)));
-  std::vector<std::uint8_t> valid(nn * kk, 0);
-  FieldFrame frame(kk);
-  for (std::size_t n = 0; n < nn; ++n) {
-    const std::span<const std::int16_t> row(recording.counts.data() + 3 * kk * n, 3 * kk);
-    std::span<const std::uint8_t> sat;
-    if (!recording.saturated.empty()) sat = std::span<const std::uint8_t>(recording.saturated.data() + kk * n, kk);
-    calibration.apply(row, frame, sat);
-    for (std::size_t k = 0; k < kk; ++k) {
-      fields[k].col(static_cast<Eigen::Index>(n)) = frame.field.col(static_cast<Eigen::Index>(k)) * 1e6;
-      valid[n * kk + k] = frame.valid[k];
-    }
-  }
-  ConsistencyReport rep;
-  consistency_core(fields, valid, nn, options, rep);
-  return rep;
-}
-
-Calibration nominal_calibration(const SensorArray& array, double lsb_per_ut, double full_scale_ut) {
-  Calibration c;
-  c.lsb_per_ut = lsb_per_ut;
-  c.full_scale_ut = full_scale_ut;
-  c.accepted = true;
-  c.sensors.resize(array.size());
-  for (std::size_t k = 0; k < array.size(); ++k) {
-    SensorCalibration& s = c.sensors[k];
-    s.T = Eigen::Matrix3d::Identity() * (1e-6 / lsb_per_ut);
-    s.R = array.sensors[k].orientation;
-    s.accepted = true;
-    c.ids.push_back(array.sensors[k].id);
-  }
-  c.summary = "nominal calibration (datasheet sensitivity, no offsets, nominal orientations)";
-  return c;
 }
 
 }  // namespace magtrack

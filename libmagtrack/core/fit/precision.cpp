@@ -7,6 +7,7 @@
 #include <tuple>
 #include <utility>
 
+#include "base/stats.hpp"
 #include "magtrack/dipole_model.hpp"
 #include "magtrack/error.hpp"
 #include "magtrack/sim.hpp"
@@ -18,13 +19,8 @@ namespace {
 constexpr double kRuleLow = 0.1;
 constexpr double kRuleHigh = 10.0;
 
-// Upper median (the element at n / 2 of the sorted sample); NaN for an empty sample.
-double median_of(std::vector<double> v) {
-  if (v.empty()) return std::nan("");
-  const auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  return *mid;
-}
+// The upper median of a copy (always one of the values: the median of counts is a count).
+double median_of(std::vector<double> v) { return stats::upper_median(v); }
 
 bool finite_axis(const GridAxis& a) { return std::isfinite(a.min) && std::isfinite(a.max) && std::isfinite(a.step); }
 

@@ -1,8 +1,8 @@
-#include "grid_projection.hpp"
+#include "track/grid_projection.hpp"
 
 #include <algorithm>
 
-namespace magtrack::tracker_detail {
+namespace magtrack::track_detail {
 
 namespace {
 
@@ -85,4 +85,4 @@ Eigen::Vector3d ProjectionPanels::project(int slot, const double* b) const {
   return z;
 }
 
-}  // namespace magtrack::tracker_detail
+}  // namespace magtrack::track_detail

@@ -1,4 +1,4 @@
-// The cold-start grid's precomputed linear stage (tracker.cpp): per grid point g a 3 x n matrix P_g
+// The cold-start grid's precomputed linear stage (cold_start.cpp): per grid point g a 3 x n matrix P_g
 // (n = 3 K readings) with chi2_g = c(b) - |P_g b|^2. Stored in panels of kLanes points, structure of
 // arrays, so that |P_g b|^2 for a panel is a few vector multiply-adds per reading instead of one
 // short dot product per row (the row-major matrix-vector product was a third of a cold start); and,
@@ -10,7 +10,7 @@
 #include <cstddef>
 #include <vector>
 
-namespace magtrack::tracker_detail {
+namespace magtrack::track_detail {
 
 class ProjectionPanels {
  public:
@@ -46,4 +46,4 @@ class ProjectionPanels {
   std::vector<double> rows_;  // per slot, P_g row-major
 };
 
-}  // namespace magtrack::tracker_detail
+}  // namespace magtrack::track_detail

@@ -9,7 +9,10 @@
 #include <utility>
 #include <vector>
 
+#include "base/stats.hpp"
+#include "magtrack/cold_start.hpp"
 #include "magtrack/error.hpp"
+#include "track/track_common.hpp"
 
 namespace magtrack {
 
@@ -62,7 +65,7 @@ struct MultiTracker::Impl {
   enum class Verdict { kPass, kChi2, kMagnet, kWeak };
 
   MultiTrackerOptions options;
-  Tracker single;  // the one-magnet cold start and the loss threshold
+  ColdStart single;  // the one-magnet cold start and the loss threshold
   std::array<std::unique_ptr<DipoleFit>, kMaxDipoles + 1> fits;  // index: magnets in the model
   int max_n = 1;
   std::size_t k = 0;
@@ -93,14 +96,7 @@ struct MultiTracker::Impl {
       f.num_dipoles = n;
       fits[static_cast<std::size_t>(n)] = std::make_unique<DipoleFit>(array, f);
     }
-    const DipoleFitOptions& f = options.tracker.fit;
-    for (std::size_t i = 0; i < k; ++i) {
-      const double sigma = (f.sensor_noise_sigma.empty() ? f.noise_sigma : f.sensor_noise_sigma[i]) * 1e6;
-      double s = (f.sensor_weight.empty() ? 1.0 : f.sensor_weight[i]) / (sigma * sigma);
-      for (int id : f.excluded_sensor_ids)
-        if (id == array.sensors[i].id) s = 0.0;
-      sensor_s.push_back(s);
-    }
+    sensor_s = track_detail::sensor_weights(array, options.tracker.fit);
     residual = FieldFrame(k);
     make_strict_thresholds();
   }
@@ -115,18 +111,7 @@ struct MultiTracker::Impl {
     return r.chi2_per_dof <= strict[std::min(static_cast<std::size_t>(r.dof), strict.size() - 1)];
   }
   void make_strict_thresholds() {
-    double lo = -40.0, hi = 40.0;  // z with P(Z > z) = p, by bisection
-    for (int i = 0; i < 200; ++i) {
-      const double mid = 0.5 * (lo + hi);
-      if (0.5 * std::erfc(mid / std::sqrt(2.0)) > options.tracker.loss_tail_probability) lo = mid; else hi = mid;
-    }
-    const double z = 0.5 * (lo + hi);
-    strict.assign(3 * k + 1, kInf);
-    for (std::size_t d = 1; d <= 3 * k; ++d) {
-      const double kk = static_cast<double>(d), a = 2.0 / (9.0 * kk);
-      const double t = std::max(1.0 - a + z * std::sqrt(a), 0.0);
-      strict[d] = t * t * t;
-    }
+    strict = stats::chi2_per_dof_thresholds(3 * k, options.tracker.loss_tail_probability);
   }
   bool background_fixed() const { return options.tracker.fit.background_model == BackgroundModel::kFixed; }
   double expected_magnitude() const {
@@ -259,7 +244,7 @@ struct MultiTracker::Impl {
   bool find_one(const FieldFrame& frame, const DipoleState& state, int skip, int* fits_used, Dipole* found,
                 Eigen::Vector3d* b0) {
     make_residual(frame, state, skip);
-    single.cold_start(residual, &single_result);
+    single.search(residual, &single_result);
     *fits_used += 1;
     if (single_result.num_dipoles != 1 || !single_result.dipoles[0].position.allFinite() ||
         !single_result.dipoles[0].moment.allFinite())

@@ -27,6 +27,7 @@
 // track: frames over time
 #include "magtrack/motion_filter.hpp"     // Kalman filter and fixed-lag smoother on the pose
 #include "magtrack/multi_tracker.hpp"     // several magnets, identities, a changing count
+#include "magtrack/cold_start.hpp"        // the grid search for a magnet with no prior pose
 #include "magtrack/tracker.hpp"           // warm start, cold start, loss of track
 // calibration: counts to tesla
 #include "magtrack/calibration.hpp"       // Eqs. 1-4: ellipsoid and alignment fits, quality, temperature

@@ -17,9 +17,9 @@
 //      - When the chi-square fails and n < max_magnets, one more magnet is looked for (step 4, from the
 //        warm fit); accepted: the new magnet is kReacquired.
 //   4. Cold start (no prior, or nothing above accepted), strongest first: the one-magnet cold start
-//      (Tracker::cold_start: a grid search and DipoleFit refinements) finds the first magnet; each next
+//      (ColdStart: a grid search and DipoleFit refinements) finds the first magnet; each next
 //      one is sought on the frame minus the field of those found so far: joint fits seeded by the best
-//      local minima of the one-magnet grid there (Tracker::grid_minima), then by the one-magnet cold
+//      local minima of the one-magnet grid there (ColdStart::grid_minima), then by the one-magnet cold
 //      start there, then (for the second) by pairs of the whole frame's grid minima, then one round of
 //      re-finding each magnet against the frame minus the others. Magnets are added until the model
 //      passes the test or max_magnets are in it.

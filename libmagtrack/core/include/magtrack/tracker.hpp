@@ -10,24 +10,9 @@
 //      velocity from the last two good poses, or from the motion filter's prediction: TrackerOptions::motion). Accepted when the fit converged, chi2/dof is within the
 //      threshold, the position lies inside the working volume (plus volume_margin) and
 //      |m| >= min_moment: kTracking.
-//   4. Otherwise cold start: at every point of a grid over the working volume the field is linear in
-//      the moment and background, so those are a weighted linear least-squares problem (3K x 6, solved
-//      through its normal equations with B0 eliminated: a 3x3 solve per point; when every sensor is
-//      valid, the geometry-only part is precomputed at construction and the residual of the whole grid
-//      is one matrix-vector product, chi2_g = c(b) - |P_g b|^2). In three stages, each run only when
-//      the one before found nothing acceptable:
-//      a. the coarse lattice (every other level of the main grid per axis; 144 of the 2346 points):
-//         from its best local minimum a descent over the main grid's face neighbours (and on over a
-//         near-field block when it ends near a sensor), then per axis the vertex of the parabola
-//         through log chi2 at the point reached and its neighbours, seeds one full DipoleFit (on the
-//         paper array this ends > 99 % of cold starts: about 1/10 of the whole search's cost);
-//      b. the main grid and the near-sensor blocks whose sensor reads a magnet near it (its reading
-//         departs from the frame's mean by at least half the field of expected_moment at the block's
-//         farthest point): the grid's local minima, best first, seed the full DipoleFit until one is
-//         acceptable; then the best attempt continued, the next local minima, and the mirror images of
-//         the first results through each sensor plane;
-//      c. stage b over every block (when b left blocks out).
-//      Acceptable: kReacquired; otherwise kLost.
+//   4. Otherwise the cold start (cold_start.hpp): a grid search of the working volume for the linear
+//      stage's minima, which seed the full DipoleFit. Acceptable (the same test as the warm start's):
+//      kReacquired; otherwise kLost.
 //
 // Loss threshold: chi2 <= q(1 - p, dof), the chi-square quantile with tail probability p
 // (loss_tail_probability, default 1e-4) for the fit's dof, from the Wilson-Hilferty approximation
@@ -163,20 +148,12 @@ class MAGTRACK_EXPORT Tracker {
 
   // Forgets the track: the next frame cold starts. Counters are kept.
   void reset();
-  // Runs only the cold start on `frame` (no state change, no counters); true when acceptable.
-  bool cold_start(const FieldFrame& frame, DipoleFitResult* result);
-  // The cold start's grid stage alone: the best (lowest chi-square) local minima of the one-magnet
-  // linear stage on `frame`, at most `max_count`, best first, as seeds (position, the linear stage's
-  // moment scaled as the cold start's seeds, background). Returns how many; 0 for an invalid frame.
-  // No state change, no allocation (MultiTracker seeds its joint fits with them).
-  int grid_minima(const FieldFrame& frame, int max_count, DipoleState* seeds);
 
   const Pose& pose() const;  // the last update()'s result
   bool tracking() const;     // a good state exists to warm start from
   const TrackerCounters& counters() const;
   // The chi2/dof above which a fit with `dof` degrees of freedom is rejected.
   double chi2_per_dof_threshold(int dof) const;
-  std::size_t grid_points() const;  // cold-start grid points in use
 
   DipoleFit& fit();
   // The motion filter (disabled unless TrackerOptions::motion has a model); at the end of a recording
