@@ -2,7 +2,8 @@
 #   * Cross build (cmake/arm-none-eabi.cmake): the STM32F405RG image magtrack-fw.elf/.bin/.hex.
 #   * Host build (add_subdirectory from the top level, or this folder on its own with the host compiler):
 #     the portable layers (magtrack_fw_hw, _util, _drivers, _app; magtrack_fw_portable = all of them),
-#     the simulated board (magtrack_fw_sim) and the GoogleTest tests.
+#     the device models (magtrack_fw_sim_models, sim/models), the simulated board and its programs
+#     (magtrack_fw_sim, sim/host) and the GoogleTest tests.
 # Works both as a top-level project and as a subdirectory of the magtrack tree.
 cmake_minimum_required(VERSION 3.22)
 file(STRINGS "${CMAKE_CURRENT_LIST_DIR}/../VERSION" MAGTRACK_FW_VERSION_STRING LIMIT_COUNT 1)  # the one version
@@ -36,13 +37,18 @@ endif()
 
 # ---- Layers. Each one's headers are seen through a folder that holds only that layer (a symbolic
 # link to it), so a target sees its own layer and the layers it links, and no others: app/ cannot
-# include board/, drivers/ cannot include app/, hw/ includes nothing of the firmware.
-#   hw (interfaces)  <-  util  <-  drivers  <-  app  <-  board (target) / sim (host)
+# include board/ or any driver, drivers/ cannot include app/, hw/ includes nothing of the firmware.
+#   hw (interfaces)  <-  util  <-  drivers (implement hw's interfaces: I2C engine, sensor parts, EEPROM, USB)
+#                        util  <-  app (uses hw's interfaces only, so it names no part)
+#   app + drivers  <-  board (target) / sim (host): they build the drivers and hand them to app
+#   sim/models (heap-free, also in the QEMU image)  <-  sim/host (host only)
 set(MAGTRACK_FW_LAYERS "${CMAKE_CURRENT_BINARY_DIR}/layers")
-function(magtrack_fw_layer_view target scope layer)
-  set(view "${MAGTRACK_FW_LAYERS}/${layer}")
+function(magtrack_fw_layer_view target scope layer)  # layer: a folder of this one, e.g. "app" or "sim/host"
+  string(REPLACE "/" "_" view_name "${layer}")
+  set(view "${MAGTRACK_FW_LAYERS}/${view_name}")
   if(NOT EXISTS "${view}/${layer}")
-    file(MAKE_DIRECTORY "${view}")
+    get_filename_component(link_parent "${view}/${layer}" DIRECTORY)
+    file(MAKE_DIRECTORY "${link_parent}")
     file(CREATE_LINK "${CMAKE_CURRENT_SOURCE_DIR}/${layer}" "${view}/${layer}" SYMBOLIC)
   endif()
   target_include_directories(${target} ${scope} "${view}")
@@ -80,22 +86,24 @@ add_library(magtrack_fw_app STATIC
 magtrack_fw_layer_view(magtrack_fw_app PUBLIC app)
 target_include_directories(magtrack_fw_app PUBLIC "${MAGTRACK_FW_WIRE_INCLUDE}")
 target_compile_definitions(magtrack_fw_app PRIVATE MAGTRACK_FW_VERSION="${PROJECT_VERSION}")
-target_link_libraries(magtrack_fw_app PUBLIC magtrack_fw_drivers magtrack_fw_hw PRIVATE ${MAGTRACK_FW_WARNINGS})
+# Not the drivers: the board hands app its hardware as hw interfaces (the sensors as hw::MagnetometerArray).
+target_link_libraries(magtrack_fw_app PUBLIC magtrack_fw_util magtrack_fw_hw PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 # Everything portable (what the board and the simulated board build on).
 add_library(magtrack_fw_portable INTERFACE)
 target_link_libraries(magtrack_fw_portable INTERFACE magtrack_fw_app magtrack_fw_drivers magtrack_fw_util magtrack_fw_hw)
 
-# The simulated hardware that needs no heap and no OS (open-drain port, bit-level I2C slave, IST8308
-# model, the paper's circle scene, the memory EEPROM, the control port): compiled for the host's
-# simulated board and its tests, and for the QEMU image, where it stands in for what QEMU does not emulate.
+# sim/models: the simulated hardware that needs no heap and no OS (open-drain port, bit-level I2C slave,
+# IST8308 model, the paper's circle scene, the memory EEPROM, the control port, the fake clock): compiled
+# for the host's simulated board and its tests, and for the QEMU image, where it stands in for what QEMU
+# does not emulate.
 add_library(magtrack_fw_sim_models STATIC
-  sim/sim_gpio_port.cpp
-  sim/sim_i2c_device.cpp
-  sim/sim_register_device.cpp
-  sim/sim_ist8308.cpp
-  sim/paper_circle_scene.cpp)
-magtrack_fw_layer_view(magtrack_fw_sim_models PUBLIC sim)
+  sim/models/sim_gpio_port.cpp
+  sim/models/sim_i2c_device.cpp
+  sim/models/sim_register_device.cpp
+  sim/models/sim_ist8308.cpp
+  sim/models/paper_circle_scene.cpp)
+magtrack_fw_layer_view(magtrack_fw_sim_models PUBLIC sim/models)
 target_link_libraries(magtrack_fw_sim_models PUBLIC magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 if(CMAKE_CROSSCOMPILING)
@@ -104,14 +112,16 @@ if(CMAKE_CROSSCOMPILING)
 endif()
 
 # ---- host: simulated board and tests -------------------------------------------------------------
+# sim/host: what only the host runs (heap, OS): the 24M01 model, the 8-sensor board, HostBoard, the
+# links (TCP, pty, faults), the USB host port, and the programs' sources.
 add_library(magtrack_fw_sim STATIC
-  sim/sim_eeprom.cpp
-  sim/host_board.cpp
-  sim/tcp_listener.cpp
-  sim/link_faults.cpp
-  sim/pty_listener.cpp
-  sim/usb_host_port.cpp)
-magtrack_fw_layer_view(magtrack_fw_sim PUBLIC sim)
+  sim/host/sim_eeprom.cpp
+  sim/host/host_board.cpp
+  sim/host/tcp_listener.cpp
+  sim/host/link_faults.cpp
+  sim/host/pty_listener.cpp
+  sim/host/usb_host_port.cpp)
+magtrack_fw_layer_view(magtrack_fw_sim PUBLIC sim/host)
 target_link_libraries(magtrack_fw_sim PUBLIC magtrack_fw_sim_models magtrack_fw_portable PRIVATE ${MAGTRACK_FW_WARNINGS})
 
 if(NOT DEFINED MAGTRACK_BUILD_TESTS)
@@ -127,8 +137,10 @@ if(MAGTRACK_BUILD_TESTS)
   # one is part of the build; the forbidden ones are built by the tests and must fail.
   add_library(firmware_layer_probe_ok OBJECT tests/layers/app_sees_its_layers.cpp)
   target_link_libraries(firmware_layer_probe_ok PRIVATE magtrack_fw_app)
-  foreach(probe app_includes_board:magtrack_fw_app app_includes_sim:magtrack_fw_app drivers_includes_app:magtrack_fw_drivers
-                drivers_includes_board:magtrack_fw_drivers util_includes_drivers:magtrack_fw_util hw_includes_util:magtrack_fw_hw)
+  foreach(probe app_includes_board:magtrack_fw_app app_includes_sim:magtrack_fw_app app_includes_ist8308:magtrack_fw_app
+                drivers_includes_app:magtrack_fw_drivers drivers_includes_board:magtrack_fw_drivers
+                util_includes_drivers:magtrack_fw_util hw_includes_util:magtrack_fw_hw
+                sim_models_includes_host:magtrack_fw_sim_models)
     string(REPLACE ":" ";" probe "${probe}")
     list(GET probe 0 file)
     list(GET probe 1 layer)
@@ -167,11 +179,11 @@ if(NOT TARGET CLI11::CLI11)
   message(STATUS "magtrack firmware: magtrack-fw-sim not built: CLI11 not found (apt-get install libcli11-dev)")
   return()
 endif()
-add_executable(magtrack-fw-sim sim/host_board_main.cpp)
+add_executable(magtrack-fw-sim sim/host/host_board_main.cpp)
 target_link_libraries(magtrack-fw-sim PRIVATE magtrack_fw_sim CLI11::CLI11 ${MAGTRACK_FW_WARNINGS})
 if(TARGET magtrack::magtrack_static)
   # Inside the magtrack tree the sensors can be fed from the library's synthetic sensor model.
-  target_sources(magtrack-fw-sim PRIVATE sim/library_feed.cpp)
+  target_sources(magtrack-fw-sim PRIVATE sim/host/library_feed.cpp)
   target_compile_definitions(magtrack-fw-sim PRIVATE MAGTRACK_FW_SIM_WITH_LIBRARY=1)
   target_link_libraries(magtrack-fw-sim PRIVATE magtrack::magtrack_static)
 endif()
@@ -184,7 +196,7 @@ if(PkgConfig_FOUND)
   pkg_check_modules(UMOCKDEV QUIET IMPORTED_TARGET umockdev-1.0)
 endif()
 if(UMOCKDEV_FOUND AND TARGET magtrack::magtrack_static)
-  add_executable(magtrack-usb-sim sim/usb_sim_main.cpp sim/library_feed.cpp)
+  add_executable(magtrack-usb-sim sim/host/usb_sim_main.cpp sim/host/library_feed.cpp)
   target_link_libraries(magtrack-usb-sim PRIVATE magtrack_fw_sim magtrack::magtrack_static CLI11::CLI11
     PkgConfig::UMOCKDEV ${MAGTRACK_FW_WARNINGS})
   set(MAGTRACK_USB_SIM_BUILT ON CACHE INTERNAL "magtrack-usb-sim is part of the build")

@@ -1,5 +1,5 @@
 // The firmware application (paper Figure 3), one assembly for every board: the real one
-// (board/stm32f405/main.cpp) and the simulated one (sim/HostBoard) build their hardware and hand it
+// (board/stm32f405/main.cpp) and the simulated one (sim/host/host_board) build their hardware and hand it
 // here, so both run the same tasks in the same order: buttons 5 ms, sensors at the conversion rate,
 // console 10 ms, power/LED/P0 1 s, temperature 100 ms.
 #pragma once
@@ -10,15 +10,15 @@
 #include "app/cal_recorder.hpp"
 #include "app/console.hpp"
 #include "app/fault_record.hpp"
+#include "app/link_poller.hpp"
 #include "app/power_task.hpp"
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
 #include "app/temperature_task.hpp"
-#include "drivers/ist8308.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
-#include "app/link_poller.hpp"
 #include "hw/gpio_port.hpp"
+#include "hw/magnetometer_array.hpp"
 #include "hw/thermometer.hpp"
 #include "hw/voltage_sensor.hpp"
 
@@ -28,7 +28,7 @@ namespace magtrack::fw::app {
 struct BoardParts {
   hw::ByteTransport& io;
   hw::Clock& clock;
-  drivers::Ist8308Array& sensors;  // initialised (the sensor map is known)
+  hw::MagnetometerArray& sensors;  // initialised (the sensor map is known)
   hw::GpioPort& control;           // buttons, VBUS sense, battery hold, LED
   ControlPins pins;
   const char* board_name;

@@ -21,6 +21,11 @@ namespace magtrack::fw::app {
 
 using CalHeader = cal_image::Header;
 
+// The header's range code for the sensors' full scale: the image format knows +-200 and +-500 uT.
+constexpr std::uint8_t cal_range_code(std::uint16_t full_scale_ut) {
+  return full_scale_ut == 200 ? cal_image::kRange200uT : cal_image::kRange500uT;
+}
+
 class CalRecorder {
  public:
   static constexpr std::uint32_t kHeaderBytes = cal_image::kHeaderBytes;

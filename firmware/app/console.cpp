@@ -144,8 +144,8 @@ void Console::configure(const Command& c, std::uint32_t now_ms) {
         reply("err running: range would change the scale mid-stream, stop first");
         return;
       }
-      const auto range = c.arg == 200 ? drivers::ist8308::Range::k200uT : drivers::ist8308::Range::k500uT;
-      const drivers::SensorErrors e = ctx_.sensors.set_range(range);
+      // 200 or 500: the parser allows no other.
+      const hw::MagnetometerErrors e = ctx_.sensors.set_full_scale_ut(static_cast<std::uint16_t>(c.arg));
       if (e.any()) reply("err range: sensors", e.all(), true, " failed");
       else reply("ok range", c.arg);
       return;
@@ -157,11 +157,9 @@ void Console::configure(const Command& c, std::uint32_t now_ms) {
         return;
       }
       const bool filter = c.kind == CommandKind::kFilter;
-      unsigned log2 = 0;
-      while ((1L << (log2 + 1)) <= c.arg) ++log2;  // osr: 1..32 -> Osr::k1..k32
-      const drivers::SensorErrors e =
-          filter ? ctx_.sensors.set_filter(static_cast<drivers::ist8308::Filter>(c.arg))
-                 : ctx_.sensors.set_osr(static_cast<drivers::ist8308::Osr>(log2));
+      const auto value = static_cast<std::uint8_t>(c.arg);  // the parser allows filter 0..3, osr 1..32
+      const hw::MagnetometerErrors e =
+          filter ? ctx_.sensors.set_filter_level(value) : ctx_.sensors.set_oversampling(value);
       if (e.any()) reply(filter ? "err filter: sensors" : "err osr: sensors", e.all(), true, " failed");
       else reply(filter ? "ok filter" : "ok osr", c.arg);
       return;
@@ -275,7 +273,7 @@ void Console::info_command(const Command& c) {
         reply("err running");
         return;
       }
-      (void)ctx_.sensors.init(ctx_.sensors.range());  // absent buses are expected; the map says who answered
+      (void)ctx_.sensors.init();  // absent buses are expected; the map says who answered
       [[fallthrough]];
     case CommandKind::kMap: {
       char line[kLineMax];
@@ -357,7 +355,7 @@ bool Console::set_rate(long rate, std::uint32_t now_ms) {
   ctx_.scheduler.set_period(ctx_.sensor_task, Period::per_second(static_cast<std::uint32_t>(rate_)), now_ms);
   if (ctx_.sensors.sensor_map() == 0) return true;
   // The least noisy over-sampling that still finishes within a sampling period.
-  return !ctx_.sensors.set_osr(drivers::ist8308::osr_for_rate(static_cast<unsigned>(rate_))).any();
+  return !ctx_.sensors.set_sample_rate_hz(static_cast<std::uint16_t>(rate_)).any();
 }
 
 void Console::stop_streaming(std::uint32_t now_ms) {
@@ -377,7 +375,7 @@ Console::RecordStart Console::start_recording(std::uint32_t now_ms) {
   CalHeader h;
   h.k = static_cast<std::uint8_t>(ctx_.sensors.sensor_count());
   h.sensor_map = ctx_.sensors.sensor_map();
-  h.range = static_cast<std::uint8_t>(ctx_.sensors.range());
+  h.range = cal_range_code(ctx_.sensors.settings().full_scale_ut);
   h.rate = static_cast<std::uint16_t>(rate_);
   std::int32_t t = 0;
   if (ctx_.thermometer != nullptr && ctx_.thermometer->read_decicelsius(t)) h.temperature = static_cast<std::int16_t>(t);

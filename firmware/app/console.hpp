@@ -12,9 +12,9 @@
 #include "app/fault_record.hpp"
 #include "app/sampler.hpp"
 #include "app/scheduler.hpp"
-#include "drivers/ist8308.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
+#include "hw/magnetometer_array.hpp"
 #include "hw/thermometer.hpp"
 #include "hw/voltage_sensor.hpp"
 
@@ -23,7 +23,7 @@ namespace magtrack::fw::app {
 struct ConsoleContext {
   hw::ByteTransport& io;
   hw::Clock& clock;
-  drivers::Ist8308Array& sensors;
+  hw::MagnetometerArray& sensors;
   Sampler& sampler;
   Scheduler& scheduler;
   Scheduler::TaskId sensor_task;

@@ -5,8 +5,8 @@
 
 namespace magtrack::fw::app {
 namespace {
-constexpr std::size_t kMaxFrame = wire::frame_size(hw::kMaxBuses);
-constexpr std::size_t kMaxAscii = 8 + hw::kMaxBuses * 3 * 7 + 2;
+constexpr std::size_t kMaxFrame = wire::frame_size(hw::kMaxSensors);
+constexpr std::size_t kMaxAscii = 8 + hw::kMaxSensors * 3 * 7 + 2;
 }  // namespace
 
 void Sampler::start() {
@@ -25,7 +25,7 @@ void Sampler::tick() {
     sensors_.wait_for_conversion(kMaxConversionWaitUs);  // after a late tick this one comes early: keep its frame
     read_and_send();
   }
-  const drivers::SensorErrors e = sensors_.trigger();
+  const hw::MagnetometerErrors e = sensors_.trigger();
   if (e.any()) stats_.last_errors = e;
   pending_ = true;
 }
@@ -36,7 +36,7 @@ void Sampler::skip_slots(std::uint32_t slots) {
 }
 
 bool Sampler::read_once(hw::Clock& clock) {
-  const drivers::SensorErrors e = sensors_.trigger();
+  const hw::MagnetometerErrors e = sensors_.trigger();
   if (e.any()) {
     stats_.last_errors = e;
     ++stats_.sensor_failures;
@@ -48,14 +48,14 @@ bool Sampler::read_once(hw::Clock& clock) {
 }
 
 bool Sampler::read_and_send() {
-  drivers::Ist8308Samples samples{};
-  const drivers::SensorErrors e = sensors_.read(samples);
+  hw::MagneticSamples samples{};
+  const hw::MagnetometerErrors e = sensors_.read(samples);
   bool sent = false;
   if (e.any()) {
     stats_.last_errors = e;
     ++stats_.sensor_failures;
   } else {
-    std::int16_t xyz[3 * hw::kMaxBuses];
+    std::int16_t xyz[3 * hw::kMaxSensors];
     const std::size_t k = pack(samples, xyz);
     sent = recorder_ != nullptr ? store(xyz) : send(xyz, k);
   }
@@ -76,11 +76,11 @@ bool Sampler::store(const std::int16_t* xyz) {
 }
 
 // The readings of the mapped sensors in map order, clamped to the wire range. Returns K.
-std::size_t Sampler::pack(const drivers::Ist8308Samples& samples, std::int16_t* xyz) {
+std::size_t Sampler::pack(const hw::MagneticSamples& samples, std::int16_t* xyz) {
   std::size_t k = 0;
-  for (std::size_t b = 0; b < hw::kMaxBuses; ++b) {
-    if ((sensors_.sensor_map() & (1u << b)) == 0) continue;
-    const std::int16_t v[3] = {samples[b].x, samples[b].y, samples[b].z};
+  for (std::size_t s = 0; s < hw::kMaxSensors; ++s) {
+    if ((sensors_.sensor_map() & (1u << s)) == 0) continue;
+    const std::int16_t v[3] = {samples[s].x, samples[s].y, samples[s].z};
     for (std::size_t a = 0; a < 3; ++a) {
       std::int16_t c = v[a];
       if (c < wire::kReadingMin || c > wire::kReadingMax) {

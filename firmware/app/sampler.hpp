@@ -1,4 +1,4 @@
-// The sensor task: turns IST8308 readings into frames on the byte transport.
+// The sensor task: turns the magnetometers' readings into frames on the byte transport.
 //
 // Continuous mode is pipelined: each tick reads the measurement triggered by the previous tick, sends
 // it, and triggers the next one on all sensors at once, so the sensors convert while the firmware does
@@ -12,9 +12,9 @@
 
 #include "app/cal_recorder.hpp"
 #include "app/scheduler.hpp"
-#include "drivers/ist8308.hpp"
 #include "hw/byte_transport.hpp"
 #include "hw/clock.hpp"
+#include "hw/magnetometer_array.hpp"
 
 namespace magtrack::fw::app {
 
@@ -27,7 +27,7 @@ struct SamplerStats {
   std::uint32_t clamped = 0;          // readings outside the 14-bit wire range, clamped
   std::uint32_t records = 0;          // readings stored by the calibration recorder
   std::uint32_t record_failures = 0;  // EEPROM writes that failed
-  drivers::SensorErrors last_errors{};
+  hw::MagnetometerErrors last_errors{};
 };
 
 class Sampler {
@@ -36,7 +36,7 @@ class Sampler {
   // one): half a slot at 200 Sa/s. More than that is left only when the over-sampling is too slow for
   // the rate, and then the slot is lost (not_ready) rather than the loop stalled.
   static constexpr std::uint32_t kMaxConversionWaitUs = 2500;
-  Sampler(drivers::Ist8308Array& sensors, hw::ByteTransport& out) : sensors_(sensors), out_(out) {}
+  Sampler(hw::MagnetometerArray& sensors, hw::ByteTransport& out) : sensors_(sensors), out_(out) {}
 
   void start();
   void stop();
@@ -61,11 +61,11 @@ class Sampler {
 
  private:
   bool read_and_send();
-  std::size_t pack(const drivers::Ist8308Samples& samples, std::int16_t* xyz);
+  std::size_t pack(const hw::MagneticSamples& samples, std::int16_t* xyz);
   bool send(const std::int16_t* xyz, std::size_t k);
   bool store(const std::int16_t* xyz);
 
-  drivers::Ist8308Array& sensors_;
+  hw::MagnetometerArray& sensors_;
   hw::ByteTransport& out_;
   OutputFormat format_ = OutputFormat::kBinary;
   CalRecorder* recorder_ = nullptr;

@@ -9,18 +9,21 @@ constexpr hw::BusMask bit(std::size_t b) { return static_cast<hw::BusMask>(1u <<
 Ist8308Array::Ist8308Array(hw::I2cBuses& buses, hw::Clock& clock, const Ist8308Config& config)
     : buses_(buses), clock_(clock), config_(config), osr_(config.osr), filter_(config.filter) {}
 
-std::size_t Ist8308Array::sensor_count() const {
-  std::size_t n = 0;
-  for (std::size_t b = 0; b < hw::kMaxBuses; ++b) n += (map_ & bit(b)) != 0 ? 1u : 0u;
-  return n;
+hw::MagnetometerSettings Ist8308Array::settings() const {
+  hw::MagnetometerSettings s;
+  s.full_scale_ut = static_cast<std::uint16_t>(ist8308::full_scale_ut(range_));
+  s.oversampling = static_cast<std::uint8_t>(ist8308::oversampling_ratio(osr_));
+  s.filter_level = static_cast<std::uint8_t>(filter_);
+  return s;
 }
 
-void Ist8308Array::classify(const hw::I2cResult& r, SensorErrors& e) const {
+void Ist8308Array::classify(const hw::I2cResult& r, hw::MagnetometerErrors& e) const {
   e.absent = static_cast<hw::BusMask>(e.absent | r.nacked);
   e.bus_fault = static_cast<hw::BusMask>(e.bus_fault | r.timeout | r.stuck);
 }
 
-hw::BusMask Ist8308Array::write_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e) {
+hw::BusMask Ist8308Array::write_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value,
+                                    hw::MagnetometerErrors& e) {
   if (buses == 0) return 0;
   const std::uint8_t bytes[2] = {reg, value};
   const hw::I2cResult r = buses_.write(buses, config_.address, bytes, 2);
@@ -29,14 +32,16 @@ hw::BusMask Ist8308Array::write_reg(hw::BusMask buses, std::uint8_t reg, std::ui
 }
 
 // Reads one register of every bus in `buses` at once; returns the buses that answered.
-hw::BusMask Ist8308Array::read_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t* values, SensorErrors& e) {
+hw::BusMask Ist8308Array::read_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t* values,
+                                   hw::MagnetometerErrors& e) {
   if (buses == 0) return 0;
   const hw::I2cResult r = buses_.write_read(buses, config_.address, &reg, 1, values, 1);
   classify(r, e);
   return r.ok;
 }
 
-hw::BusMask Ist8308Array::verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e) {
+hw::BusMask Ist8308Array::verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value,
+                                     hw::MagnetometerErrors& e) {
   std::uint8_t rx[hw::kMaxBuses] = {};
   const hw::BusMask answered = read_reg(buses, reg, rx, e);
   hw::BusMask good = 0;
@@ -50,7 +55,7 @@ hw::BusMask Ist8308Array::verify_reg(hw::BusMask buses, std::uint8_t reg, std::u
 
 // SRST, then CNTL3 polled once a millisecond until SRST reads 0 on every bus (the reset routine is
 // done; writes before that would be lost), for at most reset_timeout_ms. Returns the buses done.
-hw::BusMask Ist8308Array::soft_reset(hw::BusMask buses, SensorErrors& e) {
+hw::BusMask Ist8308Array::soft_reset(hw::BusMask buses, hw::MagnetometerErrors& e) {
   hw::BusMask pending = write_reg(buses, ist8308::reg::kCntl3, ist8308::kSoftReset, e);
   hw::BusMask done = 0;
   for (std::uint32_t ms = 0; pending != 0; ++ms) {
@@ -70,7 +75,8 @@ hw::BusMask Ist8308Array::soft_reset(hw::BusMask buses, SensorErrors& e) {
 }
 
 // Read-modify-write clearing `bits` of `reg` (the other bits kept, per sensor), then verified.
-hw::BusMask Ist8308Array::clear_bits(hw::BusMask buses, std::uint8_t reg, std::uint8_t bits, SensorErrors& e) {
+hw::BusMask Ist8308Array::clear_bits(hw::BusMask buses, std::uint8_t reg, std::uint8_t bits,
+                                     hw::MagnetometerErrors& e) {
   std::uint8_t values[hw::kMaxBuses] = {};
   hw::BusMask todo = read_reg(buses, reg, values, e);
   hw::BusMask good = 0;
@@ -88,11 +94,15 @@ hw::BusMask Ist8308Array::clear_bits(hw::BusMask buses, std::uint8_t reg, std::u
   return good;
 }
 
-SensorErrors Ist8308Array::init(ist8308::Range range) {
-  SensorErrors e;
+hw::MagnetometerErrors Ist8308Array::init(ist8308::Range range) {
+  range_ = range;
+  return init();
+}
+
+hw::MagnetometerErrors Ist8308Array::init() {
+  hw::MagnetometerErrors e;
   map_ = 0;
   armed_ = 0;
-  range_ = range;
   const hw::BusMask wired = buses_.wired();
 
   // 1. Who is there.
@@ -111,7 +121,7 @@ SensorErrors Ist8308Array::init(ist8308::Range range) {
   found = soft_reset(found, e);
   found = clear_bits(found, ist8308::reg::kActr, ist8308::kActrSuspend, e);
   const std::uint8_t cntl1 = ist8308::filter_register(filter_);
-  const auto cntl4 = static_cast<std::uint8_t>(range);
+  const auto cntl4 = static_cast<std::uint8_t>(range_);
   const std::uint8_t osr = ist8308::osr_register(osr_);
   found = write_reg(found, ist8308::reg::kCntl1, cntl1, e);
   found = write_reg(found, ist8308::reg::kCntl4, cntl4, e);
@@ -128,8 +138,8 @@ SensorErrors Ist8308Array::init(ist8308::Range range) {
   return e;
 }
 
-SensorErrors Ist8308Array::check_mapped() const {
-  SensorErrors e;
+hw::MagnetometerErrors Ist8308Array::check_mapped() const {
+  hw::MagnetometerErrors e;
   if (map_ == 0) {
     e.no_sensors = true;
     e.not_mapped = buses_.wired();
@@ -137,8 +147,8 @@ SensorErrors Ist8308Array::check_mapped() const {
   return e;
 }
 
-SensorErrors Ist8308Array::set_range(ist8308::Range range) {
-  SensorErrors e = check_mapped();
+hw::MagnetometerErrors Ist8308Array::set_range(ist8308::Range range) {
+  hw::MagnetometerErrors e = check_mapped();
   if (e.any()) return e;
   const auto v = static_cast<std::uint8_t>(range);
   const hw::BusMask written = write_reg(map_, ist8308::reg::kCntl4, v, e);
@@ -147,8 +157,8 @@ SensorErrors Ist8308Array::set_range(ist8308::Range range) {
   return e;
 }
 
-SensorErrors Ist8308Array::set_osr(ist8308::Osr osr) {
-  SensorErrors e = check_mapped();
+hw::MagnetometerErrors Ist8308Array::set_osr(ist8308::Osr osr) {
+  hw::MagnetometerErrors e = check_mapped();
   if (e.any()) return e;
   const std::uint8_t v = ist8308::osr_register(osr);
   const hw::BusMask written = write_reg(map_, ist8308::reg::kOsrCntl, v, e);
@@ -157,8 +167,8 @@ SensorErrors Ist8308Array::set_osr(ist8308::Osr osr) {
   return e;
 }
 
-SensorErrors Ist8308Array::set_filter(ist8308::Filter filter) {
-  SensorErrors e = check_mapped();
+hw::MagnetometerErrors Ist8308Array::set_filter(ist8308::Filter filter) {
+  hw::MagnetometerErrors e = check_mapped();
   if (e.any()) return e;
   const std::uint8_t v = ist8308::filter_register(filter);
   const hw::BusMask written = write_reg(map_, ist8308::reg::kCntl1, v, e);
@@ -167,8 +177,8 @@ SensorErrors Ist8308Array::set_filter(ist8308::Filter filter) {
   return e;
 }
 
-SensorErrors Ist8308Array::trigger() {
-  SensorErrors e = check_mapped();
+hw::MagnetometerErrors Ist8308Array::trigger() {
+  hw::MagnetometerErrors e = check_mapped();
   if (e.any()) return e;
   armed_ = write_reg(map_, ist8308::reg::kCntl2, ist8308::kModeSingle, e);
   triggered_us_ = clock_.now_us();
@@ -182,8 +192,8 @@ void Ist8308Array::wait_for_conversion(std::uint32_t max_wait_us) {
   if (elapsed_us < conversion_us && conversion_us - elapsed_us <= max_wait_us) clock_.delay_us(conversion_us - elapsed_us);
 }
 
-SensorErrors Ist8308Array::read(Ist8308Samples& out) {
-  SensorErrors e = check_mapped();
+hw::MagnetometerErrors Ist8308Array::read(hw::MagneticSamples& out) {
+  hw::MagnetometerErrors e = check_mapped();
   if (e.any()) return e;
   constexpr std::size_t kBytes = 7;  // STAT, XL, XH, YL, YH, ZL, ZH
   std::uint8_t rx[hw::kMaxBuses * kBytes] = {};

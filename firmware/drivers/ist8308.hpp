@@ -1,21 +1,27 @@
-// IST8308 driver for an array of sensors, one per parallel I2C bus, all talked to at once.
+// IST8308 driver for an array of sensors, one per parallel I2C bus, all talked to at once: the
+// hw::MagnetometerArray of the boards with IST8308s (sensor slot b is I2C bus b).
 //
 // Configuration (Ist8308Config) is read-only and set at build time; the mutable state (sensor map,
-// range, whether init succeeded) lives in the driver. Every operation returns the per-bus errors it
-// met (SensorErrors): nothing is dropped silently, nothing blocks on a missing sensor.
-// Measurements use single-measurement mode triggered on all sensors by one parallel write, so the
-// K readings of a frame are taken at the same instant (paper Section 7).
+// range, over-sampling, filter) lives in the driver. Every operation returns the per-bus errors it
+// met: nothing is dropped silently, nothing blocks on a missing sensor. Measurements use
+// single-measurement mode triggered on all sensors by one parallel write, so the K readings of a frame
+// are taken at the same instant (paper Section 7). Besides the interface's physical settings it offers
+// the part's own (set_range, set_osr, set_filter), which the interface's are translated to.
 #pragma once
 
-#include <array>
 #include <cstddef>
 #include <cstdint>
 
 #include "drivers/ist8308_regs.hpp"
 #include "hw/clock.hpp"
 #include "hw/i2c_buses.hpp"
+#include "hw/magnetometer_array.hpp"
 
 namespace magtrack::fw::drivers {
+
+// Slot b is bus b: the interface's masks are the bus masks.
+static_assert(hw::kMaxSensors == hw::kMaxBuses);
+static_assert(sizeof(hw::SensorMask) == sizeof(hw::BusMask));
 
 struct Ist8308Config {
   std::uint8_t address = ist8308::kAddress;
@@ -24,71 +30,70 @@ struct Ist8308Config {
   std::uint32_t reset_timeout_ms = ist8308::kResetMaxMs;  // SRST is polled every ms for this long
 };
 
-struct SensorErrors {
-  hw::BusMask absent = 0;         // no acknowledge
-  hw::BusMask wrong_id = 0;       // acknowledged, but WAI is not an IST8308
-  hw::BusMask bus_fault = 0;      // clock stretching timeout or SDA stuck low
-  hw::BusMask verify_failed = 0;  // configuration read back differs from what was written
-  hw::BusMask not_ready = 0;      // read without a finished measurement (DRDY clear)
-  hw::BusMask not_mapped = 0;     // operation before init, or on no sensor at all
-  constexpr hw::BusMask all() const {
-    return static_cast<hw::BusMask>(absent | wrong_id | bus_fault | verify_failed | not_ready | not_mapped);
-  }
-  constexpr bool any() const { return all() != 0 || no_sensors; }
-  bool no_sensors = false;        // the sensor map is empty
-};
-
-struct Ist8308Sample {
-  std::int16_t x = 0, y = 0, z = 0;  // raw counts (see ist8308::counts_per_10ut)
-};
-using Ist8308Samples = std::array<Ist8308Sample, hw::kMaxBuses>;  // indexed by bus
-
-class Ist8308Array {
+class Ist8308Array final : public hw::MagnetometerArray {
  public:
   Ist8308Array(hw::I2cBuses& buses, hw::Clock& clock, const Ist8308Config& config);
 
   // Probes every wired bus (WAI), soft-resets the IST8308s found (polling SRST until the reset
-  // routine is done, bounded), takes them out of suspend (ACTR), configures them, reads the
-  // configuration back and builds the sensor map of the ones that passed. A sensor whose reset does
-  // not finish or whose suspend bit does not clear is verify_failed.
-  [[nodiscard]] SensorErrors init(ist8308::Range range);
-  // Writes the range to every mapped sensor (and verifies it).
-  [[nodiscard]] SensorErrors set_range(ist8308::Range range);
-  // Writes the over-sampling ratio to every mapped sensor (and verifies it).
-  [[nodiscard]] SensorErrors set_osr(ist8308::Osr osr);
-  // Writes the noise suppression filter to every mapped sensor (and verifies it); init keeps it.
-  [[nodiscard]] SensorErrors set_filter(ist8308::Filter filter);
+  // routine is done, bounded), takes them out of suspend (ACTR), configures them with the current
+  // range, ratio and filter, reads the configuration back and builds the sensor map of the ones that
+  // passed. A sensor whose reset does not finish or whose suspend bit does not clear is verify_failed.
+  [[nodiscard]] hw::MagnetometerErrors init() override;
+  // The same with `range` set first.
+  [[nodiscard]] hw::MagnetometerErrors init(ist8308::Range range);
+
+  // The part's own settings, each written to every mapped sensor and verified; kept only when every
+  // mapped sensor took it.
+  [[nodiscard]] hw::MagnetometerErrors set_range(ist8308::Range range);
+  [[nodiscard]] hw::MagnetometerErrors set_osr(ist8308::Osr osr);
+  // The noise suppression filter; init keeps it.
+  [[nodiscard]] hw::MagnetometerErrors set_filter(ist8308::Filter filter);
+  ist8308::Range range() const { return range_; }
+  ist8308::Osr osr() const { return osr_; }
+  ist8308::Filter filter() const { return filter_; }
+
+  // hw::MagnetometerArray's settings, in the part's terms.
+  [[nodiscard]] hw::MagnetometerErrors set_full_scale_ut(std::uint16_t ut) override {
+    return set_range(ist8308::range_for_full_scale_ut(ut));
+  }
+  [[nodiscard]] hw::MagnetometerErrors set_oversampling(std::uint8_t ratio) override {
+    return set_osr(ist8308::osr_for_ratio(ratio));
+  }
+  [[nodiscard]] hw::MagnetometerErrors set_filter_level(std::uint8_t level) override {
+    return set_filter(ist8308::filter_for_level(level));
+  }
+  [[nodiscard]] hw::MagnetometerErrors set_sample_rate_hz(std::uint16_t rate_hz) override {
+    return set_osr(ist8308::osr_for_rate(rate_hz));
+  }
+  hw::MagnetometerSettings settings() const override;
+
   // Starts one measurement on every mapped sensor at once.
-  [[nodiscard]] SensorErrors trigger();
+  [[nodiscard]] hw::MagnetometerErrors trigger() override;
   // Waits out what is left of the conversion time since the last trigger() when that is at most
   // max_wait_us (nothing once it has passed, when nothing is armed, or when more is left: a ratio too
   // slow for the rate must not stall the loop): a read that comes early, after a late tick, then finds
   // the measurement done instead of losing the frame.
-  void wait_for_conversion(std::uint32_t max_wait_us);
+  void wait_for_conversion(std::uint32_t max_wait_us) override;
   // Reads STAT and X/Y/Z of every mapped sensor at once; out[b] is valid for buses in map & ~errors.
   // A sensor whose last trigger() failed is not_ready even if it still holds older, unread data.
-  [[nodiscard]] SensorErrors read(Ist8308Samples& out);
+  [[nodiscard]] hw::MagnetometerErrors read(hw::MagneticSamples& out) override;
 
-  hw::BusMask sensor_map() const { return map_; }
-  std::size_t sensor_count() const;
-  ist8308::Range range() const { return range_; }
-  ist8308::Osr osr() const { return osr_; }
-  ist8308::Filter filter() const { return filter_; }
+  hw::SensorMask sensor_map() const override { return map_; }
   // How long a triggered measurement takes with the current ratio (one-shot reads wait this long).
-  std::uint32_t conversion_ms() const { return ist8308::conversion_ms(osr_); }
+  std::uint32_t conversion_ms() const override { return ist8308::conversion_ms(osr_); }
   const Ist8308Config& config() const { return config_; }
   // Readings whose STAT had DOR set (a measurement finished before the previous one was read, so
   // one was lost), summed over the sensors since boot.
-  std::uint32_t data_overruns() const { return data_overruns_; }
+  std::uint32_t data_overruns() const override { return data_overruns_; }
 
  private:
-  void classify(const hw::I2cResult& r, SensorErrors& e) const;
-  hw::BusMask write_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e);
-  hw::BusMask verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, SensorErrors& e);
-  SensorErrors check_mapped() const;
-  hw::BusMask soft_reset(hw::BusMask buses, SensorErrors& e);
-  hw::BusMask clear_bits(hw::BusMask buses, std::uint8_t reg, std::uint8_t bits, SensorErrors& e);
-  hw::BusMask read_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t* values, SensorErrors& e);
+  void classify(const hw::I2cResult& r, hw::MagnetometerErrors& e) const;
+  hw::BusMask write_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, hw::MagnetometerErrors& e);
+  hw::BusMask verify_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t value, hw::MagnetometerErrors& e);
+  hw::MagnetometerErrors check_mapped() const;
+  hw::BusMask soft_reset(hw::BusMask buses, hw::MagnetometerErrors& e);
+  hw::BusMask clear_bits(hw::BusMask buses, std::uint8_t reg, std::uint8_t bits, hw::MagnetometerErrors& e);
+  hw::BusMask read_reg(hw::BusMask buses, std::uint8_t reg, std::uint8_t* values, hw::MagnetometerErrors& e);
 
   hw::I2cBuses& buses_;
   hw::Clock& clock_;

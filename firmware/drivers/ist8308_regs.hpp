@@ -46,9 +46,19 @@ enum class Range : std::uint8_t {
 // Sensitivity in LSB per 10 uT (integers: 66 and 132).
 constexpr int counts_per_10ut(Range r) { return r == Range::k200uT ? 132 : 66; }
 constexpr int full_scale_ut(Range r) { return r == Range::k200uT ? 200 : 500; }
+// The narrowest range that covers +- ut (the widest beyond it).
+constexpr Range range_for_full_scale_ut(unsigned ut) { return ut <= 200 ? Range::k200uT : Range::k500uT; }
 
 // OSRCNTL: the same ratio on X/Z and Y. Higher ratios lower the noise and the highest output rate.
 enum class Osr : std::uint8_t { k1 = 0, k2 = 1, k4 = 2, k8 = 3, k16 = 4, k32 = 5 };
+// Samples averaged: 1, 2, 4, 8, 16, 32.
+constexpr unsigned oversampling_ratio(Osr o) { return 1u << static_cast<unsigned>(o); }
+// The highest ratio that does not exceed `ratio` (k1 below 2, k32 from 32 on).
+constexpr Osr osr_for_ratio(unsigned ratio) {
+  unsigned o = 0;
+  while (o < static_cast<unsigned>(Osr::k32) && (2u << o) <= ratio) ++o;
+  return static_cast<Osr>(o);
+}
 constexpr std::uint8_t osr_register(Osr o) {
   return static_cast<std::uint8_t>((static_cast<unsigned>(o) << 3) | static_cast<unsigned>(o));
 }
@@ -70,6 +80,8 @@ constexpr std::uint32_t conversion_ms(Osr o) { return (1000 + max_rate_hz(o) - 1
 
 // CNTL1 NSF: noise suppression filter strength.
 enum class Filter : std::uint8_t { kOff = 0, kLow = 1, kMiddle = 2, kHigh = 3 };
+// Filter strength as a level 0 (off) .. 3 (high); higher levels are kHigh.
+constexpr Filter filter_for_level(unsigned level) { return static_cast<Filter>(level < 3 ? level : 3); }
 constexpr std::uint8_t filter_register(Filter f) { return static_cast<std::uint8_t>(static_cast<unsigned>(f) << 5); }
 
 }  // namespace magtrack::fw::drivers::ist8308

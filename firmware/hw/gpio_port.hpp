@@ -1,5 +1,5 @@
 // One GPIO port seen as 16 lines at once: the narrow interface the bit-banged I2C engine drives.
-// Target backend: board/stm32f405/stm32_gpio_port.hpp (IDR/BSRR). Host backend: sim/sim_gpio_port.hpp.
+// Target backend: board/stm32f405/stm32_gpio_port.hpp (IDR/BSRR). Host backend: sim/models/sim_gpio_port.hpp.
 #pragma once
 
 #include <cstdint>

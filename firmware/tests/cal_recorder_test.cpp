@@ -14,9 +14,9 @@
 #include "drivers/eeprom_24m01.hpp"
 #include "magtrack/cal_image.hpp"
 #include "magtrack/wire.hpp"
-#include "sim/ram_eeprom.hpp"
-#include "sim/sim_eeprom.hpp"
-#include "sim/sim_sensor_board.hpp"
+#include "sim/host/ram_eeprom.hpp"
+#include "sim/host/sim_eeprom.hpp"
+#include "sim/host/sim_sensor_board.hpp"
 #include "tests/console_fixture.hpp"
 
 namespace magtrack::fw {

@@ -12,7 +12,8 @@
 
 #include "app/cal_recorder.hpp"
 #include "app/console.hpp"
-#include "sim/sim_sensor_board.hpp"
+#include "drivers/ist8308.hpp"
+#include "sim/host/sim_sensor_board.hpp"
 #include "util/ring_buffer.hpp"
 
 namespace magtrack::fw::testing {

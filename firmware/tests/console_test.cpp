@@ -110,7 +110,7 @@ TEST_F(ConsoleTest, StatusReportsDataOverruns) {
   board.clock.advance_ms(sensors.conversion_ms());
   ASSERT_FALSE(sensors.trigger().any());
   board.clock.advance_ms(sensors.conversion_ms());
-  drivers::Ist8308Samples out{};
+  hw::MagneticSamples out{};
   ASSERT_FALSE(sensors.read(out).any());
   const std::string status = command("status\n");
   EXPECT_NE(status.find(" data_overruns=" + std::to_string(sensors.sensor_count()) + " "), std::string::npos)

@@ -7,9 +7,9 @@
 #include <vector>
 
 #include "drivers/parallel_i2c.hpp"
-#include "sim/fake_clock.hpp"
-#include "sim/sim_eeprom.hpp"
-#include "sim/sim_gpio_port.hpp"
+#include "sim/models/fake_clock.hpp"
+#include "sim/host/sim_eeprom.hpp"
+#include "sim/models/sim_gpio_port.hpp"
 
 namespace magtrack::fw {
 namespace {

@@ -1,6 +1,6 @@
 // The firmware application on the simulated board, driven only through its byte stream, as a host
 // program would: commands in, replies and frames out.
-#include "sim/host_board.hpp"
+#include "sim/host/host_board.hpp"
 
 #include <gtest/gtest.h>
 

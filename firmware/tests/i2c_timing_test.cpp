@@ -19,9 +19,9 @@
 #include "drivers/ist8308.hpp"
 #include "drivers/parallel_i2c.hpp"
 #include "hw/cycle_wait.hpp"
-#include "sim/fake_clock.hpp"
-#include "sim/sim_gpio_port.hpp"
-#include "sim/sim_ist8308.hpp"
+#include "sim/models/fake_clock.hpp"
+#include "sim/models/sim_gpio_port.hpp"
+#include "sim/models/sim_ist8308.hpp"
 
 namespace magtrack::fw {
 namespace {
@@ -132,7 +132,7 @@ struct Board {
     waits.lows = waits.highs = 0;
     const std::uint64_t t0 = now;
     now += costs.transaction;
-    drivers::Ist8308Samples out{};
+    hw::MagneticSamples out{};
     EXPECT_FALSE(array.read(out).any());
     now += costs.transaction;
     EXPECT_FALSE(array.trigger().any());

@@ -9,7 +9,7 @@
 
 #include "drivers/ist8308.hpp"
 #include "tests/fake_i2c_buses.hpp"
-#include "sim/fake_clock.hpp"
+#include "sim/models/fake_clock.hpp"
 
 namespace magtrack::fw {
 namespace {
@@ -69,7 +69,7 @@ class Ist8308Transactions : public ::testing::Test {
 TEST_F(Ist8308Transactions, InitProbesEveryBusAtOnceAndConfiguresTheIst8308sFound) {
   populate(0b0010'0101);
   i2c.attach(3, ist::kAddress).regs[ist::reg::kWai] = 0x11;  // another chip at the same address
-  const drivers::SensorErrors e = sensors.init(ist::Range::k200uT);
+  const hw::MagnetometerErrors e = sensors.init(ist::Range::k200uT);
   EXPECT_EQ(sensors.sensor_map(), 0b0010'0101);
   EXPECT_EQ(e.wrong_id, 0b0000'1000);
   EXPECT_EQ(e.absent, 0b1101'0010);
@@ -96,7 +96,7 @@ TEST_F(Ist8308Transactions, InitProbesEveryBusAtOnceAndConfiguresTheIst8308sFoun
 TEST_F(Ist8308Transactions, ASensorWhoseResetNeverEndsIsLeftOutAfterABoundedWait) {
   populate(0x0F);
   reset_polls[2] = kForever;
-  const drivers::SensorErrors e = sensors.init(ist::Range::k500uT);
+  const hw::MagnetometerErrors e = sensors.init(ist::Range::k500uT);
   EXPECT_EQ(sensors.sensor_map(), 0x0B);
   EXPECT_EQ(e.verify_failed, 0x04);
   EXPECT_EQ(clock.now_ms(), ist::kResetMaxMs) << "polled once a millisecond for the 50 ms the part may take";
@@ -108,7 +108,7 @@ TEST_F(Ist8308Transactions, ATimeoutDuringTheProbeIsABusFaultOfThatBusOnly) {
   populate(0x0F);
   i2c.fail(1, FakeI2cBuses::Fault::kTimeout, 1);
   i2c.fail(3, FakeI2cBuses::Fault::kStuck, 1);
-  const drivers::SensorErrors e = sensors.init(ist::Range::k500uT);
+  const hw::MagnetometerErrors e = sensors.init(ist::Range::k500uT);
   EXPECT_EQ(e.bus_fault, 0x0A);
   EXPECT_EQ(e.absent, 0xF0);
   EXPECT_EQ(sensors.sensor_map(), 0x05);
@@ -126,8 +126,8 @@ TEST_F(Ist8308Transactions, TriggerAndReadAreOneTransactionEachWithPerBusResults
   EXPECT_EQ(i2c.log[0].tx, (std::vector<std::uint8_t>{ist::reg::kCntl2, ist::kModeSingle}));
 
   i2c.fail(1, FakeI2cBuses::Fault::kTimeout, 1);  // the read times out on bus 1
-  drivers::Ist8308Samples s{};
-  const drivers::SensorErrors e = sensors.read(s);
+  hw::MagneticSamples s{};
+  const hw::MagnetometerErrors e = sensors.read(s);
   ASSERT_EQ(i2c.log.size(), 2u);
   EXPECT_TRUE(i2c.log[1].read);
   EXPECT_EQ(i2c.log[1].buses, 0x0F);
@@ -147,14 +147,14 @@ TEST_F(Ist8308Transactions, ANackedTriggerMakesThatSensorNotReadyAndAnUnreadMeas
   ASSERT_EQ(sensors.init(ist::Range::k500uT).all(), 0xF8) << "only buses 3..7 are empty";
   ASSERT_EQ(sensors.sensor_map(), 0x07);
   ASSERT_FALSE(sensors.trigger().any());
-  drivers::Ist8308Samples s{};
+  hw::MagneticSamples s{};
   ASSERT_FALSE(sensors.read(s).any());
   // Bus 2 misses the next trigger, but still holds data ready from a measurement of its own (below):
   // the driver does not pass it off as this slot's.
   i2c.fail(2, FakeI2cBuses::Fault::kNack, 1);
   EXPECT_EQ(sensors.trigger().absent, 0x04);
   measure(2);
-  drivers::SensorErrors e = sensors.read(s);
+  hw::MagnetometerErrors e = sensors.read(s);
   EXPECT_EQ(e.not_ready, 0x04);
   EXPECT_EQ(e.absent, 0);
   // Two measurements on bus 0 before a read: STAT says DOR, and the driver counts it.

@@ -1,5 +1,5 @@
 // magtrack-fw-sim --fault: the faulty link's plan parsing and what it does to a stream of frames.
-#include "sim/link_faults.hpp"
+#include "sim/host/link_faults.hpp"
 
 #include <gtest/gtest.h>
 

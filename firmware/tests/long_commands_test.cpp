@@ -12,10 +12,11 @@
 
 #include "app/cal_recorder.hpp"
 #include "app/console.hpp"
+#include "drivers/ist8308.hpp"
 #include "drivers/usb_cdc_acm.hpp"
 #include "magtrack/wire.hpp"
-#include "sim/ram_eeprom.hpp"
-#include "sim/sim_sensor_board.hpp"
+#include "sim/host/ram_eeprom.hpp"
+#include "sim/host/sim_sensor_board.hpp"
 
 namespace magtrack::fw {
 namespace {

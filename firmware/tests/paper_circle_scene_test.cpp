@@ -1,14 +1,14 @@
-// The QEMU image's freestanding scene (sim/paper_circle_scene): the dipole field's closed form, the
+// The QEMU image's freestanding scene (sim/models/paper_circle_scene): the dipole field's closed form, the
 // magnet's path, libmagtrack's own paper_circle scene on its paper array (when built inside the magtrack
 // tree), and simulated IST8308s that ask it for their field at each trigger, read by the real driver.
-#include "sim/paper_circle_scene.hpp"
+#include "sim/models/paper_circle_scene.hpp"
 
 #include <gtest/gtest.h>
 
 #include <cmath>
 
 #include "drivers/ist8308.hpp"
-#include "sim/sim_sensor_board.hpp"
+#include "sim/host/sim_sensor_board.hpp"
 
 #ifdef MAGTRACK_FW_TEST_WITH_LIBRARY
 #include "magtrack/geometry.hpp"
@@ -95,7 +95,7 @@ TEST(PaperCircleScene, SimulatedSensorsMeasureTheSceneWhenTriggered) {
   board.clock.set_ms(2500);
   ASSERT_FALSE(sensors.trigger().any());
   board.clock.advance_ms(sensors.conversion_ms());
-  drivers::Ist8308Samples out{};
+  hw::MagneticSamples out{};
   ASSERT_FALSE(sensors.read(out).any());
   for (unsigned b = 0; b < 8; ++b) {
     double want[3];

@@ -6,9 +6,9 @@
 #include <array>
 #include <memory>
 
-#include "sim/sim_gpio_port.hpp"
-#include "sim/sim_ist8308.hpp"
-#include "sim/sim_register_device.hpp"
+#include "sim/models/sim_gpio_port.hpp"
+#include "sim/models/sim_ist8308.hpp"
+#include "sim/models/sim_register_device.hpp"
 
 namespace magtrack::fw {
 namespace {

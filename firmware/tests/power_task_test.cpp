@@ -1,5 +1,5 @@
 // The power / LED / P0 state machine (app/power_task, paper Sections 6 and 8) as the board runs it:
-// the whole application on the simulated board (sim/HostBoard), its control port watched from outside.
+// the whole application on the simulated board (sim/host/host_board), its control port watched from outside.
 #include "app/power_task.hpp"
 
 #include <gtest/gtest.h>
@@ -7,7 +7,7 @@
 #include <string>
 
 #include "magtrack/cal_image.hpp"
-#include "sim/host_board.hpp"
+#include "sim/host/host_board.hpp"
 #include "util/ring_buffer.hpp"
 
 namespace magtrack::fw {

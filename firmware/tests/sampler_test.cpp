@@ -9,9 +9,10 @@
 #include <string>
 #include <vector>
 
-#include "util/ring_buffer.hpp"
+#include "drivers/ist8308.hpp"
 #include "magtrack/wire.hpp"
-#include "sim/sim_sensor_board.hpp"
+#include "util/ring_buffer.hpp"
+#include "sim/host/sim_sensor_board.hpp"
 
 namespace magtrack::fw {
 namespace {

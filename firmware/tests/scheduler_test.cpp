@@ -7,7 +7,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "sim/fake_clock.hpp"
+#include "sim/models/fake_clock.hpp"
 
 namespace magtrack::fw {
 namespace {

@@ -1,7 +1,7 @@
-// The host port and usbfs URB model (sim/usb_host_port) against the firmware's real CDC-ACM class:
+// The host port and usbfs URB model (sim/host/usb_host_port) against the firmware's real CDC-ACM class:
 // enumeration as Linux does it, control URBs, bulk URBs both ways with usbfs's completion rules,
-// discard, halt and unplug. The umockdev server (sim/usbdevfs_server) is built on exactly this.
-#include "sim/usb_host_port.hpp"
+// discard, halt and unplug. The umockdev server (sim/host/usb_sim_main.cpp) is built on exactly this.
+#include "sim/host/usb_host_port.hpp"
 
 #include <gtest/gtest.h>
 

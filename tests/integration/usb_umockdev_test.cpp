@@ -1,5 +1,5 @@
 // The libusb transport (libmagtrack/io/transport/usb_transport.cpp) run for real: magtrack-cli list / info /
-// track against simulated boards on a umockdev-emulated USB bus (firmware/sim/usb_sim_main.cpp). The
+// track against simulated boards on a umockdev-emulated USB bus (firmware/sim/host/usb_sim_main.cpp). The
 // boards are the whole firmware with its real CDC-ACM class, so this covers enumeration from sysfs,
 // opening by serial, the string descriptors, claiming, SET_CONTROL_LINE_STATE, bulk OUT commands, bulk
 // IN frames into the reader ring, unplugging mid-stream and a second device, without hardware.

@@ -24,11 +24,11 @@
 #include "drivers/ist8308.hpp"
 #include "drivers/parallel_i2c.hpp"
 #include "magtrack/cal_image.hpp"
-#include "sim/paper_circle_scene.hpp"
-#include "sim/ram_eeprom.hpp"
-#include "sim/sim_control_port.hpp"
-#include "sim/sim_gpio_port.hpp"
-#include "sim/sim_ist8308.hpp"
+#include "sim/models/memory_eeprom.hpp"
+#include "sim/models/paper_circle_scene.hpp"
+#include "sim/models/sim_control_port.hpp"
+#include "sim/models/sim_gpio_port.hpp"
+#include "sim/models/sim_ist8308.hpp"
 
 namespace {
 using namespace magtrack::fw;
@@ -91,7 +91,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   // ---- Sensor map and sensor init: the real driver on the simulated buses
   static const drivers::Ist8308Config sensor_cfg{};
   static drivers::Ist8308Array sensors(sensor_buses, clock, sensor_cfg);
-  const drivers::SensorErrors init_errors = sensors.init(drivers::ist8308::Range::k500uT);
+  const hw::MagnetometerErrors init_errors = sensors.init(drivers::ist8308::Range::k500uT);
   const bool calibration = app::power_up(control, sim::SimControlPort::kPins);  // P0 is not held: false
 
   // ---- The application, as on the board

@@ -81,7 +81,7 @@ extern "C" [[noreturn]] void magtrack_main() {
   // ---- Sensor map and sensor init
   static const drivers::Ist8308Config sensor_cfg{};
   static drivers::Ist8308Array sensors(sensor_buses, clock, sensor_cfg);
-  const drivers::SensorErrors init_errors = sensors.init(drivers::ist8308::Range::k500uT);
+  const hw::MagnetometerErrors init_errors = sensors.init(drivers::ist8308::Range::k500uT);
 
   // ---- The application
   app::BoardParts parts{io, clock, sensors, control, kControlPins, "stm32f405", &adc_thermometer, &recorder, &supply,

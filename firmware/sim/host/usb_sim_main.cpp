@@ -1,11 +1,11 @@
 // magtrack-usb-sim: simulated magtrack boards on an emulated USB bus, for libusb programs run under
 // umockdev (Debian packages umockdev, libumockdev-dev). Each board is the whole firmware application
 // (sim::HostBoard, as magtrack-fw-sim runs it) whose USB function is the firmware's real CDC-ACM class
-// (drivers/usb_cdc_acm), attached to a simulated host port (sim/usb_host_port). This program:
+// (drivers/usb_cdc_acm), attached to a simulated host port (sim/host/usb_host_port). This program:
 //   1. creates a umockdev test bed (a private /sys and /dev) and, for each board, enumerates it as
 //      Linux's hub driver would and adds it to the test bed's sysfs with the descriptors it answered;
 //   2. serves usbdevfs ioctls on each /dev/bus/usb/001/NNN (GET_CAPABILITIES, CLAIM/RELEASEINTERFACE,
-//      GETDRIVER, SUBMITURB, REAPURB[NDELAY], DISCARDURB) from the URB model of sim/usb_host_port;
+//      GETDRIVER, SUBMITURB, REAPURB[NDELAY], DISCARDURB) from the URB model of sim/host/usb_host_port;
 //   3. prints "UMOCKDEV_DIR=<dir>" on stdout once everything is in place, then runs the boards in real
 //      time until SIGTERM/SIGINT. SIGUSR1 unplugs the first board still plugged (its pending URBs
 //      complete with -ENODEV, new ones fail, and it leaves sysfs with a "remove" uevent).
@@ -33,9 +33,9 @@
 #include <vector>
 
 #include "drivers/usb_cdc_acm.hpp"
-#include "sim/host_board.hpp"
-#include "sim/library_feed.hpp"
-#include "sim/usb_host_port.hpp"
+#include "sim/host/host_board.hpp"
+#include "sim/host/library_feed.hpp"
+#include "sim/host/usb_host_port.hpp"
 
 namespace {
 

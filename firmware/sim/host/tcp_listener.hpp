@@ -8,7 +8,7 @@
 #include <string>
 #include <vector>
 
-#include "sim/host_link.hpp"
+#include "sim/host/host_link.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -16,9 +16,9 @@
 #include "app/sampler.hpp"
 #include "drivers/eeprom_24m01.hpp"
 #include "drivers/ist8308.hpp"
-#include "sim/sim_control_port.hpp"
-#include "sim/sim_eeprom.hpp"
-#include "sim/sim_sensor_board.hpp"
+#include "sim/models/sim_control_port.hpp"
+#include "sim/host/sim_eeprom.hpp"
+#include "sim/host/sim_sensor_board.hpp"
 
 namespace magtrack::fw::sim {
 

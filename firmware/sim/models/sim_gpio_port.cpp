@@ -1,6 +1,6 @@
-#include "sim/sim_gpio_port.hpp"
+#include "sim/models/sim_gpio_port.hpp"
 
-#include "sim/sim_i2c_device.hpp"
+#include "sim/models/sim_i2c_device.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -1,4 +1,4 @@
-#include "sim/tcp_listener.hpp"
+#include "sim/host/tcp_listener.hpp"
 
 #include <fcntl.h>
 #include <netdb.h>

@@ -9,7 +9,7 @@
 #include <utility>
 
 #include "app/sampler.hpp"
-#include "sim/host_board.hpp"
+#include "sim/host/host_board.hpp"
 
 namespace magtrack::fw::sim {
 

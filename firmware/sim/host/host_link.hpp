@@ -7,7 +7,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "sim/link_faults.hpp"
+#include "sim/host/link_faults.hpp"
 #include "util/ring_buffer.hpp"
 
 namespace magtrack::fw::sim {

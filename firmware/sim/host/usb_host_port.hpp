@@ -2,7 +2,7 @@
 // port (packets, handshakes, stalls) plus what Linux's hub driver and usbfs do above it (enumeration,
 // URBs). It drives any hw::UsbDeviceEvents (the firmware's USB class, drivers/usb_cdc_acm) through the
 // hw::UsbDeviceController interface it implements, so the firmware's real descriptors, control requests
-// and bulk endpoints answer what libusb sends. sim/usbdevfs_server.* puts it behind umockdev's usbdevfs
+// and bulk endpoints answer what libusb sends. sim/host/usb_sim_main.cpp puts it behind umockdev's usbdevfs
 // emulation, where libmagtrack's libusb transport talks to it.
 //
 // Model and limits:

@@ -11,7 +11,7 @@
 #include <array>
 #include <cstdint>
 
-#include "sim/sim_ist8308.hpp"
+#include "sim/models/sim_ist8308.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -1,4 +1,4 @@
-#include "sim/usb_host_port.hpp"
+#include "sim/host/usb_host_port.hpp"
 
 #include <algorithm>
 #include <cerrno>

@@ -5,7 +5,7 @@
 #include <cstdint>
 
 #include "magtrack/sim.hpp"
-#include "sim/host_board.hpp"
+#include "sim/host/host_board.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -1,4 +1,4 @@
-#include "sim/sim_register_device.hpp"
+#include "sim/models/sim_register_device.hpp"
 
 namespace magtrack::fw::sim {
 

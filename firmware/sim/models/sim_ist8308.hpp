@@ -9,7 +9,7 @@
 #include <cstdint>
 
 #include "hw/clock.hpp"
-#include "sim/sim_register_device.hpp"
+#include "sim/models/sim_register_device.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -1,4 +1,4 @@
-#include "sim/pty_listener.hpp"
+#include "sim/host/pty_listener.hpp"
 
 #include <fcntl.h>
 #include <poll.h>

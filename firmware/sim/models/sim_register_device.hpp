@@ -6,7 +6,7 @@
 #include <array>
 #include <cstdint>
 
-#include "sim/sim_i2c_device.hpp"
+#include "sim/models/sim_i2c_device.hpp"
 
 namespace magtrack::fw::sim {
 

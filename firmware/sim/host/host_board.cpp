@@ -1,4 +1,4 @@
-#include "sim/host_board.hpp"
+#include "sim/host/host_board.hpp"
 
 #include <cmath>
 
@@ -46,7 +46,7 @@ HostBoard::HostBoard(hw::ByteTransport& io, hw::BusMask populated, SensorFeed& f
   if (options_.eeprom_image.size() == SimEeprom::kSize) eeprom_chip_.memory() = options_.eeprom_image;
   options_.eeprom_image.clear();
   board_.populate(populated);
-  const drivers::SensorErrors init = sensors_.init(drivers::ist8308::Range::k500uT);  // the map says who answered
+  const hw::MagnetometerErrors init = sensors_.init(drivers::ist8308::Range::k500uT);  // the map says who answered
   if (options_.thermometer) thermometer_.set(options_.temperature_c, options_.temperature_ramp_c_per_s);
   control_.usb_power = options_.usb_power;
   control_.p0_down = options_.hold_p0;

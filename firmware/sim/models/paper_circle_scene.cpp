@@ -1,4 +1,4 @@
-#include "sim/paper_circle_scene.hpp"
+#include "sim/models/paper_circle_scene.hpp"
 
 #include <cmath>
 

@@ -7,9 +7,9 @@
 #include <memory>
 
 #include "drivers/parallel_i2c.hpp"
-#include "sim/fake_clock.hpp"
-#include "sim/sim_gpio_port.hpp"
-#include "sim/sim_ist8308.hpp"
+#include "sim/models/fake_clock.hpp"
+#include "sim/models/sim_gpio_port.hpp"
+#include "sim/models/sim_ist8308.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -1,4 +1,4 @@
-#include "sim/sim_ist8308.hpp"
+#include "sim/models/sim_ist8308.hpp"
 
 #include <cmath>
 

@@ -1,11 +1,10 @@
 // hw::Eeprom in memory, with a switch to make it fail: for the users of an EEPROM rather than the bus.
 // MemoryEeprom works on storage its owner gives (no heap: the QEMU image's EEPROM is a static array);
-// RamEeprom owns host memory of any size, for tests.
+// sim/host/ram_eeprom.hpp's RamEeprom owns host memory of any size, for tests.
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
-#include <vector>
 
 #include "hw/eeprom.hpp"
 
@@ -40,20 +39,6 @@ class MemoryEeprom : public hw::Eeprom {
  private:
   std::uint8_t* mem_;
   std::uint32_t size_;
-};
-
-namespace detail {
-// Built before MemoryEeprom (a base listed first), so the storage exists when it is handed over.
-struct HostEepromStorage {
-  explicit HostEepromStorage(std::uint32_t size) : bytes(size) {}
-  std::vector<std::uint8_t> bytes;
-};
-}  // namespace detail
-
-class RamEeprom final : private detail::HostEepromStorage, public MemoryEeprom {
- public:
-  explicit RamEeprom(std::uint32_t size) : HostEepromStorage(size), MemoryEeprom(bytes.data(), size) {}
-  std::vector<std::uint8_t>& memory() { return bytes; }
 };
 
 }  // namespace magtrack::fw::sim

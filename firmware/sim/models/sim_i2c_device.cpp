@@ -1,4 +1,4 @@
-#include "sim/sim_i2c_device.hpp"
+#include "sim/models/sim_i2c_device.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -6,7 +6,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "sim/sim_i2c_device.hpp"
+#include "sim/models/sim_i2c_device.hpp"
 
 namespace magtrack::fw::sim {
 

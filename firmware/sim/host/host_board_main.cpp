@@ -28,15 +28,15 @@
 #include <string>
 #include <vector>
 
-#include "sim/host_board.hpp"
-#include "sim/link_faults.hpp"
-#include "sim/pty_listener.hpp"
-#include "sim/tcp_listener.hpp"
+#include "sim/host/host_board.hpp"
+#include "sim/host/link_faults.hpp"
+#include "sim/host/pty_listener.hpp"
+#include "sim/host/tcp_listener.hpp"
 #include "util/ring_buffer.hpp"
 
 #ifdef MAGTRACK_FW_SIM_WITH_LIBRARY
-#include "sim/library_feed.hpp"
-#include "sim/recording_start_feed.hpp"
+#include "sim/host/library_feed.hpp"
+#include "sim/host/recording_start_feed.hpp"
 #endif
 
 namespace {

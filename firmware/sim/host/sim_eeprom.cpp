@@ -1,4 +1,4 @@
-#include "sim/sim_eeprom.hpp"
+#include "sim/host/sim_eeprom.hpp"
 
 namespace magtrack::fw::sim {
 

@@ -1,4 +1,4 @@
-#include "sim/library_feed.hpp"
+#include "sim/host/library_feed.hpp"
 
 #include <cstddef>
 #include <utility>

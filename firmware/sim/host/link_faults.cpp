@@ -1,4 +1,4 @@
-#include "sim/link_faults.hpp"
+#include "sim/host/link_faults.hpp"
 
 #include <cerrno>
 #include <cmath>
