@@ -4,8 +4,8 @@
 #   magtrack::magtrack      io/: core plus the I/O (transport, recording, device, pipeline: libusb, tty,
 #                           TCP, process, sim transports, recordings, the device client, Session, rows).
 #   magtrack::core_static, magtrack::magtrack_static   the same as static libraries.
-# Hidden visibility: the shared libraries export the MAGTRACK_EXPORT declarations of the public headers
-# only (magtrack/export.hpp); tests/check_exports.cmake checks it.
+# Hidden visibility and a version script (exports.map): the shared libraries export the MAGTRACK_EXPORT
+# declarations of the public headers only (magtrack/export.hpp); tests/check_exports.cmake checks it.
 configure_file(core/include/magtrack/version.hpp.in "${PROJECT_BINARY_DIR}/generated/magtrack/version.hpp" @ONLY)
 
 # Folders are targets, and the folders in them subsystems: a source belongs to the target and the
@@ -76,6 +76,10 @@ function(magtrack_library name dir sources)
     target_compile_features(${t} PUBLIC cxx_std_20)
     target_link_libraries(${t} PUBLIC Eigen3::Eigen ${_l_PUBLIC_LIBS} PRIVATE ${_l_PRIVATE_LIBS})
     set_target_properties(${t} PROPERTIES OUTPUT_NAME ${out})
+    if(kind STREQUAL "shared")
+      target_link_options(${t} PRIVATE "LINKER:--version-script=${CMAKE_CURRENT_SOURCE_DIR}/exports.map")
+      set_property(TARGET ${t} APPEND PROPERTY LINK_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/exports.map")
+    endif()
   endforeach()
 endfunction()
 

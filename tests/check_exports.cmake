@@ -15,10 +15,13 @@ foreach(lib CORE IO)
   # type) is in that library's namespace. An internal one: fit_detail, detail or an anonymous namespace
   # in its name (before the parameter list).
   set(other "\n[0-9a-f]+ [A-Za-z] ((typeinfo name for|typeinfo for|vtable for|VTT for|guard variable for) )?([^ (]+ )?(ceres|fmt|Eigen|nlohmann|google|gflags)::[^\n]*")
-  set(internal "\n[0-9a-f]+ [A-Za-z] [^(\n]*(fit_detail::|magtrack::detail::|anonymous namespace)[^\n]*")
+  set(internal "\n[0-9a-f]+ [A-Za-z] [^(\n]*(fit_detail::|_detail::|magtrack::detail::|anonymous namespace|::Impl::)[^\n]*")
+  # The standard library's instantiations (libstdc++ gives namespace std default visibility).
+  set(std_instances "\n[0-9a-f]+ [A-Za-z] ((typeinfo name for|typeinfo for|vtable for|VTT for|guard variable for) )?([^ (]+ )?std::[^\n]*")
+  string(REGEX MATCHALL "${std_instances}" std_leaks "\n${text}")
   string(REGEX MATCHALL "${other}" leaks "\n${text}")
   string(REGEX MATCHALL "${internal}" internals "\n${text}")
-  list(APPEND leaks ${internals})
+  list(APPEND leaks ${internals} ${std_leaks})
   list(LENGTH leaks n)
   if(n GREATER 0)
     list(SUBLIST leaks 0 10 first)

@@ -3,6 +3,7 @@
 #include <sys/mman.h>
 
 #include <algorithm>
+#include <array>
 #include <cerrno>
 #include <cstdlib>
 #include <new>
@@ -12,6 +13,7 @@
 #include <filesystem>
 #include <memory>
 #include <string>
+#include <string_view>
 #include <utility>
 
 #include <magtrack/error.hpp>
@@ -22,6 +24,34 @@ namespace magtrack::py_bindings {
 namespace {
 
 ErrorTypes* g_errors = nullptr;
+
+// The module's names for the library's option fields (the keyword arguments of Session, track, ...).
+constexpr std::array<OptionName, 22> kPythonNames{{
+    {"SimulationOptions::rate_hz", "rate_hz"},
+    {"SimulationOptions::noise_ut", "noise_ut"},
+    {"SimulationOptions::corrupt", "corrupt"},
+    {"SimulationOptions::temperature_c", "temperature_c"},
+    {"SimulationOptions::scene", "simulate"},
+    {"SessionOptions::simulation", "simulate"},
+    {"SessionOptions::magnets", "magnets"},
+    {"SessionOptions::num_sensors", "num_sensors"},
+    {"SessionOptions::speed", "speed"},
+    {"SessionOptions::frame_rate_hz", "frame_rate_hz"},
+    {"SessionOptions::noise_model_ut", "noise_model_ut"},
+    {"SessionOptions::max_chi2_dof", "max_chi2_dof"},
+    {"SessionOptions::max_duration_s", "max_duration_s"},
+    {"SessionOptions::temperature_c", "temperature_c"},
+    {"SessionOptions::array_file", "array"},
+    {"SessionOptions::calibration_file", "calibration"},
+    {"SessionOptions::realtime", "realtime"},
+    {"SessionOptions::busy_poll", "busy_poll"},
+    {"SourceOptions::rate_hz", "frame_rate_hz"},
+    {"SourceOptions::speed", "speed"},
+    {"SourceOptions::realtime", "realtime"},
+    {"Overwrite::kReplace", "overwrite=True"},
+}};
+
+std::string with_python_names(std::string_view message) { return name_options(message, kPythonNames); }
 
 py::object new_exception(const char* name, const char* doc, py::tuple bases) {
   PyObject* type = PyErr_NewExceptionWithDoc(name, doc, bases.ptr(), nullptr);
@@ -63,7 +93,7 @@ void register_errors(py::module_& m) {
       if (p) std::rethrow_exception(p);
     } catch (const Error& e) {
       const py::object& type = e.kind() == ErrorKind::kUnavailable ? g_errors->unavailable : g_errors->invalid_input;
-      PyErr_SetString(type.ptr(), e.what());
+      PyErr_SetString(type.ptr(), with_python_names(e.what()).c_str());
     }
   });
 }

@@ -14,6 +14,7 @@
 #include <type_traits>
 #include <vector>
 
+#include <magtrack/defaults.hpp>
 #include <magtrack/dipole_fit.hpp>
 #include <magtrack/session.hpp>
 #include <magtrack/tracker.hpp>
@@ -21,6 +22,9 @@
 namespace magtrack::py_bindings {
 
 namespace py = pybind11;
+
+// The keyword arguments' defaults (magtrack/defaults.hpp), in the module's units.
+inline constexpr double kDefaultNoiseUt = defaults::kNoiseSigma * 1e6;
 
 // ---- Exceptions ----------------------------------------------------------------------------------------
 // magtrack.Error (every library error), magtrack.InvalidInputError (also a ValueError: fix the input) and

@@ -319,7 +319,7 @@ void register_data(py::module_& m) {
       .def("__len__", [](const Simulation& s) { return py::len(s.time); });
 
   m.def("simulate", &run_simulate, py::arg("scene") = "circle", py::arg("frames") = 1000, py::arg("seed") = 1,
-        py::arg("noise_ut") = 0.15, py::arg("rate_hz") = 100.0, py::arg("array") = py::none(),
+        py::arg("noise_ut") = kDefaultNoiseUt, py::arg("rate_hz") = defaults::kFrameRateHz, py::arg("array") = py::none(),
         py::arg("temperature_c") = kNan, py::arg("wire") = true,
         "The simulated device (the same as Session(simulate=scene, seed=seed)): counts, fields and truth as numpy "
         "arrays. Scenes: circle, static, zsweep, rotating, fast-circle, two-magnets, three-magnets.");
@@ -357,7 +357,7 @@ void register_data(py::module_& m) {
       .def_static("write", &PyRecording::write, py::arg("path"), py::arg("data"), py::kw_only(),
                   py::arg("times_ns") = py::none(), py::arg("array") = py::none(), py::arg("calibration") = py::none(),
                   py::arg("device_id") = "", py::arg("note") = "", py::arg("starts_at_frame") = true,
-                  py::arg("rate_hz") = 100.0, py::arg("overwrite") = false,
+                  py::arg("rate_hz") = defaults::kFrameRateHz, py::arg("overwrite") = false,
                   "Writes a recording of `data` (bytes, or a list of chunks as received, with times_ns; default "
                   "one chunk every 1 / rate_hz s) with the array and calibration in its header; an existing file only "
                   "with overwrite=True.");

@@ -44,7 +44,7 @@ RobustLoss loss_of(const std::string& name) {
 struct FitModel {
   std::string moment = "free", background = "free";
   py::object moment_magnitude, background_magnitude, background_vector;
-  double noise_ut = 0.15;
+  double noise_ut = kDefaultNoiseUt;
   std::string loss = "none";
   bool covariance = true;
 };
@@ -237,13 +237,13 @@ void register_fit(py::module_& m) {
   m.def("fit", &run_fit, py::arg("array"), py::arg("fields"), py::arg("start") = py::none(), py::arg("moment") = "free",
         py::arg("background") = "free", py::arg("moment_magnitude") = py::none(),
         py::arg("background_magnitude") = py::none(), py::arg("background_vector") = py::none(),
-        py::arg("noise_ut") = 0.15, py::arg("valid") = py::none(), py::arg("time") = py::none(),
+        py::arg("noise_ut") = kDefaultNoiseUt, py::arg("valid") = py::none(), py::arg("time") = py::none(),
         py::arg("loss") = "none", py::arg("covariance") = true,
         "Fits one dipole and the background to every frame of fields (N, K, 3), tesla, each fit started from "
         "the previous converged one (the first from `start`, or a cold start over the tracker's working "
         "volume). Returns a structured array, one row per frame. The GIL is released.");
   m.def("cramer_rao_bound", &run_cramer_rao, py::arg("array"), py::arg("position"), py::arg("moment"),
-        py::arg("background") = py::none(), py::arg("noise_ut") = 0.15, py::arg("moment_model") = "free",
+        py::arg("background") = py::none(), py::arg("noise_ut") = kDefaultNoiseUt, py::arg("moment_model") = "free",
         py::arg("background_model") = "free", py::arg("valid") = py::none(),
         "The Cramer-Rao bound of the dipole fit at this truth (m, A m^2, T; background None: the default "
         "earth field) with white noise noise_ut per axis: a dict of 1-sigma figures and the covariance.");

@@ -99,7 +99,7 @@ struct SessionArgs {
   std::uint64_t frames = 0;
   bool frames_given = false;
   std::uint64_t seed = 1;
-  double noise_ut = 0.15, rate_hz = 100.0, corrupt = 0.0, temperature_c = kNan;
+  double noise_ut = kDefaultNoiseUt, rate_hz = defaults::kFrameRateHz, corrupt = 0.0, temperature_c = kNan;
   py::object array, calibration;
   bool realtime = false;
   double speed = 1.0, frame_rate_hz = 0.0;
@@ -537,7 +537,7 @@ void register_session(py::module_& m) {
                                                           max_duration_s, timing, busy_poll, magnets));
            }),
            py::arg("source") = py::none(), py::kw_only(), py::arg("simulate") = py::none(),
-           py::arg("frames") = py::none(), py::arg("seed") = 1, py::arg("noise_ut") = 0.15, py::arg("rate_hz") = 100.0,
+           py::arg("frames") = py::none(), py::arg("seed") = 1, py::arg("noise_ut") = kDefaultNoiseUt, py::arg("rate_hz") = defaults::kFrameRateHz,
            py::arg("corrupt") = 0.0, py::arg("temperature_c") = kNan, py::arg("array") = py::none(),
            py::arg("calibration") = py::none(), py::arg("realtime") = false, py::arg("speed") = 1.0,
            py::arg("frame_rate_hz") = 0.0, py::arg("num_sensors") = 0, py::arg("noise_model_ut") = 0.0,
@@ -609,7 +609,7 @@ void register_session(py::module_& m) {
       },
       py::arg("source") = py::none(), py::kw_only(), py::arg("simulate") = py::none(), py::arg("array") = py::none(),
       py::arg("calibration") = py::none(), py::arg("frames") = py::none(), py::arg("seed") = 1,
-      py::arg("noise_ut") = 0.15, py::arg("rate_hz") = 100.0, py::arg("corrupt") = 0.0,
+      py::arg("noise_ut") = kDefaultNoiseUt, py::arg("rate_hz") = defaults::kFrameRateHz, py::arg("corrupt") = 0.0,
       py::arg("temperature_c") = kNan, py::arg("frame_rate_hz") = 0.0, py::arg("num_sensors") = 0,
       py::arg("noise_model_ut") = 0.0, py::arg("max_chi2_dof") = 10.0, py::arg("timing") = false,
       py::arg("valid") = py::none(), py::arg("time") = py::none(), py::arg("predict_velocity") = false,

@@ -156,6 +156,12 @@ def test_session_errors(tmp_path):
         mt.Session("rec:x.mtrec", simulate="circle")
     with pytest.raises(mt.InvalidInputError, match="circle"):
         mt.Session(simulate="square")
+    # The library names option fields; the module shows its own keyword arguments instead.
+    with pytest.raises(mt.InvalidInputError, match=r"^rate_hz -1: must be a positive number") as bad_rate:
+        mt.Session(simulate="circle", rate_hz=-1)
+    assert "SimulationOptions" not in str(bad_rate.value)
+    with pytest.raises(mt.InvalidInputError, match=r"^speed: must be a positive number"):
+        mt.Session(simulate="circle", speed=0)
     missing = str(tmp_path / "missing.mtrec")
     with pytest.raises(FileNotFoundError, match="missing.mtrec"):
         mt.Session("rec:" + missing)

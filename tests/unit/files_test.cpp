@@ -99,7 +99,7 @@ TEST(WriteFileAtomically, CreatesRefusesAnExistingFileAndReplacesOnlyWhenAsked) 
   EXPECT_EQ(read(p), "one");
   const Error e = error_of([&] { magtrack::write_file_atomically(p, "two", Overwrite::kRefuse); });
   EXPECT_THAT(e.what(), HasSubstr("already exists"));
-  EXPECT_THAT(e.what(), HasSubstr("--force"));
+  EXPECT_THAT(e.what(), HasSubstr("use Overwrite::kReplace to replace it"));  // the library's words; the tools say --force
   EXPECT_EQ(read(p), "one");
   magtrack::write_file_atomically(p, "three", Overwrite::kReplace);
   EXPECT_EQ(read(p), "three");

@@ -129,6 +129,24 @@ TEST(SensorArray, EulerAnglesAndOptionalFields) {
   EXPECT_LT((r.transpose() * r - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff(), 1e-15);
 }
 
+// IsValid says what validate() throws, without throwing.
+TEST(SensorArray, IsValidSaysWhatValidateThrows) {
+  SensorArray a = SensorArray::paper_3_plus_5();
+  EXPECT_TRUE(a.IsValid());
+  std::string why;
+  EXPECT_TRUE(a.IsValid(&why));
+  a.sensors[2].id = a.sensors[1].id;
+  EXPECT_FALSE(a.IsValid());
+  ASSERT_FALSE(a.IsValid(&why));
+  EXPECT_THAT(why, ::testing::HasSubstr("sensors[2].id"));
+  try {
+    a.validate();
+    ADD_FAILURE() << "validate() accepted a duplicate id";
+  } catch (const magtrack::Error& e) {
+    EXPECT_EQ(why, e.what());
+  }
+}
+
 TEST(SensorArray, BadPositionsNameTheField) {
   EXPECT_THAT(from_json_error(with_sensor3(R"({"id": 3, "position_mm": [1, 2]})")),
               HasSubstr("sensors[3].position_mm: expected 3 finite numbers"));

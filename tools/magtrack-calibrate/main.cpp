@@ -23,6 +23,7 @@
 #include <string>
 #include <vector>
 
+#include "option_flags.hpp"
 #include "magtrack/calibration.hpp"
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/error.hpp"
@@ -309,10 +310,10 @@ int main(int argc, char** argv) {
   try {
     return run(cfg);
   } catch (const BadInput& e) {
-    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", e.what());
+    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", magtrack::cli::with_cli_flags(e.what()).c_str());
     return kExitBadInput;
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", e.what());
+    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", magtrack::cli::with_cli_flags(e.what()).c_str());
     return kExitBadInput;
   }
 }

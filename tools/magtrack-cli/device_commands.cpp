@@ -1,4 +1,5 @@
 // magtrack-cli list / info / download / acquire / config: thin printing over magtrack::DeviceClient.
+#include "option_flags.hpp"
 #include "device_commands.hpp"
 
 #include <fmt/core.h>
@@ -96,13 +97,13 @@ template <typename F>
   try {
     rc = body();
   } catch (const UsageProblem& e) {
-    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    fmt::print(stderr, "magtrack-cli: error: {}\n", magtrack::cli::with_cli_flags(e.what()));
     rc = kExitUsage;
   } catch (const DeviceError& e) {
-    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    fmt::print(stderr, "magtrack-cli: error: {}\n", magtrack::cli::with_cli_flags(e.what()));
     rc = kExitRuntime;
   } catch (const std::exception& e) {
-    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    fmt::print(stderr, "magtrack-cli: error: {}\n", magtrack::cli::with_cli_flags(e.what()));
     rc = kExitRuntime;
   }
   std::fflush(stdout);

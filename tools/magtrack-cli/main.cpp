@@ -15,6 +15,7 @@
 #include <map>
 #include <string>
 
+#include "option_flags.hpp"
 #include "device_commands.hpp"
 #include "number_options.hpp"
 #include "magtrack/version.hpp"
@@ -126,13 +127,13 @@ int run(F&& body) {
   try {
     return body();
   } catch (const magtrack::cli::UsageError& e) {
-    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    fmt::print(stderr, "magtrack-cli: error: {}\n", magtrack::cli::with_cli_flags(e.what()));
     return kExitUsage;
   } catch (const magtrack::cli::RuntimeFailure& e) {
-    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    fmt::print(stderr, "magtrack-cli: error: {}\n", magtrack::cli::with_cli_flags(e.what()));
     return kExitRuntime;
   } catch (const std::exception& e) {
-    fmt::print(stderr, "magtrack-cli: error: {}\n", e.what());
+    fmt::print(stderr, "magtrack-cli: error: {}\n", magtrack::cli::with_cli_flags(e.what()));
     return kExitRuntime;
   }
 }

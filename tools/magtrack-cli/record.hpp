@@ -6,6 +6,7 @@
 #include <limits>
 #include <string>
 
+#include "magtrack/defaults.hpp"
 #include "output.hpp"
 #include "progress_line.hpp"
 
@@ -15,9 +16,9 @@ struct RecordConfig {
   std::string source;             // as for track; empty with simulate
   bool simulate = false;
   std::string scene = "circle";
-  double rate_hz = 100.0;
+  double rate_hz = defaults::kFrameRateHz;
   std::uint64_t seed = 1;
-  double noise_ut = 0.15;
+  double noise_ut = defaults::kNoiseSigma * 1e6;
   double corrupt = 0.0;
   bool realtime = false;          // simulate: pace in wall-clock time; rec: source: by its times
   std::uint64_t frames = 0;       // stop after this many decoded frames (simulate: frames made); 0: all

@@ -36,10 +36,10 @@ struct TrackConfig {
   int magnets = 1;                // magnets to track (1: today's columns; N > 1: m<i>_ columns)
   std::uint64_t frames = 1000;    // simulate: frames to make (0: until interrupted); source: at most this
                                   // many rows (0: all)
-  double rate_hz = 100.0;         // simulate: the frame rate; source: see source_rate_hz
+  double rate_hz = defaults::kFrameRateHz;  // simulate: the frame rate; source: see source_rate_hz
   double source_rate_hz = 0.0;    // source: the device's frame rate: time_s = seq / rate (0: host time)
   std::uint64_t seed = 1;
-  double noise_ut = 0.15;         // T per axis in uT
+  double noise_ut = defaults::kNoiseSigma * 1e6;  // per axis, uT
   std::string array_file;         // empty: the recording's, else the paper 3+5 array
   std::string calibration_file;   // source: --calibration FILE
   std::size_t sensors = 0;        // source: K of the frames (0: the array's)

@@ -48,7 +48,7 @@ const char* kind_of(mode_t mode) {
 }
 
 std::string exists_message(const std::filesystem::path& path) {
-  return fmt::format("'{}' already exists and would be replaced: use --force to replace it, or write elsewhere",
+  return fmt::format("'{}' already exists and would be replaced: use Overwrite::kReplace to replace it, or write elsewhere",
                      path.string());
 }
 

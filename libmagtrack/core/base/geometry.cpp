@@ -104,6 +104,16 @@ int SensorArray::index_of(int id) const {
   return -1;
 }
 
+bool SensorArray::IsValid(std::string* error) const {
+  try {
+    validate();
+  } catch (const Error& e) {
+    if (error != nullptr) *error = e.what();
+    return false;
+  }
+  return true;
+}
+
 void SensorArray::validate() const {
   if (sensors.size() < 3) fail("sensors", fmt::format("expected at least 3 sensors, got {}", sensors.size()));
   if (sensors.size() > kMaxSensorCount)

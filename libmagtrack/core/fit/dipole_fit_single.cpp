@@ -79,19 +79,18 @@ bool factor_regularised(Mat3* a, SpdInverse3* l) {
 
 // The frame's active sensors in contiguous arrays (positions mm, readings uT, squared weights) and,
 // per sensor, the last linear stage's d = sensor - magnet, 1/r^2, cr3 = c/r^3, c5 = 3c/r^5 and residuals.
-struct SensorArrays {
-  int n = 0;
-  std::vector<double> sx, sy, sz, bx, by, bz, ww, dx, dy, dz, i2, cr3, c5, ex, ey, ez;
+struct SensorArrays : ActiveSensors {
+  std::vector<double> dx, dy, dz, i2, cr3, c5, ex, ey, ez;
   void resize(std::size_t k) {
-    for (auto* v : {&sx, &sy, &sz, &bx, &by, &bz, &ww, &dx, &dy, &dz, &i2, &cr3, &c5, &ex, &ey, &ez}) v->assign(k, 0.0);
+    ActiveSensors::resize(k);
+    for (auto* v : {&dx, &dy, &dz, &i2, &cr3, &c5, &ex, &ey, &ez}) v->assign(k, 0.0);
   }
   DipoleGeometryArrays geometry() { return {dx.data(), dy.data(), dz.data(), i2.data(), cr3.data(), c5.data()}; }
 };
 
 // The linear stage's sums at magnet position (px, py, pz) (fit_detail::linear_sums); stores the geometry.
 MAGTRACK_SENSOR_LOOP void linear_stage_sums(SensorArrays& a, double px, double py, double pz, double* out) {
-  const SensorInputs in{a.n, a.sx.data(), a.sy.data(), a.sz.data(), a.bx.data(), a.by.data(), a.bz.data(), a.ww.data()};
-  linear_sums(in, a.geometry(), px, py, pz, out, [](int, double, double, double, double, double, double, double, double) {});
+  linear_sums(a.inputs(), a.geometry(), px, py, pz, out, [](int, double, double, double, double, double, double, double, double) {});
 }
 
 // e_k = M_k m + B0 - b_k into a.ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
@@ -272,31 +271,8 @@ class SingleDipoleSolver final : public SolverBase {
   }
 
  private:
-  // The frame's active sensors (weight > 0) into contiguous arrays; with a fixed background it is
-  // subtracted from the readings here.
-  void gather() {
-    const Problem& pb = *problem_;
-    int n = 0;
-    wsum_ = 0.0;
-    bsum_.setZero();
-    for (int k = 0; k < pb.sensors; ++k) {
-      const double w = pb.weight[k];
-      if (w == 0.0) continue;
-      const auto i = static_cast<std::size_t>(n++);
-      Vec3 b = pb.measured.col(k);
-      if constexpr (!kFreeBackground) b -= pb.background_fixed;
-      a_.sx[i] = pb.sensor_mm(0, k);
-      a_.sy[i] = pb.sensor_mm(1, k);
-      a_.sz[i] = pb.sensor_mm(2, k);
-      a_.bx[i] = b.x();
-      a_.by[i] = b.y();
-      a_.bz[i] = b.z();
-      a_.ww[i] = w * w;
-      wsum_ += w * w;
-      bsum_ += (w * w) * b;
-    }
-    a_.n = n;
-  }
+  // The frame's active sensors (weight > 0) into contiguous arrays (a fixed background subtracted).
+  void gather() { gather_active_sensors<kFreeBackground>(*problem_, a_, &wsum_, &bsum_); }
 
   // At position p: per-sensor geometry, G's blocks, the best moment and background, the residuals.
   void linear_stage(const Vec3& p) {

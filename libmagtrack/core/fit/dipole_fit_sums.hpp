@@ -11,6 +11,7 @@
 #include "dipole_fit_internal.hpp"
 
 #include <cmath>
+#include <vector>
 
 namespace magtrack::fit_detail {
 
@@ -24,6 +25,43 @@ struct SensorInputs {
   int n;
   const double *sx, *sy, *sz, *bx, *by, *bz, *ww;
 };
+
+// The frame's active sensors (weight > 0) in contiguous arrays: positions (mm), readings (uT, a fixed
+// background subtracted) and squared weights, as both variable-projection solvers need them.
+struct ActiveSensors {
+  int n = 0;
+  std::vector<double> sx, sy, sz, bx, by, bz, ww;
+  void resize(std::size_t k) {
+    for (auto* v : {&sx, &sy, &sz, &bx, &by, &bz, &ww}) v->assign(k, 0.0);
+  }
+  SensorInputs inputs() const { return {n, sx.data(), sy.data(), sz.data(), bx.data(), by.data(), bz.data(), ww.data()}; }
+};
+
+// Gathers `problem`'s active sensors into `a` (with a fixed background subtracted from the readings
+// unless kFreeBackground); *wsum = sum w^2 and *bsum = sum w^2 b over them.
+template <bool kFreeBackground>
+void gather_active_sensors(const Problem& problem, ActiveSensors& a, double* wsum, Eigen::Vector3d* bsum) {
+  int n = 0;
+  *wsum = 0.0;
+  bsum->setZero();
+  for (int k = 0; k < problem.sensors; ++k) {
+    const double w = problem.weight[k];
+    if (w == 0.0) continue;
+    const auto i = static_cast<std::size_t>(n++);
+    Eigen::Vector3d b = problem.measured.col(k);
+    if constexpr (!kFreeBackground) b -= problem.background_fixed;
+    a.sx[i] = problem.sensor_mm(0, k);
+    a.sy[i] = problem.sensor_mm(1, k);
+    a.sz[i] = problem.sensor_mm(2, k);
+    a.bx[i] = b.x();
+    a.by[i] = b.y();
+    a.bz[i] = b.z();
+    a.ww[i] = w * w;
+    *wsum += w * w;
+    *bsum += (w * w) * b;
+  }
+  a.n = n;
+}
 
 // Number of values linear_sums writes, and jacobian_sums.
 inline constexpr int kLinearSums = 17;

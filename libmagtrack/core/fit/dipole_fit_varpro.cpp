@@ -88,13 +88,7 @@ template <int R>
 }
 
 // The frame's active sensors (positions mm, readings uT, squared weights) in contiguous arrays.
-struct Sensors {
-  int n = 0;
-  std::vector<double> sx, sy, sz, bx, by, bz, ww;
-  void resize(std::size_t k) {
-    for (auto* v : {&sx, &sy, &sz, &bx, &by, &bz, &ww}) v->assign(k, 0.0);
-  }
-};
+using Sensors = ActiveSensors;
 
 // One dipole's geometry at every active sensor: d = sensor - magnet (mm), 1/r^2, cr3 = c/r^3, c5 = 3c/r^5;
 // the field per unit moment M = c5 d d^T - cr3 I (m: xx xy xz yy yz zz) from the linear stage, and
@@ -108,7 +102,7 @@ struct Geometry : DipoleGeometryArrays {
 // linear-stage sums (fit_detail::linear_sums): G_jj = S_mm + tmm I, G_Bj = S_mb - tmb I, h_j = sum w^2 M b.
 MAGTRACK_MULTI_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geometry& g, double px, double py, double pz,
                                                    double* out) {
-  const SensorInputs in{a.n, a.sx.data(), a.sy.data(), a.sz.data(), a.bx.data(), a.by.data(), a.bz.data(), a.ww.data()};
+  const SensorInputs in = a.inputs();
   double *m0 = g.m[0], *m1 = g.m[1], *m2 = g.m[2], *m3 = g.m[3], *m4 = g.m[4], *m5 = g.m[5];
   linear_sums(in, g, px, py, pz, out,
               [=](int i, double cr3, double c5, double xx, double xy, double xz, double yy, double yz, double zz) {
@@ -512,32 +506,8 @@ class VarProSolver final : public SolverBase {
   }
 
  private:
-  // The frame's active sensors (weight > 0) into contiguous arrays; a fixed background is subtracted
-  // from the readings here.
-  void gather() {
-    const Problem& pb = *problem_;
-    int n = 0;
-    wsum_ = 0.0;
-    bsum_.setZero();
-    Sensors& a = sensors_;
-    for (int k = 0; k < pb.sensors; ++k) {
-      const double w = pb.weight[k];
-      if (w == 0.0) continue;
-      const auto i = static_cast<std::size_t>(n++);
-      Vec3 b = pb.measured.col(k);
-      if constexpr (!kFreeBackground) b -= pb.background_fixed;
-      a.sx[i] = pb.sensor_mm(0, k);
-      a.sy[i] = pb.sensor_mm(1, k);
-      a.sz[i] = pb.sensor_mm(2, k);
-      a.bx[i] = b.x();
-      a.by[i] = b.y();
-      a.bz[i] = b.z();
-      a.ww[i] = w * w;
-      wsum_ += w * w;
-      bsum_ += (w * w) * b;
-    }
-    a.n = n;
-  }
+  // The frame's active sensors (weight > 0) into contiguous arrays (a fixed background subtracted).
+  void gather() { gather_active_sensors<kFreeBackground>(*problem_, sensors_, &wsum_, &bsum_); }
 
   // At positions x: the geometry, G's blocks and h = A^T W b, theta*, residuals. Fills cur(). With a free
   // background, for given moments the best B0 is (bsum - Gmb^T m) / W, so the moments solve

@@ -165,6 +165,75 @@ RuleFigures rule_of_thumb(const SensorArray& array, const Eigen::Vector3d& posit
   return r;
 }
 
+namespace {
+
+// The Cramer-Rao figures of one magnet state (false when the bound is singular there).
+bool bound_figures(DipoleFit& fit, const DipoleState& truth, const PrecisionMapOptions& options, PrecisionFigures* f) {
+  DipoleFitResult bound;
+  if (!fit.cramer_rao_bound(truth, &bound) || !bound.dipoles[0].sigma_position.allFinite()) {
+    *f = PrecisionFigures{};
+    return false;
+  }
+  const DipoleEstimate& e = bound.dipoles[0];
+  f->position_axis = e.sigma_position;
+  f->position = e.sigma_position.norm();
+  f->moment_relative =
+      options.moment_model == MomentModel::kKnownMagnitude ? 0.0 : e.sigma_moment_magnitude / options.moment_magnitude;
+  f->background = options.background_model == BackgroundModel::kFixed ? 0.0 : bound.sigma_background.norm();
+  if (!std::isfinite(f->moment_relative)) f->moment_relative = PrecisionFigures::kInf;
+  if (!std::isfinite(f->background)) f->background = PrecisionFigures::kInf;
+  return true;
+}
+
+// The point's worst case and median over the moment directions, figure by figure.
+void summarise_bounds(PrecisionPoint& p, std::vector<double>& scratch) {
+  const std::size_t nd = p.per_direction.size();
+  auto combine = [&](auto get) {
+    for (std::size_t i = 0; i < nd; ++i) scratch[i] = get(p.per_direction[i]);
+    return std::pair{*std::max_element(scratch.begin(), scratch.end()), median_of(scratch)};
+  };
+  std::tie(p.worst.position, p.median.position) = combine([](const PrecisionFigures& f) { return f.position; });
+  for (int a = 0; a < 3; ++a)
+    std::tie(p.worst.position_axis[a], p.median.position_axis[a]) =
+        combine([a](const PrecisionFigures& f) { return f.position_axis[a]; });
+  std::tie(p.worst.moment_relative, p.median.moment_relative) =
+      combine([](const PrecisionFigures& f) { return f.moment_relative; });
+  std::tie(p.worst.background, p.median.background) = combine([](const PrecisionFigures& f) { return f.background; });
+  p.worst_direction = 0;
+  for (std::size_t i = 1; i < nd; ++i)
+    if (p.per_direction[i].position > p.per_direction[static_cast<std::size_t>(p.worst_direction)].position)
+      p.worst_direction = static_cast<int>(i);
+}
+
+// The rule of thumb's worst direction (fewest sensors in range, then the lowest median ratio) and its
+// medians over the directions.
+void summarise_rules(PrecisionPoint& p, int parameters, std::vector<double>& scratch) {
+  const std::size_t nd = p.rule_per_direction.size();
+  std::size_t wr = 0;
+  for (std::size_t i = 1; i < nd; ++i) {
+    const RuleFigures& a = p.rule_per_direction[i];
+    const RuleFigures& b = p.rule_per_direction[wr];
+    if (a.sensors_in_range < b.sensors_in_range ||
+        (a.sensors_in_range == b.sensors_in_range && a.ratio_median < b.ratio_median))
+      wr = i;
+  }
+  p.rule_worst = p.rule_per_direction[wr];
+  auto rule_median = [&](auto get) {
+    for (std::size_t i = 0; i < nd; ++i) scratch[i] = get(p.rule_per_direction[i]);
+    return median_of(scratch);
+  };
+  auto count_median = [&](auto get) { return static_cast<int>(rule_median(get)); };
+  p.rule_median.ratio_max = rule_median([](const RuleFigures& r) { return r.ratio_max; });
+  p.rule_median.ratio_median = rule_median([](const RuleFigures& r) { return r.ratio_median; });
+  p.rule_median.sensors_in_range = count_median([](const RuleFigures& r) { return static_cast<double>(r.sensors_in_range); });
+  p.rule_median.sensors_below = count_median([](const RuleFigures& r) { return static_cast<double>(r.sensors_below); });
+  p.rule_median.sensors_above = count_median([](const RuleFigures& r) { return static_cast<double>(r.sensors_above); });
+  p.rule_median.verdict = verdict_of(p.rule_median.sensors_in_range, p.rule_median.sensors_below,
+                                     p.rule_median.sensors_above, parameters);
+}
+
+}  // namespace
+
 PrecisionMap precision_map(const SensorArray& array, const PrecisionMapOptions& options) {
   std::string why;
   if (!options.IsValid(&why)) throw Error("PrecisionMapOptions: " + why);
@@ -184,7 +253,6 @@ PrecisionMap precision_map(const SensorArray& array, const PrecisionMapOptions& 
   std::vector<Eigen::Vector3d> moments;
   for (const Eigen::Vector3d& d : options.moment_directions) moments.push_back(d.normalized() * options.moment_magnitude);
 
-  DipoleFitResult bound;
   std::vector<double> scratch(nd);
   for (const double z : map.zs) {
     for (const double y : map.ys) {
@@ -207,64 +275,11 @@ PrecisionMap precision_map(const SensorArray& array, const PrecisionMapOptions& 
           truth.num_dipoles = 1;
           truth.dipoles[0] = Dipole{p.position, moments[i]};
           truth.background = options.background;
-          PrecisionFigures& f = p.per_direction[i];
-          if (fit.cramer_rao_bound(truth, &bound) && bound.dipoles[0].sigma_position.allFinite()) {
-            const DipoleEstimate& e = bound.dipoles[0];
-            f.position_axis = e.sigma_position;
-            f.position = e.sigma_position.norm();
-            f.moment_relative = options.moment_model == MomentModel::kKnownMagnitude
-                                    ? 0.0
-                                    : e.sigma_moment_magnitude / options.moment_magnitude;
-            f.background = options.background_model == BackgroundModel::kFixed ? 0.0 : bound.sigma_background.norm();
-            if (!std::isfinite(f.moment_relative)) f.moment_relative = PrecisionFigures::kInf;
-            if (!std::isfinite(f.background)) f.background = PrecisionFigures::kInf;
-          } else {
-            f = PrecisionFigures{};
-            p.status = PointStatus::kSingular;
-          }
+          if (!bound_figures(fit, truth, options, &p.per_direction[i])) p.status = PointStatus::kSingular;
           p.rule_per_direction[i] = rule_of_thumb(array, p.position, moments[i], options.background, parameters);
         }
-        // Worst case and median, figure by figure.
-        auto combine = [&](auto get) {
-          for (std::size_t i = 0; i < nd; ++i) scratch[i] = get(p.per_direction[i]);
-          return std::pair{*std::max_element(scratch.begin(), scratch.end()), median_of(scratch)};
-        };
-        std::tie(p.worst.position, p.median.position) = combine([](const PrecisionFigures& f) { return f.position; });
-        for (int a = 0; a < 3; ++a)
-          std::tie(p.worst.position_axis[a], p.median.position_axis[a]) =
-              combine([a](const PrecisionFigures& f) { return f.position_axis[a]; });
-        std::tie(p.worst.moment_relative, p.median.moment_relative) =
-            combine([](const PrecisionFigures& f) { return f.moment_relative; });
-        std::tie(p.worst.background, p.median.background) =
-            combine([](const PrecisionFigures& f) { return f.background; });
-        p.worst_direction = 0;
-        for (std::size_t i = 1; i < nd; ++i)
-          if (p.per_direction[i].position > p.per_direction[static_cast<std::size_t>(p.worst_direction)].position)
-            p.worst_direction = static_cast<int>(i);
-
-        std::size_t wr = 0;
-        for (std::size_t i = 1; i < nd; ++i) {
-          const RuleFigures& a = p.rule_per_direction[i];
-          const RuleFigures& b = p.rule_per_direction[wr];
-          if (a.sensors_in_range < b.sensors_in_range ||
-              (a.sensors_in_range == b.sensors_in_range && a.ratio_median < b.ratio_median))
-            wr = i;
-        }
-        p.rule_worst = p.rule_per_direction[wr];
-        auto rule_median = [&](auto get) {
-          for (std::size_t i = 0; i < nd; ++i) scratch[i] = get(p.rule_per_direction[i]);
-          return median_of(scratch);
-        };
-        p.rule_median.ratio_max = rule_median([](const RuleFigures& r) { return r.ratio_max; });
-        p.rule_median.ratio_median = rule_median([](const RuleFigures& r) { return r.ratio_median; });
-        p.rule_median.sensors_in_range =
-            static_cast<int>(rule_median([](const RuleFigures& r) { return static_cast<double>(r.sensors_in_range); }));
-        p.rule_median.sensors_below =
-            static_cast<int>(rule_median([](const RuleFigures& r) { return static_cast<double>(r.sensors_below); }));
-        p.rule_median.sensors_above =
-            static_cast<int>(rule_median([](const RuleFigures& r) { return static_cast<double>(r.sensors_above); }));
-        p.rule_median.verdict = verdict_of(p.rule_median.sensors_in_range, p.rule_median.sensors_below,
-                                           p.rule_median.sensors_above, parameters);
+        summarise_bounds(p, scratch);
+        summarise_rules(p, parameters, scratch);
         map.points.push_back(std::move(p));
       }
     }

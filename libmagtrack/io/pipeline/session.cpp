@@ -54,14 +54,14 @@ double TimeHistogram::quantile(double q) const noexcept {
 
 bool SimulationOptions::IsValid(std::string* why) const {
   if (!(rate_hz > 0.0) || !std::isfinite(rate_hz))
-    return bad(why, fmt::format("--rate {}: must be a positive number of frames per second", rate_hz));
-  if (!finite_at_least(noise_ut, 0.0)) return bad(why, fmt::format("--noise-uT {}: must be zero or a positive number", noise_ut));
-  if (!(corrupt >= 0.0 && corrupt <= 1.0)) return bad(why, fmt::format("--corrupt {}: must be a probability in [0, 1]", corrupt));
-  if (std::isinf(temperature_c)) return bad(why, "--temperature: must be a finite number of degC");
-  if (std::string m; !magnet.IsValid(&m)) return bad(why, "--sim-magnet: " + m);
+    return bad(why, fmt::format("SimulationOptions::rate_hz {}: must be a positive number of frames per second", rate_hz));
+  if (!finite_at_least(noise_ut, 0.0)) return bad(why, fmt::format("SimulationOptions::noise_ut {}: must be zero or a positive number", noise_ut));
+  if (!(corrupt >= 0.0 && corrupt <= 1.0)) return bad(why, fmt::format("SimulationOptions::corrupt {}: must be a probability in [0, 1]", corrupt));
+  if (std::isinf(temperature_c)) return bad(why, "SimulationOptions::temperature_c: must be a finite number of degC");
+  if (std::string m; !magnet.IsValid(&m)) return bad(why, "SimulationOptions::magnet: " + m);
   const auto names = sim::scene_names();
   if (std::find(names.begin(), names.end(), scene) == names.end())
-    return bad(why, fmt::format("--scene {}: unknown scene; use circle, static, zsweep, rotating, fast-circle, two-magnets or three-magnets", scene));
+    return bad(why, fmt::format("SimulationOptions::scene {}: unknown scene; use circle, static, zsweep, rotating, fast-circle, two-magnets or three-magnets", scene));
   return true;
 }
 
@@ -70,25 +70,25 @@ bool SessionOptions::IsValid(std::string* why) const {
     return bad(why, source.empty() ? "give a source (rec:FILE, file:FILE, - for stdin, a device) or a simulation"
                                    : fmt::format("a simulation and a source ('{}') exclude each other; give one", source));
   if (simulation && !simulation->IsValid(why)) return false;
-  if (track && !calibrate) return bad(why, "tracking needs the calibration stage");
-  if (magnets < 1 || magnets > kMaxDipoles) return bad(why, fmt::format("--magnets {}: must be 1..{}", magnets, kMaxDipoles));
+  if (track && !calibrate) return bad(why, "SessionOptions::track needs SessionOptions::calibrate (tracking needs the calibration stage)");
+  if (magnets < 1 || magnets > kMaxDipoles) return bad(why, fmt::format("SessionOptions::magnets {}: must be 1..{}", magnets, kMaxDipoles));
   if (magnets > 1 && (motion.model != MotionModel::kNone || motion.smoother_lag > 0))
-    return bad(why, fmt::format("--filter/--smooth: the motion filter follows one magnet; not with --magnets {}", magnets));
+    return bad(why, fmt::format("SessionOptions::motion: the motion filter follows one magnet; not with SessionOptions::magnets {}", magnets));
   if (num_sensors > wire::kMaxSensors)
-    return bad(why, fmt::format("--sensors {}: the wire format carries 1..{} sensors", num_sensors, wire::kMaxSensors));
-  if (!(speed > 0.0) || !std::isfinite(speed)) return bad(why, "--speed: must be a positive number (1: as recorded)");
-  if (!finite_at_least(frame_rate_hz, 0.0)) return bad(why, "--rate: must be a positive number of frames per second");
-  if (!finite_at_least(noise_model_ut, 0.0)) return bad(why, "--noise-model-uT: must be zero or a positive number");
-  if (!finite_at_least(max_chi2_dof, 0.0)) return bad(why, "--max-chi2: must be zero or a positive number");
-  if (!finite_at_least(max_duration_s, 0.0)) return bad(why, "--duration: must be zero or a positive number of seconds");
+    return bad(why, fmt::format("SessionOptions::num_sensors {}: the wire format carries 1..{} sensors", num_sensors, wire::kMaxSensors));
+  if (!(speed > 0.0) || !std::isfinite(speed)) return bad(why, "SessionOptions::speed: must be a positive number (1: as recorded)");
+  if (!finite_at_least(frame_rate_hz, 0.0)) return bad(why, "SessionOptions::frame_rate_hz: must be zero or a positive number of frames per second");
+  if (!finite_at_least(noise_model_ut, 0.0)) return bad(why, "SessionOptions::noise_model_ut: must be zero or a positive number");
+  if (!finite_at_least(max_chi2_dof, 0.0)) return bad(why, "SessionOptions::max_chi2_dof: must be zero or a positive number");
+  if (!finite_at_least(max_duration_s, 0.0)) return bad(why, "SessionOptions::max_duration_s: must be zero or a positive number of seconds");
   if (!finite_at_least(temperature_interval_s, 0.0))
-    return bad(why, "--temperature-interval: must be zero or a positive number of seconds");
-  if (std::isinf(temperature_c)) return bad(why, "--temperature: must be a finite number of degC");
+    return bad(why, "SessionOptions::temperature_interval_s: must be zero or a positive number of seconds");
+  if (std::isinf(temperature_c)) return bad(why, "SessionOptions::temperature_c: must be a finite number of degC");
   if (!finite_at_least(silence_warning_s, 0.0) || !finite_at_least(silence_timeout_s, 0.0))
-    return bad(why, "--timeout-ms / --silence-timeout: must be zero or a positive time");
+    return bad(why, "SessionOptions::silence_warning_s and SessionOptions::silence_timeout_s: must be zero or a positive time");
   if (read_bytes != 0 && (read_bytes < 64 || read_bytes > (std::size_t{64} << 20)))
-    return bad(why, "read_bytes must be 64 B .. 64 MiB (0: chosen by the source)");
-  if (!busy_poll && read_wait.count() <= 0) return bad(why, "a blocking read needs a positive read_wait");
+    return bad(why, "SessionOptions::read_bytes must be 64 B .. 64 MiB (0: chosen by the source)");
+  if (!busy_poll && read_wait.count() <= 0) return bad(why, "SessionOptions::read_wait: a blocking read (busy_poll false) needs a positive wait");
   return true;
 }
 
@@ -368,7 +368,7 @@ void Session::choose_array_and_calibration(const SessionOptions& o) {
     calibration_ = choose_calibration(o.calibration_file, source_, array_, &calibration_origin_, &nominal_);
   }
   if (calibration_.size() != array_.size())
-    throw Error(fmt::format("the calibration has {} sensors, the array {}; give the matching --array or --calibration",
+    throw Error(fmt::format("the calibration has {} sensors, the array {}; give the matching SessionOptions::array_file or SessionOptions::calibration_file",
                             calibration_.size(), array_.size()));
   check_rejected_calibration();
 }
@@ -434,7 +434,7 @@ void Session::make_stages(const SessionOptions& o) {
       // Noise model: the sensor noise (given, the simulation's, else the paper sensor's 0.15 uT) plus the
       // quantisation step (1 LSB, uniform: LSB / sqrt 12).
       const double lsb_t = 1e-6 / calibration_.lsb_per_ut;
-      const double noise_ut = o.noise_model_ut > 0.0 ? o.noise_model_ut : (o.simulation ? o.simulation->noise_ut : 0.15);
+      const double noise_ut = o.noise_model_ut > 0.0 ? o.noise_model_ut : (o.simulation ? o.simulation->noise_ut : defaults::kNoiseSigma * 1e6);
       tracker_options_.fit.noise_sigma = std::sqrt(std::pow(noise_ut * 1e-6, 2) + lsb_t * lsb_t / 12.0);
       tracker_options_.max_chi2_per_dof = o.max_chi2_dof;
       tracker_options_.fit.magnets = o.magnet_models;
@@ -449,7 +449,7 @@ void Session::make_stages(const SessionOptions& o) {
       // minima at close passes and drop magnets the data need (max_chi2_dof is for one magnet).
       if (!o.tracker) mo.tracker.max_chi2_per_dof = 0.0;
       mo.max_magnets = o.magnets;
-      if (!mo.IsValid(array_.size(), &why)) throw Error(fmt::format("--magnets {}: {}", o.magnets, why));
+      if (!mo.IsValid(array_.size(), &why)) throw Error(fmt::format("SessionOptions::magnets {}: {}", o.magnets, why));
       multi_ = std::make_unique<MultiTracker>(array_, mo);
     } else {
       tracker_ = std::make_unique<Tracker>(array_, tracker_options_);
@@ -783,8 +783,8 @@ std::optional<std::string> Session::no_frames_reason() const {
   std::string hint;
   const std::uint64_t run = counters_.reject_spacing;
   if (c.rejected_wrong_length > 0 && run >= 11 && (run - 5) % 6 == 0 && (run - 5) / 6 != decoder_->num_sensors())
-    hint = fmt::format("; its runs are {} bytes long, frames of K = {} sensors, but K = {} was expected (--array or "
-                       "--sensors)",
+    hint = fmt::format("; its runs are {} bytes long, frames of K = {} sensors, but K = {} was expected "
+                       "(SessionOptions::array_file or SessionOptions::num_sensors)",
                        run, (run - 5) / 6, decoder_->num_sensors());
   else
     hint = "; is it a stream of binary frames (docs/protocol.md)? a recording is read with rec:FILE";

@@ -67,7 +67,7 @@ Calibration check_ids(Calibration c, const SensorArray& array, const std::string
     bool found = false;
     for (std::size_t k = 0; k < c.size(); ++k) found = found || (c.ids.empty() ? static_cast<int>(k) : c.ids[k]) == s.id;
     if (!found)
-      throw Error(fmt::format("{} has no sensor with id {} of the array '{}'; give the matching --array or --calibration",
+      throw Error(fmt::format("{} has no sensor with id {} of the array '{}'; give the matching SessionOptions::array_file or SessionOptions::calibration_file",
                               what, s.id, array.name));
   }
   return c;
@@ -84,8 +84,8 @@ bool SourceOptions::IsValid(std::string* why) const {
     if (why != nullptr) *why = text;
     return false;
   };
-  if (!(rate_hz >= 0.0) || !std::isfinite(rate_hz)) return bad("rate_hz must be zero (unknown) or a positive number");
-  if (!(speed > 0.0) || !std::isfinite(speed)) return bad("speed must be a positive number");
+  if (!(rate_hz >= 0.0) || !std::isfinite(rate_hz)) return bad("SourceOptions::rate_hz must be zero (unknown) or a positive number");
+  if (!(speed > 0.0) || !std::isfinite(speed)) return bad("SourceOptions::speed must be a positive number");
   if (!transport.IsValid(why)) return false;
   return true;
 }
@@ -169,14 +169,14 @@ Source open_source(const std::string& spec, const SourceOptions& options) {
     if (is_device_spec(spec)) return open_device(spec, options);
     throw Error(fmt::format("'{}' is no file and no source this build opens; use rec:FILE (a recording), "
                             "file:FILE (raw bytes), - (stdin), a device (usb, usb:SERIAL, tty:/dev/ttyACM0, "
-                            "tcp:HOST:PORT, exec:CMD, sim; docs/devices.md), or --simulate (docs/cli.md, Sources)",
+                            "tcp:HOST:PORT, exec:CMD, sim; docs/devices.md), or a simulation (SessionOptions::simulation)",
                             spec));
   }
   FileSourceOptions fo = options.transport.file;
   fo.realtime = options.realtime;
   fo.speed = options.speed;
   if (options.realtime && !file_spec.starts_with("rec:")) {
-    if (!(options.rate_hz > 0.0)) throw Error("--realtime on a raw byte stream needs --rate HZ (the frames carry no times)");
+    if (!(options.rate_hz > 0.0)) throw Error("SourceOptions::realtime on a raw byte stream needs SourceOptions::rate_hz (the frames carry no times)");
     fo.frame_rate_hz = options.rate_hz;
   }
   Source s;
@@ -197,7 +197,7 @@ SensorArray load_array_file(const std::string& path) {
   try {
     return SensorArray::load(path);
   } catch (const Error& e) {
-    throw Error(fmt::format("--array: {}\n(the file format is described in docs/geometry.md; "
+    throw Error(fmt::format("SessionOptions::array_file: {}\n(the file format is described in docs/geometry.md; "
                             "examples/paper-3x5.json is an example)",
                             e.what()));
   }
@@ -214,7 +214,7 @@ SensorArray choose_array(const std::string& array_file, const Source& source, st
       *origin = "the recording";
       return a;
     } catch (const Error& e) {
-      throw Error(fmt::format("the recording's sensor geometry is invalid: {}; pass the array with --array FILE", e.what()));
+      throw Error(fmt::format("the recording's sensor geometry is invalid: {}; pass the array with SessionOptions::array_file", e.what()));
     }
   }
   *origin = "default";
@@ -226,7 +226,7 @@ Calibration choose_calibration(const std::string& calibration_file, const Source
   *nominal = false;
   if (calibration_file.starts_with("sim:")) {
     const auto seed = sim::simulated_device_seed("magtrack-sim seed " + calibration_file.substr(4));
-    if (!seed) throw Error(fmt::format("--calibration {}: sim:SEED takes a whole number", calibration_file));
+    if (!seed) throw Error(fmt::format("SessionOptions::calibration_file {}: sim:SEED takes a whole number", calibration_file));
     *origin = fmt::format("the simulated device's exact calibration (seed {}, --calibration sim:{})", *seed, *seed);
     return exact_for_seed(array, *seed);
   }
@@ -235,19 +235,19 @@ Calibration choose_calibration(const std::string& calibration_file, const Source
     try {
       c = load_calibration(calibration_file);
     } catch (const Error& e) {
-      throw Error(fmt::format("--calibration: {}\n(the format is in docs/calibration.md; magtrack-calibrate makes "
+      throw Error(fmt::format("SessionOptions::calibration_file: {}\n(the format is in docs/calibration.md; magtrack-calibrate makes "
                               "calibration files)",
                               e.what()));
     }
     *origin = "--calibration " + calibration_file;
-    return check_ids(std::move(c), array, "--calibration " + calibration_file);
+    return check_ids(std::move(c), array, "SessionOptions::calibration_file " + calibration_file);
   }
   if (source.recording != nullptr && !source.recording->calibration_json.empty()) {
     Calibration c;
     try {
       c = calibration_from_json(source.recording->calibration_json);
     } catch (const Error& e) {
-      throw Error(fmt::format("the recording's calibration is invalid: {}; give one with --calibration FILE", e.what()));
+      throw Error(fmt::format("the recording's calibration is invalid: {}; give one with SessionOptions::calibration_file", e.what()));
     }
     *origin = "the recording's";
     return check_ids(std::move(c), array, "the recording's calibration");
@@ -279,16 +279,16 @@ DecoderOptions device_decoder_options(const DeviceSensorMap& device, const Senso
     if ((arr & ~dev) != 0) what += fmt::format("; the device has no sensor {} of the array", sensor_ids(arr & ~dev));
     if ((dev & ~arr) != 0) what += fmt::format("; the array has no sensor {} of the device", sensor_ids(dev & ~arr));
     throw Error(fmt::format("the device's sensor map 0x{:02X} (sensors {}) is not the array '{}' (sensors {}){}: "
-                            "give --array (and --calibration) for the sensors the device has, or check its cabling "
+                            "give SessionOptions::array_file (and SessionOptions::calibration_file) for the sensors the device has, or check its cabling "
                             "('magtrack-cli info' shows the map)",
                             dev, sensor_ids(dev), array.name, sensor_ids(arr), what));
   }
   if (dev != cal)  // choose_calibration() matched it to the array; a calibration of other ids is refused too
     throw Error(fmt::format("the calibration covers sensors {}, the device has sensors {}: give the device's "
-                            "--calibration",
+                            "SessionOptions::calibration_file",
                             sensor_ids(cal), sensor_ids(dev)));
   if (frame_sensors != 0 && frame_sensors != k)
-    throw Error(fmt::format("--sensors {}: the device sends frames of K = {} (map 0x{:02X})", frame_sensors, k, dev));
+    throw Error(fmt::format("SessionOptions::num_sensors {}: the device sends frames of K = {} (map 0x{:02X})", frame_sensors, k, dev));
   DecoderOptions o;
   o.num_sensors = k;
   o.sensor_map = dev;

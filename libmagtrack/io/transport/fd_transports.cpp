@@ -384,8 +384,8 @@ std::string find_fw_sim(const std::string& configured) {
   }
   std::string where;
   for (const auto& p : looked) where += " " + p.string() + ",";
-  throw Error(fmt::format("sim: magtrack-fw-sim not found (looked at{} and on PATH): build it with "
-                          "'cmake --build build/default --target magtrack-fw-sim', or set MAGTRACK_FW_SIM",
+  throw Error(fmt::format("sim: magtrack-fw-sim not found (looked at{} and on PATH): it is built and installed with "
+                          "the tools; put it on PATH, or set MAGTRACK_FW_SIM to the program",
                           where));
 }
 

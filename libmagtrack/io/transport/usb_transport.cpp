@@ -196,8 +196,8 @@ class UsbTransport final : public Transport {
     const std::string id = hex_id(vid_, pid_);
     if (usable.empty()) {
       if (open_error == LIBUSB_ERROR_ACCESS)
-        throw Error(fmt::format("usb {}: permission denied: install packaging/udev/70-magtrack.rules "
-                                "(cmake --install puts it in lib/udev/rules.d) and re-plug, or run as root",
+        throw Error(fmt::format("usb {}: permission denied: install the udev rule 70-magtrack.rules (installed with "
+                                "the library in lib/udev/rules.d; copy it to /etc/udev/rules.d) and re-plug, or run as root",
                                 id));
       if (!serial.empty() && !found.empty())
         throw Error(fmt::format("usb {}: no device with serial {} (magtrack-cli list shows the attached ones)", id,

@@ -136,7 +136,7 @@ struct MAGTRACK_EXPORT CalibrationOptions {
   std::function<void(const CalibrationProgress&)> progress;
 
   // False (and a message in *error, when given) for a value out of range or not finite.
-  bool IsValid(std::string* error) const;
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // One sensor's calibration and quality.

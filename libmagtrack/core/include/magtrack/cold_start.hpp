@@ -68,7 +68,7 @@ class MAGTRACK_EXPORT ColdStart {
   const TrackerOptions& options() const;
 
  private:
-  struct Impl;
+  struct MAGTRACK_HIDDEN Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -6,6 +6,7 @@
 #pragma once
 
 // base: errors, files, the sensor array
+#include "magtrack/defaults.hpp"          // the noise and frame rate everything starts from
 #include "magtrack/error.hpp"             // magtrack::Error
 #include "magtrack/export.hpp"            // MAGTRACK_EXPORT
 #include "magtrack/field_frame.hpp"       // calibrated field of one frame

@@ -30,6 +30,7 @@
 // small vectors per iteration.
 #pragma once
 
+#include "magtrack/defaults.hpp"
 #include "magtrack/export.hpp"
 #include "magtrack/types.hpp"
 
@@ -71,7 +72,7 @@ struct MAGTRACK_EXPORT DipoleFitOptions {
   double background_magnitude = 0.0;                               // T, for kKnownMagnitude
   Eigen::Vector3d background_vector = Eigen::Vector3d::Zero();     // T, for kFixed
 
-  double noise_sigma = 0.15e-6;            // T per axis, every sensor (the synthetic default)
+  double noise_sigma = defaults::kNoiseSigma;  // T per axis, every sensor (the synthetic default)
   std::vector<double> sensor_noise_sigma;  // T per axis per sensor; empty: noise_sigma for all
   std::vector<double> sensor_weight;       // extra weight per sensor (>= 0); empty: all 1
   std::vector<int> excluded_sensor_ids;    // sensors never used
@@ -100,7 +101,7 @@ struct MAGTRACK_EXPORT DipoleFitOptions {
   bool compute_covariance = true;
 
   // True when the options are usable with an array of `sensors` sensors; otherwise *error says why.
-  bool IsValid(std::size_t sensors, std::string* error) const;
+  bool IsValid(std::size_t sensors, std::string* error = nullptr) const;
   int num_parameters() const;
 };
 
@@ -179,7 +180,7 @@ class MAGTRACK_EXPORT DipoleFit {
   const DipoleFitOptions& options() const;
 
  private:
-  struct Impl;
+  struct MAGTRACK_HIDDEN Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -9,8 +9,10 @@
 
 #include "magtrack/export.hpp"
 
+#include <span>
 #include <stdexcept>
 #include <string>
+#include <string_view>
 
 namespace magtrack {
 
@@ -26,5 +28,16 @@ class MAGTRACK_EXPORT Error : public std::runtime_error {
  private:
   ErrorKind kind_;
 };
+
+// The library's messages name an option by its field ("SessionOptions::frame_rate_hz must be ..."), never
+// by a command-line flag; a front end that calls the option otherwise (the CLI's --rate, a Python
+// keyword) renames the fields in the messages it shows.
+struct OptionName {
+  std::string_view field;  // as the messages write it: "SessionOptions::frame_rate_hz"
+  std::string_view name;   // what the front end calls it: "--rate"
+};
+// `message` with every whole occurrence of a field of `names` (not followed by more of an identifier)
+// replaced by its name; the first entry for a field wins.
+MAGTRACK_EXPORT std::string name_options(std::string_view message, std::span<const OptionName> names);
 
 }  // namespace magtrack

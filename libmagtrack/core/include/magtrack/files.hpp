@@ -51,7 +51,7 @@ enum class Overwrite { kRefuse, kReplace };
 
 // Writes a whole file: the bytes go to a new temporary file in the target's folder (created with O_EXCL,
 // so a planted file or link there is never written through), then it is renamed over the path. With
-// kRefuse an existing path is an error naming --force and nothing is written.
+// kRefuse an existing path is an error naming Overwrite::kReplace and nothing is written.
 MAGTRACK_EXPORT void write_file_atomically(const std::filesystem::path& path, std::string_view bytes,
                                            Overwrite overwrite);
 

@@ -103,7 +103,8 @@ class MAGTRACK_EXPORT FrameDecoder {
   explicit FrameDecoder(DecoderOptions options = {});
 
   // Decodes `bytes`, calling `sink` for every frame, gap and rejection completed by them. Frames whose
-  // terminator is in `bytes` get receive_time_ns.
+  // terminator is in `bytes` get receive_time_ns. Throws nothing of its own; what the sink throws passes
+  // through (so not noexcept: a collecting sink may run out of memory).
   void feed(std::span<const std::uint8_t> bytes, FrameSink& sink, std::uint64_t receive_time_ns = 0);
 
   // The same with callables: on_frame(const RawFrame&), on_gap(const SequenceGap&).

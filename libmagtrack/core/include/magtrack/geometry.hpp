@@ -33,8 +33,10 @@ class MAGTRACK_EXPORT SensorArray {
   // Index of the sensor with this id, or -1.
   int index_of(int id) const;
 
-  // Throws magtrack::Error naming the offending field: fewer than 3 sensors, duplicate or negative ids,
-  // non-finite numbers, sensors closer than 0.1 mm to each other, orientation not a rotation.
+  // False, with *error naming the offending field, for fewer than 3 sensors, duplicate or negative ids,
+  // non-finite numbers, sensors closer than 0.1 mm to each other, an orientation that is not a rotation.
+  bool IsValid(std::string* error = nullptr) const;
+  // The same as a magtrack::Error (what the loaders and the fits' constructors throw).
   void validate() const;
 
   // JSON file (format in docs/geometry.md). Loading validates; errors name the field, e.g.

@@ -53,7 +53,7 @@ struct MAGTRACK_EXPORT MagnetModel {
   bool finite() const { return shape == Shape::kCylinder; }
   // True when `point` (m, relative to the magnet's centre, axis `axis`, unit) is inside the magnet.
   bool contains(const Eigen::Vector3d& point, const Eigen::Vector3d& axis) const;
-  bool IsValid(std::string* error) const;
+  bool IsValid(std::string* error = nullptr) const;
   // "dipole", "sphere", "sphere:D_mm", "cylinder:D_mm,H_mm" (the parse_magnet_model syntax).
   std::string describe() const;
 };

@@ -80,7 +80,7 @@ struct MAGTRACK_EXPORT MotionFilterOptions {
 
   double position_noise_or_default() const;
   double direction_noise_or_default() const;
-  bool IsValid(std::string* error) const;
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // The filter's (or smoother's) estimate of one frame.
@@ -141,7 +141,7 @@ class MAGTRACK_EXPORT MotionFilter {
   const MotionFilterOptions& options() const;
 
  private:
-  struct Impl;
+  struct MAGTRACK_HIDDEN Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -76,7 +76,7 @@ struct MAGTRACK_EXPORT MultiTrackerOptions {
   double match_direction_scale = 0.5;
   double free_slot_cost = 9.0;
 
-  bool IsValid(std::size_t sensors, std::string* error) const;
+  bool IsValid(std::size_t sensors, std::string* error = nullptr) const;
 };
 
 // One identity's outcome in a frame.
@@ -147,7 +147,7 @@ class MAGTRACK_EXPORT MultiTracker {
   double chi2_per_dof_threshold(int dof) const;
 
  private:
-  struct Impl;
+  struct MAGTRACK_HIDDEN Impl;
   std::unique_ptr<Impl> impl_;
 };
 

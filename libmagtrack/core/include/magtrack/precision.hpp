@@ -78,7 +78,7 @@ struct MAGTRACK_EXPORT PrecisionMapOptions {
   DipoleFitOptions fit_options() const;
 
   // True when usable (array-independent checks); otherwise *error says why.
-  bool IsValid(std::string* error) const;
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // Cramer-Rao 1-sigma figures at one point for one moment direction, or combined over directions.

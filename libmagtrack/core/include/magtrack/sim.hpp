@@ -13,6 +13,7 @@
 // (lower-triangular). Hence B = R T (V - O) recovers the field exactly up to noise and quantisation.
 #pragma once
 
+#include "magtrack/defaults.hpp"
 #include "magtrack/export.hpp"
 
 #include <Eigen/Core>
@@ -66,7 +67,7 @@ inline constexpr double kReferenceTemperatureC = 25.0;  // where offsets/gains a
 inline constexpr double kGainTempco = 0.023e-2;         // 1/degC (0.023 %/degC)
 inline constexpr double kOffsetTempco = 27e-9;          // T/degC
 inline constexpr double kTypicalOffset = 300e-9;        // T
-inline constexpr double kDefaultNoiseSigma = 0.15e-6;   // T per axis
+inline constexpr double kDefaultNoiseSigma = defaults::kNoiseSigma;  // T per axis (defaults.hpp)
 
 // ---------------------------------------------------------------------------------------------------
 // One sensor's departures from ideal. All angles in radians.
@@ -328,7 +329,8 @@ MAGTRACK_EXPORT RawFrame to_raw_frame(const SyntheticFrame& frame, const SensorA
 // Frames at a fixed rate: frame i is the scene at t0 + i / rate_hz, noise from Rng(seed).
 class MAGTRACK_EXPORT SyntheticStream {
  public:
-  SyntheticStream(SyntheticArray array, Scene scene, std::uint64_t seed, double rate_hz = 100.0, double t0 = 0.0);
+  SyntheticStream(SyntheticArray array, Scene scene, std::uint64_t seed, double rate_hz = defaults::kFrameRateHz,
+                  double t0 = 0.0);
   SyntheticFrame next();
   std::uint64_t sequence() const { return sequence_; }
   const SyntheticArray& array() const { return array_; }

@@ -97,9 +97,9 @@ struct MAGTRACK_EXPORT TrackerOptions {
   MotionFilterOptions motion;
 
   // Tracker-specific fields and the array-independent parts of `fit`; *error says what is wrong.
-  bool IsValid(std::string* error) const;
+  bool IsValid(std::string* error = nullptr) const;
   // Everything, for an array of `sensors` sensors.
-  bool IsValid(std::size_t sensors, std::string* error) const;
+  bool IsValid(std::size_t sensors, std::string* error = nullptr) const;
 };
 
 
@@ -164,7 +164,7 @@ class MAGTRACK_EXPORT Tracker {
   const SensorArray& array() const;
 
  private:
-  struct Impl;
+  struct MAGTRACK_HIDDEN Impl;
   std::unique_ptr<Impl> impl_;
 };
 

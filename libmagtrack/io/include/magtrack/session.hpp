@@ -28,6 +28,7 @@
 // latency, the caches stay warm, but it burns a core (docs/cli.md, Speed).
 #pragma once
 
+#include "magtrack/defaults.hpp"
 #include "magtrack/export.hpp"
 
 #include <array>
@@ -59,8 +60,8 @@ namespace magtrack {
 struct MAGTRACK_EXPORT SimulationOptions {
   std::string scene = "circle";     // sim::scene_names(): circle, static, zsweep, rotating, fast-circle, two-magnets, three-magnets
   std::uint64_t seed = 1;           // sensor errors, noise and chunking
-  double noise_ut = 0.15;           // white noise per axis, uT
-  double rate_hz = 100.0;           // frame rate
+  double noise_ut = defaults::kNoiseSigma * 1e6;  // white noise per axis, uT
+  double rate_hz = defaults::kFrameRateHz;        // frame rate
   double corrupt = 0.0;             // probability per frame of one flipped bit on the wire
   // The board's temperature, degC (NaN: the simulator's reference temperature). The array runs at it
   // (its sensor errors drift) while its calibration stays the one taken at the reference temperature
