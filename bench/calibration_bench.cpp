@@ -4,6 +4,7 @@
 #include <benchmark/benchmark.h>
 #include <magtrack/calibration.hpp>
 #include <magtrack/sim.hpp>
+#include <magtrack/sim_device.hpp>
 
 #include <Eigen/Geometry>
 
@@ -14,17 +15,7 @@ using namespace magtrack;
 
 CalibrationSet synthetic_set(std::size_t n, std::uint64_t seed) {
   const sim::SyntheticArray a = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), seed);
-  sim::Rng rng(seed + 1);
-  CalibrationSet set(a.size());
-  set.lsb_per_ut = a.lsb_per_tesla() * 1e-6;
-  for (std::size_t i = 0; i < n; ++i) {
-    const Eigen::Quaterniond q = Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized();
-    sim::SceneState state;
-    state.background = q.toRotationMatrix().transpose() * sim::kDefaultEarthField;
-    const sim::SyntheticFrame f = a.sample(state, rng, i);
-    set.add(f.counts, f.saturated);
-  }
-  return set;
+  return sim::attitude_calibration_set(a, n, seed + 1);
 }
 
 void run(benchmark::State& st, CalibrationOptions o) {

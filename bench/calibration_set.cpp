@@ -22,6 +22,7 @@
 #include "magtrack/calibration.hpp"
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/sim.hpp"
+#include "magtrack/sim_device.hpp"
 
 namespace {
 
@@ -62,17 +63,7 @@ int main(int argc, char** argv) {
   eo.non_orthogonality_max = 3.0 * kDeg;
   eo.mounting_max = 3.0 * kDeg;
   const sim::SyntheticArray a = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), seed, eo);
-  sim::Rng rng(seed * 7 + 1);
-  CalibrationSet set(a.size());
-  set.lsb_per_ut = a.lsb_per_tesla() * 1e-6;
-  for (std::size_t i = 0; i < readings; ++i) {
-    const Eigen::Matrix3d q =
-        Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized().toRotationMatrix();
-    sim::SceneState state;
-    state.background = q.transpose() * sim::kDefaultEarthField;
-    const sim::SyntheticFrame f = a.sample(state, rng, i);
-    set.add(f.counts, f.saturated);
-  }
+  const CalibrationSet set = sim::attitude_calibration_set(a, readings, seed * 7 + 1);
   const double b0_ut = sim::kDefaultEarthField.norm() * 1e6;
 
   std::ofstream(dir + "/counts.csv") << to_calibration_csv(set);

@@ -33,7 +33,8 @@ set(_fuzz_flags -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefi
 # magtrack_add_fuzzer(<name> <corpus dir> <sources...>): <name>.cpp defines LLVMFuzzerTestOneInput.
 function(magtrack_add_fuzzer name corpus)
   add_executable(${name} ${name}.cpp ${ARGN})
-  target_include_directories(${name} PRIVATE "${MAGTRACK_ROOT}/libmagtrack/core/include" "${MAGTRACK_ROOT}/libmagtrack/io/include")
+  target_include_directories(${name} PRIVATE "${MAGTRACK_ROOT}/libmagtrack/core/include" "${MAGTRACK_ROOT}/libmagtrack/io/include"
+    "${MAGTRACK_ROOT}/libmagtrack/io")
   target_compile_features(${name} PRIVATE cxx_std_20)
   target_compile_options(${name} PRIVATE ${_fuzz_flags} -g -O1)
   target_link_options(${name} PRIVATE ${_fuzz_flags})

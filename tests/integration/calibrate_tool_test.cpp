@@ -18,12 +18,12 @@
 #include <string>
 #include <vector>
 
+#include <magtrack/sim_device.hpp>
 #include "magtrack/cal_image.hpp"
 #include "magtrack/calibration.hpp"
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
-#include "calibration_sets.hpp"
 #include "cli_run.hpp"
 
 namespace magtrack {
@@ -60,7 +60,7 @@ constexpr double kB0Ut = 46.5188;  // |kDefaultEarthField| in uT, what --field-u
 // The paper's array with random sensor errors, turned to n random attitudes in the default earth field.
 CalibrationSet record(std::size_t n, std::uint64_t seed) {
   const sim::SyntheticArray array = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), seed);
-  CalibrationSet set = testing::random_attitude_set(array, n, seed + 100, 21.5);
+  CalibrationSet set = sim::attitude_calibration_set(array, n, seed + 100, 21.5);
   set.ids = {0, 1, 2, 3, 4, 5, 6, 7};
   return set;
 }
@@ -205,7 +205,7 @@ TEST_F(CalibrateTool, QualityGateRejectsAStuckAxisAndWritesOnlyWithForce) {
 // and says what to do; --accept-imprecise accepts it with the warning; the report maps the coverage.
 TEST_F(CalibrateTool, UpperHemisphereIsRejectedWithAdviceAndAcceptedOnlyWhenAsked) {
   const sim::SyntheticArray array = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), 6);
-  CalibrationSet set = testing::upper_hemisphere_set(array, 2000, 106);
+  CalibrationSet set = sim::attitude_calibration_set(array, 2000, 106, array.temperature_c, sim::AttitudeCoverage::kUpperHemisphere);
   set.ids = {0, 1, 2, 3, 4, 5, 6, 7};
   write_bytes(dir / "half.bin", make_calibration_image(set));
   SensorArray::paper_3_plus_5().save(dir / "array.json");
@@ -234,9 +234,9 @@ TEST_F(CalibrateTool, UpperHemisphereIsRejectedWithAdviceAndAcceptedOnlyWhenAske
 TEST_F(CalibrateTool, SeveralTemperaturesGiveACompensatedCalibration) {
   sim::SyntheticArray array = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), 7);
   array.temperature_c = 15.0;
-  CalibrationSet cold = testing::random_attitude_set(array, 1500, 201, 15.0);
+  CalibrationSet cold = sim::attitude_calibration_set(array, 1500, 201, 15.0);
   array.temperature_c = 35.0;
-  CalibrationSet warm = testing::random_attitude_set(array, 1500, 202, 35.0);
+  CalibrationSet warm = sim::attitude_calibration_set(array, 1500, 202, 35.0);
   cold.ids = warm.ids = {0, 1, 2, 3, 4, 5, 6, 7};
   write_bytes(dir / "cold.bin", make_calibration_image(cold));
   write_bytes(dir / "warm.csv", to_calibration_csv(warm));  // "# temperature_c: 35" first

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "magtrack/sim.hpp"
+#include "magtrack/sim_device.hpp"
 
 namespace magtrack {
 namespace {
@@ -38,17 +39,7 @@ TEST(CalibrationAccuracy, ManyDevicesMeetTheBounds) {
     eo.mounting_max = 3.0 * kDeg;
     const auto seed = static_cast<std::uint64_t>(1000 + d);
     const sim::SyntheticArray a = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), seed, eo);
-    sim::Rng rng(seed * 7 + 1);
-    CalibrationSet set(a.size());
-    set.lsb_per_ut = a.lsb_per_tesla() * 1e-6;
-    for (std::size_t i = 0; i < 2000; ++i) {
-      const Eigen::Matrix3d q =
-          Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized().toRotationMatrix();
-      sim::SceneState state;
-      state.background = q.transpose() * sim::kDefaultEarthField;
-      const sim::SyntheticFrame f = a.sample(state, rng, i);
-      set.add(f.counts, f.saturated);
-    }
+    const CalibrationSet set = sim::attitude_calibration_set(a, 2000, seed * 7 + 1);
     CalibrationOptions o;
     o.field_magnitude_ut = sim::kDefaultEarthField.norm() * 1e6;
     const Calibration cal = calibrate(set, o);

@@ -4,6 +4,7 @@
 // the bench mistake of turning the board through the upper hemisphere only; the precision gate rejects
 // the latter and passes the former. K = 8 (the paper's array), N = 2000, noise 0.15 uT, non-orthogonality
 // and mounting rotations up to 3 deg, B0 given.
+#include <magtrack/sim_device.hpp>
 #include "magtrack/calibration.hpp"
 
 #include <gtest/gtest.h>
@@ -18,7 +19,6 @@
 #include <string>
 #include <vector>
 
-#include "calibration_sets.hpp"
 #include "magtrack/sim.hpp"
 
 namespace magtrack {
@@ -102,7 +102,7 @@ TEST(CalibrationPrecision, FullSphereSigmasPredictTheErrorsAndPassTheGate) {
   Scores s;
   for (int d = 0; d < kDevices; ++d) {
     const sim::SyntheticArray a = device(d);
-    const Calibration cal = calibrate(testing::random_attitude_set(a, 2000, 7 * static_cast<std::uint64_t>(d) + 1,
+    const Calibration cal = calibrate(sim::attitude_calibration_set(a, 2000, 7 * static_cast<std::uint64_t>(d) + 1,
                                                                    a.temperature_c),
                                       known_field());
     ASSERT_TRUE(cal.accepted) << "device " << d << "\n" << cal.summary;
@@ -117,7 +117,7 @@ TEST(CalibrationPrecision, UpperHemisphereSigmasPredictTheErrorsAndTheGateReject
   int rejected = 0, advised = 0;
   for (int d = 0; d < kDevices; ++d) {
     const sim::SyntheticArray a = device(d);
-    const CalibrationSet set = testing::upper_hemisphere_set(a, 2000, 7 * static_cast<std::uint64_t>(d) + 2);
+    const CalibrationSet set = sim::attitude_calibration_set(a, 2000, 7 * static_cast<std::uint64_t>(d) + 2, a.temperature_c, sim::AttitudeCoverage::kUpperHemisphere);
     const Calibration cal = calibrate(set, known_field());
     bool poorly = false;
     for (const auto& r : cal.reasons) poorly = poorly || r.find("poorly determined") != std::string::npos;

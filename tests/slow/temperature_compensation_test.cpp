@@ -12,7 +12,6 @@
 #include <cstdio>
 #include <optional>
 
-#include "calibration_sets.hpp"
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/session.hpp"
 #include "magtrack/sim.hpp"
@@ -46,7 +45,7 @@ double ratio_to_bound(double temperature_c, const std::optional<Calibration>& ca
 CalibrationSet acquisition(double temperature_c, std::uint64_t rng_seed) {
   sim::SyntheticArray a = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), kSeed);
   a.temperature_c = temperature_c;
-  CalibrationSet set = testing::random_attitude_set(a, kReadings, rng_seed, temperature_c);
+  CalibrationSet set = sim::attitude_calibration_set(a, kReadings, rng_seed, temperature_c);
   for (const auto& s : a.geometry.sensors) set.ids.push_back(s.id);
   return set;
 }

@@ -1,6 +1,7 @@
 // Calibration files: the EEPROM image (shared layout and CRC, every corruption the reader must name), the
 // raw-count CSV, the JSON calibration file (exact round trip, every malformed field named), the geometry
 // matching of options_for_array, and the temperature alert.
+#include <magtrack/sim_device.hpp>
 #include "magtrack/calibration_file.hpp"
 
 #include <gtest/gtest.h>
@@ -20,7 +21,6 @@
 #include "magtrack/error.hpp"
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
-#include "calibration_sets.hpp"
 #include "expect_error.hpp"
 
 namespace magtrack {
@@ -31,7 +31,7 @@ using nlohmann::json;
 // A synthetic calibration recording: the paper's array with random sensor errors, turned to n random
 // attitudes in the default earth field.
 CalibrationSet record(std::size_t n, std::uint64_t seed, const sim::SyntheticArray& array) {
-  return testing::random_attitude_set(array, n, seed, 23.4);
+  return sim::attitude_calibration_set(array, n, seed, 23.4);
 }
 
 sim::SyntheticArray device() { return sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), 5); }

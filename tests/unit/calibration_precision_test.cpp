@@ -2,6 +2,7 @@
 // parameter, the precision gate and its advice, calibrate_over_temperature and apply() at a temperature.
 // The statistical check of the sigmas over many devices is tests/slow/calibration_precision_test.cpp;
 // tracking with a compensated calibration, tests/slow/temperature_compensation_test.cpp.
+#include <magtrack/sim_device.hpp>
 #include "magtrack/calibration.hpp"
 
 #include <gtest/gtest.h>
@@ -11,7 +12,6 @@
 #include <string>
 #include <vector>
 
-#include "calibration_sets.hpp"
 #include "expect_error.hpp"
 #include "magtrack/calibration_file.hpp"
 #include "magtrack/error.hpp"
@@ -42,7 +42,7 @@ using testing::expect_error;
 
 TEST(CalibrationPrecision, FullSphereReportsSigmasWithinTheGateAndNoAdvice) {
   const sim::SyntheticArray a = device();
-  const Calibration cal = calibrate(testing::random_attitude_set(a, 1000, 3, 25.0), known_field());
+  const Calibration cal = calibrate(sim::attitude_calibration_set(a, 1000, 3, 25.0), known_field());
   ASSERT_TRUE(cal.accepted) << cal.summary;
   EXPECT_TRUE(cal.guidance.empty()) << cal.summary;
   const CalibrationOptions gate;
@@ -66,7 +66,7 @@ TEST(CalibrationPrecision, FullSphereReportsSigmasWithinTheGateAndNoAdvice) {
 
 TEST(CalibrationPrecision, UpperHemisphereIsRejectedWithActionableAdvice) {
   const sim::SyntheticArray a = device();
-  const CalibrationSet set = testing::upper_hemisphere_set(a, 2000, 4);
+  const CalibrationSet set = sim::attitude_calibration_set(a, 2000, 4, a.temperature_c, sim::AttitudeCoverage::kUpperHemisphere);
   const Calibration cal = calibrate(set, known_field());
   EXPECT_FALSE(cal.accepted) << cal.summary;
   EXPECT_TRUE(any_contains(cal.reasons, "offset poorly determined: sigma")) << cal.summary;
@@ -87,7 +87,7 @@ TEST(CalibrationPrecision, UpperHemisphereIsRejectedWithActionableAdvice) {
 
 TEST(CalibrationPrecision, CoverageMapCountsEveryUnsaturatedReading) {
   const sim::SyntheticArray a = device();
-  const CalibrationSet full = testing::random_attitude_set(a, 800, 5, 25.0);
+  const CalibrationSet full = sim::attitude_calibration_set(a, 800, 5, 25.0);
   const Calibration cal = calibrate(full, known_field());
   const CoverageMap map = coverage_map(cal, full, 2, 10);
   ASSERT_EQ(map.counts.size(), 200u);
@@ -95,7 +95,7 @@ TEST(CalibrationPrecision, CoverageMapCountsEveryUnsaturatedReading) {
   for (auto c : map.counts) total += c;
   EXPECT_EQ(total, cal.sensors[2].samples);
   // The upper hemisphere leaves the cells of a field along +z (board z down) empty.
-  const CalibrationSet half = testing::upper_hemisphere_set(a, 800, 6);
+  const CalibrationSet half = sim::attitude_calibration_set(a, 800, 6, a.temperature_c, sim::AttitudeCoverage::kUpperHemisphere);
   const CoverageMap hmap = coverage_map(cal, half, 2, 10);
   for (int j = 0; j < 20; ++j) empty_upper += hmap.at(9, j) == 0 ? 1u : 0u;
   EXPECT_EQ(empty_upper, 20u);
@@ -118,8 +118,8 @@ TEST(CalibrationPrecision, OptionsRefuseBadPrecisionBounds) {
 class Compensation : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    std::vector<CalibrationSet> sets{testing::random_attitude_set(device(15.0), 1500, 7, 15.0),
-                                     testing::random_attitude_set(device(35.0), 1500, 8, 35.0)};
+    std::vector<CalibrationSet> sets{sim::attitude_calibration_set(device(15.0), 1500, 7, 15.0),
+                                     sim::attitude_calibration_set(device(35.0), 1500, 8, 35.0)};
     cal_ = new Calibration(calibrate_over_temperature(sets, known_field()));
   }
   static void TearDownTestSuite() { delete cal_; }
@@ -200,15 +200,15 @@ TEST_F(Compensation, FileRoundTripKeepsTheDrift) {
 
 TEST(CompensationInput, BadSetsAreRefusedWithTheReason) {
   const sim::SyntheticArray a = device();
-  const CalibrationSet warm = testing::random_attitude_set(a, 300, 1, 30.0);
-  CalibrationSet unknown = testing::random_attitude_set(a, 300, 2, 20.0);
+  const CalibrationSet warm = sim::attitude_calibration_set(a, 300, 1, 30.0);
+  CalibrationSet unknown = sim::attitude_calibration_set(a, 300, 2, 20.0);
   unknown.temperature_c = std::numeric_limits<double>::quiet_NaN();
   expect_error([] { (void)calibrate_over_temperature({}); }, "no calibration sets");
   expect_error([&] { (void)calibrate_over_temperature(std::vector<CalibrationSet>{warm, unknown}); },
                "calibration set 1: its temperature is unknown");
   expect_error([&] { (void)calibrate_over_temperature(std::vector<CalibrationSet>{warm, warm}); },
                "span less than 2 C");
-  CalibrationSet other = testing::random_attitude_set(a, 300, 3, 10.0);
+  CalibrationSet other = sim::attitude_calibration_set(a, 300, 3, 10.0);
   other.lsb_per_ut = 13.2;
   expect_error([&] { (void)calibrate_over_temperature(std::vector<CalibrationSet>{warm, other}); },
                "calibration set 1: another range than set 0");

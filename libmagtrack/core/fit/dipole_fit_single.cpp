@@ -32,16 +32,6 @@ namespace {
 using Vec3 = Eigen::Vector3d;
 using Mat3 = Eigen::Matrix3d;
 
-// The per-sensor loops are also compiled for AVX2 + FMA (4 sensors per instruction instead of SSE2's
-// 2), chosen at load time on CPUs that have it. Not under the sanitizers (their runtime starts after
-// ifunc resolvers run).
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__) && \
-    !defined(MAGTRACK_NO_TARGET_CLONES)
-#define MAGTRACK_SENSOR_LOOP __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define MAGTRACK_SENSOR_LOOP
-#endif
-
 // Inverse of a symmetric positive definite 3x3 matrix by cofactors: one division, the rest independent
 // products (the Cholesky's three dependent square roots and divisions are its latency). The pivots
 // of its LDL^T (leading minors' ratios) are kept for rank tests.

@@ -13,6 +13,16 @@
 #include <cmath>
 #include <vector>
 
+// The solvers' per-sensor loops are also compiled for AVX2 + FMA (4 sensors per instruction instead of
+// SSE2's 2), chosen at load time on CPUs that have it. Not under the sanitizers (their runtime starts after
+// ifunc resolvers run).
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__) && \
+    !defined(MAGTRACK_NO_TARGET_CLONES)
+#define MAGTRACK_SENSOR_LOOP __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define MAGTRACK_SENSOR_LOOP
+#endif
+
 namespace magtrack::fit_detail {
 
 // A dipole's geometry at every active sensor: d = sensor - magnet (mm), 1/r^2, cr3 = c/r^3, c5 = 3c/r^5.

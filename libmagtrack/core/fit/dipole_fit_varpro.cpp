@@ -40,15 +40,6 @@ namespace {
 using Vec3 = Eigen::Vector3d;
 using Mat3 = Eigen::Matrix3d;
 
-// The per-sensor loops are also compiled for AVX2 + FMA, chosen at load time on CPUs that have it (as in
-// dipole_fit_single.cpp). Not under the sanitizers (their runtime starts after ifunc resolvers run).
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__) && \
-    !defined(MAGTRACK_NO_TARGET_CLONES)
-#define MAGTRACK_MULTI_SENSOR_LOOP __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define MAGTRACK_MULTI_SENSOR_LOOP
-#endif
-
 // Column operations for the small dense algebra below, on column-major fixed-size storage: every step is
 // an update of a whole column, y += a x, which the compiler vectorises as it stands (a dot product
 // would need reassociation), with the length a compile-time constant.
@@ -100,7 +91,7 @@ struct Geometry : DipoleGeometryArrays {
 
 // Geometry of the dipole at (px, py, pz) into g, its field per unit moment M (g.m) and its diagonal
 // linear-stage sums (fit_detail::linear_sums): G_jj = S_mm + tmm I, G_Bj = S_mb - tmb I, h_j = sum w^2 M b.
-MAGTRACK_MULTI_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geometry& g, double px, double py, double pz,
+MAGTRACK_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geometry& g, double px, double py, double pz,
                                                    double* out) {
   const SensorInputs in = a.inputs();
   double *m0 = g.m[0], *m1 = g.m[1], *m2 = g.m[2], *m3 = g.m[3], *m4 = g.m[4], *m5 = g.m[5];
@@ -130,7 +121,7 @@ MAGTRACK_MULTI_SENSOR_LOOP void dipole_linear_sums(const Sensors& a, const Geome
   } while (false)
 
 // sum w^2 M_j M_l (row-major 3x3) from the two dipoles' M arrays.
-MAGTRACK_MULTI_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometry& gj, const Geometry& gl,
+MAGTRACK_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometry& gj, const Geometry& gl,
                                                  double* out) {
   double s00 = 0, s01 = 0, s02 = 0, s10 = 0, s11 = 0, s12 = 0, s20 = 0, s21 = 0, s22 = 0;
   const int n = a.n;
@@ -149,7 +140,7 @@ MAGTRACK_MULTI_SENSOR_LOOP void pair_linear_sums(const Sensors& a, const Geometr
 
 // e_k = sum_j M_kj m_j + B0 - b_k into ex/ey/ez; *total = sum w^2 |e|^2, *plain = sum |e|^2.
 template <int N>
-MAGTRACK_MULTI_SENSOR_LOOP void multi_residual_sums(const Sensors& a,
+MAGTRACK_SENSOR_LOOP void multi_residual_sums(const Sensors& a,
                                                     const std::array<Geometry, static_cast<std::size_t>(N)>& g,
                                                     const double* theta, const double* b0, double* ex, double* ey,
                                                     double* ez, double* total_out, double* plain_out) {
@@ -182,7 +173,7 @@ MAGTRACK_MULTI_SENSOR_LOOP void multi_residual_sums(const Sensors& a,
 
 // One dipole's diagonal Jacobian-stage sums at its moment m (fit_detail::jacobian_sums, with e the
 // residual of all dipoles), and its c5 Q (g.q; -dB/dp = c5 Q) for the pair sums.
-MAGTRACK_MULTI_SENSOR_LOOP void dipole_jacobian_sums(const Sensors& a, const Geometry& g, const double* ea,
+MAGTRACK_SENSOR_LOOP void dipole_jacobian_sums(const Sensors& a, const Geometry& g, const double* ea,
                                                      const double* mv, double* out) {
   const int n = a.n;
   const double mx = mv[0], my = mv[1], mz = mv[2];
@@ -204,7 +195,7 @@ MAGTRACK_MULTI_SENSOR_LOOP void dipole_jacobian_sums(const Sensors& a, const Geo
 //   out[0..8]   = sum w^2 D_i^T D_j = sum w^2 (c5i Q_i)(c5j Q_j)     (Hpp_ij)
 //   out[9..17]  = sum w^2 D_i^T M_j = -sum w^2 (c5i Q_i) M_j         (Hpl_ij)
 //   out[18..26] = sum w^2 D_j^T M_i = -sum w^2 (c5j Q_j) M_i         (Hpl_ji)
-MAGTRACK_MULTI_SENSOR_LOOP void pair_jacobian_sums(const Sensors& a, const Geometry& gi, const Geometry& gj,
+MAGTRACK_SENSOR_LOOP void pair_jacobian_sums(const Sensors& a, const Geometry& gi, const Geometry& gj,
                                                    double* out) {
   double p00 = 0, p01 = 0, p02 = 0, p10 = 0, p11 = 0, p12 = 0, p20 = 0, p21 = 0, p22 = 0;
   double u00 = 0, u01 = 0, u02 = 0, u10 = 0, u11 = 0, u12 = 0, u20 = 0, u21 = 0, u22 = 0;
@@ -375,7 +366,7 @@ class VarProSolver final : public SolverBase {
   // into the layout (per dipole position, moment; then B0). Singular (an unobservable direction) when a
   // pivot^2 of the elimination falls below 1e-14 of the largest diagonal. reuse_factor: the blocks are the
   // last Jacobian evaluation's, whose Z^T and factor of S (when not regularised) stand.
-  MAGTRACK_MULTI_SENSOR_LOOP void full_inverse(const Linear& lin, bool reuse_factor, Information* out) {
+  MAGTRACK_SENSOR_LOOP void full_inverse(const Linear& lin, bool reuse_factor, Information* out) {
     if (!lin.ok) return;
     [[maybe_unused]] const double iw = 1.0 / wsum_;
     if (!reuse_factor || jac_regularised_) {
@@ -460,7 +451,7 @@ class VarProSolver final : public SolverBase {
   // (Gred = L L^T; with a fixed background Hpb is absent and C = Hpm). Leaves Z^T in jac_zt_. In column
   // operations (Eigen's expression templates for these products cost more to compile than the whole
   // solver, and ran slower); an AVX2 clone as the sensor loops.
-  MAGTRACK_MULTI_SENSOR_LOOP void reduced_matrix(const Linear& lin, SqP* hred) {
+  MAGTRACK_SENSOR_LOOP void reduced_matrix(const Linear& lin, SqP* hred) {
     const double* hpl = jac_hpl_.data();  // column c: the position rows of J^T J for linear parameter c
     [[maybe_unused]] const double iw = 1.0 / wsum_;
     const auto& l = lin.chol.lower();

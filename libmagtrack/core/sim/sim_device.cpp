@@ -95,18 +95,21 @@ Calibration exact_calibration(const SyntheticArray& array) {
 }
 
 CalibrationSet attitude_calibration_set(const SyntheticArray& array, std::size_t n, std::uint64_t seed,
-                                        double temperature_c) {
+                                        double temperature_c, AttitudeCoverage coverage) {
   Rng rng(seed);
   CalibrationSet set(array.size());
   set.lsb_per_ut = array.lsb_per_tesla() * 1e-6;
   set.full_scale_ut = full_scale(array.range) * 1e6;
   set.temperature_c = temperature_c;
-  for (std::size_t i = 0; i < n; ++i) {
+  while (set.readings() < n) {
+    // A uniform random rotation (a normalised 4-vector of normals is a uniform unit quaternion).
     const Eigen::Matrix3d q =
         Eigen::Quaterniond(rng.normal(), rng.normal(), rng.normal(), rng.normal()).normalized().toRotationMatrix();
+    if (coverage == AttitudeCoverage::kUpperHemisphere && q(2, 2) <= 0.0) continue;  // z axis down: not on this bench
     SceneState state;
     state.background = q.transpose() * kDefaultEarthField;
-    set.add(array.sample(state, rng, i).counts);
+    const SyntheticFrame f = array.sample(state, rng, set.readings());
+    set.add(f.counts, f.saturated);
   }
   return set;
 }

@@ -11,6 +11,7 @@
 #include "magtrack/error.hpp"
 #include "magtrack/sim_device.hpp"
 #include "magtrack/wire.hpp"
+#include "transport/pacing.hpp"
 
 namespace magtrack {
 namespace {
@@ -102,8 +103,7 @@ class Session::SimulatedSource final : public Transport {
       : wire_(geometry, o.scene, o.seed, o.noise_ut, o.rate_hz, o.corrupt, o.temperature_c, sim::MagnetShape::from(o.magnet)),
         options_(o),
         realtime_(realtime),
-        start_ns_(steady_now_ns()),
-        start_(std::chrono::steady_clock::now()) {}
+        start_ns_(steady_now_ns()) {}
 
   ReadResult read(std::span<std::uint8_t> out, std::chrono::microseconds timeout) noexcept override {
     try {
@@ -151,12 +151,7 @@ class Session::SimulatedSource final : public Transport {
  private:
   // True when the next frame is due; else sleeps towards it for at most `timeout`.
   bool due(std::chrono::microseconds timeout) {
-    const auto at = start_ + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                                 std::chrono::duration<double>(static_cast<double>(made_) / options_.rate_hz));
-    const auto now = std::chrono::steady_clock::now();
-    if (now >= at) return true;
-    std::this_thread::sleep_for(std::min<std::chrono::steady_clock::duration>(at - now, timeout));
-    return std::chrono::steady_clock::now() >= at;
+    return io_detail::sleep_until_due(steady_now_ns(), io_detail::frame_due_ns(start_ns_, made_, options_.rate_hz), timeout);
   }
   void make_frame() {
     sim::SyntheticFrame f = wire_.next_frame();
@@ -172,7 +167,6 @@ class Session::SimulatedSource final : public Transport {
   SimulationOptions options_;
   bool realtime_;
   std::uint64_t start_ns_;
-  std::chrono::steady_clock::time_point start_;
   std::uint64_t made_ = 0;
   std::uint64_t time_ns_ = 0;
   bool flushed_ = false;

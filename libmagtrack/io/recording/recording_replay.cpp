@@ -2,11 +2,11 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <thread>
 #include <utility>
 
 #include "magtrack/error.hpp"
 #include "magtrack/recording.hpp"
+#include "transport/pacing.hpp"
 
 namespace magtrack {
 
@@ -65,14 +65,7 @@ ReadResult RecordingReplay::read(std::span<std::uint8_t> out, std::chrono::micro
       due = now + cap_ns;
       ++waits_capped_;
     }
-    if (now < due) {
-      const auto wait = std::chrono::nanoseconds(due - now);
-      if (wait > timeout) {
-        std::this_thread::sleep_for(timeout);
-        return {0, ReadStatus::kTimeout, 0};
-      }
-      std::this_thread::sleep_for(wait);
-    }
+    if (!io_detail::sleep_until_due(now, due, timeout)) return {0, ReadStatus::kTimeout, 0};
   }
   const std::size_t n = std::min(out.size(), chunk_.bytes.size() - used_);
   std::memcpy(out.data(), chunk_.bytes.data() + used_, n);

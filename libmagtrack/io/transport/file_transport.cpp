@@ -11,10 +11,10 @@
 #include <cerrno>
 #include <cmath>
 #include <cstring>
-#include <thread>
 #include <utility>
 
 #include "magtrack/error.hpp"
+#include "transport/pacing.hpp"
 
 namespace magtrack {
 
@@ -132,15 +132,8 @@ ReadResult FileTransport::read_paced(std::span<std::uint8_t> out, std::chrono::m
   if (frame_fill_ == 0) {
     const std::uint64_t now = steady_now_ns();
     if (frames_out_ == 0 && pace_start_ns_ == 0) pace_start_ns_ = now;
-    const auto due = pace_start_ns_ + static_cast<std::uint64_t>(static_cast<double>(frames_out_) * 1e9 / options_.frame_rate_hz);
-    if (now < due) {
-      const auto wait = std::chrono::nanoseconds(due - now);
-      if (wait > timeout) {
-        std::this_thread::sleep_for(timeout);
-        return {0, ReadStatus::kTimeout, 0};
-      }
-      std::this_thread::sleep_for(wait);
-    }
+    const std::uint64_t due = io_detail::frame_due_ns(pace_start_ns_, frames_out_, options_.frame_rate_hz);
+    if (!io_detail::sleep_until_due(now, due, timeout)) return {0, ReadStatus::kTimeout, 0};
   }
   if (begin_ == end_) {
     if (source_done_) return {0, source_status_, 0};

@@ -49,11 +49,20 @@ MAGTRACK_EXPORT std::string simulated_device_id(std::uint64_t seed, double noise
 // The seed named by such an identity, or nothing for another device.
 MAGTRACK_EXPORT std::optional<std::uint64_t> simulated_device_seed(std::string_view device_id);
 
+// Which attitudes a simulated calibration acquisition visits.
+enum class AttitudeCoverage {
+  kWholeSphere,     // uniform over all attitudes (the paper's tumble)
+  kUpperHemisphere  // the board's z axis up only: the bench mistake that leaves the fit ill-conditioned
+};
+
 // A calibration acquisition of `array` (with its sensor errors): the board turned to n random attitudes
-// in the default earth field (kDefaultEarthField), noise from Rng(seed); the set has the array's
-// sensitivity and full scale and `temperature_c`, no ids (a caller sets them when it needs them).
+// (uniform over `coverage`) in the default earth field (kDefaultEarthField), noise from Rng(seed); the
+// set has the array's sensitivity and full scale, `temperature_c` and the readings' saturation flags,
+// no ids (a caller sets them when it needs them). The one builder of synthetic calibration sets: the
+// tests, the benchmarks, the tools and Python use it.
 MAGTRACK_EXPORT CalibrationSet attitude_calibration_set(const SyntheticArray& array, std::size_t n, std::uint64_t seed,
-                                        double temperature_c = kReferenceTemperatureC);
+                                                        double temperature_c = kReferenceTemperatureC,
+                                                        AttitudeCoverage coverage = AttitudeCoverage::kWholeSphere);
 
 // The simulated device on the wire: the synthetic array (sensor errors from the seed) samples a scene,
 // every frame is encoded with the wire codec (optionally with one flipped bit), and the byte stream is
