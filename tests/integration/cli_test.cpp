@@ -26,6 +26,7 @@
 #include "magtrack/sim.hpp"
 #include "magtrack/version.hpp"
 #include "cli_run.hpp"
+#include "csv_table.hpp"
 
 namespace {
 
@@ -48,48 +49,9 @@ CliRun run_cli_piped(const std::string& producer, const std::string& args) {
 
 CliRun run_cli(const std::string& args) { return run_cli_piped("", args); }
 
-std::vector<std::string> split(const std::string& s, char sep) {
-  std::vector<std::string> parts;
-  std::string cur;
-  for (char c : s) {
-    if (c == sep) {
-      parts.push_back(cur);
-      cur.clear();
-    } else {
-      cur += c;
-    }
-  }
-  parts.push_back(cur);
-  return parts;
-}
-
-struct Csv {
-  std::vector<std::string> header;
-  std::vector<std::vector<std::string>> rows;
-  std::size_t col(const std::string& name) const {
-    for (std::size_t i = 0; i < header.size(); ++i)
-      if (header[i] == name) return i;
-    ADD_FAILURE() << "no column " << name;
-    return 0;
-  }
-  double num(std::size_t row, const std::string& name) const { return std::stod(rows[row][col(name)]); }
-};
-
-Csv parse_csv(const std::string& text) {
-  Csv csv;
-  std::istringstream in(text);
-  std::string line;
-  bool first = true;
-  while (std::getline(in, line)) {
-    if (first) {
-      csv.header = split(line, ',');
-      first = false;
-    } else if (!line.empty()) {
-      csv.rows.push_back(split(line, ','));
-    }
-  }
-  return csv;
-}
+using Csv = magtrack::testing::CsvTable;
+using magtrack::testing::parse_csv;
+using magtrack::testing::split_fields;
 
 const std::vector<std::string> kPoseColumns{
     "time_s", "seq",    "x_mm",   "y_mm",   "z_mm",        "mx",       "my",    "mz",    "m_abs",  "theta_deg",

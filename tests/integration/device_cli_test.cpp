@@ -18,6 +18,7 @@
 #include <magtrack/recording.hpp>
 
 #include "cli_run.hpp"
+#include "csv_table.hpp"
 
 namespace {
 
@@ -128,22 +129,16 @@ TEST_F(DeviceCli, RecordingSurvivesTheSessionAndDownloads) {
 TEST_F(DeviceCli, TrackAndRecordLiveFromTheSimulatedDevice) {
   CliRun r = run("track 'sim:--scene paper-circle' --frames 30 -o poses.csv");
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  const std::string csv = slurp(dir_ / "poses.csv");
-  std::istringstream lines(csv);
-  std::string header, row;
-  std::getline(lines, header);
-  EXPECT_EQ(header.rfind("time_s,seq,x_mm,y_mm,z_mm", 0), 0u);
-  int rows = 0;
-  while (std::getline(lines, row)) {
-    double t = 0, x = 0, y = 0, z = 0;
-    unsigned seq = 0;
-    ASSERT_EQ(std::sscanf(row.c_str(), "%lf,%u,%lf,%lf,%lf", &t, &seq, &x, &y, &z), 5) << row;
+  const magtrack::testing::CsvTable csv = magtrack::testing::parse_csv(slurp(dir_ / "poses.csv"));
+  ASSERT_GE(csv.header.size(), 5u);
+  EXPECT_EQ(std::vector<std::string>(csv.header.begin(), csv.header.begin() + 5),
+            (std::vector<std::string>{"time_s", "seq", "x_mm", "y_mm", "z_mm"}));
+  for (std::size_t i = 0; i < csv.rows.size(); ++i) {
     // Nominal calibration (no calibration file): within a millimetre of the circle.
-    EXPECT_NEAR(std::hypot(x, y), 10.0, 1.0) << row;
-    EXPECT_NEAR(z, 26.0, 1.0) << row;
-    ++rows;
+    EXPECT_NEAR(std::hypot(csv.num(i, "x_mm"), csv.num(i, "y_mm")), 10.0, 1.0) << "row " << i;
+    EXPECT_NEAR(csv.num(i, "z_mm"), 26.0, 1.0) << "row " << i;
   }
-  EXPECT_EQ(rows, 30);
+  EXPECT_EQ(csv.rows.size(), 30u);
   EXPECT_THAT(r.err, HasSubstr("0 rejected"));
 
   r = run("record sim --frames 20 -o live.mtrec");

@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "cli_run.hpp"
+#include "csv_table.hpp"
 #include "process.hpp"
 
 namespace {
@@ -68,21 +69,11 @@ bool parse_link(const std::string& err, LinkBooks& b) {
 
 // Sums the `missing` and `rejected` columns of a track CSV, and finds its largest gap.
 void add_rows(const std::string& csv, HostBooks& h) {
-  std::istringstream lines(csv);
-  std::string header;
-  std::getline(lines, header);
-  std::vector<std::string> cols;
-  for (std::istringstream s(header); std::getline(s, cols.emplace_back(), ',');) {
-  }
-  const auto col = [&](const char* name) { return static_cast<std::size_t>(std::find(cols.begin(), cols.end(), name) - cols.begin()); };
-  const std::size_t missing = col("missing"), rejected = col("rejected");
-  ASSERT_LT(missing, cols.size()) << header;
-  ASSERT_LT(rejected, cols.size()) << header;
-  for (std::string row; std::getline(lines, row);) {
-    std::vector<std::string> f;
-    for (std::istringstream s(row); std::getline(s, f.emplace_back(), ',');) {
-    }
-    ASSERT_GT(f.size(), std::max(missing, rejected)) << row;
+  const magtrack::testing::CsvTable table = magtrack::testing::parse_csv(csv);
+  ASSERT_TRUE(table.has("missing") && table.has("rejected"));
+  const std::size_t missing = table.col("missing"), rejected = table.col("rejected");
+  for (const std::vector<std::string>& f : table.rows) {
+    ASSERT_GT(f.size(), std::max(missing, rejected));
     ++h.rows;
     const unsigned long long gap = std::stoull(f[missing]);
     h.rows_missing += gap;

@@ -34,6 +34,7 @@
 #include <magtrack/transports.hpp>
 
 #include "cli_run.hpp"
+#include "csv_table.hpp"
 #include "process.hpp"
 
 namespace {
@@ -311,27 +312,14 @@ void expect_within_the_bounds(const CalibrationErrors& e, const std::string& wha
 // The tracked run: at least 99 % of the frames converged, median chi2/dof below 1.5 (about 1 when the
 // calibration and the noise model are right).
 void expect_a_good_run(const fs::path& csv, const std::string& what) {
-  std::istringstream lines(slurp_file(csv));
-  std::string header;
-  std::getline(lines, header);
-  std::vector<std::string> cols;
-  for (std::istringstream h(header); std::getline(h, cols.emplace_back(), ',');) {
-  }
-  const auto col = [&](const std::string& name) {
-    return static_cast<std::size_t>(std::find(cols.begin(), cols.end(), name) - cols.begin());
-  };
-  const std::size_t status = col("status"), chi2 = col("chi2_dof");
-  ASSERT_LT(status, cols.size()) << header;
-  ASSERT_LT(chi2, cols.size()) << header;
-  std::size_t rows = 0, converged = 0;
+  const magtrack::testing::CsvTable table = magtrack::testing::parse_csv(slurp_file(csv));
+  ASSERT_TRUE(table.has("status") && table.has("chi2_dof")) << what;
+  const std::size_t rows = table.rows.size();
+  std::size_t converged = 0;
   std::vector<double> chi2s;
-  for (std::string row; std::getline(lines, row);) {
-    std::vector<std::string> f;
-    for (std::istringstream r(row); std::getline(r, f.emplace_back(), ',');) {
-    }
-    ++rows;
-    if (f.size() > status && f[status] == "converged") ++converged;
-    if (f.size() > chi2) chi2s.push_back(std::strtod(f[chi2].c_str(), nullptr));
+  for (std::size_t i = 0; i < rows; ++i) {
+    if (table.text(i, "status") == "converged") ++converged;
+    chi2s.push_back(std::strtod(table.text(i, "chi2_dof").c_str(), nullptr));
   }
   ASSERT_EQ(rows, 2000u) << what;
   std::nth_element(chi2s.begin(), chi2s.begin() + static_cast<std::ptrdiff_t>(chi2s.size() / 2), chi2s.end());

@@ -253,8 +253,10 @@ std::string consistency_chart(const Layout& l, const Calibration& cal, const Cal
     rms[k] = std::sqrt(cal.sensors[k].consistency) * 1e6;
     if (std::isfinite(rms[k])) finite.push_back(rms[k]);
   }
-  const double median = percentile(finite, 0.5);
-  const double threshold = std::max(options.consistency_alert_ut, options.consistency_alert_factor * median);
+  // The line the consistency test drew (a calibration that calibrate() did not just compute has none:
+  // then the options' fixed floor).
+  const double threshold =
+      std::isfinite(cal.consistency_threshold_ut) ? cal.consistency_threshold_ut : options.consistency_alert_ut;
   double top_value = threshold * 1.2;
   for (double r : finite) top_value = std::max(top_value, r * 1.05);
   svg::AxisLabels labels{"Consistency sqrt(E_k) (Eq. 4), uT", "sensor index", "sqrt(E_k) (uT)", {}, {}};

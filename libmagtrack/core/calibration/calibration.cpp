@@ -389,6 +389,7 @@ void self_consistency(const CalibrationSet& set, const CalibrationOptions& optio
     cal.sensors[k].consistency = rep.e[k];
     cal.sensors[k].consistency_alert = rep.alert[k] != 0;
   }
+  cal.consistency_threshold_ut = rep.threshold_ut;
 }
 
 // The quality gates of one fitted sensor: a reason for each figure out of its bound.

@@ -215,6 +215,10 @@ struct MAGTRACK_EXPORT Calibration {
   // with CalibrationOptions::precision_gate = false); empty when nothing is to be done.
   std::vector<std::string> guidance;
   std::string summary;              // several lines, a table for people
+  // The alert threshold on sqrt(E_k) that calibrate()'s consistency test applied (uT; Eq. 4, the
+  // larger of CalibrationOptions::consistency_alert_ut and its factor times the median), so that a
+  // report draws the line the test used. Not kept in the calibration file: NaN for a loaded one.
+  double consistency_threshold_ut = std::numeric_limits<double>::quiet_NaN();
 
   std::size_t size() const { return sensors.size(); }
   // Number of calibration parameters, 9K + 3(K - 1) (Section 5).
