@@ -51,9 +51,10 @@ struct ActiveSensors {
 // unless kFreeBackground); *wsum = sum w^2 and *bsum = sum w^2 b over them.
 template <bool kFreeBackground>
 void gather_active_sensors(const Problem& problem, ActiveSensors& a, double* wsum, Eigen::Vector3d* bsum) {
+  // Sums in locals: the arrays' stores could alias *wsum and *bsum, which would keep them in memory.
   int n = 0;
-  *wsum = 0.0;
-  bsum->setZero();
+  double w2sum = 0.0;
+  Eigen::Vector3d b2sum = Eigen::Vector3d::Zero();
   for (int k = 0; k < problem.sensors; ++k) {
     const double w = problem.weight[k];
     if (w == 0.0) continue;
@@ -67,10 +68,12 @@ void gather_active_sensors(const Problem& problem, ActiveSensors& a, double* wsu
     a.by[i] = b.y();
     a.bz[i] = b.z();
     a.ww[i] = w * w;
-    *wsum += w * w;
-    *bsum += (w * w) * b;
+    w2sum += w * w;
+    b2sum += (w * w) * b;
   }
   a.n = n;
+  *wsum = w2sum;
+  *bsum = b2sum;
 }
 
 // Number of values linear_sums writes, and jacobian_sums.
