@@ -9,30 +9,39 @@ core.hpp).
 """
 import os
 import re
+import subprocess
 import sys
 
 SKIP_DIRS = {".git", "build", "__pycache__", ".pytest_cache", ".venv", "node_modules"}
 
 
-def tree_folders(root):
-    """Every folder of the source tree that holds files (relative, with a trailing slash); build and VCS
-    folders, and folders that only hold folders, left out."""
-    found = []
-    for here, dirs, files in os.walk(root):
+def source_files(root):
+    """The tree's files (relative paths): git's tracked and untracked-but-not-ignored ones in a checkout, so
+    that what a running test writes beside them does not count; else every file, build folders left out."""
+    try:
+        listed = subprocess.run(["git", "-C", root, "ls-files", "--cached", "--others", "--exclude-standard"],
+                                capture_output=True, text=True, check=True).stdout.split("\n")
+        files = [f for f in listed if f and os.path.exists(os.path.join(root, f))]
+        if files:
+            return files
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    files = []
+    for here, dirs, names in os.walk(root):
         dirs[:] = sorted(d for d in dirs if d not in SKIP_DIRS and not d.startswith("build"))
-        rel = os.path.relpath(here, root)
-        if rel != "." and files:
-            found.append(rel.replace(os.sep, "/") + "/")
-    return found
+        files += [os.path.relpath(os.path.join(here, n), root) for n in names]
+    return files
+
+
+def tree_folders(root):
+    """Every folder of the source tree that holds files (relative, with a trailing slash); folders that
+    only hold folders left out."""
+    return sorted({os.path.dirname(f).replace(os.sep, "/") + "/" for f in source_files(root) if os.path.dirname(f)})
 
 
 def library_files(root):
     """Every file under libmagtrack/, by basename."""
-    names = set()
-    for here, dirs, files in os.walk(os.path.join(root, "libmagtrack")):
-        dirs[:] = [d for d in dirs if d not in SKIP_DIRS]
-        names.update(files)
-    return names
+    return {os.path.basename(f) for f in source_files(root) if f.replace(os.sep, "/").startswith("libmagtrack/")}
 
 
 def umbrella_problems(root):
