@@ -15,6 +15,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <limits>
 #include <numbers>
 #include <string>
 #include <vector>
@@ -63,7 +64,9 @@ int main(int argc, char** argv) {
   eo.non_orthogonality_max = 3.0 * kDeg;
   eo.mounting_max = 3.0 * kDeg;
   const sim::SyntheticArray a = sim::SyntheticArray::with_random_errors(SensorArray::paper_3_plus_5(), seed, eo);
-  const CalibrationSet set = sim::attitude_calibration_set(a, readings, seed * 7 + 1);
+  // No temperature (NaN): compare_nelder_mead.py reads counts.csv without a temperature comment line.
+  const CalibrationSet set =
+      sim::attitude_calibration_set(a, readings, seed * 7 + 1, std::numeric_limits<double>::quiet_NaN());
   const double b0_ut = sim::kDefaultEarthField.norm() * 1e6;
 
   std::ofstream(dir + "/counts.csv") << to_calibration_csv(set);

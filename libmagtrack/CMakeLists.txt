@@ -51,6 +51,10 @@ function(magtrack_library name dir sources)
     PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/${dir}/include" "${PROJECT_BINARY_DIR}/generated"
     PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}/${dir}")
   target_link_libraries(magtrack_${name}_objects PUBLIC Eigen3::Eigen PRIVATE magtrack_warnings ${_l_PRIVATE_LIBS})
+  # What a source of this library sees beyond the objects' usage requirements, for the layer probes
+  # (tests/CMakeLists.txt) to compile exactly as one.
+  set_target_properties(magtrack_${name}_objects PROPERTIES
+    MAGTRACK_PRIVATE_INCLUDE "${CMAKE_CURRENT_SOURCE_DIR}/${dir}" MAGTRACK_PRIVATE_LIBS "${_l_PRIVATE_LIBS}")
   target_compile_features(magtrack_${name}_objects PUBLIC cxx_std_20)
   set_target_properties(magtrack_${name}_objects PROPERTIES POSITION_INDEPENDENT_CODE ON
     CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)

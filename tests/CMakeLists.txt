@@ -91,33 +91,36 @@ endif()
 set_property(SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/integration/usb_umockdev_test.cpp" TARGET_DIRECTORY integration_tests
   APPEND PROPERTY COMPILE_DEFINITIONS "MAGTRACK_USB_SIM=\"${_usb_sim}\"")
 
-# The libraries' boundaries (libmagtrack/CMakeLists.txt): probes compiled with exactly the include path of
-# a core or an I/O source. The allowed ones are part of the build; the forbidden ones are built by the
-# tests and must fail because the header is not found.
+# The libraries' boundaries (libmagtrack/CMakeLists.txt): probes compiled as a source of core or of the
+# I/O library is (the objects' usage requirements, their private include folder and libraries). The
+# allowed ones are part of the build; the forbidden ones are built by the tests and must fail because
+# the header they name is not found (the regex names it: any other missing file does not pass).
 function(magtrack_layer_probe name objects)
-  cmake_parse_arguments(_p "REFUSED" "" "" ${ARGN})
+  cmake_parse_arguments(_p "" "REFUSES" "" ${ARGN})
   set(target magtrack_layer_probe_${name})
-  if(_p_REFUSED)
+  if(_p_REFUSES)
     add_library(${target} OBJECT EXCLUDE_FROM_ALL layers/${name}.cpp)
   else()
     add_library(${target} OBJECT layers/${name}.cpp)
   endif()
-  target_include_directories(${target} PRIVATE $<TARGET_PROPERTY:${objects},INCLUDE_DIRECTORIES>)
-  target_link_libraries(${target} PRIVATE Eigen3::Eigen magtrack_warnings)
-  target_compile_features(${target} PRIVATE cxx_std_20)
-  if(_p_REFUSED)
+  get_target_property(private_include ${objects} MAGTRACK_PRIVATE_INCLUDE)
+  get_target_property(private_libs ${objects} MAGTRACK_PRIVATE_LIBS)
+  target_include_directories(${target} PRIVATE "${private_include}")
+  target_link_libraries(${target} PRIVATE ${objects} ${private_libs} magtrack_warnings)
+  if(_p_REFUSES)
     add_test(NAME unit_layer_${name}_is_refused
       COMMAND "${CMAKE_COMMAND}" --build "${CMAKE_BINARY_DIR}" --target ${target})
+    string(REPLACE "." "\\." header_regex "${_p_REFUSES}")
     # Serial: it runs the build tool in the build tree.
     set_tests_properties(unit_layer_${name}_is_refused PROPERTIES
-      PASS_REGULAR_EXPRESSION "(No such file or directory|file not found)" RUN_SERIAL TRUE LABELS unit)
+      PASS_REGULAR_EXPRESSION "${header_regex}: (No such file or directory|file not found)" RUN_SERIAL TRUE LABELS unit)
   endif()
 endfunction()
 magtrack_layer_probe(core_sees_core magtrack_core_objects)
 magtrack_layer_probe(io_sees_everything_public magtrack_magtrack_objects)
-magtrack_layer_probe(core_includes_io magtrack_core_objects REFUSED)
-magtrack_layer_probe(core_includes_io_internal magtrack_core_objects REFUSED)
-magtrack_layer_probe(io_includes_core_internal magtrack_magtrack_objects REFUSED)
+magtrack_layer_probe(core_includes_io magtrack_core_objects REFUSES magtrack/session.hpp)
+magtrack_layer_probe(core_includes_io_internal magtrack_core_objects REFUSES recording/recording_format.hpp)
+magtrack_layer_probe(io_includes_core_internal magtrack_magtrack_objects REFUSES base/json_parse.hpp)
 
 # The shared libraries export the public API only (hidden visibility, MAGTRACK_EXPORT).
 if(NOT MAGTRACK_SANITIZE)

@@ -18,7 +18,13 @@ foreach(lib CORE IO)
   set(internal "\n[0-9a-f]+ [A-Za-z] [^(\n]*(fit_detail::|_detail::|magtrack::detail::|anonymous namespace|::Impl::)[^\n]*")
   # The standard library's instantiations (libstdc++ gives namespace std default visibility).
   set(std_instances "\n[0-9a-f]+ [A-Za-z] ((typeinfo name for|typeinfo for|vtable for|VTT for|guard variable for) )?([^ (]+ )?std::[^\n]*")
-  string(REGEX MATCHALL "${std_instances}" std_leaks "\n${text}")
+  string(REGEX MATCHALL "${std_instances}" std_candidates "\n${text}")
+  set(std_leaks "")
+  foreach(s IN LISTS std_candidates)  # a magtrack symbol with a std:: return type or argument is ours
+    if(NOT s MATCHES "^[^(]*magtrack::")
+      list(APPEND std_leaks "${s}")
+    endif()
+  endforeach()
   string(REGEX MATCHALL "${other}" leaks "\n${text}")
   string(REGEX MATCHALL "${internal}" internals "\n${text}")
   list(APPEND leaks ${internals} ${std_leaks})
@@ -32,14 +38,18 @@ foreach(lib CORE IO)
 endforeach()
 
 # What the public headers promise is there (a sample from each layer).
+# The type information and vtables of its classes too: a user catches magtrack::Error, subclasses DfuDevice
+# or dynamic_casts a Transport (a version script that missed them would break those only at link time).
 foreach(sym "magtrack::DipoleFit::fit(" "magtrack::Tracker::update(" "magtrack::MultiTracker::update(" "magtrack::calibrate(" "magtrack::sim::exact_calibration("
-            "magtrack::FrameDecoder::feed(" "magtrack::SensorArray::load(")
+            "magtrack::FrameDecoder::feed(" "magtrack::SensorArray::load(" "magtrack::ColdStart::search("
+            "typeinfo for magtrack::Error" "typeinfo name for magtrack::Error")
   string(FIND "${CORE_TEXT}" "${sym}" at)
   if(at EQUAL -1)
     message(FATAL_ERROR "${CORE} does not export ${sym}")
   endif()
 endforeach()
-foreach(sym "magtrack::Session::next(" "magtrack::open_transport(" "magtrack::RecordingWriter::" "magtrack::open_source(")
+foreach(sym "magtrack::Session::next(" "magtrack::open_transport(" "magtrack::RecordingWriter::" "magtrack::open_source("
+            "vtable for magtrack::DfuDevice" "typeinfo for magtrack::DfuDevice" "typeinfo for magtrack::Transport")
   string(FIND "${IO_TEXT}" "${sym}" at)
   if(at EQUAL -1)
     message(FATAL_ERROR "${IO} does not export ${sym}")

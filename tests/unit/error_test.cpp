@@ -33,6 +33,14 @@ TEST(NameOptions, ReplacesWholeFieldsOnly) {
   EXPECT_EQ(name_options("no field here", {}), "no field here");
 }
 
+// Each tool names its own flag for replacing an existing output.
+TEST(NameOptions, TheOverwriteFlagIsEachTools) {
+  const std::string message = "'a.json' already exists and would be replaced: use Overwrite::kReplace to replace it";
+  EXPECT_EQ(cli::with_cli_flags(message), "'a.json' already exists and would be replaced: use --force to replace it");
+  EXPECT_EQ(cli::with_cli_flags(message, "--overwrite"),
+            "'a.json' already exists and would be replaced: use --overwrite to replace it");
+}
+
 // Every field an option error of the Session names has a flag in the command-line tools' table
 // (tools/common/option_flags.hpp), so the tools never show a field name.
 TEST(NameOptions, TheToolsNameEveryFieldOfTheSessionsOptionErrors) {

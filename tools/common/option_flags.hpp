@@ -10,7 +10,7 @@
 
 namespace magtrack::cli {
 
-inline constexpr std::array<OptionName, 30> kOptionFlags{{
+inline constexpr std::array<OptionName, 29> kOptionFlags{{
     {"SimulationOptions::rate_hz", "--rate"},
     {"SimulationOptions::noise_ut", "--noise-uT"},
     {"SimulationOptions::corrupt", "--corrupt"},
@@ -40,10 +40,13 @@ inline constexpr std::array<OptionName, 30> kOptionFlags{{
     {"SourceOptions::rate_hz", "--rate"},
     {"SourceOptions::speed", "--speed"},
     {"SourceOptions::realtime", "--realtime"},
-    {"Overwrite::kReplace", "--force"},
 }};
 
-// `message` with the library's option fields named by the tools' flags.
-inline std::string with_cli_flags(std::string_view message) { return name_options(message, kOptionFlags); }
+// `message` with the library's option fields named by the tools' flags; Overwrite::kReplace is the tool's
+// flag that replaces an existing output (magtrack-cli's --force, magtrack-calibrate's --overwrite).
+inline std::string with_cli_flags(std::string_view message, std::string_view overwrite_flag = "--force") {
+  const std::array<OptionName, 1> overwrite{{{"Overwrite::kReplace", overwrite_flag}}};
+  return name_options(name_options(message, overwrite), kOptionFlags);
+}
 
 }  // namespace magtrack::cli

@@ -310,10 +310,10 @@ int main(int argc, char** argv) {
   try {
     return run(cfg);
   } catch (const BadInput& e) {
-    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", magtrack::cli::with_cli_flags(e.what()).c_str());
+    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", magtrack::cli::with_cli_flags(e.what(), "--overwrite").c_str());
     return kExitBadInput;
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", magtrack::cli::with_cli_flags(e.what()).c_str());
+    std::fprintf(stderr, "magtrack-calibrate: error: %s\n", magtrack::cli::with_cli_flags(e.what(), "--overwrite").c_str());
     return kExitBadInput;
   }
 }

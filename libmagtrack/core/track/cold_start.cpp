@@ -721,6 +721,9 @@ bool ColdStart::search(const FieldFrame& frame, DipoleFitResult* best, int* fits
     best->num_dipoles = 0;
     return false;
   }
+  // Invalid until a seed is refined (a frame whose grid yields no seed leaves no attempt).
+  best->termination = FitTermination::kInvalidInput;
+  best->num_dipoles = 0;
   int count = 0;
   m.best_attempt = best;
   const bool good = m.run_cold(frame, &count);

@@ -48,9 +48,9 @@ class MAGTRACK_EXPORT ColdStart {
   ColdStart(ColdStart&&) noexcept;
   ColdStart& operator=(ColdStart&&) noexcept;
 
-  // Searches `frame` for the magnet: the best attempt in *best (termination kInvalidInput, and false,
-  // for a frame that cannot be fitted); true when it is acceptable. Adds the full fits run to *fits
-  // when given.
+  // Searches `frame` for the magnet: the best attempt in *best (termination kInvalidInput and no
+  // dipole, and false, for a frame that cannot be fitted or whose grid gives no seed); true when it is
+  // acceptable. Adds the full fits run to *fits when given.
   bool search(const FieldFrame& frame, DipoleFitResult* best, int* fits = nullptr) noexcept;
   // The grid stage alone: the best (lowest chi-square) local minima of the linear stage on `frame` over
   // every block, at most `max_count`, best first, as seeds (position, the linear stage's moment scaled
